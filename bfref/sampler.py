@@ -1,0 +1,119 @@
+"""Euler integration of the flow and the Canonicalize-Infer-Decanonicalize planner
+(Algorithm 2 and Eq. (7), (13) of docs/method.md)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from bfref import canon, cfg, prior
+from bfref._validate import as_float_array, check_sigma, check_steps
+from bfref.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D
+
+__all__ = ["euler", "plan"]
+
+
+def euler(field: Callable, x0, steps, *, return_path: bool = False):
+    """Integrate ``dx/dt = field(x, t)`` from ``t = 0`` to ``1`` in ``steps`` uniform Euler steps,
+    Eq. (7): ``x_{k+1} = x_k + (1/steps) field(x_k, k/steps)``.
+
+    Parameters
+    ----------
+    field : callable ``(x, t) -> v`` with ``x, v`` of the shape of ``x0`` and ``t`` a Python float
+    x0 : (..., N, d) float array
+    steps : int >= 1
+    return_path : bool, default False; if True return every state ``(steps + 1, ...)``, ``[0]`` is
+        ``x0`` and ``[-1]`` the result
+
+    Returns
+    -------
+    x1 : (..., N, d) float array, or the path ``(steps + 1, ..., N, d)``
+
+    Examples
+    --------
+    >>> euler(lambda x, t: np.ones_like(x), np.zeros((1, 2)), 4)
+    array([[1., 1.]])
+    """
+    steps = check_steps(steps)
+    x = as_float_array(x0, "x0")
+    dt = 1.0 / steps
+    path = [x]
+    for k in range(steps):
+        v = np.asarray(field(x, k / steps), dtype=np.float64)
+        if v.shape != x.shape:
+            raise ValueError(f"field returned shape {v.shape}, expected {x.shape}")
+        x = x + dt * v
+        path.append(x)
+    return np.stack(path) if return_path else x
+
+
+def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
+         scene: Scene2D | None = None, map_size: float = DEFAULT_MAP_SIZE,
+         map_resolution: int = DEFAULT_MAP_RESOLUTION, map_fn: Callable | None = None,
+         pin_endpoints: bool = False, return_path: bool = False):
+    """Plan one task with a canonical vector field: Canonicalize, Infer, Decanonicalize.
+
+    1. the canonical goal ``goal_canon = (||goal - start||, 0)`` and, with a scene, the canonical
+       map (sampled from the geometry once per task, never per step);
+    2. the bridge prior in the canonical frame from ``eps``, Eq. (1);
+    3. Euler integration of the canonical field, guided by Eq. (6) when ``omega`` is given;
+    4. the result mapped back to the world, Eq. (11).
+
+    Parameters
+    ----------
+    field : callable ``(x_canon, t, goal_canon, map_canon) -> v_canon``
+        ``x_canon`` of the shape of ``eps``, ``t`` a Python float, ``goal_canon`` ``(2,)``,
+        ``map_canon`` the canonical map or ``None`` for the unconditional (null-map) branch.
+    start, goal : (2,) float arrays, world frame
+    eps : (K, N, 2) float array (or any ``(..., N, 2)``), standard normal noise, canonical frame
+    sigma : float >= 0, bridge prior scale
+    steps : int >= 1, Euler steps
+    omega : float, optional; guidance weight. ``None`` calls the field once per step with the map
+        (or with ``None`` when there is no scene); a value needs a scene and evaluates both branches.
+    scene : Scene2D, optional
+    map_size, map_resolution : window side (default 3.0) and cells per side (default 64)
+    map_fn : callable ``(scene, start, goal) -> array``, optional; replaces the default map
+        ``scene.canonical_occupancy(start, goal, size=map_size, resolution=map_resolution)``
+        as float64 ``(H, W)``
+    pin_endpoints : bool, default False; zero the velocity of the first and last waypoint
+    return_path : bool, default False; return every state ``(steps + 1, ..., N, 2)``
+
+    Returns
+    -------
+    x_world : (..., N, 2) float array (or the path), world frame
+    """
+    steps = check_steps(steps)
+    sigma = check_sigma(sigma)
+    start = as_float_array(start, "start", last_dim=2)
+    goal = as_float_array(goal, "goal", last_dim=2)
+    eps = as_float_array(eps, "eps", last_dim=2, min_ndim=2)
+    if start.shape != (2,) or goal.shape != (2,):
+        raise ValueError(f"plan takes one task: start and goal of shape (2,), got {start.shape}, {goal.shape}")
+    g_canon = canon.goal_canon(start, goal)
+    if omega is not None:
+        omega = float(as_float_array(omega, "omega"))
+        if scene is None:
+            raise ValueError("omega (guidance) needs a scene: there is no map to guide with")
+    if scene is None:
+        map_canon = None
+    elif map_fn is not None:
+        map_canon = map_fn(scene, start, goal)
+    else:
+        map_canon = scene.canonical_occupancy(start, goal, size=map_size,
+                                              resolution=map_resolution).astype(np.float64)
+
+    def canonical_field(x, t):
+        if omega is None:
+            v = field(x, t, g_canon, map_canon)
+        else:
+            v = cfg.guided_velocity(field(x, t, g_canon, map_canon), field(x, t, g_canon, None), omega)
+        v = np.array(v, dtype=np.float64)
+        if pin_endpoints:
+            v[..., 0, :] = 0.0
+            v[..., -1, :] = 0.0
+        return v
+
+    x0_canon = prior.bridge_from_noise(np.zeros(2), g_canon, eps, sigma)
+    x_canon = euler(canonical_field, x0_canon, steps, return_path=return_path)
+    return canon.decanonicalize(x_canon, start, goal)

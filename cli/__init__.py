@@ -1,0 +1,1 @@
+"""The ``bf`` command line (click). Subcommands import heavy dependencies only when they run."""

@@ -1,0 +1,67 @@
+"""Entry point of the ``bf`` command.
+
+Subcommands are registered by import path in ``COMMANDS`` and imported only when invoked, so
+``bf --help`` stays fast and never imports torch or lightning.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import click
+
+#: name -> "module:attribute" of a click command
+COMMANDS: dict[str, str] = {
+    "plan": "cli.commands.plan:plan",
+}
+
+#: one-line help shown by ``bf --help`` without importing the command modules
+HELP: dict[str, str] = {
+    "plan": "Plan one task on a scene and write candidates, a PNG and metrics.",
+}
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx):
+        return sorted(set(COMMANDS) | set(super().list_commands(ctx)))
+
+    def get_command(self, ctx, name):
+        if name in COMMANDS:
+            module, attr = COMMANDS[name].split(":")
+            return getattr(importlib.import_module(module), attr)
+        return super().get_command(ctx, name)
+
+    def format_commands(self, ctx, formatter):
+        rows = [(name, HELP.get(name, "")) for name in self.list_commands(ctx)]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="bridgeflow")
+def bf():
+    """BridgeFlow: fast, strictly SE(2)-equivariant generative motion planning."""
+
+
+def main(argv=None):
+    """Run ``bf``; a ``ValueError`` from the library becomes a one-line error, exit status 2."""
+    try:
+        bf.main(args=argv, standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("aborted", err=True)
+        sys.exit(130)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        msg = exc.args[0] if exc.args else type(exc).__name__
+        click.echo(f"bf: error: {msg}", err=True)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

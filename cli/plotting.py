@@ -1,0 +1,56 @@
+"""PNG figures of scenes and trajectories (matplotlib, Agg backend; imported only when drawing)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _axes(ax, scene):
+    import matplotlib.patches as mpatches
+
+    cx, cy, hw, hh, ang = scene.workspace
+    ws = mpatches.Rectangle((-hw, -hh), 2 * hw, 2 * hh, fill=False, lw=1.5, ec="k")
+    _place(ax, ws, cx, cy, ang)
+    for x, y, r in scene.circles:
+        ax.add_patch(mpatches.Circle((x, y), r, color="0.35"))
+    for x, y, w, h, a in scene.boxes:
+        _place(ax, mpatches.Rectangle((-w, -h), 2 * w, 2 * h, color="0.35"), x, y, a)
+    ax.set_aspect("equal")
+    r = np.hypot(hw, hh)
+    ax.set_xlim(cx - r * 1.02, cx + r * 1.02)
+    ax.set_ylim(cy - r * 1.02, cy + r * 1.02)
+
+
+def _place(ax, patch, x, y, angle):
+    import matplotlib.transforms as mtransforms
+
+    patch.set_transform(mtransforms.Affine2D().rotate(angle).translate(x, y) + ax.transData)
+    ax.add_patch(patch)
+
+
+def draw_plan(path, scene, trajectories, valid, start, goal, *, title: str = "") -> Path:
+    """Draw candidates ``(K, N, 2)`` on the scene: valid in colour, invalid in black."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
+    _axes(ax, scene)
+    for x, ok in zip(trajectories, valid, strict=True):
+        if ok:
+            ax.plot(x[:, 0], x[:, 1], color="#e8a500", lw=1.0, alpha=0.9, zorder=3)
+        else:
+            ax.plot(x[:, 0], x[:, 1], color="k", lw=0.6, alpha=0.5, zorder=2)
+    ax.plot(*start, "o", color="tab:green", ms=7, zorder=4, label="start")
+    ax.plot(*goal, "*", color="tab:red", ms=11, zorder=4, label="goal")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(title, fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
