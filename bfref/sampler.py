@@ -51,7 +51,7 @@ def euler(field: Callable, x0, steps, *, return_path: bool = False):
 def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
          scene: Scene2D | None = None, map_size: float = DEFAULT_MAP_SIZE,
          map_resolution: int = DEFAULT_MAP_RESOLUTION, map_fn: Callable | None = None,
-         pin_endpoints: bool = False, return_path: bool = False):
+         pin_endpoints: bool = False, return_path: bool = False, frame: str = "world"):
     """Plan one task with a canonical vector field: Canonicalize, Infer, Decanonicalize.
 
     1. the canonical goal ``goal_canon = (||goal - start||, 0)`` and, with a scene, the canonical
@@ -78,11 +78,15 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
         as float64 ``(H, W)``
     pin_endpoints : bool, default False; zero the velocity of the first and last waypoint
     return_path : bool, default False; return every state ``(steps + 1, ..., N, 2)``
+    frame : {"world", "canon"}, default "world"; "canon" returns the result in the task's canonical
+        frame, before decanonicalization (bit-identical for a quarter-turned task)
 
     Returns
     -------
-    x_world : (..., N, 2) float array (or the path), world frame
+    x : (..., N, 2) float array (or the path), in ``frame``
     """
+    if frame not in ("world", "canon"):
+        raise ValueError(f"frame must be 'world' or 'canon', got {frame!r}")
     steps = check_steps(steps)
     sigma = check_sigma(sigma)
     start = as_float_array(start, "start", last_dim=2)
@@ -116,4 +120,4 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
 
     x0_canon = prior.bridge_from_noise(np.zeros(2), g_canon, eps, sigma)
     x_canon = euler(canonical_field, x0_canon, steps, return_path=return_path)
-    return canon.decanonicalize(x_canon, start, goal)
+    return x_canon if frame == "canon" else canon.decanonicalize(x_canon, start, goal)

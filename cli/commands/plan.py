@@ -40,7 +40,10 @@ def check_task(scene, start, goal, margin):
 @click.option("--out", default="out/plan", show_default=True, type=click.Path(file_okay=False),
               help="Directory for candidates.npz, plan.json and plan.png.")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
-def plan(scene_path, start, goal, steps, candidates, sigma, seed, waypoints, margin, out, as_json):
+@click.option("--reference", is_flag=True,
+              help="Use the reference planner (bfref's fixed analytic field, no network).")
+def plan(scene_path, start, goal, steps, candidates, sigma, seed, waypoints, margin, out, as_json,
+         reference):
     """Plan one task with the reference planner (fixed analytic field) and report metrics.
 
     Candidates are returned ranked: valid first, then by length.
