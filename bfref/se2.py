@@ -107,6 +107,7 @@ class SE2:
 
     @classmethod
     def from_angle(cls, theta: float, translation=(0.0, 0.0)) -> SE2:
+        """Rotation by ``theta`` radians followed by ``translation`` (2,)."""
         theta = float(as_float_array(theta, "theta"))
         t = as_float_array(translation, "translation", last_dim=2)
         return cls(float(np.cos(theta)), float(np.sin(theta)), (float(t[0]), float(t[1])))
@@ -134,6 +135,7 @@ class SE2:
         return _rotate_cs(self.cos, self.sin, vectors)
 
     def inverse(self) -> SE2:
+        """The inverse motion: ``T.inverse().apply(T.apply(p)) == p`` up to rounding."""
         c, s = self.cos, -self.sin
         tx, ty = self.translation
         return SE2(c, s, (-(c * tx - s * ty), -(s * tx + c * ty)))
