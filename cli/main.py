@@ -14,11 +14,13 @@ import click
 #: name -> "module:attribute" of a click command
 COMMANDS: dict[str, str] = {
     "plan": "cli.commands.plan:plan",
+    "generate": "cli.commands.generate:generate",
 }
 
 #: one-line help shown by ``bf --help`` without importing the command modules
 HELP: dict[str, str] = {
     "plan": "Plan one task on a scene and write candidates, a PNG and metrics.",
+    "generate": "Generate a PointMass2D expert dataset (scenes, tasks, OMPL trajectories).",
 }
 
 
