@@ -1,0 +1,257 @@
+"""Canonical maps of planar scenes, torch twin of :mod:`bfref.scene`.
+
+Scenes stay :class:`bfref.scene.Scene2D` objects (plain geometry); the functions here take one as
+their first argument where bfref has a method (``signed_distance(scene, points)`` mirrors
+``scene.signed_distance(points)``).
+
+Canonical maps are computed in the canonical frame: the scene's circles, boxes and workspace are
+canonicalized (centres by Eq. (10), box axes rotated by ``R(-theta)`` as unit vectors) and the
+signed distance is evaluated at the canonical grid directly. This agrees with bfref's world-frame
+evaluation to rounding (~1e-15) and, unlike it, gives bit-identical maps for a quarter-turned task
+whose coordinates are exactly representable (dyadic): every canonical quantity is then computed
+from the same numbers in permuted order. Maps are float64 (dtype of ``start``), computed once per
+task.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from bflightning import canon
+from bflightning._validate import as_float_tensor
+from bfref.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D
+
+__all__ = ["Scene2D", "canonical_grid", "sample_canonical_map", "signed_distance", "occupied",
+           "canonical_signed_distance", "canonical_occupancy", "canonical_map", "MAP_CHANNELS",
+           "DEFAULT_MAP_SIZE", "DEFAULT_MAP_RESOLUTION"]
+
+#: Channels :func:`canonical_map` can produce: occupancy (1.0 inside an obstacle or outside the
+#: workspace, else 0.0) and the signed distance (world units, negative inside).
+MAP_CHANNELS = ("occupancy", "sdf")
+
+
+def _box_sd(px, py, cx, cy, hw, hh, c, s):
+    """Signed distance of points ``(P,)`` to boxes ``(k,)`` with axis ``(c, s)``: ``(P, k)``."""
+    dx = px[:, None] - cx[None, :]
+    dy = py[:, None] - cy[None, :]
+    qx = torch.abs(c * dx + s * dy) - hw
+    qy = torch.abs(c * dy - s * dx) - hh
+    outside = torch.hypot(torch.clamp(qx, min=0.0), torch.clamp(qy, min=0.0))
+    inside = torch.clamp(torch.maximum(qx, qy), max=0.0)
+    return outside + inside
+
+
+def _geometry(scene: Scene2D, dtype, device):
+    if not isinstance(scene, Scene2D):
+        raise ValueError(f"scene must be a bfref.scene.Scene2D, got {type(scene).__name__}")
+    t = lambda a: torch.as_tensor(np.array(a, dtype=np.float64), device=device).to(dtype)  # noqa: E731
+    circles, boxes, ws = t(scene.circles), t(scene.boxes), t(scene.workspace)[None, :]
+    return circles, boxes, ws
+
+
+def _sd_points(P, circles, boxes_axes, ws_axes):
+    """Signed distance at points ``(P, 2)`` of geometry given as (centre xy, half sizes, axis)."""
+    px, py = P[:, 0], P[:, 1]
+    wc, wh, wa = ws_axes
+    sd = -_box_sd(px, py, wc[:, 0], wc[:, 1], wh[:, 0], wh[:, 1], wa[:, 0], wa[:, 1])[:, 0]
+    if circles[0].shape[0]:
+        cc, r = circles
+        dc = torch.hypot(px[:, None] - cc[None, :, 0], py[:, None] - cc[None, :, 1]) - r[None, :]
+        sd = torch.minimum(sd, dc.min(dim=1).values)
+    bc, bh, ba = boxes_axes
+    if bc.shape[0]:
+        db = _box_sd(px, py, bc[:, 0], bc[:, 1], bh[:, 0], bh[:, 1], ba[:, 0], ba[:, 1])
+        sd = torch.minimum(sd, db.min(dim=1).values)
+    return sd
+
+
+def signed_distance(scene: Scene2D, points):
+    """Distance to the nearest obstacle or workspace wall, world frame; negative inside an
+    obstacle or outside the workspace.
+
+    Mirrors bfref.scene.Scene2D.signed_distance; dtype/device of ``points``.
+
+    Parameters
+    ----------
+    scene : bfref.scene.Scene2D
+    points : (..., 2) tensor, world frame
+
+    Returns
+    -------
+    sd : (...,) tensor
+    """
+    points = as_float_tensor(points, "points", last_dim=2)
+    circles, boxes, ws = _geometry(scene, points.dtype, points.device)
+    axes = lambda b: torch.stack([torch.cos(b[:, 4]), torch.sin(b[:, 4])], dim=-1)  # noqa: E731
+    P = points.reshape(-1, 2)
+    sd = _sd_points(P, (circles[:, :2], circles[:, 2]), (boxes[:, :2], boxes[:, 2:4], axes(boxes)),
+                    (ws[:, :2], ws[:, 2:4], axes(ws)))
+    return sd.reshape(points.shape[:-1])
+
+
+def occupied(scene: Scene2D, points, margin: float = 0.0):
+    """``signed_distance(scene, points) < margin``.
+
+    Mirrors bfref.scene.Scene2D.occupied.
+
+    Returns
+    -------
+    (...,) bool tensor
+    """
+    return signed_distance(scene, points) < float(margin)
+
+
+def canonical_grid(start, goal, *, size: float = DEFAULT_MAP_SIZE,
+                   resolution: int = DEFAULT_MAP_RESOLUTION):
+    """Cell centres of the canonical map window, canonical frame.
+
+    Mirrors bfref.scene.canonical_grid; dtype/device of ``start`` (float64 for arrays).
+
+    Parameters
+    ----------
+    start, goal : (2,) tensors, world frame
+    size : float > 0, default 3.0
+    resolution : int >= 1, default 64
+
+    Returns
+    -------
+    grid_canon : (H, W, 2) tensor, row = canonical y, column = canonical x (both ascending)
+    """
+    size = float(size)
+    if not (size == size and abs(size) != float("inf") and size > 0):
+        raise ValueError(f"size must be a finite number > 0, got {size}")
+    if isinstance(resolution, bool) or int(resolution) != resolution or resolution < 1:
+        raise ValueError(f"resolution must be an integer >= 1, got {resolution!r}")
+    resolution = int(resolution)
+    g = canon.goal_canon(start, goal)
+    if g.ndim != 1:
+        raise ValueError(f"canonical_grid takes one task: start/goal of shape (2,), got {tuple(g.shape)}")
+    h = size / resolution
+    offsets = ((torch.arange(resolution, dtype=torch.float64, device=g.device) + 0.5)
+               - resolution / 2) * h
+    offsets = offsets.to(g.dtype)
+    xs = 0.5 * g[0] + offsets
+    ys = offsets
+    Y, X = torch.meshgrid(ys, xs, indexing="ij")
+    return torch.stack([X, Y], dim=-1)
+
+
+def canonical_signed_distance(scene: Scene2D, start, goal, *, size: float = DEFAULT_MAP_SIZE,
+                              resolution: int = DEFAULT_MAP_RESOLUTION):
+    """Signed distance of the scene at the canonical grid's cell centres.
+
+    Mirrors bfref.scene.Scene2D.canonical_signed_distance; evaluated in the canonical frame (see
+    the module docstring), dtype/device of ``start``.
+
+    Returns
+    -------
+    sdf_canon : (H, W) tensor, row = canonical y, column = canonical x
+    """
+    start = as_float_tensor(start, "start", last_dim=2)
+    goal = as_float_tensor(goal, "goal", last_dim=2, dtype=start.dtype, device=start.device)
+    grid = canonical_grid(start, goal, size=size, resolution=resolution)
+    f = canon.frame(start, goal)
+    c, s = f.cos, f.sin
+    circles, boxes, ws = _geometry(scene, start.dtype, start.device)
+
+    def to_canon(rows):
+        centre = canon.canonicalize(rows[:, :2], start, goal)
+        cb, sb = torch.cos(rows[:, 4]), torch.sin(rows[:, 4])
+        axis = torch.stack([c * cb + s * sb, c * sb - s * cb], dim=-1)
+        return centre, rows[:, 2:4], axis
+
+    cc = canon.canonicalize(circles[:, :2], start, goal)
+    sd = _sd_points(grid.reshape(-1, 2), (cc, circles[:, 2]), to_canon(boxes), to_canon(ws))
+    return sd.reshape(grid.shape[:-1])
+
+
+def canonical_occupancy(scene: Scene2D, start, goal, *, size: float = DEFAULT_MAP_SIZE,
+                        resolution: int = DEFAULT_MAP_RESOLUTION, margin: float = 0.0):
+    """Occupancy in the task's canonical frame, sampled from the geometry.
+
+    Mirrors bfref.scene.Scene2D.canonical_occupancy.
+
+    Returns
+    -------
+    map_canon : (H, W) bool tensor, row = canonical y, column = canonical x
+    """
+    return canonical_signed_distance(scene, start, goal, size=size, resolution=resolution) < margin
+
+
+def canonical_map(scene: Scene2D, start, goal, *, size: float = DEFAULT_MAP_SIZE,
+                  resolution: int = DEFAULT_MAP_RESOLUTION, channels=MAP_CHANNELS):
+    """The network's canonical map of one task: stacked channels of :data:`MAP_CHANNELS`.
+
+    No bfref twin; equals ``np.stack([scene.canonical_occupancy(...), scene.canonical_signed_distance(...)])``
+    to rounding (see :func:`bflightning.equivariance.bfref_map_fn`).
+
+    Parameters
+    ----------
+    scene : bfref.scene.Scene2D
+    start, goal : (2,) tensors, world frame
+    size, resolution : window side (default 3.0) and cells per side (default 64)
+    channels : sequence of names from ``("occupancy", "sdf")``, default both, in that order
+
+    Returns
+    -------
+    map_canon : (C, H, W) tensor, dtype of ``start`` (float64 for arrays); occupancy as 0.0/1.0
+    """
+    channels = tuple(channels)
+    if not channels or any(ch not in MAP_CHANNELS for ch in channels):
+        raise ValueError(f"channels must be a non-empty sequence of {MAP_CHANNELS}, got {channels}")
+    sdf = canonical_signed_distance(scene, start, goal, size=size, resolution=resolution)
+    planes = {"occupancy": (sdf < 0).to(sdf.dtype), "sdf": sdf}
+    return torch.stack([planes[ch] for ch in channels])
+
+
+def sample_canonical_map(map_canon, points_canon, distance, *, size: float = DEFAULT_MAP_SIZE):
+    """Bilinear read of a canonical map at canonical points (border values outside the window).
+
+    Mirrors bfref.scene.sample_canonical_map, by ``torch.nn.functional.grid_sample(mode="bilinear",
+    padding_mode="border", align_corners=False)``; differentiable in the map and the points.
+    Generalises bfref by a task batch: a ``(B, C, H, W)`` map is read at ``(B, ..., 2)`` points
+    with ``(B,)`` distances. Runs in the dtype of ``map_canon`` (points are cast to it).
+
+    Parameters
+    ----------
+    map_canon : (H, W), (C, H, W) or (B, C, H, W) tensor, laid out as :func:`canonical_grid`
+    points_canon : (..., 2), or (B, ..., 2) for a batched map; canonical frame
+    distance : float (unbatched) or (B,) tensor, ``||goal - start||`` of each task
+    size : float, window side, default 3.0
+
+    Returns
+    -------
+    (...,), (C, ...) or (B, C, ...) tensor
+    """
+    m = as_float_tensor(map_canon, "map_canon", check_finite=False)
+    if m.ndim not in (2, 3, 4):
+        raise ValueError(f"map_canon must have shape (H, W), (C, H, W) or (B, C, H, W), got {tuple(m.shape)}")
+    p = as_float_tensor(points_canon, "points_canon", last_dim=2, dtype=m.dtype, device=m.device,
+                        check_finite=False)
+    half = 0.5 * float(size)
+    if m.ndim == 4:
+        B = m.shape[0]
+        if p.ndim < 2 or p.shape[0] != B:
+            raise ValueError(f"points_canon of shape {tuple(p.shape)} must start with the map batch {B}")
+        d = as_float_tensor(distance, "distance", dtype=m.dtype, device=m.device).reshape(-1)
+        if d.shape[0] != B:
+            raise ValueError(f"distance must have shape ({B},), got {tuple(d.shape)}")
+        lead = tuple(p.shape[1:-1])
+        q = p.reshape(B, 1, -1, 2)
+        u = (q[..., 0] - 0.5 * d[:, None, None]) / half
+        v = q[..., 1] / half
+        out = F.grid_sample(m, torch.stack([u, v], dim=-1), mode="bilinear",
+                            padding_mode="border", align_corners=False)
+        return out.reshape((B, m.shape[1]) + lead)
+    squeeze = m.ndim == 2
+    mm = m[None, None] if squeeze else m[None]
+    lead = tuple(p.shape[:-1])
+    q = p.reshape(1, 1, -1, 2)
+    u = (q[..., 0] - 0.5 * float(distance)) / half
+    v = q[..., 1] / half
+    out = F.grid_sample(mm, torch.stack([u, v], dim=-1), mode="bilinear", padding_mode="border",
+                        align_corners=False)
+    out = out.reshape((mm.shape[1],) + lead)
+    return out[0] if squeeze else out
