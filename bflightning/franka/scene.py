@@ -1,0 +1,477 @@
+"""The 4-fold-symmetric tabletop scene of the Panda, IK tasks and the canonical top-down map.
+
+Frames
+------
+World = the robot's base frame: the base (``panda_link0``) stands at the origin, at the centre
+of a square table whose top is the plane ``z = 0``; ``z`` is the axis of joint 1.
+
+Boxes are rows ``[cx, cy, cz, hx, hy, hz, yaw]`` (centre, half sizes, rotation about ``z``).
+Four target regions ``A, B, C, D`` sit at azimuths 45, 135, 225, 315 degrees about the base axis,
+and the obstacles repeat one quadrant's motif four times by quarter turns, so turning the scene
+by 90 degrees about the base axis maps it onto itself (region ``A`` onto ``B`` and so on).
+
+Turning the scene by ``alpha`` acts on joint space as ``q1 -> q1 + alpha``
+(:func:`bfref.joint.shift_q1`); the joint limits do not turn with it (docs/franka.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from bfref import joint
+from bflightning.franka.robot import DOF, EE_LINK, LINKS, Panda, check_configuration, load_panda, urdf_path
+
+__all__ = [
+    "REGIONS",
+    "REGION_AZIMUTHS",
+    "TabletopScene",
+    "default_scene",
+    "random_scene",
+    "same_box_set",
+    "Task",
+    "IKSolver",
+    "gripper_down_quaternion",
+    "sample_region_point",
+    "sample_task",
+    "canonical_grid",
+    "canonical_map",
+    "DEFAULT_MAP_SIZE",
+    "DEFAULT_MAP_RESOLUTION",
+    "DEFAULT_MAP_HEIGHTS",
+]
+
+REGIONS = ("A", "B", "C", "D")
+#: Azimuth of each region's centre about the base axis (radians): 45, 135, 225, 315 degrees.
+REGION_AZIMUTHS = {name: np.pi / 4 + k * np.pi / 2 for k, name in enumerate(REGIONS)}
+
+#: Side (metres) of the canonical map window centred on the base, its cells per side, and the
+#: heights (metres above the table) of its slices.
+DEFAULT_MAP_SIZE = 1.6
+DEFAULT_MAP_RESOLUTION = 64
+DEFAULT_MAP_HEIGHTS = (0.05, 0.15, 0.3, 0.5)
+
+
+def _quarter_cs(k: int):
+    return [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)][int(k) % 4]
+
+
+def _turn_boxes(boxes: np.ndarray, c: float, s: float, alpha: float) -> np.ndarray:
+    out = boxes.copy()
+    x, y = boxes[:, 0], boxes[:, 1]
+    out[:, 0] = c * x - s * y
+    out[:, 1] = s * x + c * y
+    out[:, 6] = boxes[:, 6] + alpha
+    return out
+
+
+def _normalise_boxes(boxes: np.ndarray) -> np.ndarray:
+    """Each box in a unique form: yaw in [0, pi/2) (a quarter turn swaps hx and hy)."""
+    out = boxes.copy()
+    k = np.floor(out[:, 6] / (np.pi / 2) + 1e-9)
+    out[:, 6] = out[:, 6] - k * (np.pi / 2)
+    odd = (k.astype(np.int64) % 2) == 1
+    out[odd, 3], out[odd, 4] = boxes[odd, 4], boxes[odd, 3]
+    out[np.abs(out[:, 6] - np.pi / 2) < 1e-9, 6] = 0.0   # yaw just below pi/2 is yaw 0, swapped
+    return out
+
+
+def same_box_set(a, b, *, atol: float = 1e-12) -> bool:
+    """Whether two box arrays ``(k, 7)`` describe the same set of boxes (any order, a box's yaw
+    taken modulo a quarter turn with its half sizes swapped), to ``atol``."""
+    a, b = np.asarray(a, float).reshape(-1, 7), np.asarray(b, float).reshape(-1, 7)
+    if a.shape != b.shape:
+        return False
+    na, nb = _normalise_boxes(a), _normalise_boxes(b)
+    used = np.zeros(len(nb), dtype=bool)
+    for row in na:
+        hit = np.flatnonzero(~used & np.all(np.abs(nb - row) <= atol, axis=1))
+        if len(hit) == 0:
+            return False
+        used[hit[0]] = True
+    return True
+
+
+@dataclass(frozen=True)
+class TabletopScene:
+    """A square table around the base, obstacle boxes and four target regions.
+
+    Parameters
+    ----------
+    obstacles : (k, 7) float array, rows ``[cx, cy, cz, hx, hy, hz, yaw]``, world frame
+    table_half : float, half side of the square table top (metres), default 0.8
+    table_thickness : float, default 0.05; the top is ``z = 0``
+    rotation : float, default 0; the angle the whole scene (table, regions) has been turned by
+    region_radius : float, default 0.55; distance of a region's centre from the base axis
+    region_half : float, default 0.08; half side of a region's square footprint
+    target_height : (2,) floats, default (0.12, 0.25); heights above the table of IK targets
+
+    Examples
+    --------
+    >>> s = default_scene()
+    >>> same_box_set(s.quarter_turned(1).obstacles, s.obstacles)
+    True
+    """
+
+    obstacles: np.ndarray
+    table_half: float = 0.8
+    table_thickness: float = 0.05
+    rotation: float = 0.0
+    region_radius: float = 0.55
+    region_half: float = 0.08
+    target_height: tuple = (0.12, 0.25)
+    _rot_cs: tuple = field(default=(1.0, 0.0), repr=False)
+
+    def __post_init__(self):
+        obs = np.asarray(self.obstacles, dtype=np.float64).reshape(-1, 7)
+        if not np.all(np.isfinite(obs)):
+            raise ValueError("obstacles contain NaN or inf")
+        if np.any(obs[:, 3:6] <= 0):
+            raise ValueError("obstacle half sizes must be > 0")
+        obs.setflags(write=False)
+        object.__setattr__(self, "obstacles", obs)
+
+    @property
+    def table(self) -> np.ndarray:
+        """The table top as a box row ``(7,)``, world frame."""
+        h, t = self.table_half, self.table_thickness
+        return np.array([0.0, 0.0, -t / 2, h, h, t / 2, self.rotation])
+
+    def region_azimuth(self, region: str) -> float:
+        """Azimuth (radians) of a region's centre in this (possibly turned) scene."""
+        if region not in REGION_AZIMUTHS:
+            raise ValueError(f"unknown region {region!r}; regions are {', '.join(REGIONS)}")
+        return REGION_AZIMUTHS[region] + self.rotation
+
+    def region_centre(self, region: str) -> np.ndarray:
+        """Centre ``(x, y)`` of a region's footprint on the table, world frame."""
+        k = REGIONS.index(region) if region in REGIONS else None
+        if k is None:
+            raise ValueError(f"unknown region {region!r}; regions are {', '.join(REGIONS)}")
+        r = self.region_radius / np.sqrt(2.0)
+        x, y = [(r, r), (-r, r), (-r, -r), (r, -r)][k]
+        c, s = self._rot_cs
+        return np.array([c * x - s * y, s * x + c * y])
+
+    # -- symmetry ----------------------------------------------------------------------------------
+    def rotated(self, alpha: float) -> TabletopScene:
+        """The whole scene turned by ``alpha`` (radians) about the base axis."""
+        alpha = float(alpha)
+        c, s = np.cos(alpha), np.sin(alpha)
+        c0, s0 = self._rot_cs
+        return self._replace(_turn_boxes(self.obstacles, c, s, alpha), self.rotation + alpha,
+                             (c * c0 - s * s0, s * c0 + c * s0))
+
+    def quarter_turned(self, k: int) -> TabletopScene:
+        """The scene turned by ``k`` quarter turns, with exact cosines and sines."""
+        c, s = _quarter_cs(k)
+        c0, s0 = self._rot_cs
+        alpha = (int(k) % 4) * (np.pi / 2)
+        return self._replace(_turn_boxes(self.obstacles, c, s, alpha), self.rotation + alpha,
+                             (c * c0 - s * s0, s * c0 + c * s0))
+
+    def _replace(self, obstacles, rotation, cs):
+        return TabletopScene(obstacles, self.table_half, self.table_thickness, rotation,
+                             self.region_radius, self.region_half, tuple(self.target_height), cs)
+
+    # -- io -----------------------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {"obstacles": self.obstacles.tolist(), "table_half": self.table_half,
+                "table_thickness": self.table_thickness, "rotation": self.rotation,
+                "region_radius": self.region_radius, "region_half": self.region_half,
+                "target_height": list(self.target_height)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TabletopScene:
+        known = {"obstacles", "table_half", "table_thickness", "rotation", "region_radius",
+                 "region_half", "target_height"}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown Franka scene keys: {sorted(unknown)}")
+        rot = float(d.get("rotation", 0.0))
+        return cls(np.asarray(d["obstacles"], float).reshape(-1, 7), float(d.get("table_half", 0.8)),
+                   float(d.get("table_thickness", 0.05)), rot, float(d.get("region_radius", 0.55)),
+                   float(d.get("region_half", 0.08)), tuple(d.get("target_height", (0.12, 0.25))),
+                   (float(np.cos(rot)), float(np.sin(rot))))
+
+
+def _replicate(motif: np.ndarray) -> np.ndarray:
+    """The motif boxes and their 3 quarter turns about the base axis (exact)."""
+    motif = np.asarray(motif, dtype=np.float64).reshape(-1, 7)
+    return np.concatenate([_turn_boxes(motif, *_quarter_cs(k), k * np.pi / 2) for k in range(4)])
+
+
+def default_scene() -> TabletopScene:
+    """The bundled scene: a tall pillar between each pair of neighbouring regions (azimuths 0, 90,
+    180, 270 degrees) and a low wall in front of each region (on the base side), 8 boxes."""
+    motif = np.array([
+        [0.5, 0.0, 0.2, 0.05, 0.05, 0.2, 0.0],                          # pillar at azimuth 0
+        [0.26, 0.26, 0.04, 0.03, 0.10, 0.04, np.pi / 4],                # low wall before A
+    ])
+    return TabletopScene(_replicate(motif))
+
+
+def random_scene(rng: np.random.Generator, *, n_motif: int = 2, min_radius: float = 0.25,
+                 max_radius: float = 0.75, max_tries: int = 1000) -> TabletopScene:
+    """A random 4-fold-symmetric scene: ``n_motif`` random boxes in the quadrant of azimuths
+    [0, 90) degrees, each replicated by the three quarter turns.
+
+    Boxes keep clear of the base (``min_radius``) and of the footprints of the regions (0.05 m
+    beyond each footprint), so that IK targets stay reachable.
+
+    Parameters
+    ----------
+    rng : numpy Generator
+    n_motif : int >= 0, default 2 (so ``4 * n_motif`` obstacles)
+    min_radius, max_radius : floats, range of the distance of a box centre from the base axis
+
+    Returns
+    -------
+    TabletopScene
+    """
+    base = TabletopScene(np.zeros((0, 7)))
+    centres = np.stack([base.region_centre(r) for r in REGIONS])
+    motif = []
+    for _ in range(max_tries):
+        if len(motif) == n_motif:
+            break
+        r, az = rng.uniform(min_radius, max_radius), rng.uniform(0.0, np.pi / 2)
+        hx, hy = rng.uniform(0.02, 0.08, size=2)
+        hz = rng.uniform(0.03, 0.25)
+        yaw = rng.uniform(0.0, np.pi / 2)
+        box = np.array([r * np.cos(az), r * np.sin(az), hz, hx, hy, hz, yaw])
+        reach = np.hypot(hx, hy)
+        if r - reach < min_radius:
+            continue
+        if np.min(np.max(np.abs(centres - box[:2]), axis=1)) < base.region_half + 0.05 + reach:
+            continue
+        motif.append(box)
+    if len(motif) < n_motif:
+        raise ValueError(f"could not place {n_motif} motif boxes in {max_tries} tries")
+    return TabletopScene(_replicate(np.array(motif)))
+
+
+# -- tasks ------------------------------------------------------------------------------------------
+def gripper_down_quaternion(yaw: float) -> np.ndarray:
+    """Quaternion ``(x, y, z, w)`` of ``Rz(yaw) Rx(pi)``: the gripper pointing straight down,
+    turned by ``yaw`` about the vertical."""
+    return np.array([np.cos(yaw / 2), np.sin(yaw / 2), 0.0, 0.0])
+
+
+def sample_region_point(scene: TabletopScene, region: str, rng: np.random.Generator) -> np.ndarray:
+    """A uniform random IK target ``(x, y, z)`` over a region's footprint, world frame."""
+    centre = scene.region_centre(region)
+    az = scene.region_azimuth(region)
+    u, v = rng.uniform(-scene.region_half, scene.region_half, size=2)
+    c, s = np.cos(az), np.sin(az)
+    z = rng.uniform(*scene.target_height)
+    return np.array([centre[0] + c * u - s * v, centre[1] + s * u + c * v, z])
+
+
+class IKSolver:
+    """pybullet (DIRECT) inverse kinematics of the Panda's gripper, checked with the NumPy FK.
+
+    Parameters
+    ----------
+    robot : Panda, default :func:`load_panda`
+    pos_tol : float, default 1e-3; accepted position error (metres) of the NumPy FK
+    rot_tol : float, default 1e-2; accepted orientation error (radians)
+    restarts : int, default 20; random seeds tried per target
+    """
+
+    def __init__(self, robot: Panda | None = None, *, pos_tol: float = 1e-3, rot_tol: float = 1e-2,
+                 restarts: int = 20):
+        import pybullet as pb
+
+        self.robot = robot or load_panda()
+        self.pos_tol, self.rot_tol, self.restarts = float(pos_tol), float(rot_tol), int(restarts)
+        self._pb = pb
+        self._client = pb.connect(pb.DIRECT)
+        self._body = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=self._client)
+        self._ee = LINKS.index(EE_LINK) - 1
+        for f in (9, 10):
+            pb.resetJointState(self._body, f, self.robot.finger, physicsClientId=self._client)
+
+    def close(self):
+        if self._client is not None:
+            self._pb.disconnect(self._client)
+            self._client = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def solve(self, position, yaw: float, rng: np.random.Generator, *, checker=None):
+        """A configuration reaching ``position`` with the gripper down at ``yaw``, or None.
+
+        Parameters
+        ----------
+        position : (3,) float array, world frame (the grasp target between the fingertips)
+        yaw : float, radians
+        rng : numpy Generator, draws the IK seeds
+        checker : FrankaCollisionChecker or None; when given, colliding solutions are rejected
+
+        Returns
+        -------
+        q : (7,) float array within the joint limits, or None when no seed converged
+        """
+        pb, cid, body = self._pb, self._client, self._body
+        lo, hi = self.robot.limits
+        lo9 = list(lo) + [0.0, 0.0]
+        hi9 = list(hi) + [0.04, 0.04]
+        ranges = list(np.asarray(hi9) - np.asarray(lo9))
+        target_R = np.array(pb.getMatrixFromQuaternion(gripper_down_quaternion(yaw))).reshape(3, 3)
+        orn = list(gripper_down_quaternion(yaw))
+        for attempt in range(self.restarts):
+            seed = rng.uniform(lo, hi)
+            if attempt == 0:   # first try from a comfortable elbow-up posture facing the target
+                seed = np.array([np.arctan2(position[1], position[0]), 0.3, 0.0, -2.0, 0.0, 2.3,
+                                 0.785])
+                seed = np.clip(seed, lo, hi)
+            for k in range(DOF):
+                pb.resetJointState(body, k, float(seed[k]), physicsClientId=cid)
+            rest = list(seed) + [self.robot.finger] * 2
+            for _ in range(3):
+                sol = pb.calculateInverseKinematics(
+                    body, self._ee, list(map(float, position)), orn, lowerLimits=lo9,
+                    upperLimits=hi9, jointRanges=ranges, restPoses=rest, maxNumIterations=200,
+                    residualThreshold=1e-6, physicsClientId=cid)
+                q = np.asarray(sol[:DOF])
+                for k in range(DOF):
+                    pb.resetJointState(body, k, float(q[k]), physicsClientId=cid)
+            if not self.robot.within_limits(q):
+                continue
+            T = self.robot.ee_pose(q[None])[0]
+            if np.linalg.norm(T[:3, 3] - position) > self.pos_tol:
+                continue
+            cos_err = (np.trace(T[:3, :3].T @ target_R) - 1.0) / 2.0
+            if np.arccos(np.clip(cos_err, -1.0, 1.0)) > self.rot_tol:
+                continue
+            if checker is not None and checker.in_collision(q[None])[0]:
+                continue
+            return q
+        return None
+
+
+class Task(NamedTuple):
+    """A start and a goal configuration with the targets they reach.
+
+    Fields
+    ------
+    q_start, q_goal : (7,) float arrays, radians
+    p_start, p_goal : (3,) float arrays, world frame, the IK targets
+    start_region, goal_region : str
+    """
+
+    q_start: np.ndarray
+    q_goal: np.ndarray
+    p_start: np.ndarray
+    p_goal: np.ndarray
+    start_region: str
+    goal_region: str
+
+
+def sample_task(scene: TabletopScene, start_region: str, goal_region: str,
+                rng: np.random.Generator, *, checker=None, solver: IKSolver | None = None,
+                max_targets: int = 10) -> Task:
+    """A task between two regions: IK (gripper down, yaw = the target's azimuth) at a random
+    point of each region, both solutions within limits and collision-free.
+
+    Raises ``ValueError`` ("unreachable IK target") when no target of a region could be solved
+    in ``max_targets`` draws.
+    """
+    from bflightning.franka.collision import FrankaCollisionChecker
+
+    if start_region == goal_region:
+        raise ValueError(f"start and goal region are both {start_region!r}")
+    checker = checker or FrankaCollisionChecker(scene)
+    solver = solver or IKSolver(checker.robot)
+    out = []
+    for region in (start_region, goal_region):
+        for _ in range(max_targets):
+            p = sample_region_point(scene, region, rng)
+            q = solver.solve(p, float(np.arctan2(p[1], p[0])), rng, checker=checker)
+            if q is not None:
+                out.append((q, p))
+                break
+        else:
+            raise ValueError(f"unreachable IK target: no collision-free gripper-down configuration "
+                             f"found for region {region} in {max_targets} targets")
+    (qs, ps), (qg, pg) = out
+    return Task(qs, qg, ps, pg, start_region, goal_region)
+
+
+def check_task(robot: Panda, checker, q_start, q_goal) -> None:
+    """One-line ``ValueError`` for a wrong number of joints, a configuration outside the joint
+    limits, or a start/goal in collision."""
+    for name, q in (("start", q_start), ("goal", q_goal)):
+        q = check_configuration(robot, q, name)
+        if checker.in_collision(q.reshape(1, DOF))[0]:
+            raise ValueError(f"{name} configuration {np.round(q, 3).tolist()} is in collision")
+
+
+# -- canonical map ----------------------------------------------------------------------------------
+def canonical_grid(*, size: float = DEFAULT_MAP_SIZE, resolution: int = DEFAULT_MAP_RESOLUTION):
+    """Cell centres ``(H, W, 2)`` of the canonical top-down window, centred on the base axis.
+
+    Row ``i`` is canonical ``y`` (ascending), column ``j`` canonical ``x`` (ascending), as
+    :func:`bfref.scene.canonical_grid`. The canonical ``x`` axis is the start's arm direction
+    (joint 1 at 0).
+    """
+    if not (np.isfinite(size) and size > 0):
+        raise ValueError(f"size must be a finite number > 0, got {size}")
+    if isinstance(resolution, bool) or int(resolution) != resolution or resolution < 1:
+        raise ValueError(f"resolution must be an integer >= 1, got {resolution!r}")
+    resolution = int(resolution)
+    h = size / resolution
+    offsets = ((np.arange(resolution) + 0.5) - resolution / 2) * h
+    X, Y = np.meshgrid(offsets, offsets, indexing="xy")
+    return np.stack([X, Y], axis=-1)
+
+
+def canonical_map(scene: TabletopScene, q_start, *, size: float = DEFAULT_MAP_SIZE,
+                  resolution: int = DEFAULT_MAP_RESOLUTION, heights=DEFAULT_MAP_HEIGHTS):
+    """Top-down occupancy of the obstacles in the task's canonical frame.
+
+    The obstacles are turned by ``-q1_start`` about the base axis
+    (:func:`bfref.joint.boxes_to_canon`) and sampled at the cell centres of
+    :func:`canonical_grid`, at each height of ``heights`` (one channel per height). Nothing is
+    ever rasterised and then rotated, so turning the whole scene by ``alpha`` and ``q1_start`` by
+    the same ``alpha`` gives the same array (up to cells within rounding of a box face).
+
+    Parameters
+    ----------
+    scene : TabletopScene, world frame
+    q_start : (7,) float array, radians (only ``q_start[0]`` is used)
+    size : float, default 1.6 (metres, side of the window centred on the base)
+    resolution : int, default 64 (``H = W``)
+    heights : sequence of C floats, default (0.05, 0.15, 0.3, 0.5), metres above the table
+
+    Returns
+    -------
+    map_canon : (C, H, W) float32 array of 0/1, row = canonical y, column = canonical x
+    """
+    q_start = np.asarray(q_start, dtype=np.float64)
+    if q_start.shape != (DOF,):
+        raise ValueError(f"q_start must have shape ({DOF},), got {q_start.shape}")
+    heights = np.asarray(heights, dtype=np.float64).reshape(-1)
+    if len(heights) == 0:
+        raise ValueError("heights must name at least one slice")
+    grid = canonical_grid(size=size, resolution=resolution)
+    boxes = joint.boxes_to_canon(scene.obstacles, float(q_start[0]))
+    H, W, _ = grid.shape
+    out = np.zeros((len(heights), H, W), dtype=np.float32)
+    px, py = grid[..., 0], grid[..., 1]
+    for b in boxes:
+        cx, cy, cz, hx, hy, hz, yaw = b
+        c, s = np.cos(yaw), np.sin(yaw)
+        dx, dy = px - cx, py - cy
+        inside_xy = (np.abs(c * dx + s * dy) <= hx) & (np.abs(c * dy - s * dx) <= hy)
+        for k, h in enumerate(heights):
+            if abs(h - cz) <= hz:
+                out[k][inside_xy] = 1.0
+    return out
