@@ -104,7 +104,10 @@ def rrt_connect(checker, start, goal, seed: int, config: ExpertConfig = ExpertCo
     path : (P, 2) float64 array, world frame, ``path[0] == start``, ``path[-1] == goal``, or
         ``None`` when no exact solution was found within ``max_validity_checks``
     """
+    from bflightning.scenes2d import check_task
+
     ob, og, ou = import_ompl()
+    check_task(checker, start, goal)
     seed = int(seed)
     if not 1 <= seed < 2**31:
         raise ValueError(f"seed must be in [1, 2**31 - 1], got {seed}")
