@@ -37,7 +37,7 @@ import numpy as np
 from bflightning.franka.robot import LINKS, Panda, load_panda
 
 __all__ = ["COLLISION_LINKS", "SELF_COLLISION_GROUPS", "SELF_COLLISION_PAIRS", "UNCHECKED_PAIRS",
-           "ADJACENT_PAIRS", "FrankaCollisionChecker", "link_meshes"]
+           "ADJACENT_PAIRS", "FrankaCollisionChecker", "PybulletOracle", "link_meshes"]
 
 #: Links with collision geometry, in kinematic order.
 COLLISION_LINKS = ("panda_link0", "panda_link1", "panda_link2", "panda_link3", "panda_link4",
@@ -334,3 +334,87 @@ class FrankaCollisionChecker:
         """The checked pairs ``(link_a, link_b)`` in contact at one configuration ``(7,)``."""
         self._set_poses(self.robot.fk(np.asarray(q, dtype=np.float64).reshape(1, 7))[0])
         return [ab for ab, (a, b) in zip(SELF_COLLISION_PAIRS, self._pairs) if self._collide(a, b)]
+
+
+class PybulletOracle:
+    """pybullet's own collision detection (DIRECT) of the same robot and scene: the oracle of
+    the cross-check in ``tests/test_franka_collision.py``.
+
+    Every moving link is queried with ``getClosestPoints`` against every obstacle and (except
+    link 1) the table, and every non-adjacent, non-gripper link pair of the robot against each
+    other, including the pairs FCL skips as never close (so a wrong skip would show up).
+    pybullet wraps each link's ``.obj`` collision mesh in a convex hull and inflates it by a
+    collision margin (``getDynamicsInfo(...)[11]``, 1 mm for every Panda link; its boxes keep
+    their margin inside). Measured: pybullet's distances are FCL's minus 1.0 mm for a link and a
+    box and minus 2.0 mm for two links. With ``remove_margin=True`` (the default) the oracle adds
+    those margins back, so it measures the same geometry as FCL.
+
+    Parameters
+    ----------
+    scene : TabletopScene or None
+    robot : Panda, default :func:`load_panda`
+    remove_margin : bool, default True
+    """
+
+    def __init__(self, scene=None, *, robot: Panda | None = None, remove_margin: bool = True):
+        import pybullet as pb
+
+        from bflightning.franka.robot import urdf_path
+
+        self.robot = robot or load_panda()
+        self._pb = pb
+        self._cid = pb.connect(pb.DIRECT)
+        cid = self._cid
+        self._body = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=cid)
+        for f in (9, 10):
+            pb.resetJointState(self._body, f, self.robot.finger, physicsClientId=cid)
+        self._index = {name: LINKS.index(name) - 1 for name in COLLISION_LINKS}  # base is -1
+        self._obstacles = []
+        self._table = None
+        if scene is not None:
+            for box in np.asarray(scene.obstacles, float):
+                self._obstacles.append(self._add_box(box))
+            self._table = self._add_box(np.asarray(scene.table, float))
+        skipped = [p for p, why in UNCHECKED_PAIRS.items() if why != "rigid"]
+        self._pairs = [(self._index[a], self._index[b]) for a, b in
+                       list(SELF_COLLISION_PAIRS) + skipped]
+        self._margin = {i: (pb.getDynamicsInfo(self._body, i, physicsClientId=cid)[11]
+                            if remove_margin else 0.0) for i in self._index.values()}
+
+    def _add_box(self, box):
+        pb, cid = self._pb, self._cid
+        cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in box)
+        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[hx, hy, hz], physicsClientId=cid)
+        return pb.createMultiBody(0, shape, -1, [cx, cy, cz],
+                                  pb.getQuaternionFromEuler([0.0, 0.0, yaw]), physicsClientId=cid)
+
+    def close(self):
+        if self._cid is not None:
+            self._pb.disconnect(self._cid)
+            self._cid = None
+
+    def distance(self, q, *, horizon: float = 0.05) -> np.ndarray:
+        """Smallest signed distance (metres, negative in penetration) over all checked pairs,
+        capped at ``horizon``; ``(B,)`` for ``q`` of shape ``(B, 7)``."""
+        pb, cid, body = self._pb, self._cid, self._body
+        q = np.asarray(q, dtype=np.float64).reshape(-1, 7)
+        moving = [self._index[n] for n in COLLISION_LINKS[1:]]
+        out = np.full(len(q), horizon)
+        for b in range(len(q)):
+            for k in range(7):
+                pb.resetJointState(body, k, float(q[b, k]), physicsClientId=cid)
+            pb.performCollisionDetection(physicsClientId=cid)
+            d = horizon
+            for other in self._obstacles + ([self._table] if self._table is not None else []):
+                for link in moving:
+                    if other == self._table and link == self._index["panda_link1"]:
+                        continue
+                    for pt in pb.getClosestPoints(body, other, horizon, linkIndexA=link,
+                                                  physicsClientId=cid):
+                        d = min(d, pt[8] + self._margin[link])
+            for la, lb in self._pairs:
+                for pt in pb.getClosestPoints(body, body, horizon, linkIndexA=la, linkIndexB=lb,
+                                              physicsClientId=cid):
+                    d = min(d, pt[8] + self._margin[la] + self._margin[lb])
+            out[b] = d
+        return out

@@ -1,0 +1,107 @@
+"""Pictures of Panda trajectories with pybullet's TinyRenderer (DIRECT mode, no display).
+
+A picture shows the table, the obstacles, the four regions (flat coloured squares), a few arm
+poses along the trajectory (start blue-ish to goal orange-ish) and the end-effector path as a
+string of small spheres.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from bflightning.franka.robot import DOF, Panda, check_configuration, load_panda, urdf_path
+from bflightning.franka.scene import REGIONS, TabletopScene
+
+__all__ = ["render_trajectory", "save_png", "straight_line"]
+
+_REGION_RGBA = {"A": (0.9, 0.3, 0.3, 1), "B": (0.3, 0.7, 0.3, 1), "C": (0.3, 0.4, 0.9, 1),
+                "D": (0.8, 0.7, 0.2, 1)}
+
+
+def straight_line(q_start, q_goal, n: int = 64) -> np.ndarray:
+    """Straight joint-space interpolation ``(1 - t) q_start + t q_goal`` at ``n`` waypoints,
+    shape ``(n, 7)`` (hits both ends exactly)."""
+    t = np.linspace(0.0, 1.0, int(n))[:, None]
+    return (1 - t) * np.asarray(q_start, float)[None] + t * np.asarray(q_goal, float)[None]
+
+
+def render_trajectory(q, scene: TabletopScene | None = None, *, poses: int = 4,
+                      width: int = 640, height: int = 480, robot: Panda | None = None,
+                      camera_distance: float = 1.9, camera_yaw: float = 30.0,
+                      camera_pitch: float = -50.0) -> np.ndarray:
+    """RGB picture of a trajectory.
+
+    Parameters
+    ----------
+    q : (N, 7) float array, radians, within the joint limits
+    scene : TabletopScene or None (robot and a bare table)
+    poses : int >= 1, default 4; arm poses drawn, evenly spaced along the waypoints
+    width, height : ints, image size in pixels
+    camera_distance, camera_yaw, camera_pitch : pybullet debug-camera parameters (metres, degrees)
+
+    Returns
+    -------
+    image : (height, width, 3) uint8 array
+    """
+    import pybullet as pb
+
+    robot = robot or load_panda()
+    q = check_configuration(robot, q, "trajectory")
+    if q.ndim != 2:
+        raise ValueError(f"trajectory must have shape (N, {DOF}), got {q.shape}")
+    if int(poses) < 1:
+        raise ValueError(f"poses must be >= 1, got {poses}")
+    scene = scene if scene is not None else TabletopScene(np.zeros((0, 7)))
+    cid = pb.connect(pb.DIRECT)
+    try:
+        def box(row, rgba):
+            cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in row)
+            vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[hx, hy, hz], rgbaColor=rgba,
+                                       physicsClientId=cid)
+            pb.createMultiBody(0, -1, vis, [cx, cy, cz], pb.getQuaternionFromEuler([0, 0, yaw]),
+                               physicsClientId=cid)
+
+        box(scene.table, (0.75, 0.65, 0.5, 1))
+        for row in scene.obstacles:
+            box(row, (0.45, 0.45, 0.5, 1))
+        for r in REGIONS:
+            c = scene.region_centre(r)
+            h = scene.region_half
+            box([c[0], c[1], 0.001, h, h, 0.001, scene.region_azimuth(r)], _REGION_RGBA[r])
+        idx = np.unique(np.linspace(0, len(q) - 1, int(poses)).round().astype(int))
+        for n, i in enumerate(idx):
+            body = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=cid)
+            for k in range(DOF):
+                pb.resetJointState(body, k, float(q[i, k]), physicsClientId=cid)
+            for f in (9, 10):
+                pb.resetJointState(body, f, robot.finger, physicsClientId=cid)
+            s = n / max(len(idx) - 1, 1)
+            rgba = [0.35 + 0.6 * s, 0.55, 0.95 - 0.6 * s, 1.0]
+            for link in range(-1, pb.getNumJoints(body, physicsClientId=cid)):
+                pb.changeVisualShape(body, link, rgbaColor=rgba, physicsClientId=cid)
+        ee = robot.ee_position(q)
+        sphere = pb.createVisualShape(pb.GEOM_SPHERE, radius=0.008, rgbaColor=(0.1, 0.1, 0.1, 1),
+                                      physicsClientId=cid)
+        for p in ee[np.unique(np.linspace(0, len(q) - 1, min(len(q), 48)).round().astype(int))]:
+            pb.createMultiBody(0, -1, sphere, list(map(float, p)), physicsClientId=cid)
+        view = pb.computeViewMatrixFromYawPitchRoll([0.0, 0.0, 0.2], camera_distance, camera_yaw,
+                                                    camera_pitch, 0.0, 2, physicsClientId=cid)
+        proj = pb.computeProjectionMatrixFOV(50.0, width / height, 0.05, 10.0, physicsClientId=cid)
+        img = pb.getCameraImage(int(width), int(height), view, proj, renderer=pb.ER_TINY_RENDERER,
+                                lightDirection=[1.0, 1.0, 2.0], physicsClientId=cid)
+        rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (int(height), int(width), 4))
+        return rgba[..., :3].copy()
+    finally:
+        pb.disconnect(cid)
+
+
+def save_png(image: np.ndarray, path) -> Path:
+    """Write an ``(H, W, 3)`` uint8 image as PNG (Pillow); returns the path."""
+    from PIL import Image
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(np.asarray(image, dtype=np.uint8)).save(path)
+    return path

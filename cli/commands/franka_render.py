@@ -1,0 +1,72 @@
+"""``bf franka-render``: a PNG of a Panda trajectory (pybullet TinyRenderer, no display)."""
+
+from __future__ import annotations
+
+import click
+
+
+def load_trajectory(path):
+    """``(N, 7)`` configurations from a .npz: key ``q``, else the only array; a ``(K, N, 7)``
+    array gives its first candidate."""
+    import numpy as np
+
+    try:
+        data = np.load(path)
+    except FileNotFoundError:
+        raise ValueError(f"trajectory file not found: {path}") from None
+    except Exception as exc:  # a corrupt or non-npz file
+        raise ValueError(f"cannot read trajectory file {path}: {exc}") from None
+    keys = list(data.keys())
+    if "q" in keys:
+        q = data["q"]
+    elif len(keys) == 1:
+        q = data[keys[0]]
+    else:
+        raise ValueError(f"{path} holds arrays {keys}: name the trajectory 'q'")
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim == 3:
+        q = q[0]
+    if q.ndim != 2 or q.shape[1] != 7:
+        raise ValueError(f"trajectory in {path} must have shape (N, 7) (7 Panda joints), got {q.shape}")
+    return q
+
+
+@click.command("franka-render")
+@click.option("--traj", "traj_path", type=click.Path(dir_okay=False), default=None,
+              help="A .npz of configurations (N, 7) (key 'q'); default: a straight joint-space "
+                   "line between IK'd configurations of two regions.")
+@click.option("--scene", "scene_path", type=click.Path(dir_okay=False), default=None,
+              help="Franka scene JSON (default: the bundled 4-fold-symmetric scene).")
+@click.option("--start-region", default="A", show_default=True, type=click.Choice(list("ABCD")))
+@click.option("--goal-region", default="C", show_default=True, type=click.Choice(list("ABCD")))
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the IK targets.")
+@click.option("--poses", default=4, show_default=True, type=click.IntRange(min=1))
+@click.option("--width", default=640, show_default=True, type=click.IntRange(min=16))
+@click.option("--height", default=480, show_default=True, type=click.IntRange(min=16))
+@click.option("--out", default="out/franka/render.png", show_default=True,
+              type=click.Path(dir_okay=False), help="PNG to write.")
+def franka_render(traj_path, scene_path, start_region, goal_region, seed, poses, width, height, out):
+    """Render a Panda trajectory: a few arm poses and the end-effector path."""
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from bflightning.franka.render import render_trajectory, save_png, straight_line
+    from bflightning.franka.scene import TabletopScene, default_scene, sample_task
+
+    if scene_path is None:
+        scene = default_scene()
+    else:
+        try:
+            scene = TabletopScene.from_dict(json.loads(Path(scene_path).read_text()))
+        except FileNotFoundError:
+            raise ValueError(f"scene file not found: {scene_path}") from None
+    if traj_path is not None:
+        q = load_trajectory(traj_path)
+    else:
+        task = sample_task(scene, start_region, goal_region, np.random.default_rng(seed))
+        q = straight_line(task.q_start, task.q_goal)
+    image = render_trajectory(q, scene, poses=poses, width=width, height=height)
+    path = save_png(image, out)
+    click.echo(f"wrote {path} ({width}x{height}, {len(q)} waypoints, {poses} poses)")
