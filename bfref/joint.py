@@ -187,8 +187,9 @@ def q1_limits_canon(q_start, lower, upper):
 
     Examples
     --------
-    >>> q1_limits_canon([1.0, 0.0], -2.5, 2.5)
-    (array(-3.5), array(1.5))
+    >>> lo, hi = q1_limits_canon([1.0, 0.0], -2.5, 2.5)
+    >>> float(lo), float(hi)
+    (-3.5, 1.5)
     """
     q_start = as_float_array(q_start, "q_start", min_ndim=1)
     lower, upper = float(lower), float(upper)
