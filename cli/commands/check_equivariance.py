@@ -1,0 +1,99 @@
+"""``bf check-equivariance``: measure the SE(2) equivariance of a planner network."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+DEFAULT_SCENES = Path(__file__).resolve().parents[2] / "fixtures" / "scenes"
+
+
+def _scene_paths(scenes) -> list[Path]:
+    """Scene JSON files from ``--scenes`` (files or folders of ``*.json``); default the bundled ones."""
+    paths = []
+    for p in (scenes or (str(DEFAULT_SCENES),)):
+        p = Path(p)
+        if p.is_dir():
+            found = sorted(p.glob("*.json"))
+            if not found:
+                raise ValueError(f"no scene files (*.json) in {p}")
+            paths.extend(found)
+        elif p.exists():
+            paths.append(p)
+        else:
+            raise ValueError(f"scene file not found: {p}")
+    return paths
+
+
+def _load_net(checkpoint, seed):
+    """The network and its planner settings: from a checkpoint, or a random PlannerNet."""
+    import torch
+
+    if checkpoint is None:
+        from bflightning.network import PlannerNet
+
+        # a random network, reproducible from --seed without touching the caller's RNG state
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            net = PlannerNet()
+        return net, {}
+    try:
+        from bflightning.checkpoint import load_planner
+    except ImportError:
+        raise ValueError("loading a checkpoint needs bflightning.checkpoint, which is not installed") from None
+    net, hparams = load_planner(checkpoint)
+    return net, dict(hparams or {})
+
+
+@click.command("check-equivariance")
+@click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
+              help="Planner checkpoint; default a randomly initialised network.")
+@click.option("--scenes", multiple=True, type=click.Path(),
+              help="Scene JSON file or folder of them (repeatable); default fixtures/scenes/.")
+@click.option("--transforms", default=4, show_default=True, type=click.IntRange(min=1),
+              help="Random tasks, each under its own random SE(2) transform.")
+@click.option("--candidates", default=4, show_default=True, type=click.IntRange(min=1),
+              help="Candidates K per task.")
+@click.option("--steps", default=2, show_default=True, type=click.IntRange(min=1), help="Euler steps.")
+@click.option("--omega", default=2.0, show_default=True, type=float, help="Guidance weight of the guided checks.")
+@click.option("--max-translation", default=10.0, show_default=True, type=click.FloatRange(min=0))
+@click.option("--reference-tasks", default=2, show_default=True, type=click.IntRange(min=0),
+              help="Tasks also planned by bfref (torch vs bfref on the same weights).")
+@click.option("--seed", default=0, show_default=True, type=int,
+              help="Seeds tasks, transforms, noise and the random network.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.pass_context
+def check_equivariance(ctx, checkpoint, scenes, transforms, candidates, steps, omega,
+                       max_translation, reference_tasks, seed, as_json):
+    """Check that plan(T task) == T plan(task) for random SE(2) transforms T.
+
+    Reports the largest error of the canonical map, the network's world-frame velocity
+    (unguided and guided), the whole plan with the same noise, and torch against bfref on the same
+    weights, with the network in float64 and float32. Exits with status 1 naming every check
+    above its tolerance.
+    """
+    from bflightning.equivariance import check_equivariance as run_check
+    from bfref.scene import Scene2D
+
+    scene_list = [Scene2D.load(p) for p in _scene_paths(scenes)]
+    net, hp = _load_net(checkpoint, seed)
+    kw = {}
+    if hp.get("map_channels"):
+        kw["channels"] = tuple(hp["map_channels"])
+    report = run_check(net, scene_list, transforms=transforms, candidates=candidates, steps=steps,
+                       sigma=float(hp.get("sigma", 0.3)), omega=omega, max_translation=max_translation,
+                       reference_tasks=reference_tasks, seed=seed, **kw)
+    if as_json:
+        click.echo(json.dumps(report.to_dict()))
+    else:
+        what = checkpoint or f"random network (seed {seed})"
+        click.echo(f"{what}: {transforms} transforms on {len(scene_list)} scene(s), K={candidates}, "
+                   f"{steps} steps, omega={omega:g}")
+        click.echo(report.table())
+    for c in report.failed:
+        click.echo(f"bf: check failed: {c.name} ({c.dtype}) max error {c.max_error:.3g} > "
+                   f"tolerance {c.tolerance:.3g}", err=True)
+    if not report.passed:
+        ctx.exit(1)
