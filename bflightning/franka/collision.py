@@ -178,6 +178,7 @@ class FrankaCollisionChecker:
         self._geoms = {name: _fcl_geometry(*meshes[name], hull) for name in COLLISION_LINKS}
         self._objects = {name: fcl.CollisionObject(g) for name, g in self._geoms.items()}
         self._link_index = [LINKS.index(name) for name in COLLISION_LINKS]
+        self._object_list = [self._objects[name] for name in COLLISION_LINKS]
         self._moving = COLLISION_LINKS[1:]
         self._pairs = [(self._objects[a], self._objects[b]) for a, b in SELF_COLLISION_PAIRS]
         self._self_groups = []
@@ -214,11 +215,11 @@ class FrankaCollisionChecker:
 
     # -- internals -------------------------------------------------------------------------------
     def _set_poses(self, world_from_link):
-        import fcl
-
-        for name, k in zip(COLLISION_LINKS, self._link_index):
-            T = world_from_link[k]
-            self._objects[name].setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
+        T = np.ascontiguousarray(world_from_link[self._link_index])
+        R, t = T[:, :3, :3].copy(), T[:, :3, 3].copy()
+        for k, obj in enumerate(self._object_list):
+            obj.setRotation(R[k])
+            obj.setTranslation(t[k])
 
     @staticmethod
     def _collide(a, b) -> bool:
