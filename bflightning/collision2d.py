@@ -85,6 +85,10 @@ class FCLChecker2D:
         self._sphere = fcl.CollisionObject(fcl.Sphere(margin), fcl.Transform(np.zeros(3)))
         self._request = fcl.CollisionRequest()
         self._p = np.zeros(3)
+        self._pc = np.zeros(3)
+        self._R = np.zeros((3, 3))
+        self._R[2, 0] = -1.0
+        self._identity = fcl.Transform()
         # exact outer bound of the walls, for points beyond them
         self._outer = np.array([cx, cy, hw + 2 * t, hh + 2 * t, ang])
 
@@ -97,6 +101,29 @@ class FCLChecker2D:
         self._sphere.setTranslation(p)
         data = self._fcl.CollisionData(request=self._request)
         self._manager.collide(self._sphere, data, self._fcl.defaultCollisionCallback)
+        return not data.result.is_collision
+
+    def segment_free(self, a, b) -> bool:
+        """``True`` when the straight motion from ``a`` to ``b`` (world frame) keeps the point
+        mass collision-free: one FCL query of the swept disc, a capsule of radius ``margin``
+        lying in the plane (FCL's GJK tolerance, about 1e-6, applies; the expert pipeline
+        re-checks its final trajectories point by point)."""
+        fcl = self._fcl
+        ax, ay = float(a[0]), float(a[1])
+        dx, dy = float(b[0]) - ax, float(b[1]) - ay
+        length = float(np.hypot(dx, dy))
+        if length < 1e-12:
+            return self.is_free(ax, ay)
+        c, s = dx / length, dy / length
+        # rotation taking the capsule's z axis to the segment direction (c, s, 0)
+        R, p = self._R, self._pc
+        R[0, 1], R[0, 2], R[1, 1], R[1, 2] = -s, c, c, s
+        p[0], p[1] = ax + 0.5 * dx, ay + 0.5 * dy
+        obj = fcl.CollisionObject(fcl.Capsule(self.margin, length), self._identity)
+        obj.setRotation(R)
+        obj.setTranslation(p)
+        data = fcl.CollisionData(request=self._request)
+        self._manager.collide(obj, data, fcl.defaultCollisionCallback)
         return not data.result.is_collision
 
     def occupied(self, points) -> np.ndarray:

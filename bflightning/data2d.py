@@ -20,7 +20,7 @@ split              () str            "train" or "unseen"
 starts, goals      (T, 2) float64    directed tasks, world frame (float32-representable)
 trajectories       (T, K, N, 2) f32  expert trajectories, ``[t, k, 0] == starts[t]``, ``[t, k, -1] == goals[t]``
 task_id            (T,) int64        unique per directed task
-config_sha256      () str            sha256 of the canonical JSON of the generator config
+config_sha256      () str            sha256 of the generator config and version (resume guard)
 =================  ================  ======================================================
 
 Task ids: the ``j``-th task of global scene ``g`` has id ``2 * (g * tasks_per_scene + j)`` and
@@ -47,6 +47,9 @@ __all__ = ["Dataset2D", "load_dataset", "DEFAULT_CONFIG", "load_config", "valida
            "scene_plan", "generate_scene_shard", "write_npz", "generate_dataset", "GenerationSummary"]
 
 FORMAT = "bridgeflow-pointmass2d/1"
+#: Bumped whenever the generator's output for a given config changes; part of ``config_sha256``,
+#: so a resume never mixes shards of two generator versions.
+GENERATOR_VERSION = 2
 
 #: Generator config with every allowed key and its default (YAML configs override a subset).
 DEFAULT_CONFIG: dict = {
@@ -63,9 +66,9 @@ DEFAULT_CONFIG: dict = {
     "expert_attempts": 3,
     "scene": {"occupancy": 0.3, "size_range": [0.05, 0.15], "box_fraction": 0.5,
               "occupancy_grid": 128},
-    "expert": {"motion_resolution": 0.005, "max_validity_checks": 20000, "subdivide": 0.1,
+    "expert": {"max_checks": 20000, "subdivide": 0.1,
                "shortcut_iterations": 60, "shortcut_clearance": 0.02,
-               "smoothing": [0.02, 0.01, 0.005], "dense_checks_per_segment": 10},
+               "smoothing": [0.02, 0.01, 0.005], "dense_checks_per_segment": 5},
 }
 
 
@@ -179,7 +182,9 @@ def load_config(path) -> dict:
 
 
 def config_sha256(cfg: dict) -> str:
-    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()
+    """sha256 of the canonical JSON of the config and :data:`GENERATOR_VERSION`."""
+    key = {"config": cfg, "generator_version": GENERATOR_VERSION}
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
 
 
 def scene_plan(cfg: dict) -> list:
@@ -481,6 +486,7 @@ def write_manifest(cfg: dict, out) -> Path:
         tasks += T
     manifest = {
         "format": FORMAT,
+        "generator_version": GENERATOR_VERSION,
         "config": cfg,
         "config_sha256": config_sha256(cfg),
         "seeds": {"family_seed": cfg["seed"],

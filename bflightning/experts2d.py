@@ -4,15 +4,16 @@ One expert trajectory of a task ``(start, goal)``, given an integer ``seed``:
 
 1. **RRT-Connect** (OMPL 2.0, ``ompl.geometric.RRTConnect``) in the workspace box, with the FCL
    checker (:class:`bflightning.collision2d.FCLChecker2D`, margin = the point mass's radius) as
-   the state-validity callable and motions checked every ``motion_resolution`` world units.
+   the state-validity callable and a motion validator that checks each straight motion with one
+   FCL query of the swept disc (a capsule, :meth:`FCLChecker2D.segment_free`).
    Determinism: OMPL draws every random number from RNG instances seeded by its global seed
    generator, so ``ompl.util.RNG.setSeed(seed)`` is called right before a fresh ``SimpleSetup``
-   is built, and the planner stops after a fixed number of validity checks
-   (``max_validity_checks``) instead of a wall-clock limit; the result is then a pure function of
+   is built, and the planner stops after a fixed number of state and motion checks
+   (``max_checks``) instead of a wall-clock limit; the result is then a pure function of
    ``(scene, start, goal, seed)`` (checked byte-for-byte by the reproducibility test).
 2. **Shortcutting** (NumPy, seeded from ``seed``): the path is subdivided into pieces of at most
    ``subdivide``, random vertex pairs are joined when the straight segment keeps
-   ``shortcut_clearance`` of extra clearance (checked with an FCL checker of margin
+   ``shortcut_clearance`` of extra clearance (a capsule query of an FCL checker of margin
    ``margin + shortcut_clearance``), then a greedy pass joins each vertex to the farthest one it
    sees.
 3. **Smoothing**: a cubic smoothing B-spline (``scipy.interpolate.splprep``) through the
@@ -21,9 +22,10 @@ One expert trajectory of a task ``(start, goal)``, given an integer ``seed``:
    points weighted 100x.
 4. **Resampling** to ``N`` waypoints equally spaced in arc length; waypoint 0 is set to ``start``
    and waypoint ``N - 1`` to ``goal`` exactly, and the result is rounded to float32.
-5. **Dense re-check** of the float32 trajectory with the margin checker at
-   ``dense_checks_per_segment`` points inside each segment
-   (:func:`bfref.metrics.dense_points`); a trajectory that fails every ``delta`` is dropped.
+5. **Dense re-check** of the float32 trajectory with the margin checker
+   (:func:`trajectory_free`): each segment as a swept disc, then ``dense_checks_per_segment``
+   points inside each segment (:func:`bfref.metrics.dense_points`, the points the benchmark's
+   metric checks); a trajectory that fails for every ``delta`` is dropped.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ import numpy as np
 from bfref.metrics import dense_points
 
 __all__ = ["ExpertConfig", "import_ompl", "rrt_connect", "shortcut", "smooth_resample",
-           "expert_trajectory", "homotopy_signatures", "count_homotopy_classes"]
+           "trajectory_free", "expert_trajectory", "homotopy_signatures", "count_homotopy_classes"]
 
 
 @dataclass(frozen=True)
@@ -44,28 +46,25 @@ class ExpertConfig:
 
     Fields
     ------
-    motion_resolution : float > 0, world units between checked states on an OMPL motion
-    max_validity_checks : int, RRT-Connect gives up after this many validity checks
+    max_checks : int >= 1, RRT-Connect gives up after this many state and motion checks
     subdivide : float > 0, longest piece before shortcutting, world units
     shortcut_iterations : int >= 0, random shortcut attempts
     shortcut_clearance : float >= 0, extra clearance a shortcut segment must keep
     smoothing : tuple of float >= 0, smoothing deviations ``delta`` tried in order
-    dense_checks_per_segment : int >= 0, interior checks per segment in the final re-check
+    dense_checks_per_segment : int >= 0, interior point checks per segment in the final re-check
+        (default 5, the benchmark metric's density), after a swept-disc check of each segment
     """
 
-    motion_resolution: float = 0.005
-    max_validity_checks: int = 20000
+    max_checks: int = 20000
     subdivide: float = 0.1
     shortcut_iterations: int = 60
     shortcut_clearance: float = 0.02
     smoothing: tuple = (0.02, 0.01, 0.005)
-    dense_checks_per_segment: int = 10
+    dense_checks_per_segment: int = 5
 
     def __post_init__(self):
-        if not self.motion_resolution > 0:
-            raise ValueError(f"expert.motion_resolution must be > 0, got {self.motion_resolution}")
-        if int(self.max_validity_checks) < 1:
-            raise ValueError(f"expert.max_validity_checks must be >= 1, got {self.max_validity_checks}")
+        if int(self.max_checks) < 1:
+            raise ValueError(f"expert.max_checks must be >= 1, got {self.max_checks}")
         if not self.subdivide > 0:
             raise ValueError(f"expert.subdivide must be > 0, got {self.subdivide}")
         if int(self.shortcut_iterations) < 0 or self.shortcut_clearance < 0:
@@ -89,6 +88,18 @@ def import_ompl():
     return ob, og, ou
 
 
+def _motion_validator(ob, si, checker, calls):
+    """An OMPL motion validator backed by :meth:`FCLChecker2D.segment_free` (one swept-disc
+    query per motion instead of one point query per resolution step); counts into ``calls``."""
+
+    class FCLMotionValidator(ob.MotionValidator):
+        def checkMotion(self, s1, s2) -> bool:  # noqa: N802 (OMPL's name)
+            calls[0] += 1
+            return checker.segment_free((s1[0], s1[1]), (s2[0], s2[1]))
+
+    return FCLMotionValidator(si)
+
+
 def rrt_connect(checker, start, goal, seed: int, config: ExpertConfig = ExpertConfig()):
     """One RRT-Connect solution path, a pure function of its arguments.
 
@@ -102,7 +113,7 @@ def rrt_connect(checker, start, goal, seed: int, config: ExpertConfig = ExpertCo
     Returns
     -------
     path : (P, 2) float64 array, world frame, ``path[0] == start``, ``path[-1] == goal``, or
-        ``None`` when no exact solution was found within ``max_validity_checks``
+        ``None`` when no exact solution was found within ``max_checks``
     """
     from bflightning.scenes2d import check_task
 
@@ -125,7 +136,7 @@ def rrt_connect(checker, start, goal, seed: int, config: ExpertConfig = ExpertCo
     ss = og.SimpleSetup(space)
     calls = [0]
     free = checker.is_free
-    budget = int(config.max_validity_checks)
+    budget = int(config.max_checks)
 
     def valid(state) -> bool:
         calls[0] += 1
@@ -133,7 +144,8 @@ def rrt_connect(checker, start, goal, seed: int, config: ExpertConfig = ExpertCo
 
     ss.setStateValidityChecker(valid)
     si = ss.getSpaceInformation()
-    si.setStateValidityCheckingResolution(config.motion_resolution / space.getMaximumExtent())
+    mv = _motion_validator(ob, si, checker, calls)
+    si.setMotionValidator(mv)
     ss.setPlanner(og.RRTConnect(si))
     s, g = space.allocState(), space.allocState()
     s[0], s[1] = float(start[0]), float(start[1])
@@ -167,17 +179,14 @@ def shortcut(path, segment_checker, rng: np.random.Generator, config: ExpertConf
     path : (P, 2) float array, world frame
     segment_checker : FCLChecker2D used for the joining segments (usually with an inflated margin)
     rng : np.random.Generator, picks the random vertex pairs
-    config : ExpertConfig (``subdivide``, ``shortcut_iterations``, ``motion_resolution``)
+    config : ExpertConfig (``subdivide``, ``shortcut_iterations``)
 
     Returns
     -------
     (P', 2) float array, same end points
     """
     pts = list(_subdivide(np.asarray(path, dtype=np.float64), config.subdivide))
-    step = config.motion_resolution
-
-    def seg_free(a, b):
-        return segment_checker.segment_free_points(_segment_points(a, b, step))
+    seg_free = segment_checker.segment_free
 
     for _ in range(int(config.shortcut_iterations)):
         if len(pts) <= 2:
@@ -237,6 +246,29 @@ def smooth_resample(polyline, n: int, delta: float, *, spacing: float = 0.02):
     return out
 
 
+def trajectory_free(checker, trajectory, checks_per_segment: int = 5) -> bool:
+    """Dense re-check of one trajectory with the FCL checker: every segment as a swept disc
+    (continuous, :meth:`FCLChecker2D.segment_free`), then the points of
+    ``bfref.metrics.dense_points(trajectory, checks_per_segment)`` one by one, the very points
+    the benchmark's metric checks at the same density.
+
+    Parameters
+    ----------
+    checker : FCLChecker2D (margin = the point mass's radius)
+    trajectory : (N, 2) float array, world frame (checked as float64)
+    checks_per_segment : int >= 0, default 5 (the metric's default)
+
+    Returns
+    -------
+    bool
+    """
+    x = np.asarray(trajectory, dtype=np.float64)
+    seg_free = checker.segment_free
+    if not all(seg_free(a, b) for a, b in zip(x[:-1].tolist(), x[1:].tolist())):
+        return False
+    return checker.segment_free_points(dense_points(x[None], int(checks_per_segment))[0])
+
+
 def expert_trajectory(checker, shortcut_checker, start, goal, seed: int, n: int,
                       config: ExpertConfig = ExpertConfig()):
     """One expert trajectory (RRT-Connect, shortcut, smooth, resample, dense re-check).
@@ -262,8 +294,7 @@ def expert_trajectory(checker, shortcut_checker, start, goal, seed: int, n: int,
     poly = shortcut(path, shortcut_checker, rng, config)
     for delta in config.smoothing:
         x = smooth_resample(poly, n, delta).astype(np.float32)
-        pts = dense_points(x.astype(np.float64)[None], int(config.dense_checks_per_segment))[0]
-        if checker.segment_free_points(pts):
+        if trajectory_free(checker, x, config.dense_checks_per_segment):
             return x, True
     return None, True
 
