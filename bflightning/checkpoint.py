@@ -109,7 +109,8 @@ def load_planner(path, *, map_location="cpu", dtype: torch.dtype = torch.float32
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # noqa: BLE001 - unpickling errors of any kind -> one line
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ValueError(f"{path} is not a readable BridgeFlow checkpoint: {first[:200]}") from None
+        raise ValueError(f"{path} is not a readable BridgeFlow checkpoint "
+                         f"({type(exc).__name__}: {first[:160]})") from None
     if not isinstance(ckpt, dict):
         raise ValueError(f"{path} is not a BridgeFlow planner checkpoint")
     if "format" in ckpt:

@@ -227,8 +227,11 @@ class PlannerDataModule(LightningDataModule):
 
     def train_dataloader(self):
         K = int(self.data.trajectories.shape[1])
+        # one stream of batches per DDP rank (set the Trainer's use_distributed_sampler: false)
+        rank = int(getattr(self.trainer, "global_rank", 0) or 0) if self.trainer is not None else 0
         sampler = TaskBatchSampler(self.train_idx, K, self.tasks_per_batch,
-                                   min(self.trajectories_per_task, K), self.batches_per_epoch, self.seed)
+                                   min(self.trajectories_per_task, K), self.batches_per_epoch,
+                                   self.seed + 1_000_003 * rank)
         return DataLoader(_TrainTasks(self.data, self.maps), batch_sampler=sampler,
                           num_workers=self.num_workers)
 

@@ -25,14 +25,51 @@ def check_task(scene, start, goal, margin):
         raise ValueError(f"start equals goal {tuple(start)}")
 
 
+#: The small trained planner shipped with the project (used when --checkpoint is not given).
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "fixtures" / "checkpoints" / "pointmass2d-small.pt"
+
+
+def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
+    """Plan one task with a trained checkpoint; returns ``(x_world (K, N, 2), settings dict)``."""
+    import numpy as np
+    import torch
+
+    from bflightning.checkpoint import load_planner
+    from bflightning.network import plan_with_net
+
+    net, hp = load_planner(path)
+    p = hp["planner"]
+    if eps.shape[-2] != net.n_waypoints:
+        raise ValueError(f"--waypoints {eps.shape[-2]} does not match the checkpoint's "
+                         f"{net.n_waypoints} waypoints")
+    steps = p.get("steps", 5) if steps is None else steps
+    sigma = p["sigma"] if sigma is None else sigma
+    omega = p.get("omega") if omega is None else omega
+    x = plan_with_net(net, torch.as_tensor(start[None]), torch.as_tensor(goal[None]),
+                      torch.as_tensor(eps[None]), [scene], sigma=sigma, steps=steps, omega=omega,
+                      pin_endpoints=bool(p.get("pin_endpoints", False)), prior_kind=p.get("prior", "bridge"),
+                      map_channels=p["map_channels"], map_size=p["map_size"],
+                      map_resolution=p["map_resolution"])
+    return np.asarray(x[0].numpy(), dtype=np.float64), {"steps": steps, "sigma": sigma, "omega": omega}
+
+
 @click.command("plan")
 @click.option("--scene", "scene_path", required=True, type=click.Path(dir_okay=False),
               help="Scene JSON (e.g. fixtures/scenes/demo.json).")
 @click.option("--start", required=True, type=POINT, help="Start x,y (world frame).")
 @click.option("--goal", required=True, type=POINT, help="Goal x,y (world frame).")
-@click.option("--steps", default=5, show_default=True, type=click.IntRange(min=1))
+@click.option("--checkpoint", "checkpoint", default=None, type=click.Path(dir_okay=False),
+              help="Trained planner (.pt from bf fit, or a Lightning .ckpt). Default: the shipped "
+                   "fixtures/checkpoints/pointmass2d-small.pt when it exists, else the reference planner.")
+@click.option("--reference", is_flag=True,
+              help="Use the reference planner (bfref's fixed analytic field, no network).")
+@click.option("--steps", default=None, type=click.IntRange(min=1),
+              help="Euler steps [default: the checkpoint's, 5 for the reference planner].")
 @click.option("--candidates", default=40, show_default=True, type=click.IntRange(min=1))
-@click.option("--sigma", default=0.1, show_default=True, type=click.FloatRange(min=0))
+@click.option("--sigma", default=None, type=click.FloatRange(min=0),
+              help="Bridge prior scale [default: the checkpoint's, 0.1 for the reference planner].")
+@click.option("--omega", default=None, type=float,
+              help="Guidance weight (checkpoints only) [default: the checkpoint's].")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the prior noise.")
 @click.option("--waypoints", default=64, show_default=True, type=click.IntRange(min=2))
 @click.option("--margin", default=0.01, show_default=True, type=float,
@@ -40,11 +77,9 @@ def check_task(scene, start, goal, margin):
 @click.option("--out", default="out/plan", show_default=True, type=click.Path(file_okay=False),
               help="Directory for candidates.npz, plan.json and plan.png.")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
-@click.option("--reference", is_flag=True,
-              help="Use the reference planner (bfref's fixed analytic field, no network).")
-def plan(scene_path, start, goal, steps, candidates, sigma, seed, waypoints, margin, out, as_json,
-         reference):
-    """Plan one task with the reference planner (fixed analytic field) and report metrics.
+def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigma, omega, seed,
+         waypoints, margin, out, as_json):
+    """Plan one task with a trained planner (or the reference planner) and report metrics.
 
     Candidates are returned ranked: valid first, then by length.
     """
@@ -54,12 +89,27 @@ def plan(scene_path, start, goal, steps, candidates, sigma, seed, waypoints, mar
     from bfref.scene import Scene2D
     from cli.plotting import draw_plan
 
+    if reference and checkpoint:
+        raise ValueError("give either --checkpoint or --reference, not both")
+    if checkpoint is None and not reference and SHIPPED_CHECKPOINT.is_file():
+        checkpoint = str(SHIPPED_CHECKPOINT)
+    if checkpoint is None and omega is not None:
+        raise ValueError("--omega needs a trained planner (--checkpoint)")
     scene = Scene2D.load(scene_path)
     start, goal = np.asarray(start), np.asarray(goal)
     check_task(scene, start, goal, margin)
     eps = np.random.default_rng(seed).standard_normal((candidates, waypoints, 2))
-    x = sampler.plan(fields.repulsion_field(), start, goal, eps, sigma=sigma, steps=steps,
-                     scene=scene)
+    if checkpoint is None:
+        steps = 5 if steps is None else steps
+        sigma = 0.1 if sigma is None else sigma
+        x = sampler.plan(fields.repulsion_field(), start, goal, eps, sigma=sigma, steps=steps,
+                         scene=scene)
+        name, label = "reference (repulsion field)", "reference planner"
+    else:
+        x, used = plan_with_checkpoint(checkpoint, scene, start, goal, eps, steps=steps, sigma=sigma,
+                                       omega=omega)
+        steps, sigma, omega = used["steps"], used["sigma"], used["omega"]
+        name, label = f"checkpoint {checkpoint}", f"BridgeFlow ({Path(checkpoint).name})"
     m = metrics.evaluate(x, scene, margin=margin, start=start, goal=goal)
     order = np.lexsort((metrics.path_length(x), ~m.valid))
     x, valid = x[order], m.valid[order]
@@ -67,18 +117,18 @@ def plan(scene_path, start, goal, steps, candidates, sigma, seed, waypoints, mar
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "candidates.npz", trajectories=x, valid=valid, start=start, goal=goal)
     result = {
-        "planner": "reference (repulsion field)", "steps": steps, "candidates": candidates,
+        "planner": name, "steps": steps, "sigma": sigma, "omega": omega, "candidates": candidates,
         "success": m.success, "valid_rate": m.valid_rate,
         "collision_intensity": m.collision_intensity, "path_length": m.path_length,
         "diversity": m.diversity,
     }
     (out / "plan.json").write_text(json.dumps(result, indent=1) + "\n")
     png = draw_plan(out / "plan.png", scene, x, valid, start, goal,
-                    title=f"reference planner, {steps} steps: {m.n_valid}/{candidates} valid")
+                    title=f"{label}, {steps} steps: {m.n_valid}/{candidates} valid")
     if as_json:
         click.echo(json.dumps(result))
     else:
-        click.echo(f"valid {m.n_valid}/{candidates} (rate {m.valid_rate:.2f}), "
+        click.echo(f"{label}: valid {m.n_valid}/{candidates} (rate {m.valid_rate:.2f}), "
                    f"collision intensity {m.collision_intensity:.2f}%, "
                    f"mean length {m.path_length:.3f}, diversity {m.diversity:.4f}")
         click.echo(f"wrote {out / 'candidates.npz'}, {out / 'plan.json'}, {png}")
