@@ -14,9 +14,9 @@ import click
 #: name -> "module:attribute" of a click command
 COMMANDS: dict[str, str] = {
     "plan": "cli.commands.plan:plan",
+    "check-equivariance": "cli.commands.check_equivariance:check_equivariance",
     "franka-render": "cli.commands.franka_render:franka_render",
     "generate": "cli.commands.generate:generate",
-    "fit": "cli.commands.fit:fit",
     "fit": "cli.commands.fit:fit",
     "evaluate": "cli.commands.evaluate:evaluate",
     "bench": "cli.commands.bench:bench",
@@ -25,9 +25,9 @@ COMMANDS: dict[str, str] = {
 #: one-line help shown by ``bf --help`` without importing the command modules
 HELP: dict[str, str] = {
     "plan": "Plan one task on a scene and write candidates, a PNG and metrics.",
+    "check-equivariance": "Measure SE(2) equivariance of a planner network (maps, velocities, plans, torch vs bfref).",
     "franka-render": "PNG of a Panda trajectory (pybullet TinyRenderer): arm poses and end-effector path.",
     "generate": "Generate a PointMass2D expert dataset (scenes, tasks, OMPL trajectories).",
-    "fit": "Train a planner with LightningCLI (--config, --print_config, --trainer.*, --ckpt_path).",
     "fit": "Train a planner with LightningCLI (--config, --print_config, --trainer.*, --ckpt_path).",
     "evaluate": "Evaluate planner checkpoints on dataset tasks (SR, VR, intensity, ...).",
     "bench": "Latency of every method and step count, ratios to BridgeFlow at 2 steps.",
