@@ -208,6 +208,7 @@ def bfref_field_from_torch(net_field: Callable, *, dtype: torch.dtype = torch.fl
     null_map : (C, H, W) array or tensor, optional
     """
     null = None if null_map is None else torch.as_tensor(np.asarray(null_map), dtype=dtype)[None]
+    cache: dict = {}
 
     def field(x_canon, t, goal_canon, map_canon):
         x = np.asarray(x_canon, dtype=np.float64)
@@ -217,8 +218,10 @@ def bfref_field_from_torch(net_field: Callable, *, dtype: torch.dtype = torch.fl
         if map_canon is None:
             m, mask = null, torch.ones(1, dtype=torch.bool)
         else:
-            m = torch.as_tensor(np.asarray(map_canon, dtype=np.float64)).to(dtype)
-            m = (m[None, None] if m.ndim == 2 else m[None])
+            if cache.get("array") is not map_canon:  # bfref passes the same map at every step:
+                m = torch.as_tensor(np.asarray(map_canon, dtype=np.float64)).to(dtype)
+                cache["array"], cache["tensor"] = map_canon, (m[None, None] if m.ndim == 2 else m[None])
+            m = cache["tensor"]  # one tensor per map, so a network may cache its map encoding
             mask = torch.zeros(1, dtype=torch.bool)
         with torch.no_grad():
             v = net_field(xin, float(t), d, m, mask)
