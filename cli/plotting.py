@@ -54,3 +54,29 @@ def draw_plan(path, scene, trajectories, valid, start, goal, *, title: str = "")
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def draw_scene_tasks(path, scene, starts, goals, trajectories, *, title: str = "") -> Path:
+    """Draw a scene with its tasks' expert trajectories ``(T, K, N, 2)``, one colour per task,
+    starts as circles and goals as stars (world frame)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
+    _axes(ax, scene)
+    colours = plt.get_cmap("tab10")
+    for t, (s, g, xs) in enumerate(zip(starts, goals, trajectories, strict=True)):
+        col = colours(t % 10)
+        for x in xs:
+            ax.plot(x[:, 0], x[:, 1], color=col, lw=0.7, alpha=0.7, zorder=3)
+        ax.plot(*s, "o", color=col, mec="k", ms=6, zorder=4)
+        ax.plot(*g, "*", color=col, mec="k", ms=10, zorder=4)
+    ax.set_title(title, fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -101,3 +101,27 @@ def test_trajectories_free_matches_dense_analytic_check():
 def test_bad_margin(margin):
     with pytest.raises(ValueError, match="margin"):
         FCLChecker2D(Scene2D(np.zeros((0, 3)), np.zeros((0, 5))), margin)
+
+
+def test_segment_free_agrees_with_dense_analytic_sampling():
+    """Swept-disc (capsule) query vs the analytic signed distance at 1001 points per segment;
+    segments whose sampled clearance is within 1e-4 of the margin are left out (sampling error
+    and FCL's GJK tolerance)."""
+    rng = np.random.default_rng(11)
+    compared = 0
+    for scene in _scenes()[:4] + [_scenes()[-1]]:
+        chk = FCLChecker2D(scene, 0.01)
+        cx, cy = scene.workspace[:2]
+        a = rng.uniform(-1, 1, (250, 2)) + [cx, cy]
+        b = a + rng.normal(scale=0.15, size=(250, 2))
+        got = np.array([chk.segment_free(p, q) for p, q in zip(a, b)])
+        sd = scene.signed_distance(dense_points(np.stack([a, b], 1), 999)).min(axis=1)
+        keep = np.abs(sd - 0.01) > 1e-4
+        np.testing.assert_array_equal(got[keep], sd[keep] >= 0.01)
+        compared += int(keep.sum())
+        assert 0 < got.sum() < len(got)
+    assert compared > 1200
+    # a zero-length motion is a point query
+    chk = FCLChecker2D(Scene2D([[0.0, 0.0, 0.2]], np.zeros((0, 5))), 0.01)
+    assert chk.segment_free([0.5, 0.5], [0.5, 0.5]) and not chk.segment_free([0.1, 0.0], [0.1, 0.0])
+    assert not chk.segment_free([-0.5, 0.0], [0.5, 0.0]) and chk.segment_free([-0.5, 0.3], [0.5, 0.3])

@@ -278,3 +278,22 @@ def test_homotopy_classes_oracle():
     assert count_homotopy_classes(x[:2], s, g, c) == 1
     assert count_homotopy_classes(x[:3], s, g, c) == 2
     assert count_homotopy_classes(x, s, g, c) == 3
+
+
+def test_show_scene_writes_a_png(tmp_path):
+    from cli.main import main
+
+    out = tmp_path / "s.png"
+    main(["show-scene", "--data", str(FIXTURE), "--scene", "4", "--out", str(out)])
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
+    with pytest.raises(SystemExit) as exc:
+        main(["show-scene", "--data", str(FIXTURE), "--scene", "99", "--out", str(out)])
+    assert exc.value.code == 2
+
+
+def test_small_and_paper_configs_are_valid():
+    small = load_config(ROOT / "configs/data/pointmass2d-small.yaml")
+    paper = load_config(ROOT / "configs/data/pointmass2d-paper.yaml")
+    assert small["scenes"] == {"train": 40, "unseen": 10} and small["experts_per_task"] == 20
+    assert paper["scenes"] == {"train": 150, "unseen": 50} and paper["tasks_per_scene"] == 500
+    assert small["waypoints"] == paper["waypoints"] == 64
