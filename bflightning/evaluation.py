@@ -168,7 +168,7 @@ class FlowPlanner:
         -------
         x_world : (B, K, N, 2) float64 tensor
         """
-        from bflightning.module import plan_with_net
+        from bflightning.network import plan_with_net
 
         s = self.settings
         omega = s.get("omega") if omega == "default" else omega
