@@ -1,0 +1,39 @@
+"""Tolerances of the torch-twin tests, one constant per tolerance, each with its reason.
+
+float64 twins must agree with bfref to ``F64`` (a mismatch there is a maths bug, not rounding);
+the float32 constants bound rounding only. float32 has a unit roundoff of 2^-24 ~ 6e-8.
+"""
+
+#: float64 twin vs bfref: same formulas, reordered at most; errors are a few ulp of values <= 100
+F64 = 1e-12
+
+#: float32 element-wise formulas (rotation, canonicalization, bridge, interpolation) on inputs of
+#: magnitude <= 10: each output is a handful of roundings of numbers <= ~20, ~20 * 6e-8 * 4 ulp
+F32_ELEMENTWISE = 1e-5
+
+#: float32 squared-distance costs summed over N * d <= 64 terms of magnitude <= ~100: relative
+#: error ~ (N d) * 6e-8 ~ 4e-6
+F32_COST_RTOL = 1e-5
+
+#: float32 bilinear map read (grid_sample) of values <= ~3: the normalised coordinate is rounded
+#: (|u| <= ~3, 1 ulp = 2.4e-7) and then scaled by W/2 = 32 cells, so weights move by ~1e-5;
+#: times a cell-to-cell difference of <= ~0.1 (sdf over 3/64)
+F32_MAP_READ = 1e-5
+
+#: float32 field in a float64 plan vs the same plan with the float64 field: each Euler step adds
+#: the field's float32 rounding (|v| <= ~1, tanh-MLP of 10-20 inputs: ~1e-6) times dt
+F32_PLAN = 1e-5
+
+#: torch plan vs bfref plan, both feeding the same float32 network: identical inputs, but the
+#: torch side evaluates 2B tasks per call and bfref one task per branch; matmul blocking can
+#: differ with the batch size (a few float32 ulp of |v| <= 1)
+F32_TORCH_VS_BFREF = 1e-6
+
+#: continuous SE(2) (translations up to 10) of a float64 plan: canonical inputs agree to ~1e-15,
+#: world outputs carry |T| <= ~14 times the unit roundoff per transform step
+F64_EQUIVARIANCE = 1e-9
+
+#: continuous SE(2) of a plan with a float32 field: a canonical input that differs by ~1e-15 may
+#: round to the neighbouring float32 (relative 6e-8) and the field's Lipschitz constant (~1-10)
+#: and the Euler steps amplify it
+F32_EQUIVARIANCE = 1e-5
