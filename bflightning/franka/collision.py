@@ -206,6 +206,18 @@ class FrankaCollisionChecker:
             self._env = fcl.DynamicAABBTreeCollisionManager()
             self._env.registerObjects(self._obstacle_objects)
             self._env.setup()
+        # margin > 0: boxes grown by the margin contain the margin's Minkowski sum, so a
+        # configuration that misses them all is free; only the others need distance queries
+        self._env_grown = self._table_grown = None
+        if self.margin > 0:
+            grow = np.array([0, 0, 0, 1, 1, 1, 0.0]) * self.margin
+            if len(obstacles):
+                self._env_grown = fcl.DynamicAABBTreeCollisionManager()
+                self._env_grown.registerObjects([_box_object(b + grow) for b in obstacles])
+                self._env_grown.setup()
+            if table is not None:
+                self._table_grown = _box_object(table + grow)
+        if self._obstacle_objects:
             # the static base against the obstacles, once
             self._set_poses(self.robot.fk(np.zeros((1, 7)))[0])
             base = self._objects["panda_link0"]
@@ -254,15 +266,21 @@ class FrankaCollisionChecker:
                     return True
             return False
         if self._env is not None:
-            data = fcl.DistanceData()
-            self._arm.distance(self._env, data, fcl.defaultDistanceCallback)
-            if data.result.min_distance < self.margin:
-                return True
+            data = fcl.CollisionData()
+            self._arm.collide(self._env_grown, data, fcl.defaultCollisionCallback)
+            if data.result.is_collision:
+                data = fcl.DistanceData()
+                self._arm.distance(self._env, data, fcl.defaultDistanceCallback)
+                if data.result.min_distance < self.margin:
+                    return True
         if self._table_object is not None:
-            data = fcl.DistanceData()
-            self._arm_no_link1.distance(self._table_object, data, fcl.defaultDistanceCallback)
-            if data.result.min_distance < self.margin:
-                return True
+            data = fcl.CollisionData()
+            self._arm_no_link1.collide(self._table_grown, data, fcl.defaultCollisionCallback)
+            if data.result.is_collision:
+                data = fcl.DistanceData()
+                self._arm_no_link1.distance(self._table_object, data, fcl.defaultDistanceCallback)
+                if data.result.min_distance < self.margin:
+                    return True
         return False
 
     def _self_collides(self) -> bool:
