@@ -43,7 +43,7 @@ from bflightning.network import PlannerNet
 
 __all__ = ["SCHEDULES", "alphas_cumprod", "ddim_timesteps", "inpaint_endpoints", "collision_cost",
            "smoothness_cost", "guide", "ddim_sample", "DiffusionPlanner", "DiffusionModule",
-           "is_diffusion_checkpoint", "load_diffusion"]
+           "default_planner_settings", "is_diffusion_checkpoint", "load_diffusion"]
 
 SCHEDULES = ("cosine", "linear")
 
@@ -405,6 +405,23 @@ class DiffusionModule(BridgeFlowModule):
                            omega=h.val_omega if omega == "default" else omega,
                            guidance=self.guidance_settings(), map_channels=tuple(h.map_channels),
                            map_size=float(h.map_size), map_resolution=int(h.map_resolution))
+
+
+def default_planner_settings(*, cost_guidance: bool = True, **overrides) -> dict:
+    """The planner settings of a :class:`DiffusionModule` built with its defaults (and
+    ``overrides``), without building one: what ``bf bench`` uses for random-initialised networks."""
+    defaults = {k: p.default for k, p in inspect.signature(DiffusionModule.__init__).parameters.items()
+                if k != "self"}
+    h = {**defaults, "cost_guidance": cost_guidance, **overrides}
+    guidance = ({"collision_weight": float(h["collision_weight"]), "smooth_weight": float(h["smooth_weight"]),
+                 "guide_steps": int(h["guide_steps"]), "lr": float(h["guide_lr"]),
+                 "max_step": float(h["max_step"])} if h["cost_guidance"] else None)
+    return {"method": "diffusion", "diffusion_steps": int(h["diffusion_steps"]),
+            "beta_schedule": str(h["beta_schedule"]), "guidance": guidance,
+            "guidance_weight": float(h["collision_weight"]) if h["cost_guidance"] else 0.0,
+            "map_channels": list(h["map_channels"]), "map_size": float(h["map_size"]),
+            "map_resolution": int(h["map_resolution"]), "steps": int(h["val_steps"]),
+            "omega": h["val_omega"]}
 
 
 def is_diffusion_checkpoint(path) -> bool:

@@ -1,0 +1,286 @@
+"""Latency benchmark: every method and step count, one process, interleaved, warm, median.
+
+For each method (a flow or diffusion planner) and step count, the latency is the wall time of
+generating ``K`` candidates for one task (canonical map, prior, every network forward, guidance,
+decanonicalization), measured with ``time.perf_counter`` in one process with
+``torch.set_num_threads`` fixed. Every (method, steps) pair is called once untimed (warm-up), then
+``repeats`` rounds each plan every task once with every configuration in turn (interleaved, so a
+slow spell of a shared machine hits every configuration alike); the median over all calls is
+reported, with its ratio to BridgeFlow at 2 steps.
+
+Latency does not depend on the values of the weights, only on the architecture, the step count
+and the sampler: without a checkpoint a method uses a random-initialised network of the right
+architecture (the output says so).
+
+Also measured:
+
+- OMPL RRT-Connect's time to a first solution on the same tasks (the expert planner of
+  :mod:`bflightning.experts2d` with the FCL checker of :mod:`bflightning.collision2d`; the
+  checker is built once per task, outside the timing);
+- BridgeFlow's overhead ratio ``latency / (steps x t_forward)``, where ``t_forward`` is the median
+  time of one batched network forward as the sampler calls it (both CFG branches, ``2 x K``
+  trajectories, map already encoded): how close the planner is to the network's own cost.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+__all__ = ["BenchConfig", "default_planners", "bench", "markdown_bench", "forward_time"]
+
+
+@dataclass
+class BenchConfig:
+    """Settings of one benchmark run.
+
+    Fields
+    ------
+    candidates : int, K (default 40)
+    tasks : int, tasks drawn from the training scenes (default 5)
+    repeats : int, interleaved rounds (default 10)
+    threads : int, ``torch.set_num_threads`` (default 1)
+    flow_steps : tuple of int, Euler steps of the flow planners (2, 3, 4, 5)
+    diffusion_steps : tuple of int, DDIM steps of the diffusion planners (5, 10, 15)
+    rrt : bool, time OMPL RRT-Connect too (default True)
+    seed : int, seeds the tasks and the noise
+    """
+
+    candidates: int = 40
+    tasks: int = 5
+    repeats: int = 10
+    threads: int = 1
+    flow_steps: tuple = (2, 3, 4, 5)
+    diffusion_steps: tuple = (5, 10, 15)
+    rrt: bool = True
+    seed: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None = None):
+    """The benchmarked planners: ``bridgeflow``, ``flowmp``, ``mpd``, ``mpd-prior``.
+
+    Parameters
+    ----------
+    checkpoints : dict name -> path, optional; a named method loads its checkpoint (any other name
+        is added as a flow or diffusion planner from its file)
+    net_kwargs : dict, PlannerNet arguments of the random-initialised networks (default: those of
+        the ``bridgeflow`` checkpoint when given, else PlannerNet's defaults)
+
+    Returns
+    -------
+    (planners, weights) : list of planner objects, and dict name -> "checkpoint PATH" or
+        "random-init"
+    """
+    from bflightning.diffusion import DiffusionPlanner, default_planner_settings
+    from bflightning.evaluation import FlowPlanner, load_method
+    from bflightning.network import PlannerNet
+
+    checkpoints = dict(checkpoints or {})
+    loaded = {name: load_method(path, name=name) for name, path in checkpoints.items()}
+    if net_kwargs is None and "bridgeflow" in loaded:
+        net = loaded["bridgeflow"].net
+        net_kwargs = None  # the same architecture: copy below
+        template = net
+    else:
+        template = None
+    net_kwargs = dict(net_kwargs or {})
+
+    def fresh():
+        if template is not None:
+            import copy
+
+            return copy.deepcopy(template).eval()
+        return PlannerNet(**net_kwargs).eval()
+
+    flow = {"sigma": 0.5, "pin_endpoints": False, "map_channels": ["occupancy", "sdf"], "map_size": 3.0,
+            "map_resolution": 64, "omega": 1.0}
+    if template is not None:
+        flow.update({k: loaded["bridgeflow"].settings[k] for k in ("map_channels", "map_size", "map_resolution")
+                     if k in loaded["bridgeflow"].settings})
+    else:
+        flow["map_resolution"] = int(net_kwargs.get("map_resolution", 64))
+        flow["map_size"] = float(net_kwargs.get("map_size", 3.0))
+    maps = {k: flow[k] for k in ("map_channels", "map_size", "map_resolution")}
+    made = {
+        "bridgeflow": lambda: FlowPlanner(fresh(), {**flow, "prior": "bridge"}, "bridgeflow"),
+        "flowmp": lambda: FlowPlanner(fresh(), {**flow, "prior": "gaussian"}, "flowmp"),
+        "mpd": lambda: DiffusionPlanner(fresh(), {**default_planner_settings(cost_guidance=True), **maps}, "mpd"),
+        "mpd-prior": lambda: DiffusionPlanner(fresh(), {**default_planner_settings(cost_guidance=False), **maps},
+                                              "mpd-prior"),
+    }
+    planners, weights = [], {}
+    for name, make in made.items():
+        if name in loaded:
+            planners.append(loaded.pop(name))
+            weights[name] = f"checkpoint {checkpoints[name]}"
+        else:
+            planners.append(make())
+            weights[name] = "random-init"
+    for name, p in loaded.items():
+        planners.append(p)
+        weights[name] = f"checkpoint {checkpoints[name]}"
+    return planners, weights
+
+
+def _steps_of(planner, config: BenchConfig):
+    from bflightning.diffusion import DiffusionPlanner
+
+    return tuple(config.diffusion_steps if isinstance(planner, DiffusionPlanner) else config.flow_steps)
+
+
+def forward_time(planner, start, goal, scene, eps, *, repeats: int = 20, omega: float | None = 1.0) -> float:
+    """Median time of one batched forward of ``planner.net`` as the flow sampler calls it.
+
+    Parameters
+    ----------
+    planner : FlowPlanner
+    start, goal : (1, 2) float64 tensors; scene : Scene2D; eps : (1, K, N, 2) tensor
+    repeats : int, timed calls after one warm-up
+    omega : the guidance weight: not None doubles the batch (both CFG branches in one call)
+
+    Returns
+    -------
+    float, seconds
+    """
+    from bflightning import canon, sampler
+    from bflightning.scene import canonical_map
+
+    s = planner.settings
+    net = planner.net
+    dtype = next(net.parameters()).dtype
+    size, res, ch = float(s.get("map_size", 3.0)), int(s.get("map_resolution", 64)), tuple(s["map_channels"])
+    maps = sampler.canonical_maps([scene], start, goal, map_fn=lambda sc, a, b: canonical_map(
+        sc, a, b, size=size, resolution=res, channels=ch)).to(dtype)
+    d = canon.goal_canon(start, goal)[:, 0].to(dtype)
+    x = eps.to(dtype)
+    null = torch.zeros(1, dtype=torch.bool)
+    if omega is not None:
+        maps, d, x, null = torch.cat([maps, maps]), torch.cat([d, d]), torch.cat([x, x]), torch.cat([null, ~null])
+    times = []
+    with torch.no_grad():
+        code = net.encode_map(maps)
+        for i in range(int(repeats) + 1):
+            t0 = time.perf_counter()
+            net.field(x, 0.5, d, code, null)
+            if i:
+                times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _rrt_times(tasks, config: BenchConfig):
+    from bflightning.collision2d import FCLChecker2D
+    from bflightning.experts2d import rrt_connect
+
+    times, solved = [], 0
+    checkers = [FCLChecker2D(sc) for sc in tasks.scenes]
+    for r in range(int(config.repeats)):
+        for i, chk in enumerate(checkers):
+            seed = 1 + (int(config.seed) * 7919 + r * 104729 + i) % (2**31 - 2)
+            t0 = time.perf_counter()
+            path = rrt_connect(chk, tasks.starts[i], tasks.goals[i], seed)
+            times.append(time.perf_counter() - t0)
+            solved += path is not None
+    return times, solved
+
+
+def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dict:
+    """Run the benchmark.
+
+    Parameters
+    ----------
+    planners : list of planner objects (``name``, ``n_waypoints``, ``plan``); one must be named
+        ``bridgeflow`` for the ratios
+    tasks : bflightning.evaluation.EvalTasks
+    config : BenchConfig
+
+    Returns
+    -------
+    dict with ``rows`` (list of ``{"method", "steps", "median_s", "ratio_to_bridgeflow_2", ...}``),
+    ``overhead_ratio`` (dict steps -> ratio for BridgeFlow), ``forward_s`` and the run's settings
+    """
+    from tqdm import tqdm
+
+    from bflightning.evaluation import task_noise
+
+    torch.set_num_threads(int(config.threads))
+    K = int(config.candidates)
+    T = len(tasks.starts)
+    starts = [torch.as_tensor(tasks.starts[i : i + 1], dtype=torch.float64) for i in range(T)]
+    goals = [torch.as_tensor(tasks.goals[i : i + 1], dtype=torch.float64) for i in range(T)]
+    configs = [(p, s) for p in planners for s in _steps_of(p, config)]
+    noise = {p.n_waypoints: [task_noise(config.seed, i, K, p.n_waypoints) for i in range(T)] for p in planners}
+    for p, s in configs:  # warm-up, untimed
+        p.plan(starts[0], goals[0], [tasks.scenes[0]], noise[p.n_waypoints][0], s)
+    times = {(p.name, s): [] for p, s in configs}
+    bar = tqdm(total=int(config.repeats) * T * len(configs), desc="bench", unit="plan", disable=not progress,
+               leave=False)
+    for _ in range(int(config.repeats)):
+        for i in range(T):
+            for p, s in configs:
+                t0 = time.perf_counter()
+                p.plan(starts[i], goals[i], [tasks.scenes[i]], noise[p.n_waypoints][i], s)
+                times[(p.name, s)].append(time.perf_counter() - t0)
+                bar.update(1)
+    bar.close()
+    med = {k: statistics.median(v) for k, v in times.items()}
+    ref = med.get(("bridgeflow", 2))
+    rows = [{"method": name, "steps": s, "median_s": m,
+             "ratio_to_bridgeflow_2": (m / ref) if ref else None, "calls": len(times[(name, s)])}
+            for (name, s), m in med.items()]
+    bf = next((p for p in planners if p.name == "bridgeflow"), None)
+    overhead, t_fwd = {}, None
+    if bf is not None:
+        t_fwd = statistics.median([forward_time(bf, starts[i], goals[i], tasks.scenes[i], noise[bf.n_waypoints][i],
+                                                omega=bf.settings.get("omega")) for i in range(T)])
+        for s in _steps_of(bf, config):
+            overhead[s] = med[("bridgeflow", s)] / (s * t_fwd)
+        for r in rows:
+            if r["method"] == "bridgeflow":
+                r["overhead_ratio"] = overhead[r["steps"]]
+    if config.rrt:
+        rt, solved = _rrt_times(tasks, config)
+        m = statistics.median(rt)
+        rows.append({"method": "rrt-connect", "steps": None, "median_s": m,
+                     "ratio_to_bridgeflow_2": (m / ref) if ref else None, "calls": len(rt),
+                     "solved": int(solved)})
+    return {"rows": rows, "overhead_ratio": {str(k): v for k, v in overhead.items()}, "forward_s": t_fwd,
+            "candidates": K, "tasks": T, "repeats": int(config.repeats), "threads": int(config.threads),
+            "torch": torch.__version__, "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+            "cpu_count": os.cpu_count(), "load_average": list(os.getloadavg()),
+            "parameters": {p.name: int(sum(q.numel() for q in p.net.parameters())) for p in planners}}
+
+
+def markdown_bench(result: dict, weights: dict | None = None) -> str:
+    """The benchmark as a markdown table with a header naming the run's settings."""
+    lines = ["| Method | Steps | Median latency (ms) | Ratio to BridgeFlow @ 2 | Overhead ratio | Weights |",
+             "|---|---|---|---|---|---|"]
+    weights = weights or {}
+    for r in result["rows"]:
+        ratio = "n/a" if r["ratio_to_bridgeflow_2"] is None else f"{r['ratio_to_bridgeflow_2']:.2f}"
+        over = f"{r['overhead_ratio']:.3f}" if "overhead_ratio" in r else ""
+        steps = "first solution" if r["steps"] is None else (f"{r['steps']} (DDIM)" if r["method"].startswith("mpd")
+                                                             else str(r["steps"]))
+        w = weights.get(r["method"], "OMPL" if r["method"] == "rrt-connect" else "")
+        if r["method"] == "rrt-connect":
+            w = f"OMPL, solved {r.get('solved', '?')}/{r['calls']}"
+        lines.append(f"| {r['method']} | {steps} | {1e3 * r['median_s']:.2f} | {ratio} | {over} | {w} |")
+    fwd = result.get("forward_s")
+    lines.append("")
+    lines.append(f"K = {result['candidates']} candidates, {result['tasks']} tasks x {result['repeats']} "
+                 f"interleaved rounds, median of all calls after one warm-up call each; torch "
+                 f"{result['torch']}, {result['threads']} thread(s), {result['cpu_count']} CPUs "
+                 f"({result['machine']}), load average at the end {result['load_average'][0]:.2f}.")
+    if fwd is not None:
+        lines.append(f"One batched BridgeFlow forward (both CFG branches, 2 x K trajectories, map encoded): "
+                     f"{1e3 * fwd:.2f} ms; overhead ratio = latency / (steps x forward), target <= 1.15.")
+    if any(w == "random-init" for w in weights.values()):
+        lines.append("random-init: a randomly initialised network of the method's architecture; latency "
+                     "depends on the architecture, the step count and the sampler, not on the weights.")
+    return "\n".join(lines)
