@@ -41,20 +41,28 @@ def main(argv=None):
     rng = np.random.default_rng(0)
     rows = {}
     n = args.points
-    for name in ("fcl_is_free", "fcl_occupied_batch", "fcl_segment_free", "analytic_one_by_one",
-                 "analytic_batch"):
+    for name in (
+        "fcl_is_free",
+        "fcl_occupied_batch",
+        "fcl_segment_free",
+        "analytic_one_by_one",
+        "analytic_batch",
+    ):
         rows[name] = {"queries": 0, "cpu_s": 0.0, "wall_s": 0.0}
     for scene in scenes:
         chk = FCLChecker2D(scene, 0.01)
         pts = rng.uniform(-1, 1, (n, 2))
         seg_b = pts + rng.normal(scale=0.1, size=pts.shape)
         few = pts[: n // 10]
-        runs = {
-            "fcl_is_free": (lambda: [chk.is_free(x, y) for x, y in pts.tolist()], n),
-            "fcl_occupied_batch": (lambda: chk.occupied(pts), n),
-            "fcl_segment_free": (lambda: [chk.segment_free(a, b) for a, b in zip(pts, seg_b)], n),
-            "analytic_one_by_one": (lambda: [scene.occupied(p, 0.01) for p in few], len(few)),
-            "analytic_batch": (lambda: scene.occupied(pts, 0.01), n),
+        runs = {  # each lambda runs at once, inside this iteration
+            "fcl_is_free": (lambda: [chk.is_free(x, y) for x, y in pts.tolist()], n),  # noqa: B023
+            "fcl_occupied_batch": (lambda: chk.occupied(pts), n),  # noqa: B023
+            "fcl_segment_free": (
+                lambda: [chk.segment_free(a, b) for a, b in zip(pts, seg_b, strict=True)],  # noqa: B023
+                n,
+            ),
+            "analytic_one_by_one": (lambda: [scene.occupied(p, 0.01) for p in few], len(few)),  # noqa: B023
+            "analytic_batch": (lambda: scene.occupied(pts, 0.01), n),  # noqa: B023
         }
         for name, (fn, q) in runs.items():
             r = _timed(fn, q)
@@ -67,12 +75,16 @@ def main(argv=None):
     if args.json:
         print(json.dumps({"scenes": len(scenes), "mean_obstacles": obstacles, "results": rows}))
         return
-    print(f"{len(scenes)} scenes of fixtures/data/pointmass2d-tiny, {obstacles:.1f} obstacles "
-          f"+ 4 walls each, margin 0.01")
+    print(
+        f"{len(scenes)} scenes of fixtures/data/pointmass2d-tiny, {obstacles:.1f} obstacles "
+        f"+ 4 walls each, margin 0.01"
+    )
     print(f"{'checker':<22}{'queries':>10}{'queries/s (CPU)':>18}{'us/query':>10}{'wall s':>9}")
     for name, r in rows.items():
-        print(f"{name:<22}{r['queries']:>10}{r['queries_per_cpu_s']:>18,.0f}"
-              f"{r['us_per_query_cpu']:>10.2f}{r['wall_s']:>9.2f}")
+        print(
+            f"{name:<22}{r['queries']:>10}{r['queries_per_cpu_s']:>18,.0f}"
+            f"{r['us_per_query_cpu']:>10.2f}{r['wall_s']:>9.2f}"
+        )
 
 
 if __name__ == "__main__":

@@ -48,13 +48,20 @@ class FCLChecker2D:
     array([ True, False,  True,  True])
     """
 
-    def __init__(self, scene: Scene2D, margin: float = DEFAULT_MARGIN, *,
-                 wall_thickness: float = DEFAULT_WALL_THICKNESS):
+    def __init__(
+        self,
+        scene: Scene2D,
+        margin: float = DEFAULT_MARGIN,
+        *,
+        wall_thickness: float = DEFAULT_WALL_THICKNESS,
+    ):
         import fcl
 
         margin = float(margin)
         if not (np.isfinite(margin) and margin > 0):
-            raise ValueError(f"margin must be a finite number > 0 (the point mass's radius), got {margin}")
+            raise ValueError(
+                f"margin must be a finite number > 0 (the point mass's radius), got {margin}"
+            )
         if not (np.isfinite(wall_thickness) and wall_thickness > 0):
             raise ValueError(f"wall_thickness must be a finite number > 0, got {wall_thickness}")
         self.scene = scene
@@ -62,22 +69,36 @@ class FCLChecker2D:
         self._fcl = fcl
         objects = []
         for cx, cy, r in scene.circles:
-            objects.append(fcl.CollisionObject(fcl.Cylinder(float(r), _HEIGHT),
-                                               fcl.Transform(np.array([cx, cy, 0.0]))))
+            objects.append(
+                fcl.CollisionObject(
+                    fcl.Cylinder(float(r), _HEIGHT), fcl.Transform(np.array([cx, cy, 0.0]))
+                )
+            )
         for cx, cy, hw, hh, ang in scene.boxes:
-            objects.append(fcl.CollisionObject(fcl.Box(2.0 * hw, 2.0 * hh, _HEIGHT),
-                                               fcl.Transform(_rot_z(ang), np.array([cx, cy, 0.0]))))
+            objects.append(
+                fcl.CollisionObject(
+                    fcl.Box(2.0 * hw, 2.0 * hh, _HEIGHT),
+                    fcl.Transform(_rot_z(ang), np.array([cx, cy, 0.0])),
+                )
+            )
         cx, cy, hw, hh, ang = scene.workspace
         t = float(wall_thickness) * max(hw, hh)
         R = _rot_z(ang)
         # (centre in the workspace frame, half sizes): right, left, top, bottom; each wall
         # overlaps the corners so that the region outside the workspace is fully covered.
-        walls = [((hw + t, 0.0), (t, hh + 2 * t)), ((-hw - t, 0.0), (t, hh + 2 * t)),
-                 ((0.0, hh + t), (hw + 2 * t, t)), ((0.0, -hh - t), (hw + 2 * t, t))]
+        walls = [
+            ((hw + t, 0.0), (t, hh + 2 * t)),
+            ((-hw - t, 0.0), (t, hh + 2 * t)),
+            ((0.0, hh + t), (hw + 2 * t, t)),
+            ((0.0, -hh - t), (hw + 2 * t, t)),
+        ]
         for (lx, ly), (whw, whh) in walls:
             centre = np.array([cx, cy, 0.0]) + R @ np.array([lx, ly, 0.0])
-            objects.append(fcl.CollisionObject(fcl.Box(2.0 * whw, 2.0 * whh, _HEIGHT),
-                                               fcl.Transform(R, centre)))
+            objects.append(
+                fcl.CollisionObject(
+                    fcl.Box(2.0 * whw, 2.0 * whh, _HEIGHT), fcl.Transform(R, centre)
+                )
+            )
         self._objects = objects  # keep the geometries alive
         self._manager = fcl.DynamicAABBTreeCollisionManager()
         self._manager.registerObjects(objects)
@@ -151,8 +172,9 @@ class FCLChecker2D:
         beyond = (np.abs(c * dx + s * dy) >= hw) | (np.abs(c * dy - s * dx) >= hh)
         return (out | beyond).reshape(pts.shape[:-1])
 
-    def trajectories_free(self, trajectories,
-                          checks_per_segment: int = DEFAULT_CHECKS_PER_SEGMENT) -> np.ndarray:
+    def trajectories_free(
+        self, trajectories, checks_per_segment: int = DEFAULT_CHECKS_PER_SEGMENT
+    ) -> np.ndarray:
         """Dense collision check of polylines: waypoints plus ``checks_per_segment`` interior
         points per segment (:func:`bfref.metrics.dense_points`).
 

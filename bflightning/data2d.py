@@ -2,7 +2,7 @@
 
 On disk a dataset is a directory::
 
-    manifest.json            generator config, seeds, counts, one entry (file, sha256, ...) per shard
+    manifest.json            generator config, seeds, counts, one entry (file, sha256) per shard
     shard-00000.npz          one scene: its parameters and all its directed tasks
     ...
 
@@ -18,7 +18,7 @@ workspace          (5,) float64      workspace box, the square [-1, 1]^2
 scene_index        () int64          global scene index (train scenes first, then unseen)
 split              () str            "train" or "unseen"
 starts, goals      (T, 2) float64    directed tasks, world frame (float32-representable)
-trajectories       (T, K, N, 2) f32  expert trajectories, ``[t, k, 0] == starts[t]``, ``[t, k, -1] == goals[t]``
+trajectories       (T, K, N, 2) f32  experts: ``[t, k, 0] == starts[t]``, ``[t, k, -1] == goals[t]``
 task_id            (T,) int64        unique per directed task
 config_sha256      () str            sha256 of the generator config and version (resume guard)
 =================  ================  ======================================================
@@ -43,8 +43,18 @@ import numpy as np
 
 from bfref.scene import Scene2D
 
-__all__ = ["Dataset2D", "load_dataset", "DEFAULT_CONFIG", "load_config", "validate_config",
-           "scene_plan", "generate_scene_shard", "write_npz", "generate_dataset", "GenerationSummary"]
+__all__ = [
+    "Dataset2D",
+    "load_dataset",
+    "DEFAULT_CONFIG",
+    "load_config",
+    "validate_config",
+    "scene_plan",
+    "generate_scene_shard",
+    "write_npz",
+    "generate_dataset",
+    "GenerationSummary",
+]
 
 FORMAT = "bridgeflow-pointmass2d/1"
 #: Bumped whenever the generator's output for a given config changes; part of ``config_sha256``,
@@ -64,11 +74,20 @@ DEFAULT_CONFIG: dict = {
     "time_reversal": True,
     "max_task_attempts": 10,
     "expert_attempts": 3,
-    "scene": {"occupancy": 0.3, "size_range": [0.05, 0.15], "box_fraction": 0.5,
-              "occupancy_grid": 128},
-    "expert": {"max_checks": 20000, "subdivide": 0.1,
-               "shortcut_iterations": 60, "shortcut_clearance": 0.02,
-               "smoothing": [0.02, 0.01, 0.005], "dense_checks_per_segment": 5},
+    "scene": {
+        "occupancy": 0.3,
+        "size_range": [0.05, 0.15],
+        "box_fraction": 0.5,
+        "occupancy_grid": 128,
+    },
+    "expert": {
+        "max_checks": 20000,
+        "subdivide": 0.1,
+        "shortcut_iterations": 60,
+        "shortcut_clearance": 0.02,
+        "smoothing": [0.02, 0.01, 0.005],
+        "dense_checks_per_segment": 5,
+    },
 }
 
 
@@ -104,7 +123,9 @@ def _merge(defaults: dict, given: dict, where: str) -> dict:
     unknown = sorted(set(given) - set(defaults))
     if unknown:
         prefix = f"{where}." if where else ""
-        raise ValueError(f"unknown config key {prefix}{unknown[0]} (allowed: {', '.join(sorted(defaults))})")
+        raise ValueError(
+            f"unknown config key {prefix}{unknown[0]} (allowed: {', '.join(sorted(defaults))})"
+        )
     out = {}
     for key, default in defaults.items():
         if key not in given:
@@ -140,9 +161,13 @@ def validate_config(given: dict) -> dict:
     if not (isinstance(cfg["margin"], (int, float)) and cfg["margin"] > 0):
         raise ValueError(f"config margin must be a number > 0, got {cfg['margin']!r}")
     if not (isinstance(cfg["min_task_distance"], (int, float)) and cfg["min_task_distance"] >= 0):
-        raise ValueError(f"config min_task_distance must be a number >= 0, got {cfg['min_task_distance']!r}")
+        raise ValueError(
+            f"config min_task_distance must be a number >= 0, got {cfg['min_task_distance']!r}"
+        )
     if not isinstance(cfg["time_reversal"], bool):
-        raise ValueError(f"config time_reversal must be true or false, got {cfg['time_reversal']!r}")
+        raise ValueError(
+            f"config time_reversal must be true or false, got {cfg['time_reversal']!r}"
+        )
     if not isinstance(cfg["name"], str) or not cfg["name"]:
         raise ValueError("config name must be a non-empty string")
     _expert_config(cfg)  # domain checks of the expert section
@@ -150,8 +175,15 @@ def validate_config(given: dict) -> dict:
 
     sc = cfg["scene"]
     try:  # domain checks of the scene section, on a throwaway scene with no obstacles
-        generate_scene(0, "train", 0, occupancy=0.0, size_range=tuple(sc["size_range"]),
-                       box_fraction=sc["box_fraction"], occupancy_grid=8)
+        generate_scene(
+            0,
+            "train",
+            0,
+            occupancy=0.0,
+            size_range=tuple(sc["size_range"]),
+            box_fraction=sc["box_fraction"],
+            occupancy_grid=8,
+        )
     except (TypeError, ValueError) as exc:
         raise ValueError(f"config scene: {exc}") from None
     if not 0.0 <= sc["occupancy"] <= 0.9:
@@ -177,7 +209,9 @@ def load_config(path) -> dict:
     except FileNotFoundError:
         raise ValueError(f"config file not found: {path}") from None
     except yaml.YAMLError as exc:
-        raise ValueError(f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+        raise ValueError(
+            f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}"
+        ) from None
     return validate_config(given or {})
 
 
@@ -201,8 +235,9 @@ def _seed31(*key) -> int:
     return int(np.random.default_rng(list(key)).integers(1, 2**31 - 1))
 
 
-def generate_scene_shard(cfg: dict, global_index: int, split: str, family_index: int,
-                         progress=None) -> dict:
+def generate_scene_shard(
+    cfg: dict, global_index: int, split: str, family_index: int, progress=None
+) -> dict:
     """All arrays of one scene's shard (see the module docstring), a pure function of the config.
 
     For task slot ``j`` and attempt ``a`` the task is drawn from
@@ -228,9 +263,15 @@ def generate_scene_shard(cfg: dict, global_index: int, split: str, family_index:
 
     seed, fam = cfg["seed"], FAMILIES[split]
     sc = cfg["scene"]
-    scene = generate_scene(seed, split, family_index, occupancy=sc["occupancy"],
-                           size_range=tuple(sc["size_range"]), box_fraction=sc["box_fraction"],
-                           occupancy_grid=sc["occupancy_grid"])
+    scene = generate_scene(
+        seed,
+        split,
+        family_index,
+        occupancy=sc["occupancy"],
+        size_range=tuple(sc["size_range"]),
+        box_fraction=sc["box_fraction"],
+        occupancy_grid=sc["occupancy_grid"],
+    )
     ecfg = _expert_config(cfg)
     margin = float(cfg["margin"])
     checker = FCLChecker2D(scene, margin)
@@ -246,9 +287,15 @@ def generate_scene_shard(cfg: dict, global_index: int, split: str, family_index:
             kept, dropped = [], False
             for k in range(K):
                 for r in range(cfg["expert_attempts"]):
-                    x, planned = expert_trajectory(checker, sc_checker, start, goal,
-                                                   _seed31(seed, fam, family_index, 2, j, a, k, r),
-                                                   N, ecfg)
+                    x, planned = expert_trajectory(
+                        checker,
+                        sc_checker,
+                        start,
+                        goal,
+                        _seed31(seed, fam, family_index, 2, j, a, k, r),
+                        N,
+                        ecfg,
+                    )
                     if not planned:
                         dropped = True
                         break
@@ -263,8 +310,10 @@ def generate_scene_shard(cfg: dict, global_index: int, split: str, family_index:
                 break
             failed_tasks += 1
         else:
-            raise ValueError(f"scene {global_index} ({split} {family_index}): task slot {j} failed "
-                             f"{cfg['max_task_attempts']} times (no expert trajectories found)")
+            raise ValueError(
+                f"scene {global_index} ({split} {family_index}): task slot {j} failed "
+                f"{cfg['max_task_attempts']} times (no expert trajectories found)"
+            )
         x = np.stack(kept)
         classes.append(count_homotopy_classes(x, start, goal, centres))
         starts.append(start)
@@ -283,14 +332,24 @@ def generate_scene_shard(cfg: dict, global_index: int, split: str, family_index:
         starts, goals, trajs, task_id = starts[order], goals[order], trajs[order], task_id[order]
     T = len(task_id)
     return {
-        "circles": scene.circles.copy(), "boxes": scene.boxes.copy(),
-        "workspace": scene.workspace.copy(), "scene_index": np.int64(global_index),
-        "split": np.array(split), "starts": starts.astype(np.float64),
-        "goals": goals.astype(np.float64), "trajectories": np.ascontiguousarray(trajs, np.float32),
-        "task_id": task_id.astype(np.int64), "config_sha256": np.array(config_sha256(cfg)),
-        "stats": {"tasks": T, "trajectories": T * K, "planned": len(classes) * K,
-                  "failed_tasks": failed_tasks,
-                  "failed_trajectories": failed_traj, "homotopy_classes": classes},
+        "circles": scene.circles.copy(),
+        "boxes": scene.boxes.copy(),
+        "workspace": scene.workspace.copy(),
+        "scene_index": np.int64(global_index),
+        "split": np.array(split),
+        "starts": starts.astype(np.float64),
+        "goals": goals.astype(np.float64),
+        "trajectories": np.ascontiguousarray(trajs, np.float32),
+        "task_id": task_id.astype(np.int64),
+        "config_sha256": np.array(config_sha256(cfg)),
+        "stats": {
+            "tasks": T,
+            "trajectories": T * K,
+            "planned": len(classes) * K,
+            "failed_tasks": failed_tasks,
+            "failed_trajectories": failed_traj,
+            "homotopy_classes": classes,
+        },
     }
 
 
@@ -332,12 +391,16 @@ def _read_shard(path: Path, *, expect_sha=None) -> dict:
     if not path.exists():
         raise ValueError(f"dataset shard {path.name} is missing from {path.parent}")
     if expect_sha is not None and _sha256(path) != expect_sha:
-        raise ValueError(f"dataset shard {path.name} is corrupt: its sha256 does not match the manifest")
+        raise ValueError(
+            f"dataset shard {path.name} is corrupt: its sha256 does not match the manifest"
+        )
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
     except Exception as exc:  # BadZipFile, ValueError, EOFError, OSError ...
-        raise ValueError(f"dataset shard {path.name} cannot be read: {type(exc).__name__}: {exc}") from None
+        raise ValueError(
+            f"dataset shard {path.name} cannot be read: {type(exc).__name__}: {exc}"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -376,7 +439,9 @@ def _work(args):
     return g, generate_scene_shard(cfg, g, split, i)
 
 
-def generate_dataset(cfg: dict, out, *, workers: int = 1, shard=(0, 1), progress=True) -> GenerationSummary:
+def generate_dataset(
+    cfg: dict, out, *, workers: int = 1, shard=(0, 1), progress=True
+) -> GenerationSummary:
     """Generate (or resume) the dataset of ``cfg`` into directory ``out``.
 
     Every scene becomes one shard, written atomically; existing shards generated from the same
@@ -419,17 +484,29 @@ def generate_dataset(cfg: dict, out, *, workers: int = 1, shard=(0, 1), progress
         if path.exists():
             z = _read_shard(path)
             if str(z.get("config_sha256")) != digest:
-                raise ValueError(f"{out} already holds shard {path.name} generated from a different "
-                                 f"config; use a fresh --out directory")
+                raise ValueError(
+                    f"{out} already holds shard {path.name} generated from a different "
+                    f"config; use a fresh --out directory"
+                )
             reused += 1
         else:
             todo.append((cfg, g, split, i))
     from tqdm import tqdm
 
-    bar = tqdm(total=len(todo) * cfg["tasks_per_scene"], unit="task", disable=not progress,
-               desc=f"generate {cfg['name']}", dynamic_ncols=True)
-    stats = {"tasks": 0, "trajectories": 0, "planned": 0, "failed_tasks": 0,
-             "failed_trajectories": 0}
+    bar = tqdm(
+        total=len(todo) * cfg["tasks_per_scene"],
+        unit="task",
+        disable=not progress,
+        desc=f"generate {cfg['name']}",
+        dynamic_ncols=True,
+    )
+    stats = {
+        "tasks": 0,
+        "trajectories": 0,
+        "planned": 0,
+        "failed_tasks": 0,
+        "failed_trajectories": 0,
+    }
     classes = []
     t0 = time.perf_counter()
 
@@ -460,12 +537,18 @@ def generate_dataset(cfg: dict, out, *, workers: int = 1, shard=(0, 1), progress
         manifest = str(write_manifest(cfg, out))
     planned = stats["planned"]
     return GenerationSummary(
-        scenes_generated=len(todo), scenes_reused=reused, tasks=stats["tasks"],
-        trajectories=stats["trajectories"], planned=planned, failed_tasks=stats["failed_tasks"],
+        scenes_generated=len(todo),
+        scenes_reused=reused,
+        tasks=stats["tasks"],
+        trajectories=stats["trajectories"],
+        planned=planned,
+        failed_tasks=stats["failed_tasks"],
         failed_trajectories=stats["failed_trajectories"],
         homotopy_classes_mean=float(np.mean(classes)) if classes else float("nan"),
-        seconds=seconds, planned_per_second=planned / seconds if seconds > 0 else float("nan"),
-        manifest=manifest)
+        seconds=seconds,
+        planned_per_second=planned / seconds if seconds > 0 else float("nan"),
+        manifest=manifest,
+    )
 
 
 def write_manifest(cfg: dict, out) -> Path:
@@ -480,8 +563,16 @@ def write_manifest(cfg: dict, out) -> Path:
         if str(z["config_sha256"]) != config_sha256(cfg):
             raise ValueError(f"dataset shard {path.name} was generated from a different config")
         T = int(z["task_id"].shape[0])
-        shards.append({"file": path.name, "sha256": _sha256(path), "scene_index": g,
-                       "split": split, "family_index": i, "tasks": T})
+        shards.append(
+            {
+                "file": path.name,
+                "sha256": _sha256(path),
+                "scene_index": g,
+                "split": split,
+                "family_index": i,
+                "tasks": T,
+            }
+        )
         totals[split] += 1
         tasks += T
     manifest = {
@@ -489,14 +580,22 @@ def write_manifest(cfg: dict, out) -> Path:
         "generator_version": GENERATOR_VERSION,
         "config": cfg,
         "config_sha256": config_sha256(cfg),
-        "seeds": {"family_seed": cfg["seed"],
-                  "scene_rng": "default_rng([seed, family, i]), family train=0 unseen=1",
-                  "task_rng": "default_rng([seed, family, i, 1, slot, attempt])",
-                  "ompl_seed": "default_rng([seed, family, i, 2, slot, attempt, k, try]).integers(1, 2**31 - 1)"},
-        "counts": {"scenes": len(shards), "train_scenes": totals["train"],
-                   "unseen_scenes": totals["unseen"], "tasks": tasks,
-                   "experts_per_task": cfg["experts_per_task"], "waypoints": cfg["waypoints"],
-                   "trajectories": tasks * cfg["experts_per_task"]},
+        "seeds": {
+            "family_seed": cfg["seed"],
+            "scene_rng": "default_rng([seed, family, i]), family train=0 unseen=1",
+            "task_rng": "default_rng([seed, family, i, 1, slot, attempt])",
+            "ompl_seed": "default_rng([seed, family, i, 2, slot, attempt, k, try])"
+            ".integers(1, 2**31 - 1)",
+        },
+        "counts": {
+            "scenes": len(shards),
+            "train_scenes": totals["train"],
+            "unseen_scenes": totals["unseen"],
+            "tasks": tasks,
+            "experts_per_task": cfg["experts_per_task"],
+            "waypoints": cfg["waypoints"],
+            "trajectories": tasks * cfg["experts_per_task"],
+        },
         "shards": shards,
     }
     path = out / "manifest.json"
@@ -529,7 +628,9 @@ def load_dataset(path, *, verify: bool = True) -> Dataset2D:
     except FileNotFoundError:
         raise ValueError(f"dataset manifest not found: {mpath}") from None
     except json.JSONDecodeError as exc:
-        raise ValueError(f"dataset manifest {mpath} is not valid JSON: {exc.msg} (line {exc.lineno})") from None
+        raise ValueError(
+            f"dataset manifest {mpath} is not valid JSON: {exc.msg} (line {exc.lineno})"
+        ) from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise ValueError(f"{mpath} is not a {FORMAT} manifest")
     scenes, split, starts, goals, trajs, sidx, tid = [], [], [], [], [], [], []
@@ -539,8 +640,12 @@ def load_dataset(path, *, verify: bool = True) -> Dataset2D:
             if int(z["scene_index"]) != g or int(entry["scene_index"]) != g:
                 raise ValueError("scene index out of order")
             T = z["task_id"].shape[0]
-            if z["trajectories"].dtype != np.float32 or z["trajectories"].shape[0] != T \
-                    or z["starts"].shape != (T, 2) or z["goals"].shape != (T, 2):
+            if (
+                z["trajectories"].dtype != np.float32
+                or z["trajectories"].shape[0] != T
+                or z["starts"].shape != (T, 2)
+                or z["goals"].shape != (T, 2)
+            ):
                 raise ValueError("array shapes do not agree")
             scene = Scene2D(z["circles"], z["boxes"], z["workspace"])
         except (KeyError, ValueError) as exc:
@@ -557,7 +662,13 @@ def load_dataset(path, *, verify: bool = True) -> Dataset2D:
     shapes = {t.shape[1:] for t in trajs}
     if len(shapes) != 1:
         raise ValueError(f"dataset shards in {path} disagree on (K, N, 2): {sorted(shapes)}")
-    return Dataset2D(scenes=scenes, scene_split=np.array(split), starts=np.concatenate(starts),
-                     goals=np.concatenate(goals), trajectories=np.concatenate(trajs),
-                     scene_index=np.concatenate(sidx), task_id=np.concatenate(tid),
-                     config=manifest["config"])
+    return Dataset2D(
+        scenes=scenes,
+        scene_split=np.array(split),
+        starts=np.concatenate(starts),
+        goals=np.concatenate(goals),
+        trajectories=np.concatenate(trajs),
+        scene_index=np.concatenate(sidx),
+        task_id=np.concatenate(tid),
+        config=manifest["config"],
+    )

@@ -36,8 +36,17 @@ import numpy as np
 
 from bfref.metrics import dense_points
 
-__all__ = ["ExpertConfig", "import_ompl", "rrt_connect", "shortcut", "smooth_resample",
-           "trajectory_free", "expert_trajectory", "homotopy_signatures", "count_homotopy_classes"]
+__all__ = [
+    "ExpertConfig",
+    "import_ompl",
+    "rrt_connect",
+    "shortcut",
+    "smooth_resample",
+    "trajectory_free",
+    "expert_trajectory",
+    "homotopy_signatures",
+    "count_homotopy_classes",
+]
 
 
 @dataclass(frozen=True)
@@ -68,9 +77,13 @@ class ExpertConfig:
         if not self.subdivide > 0:
             raise ValueError(f"expert.subdivide must be > 0, got {self.subdivide}")
         if int(self.shortcut_iterations) < 0 or self.shortcut_clearance < 0:
-            raise ValueError("expert.shortcut_iterations and expert.shortcut_clearance must be >= 0")
+            raise ValueError(
+                "expert.shortcut_iterations and expert.shortcut_clearance must be >= 0"
+            )
         if len(self.smoothing) == 0 or any(d < 0 for d in self.smoothing):
-            raise ValueError(f"expert.smoothing must be a non-empty list of values >= 0, got {self.smoothing}")
+            raise ValueError(
+                f"expert.smoothing must be a non-empty list of values >= 0, got {self.smoothing}"
+            )
         if int(self.dense_checks_per_segment) < 0:
             raise ValueError("expert.dense_checks_per_segment must be >= 0")
 
@@ -82,8 +95,10 @@ def import_ompl():
         from ompl import geometric as og
         from ompl import util as ou
     except ImportError:
-        raise ValueError("OMPL is not installed: pip install 'ompl>=2.0,<2.1' "
-                         "(needed to generate expert trajectories)") from None
+        raise ValueError(
+            "OMPL is not installed: pip install 'ompl>=2.0,<2.1' "
+            "(needed to generate expert trajectories)"
+        ) from None
     ou.setLogLevel(ou.LOG_NONE)  # setSeed before each plan logs a (harmless) error otherwise
     return ob, og, ou
 
@@ -155,7 +170,9 @@ def rrt_connect(checker, start, goal, seed: int, config: ExpertConfig = ExpertCo
     if not ss.haveExactSolutionPath() or "Exact" not in str(status):
         return None
     path = ss.getSolutionPath()
-    pts = np.array([[path.getState(i)[0], path.getState(i)[1]] for i in range(path.getStateCount())])
+    pts = np.array(
+        [[path.getState(i)[0], path.getState(i)[1]] for i in range(path.getStateCount())]
+    )
     pts[0], pts[-1] = start, goal
     return pts
 
@@ -167,11 +184,13 @@ def _segment_points(a, b, step: float) -> np.ndarray:
 
 
 def _subdivide(path: np.ndarray, step: float) -> np.ndarray:
-    pieces = [_segment_points(a, b, step)[:-1] for a, b in zip(path[:-1], path[1:])]
+    pieces = [_segment_points(a, b, step)[:-1] for a, b in zip(path[:-1], path[1:], strict=True)]
     return np.concatenate(pieces + [path[-1:]], axis=0)
 
 
-def shortcut(path, segment_checker, rng: np.random.Generator, config: ExpertConfig = ExpertConfig()):
+def shortcut(
+    path, segment_checker, rng: np.random.Generator, config: ExpertConfig = ExpertConfig()
+):
     """Shorten a free polyline by joining vertices whose straight segment is free.
 
     Parameters
@@ -193,7 +212,7 @@ def shortcut(path, segment_checker, rng: np.random.Generator, config: ExpertConf
             break
         i, j = sorted(rng.choice(len(pts), size=2, replace=False).tolist())
         if j - i >= 2 and seg_free(pts[i], pts[j]):
-            pts = pts[:i + 1] + pts[j:]
+            pts = pts[: i + 1] + pts[j:]
     out, i = [pts[0]], 0
     while i < len(pts) - 1:
         j = len(pts) - 1
@@ -264,13 +283,14 @@ def trajectory_free(checker, trajectory, checks_per_segment: int = 5) -> bool:
     """
     x = np.asarray(trajectory, dtype=np.float64)
     seg_free = checker.segment_free
-    if not all(seg_free(a, b) for a, b in zip(x[:-1].tolist(), x[1:].tolist())):
+    if not all(seg_free(a, b) for a, b in zip(x[:-1].tolist(), x[1:].tolist(), strict=True)):
         return False
     return checker.segment_free_points(dense_points(x[None], int(checks_per_segment))[0])
 
 
-def expert_trajectory(checker, shortcut_checker, start, goal, seed: int, n: int,
-                      config: ExpertConfig = ExpertConfig()):
+def expert_trajectory(
+    checker, shortcut_checker, start, goal, seed: int, n: int, config: ExpertConfig = ExpertConfig()
+):
     """One expert trajectory (RRT-Connect, shortcut, smooth, resample, dense re-check).
 
     Parameters

@@ -36,9 +36,17 @@ def occupied_fraction(scene: Scene2D, resolution: int = 128) -> float:
     return float(np.mean(sd < 0.0))
 
 
-def generate_scene(seed: int, family: str, index: int, *, occupancy: float = 0.3,
-                   size_range=(0.05, 0.15), box_fraction: float = 0.5,
-                   occupancy_grid: int = 128, max_obstacles: int = 400) -> Scene2D:
+def generate_scene(
+    seed: int,
+    family: str,
+    index: int,
+    *,
+    occupancy: float = 0.3,
+    size_range=(0.05, 0.15),
+    box_fraction: float = 0.5,
+    occupancy_grid: int = 128,
+    max_obstacles: int = 400,
+) -> Scene2D:
     """Scene ``index`` of family ``(seed, family)``.
 
     Parameters
@@ -101,17 +109,22 @@ def check_task(checker, start, goal, *, min_distance: float = 0.0) -> None:
         if p.shape != (2,) or not np.all(np.isfinite(p)):
             raise ValueError(f"{name} must be a finite point (2,), got {p.tolist()}")
         if checker.occupied(p):
-            raise ValueError(f"{name} {tuple(p.tolist())} is inside an obstacle or closer than the "
-                             f"margin {checker.margin:g} to one (or to the workspace wall)")
+            raise ValueError(
+                f"{name} {tuple(p.tolist())} is inside an obstacle or closer than the "
+                f"margin {checker.margin:g} to one (or to the workspace wall)"
+            )
     d = float(np.linalg.norm(goal - start))
     if d == 0.0:
         raise ValueError(f"start equals goal {tuple(start.tolist())}")
     if d < min_distance:
-        raise ValueError(f"||goal - start|| = {d:.3g} is below the minimum task distance {min_distance:g}")
+        raise ValueError(
+            f"||goal - start|| = {d:.3g} is below the minimum task distance {min_distance:g}"
+        )
 
 
-def sample_task(checker, rng: np.random.Generator, *, min_distance: float = 1.0,
-                max_draws: int = 10000):
+def sample_task(
+    checker, rng: np.random.Generator, *, min_distance: float = 1.0, max_draws: int = 10000
+):
     """Draw a free start and goal at least ``min_distance`` apart, rounded to float32 values.
 
     Parameters
@@ -137,6 +150,8 @@ def sample_task(checker, rng: np.random.Generator, *, min_distance: float = 1.0,
                 return q, p
         free_points.append(p)
     if not free_points:
-        raise ValueError(f"the scene has no free space: none of {max_draws} sampled points is free "
-                         f"with margin {checker.margin:g}")
+        raise ValueError(
+            f"the scene has no free space: none of {max_draws} sampled points is free "
+            f"with margin {checker.margin:g}"
+        )
     raise ValueError(f"no pair of free points at least {min_distance:g} apart in {max_draws} draws")

@@ -88,7 +88,9 @@ def test_is_free_returns_python_bool():
 def test_trajectories_free_matches_dense_analytic_check():
     scene = load_dataset(FIXTURE).scenes[1]
     rng = np.random.default_rng(5)
-    x = np.cumsum(rng.normal(scale=0.03, size=(40, 16, 2)), axis=1) + rng.uniform(-0.8, 0.8, (40, 1, 2))
+    x = np.cumsum(rng.normal(scale=0.03, size=(40, 16, 2)), axis=1) + rng.uniform(
+        -0.8, 0.8, (40, 1, 2)
+    )
     got = FCLChecker2D(scene, 0.01).trajectories_free(x, 4)
     sd = scene.signed_distance(dense_points(x, 4))
     expect = ~(sd < 0.01).any(axis=1)
@@ -114,7 +116,7 @@ def test_segment_free_agrees_with_dense_analytic_sampling():
         cx, cy = scene.workspace[:2]
         a = rng.uniform(-1, 1, (250, 2)) + [cx, cy]
         b = a + rng.normal(scale=0.15, size=(250, 2))
-        got = np.array([chk.segment_free(p, q) for p, q in zip(a, b)])
+        got = np.array([chk.segment_free(p, q) for p, q in zip(a, b, strict=True)])
         sd = scene.signed_distance(dense_points(np.stack([a, b], 1), 999)).min(axis=1)
         keep = np.abs(sd - 0.01) > 1e-4
         np.testing.assert_array_equal(got[keep], sd[keep] >= 0.01)
@@ -124,4 +126,6 @@ def test_segment_free_agrees_with_dense_analytic_sampling():
     # a zero-length motion is a point query
     chk = FCLChecker2D(Scene2D([[0.0, 0.0, 0.2]], np.zeros((0, 5))), 0.01)
     assert chk.segment_free([0.5, 0.5], [0.5, 0.5]) and not chk.segment_free([0.1, 0.0], [0.1, 0.0])
-    assert not chk.segment_free([-0.5, 0.0], [0.5, 0.0]) and chk.segment_free([-0.5, 0.3], [0.5, 0.3])
+    assert not chk.segment_free([-0.5, 0.0], [0.5, 0.0]) and chk.segment_free(
+        [-0.5, 0.3], [0.5, 0.3]
+    )

@@ -1,7 +1,6 @@
-"""PointMass2D dataset: the committed fixture, reproducibility, resume, corrupt shards, bad input."""
+"""PointMass2D dataset: committed fixture, reproducibility, resume, corrupt shards, bad input."""
 
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -13,10 +12,19 @@ import numpy as np
 import pytest
 
 from bflightning.collision2d import FCLChecker2D
-from bflightning.data2d import (Dataset2D, generate_dataset, load_config, load_dataset,
-                                validate_config)
-from bflightning.experts2d import (count_homotopy_classes, expert_trajectory, import_ompl,
-                                   rrt_connect)
+from bflightning.data2d import (
+    Dataset2D,
+    generate_dataset,
+    load_config,
+    load_dataset,
+    validate_config,
+)
+from bflightning.experts2d import (
+    count_homotopy_classes,
+    expert_trajectory,
+    import_ompl,
+    rrt_connect,
+)
 from bflightning.scenes2d import check_task, generate_scene, occupied_fraction, sample_task
 from bfref import metrics
 from bfref.scene import Scene2D
@@ -26,8 +34,13 @@ FIXTURE = ROOT / "fixtures/data/pointmass2d-tiny"
 TINY = ROOT / "configs/data/pointmass2d-tiny.yaml"
 
 # a very small config for the sharding test (2 scenes, 1 task, 2 experts)
-MINI = {"name": "mini", "seed": 3, "scenes": {"train": 1, "unseen": 1}, "tasks_per_scene": 1,
-        "experts_per_task": 2}
+MINI = {
+    "name": "mini",
+    "seed": 3,
+    "scenes": {"train": 1, "unseen": 1},
+    "tasks_per_scene": 1,
+    "experts_per_task": 2,
+}
 
 
 @pytest.fixture(scope="module")
@@ -45,8 +58,12 @@ def test_fixture_follows_the_contract(ds):
     assert np.sum(ds.scene_split == "train") >= 4 and np.sum(ds.scene_split == "unseen") >= 2
     assert len(ds.scenes) == len(ds.scene_split)
     assert len(np.unique(ds.task_id)) == T
-    np.testing.assert_array_equal(ds.trajectories[:, :, 0], np.broadcast_to(ds.starts[:, None], (T, K, 2)))
-    np.testing.assert_array_equal(ds.trajectories[:, :, -1], np.broadcast_to(ds.goals[:, None], (T, K, 2)))
+    np.testing.assert_array_equal(
+        ds.trajectories[:, :, 0], np.broadcast_to(ds.starts[:, None], (T, K, 2))
+    )
+    np.testing.assert_array_equal(
+        ds.trajectories[:, :, -1], np.broadcast_to(ds.goals[:, None], (T, K, 2))
+    )
     assert np.all(np.linalg.norm(ds.goals - ds.starts, axis=1) >= 1.0)
     assert set(ds.config) >= {"seed", "scenes", "experts_per_task", "waypoints", "margin"}
     size = sum(f.stat().st_size for f in FIXTURE.iterdir())
@@ -57,9 +74,15 @@ def test_fixture_trajectories_are_valid_by_the_analytic_metric(ds):
     """Independent oracle: bfref's analytic checker at the benchmark's check density."""
     for t in range(len(ds.task_id)):
         scene = ds.scenes[ds.scene_index[t]]
-        m = metrics.evaluate(ds.trajectories[t].astype(np.float64), scene, margin=0.01,
-                             checks_per_segment=10, start=ds.starts[t], goal=ds.goals[t],
-                             endpoint_tolerance=0.0)
+        m = metrics.evaluate(
+            ds.trajectories[t].astype(np.float64),
+            scene,
+            margin=0.01,
+            checks_per_segment=10,
+            start=ds.starts[t],
+            goal=ds.goals[t],
+            endpoint_tolerance=0.0,
+        )
         assert m.n_valid == ds.trajectories.shape[1], f"task {ds.task_id[t]}"
 
 
@@ -79,8 +102,12 @@ def test_time_reversal_pairs(ds):
 def test_scenes_are_pure_functions_of_seed_and_index(ds):
     cfg = ds.config
     sc = cfg["scene"]
-    kwargs = dict(occupancy=sc["occupancy"], size_range=tuple(sc["size_range"]),
-                  box_fraction=sc["box_fraction"], occupancy_grid=sc["occupancy_grid"])
+    kwargs = dict(
+        occupancy=sc["occupancy"],
+        size_range=tuple(sc["size_range"]),
+        box_fraction=sc["box_fraction"],
+        occupancy_grid=sc["occupancy_grid"],
+    )
     n_train = cfg["scenes"]["train"]
     for g, scene in enumerate(ds.scenes):
         split, i = ("train", g) if g < n_train else ("unseen", g - n_train)
@@ -108,15 +135,24 @@ def test_regenerating_tiny_reproduces_the_fixture(tmp_path):
 
 def test_interrupted_generation_resumes_to_the_same_dataset(tmp_path):
     out = tmp_path / "tiny"
-    cmd = [sys.executable, "-m", "cli.main", "generate", "--config", str(TINY), "--out", str(out),
-           "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cli.main",
+        "generate",
+        "--config",
+        str(TINY),
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 120
         while not list(out.glob("shard-*.npz")) and time.monotonic() < deadline:
             assert proc.poll() is None, "generation ended before it could be interrupted"
             time.sleep(0.02)
-        time.sleep(0.3)
+        time.sleep(0.1)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
@@ -189,14 +225,17 @@ def test_shards_hold_no_pickles():
 
 
 # -- bad input -----------------------------------------------------------------------------------
-@pytest.mark.parametrize("given, match", [
-    ({"tasks": 3}, "unknown config key tasks"),
-    ({"expert": {"resolution": 0.1}}, r"unknown config key expert\.resolution"),
-    ({"scene": {"occupancy": 0.95}}, "occupancy"),
-    ({"experts_per_task": 0}, "experts_per_task"),
-    ({"margin": -1}, "margin"),
-    ({"expert": {"smoothing": []}}, "smoothing"),
-])
+@pytest.mark.parametrize(
+    "given, match",
+    [
+        ({"tasks": 3}, "unknown config key tasks"),
+        ({"expert": {"resolution": 0.1}}, r"unknown config key expert\.resolution"),
+        ({"scene": {"occupancy": 0.95}}, "occupancy"),
+        ({"experts_per_task": 0}, "experts_per_task"),
+        ({"margin": -1}, "margin"),
+        ({"expert": {"smoothing": []}}, "smoothing"),
+    ],
+)
 def test_bad_config(given, match):
     with pytest.raises(ValueError, match=match):
         validate_config(given)
@@ -205,11 +244,26 @@ def test_bad_config(given, match):
 def test_cli_reports_unknown_key_in_one_line(tmp_path):
     cfg = tmp_path / "bad.yaml"
     cfg.write_text("name: x\nwaypoint: 64\n")
-    r = subprocess.run([sys.executable, "-m", "cli.main", "generate", "--config", str(cfg),
-                        "--out", str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cli.main",
+            "generate",
+            "--config",
+            str(cfg),
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2
-    assert r.stderr.strip().splitlines() == ["bf: error: unknown config key waypoint (allowed: "
-                                             + r.stderr.split("(allowed: ")[1].strip()]
+    assert r.stderr.strip().splitlines() == [
+        "bf: error: unknown config key waypoint (allowed: "
+        + r.stderr.split("(allowed: ")[1].strip()
+    ]
     assert "Traceback" not in r.stderr
 
 
@@ -245,7 +299,7 @@ def test_missing_ompl(monkeypatch):
         generate_dataset(validate_config(MINI), "/nonexistent-never-created", progress=False)
 
 
-# -- the expert pipeline -----------------------------------------------------------------------------
+# -- the expert pipeline ---------------------------------------------------------------------
 def test_expert_is_deterministic_and_seed_dependent():
     scene, chk = _scene_and_checker()
     wide = FCLChecker2D(scene, 0.03)
@@ -267,8 +321,10 @@ def test_homotopy_classes_oracle():
     above = np.array([[-1.0, 0.0], [0.0, 0.5], [1.0, 0.0]])
     above2 = np.array([[-1.0, 0.0], [-0.5, 0.8], [0.5, 0.7], [1.0, 0.0]])
     below = above * [1.0, -1.0]
-    loop = np.array([[-1.0, 0.0], [0.0, 0.5], [0.6, 0.0], [0.0, -0.5], [-0.6, 0.0], [0.0, 0.6],
-                     [1.0, 0.0]])
+    loop = np.array(
+        [[-1.0, 0.0], [0.0, 0.5], [0.6, 0.0], [0.0, -0.5], [-0.6, 0.0], [0.0, 0.6], [1.0, 0.0]]
+    )
+
     def resample(poly, n=200):  # same N for all, fine enough that no vertex is cut
         u = np.linspace(0, len(poly) - 1, n)
         return np.stack([np.interp(u, np.arange(len(poly)), poly[:, i]) for i in range(2)], -1)

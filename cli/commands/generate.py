@@ -19,14 +19,33 @@ def parse_shard(value: str):
 
 
 @click.command("generate")
-@click.option("--config", "config_path", required=True, type=click.Path(dir_okay=False),
-              help="Generator config, e.g. configs/data/pointmass2d-small.yaml.")
-@click.option("--out", default=None, type=click.Path(file_okay=False),
-              help="Output directory [default: data/<config name>].")
-@click.option("--workers", default=1, show_default=True, type=click.IntRange(min=1),
-              help="Worker processes (one scene per job).")
-@click.option("--shard", "shard", default="0/1", show_default=True,
-              help="Generate only scenes with index = i mod n (split a run across machines).")
+@click.option(
+    "--config",
+    "config_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="Generator config, e.g. configs/data/pointmass2d-small.yaml.",
+)
+@click.option(
+    "--out",
+    default=None,
+    type=click.Path(file_okay=False),
+    help="Output directory [default: data/<config name>].",
+)
+@click.option(
+    "--workers",
+    default=1,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Worker processes (one scene per job).",
+)
+@click.option(
+    "--shard",
+    "shard",
+    default="0/1",
+    show_default=True,
+    help="Generate only scenes with index = i mod n (split a run across machines).",
+)
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def generate(config_path, out, workers, shard, no_progress, as_json):
@@ -46,11 +65,16 @@ def generate(config_path, out, workers, shard, no_progress, as_json):
     if as_json:
         click.echo(json.dumps(asdict(s)))
         return
-    click.echo(f"{out}: {s.scenes_generated} scenes generated, {s.scenes_reused} reused; "
-               f"{s.tasks} directed tasks, {s.trajectories} trajectories written "
-               f"({s.planned} planned, time reversal gives the rest); failures: "
-               f"{s.failed_tasks} tasks, {s.failed_trajectories} trajectories; "
-               f"mean homotopy classes per task {s.homotopy_classes_mean:.2f}; "
-               f"{s.seconds:.1f} s, {s.planned_per_second:.1f} planned trajectories/s")
-    click.echo(f"manifest: {s.manifest}" if s.manifest else
-               "manifest not written yet: other shards of this config are missing")
+    click.echo(
+        f"{out}: {s.scenes_generated} scenes generated, {s.scenes_reused} reused; "
+        f"{s.tasks} directed tasks, {s.trajectories} trajectories written "
+        f"({s.planned} planned, time reversal gives the rest); failures: "
+        f"{s.failed_tasks} tasks, {s.failed_trajectories} trajectories; "
+        f"mean homotopy classes per task {s.homotopy_classes_mean:.2f}; "
+        f"{s.seconds:.1f} s, {s.planned_per_second:.1f} planned trajectories/s"
+    )
+    click.echo(
+        f"manifest: {s.manifest}"
+        if s.manifest
+        else "manifest not written yet: other shards of this config are missing"
+    )
