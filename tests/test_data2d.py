@@ -353,3 +353,23 @@ def test_small_and_paper_configs_are_valid():
     assert small["scenes"] == {"train": 40, "unseen": 10} and small["experts_per_task"] == 20
     assert paper["scenes"] == {"train": 150, "unseen": 50} and paper["tasks_per_scene"] == 500
     assert small["waypoints"] == paper["waypoints"] == 64
+
+
+def test_cli_generate_summary_json(tmp_path, capsys):
+    from cli.main import main
+
+    cfg = tmp_path / "mini.yaml"
+    cfg.write_text(json.dumps(MINI))  # JSON is YAML
+    main(
+        ["generate", "--config", str(cfg), "--out", str(tmp_path / "o"), "--json", "--no-progress"]
+    )
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert s["tasks"] == 4 and s["trajectories"] == 8 and s["planned"] == 4
+    assert s["scenes_generated"] == 2 and s["manifest"].endswith("manifest.json")
+    assert s["planned_per_second"] > 0 and s["failed_tasks"] >= 0
+    ds = load_dataset(tmp_path / "o")
+    assert ds.trajectories.shape == (4, 2, 64, 2) and list(ds.scene_split) == ["train", "unseen"]
+    with pytest.raises(SystemExit) as exc:
+        main(["generate", "--config", str(cfg), "--out", str(tmp_path / "o"), "--shard", "2/2"])
+    assert exc.value.code == 2
+    assert "--shard i/n needs 0 <= i < n" in capsys.readouterr().err
