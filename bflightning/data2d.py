@@ -283,7 +283,12 @@ def generate_scene_shard(
     for j in range(cfg["tasks_per_scene"]):
         for a in range(cfg["max_task_attempts"]):
             rng = np.random.default_rng([seed, fam, family_index, 1, j, a])
-            start, goal = sample_task(checker, rng, min_distance=float(cfg["min_task_distance"]))
+            try:
+                start, goal = sample_task(
+                    checker, rng, min_distance=float(cfg["min_task_distance"])
+                )
+            except ValueError as exc:
+                raise ValueError(f"scene {global_index} ({split} {family_index}): {exc}") from None
             kept, dropped = [], False
             for k in range(K):
                 for r in range(cfg["expert_attempts"]):

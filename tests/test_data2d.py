@@ -373,3 +373,9 @@ def test_cli_generate_summary_json(tmp_path, capsys):
         main(["generate", "--config", str(cfg), "--out", str(tmp_path / "o"), "--shard", "2/2"])
     assert exc.value.code == 2
     assert "--shard i/n needs 0 <= i < n" in capsys.readouterr().err
+
+
+def test_generation_reports_a_scene_without_free_space(tmp_path):
+    cfg = validate_config({**MINI, "scene": {"occupancy": 0.9, "size_range": [1.5, 1.5]}})
+    with pytest.raises(ValueError, match=r"scene 0 \(train 0\): the scene has no free space"):
+        generate_dataset(cfg, tmp_path, progress=False)
