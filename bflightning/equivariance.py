@@ -262,7 +262,7 @@ def check_equivariance(net: nn.Module, scenes: Sequence[Scene2D], *, transforms:
     from bfref import sampler as ref_sampler
     from bfref.testing import random_se2
 
-    tol = dict(TOLERANCES, **(tolerances or {}))
+    tol = {**TOLERANCES, **(tolerances or {})}
     rng = np.random.default_rng(seed)
     channels = _channels(net, channels)
     size = float(getattr(net, "map_size", 3.0))
