@@ -43,7 +43,8 @@ from bflightning.network import PlannerNet
 
 __all__ = ["SCHEDULES", "alphas_cumprod", "ddim_timesteps", "inpaint_endpoints", "collision_cost",
            "smoothness_cost", "guide", "ddim_sample", "DiffusionPlanner", "DiffusionModule",
-           "default_planner_settings", "is_diffusion_checkpoint", "load_diffusion"]
+           "default_planner_settings", "is_diffusion_checkpoint", "load_diffusion",
+           "run_cli"]
 
 SCHEDULES = ("cosine", "linear")
 
@@ -447,18 +448,33 @@ def load_diffusion(path, *, name: str | None = None) -> DiffusionPlanner:
     return DiffusionPlanner(module.net.eval(), settings, name or default)
 
 
-if __name__ == "__main__":  # python -m bflightning.diffusion --config configs/baselines/mpd.yaml
+def run_cli(args) -> None:
+    """Train a :class:`DiffusionModule` with LightningCLI ``fit`` (the baseline's ``bf fit``).
+
+    ``args`` are LightningCLI arguments, e.g. ``["--config", "configs/baselines/mpd.yaml"]``;
+    the map settings of the data are linked into the model as in ``bf fit``.
+    """
     import sys
 
     from lightning.pytorch.cli import LightningCLI
 
     from bflightning.datamodule import PlannerDataModule
 
-    class _CLI(LightningCLI):
+    class DiffusionCLI(LightningCLI):
         def add_arguments_to_parser(self, parser):
             parser.link_arguments("data.map_channels", "model.map_channels")
             parser.link_arguments("data.map_size", "model.map_size")
             parser.link_arguments("data.map_resolution", "model.map_resolution")
 
-    _CLI(DiffusionModule, PlannerDataModule, args=["fit", *sys.argv[1:]],
-         save_config_kwargs={"overwrite": True})
+    argv, sys.argv = sys.argv, sys.argv[:1]
+    try:
+        DiffusionCLI(DiffusionModule, PlannerDataModule, args=["fit", *args],
+                     save_config_kwargs={"overwrite": True})
+    finally:
+        sys.argv = argv
+
+
+if __name__ == "__main__":  # python -m bflightning.diffusion --config configs/baselines/mpd.yaml
+    import sys
+
+    run_cli(sys.argv[1:])
