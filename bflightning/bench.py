@@ -84,29 +84,25 @@ def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None
 
     checkpoints = dict(checkpoints or {})
     loaded = {name: load_method(path, name=name) for name, path in checkpoints.items()}
-    if net_kwargs is None and "bridgeflow" in loaded:
-        net = loaded["bridgeflow"].net
-        net_kwargs = None  # the same architecture: copy below
-        template = net
-    else:
-        template = None
-    net_kwargs = dict(net_kwargs or {})
-
-    def fresh():
-        if template is not None:
-            import copy
-
-            return copy.deepcopy(template).eval()
-        return PlannerNet(**net_kwargs).eval()
-
+    arch = dict(net_kwargs or {})
     flow = {"sigma": 0.5, "pin_endpoints": False, "map_channels": ["occupancy", "sdf"], "map_size": 3.0,
             "map_resolution": 64, "omega": 1.0}
-    if template is not None:
-        flow.update({k: loaded["bridgeflow"].settings[k] for k in ("map_channels", "map_size", "map_resolution")
-                     if k in loaded["bridgeflow"].settings})
+    if net_kwargs is None and "bridgeflow" in checkpoints:  # the trained model's architecture
+        from bflightning.checkpoint import load_planner
+
+        _, hp = load_planner(checkpoints["bridgeflow"])
+        arch = dict(hp["net"])
+        flow.update({k: hp["planner"][k] for k in ("map_channels", "map_size", "map_resolution")
+                     if k in hp["planner"]})
     else:
-        flow["map_resolution"] = int(net_kwargs.get("map_resolution", 64))
-        flow["map_size"] = float(net_kwargs.get("map_size", 3.0))
+        flow["map_resolution"] = int(arch.get("map_resolution", 64))
+        flow["map_size"] = float(arch.get("map_size", 3.0))
+        if "map_channels" in arch:
+            flow["map_channels"] = ["occupancy", "sdf"][: int(arch["map_channels"])]
+
+    def fresh():
+        return PlannerNet(**arch).eval()
+
     maps = {k: flow[k] for k in ("map_channels", "map_size", "map_resolution")}
     made = {
         "bridgeflow": lambda: FlowPlanner(fresh(), {**flow, "prior": "bridge"}, "bridgeflow"),
