@@ -399,7 +399,7 @@ def draw_flow_steps(planner: FlowPlanner, scene: Scene2D, start, goal, path, *, 
     from bflightning.scene import canonical_map, canonical_signed_distance
 
     s = planner.settings
-    if s.get("prior", "bridge") != "bridge":
+    if not isinstance(planner, FlowPlanner) or s.get("prior", "bridge") != "bridge":
         raise ValueError("--figure needs a bridge-prior checkpoint (bflightning.sampler.plan draws the bridge)")
     size, res = float(s.get("map_size", 3.0)), int(s.get("map_resolution", 64))
     ch = tuple(s.get("map_channels", ("occupancy", "sdf")))
