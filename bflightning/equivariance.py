@@ -227,7 +227,7 @@ def _world_velocity(net_field, x_world, start, goal, maps, t, omega, dtype):
     return canon.velocity_to_world(v, start, goal)
 
 
-def check_equivariance(net: nn.Module, scenes: Sequence[Scene2D], *, transforms: int = 4,
+def check_equivariance(net: nn.Module, scenes: Sequence[Scene2D], *, transforms: int = 16,
                        candidates: int = 4, steps: int = 2, sigma: float = 0.3, omega: float = 2.0,
                        max_translation: float = 10.0, reference_tasks: int = 2,
                        channels: Sequence[str] | None = None, n_waypoints: int | None = None,

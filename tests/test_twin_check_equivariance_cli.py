@@ -3,8 +3,19 @@
 import json
 
 import pytest
+import torch
 
 from cli.main import main
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    # tiny tensors: on the shared 2-core machine two OpenMP threads spin against other jobs and
+    # were measured 10-25x slower than one (e.g. 21 s vs 0.8 s for one small equivariance check)
+    n = torch.get_num_threads()
+    yield
+    assert torch.get_num_threads() == n  # the command restores the thread count
+
 
 FAST = ["--transforms", "1", "--candidates", "1", "--steps", "1", "--reference-tasks", "1"]
 
@@ -45,3 +56,32 @@ def test_bad_input_is_a_one_line_error(args, msg, capsys):
     code, out, err = run([*FAST, *args], capsys)
     assert code == 2 and err.startswith("bf: error:") and msg in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_passes_on_a_saved_checkpoint(tmp_path, capsys):
+    import torch
+
+    from bflightning.checkpoint import save_planner
+    from bflightning.module import BridgeFlowModule
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(5)
+        module = BridgeFlowModule(n_waypoints=16, base_width=8, map_width=8, map_features=4,
+                                  cond_dim=16, map_channels=("sdf",), map_resolution=32)
+    path = save_planner(module, tmp_path / "planner.pt")
+    code, out, err = run([*FAST, "--checkpoint", str(path), "--json"], capsys)
+    assert code == 0, err
+    assert json.loads(out)["passed"] is True
+
+
+def test_exits_non_zero_naming_each_failing_check(monkeypatch, capsys):
+    from bflightning import equivariance
+
+    monkeypatch.setitem(equivariance.TOLERANCES, ("plan_guided", "float64"), -1.0)
+    monkeypatch.setitem(equivariance.TOLERANCES, ("velocity_unguided", "float32"), -1.0)
+    code, out, err = run([*FAST, "--json"], capsys)
+    assert code == 1
+    assert json.loads(out)["passed"] is False
+    assert "check failed: plan_guided (float64)" in err
+    assert "check failed: velocity_unguided (float32)" in err
+    assert err.count("check failed") == 2

@@ -22,6 +22,16 @@ from bfref.scene import Scene2D
 from bfref.se2 import SE2
 from bfref.testing import assert_se2_equivariant
 
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    # tiny tensors: on the shared 2-core machine two OpenMP threads spin against other jobs and
+    # were measured 10-25x slower than one (e.g. 21 s vs 0.8 s for one small equivariance check)
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
 SCENE = Scene2D([[0.1, 0.2, 0.15], [-0.5, -0.3, 0.1], [0.55, -0.4, 0.12]],
                 [[-0.2, 0.55, 0.1, 0.05, 0.3], [0.4, 0.3, 0.06, 0.12, -0.7]])
 # every coordinate dyadic, so a quarter turn with a dyadic translation moves it exactly

@@ -15,6 +15,16 @@ from bflightning.equivariance import TinyField, bfref_map_fn
 from bfref.scene import Scene2D
 from bfref.testing import assert_matches_reference
 
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    # tiny tensors: on the shared 2-core machine two OpenMP threads spin against other jobs and
+    # were measured 10-25x slower than one (e.g. 21 s vs 0.8 s for one small equivariance check)
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
 seeds = st.integers(0, 2**32 - 1)
 batch = st.lists(st.integers(1, 3), min_size=0, max_size=2).map(tuple)
 DTYPES = [(torch.float64, F64), (torch.float32, F32_ELEMENTWISE)]

@@ -47,12 +47,24 @@ def _load_net(checkpoint, seed):
     return net, dict(hparams or {})
 
 
+def _run(run_check, net, hp, scene_list, transforms, candidates, steps, omega, max_translation,
+         reference_tasks, seed):
+    settings = hp.get("planner", {})  # the planner settings stored in the checkpoint
+    kw = {}
+    if settings.get("map_channels"):
+        kw["channels"] = tuple(settings["map_channels"])
+    return run_check(net, scene_list, transforms=transforms, candidates=candidates, steps=steps,
+                     sigma=float(settings.get("sigma", 0.3)), omega=omega,
+                     max_translation=max_translation, reference_tasks=reference_tasks, seed=seed,
+                     **kw)
+
+
 @click.command("check-equivariance")
 @click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
               help="Planner checkpoint; default a randomly initialised network.")
 @click.option("--scenes", multiple=True, type=click.Path(),
               help="Scene JSON file or folder of them (repeatable); default fixtures/scenes/.")
-@click.option("--transforms", default=4, show_default=True, type=click.IntRange(min=1),
+@click.option("--transforms", default=16, show_default=True, type=click.IntRange(min=1),
               help="Random tasks, each under its own random SE(2) transform.")
 @click.option("--candidates", default=4, show_default=True, type=click.IntRange(min=1),
               help="Candidates K per task.")
@@ -63,10 +75,11 @@ def _load_net(checkpoint, seed):
               help="Tasks also planned by bfref (torch vs bfref on the same weights).")
 @click.option("--seed", default=0, show_default=True, type=int,
               help="Seeds tasks, transforms, noise and the random network.")
+@click.option("--threads", default=1, show_default=True, type=click.IntRange(min=1),
+              help="torch CPU threads (restored afterwards); one is fastest for these small batches.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-@click.pass_context
-def check_equivariance(ctx, checkpoint, scenes, transforms, candidates, steps, omega,
-                       max_translation, reference_tasks, seed, as_json):
+def check_equivariance(checkpoint, scenes, transforms, candidates, steps, omega,
+                       max_translation, reference_tasks, seed, threads, as_json):
     """Check that plan(T task) == T plan(task) for random SE(2) transforms T.
 
     Reports the largest error of the canonical map, the network's world-frame velocity
@@ -74,17 +87,22 @@ def check_equivariance(ctx, checkpoint, scenes, transforms, candidates, steps, o
     weights, with the network in float64 and float32. Exits with status 1 naming every check
     above its tolerance.
     """
+    import torch
+
     from bflightning.equivariance import check_equivariance as run_check
     from bfref.scene import Scene2D
 
     scene_list = [Scene2D.load(p) for p in _scene_paths(scenes)]
     net, hp = _load_net(checkpoint, seed)
-    kw = {}
-    if hp.get("map_channels"):
-        kw["channels"] = tuple(hp["map_channels"])
-    report = run_check(net, scene_list, transforms=transforms, candidates=candidates, steps=steps,
-                       sigma=float(hp.get("sigma", 0.3)), omega=omega, max_translation=max_translation,
-                       reference_tasks=reference_tasks, seed=seed, **kw)
+    # Small batches: one thread avoids OpenMP spinning on a shared CPU (measured on 2 busy cores:
+    # 0.8 s with one thread, 21 s with two, for the same check).
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        report = _run(run_check, net, hp, scene_list, transforms, candidates, steps, omega,
+                      max_translation, reference_tasks, seed)
+    finally:
+        torch.set_num_threads(before)
     if as_json:
         click.echo(json.dumps(report.to_dict()))
     else:
@@ -96,4 +114,6 @@ def check_equivariance(ctx, checkpoint, scenes, transforms, candidates, steps, o
         click.echo(f"bf: check failed: {c.name} ({c.dtype}) max error {c.max_error:.3g} > "
                    f"tolerance {c.tolerance:.3g}", err=True)
     if not report.passed:
-        ctx.exit(1)
+        # SystemExit, not ctx.exit: cli.main runs click with standalone_mode=False, where click
+        # returns ctx.exit's code instead of exiting
+        raise SystemExit(1)
