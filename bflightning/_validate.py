@@ -14,9 +14,16 @@ from bfref._validate import check_n, check_same_shape, check_sigma, check_steps
 __all__ = ["as_float_tensor", "check_n", "check_sigma", "check_steps", "check_same_shape"]
 
 
-def as_float_tensor(x, name: str, *, last_dim: int | None = None, min_ndim: int = 0,
-                    dtype: torch.dtype | None = None, device=None,
-                    check_finite: bool = True) -> torch.Tensor:
+def as_float_tensor(
+    x,
+    name: str,
+    *,
+    last_dim: int | None = None,
+    min_ndim: int = 0,
+    dtype: torch.dtype | None = None,
+    device=None,
+    check_finite: bool = True,
+) -> torch.Tensor:
     """``x`` as a floating tensor, checking finiteness and the trailing dimension."""
     if isinstance(x, torch.Tensor):
         t = x if x.is_floating_point() else x.to(torch.float64)
@@ -29,9 +36,13 @@ def as_float_tensor(x, name: str, *, last_dim: int | None = None, min_ndim: int 
             raise ValueError(f"{name} must be a numeric array, got {type(x).__name__}") from exc
         t = torch.as_tensor(arr, dtype=dtype or torch.float64, device=device)
     if t.ndim < min_ndim:
-        raise ValueError(f"{name} must have at least {min_ndim} dimension(s), got shape {tuple(t.shape)}")
+        raise ValueError(
+            f"{name} must have at least {min_ndim} dimension(s), got shape {tuple(t.shape)}"
+        )
     if last_dim is not None and (t.ndim == 0 or t.shape[-1] != last_dim):
-        raise ValueError(f"{name} must have a last dimension of size {last_dim}, got shape {tuple(t.shape)}")
+        raise ValueError(
+            f"{name} must have a last dimension of size {last_dim}, got shape {tuple(t.shape)}"
+        )
     if check_finite and not bool(torch.isfinite(t).all()):
         raise ValueError(f"{name} contains NaN or inf")
     return t

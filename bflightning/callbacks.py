@@ -54,16 +54,33 @@ class EquivarianceCheckCallback(Callback):
     seed : int, seeds tasks, transforms and noise (a local generator)
     """
 
-    def __init__(self, scenes: Sequence | None = None, *, transforms: int = 2, candidates: int = 2,
-                 steps: int = 2, omega: float = 2.0, reference_tasks: int = 1,
-                 dtypes: Sequence[str] = ("float64", "float32"), every_n_epochs: int = 1,
-                 raise_on_failure: bool = False, seed: int = 0):
+    def __init__(
+        self,
+        scenes: Sequence | None = None,
+        *,
+        transforms: int = 2,
+        candidates: int = 2,
+        steps: int = 2,
+        omega: float = 2.0,
+        reference_tasks: int = 1,
+        dtypes: Sequence[str] = ("float64", "float32"),
+        every_n_epochs: int = 1,
+        raise_on_failure: bool = False,
+        seed: int = 0,
+    ):
         super().__init__()
         if every_n_epochs < 1:
             raise ValueError(f"every_n_epochs must be >= 1, got {every_n_epochs}")
         self.scenes = _load_scenes(scenes)
-        self.kwargs = dict(transforms=transforms, candidates=candidates, steps=steps, omega=omega,
-                           reference_tasks=reference_tasks, dtypes=tuple(dtypes), seed=seed)
+        self.kwargs = dict(
+            transforms=transforms,
+            candidates=candidates,
+            steps=steps,
+            omega=omega,
+            reference_tasks=reference_tasks,
+            dtypes=tuple(dtypes),
+            seed=seed,
+        )
         self.every_n_epochs = int(every_n_epochs)
         self.raise_on_failure = bool(raise_on_failure)
         self.last_report = None
@@ -74,8 +91,10 @@ class EquivarianceCheckCallback(Callback):
         if net is None:
             net = getattr(pl_module, "net", None)
         if net is None or not hasattr(net, "field"):
-            raise ValueError("EquivarianceCheckCallback needs pl_module.planner_net or pl_module.net "
-                             "with a field(x_canon, t, goal_distance, map_canon, null_mask) method")
+            raise ValueError(
+                "EquivarianceCheckCallback needs pl_module.planner_net or pl_module.net "
+                "with a field(x_canon, t, goal_distance, map_canon, null_mask) method"
+            )
         return net
 
     def on_validation_epoch_end(self, trainer, pl_module):
@@ -95,6 +114,7 @@ class EquivarianceCheckCallback(Callback):
             pl_module.log(f"equivariance/{c.name}/{c.dtype}", c.max_error, rank_zero_only=True)
         pl_module.log("equivariance/passed", float(report.passed), rank_zero_only=True)
         if self.raise_on_failure and not report.passed:
-            failed = ", ".join(f"{c.name} ({c.dtype}) {c.max_error:.3g} > {c.tolerance:.3g}"
-                               for c in report.failed)
+            failed = ", ".join(
+                f"{c.name} ({c.dtype}) {c.max_error:.3g} > {c.tolerance:.3g}" for c in report.failed
+            )
             raise ValueError(f"SE(2) equivariance check failed: {failed}")

@@ -81,7 +81,9 @@ def context_ot_permutation(x0, x1, context):
     perm : (B,) int64 tensor of global indices; ``context[perm] == context``
     """
     a, b = _pair(x0, x1)
-    ctx = context.detach().cpu().numpy() if isinstance(context, torch.Tensor) else np.asarray(context)
+    ctx = (
+        context.detach().cpu().numpy() if isinstance(context, torch.Tensor) else np.asarray(context)
+    )
     if ctx.shape != (a.shape[0],):
         raise ValueError(f"context must have shape ({a.shape[0]},), got {ctx.shape}")
     _, labels = np.unique(ctx, return_inverse=True)

@@ -33,8 +33,15 @@ from bflightning import canon, cfg, prior, sampler
 from bflightning.scene import MAP_CHANNELS, canonical_map, sample_canonical_map
 from bfref.scene import Scene2D
 
-__all__ = ["TOLERANCES", "Check", "EquivarianceReport", "TinyField", "bfref_map_fn",
-           "random_tasks", "check_equivariance"]
+__all__ = [
+    "TOLERANCES",
+    "Check",
+    "EquivarianceReport",
+    "TinyField",
+    "bfref_map_fn",
+    "random_tasks",
+    "check_equivariance",
+]
 
 #: (check name, dtype) -> tolerance on the max absolute error (world units; velocities in world
 #: units per unit flow time). Measured errors on the demo scene with a random PlannerNet are in the
@@ -46,7 +53,7 @@ TOLERANCES: dict[tuple[str, str], float] = {
     # (~1e-15 for translations up to 10), so 1e-12 for float64 ...
     ("canonical_map", "float64"): 1e-12,
     # ... and one float32 rounding step of |sdf| <= 4 (2^-21) when cast for the network
-    ("canonical_map", "float32"): 2.0 ** -21,
+    ("canonical_map", "float32"): 2.0**-21,
     # float64 network: canonical inputs agree to ~1e-15, amplified by the network's Lipschitz
     # constant and by |T| <= 10 in the world frame
     ("velocity_unguided", "float64"): 1e-9,
@@ -102,8 +109,10 @@ class EquivarianceReport:
     def table(self) -> str:
         rows = [f"{'check':<20} {'dtype':<8} {'max error':>11} {'tolerance':>11}  result"]
         for c in self.checks:
-            rows.append(f"{c.name:<20} {c.dtype:<8} {c.max_error:>11.3g} {c.tolerance:>11.3g}  "
-                        f"{'ok' if c.passed else 'FAIL'}")
+            rows.append(
+                f"{c.name:<20} {c.dtype:<8} {c.max_error:>11.3g} {c.tolerance:>11.3g}  "
+                f"{'ok' if c.passed else 'FAIL'}"
+            )
         return "\n".join(rows)
 
 
@@ -124,9 +133,17 @@ class TinyField(nn.Module):
     generator : torch.Generator, optional; draws the weights
     """
 
-    def __init__(self, map_channels: int = 2, hidden: int = 32, *, n_waypoints: int = 16,
-                 map_size: float = 3.0, map_resolution: int = 64, scale: float = 0.5,
-                 generator: torch.Generator | None = None):
+    def __init__(
+        self,
+        map_channels: int = 2,
+        hidden: int = 32,
+        *,
+        n_waypoints: int = 16,
+        map_size: float = 3.0,
+        map_resolution: int = 64,
+        scale: float = 0.5,
+        generator: torch.Generator | None = None,
+    ):
         super().__init__()
         self.map_channels, self.n_waypoints = int(map_channels), int(n_waypoints)
         self.map_size, self.map_resolution = float(map_size), int(map_resolution)
@@ -149,15 +166,24 @@ class TinyField(nn.Module):
         else:
             at = sample_canonical_map(map_canon, x_canon, d, size=self.map_size)  # (B, C, K, N)
             at = at.permute(0, 2, 3, 1)
-            mean = map_canon.mean(dim=(-2, -1))[:, None, None, :].expand(lead + (self.map_channels,))
+            mean = map_canon.mean(dim=(-2, -1))[:, None, None, :].expand(
+                lead + (self.map_channels,)
+            )
             m_feats = torch.cat([at, mean], dim=-1)
             if null_mask is not None:
                 mask = torch.as_tensor(null_mask).reshape(B, 1, 1, 1)
                 m_feats = torch.where(mask, null, m_feats)
         gamma = prior.bridge_gamma(N, dtype=dtype)
-        feats = torch.cat([x_canon, torch.full(lead + (1,), float(t), dtype=dtype),
-                           d[:, None, None, None].expand(lead + (1,)),
-                           gamma[None, None, :, None].expand(lead + (1,)), m_feats], dim=-1)
+        feats = torch.cat(
+            [
+                x_canon,
+                torch.full(lead + (1,), float(t), dtype=dtype),
+                d[:, None, None, None].expand(lead + (1,)),
+                gamma[None, None, :, None].expand(lead + (1,)),
+                m_feats,
+            ],
+            dim=-1,
+        )
         return torch.tanh(feats @ self.W1 + self.b1) @ self.W2
 
     forward = field
@@ -183,12 +209,23 @@ def bfref_map_fn(channels=MAP_CHANNELS, *, size: float = 3.0, resolution: int = 
     return map_fn
 
 
-def random_tasks(scenes: Sequence[Scene2D], count: int, rng: np.random.Generator, *,
-                 margin: float = 0.02, min_distance: float = 0.3, max_tries: int = 10000):
+def random_tasks(
+    scenes: Sequence[Scene2D],
+    count: int,
+    rng: np.random.Generator,
+    *,
+    margin: float = 0.02,
+    min_distance: float = 0.3,
+    max_tries: int = 10000,
+):
     """``count`` random free tasks, task ``j`` on ``scenes[j % len(scenes)]``.
 
     Start and goal are uniform in the workspace, at least ``margin`` from every obstacle and wall
-    and at least ``min_distance`` apart. Returns ``(task_scenes, start (count, 2), goal (count, 2))``.
+    and at least ``min_distance`` apart.
+
+    Returns
+    -------
+    (task_scenes, start (count, 2), goal (count, 2))
     """
     if not scenes:
         raise ValueError("no scenes to check on")
@@ -199,7 +236,9 @@ def random_tasks(scenes: Sequence[Scene2D], count: int, rng: np.random.Generator
         for _ in range(max_tries):
             local = rng.uniform(-1, 1, (2, 2)) * [hw, hh]
             c, s = np.cos(a), np.sin(a)
-            p = np.stack([c * local[:, 0] - s * local[:, 1] + cx, s * local[:, 0] + c * local[:, 1] + cy], -1)
+            p = np.stack(
+                [c * local[:, 0] - s * local[:, 1] + cx, s * local[:, 0] + c * local[:, 1] + cy], -1
+            )
             if np.all(sc.signed_distance(p) >= margin) and np.hypot(*(p[1] - p[0])) >= min_distance:
                 break
         else:
@@ -221,19 +260,32 @@ def _world_velocity(net_field, x_world, start, goal, maps, t, omega, dtype):
             v = net_field(x_canon, t, d, m, torch.zeros(B, dtype=torch.bool)).to(torch.float64)
         else:
             mask = torch.cat([torch.zeros(B, dtype=torch.bool), torch.ones(B, dtype=torch.bool)])
-            v2 = net_field(torch.cat([x_canon, x_canon]), t, torch.cat([d, d]), torch.cat([m, m]),
-                           mask).to(torch.float64)
+            v2 = net_field(
+                torch.cat([x_canon, x_canon]), t, torch.cat([d, d]), torch.cat([m, m]), mask
+            ).to(torch.float64)
             v = cfg.guided_velocity(v2[:B], v2[B:], omega)
     return canon.velocity_to_world(v, start, goal)
 
 
-def check_equivariance(net: nn.Module, scenes: Sequence[Scene2D], *, transforms: int = 16,
-                       candidates: int = 4, steps: int = 2, sigma: float = 0.3, omega: float = 2.0,
-                       max_translation: float = 10.0, reference_tasks: int = 2,
-                       channels: Sequence[str] | None = None, n_waypoints: int | None = None,
-                       dtypes: Sequence[str] = ("float64", "float32"), seed: int = 0,
-                       batch_size: int = 16, map_fn: Callable | None = None,
-                       tolerances: dict | None = None) -> EquivarianceReport:
+def check_equivariance(
+    net: nn.Module,
+    scenes: Sequence[Scene2D],
+    *,
+    transforms: int = 16,
+    candidates: int = 4,
+    steps: int = 2,
+    sigma: float = 0.3,
+    omega: float = 2.0,
+    max_translation: float = 10.0,
+    reference_tasks: int = 2,
+    channels: Sequence[str] | None = None,
+    n_waypoints: int | None = None,
+    dtypes: Sequence[str] = ("float64", "float32"),
+    seed: int = 0,
+    batch_size: int = 16,
+    map_fn: Callable | None = None,
+    tolerances: dict | None = None,
+) -> EquivarianceReport:
     """Run every check of the module docstring on ``net`` (left unchanged; copies are cast).
 
     Parameters
@@ -270,29 +322,38 @@ def check_equivariance(net: nn.Module, scenes: Sequence[Scene2D], *, transforms:
     N = int(n_waypoints or getattr(net, "n_waypoints", 16))
     B, K, batch_size = int(transforms), int(candidates), int(batch_size)
     if B < 1 or K < 1 or batch_size < 1:
-        raise ValueError(f"transforms, candidates and batch_size must be >= 1, got {transforms}, "
-                         f"{candidates}, {batch_size}")
+        raise ValueError(
+            f"transforms, candidates and batch_size must be >= 1, got {transforms}, "
+            f"{candidates}, {batch_size}"
+        )
     dtypes = tuple(dtypes)
     if not dtypes or any(dt not in ("float64", "float32") for dt in dtypes):
-        raise ValueError(f"dtypes must be a non-empty subset of ('float64', 'float32'), got {dtypes}")
+        raise ValueError(
+            f"dtypes must be a non-empty subset of ('float64', 'float32'), got {dtypes}"
+        )
 
     task_scenes, s, g = random_tasks(scenes, B, rng)
     Ts = [random_se2(rng, max_translation=max_translation) for _ in range(B)]
-    moved_scenes = [sc.transformed(T.theta, T.translation) for sc, T in zip(task_scenes, Ts)]
-    Ms = np.array([T.apply(p) for T, p in zip(Ts, s)])
-    Mg = np.array([T.apply(p) for T, p in zip(Ts, g)])
+    moved_scenes = [
+        sc.transformed(T.theta, T.translation) for sc, T in zip(task_scenes, Ts, strict=True)
+    ]
+    Ms = np.array([T.apply(p) for T, p in zip(Ts, s, strict=True)])
+    Mg = np.array([T.apply(p) for T, p in zip(Ts, g, strict=True)])
     eps = torch.as_tensor(rng.standard_normal((B, K, N, 2)))
     t_probe = float(rng.uniform(0.0, 1.0))
 
     if map_fn is None:
-        map_fn = lambda sc, st, gl: canonical_map(sc, st, gl, size=size, resolution=res,  # noqa: E731
-                                                  channels=channels)
+
+        def map_fn(sc, st, gl):
+            return canonical_map(sc, st, gl, size=size, resolution=res, channels=channels)
+
     st, gt, mst, mgt = (torch.as_tensor(a) for a in (s, g, Ms, Mg))
     maps = sampler.canonical_maps(task_scenes, st, gt, map_fn=map_fn)
     maps_moved = sampler.canonical_maps(moved_scenes, mst, mgt, map_fn=map_fn)
     report = EquivarianceReport()
     add = lambda name, dt, err: report.checks.append(  # noqa: E731
-        Check(name, dt, float(err), float(tol[(name, dt)])))
+        Check(name, dt, float(err), float(tol[(name, dt)]))
+    )
     err64 = (maps_moved - maps).abs().max()
     if "occupancy" in channels:  # must be identical: count it as infinite error otherwise
         occ = channels.index("occupancy")
@@ -302,8 +363,10 @@ def check_equivariance(net: nn.Module, scenes: Sequence[Scene2D], *, transforms:
     if "float32" in dtypes:
         add("canonical_map", "float32", (maps_moved.float() - maps.float()).abs().max())
 
-    nets = {dt: copy.deepcopy(net).to({"float64": torch.float64, "float32": torch.float32}[dt]).eval()
-            for dt in dtypes}
+    nets = {
+        dt: copy.deepcopy(net).to({"float64": torch.float64, "float32": torch.float32}[dt]).eval()
+        for dt in dtypes
+    }
     errors: dict[tuple[str, str], float] = {}
 
     def note(name, dt, err):
@@ -316,22 +379,35 @@ def check_equivariance(net: nn.Module, scenes: Sequence[Scene2D], *, transforms:
 
         def T_apply(x, rotate_only=False, Tc=Tc):  # per-task transform of (b, ...) arrays
             x = np.asarray(x)
-            return np.stack([(T.rotate(x[i]) if rotate_only else T.apply(x[i])) for i, T in enumerate(Tc)])
+            return np.stack(
+                [(T.rotate(x[i]) if rotate_only else T.apply(x[i])) for i, T in enumerate(Tc)]
+            )
 
         sc_c, mv_c = task_scenes[c], moved_scenes[c]
         st_c, gt_c, ms_c, mg_c, eps_c = st[c], gt[c], mst[c], mgt[c], eps[c]
         maps_c, maps_moved_c = maps[c], maps_moved[c]
-        x_probe = canon.decanonicalize(prior.bridge_from_noise(
-            torch.zeros(st_c.shape[0], 1, 2, dtype=torch.float64),
-            canon.goal_canon(st_c, gt_c)[:, None, :], eps_c, sigma), st_c, gt_c)
+        x_probe = canon.decanonicalize(
+            prior.bridge_from_noise(
+                torch.zeros(st_c.shape[0], 1, 2, dtype=torch.float64),
+                canon.goal_canon(st_c, gt_c)[:, None, :],
+                eps_c,
+                sigma,
+            ),
+            st_c,
+            gt_c,
+        )
         x_probe_moved = torch.as_tensor(T_apply(x_probe.numpy()))
         for dt, net_d in nets.items():
             dtype = next(net_d.parameters()).dtype
             f = net_d.field
             for name, om in (("unguided", None), ("guided", omega)):
                 v = _world_velocity(f, x_probe, st_c, gt_c, maps_c, t_probe, om, dtype)
-                v_moved = _world_velocity(f, x_probe_moved, ms_c, mg_c, maps_moved_c, t_probe, om, dtype)
-                note(f"velocity_{name}", dt, np.abs(v_moved.numpy() - T_apply(v.numpy(), True)).max())
+                v_moved = _world_velocity(
+                    f, x_probe_moved, ms_c, mg_c, maps_moved_c, t_probe, om, dtype
+                )
+                note(
+                    f"velocity_{name}", dt, np.abs(v_moved.numpy() - T_apply(v.numpy(), True)).max()
+                )
             plans = {}
             for name, om in (("unguided", None), ("guided", omega)):
                 kw = dict(sigma=sigma, steps=steps, omega=om, map_fn=map_fn, dtype=dtype)
@@ -343,11 +419,25 @@ def check_equivariance(net: nn.Module, scenes: Sequence[Scene2D], *, transforms:
             note("torch_vs_bfref", dt, 0.0)
             for i in range(max(0, min(int(reference_tasks) - lo, st_c.shape[0]))):
                 j = lo + i
-                r = ref_sampler.plan(ref_field, s[j], g[j], eps[j].numpy(), sigma=sigma, steps=steps,
-                                     omega=omega, scene=task_scenes[j], map_fn=ref_map)
+                r = ref_sampler.plan(
+                    ref_field,
+                    s[j],
+                    g[j],
+                    eps[j].numpy(),
+                    sigma=sigma,
+                    steps=steps,
+                    omega=omega,
+                    scene=task_scenes[j],
+                    map_fn=ref_map,
+                )
                 note("torch_vs_bfref", dt, np.abs(r - plans["guided"][i].numpy()).max())
     for dt in dtypes:
-        for name in ("velocity_unguided", "velocity_guided", "plan_unguided", "plan_guided",
-                     "torch_vs_bfref"):
+        for name in (
+            "velocity_unguided",
+            "velocity_guided",
+            "plan_unguided",
+            "plan_guided",
+            "torch_vs_bfref",
+        ):
             add(name, dt, errors[(name, dt)])
     return report

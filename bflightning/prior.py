@@ -1,7 +1,8 @@
 """Priors of the flow, torch twin of :mod:`bfref.prior` (Eq. (1) of docs/method.md).
 
 ``x0_i = (1 - gamma_i) start + gamma_i goal + sigma * sqrt(gamma_i (1 - gamma_i)) * eps_i`` with
-``gamma_i = i / (n - 1)``; the standard deviation is exactly zero at both ends, so ``x0[0] == start``
+``gamma_i = i / (n - 1)``; the standard deviation is exactly zero at both ends, so
+``x0[0] == start``
 and ``x0[-1] == goal`` bit for bit in every dtype.
 """
 
@@ -11,8 +12,14 @@ import torch
 
 from bflightning._validate import as_float_tensor, check_n, check_sigma
 
-__all__ = ["bridge_gamma", "bridge_mean", "bridge_std", "bridge_from_noise", "sample_bridge",
-           "sample_gaussian"]
+__all__ = [
+    "bridge_gamma",
+    "bridge_mean",
+    "bridge_std",
+    "bridge_from_noise",
+    "sample_bridge",
+    "sample_gaussian",
+]
 
 
 def bridge_gamma(n, *, dtype: torch.dtype = torch.float64, device=None):
@@ -42,8 +49,10 @@ def bridge_mean(start, goal, n):
     start = as_float_tensor(start, "start", min_ndim=1)
     goal = as_float_tensor(goal, "goal", min_ndim=1, dtype=start.dtype, device=start.device)
     if start.shape != goal.shape:
-        raise ValueError(f"start and goal must have the same shape, got {tuple(start.shape)} and "
-                         f"{tuple(goal.shape)}")
+        raise ValueError(
+            f"start and goal must have the same shape, got {tuple(start.shape)} and "
+            f"{tuple(goal.shape)}"
+        )
     gamma = bridge_gamma(n, dtype=start.dtype, device=start.device)[:, None]
     return (1.0 - gamma) * start[..., None, :] + gamma * goal[..., None, :]
 
@@ -80,7 +89,9 @@ def bridge_from_noise(start, goal, eps, sigma):
     start = as_float_tensor(start, "start", min_ndim=1, dtype=eps.dtype, device=eps.device)
     mean = bridge_mean(start, goal, n)
     if mean.shape[-1] != eps.shape[-1]:
-        raise ValueError(f"eps has state dimension {eps.shape[-1]} but start/goal have {mean.shape[-1]}")
+        raise ValueError(
+            f"eps has state dimension {eps.shape[-1]} but start/goal have {mean.shape[-1]}"
+        )
     return mean + bridge_std(n, sigma, dtype=eps.dtype, device=eps.device)[:, None] * eps
 
 
@@ -105,13 +116,24 @@ def sample_bridge(start, goal, n, sigma, generator: torch.Generator | None = Non
     """
     start = as_float_tensor(start, "start", min_ndim=1)
     n = check_n(n)
-    eps = torch.randn(_lead(size) + (n, start.shape[-1]), generator=generator, dtype=start.dtype,
-                      device=start.device)
+    eps = torch.randn(
+        _lead(size) + (n, start.shape[-1]),
+        generator=generator,
+        dtype=start.dtype,
+        device=start.device,
+    )
     return bridge_from_noise(start, goal, eps, sigma)
 
 
-def sample_gaussian(n, d, generator: torch.Generator | None = None, size=None, *,
-                    dtype: torch.dtype = torch.float64, device=None):
+def sample_gaussian(
+    n,
+    d,
+    generator: torch.Generator | None = None,
+    size=None,
+    *,
+    dtype: torch.dtype = torch.float64,
+    device=None,
+):
     """Standard-Gaussian prior of plain flow matching.
 
     Mirrors bfref.prior.sample_gaussian (``rng`` -> ``generator``; torch-only ``dtype``/``device``).

@@ -50,8 +50,15 @@ def euler(field: Callable, x0, steps, *, return_path: bool = False):
     return torch.stack(path) if return_path else x
 
 
-def canonical_maps(scenes: Sequence[Scene2D], start, goal, *, map_size: float = DEFAULT_MAP_SIZE,
-                   map_resolution: int = DEFAULT_MAP_RESOLUTION, map_fn: Callable | None = None):
+def canonical_maps(
+    scenes: Sequence[Scene2D],
+    start,
+    goal,
+    *,
+    map_size: float = DEFAULT_MAP_SIZE,
+    map_resolution: int = DEFAULT_MAP_RESOLUTION,
+    map_fn: Callable | None = None,
+):
     """The canonical maps of a task batch, once per task.
 
     Parameters
@@ -59,7 +66,8 @@ def canonical_maps(scenes: Sequence[Scene2D], start, goal, *, map_size: float = 
     scenes : sequence of B bfref.scene.Scene2D
     start, goal : (B, 2) float64 tensors, world frame
     map_fn : callable ``(scene, start (2,), goal (2,)) -> (C, H, W)`` tensor, optional; default
-        :func:`bflightning.scene.canonical_map` with ``size=map_size``, ``resolution=map_resolution``
+        :func:`bflightning.scene.canonical_map` with ``size=map_size``,
+        ``resolution=map_resolution``
 
     Returns
     -------
@@ -67,16 +75,35 @@ def canonical_maps(scenes: Sequence[Scene2D], start, goal, *, map_size: float = 
     """
     if len(scenes) != start.shape[0]:
         raise ValueError(f"scenes has {len(scenes)} entries for {start.shape[0]} tasks")
-    fn = map_fn or (lambda sc, s, g: canonical_map(sc, s, g, size=map_size, resolution=map_resolution))
-    maps = [torch.as_tensor(fn(sc, start[b], goal[b])).to(torch.float64) for b, sc in enumerate(scenes)]
+    fn = map_fn or (
+        lambda sc, s, g: canonical_map(sc, s, g, size=map_size, resolution=map_resolution)
+    )
+    maps = [
+        torch.as_tensor(fn(sc, start[b], goal[b])).to(torch.float64) for b, sc in enumerate(scenes)
+    ]
     shapes = {tuple(m.shape) for m in maps}
     if len(shapes) != 1 or len(next(iter(shapes))) != 3:
         raise ValueError(f"map_fn must return (C, H, W) maps of one shape, got {sorted(shapes)}")
     return torch.stack(maps)
 
 
-def _plan_canonical(field, start, goal, eps, *, sigma, steps, omega, scenes, map_size,
-                    map_resolution, map_fn, pin_endpoints, return_path, dtype):
+def _plan_canonical(
+    field,
+    start,
+    goal,
+    eps,
+    *,
+    sigma,
+    steps,
+    omega,
+    scenes,
+    map_size,
+    map_resolution,
+    map_fn,
+    pin_endpoints,
+    return_path,
+    dtype,
+):
     """Steps 1-3 of :func:`plan`: returns ``(x_canon, start, goal)`` as float64 tensors."""
     steps = check_steps(steps)
     sigma = check_sigma(sigma)
@@ -84,7 +111,9 @@ def _plan_canonical(field, start, goal, eps, *, sigma, steps, omega, scenes, map
     goal = as_float_tensor(goal, "goal", last_dim=2, dtype=torch.float64, device=start.device)
     eps = as_float_tensor(eps, "eps", last_dim=2, dtype=torch.float64, device=start.device)
     if start.ndim != 2 or goal.shape != start.shape:
-        raise ValueError(f"start and goal must have shape (B, 2), got {tuple(start.shape)}, {tuple(goal.shape)}")
+        raise ValueError(
+            f"start and goal must have shape (B, 2), got {tuple(start.shape)}, {tuple(goal.shape)}"
+        )
     B = start.shape[0]
     if eps.ndim != 4 or eps.shape[0] != B:
         raise ValueError(f"eps must have shape (B={B}, K, N, 2), got {tuple(eps.shape)}")
@@ -101,8 +130,9 @@ def _plan_canonical(field, start, goal, eps, *, sigma, steps, omega, scenes, map
     else:
         if isinstance(scenes, Scene2D):
             raise ValueError("scenes must be a list of B Scene2D (one per task), got one Scene2D")
-        map_in = canonical_maps(scenes, start, goal, map_size=map_size,
-                                map_resolution=map_resolution, map_fn=map_fn).to(dtype)
+        map_in = canonical_maps(
+            scenes, start, goal, map_size=map_size, map_resolution=map_resolution, map_fn=map_fn
+        ).to(dtype)
     d_in = distance.to(dtype)
     no_null = torch.zeros(B, dtype=torch.bool, device=start.device)
     if omega is not None:
@@ -125,17 +155,31 @@ def _plan_canonical(field, start, goal, eps, *, sigma, steps, omega, scenes, map
             v[..., -1, :] = 0.0
         return v
 
-    x0_canon = prior.bridge_from_noise(torch.zeros_like(g_canon)[:, None, :], g_canon[:, None, :],
-                                       eps, sigma)
+    x0_canon = prior.bridge_from_noise(
+        torch.zeros_like(g_canon)[:, None, :], g_canon[:, None, :], eps, sigma
+    )
     with torch.no_grad():
         return euler(canonical_field, x0_canon, steps, return_path=return_path), start, goal
 
 
-def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
-         scenes: Sequence[Scene2D] | None = None, map_size: float = DEFAULT_MAP_SIZE,
-         map_resolution: int = DEFAULT_MAP_RESOLUTION, map_fn: Callable | None = None,
-         pin_endpoints: bool = False, return_path: bool = False, frame: str = "world",
-         dtype: torch.dtype = torch.float32):
+def plan(
+    field: Callable,
+    start,
+    goal,
+    eps,
+    *,
+    sigma,
+    steps,
+    omega=None,
+    scenes: Sequence[Scene2D] | None = None,
+    map_size: float = DEFAULT_MAP_SIZE,
+    map_resolution: int = DEFAULT_MAP_RESOLUTION,
+    map_fn: Callable | None = None,
+    pin_endpoints: bool = False,
+    return_path: bool = False,
+    frame: str = "world",
+    dtype: torch.dtype = torch.float32,
+):
     """Plan a batch of tasks with a canonical vector field: Canonicalize, Infer, Decanonicalize.
 
     Mirrors bfref.sampler.plan, generalised to a task batch: ``start``, ``goal`` are ``(B, 2)``,
@@ -179,9 +223,21 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
     if frame not in ("world", "canon"):
         raise ValueError(f"frame must be 'world' or 'canon', got {frame!r}")
     x_canon, start, goal = _plan_canonical(
-        field, start, goal, eps, sigma=sigma, steps=steps, omega=omega, scenes=scenes,
-        map_size=map_size, map_resolution=map_resolution, map_fn=map_fn,
-        pin_endpoints=pin_endpoints, return_path=return_path, dtype=dtype)
+        field,
+        start,
+        goal,
+        eps,
+        sigma=sigma,
+        steps=steps,
+        omega=omega,
+        scenes=scenes,
+        map_size=map_size,
+        map_resolution=map_resolution,
+        map_fn=map_fn,
+        pin_endpoints=pin_endpoints,
+        return_path=return_path,
+        dtype=dtype,
+    )
     if frame == "canon":
         return x_canon
     if return_path:
@@ -189,14 +245,16 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
     return canon.decanonicalize(x_canon, start, goal)
 
 
-def bfref_field_from_torch(net_field: Callable, *, dtype: torch.dtype = torch.float32,
-                           null_map=None):
+def bfref_field_from_torch(
+    net_field: Callable, *, dtype: torch.dtype = torch.float32, null_map=None
+):
     """Wrap a batched torch field as a bfref field, for torch-vs-bfref comparisons on the same
     weights.
 
     The result is ``field(x_canon, t, goal_canon, map_canon) -> v_canon`` (NumPy, float64) as
     :func:`bfref.sampler.plan` expects: ``x_canon`` of any shape ``(..., N, 2)`` becomes one task
-    ``(1, K, N, 2)`` in ``dtype``; ``map_canon`` ``(H, W)`` or ``(C, H, W)`` becomes ``(1, C, H, W)``;
+    ``(1, K, N, 2)`` in ``dtype``; ``map_canon`` ``(H, W)`` or ``(C, H, W)`` becomes
+    ``(1, C, H, W)``;
     ``map_canon is None`` calls the torch field with ``null_mask = [True]`` and the map
     ``null_map`` (a ``(C, H, W)`` array; default None passes None, for fields that accept it;
     a network that ignores masked maps gives the same result for any stand-in).
@@ -220,7 +278,10 @@ def bfref_field_from_torch(net_field: Callable, *, dtype: torch.dtype = torch.fl
         else:
             if cache.get("array") is not map_canon:  # bfref passes the same map at every step:
                 m = torch.as_tensor(np.asarray(map_canon, dtype=np.float64)).to(dtype)
-                cache["array"], cache["tensor"] = map_canon, (m[None, None] if m.ndim == 2 else m[None])
+                cache["array"], cache["tensor"] = (
+                    map_canon,
+                    (m[None, None] if m.ndim == 2 else m[None]),
+                )
             m = cache["tensor"]  # one tensor per map, so a network may cache its map encoding
             mask = torch.zeros(1, dtype=torch.bool)
         with torch.no_grad():

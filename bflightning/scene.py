@@ -23,9 +23,19 @@ from bflightning import canon
 from bflightning._validate import as_float_tensor
 from bfref.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D
 
-__all__ = ["Scene2D", "canonical_grid", "sample_canonical_map", "signed_distance", "occupied",
-           "canonical_signed_distance", "canonical_occupancy", "canonical_map", "MAP_CHANNELS",
-           "DEFAULT_MAP_SIZE", "DEFAULT_MAP_RESOLUTION"]
+__all__ = [
+    "Scene2D",
+    "canonical_grid",
+    "sample_canonical_map",
+    "signed_distance",
+    "occupied",
+    "canonical_signed_distance",
+    "canonical_occupancy",
+    "canonical_map",
+    "MAP_CHANNELS",
+    "DEFAULT_MAP_SIZE",
+    "DEFAULT_MAP_RESOLUTION",
+]
 
 #: Channels :func:`canonical_map` can produce: occupancy (1.0 inside an obstacle or outside the
 #: workspace, else 0.0) and the signed distance (world units, negative inside).
@@ -86,8 +96,12 @@ def signed_distance(scene: Scene2D, points):
     circles, boxes, ws = _geometry(scene, points.dtype, points.device)
     axes = lambda b: torch.stack([torch.cos(b[:, 4]), torch.sin(b[:, 4])], dim=-1)  # noqa: E731
     P = points.reshape(-1, 2)
-    sd = _sd_points(P, (circles[:, :2], circles[:, 2]), (boxes[:, :2], boxes[:, 2:4], axes(boxes)),
-                    (ws[:, :2], ws[:, 2:4], axes(ws)))
+    sd = _sd_points(
+        P,
+        (circles[:, :2], circles[:, 2]),
+        (boxes[:, :2], boxes[:, 2:4], axes(boxes)),
+        (ws[:, :2], ws[:, 2:4], axes(ws)),
+    )
     return sd.reshape(points.shape[:-1])
 
 
@@ -103,8 +117,9 @@ def occupied(scene: Scene2D, points, margin: float = 0.0):
     return signed_distance(scene, points) < float(margin)
 
 
-def canonical_grid(start, goal, *, size: float = DEFAULT_MAP_SIZE,
-                   resolution: int = DEFAULT_MAP_RESOLUTION):
+def canonical_grid(
+    start, goal, *, size: float = DEFAULT_MAP_SIZE, resolution: int = DEFAULT_MAP_RESOLUTION
+):
     """Cell centres of the canonical map window, canonical frame.
 
     Mirrors bfref.scene.canonical_grid; dtype/device of ``start`` (float64 for arrays).
@@ -127,10 +142,13 @@ def canonical_grid(start, goal, *, size: float = DEFAULT_MAP_SIZE,
     resolution = int(resolution)
     g = canon.goal_canon(start, goal)
     if g.ndim != 1:
-        raise ValueError(f"canonical_grid takes one task: start/goal of shape (2,), got {tuple(g.shape)}")
+        raise ValueError(
+            f"canonical_grid takes one task: start/goal of shape (2,), got {tuple(g.shape)}"
+        )
     h = size / resolution
-    offsets = ((torch.arange(resolution, dtype=torch.float64, device=g.device) + 0.5)
-               - resolution / 2) * h
+    offsets = (
+        (torch.arange(resolution, dtype=torch.float64, device=g.device) + 0.5) - resolution / 2
+    ) * h
     offsets = offsets.to(g.dtype)
     xs = 0.5 * g[0] + offsets
     ys = offsets
@@ -138,8 +156,14 @@ def canonical_grid(start, goal, *, size: float = DEFAULT_MAP_SIZE,
     return torch.stack([X, Y], dim=-1)
 
 
-def canonical_signed_distance(scene: Scene2D, start, goal, *, size: float = DEFAULT_MAP_SIZE,
-                              resolution: int = DEFAULT_MAP_RESOLUTION):
+def canonical_signed_distance(
+    scene: Scene2D,
+    start,
+    goal,
+    *,
+    size: float = DEFAULT_MAP_SIZE,
+    resolution: int = DEFAULT_MAP_RESOLUTION,
+):
     """Signed distance of the scene at the canonical grid's cell centres.
 
     Mirrors bfref.scene.Scene2D.canonical_signed_distance; evaluated in the canonical frame (see
@@ -167,8 +191,15 @@ def canonical_signed_distance(scene: Scene2D, start, goal, *, size: float = DEFA
     return sd.reshape(grid.shape[:-1])
 
 
-def canonical_occupancy(scene: Scene2D, start, goal, *, size: float = DEFAULT_MAP_SIZE,
-                        resolution: int = DEFAULT_MAP_RESOLUTION, margin: float = 0.0):
+def canonical_occupancy(
+    scene: Scene2D,
+    start,
+    goal,
+    *,
+    size: float = DEFAULT_MAP_SIZE,
+    resolution: int = DEFAULT_MAP_RESOLUTION,
+    margin: float = 0.0,
+):
     """Occupancy in the task's canonical frame, sampled from the geometry.
 
     Mirrors bfref.scene.Scene2D.canonical_occupancy.
@@ -180,11 +211,19 @@ def canonical_occupancy(scene: Scene2D, start, goal, *, size: float = DEFAULT_MA
     return canonical_signed_distance(scene, start, goal, size=size, resolution=resolution) < margin
 
 
-def canonical_map(scene: Scene2D, start, goal, *, size: float = DEFAULT_MAP_SIZE,
-                  resolution: int = DEFAULT_MAP_RESOLUTION, channels=MAP_CHANNELS):
+def canonical_map(
+    scene: Scene2D,
+    start,
+    goal,
+    *,
+    size: float = DEFAULT_MAP_SIZE,
+    resolution: int = DEFAULT_MAP_RESOLUTION,
+    channels=MAP_CHANNELS,
+):
     """The network's canonical map of one task: stacked channels of :data:`MAP_CHANNELS`.
 
-    No bfref twin; equals ``np.stack([scene.canonical_occupancy(...), scene.canonical_signed_distance(...)])``
+    No bfref twin; equals ``np.stack([scene.canonical_occupancy(...),
+    scene.canonical_signed_distance(...)])``
     to rounding (see :func:`bflightning.equivariance.bfref_map_fn`).
 
     Parameters
@@ -227,14 +266,19 @@ def sample_canonical_map(map_canon, points_canon, distance, *, size: float = DEF
     """
     m = as_float_tensor(map_canon, "map_canon", check_finite=False)
     if m.ndim not in (2, 3, 4):
-        raise ValueError(f"map_canon must have shape (H, W), (C, H, W) or (B, C, H, W), got {tuple(m.shape)}")
-    p = as_float_tensor(points_canon, "points_canon", last_dim=2, dtype=m.dtype, device=m.device,
-                        check_finite=False)
+        raise ValueError(
+            f"map_canon must have shape (H, W), (C, H, W) or (B, C, H, W), got {tuple(m.shape)}"
+        )
+    p = as_float_tensor(
+        points_canon, "points_canon", last_dim=2, dtype=m.dtype, device=m.device, check_finite=False
+    )
     half = 0.5 * float(size)
     if m.ndim == 4:
         B = m.shape[0]
         if p.ndim < 2 or p.shape[0] != B:
-            raise ValueError(f"points_canon of shape {tuple(p.shape)} must start with the map batch {B}")
+            raise ValueError(
+                f"points_canon of shape {tuple(p.shape)} must start with the map batch {B}"
+            )
         d = as_float_tensor(distance, "distance", dtype=m.dtype, device=m.device).reshape(-1)
         if d.shape[0] != B:
             raise ValueError(f"distance must have shape ({B},), got {tuple(d.shape)}")
@@ -242,8 +286,13 @@ def sample_canonical_map(map_canon, points_canon, distance, *, size: float = DEF
         q = p.reshape(B, 1, -1, 2)
         u = (q[..., 0] - 0.5 * d[:, None, None]) / half
         v = q[..., 1] / half
-        out = F.grid_sample(m, torch.stack([u, v], dim=-1), mode="bilinear",
-                            padding_mode="border", align_corners=False)
+        out = F.grid_sample(
+            m,
+            torch.stack([u, v], dim=-1),
+            mode="bilinear",
+            padding_mode="border",
+            align_corners=False,
+        )
         return out.reshape((B, m.shape[1]) + lead)
     squeeze = m.ndim == 2
     mm = m[None, None] if squeeze else m[None]
@@ -251,7 +300,8 @@ def sample_canonical_map(map_canon, points_canon, distance, *, size: float = DEF
     q = p.reshape(1, 1, -1, 2)
     u = (q[..., 0] - 0.5 * float(distance)) / half
     v = q[..., 1] / half
-    out = F.grid_sample(mm, torch.stack([u, v], dim=-1), mode="bilinear", padding_mode="border",
-                        align_corners=False)
+    out = F.grid_sample(
+        mm, torch.stack([u, v], dim=-1), mode="bilinear", padding_mode="border", align_corners=False
+    )
     out = out.reshape((mm.shape[1],) + lead)
     return out[0] if squeeze else out

@@ -75,8 +75,9 @@ def apply(theta, translation, points):
     (..., 2) tensor, the moved points
     """
     points = as_float_tensor(points, "points", last_dim=2)
-    translation = as_float_tensor(translation, "translation", last_dim=2, dtype=points.dtype,
-                                  device=points.device)
+    translation = as_float_tensor(
+        translation, "translation", last_dim=2, dtype=points.dtype, device=points.device
+    )
     return rotate(theta, points) + translation
 
 

@@ -1,4 +1,5 @@
-"""``bf check-equivariance`` passes on a random network, ``--json`` parses, bad input is one line."""
+"""``bf check-equivariance``: passes on a random network, ``--json`` parses, bad input is one
+line, failing checks are named."""
 
 import json
 
@@ -36,8 +37,11 @@ def test_passes_on_a_random_network_and_json_parses(capsys):
     report = json.loads(out)
     assert report["passed"] is True
     assert {(c["name"], c["dtype"]) for c in report["checks"]} >= {
-        ("canonical_map", "float64"), ("velocity_guided", "float32"), ("plan_guided", "float64"),
-        ("torch_vs_bfref", "float32")}
+        ("canonical_map", "float64"),
+        ("velocity_guided", "float32"),
+        ("plan_guided", "float64"),
+        ("torch_vs_bfref", "float32"),
+    }
     for c in report["checks"]:
         assert set(c) == {"name", "dtype", "max_error", "tolerance"}
         assert 0 <= c["max_error"] <= c["tolerance"]
@@ -50,8 +54,13 @@ def test_table_output_names_every_check(capsys):
         assert name in out
 
 
-@pytest.mark.parametrize("args,msg", [(["--scenes", "no/such/scene.json"], "scene file not found"),
-                                      (["--checkpoint", "no/such.ckpt"], "")])
+@pytest.mark.parametrize(
+    "args,msg",
+    [
+        (["--scenes", "no/such/scene.json"], "scene file not found"),
+        (["--checkpoint", "no/such.ckpt"], ""),
+    ],
+)
 def test_bad_input_is_a_one_line_error(args, msg, capsys):
     code, out, err = run([*FAST, *args], capsys)
     assert code == 2 and err.startswith("bf: error:") and msg in err
@@ -66,8 +75,15 @@ def test_passes_on_a_saved_checkpoint(tmp_path, capsys):
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(5)
-        module = BridgeFlowModule(n_waypoints=16, base_width=8, map_width=8, map_features=4,
-                                  cond_dim=16, map_channels=("sdf",), map_resolution=32)
+        module = BridgeFlowModule(
+            n_waypoints=16,
+            base_width=8,
+            map_width=8,
+            map_features=4,
+            cond_dim=16,
+            map_channels=("sdf",),
+            map_resolution=32,
+        )
     path = save_planner(module, tmp_path / "planner.pt")
     code, out, err = run([*FAST, "--checkpoint", str(path), "--json"], capsys)
     assert code == 0, err

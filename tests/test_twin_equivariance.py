@@ -32,11 +32,16 @@ def _one_torch_thread():
     yield
     torch.set_num_threads(n)
 
-SCENE = Scene2D([[0.1, 0.2, 0.15], [-0.5, -0.3, 0.1], [0.55, -0.4, 0.12]],
-                [[-0.2, 0.55, 0.1, 0.05, 0.3], [0.4, 0.3, 0.06, 0.12, -0.7]])
+
+SCENE = Scene2D(
+    [[0.1, 0.2, 0.15], [-0.5, -0.3, 0.1], [0.55, -0.4, 0.12]],
+    [[-0.2, 0.55, 0.1, 0.05, 0.3], [0.4, 0.3, 0.06, 0.12, -0.7]],
+)
 # every coordinate dyadic, so a quarter turn with a dyadic translation moves it exactly
-DYADIC_SCENE = Scene2D([[0.125, 0.25, 0.15625], [-0.5, -0.3125, 0.09375], [0.5625, -0.375, 0.125]],
-                       [[-0.1875, 0.5625, 0.09375, 0.046875, 0.3], [0.375, 0.3125, 0.0625, 0.125, -0.7]])
+DYADIC_SCENE = Scene2D(
+    [[0.125, 0.25, 0.15625], [-0.5, -0.3125, 0.09375], [0.5625, -0.375, 0.125]],
+    [[-0.1875, 0.5625, 0.09375, 0.046875, 0.3], [0.375, 0.3125, 0.0625, 0.125, -0.7]],
+)
 dyadic = st.integers(-256, 256).map(lambda k: k / 256)
 S, G = np.array([-0.8, -0.7]), np.array([0.75, 0.6])
 
@@ -62,13 +67,22 @@ def exact_quarter_turn(sc: Scene2D, Q: SE2) -> Scene2D:
 
 
 def plan_one(f, sc, s, g, eps, dtype, frame="world", **kw):
-    out = sampler.plan(f, torch.as_tensor(s)[None], torch.as_tensor(g)[None], torch.as_tensor(eps)[None],
-                       scenes=[sc], dtype=dtype, frame=frame, **kw)
+    out = sampler.plan(
+        f,
+        torch.as_tensor(s)[None],
+        torch.as_tensor(g)[None],
+        torch.as_tensor(eps)[None],
+        scenes=[sc],
+        dtype=dtype,
+        frame=frame,
+        **kw,
+    )
     return out[0]
 
 
-@pytest.mark.parametrize("dtype,atol", [(torch.float64, F64_EQUIVARIANCE),
-                                        (torch.float32, F32_EQUIVARIANCE)])
+@pytest.mark.parametrize(
+    "dtype,atol", [(torch.float64, F64_EQUIVARIANCE), (torch.float32, F32_EQUIVARIANCE)]
+)
 @settings(max_examples=5)
 @given(seed=st.integers(0, 2**32 - 1), omega=st.sampled_from([None, 1.0, 2.5]))
 def test_plan_equivariant_continuous(dtype, atol, seed, omega):
@@ -79,8 +93,9 @@ def test_plan_equivariant_continuous(dtype, atol, seed, omega):
     def plan_fn(sc, start, goal):
         return plan_one(f, sc, start, goal, eps, dtype, sigma=0.3, steps=3, omega=omega)
 
-    err = assert_se2_equivariant(plan_fn, SCENE, S, G, transforms=3, rng=rng, atol=atol,
-                                 max_translation=10.0)
+    err = assert_se2_equivariant(
+        plan_fn, SCENE, S, G, transforms=3, rng=rng, atol=atol, max_translation=10.0
+    )
     assert err < atol
 
 
@@ -89,7 +104,9 @@ def test_field_really_reads_the_map():
     f = tiny(0).field
     eps = np.random.default_rng(1).standard_normal((2, 16, 2))
     a = plan_one(f, SCENE, S, G, eps, torch.float64, sigma=0.3, steps=3)
-    b = plan_one(f, Scene2D(np.zeros((0, 3)), np.zeros((0, 5))), S, G, eps, torch.float64, sigma=0.3, steps=3)
+    b = plan_one(
+        f, Scene2D(np.zeros((0, 3)), np.zeros((0, 5))), S, G, eps, torch.float64, sigma=0.3, steps=3
+    )
     assert (a - b).abs().max() > 1e-3
 
 
@@ -113,8 +130,12 @@ def assert_same_calls(a, b):
 @pytest.mark.parametrize("k", [1, 2, 3])
 @pytest.mark.parametrize("exact_scene", [False, True])
 @settings(max_examples=4)
-@given(s=st.tuples(dyadic, dyadic), g=st.tuples(dyadic, dyadic), seed=st.integers(0, 2**32 - 1),
-       d=st.tuples(st.integers(-40, 40), st.integers(-40, 40)))
+@given(
+    s=st.tuples(dyadic, dyadic),
+    g=st.tuples(dyadic, dyadic),
+    seed=st.integers(0, 2**32 - 1),
+    d=st.tuples(st.integers(-40, 40), st.integers(-40, 40)),
+)
 def test_quarter_turn_bit_exact(k, exact_scene, s, g, seed, d):
     """exact_scene=False: SCENE.transformed (boxes turned by pi/2 in floating point) with the
     occupancy channel only, which is bit-identical as in bfref. exact_scene=True: a dyadic scene
@@ -143,15 +164,18 @@ def test_quarter_turn_bit_exact(k, exact_scene, s, g, seed, d):
         assert torch.equal(a, b)
         # without translation the world plan is the exact quarter turn of the original
         Q0 = SE2.quarter_turn(k)
-        moved0 = exact_quarter_turn(base, Q0) if exact_scene else base.transformed(Q0.theta, [0.0, 0.0])
+        moved0 = (
+            exact_quarter_turn(base, Q0) if exact_scene else base.transformed(Q0.theta, [0.0, 0.0])
+        )
         w = plan_one(net.field, base, s, g, eps, dtype, **kw).numpy()
         w0 = plan_one(net.field, moved0, Q0.apply(s), Q0.apply(g), eps, dtype, **kw).numpy()
         assert np.array_equal(w0, Q0.apply(w))
 
 
 def test_check_equivariance_passes_on_a_random_field():
-    report = check_equivariance(tiny(3, torch.float32), [SCENE], transforms=3, candidates=2,
-                                steps=2, reference_tasks=1)
+    report = check_equivariance(
+        tiny(3, torch.float32), [SCENE], transforms=3, candidates=2, steps=2, reference_tasks=1
+    )
     assert report.passed, report.table()
     names = {(c.name, c.dtype) for c in report.checks}
     assert names == set(TOLERANCES)
@@ -163,8 +187,16 @@ def test_check_equivariance_catches_a_map_read_in_the_world_frame():
         grid = scene.canonical_grid(start, goal) + torch.as_tensor(start)
         return scene.signed_distance(sc, grid)[None].expand(2, -1, -1)
 
-    report = check_equivariance(tiny(3, torch.float32), [SCENE], transforms=3, candidates=2, steps=2,
-                                reference_tasks=0, dtypes=("float64",), map_fn=world_axes_map)
+    report = check_equivariance(
+        tiny(3, torch.float32),
+        [SCENE],
+        transforms=3,
+        candidates=2,
+        steps=2,
+        reference_tasks=0,
+        dtypes=("float64",),
+        map_fn=world_axes_map,
+    )
     failed = {c.name for c in report.failed}
     assert {"canonical_map", "velocity_unguided", "plan_guided"} <= failed
     assert report.to_dict()["passed"] is False
@@ -172,15 +204,19 @@ def test_check_equivariance_catches_a_map_read_in_the_world_frame():
 
 def test_equivariance_callback_logs_and_raises():
     logged = {}
-    module = SimpleNamespace(planner_net=tiny(0, torch.float32), hparams={"sigma": 0.2},
-                             log=lambda k, v, **kw: logged.__setitem__(k, v))
+    module = SimpleNamespace(
+        planner_net=tiny(0, torch.float32),
+        hparams={"sigma": 0.2},
+        log=lambda k, v, **kw: logged.__setitem__(k, v),
+    )
     trainer = SimpleNamespace(sanity_checking=False, current_epoch=0)
     cb = EquivarianceCheckCallback([SCENE], transforms=1, candidates=1, dtypes=("float32",))
     cb.on_validation_epoch_end(trainer, module)
     assert logged["equivariance/passed"] == 1.0
     assert logged["equivariance/plan_guided/float32"] < 1e-4
-    strict = EquivarianceCheckCallback([SCENE], transforms=1, candidates=1, dtypes=("float64",),
-                                       raise_on_failure=True)
+    strict = EquivarianceCheckCallback(
+        [SCENE], transforms=1, candidates=1, dtypes=("float64",), raise_on_failure=True
+    )
     strict.kwargs["tolerances"] = {("plan_guided", "float64"): -1.0}  # impossible: must raise
     with pytest.raises(ValueError, match="plan_guided"):
         strict.on_validation_epoch_end(trainer, module)

@@ -6,8 +6,14 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tolerances import (F32_COST_RTOL, F32_ELEMENTWISE, F32_MAP_READ, F32_PLAN, F32_TORCH_VS_BFREF,
-                        F64)
+from tolerances import (
+    F32_COST_RTOL,
+    F32_ELEMENTWISE,
+    F32_MAP_READ,
+    F32_PLAN,
+    F32_TORCH_VS_BFREF,
+    F64,
+)
 
 import bfref
 from bflightning import canon, cfg, coupling, flow, prior, sampler, scene, se2
@@ -25,12 +31,15 @@ def _one_torch_thread():
     yield
     torch.set_num_threads(n)
 
+
 seeds = st.integers(0, 2**32 - 1)
 batch = st.lists(st.integers(1, 3), min_size=0, max_size=2).map(tuple)
 DTYPES = [(torch.float64, F64), (torch.float32, F32_ELEMENTWISE)]
 
-SCENE = Scene2D([[0.1, 0.2, 0.15], [-0.5, -0.3, 0.1], [0.55, -0.4, 0.12]],
-                [[-0.2, 0.55, 0.1, 0.05, 0.3], [0.4, 0.3, 0.06, 0.12, -0.7]])
+SCENE = Scene2D(
+    [[0.1, 0.2, 0.15], [-0.5, -0.3, 0.1], [0.55, -0.4, 0.12]],
+    [[-0.2, 0.55, 0.1, 0.05, 0.3], [0.4, 0.3, 0.06, 0.12, -0.7]],
+)
 
 
 def T(a, dtype=torch.float64):
@@ -38,8 +47,9 @@ def T(a, dtype=torch.float64):
 
 
 def close(got, want, tol, rtol=0.0):
-    np.testing.assert_allclose(bfref.testing.to_numpy(got).astype(np.float64), np.asarray(want),
-                               atol=tol, rtol=rtol)
+    np.testing.assert_allclose(
+        bfref.testing.to_numpy(got).astype(np.float64), np.asarray(want), atol=tol, rtol=rtol
+    )
 
 
 def task(rng, lead=()):
@@ -77,7 +87,9 @@ def test_canon(dtype, tol, seed, lead, m):
     s, g = task(rng, lead)
     p = rng.uniform(-5, 5, lead + m + (2,))
     ts, tg, tp = T(s, dtype), T(g, dtype), T(p, dtype)
-    assert_matches_reference(lambda *a: canon.frame(ts, tg), bfref.canon.frame, s, g, atol=tol, rtol=0)
+    assert_matches_reference(
+        lambda *a: canon.frame(ts, tg), bfref.canon.frame, s, g, atol=tol, rtol=0
+    )
     close(canon.heading(ts, tg), bfref.canon.heading(s, g), tol)
     close(canon.goal_canon(ts, tg), bfref.canon.goal_canon(s, g), tol)
     for fn in ("canonicalize", "decanonicalize", "velocity_to_world", "velocity_to_canon"):
@@ -103,8 +115,12 @@ def test_prior(dtype, tol, seed, n, d, sigma, lead):
     s, g = rng.uniform(-10, 10, (2,) + lead + (d,))
     eps = rng.standard_normal(lead + (n, d))
     close(prior.bridge_gamma(n, dtype=dtype), bfref.prior.bridge_gamma(n), tol)
-    close(prior.bridge_std(n, sigma, dtype=dtype), bfref.prior.bridge_std(n, sigma), tol * (1 + sigma))
-    close(prior.bridge_mean(T(s, dtype), T(g, dtype), n), bfref.prior.bridge_mean(s, g, n), tol * 10)
+    close(
+        prior.bridge_std(n, sigma, dtype=dtype), bfref.prior.bridge_std(n, sigma), tol * (1 + sigma)
+    )
+    close(
+        prior.bridge_mean(T(s, dtype), T(g, dtype), n), bfref.prior.bridge_mean(s, g, n), tol * 10
+    )
     x0 = prior.bridge_from_noise(T(s, dtype), T(g, dtype), T(eps, dtype), sigma)
     close(x0, bfref.prior.bridge_from_noise(s, g, eps, sigma), tol * 10 * (1 + sigma))
     # the bridge's endpoints are the task's, bit for bit, in every dtype
@@ -116,22 +132,31 @@ def test_prior(dtype, tol, seed, n, d, sigma, lead):
 def test_sample_bridge_draws_from_its_generator(seed, n, sigma):
     s, g = T([0.3, -1.0]), T([2.0, 1.5])
     x = prior.sample_bridge(s, g, n, sigma, torch.Generator().manual_seed(seed), size=(3, 2))
-    eps = torch.randn((3, 2, n, 2), generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    eps = torch.randn(
+        (3, 2, n, 2), generator=torch.Generator().manual_seed(seed), dtype=torch.float64
+    )
     assert x.shape == (3, 2, n, 2)
     assert torch.equal(x, prior.bridge_from_noise(s, g, eps, sigma))
-    assert torch.equal(x[..., 0, :], s.expand(3, 2, 2)) and torch.equal(x[..., -1, :], g.expand(3, 2, 2))
-    z = prior.sample_gaussian(n, 3, torch.Generator().manual_seed(seed), size=4, dtype=torch.float32)
+    assert torch.equal(x[..., 0, :], s.expand(3, 2, 2)) and torch.equal(
+        x[..., -1, :], g.expand(3, 2, 2)
+    )
+    z = prior.sample_gaussian(
+        n, 3, torch.Generator().manual_seed(seed), size=4, dtype=torch.float32
+    )
     assert z.shape == (4, n, 3) and z.dtype == torch.float32
 
 
 def test_bridge_variance_profile_monte_carlo():
     # independent oracle: the per-waypoint sample variance against sigma^2 gamma (1 - gamma)
     n, sigma, M = 9, 0.7, 100_000
-    x = prior.sample_bridge(T([0.0, 0.0]), T([1.0, 1.0]), n, sigma,
-                            torch.Generator().manual_seed(7), size=M)
+    x = prior.sample_bridge(
+        T([0.0, 0.0]), T([1.0, 1.0]), n, sigma, torch.Generator().manual_seed(7), size=M
+    )
     gam = np.arange(n) / (n - 1)
     want = sigma**2 * gam * (1 - gam)
-    np.testing.assert_allclose(x.var(dim=0).numpy(), np.stack([want, want], -1), rtol=0.03, atol=1e-15)
+    np.testing.assert_allclose(
+        x.var(dim=0).numpy(), np.stack([want, want], -1), rtol=0.03, atol=1e-15
+    )
 
 
 # -- flow and cfg ----------------------------------------------------------------------------------
@@ -142,14 +167,25 @@ def test_flow_and_cfg(dtype, tol, seed, B, n, per_sample):
     x0, x1 = rng.uniform(-5, 5, (2, B, n, 2))
     t = rng.uniform(0, 1, B) if per_sample else float(rng.uniform(0, 1))
     tt = T(t, dtype) if per_sample else t
-    close(flow.interpolate(T(x0, dtype), T(x1, dtype), tt), bfref.flow.interpolate(x0, x1, t), tol * 10)
-    close(flow.target_velocity(T(x0, dtype), T(x1, dtype)), bfref.flow.target_velocity(x0, x1), tol * 10)
+    close(
+        flow.interpolate(T(x0, dtype), T(x1, dtype), tt),
+        bfref.flow.interpolate(x0, x1, t),
+        tol * 10,
+    )
+    close(
+        flow.target_velocity(T(x0, dtype), T(x1, dtype)),
+        bfref.flow.target_velocity(x0, x1),
+        tol * 10,
+    )
     # endpoints of the straight path exactly
     assert torch.equal(flow.interpolate(T(x0, dtype), T(x1, dtype), 1.0), T(x1, dtype))
     assert torch.equal(flow.interpolate(T(x0, dtype), T(x1, dtype), 0.0), T(x0, dtype))
     om = float(rng.uniform(-1, 4))
-    close(cfg.guided_velocity(T(x0, dtype), T(x1, dtype), om),
-          bfref.cfg.guided_velocity(x0, x1, om), tol * 50)
+    close(
+        cfg.guided_velocity(T(x0, dtype), T(x1, dtype), om),
+        bfref.cfg.guided_velocity(x0, x1, om),
+        tol * 50,
+    )
     with pytest.raises(ValueError, match="t must lie in"):
         flow.interpolate(T(x0, dtype), T(x1, dtype), 1.5)
 
@@ -167,16 +203,27 @@ def test_coupling(dtype, rtol, seed, B, n, groups):
     assert perm.dtype == torch.int64 and sorted(perm.tolist()) == list(range(B))
     # optimal *cost* equal to the reference's (the permutation itself may break ties differently)
     ref_perm = bfref.coupling.ot_permutation(x0, x1)
-    np.testing.assert_allclose(C[np.arange(B), perm.numpy()].sum(), C[np.arange(B), ref_perm].sum(),
-                               rtol=rtol * B, atol=rtol * C.max() * B)
+    np.testing.assert_allclose(
+        C[np.arange(B), perm.numpy()].sum(),
+        C[np.arange(B), ref_perm].sum(),
+        rtol=rtol * B,
+        atol=rtol * C.max() * B,
+    )
     ctx = rng.integers(0, groups, B)
     cperm = coupling.context_ot_permutation(a, b, torch.as_tensor(ctx)).numpy()
     assert np.array_equal(ctx[cperm], ctx) and sorted(cperm.tolist()) == list(range(B))
     ref_c = bfref.coupling.context_ot_permutation(x0, x1, ctx)
-    np.testing.assert_allclose(C[np.arange(B), cperm].sum(), C[np.arange(B), ref_c].sum(),
-                               rtol=rtol * B, atol=rtol * C.max() * B)
-    np.testing.assert_allclose(coupling.transport_cost(a, b, perm),
-                               bfref.coupling.transport_cost(x0, x1, perm.numpy()), rtol=rtol * 10)
+    np.testing.assert_allclose(
+        C[np.arange(B), cperm].sum(),
+        C[np.arange(B), ref_c].sum(),
+        rtol=rtol * B,
+        atol=rtol * C.max() * B,
+    )
+    np.testing.assert_allclose(
+        coupling.transport_cost(a, b, perm),
+        bfref.coupling.transport_cost(x0, x1, perm.numpy()),
+        rtol=rtol * 10,
+    )
 
 
 def test_ot_permutation_against_brute_force():
@@ -184,8 +231,10 @@ def test_ot_permutation_against_brute_force():
     from itertools import permutations
 
     g = torch.Generator().manual_seed(3)
-    a, b = torch.randn(6, 4, 2, generator=g, dtype=torch.float64), torch.randn(6, 4, 2, generator=g,
-                                                                              dtype=torch.float64)
+    a, b = (
+        torch.randn(6, 4, 2, generator=g, dtype=torch.float64),
+        torch.randn(6, 4, 2, generator=g, dtype=torch.float64),
+    )
     C = coupling.cost_matrix(a, b).numpy()
     best = min(sum(C[i, p[i]] for i in range(6)) for p in permutations(range(6)))
     perm = coupling.ot_permutation(a, b).numpy()
@@ -215,19 +264,35 @@ def test_scene_maps(seed, res, size):
 
 
 @pytest.mark.parametrize("dtype,tol", [(torch.float64, F64), (torch.float32, F32_MAP_READ)])
-@given(seed=seeds, C=st.integers(1, 3), H=st.integers(1, 9), W=st.integers(1, 9),
-       B=st.integers(1, 3), size=st.floats(0.5, 4.0))
+@given(
+    seed=seeds,
+    C=st.integers(1, 3),
+    H=st.integers(1, 9),
+    W=st.integers(1, 9),
+    B=st.integers(1, 3),
+    size=st.floats(0.5, 4.0),
+)
 def test_sample_canonical_map(dtype, tol, seed, C, H, W, B, size):
     rng = np.random.default_rng(seed)
     maps = rng.uniform(-1, 1, (B, C, H, W))
     d = rng.uniform(0.2, 2.0, B)
     pts = rng.uniform(-3, 3, (B, 4, 5, 2))  # inside and outside the window (border padding)
-    want = np.stack([bfref.scene.sample_canonical_map(maps[b], pts[b], d[b], size=size) for b in range(B)])
-    close(scene.sample_canonical_map(T(maps, dtype), T(pts, dtype), T(d, dtype), size=size), want, tol)
-    close(scene.sample_canonical_map(T(maps[0], dtype), T(pts[0], dtype), float(d[0]), size=size),
-          want[0], tol)
-    close(scene.sample_canonical_map(T(maps[0, 0], dtype), T(pts[0], dtype), float(d[0]), size=size),
-          want[0, 0], tol)
+    want = np.stack(
+        [bfref.scene.sample_canonical_map(maps[b], pts[b], d[b], size=size) for b in range(B)]
+    )
+    close(
+        scene.sample_canonical_map(T(maps, dtype), T(pts, dtype), T(d, dtype), size=size), want, tol
+    )
+    close(
+        scene.sample_canonical_map(T(maps[0], dtype), T(pts[0], dtype), float(d[0]), size=size),
+        want[0],
+        tol,
+    )
+    close(
+        scene.sample_canonical_map(T(maps[0, 0], dtype), T(pts[0], dtype), float(d[0]), size=size),
+        want[0, 0],
+        tol,
+    )
 
 
 # -- sampler ---------------------------------------------------------------------------------------
@@ -263,15 +328,21 @@ def test_plan_matches_bfref_plan_on_the_same_weights(omega, pin, seed, B, K, ste
     scenes = [SCENE.transformed(float(rng.uniform(-3, 3)), rng.uniform(-1, 1, 2)) for _ in range(B)]
     kw = dict(sigma=0.3, steps=steps, omega=omega, pin_endpoints=pin)
     ref_map = bfref_map_fn()
+    ref64 = None
     for dtype, tol in [(torch.float64, F64), (torch.float32, F32_TORCH_VS_BFREF)]:
         f = TinyField(generator=torch.Generator().manual_seed(seed)).to(dtype).field
         got = sampler.plan(f, T(s), T(g), T(eps), scenes=scenes, dtype=dtype, **kw)
-        got_canon = sampler.plan(f, T(s), T(g), T(eps), scenes=scenes, dtype=dtype, frame="canon", **kw)
+        got_canon = sampler.plan(
+            f, T(s), T(g), T(eps), scenes=scenes, dtype=dtype, frame="canon", **kw
+        )
         ref_f = sampler.bfref_field_from_torch(f, dtype=dtype)
         for b in range(B):
-            want = bfref.sampler.plan(ref_f, s[b], g[b], eps[b], scene=scenes[b], map_fn=ref_map, **kw)
-            want_c = bfref.sampler.plan(ref_f, s[b], g[b], eps[b], scene=scenes[b], map_fn=ref_map,
-                                        frame="canon", **kw)
+            want = bfref.sampler.plan(
+                ref_f, s[b], g[b], eps[b], scene=scenes[b], map_fn=ref_map, **kw
+            )
+            want_c = bfref.sampler.plan(
+                ref_f, s[b], g[b], eps[b], scene=scenes[b], map_fn=ref_map, frame="canon", **kw
+            )
             close(got[b], want, tol * 10)
             close(got_canon[b], want_c, tol * 10)
         assert got.dtype == torch.float64 and got.shape == (B, K, 16, 2)
@@ -288,16 +359,29 @@ def test_plan_without_scenes_and_with_paths():
     rng = np.random.default_rng(0)
     s, g = task(rng, (2,))
     eps = rng.standard_normal((2, 3, 16, 2))
-    path = sampler.plan(f, T(s), T(g), T(eps), sigma=0.2, steps=3, return_path=True, dtype=torch.float64)
+    path = sampler.plan(
+        f, T(s), T(g), T(eps), sigma=0.2, steps=3, return_path=True, dtype=torch.float64
+    )
     assert path.shape == (4, 2, 3, 16, 2)
     ref_f = sampler.bfref_field_from_torch(f, dtype=torch.float64)
     for b in range(2):
-        close(path[:, b], bfref.sampler.plan(ref_f, s[b], g[b], eps[b], sigma=0.2, steps=3,
-                                             return_path=True), F64)
+        close(
+            path[:, b],
+            bfref.sampler.plan(ref_f, s[b], g[b], eps[b], sigma=0.2, steps=3, return_path=True),
+            F64,
+        )
     # the prior: the path starts at the bridge sample of each task
-    close(path[0], bfref.canon.decanonicalize(
-        bfref.prior.bridge_from_noise(np.zeros((2, 1, 2)), bfref.canon.goal_canon(s, g)[:, None], eps, 0.2),
-        s, g), F64)
+    close(
+        path[0],
+        bfref.canon.decanonicalize(
+            bfref.prior.bridge_from_noise(
+                np.zeros((2, 1, 2)), bfref.canon.goal_canon(s, g)[:, None], eps, 0.2
+            ),
+            s,
+            g,
+        ),
+        F64,
+    )
 
 
 def test_plan_runs_both_cfg_branches_as_one_call_and_maps_once():
@@ -315,8 +399,18 @@ def test_plan_runs_both_cfg_branches_as_one_call_and_maps_once():
     rng = np.random.default_rng(2)
     s, g = task(rng, (3,))
     eps = rng.standard_normal((3, 2, 16, 2))
-    sampler.plan(field, T(s), T(g), T(eps), sigma=0.3, steps=4, omega=1.5, scenes=[SCENE] * 3,
-                 map_fn=map_fn, dtype=torch.float64)
+    sampler.plan(
+        field,
+        T(s),
+        T(g),
+        T(eps),
+        sigma=0.3,
+        steps=4,
+        omega=1.5,
+        scenes=[SCENE] * 3,
+        map_fn=map_fn,
+        dtype=torch.float64,
+    )
     assert len(calls) == 4 and len(maps_made) == 3  # one call per step; one map per task
     assert all(c == ((6, 2, 16, 2), (6, 2, 64, 64), [False] * 3 + [True] * 3) for c in calls)
 

@@ -39,9 +39,9 @@ TORCH_ONLY_KEYWORDS = {"dtype", "device"}
 RENAMED = {("sampler", "plan"): {"scene": "scenes"}}
 NO_TWIN = {
     ("scene", "Scene2D"): "the scene is plain geometry: torch twins take a bfref Scene2D itself "
-                          "(bflightning.scene re-exports it); its geometry methods are twinned "
-                          "below as functions, its io (to_dict/from_dict/save/load) and "
-                          "transformed() are NumPy data handling, not maths the planner runs",
+    "(bflightning.scene re-exports it); its geometry methods are twinned "
+    "below as functions, its io (to_dict/from_dict/save/load) and "
+    "transformed() are NumPy data handling, not maths the planner runs",
 }
 SCENE_METHODS = ["signed_distance", "occupied", "canonical_signed_distance", "canonical_occupancy"]
 SCENE_METHODS_WITHOUT_TWIN = {"transformed", "to_dict", "from_dict", "save", "load"}
@@ -62,20 +62,24 @@ def _params(fn, *, drop_first=False):
     return [p for p in ps if p.name not in IGNORED]
 
 
-def assert_same_signature(ref_fn, twin_fn, *, where, renamed=None, drop_self=False,
-                          drop_scene=False):
+def assert_same_signature(
+    ref_fn, twin_fn, *, where, renamed=None, drop_self=False, drop_scene=False
+):
     ref = _params(ref_fn, drop_first=drop_self)
     twin = _params(twin_fn, drop_first=drop_scene)
-    extra = twin[len(ref):]
+    extra = twin[len(ref) :]
     for p in extra:
         assert p.name in TORCH_ONLY_KEYWORDS and p.kind is inspect.Parameter.KEYWORD_ONLY, (
-            f"{where}: extra twin parameter {p.name!r} is not an allowed torch-only keyword")
-    twin = twin[:len(ref)]
+            f"{where}: extra twin parameter {p.name!r} is not an allowed torch-only keyword"
+        )
+    twin = twin[: len(ref)]
     renamed = renamed or {}
     assert [renamed.get(p.name, p.name) for p in ref] == [p.name for p in twin], where
     for r, t in zip(ref, twin, strict=True):
         assert r.kind == t.kind, f"{where}: parameter {r.name!r} kind {r.kind} vs {t.kind}"
-        assert r.default == t.default, f"{where}: default of {r.name!r} {r.default!r} vs {t.default!r}"
+        assert r.default == t.default, (
+            f"{where}: default of {r.name!r} {r.default!r} vs {t.default!r}"
+        )
 
 
 def public_names():
@@ -90,21 +94,30 @@ def test_twin_exists_with_same_signature(module, name):
     if (module, name) in NO_TWIN:
         assert NO_TWIN[(module, name)]
         return
-    assert name in _twin(module).__all__, f"bflightning.{module} lacks a twin of bfref.{module}.{name}"
+    assert name in _twin(module).__all__, (
+        f"bflightning.{module} lacks a twin of bfref.{module}.{name}"
+    )
     twin = getattr(_twin(module), name)
     where = f"{module}.{name}"
     if inspect.isclass(ref) and hasattr(ref, "_fields"):  # NamedTuple: same fields
         assert twin._fields == ref._fields, where
     elif inspect.isclass(ref):
-        members = [m for m, _ in inspect.getmembers(ref) if not m.startswith("_") or m == "__matmul__"]
+        members = [
+            m for m, _ in inspect.getmembers(ref) if not m.startswith("_") or m == "__matmul__"
+        ]
         for m in members:
             r, t = inspect.getattr_static(ref, m), inspect.getattr_static(twin, m, None)
             assert t is not None, f"{where}.{m} has no twin"
             if isinstance(r, property) or not callable(getattr(ref, m)):
                 continue
             is_method = not isinstance(r, (classmethod, staticmethod))
-            assert_same_signature(getattr(ref, m), getattr(twin, m), where=f"{where}.{m}",
-                                  drop_self=is_method, drop_scene=is_method)
+            assert_same_signature(
+                getattr(ref, m),
+                getattr(twin, m),
+                where=f"{where}.{m}",
+                drop_self=is_method,
+                drop_scene=is_method,
+            )
         fields = getattr(ref, "__dataclass_fields__", {})
         assert list(getattr(twin, "__dataclass_fields__", {})) == list(fields), where
     elif callable(ref):

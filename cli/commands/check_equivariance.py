@@ -11,9 +11,9 @@ DEFAULT_SCENES = Path(__file__).resolve().parents[2] / "fixtures" / "scenes"
 
 
 def _scene_paths(scenes) -> list[Path]:
-    """Scene JSON files from ``--scenes`` (files or folders of ``*.json``); default the bundled ones."""
+    """Scene JSON files from ``--scenes`` (files or folders of ``*.json``), default the bundled."""
     paths = []
-    for p in (scenes or (str(DEFAULT_SCENES),)):
+    for p in scenes or (str(DEFAULT_SCENES),):
         p = Path(p)
         if p.is_dir():
             found = sorted(p.glob("*.json"))
@@ -42,44 +42,118 @@ def _load_net(checkpoint, seed):
     try:
         from bflightning.checkpoint import load_planner
     except ImportError:
-        raise ValueError("loading a checkpoint needs bflightning.checkpoint, which is not installed") from None
+        raise ValueError(
+            "loading a checkpoint needs bflightning.checkpoint, which is not installed"
+        ) from None
     net, hparams = load_planner(checkpoint)
     return net, dict(hparams or {})
 
 
-def _run(run_check, net, hp, scene_list, transforms, candidates, steps, omega, max_translation,
-         reference_tasks, seed):
+def _run(
+    run_check,
+    net,
+    hp,
+    scene_list,
+    transforms,
+    candidates,
+    steps,
+    omega,
+    max_translation,
+    reference_tasks,
+    seed,
+):
     settings = hp.get("planner", {})  # the planner settings stored in the checkpoint
     kw = {}
     if settings.get("map_channels"):
         kw["channels"] = tuple(settings["map_channels"])
-    return run_check(net, scene_list, transforms=transforms, candidates=candidates, steps=steps,
-                     sigma=float(settings.get("sigma", 0.3)), omega=omega,
-                     max_translation=max_translation, reference_tasks=reference_tasks, seed=seed,
-                     **kw)
+    return run_check(
+        net,
+        scene_list,
+        transforms=transforms,
+        candidates=candidates,
+        steps=steps,
+        sigma=float(settings.get("sigma", 0.3)),
+        omega=omega,
+        max_translation=max_translation,
+        reference_tasks=reference_tasks,
+        seed=seed,
+        **kw,
+    )
 
 
 @click.command("check-equivariance")
-@click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
-              help="Planner checkpoint; default a randomly initialised network.")
-@click.option("--scenes", multiple=True, type=click.Path(),
-              help="Scene JSON file or folder of them (repeatable); default fixtures/scenes/.")
-@click.option("--transforms", default=16, show_default=True, type=click.IntRange(min=1),
-              help="Random tasks, each under its own random SE(2) transform.")
-@click.option("--candidates", default=4, show_default=True, type=click.IntRange(min=1),
-              help="Candidates K per task.")
-@click.option("--steps", default=2, show_default=True, type=click.IntRange(min=1), help="Euler steps.")
-@click.option("--omega", default=2.0, show_default=True, type=float, help="Guidance weight of the guided checks.")
+@click.option(
+    "--checkpoint",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Planner checkpoint; default a randomly initialised network.",
+)
+@click.option(
+    "--scenes",
+    multiple=True,
+    type=click.Path(),
+    help="Scene JSON file or folder of them (repeatable); default fixtures/scenes/.",
+)
+@click.option(
+    "--transforms",
+    default=16,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Random tasks, each under its own random SE(2) transform.",
+)
+@click.option(
+    "--candidates",
+    default=4,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Candidates K per task.",
+)
+@click.option(
+    "--steps", default=2, show_default=True, type=click.IntRange(min=1), help="Euler steps."
+)
+@click.option(
+    "--omega",
+    default=2.0,
+    show_default=True,
+    type=float,
+    help="Guidance weight of the guided checks.",
+)
 @click.option("--max-translation", default=10.0, show_default=True, type=click.FloatRange(min=0))
-@click.option("--reference-tasks", default=2, show_default=True, type=click.IntRange(min=0),
-              help="Tasks also planned by bfref (torch vs bfref on the same weights).")
-@click.option("--seed", default=0, show_default=True, type=int,
-              help="Seeds tasks, transforms, noise and the random network.")
-@click.option("--threads", default=1, show_default=True, type=click.IntRange(min=1),
-              help="torch CPU threads (restored afterwards); one is fastest for these small batches.")
+@click.option(
+    "--reference-tasks",
+    default=2,
+    show_default=True,
+    type=click.IntRange(min=0),
+    help="Tasks also planned by bfref (torch vs bfref on the same weights).",
+)
+@click.option(
+    "--seed",
+    default=0,
+    show_default=True,
+    type=int,
+    help="Seeds tasks, transforms, noise and the random network.",
+)
+@click.option(
+    "--threads",
+    default=1,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="torch CPU threads (restored afterwards); one is fastest for these small batches.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def check_equivariance(checkpoint, scenes, transforms, candidates, steps, omega,
-                       max_translation, reference_tasks, seed, threads, as_json):
+def check_equivariance(
+    checkpoint,
+    scenes,
+    transforms,
+    candidates,
+    steps,
+    omega,
+    max_translation,
+    reference_tasks,
+    seed,
+    threads,
+    as_json,
+):
     """Check that plan(T task) == T plan(task) for random SE(2) transforms T.
 
     Reports the largest error of the canonical map, the network's world-frame velocity
@@ -99,20 +173,36 @@ def check_equivariance(checkpoint, scenes, transforms, candidates, steps, omega,
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        report = _run(run_check, net, hp, scene_list, transforms, candidates, steps, omega,
-                      max_translation, reference_tasks, seed)
+        report = _run(
+            run_check,
+            net,
+            hp,
+            scene_list,
+            transforms,
+            candidates,
+            steps,
+            omega,
+            max_translation,
+            reference_tasks,
+            seed,
+        )
     finally:
         torch.set_num_threads(before)
     if as_json:
         click.echo(json.dumps(report.to_dict()))
     else:
         what = checkpoint or f"random network (seed {seed})"
-        click.echo(f"{what}: {transforms} transforms on {len(scene_list)} scene(s), K={candidates}, "
-                   f"{steps} steps, omega={omega:g}")
+        click.echo(
+            f"{what}: {transforms} transforms on {len(scene_list)} scene(s), K={candidates}, "
+            f"{steps} steps, omega={omega:g}"
+        )
         click.echo(report.table())
     for c in report.failed:
-        click.echo(f"bf: check failed: {c.name} ({c.dtype}) max error {c.max_error:.3g} > "
-                   f"tolerance {c.tolerance:.3g}", err=True)
+        click.echo(
+            f"bf: check failed: {c.name} ({c.dtype}) max error {c.max_error:.3g} > "
+            f"tolerance {c.tolerance:.3g}",
+            err=True,
+        )
     if not report.passed:
         # SystemExit, not ctx.exit: cli.main runs click with standalone_mode=False, where click
         # returns ctx.exit's code instead of exiting
