@@ -223,3 +223,42 @@ def test_equivariance_callback_logs_and_raises():
     logged.clear()
     cb.on_validation_epoch_end(SimpleNamespace(sanity_checking=True, current_epoch=0), module)
     assert not logged
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_quarter_turn_bit_exact_through_a_planner_net(dtype):
+    """The same property with the real network (a small PlannerNet, random weights): canonical
+    plans of a quarter-turned task with a dyadic translation are bit-identical."""
+    from bflightning.network import PlannerNet
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        net = (
+            PlannerNet(
+                n_waypoints=16,
+                base_width=8,
+                map_features=4,
+                map_width=8,
+                cond_dim=16,
+                map_resolution=32,
+            )
+            .to(dtype)
+            .eval()
+        )
+    s, g = np.array([-0.8125, -0.6875]), np.array([0.75, 0.5625])
+    eps = np.random.default_rng(0).standard_normal((3, 16, 2))
+    kw = dict(sigma=0.3, steps=2, omega=1.5, map_resolution=32)
+    a = plan_one(net.field, DYADIC_SCENE, s, g, eps, dtype, frame="canon", **kw)
+    for k, d in [(1, (2.5, -9.75)), (2, (-0.125, 4.0)), (3, (10.0, 10.0))]:
+        Q = SE2.quarter_turn(k, d)
+        b = plan_one(
+            net.field,
+            exact_quarter_turn(DYADIC_SCENE, Q),
+            Q.apply(s),
+            Q.apply(g),
+            eps,
+            dtype,
+            frame="canon",
+            **kw,
+        )
+        assert torch.equal(a, b), (k, d)
