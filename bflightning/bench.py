@@ -30,7 +30,6 @@ import statistics
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
 import torch
 
 __all__ = ["BenchConfig", "default_planners", "bench", "markdown_bench", "forward_time"]
@@ -85,15 +84,26 @@ def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None
     checkpoints = dict(checkpoints or {})
     loaded = {name: load_method(path, name=name) for name, path in checkpoints.items()}
     arch = dict(net_kwargs or {})
-    flow = {"sigma": 0.5, "pin_endpoints": False, "map_channels": ["occupancy", "sdf"], "map_size": 3.0,
-            "map_resolution": 64, "omega": 1.0}
+    flow = {
+        "sigma": 0.5,
+        "pin_endpoints": False,
+        "map_channels": ["occupancy", "sdf"],
+        "map_size": 3.0,
+        "map_resolution": 64,
+        "omega": 1.0,
+    }
     if net_kwargs is None and "bridgeflow" in checkpoints:  # the trained model's architecture
         from bflightning.checkpoint import load_planner
 
         _, hp = load_planner(checkpoints["bridgeflow"])
         arch = dict(hp["net"])
-        flow.update({k: hp["planner"][k] for k in ("map_channels", "map_size", "map_resolution")
-                     if k in hp["planner"]})
+        flow.update(
+            {
+                k: hp["planner"][k]
+                for k in ("map_channels", "map_size", "map_resolution")
+                if k in hp["planner"]
+            }
+        )
     else:
         flow["map_resolution"] = int(arch.get("map_resolution", 64))
         flow["map_size"] = float(arch.get("map_size", 3.0))
@@ -107,9 +117,12 @@ def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None
     made = {
         "bridgeflow": lambda: FlowPlanner(fresh(), {**flow, "prior": "bridge"}, "bridgeflow"),
         "flowmp": lambda: FlowPlanner(fresh(), {**flow, "prior": "gaussian"}, "flowmp"),
-        "mpd": lambda: DiffusionPlanner(fresh(), {**default_planner_settings(cost_guidance=True), **maps}, "mpd"),
-        "mpd-prior": lambda: DiffusionPlanner(fresh(), {**default_planner_settings(cost_guidance=False), **maps},
-                                              "mpd-prior"),
+        "mpd": lambda: DiffusionPlanner(
+            fresh(), {**default_planner_settings(cost_guidance=True), **maps}, "mpd"
+        ),
+        "mpd-prior": lambda: DiffusionPlanner(
+            fresh(), {**default_planner_settings(cost_guidance=False), **maps}, "mpd-prior"
+        ),
     }
     planners, weights = [], {}
     for name, make in made.items():
@@ -128,10 +141,14 @@ def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None
 def _steps_of(planner, config: BenchConfig):
     from bflightning.diffusion import DiffusionPlanner
 
-    return tuple(config.diffusion_steps if isinstance(planner, DiffusionPlanner) else config.flow_steps)
+    return tuple(
+        config.diffusion_steps if isinstance(planner, DiffusionPlanner) else config.flow_steps
+    )
 
 
-def forward_time(planner, start, goal, scene, eps, *, repeats: int = 20, omega: float | None = 1.0) -> float:
+def forward_time(
+    planner, start, goal, scene, eps, *, repeats: int = 20, omega: float | None = 1.0
+) -> float:
     """Median time of one batched forward of ``planner.net`` as the flow sampler calls it.
 
     Parameters
@@ -151,14 +168,27 @@ def forward_time(planner, start, goal, scene, eps, *, repeats: int = 20, omega: 
     s = planner.settings
     net = planner.net
     dtype = next(net.parameters()).dtype
-    size, res, ch = float(s.get("map_size", 3.0)), int(s.get("map_resolution", 64)), tuple(s["map_channels"])
-    maps = sampler.canonical_maps([scene], start, goal, map_fn=lambda sc, a, b: canonical_map(
-        sc, a, b, size=size, resolution=res, channels=ch)).to(dtype)
+    size, res, ch = (
+        float(s.get("map_size", 3.0)),
+        int(s.get("map_resolution", 64)),
+        tuple(s["map_channels"]),
+    )
+    maps = sampler.canonical_maps(
+        [scene],
+        start,
+        goal,
+        map_fn=lambda sc, a, b: canonical_map(sc, a, b, size=size, resolution=res, channels=ch),
+    ).to(dtype)
     d = canon.goal_canon(start, goal)[:, 0].to(dtype)
     x = eps.to(dtype)
     null = torch.zeros(1, dtype=torch.bool)
     if omega is not None:
-        maps, d, x, null = torch.cat([maps, maps]), torch.cat([d, d]), torch.cat([x, x]), torch.cat([null, ~null])
+        maps, d, x, null = (
+            torch.cat([maps, maps]),
+            torch.cat([d, d]),
+            torch.cat([x, x]),
+            torch.cat([null, ~null]),
+        )
     times = []
     with torch.no_grad():
         code = net.encode_map(maps)
@@ -211,12 +241,20 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
     starts = [torch.as_tensor(tasks.starts[i : i + 1], dtype=torch.float64) for i in range(T)]
     goals = [torch.as_tensor(tasks.goals[i : i + 1], dtype=torch.float64) for i in range(T)]
     configs = [(p, s) for p in planners for s in _steps_of(p, config)]
-    noise = {p.n_waypoints: [task_noise(config.seed, i, K, p.n_waypoints) for i in range(T)] for p in planners}
+    noise = {
+        p.n_waypoints: [task_noise(config.seed, i, K, p.n_waypoints) for i in range(T)]
+        for p in planners
+    }
     for p, s in configs:  # warm-up, untimed
         p.plan(starts[0], goals[0], [tasks.scenes[0]], noise[p.n_waypoints][0], s)
     times = {(p.name, s): [] for p, s in configs}
-    bar = tqdm(total=int(config.repeats) * T * len(configs), desc="bench", unit="plan", disable=not progress,
-               leave=False)
+    bar = tqdm(
+        total=int(config.repeats) * T * len(configs),
+        desc="bench",
+        unit="plan",
+        disable=not progress,
+        leave=False,
+    )
     for _ in range(int(config.repeats)):
         for i in range(T):
             for p, s in configs:
@@ -227,14 +265,32 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
     bar.close()
     med = {k: statistics.median(v) for k, v in times.items()}
     ref = med.get(("bridgeflow", 2))
-    rows = [{"method": name, "steps": s, "median_s": m,
-             "ratio_to_bridgeflow_2": (m / ref) if ref else None, "calls": len(times[(name, s)])}
-            for (name, s), m in med.items()]
+    rows = [
+        {
+            "method": name,
+            "steps": s,
+            "median_s": m,
+            "ratio_to_bridgeflow_2": (m / ref) if ref else None,
+            "calls": len(times[(name, s)]),
+        }
+        for (name, s), m in med.items()
+    ]
     bf = next((p for p in planners if p.name == "bridgeflow"), None)
     overhead, t_fwd = {}, None
     if bf is not None:
-        t_fwd = statistics.median([forward_time(bf, starts[i], goals[i], tasks.scenes[i], noise[bf.n_waypoints][i],
-                                                omega=bf.settings.get("omega")) for i in range(T)])
+        t_fwd = statistics.median(
+            [
+                forward_time(
+                    bf,
+                    starts[i],
+                    goals[i],
+                    tasks.scenes[i],
+                    noise[bf.n_waypoints][i],
+                    omega=bf.settings.get("omega"),
+                )
+                for i in range(T)
+            ]
+        )
         for s in _steps_of(bf, config):
             overhead[s] = med[("bridgeflow", s)] / (s * t_fwd)
         for r in rows:
@@ -243,40 +299,70 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
     if config.rrt:
         rt, solved = _rrt_times(tasks, config)
         m = statistics.median(rt)
-        rows.append({"method": "rrt-connect", "steps": None, "median_s": m,
-                     "ratio_to_bridgeflow_2": (m / ref) if ref else None, "calls": len(rt),
-                     "solved": int(solved)})
-    return {"rows": rows, "overhead_ratio": {str(k): v for k, v in overhead.items()}, "forward_s": t_fwd,
-            "candidates": K, "tasks": T, "repeats": int(config.repeats), "threads": int(config.threads),
-            "torch": torch.__version__, "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
-            "cpu_count": os.cpu_count(), "load_average": list(os.getloadavg()),
-            "parameters": {p.name: int(sum(q.numel() for q in p.net.parameters())) for p in planners}}
+        rows.append(
+            {
+                "method": "rrt-connect",
+                "steps": None,
+                "median_s": m,
+                "ratio_to_bridgeflow_2": (m / ref) if ref else None,
+                "calls": len(rt),
+                "solved": int(solved),
+            }
+        )
+    return {
+        "rows": rows,
+        "overhead_ratio": {str(k): v for k, v in overhead.items()},
+        "forward_s": t_fwd,
+        "candidates": K,
+        "tasks": T,
+        "repeats": int(config.repeats),
+        "threads": int(config.threads),
+        "torch": torch.__version__,
+        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "cpu_count": os.cpu_count(),
+        "load_average": list(os.getloadavg()),
+        "parameters": {p.name: int(sum(q.numel() for q in p.net.parameters())) for p in planners},
+    }
 
 
 def markdown_bench(result: dict, weights: dict | None = None) -> str:
     """The benchmark as a markdown table with a header naming the run's settings."""
-    lines = ["| Method | Steps | Median latency (ms) | Ratio to BridgeFlow @ 2 | Overhead ratio | Weights |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| Method | Steps | Median latency (ms) | Ratio to BridgeFlow @ 2 | Overhead ratio "
+        "| Weights |",
+        "|---|---|---|---|---|---|",
+    ]
     weights = weights or {}
     for r in result["rows"]:
         ratio = "n/a" if r["ratio_to_bridgeflow_2"] is None else f"{r['ratio_to_bridgeflow_2']:.2f}"
         over = f"{r['overhead_ratio']:.3f}" if "overhead_ratio" in r else ""
-        steps = "first solution" if r["steps"] is None else (f"{r['steps']} (DDIM)" if r["method"].startswith("mpd")
-                                                             else str(r["steps"]))
+        steps = (
+            "first solution"
+            if r["steps"] is None
+            else (f"{r['steps']} (DDIM)" if r["method"].startswith("mpd") else str(r["steps"]))
+        )
         w = weights.get(r["method"], "OMPL" if r["method"] == "rrt-connect" else "")
         if r["method"] == "rrt-connect":
             w = f"OMPL, solved {r.get('solved', '?')}/{r['calls']}"
-        lines.append(f"| {r['method']} | {steps} | {1e3 * r['median_s']:.2f} | {ratio} | {over} | {w} |")
+        lines.append(
+            f"| {r['method']} | {steps} | {1e3 * r['median_s']:.2f} | {ratio} | {over} | {w} |"
+        )
     fwd = result.get("forward_s")
     lines.append("")
-    lines.append(f"K = {result['candidates']} candidates, {result['tasks']} tasks x {result['repeats']} "
-                 f"interleaved rounds, median of all calls after one warm-up call each; torch "
-                 f"{result['torch']}, {result['threads']} thread(s), {result['cpu_count']} CPUs "
-                 f"({result['machine']}), load average at the end {result['load_average'][0]:.2f}.")
+    lines.append(
+        f"K = {result['candidates']} candidates, {result['tasks']} tasks x {result['repeats']} "
+        f"interleaved rounds, median of all calls after one warm-up call each; torch "
+        f"{result['torch']}, {result['threads']} thread(s), {result['cpu_count']} CPUs "
+        f"({result['machine']}), load average at the end {result['load_average'][0]:.2f}."
+    )
     if fwd is not None:
-        lines.append(f"One batched BridgeFlow forward (both CFG branches, 2 x K trajectories, map encoded): "
-                     f"{1e3 * fwd:.2f} ms; overhead ratio = latency / (steps x forward), target <= 1.15.")
+        lines.append(
+            f"One batched BridgeFlow forward (both CFG branches, 2 x K trajectories, map encoded): "
+            f"{1e3 * fwd:.2f} ms; overhead ratio = latency / (steps x forward), target <= 1.15."
+        )
     if any(w == "random-init" for w in weights.values()):
-        lines.append("random-init: a randomly initialised network of the method's architecture; latency "
-                     "depends on the architecture, the step count and the sampler, not on the weights.")
+        lines.append(
+            "random-init: a randomly initialised network of the method's architecture; latency "
+            "depends on the architecture, the step count and the sampler, not on the weights."
+        )
     return "\n".join(lines)

@@ -41,10 +41,22 @@ from bflightning import canon, cfg
 from bflightning.module import BridgeFlowModule
 from bflightning.network import PlannerNet
 
-__all__ = ["SCHEDULES", "alphas_cumprod", "ddim_timesteps", "inpaint_endpoints", "collision_cost",
-           "smoothness_cost", "guide", "ddim_sample", "DiffusionPlanner", "DiffusionModule",
-           "default_planner_settings", "is_diffusion_checkpoint", "load_diffusion",
-           "run_cli"]
+__all__ = [
+    "SCHEDULES",
+    "alphas_cumprod",
+    "ddim_timesteps",
+    "inpaint_endpoints",
+    "collision_cost",
+    "smoothness_cost",
+    "guide",
+    "ddim_sample",
+    "DiffusionPlanner",
+    "DiffusionModule",
+    "default_planner_settings",
+    "is_diffusion_checkpoint",
+    "load_diffusion",
+    "run_cli",
+]
 
 SCHEDULES = ("cosine", "linear")
 
@@ -78,7 +90,8 @@ def alphas_cumprod(T: int, schedule: str = "cosine", *, cosine_s: float = 0.008)
 
 
 def ddim_timesteps(T: int, steps: int) -> list[int]:
-    """``steps`` training step indices from ``T - 1`` down to 0, evenly spaced (DDIM's sub-sequence).
+    """``steps`` training step indices from ``T - 1`` down to 0, evenly spaced (DDIM's
+    sub-sequence).
 
     Examples
     --------
@@ -105,7 +118,9 @@ def inpaint_endpoints(x_canon, distance):
     """
     B, K, N, _ = x_canon.shape
     first = torch.zeros(B, K, 1, 2, dtype=x_canon.dtype, device=x_canon.device)
-    last = torch.stack([distance.to(x_canon.dtype), torch.zeros_like(distance, dtype=x_canon.dtype)], -1)
+    last = torch.stack(
+        [distance.to(x_canon.dtype), torch.zeros_like(distance, dtype=x_canon.dtype)], -1
+    )
     last = last[:, None, None, :].expand(B, K, 1, 2)
     return torch.cat([first, x_canon[:, :, 1:-1], last], dim=2)
 
@@ -128,8 +143,10 @@ def collision_cost(x_world, scenes, *, margin: float = 0.01, clearance: float = 
 
     if len(scenes) != x_world.shape[0]:
         raise ValueError(f"{len(scenes)} scenes for a batch of {x_world.shape[0]} tasks")
-    costs = [torch.relu(float(margin) + float(clearance) - signed_distance(sc, x_world[b])).sum(-1)
-             for b, sc in enumerate(scenes)]
+    costs = [
+        torch.relu(float(margin) + float(clearance) - signed_distance(sc, x_world[b])).sum(-1)
+        for b, sc in enumerate(scenes)
+    ]
     return torch.stack(costs)
 
 
@@ -138,9 +155,20 @@ def smoothness_cost(x):
     return (torch.diff(x, dim=-2) ** 2).sum(dim=(-1, -2))
 
 
-def guide(x_canon, start, goal, scenes, *, collision_weight: float, smooth_weight: float,
-          guide_steps: int, lr: float, max_step: float, margin: float = 0.01,
-          clearance: float = 0.02):
+def guide(
+    x_canon,
+    start,
+    goal,
+    scenes,
+    *,
+    collision_weight: float,
+    smooth_weight: float,
+    guide_steps: int,
+    lr: float,
+    max_step: float,
+    margin: float = 0.01,
+    clearance: float = 0.02,
+):
     """Cost guidance: ``guide_steps`` clipped gradient steps on the world-frame cost.
 
     The gradient of ``collision_weight * collision_cost + smooth_weight * smoothness_cost`` with
@@ -165,8 +193,9 @@ def guide(x_canon, start, goal, scenes, *, collision_weight: float, smooth_weigh
         with torch.inference_mode(False), torch.enable_grad():
             xg = x.clone().requires_grad_(True)
             xw = canon.decanonicalize(xg, start, goal)
-            cost = float(collision_weight) * collision_cost(xw, scenes, margin=margin, clearance=clearance) \
-                + float(smooth_weight) * smoothness_cost(xw)
+            cost = float(collision_weight) * collision_cost(
+                xw, scenes, margin=margin, clearance=clearance
+            ) + float(smooth_weight) * smoothness_cost(xw)
             (grad,) = torch.autograd.grad(cost.sum(), xg)
             step = float(lr) * grad
             norm = torch.linalg.vector_norm(step, dim=-1, keepdim=True)
@@ -177,9 +206,22 @@ def guide(x_canon, start, goal, scenes, *, collision_weight: float, smooth_weigh
     return x
 
 
-def ddim_sample(net: PlannerNet, start, goal, eps, scenes, *, steps: int, abar, omega=None,
-                guidance: dict | None = None, map_channels=("occupancy", "sdf"), map_size: float = 3.0,
-                map_resolution: int = 64, return_path: bool = False):
+def ddim_sample(
+    net: PlannerNet,
+    start,
+    goal,
+    eps,
+    scenes,
+    *,
+    steps: int,
+    abar,
+    omega=None,
+    guidance: dict | None = None,
+    map_channels=("occupancy", "sdf"),
+    map_size: float = 3.0,
+    map_resolution: int = 64,
+    return_path: bool = False,
+):
     """DDIM sampling (eta = 0) of a task batch with endpoint in-painting, CFG and cost guidance.
 
     Parameters
@@ -209,8 +251,14 @@ def ddim_sample(net: PlannerNet, start, goal, eps, scenes, *, steps: int, abar, 
     B = start.shape[0]
     distance = canon.goal_canon(start, goal)[:, 0]  # (B,) float64
     ch = tuple(map_channels)
-    maps = sampler.canonical_maps(list(scenes), start, goal, map_fn=lambda sc, a, b: canonical_map(
-        sc, a, b, size=map_size, resolution=map_resolution, channels=ch)).to(dtype)
+    maps = sampler.canonical_maps(
+        list(scenes),
+        start,
+        goal,
+        map_fn=lambda sc, a, b: canonical_map(
+            sc, a, b, size=map_size, resolution=map_resolution, channels=ch
+        ),
+    ).to(dtype)
     code = net.encode_map(maps)
     d_in = distance.to(dtype)
     if omega is not None:
@@ -269,15 +317,24 @@ class DiffusionPlanner:
         return int(self.net.n_waypoints)
 
     def plan(self, start, goal, scenes, eps, steps: int, *, omega="default", guidance="default"):
-        """Candidates ``(B, K, N, 2)`` float64, world frame, of a task batch (see :func:`ddim_sample`)."""
+        """Candidates ``(B, K, N, 2)`` float64, world frame, of a task batch (see
+        :func:`ddim_sample`)."""
         s = self.settings
         abar = alphas_cumprod(int(s["diffusion_steps"]), str(s.get("beta_schedule", "cosine")))
-        return ddim_sample(self.net, start, goal, eps, list(scenes), steps=int(steps), abar=abar,
-                           omega=s.get("omega") if omega == "default" else omega,
-                           guidance=s.get("guidance") if guidance == "default" else guidance,
-                           map_channels=tuple(s.get("map_channels", ("occupancy", "sdf"))),
-                           map_size=float(s.get("map_size", 3.0)),
-                           map_resolution=int(s.get("map_resolution", 64)))
+        return ddim_sample(
+            self.net,
+            start,
+            goal,
+            eps,
+            list(scenes),
+            steps=int(steps),
+            abar=abar,
+            omega=s.get("omega") if omega == "default" else omega,
+            guidance=s.get("guidance") if guidance == "default" else guidance,
+            map_channels=tuple(s.get("map_channels", ("occupancy", "sdf"))),
+            map_size=float(s.get("map_size", 3.0)),
+            map_resolution=int(s.get("map_resolution", 64)),
+        )
 
 
 class DiffusionModule(BridgeFlowModule):
@@ -303,26 +360,67 @@ class DiffusionModule(BridgeFlowModule):
     max_step : float, clip of each waypoint's guidance step, world units (default 0.02)
     """
 
-    def __init__(self, n_waypoints: int = 64, base_width: int = 32,
-                 multipliers: tuple[int, ...] = (1, 2, 4), map_mode: str = "both",
-                 map_features: int = 16, map_width: int = 32, cond_dim: int = 128,
-                 map_channels: tuple[str, ...] = ("occupancy", "sdf"), map_size: float = 3.0,
-                 map_resolution: int = 64, p_drop: float = 0.1, reflect: bool = True,
-                 diffusion_steps: int = 100, beta_schedule: str = "cosine", cost_guidance: bool = True,
-                 collision_weight: float = 1.0, smooth_weight: float = 0.05, guide_steps: int = 2,
-                 guide_lr: float = 0.01, max_step: float = 0.02, lr: float = 1e-3,
-                 weight_decay: float = 0.0, warmup_steps: int = 200, lr_schedule: str = "cosine",
-                 min_lr_ratio: float = 0.1, ema_decay: float = 0.999, val_candidates: int = 40,
-                 val_steps: int = 15, val_omega: float | None = 1.0, val_seed: int = 0):
-        super().__init__(n_waypoints=n_waypoints, base_width=base_width, multipliers=multipliers,
-                         map_mode=map_mode, map_features=map_features, map_width=map_width,
-                         cond_dim=cond_dim, map_channels=map_channels, map_size=map_size,
-                         map_resolution=map_resolution, sigma=0.0, prior="gaussian", ot="none",
-                         p_drop=p_drop, reflect=reflect, pin_endpoints=False, lr=lr,
-                         weight_decay=weight_decay, warmup_steps=warmup_steps,
-                         lr_schedule=lr_schedule, min_lr_ratio=min_lr_ratio, ema_decay=ema_decay,
-                         val_candidates=val_candidates, val_steps=val_steps, val_omega=val_omega,
-                         val_seed=val_seed)
+    def __init__(
+        self,
+        n_waypoints: int = 64,
+        base_width: int = 32,
+        multipliers: tuple[int, ...] = (1, 2, 4),
+        map_mode: str = "both",
+        map_features: int = 16,
+        map_width: int = 32,
+        cond_dim: int = 128,
+        map_channels: tuple[str, ...] = ("occupancy", "sdf"),
+        map_size: float = 3.0,
+        map_resolution: int = 64,
+        p_drop: float = 0.1,
+        reflect: bool = True,
+        diffusion_steps: int = 100,
+        beta_schedule: str = "cosine",
+        cost_guidance: bool = True,
+        collision_weight: float = 1.0,
+        smooth_weight: float = 0.05,
+        guide_steps: int = 2,
+        guide_lr: float = 0.01,
+        max_step: float = 0.02,
+        lr: float = 1e-3,
+        weight_decay: float = 0.0,
+        warmup_steps: int = 200,
+        lr_schedule: str = "cosine",
+        min_lr_ratio: float = 0.1,
+        ema_decay: float = 0.999,
+        val_candidates: int = 40,
+        val_steps: int = 15,
+        val_omega: float | None = 1.0,
+        val_seed: int = 0,
+    ):
+        super().__init__(
+            n_waypoints=n_waypoints,
+            base_width=base_width,
+            multipliers=multipliers,
+            map_mode=map_mode,
+            map_features=map_features,
+            map_width=map_width,
+            cond_dim=cond_dim,
+            map_channels=map_channels,
+            map_size=map_size,
+            map_resolution=map_resolution,
+            sigma=0.0,
+            prior="gaussian",
+            ot="none",
+            p_drop=p_drop,
+            reflect=reflect,
+            pin_endpoints=False,
+            lr=lr,
+            weight_decay=weight_decay,
+            warmup_steps=warmup_steps,
+            lr_schedule=lr_schedule,
+            min_lr_ratio=min_lr_ratio,
+            ema_decay=ema_decay,
+            val_candidates=val_candidates,
+            val_steps=val_steps,
+            val_omega=val_omega,
+            val_seed=val_seed,
+        )
         if beta_schedule not in SCHEDULES:
             raise ValueError(f"beta_schedule must be one of {SCHEDULES}, got {beta_schedule!r}")
         if int(val_steps) > int(diffusion_steps):
@@ -334,8 +432,9 @@ class DiffusionModule(BridgeFlowModule):
         for hp in (self._hparams, self._hparams_initial):
             for key in [k for k in hp if k not in own]:
                 del hp[key]
-        self.register_buffer("abar", alphas_cumprod(diffusion_steps, beta_schedule).float(),
-                             persistent=False)
+        self.register_buffer(
+            "abar", alphas_cumprod(diffusion_steps, beta_schedule).float(), persistent=False
+        )
 
     # -- settings --------------------------------------------------------------------------------
     def guidance_settings(self) -> dict | None:
@@ -343,18 +442,29 @@ class DiffusionModule(BridgeFlowModule):
         h = self.hparams
         if not h.cost_guidance:
             return None
-        return {"collision_weight": float(h.collision_weight), "smooth_weight": float(h.smooth_weight),
-                "guide_steps": int(h.guide_steps), "lr": float(h.guide_lr), "max_step": float(h.max_step)}
+        return {
+            "collision_weight": float(h.collision_weight),
+            "smooth_weight": float(h.smooth_weight),
+            "guide_steps": int(h.guide_steps),
+            "lr": float(h.guide_lr),
+            "max_step": float(h.max_step),
+        }
 
     def planner_settings(self) -> dict:
         """What :class:`DiffusionPlanner` needs besides the weights (stored in ``planner.pt``)."""
         h = self.hparams
-        return {"method": "diffusion", "diffusion_steps": int(h.diffusion_steps),
-                "beta_schedule": str(h.beta_schedule), "guidance": self.guidance_settings(),
-                "guidance_weight": float(h.collision_weight) if h.cost_guidance else 0.0,
-                "map_channels": [str(c) for c in h.map_channels], "map_size": float(h.map_size),
-                "map_resolution": int(h.map_resolution), "steps": int(h.val_steps),
-                "omega": None if h.val_omega is None else float(h.val_omega)}
+        return {
+            "method": "diffusion",
+            "diffusion_steps": int(h.diffusion_steps),
+            "beta_schedule": str(h.beta_schedule),
+            "guidance": self.guidance_settings(),
+            "guidance_weight": float(h.collision_weight) if h.cost_guidance else 0.0,
+            "map_channels": [str(c) for c in h.map_channels],
+            "map_size": float(h.map_size),
+            "map_resolution": int(h.map_resolution),
+            "steps": int(h.val_steps),
+            "omega": None if h.val_omega is None else float(h.val_omega),
+        }
 
     # -- training ----------------------------------------------------------------------------------
     def diffusion_batch(self, batch, generator: torch.Generator | None = None):
@@ -385,8 +495,14 @@ class DiffusionModule(BridgeFlowModule):
         eps = torch.randn(B, M, N, 2, generator=generator, device=dev)
         xk = inpaint_endpoints(torch.sqrt(a) * x0 + torch.sqrt(1 - a) * eps, distance.float())
         null_mask = torch.rand(B, generator=generator, device=dev) < float(h.p_drop)
-        return {"xk": xk, "t": (k + 1).float() / T, "eps": eps, "goal_distance": distance.float(),
-                "map_canon": maps, "null_mask": null_mask}
+        return {
+            "xk": xk,
+            "t": (k + 1).float() / T,
+            "eps": eps,
+            "goal_distance": distance.float(),
+            "map_canon": maps,
+            "null_mask": null_mask,
+        }
 
     def training_step(self, batch, batch_idx):
         db = self.diffusion_batch(batch)
@@ -396,33 +512,68 @@ class DiffusionModule(BridgeFlowModule):
         return loss
 
     # -- planning ----------------------------------------------------------------------------------
-    def plan(self, start, goal, scenes, eps, *, steps=None, omega="default", net: PlannerNet | None = None):
+    def plan(
+        self,
+        start,
+        goal,
+        scenes,
+        eps,
+        *,
+        steps=None,
+        omega="default",
+        net: PlannerNet | None = None,
+    ):
         """DDIM plans of a task batch (used by validation); see :func:`ddim_sample`."""
         h = self.hparams
         net = self.planner_net if net is None else net
-        return ddim_sample(net, start, goal, eps, list(scenes),
-                           steps=int(h.val_steps) if steps is None else int(steps),
-                           abar=alphas_cumprod(int(h.diffusion_steps), str(h.beta_schedule)),
-                           omega=h.val_omega if omega == "default" else omega,
-                           guidance=self.guidance_settings(), map_channels=tuple(h.map_channels),
-                           map_size=float(h.map_size), map_resolution=int(h.map_resolution))
+        return ddim_sample(
+            net,
+            start,
+            goal,
+            eps,
+            list(scenes),
+            steps=int(h.val_steps) if steps is None else int(steps),
+            abar=alphas_cumprod(int(h.diffusion_steps), str(h.beta_schedule)),
+            omega=h.val_omega if omega == "default" else omega,
+            guidance=self.guidance_settings(),
+            map_channels=tuple(h.map_channels),
+            map_size=float(h.map_size),
+            map_resolution=int(h.map_resolution),
+        )
 
 
 def default_planner_settings(*, cost_guidance: bool = True, **overrides) -> dict:
     """The planner settings of a :class:`DiffusionModule` built with its defaults (and
     ``overrides``), without building one: what ``bf bench`` uses for random-initialised networks."""
-    defaults = {k: p.default for k, p in inspect.signature(DiffusionModule.__init__).parameters.items()
-                if k != "self"}
+    defaults = {
+        k: p.default
+        for k, p in inspect.signature(DiffusionModule.__init__).parameters.items()
+        if k != "self"
+    }
     h = {**defaults, "cost_guidance": cost_guidance, **overrides}
-    guidance = ({"collision_weight": float(h["collision_weight"]), "smooth_weight": float(h["smooth_weight"]),
-                 "guide_steps": int(h["guide_steps"]), "lr": float(h["guide_lr"]),
-                 "max_step": float(h["max_step"])} if h["cost_guidance"] else None)
-    return {"method": "diffusion", "diffusion_steps": int(h["diffusion_steps"]),
-            "beta_schedule": str(h["beta_schedule"]), "guidance": guidance,
-            "guidance_weight": float(h["collision_weight"]) if h["cost_guidance"] else 0.0,
-            "map_channels": list(h["map_channels"]), "map_size": float(h["map_size"]),
-            "map_resolution": int(h["map_resolution"]), "steps": int(h["val_steps"]),
-            "omega": h["val_omega"]}
+    guidance = (
+        {
+            "collision_weight": float(h["collision_weight"]),
+            "smooth_weight": float(h["smooth_weight"]),
+            "guide_steps": int(h["guide_steps"]),
+            "lr": float(h["guide_lr"]),
+            "max_step": float(h["max_step"]),
+        }
+        if h["cost_guidance"]
+        else None
+    )
+    return {
+        "method": "diffusion",
+        "diffusion_steps": int(h["diffusion_steps"]),
+        "beta_schedule": str(h["beta_schedule"]),
+        "guidance": guidance,
+        "guidance_weight": float(h["collision_weight"]) if h["cost_guidance"] else 0.0,
+        "map_channels": list(h["map_channels"]),
+        "map_size": float(h["map_size"]),
+        "map_resolution": int(h["map_resolution"]),
+        "steps": int(h["val_steps"]),
+        "omega": h["val_omega"],
+    }
 
 
 def is_diffusion_checkpoint(path) -> bool:
@@ -441,8 +592,12 @@ def load_diffusion(path, *, name: str | None = None) -> DiffusionPlanner:
     except TypeError as exc:
         raise ValueError(f"{path} is not a DiffusionModule checkpoint ({exc})") from None
     sd = ckpt["state_dict"]
-    prefix = "net_ema." if module.net_ema is not None and any(k.startswith("net_ema.") for k in sd) else "net."
-    module.net.load_state_dict({k[len(prefix):]: v for k, v in sd.items() if k.startswith(prefix)})
+    prefix = (
+        "net_ema."
+        if module.net_ema is not None and any(k.startswith("net_ema.") for k in sd)
+        else "net."
+    )
+    module.net.load_state_dict({k[len(prefix) :]: v for k, v in sd.items() if k.startswith(prefix)})
     settings = module.planner_settings()
     default = "mpd" if settings["guidance"] else "mpd-prior"
     return DiffusionPlanner(module.net.eval(), settings, name or default)
@@ -468,8 +623,12 @@ def run_cli(args) -> None:
 
     argv, sys.argv = sys.argv, sys.argv[:1]
     try:
-        DiffusionCLI(DiffusionModule, PlannerDataModule, args=["fit", *args],
-                     save_config_kwargs={"overwrite": True})
+        DiffusionCLI(
+            DiffusionModule,
+            PlannerDataModule,
+            args=["fit", *args],
+            save_config_kwargs={"overwrite": True},
+        )
     finally:
         sys.argv = argv
 

@@ -11,9 +11,9 @@ Three task splits, all drawn from a :class:`bflightning.data2d.Dataset2D`:
 Every planner generates ``K`` candidates per task from the same seeded noise (the noise of task
 ``i`` depends only on ``(seed, i)``, so every method and step count sees the same draws). One task
 is planned per call, so ``time_s`` is the mean latency of one task's candidate set (canonical
-map included, after one untimed warm-up call per step count), as in the paper. Metrics are those of :func:`bfref.metrics.evaluate` (exact analytic
-collision check, margin 0.01, endpoints within 1e-3); each rate carries a percentile bootstrap
-interval over tasks (``n_boot`` resamples, seeded).
+map included, after one untimed warm-up call per step count), as in the paper. Metrics are those
+of :func:`bfref.metrics.evaluate` (exact analytic collision check, margin 0.01, endpoints within
+1e-3); each rate carries a percentile bootstrap interval over tasks (``n_boot`` resamples, seeded).
 """
 
 from __future__ import annotations
@@ -29,15 +29,36 @@ import torch
 from bfref import metrics
 from bfref.scene import Scene2D
 
-__all__ = ["SPLITS", "EvalTasks", "make_tasks", "transform_scene", "FlowPlanner", "load_method",
-           "task_noise", "bootstrap_ci", "evaluate_planner", "rank_candidates", "markdown_table",
-           "ROW_KEYS", "draw_flow_steps"]
+__all__ = [
+    "SPLITS",
+    "EvalTasks",
+    "make_tasks",
+    "transform_scene",
+    "FlowPlanner",
+    "load_method",
+    "task_noise",
+    "bootstrap_ci",
+    "evaluate_planner",
+    "rank_candidates",
+    "markdown_table",
+    "ROW_KEYS",
+    "draw_flow_steps",
+]
 
 SPLITS = ("train", "unseen", "se2")
 
 #: Keys every JSON row carries (rates in percent); ``*_ci`` keys hold ``[low, high]``.
-ROW_KEYS = ("method", "steps", "split", "success_rate", "valid_rate", "collision_intensity",
-            "path_length", "diversity", "time_s")
+ROW_KEYS = (
+    "method",
+    "steps",
+    "split",
+    "success_rate",
+    "valid_rate",
+    "collision_intensity",
+    "path_length",
+    "diversity",
+    "time_s",
+)
 
 
 class EvalTasks(NamedTuple):
@@ -77,8 +98,9 @@ def transform_scene(scene: Scene2D, T) -> Scene2D:
     return Scene2D(circles, boxes, ws)
 
 
-def make_tasks(data, split: str, *, tasks: int | None = None, seed: int = 0,
-               max_translation: float = 1.0) -> EvalTasks:
+def make_tasks(
+    data, split: str, *, tasks: int | None = None, seed: int = 0, max_translation: float = 1.0
+) -> EvalTasks:
     """Evaluation tasks of one split.
 
     Parameters
@@ -103,7 +125,9 @@ def make_tasks(data, split: str, *, tasks: int | None = None, seed: int = 0,
     scene_split = np.asarray(data.scene_split)[np.asarray(data.scene_index)]
     pool = np.flatnonzero(scene_split == ("unseen" if split == "unseen" else "train"))
     if pool.size == 0:
-        raise ValueError(f"the dataset has no tasks on {'unseen' if split == 'unseen' else 'training'} scenes")
+        raise ValueError(
+            f"the dataset has no tasks on {'unseen' if split == 'unseen' else 'training'} scenes"
+        )
     rng = np.random.default_rng([int(seed), 5])
     if split == "se2":
         n = pool.size if tasks is None else int(tasks)
@@ -116,17 +140,29 @@ def make_tasks(data, split: str, *, tasks: int | None = None, seed: int = 0,
             scenes.append(transform_scene(data.scenes[int(data.scene_index[i])], T))
             starts.append(T.apply(data.starts[i]))
             goals.append(T.apply(data.goals[i]))
-        return EvalTasks(scenes, np.array(starts), np.array(goals), np.asarray(data.scene_index)[idx], split)
-    idx = pool if tasks is None or int(tasks) >= pool.size else np.sort(rng.permutation(pool)[: int(tasks)])
+        return EvalTasks(
+            scenes, np.array(starts), np.array(goals), np.asarray(data.scene_index)[idx], split
+        )
+    idx = (
+        pool
+        if tasks is None or int(tasks) >= pool.size
+        else np.sort(rng.permutation(pool)[: int(tasks)])
+    )
     scenes = [data.scenes[int(data.scene_index[i])] for i in idx]
-    return EvalTasks(scenes, np.asarray(data.starts[idx], dtype=np.float64),
-                     np.asarray(data.goals[idx], dtype=np.float64), np.asarray(data.scene_index)[idx], split)
+    return EvalTasks(
+        scenes,
+        np.asarray(data.starts[idx], dtype=np.float64),
+        np.asarray(data.goals[idx], dtype=np.float64),
+        np.asarray(data.scene_index)[idx],
+        split,
+    )
 
 
 def task_noise(seed: int, task: int, K: int, N: int):
     """The standard normal noise of task ``task``: ``(1, K, N, 2)`` float64 tensor, canonical frame.
 
-    A pure function of ``(seed, task)``: every method and step count plans a task from the same draw.
+    A pure function of ``(seed, task)``: every method and step count plans a task from the same
+    draw.
     """
     g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(task))
     return torch.randn(1, int(K), int(N), 2, generator=g, dtype=torch.float64)
@@ -173,13 +209,21 @@ class FlowPlanner:
         s = self.settings
         omega = s.get("omega") if omega == "default" else omega
         with torch.no_grad():
-            return plan_with_net(self.net, start, goal, eps, list(scenes), sigma=float(s.get("sigma", 0.5)),
-                                 steps=int(steps), omega=omega,
-                                 pin_endpoints=bool(s.get("pin_endpoints", False)),
-                                 prior_kind=str(s.get("prior", "bridge")),
-                                 map_channels=tuple(s.get("map_channels", ("occupancy", "sdf"))),
-                                 map_size=float(s.get("map_size", 3.0)),
-                                 map_resolution=int(s.get("map_resolution", 64)))
+            return plan_with_net(
+                self.net,
+                start,
+                goal,
+                eps,
+                list(scenes),
+                sigma=float(s.get("sigma", 0.5)),
+                steps=int(steps),
+                omega=omega,
+                pin_endpoints=bool(s.get("pin_endpoints", False)),
+                prior_kind=str(s.get("prior", "bridge")),
+                map_channels=tuple(s.get("map_channels", ("occupancy", "sdf"))),
+                map_size=float(s.get("map_size", 3.0)),
+                map_resolution=int(s.get("map_resolution", 64)),
+            )
 
 
 def _default_name(planner: dict, info: dict) -> str:
@@ -278,9 +322,18 @@ def rank_candidates(trajectories, valid):
 
 
 # -- evaluation ----------------------------------------------------------------------------------
-def evaluate_planner(planner, tasks: EvalTasks, *, steps: Sequence[int] = (2, 3, 4, 5),
-                     candidates: int = 40, seed: int = 0, n_boot: int = 1000, progress: bool = True,
-                     margin: float = metrics.DEFAULT_MARGIN, planner_kwargs: dict | None = None):
+def evaluate_planner(
+    planner,
+    tasks: EvalTasks,
+    *,
+    steps: Sequence[int] = (2, 3, 4, 5),
+    candidates: int = 40,
+    seed: int = 0,
+    n_boot: int = 1000,
+    progress: bool = True,
+    margin: float = metrics.DEFAULT_MARGIN,
+    planner_kwargs: dict | None = None,
+):
     """Plan every task at every step count and aggregate the metrics into table rows.
 
     Parameters
@@ -311,12 +364,22 @@ def evaluate_planner(planner, tasks: EvalTasks, *, steps: Sequence[int] = (2, 3,
     kw = dict(planner_kwargs or {})
     per = {s: [] for s in steps}
     times = {s: [] for s in steps}
-    bar = tqdm(total=T * len(steps), desc=f"{planner.name} {tasks.split}", unit="plan",
-               disable=not progress, leave=False)
+    bar = tqdm(
+        total=T * len(steps),
+        desc=f"{planner.name} {tasks.split}",
+        unit="plan",
+        disable=not progress,
+        leave=False,
+    )
     for s in steps:  # warm-up, untimed: the first call of a torch model pays one-off costs
-        planner.plan(torch.as_tensor(tasks.starts[:1], dtype=torch.float64),
-                     torch.as_tensor(tasks.goals[:1], dtype=torch.float64), [tasks.scenes[0]],
-                     task_noise(seed, 0, candidates, N), s, **kw)
+        planner.plan(
+            torch.as_tensor(tasks.starts[:1], dtype=torch.float64),
+            torch.as_tensor(tasks.goals[:1], dtype=torch.float64),
+            [tasks.scenes[0]],
+            task_noise(seed, 0, candidates, N),
+            s,
+            **kw,
+        )
     for i in range(T):
         start = torch.as_tensor(tasks.starts[i : i + 1], dtype=torch.float64)
         goal = torch.as_tensor(tasks.goals[i : i + 1], dtype=torch.float64)
@@ -325,8 +388,15 @@ def evaluate_planner(planner, tasks: EvalTasks, *, steps: Sequence[int] = (2, 3,
             t0 = time.perf_counter()
             x = planner.plan(start, goal, [tasks.scenes[i]], eps, s, **kw)
             times[s].append(time.perf_counter() - t0)
-            per[s].append(metrics.evaluate(x[0].double().cpu().numpy(), tasks.scenes[i], margin=margin,
-                                           start=tasks.starts[i], goal=tasks.goals[i]))
+            per[s].append(
+                metrics.evaluate(
+                    x[0].double().cpu().numpy(),
+                    tasks.scenes[i],
+                    margin=margin,
+                    start=tasks.starts[i],
+                    goal=tasks.goals[i],
+                )
+            )
             bar.update(1)
     bar.close()
     rows = []
@@ -334,17 +404,29 @@ def evaluate_planner(planner, tasks: EvalTasks, *, steps: Sequence[int] = (2, 3,
         res = per[s]
         summ = metrics.summarize(res)
         rng = np.random.default_rng([int(seed), 7, s])
-        ci = lambda vals, scale: [scale * c for c in bootstrap_ci(vals, rng=rng, n_boot=n_boot)]  # noqa: E731
-        rows.append({
-            "method": planner.name, "steps": s, "split": tasks.split,
-            "success_rate": 100.0 * summ.success_rate, "valid_rate": 100.0 * summ.valid_rate,
-            "collision_intensity": summ.collision_intensity, "path_length": summ.path_length,
-            "diversity": summ.diversity, "time_s": float(np.mean(times[s])),
-            "success_rate_ci": ci([float(r.success) for r in res], 100.0),
-            "valid_rate_ci": ci([r.valid_rate for r in res], 100.0),
-            "collision_intensity_ci": ci([r.collision_intensity for r in res], 1.0),
-            "tasks": T, "scenes": int(len(np.unique(tasks.scene_index))), "candidates": int(candidates),
-        })
+
+        def ci(vals, scale, rng=rng):
+            return [scale * c for c in bootstrap_ci(vals, rng=rng, n_boot=n_boot)]
+
+        rows.append(
+            {
+                "method": planner.name,
+                "steps": s,
+                "split": tasks.split,
+                "success_rate": 100.0 * summ.success_rate,
+                "valid_rate": 100.0 * summ.valid_rate,
+                "collision_intensity": summ.collision_intensity,
+                "path_length": summ.path_length,
+                "diversity": summ.diversity,
+                "time_s": float(np.mean(times[s])),
+                "success_rate_ci": ci([float(r.success) for r in res], 100.0),
+                "valid_rate_ci": ci([r.valid_rate for r in res], 100.0),
+                "collision_intensity_ci": ci([r.collision_intensity for r in res], 1.0),
+                "tasks": T,
+                "scenes": int(len(np.unique(tasks.scene_index))),
+                "candidates": int(candidates),
+            }
+        )
     return rows
 
 
@@ -355,24 +437,39 @@ def _fmt(v, nd):
 def markdown_table(rows) -> str:
     """The rows as a markdown table in the paper's layout (method x steps; SR, VR, intensity,
     length, diversity, time), each rate followed by its 95% bootstrap interval."""
-    head = ("| Method | Steps | Split | SR (%) [95% CI] | VR (%) [95% CI] | Intensity (%) [95% CI] | "
-            "Avg length | Diversity | Time (s) | Tasks |")
+    head = (
+        "| Method | Steps | Split | SR (%) [95% CI] | VR (%) [95% CI] | Intensity (%) [95% CI] | "
+        "Avg length | Diversity | Time (s) | Tasks |"
+    )
     lines = [head, "|" + "---|" * 10]
     for r in rows:
-        def rate(k, nd=1):
+
+        def rate(k, nd=1, r=r):
             lo, hi = r.get(f"{k}_ci", (float("nan"), float("nan")))
             return f"{_fmt(r[k], nd)} [{_fmt(lo, nd)}, {_fmt(hi, nd)}]"
 
-        lines.append(f"| {r['method']} | {r['steps']} | {r['split']} | {rate('success_rate', 0)} | "
-                     f"{rate('valid_rate', 2)} | {rate('collision_intensity', 2)} | "
-                     f"{_fmt(r['path_length'], 4)} | {_fmt(r['diversity'], 4)} | {_fmt(r['time_s'], 4)} | "
-                     f"{r.get('tasks', '')} |")
+        lines.append(
+            f"| {r['method']} | {r['steps']} | {r['split']} | {rate('success_rate', 0)} | "
+            f"{rate('valid_rate', 2)} | {rate('collision_intensity', 2)} | "
+            f"{_fmt(r['path_length'], 4)} | {_fmt(r['diversity'], 4)} | {_fmt(r['time_s'], 4)} | "
+            f"{r.get('tasks', '')} |"
+        )
     return "\n".join(lines)
 
 
 # -- Fig. 3 --------------------------------------------------------------------------------------
-def draw_flow_steps(planner: FlowPlanner, scene: Scene2D, start, goal, path, *, steps: int = 5,
-                    candidates: int = 40, seed: int = 0, margin: float = metrics.DEFAULT_MARGIN):
+def draw_flow_steps(
+    planner: FlowPlanner,
+    scene: Scene2D,
+    start,
+    goal,
+    path,
+    *,
+    steps: int = 5,
+    candidates: int = 40,
+    seed: int = 0,
+    margin: float = metrics.DEFAULT_MARGIN,
+):
     """The paper's Fig. 3 for one task: the flow's state after each Euler step, in the world frame
     (top row) and in the task's canonical frame (bottom row); valid final candidates in colour,
     invalid ones in grey.
@@ -400,17 +497,28 @@ def draw_flow_steps(planner: FlowPlanner, scene: Scene2D, start, goal, path, *, 
 
     s = planner.settings
     if not isinstance(planner, FlowPlanner) or s.get("prior", "bridge") != "bridge":
-        raise ValueError("--figure needs a bridge-prior checkpoint (bflightning.sampler.plan draws the bridge)")
+        raise ValueError(
+            "--figure needs a bridge-prior checkpoint (bflightning.sampler.plan draws the bridge)"
+        )
     size, res = float(s.get("map_size", 3.0)), int(s.get("map_resolution", 64))
     ch = tuple(s.get("map_channels", ("occupancy", "sdf")))
     st = torch.as_tensor(np.asarray(start, dtype=np.float64))[None]
     gl = torch.as_tensor(np.asarray(goal, dtype=np.float64))[None]
     eps = task_noise(seed, 0, candidates, planner.n_waypoints)
-    kw = dict(sigma=float(s.get("sigma", 0.5)), steps=int(steps), omega=s.get("omega"), scenes=[scene],
-              map_size=size, map_resolution=res, pin_endpoints=bool(s.get("pin_endpoints", False)),
-              return_path=True, map_fn=lambda sc, a, b: canonical_map(sc, a, b, size=size, resolution=res,
-                                                                      channels=ch))
-    world = sampler.plan(planner.net.field, st, gl, eps, frame="world", **kw)[:, 0].numpy()  # (S+1, K, N, 2)
+    kw = dict(
+        sigma=float(s.get("sigma", 0.5)),
+        steps=int(steps),
+        omega=s.get("omega"),
+        scenes=[scene],
+        map_size=size,
+        map_resolution=res,
+        pin_endpoints=bool(s.get("pin_endpoints", False)),
+        return_path=True,
+        map_fn=lambda sc, a, b: canonical_map(sc, a, b, size=size, resolution=res, channels=ch),
+    )
+    world = sampler.plan(planner.net.field, st, gl, eps, frame="world", **kw)[
+        :, 0
+    ].numpy()  # (S+1, K, N, 2)
     canon_path = sampler.plan(planner.net.field, st, gl, eps, frame="canon", **kw)[:, 0].numpy()
     valid = metrics.evaluate(world[-1], scene, margin=margin, start=start, goal=goal).valid
     sdf_c = canonical_signed_distance(scene, st[0], gl[0], size=size, resolution=256).numpy()
@@ -425,14 +533,28 @@ def draw_flow_steps(planner: FlowPlanner, scene: Scene2D, start, goal, path, *, 
     S = int(steps)
     fig, axes = plt.subplots(2, S + 1, figsize=(2.2 * (S + 1), 4.6), dpi=110, squeeze=False)
     for row, (states, sdf, ext, ends) in enumerate(
-            ((world, sdf_w, ext_w, (start, goal)), (canon_path, sdf_c, ext_c, ((0.0, 0.0), (d, 0.0))))):
+        ((world, sdf_w, ext_w, (start, goal)), (canon_path, sdf_c, ext_c, ((0.0, 0.0), (d, 0.0))))
+    ):
         for k in range(S + 1):
             ax = axes[row, k]
-            ax.imshow(sdf < margin, origin="lower", extent=ext, cmap="Greys", vmin=0, vmax=1.6,
-                      interpolation="nearest")
+            ax.imshow(
+                sdf < margin,
+                origin="lower",
+                extent=ext,
+                cmap="Greys",
+                vmin=0,
+                vmax=1.6,
+                interpolation="nearest",
+            )
             for x, ok in zip(states[k], valid, strict=True):
-                ax.plot(x[:, 0], x[:, 1], color="#e8a500" if ok else "0.45", lw=0.7 if ok else 0.4,
-                        alpha=0.9 if ok else 0.5, zorder=3 if ok else 2)
+                ax.plot(
+                    x[:, 0],
+                    x[:, 1],
+                    color="#e8a500" if ok else "0.45",
+                    lw=0.7 if ok else 0.4,
+                    alpha=0.9 if ok else 0.5,
+                    zorder=3 if ok else 2,
+                )
             ax.plot(*ends[0], "o", color="tab:green", ms=4, zorder=4)
             ax.plot(*ends[1], "*", color="tab:red", ms=6, zorder=4)
             ax.set_xticks([])
@@ -443,8 +565,10 @@ def draw_flow_steps(planner: FlowPlanner, scene: Scene2D, start, goal, path, *, 
             if row == 0:
                 ax.set_title(f"t = {k / S:.2f}", fontsize=8)
         axes[row, 0].set_ylabel("world frame" if row == 0 else "canonical frame", fontsize=8)
-    fig.suptitle(f"{planner.name}: {S} Euler steps, {int(valid.sum())}/{len(valid)} valid (orange)",
-                 fontsize=9)
+    fig.suptitle(
+        f"{planner.name}: {S} Euler steps, {int(valid.sum())}/{len(valid)} valid (orange)",
+        fontsize=9,
+    )
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

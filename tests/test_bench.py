@@ -11,8 +11,14 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
-SMALL_NET = {"base_width": 8, "multipliers": (1, 2), "map_width": 8, "map_features": 4, "cond_dim": 16,
-             "map_resolution": 16}
+SMALL_NET = {
+    "base_width": 8,
+    "multipliers": (1, 2),
+    "map_width": 8,
+    "map_features": 4,
+    "cond_dim": 16,
+    "map_resolution": 16,
+}
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +37,15 @@ def result():
 def test_every_method_and_step_count_has_a_row(result):
     res, weights = result
     keys = [(r["method"], r["steps"]) for r in res["rows"]]
-    assert keys == [("bridgeflow", 2), ("bridgeflow", 3), ("flowmp", 2), ("flowmp", 3), ("mpd", 5),
-                    ("mpd-prior", 5), ("rrt-connect", None)]
+    assert keys == [
+        ("bridgeflow", 2),
+        ("bridgeflow", 3),
+        ("flowmp", 2),
+        ("flowmp", 3),
+        ("mpd", 5),
+        ("mpd-prior", 5),
+        ("rrt-connect", None),
+    ]
     assert set(weights.values()) == {"random-init"}
     for r in res["rows"]:
         assert {"method", "steps", "median_s", "ratio_to_bridgeflow_2"} <= set(r)
@@ -89,11 +102,34 @@ def test_bf_bench_command_on_the_tiny_tier(capsys, tmp_path):
     torch.set_num_threads(1)
     m = BridgeFlowModule(**{k: v for k, v in SMALL_NET.items()}, ema_decay=0.0)
     ckpt = save_planner(m, tmp_path / "bf.pt")
-    main(["bench", "--checkpoint", f"bridgeflow={ckpt}", "--data", str(TINY), "--tasks", "1", "--repeats", "1",
-          "--candidates", "2", "--flow-steps", "2", "--diffusion-steps", "5", "--no-rrt", "--json", "--quiet"])
+    main(
+        [
+            "bench",
+            "--checkpoint",
+            f"bridgeflow={ckpt}",
+            "--data",
+            str(TINY),
+            "--tasks",
+            "1",
+            "--repeats",
+            "1",
+            "--candidates",
+            "2",
+            "--flow-steps",
+            "2",
+            "--diffusion-steps",
+            "5",
+            "--no-rrt",
+            "--json",
+            "--quiet",
+        ]
+    )
     res = json.loads(capsys.readouterr().out)
     assert [r["method"] for r in res["rows"]] == ["bridgeflow", "flowmp", "mpd", "mpd-prior"]
-    assert res["weights"]["bridgeflow"].startswith("checkpoint ") and res["weights"]["mpd"] == "random-init"
+    assert (
+        res["weights"]["bridgeflow"].startswith("checkpoint ")
+        and res["weights"]["mpd"] == "random-init"
+    )
     assert "2" in res["overhead_ratio"]
     with pytest.raises(SystemExit) as exc:
         main(["bench", "--data", str(TINY), "--flow-steps", "3"])

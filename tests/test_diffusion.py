@@ -13,8 +13,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bflightning import canon
-from bflightning.diffusion import (alphas_cumprod, collision_cost, ddim_sample, ddim_timesteps, guide,
-                                   inpaint_endpoints, smoothness_cost)
+from bflightning.diffusion import (
+    alphas_cumprod,
+    collision_cost,
+    ddim_sample,
+    ddim_timesteps,
+    guide,
+    inpaint_endpoints,
+    smoothness_cost,
+)
 from bfref.scene import Scene2D
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +48,7 @@ def test_ddim_timesteps_run_from_last_to_first(T, data):
     steps = data.draw(st.integers(1, T))
     ks = ddim_timesteps(T, steps)
     assert len(ks) == steps and ks[0] == T - 1 and ks[-1] == (0 if steps > 1 else T - 1)
-    assert all(a > b for a, b in zip(ks, ks[1:]))
+    assert all(a > b for a, b in zip(ks, ks[1:], strict=False))
 
 
 class _Code(NamedTuple):
@@ -51,7 +58,8 @@ class _Code(NamedTuple):
 
 
 class OracleNet(torch.nn.Module):
-    """The exact noise of a known clean trajectory ``x0``: ``(x - sqrt(abar_k) x0) / sqrt(1 - abar_k)``.
+    """The exact noise of a known clean trajectory ``x0``:
+    ``(x - sqrt(abar_k) x0) / sqrt(1 - abar_k)``.
 
     DDIM (eta = 0) with this oracle lands on ``x0`` exactly, whatever the sub-sequence: an
     independent closed form for the sampler's bookkeeping (indices, ``t = (k + 1) / T``, the
@@ -86,8 +94,17 @@ def test_ddim_with_oracle_recovers_the_clean_trajectory(steps, omega):
     x0[:, 1, :, 1] *= -1.0
     abar = alphas_cumprod(50, "cosine")
     eps = torch.randn(1, K, N, 2, generator=g, dtype=torch.float64)
-    out = ddim_sample(OracleNet(x0, abar), start, goal, eps, [SCENE], steps=steps, abar=abar, omega=omega,
-                      map_resolution=16)
+    out = ddim_sample(
+        OracleNet(x0, abar),
+        start,
+        goal,
+        eps,
+        [SCENE],
+        steps=steps,
+        abar=abar,
+        omega=omega,
+        map_resolution=16,
+    )
     torch.testing.assert_close(out, canon.decanonicalize(x0, start, goal), atol=1e-9, rtol=0)
     torch.testing.assert_close(out[0, :, 0], start.expand(K, 2), atol=1e-12, rtol=0)
     torch.testing.assert_close(out[0, :, -1], goal.expand(K, 2), atol=1e-12, rtol=0)
@@ -108,7 +125,9 @@ def test_costs_zero_when_clear_and_positive_in_collision():
     hit = torch.tensor([[[[0.0, 0.0], [0.1, 0.0]]]], dtype=torch.float64)
     assert collision_cost(free, [SCENE]).item() == 0.0
     # inside the circle of radius 0.3: sd = -0.3 and -0.2; hinge at margin + clearance = 0.03
-    np.testing.assert_allclose(collision_cost(hit, [SCENE]).item(), (0.03 + 0.3) + (0.03 + 0.2), rtol=1e-12)
+    np.testing.assert_allclose(
+        collision_cost(hit, [SCENE]).item(), (0.03 + 0.3) + (0.03 + 0.2), rtol=1e-12
+    )
     np.testing.assert_allclose(smoothness_cost(hit).item(), 0.01, rtol=1e-12)
 
 
@@ -131,9 +150,20 @@ def test_guidance_lowers_the_collision_cost_keeps_endpoints_and_clips_steps():
 def _tiny_module(**kw):
     from bflightning.diffusion import DiffusionModule
 
-    return DiffusionModule(base_width=8, multipliers=(1, 2), map_width=8, map_features=4, cond_dim=16,
-                           map_resolution=16, diffusion_steps=20, val_steps=5, val_candidates=4,
-                           ema_decay=0.9, warmup_steps=2, **kw)
+    return DiffusionModule(
+        base_width=8,
+        multipliers=(1, 2),
+        map_width=8,
+        map_features=4,
+        cond_dim=16,
+        map_resolution=16,
+        diffusion_steps=20,
+        val_steps=5,
+        val_candidates=4,
+        ema_decay=0.9,
+        warmup_steps=2,
+        **kw,
+    )
 
 
 def test_training_fits_validates_and_checkpoints_round_trip(tmp_path):
@@ -147,22 +177,38 @@ def test_training_fits_validates_and_checkpoints_round_trip(tmp_path):
     torch.set_num_threads(1)
     m = _tiny_module()
     assert "sigma" not in m.hparams and "diffusion_steps" in m.hparams
-    dm = PlannerDataModule(path=str(TINY), tasks_per_batch=2, trajectories_per_task=4, batches_per_epoch=2,
-                           val_train_tasks=1, val_unseen_tasks=1, map_resolution=16)
-    tr = Trainer(accelerator="cpu", max_steps=2, logger=False, enable_checkpointing=False,
-                 enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
-                 default_root_dir=str(tmp_path))
+    dm = PlannerDataModule(
+        path=str(TINY),
+        tasks_per_batch=2,
+        trajectories_per_task=4,
+        batches_per_epoch=2,
+        val_train_tasks=1,
+        val_unseen_tasks=1,
+        map_resolution=16,
+    )
+    tr = Trainer(
+        accelerator="cpu",
+        max_steps=2,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+        default_root_dir=str(tmp_path),
+    )
     before = [p.detach().clone() for p in m.net.parameters()]
     tr.fit(m, dm)
-    assert any(not torch.equal(a, b) for a, b in zip(before, m.net.parameters()))
+    assert any(not torch.equal(a, b) for a, b in zip(before, m.net.parameters(), strict=True))
     metrics = tr.validate(m, dm, verbose=False)[0]
     assert 0.0 <= metrics["val/valid_rate"] <= 1.0
     np.testing.assert_allclose(metrics["val/endpoint_error"], 0.0, atol=1e-6)  # in-painted
     ckpt = tmp_path / "mpd.ckpt"
     tr.save_checkpoint(ckpt)
     p = load_diffusion(ckpt)
-    assert isinstance(p, DiffusionPlanner) and p.name == "mpd" and p.settings["diffusion_steps"] == 20
-    for a, b in zip(p.net.state_dict().values(), m.planner_net.state_dict().values()):
+    assert (
+        isinstance(p, DiffusionPlanner) and p.name == "mpd" and p.settings["diffusion_steps"] == 20
+    )
+    for a, b in zip(p.net.state_dict().values(), m.planner_net.state_dict().values(), strict=True):
         assert torch.equal(a, b)
     save_planner(m, tmp_path / "planner.pt")
     q = load_method(tmp_path / "planner.pt")
@@ -189,14 +235,17 @@ def test_diffusion_configs_parse(name, capsys):
     from bflightning.diffusion import run_cli
 
     with pytest.raises(SystemExit) as exc:
-        run_cli(["--config", str(ROOT / "configs" / "baselines" / f"{name}.yaml"), "--print_config"])
+        run_cli(
+            ["--config", str(ROOT / "configs" / "baselines" / f"{name}.yaml"), "--print_config"]
+        )
     assert exc.value.code in (0, None)
     out = capsys.readouterr().out
     assert f"cost_guidance: {'true' if name == 'mpd' else 'false'}" in out
 
 
-FLOW_CONFIGS = sorted(p.name for p in (ROOT / "configs" / "baselines").glob("*.yaml")
-                      if not p.name.startswith("mpd"))
+FLOW_CONFIGS = sorted(
+    p.name for p in (ROOT / "configs" / "baselines").glob("*.yaml") if not p.name.startswith("mpd")
+)
 
 
 @pytest.mark.parametrize("name", FLOW_CONFIGS)

@@ -14,8 +14,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bflightning.data2d import load_dataset
-from bflightning.evaluation import (ROW_KEYS, EvalTasks, bootstrap_ci, evaluate_planner, make_tasks,
-                                    markdown_table, rank_candidates, task_noise, transform_scene)
+from bflightning.evaluation import (
+    ROW_KEYS,
+    EvalTasks,
+    bootstrap_ci,
+    evaluate_planner,
+    make_tasks,
+    markdown_table,
+    rank_candidates,
+    task_noise,
+    transform_scene,
+)
 from bfref import metrics
 from bfref.se2 import SE2
 
@@ -33,12 +42,21 @@ def tiny_checkpoint(tmp_path_factory):
     from bflightning.checkpoint import save_planner
     from bflightning.module import BridgeFlowModule
 
-    m = BridgeFlowModule(base_width=8, multipliers=(1, 2), map_width=8, map_features=4, cond_dim=16,
-                         map_resolution=16, ema_decay=0.0)
-    return save_planner(m, tmp_path_factory.mktemp("ckpt") / "tiny.pt", info={"note": "random init"})
+    m = BridgeFlowModule(
+        base_width=8,
+        multipliers=(1, 2),
+        map_width=8,
+        map_features=4,
+        cond_dim=16,
+        map_resolution=16,
+        ema_decay=0.0,
+    )
+    return save_planner(
+        m, tmp_path_factory.mktemp("ckpt") / "tiny.pt", info={"note": "random init"}
+    )
 
 
-# -- statistics and ranking -------------------------------------------------------------------------
+# -- statistics and ranking -----------------------------------------------------------------------
 def test_bootstrap_interval_brackets_the_mean_and_is_seeded():
     v = np.r_[np.zeros(30), np.ones(70)]
     lo, hi = bootstrap_ci(v, rng=np.random.default_rng(1))
@@ -72,15 +90,16 @@ def test_ranking_puts_valid_first_then_shorter(K, seed):
         assert np.all(g[:-1] <= g[1:])
 
 
-# -- tasks ---------------------------------------------------------------------------------------------
+# -- tasks ----------------------------------------------------------------------------------------
 @given(theta=st.floats(-np.pi, np.pi), tx=st.floats(-3, 3), ty=st.floats(-3, 3))
 @settings(max_examples=25, deadline=None)
 def test_moved_scene_has_the_moved_signed_distance(data, theta, tx, ty):
     T = SE2.from_angle(theta, (tx, ty))
     scene = data.scenes[0]
     p = np.random.default_rng(0).uniform(-1.2, 1.2, size=(200, 2))
-    np.testing.assert_allclose(transform_scene(scene, T).signed_distance(T.apply(p)), scene.signed_distance(p),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        transform_scene(scene, T).signed_distance(T.apply(p)), scene.signed_distance(p), atol=1e-12
+    )
 
 
 def test_splits_draw_from_the_right_scenes(data):
@@ -89,7 +108,10 @@ def test_splits_draw_from_the_right_scenes(data):
     assert set(split[tr.scene_index]) == {"train"} and set(split[un.scene_index]) == {"unseen"}
     assert len(tr.starts) == int(np.sum(split[data.scene_index] == "train"))
     sub = make_tasks(data, "train", tasks=5, seed=3)
-    assert len(sub.starts) == 5 and sub.starts.tolist() == make_tasks(data, "train", tasks=5, seed=3).starts.tolist()
+    assert (
+        len(sub.starts) == 5
+        and sub.starts.tolist() == make_tasks(data, "train", tasks=5, seed=3).starts.tolist()
+    )
     with pytest.raises(ValueError, match="split"):
         make_tasks(data, "test")
 
@@ -98,13 +120,22 @@ def test_se2_split_moves_scene_and_task_together(data):
     tr = make_tasks(data, "train")
     se = make_tasks(data, "se2", tasks=3 * len(tr.starts), seed=4, max_translation=2.0)
     assert len(se.starts) == 3 * len(tr.starts)
-    assert not np.any(np.all(np.isclose(se.starts[:, None], data.starts[None]), axis=-1))  # all moved
+    assert not np.any(
+        np.all(np.isclose(se.starts[:, None], data.starts[None]), axis=-1)
+    )  # all moved
     for sc, s, g, i in zip(se.scenes, se.starts, se.goals, se.scene_index, strict=True):
         base = data.scenes[int(i)]
         # the task keeps its clearance and its length under the motion
-        assert sc.signed_distance(s) >= metrics.DEFAULT_MARGIN and sc.signed_distance(g) >= metrics.DEFAULT_MARGIN
-        assert any(np.isclose(np.linalg.norm(g - s), np.linalg.norm(data.goals[j] - data.starts[j]), atol=1e-12)
-                   for j in np.flatnonzero(data.scene_index == i))
+        assert (
+            sc.signed_distance(s) >= metrics.DEFAULT_MARGIN
+            and sc.signed_distance(g) >= metrics.DEFAULT_MARGIN
+        )
+        assert any(
+            np.isclose(
+                np.linalg.norm(g - s), np.linalg.norm(data.goals[j] - data.starts[j]), atol=1e-12
+            )
+            for j in np.flatnonzero(data.scene_index == i)
+        )
         assert base is not sc
 
 
@@ -114,7 +145,7 @@ def test_task_noise_is_a_function_of_seed_and_task():
     assert not torch.equal(task_noise(0, 3, 4, 8), task_noise(1, 3, 4, 8))
 
 
-# -- evaluation bookkeeping ----------------------------------------------------------------------------
+# -- evaluation bookkeeping -----------------------------------------------------------------------
 class ExpertPlanner:
     """Returns the dataset's expert trajectories (valid by construction) or their straight lines."""
 
@@ -123,7 +154,11 @@ class ExpertPlanner:
 
     def plan(self, start, goal, scenes, eps, steps):
         s, g = start[0].numpy(), goal[0].numpy()
-        i = int(np.flatnonzero(np.all(self.data.starts == s, axis=1) & np.all(self.data.goals == g, axis=1))[0])
+        i = int(
+            np.flatnonzero(
+                np.all(self.data.starts == s, axis=1) & np.all(self.data.goals == g, axis=1)
+            )[0]
+        )
         x = np.asarray(self.data.trajectories[i], dtype=np.float64)
         if self.straight:
             w = np.linspace(0, 1, x.shape[1])[None, :, None]
@@ -133,12 +168,20 @@ class ExpertPlanner:
 
 def test_expert_trajectories_score_full_marks(data):
     tasks = make_tasks(data, "unseen")
-    rows = evaluate_planner(ExpertPlanner(data), tasks, steps=[1], candidates=8, progress=False, n_boot=50)
+    rows = evaluate_planner(
+        ExpertPlanner(data), tasks, steps=[1], candidates=8, progress=False, n_boot=50
+    )
     (r,) = rows
     assert set(ROW_KEYS) <= set(r) and r["split"] == "unseen" and r["steps"] == 1
-    assert r["success_rate"] == 100.0 and r["valid_rate"] == 100.0 and r["collision_intensity"] == 0.0
-    ref = np.mean([metrics.path_length(data.trajectories[i].astype(np.float64)).mean()
-                   for i in np.flatnonzero(np.asarray(data.scene_split)[data.scene_index] == "unseen")])
+    assert (
+        r["success_rate"] == 100.0 and r["valid_rate"] == 100.0 and r["collision_intensity"] == 0.0
+    )
+    ref = np.mean(
+        [
+            metrics.path_length(data.trajectories[i].astype(np.float64)).mean()
+            for i in np.flatnonzero(np.asarray(data.scene_split)[data.scene_index] == "unseen")
+        ]
+    )
     np.testing.assert_allclose(r["path_length"], ref, rtol=1e-12)
     assert r["tasks"] == len(tasks.starts) and r["time_s"] >= 0
 
@@ -147,37 +190,91 @@ def test_rates_match_bfref_metrics_task_by_task(data):
     tasks = make_tasks(data, "train", tasks=6, seed=1)
     planner = ExpertPlanner(data, straight=True)
     (r,) = evaluate_planner(planner, tasks, steps=[2], candidates=8, progress=False, n_boot=200)
-    per = [metrics.evaluate(planner.plan(torch.as_tensor(tasks.starts[i : i + 1]), torch.as_tensor(tasks.goals[i : i + 1]),
-                                         None, None, 2)[0].numpy(), tasks.scenes[i], start=tasks.starts[i],
-                            goal=tasks.goals[i]) for i in range(6)]
-    np.testing.assert_allclose(r["success_rate"], 100 * np.mean([m.success for m in per]), rtol=1e-12)
-    np.testing.assert_allclose(r["collision_intensity"], np.mean([m.collision_intensity for m in per]), rtol=1e-12)
+    per = [
+        metrics.evaluate(
+            planner.plan(
+                torch.as_tensor(tasks.starts[i : i + 1]),
+                torch.as_tensor(tasks.goals[i : i + 1]),
+                None,
+                None,
+                2,
+            )[0].numpy(),
+            tasks.scenes[i],
+            start=tasks.starts[i],
+            goal=tasks.goals[i],
+        )
+        for i in range(6)
+    ]
+    np.testing.assert_allclose(
+        r["success_rate"], 100 * np.mean([m.success for m in per]), rtol=1e-12
+    )
+    np.testing.assert_allclose(
+        r["collision_intensity"], np.mean([m.collision_intensity for m in per]), rtol=1e-12
+    )
     lo, hi = r["collision_intensity_ci"]
     assert lo <= r["collision_intensity"] <= hi
 
 
 def test_markdown_table_has_one_line_per_row():
-    rows = [{"method": "m", "steps": s, "split": "train", "success_rate": 50.0, "valid_rate": 12.5,
-             "collision_intensity": 3.0, "path_length": float("nan"), "diversity": 0.1, "time_s": 0.01,
-             "success_rate_ci": [40.0, 60.0], "valid_rate_ci": [10.0, 15.0], "collision_intensity_ci": [2, 4],
-             "tasks": 10} for s in (2, 5)]
+    rows = [
+        {
+            "method": "m",
+            "steps": s,
+            "split": "train",
+            "success_rate": 50.0,
+            "valid_rate": 12.5,
+            "collision_intensity": 3.0,
+            "path_length": float("nan"),
+            "diversity": 0.1,
+            "time_s": 0.01,
+            "success_rate_ci": [40.0, 60.0],
+            "valid_rate_ci": [10.0, 15.0],
+            "collision_intensity_ci": [2, 4],
+            "tasks": 10,
+        }
+        for s in (2, 5)
+    ]
     lines = markdown_table(rows).splitlines()
-    assert len(lines) == 4 and "SR (%)" in lines[0] and "| m | 5 | train | 50 [40, 60] |" in lines[3]
+    assert (
+        len(lines) == 4 and "SR (%)" in lines[0] and "| m | 5 | train | 50 [40, 60] |" in lines[3]
+    )
     assert "n/a" in lines[2]
 
 
-# -- the command ----------------------------------------------------------------------------------------
+# -- the command ----------------------------------------------------------------------------------
 def test_bf_evaluate_json_on_the_tiny_tier(tiny_checkpoint, tmp_path):
     from cli.main import bf
 
     fig = tmp_path / "fig3.png"
-    res = CliRunner().invoke(bf, ["evaluate", "--checkpoint", f"tiny={tiny_checkpoint}", "--data", str(TINY),
-                                  "--split", "train,unseen,se2", "--steps", "2,3", "--candidates", "4",
-                                  "--tasks", "2", "--bootstrap", "50", "--json", "--quiet",
-                                  "--figure", str(fig)])
+    res = CliRunner().invoke(
+        bf,
+        [
+            "evaluate",
+            "--checkpoint",
+            f"tiny={tiny_checkpoint}",
+            "--data",
+            str(TINY),
+            "--split",
+            "train,unseen,se2",
+            "--steps",
+            "2,3",
+            "--candidates",
+            "4",
+            "--tasks",
+            "2",
+            "--bootstrap",
+            "50",
+            "--json",
+            "--quiet",
+            "--figure",
+            str(fig),
+        ],
+    )
     assert res.exit_code == 0, res.output
     rows = json.loads(res.stdout)
-    assert [(r["split"], r["steps"]) for r in rows] == [(s, k) for s in ("train", "unseen", "se2") for k in (2, 3)]
+    assert [(r["split"], r["steps"]) for r in rows] == [
+        (s, k) for s in ("train", "unseen", "se2") for k in (2, 3)
+    ]
     for r in rows:
         assert set(ROW_KEYS) <= set(r) and r["method"] == "tiny" and r["tasks"] == 2
         assert 0 <= r["valid_rate"] <= 100 and 0 <= r["success_rate"] <= 100
@@ -187,13 +284,29 @@ def test_bf_evaluate_json_on_the_tiny_tier(tiny_checkpoint, tmp_path):
 def test_bf_evaluate_table_and_errors(tiny_checkpoint, capsys):
     from cli.main import main
 
-    main(["evaluate", "--checkpoint", str(tiny_checkpoint), "--data", str(TINY), "--steps", "2",
-          "--candidates", "2", "--tasks", "1", "--quiet"])
+    main(
+        [
+            "evaluate",
+            "--checkpoint",
+            str(tiny_checkpoint),
+            "--data",
+            str(TINY),
+            "--steps",
+            "2",
+            "--candidates",
+            "2",
+            "--tasks",
+            "1",
+            "--quiet",
+        ]
+    )
     out = capsys.readouterr().out
     assert out.splitlines()[0].startswith("| Method | Steps | Split | SR (%)")
     assert "| bridgeflow | 2 | train |" in out
-    for args, msg in ((["--checkpoint", str(tiny_checkpoint), "--split", "test"], "bf: error: --split"),
-                      (["--checkpoint", "/nonexistent.pt"], "bf: error: checkpoint not found")):
+    for args, msg in (
+        (["--checkpoint", str(tiny_checkpoint), "--split", "test"], "bf: error: --split"),
+        (["--checkpoint", "/nonexistent.pt"], "bf: error: checkpoint not found"),
+    ):
         with pytest.raises(SystemExit) as exc:
             main(["evaluate", "--data", str(TINY), *args])
         assert exc.value.code == 2

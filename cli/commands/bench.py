@@ -11,29 +11,61 @@ from cli.options import INT_LIST
 
 
 @click.command("bench")
-@click.option("--checkpoint", "checkpoints", multiple=True,
-              help="NAME=PATH: use this checkpoint for method NAME (bridgeflow, flowmp, mpd, mpd-prior, "
-                   "or a new name); methods without one use a random-initialised network.")
-@click.option("--data", default=DEFAULT_DATA, show_default=True, type=click.Path(file_okay=False),
-              help="Dataset whose training-scene tasks are planned.")
+@click.option(
+    "--checkpoint",
+    "checkpoints",
+    multiple=True,
+    help="NAME=PATH: use this checkpoint for method NAME (bridgeflow, flowmp, mpd, mpd-prior, "
+    "or a new name); methods without one use a random-initialised network.",
+)
+@click.option(
+    "--data",
+    default=DEFAULT_DATA,
+    show_default=True,
+    type=click.Path(file_okay=False),
+    help="Dataset whose training-scene tasks are planned.",
+)
 @click.option("--tasks", default=5, show_default=True, type=click.IntRange(min=1))
-@click.option("--repeats", default=10, show_default=True, type=click.IntRange(min=1),
-              help="Interleaved rounds over every task and configuration.")
+@click.option(
+    "--repeats",
+    default=10,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Interleaved rounds over every task and configuration.",
+)
 @click.option("--candidates", default=40, show_default=True, type=click.IntRange(min=1))
-@click.option("--threads", default=1, show_default=True, type=click.IntRange(min=1),
-              help="torch.set_num_threads.")
+@click.option(
+    "--threads",
+    default=1,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="torch.set_num_threads.",
+)
 @click.option("--flow-steps", type=INT_LIST, default="2,3,4,5", show_default=True)
 @click.option("--diffusion-steps", type=INT_LIST, default="5,10,15", show_default=True)
 @click.option("--no-rrt", is_flag=True, help="Skip OMPL RRT-Connect.")
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def bench(checkpoints, data, tasks, repeats, candidates, threads, flow_steps, diffusion_steps, no_rrt,
-          seed, as_json, quiet):
+def bench(
+    checkpoints,
+    data,
+    tasks,
+    repeats,
+    candidates,
+    threads,
+    flow_steps,
+    diffusion_steps,
+    no_rrt,
+    seed,
+    as_json,
+    quiet,
+):
     """Latency of generating K candidates for one task, every method and step count, in one
     process, interleaved and warm; median, ratio to BridgeFlow at 2 steps, BridgeFlow's overhead
     over its network forwards, and OMPL RRT-Connect's time to a first solution."""
-    from bflightning.bench import BenchConfig, bench as run_bench, default_planners, markdown_bench
+    from bflightning.bench import BenchConfig, default_planners, markdown_bench
+    from bflightning.bench import bench as run_bench
     from bflightning.data2d import load_dataset
     from bflightning.evaluation import make_tasks
 
@@ -47,9 +79,16 @@ def bench(checkpoints, data, tasks, repeats, candidates, threads, flow_steps, di
         raise ValueError("--flow-steps must include 2 (the reference of the ratios)")
     planners, weights = default_planners(ckpts)
     ts = make_tasks(load_dataset(data), "train", tasks=tasks, seed=seed)
-    cfg = BenchConfig(candidates=candidates, tasks=tasks, repeats=repeats, threads=threads,
-                      flow_steps=tuple(flow_steps), diffusion_steps=tuple(diffusion_steps), rrt=not no_rrt,
-                      seed=seed)
+    cfg = BenchConfig(
+        candidates=candidates,
+        tasks=tasks,
+        repeats=repeats,
+        threads=threads,
+        flow_steps=tuple(flow_steps),
+        diffusion_steps=tuple(diffusion_steps),
+        rrt=not no_rrt,
+        seed=seed,
+    )
     result = run_bench(planners, ts, cfg, progress=not quiet)
     result["weights"] = weights
     if as_json:

@@ -25,75 +25,174 @@ def json_safe(obj):
 
 
 @click.command("evaluate")
-@click.option("--checkpoint", "checkpoints", required=True, multiple=True,
-              help="Planner checkpoint (.pt export or Lightning .ckpt); repeat for several methods. "
-                   "NAME=PATH sets the method's name in the table.")
-@click.option("--data", default=DEFAULT_DATA, show_default=True, type=click.Path(file_okay=False),
-              help="Dataset directory (manifest.json + shards).")
-@click.option("--split", "splits", default="train", show_default=True,
-              help="Comma-separated splits: train (training scenes), unseen (unseen scenes), "
-                   "se2 (training tasks under random seeded SE(2) motions).")
-@click.option("--steps", type=INT_LIST, default=None,
-              help="Comma-separated step counts [default: 2,3,4,5 for flows, 5,10,15 for diffusion].")
-@click.option("--candidates", default=40, show_default=True, type=click.IntRange(min=1),
-              help="Candidates K per task.")
-@click.option("--tasks", default=None, type=click.IntRange(min=1),
-              help="Tasks per split [default: every task of the split].")
-@click.option("--omega", default=None, type=float, help="Guidance weight [default: the checkpoint's].")
-@click.option("--seed", default=0, show_default=True, type=int,
-              help="Seeds the task subset, the SE(2) motions, the noise and the bootstrap.")
-@click.option("--max-translation", default=1.0, show_default=True, type=click.FloatRange(min=0),
-              help="Half-side of the translation square of the se2 split (world units).")
-@click.option("--bootstrap", "n_boot", default=1000, show_default=True, type=click.IntRange(min=1),
-              help="Bootstrap resamples of the 95% intervals.")
+@click.option(
+    "--checkpoint",
+    "checkpoints",
+    required=True,
+    multiple=True,
+    help="Planner checkpoint (.pt export or Lightning .ckpt); repeat for several methods. "
+    "NAME=PATH sets the method's name in the table.",
+)
+@click.option(
+    "--data",
+    default=DEFAULT_DATA,
+    show_default=True,
+    type=click.Path(file_okay=False),
+    help="Dataset directory (manifest.json + shards).",
+)
+@click.option(
+    "--split",
+    "splits",
+    default="train",
+    show_default=True,
+    help="Comma-separated splits: train (training scenes), unseen (unseen scenes), "
+    "se2 (training tasks under random seeded SE(2) motions).",
+)
+@click.option(
+    "--steps",
+    type=INT_LIST,
+    default=None,
+    help="Comma-separated step counts [default: 2,3,4,5 for flows, 5,10,15 for diffusion].",
+)
+@click.option(
+    "--candidates",
+    default=40,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Candidates K per task.",
+)
+@click.option(
+    "--tasks",
+    default=None,
+    type=click.IntRange(min=1),
+    help="Tasks per split [default: every task of the split].",
+)
+@click.option(
+    "--omega", default=None, type=float, help="Guidance weight [default: the checkpoint's]."
+)
+@click.option(
+    "--seed",
+    default=0,
+    show_default=True,
+    type=int,
+    help="Seeds the task subset, the SE(2) motions, the noise and the bootstrap.",
+)
+@click.option(
+    "--max-translation",
+    default=1.0,
+    show_default=True,
+    type=click.FloatRange(min=0),
+    help="Half-side of the translation square of the se2 split (world units).",
+)
+@click.option(
+    "--bootstrap",
+    "n_boot",
+    default=1000,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="Bootstrap resamples of the 95% intervals.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the rows as a JSON list.")
-@click.option("--figure", default=None, type=click.Path(dir_okay=False),
-              help="Write the paper's Fig. 3 (each Euler step, world and canonical frame) for the "
-                   "first task of the first split, with the first checkpoint, as PNG.")
-@click.option("--threads", default=1, show_default=True, type=click.IntRange(min=1),
-              help="torch.set_num_threads for planning (fixed, so times are comparable).")
+@click.option(
+    "--figure",
+    default=None,
+    type=click.Path(dir_okay=False),
+    help="Write the paper's Fig. 3 (each Euler step, world and canonical frame) for the "
+    "first task of the first split, with the first checkpoint, as PNG.",
+)
+@click.option(
+    "--threads",
+    default=1,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="torch.set_num_threads for planning (fixed, so times are comparable).",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def evaluate(checkpoints, data, splits, steps, candidates, tasks, omega, seed, max_translation,
-             n_boot, as_json, figure, threads, quiet):
+def evaluate(
+    checkpoints,
+    data,
+    splits,
+    steps,
+    candidates,
+    tasks,
+    omega,
+    seed,
+    max_translation,
+    n_boot,
+    as_json,
+    figure,
+    threads,
+    quiet,
+):
     """Success rate, valid rate, collision intensity, length, diversity and time of each
     checkpoint at each step count, with 95% bootstrap intervals, as a markdown table or JSON."""
     import torch
 
     from bflightning.data2d import load_dataset
-    from bflightning.evaluation import (SPLITS, draw_flow_steps, evaluate_planner, load_method,
-                                        make_tasks, markdown_table)
+    from bflightning.evaluation import (
+        SPLITS,
+        draw_flow_steps,
+        evaluate_planner,
+        load_method,
+        make_tasks,
+        markdown_table,
+    )
 
     torch.set_num_threads(threads)
     split_list = [s.strip() for s in splits.split(",") if s.strip()]
     bad = [s for s in split_list if s not in SPLITS]
     if bad or not split_list:
-        raise ValueError(f"--split must be a comma-separated subset of {', '.join(SPLITS)}, got {splits!r}")
+        raise ValueError(
+            f"--split must be a comma-separated subset of {', '.join(SPLITS)}, got {splits!r}"
+        )
     planners = []
     for spec in checkpoints:
         name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
         planners.append(load_method(path, name=name or None))
     dataset = load_dataset(data)
-    task_sets = {s: make_tasks(dataset, s, tasks=tasks, seed=seed, max_translation=max_translation)
-                 for s in split_list}
+    task_sets = {
+        s: make_tasks(dataset, s, tasks=tasks, seed=seed, max_translation=max_translation)
+        for s in split_list
+    }
     rows = []
     for planner in planners:
         st = steps or list(getattr(planner, "default_steps", (2, 3, 4, 5)))
         kw = {} if omega is None else {"omega": omega}
         for s in split_list:
-            rows += evaluate_planner(planner, task_sets[s], steps=st, candidates=candidates, seed=seed,
-                                     n_boot=n_boot, progress=not quiet, planner_kwargs=kw)
+            rows += evaluate_planner(
+                planner,
+                task_sets[s],
+                steps=st,
+                candidates=candidates,
+                seed=seed,
+                n_boot=n_boot,
+                progress=not quiet,
+                planner_kwargs=kw,
+            )
     if figure:
         first = planners[0]
         ts = task_sets[split_list[0]]
-        png = draw_flow_steps(first, ts.scenes[0], ts.starts[0], ts.goals[0], figure,
-                              steps=max(steps or [5]), candidates=candidates, seed=seed)
+        png = draw_flow_steps(
+            first,
+            ts.scenes[0],
+            ts.starts[0],
+            ts.goals[0],
+            figure,
+            steps=max(steps or [5]),
+            candidates=candidates,
+            seed=seed,
+        )
         click.echo(f"wrote {png}", err=True)
     if as_json:
         click.echo(json.dumps(json_safe(rows)))
     else:
         click.echo(markdown_table(rows))
         n_sc = {r["split"]: r["scenes"] for r in rows}
-        click.echo(f"\n{candidates} candidates per task; tasks per split: "
-                   + ", ".join(f"{s} {task_sets[s].starts.shape[0]} on {n_sc.get(s, '?')} scenes"
-                               for s in split_list)
-                   + f"; data {data}; seed {seed}; intervals: 95% percentile bootstrap over tasks.")
+        click.echo(
+            f"\n{candidates} candidates per task; tasks per split: "
+            + ", ".join(
+                f"{s} {task_sets[s].starts.shape[0]} on {n_sc.get(s, '?')} scenes"
+                for s in split_list
+            )
+            + f"; data {data}; seed {seed}; intervals: 95% percentile bootstrap over tasks."
+        )
