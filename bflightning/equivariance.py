@@ -159,7 +159,7 @@ class TinyField(nn.Module):
         B, K, N, _ = x_canon.shape
         dtype = x_canon.dtype
         lead = (B, K, N)
-        d = torch.as_tensor(goal_distance, dtype=dtype).reshape(B)
+        d = torch.as_tensor(goal_distance, dtype=dtype, device=x_canon.device).reshape(B)
         null = self.null.to(dtype).expand(lead + (2 * self.map_channels,))
         if map_canon is None:
             m_feats = null
@@ -173,11 +173,11 @@ class TinyField(nn.Module):
             if null_mask is not None:
                 mask = torch.as_tensor(null_mask).reshape(B, 1, 1, 1)
                 m_feats = torch.where(mask, null, m_feats)
-        gamma = prior.bridge_gamma(N, dtype=dtype)
+        gamma = prior.bridge_gamma(N, dtype=dtype, device=x_canon.device)
         feats = torch.cat(
             [
                 x_canon,
-                torch.full(lead + (1,), float(t), dtype=dtype),
+                torch.full(lead + (1,), float(t), dtype=dtype, device=x_canon.device),
                 d[:, None, None, None].expand(lead + (1,)),
                 gamma[None, None, :, None].expand(lead + (1,)),
                 m_feats,
@@ -288,6 +288,8 @@ def check_equivariance(
 ) -> EquivarianceReport:
     """Run every check of the module docstring on ``net`` (left unchanged; copies are cast).
 
+    Runs on the CPU (the network copies are moved there); bfref's side is NumPy.
+
     Parameters
     ----------
     net : nn.Module with ``field(x_canon, t, goal_distance, map_canon, null_mask)`` (e.g.
@@ -364,7 +366,9 @@ def check_equivariance(
         add("canonical_map", "float32", (maps_moved.float() - maps.float()).abs().max())
 
     nets = {
-        dt: copy.deepcopy(net).to({"float64": torch.float64, "float32": torch.float32}[dt]).eval()
+        dt: copy.deepcopy(net)
+        .to("cpu", {"float64": torch.float64, "float32": torch.float32}[dt])
+        .eval()
         for dt in dtypes
     }
     errors: dict[tuple[str, str], float] = {}

@@ -261,7 +261,8 @@ def bfref_field_from_torch(
 
     Parameters
     ----------
-    net_field : callable, the batched torch field of :func:`plan`
+    net_field : callable, the batched torch field of :func:`plan` (on the CPU: the adapter makes
+        CPU tensors)
     dtype : torch dtype fed to ``net_field``, default float32
     null_map : (C, H, W) array or tensor, optional
     """
