@@ -1,0 +1,129 @@
+"""`bf fit`: every YAML under configs/ validates, fast_dev_run per config, errors, overwrite, resume."""
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from cli.commands.fit import run_cli
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
+YAMLS = sorted((ROOT / "configs").rglob("*.yaml"))
+
+
+def _is_lightning_config(path: Path) -> bool:
+    d = yaml.safe_load(path.read_text())
+    return isinstance(d, dict) and {"trainer", "model", "data"} <= set(d)
+
+
+def _runner(path: Path):
+    """The LightningCLI entry point a config documents: ``bf fit`` (BridgeFlowModule) unless its
+    header names the diffusion baseline's ``python -m bflightning.diffusion``."""
+    if "python -m bflightning.diffusion" in path.read_text().split("seed_everything")[0]:
+        from bflightning.diffusion import run_cli as diffusion_cli
+
+        return diffusion_cli
+    return run_cli
+
+
+LIGHTNING = [p for p in YAMLS if _is_lightning_config(p)]
+OWN = [p for p in LIGHTNING if p.parent.name == "configs" and p.name.startswith("pointmass2d")]
+needs_tiny = pytest.mark.skipif(not (TINY / "manifest.json").exists(), reason="tiny fixture missing")
+
+
+def test_the_three_configs_exist():
+    names = {p.name for p in OWN}
+    assert {"pointmass2d.yaml", "pointmass2d-tiny.yaml", "pointmass2d-paper.yaml"} <= names
+
+
+@pytest.mark.parametrize("path", YAMLS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_yaml_validates(path, capsys):
+    if not _is_lightning_config(path):
+        # Not a LightningCLI config: the data generator configs under configs/data/, which are
+        # validated by their own loader instead (explicitly, not silently skipped).
+        assert path.parent.name == "data", f"{path} is neither a LightningCLI nor a data config"
+        if path.name.startswith("franka"):
+            from bflightning.franka.data import load_config
+        else:
+            from bflightning.data2d import load_config
+        load_config(path)
+        return
+    try:
+        _runner(path)(["--config", str(path), "--print_config"])
+    except SystemExit as exc:  # a plain LightningCLI exits 0 after printing
+        assert exc.code in (0, None)
+    printed = yaml.safe_load(capsys.readouterr().out)
+    given = yaml.safe_load(path.read_text())
+    for section in ("model", "data"):
+        for key, value in given[section].items():
+            assert printed[section][key] == value, (section, key)
+    assert printed["trainer"]["max_steps"] == given["trainer"]["max_steps"]
+
+
+def _dev_args(path, tmp_path):
+    return ["--config", str(path), "--trainer.fast_dev_run", "true", "--trainer.accelerator", "cpu",
+            "--trainer.devices", "1", "--trainer.num_nodes", "1", "--trainer.strategy", "auto",
+            "--trainer.default_root_dir", str(tmp_path), "--trainer.logger.init_args.save_dir",
+            str(tmp_path), "--data.path", str(TINY), "--data.val_train_tasks", "2",
+            "--data.val_unseen_tasks", "2", "--data.num_workers", "0", "--model.val_candidates", "4",
+            "--model.val_steps", "1"]
+
+
+@needs_tiny
+@pytest.mark.parametrize("path", OWN, ids=lambda p: p.name)
+def test_fast_dev_run_every_config(path, tmp_path):
+    run_cli(_dev_args(path, tmp_path))
+    written = list(tmp_path.rglob("planner.pt"))
+    assert written, "the exported planner is written at the end of fit"
+    from bflightning.checkpoint import load_planner
+
+    net, hp = load_planner(written[0])
+    assert hp["planner"]["map_channels"] == ["occupancy", "sdf"]
+
+
+def test_unknown_key_is_one_line_error(capsys):
+    from cli.main import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["fit", "--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--model.sigmaa", "1",
+              "--print_config"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("bf: error:") and "sigmaa" in err and len(err.splitlines()) == 1
+
+
+def test_bad_value_is_one_line_error(capsys):
+    from cli.main import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["fit", "--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--model.ot", "nope",
+              "--data.path", str(TINY), "--trainer.fast_dev_run", "true"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("bf: error:") and len(err.splitlines()) == 1
+
+
+@needs_tiny
+def test_fit_overwrites_config_and_resumes(tmp_path):
+    import torch
+
+    from bflightning.checkpoint import load_planner
+
+    base = ["--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--data.path", str(TINY),
+            "--trainer.default_root_dir", str(tmp_path), "--trainer.logger", "false",
+            "--trainer.val_check_interval", "2", "--trainer.log_every_n_steps", "1",
+            "--model.val_candidates", "2", "--model.val_steps", "1", "--data.val_train_tasks", "1",
+            "--data.val_unseen_tasks", "1", "--data.batches_per_epoch", "2",
+            "--data.tasks_per_batch", "2", "--data.trajectories_per_task", "4"]
+    run_cli(base + ["--trainer.max_steps", "2"])
+    last = tmp_path / "checkpoints" / "last.ckpt"
+    assert last.exists() and (tmp_path / "config.yaml").exists()
+    # a second run in the same directory: SaveConfigCallback overwrites config.yaml; resume to 4
+    run_cli(base + ["--trainer.max_steps", "4", "--ckpt_path", str(last)])
+    ckpt = torch.load(last, weights_only=True)
+    assert ckpt["global_step"] == 4
+    net, hp = load_planner(last)  # a Lightning checkpoint loads without any config file
+    assert hp["info"]["global_step"] == 4 and hp["info"]["weights"] == "net_ema"
+    _, hp2 = load_planner(tmp_path / "planner.pt")
+    assert hp2["info"]["global_step"] == 4

@@ -1,0 +1,212 @@
+"""BridgeFlowModule (Algorithm 1), PlannerDataModule batches, checkpoints, the metrics callback."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from bflightning import checkpoint
+from bflightning.datamodule import PlannerDataModule, TaskBatchSampler
+from bflightning.module import BridgeFlowModule
+from bflightning.network import plan_with_net
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
+NET = dict(base_width=8, map_features=4, map_width=8, cond_dim=16)
+
+pytestmark = pytest.mark.skipif(not (TINY / "manifest.json").exists(), reason="tiny fixture missing")
+
+
+@pytest.fixture(scope="module")
+def dm():
+    d = PlannerDataModule(str(TINY), tasks_per_batch=4, trajectories_per_task=6, batches_per_epoch=2,
+                          val_train_tasks=2, val_unseen_tasks=2)
+    d.setup("fit")
+    return d
+
+
+@pytest.fixture(scope="module")
+def batch(dm):
+    return next(iter(dm.train_dataloader()))
+
+
+def test_batch_layout_and_groups(dm, batch):
+    B, M = 4, 6
+    assert batch["x1_world"].shape == (B, M, 64, 2) and batch["x1_world"].dtype == torch.float64
+    assert batch["map_canon"].shape == (B, 2, 64, 64)
+    assert len(set(batch["task_id"].tolist())) == B  # distinct tasks
+    # every trajectory of a group belongs to its task: endpoints equal the task's start/goal
+    torch.testing.assert_close(batch["x1_world"][:, :, 0], batch["start"][:, None].expand(B, M, 2),
+                               rtol=0, atol=1e-6)
+    held = set(dm.val_train_idx.tolist()) | set(dm.val_unseen_idx.tolist())
+    assert held.isdisjoint(dm.train_idx.tolist())
+
+
+def test_sampler_is_seeded_and_draws_without_replacement():
+    a = list(TaskBatchSampler(np.arange(10), 8, 4, 5, 3, seed=7))
+    b = list(TaskBatchSampler(np.arange(10), 8, 4, 5, 3, seed=7))
+    c = list(TaskBatchSampler(np.arange(10), 8, 4, 5, 3, seed=8))
+    assert a == b and a != c
+    for bt in a:
+        assert len({t for t, _ in bt}) == 4
+        assert all(len(set(idx)) == 5 for _, idx in bt)
+
+
+def _flow(module, batch, seed=0):
+    return module.flow_batch(batch, generator=torch.Generator().manual_seed(seed))
+
+
+def test_context_ot_lowers_cost_and_global_lower_still(batch):
+    fbs = {ot: _flow(BridgeFlowModule(ot=ot, reflect=False, **NET), batch) for ot in ("none", "context", "global")}
+    none, ctx, glob = fbs["none"], fbs["context"], fbs["global"]
+    assert ctx["group_size"] == 6 and glob["group_size"] == 24
+    assert none["ot_cost_after"] == pytest.approx(none["ot_cost_before"])
+    assert ctx["ot_cost_before"] == pytest.approx(none["ot_cost_before"])  # same noise
+    assert ctx["ot_cost_after"] < ctx["ot_cost_before"]
+    assert glob["ot_cost_after"] <= ctx["ot_cost_after"] + 1e-9
+
+
+def test_context_ot_only_permutes_within_a_task(batch):
+    fb = _flow(BridgeFlowModule(reflect=False, **NET), batch)
+    none = _flow(BridgeFlowModule(ot="none", reflect=False, **NET), batch)
+    # ut = x1 - x0 with the same x0: x1 = ut + x0 is a permutation of the task's own experts
+    x0 = none["xt"] - none["t"][..., None, None] * none["ut"]
+    x1_ctx = fb["ut"] + x0
+    x1_none = none["ut"] + x0
+    for b in range(4):
+        got = sorted(map(tuple, x1_ctx[b].reshape(6, -1).round(decimals=4).tolist()))
+        want = sorted(map(tuple, x1_none[b].reshape(6, -1).round(decimals=4).tolist()))
+        assert got == want
+
+
+def test_bridge_targets_vanish_at_the_ends(batch):
+    fb = _flow(BridgeFlowModule(**NET), batch)
+    assert fb["xt"][..., 0, :].abs().max() == 0.0  # canonical start is the origin, exactly
+    assert fb["ut"][..., 0, :].abs().max() == 0.0
+    assert fb["ut"][..., -1, :].abs().max() < 1e-5
+
+
+def test_reflection_mirrors_map_rows_and_canonical_y(batch):
+    base = _flow(BridgeFlowModule(reflect=False, ot="none", **NET), batch)
+    refl = _flow(BridgeFlowModule(reflect=True, ot="none", **NET), batch)
+    flipped = [b for b in range(4) if not torch.equal(refl["map_canon"][b], base["map_canon"][b])]
+    for b in flipped:
+        torch.testing.assert_close(refl["map_canon"][b], base["map_canon"][b].flip(-2), rtol=0, atol=0)
+
+
+def test_training_inputs_are_invariant_under_a_quarter_turn(batch):
+    """Canonicalization in float64: a quarter turn with a dyadic shift gives identical inputs."""
+    R = torch.tensor([[0.0, -1.0], [1.0, 0.0]], dtype=torch.float64)
+    shift = torch.tensor([0.5, -0.25], dtype=torch.float64)
+    moved = dict(batch)
+    moved["x1_world"] = batch["x1_world"] @ R.T + shift
+    moved["start"] = batch["start"] @ R.T + shift
+    moved["goal"] = batch["goal"] @ R.T + shift
+    m = BridgeFlowModule(**NET)
+    a, b = _flow(m, batch), _flow(m, moved)
+    for k in ("xt", "t", "ut", "goal_distance"):
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+
+
+def test_a_few_steps_lower_the_loss(batch):
+    m = BridgeFlowModule(reflect=False, p_drop=0.0, ema_decay=0.0, **NET)
+    opt = torch.optim.Adam(m.net.parameters(), lr=3e-3)
+    fb = _flow(m, batch)
+    losses = []
+    for _ in range(30):
+        v = m.net.field(fb["xt"], fb["t"], fb["goal_distance"], fb["map_canon"], fb["null_mask"])
+        loss = torch.mean((v - fb["ut"]) ** 2)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.5 * losses[0]
+
+
+def test_ema_tracks_the_weights(batch):
+    m = BridgeFlowModule(ema_decay=0.5, **NET)
+    with torch.no_grad():
+        for p in m.net.parameters():
+            p.add_(1.0)
+    before = [p.clone() for p in m.net_ema.parameters()]
+    m.on_train_batch_end(None, batch, 0)  # step 0: decay min(0.5, 1/10) = 0.1
+    for pe, p, b in zip(m.net_ema.parameters(), m.net.parameters(), before, strict=True):
+        torch.testing.assert_close(pe, 0.1 * b + 0.9 * p)
+
+
+def test_pin_endpoints_plans_hit_start_and_goal(dm):
+    m = BridgeFlowModule(pin_endpoints=True, **NET)
+    vb = next(iter(dm.val_dataloader()))
+    eps = torch.randn(len(vb["scenes"]), 3, 64, 2, generator=torch.Generator().manual_seed(0))
+    x = m.plan(vb["start"], vb["goal"], vb["scenes"], eps, steps=2)
+    torch.testing.assert_close(x[:, :, 0], vb["start"][:, None].expand_as(x[:, :, 0]), rtol=0, atol=1e-12)
+    torch.testing.assert_close(x[:, :, -1], vb["goal"][:, None].expand_as(x[:, :, -1]), rtol=0, atol=1e-12)
+
+
+def test_gaussian_prior_trains_and_plans(batch, dm):
+    m = BridgeFlowModule(prior="gaussian", **NET)
+    fb = _flow(m, batch)
+    assert fb["xt"][..., 0, :].abs().max() > 0  # no bridge: the start is not pinned
+    vb = next(iter(dm.val_dataloader()))
+    eps = torch.randn(len(vb["scenes"]), 2, 64, 2, generator=torch.Generator().manual_seed(0))
+    assert torch.isfinite(m.plan(vb["start"], vb["goal"], vb["scenes"], eps, steps=2)).all()
+
+
+@pytest.mark.parametrize("kw, msg", [({"ot": "x"}, "ot must be"), ({"prior": "x"}, "prior must be"),
+                                     ({"canonicalize": False}, "canonicalize"),
+                                     ({"p_drop": 2.0}, "p_drop"), ({"ema_decay": 1.0}, "ema_decay")])
+def test_bad_hparams(kw, msg):
+    with pytest.raises(ValueError, match=msg):
+        BridgeFlowModule(**kw)
+
+
+def test_checkpoint_round_trip_half_and_errors(tmp_path, dm):
+    m = BridgeFlowModule(ema_decay=0.0, **NET)
+    full = checkpoint.save_planner(m, tmp_path / "p.pt")
+    half = checkpoint.export_planner(full, tmp_path / "h.pt", half=True)
+    net, hp = checkpoint.load_planner(full)
+    neth, hph = checkpoint.load_planner(half)
+    assert hp["planner"]["sigma"] == m.hparams.sigma and hph["info"]["half"] is True
+    assert half.stat().st_size < 0.7 * full.stat().st_size
+    x = torch.randn(2, 3, 64, 2)
+    mp = torch.randn(2, 2, 64, 64)
+    d = torch.tensor([1.0, 1.5])
+    with torch.no_grad():
+        ref = m.net.eval().field(x, 0.5, d, mp)
+        torch.testing.assert_close(net.field(x, 0.5, d, mp), ref, rtol=0, atol=0)
+        assert (neth.field(x, 0.5, d, mp) - ref).abs().max() < 5e-2
+    # another format / version / not a checkpoint: one-line ValueError
+    obj = torch.load(full, weights_only=True)
+    torch.save({**obj, "version": 99}, tmp_path / "v.pt")
+    torch.save({**obj, "format": "other-model"}, tmp_path / "f.pt")
+    torch.save({"weights": torch.zeros(1)}, tmp_path / "n.pt")
+    (tmp_path / "t.pt").write_text("not a checkpoint")
+    for name, msg in [("v.pt", "version 99"), ("f.pt", "other-model"), ("n.pt", "not a BridgeFlow"),
+                      ("t.pt", "not a readable"), ("missing.pt", "not found")]:
+        with pytest.raises(ValueError, match=msg) as e:
+            checkpoint.load_planner(tmp_path / name)
+        assert "\n" not in str(e.value)
+
+
+def test_metrics_callback_logs_from_explicit_tasks(dm):
+    from bflightning.metrics_callback import PlanningMetricsCallback
+
+    d = dm.data
+    idx = dm.val_unseen_idx[:2]
+    cb = PlanningMetricsCallback(scenes=[d.scenes[int(d.scene_index[i])] for i in idx],
+                                 starts=d.starts[idx], goals=d.goals[idx], candidates=4, steps=2)
+    out = cb.compute(BridgeFlowModule(**NET))
+    assert 0.0 <= out["valid_rate"] <= 1.0 and 0.0 <= out["collision_intensity"] <= 100.0
+    assert set(out) == {"success_rate", "valid_rate", "collision_intensity", "path_length"}
+
+
+def test_plan_with_net_is_batch_consistent(dm):
+    """Planning two tasks together equals planning them one by one (maps are per task)."""
+    m = BridgeFlowModule(**NET)
+    vb = next(iter(dm.val_dataloader()))
+    eps = torch.randn(2, 3, 64, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    kw = dict(sigma=0.5, steps=2, omega=1.5)
+    both = plan_with_net(m.net.eval(), vb["start"][:2], vb["goal"][:2], eps, vb["scenes"][:2], **kw)
+    one = plan_with_net(m.net, vb["start"][1:2], vb["goal"][1:2], eps[1:2], vb["scenes"][1:2], **kw)
+    torch.testing.assert_close(both[1:2], one, rtol=0, atol=1e-5)
