@@ -6,6 +6,7 @@ each waypoint (:class:`bflightning.equivariance.TinyField`), in two tiers:
 - quarter turns with dyadic translations: canonical inputs and canonical outputs bit-identical.
 """
 
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -262,3 +263,44 @@ def test_quarter_turn_bit_exact_through_a_planner_net(dtype):
             **kw,
         )
         assert torch.equal(a, b), (k, d)
+
+
+TINY = Path(__file__).resolve().parents[1] / "fixtures" / "data" / "pointmass2d-tiny"
+
+
+@pytest.mark.skipif(not (TINY / "manifest.json").exists(), reason="tiny fixture missing")
+def test_equivariance_callback_in_a_lightning_trainer(tmp_path):
+    from lightning.pytorch import Trainer
+
+    from bflightning.datamodule import PlannerDataModule
+    from bflightning.module import BridgeFlowModule
+
+    dm = PlannerDataModule(
+        str(TINY),
+        tasks_per_batch=2,
+        trajectories_per_task=2,
+        batches_per_epoch=1,
+        val_train_tasks=1,
+        val_unseen_tasks=1,
+    )
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        module = BridgeFlowModule(
+            base_width=8, map_features=4, map_width=8, cond_dim=16, val_candidates=2, val_steps=1
+        )
+    cb = EquivarianceCheckCallback(
+        [SCENE], transforms=1, candidates=1, steps=1, raise_on_failure=True
+    )
+    trainer = Trainer(
+        fast_dev_run=True,
+        accelerator="cpu",
+        callbacks=[cb],
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=tmp_path,
+    )
+    trainer.fit(module, datamodule=dm)
+    assert cb.last_report is not None and cb.last_report.passed
+    assert trainer.callback_metrics["equivariance/passed"] == 1.0
+    assert "equivariance/plan_guided/float32" in trainer.callback_metrics
