@@ -39,6 +39,7 @@ __all__ = [
     "task_noise",
     "bootstrap_ci",
     "evaluate_planner",
+    "repair",
     "rank_candidates",
     "markdown_table",
     "ROW_KEYS",
@@ -333,6 +334,7 @@ def evaluate_planner(
     progress: bool = True,
     margin: float = metrics.DEFAULT_MARGIN,
     planner_kwargs: dict | None = None,
+    repair_steps: int = 0,
 ):
     """Plan every task at every step count and aggregate the metrics into table rows.
 
@@ -347,12 +349,15 @@ def evaluate_planner(
     progress : bool, a tqdm bar on stderr
     margin : float, the point mass's radius
     planner_kwargs : dict, extra keywords for ``planner.plan`` (e.g. ``omega``)
+    repair_steps : int >= 0, default 0; when > 0, also report rows ``"<name>+repair"`` for the same
+        candidates after :func:`repair` (their ``time_s`` includes planning and repair); the pure
+        planner's rows are unchanged
 
     Returns
     -------
-    list of dict, one per step count, with :data:`ROW_KEYS` (rates in percent) plus
-    ``success_rate_ci``, ``valid_rate_ci``, ``collision_intensity_ci`` ([low, high]), ``tasks``,
-    ``scenes``, ``candidates``
+    list of dict, one per step count (and one more per step count with repair), with
+    :data:`ROW_KEYS` (rates in percent) plus ``success_rate_ci``, ``valid_rate_ci``,
+    ``collision_intensity_ci`` ([low, high]), ``tasks``, ``scenes``, ``candidates``
     """
     from tqdm import tqdm
 
@@ -362,8 +367,9 @@ def evaluate_planner(
     T = len(tasks.starts)
     N = int(planner.n_waypoints)
     kw = dict(planner_kwargs or {})
-    per = {s: [] for s in steps}
-    times = {s: [] for s in steps}
+    variants = [(s, False) for s in steps] + [(s, True) for s in steps if int(repair_steps) > 0]
+    per = {v: [] for v in variants}
+    times = {v: [] for v in variants}
     bar = tqdm(
         total=T * len(steps),
         desc=f"{planner.name} {tasks.split}",
@@ -387,21 +393,30 @@ def evaluate_planner(
         for s in steps:
             t0 = time.perf_counter()
             x = planner.plan(start, goal, [tasks.scenes[i]], eps, s, **kw)
-            times[s].append(time.perf_counter() - t0)
-            per[s].append(
-                metrics.evaluate(
-                    x[0].double().cpu().numpy(),
-                    tasks.scenes[i],
-                    margin=margin,
-                    start=tasks.starts[i],
-                    goal=tasks.goals[i],
+            t_plan = time.perf_counter() - t0
+            outs = [(False, x, t_plan)]
+            if int(repair_steps) > 0:
+                t1 = time.perf_counter()
+                xr = repair(
+                    x, start, goal, [tasks.scenes[i]], steps=int(repair_steps), margin=margin
                 )
-            )
+                outs.append((True, xr, t_plan + time.perf_counter() - t1))
+            for fixed, xx, dt in outs:
+                times[(s, fixed)].append(dt)
+                per[(s, fixed)].append(
+                    metrics.evaluate(
+                        xx[0].double().cpu().numpy(),
+                        tasks.scenes[i],
+                        margin=margin,
+                        start=tasks.starts[i],
+                        goal=tasks.goals[i],
+                    )
+                )
             bar.update(1)
     bar.close()
     rows = []
-    for s in steps:
-        res = per[s]
+    for s, fixed in variants:
+        res = per[(s, fixed)]
         summ = metrics.summarize(res)
         rng = np.random.default_rng([int(seed), 7, s])
 
@@ -410,7 +425,7 @@ def evaluate_planner(
 
         rows.append(
             {
-                "method": planner.name,
+                "method": planner.name + ("+repair" if fixed else ""),
                 "steps": s,
                 "split": tasks.split,
                 "success_rate": 100.0 * summ.success_rate,
@@ -418,7 +433,7 @@ def evaluate_planner(
                 "collision_intensity": summ.collision_intensity,
                 "path_length": summ.path_length,
                 "diversity": summ.diversity,
-                "time_s": float(np.mean(times[s])),
+                "time_s": float(np.mean(times[(s, fixed)])),
                 "success_rate_ci": ci([float(r.success) for r in res], 100.0),
                 "valid_rate_ci": ci([r.valid_rate for r in res], 100.0),
                 "collision_intensity_ci": ci([r.collision_intensity for r in res], 1.0),
@@ -428,6 +443,53 @@ def evaluate_planner(
             }
         )
     return rows
+
+
+def repair(
+    x_world,
+    start,
+    goal,
+    scenes,
+    *,
+    steps: int = 5,
+    max_step: float = 0.01,
+    margin: float = metrics.DEFAULT_MARGIN,
+    clearance: float = 0.02,
+):
+    """Cheap repair of near-valid candidates: ``steps`` projected gradient steps on the scene's
+    signed-distance hinge (:func:`bflightning.diffusion.guide` without smoothness), each
+    waypoint moving at most ``max_step`` per step, end waypoints fixed.
+
+    Parameters
+    ----------
+    x_world : (B, K, N, 2) tensor, world frame
+    start, goal : (B, 2) float64 tensors, world frame
+    scenes : list of B Scene2D
+
+    Returns
+    -------
+    (B, K, N, 2) float64 tensor, world frame
+    """
+    from bflightning import canon
+    from bflightning.diffusion import guide
+
+    x_canon = canon.canonicalize(x_world.double(), start, goal)
+    y = guide(
+        x_canon,
+        start,
+        goal,
+        list(scenes),
+        collision_weight=1.0,
+        smooth_weight=0.0,
+        guide_steps=int(steps),
+        lr=1.0,
+        max_step=float(max_step),
+        margin=margin,
+        clearance=clearance,
+    )
+    out = canon.decanonicalize(y, start, goal)
+    out[..., 0, :], out[..., -1, :] = x_world[..., 0, :].double(), x_world[..., -1, :].double()
+    return out
 
 
 def _fmt(v, nd):

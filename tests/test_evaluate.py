@@ -215,6 +215,20 @@ def test_rates_match_bfref_metrics_task_by_task(data):
     assert lo <= r["collision_intensity"] <= hi
 
 
+def test_repair_rows_are_separate_and_never_worse_on_a_crossing(data):
+    tasks = make_tasks(data, "train", tasks=4, seed=2)
+    planner = ExpertPlanner(data, straight=True)  # straight lines: many cross obstacles
+    rows = evaluate_planner(
+        planner, tasks, steps=[1], candidates=8, progress=False, n_boot=20, repair_steps=10
+    )
+    pure, fixed = rows
+    assert pure["method"] == "expert" and fixed["method"] == "expert+repair"
+    (again,) = evaluate_planner(planner, tasks, steps=[1], candidates=8, progress=False, n_boot=20)
+    assert again["collision_intensity"] == pure["collision_intensity"]  # pure rows unchanged
+    assert fixed["collision_intensity"] < pure["collision_intensity"]
+    assert fixed["time_s"] >= 0
+
+
 def test_markdown_table_has_one_line_per_row():
     rows = [
         {

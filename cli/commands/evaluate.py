@@ -107,6 +107,15 @@ def json_safe(obj):
     type=click.IntRange(min=1),
     help="torch.set_num_threads for planning (fixed, so times are comparable).",
 )
+@click.option(
+    "--repair",
+    "repair_steps",
+    default=0,
+    show_default=True,
+    type=click.IntRange(min=0),
+    help="Also report '<method>+repair' rows: this many projected gradient steps on the scene's "
+    "signed-distance hinge, endpoints fixed (0: off). The pure planner's rows are unchanged.",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def evaluate(
     checkpoints,
@@ -122,6 +131,7 @@ def evaluate(
     as_json,
     figure,
     threads,
+    repair_steps,
     quiet,
 ):
     """Success rate, valid rate, collision intensity, length, diversity and time of each
@@ -168,6 +178,7 @@ def evaluate(
                 n_boot=n_boot,
                 progress=not quiet,
                 planner_kwargs=kw,
+                repair_steps=repair_steps,
             )
     if figure:
         first = planners[0]
