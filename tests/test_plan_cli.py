@@ -1,0 +1,104 @@
+"""`bf plan --checkpoint`: outputs, ranking, the shipped default, equivariance, bad input."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bfref.scene import Scene2D
+from cli.main import main
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "fixtures" / "scenes" / "demo.json"
+TASK = ["--start", "-0.85,-0.85", "--goal", "0.85,0.8"]
+
+
+@pytest.fixture(scope="module")
+def planner(tmp_path_factory):
+    """A small random-weight planner file (the CLI path does not depend on training)."""
+    from bflightning.checkpoint import save_planner
+    from bflightning.module import BridgeFlowModule
+
+    path = tmp_path_factory.mktemp("ckpt") / "planner.pt"
+    m = BridgeFlowModule(base_width=8, map_features=4, map_width=8, cond_dim=16, val_steps=2,
+                         val_omega=1.5, ema_decay=0.0)
+    save_planner(m, path, info={"note": "random weights, for tests"})
+    return path
+
+
+def _plan(args, out):
+    main(["plan", "--scene", str(DEMO), *TASK, "--out", str(out), "--json", "--candidates", "6", *args])
+
+
+def test_checkpoint_plan_writes_ranked_outputs(planner, tmp_path, capsys):
+    _plan(["--checkpoint", str(planner)], tmp_path)
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["planner"] == f"checkpoint {planner}"
+    assert res["steps"] == 2 and res["omega"] == 1.5 and res["sigma"] == 0.5  # the checkpoint's
+    for f in ("candidates.npz", "plan.json", "plan.png"):
+        assert (tmp_path / f).stat().st_size > 0
+    with np.load(tmp_path / "candidates.npz", allow_pickle=False) as z:
+        x, valid = z["trajectories"], z["valid"]
+    assert x.shape == (6, 64, 2)
+    assert list(valid) == sorted(valid, reverse=True)
+    lengths = np.linalg.norm(np.diff(x, axis=1), axis=-1).sum(-1)
+    for group in (valid, ~valid):
+        assert np.all(np.diff(lengths[group]) >= 0) if group.sum() > 1 else True
+    # the PNG is a real image
+    assert (tmp_path / "plan.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_options_override_the_checkpoint(planner, tmp_path, capsys):
+    _plan(["--checkpoint", str(planner), "--steps", "1", "--omega", "0", "--sigma", "0.2"], tmp_path)
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (res["steps"], res["omega"], res["sigma"]) == (1, 0.0, 0.2)
+
+
+def test_shipped_checkpoint_is_the_default(planner, tmp_path, capsys, monkeypatch):
+    import cli.commands.plan as plan_cmd
+
+    monkeypatch.setattr(plan_cmd, "SHIPPED_CHECKPOINT", planner)
+    _plan([], tmp_path)
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["planner"].startswith("checkpoint")
+    monkeypatch.setattr(plan_cmd, "SHIPPED_CHECKPOINT", tmp_path / "absent.pt")
+    _plan([], tmp_path)
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["planner"].startswith("reference")
+
+
+def test_plan_is_equivariant_under_a_rigid_motion(planner, tmp_path, capsys):
+    theta, shift = 0.7, np.array([0.3, -0.2])
+    R = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    moved = Scene2D.load(DEMO).transformed(theta, shift)
+    moved.save(tmp_path / "moved.json")
+    s, g = np.array([-0.85, -0.85]), np.array([0.85, 0.8])
+    s2, g2 = R @ s + shift, R @ g + shift
+    _plan(["--checkpoint", str(planner)], tmp_path / "a")
+    main(["plan", "--scene", str(tmp_path / "moved.json"), "--start", f"{float(s2[0])!r},{float(s2[1])!r}",
+          "--goal", f"{float(g2[0])!r},{float(g2[1])!r}", "--out", str(tmp_path / "b"), "--json", "--candidates", "6",
+          "--checkpoint", str(planner)])
+    capsys.readouterr()
+    with np.load(tmp_path / "a" / "candidates.npz") as a, np.load(tmp_path / "b" / "candidates.npz") as b:
+        np.testing.assert_allclose(a["trajectories"] @ R.T + shift, b["trajectories"], atol=1e-5)
+        assert np.array_equal(a["valid"], b["valid"])
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--checkpoint", "nope.pt"], "checkpoint not found"),
+    (["--checkpoint", str(DEMO)], "not a readable BridgeFlow checkpoint"),
+    (["--reference", "--omega", "2"], "--omega needs a trained planner"),
+])
+def test_bad_input_is_one_line_error(args, msg, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        _plan(args, tmp_path)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert msg in err and len(err.splitlines()) == 1
+
+
+def test_waypoint_mismatch_and_reference_conflict(planner, tmp_path, capsys):
+    for args, msg in [(["--checkpoint", str(planner), "--waypoints", "32"], "does not match"),
+                      (["--checkpoint", str(planner), "--reference"], "not both")]:
+        with pytest.raises(SystemExit):
+            _plan(args, tmp_path)
+        assert msg in capsys.readouterr().err
