@@ -109,6 +109,24 @@ def bench(n: int, seed: int) -> dict:
     out["ik_success_rate"] = ok / tries
     out["ik_ms_per_target"] = (time.perf_counter() - t0) / tries * 1e3
     solver.close()
+
+    # joint-space experts on the tiny fixture's tasks
+    from pathlib import Path
+
+    from bflightning.franka.data import load_dataset
+    from bflightning.franka.experts import expert_trajectory
+
+    data = load_dataset(Path(__file__).resolve().parents[1] / "fixtures/data/franka-tiny")
+    ck = FrankaCollisionChecker(data.scenes[0], margin=0.01)
+    sk = FrankaCollisionChecker(data.scenes[0], margin=0.02)
+    t0, kept, tried = time.perf_counter(), 0, 0
+    for t in range(len(data.task_id)):
+        for k in range(3):
+            x, _ = expert_trajectory(ck, sk, data.starts[t], data.goals[t], 100 + k, 64)
+            kept += x is not None
+            tried += 1
+    out["expert_s_per_trajectory"] = (time.perf_counter() - t0) / tried
+    out["expert_success_rate"] = kept / tried
     return out
 
 
