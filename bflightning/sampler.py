@@ -73,13 +73,18 @@ def canonical_maps(
     -------
     map_canon : (B, C, H, W) float64 tensor
     """
-    if len(scenes) != start.shape[0]:
-        raise ValueError(f"scenes has {len(scenes)} entries for {start.shape[0]} tasks")
+    start = as_float_tensor(start, "start", last_dim=2, dtype=torch.float64)
+    goal = as_float_tensor(goal, "goal", last_dim=2, dtype=torch.float64, device=start.device)
+    if start.ndim != 2 or len(scenes) != start.shape[0]:
+        raise ValueError(
+            f"scenes has {len(scenes)} entries for start of shape {tuple(start.shape)}"
+        )
     fn = map_fn or (
         lambda sc, s, g: canonical_map(sc, s, g, size=map_size, resolution=map_resolution)
     )
     maps = [
-        torch.as_tensor(fn(sc, start[b], goal[b])).to(torch.float64) for b, sc in enumerate(scenes)
+        torch.as_tensor(fn(sc, start[b], goal[b])).to(device=start.device, dtype=torch.float64)
+        for b, sc in enumerate(scenes)
     ]
     shapes = {tuple(m.shape) for m in maps}
     if len(shapes) != 1 or len(next(iter(shapes))) != 3:
