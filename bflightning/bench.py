@@ -19,7 +19,8 @@ Also measured:
   checker is built once per task, outside the timing);
 - BridgeFlow's overhead ratio ``latency / (steps x t_forward)``, where ``t_forward`` is the median
   time of one batched network forward as the sampler calls it (both CFG branches, ``2 x K``
-  trajectories, map already encoded): how close the planner is to the network's own cost.
+  trajectories, map already encoded), timed once per task in the same interleaved rounds: how
+  close the planner is to the network's own cost.
 """
 
 from __future__ import annotations
@@ -32,7 +33,14 @@ from dataclasses import dataclass, field
 
 import torch
 
-__all__ = ["BenchConfig", "default_planners", "bench", "markdown_bench", "forward_time"]
+__all__ = [
+    "BenchConfig",
+    "default_planners",
+    "bench",
+    "markdown_bench",
+    "part_calls",
+    "forward_time",
+]
 
 
 @dataclass
@@ -146,21 +154,20 @@ def _steps_of(planner, config: BenchConfig):
     )
 
 
-def forward_time(
-    planner, start, goal, scene, eps, *, repeats: int = 20, omega: float | None = 1.0
-) -> float:
-    """Median time of one batched forward of ``planner.net`` as the flow sampler calls it.
+def part_calls(planner, start, goal, scene, eps, *, omega: float | None = 1.0) -> dict:
+    """Zero-argument calls of the parts of one BridgeFlow plan, for timing them apart.
 
     Parameters
     ----------
     planner : FlowPlanner
     start, goal : (1, 2) float64 tensors; scene : Scene2D; eps : (1, K, N, 2) tensor
-    repeats : int, timed calls after one warm-up
     omega : the guidance weight: not None doubles the batch (both CFG branches in one call)
 
     Returns
     -------
-    float, seconds
+    dict with ``"map"`` (the canonical map of the task), ``"encode"`` (the map encoder on the
+    batch the sampler encodes: two copies with CFG) and ``"forward"`` (one batched network forward,
+    ``2 x K`` trajectories with CFG, map already encoded)
     """
     from bflightning import canon, sampler
     from bflightning.scene import canonical_map
@@ -168,35 +175,48 @@ def forward_time(
     s = planner.settings
     net = planner.net
     dtype = next(net.parameters()).dtype
-    size, res, ch = (
-        float(s.get("map_size", 3.0)),
-        int(s.get("map_resolution", 64)),
-        tuple(s["map_channels"]),
-    )
-    maps = sampler.canonical_maps(
-        [scene],
-        start,
-        goal,
-        map_fn=lambda sc, a, b: canonical_map(sc, a, b, size=size, resolution=res, channels=ch),
-    ).to(dtype)
+    size, res = float(s.get("map_size", 3.0)), int(s.get("map_resolution", 64))
+    ch = tuple(s["map_channels"])
+
+    def make_map():
+        return sampler.canonical_maps(
+            [scene],
+            start,
+            goal,
+            map_fn=lambda sc, a, b: canonical_map(sc, a, b, size=size, resolution=res, channels=ch),
+        ).to(dtype)
+
+    maps = make_map()
     d = canon.goal_canon(start, goal)[:, 0].to(dtype)
     x = eps.to(dtype)
     null = torch.zeros(1, dtype=torch.bool)
     if omega is not None:
-        maps, d, x, null = (
-            torch.cat([maps, maps]),
-            torch.cat([d, d]),
-            torch.cat([x, x]),
-            torch.cat([null, ~null]),
-        )
-    times = []
+        maps, d, x = torch.cat([maps, maps]), torch.cat([d, d]), torch.cat([x, x])
+        null = torch.cat([null, ~null])
     with torch.no_grad():
         code = net.encode_map(maps)
-        for i in range(int(repeats) + 1):
-            t0 = time.perf_counter()
+
+    def encode():
+        with torch.no_grad():
+            net.encode_map(maps)
+
+    def forward():
+        with torch.no_grad():
             net.field(x, 0.5, d, code, null)
-            if i:
-                times.append(time.perf_counter() - t0)
+
+    return {"map": make_map, "encode": encode, "forward": forward}
+
+
+def forward_time(planner, start, goal, scene, eps, *, repeats: int = 20, omega: float | None = 1.0):
+    """Median time (seconds) of one batched forward of ``planner.net`` as the flow sampler calls
+    it, over ``repeats`` calls after one warm-up (see :func:`part_calls`)."""
+    call = part_calls(planner, start, goal, scene, eps, omega=omega)["forward"]
+    times = []
+    for i in range(int(repeats) + 1):
+        t0 = time.perf_counter()
+        call()
+        if i:
+            times.append(time.perf_counter() - t0)
     return statistics.median(times)
 
 
@@ -255,6 +275,23 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
         disable=not progress,
         leave=False,
     )
+    bf = next((p for p in planners if p.name == "bridgeflow"), None)
+    parts = []
+    if bf is not None:  # BridgeFlow's parts per task, timed in the same interleaved rounds
+        parts = [
+            part_calls(
+                bf,
+                starts[i],
+                goals[i],
+                tasks.scenes[i],
+                noise[bf.n_waypoints][i],
+                omega=bf.settings.get("omega"),
+            )
+            for i in range(T)
+        ]
+        for call in parts[0].values():
+            call()
+    t_parts = {"map": [], "encode": [], "forward": []}
     for _ in range(int(config.repeats)):
         for i in range(T):
             for p, s in configs:
@@ -262,6 +299,10 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
                 p.plan(starts[i], goals[i], [tasks.scenes[i]], noise[p.n_waypoints][i], s)
                 times[(p.name, s)].append(time.perf_counter() - t0)
                 bar.update(1)
+            for key, call in parts[i].items() if parts else ():
+                t0 = time.perf_counter()
+                call()
+                t_parts[key].append(time.perf_counter() - t0)
     bar.close()
     med = {k: statistics.median(v) for k, v in times.items()}
     ref = med.get(("bridgeflow", 2))
@@ -275,22 +316,9 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
         }
         for (name, s), m in med.items()
     ]
-    bf = next((p for p in planners if p.name == "bridgeflow"), None)
     overhead, t_fwd = {}, None
     if bf is not None:
-        t_fwd = statistics.median(
-            [
-                forward_time(
-                    bf,
-                    starts[i],
-                    goals[i],
-                    tasks.scenes[i],
-                    noise[bf.n_waypoints][i],
-                    omega=bf.settings.get("omega"),
-                )
-                for i in range(T)
-            ]
-        )
+        t_fwd = statistics.median(t_parts["forward"])
         for s in _steps_of(bf, config):
             overhead[s] = med[("bridgeflow", s)] / (s * t_fwd)
         for r in rows:
@@ -313,6 +341,8 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
         "rows": rows,
         "overhead_ratio": {str(k): v for k, v in overhead.items()},
         "forward_s": t_fwd,
+        "map_s": statistics.median(t_parts["map"]) if parts else None,
+        "encode_s": statistics.median(t_parts["encode"]) if parts else None,
         "candidates": K,
         "tasks": T,
         "repeats": int(config.repeats),
@@ -360,6 +390,12 @@ def markdown_bench(result: dict, weights: dict | None = None) -> str:
             f"One batched BridgeFlow forward (both CFG branches, 2 x K trajectories, map encoded): "
             f"{1e3 * fwd:.2f} ms; overhead ratio = latency / (steps x forward), target <= 1.15."
         )
+        if result.get("map_s") is not None:
+            ms_map, ms_enc = 1e3 * result["map_s"], 1e3 * result["encode_s"]
+            lines.append(
+                f"Once per task, inside BridgeFlow's latency: canonical map {ms_map:.2f} ms, "
+                f"map encoding (the sampler's CFG batch) {ms_enc:.2f} ms."
+            )
     if any(w == "random-init" for w in weights.values()):
         lines.append(
             "random-init: a randomly initialised network of the method's architecture; latency "

@@ -67,6 +67,7 @@ def test_overhead_ratio_uses_the_measured_forward(result):
     res, _ = result
     rows = {(r["method"], r["steps"]): r for r in res["rows"]}
     assert set(res["overhead_ratio"]) == {"2", "3"} and res["forward_s"] > 0
+    assert res["map_s"] > 0 and res["encode_s"] > 0
     for s in (2, 3):
         expect = rows[("bridgeflow", s)]["median_s"] / (s * res["forward_s"])
         assert res["overhead_ratio"][str(s)] == pytest.approx(expect, rel=1e-12)
