@@ -104,3 +104,30 @@ def test_bad_configs_raise_one_line_errors():
         validate_config({"eval_pairs": ["AB"]})
     with pytest.raises(ValueError, match="dataset manifest not found"):
         load_dataset(ROOT / "no-such-dir")
+
+
+def test_cli_franka_generate_and_resume(tmp_path, capsys):
+    from cli.main import main
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("name: t\nscenes: 1\ntrain_pairs: [AD]\neval_pairs: [DC]\n"
+                   "experts_per_task: 1\n")
+    out = tmp_path / "d"
+    main(["franka-generate", "--config", str(cfg), "--out", str(out), "--json", "--no-progress"])
+    first = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert first["tasks"] == 2 and first["trajectories"] == 2
+    main(["franka-generate", "--config", str(cfg), "--out", str(out), "--json", "--no-progress"])
+    again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert again["tasks"] == 0                      # resumed: the shard was kept
+    assert load_dataset(out).trajectories.shape == (2, 1, 64, 7)
+
+
+def test_cli_franka_generate_bad_config(tmp_path, capsys):
+    from cli.main import main
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("train_pairs: [BC]\n")
+    with pytest.raises(SystemExit) as exc:
+        main(["franka-generate", "--config", str(cfg), "--out", str(tmp_path / "d")])
+    assert exc.value.code == 2
+    assert "train_pairs must all start in region A" in capsys.readouterr().err

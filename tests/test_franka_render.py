@@ -39,3 +39,10 @@ def test_cli_bad_trajectories_exit_2_with_one_line(tmp_path, capsys, q, message)
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
     assert message in err and "\n" not in err
+
+
+def test_cli_without_a_trajectory_renders_an_ik_line(tmp_path):
+    out = tmp_path / "ik.png"
+    main(["franka-render", "--start-region", "B", "--goal-region", "D", "--width", "48",
+          "--height", "32", "--poses", "1", "--out", str(out)])
+    assert out.stat().st_size > 100
