@@ -1,7 +1,7 @@
 # Franka tabletop, small tier (trainable on 2 CPU cores): 4 random 4-fold-symmetric scenes,
 # 4 tasks per region pair, 20 experts per task: 48 training tasks from region A, 144 evaluation
 # tasks from regions B, C, D.
-# python -c "from bflightning.franka.data import *; generate_dataset(load_config('configs/data/franka-small.yaml'), 'data/franka-small')"
+# bf franka-generate --config configs/data/franka-small.yaml   (writes data/franka-small; ~10 min on one core)
 name: franka-small
 seed: 1
 scenes: 4

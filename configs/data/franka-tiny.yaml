@@ -1,5 +1,5 @@
 # Franka tabletop, tiny tier: the committed test fixture (fixtures/data/franka-tiny).
-# python fixtures/data/make_franka_tiny.py
+# python fixtures/data/make_franka_tiny.py  (or: bf franka-generate --config configs/data/franka-tiny.yaml --out fixtures/data/franka-tiny)
 # Training tasks start in region A; each evaluation pair is a quarter turn of a training pair
 # (BC = 90 deg of AB, CA = 180 deg of AC, DC = 270 deg of AD).
 name: franka-tiny
