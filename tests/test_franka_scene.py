@@ -122,3 +122,17 @@ def test_scene_round_trips_through_a_dict(scene):
     np.testing.assert_array_equal(back.obstacles, scene.obstacles)
     with pytest.raises(ValueError, match="unknown Franka scene keys"):
         TabletopScene.from_dict({"obstacles": [], "walls": 1})
+
+
+def test_same_box_set_oracle():
+    a = np.array([[0.1, 0.2, 0.3, 0.05, 0.02, 0.1, 0.3], [0.5, 0.0, 0.1, 0.04, 0.04, 0.1, 0.0]])
+    b = a[::-1].copy()
+    b[1, 6] += np.pi / 2                      # a quarter turn of its yaw swaps half sizes ...
+    b[1, 3], b[1, 4] = a[0, 4], a[0, 3]
+    assert same_box_set(a, b)
+    b[0, 6] -= np.pi                          # ... and a half turn is the same box
+    assert same_box_set(a, b)
+    c = b.copy()
+    c[1, 3], c[1, 4] = c[1, 4], c[1, 3]       # not swapped: a different box
+    assert not same_box_set(a, c)
+    assert not same_box_set(a, a[:1])

@@ -238,9 +238,12 @@ def smooth_resample(polyline, n: int, delta: float, *, spacing: float = 0.05):
     from scipy.interpolate import splev, splprep
 
     poly = np.asarray(polyline, dtype=np.float64)
+    span = float(np.max(np.abs(poly - poly[0])))
+    if span == 0.0:   # start == goal: the constant trajectory
+        return np.repeat(poly[:1], int(n), axis=0)
     dense = _subdivide(poly, spacing)
     if len(dense) < 4:
-        dense = _subdivide(poly, max(np.max(np.abs(poly[-1] - poly[0])) / 4.0, 1e-9))
+        dense = _subdivide(poly, span / 4.0)
     M = len(dense)
     seg = np.linalg.norm(np.diff(dense, axis=0), axis=1)
     u = np.concatenate([[0.0], np.cumsum(seg)])

@@ -67,14 +67,18 @@ def _turn_boxes(boxes: np.ndarray, c: float, s: float, alpha: float) -> np.ndarr
     return out
 
 
-def _normalise_boxes(boxes: np.ndarray) -> np.ndarray:
-    """Each box in a unique form: yaw in [0, pi/2) (a quarter turn swaps hx and hy)."""
+def _normalise_boxes(boxes: np.ndarray, atol: float) -> np.ndarray:
+    """Each box in a unique form: yaw in [0, pi/2) (a quarter turn swaps hx and hy); a yaw
+    within ``atol`` below pi/2 counts as 0 (swapped once more)."""
     out = boxes.copy()
-    k = np.floor(out[:, 6] / (np.pi / 2) + 1e-9)
-    out[:, 6] = out[:, 6] - k * (np.pi / 2)
+    quarter = np.pi / 2
+    k = np.floor(out[:, 6] / quarter)
+    out[:, 6] = out[:, 6] - k * quarter
+    near = out[:, 6] > quarter - atol
+    out[near, 6] = 0.0
+    k = k + near
     odd = (k.astype(np.int64) % 2) == 1
     out[odd, 3], out[odd, 4] = boxes[odd, 4], boxes[odd, 3]
-    out[np.abs(out[:, 6] - np.pi / 2) < 1e-9, 6] = 0.0   # yaw just below pi/2 is yaw 0, swapped
     return out
 
 
@@ -84,7 +88,7 @@ def same_box_set(a, b, *, atol: float = 1e-12) -> bool:
     a, b = np.asarray(a, float).reshape(-1, 7), np.asarray(b, float).reshape(-1, 7)
     if a.shape != b.shape:
         return False
-    na, nb = _normalise_boxes(a), _normalise_boxes(b)
+    na, nb = _normalise_boxes(a, atol), _normalise_boxes(b, atol)
     used = np.zeros(len(nb), dtype=bool)
     for row in na:
         hit = np.flatnonzero(~used & np.all(np.abs(nb - row) <= atol, axis=1))
