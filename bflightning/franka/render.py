@@ -29,8 +29,8 @@ def straight_line(q_start, q_goal, n: int = 64) -> np.ndarray:
 
 def render_trajectory(q, scene: TabletopScene | None = None, *, poses: int = 4,
                       width: int = 640, height: int = 480, robot: Panda | None = None,
-                      camera_distance: float = 1.9, camera_yaw: float = 30.0,
-                      camera_pitch: float = -50.0) -> np.ndarray:
+                      camera_distance: float = 2.4, camera_yaw: float = 30.0,
+                      camera_pitch: float = -45.0) -> np.ndarray:
     """RGB picture of a trajectory.
 
     Parameters
@@ -86,7 +86,7 @@ def render_trajectory(q, scene: TabletopScene | None = None, *, poses: int = 4,
                                       physicsClientId=cid)
         for p in ee[np.unique(np.linspace(0, len(q) - 1, min(len(q), 48)).round().astype(int))]:
             pb.createMultiBody(0, -1, sphere, list(map(float, p)), physicsClientId=cid)
-        view = pb.computeViewMatrixFromYawPitchRoll([0.0, 0.0, 0.2], camera_distance, camera_yaw,
+        view = pb.computeViewMatrixFromYawPitchRoll([0.0, 0.0, 0.35], camera_distance, camera_yaw,
                                                     camera_pitch, 0.0, 2, physicsClientId=cid)
         proj = pb.computeProjectionMatrixFOV(50.0, width / height, 0.05, 10.0, physicsClientId=cid)
         img = pb.getCameraImage(int(width), int(height), view, proj, renderer=pb.ER_TINY_RENDERER,
