@@ -71,8 +71,15 @@ def _from_lightning(ckpt: dict, path) -> tuple[dict, dict, dict, dict]:
     hp = ckpt.get("hyper_parameters")
     if not isinstance(hp, dict):
         raise ValueError(f"{path} is a Lightning checkpoint without hyper_parameters")
+    import inspect
+
+    accepted = set(inspect.signature(BridgeFlowModule.__init__).parameters) - {"self"}
+    unknown = [k for k in hp if k not in accepted and not k.startswith("_")]  # _instantiator, ...
+    if unknown:
+        raise ValueError(f"{path} is not a BridgeFlowModule checkpoint (unknown hyper-parameters "
+                         f"{sorted(unknown)[:5]})")
     try:
-        module = BridgeFlowModule(**hp)
+        module = BridgeFlowModule(**{k: v for k, v in hp.items() if k in accepted})
     except TypeError as exc:
         raise ValueError(f"{path} is not a BridgeFlowModule checkpoint ({exc})") from None
     sd = ckpt["state_dict"]

@@ -57,8 +57,12 @@ class BridgeFlowModule(LightningModule):
     ot : "context" (default), "global" or "none"
     p_drop : float in [0, 1], probability of replacing a task's map by the null embedding, 0.1
     reflect : bool, mirror half of the tasks across the canonical x-axis, default True
-    pin_endpoints : bool, zero the predicted velocity of the first and last waypoint (training loss
-        and sampling), default False
+    pin_endpoints : bool, zero the predicted velocity of the first and last waypoint in training
+        (the loss ignores the ends), default False: the network learns zero end velocities
+    val_pin_endpoints : bool, pin the ends when planning (validation and the exported planner's
+        default), default True. Validation also plans the first ``min(8, val_candidates)``
+        candidates unpinned and logs their endpoint error (``val/endpoint_error``) and valid rate
+        (``val/unpinned_valid_rate``): the measure of whether the network learned the ends.
     canonicalize : bool, default True. False is not supported by this network (it sees only the
         goal distance, which needs the canonical frame) and raises ValueError.
     lr, weight_decay : AdamW settings (1e-3, 0.0)
@@ -82,7 +86,8 @@ class BridgeFlowModule(LightningModule):
                  pin_endpoints: bool = False, canonicalize: bool = True, lr: float = 1e-3,
                  weight_decay: float = 0.0, warmup_steps: int = 200, lr_schedule: str = "cosine",
                  min_lr_ratio: float = 0.1, ema_decay: float = 0.999, val_candidates: int = 40,
-                 val_steps: int = 5, val_omega: float | None = 1.0, val_seed: int = 0):
+                 val_steps: int = 5, val_omega: float | None = 1.0, val_seed: int = 0,
+                 val_pin_endpoints: bool = True):
         super().__init__()
         if prior not in PRIORS:
             raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
@@ -118,7 +123,7 @@ class BridgeFlowModule(LightningModule):
     def planner_settings(self) -> dict:
         """What a planner needs besides the weights (stored in the exported checkpoint)."""
         h = self.hparams
-        return {"sigma": float(h.sigma), "prior": str(h.prior), "pin_endpoints": bool(h.pin_endpoints),
+        return {"sigma": float(h.sigma), "prior": str(h.prior), "pin_endpoints": bool(h.pin_endpoints or h.val_pin_endpoints),
                 "map_channels": [str(c) for c in h.map_channels], "map_size": float(h.map_size),
                 "map_resolution": int(h.map_resolution), "steps": int(h.val_steps),
                 "omega": None if h.val_omega is None else float(h.val_omega)}
@@ -229,7 +234,7 @@ class BridgeFlowModule(LightningModule):
 
     # -- planning and validation ---------------------------------------------------------------
     def plan(self, start, goal, scenes, eps, *, steps=None, omega="default",
-             net: PlannerNet | None = None):
+             net: PlannerNet | None = None, pin_endpoints: bool | None = None):
         """Plan a batch of tasks with the planning weights (EMA when enabled).
 
         Parameters
@@ -238,6 +243,7 @@ class BridgeFlowModule(LightningModule):
         scenes : list of B Scene2D
         eps : (B, K, N, 2) tensor, standard normal noise, canonical frame
         steps : int, default ``val_steps``; omega : float or None, default ``val_omega``
+        pin_endpoints : bool, default the planner setting (``pin_endpoints or val_pin_endpoints``)
 
         Returns
         -------
@@ -247,8 +253,9 @@ class BridgeFlowModule(LightningModule):
         net = self.planner_net if net is None else net
         steps = int(h.val_steps) if steps is None else int(steps)
         omega = h.val_omega if omega == "default" else omega
+        pin = bool(h.pin_endpoints or h.val_pin_endpoints) if pin_endpoints is None else bool(pin_endpoints)
         return plan_with_net(net, start, goal, eps, scenes, sigma=float(h.sigma), steps=steps,
-                             omega=omega, pin_endpoints=bool(h.pin_endpoints), prior_kind=h.prior,
+                             omega=omega, pin_endpoints=pin, prior_kind=h.prior,
                              map_channels=h.map_channels, map_size=float(h.map_size),
                              map_resolution=int(h.map_resolution))
 
@@ -261,23 +268,27 @@ class BridgeFlowModule(LightningModule):
         g = torch.Generator(device="cpu").manual_seed(int(h.val_seed) * 100_003 + batch_idx)
         eps = torch.randn(B, int(h.val_candidates), int(h.n_waypoints), 2, generator=g).to(self.device)
         with torch.no_grad():
-            x = self.plan(start, goal, batch["scenes"], eps)
-        x = x.double().cpu().numpy()
+            x = self.plan(start, goal, batch["scenes"], eps).double().cpu().numpy()
+            k_raw = min(8, int(h.val_candidates))
+            raw = self.plan(start, goal, batch["scenes"], eps[:, :k_raw],
+                            pin_endpoints=False).double().cpu().numpy()
         s, gl = start.cpu().numpy(), goal.cpu().numpy()
         for b in range(B):
             m = metrics.evaluate(x[b], batch["scenes"][b], start=s[b], goal=gl[b])
-            end_err = np.maximum(np.linalg.norm(x[b, :, 0] - s[b], axis=-1),
-                                 np.linalg.norm(x[b, :, -1] - gl[b], axis=-1))
+            m_raw = metrics.evaluate(raw[b], batch["scenes"][b], start=s[b], goal=gl[b])
+            end_err = np.maximum(np.linalg.norm(raw[b, :, 0] - s[b], axis=-1),
+                                 np.linalg.norm(raw[b, :, -1] - gl[b], axis=-1))
             self._val_rows.append({"split": batch["split"][b], "valid_rate": m.valid_rate,
                                    "success": float(m.success),
                                    "collision_intensity": m.collision_intensity,
-                                   "endpoint_error": float(end_err.mean())})
+                                   "endpoint_error": float(end_err.mean()),
+                                   "unpinned_valid_rate": m_raw.valid_rate})
 
     def on_validation_epoch_end(self):
         rows, self._val_rows = self._val_rows, []
         if not rows:
             return
-        keys = ("valid_rate", "success", "collision_intensity", "endpoint_error")
+        keys = ("valid_rate", "success", "collision_intensity", "endpoint_error", "unpinned_valid_rate")
         for split in sorted({r["split"] for r in rows}):
             sel = [r for r in rows if r["split"] == split]
             for k in keys:
