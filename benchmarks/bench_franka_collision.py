@@ -87,17 +87,20 @@ def bench(n: int, seed: int) -> dict:
     dis = np.flatnonzero(c_hull != (d < 0))
     out["pybullet_agreement"] = float(1 - len(dis) / n)
     out["pybullet_disagreements"] = int(len(dis))
-    out["pybullet_disagreement_max_distance_to_contact_m"] = float(np.abs(d[dis]).max()) if len(dis) else 0.0
+    out["pybullet_disagreement_max_distance_to_contact_m"] = (
+        float(np.abs(d[dis]).max()) if len(dis) else 0.0
+    )
     raw = PybulletOracle(scene, remove_margin=False).distance(q)
     dis_raw = np.flatnonzero(c_hull != (raw < 0))
     out["pybullet_raw_margin_agreement"] = float(1 - len(dis_raw) / n)
-    out["pybullet_raw_margin_disagreement_max_distance_m"] = float(np.abs(raw[dis_raw]).max()) if len(dis_raw) else 0.0
+    out["pybullet_raw_margin_disagreement_max_distance_m"] = (
+        float(np.abs(raw[dis_raw]).max()) if len(dis_raw) else 0.0
+    )
     oracle.close()
 
     # IK
     solver = IKSolver(robot)
     ok = tries = 0
-    first = 0
     t0 = time.perf_counter()
     for region in REGIONS:
         for _ in range(25):
@@ -146,7 +149,9 @@ def pair_survey(n: int, seed: int) -> None:
     for b in range(n):
         ch._set_poses(poses[b])
         for a, c in pairs:
-            d = fcl.distance(ch._objects[a], ch._objects[c], fcl.DistanceRequest(), fcl.DistanceResult())
+            d = fcl.distance(
+                ch._objects[a], ch._objects[c], fcl.DistanceRequest(), fcl.DistanceResult()
+            )
             dmin[(a, c)] = min(dmin[(a, c)], d)
     for (a, c), d in dmin.items():
         print(f"{a:18s} {c:18s} {d: .4f}")

@@ -35,10 +35,10 @@ def bend(x_canon, start_canon, goal_canon):
 
 
 def main():
-    from bfref import joint
     from bflightning.franka.collision import FrankaCollisionChecker
     from bflightning.franka.data import load_dataset
     from bflightning.franka.metrics import evaluate
+    from bfref import joint
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="fixtures/data/franka-tiny")
@@ -61,7 +61,9 @@ def main():
             if not pool:
                 continue
             u = pool[int(np.argmin([np.linalg.norm(g_canon[u] - g_canon[t]) for u in pool]))]
-            x_canon = joint.canonicalize(data.trajectories[u, :K].astype(np.float64), data.starts[u])
+            x_canon = joint.canonicalize(
+                data.trajectories[u, :K].astype(np.float64), data.starts[u]
+            )
             s_canon = joint.canonicalize(data.starts[t][None], data.starts[t])[0]
             x_world = joint.decanonicalize(bend(x_canon, s_canon, g_canon[t]), data.starts[t])
             m = evaluate(x_world, checker, start=data.starts[t], goal=data.goals[t])
@@ -72,24 +74,33 @@ def main():
     out = {}
     for pair in sorted(rows):
         r = rows[pair]
-        out[pair] = {"split": r[0][0], "tasks": len(r),
-                     "valid_rate": float(np.mean([x[1] for x in r])),
-                     "success": float(np.mean([x[2] for x in r])),
-                     "within_limits": float(np.mean([x[3] for x in r]))}
+        out[pair] = {
+            "split": r[0][0],
+            "tasks": len(r),
+            "valid_rate": float(np.mean([x[1] for x in r])),
+            "success": float(np.mean([x[2] for x in r])),
+            "within_limits": float(np.mean([x[3] for x in r])),
+        }
     for split in ("train", "eval"):
         sel = [x for r in rows.values() for x in r if x[0] == split]
         if sel:
-            out[f"total_{split}"] = {"tasks": len(sel),
-                                     "valid_rate": float(np.mean([x[1] for x in sel])),
-                                     "success": float(np.mean([x[2] for x in sel])),
-                                     "within_limits": float(np.mean([x[3] for x in sel]))}
+            out[f"total_{split}"] = {
+                "tasks": len(sel),
+                "valid_rate": float(np.mean([x[1] for x in sel])),
+                "success": float(np.mean([x[2] for x in sel])),
+                "within_limits": float(np.mean([x[3] for x in sel])),
+            }
     if args.json:
         print(json.dumps(out, indent=1))
         return
-    print(f"{'pair':12s} {'split':6s} {'tasks':>5s} {'valid':>7s} {'success':>8s} {'in limits':>9s}")
+    print(
+        f"{'pair':12s} {'split':6s} {'tasks':>5s} {'valid':>7s} {'success':>8s} {'in limits':>9s}"
+    )
     for k, v in out.items():
-        print(f"{k:12s} {v.get('split', ''):6s} {v['tasks']:5d} {v['valid_rate']:7.3f} "
-              f"{v['success']:8.3f} {v['within_limits']:9.3f}")
+        print(
+            f"{k:12s} {v.get('split', ''):6s} {v['tasks']:5d} {v['valid_rate']:7.3f} "
+            f"{v['success']:8.3f} {v['within_limits']:9.3f}"
+        )
 
 
 if __name__ == "__main__":

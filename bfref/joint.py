@@ -50,8 +50,9 @@ def _q1_start(q: np.ndarray, q_start, name: str) -> np.ndarray:
     q_start = as_float_array(q_start, "q_start", last_dim=d)
     lead = q_start.shape[:-1]
     if q.ndim - 1 < len(lead) or q.shape[: len(lead)] != lead:
-        raise ValueError(f"{name} of shape {q.shape} does not start with the task batch shape "
-                         f"{lead} of q_start")
+        raise ValueError(
+            f"{name} of shape {q.shape} does not start with the task batch shape {lead} of q_start"
+        )
     return q_start[..., 0].reshape(lead + (1,) * (q.ndim - 1 - len(lead)))
 
 
@@ -164,8 +165,9 @@ def goal_canon(q_start, q_goal):
     q_start = as_float_array(q_start, "q_start", min_ndim=1)
     q_goal = as_float_array(q_goal, "q_goal", min_ndim=1)
     if q_goal.shape != q_start.shape:
-        raise ValueError(f"q_start and q_goal must have the same shape, got {q_start.shape} and "
-                         f"{q_goal.shape}")
+        raise ValueError(
+            f"q_start and q_goal must have the same shape, got {q_start.shape} and {q_goal.shape}"
+        )
     return canonicalize(q_goal, q_start)
 
 
@@ -244,8 +246,9 @@ def points_to_world(points_canon, q1_start):
     """
     points_canon = as_float_array(points_canon, "points_canon", min_ndim=1)
     if points_canon.shape[-1] not in (2, 3):
-        raise ValueError(f"points_canon must have a last dimension of 2 or 3, got shape "
-                         f"{points_canon.shape}")
+        raise ValueError(
+            f"points_canon must have a last dimension of 2 or 3, got shape {points_canon.shape}"
+        )
     a = float(as_float_array(q1_start, "q1_start"))
     return _rotate_z(np.cos(a), np.sin(a), points_canon)
 
@@ -270,8 +273,9 @@ def boxes_to_canon(boxes, q1_start):
     """
     boxes = as_float_array(np.reshape(boxes, (-1, 7)) if np.size(boxes) == 0 else boxes, "boxes")
     if boxes.ndim != 2 or boxes.shape[1] != 7:
-        raise ValueError(f"boxes must have shape (k, 7) rows [cx, cy, cz, hx, hy, hz, yaw], "
-                         f"got {boxes.shape}")
+        raise ValueError(
+            f"boxes must have shape (k, 7) rows [cx, cy, cz, hx, hy, hz, yaw], got {boxes.shape}"
+        )
     a = float(as_float_array(q1_start, "q1_start"))
     out = boxes.copy()
     out[:, :3] = points_to_canon(boxes[:, :3], a)

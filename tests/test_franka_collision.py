@@ -5,8 +5,14 @@ from itertools import combinations
 import numpy as np
 import pytest
 
-from bflightning.franka.collision import (ADJACENT_PAIRS, COLLISION_LINKS, SELF_COLLISION_PAIRS,
-                                          UNCHECKED_PAIRS, FrankaCollisionChecker, PybulletOracle)
+from bflightning.franka.collision import (
+    ADJACENT_PAIRS,
+    COLLISION_LINKS,
+    SELF_COLLISION_PAIRS,
+    UNCHECKED_PAIRS,
+    FrankaCollisionChecker,
+    PybulletOracle,
+)
 from bflightning.franka.robot import load_panda
 from bflightning.franka.scene import TabletopScene, default_scene
 
@@ -39,7 +45,7 @@ def test_agrees_with_pybullet_on_random_configurations(scene, checker):
     d = oracle.distance(q)
     oracle.close()
     theirs = d < 0
-    assert 0.15 < mine.mean() < 0.85          # the sample exercises both outcomes
+    assert 0.15 < mine.mean() < 0.85  # the sample exercises both outcomes
     disagree = mine != theirs
     assert disagree.mean() <= 0.01
     assert np.all(np.abs(d[disagree]) < 1e-3)
@@ -49,7 +55,7 @@ def test_ready_pose_is_free_and_table_contact_is_found(checker):
     assert not checker.in_collision(READY[None])[0]
     assert checker.is_valid(READY)
     down = READY.copy()
-    down[1] = 1.6          # shoulder forward and down: the arm goes into the table
+    down[1] = 1.6  # shoulder forward and down: the arm goes into the table
     down[3] = -0.1
     assert checker.in_collision(down[None])[0]
     assert checker.scene_distance(down[None])[0] <= 0
@@ -60,11 +66,11 @@ def test_self_collision_of_a_folded_wrist():
     ch = FrankaCollisionChecker(None)
     q = np.random.default_rng(3).uniform(*robot.limits, (400, 7))
     hits = [ch.self_collision_pairs(x) for x in q]
-    assert any(hits)                              # random configurations do self-collide
+    assert any(hits)  # random configurations do self-collide
     flags = ch.in_collision(q)
     np.testing.assert_array_equal(flags, [bool(h) for h in hits])
     free = FrankaCollisionChecker(None, self_collision=False)
-    assert not free.in_collision(q).any()         # no scene, no self-check: nothing collides
+    assert not free.in_collision(q).any()  # no scene, no self-check: nothing collides
 
 
 def test_margin_is_monotone_and_matches_the_distance(scene, checker):

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bfref import joint
 from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.data import generate_dataset, load_config, load_dataset, validate_config
 from bflightning.franka.experts import motion_points, trajectory_free
+from bfref import joint
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures/data/franka-tiny"
@@ -24,10 +24,14 @@ def data():
 def test_fixture_contract(data):
     T, K, N, d = data.trajectories.shape
     assert (K, N, d) == (4, 64, 7) and T == 6
-    np.testing.assert_array_equal(data.trajectories[:, :, 0], np.broadcast_to(
-        data.starts[:, None].astype(np.float32), (T, K, 7)))
-    np.testing.assert_array_equal(data.trajectories[:, :, -1], np.broadcast_to(
-        data.goals[:, None].astype(np.float32), (T, K, 7)))
+    np.testing.assert_array_equal(
+        data.trajectories[:, :, 0],
+        np.broadcast_to(data.starts[:, None].astype(np.float32), (T, K, 7)),
+    )
+    np.testing.assert_array_equal(
+        data.trajectories[:, :, -1],
+        np.broadcast_to(data.goals[:, None].astype(np.float32), (T, K, 7)),
+    )
     np.testing.assert_array_equal(data.starts.astype(np.float32).astype(np.float64), data.starts)
     train = data.split == "train"
     assert np.all(data.start_region[train] == "A") and not np.any(data.start_region[~train] == "A")
@@ -63,7 +67,9 @@ def test_generation_is_reproducible(tmp_path):
     cfg["experts_per_task"] = 2
     generate_dataset(cfg, tmp_path / "a", progress=False)
     generate_dataset(cfg, tmp_path / "b", progress=False)
-    a, b = (hashlib.sha256((tmp_path / s / "shard-00000.npz").read_bytes()).hexdigest() for s in "ab")
+    a, b = (
+        hashlib.sha256((tmp_path / s / "shard-00000.npz").read_bytes()).hexdigest() for s in "ab"
+    )
     assert a == b
     ds = load_dataset(tmp_path / "a")
     manifest = json.loads((TINY / "manifest.json").read_text())
@@ -110,15 +116,14 @@ def test_cli_franka_generate_and_resume(tmp_path, capsys):
     from cli.main import main
 
     cfg = tmp_path / "c.yaml"
-    cfg.write_text("name: t\nscenes: 1\ntrain_pairs: [AD]\neval_pairs: [DC]\n"
-                   "experts_per_task: 1\n")
+    cfg.write_text("name: t\nscenes: 1\ntrain_pairs: [AD]\neval_pairs: [DC]\nexperts_per_task: 1\n")
     out = tmp_path / "d"
     main(["franka-generate", "--config", str(cfg), "--out", str(out), "--json", "--no-progress"])
     first = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert first["tasks"] == 2 and first["trajectories"] == 2
     main(["franka-generate", "--config", str(cfg), "--out", str(out), "--json", "--no-progress"])
     again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert again["tasks"] == 0                      # resumed: the shard was kept
+    assert again["tasks"] == 0  # resumed: the shard was kept
     assert load_dataset(out).trajectories.shape == (2, 1, 64, 7)
 
 

@@ -9,7 +9,7 @@ import torch
 import bflightning.franka.joint as twin
 import bfref.joint as ref
 
-NO_TWIN = {"points_to_canon", "points_to_world", "boxes_to_canon"}   # NumPy map building only
+NO_TWIN = {"points_to_canon", "points_to_world", "boxes_to_canon"}  # NumPy map building only
 
 
 def test_every_public_function_has_a_twin_with_the_same_signature():
@@ -19,7 +19,7 @@ def test_every_public_function_has_a_twin_with_the_same_signature():
             continue
         r, t = inspect.signature(getattr(ref, name)), inspect.signature(getattr(twin, name))
         assert list(r.parameters) == list(t.parameters), name
-        for p, q in zip(r.parameters.values(), t.parameters.values()):
+        for p, q in zip(r.parameters.values(), t.parameters.values(), strict=False):
             assert p.default == q.default and p.kind == q.kind, name
 
 
@@ -39,8 +39,9 @@ def test_values_match_bfref(dtype, atol):
     ]:
         out = getattr(twin, name)(*targs)
         assert out.dtype == dtype
-        np.testing.assert_allclose(out.numpy(), getattr(ref, name)(*args), rtol=0, atol=atol,
-                                   err_msg=name)
+        np.testing.assert_allclose(
+            out.numpy(), getattr(ref, name)(*args), rtol=0, atol=atol, err_msg=name
+        )
     lo, hi = twin.q1_limits_canon(qst, -2.9671, 2.9671)
     rlo, rhi = ref.q1_limits_canon(qs, -2.9671, 2.9671)
     np.testing.assert_allclose(lo.numpy(), rlo, rtol=0, atol=max(atol, 0) * 4)

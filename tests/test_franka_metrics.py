@@ -5,12 +5,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bfref import joint
-from bfref.metrics import summarize
 from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.data import load_dataset
 from bflightning.franka.metrics import evaluate, failing_points
 from bflightning.franka.render import straight_line
+from bfref import joint
+from bfref.metrics import summarize
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,20 +26,26 @@ def checker(data):
 
 
 def test_experts_are_valid(data, checker):
-    res = [evaluate(data.trajectories[t], checker, start=data.starts[t], goal=data.goals[t])
-           for t in range(len(data.task_id))]
+    res = [
+        evaluate(data.trajectories[t], checker, start=data.starts[t], goal=data.goals[t])
+        for t in range(len(data.task_id))
+    ]
     s = summarize(res)
     assert s.success_rate == 1.0 and s.valid_rate == 1.0 and s.collision_intensity == 0.0
     # path length in radians equals an independent sum of segment norms
     x = data.trajectories[0].astype(np.float64)
-    np.testing.assert_allclose(res[0].path_length,
-                               np.mean([sum(np.linalg.norm(b - a) for a, b in zip(k[:-1], k[1:]))
-                                        for k in x]), rtol=1e-12)
+    np.testing.assert_allclose(
+        res[0].path_length,
+        np.mean(
+            [sum(np.linalg.norm(b - a) for a, b in zip(k[:-1], k[1:], strict=False)) for k in x]
+        ),
+        rtol=1e-12,
+    )
 
 
 def test_joint_limit_violation_is_invalid(data, checker):
     x = data.trajectories[0].astype(np.float64).copy()
-    x[1, 30, 3] = 0.3          # joint 4 above its upper limit 0: one waypoint of candidate 1
+    x[1, 30, 3] = 0.3  # joint 4 above its upper limit 0: one waypoint of candidate 1
     m = evaluate(x, checker)
     np.testing.assert_array_equal(m.valid, [True, False, True, True])
     assert m.collision_intensity > 0
@@ -56,7 +62,7 @@ def test_a_straight_line_through_the_table_is_invalid(data, checker):
 def test_endpoints_and_symmetry(data, checker):
     t = 0
     x = data.trajectories[t].astype(np.float64)
-    assert evaluate(x, checker, goal=data.starts[t]).n_valid == 0    # wrong goal
+    assert evaluate(x, checker, goal=data.starts[t]).n_valid == 0  # wrong goal
     # the scene is 4-fold symmetric: a candidate set shifted by -90 deg in q1 (within limits)
     # has the same validity as the original
     shifted = joint.shift_q1(x, -np.pi / 2)

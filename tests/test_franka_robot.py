@@ -7,8 +7,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from bflightning.franka.robot import (DOF, LINKS, check_configuration, load_panda,
-                                      pybullet_link_frames, urdf_path)
+from bflightning.franka.robot import (
+    DOF,
+    LINKS,
+    check_configuration,
+    load_panda,
+    pybullet_link_frames,
+    urdf_path,
+)
 
 #: pybullet stores link orientations as float32 quaternions (measured: its link-1 quaternion is
 #: float32-rounded), so its frames agree with float64 FK to about 6e-7, never 1e-9.
@@ -49,8 +55,11 @@ def _oracle_fk(q, finger):
         rpy = [float(v) for v in o.get("rpy", "0 0 0").split()]
         R_o = Rotation.from_euler("xyz", rpy).as_matrix()
         R, t = R_p @ R_o, t_p + R_p @ xyz
-        axis = np.array([float(v) for v in j.find("axis").get("xyz").split()]) \
-            if j.find("axis") is not None else np.zeros(3)
+        axis = (
+            np.array([float(v) for v in j.find("axis").get("xyz").split()])
+            if j.find("axis") is not None
+            else np.zeros(3)
+        )
         if j.get("type") == "revolute":
             R = R @ Rotation.from_rotvec(axis * q[k]).as_matrix()
             k += 1

@@ -4,11 +4,19 @@ canonical maps invariant under turning the whole task, IK tasks."""
 import numpy as np
 import pytest
 
-from bfref import joint
 from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.robot import load_panda
-from bflightning.franka.scene import (REGIONS, IKSolver, TabletopScene, canonical_map,
-                                      default_scene, random_scene, same_box_set, sample_task)
+from bflightning.franka.scene import (
+    REGIONS,
+    IKSolver,
+    TabletopScene,
+    canonical_map,
+    default_scene,
+    random_scene,
+    same_box_set,
+    sample_task,
+)
+from bfref import joint
 
 
 @pytest.fixture(scope="module")
@@ -33,14 +41,16 @@ def test_quarter_turn_maps_the_obstacle_set_onto_itself(seed):
         assert same_box_set(s.quarter_turned(k).obstacles, s.obstacles)
         assert same_box_set(s.rotated(k * np.pi / 2).obstacles, s.obstacles, atol=1e-12)
     assert not same_box_set(s.rotated(0.3).obstacles, s.obstacles, atol=1e-6)
-    for a, b in zip(REGIONS, REGIONS[1:] + REGIONS[:1]):
+    for a, b in zip(REGIONS, REGIONS[1:] + REGIONS[:1], strict=False):
         np.testing.assert_array_equal(s.quarter_turned(1).region_centre(a), s.region_centre(b))
 
 
 def test_collision_is_invariant_under_q1_plus_quarter_turn(scene, checker):
     robot = load_panda()
     q = np.random.default_rng(7).uniform(*robot.limits, (300, 7))
-    q[:, 0] = np.random.default_rng(8).uniform(robot.limits.lower[0], robot.limits.upper[0] - np.pi / 2, 300)
+    q[:, 0] = np.random.default_rng(8).uniform(
+        robot.limits.lower[0], robot.limits.upper[0] - np.pi / 2, 300
+    )
     q90 = joint.shift_q1(q, np.pi / 2)
     assert robot.within_limits(q).all() and robot.within_limits(q90).all()
     a, b = checker.in_collision(q), checker.in_collision(q90)
@@ -54,7 +64,7 @@ def test_collision_is_invariant_under_q1_plus_quarter_turn(scene, checker):
 def test_canonical_map_is_invariant_when_the_whole_task_turns(scene, task):
     m = canonical_map(scene, task.q_start)
     assert m.shape == (4, 64, 64) and 0 < m.sum() < m.size
-    for k in (1, 2, 3):   # quarter turns, exact cosines
+    for k in (1, 2, 3):  # quarter turns, exact cosines
         mk = canonical_map(scene.quarter_turned(k), joint.shift_q1(task.q_start, k * np.pi / 2))
         np.testing.assert_array_equal(mk, m)
     for alpha in (0.1234, -2.0, 1.0):
@@ -89,7 +99,7 @@ def test_tasks_are_valid_and_reach_their_regions(scene, checker, task):
         assert not checker.in_collision(q[None])[0]
         T = robot.ee_pose(q[None])[0]
         np.testing.assert_allclose(T[:3, 3], p, atol=1e-3)
-        np.testing.assert_allclose(T[:3, 2], [0, 0, -1], atol=1e-2)     # gripper down
+        np.testing.assert_allclose(T[:3, 2], [0, 0, -1], atol=1e-2)  # gripper down
         c = scene.region_centre(region)
         assert np.max(np.abs(p[:2] - c)) <= scene.region_half * np.sqrt(2) + 1e-12
 
@@ -100,8 +110,15 @@ def test_ik_success_rate_on_all_regions(scene, checker):
     ok = 0
     for region in REGIONS:
         for _ in range(5):
-            task = sample_task(scene, region, REGIONS[(REGIONS.index(region) + 1) % 4], rng,
-                               checker=checker, solver=solver, max_targets=1)
+            task = sample_task(
+                scene,
+                region,
+                REGIONS[(REGIONS.index(region) + 1) % 4],
+                rng,
+                checker=checker,
+                solver=solver,
+                max_targets=1,
+            )
             ok += task is not None
     assert ok == 20
 
@@ -109,8 +126,9 @@ def test_ik_success_rate_on_all_regions(scene, checker):
 def test_unreachable_target_and_bad_regions_raise():
     far = TabletopScene(np.zeros((0, 7)), region_radius=2.0)
     with pytest.raises(ValueError, match="unreachable IK target"):
-        sample_task(far, "A", "B", np.random.default_rng(0), max_targets=2,
-                    solver=IKSolver(restarts=2))
+        sample_task(
+            far, "A", "B", np.random.default_rng(0), max_targets=2, solver=IKSolver(restarts=2)
+        )
     with pytest.raises(ValueError, match="unknown region"):
         default_scene().region_centre("E")
     with pytest.raises(ValueError, match="both 'A'"):
@@ -127,12 +145,12 @@ def test_scene_round_trips_through_a_dict(scene):
 def test_same_box_set_oracle():
     a = np.array([[0.1, 0.2, 0.3, 0.05, 0.02, 0.1, 0.3], [0.5, 0.0, 0.1, 0.04, 0.04, 0.1, 0.0]])
     b = a[::-1].copy()
-    b[1, 6] += np.pi / 2                      # a quarter turn of its yaw swaps half sizes ...
+    b[1, 6] += np.pi / 2  # a quarter turn of its yaw swaps half sizes ...
     b[1, 3], b[1, 4] = a[0, 4], a[0, 3]
     assert same_box_set(a, b)
-    b[0, 6] -= np.pi                          # ... and a half turn is the same box
+    b[0, 6] -= np.pi  # ... and a half turn is the same box
     assert same_box_set(a, b)
     c = b.copy()
-    c[1, 3], c[1, 4] = c[1, 4], c[1, 3]       # not swapped: a different box
+    c[1, 3], c[1, 4] = c[1, 4], c[1, 3]  # not swapped: a different box
     assert not same_box_set(a, c)
     assert not same_box_set(a, a[:1])

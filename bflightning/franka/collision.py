@@ -30,31 +30,55 @@ checked at contact (margin 0).
 
 from __future__ import annotations
 
-from itertools import combinations
-
 import numpy as np
 
 from bflightning.franka.robot import LINKS, Panda, load_panda
 
-__all__ = ["COLLISION_LINKS", "SELF_COLLISION_GROUPS", "SELF_COLLISION_PAIRS", "UNCHECKED_PAIRS",
-           "ADJACENT_PAIRS", "FrankaCollisionChecker", "PybulletOracle", "link_meshes"]
+__all__ = [
+    "COLLISION_LINKS",
+    "SELF_COLLISION_GROUPS",
+    "SELF_COLLISION_PAIRS",
+    "UNCHECKED_PAIRS",
+    "ADJACENT_PAIRS",
+    "FrankaCollisionChecker",
+    "PybulletOracle",
+    "link_meshes",
+]
 
 #: Links with collision geometry, in kinematic order.
-COLLISION_LINKS = ("panda_link0", "panda_link1", "panda_link2", "panda_link3", "panda_link4",
-                   "panda_link5", "panda_link6", "panda_link7", "panda_hand", "panda_leftfinger",
-                   "panda_rightfinger")
+COLLISION_LINKS = (
+    "panda_link0",
+    "panda_link1",
+    "panda_link2",
+    "panda_link3",
+    "panda_link4",
+    "panda_link5",
+    "panda_link6",
+    "panda_link7",
+    "panda_hand",
+    "panda_leftfinger",
+    "panda_rightfinger",
+)
 
 #: Self-collision is checked between these two groups of links (every pair across them) ...
 SELF_COLLISION_GROUPS = (
-    (("panda_link0", "panda_link1", "panda_link2"),
-     ("panda_link5", "panda_link6", "panda_link7", "panda_hand", "panda_leftfinger",
-      "panda_rightfinger")),
-    (("panda_link5",),
-     ("panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger")),
+    (
+        ("panda_link0", "panda_link1", "panda_link2"),
+        (
+            "panda_link5",
+            "panda_link6",
+            "panda_link7",
+            "panda_hand",
+            "panda_leftfinger",
+            "panda_rightfinger",
+        ),
+    ),
+    (("panda_link5",), ("panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger")),
 )
 #: ... which gives these 22 pairs.
-SELF_COLLISION_PAIRS = tuple((a, b) for left, right in SELF_COLLISION_GROUPS
-                             for a in left for b in right)
+SELF_COLLISION_PAIRS = tuple(
+    (a, b) for left, right in SELF_COLLISION_GROUPS for a in left for b in right
+)
 
 #: Pairs of links more than one joint apart that are **not** checked, with the reason.
 #: ``rigid``: the hand, both fingers and link 7 are one rigid gripper (link 8 is a fixed joint,
@@ -89,11 +113,18 @@ UNCHECKED_PAIRS = {
 }
 
 #: Adjacent pairs (parent and child, through fixed joints too): always in contact, never checked.
-ADJACENT_PAIRS = (("panda_link0", "panda_link1"), ("panda_link1", "panda_link2"),
-                  ("panda_link2", "panda_link3"), ("panda_link3", "panda_link4"),
-                  ("panda_link4", "panda_link5"), ("panda_link5", "panda_link6"),
-                  ("panda_link6", "panda_link7"), ("panda_link7", "panda_hand"),
-                  ("panda_hand", "panda_leftfinger"), ("panda_hand", "panda_rightfinger"))
+ADJACENT_PAIRS = (
+    ("panda_link0", "panda_link1"),
+    ("panda_link1", "panda_link2"),
+    ("panda_link2", "panda_link3"),
+    ("panda_link3", "panda_link4"),
+    ("panda_link4", "panda_link5"),
+    ("panda_link5", "panda_link6"),
+    ("panda_link6", "panda_link7"),
+    ("panda_link7", "panda_hand"),
+    ("panda_hand", "panda_leftfinger"),
+    ("panda_hand", "panda_rightfinger"),
+)
 
 
 def link_meshes(robot: Panda | None = None, *, hull: bool = True) -> dict:
@@ -116,8 +147,10 @@ def link_meshes(robot: Panda | None = None, *, hull: bool = True) -> dict:
         mesh = trimesh.load(str(c.mesh), force="mesh", process=True)
         if hull:
             mesh = mesh.convex_hull
-        v = np.asarray(mesh.vertices, dtype=np.float64) @ c.link_from_mesh[:3, :3].T \
+        v = (
+            np.asarray(mesh.vertices, dtype=np.float64) @ c.link_from_mesh[:3, :3].T
             + c.link_from_mesh[:3, 3]
+        )
         out[c.link] = (v, np.asarray(mesh.faces, dtype=np.int64))
     return out
 
@@ -164,8 +197,15 @@ class FrankaCollisionChecker:
     False
     """
 
-    def __init__(self, scene=None, *, robot: Panda | None = None, margin: float = 0.0,
-                 hull: bool = True, self_collision: bool = True):
+    def __init__(
+        self,
+        scene=None,
+        *,
+        robot: Panda | None = None,
+        margin: float = 0.0,
+        hull: bool = True,
+        self_collision: bool = True,
+    ):
         import fcl
 
         if not (np.isfinite(margin) and margin >= 0):
@@ -222,7 +262,8 @@ class FrankaCollisionChecker:
             self._set_poses(self.robot.fk(np.zeros((1, 7)))[0])
             base = self._objects["panda_link0"]
             if self._min_distance_to(base, self._obstacle_objects) < self.margin or any(
-                    self._collide(base, o) for o in self._obstacle_objects):
+                self._collide(base, o) for o in self._obstacle_objects
+            ):
                 raise ValueError("an obstacle overlaps the robot's base (panda_link0)")
 
     # -- internals -------------------------------------------------------------------------------
@@ -352,7 +393,11 @@ class FrankaCollisionChecker:
     def self_collision_pairs(self, q) -> list:
         """The checked pairs ``(link_a, link_b)`` in contact at one configuration ``(7,)``."""
         self._set_poses(self.robot.fk(np.asarray(q, dtype=np.float64).reshape(1, 7))[0])
-        return [ab for ab, (a, b) in zip(SELF_COLLISION_PAIRS, self._pairs) if self._collide(a, b)]
+        return [
+            ab
+            for ab, (a, b) in zip(SELF_COLLISION_PAIRS, self._pairs, strict=False)
+            if self._collide(a, b)
+        ]
 
 
 class PybulletOracle:
@@ -395,17 +440,28 @@ class PybulletOracle:
                 self._obstacles.append(self._add_box(box))
             self._table = self._add_box(np.asarray(scene.table, float))
         skipped = [p for p, why in UNCHECKED_PAIRS.items() if why != "rigid"]
-        self._pairs = [(self._index[a], self._index[b]) for a, b in
-                       list(SELF_COLLISION_PAIRS) + skipped]
-        self._margin = {i: (pb.getDynamicsInfo(self._body, i, physicsClientId=cid)[11]
-                            if remove_margin else 0.0) for i in self._index.values()}
+        self._pairs = [
+            (self._index[a], self._index[b]) for a, b in list(SELF_COLLISION_PAIRS) + skipped
+        ]
+        self._margin = {
+            i: (
+                pb.getDynamicsInfo(self._body, i, physicsClientId=cid)[11] if remove_margin else 0.0
+            )
+            for i in self._index.values()
+        }
 
     def _add_box(self, box):
         pb, cid = self._pb, self._cid
         cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in box)
         shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[hx, hy, hz], physicsClientId=cid)
-        return pb.createMultiBody(0, shape, -1, [cx, cy, cz],
-                                  pb.getQuaternionFromEuler([0.0, 0.0, yaw]), physicsClientId=cid)
+        return pb.createMultiBody(
+            0,
+            shape,
+            -1,
+            [cx, cy, cz],
+            pb.getQuaternionFromEuler([0.0, 0.0, yaw]),
+            physicsClientId=cid,
+        )
 
     def close(self):
         if self._cid is not None:
@@ -428,12 +484,14 @@ class PybulletOracle:
                 for link in moving:
                     if other == self._table and link == self._index["panda_link1"]:
                         continue
-                    for pt in pb.getClosestPoints(body, other, horizon, linkIndexA=link,
-                                                  physicsClientId=cid):
+                    for pt in pb.getClosestPoints(
+                        body, other, horizon, linkIndexA=link, physicsClientId=cid
+                    ):
                         d = min(d, pt[8] + self._margin[link])
             for la, lb in self._pairs:
-                for pt in pb.getClosestPoints(body, body, horizon, linkIndexA=la, linkIndexB=lb,
-                                              physicsClientId=cid):
+                for pt in pb.getClosestPoints(
+                    body, body, horizon, linkIndexA=la, linkIndexB=lb, physicsClientId=cid
+                ):
                     d = min(d, pt[8] + self._margin[la] + self._margin[lb])
             out[b] = d
         return out

@@ -22,7 +22,7 @@ starts, goals      (T, 7) float64    configurations (radians, float32-representa
 p_starts, p_goals  (T, 3) float64    their IK targets, world frame
 start_region       (T,) str          "A".."D"; ``goal_region`` likewise
 split              (T,) str          "train" (starts in A) or "eval"
-trajectories       (T, K, N, 7) f32  expert trajectories, ``[t, k, 0] == starts[t]``, ``[t, k, -1] == goals[t]``
+trajectories       (T, K, N, 7) f32  experts, ``[t, k, 0] == starts[t]``, ``[t, k, -1] == goals[t]``
 task_id            (T,) int64        unique over the dataset
 config_sha256      () str            sha256 of the canonical JSON of the generator config
 =================  ================  ======================================================
@@ -38,8 +38,17 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FORMAT", "DEFAULT_CONFIG", "validate_config", "load_config", "config_sha256",
-           "generate_scene_shard", "generate_dataset", "FrankaDataset", "load_dataset"]
+__all__ = [
+    "FORMAT",
+    "DEFAULT_CONFIG",
+    "validate_config",
+    "load_config",
+    "config_sha256",
+    "generate_scene_shard",
+    "generate_dataset",
+    "FrankaDataset",
+    "load_dataset",
+]
 
 FORMAT = "bridgeflow-franka/1"
 GENERATOR_VERSION = 1
@@ -58,9 +67,16 @@ DEFAULT_CONFIG: dict = {
     "margin": 0.01,
     "max_task_attempts": 5,
     "expert_attempts": 3,
-    "expert": {"max_checks": 20000, "resolution": 0.05, "subdivide": 0.3,
-               "shortcut_iterations": 40, "shortcut_clearance": 0.01,
-               "smoothing": [0.05, 0.02, 0.01], "spacing": 0.05, "dense_resolution": 0.02},
+    "expert": {
+        "max_checks": 20000,
+        "resolution": 0.05,
+        "subdivide": 0.3,
+        "shortcut_iterations": 40,
+        "shortcut_clearance": 0.01,
+        "smoothing": [0.05, 0.02, 0.01],
+        "spacing": 0.05,
+        "dense_resolution": 0.02,
+    },
 }
 
 
@@ -70,7 +86,9 @@ def _merge(defaults: dict, given: dict, where: str) -> dict:
     unknown = sorted(set(given) - set(defaults))
     if unknown:
         prefix = f"{where}." if where else ""
-        raise ValueError(f"unknown config key {prefix}{unknown[0]} (allowed: {', '.join(sorted(defaults))})")
+        raise ValueError(
+            f"unknown config key {prefix}{unknown[0]} (allowed: {', '.join(sorted(defaults))})"
+        )
     out = {}
     for key, default in defaults.items():
         if key not in given:
@@ -98,18 +116,30 @@ def validate_config(given: dict) -> dict:
         if isinstance(value, bool) or not isinstance(value, int) or value < lo:
             raise ValueError(f"config {name} must be an integer >= {lo}, got {value!r}")
 
-    for name, lo in (("seed", 0), ("scenes", 1), ("tasks_per_pair", 1), ("experts_per_task", 1),
-                     ("waypoints", 2), ("max_task_attempts", 1), ("expert_attempts", 1)):
+    for name, lo in (
+        ("seed", 0),
+        ("scenes", 1),
+        ("tasks_per_pair", 1),
+        ("experts_per_task", 1),
+        ("waypoints", 2),
+        ("max_task_attempts", 1),
+        ("expert_attempts", 1),
+    ):
         integer(name, cfg[name], lo)
     integer("scene.n_motif", cfg["scene"]["n_motif"], 0)
     if cfg["scene"]["kind"] not in ("default", "random"):
-        raise ValueError(f"config scene.kind must be 'default' or 'random', got {cfg['scene']['kind']!r}")
+        raise ValueError(
+            f"config scene.kind must be 'default' or 'random', got {cfg['scene']['kind']!r}"
+        )
     for key, first in (("train_pairs", "A"), ("eval_pairs", None)):
         pairs = cfg[key]
-        if not isinstance(pairs, list) or not all(isinstance(p, str) and len(p) == 2 and
-                                                  set(p) <= set("ABCD") and p[0] != p[1]
-                                                  for p in pairs):
-            raise ValueError(f"config {key} must be a list of region pairs like 'AB', got {pairs!r}")
+        if not isinstance(pairs, list) or not all(
+            isinstance(p, str) and len(p) == 2 and set(p) <= set("ABCD") and p[0] != p[1]
+            for p in pairs
+        ):
+            raise ValueError(
+                f"config {key} must be a list of region pairs like 'AB', got {pairs!r}"
+            )
         if first == "A" and any(p[0] != "A" for p in pairs):
             raise ValueError(f"config train_pairs must all start in region A, got {pairs}")
         if first is None and any(p[0] == "A" for p in pairs):
@@ -130,7 +160,9 @@ def load_config(path) -> dict:
     except FileNotFoundError:
         raise ValueError(f"config file not found: {path}") from None
     except yaml.YAMLError as exc:
-        raise ValueError(f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+        raise ValueError(
+            f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}"
+        ) from None
     return validate_config(given or {})
 
 
@@ -175,7 +207,9 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
     scene = _scene(cfg, i)
     ecfg = _expert_config(cfg)
     checker = FrankaCollisionChecker(scene, margin=float(cfg["margin"]))
-    sc_checker = FrankaCollisionChecker(scene, margin=float(cfg["margin"]) + ecfg.shortcut_clearance)
+    sc_checker = FrankaCollisionChecker(
+        scene, margin=float(cfg["margin"]) + ecfg.shortcut_clearance
+    )
     solver = IKSolver(checker.robot)
     K, N = cfg["experts_per_task"], cfg["waypoints"]
     pairs = [(p, "train") for p in cfg["train_pairs"]] + [(p, "eval") for p in cfg["eval_pairs"]]
@@ -198,8 +232,15 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
                 kept, dropped = [], False
                 for k in range(K):
                     for r in range(cfg["expert_attempts"]):
-                        x, planned = expert_trajectory(checker, sc_checker, qs, qg,
-                                                       _seed31(seed, i, 2, pi, j, a, k, r), N, ecfg)
+                        x, planned = expert_trajectory(
+                            checker,
+                            sc_checker,
+                            qs,
+                            qg,
+                            _seed31(seed, i, 2, pi, j, a, k, r),
+                            N,
+                            ecfg,
+                        )
                         if x is not None:
                             kept.append(x)
                             break
@@ -214,17 +255,21 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
                     break
                 failed_tasks += 1
             else:
-                raise ValueError(f"scene {i}: task {pair} slot {j} failed {cfg['max_task_attempts']} "
-                                 "times (no IK solution or no expert trajectories)")
+                raise ValueError(
+                    f"scene {i}: task {pair} slot {j} failed {cfg['max_task_attempts']} "
+                    "times (no IK solution or no expert trajectories)"
+                )
             if progress is not None:
                 progress(1)
     solver.close()
     T = len(rows)
     per_scene = len(pairs) * cfg["tasks_per_pair"]
     return {
-        "obstacles": scene.obstacles.copy(), "scene_json": np.array(json.dumps(scene.to_dict())),
+        "obstacles": scene.obstacles.copy(),
+        "scene_json": np.array(json.dumps(scene.to_dict())),
         "scene_index": np.int64(i),
-        "starts": np.stack([r[1] for r in rows]), "goals": np.stack([r[2] for r in rows]),
+        "starts": np.stack([r[1] for r in rows]),
+        "goals": np.stack([r[2] for r in rows]),
         "p_starts": np.stack([r[0].p_start for r in rows]),
         "p_goals": np.stack([r[0].p_goal for r in rows]),
         "start_region": np.array([r[0].start_region for r in rows]),
@@ -233,8 +278,12 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
         "trajectories": np.ascontiguousarray(np.stack([r[3] for r in rows]), np.float32),
         "task_id": (i * per_scene + np.arange(T)).astype(np.int64),
         "config_sha256": np.array(config_sha256(cfg)),
-        "stats": {"tasks": T, "trajectories": T * K, "failed_tasks": failed_tasks,
-                  "failed_trajectories": failed_traj},
+        "stats": {
+            "tasks": T,
+            "trajectories": T * K,
+            "failed_tasks": failed_tasks,
+            "failed_trajectories": failed_traj,
+        },
     }
 
 
@@ -269,21 +318,35 @@ def generate_dataset(cfg: dict, out, *, progress: bool = True) -> dict:
             write_npz(path, arrays)
         if progress:
             print(f"scene {i + 1}/{cfg['scenes']}: {len(arrays['task_id'])} tasks", flush=True)
-        shards.append({"file": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-                       "scene_index": i, "tasks": int(len(arrays["task_id"])),
-                       "train_tasks": int(np.sum(arrays["split"] == "train"))})
+        shards.append(
+            {
+                "file": path.name,
+                "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+                "scene_index": i,
+                "tasks": int(len(arrays["task_id"])),
+                "train_tasks": int(np.sum(arrays["split"] == "train")),
+            }
+        )
     tasks = sum(s["tasks"] for s in shards)
     manifest = {
-        "format": FORMAT, "generator_version": GENERATOR_VERSION, "config": cfg,
+        "format": FORMAT,
+        "generator_version": GENERATOR_VERSION,
+        "config": cfg,
         "config_sha256": sha,
-        "seeds": {"ik_rng": "default_rng([seed, scene, 1, pair, slot, attempt])",
-                  "ompl_seed": "default_rng([seed, scene, 2, pair, slot, attempt, k, try])"
-                               ".integers(1, 2**31 - 1)",
-                  "random_scene_rng": "default_rng([seed, scene, 0])"},
-        "counts": {"scenes": len(shards), "tasks": tasks,
-                   "train_tasks": sum(s["train_tasks"] for s in shards),
-                   "experts_per_task": cfg["experts_per_task"], "waypoints": cfg["waypoints"],
-                   "trajectories": tasks * cfg["experts_per_task"]},
+        "seeds": {
+            "ik_rng": "default_rng([seed, scene, 1, pair, slot, attempt])",
+            "ompl_seed": "default_rng([seed, scene, 2, pair, slot, attempt, k, try])"
+            ".integers(1, 2**31 - 1)",
+            "random_scene_rng": "default_rng([seed, scene, 0])",
+        },
+        "counts": {
+            "scenes": len(shards),
+            "tasks": tasks,
+            "train_tasks": sum(s["train_tasks"] for s in shards),
+            "experts_per_task": cfg["experts_per_task"],
+            "waypoints": cfg["waypoints"],
+            "trajectories": tasks * cfg["experts_per_task"],
+        },
         "shards": shards,
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
@@ -333,24 +396,49 @@ def load_dataset(path, *, verify: bool = True) -> FrankaDataset:
         raise ValueError(f"dataset manifest {mpath} is not valid JSON: {exc.msg}") from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise ValueError(f"{mpath} is not a {FORMAT} manifest")
-    parts = {k: [] for k in ("scene_index", "starts", "goals", "trajectories", "start_region",
-                             "goal_region", "split", "task_id")}
+    parts = {
+        k: []
+        for k in (
+            "scene_index",
+            "starts",
+            "goals",
+            "trajectories",
+            "start_region",
+            "goal_region",
+            "split",
+            "task_id",
+        )
+    }
     scenes = []
     for entry in manifest["shards"]:
         f = path / entry["file"]
         if not f.exists():
             raise ValueError(f"dataset shard {entry['file']} is missing from {path}")
         if verify and hashlib.sha256(f.read_bytes()).hexdigest() != entry["sha256"]:
-            raise ValueError(f"dataset shard {entry['file']} is corrupt: its sha256 does not match the manifest")
+            raise ValueError(
+                f"dataset shard {entry['file']} is corrupt: its sha256 does not match the manifest"
+            )
         with np.load(f, allow_pickle=False) as z:
             T = z["task_id"].shape[0]
-            if z["starts"].shape != (T, 7) or z["trajectories"].shape[0] != T \
-                    or z["trajectories"].shape[-1] != 7:
-                raise ValueError(f"dataset shard {entry['file']} is malformed: array shapes do not agree")
+            if (
+                z["starts"].shape != (T, 7)
+                or z["trajectories"].shape[0] != T
+                or z["trajectories"].shape[-1] != 7
+            ):
+                raise ValueError(
+                    f"dataset shard {entry['file']} is malformed: array shapes do not agree"
+                )
             scenes.append(TabletopScene.from_dict(json.loads(str(z["scene_json"]))))
             parts["scene_index"].append(np.full(T, len(scenes) - 1, dtype=np.int64))
-            for k in ("starts", "goals", "trajectories", "start_region", "goal_region", "split",
-                      "task_id"):
+            for k in (
+                "starts",
+                "goals",
+                "trajectories",
+                "start_region",
+                "goal_region",
+                "split",
+                "task_id",
+            ):
                 parts[k].append(z[k])
     if not scenes:
         raise ValueError(f"dataset manifest {mpath} lists no shards")

@@ -30,8 +30,16 @@ import numpy as np
 
 from bflightning.experts2d import import_ompl
 
-__all__ = ["JointExpertConfig", "motion_points", "motion_free", "rrt_connect", "shortcut",
-           "smooth_resample", "trajectory_free", "expert_trajectory"]
+__all__ = [
+    "JointExpertConfig",
+    "motion_points",
+    "motion_free",
+    "rrt_connect",
+    "shortcut",
+    "smooth_resample",
+    "trajectory_free",
+    "expert_trajectory",
+]
 
 
 @dataclass(frozen=True)
@@ -66,10 +74,13 @@ class JointExpertConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"expert.{name} must be > 0, got {getattr(self, name)}")
         if int(self.shortcut_iterations) < 0 or self.shortcut_clearance < 0:
-            raise ValueError("expert.shortcut_iterations and expert.shortcut_clearance must be >= 0")
+            raise ValueError(
+                "expert.shortcut_iterations and expert.shortcut_clearance must be >= 0"
+            )
         if len(self.smoothing) == 0 or any(d < 0 for d in self.smoothing):
-            raise ValueError(f"expert.smoothing must be a non-empty list of values >= 0, "
-                             f"got {self.smoothing}")
+            raise ValueError(
+                f"expert.smoothing must be a non-empty list of values >= 0, got {self.smoothing}"
+            )
 
 
 def motion_points(a, b, resolution: float, *, ends: bool = False) -> np.ndarray:
@@ -100,7 +111,9 @@ def motion_free(checker, a, b, resolution: float) -> bool:
     pts = motion_points(a, b, resolution)
     if len(pts) == 0:
         return True
-    return bool(checker.robot.within_limits(pts).all()) and not bool(checker.in_collision(pts).any())
+    return bool(checker.robot.within_limits(pts).all()) and not bool(
+        checker.in_collision(pts).any()
+    )
 
 
 def _motion_validator(ob, si, checker, resolution, calls):
@@ -114,8 +127,9 @@ def _motion_validator(ob, si, checker, resolution, calls):
     return FCLMotionValidator(si)
 
 
-def rrt_connect(checker, q_start, q_goal, seed: int,
-                config: JointExpertConfig = JointExpertConfig()):
+def rrt_connect(
+    checker, q_start, q_goal, seed: int, config: JointExpertConfig = JointExpertConfig()
+):
     """One RRT-Connect path in joint space, a pure function of its arguments.
 
     Parameters
@@ -172,12 +186,15 @@ def rrt_connect(checker, q_start, q_goal, seed: int,
 
 
 def _subdivide(path: np.ndarray, step: float) -> np.ndarray:
-    pieces = [motion_points(a, b, step, ends=True)[:-1] for a, b in zip(path[:-1], path[1:])]
+    pieces = [
+        motion_points(a, b, step, ends=True)[:-1] for a, b in zip(path[:-1], path[1:], strict=False)
+    ]
     return np.concatenate(pieces + [path[-1:]], axis=0)
 
 
-def shortcut(path, segment_checker, rng: np.random.Generator,
-             config: JointExpertConfig = JointExpertConfig()):
+def shortcut(
+    path, segment_checker, rng: np.random.Generator, config: JointExpertConfig = JointExpertConfig()
+):
     """Shorten a valid joint-space polyline by joining vertices whose straight motion is valid.
 
     Parameters
@@ -202,7 +219,7 @@ def shortcut(path, segment_checker, rng: np.random.Generator,
             break
         i, j = sorted(rng.choice(len(pts), size=2, replace=False).tolist())
         if j - i >= 2 and free(pts[i], pts[j]):
-            pts = pts[:i + 1] + pts[j:]
+            pts = pts[: i + 1] + pts[j:]
     out, i = [pts[0]], 0
     while i < len(pts) - 1:
         j = len(pts) - 1
@@ -239,7 +256,7 @@ def smooth_resample(polyline, n: int, delta: float, *, spacing: float = 0.05):
 
     poly = np.asarray(polyline, dtype=np.float64)
     span = float(np.max(np.abs(poly - poly[0])))
-    if span == 0.0:   # start == goal: the constant trajectory
+    if span == 0.0:  # start == goal: the constant trajectory
         return np.repeat(poly[:1], int(n), axis=0)
     dense = _subdivide(poly, spacing)
     if len(dense) < 4:
@@ -274,12 +291,23 @@ def trajectory_free(checker, trajectory, resolution: float = 0.02) -> bool:
     bool
     """
     x = np.asarray(trajectory, dtype=np.float64)
-    pts = np.concatenate([x] + [motion_points(a, b, resolution) for a, b in zip(x[:-1], x[1:])])
-    return bool(checker.robot.within_limits(pts).all()) and not bool(checker.in_collision(pts).any())
+    pts = np.concatenate(
+        [x] + [motion_points(a, b, resolution) for a, b in zip(x[:-1], x[1:], strict=False)]
+    )
+    return bool(checker.robot.within_limits(pts).all()) and not bool(
+        checker.in_collision(pts).any()
+    )
 
 
-def expert_trajectory(checker, shortcut_checker, q_start, q_goal, seed: int, n: int,
-                      config: JointExpertConfig = JointExpertConfig()):
+def expert_trajectory(
+    checker,
+    shortcut_checker,
+    q_start,
+    q_goal,
+    seed: int,
+    n: int,
+    config: JointExpertConfig = JointExpertConfig(),
+):
     """One joint-space expert trajectory (RRT-Connect, shortcut, smooth, resample, re-check).
 
     Parameters

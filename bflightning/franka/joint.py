@@ -12,8 +12,15 @@ import torch
 
 from bflightning._validate import as_float_tensor
 
-__all__ = ["canonicalize", "decanonicalize", "shift_q1", "velocity_to_canon",
-           "velocity_to_world", "goal_canon", "q1_limits_canon"]
+__all__ = [
+    "canonicalize",
+    "decanonicalize",
+    "shift_q1",
+    "velocity_to_canon",
+    "velocity_to_world",
+    "goal_canon",
+    "q1_limits_canon",
+]
 
 
 def _q1_start(q: torch.Tensor, q_start, name: str) -> torch.Tensor:
@@ -21,8 +28,10 @@ def _q1_start(q: torch.Tensor, q_start, name: str) -> torch.Tensor:
     q_start = as_float_tensor(q_start, "q_start", last_dim=d, dtype=q.dtype, device=q.device)
     lead = tuple(q_start.shape[:-1])
     if q.ndim - 1 < len(lead) or tuple(q.shape[: len(lead)]) != lead:
-        raise ValueError(f"{name} of shape {tuple(q.shape)} does not start with the task batch "
-                         f"shape {lead} of q_start")
+        raise ValueError(
+            f"{name} of shape {tuple(q.shape)} does not start with the task batch "
+            f"shape {lead} of q_start"
+        )
     return q_start[..., 0].reshape(lead + (1,) * (q.ndim - 1 - len(lead)))
 
 
@@ -71,11 +80,14 @@ def velocity_to_world(v_canon, q_start):
 def goal_canon(q_start, q_goal):
     """Mirrors bfref.joint.goal_canon: ``q_goal - q1_start e1``, shape ``(*B, d)``."""
     q_start = as_float_tensor(q_start, "q_start", min_ndim=1)
-    q_goal = as_float_tensor(q_goal, "q_goal", min_ndim=1, dtype=q_start.dtype,
-                             device=q_start.device)
+    q_goal = as_float_tensor(
+        q_goal, "q_goal", min_ndim=1, dtype=q_start.dtype, device=q_start.device
+    )
     if q_goal.shape != q_start.shape:
-        raise ValueError(f"q_start and q_goal must have the same shape, got {tuple(q_start.shape)} "
-                         f"and {tuple(q_goal.shape)}")
+        raise ValueError(
+            f"q_start and q_goal must have the same shape, got {tuple(q_start.shape)} "
+            f"and {tuple(q_goal.shape)}"
+        )
     return canonicalize(q_goal, q_start)
 
 

@@ -13,7 +13,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from bfref.metrics import DEFAULT_CHECKS_PER_SEGMENT, TaskMetrics, dense_points, diversity, path_length
+from bfref.metrics import (
+    DEFAULT_CHECKS_PER_SEGMENT,
+    TaskMetrics,
+    dense_points,
+    diversity,
+    path_length,
+)
 
 __all__ = ["evaluate", "failing_points"]
 
@@ -32,7 +38,9 @@ def failing_points(checker, points) -> np.ndarray:
     """
     q = np.asarray(points, dtype=np.float64)
     if q.ndim == 0 or q.shape[-1] != 7:
-        raise ValueError(f"configurations must have 7 joint values (Panda arm), got shape {q.shape}")
+        raise ValueError(
+            f"configurations must have 7 joint values (Panda arm), got shape {q.shape}"
+        )
     flat = q.reshape(-1, 7)
     out = ~checker.robot.within_limits(flat)
     inside = ~out
@@ -41,8 +49,15 @@ def failing_points(checker, points) -> np.ndarray:
     return out.reshape(q.shape[:-1])
 
 
-def evaluate(trajectories, checker, *, checks_per_segment: int = DEFAULT_CHECKS_PER_SEGMENT,
-             start=None, goal=None, endpoint_tolerance: float = 1e-3) -> TaskMetrics:
+def evaluate(
+    trajectories,
+    checker,
+    *,
+    checks_per_segment: int = DEFAULT_CHECKS_PER_SEGMENT,
+    start=None,
+    goal=None,
+    endpoint_tolerance: float = 1e-3,
+) -> TaskMetrics:
     """Metrics of one task's ``K`` joint-space candidates (mirrors bfref.metrics.evaluate).
 
     Parameters

@@ -16,8 +16,12 @@ from bflightning.franka.scene import REGIONS, TabletopScene
 
 __all__ = ["render_trajectory", "save_png", "straight_line"]
 
-_REGION_RGBA = {"A": (0.9, 0.3, 0.3, 1), "B": (0.3, 0.7, 0.3, 1), "C": (0.3, 0.4, 0.9, 1),
-                "D": (0.8, 0.7, 0.2, 1)}
+_REGION_RGBA = {
+    "A": (0.9, 0.3, 0.3, 1),
+    "B": (0.3, 0.7, 0.3, 1),
+    "C": (0.3, 0.4, 0.9, 1),
+    "D": (0.8, 0.7, 0.2, 1),
+}
 
 
 def straight_line(q_start, q_goal, n: int = 64) -> np.ndarray:
@@ -27,10 +31,18 @@ def straight_line(q_start, q_goal, n: int = 64) -> np.ndarray:
     return (1 - t) * np.asarray(q_start, float)[None] + t * np.asarray(q_goal, float)[None]
 
 
-def render_trajectory(q, scene: TabletopScene | None = None, *, poses: int = 4,
-                      width: int = 640, height: int = 480, robot: Panda | None = None,
-                      camera_distance: float = 2.4, camera_yaw: float = 30.0,
-                      camera_pitch: float = -45.0) -> np.ndarray:
+def render_trajectory(
+    q,
+    scene: TabletopScene | None = None,
+    *,
+    poses: int = 4,
+    width: int = 640,
+    height: int = 480,
+    robot: Panda | None = None,
+    camera_distance: float = 2.4,
+    camera_yaw: float = 30.0,
+    camera_pitch: float = -45.0,
+) -> np.ndarray:
     """RGB picture of a trajectory.
 
     Parameters
@@ -56,12 +68,20 @@ def render_trajectory(q, scene: TabletopScene | None = None, *, poses: int = 4,
     scene = scene if scene is not None else TabletopScene(np.zeros((0, 7)))
     cid = pb.connect(pb.DIRECT)
     try:
+
         def box(row, rgba):
             cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in row)
-            vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[hx, hy, hz], rgbaColor=rgba,
-                                       physicsClientId=cid)
-            pb.createMultiBody(0, -1, vis, [cx, cy, cz], pb.getQuaternionFromEuler([0, 0, yaw]),
-                               physicsClientId=cid)
+            vis = pb.createVisualShape(
+                pb.GEOM_BOX, halfExtents=[hx, hy, hz], rgbaColor=rgba, physicsClientId=cid
+            )
+            pb.createMultiBody(
+                0,
+                -1,
+                vis,
+                [cx, cy, cz],
+                pb.getQuaternionFromEuler([0, 0, yaw]),
+                physicsClientId=cid,
+            )
 
         box(scene.table, (0.75, 0.65, 0.5, 1))
         for row in scene.obstacles:
@@ -82,15 +102,24 @@ def render_trajectory(q, scene: TabletopScene | None = None, *, poses: int = 4,
             for link in range(-1, pb.getNumJoints(body, physicsClientId=cid)):
                 pb.changeVisualShape(body, link, rgbaColor=rgba, physicsClientId=cid)
         ee = robot.ee_position(q)
-        sphere = pb.createVisualShape(pb.GEOM_SPHERE, radius=0.008, rgbaColor=(0.1, 0.1, 0.1, 1),
-                                      physicsClientId=cid)
+        sphere = pb.createVisualShape(
+            pb.GEOM_SPHERE, radius=0.008, rgbaColor=(0.1, 0.1, 0.1, 1), physicsClientId=cid
+        )
         for p in ee[np.unique(np.linspace(0, len(q) - 1, min(len(q), 48)).round().astype(int))]:
             pb.createMultiBody(0, -1, sphere, list(map(float, p)), physicsClientId=cid)
-        view = pb.computeViewMatrixFromYawPitchRoll([0.0, 0.0, 0.35], camera_distance, camera_yaw,
-                                                    camera_pitch, 0.0, 2, physicsClientId=cid)
+        view = pb.computeViewMatrixFromYawPitchRoll(
+            [0.0, 0.0, 0.35], camera_distance, camera_yaw, camera_pitch, 0.0, 2, physicsClientId=cid
+        )
         proj = pb.computeProjectionMatrixFOV(50.0, width / height, 0.05, 10.0, physicsClientId=cid)
-        img = pb.getCameraImage(int(width), int(height), view, proj, renderer=pb.ER_TINY_RENDERER,
-                                lightDirection=[1.0, 1.0, 2.0], physicsClientId=cid)
+        img = pb.getCameraImage(
+            int(width),
+            int(height),
+            view,
+            proj,
+            renderer=pb.ER_TINY_RENDERER,
+            lightDirection=[1.0, 1.0, 2.0],
+            physicsClientId=cid,
+        )
         rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (int(height), int(width), 4))
         return rgba[..., :3].copy()
     finally:

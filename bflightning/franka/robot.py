@@ -43,9 +43,21 @@ DOF = 7
 #: Opening of each finger (metres) used for kinematics and collision; the URDF allows [0, 0.04].
 DEFAULT_FINGER = 0.04
 #: The links with a pose, in kinematic order; index ``i`` of ``Panda.fk``'s link axis.
-LINKS = ("panda_link0", "panda_link1", "panda_link2", "panda_link3", "panda_link4",
-         "panda_link5", "panda_link6", "panda_link7", "panda_link8", "panda_hand",
-         "panda_leftfinger", "panda_rightfinger", "panda_grasptarget")
+LINKS = (
+    "panda_link0",
+    "panda_link1",
+    "panda_link2",
+    "panda_link3",
+    "panda_link4",
+    "panda_link5",
+    "panda_link6",
+    "panda_link7",
+    "panda_link8",
+    "panda_hand",
+    "panda_leftfinger",
+    "panda_rightfinger",
+    "panda_grasptarget",
+)
 #: The end-effector link (the point between the fingertips, 0.105 m below the hand's flange).
 EE_LINK = "panda_grasptarget"
 
@@ -56,7 +68,9 @@ def urdf_path() -> Path:
 
     path = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
     if not path.exists():
-        raise ValueError(f"Panda URDF not found at {path}: is pybullet installed with pybullet_data?")
+        raise ValueError(
+            f"Panda URDF not found at {path}: is pybullet installed with pybullet_data?"
+        )
     return path
 
 
@@ -64,9 +78,13 @@ def _rpy_matrix(rpy) -> np.ndarray:
     """URDF fixed-axis roll-pitch-yaw: ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
     r, p, y = rpy
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def _origin(elem) -> np.ndarray:
@@ -96,9 +114,9 @@ class _Joint:
     name: str
     parent: str
     child: str
-    kind: str            # "revolute", "prismatic" or "fixed"
-    origin: np.ndarray   # (4, 4) parent_from_joint at zero position
-    axis: np.ndarray     # (3,) unit axis in the joint frame
+    kind: str  # "revolute", "prismatic" or "fixed"
+    origin: np.ndarray  # (4, 4) parent_from_joint at zero position
+    axis: np.ndarray  # (3,) unit axis in the joint frame
 
 
 @dataclass(frozen=True)
@@ -140,16 +158,27 @@ class Panda:
         joints = {}
         for j in root.findall("joint"):
             axis = j.find("axis")
-            a = np.array([float(v) for v in axis.get("xyz").split()]) if axis is not None else np.zeros(3)
+            a = (
+                np.array([float(v) for v in axis.get("xyz").split()])
+                if axis is not None
+                else np.zeros(3)
+            )
             joints[j.find("child").get("link")] = _Joint(
-                j.get("name"), j.find("parent").get("link"), j.find("child").get("link"),
-                j.get("type"), _origin(j.find("origin")), a)
+                j.get("name"),
+                j.find("parent").get("link"),
+                j.find("child").get("link"),
+                j.get("type"),
+                _origin(j.find("origin")),
+                a,
+            )
         self._joints = joints
         arm = [joints[name] for name in LINKS[1:8]]
         self.joint_names = tuple(j.name for j in arm)
         lims = [root.find(f"joint[@name='{n}']/limit") for n in self.joint_names]
-        self.limits = JointLimits(np.array([float(e.get("lower")) for e in lims]),
-                                  np.array([float(e.get("upper")) for e in lims]))
+        self.limits = JointLimits(
+            np.array([float(e.get("lower")) for e in lims]),
+            np.array([float(e.get("upper")) for e in lims]),
+        )
         for a in self.limits:
             a.setflags(write=False)
         collisions = []
@@ -159,16 +188,19 @@ class Panda:
                 if mesh is None:
                     continue
                 rel = mesh.get("filename").replace("package://", "")
-                collisions.append(_Collision(link.get("name"), path.parent / rel,
-                                             _origin(c.find("origin"))))
+                collisions.append(
+                    _Collision(link.get("name"), path.parent / rel, _origin(c.find("origin")))
+                )
         self.collisions = tuple(collisions)
         chain = []
         for name in LINKS[1:]:
             j = joints[name]
             origin = j.origin.copy()
             if j.kind == "revolute" and not np.array_equal(j.axis, [0.0, 0.0, 1.0]):
-                raise ValueError(f"joint {j.name} has axis {j.axis}; only +z revolute axes are supported")
-            if j.kind == "prismatic":     # held at the finger opening
+                raise ValueError(
+                    f"joint {j.name} has axis {j.axis}; only +z revolute axes are supported"
+                )
+            if j.kind == "prismatic":  # held at the finger opening
                 origin[:3, 3] += origin[:3, :3] @ (j.axis * self.finger)
             chain.append((j.kind, origin, LINKS.index(j.parent)))
         self._chain = tuple(chain)
@@ -192,7 +224,7 @@ class Panda:
         out[:, 0] = np.eye(4)
         cq, sq = np.cos(q), np.sin(q)
         for i, (kind, origin, parent) in enumerate(self._chain, start=1):
-            out[:, i] = out[:, parent] @ origin      # world_from_joint at zero position
+            out[:, i] = out[:, parent] @ origin  # world_from_joint at zero position
             if kind == "revolute":
                 # world_from_joint @ Rz(q_k): mix the first two rotation columns
                 c, s = cq[:, i - 1, None], sq[:, i - 1, None]
@@ -241,8 +273,9 @@ def check_configuration(robot: Panda, q, name: str = "q") -> np.ndarray:
         idx = np.argwhere(bad)[0]
         k = int(idx[-1])
         v = float(q[tuple(idx)])
-        raise ValueError(f"{name}: joint {k + 1} = {v:.4f} rad is outside its limits "
-                         f"[{lo[k]:.4f}, {hi[k]:.4f}]")
+        raise ValueError(
+            f"{name}: joint {k + 1} = {v:.4f} rad is outside its limits [{lo[k]:.4f}, {hi[k]:.4f}]"
+        )
     return q
 
 
@@ -269,8 +302,9 @@ def pybullet_link_frames(q, *, finger: float = DEFAULT_FINGER, client=None) -> n
         for b in range(B):
             for k in range(DOF):
                 pb.resetJointState(body, k, float(q[b, k]), physicsClientId=client)
-            states = pb.getLinkStates(body, idx, computeForwardKinematics=True,
-                                      physicsClientId=client)
+            states = pb.getLinkStates(
+                body, idx, computeForwardKinematics=True, physicsClientId=client
+            )
             for k, st in enumerate(states):
                 R = np.array(pb.getMatrixFromQuaternion(st[5])).reshape(3, 3)
                 out[b, k + 1, :3, :3] = R

@@ -21,8 +21,16 @@ from typing import NamedTuple
 
 import numpy as np
 
+from bflightning.franka.robot import (
+    DOF,
+    EE_LINK,
+    LINKS,
+    Panda,
+    check_configuration,
+    load_panda,
+    urdf_path,
+)
 from bfref import joint
-from bflightning.franka.robot import DOF, EE_LINK, LINKS, Panda, check_configuration, load_panda, urdf_path
 
 __all__ = [
     "REGIONS",
@@ -165,40 +173,72 @@ class TabletopScene:
         alpha = float(alpha)
         c, s = np.cos(alpha), np.sin(alpha)
         c0, s0 = self._rot_cs
-        return self._replace(_turn_boxes(self.obstacles, c, s, alpha), self.rotation + alpha,
-                             (c * c0 - s * s0, s * c0 + c * s0))
+        return self._replace(
+            _turn_boxes(self.obstacles, c, s, alpha),
+            self.rotation + alpha,
+            (c * c0 - s * s0, s * c0 + c * s0),
+        )
 
     def quarter_turned(self, k: int) -> TabletopScene:
         """The scene turned by ``k`` quarter turns, with exact cosines and sines."""
         c, s = _quarter_cs(k)
         c0, s0 = self._rot_cs
         alpha = (int(k) % 4) * (np.pi / 2)
-        return self._replace(_turn_boxes(self.obstacles, c, s, alpha), self.rotation + alpha,
-                             (c * c0 - s * s0, s * c0 + c * s0))
+        return self._replace(
+            _turn_boxes(self.obstacles, c, s, alpha),
+            self.rotation + alpha,
+            (c * c0 - s * s0, s * c0 + c * s0),
+        )
 
     def _replace(self, obstacles, rotation, cs):
-        return TabletopScene(obstacles, self.table_half, self.table_thickness, rotation,
-                             self.region_radius, self.region_half, tuple(self.target_height), cs)
+        return TabletopScene(
+            obstacles,
+            self.table_half,
+            self.table_thickness,
+            rotation,
+            self.region_radius,
+            self.region_half,
+            tuple(self.target_height),
+            cs,
+        )
 
-    # -- io -----------------------------------------------------------------------------------------
+    # -- io ---------------------------------------------------------------------------------------
     def to_dict(self) -> dict:
-        return {"obstacles": self.obstacles.tolist(), "table_half": self.table_half,
-                "table_thickness": self.table_thickness, "rotation": self.rotation,
-                "region_radius": self.region_radius, "region_half": self.region_half,
-                "target_height": list(self.target_height)}
+        return {
+            "obstacles": self.obstacles.tolist(),
+            "table_half": self.table_half,
+            "table_thickness": self.table_thickness,
+            "rotation": self.rotation,
+            "region_radius": self.region_radius,
+            "region_half": self.region_half,
+            "target_height": list(self.target_height),
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> TabletopScene:
-        known = {"obstacles", "table_half", "table_thickness", "rotation", "region_radius",
-                 "region_half", "target_height"}
+        known = {
+            "obstacles",
+            "table_half",
+            "table_thickness",
+            "rotation",
+            "region_radius",
+            "region_half",
+            "target_height",
+        }
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown Franka scene keys: {sorted(unknown)}")
         rot = float(d.get("rotation", 0.0))
-        return cls(np.asarray(d["obstacles"], float).reshape(-1, 7), float(d.get("table_half", 0.8)),
-                   float(d.get("table_thickness", 0.05)), rot, float(d.get("region_radius", 0.55)),
-                   float(d.get("region_half", 0.08)), tuple(d.get("target_height", (0.12, 0.25))),
-                   (float(np.cos(rot)), float(np.sin(rot))))
+        return cls(
+            np.asarray(d["obstacles"], float).reshape(-1, 7),
+            float(d.get("table_half", 0.8)),
+            float(d.get("table_thickness", 0.05)),
+            rot,
+            float(d.get("region_radius", 0.55)),
+            float(d.get("region_half", 0.08)),
+            tuple(d.get("target_height", (0.12, 0.25))),
+            (float(np.cos(rot)), float(np.sin(rot))),
+        )
 
 
 def _replicate(motif: np.ndarray) -> np.ndarray:
@@ -210,15 +250,23 @@ def _replicate(motif: np.ndarray) -> np.ndarray:
 def default_scene() -> TabletopScene:
     """The bundled scene: a tall pillar between each pair of neighbouring regions (azimuths 0, 90,
     180, 270 degrees) and a low wall in front of each region (on the base side), 8 boxes."""
-    motif = np.array([
-        [0.5, 0.0, 0.2, 0.05, 0.05, 0.2, 0.0],                          # pillar at azimuth 0
-        [0.26, 0.26, 0.04, 0.03, 0.10, 0.04, np.pi / 4],                # low wall before A
-    ])
+    motif = np.array(
+        [
+            [0.5, 0.0, 0.2, 0.05, 0.05, 0.2, 0.0],  # pillar at azimuth 0
+            [0.26, 0.26, 0.04, 0.03, 0.10, 0.04, np.pi / 4],  # low wall before A
+        ]
+    )
     return TabletopScene(_replicate(motif))
 
 
-def random_scene(rng: np.random.Generator, *, n_motif: int = 2, min_radius: float = 0.25,
-                 max_radius: float = 0.75, max_tries: int = 1000) -> TabletopScene:
+def random_scene(
+    rng: np.random.Generator,
+    *,
+    n_motif: int = 2,
+    min_radius: float = 0.25,
+    max_radius: float = 0.75,
+    max_tries: int = 1000,
+) -> TabletopScene:
     """A random 4-fold-symmetric scene: ``n_motif`` random boxes in the quadrant of azimuths
     [0, 90) degrees, each replicated by the three quarter turns.
 
@@ -257,7 +305,7 @@ def random_scene(rng: np.random.Generator, *, n_motif: int = 2, min_radius: floa
     return TabletopScene(_replicate(np.array(motif)))
 
 
-# -- tasks ------------------------------------------------------------------------------------------
+# -- tasks ----------------------------------------------------------------------------------------
 def gripper_down_quaternion(yaw: float) -> np.ndarray:
     """Quaternion ``(x, y, z, w)`` of ``Rz(yaw) Rx(pi)``: the gripper pointing straight down,
     turned by ``yaw`` about the vertical."""
@@ -285,8 +333,14 @@ class IKSolver:
     restarts : int, default 20; random seeds tried per target
     """
 
-    def __init__(self, robot: Panda | None = None, *, pos_tol: float = 1e-3, rot_tol: float = 1e-2,
-                 restarts: int = 20):
+    def __init__(
+        self,
+        robot: Panda | None = None,
+        *,
+        pos_tol: float = 1e-3,
+        rot_tol: float = 1e-2,
+        restarts: int = 20,
+    ):
         import pybullet as pb
 
         self.robot = robot or load_panda()
@@ -332,18 +386,28 @@ class IKSolver:
         orn = list(gripper_down_quaternion(yaw))
         for attempt in range(self.restarts):
             seed = rng.uniform(lo, hi)
-            if attempt == 0:   # first try from a comfortable elbow-up posture facing the target
-                seed = np.array([np.arctan2(position[1], position[0]), 0.3, 0.0, -2.0, 0.0, 2.3,
-                                 0.785])
+            if attempt == 0:  # first try from a comfortable elbow-up posture facing the target
+                seed = np.array(
+                    [np.arctan2(position[1], position[0]), 0.3, 0.0, -2.0, 0.0, 2.3, 0.785]
+                )
                 seed = np.clip(seed, lo, hi)
             for k in range(DOF):
                 pb.resetJointState(body, k, float(seed[k]), physicsClientId=cid)
             rest = list(seed) + [self.robot.finger] * 2
             for _ in range(3):
                 sol = pb.calculateInverseKinematics(
-                    body, self._ee, list(map(float, position)), orn, lowerLimits=lo9,
-                    upperLimits=hi9, jointRanges=ranges, restPoses=rest, maxNumIterations=200,
-                    residualThreshold=1e-6, physicsClientId=cid)
+                    body,
+                    self._ee,
+                    list(map(float, position)),
+                    orn,
+                    lowerLimits=lo9,
+                    upperLimits=hi9,
+                    jointRanges=ranges,
+                    restPoses=rest,
+                    maxNumIterations=200,
+                    residualThreshold=1e-6,
+                    physicsClientId=cid,
+                )
                 q = np.asarray(sol[:DOF])
                 for k in range(DOF):
                     pb.resetJointState(body, k, float(q[k]), physicsClientId=cid)
@@ -379,9 +443,16 @@ class Task(NamedTuple):
     goal_region: str
 
 
-def sample_task(scene: TabletopScene, start_region: str, goal_region: str,
-                rng: np.random.Generator, *, checker=None, solver: IKSolver | None = None,
-                max_targets: int = 10) -> Task:
+def sample_task(
+    scene: TabletopScene,
+    start_region: str,
+    goal_region: str,
+    rng: np.random.Generator,
+    *,
+    checker=None,
+    solver: IKSolver | None = None,
+    max_targets: int = 10,
+) -> Task:
     """A task between two regions: IK (gripper down, yaw = the target's azimuth) at a random
     point of each region, both solutions within limits and collision-free.
 
@@ -403,8 +474,10 @@ def sample_task(scene: TabletopScene, start_region: str, goal_region: str,
                 out.append((q, p))
                 break
         else:
-            raise ValueError(f"unreachable IK target: no collision-free gripper-down configuration "
-                             f"found for region {region} in {max_targets} targets")
+            raise ValueError(
+                f"unreachable IK target: no collision-free gripper-down configuration "
+                f"found for region {region} in {max_targets} targets"
+            )
     (qs, ps), (qg, pg) = out
     return Task(qs, qg, ps, pg, start_region, goal_region)
 
@@ -418,7 +491,7 @@ def check_task(robot: Panda, checker, q_start, q_goal) -> None:
             raise ValueError(f"{name} configuration {np.round(q, 3).tolist()} is in collision")
 
 
-# -- canonical map ----------------------------------------------------------------------------------
+# -- canonical map --------------------------------------------------------------------------------
 def canonical_grid(*, size: float = DEFAULT_MAP_SIZE, resolution: int = DEFAULT_MAP_RESOLUTION):
     """Cell centres ``(H, W, 2)`` of the canonical top-down window, centred on the base axis.
 
@@ -437,8 +510,14 @@ def canonical_grid(*, size: float = DEFAULT_MAP_SIZE, resolution: int = DEFAULT_
     return np.stack([X, Y], axis=-1)
 
 
-def canonical_map(scene: TabletopScene, q_start, *, size: float = DEFAULT_MAP_SIZE,
-                  resolution: int = DEFAULT_MAP_RESOLUTION, heights=DEFAULT_MAP_HEIGHTS):
+def canonical_map(
+    scene: TabletopScene,
+    q_start,
+    *,
+    size: float = DEFAULT_MAP_SIZE,
+    resolution: int = DEFAULT_MAP_RESOLUTION,
+    heights=DEFAULT_MAP_HEIGHTS,
+):
     """Top-down occupancy of the obstacles in the task's canonical frame.
 
     The obstacles are turned by ``-q1_start`` about the base axis

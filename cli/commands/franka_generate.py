@@ -8,10 +8,19 @@ import click
 
 
 @click.command("franka-generate")
-@click.option("--config", "config_path", required=True, type=click.Path(dir_okay=False),
-              help="Generator config, e.g. configs/data/franka-small.yaml.")
-@click.option("--out", default=None, type=click.Path(file_okay=False),
-              help="Output directory [default: data/<config name>].")
+@click.option(
+    "--config",
+    "config_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="Generator config, e.g. configs/data/franka-small.yaml.",
+)
+@click.option(
+    "--out",
+    default=None,
+    type=click.Path(file_okay=False),
+    help="Output directory [default: data/<config name>].",
+)
 @click.option("--no-progress", is_flag=True, help="Do not print one line per scene.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def franka_generate(config_path, out, no_progress, as_json):
@@ -28,6 +37,8 @@ def franka_generate(config_path, out, no_progress, as_json):
     if as_json:
         click.echo(json.dumps({"out": str(out), **stats}))
     else:
-        click.echo(f"wrote {out}: {stats['tasks']} new tasks, {stats['trajectories']} trajectories "
-                   f"in {stats['seconds']:.1f} s ({stats['failed_tasks']} tasks and "
-                   f"{stats['failed_trajectories']} trajectories retried)")
+        click.echo(
+            f"wrote {out}: {stats['tasks']} new tasks, {stats['trajectories']} trajectories "
+            f"in {stats['seconds']:.1f} s ({stats['failed_tasks']} tasks and "
+            f"{stats['failed_trajectories']} trajectories retried)"
+        )

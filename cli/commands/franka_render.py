@@ -27,25 +27,44 @@ def load_trajectory(path):
     if q.ndim == 3:
         q = q[0]
     if q.ndim != 2 or q.shape[1] != 7:
-        raise ValueError(f"trajectory in {path} must have shape (N, 7) (7 Panda joints), got {q.shape}")
+        raise ValueError(
+            f"trajectory in {path} must have shape (N, 7) (7 Panda joints), got {q.shape}"
+        )
     return q
 
 
 @click.command("franka-render")
-@click.option("--traj", "traj_path", type=click.Path(dir_okay=False), default=None,
-              help="A .npz of configurations (N, 7) (key 'q'); default: a straight joint-space "
-                   "line between IK'd configurations of two regions.")
-@click.option("--scene", "scene_path", type=click.Path(dir_okay=False), default=None,
-              help="Franka scene JSON (default: the bundled 4-fold-symmetric scene).")
+@click.option(
+    "--traj",
+    "traj_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="A .npz of configurations (N, 7) (key 'q'); default: a straight joint-space "
+    "line between IK'd configurations of two regions.",
+)
+@click.option(
+    "--scene",
+    "scene_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Franka scene JSON (default: the bundled 4-fold-symmetric scene).",
+)
 @click.option("--start-region", default="A", show_default=True, type=click.Choice(list("ABCD")))
 @click.option("--goal-region", default="C", show_default=True, type=click.Choice(list("ABCD")))
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the IK targets.")
 @click.option("--poses", default=4, show_default=True, type=click.IntRange(min=1))
 @click.option("--width", default=640, show_default=True, type=click.IntRange(min=16))
 @click.option("--height", default=480, show_default=True, type=click.IntRange(min=16))
-@click.option("--out", default="out/franka/render.png", show_default=True,
-              type=click.Path(dir_okay=False), help="PNG to write.")
-def franka_render(traj_path, scene_path, start_region, goal_region, seed, poses, width, height, out):
+@click.option(
+    "--out",
+    default="out/franka/render.png",
+    show_default=True,
+    type=click.Path(dir_okay=False),
+    help="PNG to write.",
+)
+def franka_render(
+    traj_path, scene_path, start_region, goal_region, seed, poses, width, height, out
+):
     """Render a Panda trajectory: a few arm poses and the end-effector path."""
     import json
     from pathlib import Path
