@@ -1,0 +1,58 @@
+# Joint-space BridgeFlow for the Panda on the small tier (data/franka-small, regenerate with
+#   bf franka-generate --config configs/data/franka-small.yaml), trainable on 2 CPU cores:
+#   bf fit --config configs/franka.yaml
+#   bf fit --config configs/franka.yaml --model.init_args.condition_on_limits true   (limit-aware)
+# Training tasks start in region A only; validation plans held-out A tasks (val/train/*) and
+# tasks starting in B, C, D (val/eval/*, zero-shot transfer). Measurements: docs/franka.md.
+seed_everything: false
+trainer:
+  accelerator: cpu
+  devices: 1
+  max_steps: 1500
+  val_check_interval: 500
+  check_val_every_n_epoch: null
+  log_every_n_steps: 25
+  default_root_dir: runs/franka
+  logger:
+    class_path: lightning.pytorch.loggers.CSVLogger
+    init_args:
+      save_dir: runs/franka
+      name: csv
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        save_last: true
+        save_top_k: 0
+model:
+  class_path: bflightning.franka.module.FrankaModule
+  init_args:
+    base_width: 32
+    multipliers: [1, 2, 4]
+    map_width: 16
+    cond_dim: 128
+    map_heights: [0.05, 0.15, 0.3, 0.5]
+    map_size: 1.6
+    map_resolution: 32
+    condition_on_limits: false
+    sigma: 0.3
+    ot: context
+    p_drop: 0.1
+    ema_decay: 0.995
+    lr: 0.001
+    warmup_steps: 100
+    val_candidates: 16
+    val_steps: 10
+    val_omega: 1.0
+    val_margin: 0.0
+data:
+  class_path: bflightning.franka.datamodule.FrankaDataModule
+  init_args:
+    path: data/franka-small
+    tasks_per_batch: 8
+    trajectories_per_task: 8
+    batches_per_epoch: 500
+    val_train_tasks: 6
+    val_eval_tasks: 18
+    map_size: 1.6
+    map_resolution: 32
+    map_heights: [0.05, 0.15, 0.3, 0.5]
