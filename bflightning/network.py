@@ -253,15 +253,24 @@ class PlannerNet(nn.Module):
             return map_canon
         if torch.is_grad_enabled():
             return self.encode_map(map_canon)
-        # inference: the sampler passes the same map tensor at every Euler step -> encode once
-        key = (map_canon.data_ptr(), tuple(map_canon.shape), map_canon.dtype, map_canon._version,
-               map_canon.device, self._param_version())
-        if self._cache is None or self._cache[0] != key:
-            self._cache = (key, self.encode_map(map_canon))
-        return self._cache[1]
+        # inference: the sampler passes the same map tensor at every Euler step -> encode once.
+        # The cache holds the tensor itself (so its memory cannot be reused by another map) and
+        # is valid only for that very object, unmodified, with unchanged weights.
+        try:
+            version = map_canon._version
+        except RuntimeError:  # inference-mode tensors have no version counter
+            version = None
+        key = (version, self._param_version())
+        cached = self._cache
+        if cached is None or cached[0] is not map_canon or cached[1] != key:
+            self._cache = (map_canon, key, self.encode_map(map_canon))
+        return self._cache[2]
 
     def _param_version(self):
-        return tuple(p._version for p in self.parameters()) + (next(self.parameters()).dtype,)
+        try:
+            return tuple(p._version for p in self.parameters()) + (next(self.parameters()).dtype,)
+        except RuntimeError:  # parameters created under inference mode
+            return (id(self), next(self.parameters()).dtype)
 
     def field(self, x_canon, t, goal_distance, map_canon, null_mask=None):
         """Canonical velocity ``v_theta(x_t, t | d, M)``.

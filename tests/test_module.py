@@ -207,6 +207,7 @@ def test_plan_with_net_is_batch_consistent(dm):
     vb = next(iter(dm.val_dataloader()))
     eps = torch.randn(2, 3, 64, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     kw = dict(sigma=0.5, steps=2, omega=1.5)
-    both = plan_with_net(m.net.eval(), vb["start"][:2], vb["goal"][:2], eps, vb["scenes"][:2], **kw)
-    one = plan_with_net(m.net, vb["start"][1:2], vb["goal"][1:2], eps[1:2], vb["scenes"][1:2], **kw)
-    torch.testing.assert_close(both[1:2], one, rtol=0, atol=1e-5)
+    net = m.net.double().eval()  # float64: batch-size-dependent float32 rounding stays out
+    both = plan_with_net(net, vb["start"][:2], vb["goal"][:2], eps, vb["scenes"][:2], **kw)
+    one = plan_with_net(net, vb["start"][1:2], vb["goal"][1:2], eps[1:2], vb["scenes"][1:2], **kw)
+    torch.testing.assert_close(both[1:2], one, rtol=0, atol=1e-10)

@@ -120,3 +120,20 @@ def test_bad_input_is_one_line_value_error():
         PlannerNet(map_mode="nope", **SMALL)
     with pytest.raises(ValueError, match="divisible"):
         PlannerNet(**{**SMALL, "n_waypoints": 18})
+
+
+def test_cache_never_serves_a_freed_map_whose_memory_is_reused():
+    """Maps allocated one after the other (often at the same address) are encoded each time."""
+    net = PlannerNet(**SMALL).eval()
+    x, t, d, _ = _inputs()
+    g = torch.Generator().manual_seed(3)
+    for _ in range(4):
+        m = torch.randn(3, 2, 16, 16, generator=g)
+        with torch.no_grad():
+            cached = net.field(x, t, d, m.clone())
+            fresh = net.field(x, t, d, net.encode_map(m))
+        torch.testing.assert_close(cached, fresh, rtol=0, atol=0)
+    with torch.inference_mode():  # inference tensors have no version counter
+        m = torch.randn(3, 2, 16, 16, generator=g)
+        torch.testing.assert_close(net.field(x, t, d, m), net.field(x, t, d, net.encode_map(m)),
+                                   rtol=0, atol=0)
