@@ -1,0 +1,152 @@
+"""q1-shift equivariance of the whole joint-space planner (the Franka rows of ``bf check-equivariance``).
+
+Turning the scene by ``alpha`` about the base axis acts on joint space as ``q1 -> q1 + alpha``.
+:func:`check` plans a task and the same task with the scene turned by ``alpha`` and ``q1_start``,
+``q1_goal`` shifted by ``alpha`` (same noise, canonical maps recomputed from the turned geometry,
+never a rotated raster) and measures how far the second plan is from the first plan shifted by
+``alpha``. The planner is Canonicalize-Infer-Decanonicalize, so this holds for any network:
+
+- float64 field: to ``F64_TOL = 1e-9`` (canonical inputs agree to ~1e-15);
+- float32 field: to ``F32_TOL = 1e-5`` (a canonical input that differs by ~1e-15 may round to the
+  neighbouring float32, which the field's Lipschitz constant and the Euler steps amplify; the
+  same reasoning and bound as the 2D ``F32_EQUIVARIANCE`` in tests/tolerances.py).
+
+A network with ``condition_on_limits`` is conditioned on the canonical joint-1 limit interval,
+which the physical robot does not shift with the scene. :func:`check` then shifts the limits by
+``alpha`` too (``shift_limits=True``, the full joint action: exact as above); with
+``shift_limits=False`` it measures how much the fixed limits break the symmetry (not a failure).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+__all__ = ["check", "EquivarianceResult", "F64_TOL", "F32_TOL"]
+
+F64_TOL = 1e-9
+F32_TOL = 1e-5
+
+
+class EquivarianceResult(NamedTuple):
+    """Outcome of :func:`check`.
+
+    Fields
+    ------
+    max_error : float, max over alphas of ``max |plan(shifted task) - shift(plan(task))|`` (rad)
+    errors : tuple of float, per alpha
+    alphas : tuple of float (rad)
+    maps_equal : bool, the canonical maps of the task and of every turned task are equal arrays
+    tolerance : float, the tolerance of the network's dtype
+    passed : bool, ``maps_equal and max_error <= tolerance``
+    dtype : str
+    """
+
+    max_error: float
+    errors: tuple
+    alphas: tuple
+    maps_equal: bool
+    tolerance: float
+    passed: bool
+    dtype: str
+
+
+def check(
+    net,
+    *,
+    scene=None,
+    q_start=None,
+    q_goal=None,
+    alphas=(0.3, -1.1, np.pi / 2, 2.5),
+    candidates: int = 4,
+    sigma: float = 0.3,
+    steps: int = 3,
+    omega: float | None = 1.0,
+    shift_limits: bool = True,
+    map_size: float = 1.6,
+    map_resolution: int | None = None,
+    map_heights=(0.05, 0.15, 0.3, 0.5),
+    seed: int = 0,
+) -> EquivarianceResult:
+    """Check that planning commutes with turning the scene and shifting q1 by ``alpha``.
+
+    Parameters
+    ----------
+    net : FrankaNet (float32 or float64; a copy runs on the CPU)
+    scene : TabletopScene, default :func:`bflightning.franka.scene.default_scene`
+    q_start, q_goal : (7,) float arrays (radians); default a fixed pair inside the limits
+    alphas : sequence of float (radians)
+    candidates : int, K; sigma, steps, omega : planner settings
+    shift_limits : bool, shift the joint-1 limits with the scene (see the module docstring)
+    map_size, map_resolution (default the network's), map_heights : the canonical map
+    seed : int, seeds the noise (an explicit ``torch.Generator``)
+
+    Returns
+    -------
+    EquivarianceResult
+    """
+    import copy
+
+    from bflightning.franka import joint
+    from bflightning.franka.module import Q1_LOWER, Q1_UPPER, plan_joint
+    from bflightning.franka.scene import canonical_map, default_scene
+
+    net = copy.deepcopy(net).cpu().eval()
+    dtype = next(net.parameters()).dtype
+    if dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"net must be float32 or float64, got {dtype}")
+    scene = default_scene() if scene is None else scene
+    q_start = np.array([0.7, -0.3, 0.1, -2.2, 0.05, 1.9, 0.8] if q_start is None else q_start, float)
+    q_goal = np.array([-1.2, 0.2, -0.1, -1.8, -0.1, 2.1, 0.3] if q_goal is None else q_goal, float)
+    if q_start.shape != (7,) or q_goal.shape != (7,):
+        raise ValueError(f"q_start and q_goal must have 7 joint values, got {q_start.shape} and {q_goal.shape}")
+    res = net.map_resolution if map_resolution is None else int(map_resolution)
+    g = torch.Generator().manual_seed(int(seed))
+    eps = torch.randn(1, int(candidates), net.n_waypoints, 7, generator=g, dtype=torch.float64)
+
+    def plan(sc, qs, qg, lo, hi):
+        m = canonical_map(sc, qs, size=map_size, resolution=res, heights=map_heights)
+        x = plan_joint(
+            net,
+            torch.from_numpy(qs[None]),
+            torch.from_numpy(qg[None]),
+            eps,
+            torch.from_numpy(m[None]),
+            sigma=sigma,
+            steps=steps,
+            omega=omega,
+            q1_lower=lo,
+            q1_upper=hi,
+        )
+        return m, x
+
+    m0, x0 = plan(scene, q_start, q_goal, Q1_LOWER, Q1_UPPER)
+    errors, maps_equal = [], True
+    for a in alphas:
+        a = float(a)
+        qs, qg = joint_shift(q_start, a), joint_shift(q_goal, a)
+        shift = a if shift_limits else 0.0
+        m1, x1 = plan(scene.rotated(a), qs, qg, Q1_LOWER + shift, Q1_UPPER + shift)
+        maps_equal &= bool(np.array_equal(m0, m1))
+        expected = joint.shift_q1(x0, a)
+        errors.append(float((x1 - expected).abs().max()))
+    tol = F64_TOL if dtype == torch.float64 else F32_TOL
+    max_error = max(errors) if errors else 0.0
+    return EquivarianceResult(
+        max_error=max_error,
+        errors=tuple(errors),
+        alphas=tuple(float(a) for a in alphas),
+        maps_equal=maps_equal,
+        tolerance=tol,
+        passed=bool(maps_equal and max_error <= tol),
+        dtype=str(dtype).replace("torch.", ""),
+    )
+
+
+def joint_shift(q, alpha: float) -> np.ndarray:
+    """``q`` with ``q1 + alpha`` (:func:`bfref.joint.shift_q1`), as a float64 array."""
+    from bfref.joint import shift_q1
+
+    return np.asarray(shift_q1(np.asarray(q, dtype=np.float64), alpha), dtype=np.float64)

@@ -1,0 +1,188 @@
+"""Joint-space BridgeFlow for the Panda: network, Algorithm 1, planner, equivariance, configs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from bflightning.franka.equivariance import F32_TOL, F64_TOL, check
+from bflightning.franka.module import (
+    FrankaModule,
+    fit_cli,
+    load_franka_planner,
+    plan_joint,
+    save_franka_planner,
+)
+from bflightning.franka.network import FrankaNet
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "fixtures" / "data" / "franka-tiny"
+SMALL_NET = {"base_width": 8, "cond_dim": 32, "map_width": 8}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _random_net(condition_on_limits: bool) -> FrankaNet:
+    """A freshly initialised network (any weights must pass the equivariance check)."""
+    net = FrankaNet(condition_on_limits=condition_on_limits, **SMALL_NET)
+    with torch.no_grad():
+        net.null_embedding.normal_(generator=torch.Generator().manual_seed(0))
+    return net
+
+
+def _tiny_batch(M: int = 4):
+    from bflightning.franka.data import load_dataset
+    from bflightning.franka.datamodule import franka_canonical_maps
+
+    d = load_dataset(TINY)
+    idx = np.flatnonzero(d.split == "train")
+    maps = franka_canonical_maps(d.scenes, d.scene_index[idx], d.starts[idx])
+    return {
+        "x1_world": torch.from_numpy(d.trajectories[idx, :M].astype(np.float64)),
+        "start": torch.from_numpy(d.starts[idx]),
+        "goal": torch.from_numpy(d.goals[idx]),
+        "map_canon": torch.from_numpy(maps),
+        "task_id": torch.from_numpy(d.task_id[idx]),
+    }
+
+
+# -- equivariance ------------------------------------------------------------------------------
+@pytest.mark.parametrize("limits", [False, True])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_q1_shift_equivariance_random_network(limits, dtype):
+    r = check(_random_net(limits).to(dtype))
+    assert r.maps_equal
+    assert r.tolerance == (F64_TOL if dtype == torch.float64 else F32_TOL)
+    assert r.passed, r
+    assert r.max_error <= r.tolerance
+
+
+def test_fixed_limits_break_the_symmetry_of_a_limit_aware_network():
+    # the check can fail: with the robot's limits held fixed the limit input changes with alpha
+    r = check(_random_net(True).double(), shift_limits=False)
+    assert r.maps_equal
+    assert not r.passed
+    assert min(r.errors) > 1e3 * F64_TOL
+    # a network without the limit input ignores them: exact either way
+    assert check(_random_net(False).double(), shift_limits=False).passed
+
+
+# -- Algorithm 1 in joint space ----------------------------------------------------------------
+def test_flow_batch_canonical_frame_bridge_and_context_ot():
+    batch = _tiny_batch()
+    m = FrankaModule(sigma=0.3, ema_decay=0.0, **SMALL_NET)
+    g = torch.Generator().manual_seed(3)
+    fb = m.flow_batch(batch, generator=g)
+    B, M, N, d = batch["x1_world"].shape
+    assert fb["xt"].shape == (B, M, N, d) and fb["ut"].shape == (B, M, N, d)
+    assert torch.all(fb["start_canon"][:, 0] == 0)
+    np.testing.assert_array_equal(fb["start_canon"][:, 1:].numpy(), batch["start"][:, 1:].float().numpy())
+    q1 = (batch["goal"][:, 0] - batch["start"][:, 0]).float()
+    np.testing.assert_allclose(fb["goal_canon"][:, 0].numpy(), q1.numpy(), atol=1e-6)
+    # x0 = x1 - ut, and the bridge prior ends exactly at the canonical start and goal
+    x0 = fb["xt"] - fb["t"][..., None, None] * fb["ut"]
+    np.testing.assert_allclose(x0[:, :, 0].numpy(), fb["start_canon"][:, None].expand(B, M, d).numpy(), atol=1e-5)
+    np.testing.assert_allclose(x0[:, :, -1].numpy(), fb["goal_canon"][:, None].expand(B, M, d).numpy(), atol=1e-5)
+    assert fb["ot_cost_after"] <= fb["ot_cost_before"] + 1e-6
+    lo, hi = fb["limits_canon"][:, 0], fb["limits_canon"][:, 1]
+    np.testing.assert_allclose((hi - lo).numpy(), 2 * 2.9671, atol=1e-5)
+    np.testing.assert_allclose(lo.numpy(), (-2.9671 - batch["start"][:, 0]).float().numpy(), atol=1e-5)
+
+
+def test_context_ot_stays_inside_each_task():
+    # x1 of task b after the coupling must still be one of task b's experts (canonical frame)
+    from bflightning.franka import joint
+
+    batch = _tiny_batch()
+    m = FrankaModule(ema_decay=0.0, **SMALL_NET)
+    fb = m.flow_batch(batch, generator=torch.Generator().manual_seed(0))
+    x1 = fb["xt"] + (1 - fb["t"])[..., None, None] * fb["ut"]
+    experts = joint.canonicalize(batch["x1_world"], batch["start"]).float()
+    B, M = x1.shape[:2]
+    for b in range(B):
+        dist = torch.cdist(x1[b].reshape(M, -1), experts[b].reshape(M, -1))
+        assert torch.all(dist.min(dim=1).values < 1e-4)
+
+
+def test_plan_joint_ends_exactly_and_shapes():
+    net = _random_net(True).double()
+    batch = _tiny_batch()
+    B = batch["start"].shape[0]
+    eps = torch.randn(B, 3, 64, 7, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    x = plan_joint(net, batch["start"], batch["goal"], eps, batch["map_canon"], sigma=0.3, steps=3)
+    assert x.shape == (B, 3, 64, 7) and x.dtype == torch.float64
+    np.testing.assert_allclose(x[:, :, 0].numpy(), batch["start"][:, None].expand(B, 3, 7).numpy(), atol=1e-12)
+    np.testing.assert_allclose(x[:, :, -1].numpy(), batch["goal"][:, None].expand(B, 3, 7).numpy(), atol=1e-12)
+    xc = plan_joint(net, batch["start"], batch["goal"], eps, batch["map_canon"], sigma=0.3, steps=3, frame="canon")
+    assert torch.all(xc[:, :, 0, 0] == 0)
+
+
+def test_bad_input_is_one_line_valueerror():
+    net = _random_net(True)
+    m = torch.zeros(1, 4, 32, 32)
+    with pytest.raises(ValueError, match="shape \\(B, 7\\)"):
+        plan_joint(net, torch.zeros(1, 6), torch.zeros(1, 6), torch.zeros(1, 2, 64, 6), m, sigma=0.3, steps=2)
+    with pytest.raises(ValueError, match="map_canon must have shape"):
+        net.encode_map(torch.zeros(1, 3, 32, 32))
+    with pytest.raises(ValueError, match="limits_canon"):
+        net.field(torch.zeros(1, 2, 64, 7), 0.5, torch.zeros(1, 7), torch.zeros(1, 7), torch.zeros(1, 32))
+    with pytest.raises(ValueError, match="ot must be"):
+        FrankaModule(ot="global")
+
+
+def test_planner_checkpoint_round_trip(tmp_path):
+    m = FrankaModule(condition_on_limits=True, ema_decay=0.0, **SMALL_NET)
+    path = save_franka_planner(m, tmp_path / "p.pt")
+    net, settings = load_franka_planner(path)
+    batch = _tiny_batch()
+    B = batch["start"].shape[0]
+    eps = torch.randn(B, 2, 64, 7, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    a = m.plan(batch["start"], batch["goal"], batch["map_canon"], eps)
+    b = plan_joint(
+        net, batch["start"], batch["goal"], eps, batch["map_canon"], sigma=settings["sigma"],
+        steps=settings["steps"], omega=settings["omega"], q1_lower=settings["q1_lower"],
+        q1_upper=settings["q1_upper"],
+    )
+    np.testing.assert_array_equal(a.numpy(), b.numpy())
+    with pytest.raises(ValueError, match="not found"):
+        load_franka_planner(tmp_path / "missing.pt")
+
+
+# -- configs through LightningCLI in subclass mode ----------------------------------------------
+@pytest.mark.parametrize("name", ["franka.yaml", "franka-tiny.yaml"])
+def test_config_validates_with_print_config(name, capsys):
+    with pytest.raises(SystemExit) as exc:
+        fit_cli(["fit", "--config", str(ROOT / "configs" / name), "--print_config"])
+    assert exc.value.code in (0, None)
+    out = capsys.readouterr().out
+    assert "bflightning.franka.module.FrankaModule" in out
+    assert "bflightning.franka.datamodule.FrankaDataModule" in out
+
+
+def test_tiny_config_fast_dev_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    cli = fit_cli(
+        [
+            "fit",
+            "--config",
+            "configs/franka-tiny.yaml",
+            "--trainer.fast_dev_run=true",
+            f"--trainer.default_root_dir={tmp_path}",
+            f"--trainer.logger.init_args.save_dir={tmp_path}",
+            "--model.init_args.condition_on_limits=true",
+        ]
+    )
+    metrics = cli.trainer.callback_metrics
+    assert torch.isfinite(metrics["train/loss"])
+    for k in ("val/train/valid_rate", "val/eval/valid_rate"):
+        assert 0.0 <= float(metrics[k]) <= 1.0
+    assert isinstance(cli.model, FrankaModule) and cli.model.hparams.condition_on_limits
