@@ -108,11 +108,14 @@ def make_tasks(
     ----------
     data : Dataset2D
     split : "train", "unseen" or "se2"
-    tasks : int or None; at most this many tasks (default: every task of the split, or for
-        ``"se2"`` as many as the training-scene tasks). ``"train"``/``"unseen"`` take a seeded
-        random subset when there are more; ``"se2"`` cycles through the training-scene tasks, each
-        copy under a fresh random motion, so it can exceed the number of dataset tasks.
-    seed : int, seeds the subset and the motions (``np.random.default_rng([seed, 5])``)
+    tasks : int or None; at most this many tasks (default: every task of the split). A smaller
+        number takes a seeded random subset. ``"se2"`` takes exactly the tasks (and order) of
+        ``"train"`` with the same ``tasks`` and ``seed``, each moved by its own random motion, so
+        with the same noise (:func:`task_noise` is keyed by position) an equivariant planner gives
+        the same metrics on both splits up to rounding; more tasks than the training scenes hold
+        repeat them under fresh motions.
+    seed : int, seeds the subset (``np.random.default_rng([seed, 5])``) and the motions
+        (``np.random.default_rng([seed, 6])``)
     max_translation : float >= 0, half-side of the translation square of ``"se2"`` (default 1.0)
 
     Returns
@@ -129,26 +132,23 @@ def make_tasks(
         raise ValueError(
             f"the dataset has no tasks on {'unseen' if split == 'unseen' else 'training'} scenes"
         )
+    n = pool.size if tasks is None else int(tasks)
     rng = np.random.default_rng([int(seed), 5])
+    idx = pool if n >= pool.size else np.sort(rng.permutation(pool)[:n])
     if split == "se2":
-        n = pool.size if tasks is None else int(tasks)
-        idx = np.concatenate([rng.permutation(pool) for _ in range(-(-n // pool.size))])[:n]
         from bfref.testing import random_se2
 
+        idx = np.resize(idx, n)  # repeats the training tasks when more are asked for
+        motions = np.random.default_rng([int(seed), 6])
         scenes, starts, goals = [], [], []
         for i in idx:
-            T = random_se2(rng, max_translation=float(max_translation))
+            T = random_se2(motions, max_translation=float(max_translation))
             scenes.append(transform_scene(data.scenes[int(data.scene_index[i])], T))
             starts.append(T.apply(data.starts[i]))
             goals.append(T.apply(data.goals[i]))
         return EvalTasks(
             scenes, np.array(starts), np.array(goals), np.asarray(data.scene_index)[idx], split
         )
-    idx = (
-        pool
-        if tasks is None or int(tasks) >= pool.size
-        else np.sort(rng.permutation(pool)[: int(tasks)])
-    )
     scenes = [data.scenes[int(data.scene_index[i])] for i in idx]
     return EvalTasks(
         scenes,

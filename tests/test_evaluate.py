@@ -139,6 +139,18 @@ def test_se2_split_moves_scene_and_task_together(data):
         assert base is not sc
 
 
+def test_se2_split_is_the_train_split_moved(data):
+    tr = make_tasks(data, "train", tasks=7, seed=5)
+    se = make_tasks(data, "se2", tasks=7, seed=5)
+    assert se.scene_index.tolist() == tr.scene_index.tolist()
+    np.testing.assert_allclose(
+        np.linalg.norm(se.goals - se.starts, axis=1),
+        np.linalg.norm(tr.goals - tr.starts, axis=1),
+        atol=1e-12,
+    )
+    assert not np.allclose(se.starts, tr.starts)
+
+
 def test_task_noise_is_a_function_of_seed_and_task():
     assert torch.equal(task_noise(0, 3, 4, 8), task_noise(0, 3, 4, 8))
     assert not torch.equal(task_noise(0, 3, 4, 8), task_noise(0, 4, 4, 8))
