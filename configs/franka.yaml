@@ -8,8 +8,8 @@ seed_everything: false
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 1500
-  val_check_interval: 500
+  max_steps: 800
+  val_check_interval: 800
   check_val_every_n_epoch: null
   log_every_n_steps: 25
   default_root_dir: runs/franka
@@ -26,10 +26,10 @@ trainer:
 model:
   class_path: bflightning.franka.module.FrankaModule
   init_args:
-    base_width: 32
+    base_width: 16
     multipliers: [1, 2, 4]
-    map_width: 16
-    cond_dim: 128
+    map_width: 8
+    cond_dim: 64
     map_heights: [0.05, 0.15, 0.3, 0.5]
     map_size: 1.6
     map_resolution: 32
@@ -52,7 +52,7 @@ data:
     trajectories_per_task: 8
     batches_per_epoch: 500
     val_train_tasks: 6
-    val_eval_tasks: 18
+    val_eval_tasks: 36
     map_size: 1.6
     map_resolution: 32
     map_heights: [0.05, 0.15, 0.3, 0.5]

@@ -85,17 +85,25 @@ def test_flow_batch_canonical_frame_bridge_and_context_ot():
     B, M, N, d = batch["x1_world"].shape
     assert fb["xt"].shape == (B, M, N, d) and fb["ut"].shape == (B, M, N, d)
     assert torch.all(fb["start_canon"][:, 0] == 0)
-    np.testing.assert_array_equal(fb["start_canon"][:, 1:].numpy(), batch["start"][:, 1:].float().numpy())
+    np.testing.assert_array_equal(
+        fb["start_canon"][:, 1:].numpy(), batch["start"][:, 1:].float().numpy()
+    )
     q1 = (batch["goal"][:, 0] - batch["start"][:, 0]).float()
     np.testing.assert_allclose(fb["goal_canon"][:, 0].numpy(), q1.numpy(), atol=1e-6)
     # x0 = x1 - ut, and the bridge prior ends exactly at the canonical start and goal
     x0 = fb["xt"] - fb["t"][..., None, None] * fb["ut"]
-    np.testing.assert_allclose(x0[:, :, 0].numpy(), fb["start_canon"][:, None].expand(B, M, d).numpy(), atol=1e-5)
-    np.testing.assert_allclose(x0[:, :, -1].numpy(), fb["goal_canon"][:, None].expand(B, M, d).numpy(), atol=1e-5)
+    np.testing.assert_allclose(
+        x0[:, :, 0].numpy(), fb["start_canon"][:, None].expand(B, M, d).numpy(), atol=1e-5
+    )
+    np.testing.assert_allclose(
+        x0[:, :, -1].numpy(), fb["goal_canon"][:, None].expand(B, M, d).numpy(), atol=1e-5
+    )
     assert fb["ot_cost_after"] <= fb["ot_cost_before"] + 1e-6
     lo, hi = fb["limits_canon"][:, 0], fb["limits_canon"][:, 1]
     np.testing.assert_allclose((hi - lo).numpy(), 2 * 2.9671, atol=1e-5)
-    np.testing.assert_allclose(lo.numpy(), (-2.9671 - batch["start"][:, 0]).float().numpy(), atol=1e-5)
+    np.testing.assert_allclose(
+        lo.numpy(), (-2.9671 - batch["start"][:, 0]).float().numpy(), atol=1e-5
+    )
 
 
 def test_context_ot_stays_inside_each_task():
@@ -120,9 +128,22 @@ def test_plan_joint_ends_exactly_and_shapes():
     eps = torch.randn(B, 3, 64, 7, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     x = plan_joint(net, batch["start"], batch["goal"], eps, batch["map_canon"], sigma=0.3, steps=3)
     assert x.shape == (B, 3, 64, 7) and x.dtype == torch.float64
-    np.testing.assert_allclose(x[:, :, 0].numpy(), batch["start"][:, None].expand(B, 3, 7).numpy(), atol=1e-12)
-    np.testing.assert_allclose(x[:, :, -1].numpy(), batch["goal"][:, None].expand(B, 3, 7).numpy(), atol=1e-12)
-    xc = plan_joint(net, batch["start"], batch["goal"], eps, batch["map_canon"], sigma=0.3, steps=3, frame="canon")
+    np.testing.assert_allclose(
+        x[:, :, 0].numpy(), batch["start"][:, None].expand(B, 3, 7).numpy(), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        x[:, :, -1].numpy(), batch["goal"][:, None].expand(B, 3, 7).numpy(), atol=1e-12
+    )
+    xc = plan_joint(
+        net,
+        batch["start"],
+        batch["goal"],
+        eps,
+        batch["map_canon"],
+        sigma=0.3,
+        steps=3,
+        frame="canon",
+    )
     assert torch.all(xc[:, :, 0, 0] == 0)
 
 
@@ -130,11 +151,21 @@ def test_bad_input_is_one_line_valueerror():
     net = _random_net(True)
     m = torch.zeros(1, 4, 32, 32)
     with pytest.raises(ValueError, match="shape \\(B, 7\\)"):
-        plan_joint(net, torch.zeros(1, 6), torch.zeros(1, 6), torch.zeros(1, 2, 64, 6), m, sigma=0.3, steps=2)
+        plan_joint(
+            net,
+            torch.zeros(1, 6),
+            torch.zeros(1, 6),
+            torch.zeros(1, 2, 64, 6),
+            m,
+            sigma=0.3,
+            steps=2,
+        )
     with pytest.raises(ValueError, match="map_canon must have shape"):
         net.encode_map(torch.zeros(1, 3, 32, 32))
     with pytest.raises(ValueError, match="limits_canon"):
-        net.field(torch.zeros(1, 2, 64, 7), 0.5, torch.zeros(1, 7), torch.zeros(1, 7), torch.zeros(1, 32))
+        net.field(
+            torch.zeros(1, 2, 64, 7), 0.5, torch.zeros(1, 7), torch.zeros(1, 7), torch.zeros(1, 32)
+        )
     with pytest.raises(ValueError, match="ot must be"):
         FrankaModule(ot="global")
 
@@ -148,8 +179,15 @@ def test_planner_checkpoint_round_trip(tmp_path):
     eps = torch.randn(B, 2, 64, 7, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
     a = m.plan(batch["start"], batch["goal"], batch["map_canon"], eps)
     b = plan_joint(
-        net, batch["start"], batch["goal"], eps, batch["map_canon"], sigma=settings["sigma"],
-        steps=settings["steps"], omega=settings["omega"], q1_lower=settings["q1_lower"],
+        net,
+        batch["start"],
+        batch["goal"],
+        eps,
+        batch["map_canon"],
+        sigma=settings["sigma"],
+        steps=settings["steps"],
+        omega=settings["omega"],
+        q1_lower=settings["q1_lower"],
         q1_upper=settings["q1_upper"],
     )
     np.testing.assert_array_equal(a.numpy(), b.numpy())

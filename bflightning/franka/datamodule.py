@@ -1,4 +1,6 @@
-"""LightningDataModule over the Franka joint-space dataset (:func:`bflightning.franka.data.load_dataset`).
+"""LightningDataModule over the Franka joint-space dataset.
+
+Read by :func:`bflightning.franka.data.load_dataset`.
 
 Batch layout (what :class:`bflightning.franka.module.FrankaModule` expects)
 -------------------------------------------------------------------------
@@ -12,7 +14,8 @@ A training batch is a dict of ``B`` tasks with ``M`` expert trajectories each:
 
 A validation batch has ``start``, ``goal``, ``map_canon``, ``task_id`` plus ``scene_json`` (list
 of B str, ``json.dumps(TabletopScene.to_dict(), sort_keys=True)``: a frozen dataclass cannot cross
-Lightning's batch transfer) and ``split`` (list of B str: ``"train"`` for held-out tasks starting in region A,
+Lightning's batch transfer) and ``split`` (list of B str: ``"train"`` for held-out tasks starting
+in region A,
 ``"eval"`` for tasks starting in B, C or D, the zero-shot transfer).
 
 Batches are drawn by :class:`bflightning.datamodule.TaskBatchSampler` (``tasks_per_batch``
@@ -35,7 +38,9 @@ __all__ = ["FrankaDataModule", "franka_canonical_maps", "DEFAULT_HEIGHTS"]
 DEFAULT_HEIGHTS = (0.05, 0.15, 0.3, 0.5)
 
 
-def franka_canonical_maps(scenes, scene_index, starts, *, size=1.6, resolution=32, heights=DEFAULT_HEIGHTS):
+def franka_canonical_maps(
+    scenes, scene_index, starts, *, size=1.6, resolution=32, heights=DEFAULT_HEIGHTS
+):
     """Canonical maps of many tasks, computed once.
 
     Parameters
@@ -102,7 +107,9 @@ class _ValTasks(Dataset):
 
 
 def _collate_val(items):
-    out = {k: torch.stack([it[k] for it in items]) for k in ("start", "goal", "map_canon", "task_id")}
+    out = {
+        k: torch.stack([it[k] for it in items]) for k in ("start", "goal", "map_canon", "task_id")
+    }
     out["scene_json"] = [it["scene_json"] for it in items]
     out["split"] = [it["split"] for it in items]
     return out

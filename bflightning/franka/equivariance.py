@@ -1,4 +1,6 @@
-"""q1-shift equivariance of the whole joint-space planner (the Franka rows of ``bf check-equivariance``).
+"""q1-shift equivariance of the whole joint-space planner.
+
+The Franka rows of ``bf check-equivariance``.
 
 Turning the scene by ``alpha`` about the base axis acts on joint space as ``q1 -> q1 + alpha``.
 :func:`check` plans a task and the same task with the scene turned by ``alpha`` and ``q1_start``,
@@ -98,10 +100,14 @@ def check(
     if dtype not in (torch.float32, torch.float64):
         raise ValueError(f"net must be float32 or float64, got {dtype}")
     scene = default_scene() if scene is None else scene
-    q_start = np.array([0.7, -0.3, 0.1, -2.2, 0.05, 1.9, 0.8] if q_start is None else q_start, float)
+    q_start = np.array(
+        [0.7, -0.3, 0.1, -2.2, 0.05, 1.9, 0.8] if q_start is None else q_start, float
+    )
     q_goal = np.array([-1.2, 0.2, -0.1, -1.8, -0.1, 2.1, 0.3] if q_goal is None else q_goal, float)
     if q_start.shape != (7,) or q_goal.shape != (7,):
-        raise ValueError(f"q_start and q_goal must have 7 joint values, got {q_start.shape} and {q_goal.shape}")
+        raise ValueError(
+            f"q_start and q_goal must have 7 joint values, got {q_start.shape} and {q_goal.shape}"
+        )
     res = net.map_resolution if map_resolution is None else int(map_resolution)
     g = torch.Generator().manual_seed(int(seed))
     eps = torch.randn(1, int(candidates), net.n_waypoints, 7, generator=g, dtype=torch.float64)

@@ -1,6 +1,7 @@
-"""``FrankaModule``: Lightning training of the joint-space planner field (Algorithm 1 in joint space).
+"""``FrankaModule``: Lightning training of the joint-space planner field (Algorithm 1).
 
-Per training batch of ``B`` tasks x ``M`` expert trajectories (:mod:`bflightning.franka.datamodule`):
+Per training batch of ``B`` tasks x ``M`` expert trajectories
+(:mod:`bflightning.franka.datamodule`):
 
 1. canonicalize the experts by the q1 shift (:func:`bflightning.franka.joint.canonicalize`):
    the canonical start has ``q1 = 0``;
@@ -128,7 +129,7 @@ def plan_joint(
 
 
 class FrankaModule(LightningModule):
-    """Flow-matching training of :class:`bflightning.franka.network.FrankaNet` in the canonical frame.
+    """Flow-matching training of :class:`~bflightning.franka.network.FrankaNet`, canonical frame.
 
     Parameters
     ----------
@@ -234,7 +235,11 @@ class FrankaModule(LightningModule):
         (B,) bool, and the floats ``ot_cost_before``, ``ot_cost_after``
         """
         h = self.hparams
-        x1_world, start, goal = batch["x1_world"].double(), batch["start"].double(), batch["goal"].double()
+        x1_world, start, goal = (
+            batch["x1_world"].double(),
+            batch["start"].double(),
+            batch["goal"].double(),
+        )
         B, M, N, d = x1_world.shape
         dev = x1_world.device
         x1 = joint.canonicalize(x1_world, start).float()
@@ -246,7 +251,11 @@ class FrankaModule(LightningModule):
         a, b = x0.reshape(B * M, N, d), x1.reshape(B * M, N, d)
         cost_before = coupling.transport_cost(a, b)
         if h.ot == "context":
-            b = b[coupling.context_ot_permutation(a, b, torch.arange(B, device=dev).repeat_interleave(M))]
+            b = b[
+                coupling.context_ot_permutation(
+                    a, b, torch.arange(B, device=dev).repeat_interleave(M)
+                )
+            ]
         cost_after = coupling.transport_cost(a, b)
         x1 = b.reshape(B, M, N, d)
         t = torch.rand(B, M, generator=generator, device=dev)
@@ -267,7 +276,13 @@ class FrankaModule(LightningModule):
         fb = self.flow_batch(batch)
         emb = self.net.encode_map(fb["map_canon"])
         v = self.net.field(
-            fb["xt"], fb["t"], fb["start_canon"], fb["goal_canon"], emb, fb["null_mask"], fb["limits_canon"]
+            fb["xt"],
+            fb["t"],
+            fb["start_canon"],
+            fb["goal_canon"],
+            emb,
+            fb["null_mask"],
+            fb["limits_canon"],
         )
         loss = torch.mean((v - fb["ut"]) ** 2)
         B = fb["xt"].shape[0]
@@ -287,8 +302,14 @@ class FrankaModule(LightningModule):
 
     def configure_optimizers(self):
         h = self.hparams
-        opt = torch.optim.AdamW(self.net.parameters(), lr=float(h.lr), weight_decay=float(h.weight_decay))
-        total = self.trainer.max_steps if self.trainer is not None and self.trainer.max_steps > 0 else 10_000
+        opt = torch.optim.AdamW(
+            self.net.parameters(), lr=float(h.lr), weight_decay=float(h.weight_decay)
+        )
+        total = (
+            self.trainer.max_steps
+            if self.trainer is not None and self.trainer.max_steps > 0
+            else 10_000
+        )
         warm = max(int(h.warmup_steps), 0)
 
         def factor(step):
@@ -330,7 +351,9 @@ class FrankaModule(LightningModule):
 
         if scene_json not in self._checkers:
             scene = TabletopScene.from_dict(json.loads(scene_json))
-            self._checkers[scene_json] = FrankaCollisionChecker(scene, margin=float(self.hparams.val_margin))
+            self._checkers[scene_json] = FrankaCollisionChecker(
+                scene, margin=float(self.hparams.val_margin)
+            )
         return self._checkers[scene_json]
 
     def validation_step(self, batch, batch_idx):
@@ -340,7 +363,9 @@ class FrankaModule(LightningModule):
         start, goal = batch["start"].double(), batch["goal"].double()
         B = start.shape[0]
         g = torch.Generator(device="cpu").manual_seed(int(h.val_seed) * 100_003 + batch_idx)
-        eps = torch.randn(B, int(h.val_candidates), int(h.n_waypoints), DOF, generator=g).to(self.device)
+        eps = torch.randn(B, int(h.val_candidates), int(h.n_waypoints), DOF, generator=g).to(
+            self.device
+        )
         x = self.plan(start, goal, batch["map_canon"], eps).cpu().numpy()
         s, gl = start.cpu().numpy(), goal.cpu().numpy()
         for b in range(B):
@@ -362,29 +387,39 @@ class FrankaModule(LightningModule):
         for split in sorted({r["split"] for r in rows}):
             sel = [r for r in rows if r["split"] == split]
             for k in keys:
-                self.log(f"val/{split}/{k}", float(np.mean([r[k] for r in sel])), batch_size=len(sel))
+                self.log(
+                    f"val/{split}/{k}", float(np.mean([r[k] for r in sel])), batch_size=len(sel)
+                )
         for k in keys:
             self.log(
-                f"val/{k}", float(np.mean([r[k] for r in rows])), prog_bar=k == "valid_rate", batch_size=len(rows)
+                f"val/{k}",
+                float(np.mean([r[k] for r in rows])),
+                prog_bar=k == "valid_rate",
+                batch_size=len(rows),
             )
 
     def on_fit_end(self):
         if self.trainer is None or not self.trainer.is_global_zero:
             return
         root = Path(self.trainer.log_dir or self.trainer.default_root_dir)
-        save_franka_planner(self, root / "franka-planner.pt", info={"global_step": int(self.global_step)})
+        save_franka_planner(
+            self, root / "franka-planner.pt", info={"global_step": int(self.global_step)}
+        )
 
 
 def save_franka_planner(module: FrankaModule, path, *, info: dict | None = None) -> Path:
     """Write the planning weights (EMA when enabled), the network shape and the planner settings.
 
-    The file holds tensors, numbers, strings, lists and dicts only (``torch.load(weights_only=True)``).
+    The file holds tensors, numbers, strings, lists and dicts only
+    (``torch.load(weights_only=True)`` reads it).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     kw = module.net_kwargs()
     kw["multipliers"] = list(kw["multipliers"])
-    state = {k: v.detach().cpu().float().clone() for k, v in module.planner_net.state_dict().items()}
+    state = {
+        k: v.detach().cpu().float().clone() for k, v in module.planner_net.state_dict().items()
+    }
     torch.save(
         {
             "format": "bridgeflow-franka-planner/1",
@@ -400,7 +435,10 @@ def save_franka_planner(module: FrankaModule, path, *, info: dict | None = None)
 
 
 def load_franka_planner(path):
-    """Read a file of :func:`save_franka_planner`: ``(FrankaNet in eval mode, planner settings dict)``."""
+    """Read a file of :func:`save_franka_planner`.
+
+    Returns ``(FrankaNet in eval mode, planner settings dict)``.
+    """
     path = Path(path)
     if not path.exists():
         raise ValueError(f"checkpoint not found: {path}")
@@ -428,3 +466,85 @@ def fit_cli(args=None, *, run: bool = True):
         run=run,
         save_config_kwargs={"overwrite": True},
     )
+
+
+def evaluate_planner(
+    checkpoint,
+    data,
+    *,
+    tasks_per_pair: int = 2,
+    candidates: int = 16,
+    seed: int = 0,
+    margin: float = 0.0,
+    pairs=None,
+) -> list[dict]:
+    """Plan and score dataset tasks with a saved planner, per task (joint-space metrics).
+
+    Parameters
+    ----------
+    checkpoint : path of a :func:`save_franka_planner` file
+    data : path of a Franka dataset (:func:`bflightning.franka.data.load_dataset`)
+    tasks_per_pair : int, the first tasks of each region pair (in dataset order)
+    candidates : int, K; seed : int, seeds the noise (``torch.Generator``)
+    margin : float, clearance of the collision checker (metres), default 0
+    pairs : list of str like "AB", default every pair of the dataset
+
+    Returns
+    -------
+    list of dict (``pair``, ``split``, ``task_id``, ``valid_rate``, ``success``,
+    ``collision_intensity``), one per task
+    """
+    from bflightning.franka.collision import FrankaCollisionChecker
+    from bflightning.franka.data import load_dataset
+    from bflightning.franka.datamodule import franka_canonical_maps
+    from bflightning.franka.metrics import evaluate
+
+    net, st = load_franka_planner(checkpoint)
+    d = load_dataset(data)
+    pair = np.char.add(d.start_region.astype(str), d.goal_region.astype(str))
+    want = sorted(set(pair.tolist())) if pairs is None else list(pairs)
+    idx = np.concatenate([np.flatnonzero(pair == p)[: int(tasks_per_pair)] for p in want]).astype(
+        int
+    )
+    maps = franka_canonical_maps(
+        d.scenes,
+        d.scene_index[idx],
+        d.starts[idx],
+        size=st["map_size"],
+        resolution=st["map_resolution"],
+        heights=st["map_heights"],
+    )
+    checkers = {}
+    g = torch.Generator().manual_seed(int(seed))
+    rows = []
+    for j, i in enumerate(idx):
+        eps = torch.randn(
+            1, int(candidates), net.n_waypoints, DOF, generator=g, dtype=torch.float64
+        )
+        x = plan_joint(
+            net,
+            torch.from_numpy(d.starts[i][None]),
+            torch.from_numpy(d.goals[i][None]),
+            eps,
+            torch.from_numpy(maps[j][None]),
+            sigma=st["sigma"],
+            steps=st["steps"],
+            omega=st["omega"],
+            q1_lower=st["q1_lower"],
+            q1_upper=st["q1_upper"],
+        )[0].numpy()
+        s = int(d.scene_index[i])
+        if s not in checkers:
+            checkers[s] = FrankaCollisionChecker(d.scenes[s], margin=float(margin))
+        m = evaluate(x, checkers[s], start=d.starts[i], goal=d.goals[i])
+        rows.append(
+            {
+                "pair": str(pair[i]),
+                "split": str(d.split[i]),
+                "task_id": int(d.task_id[i]),
+                "valid_rate": m.valid_rate,
+                "success": float(m.success),
+                "collision_intensity": m.collision_intensity,
+            }
+        )
+    return rows

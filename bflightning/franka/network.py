@@ -129,7 +129,9 @@ class FrankaNet(nn.Module):
                     ]
                 )
             )
-        self.out_block = ResBlock1d(2 * widths[0], widths[0], cond_dim, kernel=kernel, groups=groups)
+        self.out_block = ResBlock1d(
+            2 * widths[0], widths[0], cond_dim, kernel=kernel, groups=groups
+        )
         self.head = nn.Sequential(
             nn.Conv1d(widths[0], widths[0], kernel, padding=kernel // 2),
             nn.GroupNorm(_groups(widths[0], groups), widths[0]),
@@ -191,7 +193,9 @@ class FrankaNet(nn.Module):
         elif t.ndim == 1:
             t = t[:, None].expand(B, K)
         if tuple(t.shape) != (B, K):
-            raise ValueError(f"t must be a float, (B,) or (B, K) = ({B}, {K}), got {tuple(t.shape)}")
+            raise ValueError(
+                f"t must be a float, (B,) or (B, K) = ({B}, {K}), got {tuple(t.shape)}"
+            )
         if null_mask is None:
             null_mask = torch.zeros(B, dtype=torch.bool, device=device)
         keep = (~torch.as_tensor(null_mask, device=device).reshape(B).bool()).to(dtype)[:, None]
