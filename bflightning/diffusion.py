@@ -522,8 +522,12 @@ class DiffusionModule(BridgeFlowModule):
         steps=None,
         omega="default",
         net: PlannerNet | None = None,
+        pin_endpoints: bool | None = None,
     ):
-        """DDIM plans of a task batch (used by validation); see :func:`ddim_sample`."""
+        """DDIM plans of a task batch (used by validation); see :func:`ddim_sample`.
+
+        Same signature as :meth:`BridgeFlowModule.plan`; ``pin_endpoints`` is accepted and has no
+        effect: the diffusion sampler always in-paints the end waypoints."""
         h = self.hparams
         net = self.planner_net if net is None else net
         return ddim_sample(
