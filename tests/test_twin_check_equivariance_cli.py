@@ -2,6 +2,7 @@
 line, failing checks are named."""
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -101,3 +102,13 @@ def test_exits_non_zero_naming_each_failing_check(monkeypatch, capsys):
     assert "check failed: plan_guided (float64)" in err
     assert "check failed: velocity_unguided (float32)" in err
     assert err.count("check failed") == 2
+
+
+SHIPPED = Path(__file__).resolve().parents[1] / "fixtures" / "checkpoints" / "pointmass2d-small.pt"
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="no shipped checkpoint yet")
+def test_passes_on_the_shipped_checkpoint(capsys):
+    code, out, err = run([*FAST, "--checkpoint", str(SHIPPED), "--json"], capsys)
+    assert code == 0, err
+    assert json.loads(out)["passed"] is True
