@@ -8,7 +8,7 @@ from __future__ import annotations
 import inspect
 from pathlib import Path
 
-MODULES = ["se2", "canon", "prior", "flow", "coupling", "cfg", "sampler", "scene", "metrics",
+MODULES = ["se2", "canon", "joint", "prior", "flow", "coupling", "cfg", "sampler", "scene", "metrics",
            "fields", "testing"]
 
 HEADER = """# bfref API
