@@ -64,7 +64,10 @@ def bf():
 def main(argv=None):
     """Run ``bf``; a ``ValueError`` from the library becomes a one-line error, exit status 2."""
     try:
-        bf.main(args=argv, standalone_mode=False)
+        rc = bf.main(args=argv, standalone_mode=False)
+        # with standalone_mode=False click returns ctx.exit(n)'s code instead of exiting
+        if isinstance(rc, int) and rc:
+            sys.exit(rc)
     except click.exceptions.Abort:
         click.echo("aborted", err=True)
         sys.exit(130)
