@@ -224,3 +224,23 @@ def test_tiny_config_fast_dev_run(tmp_path, monkeypatch):
     for k in ("val/train/valid_rate", "val/eval/valid_rate"):
         assert 0.0 <= float(metrics[k]) <= 1.0
     assert isinstance(cli.model, FrankaModule) and cli.model.hparams.condition_on_limits
+
+
+def test_export_from_lightning_checkpoint_dict(tmp_path):
+    from bflightning.franka.module import planner_from_lightning_checkpoint
+
+    m = FrankaModule(ema_decay=0.9, **SMALL_NET)
+    with torch.no_grad():
+        for p in m.net_ema.parameters():
+            p.add_(0.01)  # EMA weights differ from the raw ones: the export must take the EMA
+    raw = {
+        "hyper_parameters": {**dict(m.hparams), "_instantiator": "lightning.pytorch.cli"},
+        "state_dict": m.state_dict(),
+        "global_step": 7,
+    }
+    torch.save(raw, tmp_path / "last.ckpt")
+    out = planner_from_lightning_checkpoint(tmp_path / "last.ckpt", tmp_path / "p.pt")
+    net, _ = load_franka_planner(out)
+    for (k, a), b in zip(net.state_dict().items(), m.net_ema.state_dict().values(), strict=True):
+        assert torch.equal(a, b.float()), k
+    assert torch.load(out, weights_only=True)["info"]["global_step"] == 7

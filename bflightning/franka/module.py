@@ -548,3 +548,18 @@ def evaluate_planner(
             }
         )
     return rows
+
+
+def planner_from_lightning_checkpoint(ckpt, out, *, info: dict | None = None) -> Path:
+    """Export a Lightning checkpoint of :class:`FrankaModule` (e.g. ``last.ckpt``) as a planner
+    file of :func:`save_franka_planner` (the EMA weights when enabled)."""
+    ckpt = Path(ckpt)
+    if not ckpt.exists():
+        raise ValueError(f"checkpoint not found: {ckpt}")
+    raw = torch.load(ckpt, map_location="cpu", weights_only=True)
+    hp = {k: v for k, v in raw["hyper_parameters"].items() if not k.startswith("_")}
+    module = FrankaModule(**hp)
+    module.load_state_dict(raw["state_dict"])
+    meta = {"global_step": int(raw.get("global_step", -1)), "source": ckpt.name}
+    meta.update(info or {})
+    return save_franka_planner(module, out, info=meta)
