@@ -102,3 +102,22 @@ def test_waypoint_mismatch_and_reference_conflict(planner, tmp_path, capsys):
         with pytest.raises(SystemExit):
             _plan(args, tmp_path)
         assert msg in capsys.readouterr().err
+
+
+def test_shipped_checkpoint_is_small_self_describing_and_plans(tmp_path, capsys):
+    import hashlib
+
+    from bflightning.checkpoint import load_planner
+    from cli.commands.plan import SHIPPED_CHECKPOINT
+
+    assert SHIPPED_CHECKPOINT.is_file()
+    data = SHIPPED_CHECKPOINT.read_bytes()
+    assert len(data) <= 10 * 2**20
+    manifest = json.loads(SHIPPED_CHECKPOINT.with_suffix(".manifest.json").read_text())
+    assert manifest["sha256"] == hashlib.sha256(data).hexdigest()
+    net, hp = load_planner(SHIPPED_CHECKPOINT)  # no config file needed
+    assert hp["net"] == manifest["net"] and hp["planner"] == manifest["planner"]
+    _plan([], tmp_path)  # bf plan uses it by default
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["planner"] == f"checkpoint {SHIPPED_CHECKPOINT}"
+    assert 0.0 <= res["valid_rate"] <= 1.0
