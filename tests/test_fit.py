@@ -56,9 +56,19 @@ def test_every_yaml_validates(path, capsys):
     printed = yaml.safe_load(capsys.readouterr().out)
     given = yaml.safe_load(path.read_text())
     for section in ("model", "data"):
-        for key, value in given[section].items():
-            assert printed[section][key] == value, (section, key)
+        _assert_given_values_kept(printed[section], given[section], section)
     assert printed["trainer"]["max_steps"] == given["trainer"]["max_steps"]
+
+
+def _assert_given_values_kept(printed, given, where):
+    """Every value the YAML sets survives validation (printed configs add the defaults; with
+    ``class_path`` configs the values sit under ``init_args``)."""
+    for key, value in given.items():
+        assert key in printed, (where, key)
+        if isinstance(value, dict) and isinstance(printed[key], dict):
+            _assert_given_values_kept(printed[key], value, f"{where}.{key}")
+        else:
+            assert printed[key] == value, (where, key)
 
 
 def _dev_args(path, tmp_path):

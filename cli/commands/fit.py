@@ -48,20 +48,58 @@ def _one_line(exc: BaseException) -> str:
     return msg[:300]
 
 
+def _config_paths(args) -> list[str]:
+    """The values of every ``--config PATH`` / ``--config=PATH`` in ``args``."""
+    paths = []
+    for i, a in enumerate(args):
+        if a == "--config" and i + 1 < len(args):
+            paths.append(args[i + 1])
+        elif a.startswith("--config="):
+            paths.append(a.split("=", 1)[1])
+    return paths
+
+
+def _uses_class_paths(args) -> bool:
+    """True when a ``--config`` names its model by ``class_path`` (e.g. configs/franka.yaml): such
+    configs run LightningCLI in subclass mode; the 2D configs use BridgeFlowModule directly."""
+    import yaml
+
+    for path in _config_paths(args):
+        try:
+            with open(path) as fh:
+                cfg = yaml.safe_load(fh)
+        except FileNotFoundError:
+            raise ValueError(f"config file not found: {path}") from None
+        except yaml.YAMLError as exc:
+            raise ValueError(f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+        if isinstance(cfg, dict) and isinstance(cfg.get("model"), dict) and "class_path" in cfg["model"]:
+            return True
+    return False
+
+
 def run_cli(args) -> None:
     """Run LightningCLI ``fit`` with ``args`` (a list of strings, e.g. ``["--config", "c.yaml"]``).
 
-    Raises ``ValueError`` (one line) for configuration errors.
+    A config whose ``model`` has a ``class_path`` (the Franka configs) runs LightningCLI in subclass
+    mode for model and data; otherwise the model is BridgeFlowModule and the data
+    PlannerDataModule. Raises ``ValueError`` (one line) for configuration errors.
     """
-    from lightning.pytorch.cli import ArgsType  # noqa: F401 - lightning present
-    from bflightning.datamodule import PlannerDataModule
-    from bflightning.module import BridgeFlowModule
+    from lightning.pytorch.cli import LightningCLI
 
+    common = dict(args=["fit", *args], save_config_kwargs={"overwrite": True},
+                  parser_kwargs={"exit_on_error": False})
     argv, sys.argv = sys.argv, sys.argv[:1]  # the arguments come from ``args`` only
     try:
-        BridgeFlowCLI(BridgeFlowModule, PlannerDataModule, args=["fit", *args],
-                      save_config_kwargs={"overwrite": True},
-                      parser_kwargs={"exit_on_error": False})
+        if _uses_class_paths(args):
+            from lightning.pytorch import LightningDataModule, LightningModule
+
+            LightningCLI(LightningModule, LightningDataModule, subclass_mode_model=True,
+                         subclass_mode_data=True, **common)
+        else:
+            from bflightning.datamodule import PlannerDataModule
+            from bflightning.module import BridgeFlowModule
+
+            BridgeFlowCLI(BridgeFlowModule, PlannerDataModule, **common)
     except SystemExit as exc:  # --help / --print_config exit 0; argparse errors exit 2
         if exc.code not in (0, None):
             raise ValueError(f"bf fit: invalid arguments (exit {exc.code})") from None
