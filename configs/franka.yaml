@@ -8,8 +8,8 @@ seed_everything: false
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 250
-  val_check_interval: 250
+  max_steps: 2000
+  val_check_interval: 1000
   check_val_every_n_epoch: null
   log_every_n_steps: 25
   default_root_dir: runs/franka
@@ -39,7 +39,7 @@ model:
     p_drop: 0.1
     ema_decay: 0.995
     lr: 0.001
-    warmup_steps: 25
+    warmup_steps: 100
     val_candidates: 16
     val_steps: 10
     val_omega: 1.0
