@@ -244,3 +244,12 @@ def test_export_from_lightning_checkpoint_dict(tmp_path):
     for (k, a), b in zip(net.state_dict().items(), m.net_ema.state_dict().values(), strict=True):
         assert torch.equal(a, b.float()), k
     assert torch.load(out, weights_only=True)["info"]["global_step"] == 7
+
+
+def test_shipped_small_checkpoint_loads_and_is_equivariant():
+    net, settings = load_franka_planner(ROOT / "fixtures" / "checkpoints" / "franka-small.pt")
+    assert net.condition_on_limits and net.n_waypoints == 64
+    assert settings["map_resolution"] == net.map_resolution == 32
+    np.testing.assert_allclose([settings["q1_lower"], settings["q1_upper"]], [-2.9671, 2.9671])
+    r = check(net, sigma=settings["sigma"], steps=settings["steps"])
+    assert r.passed, r
