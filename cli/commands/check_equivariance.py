@@ -81,6 +81,33 @@ def _run(
     )
 
 
+def _franka_checks(checkpoint, seed):
+    """The Franka rows: plan(turned scene, q1-shifted task) == q1-shift(plan(task)), per dtype, and
+    identical canonical maps (error 0 when equal, inf otherwise)."""
+    import torch
+
+    from bflightning.equivariance import Check
+    from bflightning.franka.equivariance import check as franka_check
+
+    if checkpoint:
+        from bflightning.franka.module import load_franka_planner
+
+        net, _ = load_franka_planner(checkpoint)
+    else:
+        from bflightning.franka.network import FrankaNet
+
+        with torch.random.fork_rng():
+            torch.manual_seed(seed)
+            net = FrankaNet()
+    rows = []
+    for dtype in (torch.float64, torch.float32):
+        r = franka_check(net.to(dtype), seed=seed)
+        name = str(dtype).replace("torch.", "")
+        rows.append(Check("franka_plan_q1", name, float(r.max_error), float(r.tolerance)))
+        rows.append(Check("franka_map", name, 0.0 if r.maps_equal else float("inf"), 0.0))
+    return rows
+
+
 @click.command("check-equivariance")
 @click.option(
     "--checkpoint",
@@ -140,6 +167,18 @@ def _run(
     type=click.IntRange(min=1),
     help="torch CPU threads (restored afterwards); one is fastest for these small batches.",
 )
+@click.option(
+    "--franka/--no-franka",
+    default=True,
+    show_default=True,
+    help="Also check the Franka planner: scene turned by alpha about the base axis, q1 shifted by alpha.",
+)
+@click.option(
+    "--franka-checkpoint",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Franka planner file; default a randomly initialised FrankaNet.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def check_equivariance(
     checkpoint,
@@ -152,6 +191,8 @@ def check_equivariance(
     reference_tasks,
     seed,
     threads,
+    franka,
+    franka_checkpoint,
     as_json,
 ):
     """Check that plan(T task) == T plan(task) for random SE(2) transforms T.
@@ -186,6 +227,8 @@ def check_equivariance(
             reference_tasks,
             seed,
         )
+        if franka:
+            report.checks.extend(_franka_checks(franka_checkpoint, seed))
     finally:
         torch.set_num_threads(before)
     if as_json:
