@@ -355,15 +355,16 @@ def plan_with_net(net: PlannerNet, start, goal, eps, scenes, *, sigma, steps, om
     eps : (B, K, N, 2) tensor, standard normal noise, canonical frame
     scenes : list of B Scene2D
     sigma, steps, omega, pin_endpoints : as :func:`bflightning.sampler.plan`
-    prior_kind : "bridge" (default); "gaussian" starts the Euler integration at ``x0 = eps``
-        (plain flow matching, the ablation), through :func:`bflightning.sampler.euler`
+    prior_kind : "bridge" (default) or "gaussian" (plain flow matching: ``x0 = eps`` with the end
+        waypoints in-painted; ``pin_endpoints`` keeps them in-painted), the ``prior`` of
+        :func:`bflightning.sampler.plan`
     map_channels, map_size, map_resolution : the canonical map the network was trained on
 
     Returns
     -------
     x_world : (B, K, N, 2) float64 tensor, world frame
     """
-    from bflightning import canon, cfg, sampler
+    from bflightning import sampler
     from bflightning.scene import canonical_map
 
     dtype = next(net.parameters()).dtype
@@ -375,31 +376,8 @@ def plan_with_net(net: PlannerNet, start, goal, eps, scenes, *, sigma, steps, om
     def field(x_canon, t, goal_distance, map_canon, null_mask):
         return net.field(x_canon, t, goal_distance, map_canon, null_mask)
 
-    if prior_kind == "bridge":
-        return sampler.plan(field, start, goal, eps, sigma=sigma, steps=steps, omega=omega,
-                            scenes=list(scenes), map_size=map_size, map_resolution=map_resolution,
-                            map_fn=map_fn, pin_endpoints=pin_endpoints, dtype=dtype)
-    # plain flow matching: the same Canonicalize-Infer-Decanonicalize with x0 = eps
-    start, goal = start.double(), goal.double()
-    B = start.shape[0]
-    distance = canon.goal_canon(start, goal)[:, 0].to(dtype)
-    maps = sampler.canonical_maps(list(scenes), start, goal, map_fn=map_fn).to(dtype)
-    no = torch.zeros(B, dtype=torch.bool, device=start.device)
-
-    def canonical_field(x, t):
-        xin = x.to(dtype)
-        if omega is None:
-            v = field(xin, t, distance, maps, no).double()
-        else:
-            v2 = field(torch.cat([xin, xin]), t, torch.cat([distance, distance]), torch.cat([maps, maps]),
-                       torch.cat([no, ~no])).double()
-            v = cfg.guided_velocity(v2[:B], v2[B:], float(omega))
-        if pin_endpoints:
-            v = v.clone()
-            v[..., 0, :] = 0.0
-            v[..., -1, :] = 0.0
-        return v
-
-    with torch.no_grad():
-        x = sampler.euler(canonical_field, eps.double(), steps)
-    return canon.decanonicalize(x, start, goal)
+    if prior_kind not in ("bridge", "gaussian"):
+        raise ValueError(f"prior_kind must be 'bridge' or 'gaussian', got {prior_kind!r}")
+    return sampler.plan(field, start, goal, eps, sigma=sigma, steps=steps, omega=omega,
+                        scenes=list(scenes), map_size=map_size, map_resolution=map_resolution,
+                        map_fn=map_fn, pin_endpoints=pin_endpoints, dtype=dtype, prior=prior_kind)

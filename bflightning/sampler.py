@@ -108,6 +108,7 @@ def _plan_canonical(
     pin_endpoints,
     return_path,
     dtype,
+    prior_name,
 ):
     """Steps 1-3 of :func:`plan`: returns ``(x_canon, start, goal)`` as float64 tensors."""
     steps = check_steps(steps)
@@ -160,9 +161,14 @@ def _plan_canonical(
             v[..., -1, :] = 0.0
         return v
 
-    x0_canon = prior.bridge_from_noise(
-        torch.zeros_like(g_canon)[:, None, :], g_canon[:, None, :], eps, sigma
-    )
+    if prior_name == "bridge":
+        x0_canon = prior.bridge_from_noise(
+            torch.zeros_like(g_canon)[:, None, :], g_canon[:, None, :], eps, sigma
+        )
+    else:  # plain flow matching: x0 = eps, endpoints in-painted
+        x0_canon = eps.clone()
+        x0_canon[..., 0, :] = 0.0
+        x0_canon[..., -1, :] = g_canon[:, None, :]
     with torch.no_grad():
         return euler(canonical_field, x0_canon, steps, return_path=return_path), start, goal
 
@@ -183,6 +189,7 @@ def plan(
     pin_endpoints: bool = False,
     return_path: bool = False,
     frame: str = "world",
+    prior: str = "bridge",
     dtype: torch.dtype = torch.float32,
 ):
     """Plan a batch of tasks with a canonical vector field: Canonicalize, Infer, Decanonicalize.
@@ -219,6 +226,8 @@ def plan(
     return_path : bool, default False; return every state ``(steps + 1, B, K, N, 2)``
     frame : {"world", "canon"}, default "world"; "canon" returns the canonical result before
         decanonicalization (bit-identical for a quarter-turned task)
+    prior : {"bridge", "gaussian"}, default "bridge"; "gaussian": ``x0 = eps`` with its end
+        waypoints in-painted to the canonical start and goal (plain flow matching)
     dtype : torch dtype fed to the field (default float32); its output is cast back to float64
 
     Returns
@@ -227,6 +236,8 @@ def plan(
     """
     if frame not in ("world", "canon"):
         raise ValueError(f"frame must be 'world' or 'canon', got {frame!r}")
+    if prior not in ("bridge", "gaussian"):
+        raise ValueError(f"prior must be 'bridge' or 'gaussian', got {prior!r}")
     x_canon, start, goal = _plan_canonical(
         field,
         start,
@@ -242,6 +253,7 @@ def plan(
         pin_endpoints=pin_endpoints,
         return_path=return_path,
         dtype=dtype,
+        prior_name=prior,
     )
     if frame == "canon":
         return x_canon

@@ -10,7 +10,20 @@ sampler and planner (:mod:`bfref.sampler`), analytic 2D scenes (:mod:`bfref.scen
 Importing bfref never imports torch, lightning, fcl, pybullet, trimesh, click or matplotlib.
 """
 
-from bfref import canon, cfg, coupling, fields, flow, joint, metrics, prior, sampler, scene, se2, testing
+from bfref import (
+           canon,
+           cfg,
+           coupling,
+           fields,
+           flow,
+           joint,
+           metrics,
+           prior,
+           sampler,
+           scene,
+           se2,
+           testing,
+)
 from bfref.scene import Scene2D
 
 __version__ = "0.1.0"

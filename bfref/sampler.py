@@ -7,8 +7,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from bfref import canon, cfg, prior
+from bfref import canon, cfg
 from bfref._validate import as_float_array, check_sigma, check_steps
+from bfref.prior import bridge_from_noise
 from bfref.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D
 
 __all__ = ["euler", "plan"]
@@ -51,7 +52,8 @@ def euler(field: Callable, x0, steps, *, return_path: bool = False):
 def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
          scene: Scene2D | None = None, map_size: float = DEFAULT_MAP_SIZE,
          map_resolution: int = DEFAULT_MAP_RESOLUTION, map_fn: Callable | None = None,
-         pin_endpoints: bool = False, return_path: bool = False, frame: str = "world"):
+         pin_endpoints: bool = False, return_path: bool = False, frame: str = "world",
+         prior: str = "bridge"):
     """Plan one task with a canonical vector field: Canonicalize, Infer, Decanonicalize.
 
     1. the canonical goal ``goal_canon = (||goal - start||, 0)`` and, with a scene, the canonical
@@ -80,6 +82,10 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
     return_path : bool, default False; return every state ``(steps + 1, ..., N, 2)``
     frame : {"world", "canon"}, default "world"; "canon" returns the result in the task's canonical
         frame, before decanonicalization (bit-identical for a quarter-turned task)
+    prior : {"bridge", "gaussian"}, default "bridge". "gaussian" is plain flow matching's prior (the
+        FlowMP-style baseline): ``x0 = eps`` in the canonical frame with its first and last waypoints
+        in-painted to the canonical start and goal (``sigma`` is then unused); with
+        ``pin_endpoints=True`` they stay in-painted at every step.
 
     Returns
     -------
@@ -87,6 +93,8 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
     """
     if frame not in ("world", "canon"):
         raise ValueError(f"frame must be 'world' or 'canon', got {frame!r}")
+    if prior not in ("bridge", "gaussian"):
+        raise ValueError(f"prior must be 'bridge' or 'gaussian', got {prior!r}")
     steps = check_steps(steps)
     sigma = check_sigma(sigma)
     start = as_float_array(start, "start", last_dim=2)
@@ -118,6 +126,11 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
             v[..., -1, :] = 0.0
         return v
 
-    x0_canon = prior.bridge_from_noise(np.zeros(2), g_canon, eps, sigma)
+    if prior == "bridge":
+        x0_canon = bridge_from_noise(np.zeros(2), g_canon, eps, sigma)
+    else:
+        x0_canon = eps.copy()
+        x0_canon[..., 0, :] = 0.0
+        x0_canon[..., -1, :] = g_canon
     x_canon = euler(canonical_field, x0_canon, steps, return_path=return_path)
     return x_canon if frame == "canon" else canon.decanonicalize(x_canon, start, goal)

@@ -85,3 +85,17 @@ def test_plan_cfg_calls_both_branches_and_pins():
 def test_plan_omega_without_scene_is_an_error():
     with pytest.raises(ValueError, match="omega"):
         sampler.plan(lambda *a: 0, [0, 0], [1, 0], np.zeros((1, 4, 2)), sigma=0.1, steps=1, omega=1.0)
+
+
+def test_plan_gaussian_prior_inpaints_endpoints():
+    eps = np.random.default_rng(0).standard_normal((3, 10, 2))
+    s, g = np.array([0.5, 0.5]), np.array([-0.5, 0.2])
+    field = lambda x, t, gc, m: np.ones_like(x)  # noqa: E731
+    x = sampler.plan(field, s, g, eps, sigma=0.3, steps=2, prior="gaussian", pin_endpoints=True)
+    np.testing.assert_allclose(x[:, 0], np.broadcast_to(s, (3, 2)), atol=1e-15)
+    np.testing.assert_allclose(x[:, -1], np.broadcast_to(g, (3, 2)), atol=1e-15)
+    # interior waypoints start at eps (canonical frame) and move by the integrated field
+    xc = sampler.plan(field, s, g, eps, sigma=0.3, steps=2, prior="gaussian", frame="canon")
+    np.testing.assert_allclose(xc[:, 1:-1], eps[:, 1:-1] + 1.0, atol=1e-14)
+    with pytest.raises(ValueError, match="prior must be"):
+        sampler.plan(field, s, g, eps, sigma=0.3, steps=2, prior="uniform")
