@@ -30,13 +30,14 @@ config_sha256      () str            sha256 of the canonical JSON of the generat
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from bflightning.data2d import _merge, _seed31
 
 __all__ = [
     "FORMAT",
@@ -78,26 +79,6 @@ DEFAULT_CONFIG: dict = {
         "dense_resolution": 0.02,
     },
 }
-
-
-def _merge(defaults: dict, given: dict, where: str) -> dict:
-    if not isinstance(given, dict):
-        raise ValueError(f"config {where or 'root'} must be a mapping, got {type(given).__name__}")
-    unknown = sorted(set(given) - set(defaults))
-    if unknown:
-        prefix = f"{where}." if where else ""
-        raise ValueError(
-            f"unknown config key {prefix}{unknown[0]} (allowed: {', '.join(sorted(defaults))})"
-        )
-    out = {}
-    for key, default in defaults.items():
-        if key not in given:
-            out[key] = copy.deepcopy(default)
-        elif isinstance(default, dict):
-            out[key] = _merge(default, given[key], f"{where}.{key}" if where else key)
-        else:
-            out[key] = given[key]
-    return out
 
 
 def _expert_config(cfg: dict):
@@ -169,10 +150,6 @@ def load_config(path) -> dict:
 def config_sha256(cfg: dict) -> str:
     key = {"config": cfg, "generator_version": GENERATOR_VERSION, "format": FORMAT}
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
-
-
-def _seed31(*key) -> int:
-    return int(np.random.default_rng(list(key)).integers(1, 2**31 - 1))
 
 
 def _scene(cfg: dict, i: int):
