@@ -199,8 +199,8 @@ def _expert_config(cfg: dict):
     return ExpertConfig(**e)
 
 
-def load_config(path) -> dict:
-    """Read a YAML generator config (``yaml.safe_load``) and validate it."""
+def read_yaml(path) -> dict:
+    """Read a YAML file as data (``yaml.safe_load``); one-line errors for a missing or bad file."""
     import yaml
 
     path = Path(path)
@@ -212,7 +212,12 @@ def load_config(path) -> dict:
         raise ValueError(
             f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}"
         ) from None
-    return validate_config(given or {})
+    return given or {}
+
+
+def load_config(path) -> dict:
+    """Read a YAML generator config (``yaml.safe_load``) and validate it."""
+    return validate_config(read_yaml(path))
 
 
 def config_sha256(cfg: dict) -> str:

@@ -204,19 +204,35 @@ def shortcut(
     -------
     (P', 2) float array, same end points
     """
-    pts = list(_subdivide(np.asarray(path, dtype=np.float64), config.subdivide))
-    seg_free = segment_checker.segment_free
+    pts = _subdivide(np.asarray(path, dtype=np.float64), config.subdivide)
+    return shortcut_vertices(pts, segment_checker.segment_free, rng, config.shortcut_iterations)
 
-    for _ in range(int(config.shortcut_iterations)):
+
+def shortcut_vertices(points, free, rng: np.random.Generator, iterations: int) -> np.ndarray:
+    """Random shortcutting, then a greedy farthest-free-vertex pass, in any dimension.
+
+    Parameters
+    ----------
+    points : (P, d) float array, a valid polyline (already subdivided)
+    free : callable ``(a, b) -> bool``, whether the straight move between two vertices is valid
+    rng : np.random.Generator, picks the random vertex pairs
+    iterations : int, random shortcut attempts
+
+    Returns
+    -------
+    (P', d) float array, a subset of the vertices with the same end points
+    """
+    pts = list(points)
+    for _ in range(int(iterations)):
         if len(pts) <= 2:
             break
         i, j = sorted(rng.choice(len(pts), size=2, replace=False).tolist())
-        if j - i >= 2 and seg_free(pts[i], pts[j]):
+        if j - i >= 2 and free(pts[i], pts[j]):
             pts = pts[: i + 1] + pts[j:]
     out, i = [pts[0]], 0
     while i < len(pts) - 1:
         j = len(pts) - 1
-        while j > i + 1 and not seg_free(pts[i], pts[j]):
+        while j > i + 1 and not free(pts[i], pts[j]):
             j -= 1
         out.append(pts[j])
         i = j
@@ -227,7 +243,7 @@ def _arclength_resample(points: np.ndarray, n: int) -> np.ndarray:
     seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     t = np.linspace(0.0, s[-1], n)
-    return np.stack([np.interp(t, s, points[:, 0]), np.interp(t, s, points[:, 1])], axis=-1)
+    return np.stack([np.interp(t, s, points[:, i]) for i in range(points.shape[1])], axis=-1)
 
 
 def smooth_resample(polyline, n: int, delta: float, *, spacing: float = 0.02):
@@ -244,24 +260,30 @@ def smooth_resample(polyline, n: int, delta: float, *, spacing: float = 0.02):
     -------
     (n, 2) float64 array, equally spaced in arc length, ends exactly at the polyline's ends
     """
-    from scipy.interpolate import splev, splprep
-
     poly = np.asarray(polyline, dtype=np.float64)
     dense = _subdivide(poly, spacing)
-    M = len(dense)
-    if M < 4:
+    if len(dense) < 4:
         dense = _subdivide(poly, np.linalg.norm(poly[-1] - poly[0]) / 4.0)
-        M = len(dense)
+    return fit_resample(dense, poly[0], poly[-1], n, delta)
+
+
+def fit_resample(dense, first, last, n: int, delta: float) -> np.ndarray:
+    """Cubic smoothing B-spline through densified points ``(M, d)`` (M >= 4), ends weighted 100x,
+    resampled to ``n`` points equally spaced in arc length, ends set exactly to ``first``/``last``.
+    ``delta`` is the typical allowed deviation: smoothing ``s = M * delta^2``."""
+    from scipy.interpolate import splev, splprep
+
+    M = len(dense)
     seg = np.linalg.norm(np.diff(dense, axis=0), axis=1)
     u = np.concatenate([[0.0], np.cumsum(seg)])
     u /= u[-1]
     w = np.ones(M)
     w[0] = w[-1] = 100.0
-    tck, _ = splprep([dense[:, 0], dense[:, 1]], u=u, w=w, k=3, s=M * float(delta) ** 2)
+    tck, _ = splprep(list(dense.T), u=u, w=w, k=3, s=M * float(delta) ** 2)
     fine = np.stack(splev(np.linspace(0.0, 1.0, 16 * n), tck), axis=-1)
-    fine[0], fine[-1] = poly[0], poly[-1]
+    fine[0], fine[-1] = first, last
     out = _arclength_resample(fine, n)
-    out[0], out[-1] = poly[0], poly[-1]
+    out[0], out[-1] = first, last
     return out
 
 

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bflightning.data2d import _merge, _seed31
+from bflightning.data2d import _merge, _seed31, read_yaml
 
 __all__ = [
     "FORMAT",
@@ -133,18 +133,7 @@ def validate_config(given: dict) -> dict:
 
 def load_config(path) -> dict:
     """Read a YAML generator config (``yaml.safe_load``) and validate it."""
-    import yaml
-
-    path = Path(path)
-    try:
-        given = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"config file not found: {path}") from None
-    except yaml.YAMLError as exc:
-        raise ValueError(
-            f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}"
-        ) from None
-    return validate_config(given or {})
+    return validate_config(read_yaml(path))
 
 
 def config_sha256(cfg: dict) -> str:

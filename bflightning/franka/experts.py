@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bflightning.experts2d import import_ompl
+from bflightning.experts2d import fit_resample, import_ompl, shortcut_vertices
 
 __all__ = [
     "JointExpertConfig",
@@ -208,33 +208,13 @@ def shortcut(
     -------
     (P', 7) float array, same end points
     """
-    pts = list(_subdivide(np.asarray(path, dtype=np.float64), config.subdivide))
+    pts = _subdivide(np.asarray(path, dtype=np.float64), config.subdivide)
     res = float(config.resolution)
 
     def free(a, b):
         return motion_free(segment_checker, a, b, res)
 
-    for _ in range(int(config.shortcut_iterations)):
-        if len(pts) <= 2:
-            break
-        i, j = sorted(rng.choice(len(pts), size=2, replace=False).tolist())
-        if j - i >= 2 and free(pts[i], pts[j]):
-            pts = pts[: i + 1] + pts[j:]
-    out, i = [pts[0]], 0
-    while i < len(pts) - 1:
-        j = len(pts) - 1
-        while j > i + 1 and not free(pts[i], pts[j]):
-            j -= 1
-        out.append(pts[j])
-        i = j
-    return np.array(out)
-
-
-def _arclength_resample(points: np.ndarray, n: int) -> np.ndarray:
-    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    t = np.linspace(0.0, s[-1], n)
-    return np.stack([np.interp(t, s, points[:, i]) for i in range(points.shape[1])], axis=-1)
+    return shortcut_vertices(pts, free, rng, config.shortcut_iterations)
 
 
 def smooth_resample(polyline, n: int, delta: float, *, spacing: float = 0.05):
@@ -252,8 +232,6 @@ def smooth_resample(polyline, n: int, delta: float, *, spacing: float = 0.05):
     -------
     (n, 7) float64 array, ends exactly at the polyline's ends
     """
-    from scipy.interpolate import splev, splprep
-
     poly = np.asarray(polyline, dtype=np.float64)
     span = float(np.max(np.abs(poly - poly[0])))
     if span == 0.0:  # start == goal: the constant trajectory
@@ -261,18 +239,7 @@ def smooth_resample(polyline, n: int, delta: float, *, spacing: float = 0.05):
     dense = _subdivide(poly, spacing)
     if len(dense) < 4:
         dense = _subdivide(poly, span / 4.0)
-    M = len(dense)
-    seg = np.linalg.norm(np.diff(dense, axis=0), axis=1)
-    u = np.concatenate([[0.0], np.cumsum(seg)])
-    u /= u[-1]
-    w = np.ones(M)
-    w[0] = w[-1] = 100.0
-    tck, _ = splprep(list(dense.T), u=u, w=w, k=3, s=M * float(delta) ** 2)
-    fine = np.stack(splev(np.linspace(0.0, 1.0, 16 * n), tck), axis=-1)
-    fine[0], fine[-1] = poly[0], poly[-1]
-    out = _arclength_resample(fine, n)
-    out[0], out[-1] = poly[0], poly[-1]
-    return out
+    return fit_resample(dense, poly[0], poly[-1], n, delta)
 
 
 def trajectory_free(checker, trajectory, resolution: float = 0.02) -> bool:
