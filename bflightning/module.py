@@ -41,6 +41,17 @@ OT_MODES = ("context", "global", "none")
 PRIORS = ("bridge", "gaussian")
 
 
+def ema_update(net_ema, net, ema_decay: float, step: int) -> None:
+    """One EMA step of ``net_ema`` towards ``net`` with the warm-up decay
+    ``min(ema_decay, (1 + step) / (10 + step))``; buffers are copied."""
+    decay = min(float(ema_decay), (1.0 + step) / (10.0 + step))
+    with torch.no_grad():
+        ema_p = list(net_ema.parameters())
+        torch._foreach_lerp_(ema_p, [p.detach() for p in net.parameters()], 1.0 - decay)
+        for be, b in zip(net_ema.buffers(), net.buffers(), strict=True):
+            be.copy_(b)
+
+
 class BridgeFlowModule(LightningModule):
     """Flow-matching training of :class:`bflightning.network.PlannerNet` in the canonical frame.
 
@@ -205,15 +216,8 @@ class BridgeFlowModule(LightningModule):
         return loss
 
     def on_train_batch_end(self, outputs, batch, batch_idx):
-        if self.net_ema is None:
-            return
-        step = self.global_step
-        decay = min(float(self.hparams.ema_decay), (1.0 + step) / (10.0 + step))
-        with torch.no_grad():
-            ema_p = list(self.net_ema.parameters())
-            torch._foreach_lerp_(ema_p, [p.detach() for p in self.net.parameters()], 1.0 - decay)
-            for be, b in zip(self.net_ema.buffers(), self.net.buffers(), strict=True):
-                be.copy_(b)
+        if self.net_ema is not None:
+            ema_update(self.net_ema, self.net, self.hparams.ema_decay, self.global_step)
 
     def configure_optimizers(self):
         h = self.hparams

@@ -26,7 +26,6 @@ import math
 from typing import NamedTuple
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from bflightning.scene import sample_canonical_map
@@ -151,6 +150,34 @@ class MapEncoder(nn.Module):
         feats = self.feature_head(h) if self.feature_head is not None else None
         emb = self.global_head(self.trunk(h)) if self.trunk is not None else None
         return feats, emb
+
+
+def unet_trunk(net: nn.Module, h, cond):
+    """The temporal U-Net body shared by the planners: ``net.downs`` (pairs of residual blocks and
+    a down-sampling), ``net.mid``, ``net.ups`` (skip-concatenating blocks and an up-sampling),
+    ``net.out_block`` and ``net.head``.
+
+    Parameters
+    ----------
+    h : (B', C_in, N) tensor, per-waypoint inputs
+    cond : (B', cond_dim) tensor, the conditioning of every residual block
+
+    Returns
+    -------
+    (B', C_out, N) tensor
+    """
+    skips = []
+    for block1, block2, down in net.downs:
+        h = block2(block1(h, cond), cond)
+        skips.append(h)
+        h = down(h)
+    for block in net.mid:
+        h = block(h, cond)
+    for block1, block2, up in net.ups:
+        h = block1(torch.cat([h, skips.pop()], dim=1), cond)
+        h = up(block2(h, cond))
+    h = net.out_block(torch.cat([h, skips.pop()], dim=1), cond)
+    return net.head(h)
 
 
 class PlannerNet(nn.Module):
@@ -326,18 +353,7 @@ class PlannerNet(nn.Module):
             inputs.append(wp)
         h = torch.cat(inputs, dim=2).reshape(B * K, -1, N)
 
-        skips = []
-        for block1, block2, down in self.downs:
-            h = block2(block1(h, cond), cond)
-            skips.append(h)
-            h = down(h)
-        for block in self.mid:
-            h = block(h, cond)
-        for block1, block2, up in self.ups:
-            h = block1(torch.cat([h, skips.pop()], dim=1), cond)
-            h = up(block2(h, cond))
-        h = self.out_block(torch.cat([h, skips.pop()], dim=1), cond)
-        v = self.head(h)  # (B K, 2, N)
+        v = unet_trunk(self, h, cond)  # (B K, 2, N)
         return v.reshape(B, K, 2, N).permute(0, 1, 3, 2)
 
     forward = field

@@ -33,6 +33,7 @@ from lightning.pytorch import LightningModule
 from bflightning import cfg, coupling, flow, prior, sampler
 from bflightning.franka import joint
 from bflightning.franka.network import DOF, FrankaNet
+from bflightning.module import ema_update
 
 __all__ = ["FrankaModule", "plan_joint", "save_franka_planner", "load_franka_planner", "fit_cli"]
 
@@ -292,13 +293,8 @@ class FrankaModule(LightningModule):
         return loss
 
     def on_train_batch_end(self, outputs, batch, batch_idx):
-        if self.net_ema is None:
-            return
-        step = self.global_step
-        decay = min(float(self.hparams.ema_decay), (1.0 + step) / (10.0 + step))
-        with torch.no_grad():
-            ema_p = list(self.net_ema.parameters())
-            torch._foreach_lerp_(ema_p, [p.detach() for p in self.net.parameters()], 1.0 - decay)
+        if self.net_ema is not None:
+            ema_update(self.net_ema, self.net, self.hparams.ema_decay, self.global_step)
 
     def configure_optimizers(self):
         h = self.hparams

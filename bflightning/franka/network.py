@@ -22,7 +22,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from bflightning.network import MapEncoder, ResBlock1d, SinusoidalEmbedding, _groups
+from bflightning.network import MapEncoder, ResBlock1d, SinusoidalEmbedding, _groups, unet_trunk
 
 __all__ = ["FrankaNet", "DOF"]
 
@@ -211,18 +211,7 @@ class FrankaNet(nn.Module):
 
         gamma = self.gamma.to(dtype)[None, None, None, :].expand(B, K, 1, N)
         h = torch.cat([x_canon.permute(0, 1, 3, 2), gamma], dim=2).reshape(B * K, d + 1, N)
-        skips = []
-        for block1, block2, down in self.downs:
-            h = block2(block1(h, cond), cond)
-            skips.append(h)
-            h = down(h)
-        for block in self.mid:
-            h = block(h, cond)
-        for block1, block2, up in self.ups:
-            h = block1(torch.cat([h, skips.pop()], dim=1), cond)
-            h = up(block2(h, cond))
-        h = self.out_block(torch.cat([h, skips.pop()], dim=1), cond)
-        v = self.head(h)  # (B K, 7, N)
+        v = unet_trunk(self, h, cond)  # (B K, 7, N)
         return v.reshape(B, K, d, N).permute(0, 1, 3, 2)
 
     forward = field
