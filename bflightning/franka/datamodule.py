@@ -9,7 +9,9 @@ A training batch is a dict of ``B`` tasks with ``M`` expert trajectories each:
 - ``x1_world`` : (B, M, N, 7) float64 tensor, expert trajectories (radians)
 - ``start``, ``goal`` : (B, 7) float64 tensors
 - ``map_canon`` : (B, C, H, W) float32 tensor, the task's canonical map (computed once per task
-  with :func:`bflightning.franka.scene.canonical_map`)
+  with :func:`bflightning.franka.scene.canonical_map`); with ``map_frame="world"`` the key is
+  ``map_world`` instead: the top-down map in the fixed robot-base frame (rotation 0,
+  :func:`franka_world_maps`), for the world-frame baselines (``FrankaModule(canonicalize=False)``)
 - ``task_id`` : (B,) int64 tensor (the OT context label)
 
 A validation batch has ``start``, ``goal``, ``map_canon``, ``task_id`` plus ``scene_json`` (list
@@ -33,7 +35,9 @@ from torch.utils.data import DataLoader, Dataset
 
 from bflightning.datamodule import TaskBatchSampler
 
-__all__ = ["FrankaDataModule", "franka_canonical_maps", "DEFAULT_HEIGHTS"]
+__all__ = ["FrankaDataModule", "franka_canonical_maps", "franka_world_maps", "DEFAULT_HEIGHTS"]
+
+MAP_FRAMES = ("canon", "world")
 
 DEFAULT_HEIGHTS = (0.05, 0.15, 0.3, 0.5)
 
@@ -65,9 +69,29 @@ def franka_canonical_maps(
     return np.stack(maps).astype(np.float32)
 
 
+def franka_world_maps(
+    scenes, scene_index, starts, *, size=1.6, resolution=32, heights=DEFAULT_HEIGHTS
+):
+    """World-frame maps of many tasks: the top-down map of :func:`franka_canonical_maps` in the
+    fixed robot-base frame, i.e. the canonical map of rotation 0 (``q1_start`` taken as 0).
+
+    Same parameters as :func:`franka_canonical_maps` (``starts`` only fixes the number of tasks:
+    the world map of a task depends on its scene alone). Returns (T, C, H, W) float32 array.
+    """
+    starts = np.asarray(starts, dtype=np.float64)
+    return franka_canonical_maps(
+        scenes,
+        scene_index,
+        np.zeros_like(starts),
+        size=size,
+        resolution=resolution,
+        heights=heights,
+    )
+
+
 class _TrainTasks(Dataset):
-    def __init__(self, data, maps):
-        self.data, self.maps = data, maps
+    def __init__(self, data, maps, map_key="map_canon"):
+        self.data, self.maps, self.map_key = data, maps, map_key
 
     def __len__(self):
         return len(self.data.starts)
@@ -79,16 +103,17 @@ class _TrainTasks(Dataset):
             "x1_world": torch.from_numpy(np.asarray(d.trajectories[task, list(idx)], np.float64)),
             "start": torch.from_numpy(np.asarray(d.starts[task], np.float64)),
             "goal": torch.from_numpy(np.asarray(d.goals[task], np.float64)),
-            "map_canon": torch.from_numpy(self.maps[task]),
+            self.map_key: torch.from_numpy(self.maps[task]),
             "task_id": torch.tensor(int(d.task_id[task])),
         }
 
 
 class _ValTasks(Dataset):
-    def __init__(self, data, tasks, maps, split):
+    def __init__(self, data, tasks, maps, split, map_key="map_canon"):
         import json
 
         self.data, self.tasks, self.maps, self.split = data, np.asarray(tasks), maps, split
+        self.map_key = map_key
         self.scene_json = [json.dumps(sc.to_dict(), sort_keys=True) for sc in data.scenes]
 
     def __len__(self):
@@ -99,7 +124,7 @@ class _ValTasks(Dataset):
         return {
             "start": torch.from_numpy(np.asarray(d.starts[task], np.float64)),
             "goal": torch.from_numpy(np.asarray(d.goals[task], np.float64)),
-            "map_canon": torch.from_numpy(self.maps[task]),
+            self.map_key: torch.from_numpy(self.maps[task]),
             "task_id": torch.tensor(int(d.task_id[task])),
             "scene_json": self.scene_json[int(d.scene_index[task])],
             "split": self.split[i],
@@ -107,9 +132,8 @@ class _ValTasks(Dataset):
 
 
 def _collate_val(items):
-    out = {
-        k: torch.stack([it[k] for it in items]) for k in ("start", "goal", "map_canon", "task_id")
-    }
+    keys = [k for k in ("start", "goal", "map_canon", "map_world", "task_id") if k in items[0]]
+    out = {k: torch.stack([it[k] for it in items]) for k in keys}
     out["scene_json"] = [it["scene_json"] for it in items]
     out["split"] = [it["split"] for it in items]
     return out
@@ -129,6 +153,8 @@ class FrankaDataModule(LightningDataModule):
     val_eval_tasks : int, evaluation-split tasks (start in B, C, D) validated, default 12
     map_size, map_resolution, map_heights : canonical map window side (m), cells per side and
         height slices (1.6, 32, (0.05, 0.15, 0.3, 0.5)); must match the module's
+    map_frame : "canon" (default, batches carry ``map_canon``) or "world" (``map_world``, the
+        robot-base frame, for ``FrankaModule(canonicalize=False)``)
     seed : int, seeds the split and the batch sampler (explicit generators only)
     num_workers : int, DataLoader workers, default 0
     """
@@ -144,10 +170,15 @@ class FrankaDataModule(LightningDataModule):
         map_size: float = 1.6,
         map_resolution: int = 32,
         map_heights: tuple[float, ...] = DEFAULT_HEIGHTS,
+        map_frame: str = "canon",
         seed: int = 0,
         num_workers: int = 0,
     ):
         super().__init__()
+        if map_frame not in MAP_FRAMES:
+            raise ValueError(f"map_frame must be one of {MAP_FRAMES}, got {map_frame!r}")
+        self.map_frame = map_frame
+        self.map_key = "map_canon" if map_frame == "canon" else "map_world"
         if tasks_per_batch < 1 or trajectories_per_task < 1:
             raise ValueError("tasks_per_batch and trajectories_per_task must be >= 1")
         if val_train_tasks < 0 or val_eval_tasks < 0:
@@ -192,7 +223,8 @@ class FrankaDataModule(LightningDataModule):
             (T, len(self.map_heights), self.map_resolution, self.map_resolution), np.float32
         )
         need = np.concatenate([self.train_idx, self.val_train_idx, self.val_eval_idx]).astype(int)
-        self.maps[need] = franka_canonical_maps(
+        map_fn = franka_canonical_maps if self.map_frame == "canon" else franka_world_maps
+        self.maps[need] = map_fn(
             d.scenes,
             d.scene_index[need],
             d.starts[need],
@@ -215,7 +247,9 @@ class FrankaDataModule(LightningDataModule):
             self.seed + 1_000_003 * rank,
         )
         return DataLoader(
-            _TrainTasks(self.data, self.maps), batch_sampler=sampler, num_workers=self.num_workers
+            _TrainTasks(self.data, self.maps, self.map_key),
+            batch_sampler=sampler,
+            num_workers=self.num_workers,
         )
 
     def val_dataloader(self):
@@ -223,7 +257,7 @@ class FrankaDataModule(LightningDataModule):
         split = ["train"] * len(self.val_train_idx) + ["eval"] * len(self.val_eval_idx)
         if tasks.size == 0:
             return []
-        ds = _ValTasks(self.data, tasks, self.maps, split)
+        ds = _ValTasks(self.data, tasks, self.maps, split, self.map_key)
         return DataLoader(
             ds, batch_size=8, shuffle=False, collate_fn=_collate_val, num_workers=self.num_workers
         )

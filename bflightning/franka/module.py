@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,21 @@ from bflightning.franka import joint
 from bflightning.franka.network import DOF, FrankaNet
 from bflightning.module import ema_update
 
-__all__ = ["FrankaModule", "plan_joint", "save_franka_planner", "load_franka_planner", "fit_cli"]
+__all__ = [
+    "FrankaModule",
+    "plan_joint",
+    "plan_with_settings",
+    "prior_from_noise",
+    "network_inputs",
+    "save_franka_planner",
+    "load_franka_planner",
+    "evaluate_planner",
+    "fit_cli",
+    "PRIORS",
+]
+
+#: priors of the flow: BridgeFlow's bridge, or plain flow matching's standard Gaussian (FlowMP)
+PRIORS = ("bridge", "gaussian")
 
 #: joint-1 limits of the Panda URDF (radians), ``bflightning.franka.robot.load_panda().limits``
 Q1_LOWER, Q1_UPPER = -2.9671, 2.9671
@@ -62,6 +77,8 @@ def plan_joint(
     q1_lower: float = Q1_LOWER,
     q1_upper: float = Q1_UPPER,
     frame: str = "world",
+    prior: str = "bridge",
+    canonicalize: bool = True,
 ):
     """Plan a batch of joint-space tasks: canonicalize, Euler-integrate the field, decanonicalize.
 
@@ -70,14 +87,21 @@ def plan_joint(
     net : FrankaNet; its dtype is the dtype fed to the field
     q_start, q_goal : (B, 7) tensors, world frame (radians)
     eps : (B, K, N, 7) tensor, standard normal noise, canonical frame
-    map_canon : (B, C, H, W) tensor, canonical maps of the tasks
-        (:func:`bflightning.franka.scene.canonical_map`)
+    map_canon : (B, C, H, W) tensor, the maps in the network's frame: canonical maps
+        (:func:`bflightning.franka.scene.canonical_map`), or with ``canonicalize=False`` the world
+        maps (:func:`bflightning.franka.datamodule.franka_world_maps`, rotation 0)
     sigma : float >= 0, bridge prior scale; steps : int >= 1, Euler steps
     omega : float or None, CFG weight (None: conditional branch only)
     pin_endpoints : bool, zero the velocity of the first and last waypoint (exact ends)
     q1_lower, q1_upper : joint-1 limits (radians) fed as the canonical interval to a network with
         ``condition_on_limits`` (the robot's by default; a check of the full symmetry shifts them)
     frame : "world" (default) or "canon"
+    prior : "bridge" (default; Eq. (1) from start to goal, ``sigma``) or "gaussian" (plain flow
+        matching, FlowMP-style: ``x0 = eps`` with the start and goal in-painted as the first and
+        last waypoint, :func:`prior_from_noise`)
+    canonicalize : bool, default True. False: the world-frame planner (FlowMP/MPD-style
+        baselines): no q1 shift, the network sees the world start and goal, the world map and the
+        robot's fixed joint-1 interval, so it is not q1-shift equivariant
 
     Returns
     -------
@@ -85,6 +109,7 @@ def plan_joint(
     """
     if frame not in ("world", "canon"):
         raise ValueError(f"frame must be 'world' or 'canon', got {frame!r}")
+    check_prior(prior)
     dtype = next(net.parameters()).dtype
     q_start = torch.as_tensor(q_start).double()
     q_goal = torch.as_tensor(q_goal, device=q_start.device).double()
@@ -94,11 +119,9 @@ def plan_joint(
             f"and {tuple(q_goal.shape)}"
         )
     B = q_start.shape[0]
-    s_c = joint.canonicalize(q_start, q_start)  # (B, 7), q1 exactly 0
-    g_c = joint.goal_canon(q_start, q_goal)
-    lo, hi = joint.q1_limits_canon(q_start, q1_lower, q1_upper)
-    limits = torch.stack([lo, hi], -1).to(dtype)
-    x0 = prior.bridge_from_noise(s_c[:, None, :], g_c[:, None, :], eps.double(), float(sigma))
+    s_c, g_c, limits = network_inputs(q_start, q_goal, q1_lower, q1_upper, canonicalize)
+    limits = limits.to(dtype)
+    x0 = prior_from_noise(prior, s_c, g_c, eps.double(), float(sigma))
     no = torch.zeros(B, dtype=torch.bool, device=q_start.device)
     with torch.no_grad():
         emb = net.encode_map(torch.as_tensor(map_canon, device=q_start.device).to(dtype))
@@ -126,7 +149,71 @@ def plan_joint(
             return v
 
         x = sampler.euler(field, x0, int(steps))
-    return x if frame == "canon" else joint.decanonicalize(x, q_start)
+    return network_frame_to(x, q_start, canonicalize, frame)
+
+
+def check_prior(prior_name: str) -> str:
+    """``prior_name`` if it is one of :data:`PRIORS`, else a one-line ValueError."""
+    if prior_name not in PRIORS:
+        raise ValueError(f"prior must be one of {PRIORS}, got {prior_name!r}")
+    return prior_name
+
+
+def network_inputs(q_start, q_goal, q1_lower, q1_upper, canonicalize: bool = True):
+    """Start, goal and joint-1 interval in the network's frame.
+
+    Parameters
+    ----------
+    q_start, q_goal : (B, 7) tensors, world frame (radians)
+    q1_lower, q1_upper : float, the robot's joint-1 limits
+    canonicalize : bool; True: the q1-shifted canonical frame (start q1 = 0, interval
+        ``(lower - q1_start, upper - q1_start)``); False: the world frame, the start and goal as
+        they are and the fixed interval ``(lower, upper)``
+
+    Returns
+    -------
+    start_net, goal_net : (B, 7) tensors; limits_net : (B, 2) tensor (dtype of ``q_start``)
+    """
+    if canonicalize:
+        s_n = joint.canonicalize(q_start, q_start)  # q1 exactly 0
+        g_n = joint.goal_canon(q_start, q_goal)
+        lo, hi = joint.q1_limits_canon(q_start, q1_lower, q1_upper)
+    else:
+        s_n, g_n = q_start.clone(), q_goal.to(q_start).clone()
+        lo = torch.full_like(q_start[:, 0], float(q1_lower))
+        hi = torch.full_like(q_start[:, 0], float(q1_upper))
+    return s_n, g_n, torch.stack([lo, hi], -1)
+
+
+def network_frame_to(x, q_start, canonicalize: bool, frame: str):
+    """Trajectories ``x`` (B, K, N, 7) of the network's frame in ``frame`` ("world"/"canon")."""
+    if canonicalize:
+        return x if frame == "canon" else joint.decanonicalize(x, q_start)
+    return joint.canonicalize(x, q_start) if frame == "canon" else x
+
+
+def prior_from_noise(prior_name: str, start, goal, eps, sigma: float):
+    """Prior sample of the flow from standard-normal noise, in the network's frame.
+
+    Parameters
+    ----------
+    prior_name : "bridge" (:func:`bflightning.prior.bridge_from_noise`, Eq. (1)) or "gaussian"
+        (plain flow matching: ``x0 = eps`` with waypoint 0 set to ``start`` and waypoint N-1 to
+        ``goal``, the in-painting of :func:`bflightning.sampler.plan` with ``prior="gaussian"``)
+    start, goal : (B, 7) tensors; eps : (B, K, N, 7) tensor; sigma : float, bridge scale
+
+    Returns
+    -------
+    x0 : (B, K, N, 7) tensor (dtype of ``eps``)
+    """
+    check_prior(prior_name)
+    s, g = start.to(eps)[:, None, :], goal.to(eps)[:, None, :]
+    if prior_name == "bridge":
+        return prior.bridge_from_noise(s, g, eps, float(sigma))
+    x0 = eps.clone()
+    x0[..., 0, :] = s
+    x0[..., -1, :] = g
+    return x0
 
 
 class FrankaModule(LightningModule):
@@ -142,6 +229,13 @@ class FrankaModule(LightningModule):
     condition_on_limits : bool, condition on the canonical joint-1 limit interval, default False
     sigma : float >= 0, bridge prior scale (radians), default 0.3
     ot : "context" (default) or "none"
+    prior : "bridge" (default) or "gaussian": plain flow matching from ``x0 = eps`` with the start
+        and goal in-painted as the end waypoints (the FlowMP-style baseline,
+        configs/baselines/franka-flowmp.yaml)
+    canonicalize : bool, default True (the q1 shift). False: the world frame (FlowMP/MPD-style
+        baselines): raw joint angles, the world start and goal, the world map of the robot-base
+        frame (rotation 0; the DataModule needs ``map_frame: world``) and the fixed joint-1
+        interval; not q1-shift equivariant
     p_drop : float in [0, 1], CFG dropout of the map, default 0.1
     lr, weight_decay, warmup_steps : AdamW with linear warm-up then cosine to ``0.1 lr`` at
         ``max_steps`` (1e-3, 0.0, 100)
@@ -166,6 +260,8 @@ class FrankaModule(LightningModule):
         condition_on_limits: bool = False,
         sigma: float = 0.3,
         ot: str = "context",
+        prior: str = "bridge",
+        canonicalize: bool = True,
         p_drop: float = 0.1,
         lr: float = 1e-3,
         weight_decay: float = 0.0,
@@ -180,6 +276,9 @@ class FrankaModule(LightningModule):
         super().__init__()
         if ot not in ("context", "none"):
             raise ValueError(f"ot must be 'context' or 'none', got {ot!r}")
+        check_prior(prior)
+        if not isinstance(canonicalize, bool):
+            raise ValueError(f"canonicalize must be true or false, got {canonicalize!r}")
         if not 0.0 <= p_drop <= 1.0:
             raise ValueError(f"p_drop must lie in [0, 1], got {p_drop}")
         if not 0.0 <= ema_decay < 1.0:
@@ -213,6 +312,9 @@ class FrankaModule(LightningModule):
         """What a planner needs besides the weights."""
         h = self.hparams
         return {
+            "method": "flow",
+            "prior": str(h.get("prior", "bridge")),
+            "canonicalize": bool(h.get("canonicalize", True)),
             "sigma": float(h.sigma),
             "steps": int(h.val_steps),
             "omega": None if h.val_omega is None else float(h.val_omega),
@@ -225,6 +327,23 @@ class FrankaModule(LightningModule):
     def planner_net(self) -> FrankaNet:
         return self.net_ema if self.net_ema is not None else self.net
 
+    @property
+    def canonical(self) -> bool:
+        """Whether the network works in the canonical (q1-shifted) frame."""
+        return bool(self.hparams.get("canonicalize", True))
+
+    def batch_map(self, batch) -> torch.Tensor:
+        """The batch's maps in the network's frame: ``map_canon``, or ``map_world`` when not
+        canonicalizing (a one-line ValueError when the DataModule made the other kind)."""
+        key = "map_canon" if self.canonical else "map_world"
+        if key not in batch:
+            want = "canon" if self.canonical else "world"
+            raise ValueError(
+                f"canonicalize={self.canonical} needs {key} in the batch: set the DataModule's "
+                f"map_frame to {want!r}"
+            )
+        return batch[key]
+
     # -- training --------------------------------------------------------------------------------
     def flow_batch(self, batch, generator: torch.Generator | None = None) -> dict:
         """Algorithm 1 on one batch: network inputs and the regression target (canonical frame).
@@ -233,7 +352,8 @@ class FrankaModule(LightningModule):
         -------
         dict with ``xt`` (B, M, N, 7) float32, ``t`` (B, M), ``ut`` (B, M, N, 7), ``start_canon``,
         ``goal_canon`` (B, 7), ``limits_canon`` (B, 2), ``map_canon`` (B, C, H, W), ``null_mask``
-        (B,) bool, and the floats ``ot_cost_before``, ``ot_cost_after``
+        (B,) bool, and the floats ``ot_cost_before``, ``ot_cost_after``. The ``*_canon`` entries
+        are in the network's frame: the world frame when ``canonicalize`` is False.
         """
         h = self.hparams
         x1_world, start, goal = (
@@ -243,12 +363,11 @@ class FrankaModule(LightningModule):
         )
         B, M, N, d = x1_world.shape
         dev = x1_world.device
-        x1 = joint.canonicalize(x1_world, start).float()
-        s_c = joint.canonicalize(start, start).float()
-        g_c = joint.goal_canon(start, goal).float()
-        lo, hi = joint.q1_limits_canon(start, self.q1_lower, self.q1_upper)
+        x1 = (joint.canonicalize(x1_world, start) if self.canonical else x1_world).float()
+        s_c, g_c, limits = network_inputs(start, goal, self.q1_lower, self.q1_upper, self.canonical)
+        s_c, g_c = s_c.float(), g_c.float()
         eps = torch.randn(B, M, N, d, generator=generator, device=dev)
-        x0 = prior.bridge_from_noise(s_c[:, None, :], g_c[:, None, :], eps, float(h.sigma))
+        x0 = prior_from_noise(h.get("prior", "bridge"), s_c, g_c, eps, float(h.sigma))
         a, b = x0.reshape(B * M, N, d), x1.reshape(B * M, N, d)
         cost_before = coupling.transport_cost(a, b)
         if h.ot == "context":
@@ -266,8 +385,8 @@ class FrankaModule(LightningModule):
             "ut": flow.target_velocity(x0, x1),
             "start_canon": s_c,
             "goal_canon": g_c,
-            "limits_canon": torch.stack([lo, hi], -1).float(),
-            "map_canon": batch["map_canon"].float(),
+            "limits_canon": limits.float(),
+            "map_canon": self.batch_map(batch).float(),
             "null_mask": torch.rand(B, generator=generator, device=dev) < float(h.p_drop),
             "ot_cost_before": float(cost_before),
             "ot_cost_after": float(cost_after),
@@ -319,7 +438,8 @@ class FrankaModule(LightningModule):
 
     # -- planning and validation -----------------------------------------------------------------
     def plan(self, q_start, q_goal, map_canon, eps, *, steps=None, omega="default", net=None):
-        """Plan with the planning weights (EMA when enabled); see :func:`plan_joint`.
+        """Plan with the planning weights (EMA when enabled); see :func:`plan_joint`
+        (``map_canon``: the maps in the network's frame, world maps when not canonicalizing).
 
         Returns (B, K, N, 7) float64 tensor, world frame.
         """
@@ -336,6 +456,8 @@ class FrankaModule(LightningModule):
             pin_endpoints=True,
             q1_lower=self.q1_lower,
             q1_upper=self.q1_upper,
+            prior=h.get("prior", "bridge"),
+            canonicalize=self.canonical,
         )
 
     def checker(self, scene_json: str):
@@ -362,7 +484,7 @@ class FrankaModule(LightningModule):
         eps = torch.randn(B, int(h.val_candidates), int(h.n_waypoints), DOF, generator=g).to(
             self.device
         )
-        x = self.plan(start, goal, batch["map_canon"], eps).cpu().numpy()
+        x = self.plan(start, goal, self.batch_map(batch), eps).cpu().numpy()
         s, gl = start.cpu().numpy(), goal.cpu().numpy()
         for b in range(B):
             m = evaluate(x[b], self.checker(batch["scene_json"][b]), start=s[b], goal=gl[b])
@@ -445,9 +567,67 @@ def load_franka_planner(path):
     kw["multipliers"] = tuple(kw["multipliers"])
     net = FrankaNet(**kw)
     net.load_state_dict(ck["state_dict"])
-    settings = dict(ck["planner"])
+    settings = {"method": "flow", "prior": "bridge", "canonicalize": True}
+    settings.update(ck["planner"])  # files written before the baselines lack the three keys
     settings["q1_lower"], settings["q1_upper"] = (float(v) for v in ck["q1_limits"])
     return net.eval(), settings
+
+
+def plan_with_settings(
+    net: FrankaNet, settings: dict, q_start, q_goal, eps, map_net, *, steps=None
+):
+    """Plan with a loaded planner (:func:`load_franka_planner`): the flow planner
+    (:func:`plan_joint`) or, for ``settings["method"] == "diffusion"``, DDIM
+    (:func:`bflightning.franka.diffusion.ddim_joint`).
+
+    Parameters
+    ----------
+    net, settings : as returned by :func:`load_franka_planner`
+    q_start, q_goal : (B, 7) tensors, world frame; eps : (B, K, N, 7) standard normal noise
+    map_net : (B, C, H, W) tensor, maps in the network's frame (canonical, or world when
+        ``settings["canonicalize"]`` is False)
+    steps : int or None, Euler / DDIM steps (None: the stored ``settings["steps"]``)
+
+    Returns
+    -------
+    x : (B, K, N, 7) float64 tensor, world frame
+    """
+    st = settings
+    steps = int(st["steps"]) if steps is None else int(steps)
+    method = st.get("method", "flow")
+    if method == "diffusion":
+        from bflightning.franka.diffusion import ddim_joint, joint_abar
+
+        return ddim_joint(
+            net,
+            q_start,
+            q_goal,
+            eps,
+            map_net,
+            steps=steps,
+            abar=joint_abar(st),
+            omega=st["omega"],
+            guidance=st.get("guidance"),
+            canonicalize=bool(st.get("canonicalize", False)),
+            q1_lower=st["q1_lower"],
+            q1_upper=st["q1_upper"],
+        )
+    if method != "flow":
+        raise ValueError(f"unknown planner method {method!r}: expected 'flow' or 'diffusion'")
+    return plan_joint(
+        net,
+        q_start,
+        q_goal,
+        eps,
+        map_net,
+        sigma=st["sigma"],
+        steps=steps,
+        omega=st["omega"],
+        q1_lower=st["q1_lower"],
+        q1_upper=st["q1_upper"],
+        prior=st.get("prior", "bridge"),
+        canonicalize=bool(st.get("canonicalize", True)),
+    )
 
 
 def fit_cli(args=None, *, run: bool = True):
@@ -473,6 +653,8 @@ def evaluate_planner(
     seed: int = 0,
     margin: float = 0.0,
     pairs=None,
+    steps: int | None = None,
+    task_indices=None,
 ) -> list[dict]:
     """Plan and score dataset tasks with a saved planner, per task (joint-space metrics).
 
@@ -484,25 +666,36 @@ def evaluate_planner(
     candidates : int, K; seed : int, seeds the noise (``torch.Generator``)
     margin : float, clearance of the collision checker (metres), default 0
     pairs : list of str like "AB", default every pair of the dataset
+    steps : int or None, Euler (flow) or DDIM (diffusion) steps; None: the planner's stored steps
+    task_indices : sequence of int or None, dataset task indices to plan (in this order) instead
+        of ``tasks_per_pair`` / ``pairs``
 
     Returns
     -------
-    list of dict (``pair``, ``split``, ``task_id``, ``valid_rate``, ``success``,
-    ``collision_intensity``), one per task
+    list of dict (``pair``, ``split``, ``task_id``, ``index``, ``valid_rate``, ``success``,
+    ``collision_intensity``, ``time_s``: wall time of planning the K candidates), one per task.
+    Flow planners, diffusion planners and world-frame baselines are planned as stored in their
+    settings (:func:`plan_with_settings`).
     """
     from bflightning.franka.collision import FrankaCollisionChecker
     from bflightning.franka.data import load_dataset
-    from bflightning.franka.datamodule import franka_canonical_maps
+    from bflightning.franka.datamodule import franka_canonical_maps, franka_world_maps
     from bflightning.franka.metrics import evaluate
 
     net, st = load_franka_planner(checkpoint)
     d = load_dataset(data)
     pair = np.char.add(d.start_region.astype(str), d.goal_region.astype(str))
-    want = sorted(set(pair.tolist())) if pairs is None else list(pairs)
-    idx = np.concatenate([np.flatnonzero(pair == p)[: int(tasks_per_pair)] for p in want]).astype(
-        int
-    )
-    maps = franka_canonical_maps(
+    if task_indices is not None:
+        idx = np.asarray(task_indices, dtype=int).reshape(-1)
+        if idx.size and (idx.min() < 0 or idx.max() >= len(pair)):
+            raise ValueError(f"task_indices must lie in [0, {len(pair)}), got {idx.tolist()}")
+    else:
+        want = sorted(set(pair.tolist())) if pairs is None else list(pairs)
+        idx = np.concatenate(
+            [np.flatnonzero(pair == p)[: int(tasks_per_pair)] for p in want]
+        ).astype(int)
+    map_fn = franka_canonical_maps if st.get("canonicalize", True) else franka_world_maps
+    maps = map_fn(
         d.scenes,
         d.scene_index[idx],
         d.starts[idx],
@@ -517,18 +710,17 @@ def evaluate_planner(
         eps = torch.randn(
             1, int(candidates), net.n_waypoints, DOF, generator=g, dtype=torch.float64
         )
-        x = plan_joint(
+        t0 = time.perf_counter()
+        x = plan_with_settings(
             net,
+            st,
             torch.from_numpy(d.starts[i][None]),
             torch.from_numpy(d.goals[i][None]),
             eps,
             torch.from_numpy(maps[j][None]),
-            sigma=st["sigma"],
-            steps=st["steps"],
-            omega=st["omega"],
-            q1_lower=st["q1_lower"],
-            q1_upper=st["q1_upper"],
+            steps=steps,
         )[0].numpy()
+        elapsed = time.perf_counter() - t0
         s = int(d.scene_index[i])
         if s not in checkers:
             checkers[s] = FrankaCollisionChecker(d.scenes[s], margin=float(margin))
@@ -538,9 +730,11 @@ def evaluate_planner(
                 "pair": str(pair[i]),
                 "split": str(d.split[i]),
                 "task_id": int(d.task_id[i]),
+                "index": int(i),
                 "valid_rate": m.valid_rate,
                 "success": float(m.success),
                 "collision_intensity": m.collision_intensity,
+                "time_s": float(elapsed),
             }
         )
     return rows
@@ -554,7 +748,11 @@ def planner_from_lightning_checkpoint(ckpt, out, *, info: dict | None = None) ->
         raise ValueError(f"checkpoint not found: {ckpt}")
     raw = torch.load(ckpt, map_location="cpu", weights_only=True)
     hp = {k: v for k, v in raw["hyper_parameters"].items() if not k.startswith("_")}
-    module = FrankaModule(**hp)
+    if "diffusion_steps" in hp:
+        from bflightning.franka.diffusion import FrankaDiffusionModule as cls
+    else:
+        cls = FrankaModule
+    module = cls(**hp)
     module.load_state_dict(raw["state_dict"])
     meta = {"global_step": int(raw.get("global_step", -1)), "source": ckpt.name}
     meta.update(info or {})

@@ -1,0 +1,302 @@
+"""FlowMP- and MPD-style Franka baselines (issue 6): world frame, Gaussian prior, DDIM."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from bflightning.franka import joint
+from bflightning.franka.datamodule import (
+    FrankaDataModule,
+    franka_canonical_maps,
+    franka_world_maps,
+)
+from bflightning.franka.diffusion import (
+    FrankaDiffusionModule,
+    ddim_joint,
+    guide_joint,
+    joint_abar,
+    joint_limit_cost,
+)
+from bflightning.franka.module import (
+    Q1_LOWER,
+    Q1_UPPER,
+    FrankaModule,
+    evaluate_planner,
+    fit_cli,
+    load_franka_planner,
+    plan_joint,
+)
+from bflightning.franka.network import FrankaNet
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "fixtures" / "data" / "franka-tiny"
+SMALL_NET = {"base_width": 8, "cond_dim": 32, "map_width": 8}
+Q_START = np.array([0.7, -0.3, 0.1, -2.2, 0.05, 1.9, 0.8])
+Q_GOAL = np.array([-1.2, 0.2, -0.1, -1.8, -0.1, 2.1, 0.3])
+TINY_DATA = [
+    "--data.init_args.path=fixtures/data/franka-tiny",
+    "--data.init_args.tasks_per_batch=3",
+    "--data.init_args.trajectories_per_task=4",
+    "--data.init_args.val_train_tasks=1",
+    "--data.init_args.val_eval_tasks=3",
+    "--model.init_args.val_candidates=4",
+]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _net() -> FrankaNet:
+    net = FrankaNet(**SMALL_NET).double()
+    with torch.no_grad():
+        net.null_embedding.normal_(generator=torch.Generator().manual_seed(0))
+    return net.eval()
+
+
+def _tiny_batch(map_frame: str, M: int = 4):
+    from bflightning.franka.data import load_dataset
+
+    d = load_dataset(TINY)
+    idx = np.flatnonzero(d.split == "train")
+    fn = franka_canonical_maps if map_frame == "canon" else franka_world_maps
+    key = "map_canon" if map_frame == "canon" else "map_world"
+    return {
+        "x1_world": torch.from_numpy(d.trajectories[idx, :M].astype(np.float64)),
+        "start": torch.from_numpy(d.starts[idx]),
+        "goal": torch.from_numpy(d.goals[idx]),
+        key: torch.from_numpy(fn(d.scenes, d.scene_index[idx], d.starts[idx])),
+        "task_id": torch.from_numpy(d.task_id[idx]),
+    }
+
+
+def _plan_flow(net, scene, qs, qg, eps, canonicalize):
+    fn = franka_canonical_maps if canonicalize else franka_world_maps
+    m = fn([scene], np.array([0]), qs[None])
+    return plan_joint(
+        net,
+        torch.from_numpy(qs[None]),
+        torch.from_numpy(qg[None]),
+        eps,
+        torch.from_numpy(m),
+        sigma=0.3,
+        steps=3,
+        prior="gaussian",
+        canonicalize=canonicalize,
+    )
+
+
+def _plan_ddim(net, scene, qs, qg, eps, canonicalize, guided=True):
+    fn = franka_canonical_maps if canonicalize else franka_world_maps
+    m = fn([scene], np.array([0]), qs[None])
+    st = {"diffusion_steps": 20, "beta_schedule": "cosine"}
+    # the joint-limit guidance uses the robot's fixed limits: it breaks the symmetry on its own
+    guidance = FrankaDiffusionModule(**SMALL_NET).guidance_settings() if guided else None
+    return ddim_joint(
+        net,
+        torch.from_numpy(qs[None]),
+        torch.from_numpy(qg[None]),
+        eps,
+        torch.from_numpy(m),
+        steps=4,
+        abar=joint_abar(st),
+        guidance=guidance,
+        canonicalize=canonicalize,
+    )
+
+
+# -- frames ------------------------------------------------------------------------------------
+def test_world_map_is_the_canonical_map_of_rotation_zero_and_turns_with_the_scene():
+    from bflightning.franka.scene import canonical_map, default_scene
+
+    sc = default_scene()
+    qs = Q_START.copy()
+    w = franka_world_maps([sc], np.array([0]), qs[None])[0]
+    np.testing.assert_array_equal(w, canonical_map(sc, np.zeros(7), resolution=32))
+    # the canonical map of a start at q1 differs from the world map (the rotation by -q1)
+    assert not np.array_equal(w, franka_canonical_maps([sc], np.array([0]), qs[None])[0])
+    # a world map does not depend on the start
+    qs2 = joint.shift_q1(torch.from_numpy(qs), 1.0).numpy()
+    np.testing.assert_array_equal(w, franka_world_maps([sc], np.array([0]), qs2[None])[0])
+
+
+def _plan_ddim_prior(*args):
+    return _plan_ddim(*args, guided=False)
+
+
+@pytest.mark.parametrize("planner", [_plan_flow, _plan_ddim_prior], ids=["flowmp", "mpd-prior"])
+def test_world_frame_planners_are_not_q1_shift_equivariant(planner):
+    # plan a task, then the same task with the scene turned by a quarter turn and q1 shifted by
+    # it (same noise): a canonical planner gives the shifted plan (control), a world one does not
+    from bflightning.franka.scene import default_scene
+
+    net, sc, a = _net(), default_scene(), math.pi / 2
+    eps = torch.randn(1, 3, net.n_waypoints, 7, generator=torch.Generator().manual_seed(1))
+    eps = eps.double()
+    qs, qg = Q_START, Q_GOAL
+    qs_a = joint.shift_q1(torch.from_numpy(qs), a).numpy()
+    qg_a = joint.shift_q1(torch.from_numpy(qg), a).numpy()
+    err = {}
+    for canonicalize in (True, False):
+        x0 = planner(net, sc, qs, qg, eps, canonicalize)
+        x1 = planner(net, sc.rotated(a), qs_a, qg_a, eps, canonicalize)
+        err[canonicalize] = float((x1 - joint.shift_q1(x0, a)).abs().max())
+    assert err[True] < 1e-9, err  # the canonical twin is equivariant: the test can tell
+    assert err[False] > 1e-3, err  # the world-frame baseline is not
+
+
+@pytest.mark.parametrize("planner", [_plan_flow, _plan_ddim], ids=["flowmp", "mpd"])
+def test_world_frame_plans_hit_the_endpoints_exactly(planner):
+    net = _net()
+    eps = torch.randn(1, 4, net.n_waypoints, 7, generator=torch.Generator().manual_seed(2))
+    from bflightning.franka.scene import default_scene
+
+    x = planner(net, default_scene(), Q_START, Q_GOAL, eps.double(), False)
+    assert x.shape == (1, 4, 64, 7) and x.dtype == torch.float64
+    assert torch.equal(x[0, :, 0], torch.from_numpy(Q_START)[None].expand(4, 7))
+    assert torch.equal(x[0, :, -1], torch.from_numpy(Q_GOAL)[None].expand(4, 7))
+
+
+def test_flow_batch_world_frame_gaussian_prior_no_ot():
+    batch = _tiny_batch("world")
+    m = FrankaModule(prior="gaussian", canonicalize=False, ot="none", ema_decay=0.0, **SMALL_NET)
+    fb = m.flow_batch(batch, generator=torch.Generator().manual_seed(3))
+    B, M, N, d = batch["x1_world"].shape
+    # the network sees the world start and goal, the robot's fixed joint-1 interval
+    np.testing.assert_array_equal(fb["start_canon"].numpy(), batch["start"].float().numpy())
+    np.testing.assert_array_equal(fb["goal_canon"].numpy(), batch["goal"].float().numpy())
+    np.testing.assert_allclose(
+        fb["limits_canon"].numpy(), np.tile([Q1_LOWER, Q1_UPPER], (B, 1)), atol=1e-6
+    )
+    assert fb["ot_cost_after"] == fb["ot_cost_before"]
+    # x0 = eps with the world start and goal in-painted; x1 = the raw (world) experts
+    x0 = fb["xt"] - fb["t"][..., None, None] * fb["ut"]
+    np.testing.assert_allclose(
+        x0[:, :, 0].numpy(), fb["start_canon"][:, None].expand(B, M, d).numpy(), atol=1e-5
+    )
+    np.testing.assert_allclose(
+        x0[:, :, -1].numpy(), fb["goal_canon"][:, None].expand(B, M, d).numpy(), atol=1e-5
+    )
+    x1 = fb["xt"] + (1 - fb["t"])[..., None, None] * fb["ut"]
+    np.testing.assert_allclose(x1.numpy(), batch["x1_world"].float().numpy(), atol=1e-5)
+    # interior of x0 is standard normal, not a bridge around the straight line
+    assert abs(float(x0[:, :, 1:-1].std()) - 1.0) < 0.1
+
+
+def test_diffusion_batch_inpaints_world_endpoints():
+    batch = _tiny_batch("world")
+    m = FrankaDiffusionModule(ema_decay=0.0, **SMALL_NET)
+    db = m.diffusion_batch(batch, generator=torch.Generator().manual_seed(0))
+    B, M = batch["x1_world"].shape[:2]
+    assert torch.equal(db["xk"][:, :, 0], batch["start"].float()[:, None].expand(B, M, 7))
+    assert torch.equal(db["xk"][:, :, -1], batch["goal"].float()[:, None].expand(B, M, 7))
+    assert torch.all((db["t"] > 0) & (db["t"] <= 1))
+    loss = m.training_step(batch, 0)
+    assert torch.isfinite(loss)
+
+
+def test_joint_limit_guidance_moves_violations_inside_and_keeps_ends():
+    from bflightning.franka.robot import load_panda
+
+    lim = load_panda().limits
+    lo, hi = torch.tensor(lim.lower), torch.tensor(lim.upper)
+    x = torch.linspace(0, 1, 16, dtype=torch.float64)[:, None] * (hi - lo) + lo
+    x = x[None, None].clone()
+    x[0, 0, 5, 3] = float(hi[3]) + 0.3  # joint 4 past its upper limit
+    before = float(joint_limit_cost(x, lo, hi))
+    y = guide_joint(
+        x, lo, hi, limit_weight=10.0, smooth_weight=0.0, guide_steps=5, lr=0.05, max_step=0.1
+    )
+    assert float(joint_limit_cost(y, lo, hi)) < before
+    assert torch.equal(y[..., 0, :], x[..., 0, :]) and torch.equal(y[..., -1, :], x[..., -1, :])
+    assert float((y - x).norm(dim=-1).max()) <= 5 * 0.1 + 1e-12  # clipped steps
+
+
+# -- defaults and bad input --------------------------------------------------------------------
+def test_default_module_is_the_canonical_bridge_planner():
+    m = FrankaModule(**SMALL_NET)
+    assert m.hparams.prior == "bridge" and m.hparams.canonicalize is True
+    st = m.planner_settings()
+    assert (st["method"], st["prior"], st["canonicalize"]) == ("flow", "bridge", True)
+    _, shipped = load_franka_planner(ROOT / "fixtures" / "checkpoints" / "franka-small.pt")
+    assert (shipped["method"], shipped["prior"], shipped["canonicalize"]) == (
+        "flow",
+        "bridge",
+        True,
+    )
+
+
+def test_bad_input_is_one_line_valueerror():
+    cases = [
+        (lambda: FrankaModule(prior="laplace"), "prior"),
+        (lambda: FrankaModule(canonicalize="yes"), "canonicalize"),
+        (lambda: FrankaDataModule(map_frame="polar"), "map_frame"),
+        (lambda: FrankaDiffusionModule(beta_schedule="sqrt"), "beta_schedule"),
+        (lambda: FrankaDiffusionModule(val_steps=200, diffusion_steps=100), "val_steps"),
+        (
+            lambda: FrankaModule(canonicalize=False, **SMALL_NET).flow_batch(_tiny_batch("canon")),
+            "map_frame",
+        ),
+    ]
+    for fn, word in cases:
+        with pytest.raises(ValueError, match=word) as e:
+            fn()
+        assert "\n" not in str(e.value)
+
+
+# -- configs: fast_dev_run, export, evaluation -------------------------------------------------
+@pytest.mark.parametrize(
+    "name,cls,method",
+    [
+        ("franka-flowmp.yaml", FrankaModule, "flow"),
+        ("franka-mpd.yaml", FrankaDiffusionModule, "diffusion"),
+    ],
+)
+def test_baseline_config_fast_dev_run_exports_and_evaluates(
+    name, cls, method, tmp_path, monkeypatch
+):
+    monkeypatch.chdir(ROOT)
+    cli = fit_cli(
+        [
+            "fit",
+            "--config",
+            f"configs/baselines/{name}",
+            "--trainer.fast_dev_run=true",
+            f"--trainer.default_root_dir={tmp_path}",
+            f"--trainer.logger.init_args.save_dir={tmp_path}",
+            *TINY_DATA,
+        ]
+    )
+    assert type(cli.model) is cls and cli.model.canonical is False
+    metrics = cli.trainer.callback_metrics
+    assert torch.isfinite(metrics["train/loss"])
+    for k in ("val/train/valid_rate", "val/eval/valid_rate"):
+        assert 0.0 <= float(metrics[k]) <= 1.0
+    (ck,) = tmp_path.rglob("franka-planner.pt")
+    raw = torch.load(ck, weights_only=True)
+    assert raw["planner"]["method"] == method and raw["planner"]["canonicalize"] is False
+    rows = evaluate_planner(ck, TINY, tasks_per_pair=1, candidates=2, pairs=["AB", "BC"], steps=2)
+    assert [r["pair"] for r in rows] == ["AB", "BC"]
+    for r in rows:
+        assert 0.0 <= r["valid_rate"] <= 1.0 and r["time_s"] > 0
+
+
+def test_diffusion_module_round_trips_through_a_lightning_checkpoint(tmp_path):
+    from bflightning.franka.module import planner_from_lightning_checkpoint
+
+    m = FrankaDiffusionModule(ema_decay=0.9, cost_guidance=False, **SMALL_NET)
+    assert "sigma" not in m.hparams and "prior" not in m.hparams
+    raw = {"hyper_parameters": dict(m.hparams), "state_dict": m.state_dict(), "global_step": 3}
+    torch.save(raw, tmp_path / "last.ckpt")
+    out = planner_from_lightning_checkpoint(tmp_path / "last.ckpt", tmp_path / "p.pt")
+    net, st = load_franka_planner(out)
+    assert st["method"] == "diffusion" and st["guidance"] is None and st["steps"] == 15
