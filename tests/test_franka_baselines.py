@@ -300,3 +300,25 @@ def test_diffusion_module_round_trips_through_a_lightning_checkpoint(tmp_path):
     out = planner_from_lightning_checkpoint(tmp_path / "last.ckpt", tmp_path / "p.pt")
     net, st = load_franka_planner(out)
     assert st["method"] == "diffusion" and st["guidance"] is None and st["steps"] == 15
+
+
+def test_table_task_sets_and_summary_on_the_tiny_fixture(tmp_path):
+    from bflightning.franka.data import load_dataset
+    from bflightning.franka.table import evaluate_table, markdown, task_sets
+
+    d = load_dataset(TINY)
+    sets = task_sets(TINY, val_train_tasks=1, seed=0)
+    dm = FrankaDataModule(path=str(TINY), val_train_tasks=1, val_eval_tasks=0, seed=0)
+    dm.setup()
+    assert sets["in-dist"] == dm.val_train_idx.tolist()  # the tasks the DataModule held out
+    assert all(d.split[i] == "eval" for i in sets["unseen"]) and len(sets["unseen"]) == 3
+    ck = ROOT / "fixtures" / "checkpoints" / "franka-small.pt"
+    small = {"in-dist": sets["in-dist"], "unseen": sets["unseen"][:1]}
+    table = evaluate_table(
+        [("bf", ck, [2])], TINY, candidates=2, n_boot=50, sets=small, out=tmp_path
+    )
+    assert [(r["set"], r["tasks"]) for r in table] == [("in-dist", 1), ("unseen", 1)]
+    for r in table:
+        lo, hi = r["valid_rate_ci"]
+        assert lo <= r["valid_rate"] <= hi and r["time_ms_median"] > 0
+    assert (tmp_path / "bf-s2.json").exists() and "| bf | 2 |" in markdown(table)

@@ -35,7 +35,13 @@ from torch.utils.data import DataLoader, Dataset
 
 from bflightning.datamodule import TaskBatchSampler
 
-__all__ = ["FrankaDataModule", "franka_canonical_maps", "franka_world_maps", "DEFAULT_HEIGHTS"]
+__all__ = [
+    "FrankaDataModule",
+    "franka_canonical_maps",
+    "franka_world_maps",
+    "validation_split",
+    "DEFAULT_HEIGHTS",
+]
 
 MAP_FRAMES = ("canon", "world")
 
@@ -87,6 +93,29 @@ def franka_world_maps(
         resolution=resolution,
         heights=heights,
     )
+
+
+def validation_split(split, val_train_tasks: int, val_eval_tasks: int, seed: int):
+    """The DataModule's task split: training tasks, held-out training tasks, validated eval tasks.
+
+    Parameters
+    ----------
+    split : (T,) str array of the dataset ("train": start in A, "eval": start in B, C, D)
+    val_train_tasks : int, training tasks held out (at most all but one)
+    val_eval_tasks : int, evaluation tasks validated
+    seed : int, seeds ``np.random.default_rng`` (the DataModule's ``seed``)
+
+    Returns
+    -------
+    train_idx, val_train_idx, val_eval_idx : sorted int arrays of dataset task indices
+    """
+    split = np.asarray(split)
+    rng = np.random.default_rng(int(seed))
+    held = rng.permutation(np.flatnonzero(split == "train"))
+    n_held = min(int(val_train_tasks), max(len(held) - 1, 0))
+    ev = np.flatnonzero(split == "eval")
+    val_eval = np.sort(rng.permutation(ev)[: int(val_eval_tasks)])
+    return np.sort(held[n_held:]), np.sort(held[:n_held]), val_eval
 
 
 class _TrainTasks(Dataset):
@@ -208,16 +237,11 @@ class FrankaDataModule(LightningDataModule):
         if self._ready:
             return
         d = self._load()
-        rng = np.random.default_rng(self.seed)
-        train = np.flatnonzero(d.split == "train")
-        if train.size == 0:
+        if not np.any(d.split == "train"):
             raise ValueError(f"dataset {self.path} has no training tasks (starts in region A)")
-        held = rng.permutation(train)
-        n_held = min(self.val_train_tasks, max(len(held) - 1, 0))
-        self.val_train_idx = np.sort(held[:n_held])
-        self.train_idx = np.sort(held[n_held:])
-        ev = np.flatnonzero(d.split == "eval")
-        self.val_eval_idx = np.sort(rng.permutation(ev)[: self.val_eval_tasks])
+        self.train_idx, self.val_train_idx, self.val_eval_idx = validation_split(
+            d.split, self.val_train_tasks, self.val_eval_tasks, self.seed
+        )
         T = len(d.starts)
         self.maps = np.zeros(
             (T, len(self.map_heights), self.map_resolution, self.map_resolution), np.float32

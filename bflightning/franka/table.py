@@ -1,0 +1,158 @@
+"""The Franka comparison of issue 6 (docs/results-franka.md): saved planners on one task protocol.
+
+Every planner is scored by :func:`bflightning.franka.module.evaluate_planner` on the same tasks in
+the same order with the same noise (one ``torch.Generator`` seeded with ``seed``, K candidates
+per task), so methods differ only in their weights and sampler:
+
+- ``in-dist``: the training-split tasks (start in A) that the DataModule held out of training
+  (:func:`bflightning.franka.datamodule.validation_split` with the config's ``val_train_tasks``
+  and ``seed``); the dataset has no A-start evaluation tasks;
+- ``unseen``: every evaluation task (start in B, C or D: the zero-shot transfer);
+- ``seen`` (optional, ``--seen``): the A-start tasks the planners were trained on.
+
+Per row: valid rate and success rate (means over tasks) with 95% percentile bootstrap intervals
+over tasks (:func:`bflightning.evaluation.bootstrap_ci`, seeded) and the median planning time
+per task (K candidates, one batched call).
+
+Command line::
+
+    OMP_NUM_THREADS=1 python -m bflightning.franka.table --data data/franka-small \\
+        --planner bridgeflow=runs/.../franka-planner.pt@2,10 --planner mpd=...@15 \\
+        --candidates 16 --out runs/franka-table/eval
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["task_sets", "summarize_rows", "evaluate_table", "markdown", "main"]
+
+
+def task_sets(data, *, val_train_tasks: int = 6, seed: int = 0, seen: bool = False) -> dict:
+    """``{"in-dist": held-out A-start task indices, "unseen": B/C/D-start task indices}``, plus
+    ``"seen"`` (the A-start training tasks) when ``seen``."""
+    from bflightning.franka.data import load_dataset
+    from bflightning.franka.datamodule import validation_split
+
+    d = load_dataset(data)
+    train, held, _ = validation_split(d.split, val_train_tasks, 0, seed)
+    sets = {"in-dist": held.tolist(), "unseen": np.flatnonzero(d.split == "eval").tolist()}
+    if seen:
+        sets["seen"] = train.tolist()
+    return sets
+
+
+def summarize_rows(rows, *, n_boot: int = 1000, seed: int = 0) -> dict:
+    """Means, 95% bootstrap intervals over tasks and the median time of per-task rows."""
+    from bflightning.evaluation import bootstrap_ci
+
+    out = {"tasks": len(rows)}
+    for k in ("valid_rate", "success"):
+        v = np.array([r[k] for r in rows], dtype=np.float64)
+        out[k] = float(np.mean(v))
+        out[f"{k}_ci"] = list(bootstrap_ci(v, rng=np.random.default_rng(seed), n_boot=n_boot))
+    out["time_ms_median"] = 1e3 * float(np.median([r["time_s"] for r in rows]))
+    return out
+
+
+def evaluate_table(
+    planners, data, *, candidates: int = 16, seed: int = 0, n_boot: int = 1000, sets=None, out=None
+) -> list[dict]:
+    """Score every ``(name, checkpoint, steps)`` of ``planners`` on every task set.
+
+    Parameters
+    ----------
+    planners : list of (str, path, list of int) tuples
+    data : dataset path; candidates : int, K; seed : int, noise and bootstrap seed
+    sets : dict of name -> task indices (default :func:`task_sets`)
+    out : directory or None; per-task rows are written to ``<out>/<name>-s<steps>.json``
+
+    Returns
+    -------
+    list of dict, one per planner x steps x set (:func:`summarize_rows` plus ``method``,
+    ``steps``, ``set``)
+    """
+    import bflightning.franka.diffusion  # noqa: F401  (loaded once, before any planner runs)
+    from bflightning.franka.module import evaluate_planner
+
+    sets = task_sets(data, seed=seed) if sets is None else sets
+    table = []
+    for name, ck, steps_list in planners:
+        for steps in steps_list:
+            per_set = {}
+            for set_name, idx in sets.items():
+                rows = evaluate_planner(
+                    ck, data, candidates=candidates, seed=seed, steps=steps, task_indices=idx
+                )
+                per_set[set_name] = rows
+                summary = summarize_rows(rows, n_boot=n_boot, seed=seed)
+                table.append({"method": name, "steps": int(steps), "set": set_name, **summary})
+                print(json.dumps(table[-1]), flush=True)
+            if out is not None:
+                Path(out).mkdir(parents=True, exist_ok=True)
+                Path(out, f"{name}-s{steps}.json").write_text(json.dumps(per_set))
+    return table
+
+
+def markdown(table) -> str:
+    """Valid rate / success with intervals, in-distribution and unseen side by side."""
+    key = {}
+    for r in table:
+        key.setdefault((r["method"], r["steps"]), {})[r["set"]] = r
+    names = ["in-dist", "unseen"] + (["seen"] if any(r["set"] == "seen" for r in table) else [])
+    head = " | ".join(f"{n} valid | {n} success" for n in names)
+    lines = [
+        f"| method | steps | {head} | time/task (ms) |",
+        "|---|---|" + "---|---|" * len(names) + "---|",
+    ]
+
+    def cell(r, k):
+        lo, hi = r[f"{k}_ci"]
+        return f"{r[k]:.3f} [{lo:.2f}, {hi:.2f}]"
+
+    for (m, s), by in key.items():
+        rs = [by.get(n) for n in names]
+        cells = [cell(r, k) if r else "-" for r in rs for k in ("valid_rate", "success")]
+        t = next(r for r in rs[::-1] if r)["time_ms_median"]
+        lines.append(f"| {m} | {s} | " + " | ".join(cells) + f" | {t:.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--planner", action="append", required=True, help="name=path@s1,s2")
+    ap.add_argument("--candidates", type=int, default=16)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n-boot", type=int, default=1000)
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--seen", action="store_true", help="also score the A-start training tasks")
+    a = ap.parse_args(argv)
+    planners = []
+    for spec in a.planner:
+        name, sep, rest = spec.partition("=")
+        path, at, steps = rest.rpartition("@")
+        if not sep or not at or not name:
+            raise ValueError(f"--planner must look like name=path@2,10, got {spec!r}")
+        planners.append((name, path, [int(s) for s in steps.split(",")]))
+    sets = task_sets(a.data, seed=a.seed, seen=a.seen)
+    table = evaluate_table(
+        planners,
+        a.data,
+        candidates=a.candidates,
+        seed=a.seed,
+        n_boot=a.n_boot,
+        sets=sets,
+        out=a.out,
+    )
+    if a.out is not None:
+        Path(a.out, "table.json").write_text(json.dumps(table))
+    print(markdown(table))
+
+
+if __name__ == "__main__":
+    main()
