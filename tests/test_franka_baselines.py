@@ -322,3 +322,23 @@ def test_table_task_sets_and_summary_on_the_tiny_fixture(tmp_path):
         lo, hi = r["valid_rate_ci"]
         assert lo <= r["valid_rate"] <= hi and r["time_ms_median"] > 0
     assert (tmp_path / "bf-s2.json").exists() and "| bf | 2 |" in markdown(table)
+
+
+def test_ddim_x0_clip_keeps_a_random_network_inside_the_joint_limits():
+    from bflightning.franka.robot import load_panda
+    from bflightning.franka.scene import default_scene
+
+    lim = load_panda().limits
+    net = _net()
+    eps = torch.randn(1, 4, net.n_waypoints, 7, generator=torch.Generator().manual_seed(4)).double()
+    m = torch.from_numpy(franka_world_maps([default_scene()], np.array([0]), Q_START[None]))
+    kw = dict(steps=4, abar=joint_abar({"diffusion_steps": 20, "beta_schedule": "cosine"}))
+    q = torch.from_numpy(Q_START[None]), torch.from_numpy(Q_GOAL[None])
+    free = ddim_joint(net, *q, eps, m, **kw)
+    x = ddim_joint(net, *q, eps, m, x0_clip=[list(lim.lower), list(lim.upper)], **kw)
+    lo, hi = torch.tensor(lim.lower), torch.tensor(lim.upper)
+    assert not bool(((free >= lo) & (free <= hi)).all())  # unclipped: a random net leaves them
+    assert bool(((x >= lo) & (x <= hi)).all())
+    assert torch.equal(x[0, :, 0], q[0].expand(4, 7)) and torch.equal(
+        x[0, :, -1], q[1].expand(4, 7)
+    )

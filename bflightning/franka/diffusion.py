@@ -12,7 +12,8 @@ same network, data, map and CFG conditioning as the joint-space BridgeFlow
 - **sampling** (:func:`ddim_joint`): deterministic DDIM (eta = 0) on ``steps`` of the ``T``
   training steps, endpoints in-painted after every update, CFG by
   :func:`bflightning.cfg.guided_velocity` on the predicted noise, and **cost guidance** after
-  every DDIM update: ``guide_steps`` gradient steps on
+  every DDIM update (after clamping the predicted clean trajectory to the joint limits,
+  MPD's ``clip_denoised``): ``guide_steps`` gradient steps on
   ``limit_weight * joint_limit_cost + smooth_weight * smoothness_cost``, each waypoint's step
   clipped to ``max_step`` radians. The cost has **no collision term**: a differentiable collision
   cost of the arm (torch FK plus a link-sphere to box distance) is not implemented, so the
@@ -156,6 +157,7 @@ def ddim_joint(
     canonicalize: bool = False,
     q1_lower: float = -2.9671,
     q1_upper: float = 2.9671,
+    x0_clip=None,
     frame: str = "world",
 ):
     """DDIM sampling (eta = 0) of joint-space tasks with endpoint in-painting, CFG and guidance.
@@ -174,6 +176,9 @@ def ddim_joint(
         limits), or None for no cost guidance (the "MPD prior")
     canonicalize : bool, default False (world frame, as the paper's MPD)
     q1_lower, q1_upper : joint-1 limits fed to a network with ``condition_on_limits``
+    x0_clip : None or ``(lower, upper)``, two sequences of 7 joint limits (radians): clamp the
+        predicted clean trajectory ``x0_hat`` to them (world frame) at every step, MPD's
+        ``clip_denoised`` (its data are normalised so that the joint limits are [-1, 1])
     frame : "world" (default) or "canon", the frame of the result
 
     Returns
@@ -224,6 +229,13 @@ def ddim_joint(
             a = abar[k]
             a_prev = abar[ks[j + 1]] if j + 1 < len(ks) else torch.tensor(1.0, dtype=torch.float64)
             x0_hat = (x - torch.sqrt(1 - a) * e) / torch.sqrt(a)
+            if x0_clip is not None:
+                x0w = network_frame_to(x0_hat, q_start, canonicalize, "world")
+                lo, hi = (torch.as_tensor(v, dtype=x0w.dtype) for v in x0_clip)
+                x0w = torch.maximum(torch.minimum(x0w, hi), lo)
+                x0_hat = network_frame_to(x0w, q_start, False, "canon") if canonicalize else x0w
+                # keep eps consistent with the clipped x0 (as DDIM with clip_sample does)
+                e = (x - torch.sqrt(a) * x0_hat) / torch.sqrt(1 - a)
             x = torch.sqrt(a_prev) * x0_hat + torch.sqrt(1 - a_prev) * e
             x = inpaint_joint_endpoints(x, s_n, g_n)
             if g_kw is not None:
@@ -259,6 +271,8 @@ class FrankaDiffusionModule(FrankaModule):
     guide_lr : float, gradient scale (default 0.01)
     max_step : float, clip of each waypoint's guidance step, radians (default 0.05)
     limit_clearance : float >= 0, radians the joint-limit hinge keeps inside the limits (0.02)
+    clip_x0 : bool, clamp the predicted clean trajectory to the joint limits at every DDIM step
+        (MPD's ``clip_denoised``), default True
     """
 
     def __init__(
@@ -282,6 +296,7 @@ class FrankaDiffusionModule(FrankaModule):
         guide_lr: float = 0.01,
         max_step: float = 0.05,
         limit_clearance: float = 0.02,
+        clip_x0: bool = True,
         p_drop: float = 0.1,
         lr: float = 1e-3,
         weight_decay: float = 0.0,
@@ -361,6 +376,12 @@ class FrankaDiffusionModule(FrankaModule):
             "upper": list(self.joint_upper),
         }
 
+    def x0_clip(self):
+        """``[lower, upper]`` joint limits for :func:`ddim_joint`'s ``x0_clip``, or None."""
+        if not self.hparams.get("clip_x0", True):
+            return None
+        return [list(self.joint_lower), list(self.joint_upper)]
+
     def planner_settings(self) -> dict:
         """What :func:`ddim_joint` needs besides the weights (stored in ``franka-planner.pt``)."""
         h = self.hparams
@@ -370,6 +391,7 @@ class FrankaDiffusionModule(FrankaModule):
             "diffusion_steps": int(h.diffusion_steps),
             "beta_schedule": str(h.beta_schedule),
             "guidance": self.guidance_settings(),
+            "x0_clip": self.x0_clip(),
             "steps": int(h.val_steps),
             "omega": None if h.val_omega is None else float(h.val_omega),
             "map_heights": [float(x) for x in h.map_heights],
@@ -454,4 +476,5 @@ class FrankaDiffusionModule(FrankaModule):
             canonicalize=self.canonical,
             q1_lower=self.q1_lower,
             q1_upper=self.q1_upper,
+            x0_clip=self.x0_clip(),
         )

@@ -608,6 +608,7 @@ def plan_with_settings(
             abar=joint_abar(st),
             omega=st["omega"],
             guidance=st.get("guidance"),
+            x0_clip=st.get("x0_clip"),
             canonicalize=bool(st.get("canonicalize", False)),
             q1_lower=st["q1_lower"],
             q1_upper=st["q1_upper"],

@@ -46,6 +46,7 @@ model:
     guide_lr: 0.01
     max_step: 0.05
     limit_clearance: 0.02
+    clip_x0: true           # clamp x0_hat to the joint limits (MPD clip_denoised)
     p_drop: 0.1
     ema_decay: 0.995
     lr: 0.001
