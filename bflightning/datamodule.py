@@ -163,13 +163,16 @@ class PlannerDataModule(LightningDataModule):
     map_channels : list of "occupancy" / "sdf", default both
     seed : int, seeds the split and the batch sampler (explicit generators, no global seeding)
     num_workers : int, DataLoader workers, default 0 (the batches are views of arrays in memory)
+    canonicalize : bool, default True; False builds world-frame maps (one per scene, the window
+        of :mod:`bflightning.frames`) for ``BridgeFlowModule(canonicalize=False)``; ``bf fit``
+        links this to the model's ``canonicalize``
     """
 
     def __init__(self, path: str = "fixtures/data/pointmass2d-tiny", tasks_per_batch: int = 16,
                  trajectories_per_task: int = 16, batches_per_epoch: int = 500,
                  val_train_tasks: int = 16, val_unseen_tasks: int = 16, map_size: float = 3.0,
                  map_resolution: int = 64, map_channels: list[str] | tuple[str, ...] = MAP_CHANNELS,
-                 seed: int = 0, num_workers: int = 0):
+                 seed: int = 0, num_workers: int = 0, canonicalize: bool = True):
         super().__init__()
         bad = [c for c in map_channels if c not in MAP_CHANNELS]
         if bad or not map_channels:
@@ -181,6 +184,7 @@ class PlannerDataModule(LightningDataModule):
         self.map_size, self.map_resolution = float(map_size), int(map_resolution)
         self.map_channels = tuple(map_channels)
         self.seed, self.num_workers = seed, num_workers
+        self.canonicalize = bool(canonicalize)
         self.data = None
         self._ready = False
 
@@ -219,9 +223,18 @@ class PlannerDataModule(LightningDataModule):
         self.maps = np.zeros((T, len(self.map_channels), self.map_resolution, self.map_resolution),
                              np.float32)
         need = np.concatenate([self.train_idx, self.val_train_idx, self.val_unseen_idx]).astype(np.int64)
-        self.maps[need] = canonical_maps(d.scenes, np.asarray(d.scene_index)[need], d.starts[need],
-                                         d.goals[need], size=self.map_size,
-                                         resolution=self.map_resolution, channels=self.map_channels)
+        opts = dict(size=self.map_size, resolution=self.map_resolution, channels=self.map_channels)
+        scene_index = np.asarray(d.scene_index)
+        if self.canonicalize:
+            self.maps[need] = canonical_maps(d.scenes, scene_index[need], d.starts[need], d.goals[need],
+                                             **opts)
+        else:  # the world frame: one map per scene, the same for all its tasks
+            from bflightning.frames import WORLD_GOAL, WORLD_START
+
+            n = len(d.scenes)
+            per_scene = canonical_maps(d.scenes, np.arange(n), np.tile(WORLD_START, (n, 1)),
+                                       np.tile(WORLD_GOAL, (n, 1)), **opts)
+            self.maps[need] = per_scene[scene_index[need]]
         self.n_waypoints = int(d.trajectories.shape[2])
         self._ready = True
 

@@ -18,13 +18,14 @@ paper gave every baseline its CFG conditioning, for fairness):
   :class:`bfref.scene.Scene2D` geometry the metrics use; ``mpd-prior`` is the same sampler
   without cost guidance.
 
-Frames: like every planner of this project the network sees canonical inputs, so this baseline is
-SE(2)-equivariant by construction, unlike the paper's MPD (which worked in world coordinates).
-A world-frame variant needs world-frame maps, which PlannerNet and the DataModule do not provide
-(see docs/results.md).
+Frames: ``canonicalize=True`` (the default) runs everything in the task's canonical frame, so the
+sampler is SE(2)-equivariant by construction; ``canonicalize=False`` is the paper's MPD, in one
+fixed world frame (:mod:`bflightning.frames`) with the task's endpoints as an input of the network
+(``configs/baselines/mpd.yaml``).
 
-Training: ``python -m bflightning.diffusion --config configs/baselines/mpd.yaml`` (LightningCLI,
-like ``bf fit``). The exported ``planner.pt`` holds ``planner["method"] == "diffusion"`` and is
+Training: ``bf fit --config configs/baselines/mpd.yaml`` (the config names
+``model.class_path: bflightning.diffusion.DiffusionModule``), or equivalently
+``python -m bflightning.diffusion --config configs/baselines/mpd.yaml``. The exported ``planner.pt`` holds ``planner["method"] == "diffusion"`` and is
 read by :func:`bflightning.evaluation.load_method`.
 """
 
@@ -38,7 +39,7 @@ import numpy as np
 import torch
 
 from bflightning import canon, cfg
-from bflightning.module import BridgeFlowModule
+from bflightning.module import BridgeFlowModule, frame_batch, reflect_batch
 from bflightning.network import PlannerNet
 
 __all__ = [
@@ -104,24 +105,31 @@ def ddim_timesteps(T: int, steps: int) -> list[int]:
     return [int(k) for k in np.round(np.linspace(int(T) - 1, 0, steps)).astype(int)]
 
 
-def inpaint_endpoints(x_canon, distance):
+def inpaint_endpoints(x_canon, distance, *, ends=None):
     """The trajectories with waypoint 0 set to ``(0, 0)`` and waypoint N-1 to ``(distance, 0)``.
 
     Parameters
     ----------
     x_canon : (B, K, N, 2) tensor, canonical frame
     distance : (B,) tensor, ``||goal - start||``
+    ends : (B, 4) tensor, optional: the start and goal in the network's frame (the world-frame
+        variant, :mod:`bflightning.frames`); replaces ``(0, 0), (distance, 0)``
 
     Returns
     -------
     (B, K, N, 2) tensor (a new tensor)
     """
     B, K, N, _ = x_canon.shape
-    first = torch.zeros(B, K, 1, 2, dtype=x_canon.dtype, device=x_canon.device)
-    last = torch.stack(
-        [distance.to(x_canon.dtype), torch.zeros_like(distance, dtype=x_canon.dtype)], -1
-    )
-    last = last[:, None, None, :].expand(B, K, 1, 2)
+    if ends is None:
+        first = torch.zeros(B, K, 1, 2, dtype=x_canon.dtype, device=x_canon.device)
+        last = torch.stack(
+            [distance.to(x_canon.dtype), torch.zeros_like(distance, dtype=x_canon.dtype)], -1
+        )
+        last = last[:, None, None, :].expand(B, K, 1, 2)
+    else:
+        ends = ends.to(x_canon.dtype)
+        first = ends[:, None, None, :2].expand(B, K, 1, 2)
+        last = ends[:, None, None, 2:].expand(B, K, 1, 2)
     return torch.cat([first, x_canon[:, :, 1:-1], last], dim=2)
 
 
@@ -178,8 +186,10 @@ def guide(
 
     Parameters
     ----------
-    x_canon : (B, K, N, 2) float64 tensor, canonical frame
-    start, goal : (B, 2) float64 tensors, world frame
+    x_canon : (B, K, N, 2) float64 tensor, in the frame of the segment ``(start, goal)``
+    start, goal : (B, 2) float64 tensors, world frame: the segment whose frame ``x_canon`` is
+        in (the task itself for the canonical frame, the fixed reference segment of
+        :mod:`bflightning.frames` for the world frame)
     scenes : list of B Scene2D
 
     Returns
@@ -221,6 +231,7 @@ def ddim_sample(
     map_size: float = 3.0,
     map_resolution: int = 64,
     return_path: bool = False,
+    canonicalize: bool = True,
 ):
     """DDIM sampling (eta = 0) of a task batch with endpoint in-painting, CFG and cost guidance.
 
@@ -237,62 +248,71 @@ def ddim_sample(
         ``guide_steps``, ``lr``, ``max_step``), or None for no cost guidance (``mpd-prior``)
     map_channels, map_size, map_resolution : the canonical map the network was trained on
     return_path : bool, also return every intermediate state
+    canonicalize : bool, default True; False samples in the fixed world frame of
+        :mod:`bflightning.frames` (a network built with ``endpoint_cond=True``), like the paper's
+        MPD
 
     Returns
     -------
     x_world : (B, K, N, 2) float64 tensor, world frame (or ``(steps + 1, B, K, N, 2)`` with
         ``return_path``)
     """
+    from bflightning import frames
     from bflightning import sampler
     from bflightning.scene import canonical_map
 
     dtype = next(net.parameters()).dtype
     start, goal = torch.as_tensor(start).double(), torch.as_tensor(goal).double()
     B = start.shape[0]
-    distance = canon.goal_canon(start, goal)[:, 0]  # (B,) float64
+    fs, fg = frames.reference_segment(start, goal, canonicalize)
+    distance = canon.goal_canon(fs, fg)[:, 0]  # (B,) float64
+    ends = None if canonicalize else frames.endpoints_in_frame(start, goal, fs, fg)
     ch = tuple(map_channels)
     maps = sampler.canonical_maps(
         list(scenes),
-        start,
-        goal,
+        fs,
+        fg,
         map_fn=lambda sc, a, b: canonical_map(
             sc, a, b, size=map_size, resolution=map_resolution, channels=ch
         ),
     ).to(dtype)
     code = net.encode_map(maps)
     d_in = distance.to(dtype)
+    e_in = None if ends is None else ends.to(dtype)
     if omega is not None:
         code = type(code)(*(None if c is None else torch.cat([c, c]) for c in code))
         d_in = torch.cat([d_in, d_in])
+        e_in = None if e_in is None else torch.cat([e_in, e_in])
         null = torch.cat([torch.zeros(B, dtype=torch.bool), torch.ones(B, dtype=torch.bool)])
     else:
         null = torch.zeros(B, dtype=torch.bool)
     abar = torch.as_tensor(abar, dtype=torch.float64)
     T = abar.shape[0]
     ks = ddim_timesteps(T, steps)
-    x = inpaint_endpoints(torch.as_tensor(eps).double(), distance)
+    extra = () if e_in is None else (e_in,)  # world frame: the endpoints are a 6th argument
+    x = inpaint_endpoints(torch.as_tensor(eps).double(), distance, ends=ends)
     path = [x]
     with torch.no_grad():
         for j, k in enumerate(ks):
             t = (k + 1) / T
             xin = x.to(dtype)
             if omega is None:
-                e = net.field(xin, t, d_in, code, null).double()
+                e = net.field(xin, t, d_in, code, null, *extra).double()
             else:
-                e2 = net.field(torch.cat([xin, xin]), t, d_in, code, null).double()
+                e2 = net.field(torch.cat([xin, xin]), t, d_in, code, null, *extra).double()
                 e = cfg.guided_velocity(e2[:B], e2[B:], float(omega))
             a = abar[k]
             a_prev = abar[ks[j + 1]] if j + 1 < len(ks) else torch.tensor(1.0, dtype=torch.float64)
             x0_hat = (x - torch.sqrt(1 - a) * e) / torch.sqrt(a)
             x = torch.sqrt(a_prev) * x0_hat + torch.sqrt(1 - a_prev) * e
-            x = inpaint_endpoints(x, distance)
+            x = inpaint_endpoints(x, distance, ends=ends)
             if guidance:
-                x = inpaint_endpoints(guide(x, start, goal, list(scenes), **guidance), distance)
+                x = inpaint_endpoints(guide(x, fs, fg, list(scenes), **guidance), distance, ends=ends)
             path.append(x)
     if return_path:
         P = torch.stack(path)
-        return canon.decanonicalize(P.movedim(0, 1), start, goal).movedim(1, 0)
-    return canon.decanonicalize(x, start, goal)
+        return canon.decanonicalize(P.movedim(0, 1), fs, fg).movedim(1, 0)
+    return canon.decanonicalize(x, fs, fg)
 
 
 @dataclass
@@ -334,6 +354,7 @@ class DiffusionPlanner:
             map_channels=tuple(s.get("map_channels", ("occupancy", "sdf"))),
             map_size=float(s.get("map_size", 3.0)),
             map_resolution=int(s.get("map_resolution", 64)),
+            canonicalize=bool(s.get("canonicalize", True)),
         )
 
 
@@ -358,6 +379,9 @@ class DiffusionModule(BridgeFlowModule):
     guide_steps : int, gradient steps after each DDIM update (default 2)
     guide_lr : float, gradient scale (default 0.01)
     max_step : float, clip of each waypoint's guidance step, world units (default 0.02)
+    canonicalize : bool, default True; False trains and samples in the fixed world frame of
+        :mod:`bflightning.frames`, like the paper's MPD (see
+        :class:`~bflightning.module.BridgeFlowModule`)
     """
 
     def __init__(
@@ -392,6 +416,7 @@ class DiffusionModule(BridgeFlowModule):
         val_steps: int = 15,
         val_omega: float | None = 1.0,
         val_seed: int = 0,
+        canonicalize: bool = True,
     ):
         super().__init__(
             n_waypoints=n_waypoints,
@@ -420,6 +445,7 @@ class DiffusionModule(BridgeFlowModule):
             val_steps=val_steps,
             val_omega=val_omega,
             val_seed=val_seed,
+            canonicalize=canonicalize,
         )
         if beta_schedule not in SCHEDULES:
             raise ValueError(f"beta_schedule must be one of {SCHEDULES}, got {beta_schedule!r}")
@@ -464,6 +490,7 @@ class DiffusionModule(BridgeFlowModule):
             "map_resolution": int(h.map_resolution),
             "steps": int(h.val_steps),
             "omega": None if h.val_omega is None else float(h.val_omega),
+            "canonicalize": bool(h.canonicalize),
         }
 
     # -- training ----------------------------------------------------------------------------------
@@ -480,20 +507,18 @@ class DiffusionModule(BridgeFlowModule):
         x1_world, start, goal = batch["x1_world"], batch["start"], batch["goal"]
         B, M, N, _ = x1_world.shape
         dev = x1_world.device
-        x0 = canon.canonicalize(x1_world.double(), start.double(), goal.double())
-        distance = canon.frame(start.double(), goal.double()).distance
+        x0, distance, ends = frame_batch(x1_world, start, goal, bool(h.canonicalize))
         maps = batch["map_canon"].float()
-        if h.reflect:  # the canonical problem's exact mirror symmetry, as in BridgeFlowModule
+        if h.reflect:  # the problem's exact mirror symmetry, as in BridgeFlowModule
             flip = torch.rand(B, generator=generator, device=dev) < 0.5
-            sign = torch.where(flip, -1.0, 1.0).to(x0.dtype)
-            x0 = torch.stack([x0[..., 0], x0[..., 1] * sign[:, None, None]], dim=-1)
-            maps = torch.where(flip[:, None, None, None], maps.flip(-2), maps)
+            x0, maps, ends = reflect_batch(flip, x0, maps, ends)
         x0 = x0.float()
         T = int(h.diffusion_steps)
         k = torch.randint(0, T, (B, M), generator=generator, device=dev)
         a = self.abar.to(dev)[k][..., None, None]
         eps = torch.randn(B, M, N, 2, generator=generator, device=dev)
-        xk = inpaint_endpoints(torch.sqrt(a) * x0 + torch.sqrt(1 - a) * eps, distance.float())
+        xk = inpaint_endpoints(torch.sqrt(a) * x0 + torch.sqrt(1 - a) * eps, distance.float(),
+                               ends=ends.float())
         null_mask = torch.rand(B, generator=generator, device=dev) < float(h.p_drop)
         return {
             "xk": xk,
@@ -502,11 +527,13 @@ class DiffusionModule(BridgeFlowModule):
             "goal_distance": distance.float(),
             "map_canon": maps,
             "null_mask": null_mask,
+            "endpoints": ends.float(),
         }
 
     def training_step(self, batch, batch_idx):
         db = self.diffusion_batch(batch)
-        e = self.net.field(db["xk"], db["t"], db["goal_distance"], db["map_canon"], db["null_mask"])
+        e = self.net.field(db["xk"], db["t"], db["goal_distance"], db["map_canon"], db["null_mask"],
+                           db["endpoints"])
         loss = torch.mean((e - db["eps"])[:, :, 1:-1] ** 2)  # interior waypoints (ends in-painted)
         self.log("train/loss", loss, prog_bar=True, batch_size=db["xk"].shape[0])
         return loss
@@ -543,6 +570,7 @@ class DiffusionModule(BridgeFlowModule):
             map_channels=tuple(h.map_channels),
             map_size=float(h.map_size),
             map_resolution=int(h.map_resolution),
+            canonicalize=bool(h.canonicalize),
         )
 
 
@@ -577,6 +605,7 @@ def default_planner_settings(*, cost_guidance: bool = True, **overrides) -> dict
         "map_resolution": int(h["map_resolution"]),
         "steps": int(h["val_steps"]),
         "omega": h["val_omega"],
+        "canonicalize": bool(h["canonicalize"]),
     }
 
 
@@ -608,10 +637,11 @@ def load_diffusion(path, *, name: str | None = None) -> DiffusionPlanner:
 
 
 def run_cli(args) -> None:
-    """Train a :class:`DiffusionModule` with LightningCLI ``fit`` (the baseline's ``bf fit``).
+    """Train a :class:`DiffusionModule` with LightningCLI ``fit``: the same as ``bf fit`` on a
+    config whose ``model.class_path`` names this class (configs/baselines/mpd.yaml).
 
     ``args`` are LightningCLI arguments, e.g. ``["--config", "configs/baselines/mpd.yaml"]``;
-    the map settings of the data are linked into the model as in ``bf fit``.
+    the map settings and the frame of the data are linked into the model as in ``bf fit``.
     """
     import sys
 
@@ -621,15 +651,15 @@ def run_cli(args) -> None:
 
     class DiffusionCLI(LightningCLI):
         def add_arguments_to_parser(self, parser):
-            parser.link_arguments("data.map_channels", "model.map_channels")
-            parser.link_arguments("data.map_size", "model.map_size")
-            parser.link_arguments("data.map_resolution", "model.map_resolution")
+            for key in ("map_channels", "map_size", "map_resolution", "canonicalize"):
+                parser.link_arguments(f"data.{key}", f"model.init_args.{key}")
 
     argv, sys.argv = sys.argv, sys.argv[:1]
     try:
         DiffusionCLI(
             DiffusionModule,
             PlannerDataModule,
+            subclass_mode_model=True,
             args=["fit", *args],
             save_config_kwargs={"overwrite": True},
         )

@@ -224,6 +224,7 @@ class FlowPlanner:
                 map_channels=tuple(s.get("map_channels", ("occupancy", "sdf"))),
                 map_size=float(s.get("map_size", 3.0)),
                 map_resolution=int(s.get("map_resolution", 64)),
+                canonicalize=bool(s.get("canonicalize", True)),
             )
 
 
@@ -558,9 +559,10 @@ def draw_flow_steps(
     from bflightning.scene import canonical_map, canonical_signed_distance
 
     s = planner.settings
-    if not isinstance(planner, FlowPlanner) or s.get("prior", "bridge") != "bridge":
+    if (not isinstance(planner, FlowPlanner) or s.get("prior", "bridge") != "bridge"
+            or not s.get("canonicalize", True)):
         raise ValueError(
-            "--figure needs a bridge-prior checkpoint (bflightning.sampler.plan draws the bridge)"
+            "--figure needs a canonicalized bridge-prior checkpoint (it draws the canonical frame)"
         )
     size, res = float(s.get("map_size", 3.0)), int(s.get("map_resolution", 64))
     ch = tuple(s.get("map_channels", ("occupancy", "sdf")))

@@ -32,13 +32,54 @@ import numpy as np
 import torch
 from lightning.pytorch import LightningModule
 
-from bflightning import canon, coupling, flow, prior
+from bflightning import canon, coupling, flow, frames, prior
 from bflightning.network import MAP_MODES, PlannerNet, plan_with_net
 
 __all__ = ["BridgeFlowModule", "OT_MODES", "PRIORS", "plan_with_net"]
 
 OT_MODES = ("context", "global", "none")
 PRIORS = ("bridge", "gaussian")
+
+
+def frame_batch(x1_world, start, goal, canonicalize: bool = True):
+    """Expert trajectories in the network's frame (float64), Eq. (10) when ``canonicalize``.
+
+    Parameters
+    ----------
+    x1_world : (B, M, N, 2) tensor, world frame
+    start, goal : (B, 2) tensors, world frame
+    canonicalize : bool; False uses the fixed world frame of :mod:`bflightning.frames`
+
+    Returns
+    -------
+    x1 : (B, M, N, 2) float64 tensor, network frame
+    distance : (B,) float64 tensor, length of the frame's reference segment (the goal distance
+        in the canonical frame; it places the map window)
+    ends : (B, 4) float64 tensor, the task's start and goal in the network frame (exactly
+        ``[0, 0, d, 0]`` in the canonical frame)
+    """
+    start, goal = start.double(), goal.double()
+    fs, fg = frames.reference_segment(start, goal, canonicalize)
+    x1 = canon.canonicalize(x1_world.double(), fs, fg)
+    distance = canon.frame(fs, fg).distance
+    if canonicalize:
+        d = canon.frame(start, goal).distance
+        z = torch.zeros_like(d)
+        ends = torch.stack([z, z, d, z], dim=-1)
+    else:
+        ends = frames.endpoints_in_frame(start, goal, fs, fg)
+    return x1, distance, ends
+
+
+def reflect_batch(flip, x1, maps, ends):
+    """Mirror the tasks where ``flip`` across the frame's x-axis: canonical y negated, map rows
+    flipped (an exact symmetry of the problem in either frame, whose reference segment lies on
+    the x-axis). Shapes as :func:`frame_batch`; ``maps`` (B, C, H, W)."""
+    sign = torch.where(flip, -1.0, 1.0).to(x1.dtype)
+    x1 = torch.stack([x1[..., 0], x1[..., 1] * sign[:, None, None]], dim=-1)
+    maps = torch.where(flip[:, None, None, None], maps.flip(-2), maps)
+    e_sign = torch.stack([torch.ones_like(sign), sign, torch.ones_like(sign), sign], dim=-1)
+    return x1, maps, ends * e_sign.to(ends.dtype)
 
 
 def ema_update(net_ema, net, ema_decay: float, step: int) -> None:
@@ -74,8 +115,12 @@ class BridgeFlowModule(LightningModule):
         default), default True. Validation also plans the first ``min(8, val_candidates)``
         candidates unpinned and logs their endpoint error (``val/endpoint_error``) and valid rate
         (``val/unpinned_valid_rate``): the measure of whether the network learned the ends.
-    canonicalize : bool, default True. False is not supported by this network (it sees only the
-        goal distance, which needs the canonical frame) and raises ValueError.
+    canonicalize : bool, default True. False is the "without canonicalization" ablation and the
+        frame of the paper's FlowMP: trajectories, prior, maps and the network live in one fixed
+        world frame (:mod:`bflightning.frames`), the network is told the task's start and goal
+        (``PlannerNet(endpoint_cond=True)``), and the planner is not SE(2)-equivariant. The
+        DataModule must build world-frame maps (``PlannerDataModule(canonicalize=False)``;
+        ``bf fit`` links the two).
     lr, weight_decay : AdamW settings (1e-3, 0.0)
     warmup_steps : int, linear warm-up, default 200
     lr_schedule : "cosine" (default, to ``min_lr_ratio * lr`` at ``max_steps``) or "constant"
@@ -112,8 +157,6 @@ class BridgeFlowModule(LightningModule):
             raise ValueError(f"p_drop must lie in [0, 1], got {p_drop}")
         if not 0.0 <= ema_decay < 1.0:
             raise ValueError(f"ema_decay must lie in [0, 1), got {ema_decay}")
-        if not canonicalize:
-            raise ValueError("canonicalize=False is not supported: PlannerNet sees canonical inputs only")
         if not (math.isfinite(sigma) and sigma >= 0):
             raise ValueError(f"sigma must be a finite number >= 0, got {sigma}")
         self.save_hyperparameters()
@@ -129,7 +172,8 @@ class BridgeFlowModule(LightningModule):
                 "multipliers": [int(m) for m in h.multipliers], "map_channels": len(h.map_channels),
                 "map_resolution": int(h.map_resolution), "map_size": float(h.map_size),
                 "map_mode": str(h.map_mode), "map_features": int(h.map_features),
-                "map_width": int(h.map_width), "cond_dim": int(h.cond_dim)}
+                "map_width": int(h.map_width), "cond_dim": int(h.cond_dim),
+                "endpoint_cond": not bool(h.canonicalize)}
 
     def planner_settings(self) -> dict:
         """What a planner needs besides the weights (stored in the exported checkpoint)."""
@@ -137,7 +181,8 @@ class BridgeFlowModule(LightningModule):
         return {"sigma": float(h.sigma), "prior": str(h.prior), "pin_endpoints": bool(h.pin_endpoints or h.val_pin_endpoints),
                 "map_channels": [str(c) for c in h.map_channels], "map_size": float(h.map_size),
                 "map_resolution": int(h.map_resolution), "steps": int(h.val_steps),
-                "omega": None if h.val_omega is None else float(h.val_omega)}
+                "omega": None if h.val_omega is None else float(h.val_omega),
+                "canonicalize": bool(h.canonicalize)}
 
     @property
     def planner_net(self) -> PlannerNet:
@@ -150,31 +195,30 @@ class BridgeFlowModule(LightningModule):
 
         Returns
         -------
-        dict with ``xt`` (B, M, N, 2) float32 canonical, ``t`` (B, M), ``ut`` (B, M, N, 2),
-        ``goal_distance`` (B,), ``map_canon`` (B, C, H, W), ``null_mask`` (B,) bool, and the
-        floats ``group_size``, ``ot_cost_before``, ``ot_cost_after``
+        dict with ``xt`` (B, M, N, 2) float32 in the network frame (canonical unless
+        ``canonicalize=False``), ``t`` (B, M), ``ut`` (B, M, N, 2), ``goal_distance`` (B,),
+        ``map_canon`` (B, C, H, W), ``null_mask`` (B,) bool, ``endpoints`` (B, 4) (the task's
+        start and goal in the network frame, see :func:`frame_batch`), and the floats ``group_size``, ``ot_cost_before``, ``ot_cost_after``
         """
         h = self.hparams
         x1_world, start, goal = batch["x1_world"], batch["start"], batch["goal"]
         B, M, N, _ = x1_world.shape
         dev = x1_world.device
-        x1 = canon.canonicalize(x1_world.double(), start.double(), goal.double())  # float64
-        distance = canon.frame(start.double(), goal.double()).distance            # (B,)
+        x1, distance, ends = frame_batch(x1_world, start, goal, bool(h.canonicalize))  # float64
         maps = batch["map_canon"].float()
         if h.reflect:
             flip = torch.rand(B, generator=generator, device=dev) < 0.5
-            sign = torch.where(flip, -1.0, 1.0).to(x1.dtype)
-            x1 = torch.stack([x1[..., 0], x1[..., 1] * sign[:, None, None]], dim=-1)
-            maps = torch.where(flip[:, None, None, None], maps.flip(-2), maps)
+            x1, maps, ends = reflect_batch(flip, x1, maps, ends)
         x1 = x1.float()
         distance32 = distance.float()
         eps = torch.randn(B, M, N, 2, generator=generator, device=dev)
+        s_f, g_f = ends[:, :2].float(), ends[:, 2:].float()
         if h.prior == "bridge":
-            g_canon = torch.stack([distance32, torch.zeros_like(distance32)], dim=-1)
-            x0 = prior.bridge_from_noise(torch.zeros_like(g_canon)[:, None, :], g_canon[:, None, :], eps,
-                                         float(h.sigma))
-        else:
-            x0 = eps
+            x0 = prior.bridge_from_noise(s_f[:, None, :], g_f[:, None, :], eps, float(h.sigma))
+        else:  # plain flow matching: x0 = eps with the ends in-painted, as the sampler does
+            x0 = eps.clone()
+            x0[..., 0, :] = s_f[:, None, :]
+            x0[..., -1, :] = g_f[:, None, :]
         a, b = x0.reshape(B * M, N, 2), x1.reshape(B * M, N, 2)
         cost_before = coupling.transport_cost(a, b)
         if h.ot == "context":
@@ -192,7 +236,8 @@ class BridgeFlowModule(LightningModule):
         ut = flow.target_velocity(x0, x1)
         null_mask = torch.rand(B, generator=generator, device=dev) < float(h.p_drop)
         return {"xt": xt, "t": t, "ut": ut, "goal_distance": distance32, "map_canon": maps,
-                "null_mask": null_mask, "group_size": float(M) if h.ot == "context" else float(B * M),
+                "null_mask": null_mask, "endpoints": ends.float(),
+                "group_size": float(M) if h.ot == "context" else float(B * M),
                 "ot_cost_before": cost_before, "ot_cost_after": cost_after}
 
     def _pinned(self, v):
@@ -206,7 +251,7 @@ class BridgeFlowModule(LightningModule):
     def training_step(self, batch, batch_idx):
         fb = self.flow_batch(batch)
         v = self._pinned(self.net.field(fb["xt"], fb["t"], fb["goal_distance"], fb["map_canon"],
-                                        fb["null_mask"]))
+                                        fb["null_mask"], fb["endpoints"]))
         loss = torch.mean((v - fb["ut"]) ** 2)
         B = fb["xt"].shape[0]
         self.log("train/loss", loss, prog_bar=True, batch_size=B)
@@ -261,7 +306,8 @@ class BridgeFlowModule(LightningModule):
         return plan_with_net(net, start, goal, eps, scenes, sigma=float(h.sigma), steps=steps,
                              omega=omega, pin_endpoints=pin, prior_kind=h.prior,
                              map_channels=h.map_channels, map_size=float(h.map_size),
-                             map_resolution=int(h.map_resolution))
+                             map_resolution=int(h.map_resolution),
+                             canonicalize=bool(h.canonicalize))
 
     def validation_step(self, batch, batch_idx):
         from bfref import metrics

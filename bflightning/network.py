@@ -87,6 +87,17 @@ class SinusoidalEmbedding(nn.Module):
         return torch.cat([arg.sin(), arg.cos()], dim=-1)
 
 
+class _EndpointFeatures(nn.Module):
+    """Sinusoidal features of each of the 4 endpoint coordinates: ``(B, 4) -> (B, 4 dim)``."""
+
+    def __init__(self, dim: int, scale: float):
+        super().__init__()
+        self.embed = SinusoidalEmbedding(dim, scale)
+
+    def forward(self, e):
+        return self.embed(e.reshape(-1)).reshape(e.shape[0], -1)
+
+
 def _groups(channels: int, groups: int) -> int:
     g = min(groups, channels)
     while channels % g:
@@ -197,13 +208,17 @@ class PlannerNet(nn.Module):
     cond_dim : int, width of the conditioning vector (time, goal distance, global map), default 128
     kernel : int, Conv1d kernel size, default 5
     groups : int, GroupNorm groups (reduced to a divisor of the channels), default 8
+    endpoint_cond : bool, default False; also condition on the task's start and goal in the
+        network's frame (``endpoints`` of :meth:`field`). Needed by the world-frame planners
+        (:mod:`bflightning.frames`), where the goal distance no longer says where the task is;
+        in the canonical frame the endpoints are ``(0, 0), (d, 0)`` and carry nothing new.
     """
 
     def __init__(self, *, n_waypoints: int = 64, base_width: int = 32,
                  multipliers: tuple[int, ...] = (1, 2, 4), map_channels: int = 2,
                  map_resolution: int = 64, map_size: float = 3.0, map_mode: str = "both",
                  map_features: int = 16, map_width: int = 32, cond_dim: int = 128,
-                 kernel: int = 5, groups: int = 8):
+                 kernel: int = 5, groups: int = 8, endpoint_cond: bool = False):
         super().__init__()
         if map_mode not in MAP_MODES:
             raise ValueError(f"map_mode must be one of {MAP_MODES}, got {map_mode!r}")
@@ -228,6 +243,10 @@ class PlannerNet(nn.Module):
                                         nn.Mish(), nn.Linear(cond_dim, cond_dim))
         self.dist_embed = nn.Sequential(SinusoidalEmbedding(32, 10.0), nn.Linear(32, cond_dim),
                                         nn.Mish(), nn.Linear(cond_dim, cond_dim))
+        self.endpoint_cond = bool(endpoint_cond)
+        self.endpoint_embed = (nn.Sequential(_EndpointFeatures(16, 10.0), nn.Linear(4 * 16, cond_dim),
+                                             nn.Mish(), nn.Linear(cond_dim, cond_dim))
+                               if self.endpoint_cond else None)
         self.register_buffer("gamma", torch.linspace(0.0, 1.0, n_waypoints), persistent=False)
 
         c_in = 3 + wp_dim  # x, y, gamma_i, map features
@@ -299,7 +318,7 @@ class PlannerNet(nn.Module):
         except RuntimeError:  # parameters created under inference mode
             return (id(self), next(self.parameters()).dtype)
 
-    def field(self, x_canon, t, goal_distance, map_canon, null_mask=None):
+    def field(self, x_canon, t, goal_distance, map_canon, null_mask=None, endpoints=None):
         """Canonical velocity ``v_theta(x_t, t | d, M)``.
 
         Parameters
@@ -310,6 +329,9 @@ class PlannerNet(nn.Module):
         map_canon : (B, C, H, W) tensor (canonical layout) or a :class:`MapCode`
         null_mask : (B,) bool tensor or None; True replaces the map by the learned null embedding
             (the unconditional branch of classifier-free guidance)
+        endpoints : (B, 4) tensor ``[start, goal]`` in the network's frame; required when the
+            network was built with ``endpoint_cond=True``, ignored otherwise. ``goal_distance``
+            is then the distance of the frame's reference segment (it places the map window).
 
         Returns
         -------
@@ -338,6 +360,13 @@ class PlannerNet(nn.Module):
 
         keep = (~null_mask).to(dtype)
         cond = self.time_embed(t.reshape(B * K)) + self.dist_embed(goal_distance).repeat_interleave(K, 0)
+        if self.endpoint_cond:
+            if endpoints is None:
+                raise ValueError("this network conditions on the task's endpoints: pass endpoints (B, 4)")
+            endpoints = torch.as_tensor(endpoints, dtype=dtype, device=device)
+            if tuple(endpoints.shape) != (B, 4):
+                raise ValueError(f"endpoints must have shape ({B}, 4), got {tuple(endpoints.shape)}")
+            cond = cond + self.endpoint_embed(endpoints).repeat_interleave(K, 0)
         if self.use_global:
             emb = keep[:, None] * code.embedding + (1 - keep[:, None]) * self.null_embedding[None, :]
             cond = cond + emb.repeat_interleave(K, 0)
@@ -361,7 +390,7 @@ class PlannerNet(nn.Module):
 
 def plan_with_net(net: PlannerNet, start, goal, eps, scenes, *, sigma, steps, omega=None,
                   pin_endpoints=False, prior_kind="bridge", map_channels=("occupancy", "sdf"),
-                  map_size=3.0, map_resolution=64):
+                  map_size=3.0, map_resolution=64, canonicalize=True):
     """Plan a batch of tasks with a :class:`PlannerNet` through :func:`bflightning.sampler.plan`.
 
     Parameters
@@ -375,6 +404,8 @@ def plan_with_net(net: PlannerNet, start, goal, eps, scenes, *, sigma, steps, om
         waypoints in-painted; ``pin_endpoints`` keeps them in-painted), the ``prior`` of
         :func:`bflightning.sampler.plan`
     map_channels, map_size, map_resolution : the canonical map the network was trained on
+    canonicalize : bool, default True; False plans in the fixed world frame (a network built
+        with ``endpoint_cond=True``, see :mod:`bflightning.frames`)
 
     Returns
     -------
@@ -389,11 +420,12 @@ def plan_with_net(net: PlannerNet, start, goal, eps, scenes, *, sigma, steps, om
     def map_fn(scene, s, g):
         return canonical_map(scene, s, g, size=map_size, resolution=map_resolution, channels=channels)
 
-    def field(x_canon, t, goal_distance, map_canon, null_mask):
-        return net.field(x_canon, t, goal_distance, map_canon, null_mask)
+    def field(x_canon, t, goal_distance, map_canon, null_mask, endpoints=None):
+        return net.field(x_canon, t, goal_distance, map_canon, null_mask, endpoints)
 
     if prior_kind not in ("bridge", "gaussian"):
         raise ValueError(f"prior_kind must be 'bridge' or 'gaussian', got {prior_kind!r}")
     return sampler.plan(field, start, goal, eps, sigma=sigma, steps=steps, omega=omega,
                         scenes=list(scenes), map_size=map_size, map_resolution=map_resolution,
-                        map_fn=map_fn, pin_endpoints=pin_endpoints, dtype=dtype, prior=prior_kind)
+                        map_fn=map_fn, pin_endpoints=pin_endpoints, dtype=dtype, prior=prior_kind,
+                        canonicalize=canonicalize)

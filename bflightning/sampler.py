@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import torch
 
-from bflightning import canon, cfg, prior
+from bflightning import canon, cfg, frames, prior
 from bflightning._validate import as_float_tensor, check_sigma, check_steps
 from bflightning.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D, canonical_map
 
@@ -109,8 +109,10 @@ def _plan_canonical(
     return_path,
     dtype,
     prior_name,
+    canonicalize=True,
 ):
-    """Steps 1-3 of :func:`plan`: returns ``(x_canon, start, goal)`` as float64 tensors."""
+    """Steps 1-3 of :func:`plan`: returns ``(x_frame, frame_start, frame_goal)`` as float64
+    tensors (the frame's reference segment is the task itself when ``canonicalize``)."""
     steps = check_steps(steps)
     sigma = check_sigma(sigma)
     start = as_float_tensor(start, "start", last_dim=2, dtype=torch.float64)
@@ -124,6 +126,11 @@ def _plan_canonical(
     if eps.ndim != 4 or eps.shape[0] != B:
         raise ValueError(f"eps must have shape (B={B}, K, N, 2), got {tuple(eps.shape)}")
     g_canon = canon.goal_canon(start, goal)  # (B, 2); raises on start == goal
+    fs, fg = frames.reference_segment(start, goal, canonicalize)
+    ends = None
+    if not canonicalize:  # the world frame: the task's endpoints in the fixed reference frame
+        ends = frames.endpoints_in_frame(start, goal, fs, fg)
+        g_canon = canon.goal_canon(fs, fg)
     distance = g_canon[:, 0]
     if omega is not None:
         omega = float(omega)
@@ -137,23 +144,25 @@ def _plan_canonical(
         if isinstance(scenes, Scene2D):
             raise ValueError("scenes must be a list of B Scene2D (one per task), got one Scene2D")
         map_in = canonical_maps(
-            scenes, start, goal, map_size=map_size, map_resolution=map_resolution, map_fn=map_fn
+            scenes, fs, fg, map_size=map_size, map_resolution=map_resolution, map_fn=map_fn
         ).to(dtype)
     d_in = distance.to(dtype)
     no_null = torch.zeros(B, dtype=torch.bool, device=start.device)
+    extra = () if ends is None else (ends.to(dtype),)
     if omega is not None:
         map_in = torch.cat([map_in, map_in])
         d_in = torch.cat([d_in, d_in])
         null_mask = torch.cat([no_null, ~no_null])
+        extra = tuple(torch.cat([e, e]) for e in extra)
     else:
         null_mask = no_null if scenes is not None else ~no_null
 
     def canonical_field(x, t):
         xin = x.to(dtype)
         if omega is None:
-            v = field(xin, t, d_in, map_in, null_mask).to(torch.float64)
+            v = field(xin, t, d_in, map_in, null_mask, *extra).to(torch.float64)
         else:
-            v2 = field(torch.cat([xin, xin]), t, d_in, map_in, null_mask).to(torch.float64)
+            v2 = field(torch.cat([xin, xin]), t, d_in, map_in, null_mask, *extra).to(torch.float64)
             v = cfg.guided_velocity(v2[:B], v2[B:], omega)
         if pin_endpoints:
             v = v.clone()
@@ -161,16 +170,18 @@ def _plan_canonical(
             v[..., -1, :] = 0.0
         return v
 
+    if ends is None:
+        s_in, g_in = torch.zeros_like(g_canon), g_canon
+    else:
+        s_in, g_in = ends[:, :2], ends[:, 2:]
     if prior_name == "bridge":
-        x0_canon = prior.bridge_from_noise(
-            torch.zeros_like(g_canon)[:, None, :], g_canon[:, None, :], eps, sigma
-        )
+        x0_canon = prior.bridge_from_noise(s_in[:, None, :], g_in[:, None, :], eps, sigma)
     else:  # plain flow matching: x0 = eps, endpoints in-painted
         x0_canon = eps.clone()
-        x0_canon[..., 0, :] = 0.0
-        x0_canon[..., -1, :] = g_canon[:, None, :]
+        x0_canon[..., 0, :] = s_in[:, None, :]
+        x0_canon[..., -1, :] = g_in[:, None, :]
     with torch.no_grad():
-        return euler(canonical_field, x0_canon, steps, return_path=return_path), start, goal
+        return euler(canonical_field, x0_canon, steps, return_path=return_path), fs, fg
 
 
 def plan(
@@ -191,6 +202,7 @@ def plan(
     frame: str = "world",
     prior: str = "bridge",
     dtype: torch.dtype = torch.float32,
+    canonicalize: bool = True,
 ):
     """Plan a batch of tasks with a canonical vector field: Canonicalize, Infer, Decanonicalize.
 
@@ -229,6 +241,12 @@ def plan(
     prior : {"bridge", "gaussian"}, default "bridge"; "gaussian": ``x0 = eps`` with its end
         waypoints in-painted to the canonical start and goal (plain flow matching)
     dtype : torch dtype fed to the field (default float32); its output is cast back to float64
+    canonicalize : bool, default True. False (torch only; the non-canonicalized baselines) plans
+        in the fixed world frame of :mod:`bflightning.frames` instead of each task's canonical
+        frame: the maps, the prior and the state live in that frame, ``frame="canon"`` returns
+        the state in it, and ``field`` is called with a sixth argument, the task's endpoints in
+        that frame ``(B', 4)`` (see :meth:`bflightning.network.PlannerNet.field`). Not
+        SE(2)-equivariant.
 
     Returns
     -------
@@ -254,6 +272,7 @@ def plan(
         return_path=return_path,
         dtype=dtype,
         prior_name=prior,
+        canonicalize=bool(canonicalize),
     )
     if frame == "canon":
         return x_canon

@@ -1,18 +1,21 @@
-# BridgeFlow on PointMass2D, small tier: about 15 minutes on 2 CPU cores.
+# BridgeFlow on PointMass2D, small tier: Brownian-bridge prior, context-aware OT,
+# canonicalization, map CFG.
+# PointMass2D small tier: the same network (PlannerNet), data, batch, optimiser, CFG on the map
+# and training budget (1200 steps) for every method of docs/results.md; methods differ only in
+# the model keys and data.canonicalize. Every key is an argument of lightning.pytorch.Trainer,
+# the model class or bflightning.datamodule.PlannerDataModule (LightningCLI).
 #   bf fit --config configs/pointmass2d.yaml
-#   bf fit --config configs/pointmass2d.yaml --trainer.max_steps 500          # shorter
-#   bf fit --config configs/pointmass2d.yaml --ckpt_path runs/pointmass2d/csv/version_0/checkpoints/last.ckpt
-# A LightningCLI config: every key is an argument of lightning.pytorch.Trainer,
-# bflightning.module.BridgeFlowModule or bflightning.datamodule.PlannerDataModule.
-# The exported planner (EMA weights, self-describing) is written to <log dir>/planner.pt at the end;
-# use it with: bf plan --checkpoint <log dir>/planner.pt --scene ... --start x,y --goal x,y
+#   bf fit --config configs/pointmass2d.yaml --ckpt_path runs/pointmass2d/csv/version_0/checkpoints/last.ckpt   # resume
+# The exported planner (EMA weights, self-describing): runs/pointmass2d/csv/version_*/planner.pt
+#   bf evaluate --checkpoint bridgeflow=<that file> --data data/pointmass2d-small --split train,unseen,se2
+#   bf plan --checkpoint <that file> --scene fixtures/scenes/demo.json --start x,y --goal x,y
 seed_everything: false
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 2000
-  max_time: "00:00:20:00"      # hard stop; planner.pt is still exported
-  val_check_interval: 250
+  max_steps: 1200          # the CPU budget of every method in docs/results.md (same for all)
+  max_time: "00:01:30:00"  # a guard only; planner.pt is still exported when it stops a run
+  val_check_interval: 600
   check_val_every_n_epoch: null
   num_sanity_val_steps: 0
   log_every_n_steps: 25
@@ -34,7 +37,7 @@ trainer:
       init_args:
         logging_interval: step
 model:
-  map_mode: both           # per-waypoint map features + global embedding
+  map_mode: both
   sigma: 0.5
   prior: bridge
   ot: context
@@ -51,6 +54,7 @@ model:
   val_omega: 1.0
 data:
   path: data/pointmass2d-small   # bf generate --config configs/data/pointmass2d-small.yaml --out data/pointmass2d-small
+  canonicalize: true            # the network's frame (linked into the model): the task's canonical frame (SE(2)-equivariant)
   tasks_per_batch: 16
   trajectories_per_task: 8
   batches_per_epoch: 1000

@@ -232,19 +232,26 @@ def test_bad_settings_are_one_line_errors():
 
 @pytest.mark.parametrize("name", ["mpd", "mpd-prior"])
 def test_diffusion_configs_parse(name, capsys):
-    from bflightning.diffusion import run_cli
+    import yaml
 
-    with pytest.raises(SystemExit) as exc:
-        run_cli(
-            ["--config", str(ROOT / "configs" / "baselines" / f"{name}.yaml"), "--print_config"]
-        )
+    from bflightning.diffusion import run_cli as module_cli
+    from cli.commands.fit import run_cli as bf_fit
+
+    cfg = str(ROOT / "configs" / "baselines" / f"{name}.yaml")
+    bf_fit(["--config", cfg, "--print_config"])  # bf fit: DiffusionModule by model.class_path
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert printed["model"]["class_path"] == "bflightning.diffusion.DiffusionModule"
+    assert printed["model"]["init_args"]["cost_guidance"] is (name == "mpd")
+    assert printed["data"]["canonicalize"] is False  # linked into the model (tests/test_fit.py)
+    with pytest.raises(SystemExit) as exc:  # python -m bflightning.diffusion: the same config
+        module_cli(["--config", cfg, "--print_config"])
     assert exc.value.code in (0, None)
-    out = capsys.readouterr().out
-    assert f"cost_guidance: {'true' if name == 'mpd' else 'false'}" in out
+    assert yaml.safe_load(capsys.readouterr().out)["model"] == printed["model"]
 
 
 FLOW_CONFIGS = sorted(
-    p.name for p in (ROOT / "configs" / "baselines").glob("*.yaml") if not p.name.startswith("mpd")
+    p.name for p in (ROOT / "configs" / "baselines").glob("*.yaml")
+    if not p.name.startswith(("mpd", "franka"))  # diffusion: above; Franka: tests/test_franka*
 )
 
 

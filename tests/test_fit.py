@@ -18,12 +18,8 @@ def _is_lightning_config(path: Path) -> bool:
 
 
 def _runner(path: Path):
-    """The LightningCLI entry point a config documents: ``bf fit`` (BridgeFlowModule) unless its
-    header names the diffusion baseline's ``python -m bflightning.diffusion``."""
-    if "python -m bflightning.diffusion" in path.read_text().split("seed_everything")[0]:
-        from bflightning.diffusion import run_cli as diffusion_cli
-
-        return diffusion_cli
+    """The LightningCLI entry point every config documents: ``bf fit`` (run_cli)."""
+    assert "bf fit --config" in path.read_text().split("seed_everything")[0], path
     return run_cli
 
 
@@ -80,8 +76,11 @@ def _dev_args(path, tmp_path):
             "--model.val_steps", "1"]
 
 
+BASELINES = [ROOT / "configs" / "baselines" / f"{n}.yaml" for n in ("flowmp", "mpd", "bridgeflow-no-canon")]
+
+
 @needs_tiny
-@pytest.mark.parametrize("path", OWN, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", OWN + BASELINES, ids=lambda p: p.name)
 def test_fast_dev_run_every_config(path, tmp_path):
     run_cli(_dev_args(path, tmp_path))
     written = list(tmp_path.rglob("planner.pt"))
@@ -90,6 +89,10 @@ def test_fast_dev_run_every_config(path, tmp_path):
 
     net, hp = load_planner(written[0])
     assert hp["planner"]["map_channels"] == ["occupancy", "sdf"]
+    # the frame is a data setting linked into the model, and it reaches the exported planner
+    world = path in BASELINES
+    assert hp["planner"]["canonicalize"] is (not world) and net.endpoint_cond is world
+    assert (hp["planner"].get("method") == "diffusion") is (path.name == "mpd.yaml")
 
 
 def test_unknown_key_is_one_line_error(capsys):

@@ -147,14 +147,17 @@ def test_pin_endpoints_plans_hit_start_and_goal(dm):
 def test_gaussian_prior_trains_and_plans(batch, dm):
     m = BridgeFlowModule(prior="gaussian", **NET)
     fb = _flow(m, batch)
-    assert fb["xt"][..., 0, :].abs().max() > 0  # no bridge: the start is not pinned
+    # plain flow matching: x0 = eps inside, the ends in-painted (canonical start and goal), so
+    # x_t's ends are the task's ends and the interior is not a bridge
+    torch.testing.assert_close(fb["xt"][..., 0, :], torch.zeros_like(fb["xt"][..., 0, :]))
+    torch.testing.assert_close(fb["xt"][..., -1, 0], fb["goal_distance"][:, None].expand_as(fb["xt"][..., -1, 0]))
+    assert fb["xt"][..., 1:-1, 1].abs().max() > 0.5
     vb = next(iter(dm.val_dataloader()))
     eps = torch.randn(len(vb["scenes"]), 2, 64, 2, generator=torch.Generator().manual_seed(0))
     assert torch.isfinite(m.plan(vb["start"], vb["goal"], vb["scenes"], eps, steps=2)).all()
 
 
 @pytest.mark.parametrize("kw, msg", [({"ot": "x"}, "ot must be"), ({"prior": "x"}, "prior must be"),
-                                     ({"canonicalize": False}, "canonicalize"),
                                      ({"p_drop": 2.0}, "p_drop"), ({"ema_decay": 1.0}, "ema_decay")])
 def test_bad_hparams(kw, msg):
     with pytest.raises(ValueError, match=msg):

@@ -19,12 +19,14 @@ def _cli_class():
     from lightning.pytorch.cli import LightningCLI
 
     class BridgeFlowCLI(LightningCLI):
-        """LightningCLI with the map settings of the data linked into the model."""
+        """LightningCLI with the map settings and the frame of the data linked into the model
+        (also in subclass mode, where the model is any BridgeFlowModule subclass named by
+        ``model.class_path``, e.g. bflightning.diffusion.DiffusionModule)."""
 
         def add_arguments_to_parser(self, parser):
-            parser.link_arguments("data.map_channels", "model.map_channels")
-            parser.link_arguments("data.map_size", "model.map_size")
-            parser.link_arguments("data.map_resolution", "model.map_resolution")
+            prefix = "model.init_args" if self.subclass_mode_model else "model"
+            for key in ("map_channels", "map_size", "map_resolution", "canonicalize"):
+                parser.link_arguments(f"data.{key}", f"{prefix}.{key}")
 
     return BridgeFlowCLI
 
@@ -59,11 +61,11 @@ def _config_paths(args) -> list[str]:
     return paths
 
 
-def _uses_class_paths(args) -> bool:
-    """True when a ``--config`` names its model by ``class_path`` (e.g. configs/franka.yaml): such
-    configs run LightningCLI in subclass mode; the 2D configs use BridgeFlowModule directly."""
+def _class_paths(args) -> tuple[bool, bool]:
+    """Whether a ``--config`` names its model / its data by ``class_path``."""
     import yaml
 
+    model = data = False
     for path in _config_paths(args):
         try:
             with open(path) as fh:
@@ -72,17 +74,19 @@ def _uses_class_paths(args) -> bool:
             raise ValueError(f"config file not found: {path}") from None
         except yaml.YAMLError as exc:
             raise ValueError(f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
-        if isinstance(cfg, dict) and isinstance(cfg.get("model"), dict) and "class_path" in cfg["model"]:
-            return True
-    return False
+        if isinstance(cfg, dict):
+            model |= isinstance(cfg.get("model"), dict) and "class_path" in cfg["model"]
+            data |= isinstance(cfg.get("data"), dict) and "class_path" in cfg["data"]
+    return model, data
 
 
 def run_cli(args) -> None:
     """Run LightningCLI ``fit`` with ``args`` (a list of strings, e.g. ``["--config", "c.yaml"]``).
 
-    A config whose ``model`` has a ``class_path`` (the Franka configs) runs LightningCLI in subclass
-    mode for model and data; otherwise the model is BridgeFlowModule and the data
-    PlannerDataModule. Raises ``ValueError`` (one line) for configuration errors.
+    A config whose ``data`` has a ``class_path`` (the Franka configs) runs LightningCLI in subclass
+    mode for model and data; otherwise the data is PlannerDataModule and the model
+    BridgeFlowModule, or the subclass of it that ``model.class_path`` names (the MPD configs:
+    bflightning.diffusion.DiffusionModule). Raises ``ValueError`` (one line) for configuration errors.
     """
     from lightning.pytorch.cli import LightningCLI
 
@@ -90,16 +94,17 @@ def run_cli(args) -> None:
                   parser_kwargs={"exit_on_error": False})
     argv, sys.argv = sys.argv, sys.argv[:1]  # the arguments come from ``args`` only
     try:
-        if _uses_class_paths(args):
+        model_class, data_class = _class_paths(args)
+        if data_class:  # the Franka configs: model and data both named by class_path
             from lightning.pytorch import LightningDataModule, LightningModule
 
             LightningCLI(LightningModule, LightningDataModule, subclass_mode_model=True,
                          subclass_mode_data=True, **common)
-        else:
+        else:  # the 2D configs: PlannerDataModule and BridgeFlowModule or a subclass of it
             from bflightning.datamodule import PlannerDataModule
             from bflightning.module import BridgeFlowModule
 
-            BridgeFlowCLI(BridgeFlowModule, PlannerDataModule, **common)
+            BridgeFlowCLI(BridgeFlowModule, PlannerDataModule, subclass_mode_model=model_class, **common)
     except SystemExit as exc:  # --help / --print_config exit 0; argparse errors exit 2
         if exc.code not in (0, None):
             raise ValueError(f"bf fit: invalid arguments (exit {exc.code})") from None

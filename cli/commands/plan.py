@@ -43,13 +43,20 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
         raise ValueError(f"--waypoints {eps.shape[-2]} does not match the checkpoint's "
                          f"{net.n_waypoints} waypoints")
     steps = p.get("steps", 5) if steps is None else steps
-    sigma = p["sigma"] if sigma is None else sigma
     omega = p.get("omega") if omega is None else omega
+    if p.get("method") == "diffusion":  # MPD: DDIM steps, no prior scale
+        from bflightning.diffusion import DiffusionPlanner
+
+        planner = DiffusionPlanner(net, p)
+        x = planner.plan(torch.as_tensor(start[None]), torch.as_tensor(goal[None]), [scene],
+                         torch.as_tensor(eps[None]), int(steps), omega=omega)
+        return np.asarray(x[0].numpy(), dtype=np.float64), {"steps": steps, "sigma": None, "omega": omega}
+    sigma = p["sigma"] if sigma is None else sigma
     x = plan_with_net(net, torch.as_tensor(start[None]), torch.as_tensor(goal[None]),
                       torch.as_tensor(eps[None]), [scene], sigma=sigma, steps=steps, omega=omega,
                       pin_endpoints=bool(p.get("pin_endpoints", False)), prior_kind=p.get("prior", "bridge"),
                       map_channels=p["map_channels"], map_size=p["map_size"],
-                      map_resolution=p["map_resolution"])
+                      map_resolution=p["map_resolution"], canonicalize=bool(p.get("canonicalize", True)))
     return np.asarray(x[0].numpy(), dtype=np.float64), {"steps": steps, "sigma": sigma, "omega": omega}
 
 

@@ -1,21 +1,20 @@
-# FlowMP + OT: standard-Gaussian prior, global (cross-task) mini-batch OT.
-# PointMass2D small tier, the same network, data, map conditioning and CFG as
-# configs/pointmass2d.yaml (only the model keys below differ).
+# FlowMP + OT: as flowmp, with global (cross-task) mini-batch OT.
+# PointMass2D small tier: the same network (PlannerNet), data, batch, optimiser, CFG on the map
+# and training budget (1200 steps) for every method of docs/results.md; methods differ only in
+# the model keys and data.canonicalize. Every key is an argument of lightning.pytorch.Trainer,
+# the model class or bflightning.datamodule.PlannerDataModule (LightningCLI).
 #   bf fit --config configs/baselines/flowmp-ot.yaml
-# The exported planner is written to runs/baselines/flowmp-ot/csv/version_*/planner.pt;
+#   bf fit --config configs/baselines/flowmp-ot.yaml --ckpt_path runs/baselines/flowmp-ot/csv/version_0/checkpoints/last.ckpt   # resume
+# The exported planner (EMA weights, self-describing): runs/baselines/flowmp-ot/csv/version_*/planner.pt
 #   bf evaluate --checkpoint flowmp-ot=<that file> --data data/pointmass2d-small --split train,unseen,se2
-# Frames: PlannerNet sees canonical inputs only (BridgeFlowModule(canonicalize=False) raises), so
-# this baseline runs in the task's canonical frame and is SE(2)-equivariant by construction,
-# unlike the paper's FlowMP (world frame). See docs/results.md.
-# Endpoints: the paper's FlowMP in-paints the endpoints at every step; BridgeFlowModule with
-# prior=gaussian does not (x0 = eps at both ends), so its end waypoints are only learned.
+#   bf plan --checkpoint <that file> --scene fixtures/scenes/demo.json --start x,y --goal x,y
 seed_everything: false
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 2000
-  max_time: "00:00:20:00"      # hard stop; planner.pt is still exported
-  val_check_interval: 250
+  max_steps: 1200          # the CPU budget of every method in docs/results.md (same for all)
+  max_time: "00:01:30:00"  # a guard only; planner.pt is still exported when it stops a run
+  val_check_interval: 600
   check_val_every_n_epoch: null
   num_sanity_val_steps: 0
   log_every_n_steps: 25
@@ -37,7 +36,7 @@ trainer:
       init_args:
         logging_interval: step
 model:
-  map_mode: both           # per-waypoint map features + global embedding
+  map_mode: both
   sigma: 0.5
   prior: gaussian
   ot: global
@@ -54,6 +53,7 @@ model:
   val_omega: 1.0
 data:
   path: data/pointmass2d-small   # bf generate --config configs/data/pointmass2d-small.yaml --out data/pointmass2d-small
+  canonicalize: false            # the network's frame (linked into the model): one fixed world frame, the task's start and goal as network inputs (not equivariant)
   tasks_per_batch: 16
   trajectories_per_task: 8
   batches_per_epoch: 1000
