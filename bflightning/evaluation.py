@@ -228,6 +228,17 @@ class FlowPlanner:
             )
 
 
+def without_guidance(planner):
+    """The same diffusion planner sampled without cost guidance (MPD -> MPD Prior): same weights,
+    same settings otherwise. Raises ValueError for a planner without cost guidance settings."""
+    import dataclasses
+
+    if "guidance" not in getattr(planner, "settings", {}):
+        raise ValueError(f"{planner.name} is not a diffusion planner: it has no cost guidance to remove")
+    return dataclasses.replace(planner, settings={**planner.settings, "guidance": None,
+                                                  "guidance_weight": 0.0})
+
+
 def _default_name(planner: dict, info: dict) -> str:
     if info.get("method"):
         return str(info["method"])

@@ -116,6 +116,15 @@ def json_safe(obj):
     help="Also report '<method>+repair' rows: this many projected gradient steps on the scene's "
     "signed-distance hinge, endpoints fixed (0: off). The pure planner's rows are unchanged.",
 )
+@click.option(
+    "--unguided",
+    "unguided",
+    multiple=True,
+    metavar="NAME",
+    help="Plan the diffusion checkpoint named NAME without cost guidance (e.g. "
+    "--checkpoint mpd=P --checkpoint mpd-prior=P --unguided mpd-prior: MPD Prior is the MPD model "
+    "sampled without guidance). Repeatable.",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def evaluate(
     checkpoints,
@@ -132,6 +141,7 @@ def evaluate(
     figure,
     threads,
     repair_steps,
+    unguided,
     quiet,
 ):
     """Success rate, valid rate, collision intensity, length, diversity and time of each
@@ -146,6 +156,7 @@ def evaluate(
         load_method,
         make_tasks,
         markdown_table,
+        without_guidance,
     )
 
     torch.set_num_threads(threads)
@@ -159,6 +170,10 @@ def evaluate(
     for spec in checkpoints:
         name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
         planners.append(load_method(path, name=name or None))
+    for name in unguided:
+        if not any(p.name == name and "guidance" in p.settings for p in planners):
+            raise ValueError(f"--unguided {name}: no diffusion checkpoint is named {name!r}")
+        planners = [without_guidance(p) if p.name == name else p for p in planners]
     dataset = load_dataset(data)
     task_sets = {
         s: make_tasks(dataset, s, tasks=tasks, seed=seed, max_translation=max_translation)
