@@ -27,7 +27,10 @@ re-implement these functions in torch with the same names, argument order and de
 new tensors; `sampler.plan` is batched over tasks (`start, goal (B, 2)`, `eps (B, K, N, 2)`,
 `scenes` a list of `B` scenes, `dtype` of what the field is fed) and calls the batched field
 `field(x_canon (B, K, N, 2), t: float, goal_distance (B,), map_canon (B, C, H, W) | None,
-null_mask (B,) bool)` once per step with both guidance branches in one call; its default map is
+null_mask (B,) bool)` once per step with both guidance branches in one call (torch-only
+`canonicalize=False` plans in the fixed world frame of `bflightning.frames` instead, for the
+non-canonicalized baselines, and passes the task's endpoints in that frame as a sixth argument);
+its default map is
 `bflightning.scene.canonical_map` (occupancy and signed-distance channels, evaluated in the
 canonical frame); scene methods are functions of a `Scene2D`. `sampler.bfref_field_from_torch`
 wraps a torch field as a bfref field for comparisons on the same weights.

@@ -5,6 +5,7 @@ Documented differences, and only these, are allowed:
 
 - ``TORCH_ONLY_KEYWORDS``: extra keyword-only parameters after all of bfref's (``dtype``,
   ``device``: a tensor's dtype/device cannot be inferred from an integer ``n``);
+- ``TWIN_ONLY_KEYWORDS``: extra keyword-only parameters of one named twin, with the reason;
 - ``RENAMED``: parameters a twin generalises (``sampler.plan`` plans a task batch, so its
   ``scene`` becomes ``scenes``, a list of B scenes);
 - ``NO_TWIN``: bfref names deliberately without a twin, with the reason;
@@ -36,6 +37,9 @@ import bfref.se2
 MODULES = ["se2", "canon", "prior", "flow", "coupling", "cfg", "sampler", "scene"]
 IGNORED = {"rng", "generator"}
 TORCH_ONLY_KEYWORDS = {"dtype", "device"}
+#: torch-only keywords of one twin: ``sampler.plan(canonicalize=False)`` plans the world-frame
+#: baselines (bflightning.frames), which bfref, the spec of the canonical method, does not define
+TWIN_ONLY_KEYWORDS = {("sampler", "plan"): {"canonicalize"}}
 RENAMED = {("sampler", "plan"): {"scene": "scenes"}}
 NO_TWIN = {
     ("scene", "Scene2D"): "the scene is plain geometry: torch twins take a bfref Scene2D itself "
@@ -63,13 +67,13 @@ def _params(fn, *, drop_first=False):
 
 
 def assert_same_signature(
-    ref_fn, twin_fn, *, where, renamed=None, drop_self=False, drop_scene=False
+    ref_fn, twin_fn, *, where, renamed=None, drop_self=False, drop_scene=False, allowed=()
 ):
     ref = _params(ref_fn, drop_first=drop_self)
     twin = _params(twin_fn, drop_first=drop_scene)
     extra = twin[len(ref) :]
     for p in extra:
-        assert p.name in TORCH_ONLY_KEYWORDS and p.kind is inspect.Parameter.KEYWORD_ONLY, (
+        assert p.name in TORCH_ONLY_KEYWORDS | set(allowed) and p.kind is inspect.Parameter.KEYWORD_ONLY, (
             f"{where}: extra twin parameter {p.name!r} is not an allowed torch-only keyword"
         )
     twin = twin[: len(ref)]
@@ -121,7 +125,8 @@ def test_twin_exists_with_same_signature(module, name):
         fields = getattr(ref, "__dataclass_fields__", {})
         assert list(getattr(twin, "__dataclass_fields__", {})) == list(fields), where
     elif callable(ref):
-        assert_same_signature(ref, twin, where=where, renamed=RENAMED.get((module, name)))
+        assert_same_signature(ref, twin, where=where, renamed=RENAMED.get((module, name)),
+                              allowed=TWIN_ONLY_KEYWORDS.get((module, name), ()))
     else:  # a constant
         assert twin == ref, where
 

@@ -1,7 +1,7 @@
 # FlowMP-style baseline: standard-Gaussian prior with in-painted endpoints, no OT, no
 # canonicalization.
 # PointMass2D small tier: the same network (PlannerNet), data, batch, optimiser, CFG on the map
-# and training budget (1200 steps) for every method of docs/results.md; methods differ only in
+# and training budget (1000 steps) for every method of docs/results.md; methods differ only in
 # the model keys and data.canonicalize. Every key is an argument of lightning.pytorch.Trainer,
 # the model class or bflightning.datamodule.PlannerDataModule (LightningCLI).
 #   bf fit --config configs/baselines/flowmp.yaml
@@ -13,9 +13,9 @@ seed_everything: false
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 1200          # the CPU budget of every method in docs/results.md (same for all)
+  max_steps: 1000          # the CPU budget of every method in docs/results.md (same for all)
   max_time: "00:01:30:00"  # a guard only; planner.pt is still exported when it stops a run
-  val_check_interval: 600
+  val_check_interval: 500
   check_val_every_n_epoch: null
   num_sanity_val_steps: 0
   log_every_n_steps: 25

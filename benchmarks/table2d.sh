@@ -1,0 +1,122 @@
+#!/usr/bin/env bash
+# The PointMass2D tables of docs/results.md, end to end on the `small` tier:
+# data -> train every method (same budget) -> evaluate (same tasks, same noise) -> bench.
+#
+#   bash benchmarks/table2d.sh              # everything (resumable: rerun to continue)
+#   bash benchmarks/table2d.sh train        # only the training runs
+#   bash benchmarks/table2d.sh evaluate     # only the evaluations (needs the runs)
+#   LANES=1 bash benchmarks/table2d.sh      # one training/evaluation at a time
+#
+# Every step is resumable: a finished run (its planner.pt exists) is skipped, an interrupted run
+# resumes from its last.ckpt, a finished evaluation (its JSON exists) is skipped. Runs go to
+# runs/<method>, results to runs/table2d/*.json. One torch thread per process (OMP_NUM_THREADS=1):
+# on 2 cores, LANES=2 processes side by side.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BF=${BF:-.venv/bin/bf}
+LANES=${LANES:-2}
+DATA=${DATA:-data/pointmass2d-small}
+TASKS=${TASKS:-100}
+OUT=runs/table2d
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+mkdir -p "$OUT" logs
+what=${1:-all}
+
+# method  config  (training runs; mpd-prior is the mpd model sampled without cost guidance)
+METHODS="bridgeflow:configs/pointmass2d.yaml
+mpd:configs/baselines/mpd.yaml
+flowmp:configs/baselines/flowmp.yaml
+bridgeflow-no-canon:configs/baselines/bridgeflow-no-canon.yaml
+flowmp-bb:configs/baselines/flowmp-bb.yaml
+bridgeflow-no-ot:configs/baselines/bridgeflow-no-ot.yaml
+flowmp-ot:configs/baselines/flowmp-ot.yaml
+bridgeflow-global-ot:configs/baselines/bridgeflow-global-ot.yaml
+bridgeflow-global-map:configs/baselines/bridgeflow-global-map.yaml"
+
+run_dir() { echo "runs/$1"; }
+
+train_one() {  # method:config
+  local m=${1%%:*} cfg=${1#*:} dir
+  dir=$(run_dir "$m")
+  local v=$dir/csv/version_0
+  if [ -f "$v/planner.pt" ]; then echo "[train] $m: done ($v/planner.pt)"; return 0; fi
+  local resume=()
+  if [ -f "$v/checkpoints/last.ckpt" ]; then resume=(--ckpt_path "$v/checkpoints/last.ckpt"); fi
+  echo "[train] $m: start $(date -u +%H:%M:%S) ${resume[*]:-}"
+  # version 0 always: a resumed run continues in the same directory
+  "$BF" fit --config "$cfg" --data.path "$DATA" --trainer.default_root_dir "$dir" \
+      --trainer.logger.init_args.save_dir "$dir" --trainer.logger.init_args.version 0 \
+      "${resume[@]}" > "logs/train-$m.log" 2>&1
+  echo "[train] $m: end $(date -u +%H:%M:%S)"
+}
+export -f train_one run_dir
+export BF DATA
+
+ckpt() { echo "$(run_dir "$1")/csv/version_0/planner.pt"; }
+
+eval_one() {  # name split steps [extra args...]
+  local name=$1 split=$2 steps=$3; shift 3
+  local out=$OUT/$name-$split.json
+  if [ -s "$out" ]; then echo "[eval] $name $split: done"; return 0; fi
+  echo "[eval] $name $split steps $steps: start $(date -u +%H:%M:%S)"
+  "$BF" evaluate --data "$DATA" --split "$split" --steps "$steps" --candidates 40 \
+      --tasks "$TASKS" --seed 0 --json --quiet "$@" > "$out.tmp" 2> "logs/eval-$name-$split.log"
+  mv "$out.tmp" "$out"
+  echo "[eval] $name $split: end $(date -u +%H:%M:%S)"
+}
+export -f eval_one ckpt
+export OUT TASKS
+
+if [ "$what" = all ] || [ "$what" = data ]; then
+  if [ ! -f "$DATA/manifest.json" ]; then
+    "$BF" generate --config configs/data/pointmass2d-small.yaml --workers "$LANES" --out "$DATA"
+  fi
+fi
+
+if [ "$what" = all ] || [ "$what" = train ]; then
+  echo "$METHODS" | xargs -P "$LANES" -I{} bash -c 'train_one "$@"' _ {}
+fi
+
+if [ "$what" = all ] || [ "$what" = evaluate ]; then
+  # name|split|steps|checkpoint args   (one line per evaluation; LANES at a time)
+  JOBS=""
+  for split in train unseen se2; do
+    JOBS+="bridgeflow|$split|2,3,4,5|--checkpoint bridgeflow=$(ckpt bridgeflow)
+mpd|$split|5,15|--checkpoint mpd=$(ckpt mpd)
+mpd-prior|$split|15|--checkpoint mpd-prior=$(ckpt mpd) --unguided mpd-prior
+flowmp|$split|2,5|--checkpoint flowmp=$(ckpt flowmp)
+flowmp-bb|$split|2,5|--checkpoint flowmp-bb=$(ckpt flowmp-bb)
+flowmp-ot|$split|2,5|--checkpoint flowmp-ot=$(ckpt flowmp-ot)
+bridgeflow-no-canon|$split|2,5|--checkpoint bridgeflow-no-canon=$(ckpt bridgeflow-no-canon)
+"
+  done
+  # the canonicalized ablations are SE(2)-equivariant by construction: train and unseen only
+  for split in train unseen; do
+    for m in bridgeflow-no-ot bridgeflow-global-ot bridgeflow-global-map; do
+      JOBS+="$m|$split|2,5|--checkpoint $m=$(ckpt $m)
+"
+    done
+  done
+  # the optional repair, as separate rows next to the pure planner's
+  JOBS+="bridgeflow-repair|train|2,5|--checkpoint bridgeflow=$(ckpt bridgeflow) --repair 5
+bridgeflow-repair|unseen|2,5|--checkpoint bridgeflow=$(ckpt bridgeflow) --repair 5
+"
+  printf '%s' "$JOBS" | xargs -P "$LANES" -I{} bash -c \
+      'IFS="|" read -r n s k a <<< "$1"; eval_one "$n" "$s" "$k" $a' _ {}
+fi
+
+if [ "$what" = all ] || [ "$what" = sweep ]; then
+  # guidance weight, chosen on held-out choices only: unseen scenes, seed 1 (the table uses seed 0)
+  for w in 1 1.5 2 3; do
+    f=$OUT/omega-$w.json
+    [ -s "$f" ] || "$BF" evaluate --data "$DATA" --split unseen --steps 2 --candidates 40 \
+        --tasks 50 --seed 1 --omega "$w" --json --quiet \
+        --checkpoint "bridgeflow=$(ckpt bridgeflow)" > "$f"
+  done
+fi
+
+if [ "$what" = all ] || [ "$what" = bench ]; then
+  [ -s "$OUT/bench.json" ] || "$BF" bench --json --checkpoint "bridgeflow=$(ckpt bridgeflow)" \
+      --checkpoint "flowmp=$(ckpt flowmp)" --checkpoint "mpd=$(ckpt mpd)" > "$OUT/bench.json"
+fi
+echo "results in $OUT"
