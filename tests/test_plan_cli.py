@@ -121,3 +121,24 @@ def test_shipped_checkpoint_is_small_self_describing_and_plans(tmp_path, capsys)
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["planner"] == f"checkpoint {SHIPPED_CHECKPOINT}"
     assert 0.0 <= res["valid_rate"] <= 1.0
+
+
+@pytest.mark.parametrize("kind", ["mpd", "flowmp"])
+def test_baseline_checkpoints_plan_with_their_own_sampler(kind, tmp_path, capsys):
+    """A diffusion checkpoint plans by DDIM (not as a flow), a world-frame FlowMP in its frame; both
+    end exactly on the task."""
+    from bflightning.checkpoint import save_planner
+    from bflightning.diffusion import DiffusionModule
+    from bflightning.module import BridgeFlowModule
+
+    net = dict(base_width=8, map_features=4, map_width=8, cond_dim=16, ema_decay=0.0, canonicalize=False)
+    m = (DiffusionModule(val_steps=3, **net) if kind == "mpd"
+         else BridgeFlowModule(prior="gaussian", ot="none", val_steps=3, **net))
+    path = save_planner(m, tmp_path / f"{kind}.pt")
+    _plan(["--checkpoint", str(path)], tmp_path)
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["steps"] == 3 and (res["sigma"] is None) is (kind == "mpd")
+    with np.load(tmp_path / "candidates.npz", allow_pickle=False) as z:
+        x = z["trajectories"]
+    np.testing.assert_allclose(x[:, 0], np.tile([-0.85, -0.85], (6, 1)), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(x[:, -1], np.tile([0.85, 0.8], (6, 1)), rtol=0, atol=1e-12)
