@@ -101,6 +101,8 @@ def _plan_ddim(net, scene, qs, qg, eps, canonicalize, guided=True):
     st = {"diffusion_steps": 20, "beta_schedule": "cosine"}
     # the joint-limit guidance uses the robot's fixed limits: it breaks the symmetry on its own
     guidance = FrankaDiffusionModule(**SMALL_NET).guidance_settings() if guided else None
+    # (the x0 clip uses the fixed limits too; the normalisation is symmetric for joint 1)
+    mod = FrankaDiffusionModule(**SMALL_NET)
     return ddim_joint(
         net,
         torch.from_numpy(qs[None]),
@@ -111,6 +113,8 @@ def _plan_ddim(net, scene, qs, qg, eps, canonicalize, guided=True):
         abar=joint_abar(st),
         guidance=guidance,
         canonicalize=canonicalize,
+        x0_clip=mod.x0_clip() if guided else None,
+        state_scale=mod.state_scale(),
     )
 
 
@@ -197,8 +201,16 @@ def test_diffusion_batch_inpaints_world_endpoints():
     m = FrankaDiffusionModule(ema_decay=0.0, **SMALL_NET)
     db = m.diffusion_batch(batch, generator=torch.Generator().manual_seed(0))
     B, M = batch["x1_world"].shape[:2]
+    # the diffusion state is the joint angles normalised by the limits (each joint in [-1, 1])
+    center, half = (torch.tensor(v, dtype=torch.float64) for v in m.state_scale())
+    z_start = ((batch["start"] - center) / half).float()
+    z_goal = ((batch["goal"] - center) / half).float()
+    assert torch.equal(db["xk"][:, :, 0], z_start[:, None].expand(B, M, 7))
+    assert torch.equal(db["xk"][:, :, -1], z_goal[:, None].expand(B, M, 7))
+    assert float(z_start.abs().max()) <= 1.0
+    raw = FrankaDiffusionModule(ema_decay=0.0, normalize=False, **SMALL_NET)
+    db = raw.diffusion_batch(batch, generator=torch.Generator().manual_seed(0))
     assert torch.equal(db["xk"][:, :, 0], batch["start"].float()[:, None].expand(B, M, 7))
-    assert torch.equal(db["xk"][:, :, -1], batch["goal"].float()[:, None].expand(B, M, 7))
     assert torch.all((db["t"] > 0) & (db["t"] <= 1))
     loss = m.training_step(batch, 0)
     assert torch.isfinite(loss)

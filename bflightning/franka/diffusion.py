@@ -4,13 +4,19 @@ Motion Planning Diffusion (Carvalho et al.) as the paper's Table II compares aga
 same network, data, map and CFG conditioning as the joint-space BridgeFlow
 (:mod:`bflightning.franka.module`):
 
-- **training**: for expert trajectories ``x0`` (joint space, radians), a diffusion step
+- **state**: like MPD, the diffusion runs on the joint angles normalised by the joint limits,
+  ``z = (q - center) / half_range`` (every joint in [-1, 1]; ``normalize: false`` diffuses the
+  radians). Without it the data have large offsets (joint 4 near -2.2 rad, joint 6 near 1.9 rad)
+  that pure noise lacks; the first small-tier run trained that way sampled trajectories 1.3-1.5 rad
+  from every expert (docs/results-franka.md).
+- **training**: for expert trajectories ``x0`` (the state ``z``), a diffusion step
   ``k ~ U{0..T-1}`` and ``eps ~ N(0, I)``, ``x_k = sqrt(abar_k) x0 + sqrt(1 - abar_k) eps`` with
   the two end waypoints in-painted (set to the clean start and goal); the network, fed
   ``t = (k + 1) / T``, regresses ``eps`` on the interior waypoints. The map is replaced by the null
   embedding with probability ``p_drop`` (CFG).
 - **sampling** (:func:`ddim_joint`): deterministic DDIM (eta = 0) on ``steps`` of the ``T``
-  training steps, endpoints in-painted after every update, CFG by
+  training steps (starting one stride below ``T - 1``, where ``abar = 2.4e-7``: see
+  ``skip_last_step``), endpoints in-painted after every update, CFG by
   :func:`bflightning.cfg.guided_velocity` on the predicted noise, and **cost guidance** after
   every DDIM update (after clamping the predicted clean trajectory to the joint limits,
   MPD's ``clip_denoised``): ``guide_steps`` gradient steps on
@@ -37,6 +43,7 @@ from __future__ import annotations
 
 import inspect
 
+import numpy as np
 import torch
 
 from bflightning import cfg
@@ -158,6 +165,8 @@ def ddim_joint(
     q1_lower: float = -2.9671,
     q1_upper: float = 2.9671,
     x0_clip=None,
+    skip_last_step: bool = True,
+    state_scale=None,
     frame: str = "world",
 ):
     """DDIM sampling (eta = 0) of joint-space tasks with endpoint in-painting, CFG and guidance.
@@ -179,6 +188,16 @@ def ddim_joint(
     x0_clip : None or ``(lower, upper)``, two sequences of 7 joint limits (radians): clamp the
         predicted clean trajectory ``x0_hat`` to them (world frame) at every step, MPD's
         ``clip_denoised`` (its data are normalised so that the joint limits are [-1, 1])
+    skip_last_step : bool, default True: the sub-sequence is ``ddim_timesteps(T, steps + 1)[1:]``,
+        which starts one stride below the last training step ``T - 1`` (diffusers' "leading"
+        spacing never evaluates it either). At ``k = T - 1`` the cosine schedule has
+        ``abar = 2.4e-7`` (T = 100), so ``x0_hat = (x - sqrt(1 - abar) eps_hat) / sqrt(abar)``
+        multiplies the noise-prediction error by about 2000; measured on the trained small-tier
+        model, that first update alone put the samples 2.4 rad (max-norm, mean over waypoints)
+        from every expert. False: ``ddim_timesteps(T, steps)``, starting at ``T - 1``
+    state_scale : None or ``(center, half_range)``, two sequences of 7 floats (radians): the
+        diffusion runs on ``z = (q_net - center) / half_range`` (MPD normalises each joint by its
+        limits to [-1, 1]); None: on the joint angles themselves
     frame : "world" (default) or "canon", the frame of the result
 
     Returns
@@ -201,12 +220,14 @@ def ddim_joint(
     no = torch.zeros(B, dtype=torch.bool, device=q_start.device)
     abar = torch.as_tensor(abar, dtype=torch.float64)
     T = abar.shape[0]
-    ks = ddim_timesteps(T, steps)
+    ks = ddim_timesteps(T, int(steps) + 1)[1:] if skip_last_step else ddim_timesteps(T, steps)
     g_kw = None
     if guidance:
         g_kw = dict(guidance)
         lower, upper = g_kw.pop("lower"), g_kw.pop("upper")
-    x = inpaint_joint_endpoints(torch.as_tensor(eps).double(), s_n, g_n)
+    to_z, to_q = state_maps(state_scale)
+    s_z, g_z = to_z(s_n), to_z(g_n)
+    x = inpaint_joint_endpoints(torch.as_tensor(eps).double(), s_z, g_z)
     with torch.no_grad():
         emb = net.encode_map(torch.as_tensor(map_net, device=q_start.device).to(dtype))
         s_in, g_in = s_n.to(dtype), g_n.to(dtype)
@@ -230,21 +251,35 @@ def ddim_joint(
             a_prev = abar[ks[j + 1]] if j + 1 < len(ks) else torch.tensor(1.0, dtype=torch.float64)
             x0_hat = (x - torch.sqrt(1 - a) * e) / torch.sqrt(a)
             if x0_clip is not None:
-                x0w = network_frame_to(x0_hat, q_start, canonicalize, "world")
+                x0w = network_frame_to(to_q(x0_hat), q_start, canonicalize, "world")
                 lo, hi = (torch.as_tensor(v, dtype=x0w.dtype) for v in x0_clip)
                 x0w = torch.maximum(torch.minimum(x0w, hi), lo)
-                x0_hat = network_frame_to(x0w, q_start, False, "canon") if canonicalize else x0w
+                x0_hat = to_z(
+                    network_frame_to(x0w, q_start, False, "canon") if canonicalize else x0w
+                )
                 # keep eps consistent with the clipped x0 (as DDIM with clip_sample does)
                 e = (x - torch.sqrt(a) * x0_hat) / torch.sqrt(1 - a)
             x = torch.sqrt(a_prev) * x0_hat + torch.sqrt(1 - a_prev) * e
-            x = inpaint_joint_endpoints(x, s_n, g_n)
+            x = inpaint_joint_endpoints(x, s_z, g_z)
             if g_kw is not None:
-                xw = network_frame_to(x, q_start, canonicalize, "world")
+                xw = network_frame_to(to_q(x), q_start, canonicalize, "world")
                 xw = guide_joint(xw, lower, upper, **g_kw)
                 # back to the network's frame: the world trajectory seen as world-frame output
                 x_n = network_frame_to(xw, q_start, False, "canon") if canonicalize else xw
-                x = inpaint_joint_endpoints(x_n, s_n, g_n)
+                x = inpaint_joint_endpoints(to_z(x_n), s_z, g_z)
+    # the ends exactly (the affine state map is not bit-exact)
+    x = inpaint_joint_endpoints(to_q(x), s_n, g_n)
     return network_frame_to(x, q_start, canonicalize, frame)
+
+
+def state_maps(state_scale):
+    """``(to_z, to_q)``: ``z = (q - center) / half_range`` and back (identity for None)."""
+    if state_scale is None:
+        return (lambda q: q), (lambda z: z)
+    center, half = (torch.as_tensor(v, dtype=torch.float64) for v in state_scale)
+    if center.shape != (7,) or half.shape != (7,) or not bool((half > 0).all()):
+        raise ValueError("state_scale must be (center, half_range), 7 values each, half_range > 0")
+    return (lambda q: (q - center.to(q)) / half.to(q)), (lambda z: z * half.to(z) + center.to(z))
 
 
 class FrankaDiffusionModule(FrankaModule):
@@ -273,6 +308,8 @@ class FrankaDiffusionModule(FrankaModule):
     limit_clearance : float >= 0, radians the joint-limit hinge keeps inside the limits (0.02)
     clip_x0 : bool, clamp the predicted clean trajectory to the joint limits at every DDIM step
         (MPD's ``clip_denoised``), default True
+    normalize : bool, diffuse ``z = (q - center) / half_range`` of the joint limits (each joint's
+        range is [-1, 1], as MPD normalises), default True; False: the angles in radians
     """
 
     def __init__(
@@ -297,6 +334,7 @@ class FrankaDiffusionModule(FrankaModule):
         max_step: float = 0.05,
         limit_clearance: float = 0.02,
         clip_x0: bool = True,
+        normalize: bool = True,
         p_drop: float = 0.1,
         lr: float = 1e-3,
         weight_decay: float = 0.0,
@@ -376,6 +414,13 @@ class FrankaDiffusionModule(FrankaModule):
             "upper": list(self.joint_upper),
         }
 
+    def state_scale(self):
+        """``[center, half_range]`` of the joint limits for :func:`ddim_joint`, or None."""
+        if not self.hparams.get("normalize", False):
+            return None
+        lo, hi = np.array(self.joint_lower), np.array(self.joint_upper)
+        return [((hi + lo) / 2).tolist(), ((hi - lo) / 2).tolist()]
+
     def x0_clip(self):
         """``[lower, upper]`` joint limits for :func:`ddim_joint`'s ``x0_clip``, or None."""
         if not self.hparams.get("clip_x0", True):
@@ -392,6 +437,7 @@ class FrankaDiffusionModule(FrankaModule):
             "beta_schedule": str(h.beta_schedule),
             "guidance": self.guidance_settings(),
             "x0_clip": self.x0_clip(),
+            "state_scale": self.state_scale(),
             "steps": int(h.val_steps),
             "omega": None if h.val_omega is None else float(h.val_omega),
             "map_heights": [float(x) for x in h.map_heights],
@@ -405,7 +451,8 @@ class FrankaDiffusionModule(FrankaModule):
 
         Returns
         -------
-        dict with ``xk`` (B, M, N, 7) float32 (endpoints in-painted), ``t`` (B, M) in (0, 1],
+        dict with ``xk`` (B, M, N, 7) float32 diffusion state (``z`` when ``normalize``; endpoints
+        in-painted), ``t`` (B, M) in (0, 1],
         ``eps`` (B, M, N, 7), ``start_net``, ``goal_net`` (B, 7), ``limits_net`` (B, 2),
         ``map_net`` (B, C, H, W), ``null_mask`` (B,) bool
         """
@@ -419,14 +466,16 @@ class FrankaDiffusionModule(FrankaModule):
         )
         B, M, N, d = x1_world.shape
         dev = x1_world.device
-        x0 = (joint.canonicalize(x1_world, start) if self.canonical else x1_world).float()
+        to_z, _ = state_maps(self.state_scale())
+        x0 = to_z(joint.canonicalize(x1_world, start) if self.canonical else x1_world).float()
         s_n, g_n, limits = network_inputs(start, goal, self.q1_lower, self.q1_upper, self.canonical)
+        s_z, g_z = to_z(s_n), to_z(g_n)
         T = int(h.diffusion_steps)
         k = torch.randint(0, T, (B, M), generator=generator, device=dev)
         a = self.abar.to(dev)[k][..., None, None]
         eps = torch.randn(B, M, N, d, generator=generator, device=dev)
         xk = inpaint_joint_endpoints(
-            torch.sqrt(a) * x0 + torch.sqrt(1 - a) * eps, s_n.float(), g_n.float()
+            torch.sqrt(a) * x0 + torch.sqrt(1 - a) * eps, s_z.float(), g_z.float()
         )
         return {
             "xk": xk,
@@ -477,4 +526,5 @@ class FrankaDiffusionModule(FrankaModule):
             q1_lower=self.q1_lower,
             q1_upper=self.q1_upper,
             x0_clip=self.x0_clip(),
+            state_scale=self.state_scale(),
         )

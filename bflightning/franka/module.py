@@ -609,6 +609,7 @@ def plan_with_settings(
             omega=st["omega"],
             guidance=st.get("guidance"),
             x0_clip=st.get("x0_clip"),
+            state_scale=st.get("state_scale"),
             canonicalize=bool(st.get("canonicalize", False)),
             q1_lower=st["q1_lower"],
             q1_upper=st["q1_upper"],

@@ -47,6 +47,7 @@ model:
     max_step: 0.05
     limit_clearance: 0.02
     clip_x0: true           # clamp x0_hat to the joint limits (MPD clip_denoised)
+    normalize: true         # diffuse (q - center) / half_range of the joint limits (MPD)
     p_drop: 0.1
     ema_decay: 0.995
     lr: 0.001
