@@ -3,7 +3,7 @@
 # data -> train every method (same budget) -> evaluate (same tasks, same noise) -> bench.
 #
 #   bash benchmarks/table2d.sh              # everything (resumable: rerun to continue)
-#   bash benchmarks/table2d.sh train        # only the training runs
+#   bash benchmarks/table2d.sh train        # only the training runs (and their float16 exports)
 #   bash benchmarks/table2d.sh evaluate     # only the evaluations (needs the runs)
 #   LANES=1 bash benchmarks/table2d.sh      # one training/evaluation at a time
 #
@@ -52,7 +52,22 @@ train_one() {  # method:config
 export -f train_one run_dir
 export BF DATA
 
-ckpt() { echo "$(run_dir "$1")/csv/version_0/planner.pt"; }
+# the evaluated file of a method: its float16 export (what fixtures/checkpoints/table2d ships)
+ckpt() { echo "$(run_dir "$1")/$1.pt"; }
+
+export_one() {  # method:config -> runs/<method>/<method>.pt (+ .manifest.json)
+  local m=${1%%:*} cfg=${1#*:} dir
+  dir=$(run_dir "$m")
+  local src=$dir/csv/version_0/planner.pt
+  [ -f "$(ckpt "$m")" ] && return 0
+  [ -f "$src" ] || { echo "[export] $m: no $src (train first)"; return 1; }
+  local steps
+  steps=$(.venv/bin/python -c "import torch,sys;print(torch.load(sys.argv[1],weights_only=True)['info'].get('global_step'))" "$src")
+  printf '{"method": "%s", "command": "bf fit --config %s --data.path %s", "global_step": %s, "data": "%s", "script": "benchmarks/table2d.sh"}' \
+      "$m" "$cfg" "$DATA" "$steps" "$DATA" > "$dir/info.json"
+  .venv/bin/python fixtures/checkpoints/export_checkpoint.py "$src" "$(ckpt "$m")" --info "$dir/info.json"
+}
+export -f export_one
 
 eval_one() {  # name split steps [extra args...]
   local name=$1 split=$2 steps=$3; shift 3
@@ -75,6 +90,10 @@ fi
 
 if [ "$what" = all ] || [ "$what" = train ]; then
   echo "$METHODS" | xargs -P "$LANES" -I{} bash -c 'train_one "$@"' _ {}
+fi
+
+if [ "$what" = all ] || [ "$what" = train ] || [ "$what" = export ]; then
+  echo "$METHODS" | while read -r line; do export_one "$line"; done
 fi
 
 if [ "$what" = all ] || [ "$what" = evaluate ]; then
