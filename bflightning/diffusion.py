@@ -9,7 +9,8 @@ paper gave every baseline its CFG conditioning, for fairness):
   ``x_k = sqrt(abar_k) x0 + sqrt(1 - abar_k) eps`` with the two end waypoints in-painted (set to
   the clean start and goal); the network, fed ``t = (k + 1) / T``, regresses ``eps`` on the
   interior waypoints. The map is dropped (null embedding) with probability ``p_drop``.
-- **sampling**: deterministic DDIM (eta = 0) on ``steps`` of the ``T`` training steps, endpoints
+- **sampling**: deterministic DDIM (eta = 0) on ``steps`` of the ``T`` training steps, the
+  predicted clean trajectory clipped to the map window (MPD's clip to its data range), endpoints
   in-painted after every update, CFG by :func:`bflightning.cfg.guided_velocity` applied to the
   predicted noise, and **cost guidance** after every DDIM update: ``guide_steps`` gradient steps
   on ``collision_weight * collision_cost + smooth_weight * smoothness_cost`` of the world-frame
@@ -47,6 +48,7 @@ __all__ = [
     "alphas_cumprod",
     "ddim_timesteps",
     "inpaint_endpoints",
+    "clip_to_window",
     "collision_cost",
     "smoothness_cost",
     "guide",
@@ -131,6 +133,26 @@ def inpaint_endpoints(x_canon, distance, *, ends=None):
         first = ends[:, None, None, :2].expand(B, K, 1, 2)
         last = ends[:, None, None, 2:].expand(B, K, 1, 2)
     return torch.cat([first, x_canon[:, :, 1:-1], last], dim=2)
+
+
+def clip_to_window(x, distance, size: float):
+    """Clamp points to the map window of the network frame: ``[d/2 - size/2, d/2 + size/2] x
+    [-size/2, size/2]`` (the window of :func:`bflightning.scene.canonical_map`, centred on the
+    reference segment's midpoint ``(d/2, 0)``).
+
+    Parameters
+    ----------
+    x : (B, K, N, 2) tensor, network frame
+    distance : (B,) tensor, length of the frame's reference segment
+    size : float, window side
+
+    Returns
+    -------
+    (B, K, N, 2) tensor
+    """
+    h = 0.5 * float(size)
+    c = (0.5 * distance.to(x.dtype))[:, None, None]
+    return torch.stack([torch.clamp(x[..., 0], c - h, c + h), torch.clamp(x[..., 1], -h, h)], dim=-1)
 
 
 def collision_cost(x_world, scenes, *, margin: float = 0.01, clearance: float = 0.02):
@@ -232,6 +254,7 @@ def ddim_sample(
     map_resolution: int = 64,
     return_path: bool = False,
     canonicalize: bool = True,
+    clip_denoised: bool = True,
 ):
     """DDIM sampling (eta = 0) of a task batch with endpoint in-painting, CFG and cost guidance.
 
@@ -251,6 +274,11 @@ def ddim_sample(
     canonicalize : bool, default True; False samples in the fixed world frame of
         :mod:`bflightning.frames` (a network built with ``endpoint_cond=True``), like the paper's
         MPD
+    clip_denoised : bool, default True: clip each predicted clean trajectory ``x0_hat`` to the
+        map window (:func:`clip_to_window`) and recompute the noise from it, as MPD clips to its
+        normalised data range. Without it the first DDIM step, at ``abar[T-1]`` (2.4e-7 for the
+        cosine schedule with T = 100), multiplies the network's noise error by
+        ``sqrt((1 - abar) / abar)``, about 2000, in ``x0_hat``.
 
     Returns
     -------
@@ -304,6 +332,9 @@ def ddim_sample(
             a = abar[k]
             a_prev = abar[ks[j + 1]] if j + 1 < len(ks) else torch.tensor(1.0, dtype=torch.float64)
             x0_hat = (x - torch.sqrt(1 - a) * e) / torch.sqrt(a)
+            if clip_denoised:  # MPD's clip of the predicted clean sample to the data's range
+                x0_hat = clip_to_window(x0_hat, distance, map_size)
+                e = (x - torch.sqrt(a) * x0_hat) / torch.sqrt(1 - a)
             x = torch.sqrt(a_prev) * x0_hat + torch.sqrt(1 - a_prev) * e
             x = inpaint_endpoints(x, distance, ends=ends)
             if guidance:
@@ -355,6 +386,7 @@ class DiffusionPlanner:
             map_size=float(s.get("map_size", 3.0)),
             map_resolution=int(s.get("map_resolution", 64)),
             canonicalize=bool(s.get("canonicalize", True)),
+            clip_denoised=bool(s.get("clip_denoised", True)),
         )
 
 
@@ -491,6 +523,7 @@ class DiffusionModule(BridgeFlowModule):
             "steps": int(h.val_steps),
             "omega": None if h.val_omega is None else float(h.val_omega),
             "canonicalize": bool(h.canonicalize),
+            "clip_denoised": True,
         }
 
     # -- training ----------------------------------------------------------------------------------
@@ -606,6 +639,7 @@ def default_planner_settings(*, cost_guidance: bool = True, **overrides) -> dict
         "steps": int(h["val_steps"]),
         "omega": h["val_omega"],
         "canonicalize": bool(h["canonicalize"]),
+        "clip_denoised": True,
     }
 
 

@@ -266,3 +266,45 @@ def test_flow_baseline_configs_parse_with_bf_fit(name, capsys):
     wanted = yaml.safe_load((ROOT / "configs" / "baselines" / name).read_text())["model"]
     for k, v in wanted.items():
         assert printed["model"][k] == v, (name, k)
+
+
+class _NoisyOracle(OracleNet):
+    """The oracle's noise plus a small error, as a trained network's would have."""
+
+    def __init__(self, x0_canon, abar, err):
+        super().__init__(x0_canon, abar)
+        self.err = err
+
+    def field(self, x, t, d, code, null):
+        return super().field(x, t, d, code, null) + self.err
+
+
+@pytest.mark.parametrize("steps", [5, 15])
+def test_clip_denoised_keeps_a_small_noise_error_small(steps):
+    """abar[T-1] = 2.4e-7: without the clip of x0_hat the first DDIM step multiplies a noise error
+    of 0.05 by ~200-800 in the state (an oracle recovers later; a network, far off its training
+    distribution, would not); with the clip the first state stays near the error-free one."""
+    from bflightning.diffusion import clip_to_window
+
+    start = torch.tensor([[-0.7, -0.6]], dtype=torch.float64)
+    goal = torch.tensor([[0.6, 0.7]], dtype=torch.float64)
+    d = float(torch.linalg.vector_norm(goal - start))
+    N, K = 16, 4
+    s = torch.linspace(0, 1, N, dtype=torch.float64)
+    x0 = torch.stack([d * s, 0.3 * torch.sin(np.pi * s)], -1)[None, None].expand(1, K, N, 2).clone()
+    abar = alphas_cumprod(100, "cosine")
+    g = torch.Generator().manual_seed(0)
+    eps = torch.randn(1, K, N, 2, generator=g, dtype=torch.float64)
+    err = 0.05 * torch.randn(1, K, N, 2, generator=g, dtype=torch.float64)
+    out = {}
+    for clip in (True, False):
+        kw = dict(steps=steps, abar=abar, map_resolution=16, clip_denoised=clip, return_path=True)
+        exact = ddim_sample(OracleNet(x0, abar), start, goal, eps, [SCENE], **kw)
+        noisy = ddim_sample(_NoisyOracle(x0, abar, err), start, goal, eps, [SCENE], **kw)
+        out[clip] = float((noisy[1] - exact[1]).abs().max())
+    # with the clip the first state is off by at most sqrt(abar_prev) x the window (3): 1.14 at
+    # 5 steps, 0.33 at 15; without it by ~100x more
+    assert out[True] < 1.2 and out[False] > 20 * out[True], out
+    x = torch.tensor([[[[-3.0, 2.0], [0.5, -0.1], [9.0, -9.0]]]], dtype=torch.float64)
+    c = clip_to_window(x, torch.tensor([1.0]), 3.0)
+    assert c.tolist() == [[[[-1.0, 1.5], [0.5, -0.1], [2.0, -1.5]]]]

@@ -141,3 +141,15 @@ def test_endpoint_network_needs_endpoints():
     a = net.field(x, 0.5, d, mp, None, torch.zeros(1, 4))
     b = net.field(x, 0.5, d, mp, None, torch.ones(1, 4))
     assert (a - b).abs().max() > 0  # the endpoints reach the output
+
+
+def test_check_equivariance_refuses_a_world_frame_checkpoint(tmp_path, capsys):
+    from cli.main import main
+
+    m = BridgeFlowModule(canonicalize=False, ema_decay=0.0, **NET)
+    path = checkpoint.save_planner(m, tmp_path / "w.pt")
+    with pytest.raises(SystemExit) as exc:
+        main(["check-equivariance", "--checkpoint", str(path), "--no-franka", "--transforms", "1"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "world-frame planner" in err and len(err.splitlines()) == 1

@@ -46,7 +46,18 @@ def _load_net(checkpoint, seed):
             "loading a checkpoint needs bflightning.checkpoint, which is not installed"
         ) from None
     net, hparams = load_planner(checkpoint)
+    _refuse_world_frame(checkpoint, (hparams or {}).get("planner", {}))
     return net, dict(hparams or {})
+
+
+def _refuse_world_frame(path, settings) -> None:
+    """A world-frame planner (a non-canonicalized baseline) is not equivariant by design, and this
+    check feeds it canonical inputs: refuse it instead of measuring the wrong planner."""
+    if settings.get("canonicalize", True) is False:
+        raise ValueError(f"{path} is a world-frame planner (canonicalize=False): it is not "
+                         "SE(2)-equivariant by design; measure it with bf evaluate --split se2")
+    if settings.get("method") == "diffusion":
+        raise ValueError(f"{path} is a diffusion planner; bf check-equivariance checks flow planners")
 
 
 def _run(
@@ -92,7 +103,8 @@ def _franka_checks(checkpoint, seed):
     if checkpoint:
         from bflightning.franka.module import load_franka_planner
 
-        net, _ = load_franka_planner(checkpoint)
+        net, fhp = load_franka_planner(checkpoint)
+        _refuse_world_frame(checkpoint, (fhp or {}).get("planner", fhp or {}))
     else:
         from bflightning.franka.network import FrankaNet
 
