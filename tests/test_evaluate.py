@@ -375,3 +375,23 @@ def test_bf_evaluate_unguided_mpd_prior_from_one_checkpoint(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(common + ["--checkpoint", f"mpd={path}", "--unguided", "nope"])
     assert exc.value.code == 2 and "--unguided nope" in capsys.readouterr().err
+
+
+def test_bf_evaluate_franka_rows_on_the_tiny_fixture(capsys):
+    """A Franka dataset switches bf evaluate to the joint-space rows (bflightning.franka.table)."""
+    from cli.main import main
+
+    ck = ROOT / "fixtures" / "checkpoints" / "franka-small.pt"
+    data = ROOT / "fixtures" / "data" / "franka-tiny"
+    main(["evaluate", "--checkpoint", f"bridgeflow={ck}", "--data", str(data), "--split", "train,unseen",
+          "--steps", "2", "--candidates", "2", "--bootstrap", "20", "--json", "--quiet"])
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["method"], r["steps"], r["split"]) for r in rows] == [("bridgeflow", 2, "train"),
+                                                                     ("bridgeflow", 2, "unseen")]
+    for r in rows:
+        assert 0 <= r["valid_rate"] <= 100 and r["tasks"] >= 1 and r["time_s"] > 0
+        lo, hi = r["valid_rate_ci"]
+        assert lo <= r["valid_rate"] <= hi
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--checkpoint", str(ck), "--data", str(data), "--split", "se2"])
+    assert exc.value.code == 2 and "Franka dataset" in capsys.readouterr().err

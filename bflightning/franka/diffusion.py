@@ -8,7 +8,7 @@ same network, data, map and CFG conditioning as the joint-space BridgeFlow
   ``z = (q - center) / half_range`` (every joint in [-1, 1]; ``normalize: false`` diffuses the
   radians). Without it the data have large offsets (joint 4 near -2.2 rad, joint 6 near 1.9 rad)
   that pure noise lacks; the first small-tier run trained that way sampled trajectories 1.3-1.5 rad
-  from every expert (docs/results-franka.md).
+  from every expert (docs/results.md, section 5).
 - **training**: for expert trajectories ``x0`` (the state ``z``), a diffusion step
   ``k ~ U{0..T-1}`` and ``eps ~ N(0, I)``, ``x_k = sqrt(abar_k) x0 + sqrt(1 - abar_k) eps`` with
   the two end waypoints in-painted (set to the clean start and goal); the network, fed

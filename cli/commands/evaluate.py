@@ -24,6 +24,57 @@ def json_safe(obj):
     return obj
 
 
+FRANKA_SPLITS = {"train": "in-dist", "unseen": "unseen", "seen": "seen"}
+
+
+def _is_franka(data) -> bool:
+    import json as _json
+    from pathlib import Path
+
+    manifest = Path(data) / "manifest.json"
+    try:
+        fmt = _json.loads(manifest.read_text()).get("format", "")
+    except (OSError, ValueError, AttributeError):
+        return False  # load_dataset reports a missing or corrupt manifest with its own message
+    return str(fmt).startswith("bridgeflow-franka")
+
+
+def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json):
+    """The Franka rows (:mod:`bflightning.franka.table`): valid rate and success with 95%
+    bootstrap intervals, median time per task, in joint space (joint-limit violations invalid)."""
+    from bflightning.franka.table import evaluate_table, markdown, task_sets
+
+    bad = [s for s in split_list if s not in FRANKA_SPLITS]
+    if bad or not split_list:
+        raise ValueError(f"--split on a Franka dataset must be a comma-separated subset of "
+                         f"{', '.join(FRANKA_SPLITS)}, got {','.join(split_list)!r}")
+    planners = []
+    for spec in checkpoints:
+        name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
+        planners.append((name or "bridgeflow", path, list(steps or [2, 10])))
+    every = task_sets(data, seed=seed, seen="seen" in split_list)
+    sets = {FRANKA_SPLITS[s]: every[FRANKA_SPLITS[s]] for s in split_list}
+    import contextlib
+    import io
+
+    with contextlib.redirect_stdout(io.StringIO()):  # evaluate_table prints a JSON line per row
+        table = evaluate_table(planners, data, candidates=candidates, seed=seed, n_boot=n_boot,
+                               sets=sets)
+    rows = [{"method": r["method"], "steps": r["steps"],
+             "split": next(k for k, v in FRANKA_SPLITS.items() if v == r["set"]),
+             "success_rate": 100.0 * r["success"], "valid_rate": 100.0 * r["valid_rate"],
+             "success_rate_ci": [100.0 * v for v in r["success_ci"]],
+             "valid_rate_ci": [100.0 * v for v in r["valid_rate_ci"]],
+             "time_s": r["time_ms_median"] / 1e3, "tasks": r["tasks"]} for r in table]
+    if as_json:
+        click.echo(json.dumps(json_safe(rows)))
+    else:
+        click.echo(markdown(table))
+        click.echo(f"\n{candidates} candidates per task; data {data}; seed {seed}; in-dist = "
+                   "held-out region-A tasks, unseen = tasks from B, C, D; intervals: 95% "
+                   "percentile bootstrap over tasks.")
+
+
 @click.command("evaluate")
 @click.option(
     "--checkpoint",
@@ -46,7 +97,8 @@ def json_safe(obj):
     default="train",
     show_default=True,
     help="Comma-separated splits: train (training scenes), unseen (unseen scenes), "
-    "se2 (training tasks under random seeded SE(2) motions).",
+    "se2 (training tasks under random seeded SE(2) motions). On a Franka dataset: train "
+    "(held-out region-A tasks), unseen (tasks from regions B, C, D), seen (the A training tasks).",
 )
 @click.option(
     "--steps",
@@ -161,6 +213,9 @@ def evaluate(
 
     torch.set_num_threads(threads)
     split_list = [s.strip() for s in splits.split(",") if s.strip()]
+    if _is_franka(data):
+        _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json)
+        return
     bad = [s for s in split_list if s not in SPLITS]
     if bad or not split_list:
         raise ValueError(
