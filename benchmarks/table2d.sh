@@ -60,7 +60,7 @@ export_one() {  # method:config -> runs/<method>/<method>.pt (+ .manifest.json)
   dir=$(run_dir "$m")
   local src=$dir/csv/version_0/planner.pt
   [ -f "$(ckpt "$m")" ] && return 0
-  [ -f "$src" ] || { echo "[export] $m: no $src (train first)"; return 1; }
+  [ -f "$src" ] || { echo "[export] $m: not trained yet ($src missing)"; return 0; }
   local steps
   steps=$(.venv/bin/python -c "import torch,sys;print(torch.load(sys.argv[1],weights_only=True)['info'].get('global_step'))" "$src")
   printf '{"method": "%s", "command": "bf fit --config %s --data.path %s", "global_step": %s, "data": "%s", "script": "benchmarks/table2d.sh"}' \
@@ -74,9 +74,12 @@ eval_one() {  # name split steps [extra args...]
   local out=$OUT/$name-$split.json
   if [ -s "$out" ]; then echo "[eval] $name $split: done"; return 0; fi
   echo "[eval] $name $split steps $steps: start $(date -u +%H:%M:%S)"
-  "$BF" evaluate --data "$DATA" --split "$split" --steps "$steps" --candidates 40 \
-      --tasks "$TASKS" --seed 0 --json --quiet "$@" > "$out.tmp" 2> "logs/eval-$name-$split.log"
-  mv "$out.tmp" "$out"
+  if "$BF" evaluate --data "$DATA" --split "$split" --steps "$steps" --candidates 40 \
+      --tasks "$TASKS" --seed 0 --json --quiet "$@" > "$out.tmp" 2> "logs/eval-$name-$split.log"; then
+    mv "$out.tmp" "$out"
+  else
+    echo "[eval] $name $split: FAILED, see logs/eval-$name-$split.log"; rm -f "$out.tmp"; return 0
+  fi
   echo "[eval] $name $split: end $(date -u +%H:%M:%S)"
 }
 export -f eval_one ckpt
