@@ -395,3 +395,29 @@ def test_bf_evaluate_franka_rows_on_the_tiny_fixture(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["evaluate", "--checkpoint", str(ck), "--data", str(data), "--split", "se2"])
     assert exc.value.code == 2 and "Franka dataset" in capsys.readouterr().err
+
+
+TABLE2D = ROOT / "fixtures" / "checkpoints" / "table2d"
+
+
+@pytest.mark.parametrize("name, frame, method", [("bridgeflow", True, None), ("flowmp", False, None),
+                                                 ("mpd", False, "diffusion")])
+def test_shipped_table_checkpoints_evaluate_without_training(name, frame, method, capsys):
+    """The small-tier checkpoints of docs/results.md ship (<= 10 MB each, sha256 in a manifest) and
+    bf evaluate runs on them from a clean clone."""
+    import hashlib
+
+    from cli.main import main
+
+    path = TABLE2D / f"{name}.pt"
+    data = path.read_bytes()
+    assert len(data) <= 10 * 2**20
+    manifest = json.loads((TABLE2D / f"{name}.manifest.json").read_text())
+    assert manifest["sha256"] == hashlib.sha256(data).hexdigest()
+    assert manifest["planner"].get("canonicalize", True) is frame
+    assert manifest["planner"].get("method") == method
+    assert manifest["info"]["global_step"] == 1000
+    main(["evaluate", "--checkpoint", f"{name}={path}", "--data", str(TINY), "--split", "unseen",
+          "--steps", "2", "--candidates", "2", "--tasks", "1", "--bootstrap", "10", "--json", "--quiet"])
+    (row,) = json.loads(capsys.readouterr().out)
+    assert row["method"] == name and row["tasks"] == 1 and 0 <= row["valid_rate"] <= 100
