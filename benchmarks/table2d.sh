@@ -5,6 +5,7 @@
 #   bash benchmarks/table2d.sh              # everything (resumable: rerun to continue)
 #   bash benchmarks/table2d.sh train        # only the training runs (and their float16 exports)
 #   bash benchmarks/table2d.sh evaluate     # only the evaluations (needs the runs)
+#   bash benchmarks/table2d.sh sweep|sigma|bench   # the omega sweep, the sigma runs, the latency
 #   LANES=1 bash benchmarks/table2d.sh      # one training/evaluation at a time
 #
 # Every step is resumable: a finished run (its planner.pt exists) is skipped, an interrupted run
@@ -35,8 +36,10 @@ bridgeflow-global-map:configs/baselines/bridgeflow-global-map.yaml"
 
 run_dir() { echo "runs/$1"; }
 
-train_one() {  # method:config
-  local m=${1%%:*} cfg=${1#*:} dir
+train_one() {  # method:config[:extra fit arguments]
+  local m=${1%%:*} rest=${1#*:} dir
+  local cfg=${rest%%:*} extra=""
+  [ "$rest" != "$cfg" ] && extra=${rest#*:}
   dir=$(run_dir "$m")
   local v=$dir/csv/version_0
   if [ -f "$v/planner.pt" ]; then echo "[train] $m: done ($v/planner.pt)"; return 0; fi
@@ -46,7 +49,7 @@ train_one() {  # method:config
   # version 0 always: a resumed run continues in the same directory
   "$BF" fit --config "$cfg" --data.path "$DATA" --trainer.default_root_dir "$dir" \
       --trainer.logger.init_args.save_dir "$dir" --trainer.logger.init_args.version 0 \
-      "${resume[@]}" > "logs/train-$m.log" 2>&1
+      "${resume[@]}" $extra > "logs/train-$m.log" 2>&1
   echo "[train] $m: end $(date -u +%H:%M:%S)"
 }
 export -f train_one run_dir
@@ -55,8 +58,9 @@ export BF DATA
 # the evaluated file of a method: its float16 export (what fixtures/checkpoints/table2d ships)
 ckpt() { echo "$(run_dir "$1")/$1.pt"; }
 
-export_one() {  # method:config -> runs/<method>/<method>.pt (+ .manifest.json)
-  local m=${1%%:*} cfg=${1#*:} dir
+export_one() {  # method:config[:extra] -> runs/<method>/<method>.pt (+ .manifest.json)
+  local m=${1%%:*} rest=${1#*:} dir
+  local cfg=${rest%%:*}
   dir=$(run_dir "$m")
   local src=$dir/csv/version_0/planner.pt
   [ -f "$(ckpt "$m")" ] && return 0
@@ -134,6 +138,21 @@ if [ "$what" = all ] || [ "$what" = sweep ]; then
     [ -s "$f" ] || "$BF" evaluate --data "$DATA" --split unseen --steps 2 --candidates 40 \
         --tasks 50 --seed 1 --omega "$w" --json --quiet \
         --checkpoint "bridgeflow=$(ckpt bridgeflow)" > "$f"
+  done
+fi
+
+if [ "$what" = all ] || [ "$what" = sigma ]; then
+  # the prior scale is a training setting: one BridgeFlow run per value, same budget, scored on
+  # the held-out choices of the omega sweep (unseen scenes, seed 1, 50 tasks, 2 steps);
+  # sigma 0.5 is the bridgeflow run itself (omega-1.json)
+  SIGMAS="sigma-0.25:configs/pointmass2d.yaml:--model.sigma 0.25
+sigma-1.0:configs/pointmass2d.yaml:--model.sigma 1.0"
+  echo "$SIGMAS" | xargs -P "$LANES" -I{} bash -c 'train_one "$@"' _ {}
+  echo "$SIGMAS" | while read -r line; do export_one "$line"; done
+  for s in 0.25 1.0; do
+    f=$OUT/sigma-$s.json
+    [ -s "$f" ] || "$BF" evaluate --data "$DATA" --split unseen --steps 2 --candidates 40 \
+        --tasks 50 --seed 1 --json --quiet --checkpoint "sigma-$s=$(ckpt sigma-$s)" > "$f"
   done
 fi
 
