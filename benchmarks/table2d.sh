@@ -60,15 +60,16 @@ ckpt() { echo "$(run_dir "$1")/$1.pt"; }
 
 export_one() {  # method:config[:extra] -> runs/<method>/<method>.pt (+ .manifest.json)
   local m=${1%%:*} rest=${1#*:} dir
-  local cfg=${rest%%:*}
+  local cfg=${rest%%:*} extra=""
+  [ "$rest" != "$cfg" ] && extra=" ${rest#*:}"
   dir=$(run_dir "$m")
   local src=$dir/csv/version_0/planner.pt
   [ -f "$(ckpt "$m")" ] && return 0
   [ -f "$src" ] || { echo "[export] $m: not trained yet ($src missing)"; return 0; }
   local steps
   steps=$(.venv/bin/python -c "import torch,sys;print(torch.load(sys.argv[1],weights_only=True)['info'].get('global_step'))" "$src")
-  printf '{"method": "%s", "command": "bf fit --config %s --data.path %s", "global_step": %s, "data": "%s", "script": "benchmarks/table2d.sh"}' \
-      "$m" "$cfg" "$DATA" "$steps" "$DATA" > "$dir/info.json"
+  printf '{"method": "%s", "command": "bf fit --config %s --data.path %s%s", "global_step": %s, "data": "%s", "script": "benchmarks/table2d.sh"}' \
+      "$m" "$cfg" "$DATA" "$extra" "$steps" "$DATA" > "$dir/info.json"
   .venv/bin/python fixtures/checkpoints/export_checkpoint.py "$src" "$(ckpt "$m")" --info "$dir/info.json"
 }
 export -f export_one
