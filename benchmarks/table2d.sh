@@ -124,6 +124,12 @@ bridgeflow-no-canon|$split|2,5|--checkpoint bridgeflow-no-canon=$(ckpt bridgeflo
 "
     done
   done
+  # a reference row, not part of the equal-budget comparison: the shipped default planner
+  # (fixtures/checkpoints/pointmass2d-small.pt: 5000 steps on the same 40 training scenes with 8
+  # tasks each; the first 8 unseen scenes of this tier are its unseen scenes too)
+  JOBS+="bridgeflow-5000|train|2,5|--checkpoint bridgeflow-5000=fixtures/checkpoints/pointmass2d-small.pt
+bridgeflow-5000|unseen|2,5|--checkpoint bridgeflow-5000=fixtures/checkpoints/pointmass2d-small.pt
+"
   # the optional repair, as separate rows next to the pure planner's
   JOBS+="bridgeflow-repair|train|2,5|--checkpoint bridgeflow=$(ckpt bridgeflow) --repair 5
 bridgeflow-repair|unseen|2,5|--checkpoint bridgeflow=$(ckpt bridgeflow) --repair 5
