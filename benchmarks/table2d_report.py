@@ -77,6 +77,10 @@ def main(argv=None) -> int:
                        f"{fmt(s['success_rate'], 0)} |")
     out.append("\n### Ablations (2 and 5 steps)\n")
     out.append(markdown_table(pick(rows, ABLATIONS, ["train", "unseen"], steps=(2, 5))))
+    long = pick(rows, ["bridgeflow", "bridgeflow-5000"], ["train", "unseen"], steps=(2, 5))
+    if any(r["method"] == "bridgeflow-5000" for r in long):
+        out.append("\n### Reference: the shipped default planner, 5000 steps on fewer tasks (not equal budget)\n")
+        out.append(markdown_table(long))
     rep = [r for r in rows if r["method"].endswith("+repair")]
     if rep:
         out.append("\n### Repair (separate rows; the pure planner's rows are above)\n")
