@@ -142,9 +142,9 @@ if [ "$what" = all ] || [ "$what" = sweep ]; then
   # guidance weight, chosen on held-out choices only: unseen scenes, seed 1 (the table uses seed 0)
   for w in 1 1.5 2 3; do
     f=$OUT/omega-$w.json
-    [ -s "$f" ] || "$BF" evaluate --data "$DATA" --split unseen --steps 2 --candidates 40 \
+    [ -s "$f" ] || { "$BF" evaluate --data "$DATA" --split unseen --steps 2 --candidates 40 \
         --tasks 50 --seed 1 --omega "$w" --json --quiet \
-        --checkpoint "bridgeflow=$(ckpt bridgeflow)" > "$f"
+        --checkpoint "bridgeflow=$(ckpt bridgeflow)" > "$f.tmp" && mv "$f.tmp" "$f"; }
   done
 fi
 
@@ -158,13 +158,17 @@ sigma-1.0:configs/pointmass2d.yaml:--model.sigma 1.0"
   echo "$SIGMAS" | while read -r line; do export_one "$line"; done
   for s in 0.25 1.0; do
     f=$OUT/sigma-$s.json
-    [ -s "$f" ] || "$BF" evaluate --data "$DATA" --split unseen --steps 2 --candidates 40 \
-        --tasks 50 --seed 1 --json --quiet --checkpoint "sigma-$s=$(ckpt sigma-$s)" > "$f"
+    [ -s "$f" ] || { "$BF" evaluate --data "$DATA" --split unseen --steps 2 --candidates 40 \
+        --tasks 50 --seed 1 --json --quiet --checkpoint "sigma-$s=$(ckpt sigma-$s)" > "$f.tmp" \
+        && mv "$f.tmp" "$f"; }
   done
 fi
 
 if [ "$what" = all ] || [ "$what" = bench ]; then
-  [ -s "$OUT/bench.json" ] || "$BF" bench --json --checkpoint "bridgeflow=$(ckpt bridgeflow)" \
-      --checkpoint "flowmp=$(ckpt flowmp)" --checkpoint "mpd=$(ckpt mpd)" > "$OUT/bench.json"
+  if [ ! -s "$OUT/bench.json" ]; then
+    "$BF" bench --json --checkpoint "bridgeflow=$(ckpt bridgeflow)" \
+        --checkpoint "flowmp=$(ckpt flowmp)" --checkpoint "mpd=$(ckpt mpd)" > "$OUT/bench.json.tmp"
+    mv "$OUT/bench.json.tmp" "$OUT/bench.json"
+  fi
 fi
 echo "results in $OUT"
