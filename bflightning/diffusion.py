@@ -285,8 +285,7 @@ def ddim_sample(
     x_world : (B, K, N, 2) float64 tensor, world frame (or ``(steps + 1, B, K, N, 2)`` with
         ``return_path``)
     """
-    from bflightning import frames
-    from bflightning import sampler
+    from bflightning import frames, sampler
     from bflightning.scene import canonical_map
 
     dtype = next(net.parameters()).dtype

@@ -46,10 +46,10 @@ import inspect
 import numpy as np
 import torch
 
-from bflightning import cfg
 from bflightning.diffusion import alphas_cumprod, ddim_timesteps
 from bflightning.franka.module import (
     FrankaModule,
+    guided_field,
     network_frame_to,
     network_inputs,
 )
@@ -233,20 +233,7 @@ def ddim_joint(
         s_in, g_in = s_n.to(dtype), g_n.to(dtype)
         for j, k in enumerate(ks):
             t = (k + 1) / T
-            xin = x.to(dtype)
-            if omega is None:
-                e = net.field(xin, t, s_in, g_in, emb, no, limits).double()
-            else:
-                e2 = net.field(
-                    torch.cat([xin, xin]),
-                    t,
-                    torch.cat([s_in, s_in]),
-                    torch.cat([g_in, g_in]),
-                    torch.cat([emb, emb]),
-                    torch.cat([no, ~no]),
-                    torch.cat([limits, limits]),
-                ).double()
-                e = cfg.guided_velocity(e2[:B], e2[B:], float(omega))
+            e = guided_field(net, x.to(dtype), t, s_in, g_in, emb, no, limits, omega)
             a = abar[k]
             a_prev = abar[ks[j + 1]] if j + 1 < len(ks) else torch.tensor(1.0, dtype=torch.float64)
             x0_hat = (x - torch.sqrt(1 - a) * e) / torch.sqrt(a)

@@ -63,6 +63,26 @@ def _q1_limits() -> tuple[float, float]:
     return float(lim.lower[0]), float(lim.upper[0])
 
 
+def guided_field(net, xin, t, s_in, g_in, emb, no, limits, omega):
+    """One :class:`FrankaNet` call on a task batch, both classifier-free guidance branches in one
+    batched forward when ``omega`` is given (Eq. (6)): ``(B, K, N, 7)`` float64.
+
+    Parameters
+    ----------
+    xin : (B, K, N, 7) tensor in the network's dtype; t : float
+    s_in, g_in : (B, 7) start and goal as the network sees them; emb : the encoded maps (B, ...)
+    no : (B,) bool null mask of the conditional branch; limits : the joint-1 limit inputs (B, 2)
+    omega : float or None
+    """
+    if omega is None:
+        return net.field(xin, t, s_in, g_in, emb, no, limits).double()
+    B = xin.shape[0]
+    v2 = net.field(torch.cat([xin, xin]), t, torch.cat([s_in, s_in]), torch.cat([g_in, g_in]),
+                   torch.cat([emb, emb]), torch.cat([no, ~no]),
+                   torch.cat([limits, limits])).double()
+    return cfg.guided_velocity(v2[:B], v2[B:], float(omega))
+
+
 def plan_joint(
     net: FrankaNet,
     q_start,
@@ -128,20 +148,7 @@ def plan_joint(
         s_in, g_in = s_c.to(dtype), g_c.to(dtype)
 
         def field(x, t):
-            xin = x.to(dtype)
-            if omega is None:
-                v = net.field(xin, t, s_in, g_in, emb, no, limits).double()
-            else:
-                v2 = net.field(
-                    torch.cat([xin, xin]),
-                    t,
-                    torch.cat([s_in, s_in]),
-                    torch.cat([g_in, g_in]),
-                    torch.cat([emb, emb]),
-                    torch.cat([no, ~no]),
-                    torch.cat([limits, limits]),
-                ).double()
-                v = cfg.guided_velocity(v2[:B], v2[B:], float(omega))
+            v = guided_field(net, x.to(dtype), t, s_in, g_in, emb, no, limits, omega)
             if pin_endpoints:
                 v = v.clone()
                 v[..., 0, :] = 0.0

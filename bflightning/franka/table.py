@@ -1,4 +1,4 @@
-"""The Franka comparison of issue 6 (docs/results.md, section 5): saved planners on one task protocol.
+"""The Franka comparison (docs/results.md, section 5): saved planners on one task protocol.
 
 Every planner is scored by :func:`bflightning.franka.module.evaluate_planner` on the same tasks in
 the same order with the same noise (one ``torch.Generator`` seeded with ``seed``, K candidates
