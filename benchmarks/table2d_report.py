@@ -19,8 +19,16 @@ from bflightning.evaluation import markdown_table
 
 MAIN = ["bridgeflow", "flowmp", "mpd", "mpd-prior"]
 SE2 = ["bridgeflow", "bridgeflow-no-canon", "flowmp", "flowmp-ot", "flowmp-bb", "mpd", "mpd-prior"]
-ABLATIONS = ["bridgeflow", "bridgeflow-no-canon", "bridgeflow-no-ot", "bridgeflow-global-ot",
-             "bridgeflow-global-map", "flowmp", "flowmp-ot", "flowmp-bb"]
+ABLATIONS = [
+    "bridgeflow",
+    "bridgeflow-no-canon",
+    "bridgeflow-no-ot",
+    "bridgeflow-global-ot",
+    "bridgeflow-global-map",
+    "flowmp",
+    "flowmp-ot",
+    "flowmp-bb",
+]
 
 
 def load(root: Path) -> list[dict]:
@@ -38,8 +46,11 @@ def load(root: Path) -> list[dict]:
 
 def pick(rows, methods, splits, steps=None):
     order = {m: i for i, m in enumerate(methods)}
-    sel = [r for r in rows if r["method"] in order and r["split"] in splits
-           and (steps is None or r["steps"] in steps)]
+    sel = [
+        r
+        for r in rows
+        if r["method"] in order and r["split"] in splits and (steps is None or r["steps"] in steps)
+    ]
     return sorted(sel, key=lambda r: (splits.index(r["split"]), order[r["method"]], r["steps"]))
 
 
@@ -64,40 +75,63 @@ def main(argv=None) -> int:
     out = []
     out.append("### Main table: training scenes (`train`) and unseen scenes (`unseen`)\n")
     out.append(markdown_table(pick(rows, MAIN, ["train", "unseen"])))
-    out.append("\n### SE(2): the `train` tasks, and the same tasks moved by random rigid motions (`se2`)\n")
-    out.append("| Method | Steps | VR train (%) | VR se2 (%) | se2 - train (pp) | SR train (%) | SR se2 (%) |")
+    out.append(
+        "\n### SE(2): the `train` tasks, and the same tasks moved by random rigid motions (`se2`)\n"
+    )
+    out.append(
+        "| Method | Steps | VR train (%) | VR se2 (%) | se2 - train (pp) | SR train (%) "
+        "| SR se2 (%) |"
+    )
     out.append("|---|---|---|---|---|---|---|")
     for m in SE2:
         for r in pick(rows, [m], ["train"]):
-            s = next((q for q in rows if q["method"] == m and q["split"] == "se2" and q["steps"] == r["steps"]), None)
+            s = next(
+                (
+                    q
+                    for q in rows
+                    if q["method"] == m and q["split"] == "se2" and q["steps"] == r["steps"]
+                ),
+                None,
+            )
             if s is None:
                 continue
-            out.append(f"| {m} | {r['steps']} | {fmt(r['valid_rate'])} | {fmt(s['valid_rate'])} | "
-                       f"{fmt(s['valid_rate'] - r['valid_rate'])} | {fmt(r['success_rate'], 0)} | "
-                       f"{fmt(s['success_rate'], 0)} |")
+            out.append(
+                f"| {m} | {r['steps']} | {fmt(r['valid_rate'])} | {fmt(s['valid_rate'])} | "
+                f"{fmt(s['valid_rate'] - r['valid_rate'])} | {fmt(r['success_rate'], 0)} | "
+                f"{fmt(s['success_rate'], 0)} |"
+            )
     out.append("\n### Ablations (2 and 5 steps)\n")
     out.append(markdown_table(pick(rows, ABLATIONS, ["train", "unseen"], steps=(2, 5))))
     long = pick(rows, ["bridgeflow", "bridgeflow-5000"], ["train", "unseen"], steps=(2, 5))
     if any(r["method"] == "bridgeflow-5000" for r in long):
-        out.append("\n### Reference: the shipped default planner, 5000 steps on fewer tasks (not equal budget)\n")
+        out.append(
+            "\n### Reference: the shipped default planner, 5000 steps on fewer tasks "
+            "(not equal budget)\n"
+        )
         out.append(markdown_table(long))
     rep = [r for r in rows if r["method"].endswith("+repair")]
     if rep:
         out.append("\n### Repair (separate rows; the pure planner's rows are above)\n")
         base = pick(rows, ["bridgeflow"], ["train", "unseen"], steps=(2, 5))
-        out.append(markdown_table(sorted(base + rep, key=lambda r: (r["split"], r["steps"], r["method"]))))
+        out.append(
+            markdown_table(sorted(base + rep, key=lambda r: (r["split"], r["steps"], r["method"])))
+        )
     sweep = []
     for f in sorted(root.glob("omega-*.json")):
         for r in json.loads(f.read_text()):
             sweep.append((float(f.stem.split("-", 1)[1]), r))
     if sweep:
-        out.append("\n### Guidance weight (unseen scenes, seed 1, 50 tasks, 2 steps: held-out choices)\n")
+        out.append(
+            "\n### Guidance weight (unseen scenes, seed 1, 50 tasks, 2 steps: held-out choices)\n"
+        )
         out.append("| omega | SR (%) | VR (%) [95% CI] | Intensity (%) |")
         out.append("|---|---|---|---|")
         for w, r in sorted(sweep, key=lambda t: t[0]):
             lo, hi = r["valid_rate_ci"]
-            out.append(f"| {w:g} | {fmt(r['success_rate'], 0)} | {fmt(r['valid_rate'])} "
-                       f"[{fmt(lo)}, {fmt(hi)}] | {fmt(r['collision_intensity'])} |")
+            out.append(
+                f"| {w:g} | {fmt(r['success_rate'], 0)} | {fmt(r['valid_rate'])} "
+                f"[{fmt(lo)}, {fmt(hi)}] | {fmt(r['collision_intensity'])} |"
+            )
     bench = root / "bench.json"
     b = json.loads(bench.read_text()) if bench.exists() else None
     out.append("\n### Targets (reported as measured; nothing was tuned to meet them)\n")
@@ -107,25 +141,38 @@ def main(argv=None) -> int:
         if None in (bf2, bf5, fm5, mpd15):
             out.append(f"- {split}: rows missing")
             continue
-        out.append(f"- {split}: BridgeFlow VR@2 {fmt(bf2)} >= FlowMP VR@5 {fmt(fm5)}: "
-                   f"{'met' if bf2 >= fm5 else 'missed'}; >= MPD VR@15 {fmt(mpd15)}: "
-                   f"{'met' if bf2 >= mpd15 else 'missed'}; BridgeFlow VR@5 {fmt(bf5)} >= 1.5 x MPD@15 "
-                   f"= {fmt(1.5 * mpd15)}: {'met' if bf5 >= 1.5 * mpd15 else 'missed'}")
+        out.append(
+            f"- {split}: BridgeFlow VR@2 {fmt(bf2)} >= FlowMP VR@5 {fmt(fm5)}: "
+            f"{'met' if bf2 >= fm5 else 'missed'}; >= MPD VR@15 {fmt(mpd15)}: "
+            f"{'met' if bf2 >= mpd15 else 'missed'}; BridgeFlow VR@5 {fmt(bf5)} >= 1.5 x MPD@15 "
+            f"= {fmt(1.5 * mpd15)}: {'met' if bf5 >= 1.5 * mpd15 else 'missed'}"
+        )
     for m, k in (("bridgeflow", 2), ("flowmp", 5), ("mpd", 15)):
         a, s = vr(rows, m, "train", k), vr(rows, m, "se2", k)
         if a is not None and s is not None:
-            verdict = ("within 1 pp: met" if abs(s - a) <= 1 else "more than 1 pp: missed") if m == "bridgeflow" \
+            verdict = (
+                ("within 1 pp: met" if abs(s - a) <= 1 else "more than 1 pp: missed")
+                if m == "bridgeflow"
                 else ("drops" if s < a else "does not drop")
-            out.append(f"- se2 vs train, {m}@{k}: {fmt(a)} -> {fmt(s)} ({fmt(s - a)} pp), {verdict}")
+            )
+            out.append(
+                f"- se2 vs train, {m}@{k}: {fmt(a)} -> {fmt(s)} ({fmt(s - a)} pp), {verdict}"
+            )
     if b:
-        r = {(x["method"], x["steps"]): x for x in b["rows"]} if isinstance(b, dict) and "rows" in b else {}
+        r = (
+            {(x["method"], x["steps"]): x for x in b["rows"]}
+            if isinstance(b, dict) and "rows" in b
+            else {}
+        )
         mpd = r.get(("mpd", 15))
         if mpd:
             ratio = mpd["ratio_to_bridgeflow_2"]
-            out.append(f"- latency: MPD@15 / BridgeFlow@2 = {ratio:.2f} (target >= 10): "
-                       f"{'met' if ratio >= 10 else 'missed'}; overhead ratio by steps "
-                       + ", ".join(f"{k}: {v:.3f}" for k, v in sorted(b.get("overhead_ratio", {}).items()))
-                       + " (target <= 1.15)")
+            out.append(
+                f"- latency: MPD@15 / BridgeFlow@2 = {ratio:.2f} (target >= 10): "
+                f"{'met' if ratio >= 10 else 'missed'}; overhead ratio by steps "
+                + ", ".join(f"{k}: {v:.3f}" for k, v in sorted(b.get("overhead_ratio", {}).items()))
+                + " (target <= 1.15)"
+            )
     print("\n".join(out))
     return 0
 

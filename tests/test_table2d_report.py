@@ -9,17 +9,31 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _report():
-    spec = importlib.util.spec_from_file_location("table2d_report", ROOT / "benchmarks" / "table2d_report.py")
+    spec = importlib.util.spec_from_file_location(
+        "table2d_report", ROOT / "benchmarks" / "table2d_report.py"
+    )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
 
 
 def _row(method, steps, split, vr):
-    return {"method": method, "steps": steps, "split": split, "success_rate": 50.0, "valid_rate": vr,
-            "collision_intensity": 10.0, "path_length": 1.5, "diversity": 0.1, "time_s": 0.1,
-            "success_rate_ci": [40.0, 60.0], "valid_rate_ci": [vr - 1, vr + 1],
-            "collision_intensity_ci": [9.0, 11.0], "tasks": 100, "scenes": 10}
+    return {
+        "method": method,
+        "steps": steps,
+        "split": split,
+        "success_rate": 50.0,
+        "valid_rate": vr,
+        "collision_intensity": 10.0,
+        "path_length": 1.5,
+        "diversity": 0.1,
+        "time_s": 0.1,
+        "success_rate_ci": [40.0, 60.0],
+        "valid_rate_ci": [vr - 1, vr + 1],
+        "collision_intensity_ci": [9.0, 11.0],
+        "tasks": 100,
+        "scenes": 10,
+    }
 
 
 def test_report_tables_and_verdicts(tmp_path, capsys):

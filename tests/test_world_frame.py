@@ -19,13 +19,22 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
 NET = dict(base_width=8, map_features=4, map_width=8, cond_dim=16)
 
-pytestmark = pytest.mark.skipif(not (TINY / "manifest.json").exists(), reason="tiny fixture missing")
+pytestmark = pytest.mark.skipif(
+    not (TINY / "manifest.json").exists(), reason="tiny fixture missing"
+)
 
 
 @pytest.fixture(scope="module")
 def dm_world():
-    d = PlannerDataModule(str(TINY), tasks_per_batch=4, trajectories_per_task=6, batches_per_epoch=2,
-                          val_train_tasks=2, val_unseen_tasks=2, canonicalize=False)
+    d = PlannerDataModule(
+        str(TINY),
+        tasks_per_batch=4,
+        trajectories_per_task=6,
+        batches_per_epoch=2,
+        val_train_tasks=2,
+        val_unseen_tasks=2,
+        canonicalize=False,
+    )
     d.setup("fit")
     return d
 
@@ -39,11 +48,19 @@ def test_reference_segment_and_endpoints():
     assert fs.tolist() == [[-1.0, 0.0]] * 2 and fg.tolist() == [[1.0, 0.0]] * 2
     ends = frames.endpoints_in_frame(s, g, fs, fg)
     # the world frame is a pure shift by (1, 0): exact for these numbers
-    torch.testing.assert_close(ends, torch.cat([s + torch.tensor([1.0, 0.0]), g + torch.tensor([1.0, 0.0])], 1),
-                               rtol=0, atol=1e-15)
+    torch.testing.assert_close(
+        ends,
+        torch.cat([s + torch.tensor([1.0, 0.0]), g + torch.tensor([1.0, 0.0])], 1),
+        rtol=0,
+        atol=1e-15,
+    )
     e_c = frames.endpoints_in_frame(s, g, s, g)
-    torch.testing.assert_close(e_c[:, :2], torch.zeros(2, 2, dtype=torch.float64), rtol=0, atol=1e-15)
-    torch.testing.assert_close(e_c[:, 2], torch.linalg.vector_norm(g - s, dim=-1), rtol=0, atol=1e-15)
+    torch.testing.assert_close(
+        e_c[:, :2], torch.zeros(2, 2, dtype=torch.float64), rtol=0, atol=1e-15
+    )
+    torch.testing.assert_close(
+        e_c[:, 2], torch.linalg.vector_norm(g - s, dim=-1), rtol=0, atol=1e-15
+    )
 
 
 def test_world_maps_are_one_per_scene(dm_world):
@@ -51,8 +68,15 @@ def test_world_maps_are_one_per_scene(dm_world):
     idx = np.concatenate([dm_world.train_idx, dm_world.val_unseen_idx])
     sc = np.asarray(d.scene_index)[idx]
     for i, t in enumerate(idx):
-        ref = canonical_map(d.scenes[sc[i]], torch.tensor(frames.WORLD_START, dtype=torch.float64),
-                            torch.tensor(frames.WORLD_GOAL, dtype=torch.float64)).float().numpy()
+        ref = (
+            canonical_map(
+                d.scenes[sc[i]],
+                torch.tensor(frames.WORLD_START, dtype=torch.float64),
+                torch.tensor(frames.WORLD_GOAL, dtype=torch.float64),
+            )
+            .float()
+            .numpy()
+        )
         np.testing.assert_array_equal(dm_world.maps[t], ref)
     # different tasks of one scene share the map; the canonical DataModule's maps differ by task
     same = [t for t in dm_world.train_idx if sc[0] == np.asarray(d.scene_index)[t]]
@@ -68,9 +92,15 @@ def test_world_flow_batch_ends_are_the_task_in_world_coordinates(dm_world, prior
     s_f = (batch["start"] + shift).float()
     g_f = (batch["goal"] + shift).float()
     torch.testing.assert_close(fb["endpoints"], torch.cat([s_f, g_f], 1), rtol=0, atol=1e-6)
-    torch.testing.assert_close(fb["xt"][..., 0, :], s_f[:, None].expand_as(fb["xt"][..., 0, :]), rtol=0, atol=1e-6)
-    torch.testing.assert_close(fb["xt"][..., -1, :], g_f[:, None].expand_as(fb["xt"][..., -1, :]), rtol=0, atol=1e-6)
-    assert (fb["goal_distance"] == 2.0).all()  # the reference segment's length places the map window
+    torch.testing.assert_close(
+        fb["xt"][..., 0, :], s_f[:, None].expand_as(fb["xt"][..., 0, :]), rtol=0, atol=1e-6
+    )
+    torch.testing.assert_close(
+        fb["xt"][..., -1, :], g_f[:, None].expand_as(fb["xt"][..., -1, :]), rtol=0, atol=1e-6
+    )
+    assert (
+        fb["goal_distance"] == 2.0
+    ).all()  # the reference segment's length places the map window
     loss = m.training_step(batch, 0)
     assert torch.isfinite(loss)
 
@@ -80,9 +110,15 @@ def test_world_reflection_mirrors_endpoints(dm_world):
     m = BridgeFlowModule(canonicalize=False, reflect=True, **NET)
     fb = m.flow_batch(batch, generator=torch.Generator().manual_seed(3))
     # whatever was flipped, x_t's ends stay the (possibly mirrored) endpoints given to the network
-    torch.testing.assert_close(fb["xt"][..., 0, :], fb["endpoints"][:, None, :2].expand_as(fb["xt"][..., 0, :]))
-    torch.testing.assert_close(fb["xt"][..., -1, :], fb["endpoints"][:, None, 2:].expand_as(fb["xt"][..., -1, :]))
-    assert (fb["endpoints"][:, 1] * (batch["start"][:, 1]).float() < 0).any()  # some task was mirrored
+    torch.testing.assert_close(
+        fb["xt"][..., 0, :], fb["endpoints"][:, None, :2].expand_as(fb["xt"][..., 0, :])
+    )
+    torch.testing.assert_close(
+        fb["xt"][..., -1, :], fb["endpoints"][:, None, 2:].expand_as(fb["xt"][..., -1, :])
+    )
+    assert (
+        fb["endpoints"][:, 1] * (batch["start"][:, 1]).float() < 0
+    ).any()  # some task was mirrored
 
 
 def _task(dm):
@@ -125,8 +161,12 @@ def test_world_checkpoint_round_trip(tmp_path, dm_world):
     assert planner.settings["canonicalize"] is False and planner.net.endpoint_cond
     start, goal, scenes = _task(dm_world)
     eps = torch.randn(1, 2, 64, 2, generator=torch.Generator().manual_seed(2))
-    torch.testing.assert_close(planner.plan(start, goal, scenes, eps, 2), m.plan(start, goal, scenes, eps, steps=2),
-                               rtol=0, atol=0)
+    torch.testing.assert_close(
+        planner.plan(start, goal, scenes, eps, 2),
+        m.plan(start, goal, scenes, eps, steps=2),
+        rtol=0,
+        atol=0,
+    )
 
 
 def test_endpoint_network_needs_endpoints():
