@@ -305,18 +305,17 @@ def ddim_sample(
     ).to(dtype)
     code = net.encode_map(maps)
     d_in = distance.to(dtype)
-    e_in = None if ends is None else ends.to(dtype)
+    extra = () if ends is None else (ends.to(dtype),)  # world frame: endpoints, a 6th argument
     if omega is not None:
         code = type(code)(*(None if c is None else torch.cat([c, c]) for c in code))
         d_in = torch.cat([d_in, d_in])
-        e_in = None if e_in is None else torch.cat([e_in, e_in])
+        extra = tuple(torch.cat([e, e]) for e in extra)
         null = torch.cat([torch.zeros(B, dtype=torch.bool), torch.ones(B, dtype=torch.bool)])
     else:
         null = torch.zeros(B, dtype=torch.bool)
     abar = torch.as_tensor(abar, dtype=torch.float64)
     T = abar.shape[0]
     ks = ddim_timesteps(T, steps)
-    extra = () if e_in is None else (e_in,)  # world frame: the endpoints are a 6th argument
     x = inpaint_endpoints(torch.as_tensor(eps).double(), distance, ends=ends)
     path = [x]
     with torch.no_grad():

@@ -62,10 +62,9 @@ def frame_batch(x1_world, start, goal, canonicalize: bool = True):
     fs, fg = frames.reference_segment(start, goal, canonicalize)
     x1 = canon.canonicalize(x1_world.double(), fs, fg)
     distance = canon.frame(fs, fg).distance
-    if canonicalize:
-        d = canon.frame(start, goal).distance
-        z = torch.zeros_like(d)
-        ends = torch.stack([z, z, d, z], dim=-1)
+    if canonicalize:  # the reference segment is the task: its ends are (0, 0) and (d, 0) exactly
+        z = torch.zeros_like(distance)
+        ends = torch.stack([z, z, distance, z], dim=-1)
     else:
         ends = frames.endpoints_in_frame(start, goal, fs, fg)
     return x1, distance, ends

@@ -28,12 +28,11 @@ FRANKA_SPLITS = {"train": "in-dist", "unseen": "unseen", "seen": "seen"}
 
 
 def _is_franka(data) -> bool:
-    import json as _json
     from pathlib import Path
 
     manifest = Path(data) / "manifest.json"
     try:
-        fmt = _json.loads(manifest.read_text()).get("format", "")
+        fmt = json.loads(manifest.read_text()).get("format", "")
     except (OSError, ValueError, AttributeError):
         return False  # load_dataset reports a missing or corrupt manifest with its own message
     return str(fmt).startswith("bridgeflow-franka")
