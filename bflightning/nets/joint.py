@@ -1,0 +1,123 @@
+"""The joint-space vector field of BridgeFlow for the Panda: a 1D temporal U-Net over the
+waypoints (``d = 7``), built from :mod:`bflightning.nets.blocks`.
+
+The network sees canonical inputs only (the q1 shift of :mod:`bflightning.franka.joint`): the
+waypoints ``x_canon`` (``d = 7`` channels), the flow time ``t``, the canonical start (its ``q1``
+is 0) and goal, and the canonical top-down map of :func:`bflightning.franka.scene.canonical_map`
+through a global CNN embedding (:class:`bflightning.nets.blocks.MapEncoder`). It is therefore
+exactly equivariant under ``q1 -> q1 + alpha`` with the scene turned by ``alpha`` once the planner
+decanonicalizes its output.
+
+``condition_on_limits=True`` adds the canonical joint-1 limit interval
+``(lower - q1_start, upper - q1_start)`` (:func:`bflightning.franka.joint.q1_limits_canon`) to the
+conditioning vector. The joint limits are fixed to the robot, not the scene, so this input is the
+part of the problem the symmetry does not remove: with it the planner is equivariant only under
+the joint action that shifts the limits too (what :mod:`bflightning.franka.equivariance` checks).
+
+Classifier-free guidance: where ``null_mask`` is True the map embedding is replaced by a learned
+null embedding, so one batched forward evaluates both branches of Eq. (6) of docs/method.md.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from bflightning.franka.robot import DOF
+from bflightning.nets.blocks import (
+    MapEncoder,
+    SinusoidalEmbedding,
+    WaypointUNet,
+    angle_features,
+    broadcast_time,
+    check_levels,
+    check_map,
+    keep_weights,
+    mix_null,
+    mlp,
+    time_embedding,
+)
+
+__all__ = ["FrankaNet"]
+
+
+class FrankaNet(WaypointUNet):
+    """The canonical joint-space field ``v_theta(x_t, t | q_start, q_goal, map[, limits])``.
+
+    Parameters
+    ----------
+    n_waypoints : int, N (a multiple of ``2 ** (len(multipliers) - 1)``), default 64
+    base_width : int, default 32; level widths are ``base_width * multipliers``
+    multipliers : tuple of int, default (1, 2, 4)
+    map_channels : int, height slices of the canonical map, default 4
+    map_resolution : int, H = W of the canonical map (a multiple of 16), default 32
+    map_width : int, CNN width, default 16
+    cond_dim : int, width of the conditioning vector, default 128
+    condition_on_limits : bool, add the canonical joint-1 limit interval, default False
+    kernel : int, Conv1d kernel size, default 5
+    groups : int, GroupNorm groups, default 8
+    """
+
+    def __init__(self, *, n_waypoints: int = 64, base_width: int = 32,
+                 multipliers: tuple[int, ...] = (1, 2, 4), map_channels: int = 4,
+                 map_resolution: int = 32, map_width: int = 16, cond_dim: int = 128,
+                 condition_on_limits: bool = False, kernel: int = 5, groups: int = 8):
+        super().__init__()
+        multipliers = check_levels(n_waypoints, multipliers)
+        self.n_waypoints = int(n_waypoints)
+        self.map_channels, self.map_resolution = int(map_channels), int(map_resolution)
+        self.condition_on_limits = bool(condition_on_limits)
+
+        self.encoder = MapEncoder(self.map_channels, self.map_resolution, cond_dim, 1, map_width,
+                                  groups, False, True)
+        self.null_embedding = nn.Parameter(torch.zeros(cond_dim))
+        self.time_embed = time_embedding(cond_dim)
+        # canonical start (q1 = 0) and goal: 14 angles, each embedded with a few frequencies
+        self.task_sin = SinusoidalEmbedding(8, 4.0)
+        self.task_embed = mlp(2 * DOF * (8 + 1), cond_dim)
+        if self.condition_on_limits:
+            self.limit_sin = SinusoidalEmbedding(16, 4.0)
+            self.limit_embed = mlp(2 * (16 + 1), cond_dim)
+        self._build_unet(state_dim=DOF, extra_channels=0, n_waypoints=self.n_waypoints,
+                         base_width=base_width, multipliers=multipliers, cond_dim=cond_dim,
+                         kernel=kernel, groups=groups)
+
+    def encode_map(self, map_canon) -> torch.Tensor:
+        """Global embedding of canonical maps, once per task: ``(B, C, H, W) -> (B, cond_dim)``."""
+        check_map(map_canon, self.map_channels, self.map_resolution)
+        return self.encoder(map_canon)[1]
+
+    def field(self, x_canon, t, start_canon, goal_canon, map_embedding, null_mask=None,
+              limits_canon=None):
+        """Canonical velocity.
+
+        Parameters
+        ----------
+        x_canon : (B, K, N, 7) tensor, canonical frame (radians)
+        t : float, 0-d, (B,) or (B, K) tensor in [0, 1]
+        start_canon, goal_canon : (B, 7) tensors, canonical frame (``start_canon[:, 0] == 0``)
+        map_embedding : (B, cond_dim) tensor from :meth:`encode_map`
+        null_mask : (B,) bool tensor or None; True replaces the map by the null embedding
+        limits_canon : (B, 2) tensor ``(lower, upper)`` of canonical q1, required when
+            ``condition_on_limits`` (ignored otherwise)
+
+        Returns
+        -------
+        v_canon : (B, K, N, 7) tensor, canonical frame (rad per unit flow time)
+        """
+        B, K, N, d = self._unpack(x_canon)
+        dtype, device = x_canon.dtype, x_canon.device
+        t = broadcast_time(t, B, K, dtype=dtype, device=device)
+        keep = keep_weights(null_mask, B, dtype=dtype, device=device)
+        emb = mix_null(keep, map_embedding, self.null_embedding[None, :])
+        task = torch.cat([start_canon.to(dtype), goal_canon.to(dtype)], -1)
+        cond_task = self.task_embed(angle_features(self.task_sin, task)) + emb
+        if self.condition_on_limits:
+            if limits_canon is None:
+                raise ValueError("this network is conditioned on limits: pass limits_canon (B, 2)")
+            lim = torch.as_tensor(limits_canon, dtype=dtype, device=device).reshape(B, 2)
+            cond_task = cond_task + self.limit_embed(angle_features(self.limit_sin, lim))
+        cond = self.time_embed(t.reshape(B * K)) + cond_task.repeat_interleave(K, 0)
+        return self._run_unet(x_canon, cond)
+
+    forward = field

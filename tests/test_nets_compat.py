@@ -1,0 +1,115 @@
+"""The networks of :mod:`bflightning.nets` are the old ``bflightning/network.py`` and
+``bflightning/franka/network.py`` classes, bit for bit: every shipped checkpoint loads strictly,
+with the same state_dict keys in the same order (the optimiser state of a Lightning checkpoint
+is indexed by that order), the same parameter count, and the same field outputs in float32 and
+float64 as the golden outputs of fixtures/compat/make_nets_outputs.py, computed by the old code
+(main b70044d) single-threaded.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from bflightning.nets import FrankaNet, MapCode, PlannerNet
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN = ROOT / "fixtures" / "compat" / "nets_outputs.npz"
+MANIFEST = json.loads(GOLDEN.with_name("nets_outputs.manifest.json").read_text())
+NAMES = sorted(MANIFEST["checkpoints"])
+CLASSES = {"PlannerNet": PlannerNet, "FrankaNet": FrankaNet}
+DTYPES = [torch.float32, torch.float64]
+
+
+@pytest.fixture(scope="module")
+def golden():
+    with np.load(GOLDEN, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """The golden outputs were computed single-threaded; more threads reorder the reductions
+    of the convolutions (differences near 1e-7 in float32, 1e-15 in float64)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _load(name: str) -> torch.nn.Module:
+    entry = MANIFEST["checkpoints"][name]
+    ck = torch.load(ROOT / entry["file"], map_location="cpu", weights_only=True)
+    if entry["class"] == "PlannerNet":
+        kw = dict(ck["net"])
+    else:
+        kw = dict(ck["net_kwargs"])
+        kw["multipliers"] = tuple(kw["multipliers"])
+    net = CLASSES[entry["class"]](**kw)
+    state = {k: v.to(torch.float32) if v.is_floating_point() else v
+             for k, v in ck["state_dict"].items()}
+    net.load_state_dict(state, strict=True)
+    return net.eval()
+
+
+def _inputs(golden, name: str, dtype) -> dict[str, torch.Tensor]:
+    out = {}
+    for key in MANIFEST["checkpoints"][name]["shapes"]:
+        v = golden[f"{name}__{key}"]
+        out[key] = torch.as_tensor(v) if v.dtype == bool else torch.as_tensor(v, dtype=dtype)
+    return out
+
+
+def _field(net, a):
+    with torch.no_grad():
+        if isinstance(net, FrankaNet):
+            return net.field(a["x_canon"], a["t"], a["start_canon"], a["goal_canon"],
+                             net.encode_map(a["map_canon"]), a["null_mask"], a["limits_canon"])
+        return net.field(a["x_canon"], a["t"], a["goal_distance"], a["map_canon"],
+                         a["null_mask"], a["endpoints"])
+
+
+def test_every_shipped_checkpoint_is_covered():
+    shipped = {p.relative_to(ROOT).as_posix() for p in (ROOT / "fixtures").rglob("*.pt")}
+    covered = {e["file"] for e in MANIFEST["checkpoints"].values()}
+    assert shipped == covered
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_keys_order_and_parameter_count(golden, name):
+    net = _load(name)
+    assert list(net.state_dict()) == golden[f"{name}__keys"].tolist()
+    n_params = sum(p.numel() for p in net.parameters())
+    assert n_params == int(golden[f"{name}__parameters"]) == MANIFEST["checkpoints"][name]["parameters"]
+
+
+@pytest.mark.parametrize("dtype", DTYPES, ids=["float32", "float64"])
+@pytest.mark.parametrize("name", NAMES)
+def test_field_outputs_bit_identical(golden, name, dtype):
+    net = _load(name).to(dtype)
+    v = _field(net, _inputs(golden, name, dtype))
+    assert v.dtype == dtype
+    want = golden[f"{name}__out_{str(dtype).split('.')[-1]}"]
+    np.testing.assert_array_equal(v.numpy(), want)
+
+
+@pytest.mark.parametrize("name", [n for n in NAMES if MANIFEST["checkpoints"][n]["class"] == "PlannerNet"])
+def test_planar_map_code_and_gradient_paths_agree(golden, name):
+    """The encoded-map path (MapCode), the inference cache and the training path (gradients on)
+    give the same field as the golden outputs."""
+    net = _load(name).to(torch.float64)
+    a = _inputs(golden, name, torch.float64)
+    want = golden[f"{name}__out_float64"]
+    code = net.encode_map(a["map_canon"])
+    assert isinstance(code, MapCode)
+    with torch.no_grad():
+        v_code = net.field(a["x_canon"], a["t"], a["goal_distance"], code, a["null_mask"],
+                           a["endpoints"])
+    v_grad = net.field(a["x_canon"], a["t"], a["goal_distance"], a["map_canon"], a["null_mask"],
+                       a["endpoints"])
+    np.testing.assert_array_equal(v_code.numpy(), want)
+    np.testing.assert_array_equal(v_grad.detach().numpy(), want)
