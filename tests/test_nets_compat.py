@@ -84,7 +84,8 @@ def test_keys_order_and_parameter_count(golden, name):
     net = _load(name)
     assert list(net.state_dict()) == golden[f"{name}__keys"].tolist()
     n_params = sum(p.numel() for p in net.parameters())
-    assert n_params == int(golden[f"{name}__parameters"]) == MANIFEST["checkpoints"][name]["parameters"]
+    assert n_params == int(golden[f"{name}__parameters"])
+    assert n_params == MANIFEST["checkpoints"][name]["parameters"]
 
 
 @pytest.mark.parametrize("dtype", DTYPES, ids=["float32", "float64"])
@@ -97,7 +98,10 @@ def test_field_outputs_bit_identical(golden, name, dtype):
     np.testing.assert_array_equal(v.numpy(), want)
 
 
-@pytest.mark.parametrize("name", [n for n in NAMES if MANIFEST["checkpoints"][n]["class"] == "PlannerNet"])
+PLANAR = [n for n in NAMES if MANIFEST["checkpoints"][n]["class"] == "PlannerNet"]
+
+
+@pytest.mark.parametrize("name", PLANAR)
 def test_planar_map_code_and_gradient_paths_agree(golden, name):
     """The encoded-map path (MapCode), the inference cache and the training path (gradients on)
     give the same field as the golden outputs."""
