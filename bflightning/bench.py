@@ -87,7 +87,7 @@ def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None
     """
     from bflightning.diffusion import DiffusionPlanner, default_planner_settings
     from bflightning.evaluation import FlowPlanner, load_method
-    from bflightning.network import PlannerNet
+    from bflightning.nets import PlannerNet
 
     checkpoints = dict(checkpoints or {})
     loaded = {name: load_method(path, name=name) for name, path in checkpoints.items()}

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-from bflightning.network import PlannerNet
+from bflightning.nets import PlannerNet
 
 __all__ = ["FORMAT", "VERSION", "save_planner", "load_planner", "export_planner"]
 

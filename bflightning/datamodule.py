@@ -27,9 +27,9 @@ import torch
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-__all__ = ["PlannerDataModule", "TaskBatchSampler", "canonical_maps", "MAP_CHANNELS"]
+from bflightning.scene import MAP_CHANNELS
 
-MAP_CHANNELS = ("occupancy", "sdf")
+__all__ = ["PlannerDataModule", "TaskBatchSampler", "canonical_maps", "MAP_CHANNELS"]
 
 
 def canonical_maps(scenes, scene_index, starts, goals, *, size: float = 3.0, resolution: int = 64,

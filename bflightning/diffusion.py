@@ -1,7 +1,7 @@
 """MPD-style diffusion baseline on the same network, data and map conditioning as BridgeFlow.
 
 Motion Planning Diffusion (Carvalho et al.) as the paper compares against it, on
-:class:`bflightning.network.PlannerNet` with classifier-free guidance on the canonical map (the
+:class:`bflightning.nets.PlannerNet` with classifier-free guidance on the canonical map (the
 paper gave every baseline its CFG conditioning, for fairness):
 
 - **training**: DDPM with epsilon-prediction. For canonical expert trajectories ``x0`` (Eq. (10)
@@ -41,7 +41,7 @@ import torch
 
 from bflightning import canon, cfg
 from bflightning.module import BridgeFlowModule, frame_batch, reflect_batch
-from bflightning.network import PlannerNet
+from bflightning.nets import PlannerNet
 
 __all__ = [
     "SCHEDULES",

@@ -293,7 +293,7 @@ def check_equivariance(
     Parameters
     ----------
     net : nn.Module with ``field(x_canon, t, goal_distance, map_canon, null_mask)`` (e.g.
-        :class:`bflightning.network.PlannerNet`); ``n_waypoints``, ``map_channels``, ``map_size``
+        :class:`bflightning.nets.PlannerNet`); ``n_waypoints``, ``map_channels``, ``map_size``
         and ``map_resolution`` attributes are used when present
     scenes : bfref.scene.Scene2D scenes; task ``j`` lies on ``scenes[j % len(scenes)]``
     transforms : int, number of random tasks, each with its own random SE(2) transform

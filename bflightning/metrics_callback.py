@@ -1,7 +1,7 @@
 """``PlanningMetricsCallback``: log planning metrics of the current planner at validation time.
 
 A plug-in for any Lightning Trainer whose LightningModule exposes ``planner_net`` (a
-:class:`~bflightning.network.PlannerNet`) and ``planner_settings()`` (as
+:class:`~bflightning.nets.PlannerNet`) and ``planner_settings()`` (as
 :class:`~bflightning.module.BridgeFlowModule` does). It plans a fixed set of tasks with fixed
 noise (so successive values are comparable), scores them with :func:`bfref.metrics.evaluate` and
 logs ``<prefix>/success_rate``, ``<prefix>/valid_rate``, ``<prefix>/collision_intensity`` and

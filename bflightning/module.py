@@ -33,7 +33,8 @@ import torch
 from lightning.pytorch import LightningModule
 
 from bflightning import canon, coupling, flow, frames, prior
-from bflightning.network import MAP_MODES, PlannerNet, plan_with_net
+from bflightning.nets import MAP_MODES, PlannerNet
+from bflightning.network import plan_with_net
 
 __all__ = ["BridgeFlowModule", "OT_MODES", "PRIORS", "plan_with_net"]
 
@@ -93,13 +94,13 @@ def ema_update(net_ema, net, ema_decay: float, step: int) -> None:
 
 
 class BridgeFlowModule(LightningModule):
-    """Flow-matching training of :class:`bflightning.network.PlannerNet` in the canonical frame.
+    """Flow-matching training of :class:`bflightning.nets.PlannerNet` in the canonical frame.
 
     Parameters
     ----------
     n_waypoints : int, N, default 64 (must match the data)
     base_width, multipliers, map_mode, map_features, map_width, cond_dim : network shape, see
-        :class:`~bflightning.network.PlannerNet` (defaults 32, (1, 2, 4), "both", 16, 32, 128)
+        :class:`~bflightning.nets.PlannerNet` (defaults 32, (1, 2, 4), "both", 16, 32, 128)
     map_channels : list of str, channels of ``map_canon`` (default ["occupancy", "sdf"]; must
         match the DataModule's)
     map_size, map_resolution : canonical map window side and cells per side (3.0, 64)

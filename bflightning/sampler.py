@@ -245,7 +245,7 @@ def plan(
         in the fixed world frame of :mod:`bflightning.frames` instead of each task's canonical
         frame: the maps, the prior and the state live in that frame, ``frame="canon"`` returns
         the state in it, and ``field`` is called with a sixth argument, the task's endpoints in
-        that frame ``(B', 4)`` (see :meth:`bflightning.network.PlannerNet.field`). Not
+        that frame ``(B', 4)`` (see :meth:`bflightning.nets.PlannerNet.field`). Not
         SE(2)-equivariant.
 
     Returns

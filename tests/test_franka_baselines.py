@@ -31,7 +31,7 @@ from bflightning.franka.module import (
     load_franka_planner,
     plan_joint,
 )
-from bflightning.franka.network import FrankaNet
+from bflightning.nets import FrankaNet
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "franka-tiny"

@@ -16,7 +16,7 @@ from bflightning.franka.module import (
     plan_joint,
     save_franka_planner,
 )
-from bflightning.franka.network import FrankaNet
+from bflightning.nets import FrankaNet
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "franka-tiny"

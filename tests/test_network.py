@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from bflightning.network import MapCode, PlannerNet, sample_feature_map
+from bflightning.nets import MapCode, PlannerNet, sample_feature_map
 from bfref.scene import sample_canonical_map
 
 SMALL = dict(n_waypoints=16, base_width=8, map_features=4, map_width=8, cond_dim=16, map_resolution=16)

@@ -230,7 +230,7 @@ def test_equivariance_callback_logs_and_raises():
 def test_quarter_turn_bit_exact_through_a_planner_net(dtype):
     """The same property with the real network (a small PlannerNet, random weights): canonical
     plans of a quarter-turned task with a dyadic translation are bit-identical."""
-    from bflightning.network import PlannerNet
+    from bflightning.nets import PlannerNet
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(0)

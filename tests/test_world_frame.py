@@ -170,7 +170,7 @@ def test_world_checkpoint_round_trip(tmp_path, dm_world):
 
 
 def test_endpoint_network_needs_endpoints():
-    from bflightning.network import PlannerNet
+    from bflightning.nets import PlannerNet
 
     net = PlannerNet(endpoint_cond=True, **NET)
     x, mp, d = torch.randn(1, 2, 64, 2), torch.zeros(1, 2, 64, 64), torch.tensor([2.0])

@@ -53,7 +53,7 @@ from bflightning.franka.module import (
     network_frame_to,
     network_inputs,
 )
-from bflightning.franka.network import FrankaNet
+from bflightning.nets import FrankaNet
 
 __all__ = [
     "FrankaDiffusionModule",

@@ -33,8 +33,8 @@ from lightning.pytorch import LightningModule
 
 from bflightning import cfg, coupling, flow, prior, sampler
 from bflightning.franka import joint
-from bflightning.franka.network import DOF, FrankaNet
 from bflightning.module import ema_update
+from bflightning.nets import DOF, FrankaNet
 
 __all__ = [
     "FrankaModule",
@@ -224,7 +224,7 @@ def prior_from_noise(prior_name: str, start, goal, eps, sigma: float):
 
 
 class FrankaModule(LightningModule):
-    """Flow-matching training of :class:`~bflightning.franka.network.FrankaNet`, canonical frame.
+    """Flow-matching training of :class:`~bflightning.nets.FrankaNet`, canonical frame.
 
     Parameters
     ----------

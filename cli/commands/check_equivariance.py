@@ -32,7 +32,7 @@ def _load_net(checkpoint, seed):
     import torch
 
     if checkpoint is None:
-        from bflightning.network import PlannerNet
+        from bflightning.nets import PlannerNet
 
         # a random network, reproducible from --seed without touching the caller's RNG state
         with torch.random.fork_rng(devices=[]):
@@ -106,7 +106,7 @@ def _franka_checks(checkpoint, seed):
         net, fhp = load_franka_planner(checkpoint)
         _refuse_world_frame(checkpoint, (fhp or {}).get("planner", fhp or {}))
     else:
-        from bflightning.franka.network import FrankaNet
+        from bflightning.nets import FrankaNet
 
         with torch.random.fork_rng():
             torch.manual_seed(seed)
