@@ -1,13 +1,14 @@
 """The networks of :mod:`bflightning.nets` are the old ``bflightning/network.py`` and
 ``bflightning/franka/network.py`` classes, bit for bit: every shipped checkpoint loads strictly,
 with the same state_dict keys in the same order (the optimiser state of a Lightning checkpoint
-is indexed by that order), the same parameter count, and the same field outputs in float32 and
-float64 as the golden outputs of fixtures/compat/make_nets_outputs.py, computed by the old code
-(main b70044d) single-threaded.
+is indexed by that order), the same parameter count, the same seeded random initialisation and
+the same field outputs in float32 and float64 as the golden outputs of
+fixtures/compat/make_nets_outputs.py, computed by the old code (main b70044d) single-threaded.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from bflightning.nets import FrankaNet, MapCode, PlannerNet
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "fixtures" / "compat" / "nets_outputs.npz"
+SCRIPT = GOLDEN.with_name("make_nets_outputs.py")
 MANIFEST = json.loads(GOLDEN.with_name("nets_outputs.manifest.json").read_text())
 NAMES = sorted(MANIFEST["checkpoints"])
 CLASSES = {"PlannerNet": PlannerNet, "FrankaNet": FrankaNet}
@@ -117,3 +119,14 @@ def test_planar_map_code_and_gradient_paths_agree(golden, name):
                        a["endpoints"])
     np.testing.assert_array_equal(v_code.numpy(), want)
     np.testing.assert_array_equal(v_grad.detach().numpy(), want)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_seeded_random_init_unchanged(golden, name):
+    """Random-init networks (``bf check-equivariance`` and ``bf bench`` without a checkpoint)
+    draw the same weights from the same seed: the modules are created in the old order."""
+    spec = importlib.util.spec_from_file_location("make_nets_outputs", SCRIPT)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    assert script.init_fingerprint(ROOT / MANIFEST["checkpoints"][name]["file"]) == str(
+        golden[f"{name}__init_sha256"])

@@ -281,8 +281,9 @@ class WaypointUNet(nn.Module):
         prev = state_dim + 1 + extra_channels
         for i, w in enumerate(widths):
             last = i == len(widths) - 1
-            down = nn.Conv1d(w, w, 3, stride=2, padding=1) if not last else nn.Identity()
-            self.downs.append(nn.ModuleList([res(prev, w), res(w, w), down]))
+            self.downs.append(nn.ModuleList([  # created in this order: it fixes a seeded init
+                res(prev, w), res(w, w),
+                nn.Conv1d(w, w, 3, stride=2, padding=1) if not last else nn.Identity()]))
             prev = w
         self.mid = nn.ModuleList([res(prev, prev), res(prev, prev)])
         self.ups = nn.ModuleList()
