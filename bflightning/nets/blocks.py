@@ -20,22 +20,9 @@ import torch
 from torch import nn
 
 __all__ = [
-    "group_count",
-    "SinusoidalEmbedding",
-    "CoordinateEmbedding",
-    "angle_features",
-    "mlp",
-    "embedding_mlp",
-    "time_embedding",
-    "ResBlock1d",
-    "conv2d_block",
-    "MapEncoder",
-    "check_levels",
-    "check_map",
-    "broadcast_time",
-    "keep_weights",
-    "mix_null",
-    "WaypointUNet",
+    "group_count", "SinusoidalEmbedding", "CoordinateEmbedding", "angle_features", "mlp",
+    "embedding_mlp", "time_embedding", "ResBlock1d", "conv2d_block", "MapEncoder",
+    "check_levels", "check_map", "broadcast_time", "keep_weights", "mix_null", "WaypointUNet",
 ]
 
 
