@@ -1,0 +1,257 @@
+"""Fitting spheres that cover a convex link hull, with a guarantee (NumPy/SciPy only).
+
+Method
+------
+For one link, with its convex hull ``P`` (the same hull FCL checks, from
+:func:`bflightning.franka.collision.link_meshes`) and ``k`` sphere centres ``c_1..c_k`` strictly
+inside ``P``:
+
+1. Centres: k-means (Lloyd) on points drawn uniformly in the volume of ``P``, then a local search
+   (Nelder-Mead on all centres at once) that lowers the sum of the sphere volumes below.
+2. Radii, exactly: the Voronoi cells of the centres split ``P`` into ``k`` convex pieces
+   ``P_i = P ∩ {x : |x - c_i| <= |x - c_j| for all j}``. Each piece is a polytope (a half-space
+   intersection, computed with :class:`scipy.spatial.HalfspaceIntersection` from the interior point
+   ``c_i``), and a ball contains a polytope iff it contains its vertices, so
+   ``r_i = max_{v vertex of P_i} |v - c_i| + pad`` makes ball ``i`` contain ``P_i``. The pieces
+   cover ``P``, so the union of the balls covers ``P``: a box that touches the hull touches a
+   sphere (no collision missed), whatever the centres are. The centres only decide how tight it is.
+
+``pad`` (metres, default :data:`DEFAULT_PAD`) absorbs rounding: float32 kinematics moves a sphere
+by about 3e-7 m (measured against float64) and FCL's own tolerances are below 1e-6 m.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.optimize import minimize
+from scipy.spatial import ConvexHull, HalfspaceIntersection
+
+from bflightning.franka.collision import COLLISION_LINKS, link_meshes
+from bflightning.franka.robot import Panda, load_panda
+
+__all__ = [
+    "DEFAULT_PAD",
+    "LinkSpheres",
+    "hull_halfspaces",
+    "covering_radii",
+    "fit_link_spheres",
+    "sample_in_hull",
+    "DEFAULT_COUNTS",
+    "fit_sphere_model",
+]
+
+#: Radius padding (metres) added to every exact covering radius.
+DEFAULT_PAD = 1e-5
+
+#: Spheres per collision link: about one per 5 cm of a link's length (links 1-6 are capsules
+#: 11 cm across), fewer on the short wrist (link 7) and the 2 cm fingers.
+DEFAULT_COUNTS = {
+    "panda_link0": 4,
+    "panda_link1": 6,
+    "panda_link2": 6,
+    "panda_link3": 6,
+    "panda_link4": 6,
+    "panda_link5": 8,
+    "panda_link6": 6,
+    "panda_link7": 4,
+    "panda_hand": 6,
+    "panda_leftfinger": 2,
+    "panda_rightfinger": 2,
+}
+
+
+class LinkSpheres(NamedTuple):
+    """Spheres of one link, link frame.
+
+    Fields
+    ------
+    centres : (k, 3) float array, metres, link frame (strictly inside the hull)
+    radii : (k,) float array, metres; the balls cover the hull
+    """
+
+    centres: np.ndarray
+    radii: np.ndarray
+
+
+def hull_halfspaces(vertices) -> np.ndarray:
+    """Facet inequalities ``A x + b <= 0`` of the convex hull of ``vertices`` (V, 3).
+
+    Returns ``(F, 4)`` rows ``[A, b]`` with unit normals ``A``, near-duplicate facets (coplanar
+    triangles of one face) merged.
+    """
+    eq = ConvexHull(np.asarray(vertices, dtype=np.float64)).equations
+    _, keep = np.unique(np.round(eq, 9), axis=0, return_index=True)
+    return eq[np.sort(keep)]
+
+
+def _inside(points, halfspaces, slack: float = 0.0) -> np.ndarray:
+    return np.all(points @ halfspaces[:, :3].T + halfspaces[:, 3] <= -slack, axis=-1)
+
+
+def sample_in_hull(vertices, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` points uniform in the volume of the convex hull of ``vertices``, by rejection from its
+    bounding box; ``(n, 3)``."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    hs = hull_halfspaces(vertices)
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    out = []
+    count = 0
+    while count < n:
+        p = rng.uniform(lo, hi, size=(2 * n, 3))
+        p = p[_inside(p, hs)]
+        out.append(p)
+        count += len(p)
+    return np.concatenate(out)[:n]
+
+
+def covering_radii(centres, halfspaces, *, pad: float = DEFAULT_PAD) -> np.ndarray:
+    """Exact covering radii of the Voronoi pieces of a hull (see the module docstring).
+
+    Parameters
+    ----------
+    centres : (k, 3) float array, strictly inside the hull
+    halfspaces : (F, 4) float array from :func:`hull_halfspaces`
+    pad : float >= 0, added to every radius
+
+    Returns
+    -------
+    radii : (k,) float array; ball ``i`` contains the piece of the hull nearer to ``c_i`` than to
+    every other centre
+    """
+    centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    if not np.all(_inside(centres, halfspaces, slack=1e-9)):
+        raise ValueError("sphere centres must lie strictly inside the hull")
+    k = len(centres)
+    radii = np.empty(k)
+    for i in range(k):
+        others = np.delete(centres, i, axis=0)
+        # |x - c_i|^2 <= |x - c_j|^2  <=>  2 (c_j - c_i) . x + |c_i|^2 - |c_j|^2 <= 0
+        A = 2.0 * (others - centres[i])
+        b = np.sum(centres[i] ** 2) - np.sum(others**2, axis=1)
+        hs = np.concatenate([halfspaces, np.column_stack([A, b])]) if k > 1 else halfspaces
+        verts = HalfspaceIntersection(hs, centres[i]).intersections
+        radii[i] = np.max(np.linalg.norm(verts - centres[i], axis=1)) + pad
+    return radii
+
+
+def _kmeans(points, k: int, rng: np.random.Generator, iters: int = 100) -> np.ndarray:
+    """Lloyd's k-means with k-means++ seeding; ``(k, 3)`` centres."""
+    centres = [points[rng.integers(len(points))]]
+    for _ in range(1, k):
+        d2 = np.min(np.sum((points[:, None] - np.array(centres)[None]) ** 2, axis=-1), axis=1)
+        centres.append(points[rng.choice(len(points), p=d2 / d2.sum())])
+    centres = np.array(centres)
+    for _ in range(iters):
+        label = np.argmin(np.sum((points[:, None] - centres[None]) ** 2, axis=-1), axis=1)
+        new = centres.copy()
+        for j in range(k):
+            if np.any(label == j):
+                new[j] = points[label == j].mean(axis=0)
+        if np.max(np.abs(new - centres)) < 1e-12:
+            break
+        centres = new
+    return centres
+
+
+def fit_link_spheres(
+    vertices,
+    k: int,
+    rng: np.random.Generator,
+    *,
+    n_points: int = 20000,
+    restarts: int = 4,
+    refine_iters: int = 1500,
+    pad: float = DEFAULT_PAD,
+) -> LinkSpheres:
+    """``k`` spheres covering the convex hull of one link's vertices (module docstring).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array, link frame (metres)
+    k : int >= 1, number of spheres
+    rng : numpy Generator (volume samples, k-means seeds)
+    n_points : int, volume samples for k-means
+    restarts : int >= 1, k-means restarts; the one with the smallest sum of cubed radii is refined
+    refine_iters : int >= 0, Nelder-Mead iterations on the centres (0: k-means centres)
+    pad : float >= 0, see :func:`covering_radii`
+
+    Returns
+    -------
+    LinkSpheres, link frame; the balls cover the hull whatever the search found
+    """
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    hs = hull_halfspaces(vertices)
+    points = sample_in_hull(vertices, n_points, rng)
+    best, best_cost = None, np.inf
+    for _ in range(max(1, restarts)):
+        c = _kmeans(points, k, rng)
+        cost = np.sum(covering_radii(c, hs, pad=0.0) ** 3)
+        if cost < best_cost:
+            best, best_cost = c, cost
+
+    def objective(flat):
+        c = flat.reshape(k, 3)
+        if not np.all(_inside(c, hs, slack=1e-6)):
+            return np.inf
+        if k > 1:
+            gaps = np.linalg.norm(c[:, None] - c[None], axis=-1)[np.triu_indices(k, 1)]
+            if np.min(gaps) < 1e-6:  # coincident centres: no Voronoi piece
+                return np.inf
+        return float(np.sum(covering_radii(c, hs, pad=0.0) ** 3))
+
+    if refine_iters > 0:
+        res = minimize(
+            objective,
+            best.ravel(),
+            method="Nelder-Mead",
+            options={"maxiter": refine_iters, "xatol": 1e-6, "fatol": 1e-12},
+        )
+        if np.isfinite(res.fun) and res.fun < best_cost:
+            best = res.x.reshape(k, 3)
+    return LinkSpheres(best, covering_radii(best, hs, pad=pad))
+
+
+def fit_sphere_model(
+    robot: Panda | None = None,
+    *,
+    counts: dict | None = None,
+    seed: int = 0,
+    pad: float = DEFAULT_PAD,
+    **fit_options,
+) -> dict:
+    """Spheres of every collision link of the Panda, each link fitted by
+    :func:`fit_link_spheres` to the convex hull of its URDF collision mesh.
+
+    Parameters
+    ----------
+    robot : Panda, default :func:`~bflightning.franka.robot.load_panda`
+    counts : dict link name -> number of spheres, default :data:`DEFAULT_COUNTS`; every link of
+        :data:`~bflightning.franka.collision.COLLISION_LINKS` must be named
+    seed : int; link ``i`` (in ``COLLISION_LINKS`` order) draws from
+        ``np.random.default_rng([seed, i])``, so links are independent of each other's counts
+    pad : float >= 0
+    **fit_options : passed to :func:`fit_link_spheres` (``n_points``, ``restarts``,
+        ``refine_iters``)
+
+    Returns
+    -------
+    dict link name -> LinkSpheres (link frame), in ``COLLISION_LINKS`` order
+    """
+    robot = robot or load_panda()
+    counts = dict(DEFAULT_COUNTS if counts is None else counts)
+    missing = [name for name in COLLISION_LINKS if name not in counts]
+    if missing or set(counts) - set(COLLISION_LINKS):
+        raise ValueError(
+            f"counts must name exactly the links {COLLISION_LINKS}; missing {missing}, "
+            f"unknown {sorted(set(counts) - set(COLLISION_LINKS))}"
+        )
+    meshes = link_meshes(robot, hull=True)
+    out = {}
+    for i, name in enumerate(COLLISION_LINKS):
+        rng = np.random.default_rng([seed, i])
+        vertices = meshes[name][0]
+        out[name] = fit_link_spheres(vertices, int(counts[name]), rng, pad=pad, **fit_options)
+    return out

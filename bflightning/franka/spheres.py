@@ -1,0 +1,444 @@
+"""A conservative sphere model of the Panda and a differentiable joint-space collision cost against
+a tabletop scene's boxes (torch, batched).
+
+Model
+-----
+Every collision link of :data:`~bflightning.franka.collision.COLLISION_LINKS` carries a few spheres
+(centres in the link frame, radii) whose union **covers** the convex hull of its URDF collision
+mesh, the same hull :class:`~bflightning.franka.collision.FrankaCollisionChecker` checks; the fit
+and its guarantee are in :mod:`bflightning.franka.sphere_fit`. The shipped model is
+``fixtures/franka/panda_spheres.json``, written by ``fixtures/franka/make_panda_spheres.py``.
+
+Hence **sphere-free implies FCL-free**: when no sphere touches a box, no hull does. The converse
+fails (false alarms) where a sphere bulges past its hull. ``tests/test_franka_spheres.py`` checks
+it against FCL on seeded random configurations, ``benchmarks/bench_franka_spheres.py`` on 10,000.
+
+Which pairs count (mirroring the FCL checker): every link except ``panda_link0`` against the
+obstacles (the base is static; FCL checks it once), and every link except ``panda_link0`` and
+``panda_link1`` against the table. Self-collision is not modelled.
+
+Frames and shapes
+-----------------
+World = the base frame of :mod:`bflightning.franka.robot`. Boxes are rows
+``[cx, cy, cz, hx, hy, hz, yaw]`` (:class:`~bflightning.franka.scene.TabletopScene`). Tasks may
+carry different scenes: boxes are ``(*T, nb, 7)`` and configurations ``(*T, *M, 7)``, the task
+shape ``T`` leading (as ``q_start`` in :mod:`bflightning.franka.joint`): e.g. boxes ``(B, nb, 7)``
+and ``q`` ``(B, K, N, 7)``, or boxes ``(nb, 7)`` shared by every configuration.
+
+Cost
+----
+``sd[s, b] = sdf_b(c_s(q)) - r_s``, the signed distance of sphere ``s`` to box ``b`` (exact
+Euclidean distance of the centre to the box outside, minus the depth inside), and
+
+    cost(q) = sum_{s, b} max(0, margin - sd[s, b])
+
+a hinge, zero exactly when every counted sphere is at least ``margin`` from every box, and
+differentiable in ``q`` wherever no ``sd`` equals ``margin`` (autograd; a subgradient there).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from bflightning._validate import as_float_tensor
+from bflightning.franka.collision import COLLISION_LINKS, FrankaCollisionChecker
+from bflightning.franka.kinematics import PandaKinematics
+from bflightning.franka.robot import DOF, LINKS, Panda, load_panda
+
+__all__ = [
+    "SPHERES_PATH",
+    "SPHERES_FORMAT",
+    "SphereModel",
+    "load_sphere_model",
+    "SceneBoxes",
+    "scene_boxes",
+    "box_signed_distance",
+    "SphereCollision",
+    "Conservativeness",
+    "check_conservative",
+]
+
+#: The shipped sphere model (written by fixtures/franka/make_panda_spheres.py).
+SPHERES_PATH = Path(__file__).resolve().parents[2] / "fixtures" / "franka" / "panda_spheres.json"
+#: ``format`` field of a sphere-model JSON file.
+SPHERES_FORMAT = "bridgeflow-panda-spheres/1"
+
+
+@dataclass(frozen=True)
+class SphereModel:
+    """Spheres attached to the Panda's links, link frames.
+
+    Parameters
+    ----------
+    links : tuple of S str, the link of each sphere (a name of ``COLLISION_LINKS``)
+    centres : (S, 3) float64 array, metres, each in its link's frame
+    radii : (S,) float64 array, metres, > 0
+    pad : float, metres; the padding the fit added to the exact covering radii
+    """
+
+    links: tuple
+    centres: np.ndarray
+    radii: np.ndarray
+    pad: float = 0.0
+
+    def __post_init__(self):
+        c = np.asarray(self.centres, dtype=np.float64).reshape(-1, 3)
+        r = np.asarray(self.radii, dtype=np.float64).reshape(-1)
+        links = tuple(str(name) for name in self.links)
+        if not (len(links) == len(c) == len(r)):
+            raise ValueError(
+                f"sphere model: {len(links)} links, {len(c)} centres and {len(r)} radii differ"
+            )
+        unknown = sorted(set(links) - set(COLLISION_LINKS))
+        if unknown:
+            raise ValueError(f"sphere model: unknown links {unknown}")
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(r)) and np.all(r > 0)):
+            raise ValueError("sphere model: centres and radii must be finite, radii > 0")
+        c.setflags(write=False)
+        r.setflags(write=False)
+        object.__setattr__(self, "links", links)
+        object.__setattr__(self, "centres", c)
+        object.__setattr__(self, "radii", r)
+
+    def __len__(self) -> int:
+        return len(self.radii)
+
+    def counts(self) -> dict:
+        """Number of spheres of each link, ``COLLISION_LINKS`` order."""
+        return {name: self.links.count(name) for name in COLLISION_LINKS if name in self.links}
+
+    @classmethod
+    def from_links(cls, per_link: dict, *, pad: float = 0.0) -> SphereModel:
+        """From ``{link: (centres (k, 3), radii (k,))}`` (e.g. ``sphere_fit.fit_sphere_model``)."""
+        links, centres, radii = [], [], []
+        for name in COLLISION_LINKS:
+            if name not in per_link:
+                continue
+            c, r = per_link[name]
+            c = np.asarray(c, dtype=np.float64).reshape(-1, 3)
+            links += [name] * len(c)
+            centres.append(c)
+            radii.append(np.asarray(r, dtype=np.float64).reshape(-1))
+        return cls(tuple(links), np.concatenate(centres), np.concatenate(radii), float(pad))
+
+    def to_dict(self) -> dict:
+        links = {}
+        for name in COLLISION_LINKS:
+            idx = [i for i, n in enumerate(self.links) if n == name]
+            if idx:
+                links[name] = {
+                    "centres": self.centres[idx].tolist(),
+                    "radii": self.radii[idx].tolist(),
+                }
+        return {"format": SPHERES_FORMAT, "frame": "link", "pad": self.pad, "links": links}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SphereModel:
+        if d.get("format") != SPHERES_FORMAT:
+            raise ValueError(
+                f"sphere model: format {d.get('format')!r} is not {SPHERES_FORMAT!r}"
+            )
+        per_link = {
+            name: (v["centres"], v["radii"]) for name, v in dict(d.get("links", {})).items()
+        }
+        unknown = sorted(set(per_link) - set(COLLISION_LINKS))
+        if unknown:
+            raise ValueError(f"sphere model: unknown links {unknown}")
+        return cls.from_links(per_link, pad=float(d.get("pad", 0.0)))
+
+    def save(self, path) -> str:
+        """Write the model as JSON (atomically); returns the file's sha256."""
+        path = Path(path)
+        text = json.dumps(self.to_dict(), indent=1) + "\n"
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+def load_sphere_model(path=None) -> SphereModel:
+    """The sphere model in a JSON file (default :data:`SPHERES_PATH`, the shipped one).
+
+    Raises ``ValueError`` (one line naming the file) when it is missing or malformed.
+    """
+    path = Path(path) if path is not None else SPHERES_PATH
+    try:
+        d = json.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ValueError(
+            f"{path}: no sphere model (write it with fixtures/franka/make_panda_spheres.py)"
+        ) from exc
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not a JSON sphere model ({exc.msg})") from exc
+    try:
+        return SphereModel.from_dict(d)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: {exc}") from exc
+
+
+# -- boxes -----------------------------------------------------------------------------------------
+class SceneBoxes(NamedTuple):
+    """The boxes of one or more tabletop scenes as tensors.
+
+    Fields
+    ------
+    boxes : (*T, nb, 7) tensor, rows ``[cx, cy, cz, hx, hy, hz, yaw]``, world frame
+    is_table : (*T, nb) bool tensor; the table top (not checked against ``panda_link1``)
+    valid : (*T, nb) bool tensor; False for the padding of scenes with fewer boxes
+    """
+
+    boxes: torch.Tensor
+    is_table: torch.Tensor
+    valid: torch.Tensor
+
+
+def scene_boxes(scenes, *, dtype=torch.float64, device=None) -> SceneBoxes:
+    """The obstacles and the table of a scene, or of a list of ``T`` scenes (padded).
+
+    Parameters
+    ----------
+    scenes : TabletopScene, or a sequence of them (one per task)
+    dtype, device : of ``boxes``
+
+    Returns
+    -------
+    SceneBoxes with ``boxes`` ``(nb, 7)`` for one scene (``nb`` = obstacles + 1, the table last),
+    ``(T, nb_max, 7)`` for a sequence (padding rows are unit boxes marked invalid)
+    """
+    single = hasattr(scenes, "obstacles")
+    scenes = [scenes] if single else list(scenes)
+    if not scenes:
+        raise ValueError("scene_boxes needs at least one scene")
+    rows = [np.vstack([np.asarray(s.obstacles, float).reshape(-1, 7), s.table]) for s in scenes]
+    nb = max(len(r) for r in rows)
+    boxes = np.zeros((len(rows), nb, 7))
+    boxes[:, :, 3:6] = 1.0
+    is_table = np.zeros((len(rows), nb), dtype=bool)
+    valid = np.zeros((len(rows), nb), dtype=bool)
+    for i, r in enumerate(rows):
+        boxes[i, : len(r)] = r
+        is_table[i, len(r) - 1] = True
+        valid[i, : len(r)] = True
+    out = SceneBoxes(
+        torch.from_numpy(boxes).to(dtype=dtype, device=device),
+        torch.from_numpy(is_table).to(device=device),
+        torch.from_numpy(valid).to(device=device),
+    )
+    return SceneBoxes(*(t[0] for t in out)) if single else out
+
+
+def box_signed_distance(p, boxes) -> torch.Tensor:
+    """Signed distance of points to z-yawed boxes (negative inside), differentiable in ``p``.
+
+    Parameters
+    ----------
+    p : (..., 3) tensor, world frame
+    boxes : (..., nb, 7) tensor, broadcastable against ``p[..., None, :]``
+
+    Returns
+    -------
+    (..., nb) tensor, metres: the Euclidean distance to the box outside it, minus the distance to
+    its surface inside it
+    """
+    d = p.unsqueeze(-2) - boxes[..., :3]
+    c, s = torch.cos(boxes[..., 6]), torch.sin(boxes[..., 6])
+    local = torch.stack(
+        [c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0], d[..., 2]], dim=-1
+    )
+    a = local.abs() - boxes[..., 3:6]
+    sq = torch.relu(a).square().sum(dim=-1)
+    out = sq > 0
+    # sqrt(sq) with a zero gradient where sq == 0 (inside), not sqrt's infinite one
+    outside = torch.where(out, torch.sqrt(torch.where(out, sq, torch.ones_like(sq))), 0.0)
+    inside = torch.clamp(a.max(dim=-1).values, max=0.0)
+    return outside + inside
+
+
+# -- the collision model ---------------------------------------------------------------------------
+class SphereCollision:
+    """Sphere-box distances, collision test and hinge cost of Panda configurations.
+
+    Parameters
+    ----------
+    model : SphereModel, default :func:`load_sphere_model` (the shipped one)
+    robot : Panda, default :func:`~bflightning.franka.robot.load_panda`
+    dtype : torch dtype, default float64
+    device : torch device or None
+
+    Attributes
+    ----------
+    kinematics : PandaKinematics (``.lower``, ``.upper``: the URDF joint limits)
+    links : tuple of S str, the link of each counted sphere (``panda_link0`` is not counted)
+    radii : (S,) tensor
+
+    Examples
+    --------
+    >>> from bflightning.franka.scene import default_scene
+    >>> col = SphereCollision()
+    >>> boxes = scene_boxes(default_scene())
+    >>> ready = torch.tensor([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    >>> float(col.collision_cost(ready, boxes))
+    0.0
+    """
+
+    def __init__(
+        self,
+        model: SphereModel | None = None,
+        *,
+        robot: Panda | None = None,
+        dtype=torch.float64,
+        device=None,
+    ):
+        model = model or load_sphere_model()
+        self.kinematics = PandaKinematics(robot or load_panda(), dtype=dtype, device=device)
+        self.dtype, self.device = dtype, device
+        keep = [i for i, name in enumerate(model.links) if name != "panda_link0"]
+        self.model = model
+        self.links = tuple(model.links[i] for i in keep)
+        self._link_index = torch.tensor([LINKS.index(n) for n in self.links], device=device)
+        self._centres = torch.from_numpy(model.centres[keep].copy()).to(dtype=dtype, device=device)
+        self.radii = torch.from_numpy(model.radii[keep].copy()).to(dtype=dtype, device=device)
+        self._on_link1 = torch.tensor([n == "panda_link1" for n in self.links], device=device)
+
+    def sphere_centres(self, q) -> torch.Tensor:
+        """World positions ``(..., S, 3)`` of the counted spheres for ``q`` ``(..., 7)``."""
+        poses = self.kinematics.link_poses(q)
+        R = poses.R[..., self._link_index, :, :]  # (..., S, 3, 3)
+        t = poses.t[..., self._link_index, :]
+        return (R @ self._centres.unsqueeze(-1)).squeeze(-1) + t
+
+    def signed_distance(self, q, boxes: SceneBoxes) -> torch.Tensor:
+        """Signed distance of every counted sphere to every box.
+
+        Parameters
+        ----------
+        q : (*T, *M, 7) tensor, radians
+        boxes : SceneBoxes with ``boxes`` ``(*T, nb, 7)`` (:func:`scene_boxes`)
+
+        Returns
+        -------
+        sd : (*T, *M, S, nb) tensor, metres (negative in penetration); ``+inf`` for the pairs that
+        are not checked (``panda_link1`` and the table, padding boxes)
+        """
+        q = as_float_tensor(q, "q", last_dim=DOF, dtype=self.dtype, device=self.device)
+        b = boxes.boxes.to(dtype=self.dtype, device=self.device)
+        T = tuple(b.shape[:-2])
+        if q.ndim - 1 < len(T) or tuple(q.shape[: len(T)]) != T:
+            raise ValueError(
+                f"q of shape {tuple(q.shape)} does not start with the task shape {T} of the boxes"
+            )
+        M = tuple(q.shape[len(T) : -1])
+        nb = b.shape[-2]
+        Tn = int(np.prod(T)) if T else 1
+        centres = self.sphere_centres(q.reshape(Tn, -1, DOF))  # (Tn, Mn, S, 3)
+        sd = box_signed_distance(centres, b.reshape(Tn, 1, 1, nb, 7)) - self.radii[:, None]
+        table = boxes.is_table.to(self.device).reshape(Tn, 1, 1, nb)
+        valid = boxes.valid.to(self.device).reshape(Tn, 1, 1, nb)
+        checked = valid & ~(table & self._on_link1[:, None])
+        sd = torch.where(checked, sd, torch.inf)
+        return sd.reshape(T + M + sd.shape[-2:])
+
+    def min_distance(self, q, boxes: SceneBoxes) -> torch.Tensor:
+        """Smallest sphere-box signed distance ``(*T, *M)``: a lower bound of the hull distance
+        FCL measures (when positive)."""
+        return self.signed_distance(q, boxes).flatten(-2).min(dim=-1).values
+
+    def in_collision(self, q, boxes: SceneBoxes, *, margin: float = 0.0) -> torch.Tensor:
+        """``(*T, *M)`` bool: some counted sphere is closer than ``margin`` to a box (at
+        ``margin = 0``, False implies FCL reports no scene collision)."""
+        return self.min_distance(q, boxes) < margin
+
+    def collision_cost(self, q, boxes: SceneBoxes, *, margin: float = 0.0) -> torch.Tensor:
+        """Hinge collision cost ``sum_{s,b} max(0, margin - sd[s, b])`` (module docstring).
+
+        Parameters
+        ----------
+        q : (*T, *M, 7) tensor, radians; gradients flow to it
+        boxes : SceneBoxes with ``boxes`` ``(*T, nb, 7)``
+        margin : float >= 0, metres, default 0
+
+        Returns
+        -------
+        cost : (*T, *M) tensor, metres; exactly 0 where every sphere is ``margin`` clear
+        """
+        if not (np.isfinite(margin) and margin >= 0):
+            raise ValueError(f"margin must be a finite number >= 0, got {margin}")
+        sd = self.signed_distance(q, boxes)
+        return torch.relu(margin - sd).sum(dim=(-2, -1))
+
+    def cost_and_grad(self, q, boxes: SceneBoxes, *, margin: float = 0.0):
+        """The cost ``(*T, *M)`` and its gradient ``(*T, *M, 7)`` in ``q`` (detached tensors);
+        configurations are independent, so the gradient of the sum is each one's gradient."""
+        q = as_float_tensor(q, "q", last_dim=DOF, dtype=self.dtype, device=self.device)
+        with torch.enable_grad():
+            q = q.detach().requires_grad_(True)
+            cost = self.collision_cost(q, boxes, margin=margin)
+            (grad,) = torch.autograd.grad(cost.sum(), q)
+        return cost.detach(), grad
+
+
+# -- the check against FCL -------------------------------------------------------------------------
+class Conservativeness(NamedTuple):
+    """Sphere model against FCL on configurations of scenes (counts over all of them).
+
+    Fields
+    ------
+    n : int, configurations checked
+    fcl_collisions : int, configurations FCL finds in collision with the table or an obstacle
+    sphere_collisions : int, configurations with a sphere touching a box
+    missed : int, FCL collisions with every sphere clear (0 for a conservative model)
+    false_alarms : int, sphere collisions FCL finds free
+    false_alarm_rate : float, ``false_alarms / (n - fcl_collisions)`` (of the free ones)
+    """
+
+    n: int
+    fcl_collisions: int
+    sphere_collisions: int
+    missed: int
+    false_alarms: int
+    false_alarm_rate: float
+
+
+def check_conservative(collision: SphereCollision, scenes, q) -> Conservativeness:
+    """Compare sphere collision with FCL's (hull meshes, scene only, margin 0).
+
+    Parameters
+    ----------
+    collision : SphereCollision
+    scenes : sequence of T TabletopScene
+    q : (T, M, 7) float array, radians; row ``i`` is checked in ``scenes[i]``
+
+    Returns
+    -------
+    Conservativeness
+    """
+    q = np.asarray(q, dtype=np.float64)
+    scenes = list(scenes)
+    if q.ndim != 3 or q.shape[0] != len(scenes) or q.shape[2] != DOF:
+        raise ValueError(f"q must have shape ({len(scenes)}, M, {DOF}), got {q.shape}")
+    fcl = np.stack(
+        [
+            FrankaCollisionChecker(s, robot=collision.kinematics.robot, self_collision=False)
+            .in_collision(qi)
+            for s, qi in zip(scenes, q, strict=True)
+        ]
+    )
+    with torch.no_grad():
+        mine = collision.in_collision(torch.from_numpy(q), scene_boxes(scenes)).cpu().numpy()
+    free = int((~fcl).sum())
+    false_alarms = int((mine & ~fcl).sum())
+    return Conservativeness(
+        n=int(q.shape[0] * q.shape[1]),
+        fcl_collisions=int(fcl.sum()),
+        sphere_collisions=int(mine.sum()),
+        missed=int((fcl & ~mine).sum()),
+        false_alarms=false_alarms,
+        false_alarm_rate=false_alarms / free if free else 0.0,
+    )
