@@ -180,7 +180,7 @@ def project_to_limits(q, lower, upper) -> torch.Tensor:
     --------
     >>> lo, hi = joint_limits()
     >>> project_to_limits(torch.tensor([[9.0, 0, 0, 1.0, 0, 0, 0]]), lo, hi)[0, [0, 3]]
-    tensor([2.9671, 0.0000], dtype=torch.float64)
+    tensor([2.9671, 0.0000])
     """
     q = as_float_tensor(q, "q", last_dim=DOF)
     lower = as_float_tensor(lower, "lower", last_dim=DOF, dtype=q.dtype, device=q.device)
