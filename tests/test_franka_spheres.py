@@ -228,6 +228,18 @@ def test_cost_is_zero_exactly_when_all_spheres_are_clear(robot, collision, scene
         collision.collision_cost(q, boxes, margin=-1.0)
 
 
+def test_broad_phase_cost_equals_the_dense_sum(robot, collision, scenes):
+    """collision_cost skips pairs by bounding balls; the dense hinge over every pair agrees."""
+    boxes = scene_boxes(scenes[3])
+    q = torch.from_numpy(uniform_q(robot, (400,), 13))
+    for margin in (0.0, 0.02, 0.2):
+        dense = torch.relu(margin - collision.signed_distance(q, boxes)).sum(dim=(-2, -1))
+        sparse = collision.collision_cost(q, boxes, margin=margin)
+        assert float((dense > 0).float().mean()) > 0.1
+        np.testing.assert_allclose(sparse.numpy(), dense.numpy(), rtol=1e-12, atol=1e-15)
+        assert torch.equal(sparse == 0, dense == 0)
+
+
 def test_cost_gradient_matches_finite_differences(robot, collision, scenes):
     boxes = scene_boxes(scenes[0])
     q = torch.from_numpy(uniform_q(robot, (200,), 11))

@@ -113,16 +113,25 @@ class PandaKinematics:
         LinkPoses with ``R`` (..., 13, 3, 3) and ``t`` (..., 13, 3), world frame; equal to
         ``Panda.fk`` (rotation and translation blocks) up to rounding
         """
+        Rs, ts = self.link_frames(q)
+        return LinkPoses(torch.stack(Rs, dim=-3), torch.stack(ts, dim=-2))
+
+    def link_frames(self, q) -> tuple:
+        """:meth:`link_poses` as two lists of 13 tensors, ``R[i]`` (..., 3, 3) and ``t[i]``
+        (..., 3) for link ``LINKS[i]`` (no stacking: cheaper when only some links are used)."""
         q = as_float_tensor(q, "q", last_dim=DOF, dtype=self.dtype, device=self.device)
         lead = q.shape[:-1]
         c, s = torch.cos(q), torch.sin(q)
-        eye = torch.eye(3, dtype=q.dtype, device=q.device).expand(lead + (3, 3))
-        Rs = [eye]
+        Rs = [torch.eye(3, dtype=q.dtype, device=q.device).expand(lead + (3, 3))]
         ts = [torch.zeros(lead + (3,), dtype=q.dtype, device=q.device)]
         for i, parent in enumerate(self._parents):
-            Rp, tp = Rs[parent], ts[parent]
-            R = Rp @ self._R0[i]  # world_from_joint at zero position
-            t = tp + (Rp @ self._t0[i].unsqueeze(-1)).squeeze(-1)
+            # world_from_joint at zero position
+            if parent == 0:  # the base frame is the world frame
+                R, t = self._R0[i].expand(lead + (3, 3)), self._t0[i].expand(lead + (3,))
+            else:  # one flat matrix product each (batched tiny matmuls are slower on a CPU)
+                Rp, tp = Rs[parent], ts[parent]
+                R = (Rp.reshape(-1, 3) @ self._R0[i]).reshape(lead + (3, 3))
+                t = tp + (Rp.reshape(-1, 3) @ self._t0[i]).reshape(lead + (3,))
             k = self._joint_of[i]
             if k is not None:  # R @ Rz(q_k): mix the first two columns
                 ck, sk = c[..., k, None], s[..., k, None]
@@ -130,7 +139,7 @@ class PandaKinematics:
                 R = torch.stack([ck * x + sk * y, ck * y - sk * x, R[..., :, 2]], dim=-1)
             Rs.append(R)
             ts.append(t)
-        return LinkPoses(torch.stack(Rs, dim=-3), torch.stack(ts, dim=-2))
+        return Rs, ts
 
     def fk(self, q) -> torch.Tensor:
         """``(..., 13, 4, 4)`` homogeneous link frames: the twin of ``Panda.fk`` (which takes

@@ -302,17 +302,45 @@ class SphereCollision:
         keep = [i for i, name in enumerate(model.links) if name != "panda_link0"]
         self.model = model
         self.links = tuple(model.links[i] for i in keep)
-        self._link_index = torch.tensor([LINKS.index(n) for n in self.links], device=device)
+        # spheres of one link are contiguous (SphereModel orders them by COLLISION_LINKS)
+        self._groups = []
+        for name in dict.fromkeys(self.links):
+            idx = [i for i, n in enumerate(self.links) if n == name]
+            if idx != list(range(idx[0], idx[-1] + 1)):
+                raise ValueError(f"sphere model: the spheres of {name} are not contiguous")
+            self._groups.append((LINKS.index(name), slice(idx[0], idx[-1] + 1)))
         self._centres = torch.from_numpy(model.centres[keep].copy()).to(dtype=dtype, device=device)
         self.radii = torch.from_numpy(model.radii[keep].copy()).to(dtype=dtype, device=device)
         self._on_link1 = torch.tensor([n == "panda_link1" for n in self.links], device=device)
+        # broad phase: one bounding sphere per link around its spheres (link frame)
+        c, r = model.centres[keep], model.radii[keep]
+        g_centre = np.stack([c[sl].mean(axis=0) for _, sl in self._groups])
+        g_radius = [
+            np.max(np.linalg.norm(c[sl] - g, axis=1) + r[sl])
+            for g, (_, sl) in zip(g_centre, self._groups, strict=True)
+        ]
+        self._g_link = torch.tensor([link for link, _ in self._groups], device=device)
+        self._g_centre = torch.from_numpy(g_centre).to(dtype=dtype, device=device)
+        self._g_radius = torch.tensor(g_radius, dtype=dtype, device=device)
+        self._g_start = torch.tensor([sl.start for _, sl in self._groups], device=device)
+        self._g_count = torch.tensor([sl.stop - sl.start for _, sl in self._groups], device=device)
+        self._g_link1 = self._g_link == LINKS.index("panda_link1")
 
     def sphere_centres(self, q) -> torch.Tensor:
         """World positions ``(..., S, 3)`` of the counted spheres for ``q`` ``(..., 7)``."""
-        poses = self.kinematics.link_poses(q)
-        R = poses.R[..., self._link_index, :, :]  # (..., S, 3, 3)
-        t = poses.t[..., self._link_index, :]
-        return (R @ self._centres.unsqueeze(-1)).squeeze(-1) + t
+        return self._world(*self.kinematics.link_frames(q), self._centres)
+
+    def _world(self, Rs, ts, points, slices=None) -> torch.Tensor:
+        """``(..., X, 3)`` world positions of ``points`` (X, 3): ``points[slices[g]]`` lie in the
+        frame of link group ``g`` (default: the spheres of each group)."""
+        slices = slices or [sl for _, sl in self._groups]
+        parts = []
+        for (link, _), sl in zip(self._groups, slices, strict=True):
+            R, t = Rs[link], ts[link]
+            local = points[sl]  # (k, 3): world = R @ local + t, as one flat matrix product
+            world = (R.reshape(-1, 3) @ local.T).reshape(R.shape[:-1] + (len(local),))
+            parts.append(world.transpose(-1, -2) + t.unsqueeze(-2))
+        return torch.cat(parts, dim=-2)
 
     def signed_distance(self, q, boxes: SceneBoxes) -> torch.Tensor:
         """Signed distance of every counted sphere to every box.
@@ -327,6 +355,14 @@ class SphereCollision:
         sd : (*T, *M, S, nb) tensor, metres (negative in penetration); ``+inf`` for the pairs that
         are not checked (``panda_link1`` and the table, padding boxes)
         """
+        q, b, shape = self._inputs(q, boxes)
+        centres = self.sphere_centres(q)
+        sd = box_signed_distance(centres, b[:, None, None]) - self.radii[:, None]
+        sd = torch.where(self._checked(boxes, self._on_link1), sd, torch.inf)
+        return sd.reshape(shape + sd.shape[-2:])
+
+    def _inputs(self, q, boxes: SceneBoxes):
+        """``q`` as ``(Tn, Mn, 7)``, the boxes as ``(Tn, nb, 7)`` and the shape ``(*T, *M)``."""
         q = as_float_tensor(q, "q", last_dim=DOF, dtype=self.dtype, device=self.device)
         b = boxes.boxes.to(dtype=self.dtype, device=self.device)
         T = tuple(b.shape[:-2])
@@ -335,15 +371,30 @@ class SphereCollision:
                 f"q of shape {tuple(q.shape)} does not start with the task shape {T} of the boxes"
             )
         M = tuple(q.shape[len(T) : -1])
-        nb = b.shape[-2]
         Tn = int(np.prod(T)) if T else 1
-        centres = self.sphere_centres(q.reshape(Tn, -1, DOF))  # (Tn, Mn, S, 3)
-        sd = box_signed_distance(centres, b.reshape(Tn, 1, 1, nb, 7)) - self.radii[:, None]
-        table = boxes.is_table.to(self.device).reshape(Tn, 1, 1, nb)
-        valid = boxes.valid.to(self.device).reshape(Tn, 1, 1, nb)
-        checked = valid & ~(table & self._on_link1[:, None])
-        sd = torch.where(checked, sd, torch.inf)
-        return sd.reshape(T + M + sd.shape[-2:])
+        nb = b.shape[-2]
+        return q.reshape(Tn, -1, DOF), b.reshape(Tn, nb, 7), T + M
+
+    def _checked(self, boxes: SceneBoxes, on_link1) -> torch.Tensor:
+        """``(Tn, 1, X, nb)`` bool: pairs that count, for X spheres or links (``on_link1``)."""
+        nb = boxes.boxes.shape[-2]
+        table = boxes.is_table.to(self.device).reshape(-1, 1, 1, nb)
+        valid = boxes.valid.to(self.device).reshape(-1, 1, 1, nb)
+        return valid & ~(table & on_link1[:, None])
+
+    @staticmethod
+    def _near(p, radius, b, margin: float) -> torch.Tensor:
+        """Broad phase, ``(..., X, nb)`` bool for centres ``p`` ``(..., X, 3)`` of radii ``(X,)``
+        and boxes ``b`` ``(..., nb, 7)``: False where the ball is ``margin`` clear of the box's z
+        slab or of the vertical cylinder around its footprint, so that every sphere inside the
+        ball has a hinge of exactly 0 against that box."""
+        p, b = p.unsqueeze(-2), b.unsqueeze(-3)
+        reach = radius[:, None] + margin
+        dz = (p[..., 2] - b[..., 2]).abs() - b[..., 5]
+        dxy2 = (p[..., 0] - b[..., 0]).square() + (p[..., 1] - b[..., 1]).square()
+        foot2 = b[..., 3].square() + b[..., 4].square()
+        # hypot(dx, dy) < reach + hypot(hx, hy), squared (both sides >= 0)
+        return (dz < reach) & (dxy2 < (reach + foot2.sqrt()).square())
 
     def min_distance(self, q, boxes: SceneBoxes) -> torch.Tensor:
         """Smallest sphere-box signed distance ``(*T, *M)``: a lower bound of the hull distance
@@ -370,8 +421,30 @@ class SphereCollision:
         """
         if not (np.isfinite(margin) and margin >= 0):
             raise ValueError(f"margin must be a finite number >= 0, got {margin}")
-        sd = self.signed_distance(q, boxes)
-        return torch.relu(margin - sd).sum(dim=(-2, -1))
+        q, b, shape = self._inputs(q, boxes)
+        Tn, Mn = q.shape[:2]
+        Rs, ts = self.kinematics.link_frames(q)
+        centres = self._world(Rs, ts, self._centres)  # (Tn, Mn, S, 3)
+        with torch.no_grad():
+            # broad phase per link, then per sphere of the links that are near a box
+            one = [slice(g, g + 1) for g in range(len(self._groups))]
+            g_world = self._world(Rs, ts, self._g_centre, one)  # (Tn, Mn, G, 3)
+            near = self._near(g_world, self._g_radius, b[:, None], margin)
+            near &= self._checked(boxes, self._g_link1)
+            ti, mi, gi, ki = torch.nonzero(near, as_tuple=True)
+            rep = self._g_count[gi]
+            first = torch.cumsum(rep, 0) - rep
+            within = torch.arange(int(rep.sum()), device=rep.device) - first.repeat_interleave(rep)
+            si = self._g_start[gi].repeat_interleave(rep) + within
+            ti, mi, ki = (x.repeat_interleave(rep) for x in (ti, mi, ki))
+            p, bk = centres[ti, mi, si].detach(), b[ti, ki]
+            keep = self._near(p[:, None], self.radii[si, None], bk[:, None], margin)[:, 0, 0]
+            ti, mi, si, ki = ti[keep], mi[keep], si[keep], ki[keep]
+        sd = box_signed_distance(centres[ti, mi, si], b[ti, ki].unsqueeze(-2))[:, 0]
+        sd = sd - self.radii[si]
+        cost = torch.zeros(Tn * Mn, dtype=sd.dtype, device=sd.device)
+        cost = cost.index_add(0, ti * Mn + mi, torch.relu(margin - sd))
+        return cost.reshape(shape)
 
     def cost_and_grad(self, q, boxes: SceneBoxes, *, margin: float = 0.0):
         """The cost ``(*T, *M)`` and its gradient ``(*T, *M, 7)`` in ``q`` (detached tensors);
