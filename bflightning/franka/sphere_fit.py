@@ -1,4 +1,6 @@
-"""Fitting spheres that cover a convex link hull, with a guarantee (NumPy/SciPy only).
+"""The Panda's sphere model (:class:`SphereModel`, its JSON file) and how it is fitted: spheres
+that cover each convex link hull, with a guarantee (NumPy/SciPy only; torch users import
+:mod:`bflightning.franka.spheres`).
 
 Method
 ------
@@ -22,6 +24,10 @@ by about 3e-7 m (measured against float64) and FCL's own tolerances are below 1e
 
 from __future__ import annotations
 
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -32,6 +38,10 @@ from bflightning.franka.collision import COLLISION_LINKS, link_meshes
 from bflightning.franka.robot import Panda, load_panda
 
 __all__ = [
+    "SPHERES_PATH",
+    "SPHERES_FORMAT",
+    "SphereModel",
+    "load_sphere_model",
     "DEFAULT_PAD",
     "LinkSpheres",
     "hull_halfspaces",
@@ -60,6 +70,124 @@ DEFAULT_COUNTS = {
     "panda_leftfinger": 2,
     "panda_rightfinger": 2,
 }
+
+
+#: The shipped sphere model (written by fixtures/franka/make_panda_spheres.py).
+SPHERES_PATH = Path(__file__).resolve().parents[2] / "fixtures" / "franka" / "panda_spheres.json"
+#: ``format`` field of a sphere-model JSON file.
+SPHERES_FORMAT = "bridgeflow-panda-spheres/1"
+
+
+@dataclass(frozen=True)
+class SphereModel:
+    """Spheres attached to the Panda's links, link frames.
+
+    Parameters
+    ----------
+    links : tuple of S str, the link of each sphere (a name of ``COLLISION_LINKS``)
+    centres : (S, 3) float64 array, metres, each in its link's frame
+    radii : (S,) float64 array, metres, > 0
+    pad : float, metres; the padding the fit added to the exact covering radii
+    """
+
+    links: tuple
+    centres: np.ndarray
+    radii: np.ndarray
+    pad: float = 0.0
+
+    def __post_init__(self):
+        c = np.asarray(self.centres, dtype=np.float64).reshape(-1, 3)
+        r = np.asarray(self.radii, dtype=np.float64).reshape(-1)
+        links = tuple(str(name) for name in self.links)
+        if not (len(links) == len(c) == len(r)):
+            raise ValueError(
+                f"sphere model: {len(links)} links, {len(c)} centres and {len(r)} radii differ"
+            )
+        unknown = sorted(set(links) - set(COLLISION_LINKS))
+        if unknown:
+            raise ValueError(f"sphere model: unknown links {unknown}")
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(r)) and np.all(r > 0)):
+            raise ValueError("sphere model: centres and radii must be finite, radii > 0")
+        c.setflags(write=False)
+        r.setflags(write=False)
+        object.__setattr__(self, "links", links)
+        object.__setattr__(self, "centres", c)
+        object.__setattr__(self, "radii", r)
+
+    def __len__(self) -> int:
+        return len(self.radii)
+
+    def counts(self) -> dict:
+        """Number of spheres of each link, ``COLLISION_LINKS`` order."""
+        return {name: self.links.count(name) for name in COLLISION_LINKS if name in self.links}
+
+    @classmethod
+    def from_links(cls, per_link: dict, *, pad: float = 0.0) -> SphereModel:
+        """From ``{link: (centres (k, 3), radii (k,))}`` (e.g. ``sphere_fit.fit_sphere_model``)."""
+        links, centres, radii = [], [], []
+        for name in COLLISION_LINKS:
+            if name not in per_link:
+                continue
+            c, r = per_link[name]
+            c = np.asarray(c, dtype=np.float64).reshape(-1, 3)
+            links += [name] * len(c)
+            centres.append(c)
+            radii.append(np.asarray(r, dtype=np.float64).reshape(-1))
+        return cls(tuple(links), np.concatenate(centres), np.concatenate(radii), float(pad))
+
+    def to_dict(self) -> dict:
+        links = {}
+        for name in COLLISION_LINKS:
+            idx = [i for i, n in enumerate(self.links) if n == name]
+            if idx:
+                links[name] = {
+                    "centres": self.centres[idx].tolist(),
+                    "radii": self.radii[idx].tolist(),
+                }
+        return {"format": SPHERES_FORMAT, "frame": "link", "pad": self.pad, "links": links}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SphereModel:
+        if d.get("format") != SPHERES_FORMAT:
+            raise ValueError(
+                f"sphere model: format {d.get('format')!r} is not {SPHERES_FORMAT!r}"
+            )
+        per_link = {
+            name: (v["centres"], v["radii"]) for name, v in dict(d.get("links", {})).items()
+        }
+        unknown = sorted(set(per_link) - set(COLLISION_LINKS))
+        if unknown:
+            raise ValueError(f"sphere model: unknown links {unknown}")
+        return cls.from_links(per_link, pad=float(d.get("pad", 0.0)))
+
+    def save(self, path) -> str:
+        """Write the model as JSON (atomically); returns the file's sha256."""
+        path = Path(path)
+        text = json.dumps(self.to_dict(), indent=1) + "\n"
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+def load_sphere_model(path=None) -> SphereModel:
+    """The sphere model in a JSON file (default :data:`SPHERES_PATH`, the shipped one).
+
+    Raises ``ValueError`` (one line naming the file) when it is missing or malformed.
+    """
+    path = Path(path) if path is not None else SPHERES_PATH
+    try:
+        d = json.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ValueError(
+            f"{path}: no sphere model (write it with fixtures/franka/make_panda_spheres.py)"
+        ) from exc
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not a JSON sphere model ({exc.msg})") from exc
+    try:
+        return SphereModel.from_dict(d)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: {exc}") from exc
 
 
 class LinkSpheres(NamedTuple):
