@@ -15,6 +15,7 @@ from bflightning.franka.scene import TabletopScene, default_scene, random_scene
 from bflightning.franka.sphere_fit import (
     DEFAULT_PAD,
     covering_radii,
+    fit_link_spheres,
     hull_halfspaces,
     sample_in_hull,
 )
@@ -157,6 +158,22 @@ def test_shipped_model_matches_its_manifest(robot):
     assert again.links == model.links
     np.testing.assert_array_equal(again.centres, model.centres)
     np.testing.assert_array_equal(again.radii, model.radii)
+
+
+def test_shipped_model_is_reproduced_by_its_recipe(robot):
+    """Refit one link (the left finger, the fastest) with the manifest's seed and options."""
+    manifest = json.loads(SPHERES_PATH.with_name("panda_spheres.manifest.json").read_text())
+    name = "panda_leftfinger"
+    i = COLLISION_LINKS.index(name)
+    rng = np.random.default_rng([manifest["seed"], i])
+    v = link_meshes(robot, hull=True)[name][0]
+    fit = fit_link_spheres(
+        v, manifest["counts"][name], rng, pad=manifest["pad_m"], **manifest["fit_options"]
+    )
+    model = load_sphere_model()
+    idx = [j for j, n in enumerate(model.links) if n == name]
+    np.testing.assert_allclose(fit.centres, model.centres[idx], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fit.radii, model.radii[idx], rtol=0, atol=1e-12)
 
 
 def test_load_sphere_model_errors(tmp_path):
