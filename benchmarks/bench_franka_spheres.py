@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numpy as np
@@ -28,13 +29,16 @@ from bflightning.franka.scene import default_scene, random_scene
 from bflightning.franka.spheres import SphereCollision, check_conservative, scene_boxes
 
 
-def _best_of(fn, repeats: int = 5) -> float:
-    best = np.inf
+def _best_of(fn, repeats: int = 7) -> tuple:
+    """Best wall-clock and best process-CPU seconds of ``repeats`` calls (on a shared machine
+    the CPU time leaves out the time spent waiting for a core)."""
+    wall = cpu = np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        wall = min(wall, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    return wall, cpu
 
 
 def bench(configs: int, n_scenes: int, seed: int, distance_configs: int) -> dict:
@@ -77,14 +81,14 @@ def bench(configs: int, n_scenes: int, seed: int, distance_configs: int) -> dict
         ).to(dtype)
         col.cost_and_grad(qk, boxes, margin=0.02)  # warm-up
         name = str(dtype).replace("torch.", "")
-        out[f"cost_grad_ms_40x64_{name}"] = round(
-            1e3 * _best_of(lambda c=col, b=boxes, x=qk: c.cost_and_grad(x, b, margin=0.02)), 2
-        )
+        wall, cpu = _best_of(lambda c=col, b=boxes, x=qk: c.cost_and_grad(x, b, margin=0.02))
+        out[f"cost_grad_ms_40x64_{name}"] = round(1e3 * wall, 2)
+        out[f"cost_grad_cpu_ms_40x64_{name}"] = round(1e3 * cpu, 2)
         with torch.no_grad():
-            out[f"cost_only_ms_40x64_{name}"] = round(
-                1e3 * _best_of(lambda c=col, b=boxes, x=qk: c.collision_cost(x, b, margin=0.02)),
-                2,
-            )
+            wall, cpu = _best_of(lambda c=col, b=boxes, x=qk: c.collision_cost(x, b, margin=0.02))
+        out[f"cost_only_ms_40x64_{name}"] = round(1e3 * wall, 2)
+        out[f"cost_only_cpu_ms_40x64_{name}"] = round(1e3 * cpu, 2)
+    out["load_average_1min"] = round(os.getloadavg()[0], 2)  # other processes share the CPU
     return out
 
 
