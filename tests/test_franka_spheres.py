@@ -218,7 +218,7 @@ def test_spheres_never_miss_an_fcl_collision(robot, collision, scenes):
     assert rep.n == 500
     assert rep.fcl_collisions >= 50  # the sample exercises collisions
     assert rep.missed == 0
-    assert rep.false_alarm_rate < 0.10  # measured 3.8% on 10,000
+    assert rep.false_alarm_rate < 0.10  # 3.5% (276 of 7,793 free) on the 10,000
 
 
 def test_sphere_distance_is_a_lower_bound_of_fcl_distance(robot, collision, scenes):

@@ -12,11 +12,16 @@ and its guarantee are in :mod:`bflightning.franka.sphere_fit`. The shipped model
 
 Hence **sphere-free implies FCL-free**: when no sphere touches a box, no hull does. The converse
 fails (false alarms) where a sphere bulges past its hull. ``tests/test_franka_spheres.py`` checks
-it against FCL on seeded random configurations, ``benchmarks/bench_franka_spheres.py`` on 10,000.
+it against FCL on 500 seeded random configurations; ``benchmarks/bench_franka_spheres.py``
+measured, on 10,000 uniform configurations in 10 scenes (56 spheres, 52 counted): 2,207 FCL
+collisions, 0 missed, 276 false alarms (3.5% of the 7,793 free ones); the sphere distance is never
+above FCL's hull distance, and below it by 15 mm (median) / 28 mm (95th percentile).
 
 Which pairs count (mirroring the FCL checker): every link except ``panda_link0`` against the
 obstacles (the base is static; FCL checks it once), and every link except ``panda_link0`` and
-``panda_link1`` against the table. Self-collision is not modelled.
+``panda_link1`` against the table. Self-collision is not modelled: these spheres bulge about a
+centimetre past the hulls, which for the close wrist pairs flags 53% of the self-collision-free
+uniform configurations (3,000 measured; FCL's checker stays the judge of validity).
 
 Frames and shapes
 -----------------
@@ -35,6 +40,11 @@ Euclidean distance of the centre to the box outside, minus the depth inside), an
 
 a hinge, zero exactly when every counted sphere is at least ``margin`` from every box, and
 differentiable in ``q`` wherever no ``sd`` equals ``margin`` (autograd; a subgradient there).
+:meth:`SphereCollision.collision_cost` skips, before any gradient is recorded, the pairs whose
+link's (then sphere's) bounding ball is ``margin`` clear of a box's z slab or footprint circle;
+those hinges are exactly 0, so the sum equals the dense one. ``q`` is in world joint angles:
+decanonicalize a canonical plan (``q1 + q1_start``) first; the gradient is the same in both.
+Joint limits are not part of the cost: :func:`bflightning.franka.kinematics.project_to_limits`.
 """
 
 from __future__ import annotations
