@@ -72,8 +72,8 @@ DEFAULT_COUNTS = {
 }
 
 
-#: The shipped sphere model (written by fixtures/franka/make_panda_spheres.py).
-SPHERES_PATH = Path(__file__).resolve().parents[2] / "fixtures" / "franka" / "panda_spheres.json"
+#: The shipped sphere model, package data (written by fixtures/franka/make_panda_spheres.py).
+SPHERES_PATH = Path(__file__).resolve().with_name("panda_spheres.json")
 #: ``format`` field of a sphere-model JSON file.
 SPHERES_FORMAT = "bridgeflow-panda-spheres/1"
 

@@ -7,7 +7,8 @@ Every collision link of :data:`~bflightning.franka.collision.COLLISION_LINKS` ca
 (centres in the link frame, radii) whose union **covers** the convex hull of its URDF collision
 mesh, the same hull :class:`~bflightning.franka.collision.FrankaCollisionChecker` checks; the fit
 and its guarantee are in :mod:`bflightning.franka.sphere_fit`. The shipped model is
-``fixtures/franka/panda_spheres.json``, written by ``fixtures/franka/make_panda_spheres.py``
+``bflightning/franka/panda_spheres.json`` (package data), written by
+``fixtures/franka/make_panda_spheres.py``
 (:class:`~bflightning.franka.sphere_fit.SphereModel`, re-exported here).
 
 Hence **sphere-free implies FCL-free**: when no sphere touches a box, no hull does. The converse
