@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from bflightning.collision2d import FCLChecker2D
-from bflightning.data2d import load_dataset
+from bflightning.scenes.planar.data import load_dataset
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures/data/pointmass2d-tiny"
 

@@ -116,8 +116,8 @@ def bench(n: int, seed: int) -> dict:
     # joint-space experts on the tiny fixture's tasks
     from pathlib import Path
 
-    from bflightning.franka.data import load_dataset
-    from bflightning.franka.experts import expert_trajectory
+    from bflightning.scenes.franka.data import load_dataset
+    from bflightning.scenes.franka.experts import expert_trajectory
 
     data = load_dataset(Path(__file__).resolve().parents[1] / "fixtures/data/franka-tiny")
     ck = FrankaCollisionChecker(data.scenes[0], margin=0.01)

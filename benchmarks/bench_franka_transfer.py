@@ -36,7 +36,7 @@ def bend(x_canon, start_canon, goal_canon):
 
 def main():
     from bflightning.franka.collision import FrankaCollisionChecker
-    from bflightning.franka.data import load_dataset
+    from bflightning.scenes.franka.data import load_dataset
     from bflightning.franka.metrics import evaluate
     from bfref import joint
 

@@ -15,7 +15,7 @@ architecture (the output says so).
 Also measured:
 
 - OMPL RRT-Connect's time to a first solution on the same tasks (the expert planner of
-  :mod:`bflightning.experts2d` with the FCL checker of :mod:`bflightning.collision2d`; the
+  :mod:`bflightning.scenes.planar.experts` with the FCL checker of :mod:`bflightning.collision2d`; the
   checker is built once per task, outside the timing);
 - BridgeFlow's overhead ratio ``latency / (steps x t_forward)``, where ``t_forward`` is the median
   time of one batched network forward as the sampler calls it (both CFG branches, ``2 x K``
@@ -222,7 +222,7 @@ def forward_time(planner, start, goal, scene, eps, *, repeats: int = 20, omega: 
 
 def _rrt_times(tasks, config: BenchConfig):
     from bflightning.collision2d import FCLChecker2D
-    from bflightning.experts2d import rrt_connect
+    from bflightning.scenes.planar.experts import rrt_connect
 
     times, solved = [], 0
     checkers = [FCLChecker2D(sc) for sc in tasks.scenes]

@@ -1,4 +1,4 @@
-"""LightningDataModule over the 2D dataset format (:func:`bflightning.data2d.load_dataset`).
+"""LightningDataModule over the 2D dataset format (:func:`bflightning.scenes.planar.data.load_dataset`).
 
 Batch layout (what :class:`bflightning.module.BridgeFlowModule` expects from any DataModule)
 -----------------------------------------------------------------------------------------
@@ -153,7 +153,7 @@ class PlannerDataModule(LightningDataModule):
     Parameters
     ----------
     path : str, dataset directory (``manifest.json`` + shards), read by
-        :func:`bflightning.data2d.load_dataset` (sha256-verified)
+        :func:`bflightning.scenes.planar.data.load_dataset` (sha256-verified)
     tasks_per_batch : int, B, default 16
     trajectories_per_task : int, M, default 16 (capped by the dataset's K)
     batches_per_epoch : int, default 500
@@ -197,7 +197,7 @@ class PlannerDataModule(LightningDataModule):
 
     def _load(self):
         if self.data is None:
-            from bflightning.data2d import load_dataset
+            from bflightning.scenes.planar.data import load_dataset
 
             if not Path(self.path).exists():
                 raise ValueError(f"dataset not found: {self.path}")

@@ -1,6 +1,6 @@
 """Evaluation of trained planners on the PointMass2D benchmark (the paper's Tables I and II).
 
-Three task splits, all drawn from a :class:`bflightning.data2d.Dataset2D`:
+Three task splits, all drawn from a :class:`bflightning.scenes.planar.data.Dataset2D`:
 
 - ``"train"``: tasks on the training scenes (the training distribution);
 - ``"unseen"``: tasks on the unseen scenes (new obstacle layouts and new start-goal pairs);

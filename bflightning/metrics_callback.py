@@ -27,7 +27,7 @@ class PlanningMetricsCallback(Callback):
 
     Parameters
     ----------
-    dataset : str, optional, a dataset directory (:func:`bflightning.data2d.load_dataset`)
+    dataset : str, optional, a dataset directory (:func:`bflightning.scenes.planar.data.load_dataset`)
     split : "train" or "unseen", default "unseen"
     tasks : int, number of tasks, default 8
     candidates : int, K per task, default 40
@@ -64,7 +64,7 @@ class PlanningMetricsCallback(Callback):
         if self._tasks is not None:
             return self._tasks
         if self.dataset is not None:
-            from bflightning.data2d import load_dataset
+            from bflightning.scenes.planar.data import load_dataset
 
             d = load_dataset(self.dataset)
             split = np.asarray(d.scene_split)[np.asarray(d.scene_index)]

@@ -24,7 +24,7 @@ SMALL_NET = {
 @pytest.fixture(scope="module")
 def result():
     from bflightning.bench import BenchConfig, bench, default_planners
-    from bflightning.data2d import load_dataset
+    from bflightning.scenes.planar.data import load_dataset
     from bflightning.evaluation import make_tasks
 
     planners, weights = default_planners(net_kwargs=SMALL_NET)

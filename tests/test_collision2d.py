@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bflightning.collision2d import FCLChecker2D
-from bflightning.data2d import load_dataset
+from bflightning.scenes.planar.data import load_dataset
 from bfref.metrics import dense_points
 from bfref.scene import Scene2D
 

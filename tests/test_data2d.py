@@ -12,20 +12,20 @@ import numpy as np
 import pytest
 
 from bflightning.collision2d import FCLChecker2D
-from bflightning.data2d import (
+from bflightning.scenes.planar.data import (
     Dataset2D,
     generate_dataset,
     load_config,
     load_dataset,
     validate_config,
 )
-from bflightning.experts2d import (
+from bflightning.scenes.planar.experts import (
     count_homotopy_classes,
     expert_trajectory,
     import_ompl,
     rrt_connect,
 )
-from bflightning.scenes2d import check_task, generate_scene, occupied_fraction, sample_task
+from bflightning.scenes.planar.scenes import check_task, generate_scene, occupied_fraction, sample_task
 from bfref import metrics
 from bfref.scene import Scene2D
 
@@ -127,7 +127,7 @@ def _manifest(path):
 
 def test_regenerating_tiny_reproduces_the_fixture(tmp_path):
     """Done-when criterion of issue 3: same manifest checksums, here with 2 worker processes."""
-    s = generate_dataset(load_config(TINY), tmp_path, workers=2, progress=False)
+    s = generate_dataset(load_config(TINY), tmp_path, workers=2)
     assert s.manifest is not None
     assert _manifest(tmp_path) == _manifest(FIXTURE)
     assert (tmp_path / "manifest.json").read_bytes() == (FIXTURE / "manifest.json").read_bytes()
@@ -162,7 +162,7 @@ def test_interrupted_generation_resumes_to_the_same_dataset(tmp_path):
     for name in shards:  # every shard present is whole
         assert (out / name).read_bytes() == (FIXTURE / name).read_bytes()
     (out / ".shard-00005.npz.tmp-1").write_bytes(b"half a shard")  # as left by a kill mid-write
-    s = generate_dataset(load_config(TINY), out, progress=False)
+    s = generate_dataset(load_config(TINY), out)
     assert s.scenes_reused == len(shards) and s.scenes_generated == 6 - len(shards)
     assert not list(out.glob(".*tmp*"))
     assert (out / "manifest.json").read_bytes() == (FIXTURE / "manifest.json").read_bytes()
@@ -171,20 +171,20 @@ def test_interrupted_generation_resumes_to_the_same_dataset(tmp_path):
 def test_shards_across_machines_merge_to_the_unsharded_dataset(tmp_path):
     cfg = validate_config(MINI)
     a, b, full = tmp_path / "a", tmp_path / "b", tmp_path / "full"
-    assert generate_dataset(cfg, a, shard=(0, 2), progress=False).manifest is None
-    assert generate_dataset(cfg, b, shard=(1, 2), progress=False).manifest is None
+    assert generate_dataset(cfg, a, shard=(0, 2)).manifest is None
+    assert generate_dataset(cfg, b, shard=(1, 2)).manifest is None
     assert [p.name for p in a.glob("*.npz")] == ["shard-00000.npz"]
     shutil.copy(b / "shard-00001.npz", a)
-    s = generate_dataset(cfg, a, progress=False)
+    s = generate_dataset(cfg, a)
     assert s.scenes_generated == 0 and s.manifest is not None
-    generate_dataset(cfg, full, progress=False)
+    generate_dataset(cfg, full)
     assert (a / "manifest.json").read_bytes() == (full / "manifest.json").read_bytes()
 
 
 def test_resume_refuses_shards_of_another_config(tmp_path):
     shutil.copytree(FIXTURE, tmp_path / "d")
     with pytest.raises(ValueError, match="different config"):
-        generate_dataset(validate_config(MINI), tmp_path / "d", progress=False)
+        generate_dataset(validate_config(MINI), tmp_path / "d")
 
 
 @pytest.fixture()
@@ -296,7 +296,7 @@ def test_missing_ompl(monkeypatch):
     with pytest.raises(ValueError, match="OMPL is not installed"):
         import_ompl()
     with pytest.raises(ValueError, match="OMPL is not installed"):
-        generate_dataset(validate_config(MINI), "/nonexistent-never-created", progress=False)
+        generate_dataset(validate_config(MINI), "/nonexistent-never-created")
 
 
 # -- the expert pipeline ---------------------------------------------------------------------
@@ -378,4 +378,4 @@ def test_cli_generate_summary_json(tmp_path, capsys):
 def test_generation_reports_a_scene_without_free_space(tmp_path):
     cfg = validate_config({**MINI, "scene": {"occupancy": 0.9, "size_range": [1.5, 1.5]}})
     with pytest.raises(ValueError, match=r"scene 0 \(train 0\): the scene has no free space"):
-        generate_dataset(cfg, tmp_path, progress=False)
+        generate_dataset(cfg, tmp_path)

@@ -13,7 +13,7 @@ from click.testing import CliRunner
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bflightning.data2d import load_dataset
+from bflightning.scenes.planar.data import load_dataset
 from bflightning.evaluation import (
     ROW_KEYS,
     EvalTasks,

@@ -40,9 +40,9 @@ def test_every_yaml_validates(path, capsys):
         # validated by their own loader instead (explicitly, not silently skipped).
         assert path.parent.name == "data", f"{path} is neither a LightningCLI nor a data config"
         if path.name.startswith("franka"):
-            from bflightning.franka.data import load_config
+            from bflightning.scenes.franka.data import load_config
         else:
-            from bflightning.data2d import load_config
+            from bflightning.scenes.planar.data import load_config
         load_config(path)
         return
     try:

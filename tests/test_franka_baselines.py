@@ -64,7 +64,7 @@ def _net() -> FrankaNet:
 
 
 def _tiny_batch(map_frame: str, M: int = 4):
-    from bflightning.franka.data import load_dataset
+    from bflightning.scenes.franka.data import load_dataset
 
     d = load_dataset(TINY)
     idx = np.flatnonzero(d.split == "train")
@@ -315,7 +315,7 @@ def test_diffusion_module_round_trips_through_a_lightning_checkpoint(tmp_path):
 
 
 def test_table_task_sets_and_summary_on_the_tiny_fixture(tmp_path):
-    from bflightning.franka.data import load_dataset
+    from bflightning.scenes.franka.data import load_dataset
     from bflightning.franka.table import evaluate_table, markdown, task_sets
 
     d = load_dataset(TINY)

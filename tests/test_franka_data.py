@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from bflightning.franka.collision import FrankaCollisionChecker
-from bflightning.franka.data import generate_dataset, load_config, load_dataset, validate_config
-from bflightning.franka.experts import motion_points, trajectory_free
+from bflightning.scenes.franka.data import generate_dataset, load_config, load_dataset, validate_config
+from bflightning.scenes.franka.experts import motion_points, trajectory_free
 from bfref import joint
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,8 +65,8 @@ def test_generation_is_reproducible(tmp_path):
     cfg["eval_pairs"] = ["BC"]
     cfg["train_pairs"] = ["AB"]
     cfg["experts_per_task"] = 2
-    generate_dataset(cfg, tmp_path / "a", progress=False)
-    generate_dataset(cfg, tmp_path / "b", progress=False)
+    generate_dataset(cfg, tmp_path / "a")
+    generate_dataset(cfg, tmp_path / "b")
     a, b = (
         hashlib.sha256((tmp_path / s / "shard-00000.npz").read_bytes()).hexdigest() for s in "ab"
     )
@@ -87,7 +87,7 @@ def test_motion_points_spacing_and_ends():
 
 
 def test_planning_from_a_colliding_or_out_of_limit_start_raises(data):
-    from bflightning.franka.experts import rrt_connect
+    from bflightning.scenes.franka.experts import rrt_connect
 
     checker = FrankaCollisionChecker(data.scenes[0])
     into_table = np.array([0.0, 1.6, 0.0, -0.1, 0.0, 1.571, 0.785])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bflightning.franka.collision import FrankaCollisionChecker
-from bflightning.franka.data import load_dataset
+from bflightning.scenes.franka.data import load_dataset
 from bflightning.franka.metrics import evaluate, failing_points
 from bflightning.franka.render import straight_line
 from bfref import joint

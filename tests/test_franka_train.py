@@ -40,7 +40,7 @@ def _random_net(condition_on_limits: bool) -> FrankaNet:
 
 
 def _tiny_batch(M: int = 4):
-    from bflightning.franka.data import load_dataset
+    from bflightning.scenes.franka.data import load_dataset
     from bflightning.franka.datamodule import franka_canonical_maps
 
     d = load_dataset(TINY)

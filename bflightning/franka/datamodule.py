@@ -1,6 +1,6 @@
 """LightningDataModule over the Franka joint-space dataset.
 
-Read by :func:`bflightning.franka.data.load_dataset`.
+Read by :func:`bflightning.scenes.franka.data.load_dataset`.
 
 Batch layout (what :class:`bflightning.franka.module.FrankaModule` expects)
 -------------------------------------------------------------------------
@@ -173,7 +173,7 @@ class FrankaDataModule(LightningDataModule):
 
     Parameters
     ----------
-    path : str, dataset directory, read by :func:`bflightning.franka.data.load_dataset`
+    path : str, dataset directory, read by :func:`bflightning.scenes.franka.data.load_dataset`
     tasks_per_batch : int, B, default 8
     trajectories_per_task : int, M, default 8 (capped by the dataset's K)
     batches_per_epoch : int, default 200
@@ -226,7 +226,7 @@ class FrankaDataModule(LightningDataModule):
 
     def _load(self):
         if self.data is None:
-            from bflightning.franka.data import load_dataset
+            from bflightning.scenes.franka.data import load_dataset
 
             if not Path(self.path).exists():
                 raise ValueError(f"dataset not found: {self.path}")

@@ -670,7 +670,7 @@ def evaluate_planner(
     Parameters
     ----------
     checkpoint : path of a :func:`save_franka_planner` file
-    data : path of a Franka dataset (:func:`bflightning.franka.data.load_dataset`)
+    data : path of a Franka dataset (:func:`bflightning.scenes.franka.data.load_dataset`)
     tasks_per_pair : int, the first tasks of each region pair (in dataset order)
     candidates : int, K; seed : int, seeds the noise (``torch.Generator``)
     margin : float, clearance of the collision checker (metres), default 0
@@ -687,7 +687,7 @@ def evaluate_planner(
     settings (:func:`plan_with_settings`).
     """
     from bflightning.franka.collision import FrankaCollisionChecker
-    from bflightning.franka.data import load_dataset
+    from bflightning.scenes.franka.data import load_dataset
     from bflightning.franka.datamodule import franka_canonical_maps, franka_world_maps
     from bflightning.franka.metrics import evaluate
 

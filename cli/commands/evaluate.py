@@ -199,7 +199,7 @@ def evaluate(
     checkpoint at each step count, with 95% bootstrap intervals, as a markdown table or JSON."""
     import torch
 
-    from bflightning.data2d import load_dataset
+    from bflightning.scenes.planar.data import load_dataset
     from bflightning.evaluation import (
         SPLITS,
         draw_flow_steps,

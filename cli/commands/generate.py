@@ -1,8 +1,13 @@
-"""``bf generate``: generate (or resume) a PointMass2D expert dataset from a YAML config."""
+"""``bf generate``: generate (or resume) a PointMass2D expert dataset from a YAML config.
+
+:func:`run_generation` is shared with ``bf franka-generate``: the same output checks, lock,
+resume, verification, progress bar and summary for every robot.
+"""
 
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 
 import click
 
@@ -18,6 +23,106 @@ def parse_shard(value: str):
     return i, n
 
 
+class ProgressBar:
+    """A tqdm bar on stderr fed by :class:`bflightning.scenes.dataset.GenerationProgress`."""
+
+    def __init__(self, desc: str, enabled: bool):
+        from tqdm import tqdm  # the bar only; imported when a command runs, not at `bf --help`
+
+        self._bar = tqdm(total=0, unit="task", desc=desc, disable=not enabled, dynamic_ncols=True)
+
+    def __call__(self, p) -> None:
+        self._bar.total = p.tasks_total
+        self._bar.n = p.tasks_done
+        self._bar.set_postfix(traj=p.trajectories, failed=p.failed_trajectories, refresh=False)
+        self._bar.refresh()
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+def summary_lines(out, s) -> list[str]:
+    """The two lines ``bf generate`` prints for a :class:`GenerationSummary`."""
+    reversal = (
+        f" ({s.planned} planned, time reversal gives the rest)"
+        if s.planned != s.trajectories
+        else ""
+    )
+    replaced = f" ({s.scenes_replaced} replaced: sha256 differed)" if s.scenes_replaced else ""
+    classes = (
+        f"; mean homotopy classes per task {s.homotopy_classes_mean:.2f}"
+        if s.homotopy_classes_mean is not None
+        else ""
+    )
+    first = (
+        f"{out}: {s.scenes_generated} scenes generated{replaced}, {s.scenes_reused} reused; "
+        f"{s.tasks} tasks, {s.trajectories} trajectories written{reversal}; failures: "
+        f"{s.failed_tasks} tasks, {s.failed_trajectories} trajectories{classes}; "
+        f"{s.seconds:.1f} s, {s.planned_per_second:.1f} planned trajectories/s"
+    )
+    second = (
+        f"manifest: {s.manifest}"
+        if s.manifest
+        else "manifest not written yet: other shards of this config are missing"
+    )
+    return [first, second]
+
+
+def run_generation(robot, config_path, out, workers, shard, no_progress, as_json) -> None:
+    """Load and check the config, generate into ``out`` with a progress bar, print the summary.
+
+    Parameters
+    ----------
+    robot : module with ``load_config`` and ``generate_dataset``
+        (:mod:`bflightning.scenes.planar.data` or :mod:`bflightning.scenes.franka.data`)
+    """
+    cfg = robot.load_config(config_path)
+    i, n = parse_shard(shard)
+    out = out or f"data/{cfg['name']}"
+    bar = ProgressBar(f"generate {cfg['name']}", not no_progress)
+    try:
+        s = robot.generate_dataset(cfg, out, workers=workers, shard=(i, n), progress=bar)
+    finally:
+        bar.close()
+    if as_json:
+        click.echo(json.dumps({"out": str(out), **asdict(s)}))
+        return
+    for line in summary_lines(out, s):
+        click.echo(line)
+
+
+def generation_options(fn):
+    """The options ``bf generate`` and ``bf franka-generate`` share."""
+    for option in reversed(
+        [
+            click.option(
+                "--out",
+                default=None,
+                type=click.Path(file_okay=False),
+                help="Output directory [default: data/<config name>].",
+            ),
+            click.option(
+                "--workers",
+                default=1,
+                show_default=True,
+                type=click.IntRange(min=1),
+                help="Worker processes (one scene per job).",
+            ),
+            click.option(
+                "--shard",
+                "shard",
+                default="0/1",
+                show_default=True,
+                help="Generate only scenes with index = i mod n (split a run across machines).",
+            ),
+            click.option("--no-progress", is_flag=True, help="Hide the progress bar."),
+            click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON."),
+        ]
+    ):
+        fn = option(fn)
+    return fn
+
+
 @click.command("generate")
 @click.option(
     "--config",
@@ -26,55 +131,15 @@ def parse_shard(value: str):
     type=click.Path(dir_okay=False),
     help="Generator config, e.g. configs/data/pointmass2d-small.yaml.",
 )
-@click.option(
-    "--out",
-    default=None,
-    type=click.Path(file_okay=False),
-    help="Output directory [default: data/<config name>].",
-)
-@click.option(
-    "--workers",
-    default=1,
-    show_default=True,
-    type=click.IntRange(min=1),
-    help="Worker processes (one scene per job).",
-)
-@click.option(
-    "--shard",
-    "shard",
-    default="0/1",
-    show_default=True,
-    help="Generate only scenes with index = i mod n (split a run across machines).",
-)
-@click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@generation_options
 def generate(config_path, out, workers, shard, no_progress, as_json):
     """Generate dense 2D scenes, tasks and OMPL RRT-Connect expert trajectories.
 
     Each scene is written as one shard, atomically; rerunning the same command resumes an
-    interrupted run. manifest.json is written once every shard of the config is present.
+    interrupted run (shards are verified against the manifest's sha256 before reuse; a modified
+    one is regenerated). manifest.json is written once every shard of the config is present.
+    One run at a time per output directory (a lock file holds the pid).
     """
-    from dataclasses import asdict
+    from bflightning.scenes.planar import data
 
-    from bflightning.data2d import generate_dataset, load_config
-
-    cfg = load_config(config_path)
-    i, n = parse_shard(shard)
-    out = out or f"data/{cfg['name']}"
-    s = generate_dataset(cfg, out, workers=workers, shard=(i, n), progress=not no_progress)
-    if as_json:
-        click.echo(json.dumps(asdict(s)))
-        return
-    click.echo(
-        f"{out}: {s.scenes_generated} scenes generated, {s.scenes_reused} reused; "
-        f"{s.tasks} directed tasks, {s.trajectories} trajectories written "
-        f"({s.planned} planned, time reversal gives the rest); failures: "
-        f"{s.failed_tasks} tasks, {s.failed_trajectories} trajectories; "
-        f"mean homotopy classes per task {s.homotopy_classes_mean:.2f}; "
-        f"{s.seconds:.1f} s, {s.planned_per_second:.1f} planned trajectories/s"
-    )
-    click.echo(
-        f"manifest: {s.manifest}"
-        if s.manifest
-        else "manifest not written yet: other shards of this config are missing"
-    )
+    run_generation(data, config_path, out, workers, shard, no_progress, as_json)

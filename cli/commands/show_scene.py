@@ -39,7 +39,7 @@ def show_scene(data_dir, scene_index, max_tasks, out):
     """Draw scene INDEX of a dataset with the expert trajectories of its first tasks."""
     import numpy as np
 
-    from bflightning.data2d import load_dataset
+    from bflightning.scenes.planar.data import load_dataset
     from cli.plotting import draw_scene_tasks
 
     ds = load_dataset(data_dir)

@@ -1,7 +1,8 @@
-"""The Franka joint-space dataset: generator config, shard format, generation, loading.
+"""The Franka joint-space dataset: its config keys, shard arrays and loader.
 
-The same layout as the PointMass2D dataset (:mod:`bflightning.data2d`, whose deterministic
-:func:`~bflightning.data2d.write_npz` writes the shards)::
+The shared layer (:mod:`bflightning.scenes.dataset`, :mod:`bflightning.scenes.shards`) writes
+the shards atomically, resumes, verifies, locks and reports progress exactly as for the point
+mass; this module says what a Franka shard holds. The layout::
 
     manifest.json            format, generator config and its sha256, seeds, counts, shards
     shard-00000.npz          one tabletop scene and all its tasks
@@ -30,24 +31,37 @@ config_sha256      () str            sha256 of the canonical JSON of the generat
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from bflightning.data2d import _merge, _seed31, read_yaml
+from bflightning.franka.collision import FrankaCollisionChecker
+from bflightning.franka.scene import (
+    IKSolver,
+    TabletopScene,
+    default_scene,
+    random_scene,
+    sample_task,
+)
+from bflightning.scenes import dataset, shards
+from bflightning.scenes.config import check_integer, check_number, read_yaml
+from bflightning.scenes.dataset import GenerationSummary, seed31
+from bflightning.scenes.franka.experts import JointExpertConfig, expert_trajectory
 
 __all__ = [
     "FORMAT",
+    "GENERATOR_VERSION",
     "DEFAULT_CONFIG",
+    "SPEC",
+    "FrankaDataset",
     "validate_config",
     "load_config",
     "config_sha256",
+    "scene_plan",
     "generate_scene_shard",
     "generate_dataset",
-    "FrankaDataset",
     "load_dataset",
 ]
 
@@ -81,22 +95,26 @@ DEFAULT_CONFIG: dict = {
 }
 
 
-def _expert_config(cfg: dict):
-    from bflightning.franka.experts import JointExpertConfig
-
+def _expert_config(cfg: dict) -> JointExpertConfig:
     e = dict(cfg["expert"])
     e["smoothing"] = tuple(e["smoothing"])
     return JointExpertConfig(**e)
 
 
-def validate_config(given: dict) -> dict:
-    """``given`` merged over :data:`DEFAULT_CONFIG` and checked (one-line ``ValueError``)."""
-    cfg = _merge(DEFAULT_CONFIG, given or {}, "")
+def _check_pairs(name: str, pairs, *, from_a: bool) -> None:
+    if not isinstance(pairs, list) or not all(
+        isinstance(p, str) and len(p) == 2 and set(p) <= set("ABCD") and p[0] != p[1]
+        for p in pairs
+    ):
+        raise ValueError(f"config {name} must be a list of region pairs like 'AB', got {pairs!r}")
+    if from_a and any(p[0] != "A" for p in pairs):
+        raise ValueError(f"config {name} must all start in region A, got {pairs}")
+    if not from_a and any(p[0] == "A" for p in pairs):
+        raise ValueError(f"config {name} must not start in region A, got {pairs}")
 
-    def integer(name, value, lo):
-        if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-            raise ValueError(f"config {name} must be an integer >= {lo}, got {value!r}")
 
+def _check(cfg: dict) -> None:
+    """Domain checks of a merged Franka config (one-line ``ValueError``)."""
     for name, lo in (
         ("seed", 0),
         ("scenes", 1),
@@ -106,29 +124,23 @@ def validate_config(given: dict) -> dict:
         ("max_task_attempts", 1),
         ("expert_attempts", 1),
     ):
-        integer(name, cfg[name], lo)
-    integer("scene.n_motif", cfg["scene"]["n_motif"], 0)
+        check_integer(name, cfg[name], lo)
+    check_integer("scene.n_motif", cfg["scene"]["n_motif"], 0)
     if cfg["scene"]["kind"] not in ("default", "random"):
         raise ValueError(
             f"config scene.kind must be 'default' or 'random', got {cfg['scene']['kind']!r}"
         )
-    for key, first in (("train_pairs", "A"), ("eval_pairs", None)):
-        pairs = cfg[key]
-        if not isinstance(pairs, list) or not all(
-            isinstance(p, str) and len(p) == 2 and set(p) <= set("ABCD") and p[0] != p[1]
-            for p in pairs
-        ):
-            raise ValueError(
-                f"config {key} must be a list of region pairs like 'AB', got {pairs!r}"
-            )
-        if first == "A" and any(p[0] != "A" for p in pairs):
-            raise ValueError(f"config train_pairs must all start in region A, got {pairs}")
-        if first is None and any(p[0] == "A" for p in pairs):
-            raise ValueError(f"config eval_pairs must not start in region A, got {pairs}")
-    if not (isinstance(cfg["margin"], (int, float)) and cfg["margin"] >= 0):
-        raise ValueError(f"config margin must be a number >= 0, got {cfg['margin']!r}")
+    _check_pairs("train_pairs", cfg["train_pairs"], from_a=True)
+    _check_pairs("eval_pairs", cfg["eval_pairs"], from_a=False)
+    check_number("margin", cfg["margin"], 0, strict=False)
+    if not isinstance(cfg["name"], str) or not cfg["name"]:
+        raise ValueError("config name must be a non-empty string")
     _expert_config(cfg)
-    return cfg
+
+
+def validate_config(given: dict) -> dict:
+    """``given`` merged over :data:`DEFAULT_CONFIG` and checked (one-line ``ValueError``)."""
+    return dataset.validate_config(SPEC, given)
 
 
 def load_config(path) -> dict:
@@ -137,13 +149,16 @@ def load_config(path) -> dict:
 
 
 def config_sha256(cfg: dict) -> str:
-    key = {"config": cfg, "generator_version": GENERATOR_VERSION, "format": FORMAT}
-    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
+    """sha256 of the canonical JSON of the config, :data:`GENERATOR_VERSION` and :data:`FORMAT`."""
+    return dataset.config_sha256(SPEC, cfg)
+
+
+def scene_plan(cfg: dict) -> list:
+    """``[(scene_index,), ...]``, one job per scene."""
+    return [(i,) for i in range(cfg["scenes"])]
 
 
 def _scene(cfg: dict, i: int):
-    from bflightning.franka.scene import default_scene, random_scene
-
     if cfg["scene"]["kind"] == "default":
         return default_scene()
     return random_scene(np.random.default_rng([cfg["seed"], i, 0]), n_motif=cfg["scene"]["n_motif"])
@@ -162,13 +177,9 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
 
     Task slot ``j`` of pair number ``p`` (train pairs first, then eval pairs), attempt ``a``:
     IK seeds from ``default_rng([seed, i, 1, p, j, a])``; expert ``k``, try ``r``: OMPL seed
-    ``_seed31(seed, i, 2, p, j, a, k, r)``. A task is redrawn when RRT-Connect fails or fewer
+    ``seed31(seed, i, 2, p, j, a, k, r)``. A task is redrawn when RRT-Connect fails or fewer
     than ``experts_per_task`` trajectories survive ``expert_attempts`` tries each.
     """
-    from bflightning.franka.collision import FrankaCollisionChecker
-    from bflightning.franka.experts import expert_trajectory
-    from bflightning.franka.scene import IKSolver, sample_task
-
     seed = cfg["seed"]
     scene = _scene(cfg, i)
     ecfg = _expert_config(cfg)
@@ -203,7 +214,7 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
                             sc_checker,
                             qs,
                             qg,
-                            _seed31(seed, i, 2, pi, j, a, k, r),
+                            seed31(seed, i, 2, pi, j, a, k, r),
                             N,
                             ecfg,
                         )
@@ -247,77 +258,82 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
         "stats": {
             "tasks": T,
             "trajectories": T * K,
+            "planned": T * K,
             "failed_tasks": failed_tasks,
             "failed_trajectories": failed_traj,
         },
     }
 
 
-def generate_dataset(cfg: dict, out, *, progress: bool = True) -> dict:
-    """Generate every shard of ``cfg`` into ``out`` and write ``manifest.json``; returns counts
-    and seconds. Shards already present with the same config are kept (resume)."""
-    import time
-
-    from bflightning.data2d import write_npz
-
-    cfg = validate_config(cfg)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    shards, stats = [], {"tasks": 0, "trajectories": 0, "failed_tasks": 0, "failed_trajectories": 0}
-    sha = config_sha256(cfg)
-    for i in range(cfg["scenes"]):
-        path = out / f"shard-{i:05d}.npz"
-        arrays = None
-        if path.exists():
-            try:
-                with np.load(path, allow_pickle=False) as z:
-                    if str(z["config_sha256"]) == sha:
-                        arrays = {k: z[k] for k in z.files}
-            except Exception:
-                arrays = None
-        if arrays is None:
-            arrays = generate_scene_shard(cfg, i)
-            s = arrays.pop("stats")
-            for k in stats:
-                stats[k] += s[k]
-            write_npz(path, arrays)
-        if progress:
-            print(f"scene {i + 1}/{cfg['scenes']}: {len(arrays['task_id'])} tasks", flush=True)
-        shards.append(
-            {
-                "file": path.name,
-                "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-                "scene_index": i,
-                "tasks": int(len(arrays["task_id"])),
-                "train_tasks": int(np.sum(arrays["split"] == "train")),
-            }
-        )
-    tasks = sum(s["tasks"] for s in shards)
-    manifest = {
-        "format": FORMAT,
-        "generator_version": GENERATOR_VERSION,
-        "config": cfg,
-        "config_sha256": sha,
-        "seeds": {
-            "ik_rng": "default_rng([seed, scene, 1, pair, slot, attempt])",
-            "ompl_seed": "default_rng([seed, scene, 2, pair, slot, attempt, k, try])"
-            ".integers(1, 2**31 - 1)",
-            "random_scene_rng": "default_rng([seed, scene, 0])",
-        },
-        "counts": {
-            "scenes": len(shards),
-            "tasks": tasks,
-            "train_tasks": sum(s["train_tasks"] for s in shards),
-            "experts_per_task": cfg["experts_per_task"],
-            "waypoints": cfg["waypoints"],
-            "trajectories": tasks * cfg["experts_per_task"],
-        },
-        "shards": shards,
+def _entry(job, arrays) -> dict:
+    return {
+        "scene_index": job[0],
+        "tasks": int(len(arrays["task_id"])),
+        "train_tasks": int(np.sum(arrays["split"] == "train")),
     }
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
-    stats["seconds"] = time.perf_counter() - t0
-    return stats
+
+
+def _counts(cfg: dict, entries: list) -> dict:
+    tasks = sum(e["tasks"] for e in entries)
+    return {
+        "scenes": len(entries),
+        "tasks": tasks,
+        "train_tasks": sum(e["train_tasks"] for e in entries),
+        "experts_per_task": cfg["experts_per_task"],
+        "waypoints": cfg["waypoints"],
+        "trajectories": tasks * cfg["experts_per_task"],
+    }
+
+
+def _seeds(cfg: dict) -> dict:
+    return {
+        "ik_rng": "default_rng([seed, scene, 1, pair, slot, attempt])",
+        "ompl_seed": "default_rng([seed, scene, 2, pair, slot, attempt, k, try])"
+        ".integers(1, 2**31 - 1)",
+        "random_scene_rng": "default_rng([seed, scene, 0])",
+    }
+
+
+def _tasks_per_shard(cfg: dict) -> int:
+    return (len(cfg["train_pairs"]) + len(cfg["eval_pairs"])) * cfg["tasks_per_pair"]
+
+
+SPEC = dataset.DatasetSpec(
+    format=FORMAT,
+    generator_version=GENERATOR_VERSION,
+    defaults=DEFAULT_CONFIG,
+    check=_check,
+    plan=scene_plan,
+    generate=generate_scene_shard,
+    tasks_per_shard=_tasks_per_shard,
+    entry=_entry,
+    counts=_counts,
+    seeds=_seeds,
+    hash_format=True,
+)
+
+
+def generate_dataset(
+    cfg: dict, out, *, workers: int = 1, shard=(0, 1), progress=None
+) -> GenerationSummary:
+    """Generate, resume or repair the Franka dataset of ``cfg`` in ``out``: one shard per scene
+    (:func:`bflightning.scenes.dataset.generate_dataset` with :data:`SPEC`).
+
+    Parameters
+    ----------
+    cfg : dict, a generator config
+    out : path of the output directory
+    workers : int >= 1, processes
+    shard : (i, n) with 0 <= i < n: generate only scenes whose index is i mod n
+    progress : callable(GenerationProgress) or None
+
+    Returns
+    -------
+    GenerationSummary
+    """
+    return dataset.generate_dataset(
+        SPEC, cfg, out, workers=workers, shard=shard, progress=progress
+    )
 
 
 @dataclass(frozen=True)
@@ -348,65 +364,46 @@ class FrankaDataset:
 
 
 def load_dataset(path, *, verify: bool = True) -> FrankaDataset:
-    """Load a Franka dataset directory; one-line ``ValueError`` naming a missing, corrupt or
-    malformed file."""
-    from bflightning.franka.scene import TabletopScene
+    """Load a Franka dataset directory.
 
+    Parameters
+    ----------
+    path : directory holding ``manifest.json``
+    verify : bool, default True: check each shard's sha256 against the manifest
+
+    Returns
+    -------
+    FrankaDataset
+
+    Raises
+    ------
+    ValueError
+        one line naming the file when the manifest or a shard is missing, corrupt, malformed
+        or mismatched (see :func:`bflightning.scenes.shards.read_manifest`).
+    """
     path = Path(path)
-    mpath = path / "manifest.json"
-    try:
-        manifest = json.loads(mpath.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"dataset manifest not found: {mpath}") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"dataset manifest {mpath} is not valid JSON: {exc.msg}") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        raise ValueError(f"{mpath} is not a {FORMAT} manifest")
-    parts = {
-        k: []
-        for k in (
-            "scene_index",
-            "starts",
-            "goals",
-            "trajectories",
-            "start_region",
-            "goal_region",
-            "split",
-            "task_id",
-        )
-    }
+    manifest = shards.read_manifest(path, FORMAT, need_sha=verify)
+    keys = ("starts", "goals", "trajectories", "start_region", "goal_region", "split", "task_id")
+    parts = {k: [] for k in ("scene_index",) + keys}
     scenes = []
     for entry in manifest["shards"]:
-        f = path / entry["file"]
-        if not f.exists():
-            raise ValueError(f"dataset shard {entry['file']} is missing from {path}")
-        if verify and hashlib.sha256(f.read_bytes()).hexdigest() != entry["sha256"]:
-            raise ValueError(
-                f"dataset shard {entry['file']} is corrupt: its sha256 does not match the manifest"
-            )
-        with np.load(f, allow_pickle=False) as z:
+        z = shards.read_shard(path / entry["file"], expect_sha=entry["sha256"] if verify else None)
+        try:
             T = z["task_id"].shape[0]
             if (
                 z["starts"].shape != (T, 7)
                 or z["trajectories"].shape[0] != T
                 or z["trajectories"].shape[-1] != 7
             ):
-                raise ValueError(
-                    f"dataset shard {entry['file']} is malformed: array shapes do not agree"
-                )
-            scenes.append(TabletopScene.from_dict(json.loads(str(z["scene_json"]))))
-            parts["scene_index"].append(np.full(T, len(scenes) - 1, dtype=np.int64))
-            for k in (
-                "starts",
-                "goals",
-                "trajectories",
-                "start_region",
-                "goal_region",
-                "split",
-                "task_id",
-            ):
+                raise ValueError("array shapes do not agree")
+            scene = TabletopScene.from_dict(json.loads(str(z["scene_json"])))
+            for k in keys:
                 parts[k].append(z[k])
-    if not scenes:
-        raise ValueError(f"dataset manifest {mpath} lists no shards")
+        except KeyError as exc:
+            raise ValueError(f"dataset shard {entry['file']} is malformed: no {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"dataset shard {entry['file']} is malformed: {exc}") from None
+        scenes.append(scene)
+        parts["scene_index"].append(np.full(T, len(scenes) - 1, dtype=np.int64))
     cat = {k: np.concatenate(v) for k, v in parts.items()}
     return FrankaDataset(scenes=scenes, manifest=manifest, **cat)

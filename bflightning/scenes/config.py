@@ -1,0 +1,92 @@
+"""Generator configs: a YAML mapping merged over a robot's defaults and checked, one-line errors.
+
+A config is plain data (``yaml.safe_load``, no tags executed). Every allowed key has a default
+in the robot's ``DEFAULT_CONFIG``; :func:`merge_config` rejects unknown keys and returns the
+full config in the defaults' key order (so its JSON, and the manifest written from it, is the
+same for every way of writing the YAML).
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import yaml
+
+__all__ = ["merge_config", "read_yaml", "check_integer", "check_number"]
+
+
+def merge_config(defaults: dict, given: dict, where: str = "") -> dict:
+    """``given`` merged over ``defaults``, recursively, in the defaults' key order.
+
+    Parameters
+    ----------
+    defaults : dict, every allowed key with its default (nested dicts are sections)
+    given : dict, the keys a config file sets
+    where : str, dotted name of the section (for error messages)
+
+    Returns
+    -------
+    dict, a deep copy; raises a one-line ``ValueError`` naming an unknown key or a section that
+    is not a mapping
+    """
+    if not isinstance(given, dict):
+        raise ValueError(f"config {where or 'root'} must be a mapping, got {type(given).__name__}")
+    unknown = sorted(set(given) - set(defaults))
+    if unknown:
+        prefix = f"{where}." if where else ""
+        raise ValueError(
+            f"unknown config key {prefix}{unknown[0]} (allowed: {', '.join(sorted(defaults))})"
+        )
+    out = {}
+    for key, default in defaults.items():
+        if key not in given:
+            out[key] = copy.deepcopy(default)
+        elif isinstance(default, dict):
+            out[key] = merge_config(default, given[key], f"{where}.{key}" if where else key)
+        else:
+            out[key] = given[key]
+    return out
+
+
+def check_integer(name: str, value, lo: int) -> None:
+    """One-line ``ValueError`` unless ``value`` is an int (not a bool) ``>= lo``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+        raise ValueError(f"config {name} must be an integer >= {lo}, got {value!r}")
+
+
+def check_number(name: str, value, lo: float, *, strict: bool) -> None:
+    """One-line ``ValueError`` unless ``value`` is a number ``> lo`` (``strict``) or ``>= lo``."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    ok = ok and (value > lo if strict else value >= lo)
+    if not ok:
+        raise ValueError(
+            f"config {name} must be a number {'>' if strict else '>='} {lo:g}, got {value!r}"
+        )
+
+
+def read_yaml(path) -> dict:
+    """Read a YAML file as data (``yaml.safe_load``); one-line errors for a missing or bad file.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    dict, ``{}`` for an empty file
+    """
+    path = Path(path)
+    try:
+        given = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"config file not found: {path}") from None
+    except IsADirectoryError:
+        raise ValueError(f"config file {path} is a directory") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"config file {path} is not UTF-8 text") from None
+    except yaml.YAMLError as exc:
+        raise ValueError(
+            f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}"
+        ) from None
+    return given or {}

@@ -1,0 +1,454 @@
+"""The PointMass2D dataset: its config keys, shard arrays and loader.
+
+The shared layer (:mod:`bflightning.scenes.dataset`, :mod:`bflightning.scenes.shards`) writes,
+resumes, verifies and locks; this module says what a planar shard holds. A dataset is a
+directory::
+
+    manifest.json            generator config, seeds, counts, one entry (file, sha256) per shard
+    shard-00000.npz          one scene: its parameters and all its directed tasks
+    ...
+
+A shard is an ``.npz`` of plain arrays (no pickles; loaded with ``allow_pickle=False``) written
+deterministically (fixed zip timestamps), so the same config gives the same bytes:
+
+=================  ================  ======================================================
+key                shape, dtype      meaning
+=================  ================  ======================================================
+circles            (m, 3) float64    scene circles ``[cx, cy, r]``, world frame
+boxes              (k, 5) float64    scene boxes ``[cx, cy, half_w, half_h, angle]``
+workspace          (5,) float64      workspace box, the square [-1, 1]^2
+scene_index        () int64          global scene index (train scenes first, then unseen)
+split              () str            "train" or "unseen"
+starts, goals      (T, 2) float64    directed tasks, world frame (float32-representable)
+trajectories       (T, K, N, 2) f32  experts: ``[t, k, 0] == starts[t]``, ``[t, k, -1] == goals[t]``
+task_id            (T,) int64        unique per directed task
+config_sha256      () str            sha256 of the generator config and version (resume guard)
+=================  ================  ======================================================
+
+Task ids: the ``j``-th task of global scene ``g`` has id ``2 * (g * tasks_per_scene + j)`` and
+its time-reversed copy (start and goal swapped, waypoints reversed) ``id + 1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bflightning.collision2d import FCLChecker2D
+from bflightning.scenes import dataset, shards
+from bflightning.scenes.config import check_integer, check_number, read_yaml
+from bflightning.scenes.dataset import GenerationSummary, seed31
+from bflightning.scenes.planar.experts import (
+    PlanarExpertConfig,
+    count_homotopy_classes,
+    expert_trajectory,
+)
+from bflightning.scenes.planar.scenes import FAMILIES, generate_scene, sample_task
+from bfref.scene import Scene2D
+
+__all__ = [
+    "FORMAT",
+    "GENERATOR_VERSION",
+    "DEFAULT_CONFIG",
+    "SPEC",
+    "Dataset2D",
+    "validate_config",
+    "load_config",
+    "config_sha256",
+    "scene_plan",
+    "generate_scene_shard",
+    "generate_dataset",
+    "load_dataset",
+]
+
+FORMAT = "bridgeflow-pointmass2d/1"
+#: Bumped whenever the generator's output for a given config changes; part of ``config_sha256``,
+#: so a resume never mixes shards of two generator versions.
+GENERATOR_VERSION = 2
+
+#: Generator config with every allowed key and its default (YAML configs override a subset).
+DEFAULT_CONFIG: dict = {
+    "name": "pointmass2d",
+    "seed": 0,
+    "scenes": {"train": 4, "unseen": 2},
+    "tasks_per_scene": 2,
+    "experts_per_task": 8,
+    "waypoints": 64,
+    "margin": 0.01,
+    "min_task_distance": 1.0,
+    "time_reversal": True,
+    "max_task_attempts": 10,
+    "expert_attempts": 3,
+    "scene": {
+        "occupancy": 0.3,
+        "size_range": [0.05, 0.15],
+        "box_fraction": 0.5,
+        "occupancy_grid": 128,
+    },
+    "expert": {
+        "max_checks": 20000,
+        "subdivide": 0.1,
+        "shortcut_iterations": 60,
+        "shortcut_clearance": 0.02,
+        "smoothing": [0.02, 0.01, 0.005],
+        "dense_checks_per_segment": 5,
+    },
+}
+
+
+@dataclass(frozen=True)
+class Dataset2D:
+    """A loaded PointMass2D dataset (see the module docstring for the layout).
+
+    Fields
+    ------
+    scenes : list of Scene2D, world frame; the global scene index is the list position
+    scene_split : (S,) str array, "train" or "unseen"
+    starts, goals : (T, 2) float64 arrays, world frame
+    trajectories : (T, K, N, 2) float32 array, world frame
+    scene_index : (T,) int64 array into ``scenes``
+    task_id : (T,) int64 array, unique per directed task
+    config : dict, the generator config from the manifest
+    """
+
+    scenes: list
+    scene_split: np.ndarray
+    starts: np.ndarray
+    goals: np.ndarray
+    trajectories: np.ndarray
+    scene_index: np.ndarray
+    task_id: np.ndarray
+    config: dict = field(default_factory=dict)
+
+
+# -- config ------------------------------------------------------------------------------------
+def _check(cfg: dict) -> None:
+    """Domain checks of a merged planar config (one-line ``ValueError``)."""
+    for name, lo in (
+        ("seed", 0),
+        ("tasks_per_scene", 1),
+        ("experts_per_task", 1),
+        ("waypoints", 2),
+        ("max_task_attempts", 1),
+        ("expert_attempts", 1),
+    ):
+        check_integer(name, cfg[name], lo)
+    check_integer("scenes.train", cfg["scenes"]["train"], 0)
+    check_integer("scenes.unseen", cfg["scenes"]["unseen"], 0)
+    if cfg["scenes"]["train"] + cfg["scenes"]["unseen"] < 1:
+        raise ValueError("config scenes must hold at least one scene")
+    check_number("margin", cfg["margin"], 0, strict=True)
+    check_number("min_task_distance", cfg["min_task_distance"], 0, strict=False)
+    if not isinstance(cfg["time_reversal"], bool):
+        raise ValueError(
+            f"config time_reversal must be true or false, got {cfg['time_reversal']!r}"
+        )
+    if not isinstance(cfg["name"], str) or not cfg["name"]:
+        raise ValueError("config name must be a non-empty string")
+    _expert_config(cfg)  # domain checks of the expert section
+    sc = cfg["scene"]
+    try:  # domain checks of the scene section, on a throwaway scene with no obstacles
+        generate_scene(
+            0,
+            "train",
+            0,
+            occupancy=0.0,
+            size_range=tuple(sc["size_range"]),
+            box_fraction=sc["box_fraction"],
+            occupancy_grid=8,
+        )
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"config scene: {exc}") from None
+    if not 0.0 <= sc["occupancy"] <= 0.9:
+        raise ValueError(f"config scene.occupancy must be in [0, 0.9], got {sc['occupancy']}")
+
+
+def _expert_config(cfg: dict) -> PlanarExpertConfig:
+    e = dict(cfg["expert"])
+    e["smoothing"] = tuple(e["smoothing"])
+    return PlanarExpertConfig(**e)
+
+
+def validate_config(given: dict) -> dict:
+    """The full generator config: ``given`` merged over :data:`DEFAULT_CONFIG`, checked.
+
+    Raises a one-line ``ValueError`` for an unknown key or a value out of its domain.
+    """
+    return dataset.validate_config(SPEC, given)
+
+
+def load_config(path) -> dict:
+    """Read a YAML generator config (``yaml.safe_load``) and validate it."""
+    return validate_config(read_yaml(path))
+
+
+def config_sha256(cfg: dict) -> str:
+    """sha256 of the canonical JSON of the config and :data:`GENERATOR_VERSION`."""
+    return dataset.config_sha256(SPEC, cfg)
+
+
+def scene_plan(cfg: dict) -> list:
+    """``[(global_index, split, family_index), ...]``: train scenes first, then unseen."""
+    out = []
+    for split in ("train", "unseen"):
+        for i in range(cfg["scenes"][split]):
+            out.append((len(out), split, i))
+    return out
+
+
+# -- generation --------------------------------------------------------------------------------
+def generate_scene_shard(
+    cfg: dict, global_index: int, split: str, family_index: int, progress=None
+) -> dict:
+    """All arrays of one scene's shard (see the module docstring), a pure function of the config.
+
+    For task slot ``j`` and attempt ``a`` the task is drawn from
+    ``default_rng([seed, family, i, 1, j, a])``; expert ``k`` of try ``r`` uses OMPL seed
+    ``seed31(seed, family, i, 2, j, a, k, r)``. A task is dropped (and slot ``j`` retried with
+    ``a + 1``) when RRT-Connect finds no path or fewer than ``experts_per_task`` trajectories
+    survive ``expert_attempts`` tries each.
+
+    Parameters
+    ----------
+    cfg : dict, a validated config
+    global_index, split, family_index : from :func:`scene_plan`
+    progress : callable(n_tasks) or None, called after each task
+
+    Returns
+    -------
+    arrays : dict of np.ndarray; ``arrays["stats"]`` is a dict (not stored) with ``tasks``,
+        ``trajectories``, ``failed_tasks``, ``failed_trajectories``, ``homotopy_classes`` (list)
+    """
+    seed, fam = cfg["seed"], FAMILIES[split]
+    sc = cfg["scene"]
+    scene = generate_scene(
+        seed,
+        split,
+        family_index,
+        occupancy=sc["occupancy"],
+        size_range=tuple(sc["size_range"]),
+        box_fraction=sc["box_fraction"],
+        occupancy_grid=sc["occupancy_grid"],
+    )
+    ecfg = _expert_config(cfg)
+    margin = float(cfg["margin"])
+    checker = FCLChecker2D(scene, margin)
+    sc_checker = FCLChecker2D(scene, margin + ecfg.shortcut_clearance)
+    K, N = cfg["experts_per_task"], cfg["waypoints"]
+    centres = np.concatenate([scene.circles[:, :2], scene.boxes[:, :2]], axis=0)
+    starts, goals, trajs, classes = [], [], [], []
+    failed_tasks = failed_traj = 0
+    for j in range(cfg["tasks_per_scene"]):
+        for a in range(cfg["max_task_attempts"]):
+            rng = np.random.default_rng([seed, fam, family_index, 1, j, a])
+            try:
+                start, goal = sample_task(
+                    checker, rng, min_distance=float(cfg["min_task_distance"])
+                )
+            except ValueError as exc:
+                raise ValueError(f"scene {global_index} ({split} {family_index}): {exc}") from None
+            kept, dropped = [], False
+            for k in range(K):
+                for r in range(cfg["expert_attempts"]):
+                    x, planned = expert_trajectory(
+                        checker,
+                        sc_checker,
+                        start,
+                        goal,
+                        seed31(seed, fam, family_index, 2, j, a, k, r),
+                        N,
+                        ecfg,
+                    )
+                    if not planned:
+                        dropped = True
+                        break
+                    if x is not None:
+                        kept.append(x)
+                        break
+                    failed_traj += 1
+                if dropped or len(kept) < k + 1:
+                    dropped = True
+                    break
+            if not dropped:
+                break
+            failed_tasks += 1
+        else:
+            raise ValueError(
+                f"scene {global_index} ({split} {family_index}): task slot {j} failed "
+                f"{cfg['max_task_attempts']} times (no expert trajectories found)"
+            )
+        x = np.stack(kept)
+        classes.append(count_homotopy_classes(x, start, goal, centres))
+        starts.append(start)
+        goals.append(goal)
+        trajs.append(x)
+        if progress is not None:
+            progress(1)
+    starts, goals, trajs = np.array(starts), np.array(goals), np.stack(trajs)
+    base = 2 * (global_index * cfg["tasks_per_scene"] + np.arange(cfg["tasks_per_scene"]))
+    task_id = base
+    if cfg["time_reversal"]:
+        starts, goals = np.concatenate([starts, goals]), np.concatenate([goals, starts])
+        trajs = np.concatenate([trajs, trajs[:, :, ::-1]])
+        task_id = np.concatenate([base, base + 1])
+        order = np.argsort(task_id, kind="stable")
+        starts, goals, trajs, task_id = starts[order], goals[order], trajs[order], task_id[order]
+    T = len(task_id)
+    return {
+        "circles": scene.circles.copy(),
+        "boxes": scene.boxes.copy(),
+        "workspace": scene.workspace.copy(),
+        "scene_index": np.int64(global_index),
+        "split": np.array(split),
+        "starts": starts.astype(np.float64),
+        "goals": goals.astype(np.float64),
+        "trajectories": np.ascontiguousarray(trajs, np.float32),
+        "task_id": task_id.astype(np.int64),
+        "config_sha256": np.array(config_sha256(cfg)),
+        "stats": {
+            "tasks": T,
+            "trajectories": T * K,
+            "planned": len(classes) * K,
+            "failed_tasks": failed_tasks,
+            "failed_trajectories": failed_traj,
+            "homotopy_classes": classes,
+        },
+    }
+
+
+def _entry(job, arrays) -> dict:
+    g, split, i = job
+    return {
+        "scene_index": g,
+        "split": split,
+        "family_index": i,
+        "tasks": int(arrays["task_id"].shape[0]),
+    }
+
+
+def _counts(cfg: dict, entries: list) -> dict:
+    tasks = sum(e["tasks"] for e in entries)
+    return {
+        "scenes": len(entries),
+        "train_scenes": sum(e["split"] == "train" for e in entries),
+        "unseen_scenes": sum(e["split"] == "unseen" for e in entries),
+        "tasks": tasks,
+        "experts_per_task": cfg["experts_per_task"],
+        "waypoints": cfg["waypoints"],
+        "trajectories": tasks * cfg["experts_per_task"],
+    }
+
+
+def _seeds(cfg: dict) -> dict:
+    return {
+        "family_seed": cfg["seed"],
+        "scene_rng": "default_rng([seed, family, i]), family train=0 unseen=1",
+        "task_rng": "default_rng([seed, family, i, 1, slot, attempt])",
+        "ompl_seed": "default_rng([seed, family, i, 2, slot, attempt, k, try])"
+        ".integers(1, 2**31 - 1)",
+    }
+
+
+def _tasks_per_shard(cfg: dict) -> int:
+    return cfg["tasks_per_scene"]
+
+
+SPEC = dataset.DatasetSpec(
+    format=FORMAT,
+    generator_version=GENERATOR_VERSION,
+    defaults=DEFAULT_CONFIG,
+    check=_check,
+    plan=scene_plan,
+    generate=generate_scene_shard,
+    tasks_per_shard=_tasks_per_shard,
+    entry=_entry,
+    counts=_counts,
+    seeds=_seeds,
+)
+
+
+def generate_dataset(
+    cfg: dict, out, *, workers: int = 1, shard=(0, 1), progress=None
+) -> GenerationSummary:
+    """Generate, resume or repair the planar dataset of ``cfg`` in ``out``: one shard per scene
+    (:func:`bflightning.scenes.dataset.generate_dataset` with :data:`SPEC`).
+
+    Parameters
+    ----------
+    cfg : dict, a generator config
+    out : path of the output directory
+    workers : int >= 1, processes
+    shard : (i, n) with 0 <= i < n: generate only scenes whose global index is i mod n
+    progress : callable(GenerationProgress) or None
+
+    Returns
+    -------
+    GenerationSummary
+    """
+    return dataset.generate_dataset(
+        SPEC, cfg, out, workers=workers, shard=shard, progress=progress
+    )
+
+
+# -- loading -----------------------------------------------------------------------------------
+def load_dataset(path, *, verify: bool = True) -> Dataset2D:
+    """Load a dataset directory (``manifest.json`` and the shards it lists).
+
+    Parameters
+    ----------
+    path : directory holding ``manifest.json``
+    verify : bool, default True: check each shard's sha256 against the manifest
+
+    Returns
+    -------
+    Dataset2D
+
+    Raises
+    ------
+    ValueError
+        one line naming the file when the manifest or a shard is missing, corrupt, malformed
+        or mismatched (see :func:`bflightning.scenes.shards.read_manifest`).
+    """
+    path = Path(path)
+    manifest = shards.read_manifest(path, FORMAT, need_sha=verify)
+    scenes, split, starts, goals, trajs, sidx, tid = [], [], [], [], [], [], []
+    for g, entry in enumerate(manifest["shards"]):
+        z = shards.read_shard(path / entry["file"], expect_sha=entry["sha256"] if verify else None)
+        try:
+            if int(z["scene_index"]) != g or int(entry["scene_index"]) != g:
+                raise ValueError("scene index out of order")
+            T = z["task_id"].shape[0]
+            if (
+                z["trajectories"].dtype != np.float32
+                or z["trajectories"].shape[0] != T
+                or z["starts"].shape != (T, 2)
+                or z["goals"].shape != (T, 2)
+            ):
+                raise ValueError("array shapes do not agree")
+            scene = Scene2D(z["circles"], z["boxes"], z["workspace"])
+        except KeyError as exc:
+            raise ValueError(f"dataset shard {entry['file']} is malformed: no {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"dataset shard {entry['file']} is malformed: {exc}") from None
+        scenes.append(scene)
+        split.append(str(z["split"]))
+        starts.append(z["starts"])
+        goals.append(z["goals"])
+        trajs.append(z["trajectories"])
+        sidx.append(np.full(T, g, dtype=np.int64))
+        tid.append(z["task_id"].astype(np.int64))
+    shapes = {t.shape[1:] for t in trajs}
+    if len(shapes) != 1:
+        raise ValueError(f"dataset shards in {path} disagree on (K, N, 2): {sorted(shapes)}")
+    return Dataset2D(
+        scenes=scenes,
+        scene_split=np.array(split),
+        starts=np.concatenate(starts),
+        goals=np.concatenate(goals),
+        trajectories=np.concatenate(trajs),
+        scene_index=np.concatenate(sidx),
+        task_id=np.concatenate(tid),
+        config=manifest["config"],
+    )
