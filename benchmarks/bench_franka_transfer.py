@@ -36,8 +36,8 @@ def bend(x_canon, start_canon, goal_canon):
 
 def main():
     from bflightning.franka.collision import FrankaCollisionChecker
-    from bflightning.scenes.franka.data import load_dataset
     from bflightning.franka.metrics import evaluate
+    from bflightning.scenes.franka.data import load_dataset
     from bfref import joint
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

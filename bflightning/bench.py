@@ -15,8 +15,8 @@ architecture (the output says so).
 Also measured:
 
 - OMPL RRT-Connect's time to a first solution on the same tasks (the expert planner of
-  :mod:`bflightning.scenes.planar.experts` with the FCL checker of :mod:`bflightning.collision2d`; the
-  checker is built once per task, outside the timing);
+  :mod:`bflightning.scenes.planar.experts` with the FCL checker of
+  :mod:`bflightning.collision2d`; the checker is built once per task, outside the timing);
 - BridgeFlow's overhead ratio ``latency / (steps x t_forward)``, where ``t_forward`` is the median
   time of one batched network forward as the sampler calls it (both CFG branches, ``2 x K``
   trajectories, map already encoded), timed once per task in the same interleaved rounds: how

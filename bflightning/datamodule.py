@@ -1,4 +1,5 @@
-"""LightningDataModule over the 2D dataset format (:func:`bflightning.scenes.planar.data.load_dataset`).
+"""LightningDataModule over the 2D dataset format
+(:func:`bflightning.scenes.planar.data.load_dataset`).
 
 Batch layout (what :class:`bflightning.module.BridgeFlowModule` expects from any DataModule)
 -----------------------------------------------------------------------------------------

@@ -27,7 +27,8 @@ class PlanningMetricsCallback(Callback):
 
     Parameters
     ----------
-    dataset : str, optional, a dataset directory (:func:`bflightning.scenes.planar.data.load_dataset`)
+    dataset : str, optional, a dataset directory
+        (:func:`bflightning.scenes.planar.data.load_dataset`)
     split : "train" or "unseen", default "unseen"
     tasks : int, number of tasks, default 8
     candidates : int, K per task, default 40
@@ -84,8 +85,8 @@ class PlanningMetricsCallback(Callback):
 
     def compute(self, pl_module, trainer=None) -> dict:
         """Plan the tasks with ``pl_module``'s planner and return the summary as a dict."""
-        from bfref import metrics
         from bflightning.network import plan_with_net
+        from bfref import metrics
 
         scenes, starts, goals = self._resolve(trainer)
         p = pl_module.planner_settings()

@@ -24,8 +24,8 @@ SMALL_NET = {
 @pytest.fixture(scope="module")
 def result():
     from bflightning.bench import BenchConfig, bench, default_planners
-    from bflightning.scenes.planar.data import load_dataset
     from bflightning.evaluation import make_tasks
+    from bflightning.scenes.planar.data import load_dataset
 
     planners, weights = default_planners(net_kwargs=SMALL_NET)
     tasks = make_tasks(load_dataset(TINY), "train", tasks=2, seed=0)

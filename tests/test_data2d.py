@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from bflightning.collision2d import FCLChecker2D
+from bflightning.scenes.experts import import_ompl
 from bflightning.scenes.planar.data import (
     Dataset2D,
     generate_dataset,
@@ -22,10 +23,14 @@ from bflightning.scenes.planar.data import (
 from bflightning.scenes.planar.experts import (
     count_homotopy_classes,
     expert_trajectory,
-    import_ompl,
     rrt_connect,
 )
-from bflightning.scenes.planar.scenes import check_task, generate_scene, occupied_fraction, sample_task
+from bflightning.scenes.planar.scenes import (
+    check_task,
+    generate_scene,
+    occupied_fraction,
+    sample_task,
+)
 from bfref import metrics
 from bfref.scene import Scene2D
 

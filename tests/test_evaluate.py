@@ -13,7 +13,6 @@ from click.testing import CliRunner
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bflightning.scenes.planar.data import load_dataset
 from bflightning.evaluation import (
     ROW_KEYS,
     EvalTasks,
@@ -25,6 +24,7 @@ from bflightning.evaluation import (
     task_noise,
     transform_scene,
 )
+from bflightning.scenes.planar.data import load_dataset
 from bfref import metrics
 from bfref.se2 import SE2
 

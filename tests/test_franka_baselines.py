@@ -315,8 +315,8 @@ def test_diffusion_module_round_trips_through_a_lightning_checkpoint(tmp_path):
 
 
 def test_table_task_sets_and_summary_on_the_tiny_fixture(tmp_path):
-    from bflightning.scenes.franka.data import load_dataset
     from bflightning.franka.table import evaluate_table, markdown, task_sets
+    from bflightning.scenes.franka.data import load_dataset
 
     d = load_dataset(TINY)
     sets = task_sets(TINY, val_train_tasks=1, seed=0)

@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from bflightning.franka.collision import FrankaCollisionChecker
-from bflightning.scenes.franka.data import generate_dataset, load_config, load_dataset, validate_config
+from bflightning.scenes.franka.data import (
+    generate_dataset,
+    load_config,
+    load_dataset,
+    validate_config,
+)
 from bflightning.scenes.franka.experts import motion_points, trajectory_free
 from bfref import joint
 

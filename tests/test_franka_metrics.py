@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from bflightning.franka.collision import FrankaCollisionChecker
-from bflightning.scenes.franka.data import load_dataset
 from bflightning.franka.metrics import evaluate, failing_points
 from bflightning.franka.render import straight_line
+from bflightning.scenes.franka.data import load_dataset
 from bfref import joint
 from bfref.metrics import summarize
 

@@ -40,8 +40,8 @@ def _random_net(condition_on_limits: bool) -> FrankaNet:
 
 
 def _tiny_batch(M: int = 4):
-    from bflightning.scenes.franka.data import load_dataset
     from bflightning.franka.datamodule import franka_canonical_maps
+    from bflightning.scenes.franka.data import load_dataset
 
     d = load_dataset(TINY)
     idx = np.flatnonzero(d.split == "train")

@@ -687,9 +687,9 @@ def evaluate_planner(
     settings (:func:`plan_with_settings`).
     """
     from bflightning.franka.collision import FrankaCollisionChecker
-    from bflightning.scenes.franka.data import load_dataset
     from bflightning.franka.datamodule import franka_canonical_maps, franka_world_maps
     from bflightning.franka.metrics import evaluate
+    from bflightning.scenes.franka.data import load_dataset
 
     net, st = load_franka_planner(checkpoint)
     d = load_dataset(data)

@@ -35,8 +35,8 @@ __all__ = ["task_sets", "summarize_rows", "evaluate_table", "markdown", "main"]
 def task_sets(data, *, val_train_tasks: int = 6, seed: int = 0, seen: bool = False) -> dict:
     """``{"in-dist": held-out A-start task indices, "unseen": B/C/D-start task indices}``, plus
     ``"seen"`` (the A-start training tasks) when ``seen``."""
-    from bflightning.scenes.franka.data import load_dataset
     from bflightning.franka.datamodule import validation_split
+    from bflightning.scenes.franka.data import load_dataset
 
     d = load_dataset(data)
     train, held, _ = validation_split(d.split, val_train_tasks, 0, seed)

@@ -260,8 +260,11 @@ def generate_dataset(
         if all((out / io.shard_name(job[0])).exists() for job in plan):
             manifest = str(write_manifest(spec, cfg, out))
     return GenerationSummary(
-        scenes_generated=len(todo), scenes_reused=reused, scenes_replaced=replaced,
-        manifest=manifest, **summary,
+        scenes_generated=len(todo),
+        scenes_reused=reused,
+        scenes_replaced=replaced,
+        manifest=manifest,
+        **summary,
     )
 
 

@@ -204,9 +204,7 @@ def rrt_connect(space: ExpertSpace, start, goal, seed: int, max_checks: int = 20
     if not ss.haveExactSolutionPath() or "Exact" not in str(status):
         return None
     path = ss.getSolutionPath()
-    pts = np.array(
-        [[path.getState(k)[i] for i in range(d)] for k in range(path.getStateCount())]
-    )
+    pts = np.array([[path.getState(k)[i] for i in range(d)] for k in range(path.getStateCount())])
     pts[0], pts[-1] = start, goal
     return pts
 

@@ -162,7 +162,9 @@ def read_manifest(directory, fmt: str, *, need_sha: bool = True) -> dict:
         raise ValueError(f"{mpath} is not a {fmt} manifest")
     if not isinstance(manifest.get("config"), dict):
         raise ValueError(f"dataset manifest {mpath}: 'config' is missing or not a mapping")
-    shards = manifest.get("shards")
+    if "shards" not in manifest:
+        raise ValueError(f"dataset manifest {mpath}: 'shards' is missing")
+    shards = manifest["shards"]
     if not isinstance(shards, list):
         raise ValueError(
             f"dataset manifest {mpath}: 'shards' must be a list, got {type(shards).__name__}"

@@ -66,8 +66,8 @@ def bench(
     over its network forwards, and OMPL RRT-Connect's time to a first solution."""
     from bflightning.bench import BenchConfig, default_planners, markdown_bench
     from bflightning.bench import bench as run_bench
-    from bflightning.scenes.planar.data import load_dataset
     from bflightning.evaluation import make_tasks
+    from bflightning.scenes.planar.data import load_dataset
 
     ckpts = {}
     for spec in checkpoints:

@@ -199,7 +199,6 @@ def evaluate(
     checkpoint at each step count, with 95% bootstrap intervals, as a markdown table or JSON."""
     import torch
 
-    from bflightning.scenes.planar.data import load_dataset
     from bflightning.evaluation import (
         SPLITS,
         draw_flow_steps,
@@ -209,6 +208,7 @@ def evaluate(
         markdown_table,
         without_guidance,
     )
+    from bflightning.scenes.planar.data import load_dataset
 
     torch.set_num_threads(threads)
     split_list = [s.strip() for s in splits.split(",") if s.strip()]

@@ -24,21 +24,27 @@ def parse_shard(value: str):
 
 
 class ProgressBar:
-    """A tqdm bar on stderr fed by :class:`bflightning.scenes.dataset.GenerationProgress`."""
+    """A tqdm bar on stderr fed by :class:`bflightning.scenes.dataset.GenerationProgress`; it
+    appears at the first report, so an error raised before any work prints only its line."""
 
     def __init__(self, desc: str, enabled: bool):
-        from tqdm import tqdm  # the bar only; imported when a command runs, not at `bf --help`
-
-        self._bar = tqdm(total=0, unit="task", desc=desc, disable=not enabled, dynamic_ncols=True)
+        self._desc, self._enabled, self._bar = desc, enabled, None
 
     def __call__(self, p) -> None:
+        if not self._enabled:
+            return
+        if self._bar is None:
+            from tqdm import tqdm  # only when a bar is shown; `bf --help` never imports it
+
+            self._bar = tqdm(total=p.tasks_total, unit="task", desc=self._desc, dynamic_ncols=True)
         self._bar.total = p.tasks_total
         self._bar.n = p.tasks_done
         self._bar.set_postfix(traj=p.trajectories, failed=p.failed_trajectories, refresh=False)
         self._bar.refresh()
 
     def close(self) -> None:
-        self._bar.close()
+        if self._bar is not None:
+            self._bar.close()
 
 
 def summary_lines(out, s) -> list[str]:
@@ -56,7 +62,8 @@ def summary_lines(out, s) -> list[str]:
     )
     first = (
         f"{out}: {s.scenes_generated} scenes generated{replaced}, {s.scenes_reused} reused; "
-        f"{s.tasks} tasks, {s.trajectories} trajectories written{reversal}; failures: "
+        f"{s.tasks} {'directed ' if reversal else ''}tasks, {s.trajectories} trajectories "
+        f"written{reversal}; failures: "
         f"{s.failed_tasks} tasks, {s.failed_trajectories} trajectories{classes}; "
         f"{s.seconds:.1f} s, {s.planned_per_second:.1f} planned trajectories/s"
     )

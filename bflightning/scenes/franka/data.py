@@ -103,8 +103,7 @@ def _expert_config(cfg: dict) -> JointExpertConfig:
 
 def _check_pairs(name: str, pairs, *, from_a: bool) -> None:
     if not isinstance(pairs, list) or not all(
-        isinstance(p, str) and len(p) == 2 and set(p) <= set("ABCD") and p[0] != p[1]
-        for p in pairs
+        isinstance(p, str) and len(p) == 2 and set(p) <= set("ABCD") and p[0] != p[1] for p in pairs
     ):
         raise ValueError(f"config {name} must be a list of region pairs like 'AB', got {pairs!r}")
     if from_a and any(p[0] != "A" for p in pairs):
@@ -331,9 +330,7 @@ def generate_dataset(
     -------
     GenerationSummary
     """
-    return dataset.generate_dataset(
-        SPEC, cfg, out, workers=workers, shard=shard, progress=progress
-    )
+    return dataset.generate_dataset(SPEC, cfg, out, workers=workers, shard=shard, progress=progress)
 
 
 @dataclass(frozen=True)

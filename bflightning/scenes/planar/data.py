@@ -387,9 +387,7 @@ def generate_dataset(
     -------
     GenerationSummary
     """
-    return dataset.generate_dataset(
-        SPEC, cfg, out, workers=workers, shard=shard, progress=progress
-    )
+    return dataset.generate_dataset(SPEC, cfg, out, workers=workers, shard=shard, progress=progress)
 
 
 # -- loading -----------------------------------------------------------------------------------

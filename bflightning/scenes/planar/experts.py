@@ -142,9 +142,7 @@ def rrt_connect(checker, start, goal, seed: int, config: PlanarExpertConfig | No
     return experts.rrt_connect(space, start, goal, seed, space.config.max_checks)
 
 
-def expert_trajectory(
-    checker, shortcut_checker, start, goal, seed: int, n: int, config=None
-):
+def expert_trajectory(checker, shortcut_checker, start, goal, seed: int, n: int, config=None):
     """One planar expert trajectory (:func:`bflightning.scenes.experts.expert_trajectory`).
 
     Parameters
