@@ -13,7 +13,7 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ["merge_config", "read_yaml", "check_integer", "check_number"]
+__all__ = ["merge_config", "read_text", "read_yaml", "check_integer", "check_number"]
 
 
 def merge_config(defaults: dict, given: dict, where: str = "") -> dict:
@@ -65,6 +65,31 @@ def check_number(name: str, value, lo: float, *, strict: bool) -> None:
         )
 
 
+def read_text(path, what: str) -> str:
+    """A text file's contents, or a one-line ``ValueError`` naming ``what`` and the path.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str, what the file is for the message (e.g. ``"config file"``)
+
+    Returns
+    -------
+    str
+    """
+    path = Path(path)
+    try:
+        return path.read_text()
+    except (FileNotFoundError, NotADirectoryError):
+        raise ValueError(f"{what} not found: {path}") from None
+    except IsADirectoryError:
+        raise ValueError(f"{what} {path} is a directory") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{what} {path} is not UTF-8 text") from None
+    except OSError as exc:
+        raise ValueError(f"{what} {path} cannot be read: {exc.strerror}") from None
+
+
 def read_yaml(path) -> dict:
     """Read a YAML file as data (``yaml.safe_load``); one-line errors for a missing or bad file.
 
@@ -76,15 +101,9 @@ def read_yaml(path) -> dict:
     -------
     dict, ``{}`` for an empty file
     """
-    path = Path(path)
+    text = read_text(path, "config file")
     try:
-        given = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"config file not found: {path}") from None
-    except IsADirectoryError:
-        raise ValueError(f"config file {path} is a directory") from None
-    except UnicodeDecodeError:
-        raise ValueError(f"config file {path} is not UTF-8 text") from None
+        given = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ValueError(
             f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}"

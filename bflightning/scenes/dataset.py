@@ -3,7 +3,7 @@ shard writing with resume and verification, sharding across machines, the manife
 
 A robot describes its dataset by a :class:`DatasetSpec` (its format string, default config and
 checks, shard plan, shard generator and manifest fields); :func:`generate_dataset` does the
-rest the same way for every robot:
+rest the same way for every robot (:meth:`DatasetSpec.generate_dataset`):
 
 1. the output directory is created and checked (a file, a path below a file, a read-only
    directory: one-line ``ValueError``) and locked (:class:`~bflightning.scenes.shards.OutputLock`;
@@ -33,23 +33,19 @@ from bflightning.scenes import shards as io
 from bflightning.scenes.config import merge_config, read_yaml
 from bflightning.scenes.experts import import_ompl
 
-__all__ = [
-    "DatasetSpec",
-    "validate_config",
-    "load_config",
-    "config_sha256",
-    "seed31",
-    "GenerationProgress",
-    "GenerationSummary",
-    "generate_dataset",
-    "write_manifest",
-]
+__all__ = ["DatasetSpec", "seed31", "GenerationProgress", "GenerationSummary"]
+
+
+def _no_counts(entries: list) -> dict:
+    return {}
 
 
 @dataclass(frozen=True)
 class DatasetSpec:
-    """What one robot's dataset adds to the shared layer. Every callable is a module-level
-    function (the spec is pickled to worker processes).
+    """One robot's dataset: what it adds to the shared layer (the fields) and the shared
+    operations on it (the methods). A robot module exports the methods of its ``SPEC`` as its
+    ``validate_config``, ``load_config``, ``config_sha256`` and ``generate_dataset``. Every
+    callable field is a module-level function (the spec is pickled to worker processes).
 
     Fields
     ------
@@ -64,7 +60,8 @@ class DatasetSpec:
         each task
     tasks_per_shard : callable(cfg) -> int, sampled tasks per shard (for progress totals)
     entry : callable(job, arrays) -> dict, the shard's manifest fields after ``file``/``sha256``
-    counts : callable(cfg, entries) -> dict, the manifest's ``counts``
+    scene_counts, task_counts : callable(entries) -> dict, the robot's manifest ``counts``
+        placed after ``scenes`` and after ``tasks`` (default: none)
     seeds : callable(cfg) -> dict, the manifest's ``seeds`` (how each random stream is seeded)
     hash_format : bool, whether ``config_sha256`` also hashes ``format`` (the Franka layout
         did from its start; kept so existing shards stay valid)
@@ -78,32 +75,119 @@ class DatasetSpec:
     generate: Callable
     tasks_per_shard: Callable
     entry: Callable
-    counts: Callable
     seeds: Callable
+    scene_counts: Callable = _no_counts
+    task_counts: Callable = _no_counts
     hash_format: bool = False
 
+    def validate_config(self, given: dict | None) -> dict:
+        """The full generator config: ``given`` merged over the defaults, checked.
 
-def validate_config(spec: DatasetSpec, given: dict | None) -> dict:
-    """The full generator config: ``given`` merged over ``spec.defaults``, checked.
+        Raises a one-line ``ValueError`` for an unknown key or a value out of its domain.
+        """
+        cfg = merge_config(self.defaults, given or {})
+        self.check(cfg)
+        return cfg
 
-    Raises a one-line ``ValueError`` for an unknown key or a value out of its domain.
-    """
-    cfg = merge_config(spec.defaults, given or {})
-    spec.check(cfg)
-    return cfg
+    def load_config(self, path) -> dict:
+        """Read a YAML generator config (``yaml.safe_load``) and validate it."""
+        return self.validate_config(read_yaml(path))
 
+    def config_sha256(self, cfg: dict) -> str:
+        """sha256 of the canonical JSON of the config and the generator version (and format);
+        stored in every shard, so a resume never mixes shards of two configs or versions."""
+        key = {"config": cfg, "generator_version": self.generator_version}
+        if self.hash_format:
+            key["format"] = self.format
+        return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
 
-def load_config(spec: DatasetSpec, path) -> dict:
-    """Read a YAML generator config (``yaml.safe_load``) and validate it."""
-    return validate_config(spec, read_yaml(path))
+    def generate_dataset(
+        self, cfg: dict, out, *, workers: int = 1, shard: tuple = (0, 1), progress=None
+    ) -> GenerationSummary:
+        """Generate, resume or repair the dataset of ``cfg`` in directory ``out`` (see the
+        module docstring for the steps).
 
+        With ``shard=(i, n)`` only shards whose index is ``i`` mod ``n`` are generated and
+        ``manifest.json`` is written only once every shard of the config is present, so copying
+        the parts of ``n`` machines into one directory and running once more without ``shard``
+        writes the full manifest.
 
-def config_sha256(spec: DatasetSpec, cfg: dict) -> str:
-    """sha256 of the canonical JSON of the config and the generator version (and format)."""
-    key = {"config": cfg, "generator_version": spec.generator_version}
-    if spec.hash_format:
-        key["format"] = spec.format
-    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
+        Parameters
+        ----------
+        cfg : dict, a generator config (validated again here)
+        out : path of the output directory
+        workers : int >= 1, processes
+        shard : (i, n) with 0 <= i < n
+        progress : callable(GenerationProgress) or None
+
+        Returns
+        -------
+        GenerationSummary
+        """
+        cfg = self.validate_config(cfg)
+        i_shard, n_shard = shard
+        if not (isinstance(workers, int) and workers >= 1):
+            raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+        if not (0 <= i_shard < n_shard):
+            raise ValueError(f"shard must be i/n with 0 <= i < n, got {i_shard}/{n_shard}")
+        import_ompl()
+        out = io.prepare_output_dir(out)
+        with io.OutputLock(out):
+            io.remove_stale_temp_files(out)
+            plan = self.plan(cfg)
+            mine = [job for job in plan if job[0] % n_shard == i_shard]
+            todo, reused, replaced = _verify_existing(self, cfg, out, mine)
+            summary = _generate(self, cfg, out, todo, workers, progress)
+            manifest = None
+            if all((out / io.shard_name(job[0])).exists() for job in plan):
+                manifest = str(self.write_manifest(cfg, out))
+        return GenerationSummary(
+            scenes_generated=len(todo),
+            scenes_reused=reused,
+            scenes_replaced=replaced,
+            manifest=manifest,
+            **summary,
+        )
+
+    def write_manifest(self, cfg: dict, out) -> Path:
+        """Write ``out/manifest.json`` (atomically) for a directory holding every shard.
+
+        Key order (and so the bytes): ``format``, ``generator_version``, ``config``,
+        ``config_sha256``, ``seeds``, ``counts``, ``shards`` (``file``, ``sha256``, then the
+        robot's fields); ``json.dumps(indent=1)`` and a final newline.
+        """
+        out = Path(out)
+        digest = self.config_sha256(cfg)
+        entries = []
+        for job in self.plan(cfg):
+            path = out / io.shard_name(job[0])
+            z = io.read_shard(path)
+            if str(z.get("config_sha256")) != digest:
+                raise ValueError(f"dataset shard {path.name} was generated from a different config")
+            entry = {"file": path.name, "sha256": io.file_sha256(path), **self.entry(job, z)}
+            entries.append(entry)
+        tasks = sum(e["tasks"] for e in entries)
+        counts = {
+            "scenes": len(entries),
+            **self.scene_counts(entries),
+            "tasks": tasks,
+            **self.task_counts(entries),
+            "experts_per_task": cfg["experts_per_task"],
+            "waypoints": cfg["waypoints"],
+            "trajectories": tasks * cfg["experts_per_task"],
+        }
+        manifest = {
+            "format": self.format,
+            "generator_version": self.generator_version,
+            "config": cfg,
+            "config_sha256": digest,
+            "seeds": self.seeds(cfg),
+            "counts": counts,
+            "shards": entries,
+        }
+        path = out / io.MANIFEST
+        io.atomic_write(path, (json.dumps(manifest, indent=1) + "\n").encode())
+        return path
 
 
 def seed31(*key) -> int:
@@ -113,8 +197,8 @@ def seed31(*key) -> int:
 
 @dataclass(frozen=True)
 class GenerationProgress:
-    """Passed to the ``progress`` callback of :func:`generate_dataset` after each task (one
-    process) or each shard (worker processes).
+    """Passed to the ``progress`` callback of :meth:`DatasetSpec.generate_dataset` after each
+    task (one process) or each shard (worker processes).
 
     Fields
     ------
@@ -134,7 +218,7 @@ class GenerationProgress:
 
 @dataclass(frozen=True)
 class GenerationSummary:
-    """What :func:`generate_dataset` did in this run (shards reused by a resume not counted).
+    """What :meth:`DatasetSpec.generate_dataset` did in this run (reused shards not counted).
 
     Fields
     ------
@@ -189,7 +273,7 @@ def _previous_sha(out: Path, spec: DatasetSpec) -> dict:
 
 def _verify_existing(spec, cfg, out: Path, jobs) -> tuple[list, int, int]:
     """Split ``jobs`` into those to generate and count the reused and replaced shards."""
-    digest = config_sha256(spec, cfg)
+    digest = spec.config_sha256(cfg)
     known = _previous_sha(out, spec)
     todo, reused, replaced = [], 0, 0
     for job in jobs:
@@ -210,62 +294,6 @@ def _verify_existing(spec, cfg, out: Path, jobs) -> tuple[list, int, int]:
             )
         reused += 1
     return todo, reused, replaced
-
-
-def generate_dataset(
-    spec: DatasetSpec,
-    cfg: dict,
-    out,
-    *,
-    workers: int = 1,
-    shard: tuple = (0, 1),
-    progress: Callable | None = None,
-) -> GenerationSummary:
-    """Generate (or resume) the dataset of ``cfg`` into directory ``out`` (see the module
-    docstring for the steps).
-
-    With ``shard=(i, n)`` only shards whose index is ``i`` mod ``n`` are generated and
-    ``manifest.json`` is written only once every shard of the config is present, so copying the
-    parts of ``n`` machines into one directory and running once more without ``shard`` writes
-    the full manifest.
-
-    Parameters
-    ----------
-    spec : DatasetSpec of the robot
-    cfg : dict, a generator config (validated again here)
-    out : path of the output directory
-    workers : int >= 1, processes
-    shard : (i, n) with 0 <= i < n
-    progress : callable(GenerationProgress) or None
-
-    Returns
-    -------
-    GenerationSummary
-    """
-    cfg = validate_config(spec, cfg)
-    i_shard, n_shard = shard
-    if not (isinstance(workers, int) and workers >= 1):
-        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
-    if not (0 <= i_shard < n_shard):
-        raise ValueError(f"shard must be i/n with 0 <= i < n, got {i_shard}/{n_shard}")
-    import_ompl()
-    out = io.prepare_output_dir(out)
-    with io.OutputLock(out):
-        io.remove_stale_temp_files(out)
-        plan = spec.plan(cfg)
-        mine = [job for job in plan if job[0] % n_shard == i_shard]
-        todo, reused, replaced = _verify_existing(spec, cfg, out, mine)
-        summary = _generate(spec, cfg, out, todo, workers, progress)
-        manifest = None
-        if all((out / io.shard_name(job[0])).exists() for job in plan):
-            manifest = str(write_manifest(spec, cfg, out))
-    return GenerationSummary(
-        scenes_generated=len(todo),
-        scenes_reused=reused,
-        scenes_replaced=replaced,
-        manifest=manifest,
-        **summary,
-    )
 
 
 def _generate(spec, cfg, out: Path, todo: list, workers: int, progress) -> dict:
@@ -318,33 +346,3 @@ def _generate(spec, cfg, out: Path, todo: list, workers: int, progress) -> dict:
         "seconds": seconds,
         "planned_per_second": stats["planned"] / seconds if seconds > 0 else float("nan"),
     }
-
-
-def write_manifest(spec: DatasetSpec, cfg: dict, out) -> Path:
-    """Write ``out/manifest.json`` (atomically) for a directory holding every shard of ``cfg``.
-
-    Key order (and so the bytes): ``format``, ``generator_version``, ``config``,
-    ``config_sha256``, ``seeds``, ``counts``, ``shards`` (``file``, ``sha256``, then the robot's
-    fields); ``json.dumps(indent=1)`` and a final newline.
-    """
-    out = Path(out)
-    digest = config_sha256(spec, cfg)
-    entries = []
-    for job in spec.plan(cfg):
-        path = out / io.shard_name(job[0])
-        z = io.read_shard(path)
-        if str(z.get("config_sha256")) != digest:
-            raise ValueError(f"dataset shard {path.name} was generated from a different config")
-        entries.append({"file": path.name, "sha256": io.file_sha256(path), **spec.entry(job, z)})
-    manifest = {
-        "format": spec.format,
-        "generator_version": spec.generator_version,
-        "config": cfg,
-        "config_sha256": digest,
-        "seeds": spec.seeds(cfg),
-        "counts": spec.counts(cfg, entries),
-        "shards": entries,
-    }
-    path = out / io.MANIFEST
-    io.atomic_write(path, (json.dumps(manifest, indent=1) + "\n").encode())
-    return path

@@ -43,6 +43,7 @@ from scipy.interpolate import splev, splprep
 __all__ = [
     "ExpertConfig",
     "ExpertSpace",
+    "CheckerSpace",
     "import_ompl",
     "rrt_connect",
     "euclidean",
@@ -122,6 +123,20 @@ class ExpertSpace(Protocol):
 
     def trajectory_free(self, trajectory) -> bool:
         """The dense re-check of a ``(N, d)`` trajectory."""
+
+
+class CheckerSpace:
+    """Common state of the robots' expert spaces: the checker with the benchmark margin (validity
+    and the final re-check), the checker with margin ``margin + shortcut_clearance`` for
+    shortcuts (None when only RRT-Connect is run) and the config (``config_class()`` when None).
+    """
+
+    config_class = ExpertConfig
+
+    def __init__(self, checker, shortcut_checker=None, config=None):
+        self.checker = checker
+        self.shortcut_checker = shortcut_checker
+        self.config = self.config_class() if config is None else config
 
 
 def import_ompl():

@@ -23,10 +23,13 @@ import io
 import json
 import os
 import zipfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 from numpy.lib import format as npformat
+
+from bflightning.scenes.config import read_text
 
 __all__ = [
     "MANIFEST",
@@ -37,6 +40,8 @@ __all__ = [
     "file_sha256",
     "read_shard",
     "read_manifest",
+    "read_dataset",
+    "malformed",
     "remove_stale_temp_files",
     "prepare_output_dir",
     "OutputLock",
@@ -146,14 +151,9 @@ def read_manifest(directory, fmt: str, *, need_sha: bool = True) -> dict:
     mpath = directory / MANIFEST
     if directory.exists() and not directory.is_dir():
         raise ValueError(f"dataset path {directory} is a file, not a directory with {MANIFEST}")
+    text = read_text(mpath, "dataset manifest")
     try:
-        manifest = json.loads(mpath.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"dataset manifest not found: {mpath}") from None
-    except IsADirectoryError:
-        raise ValueError(f"dataset manifest {mpath} is a directory") from None
-    except UnicodeDecodeError:
-        raise ValueError(f"dataset manifest {mpath} is not UTF-8 text") from None
+        manifest = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ValueError(
             f"dataset manifest {mpath} is not valid JSON: {exc.msg} (line {exc.lineno})"
@@ -183,6 +183,46 @@ def read_manifest(directory, fmt: str, *, need_sha: bool = True) -> dict:
         if need_sha and not isinstance(entry.get("sha256"), str):
             raise ValueError(f"dataset manifest {mpath}: shards[{i}] ({name}) has no 'sha256'")
     return manifest
+
+
+def read_dataset(directory, fmt: str, *, verify: bool = True) -> tuple[dict, list]:
+    """The manifest of a dataset directory and every shard it lists, in order.
+
+    Parameters
+    ----------
+    directory : str or Path, the dataset directory
+    fmt : str, the format string the manifest must declare
+    verify : bool, default True: check each shard's sha256 against the manifest
+
+    Returns
+    -------
+    manifest : dict, checked by :func:`read_manifest`
+    shards : list of ``(entry, arrays)``, the manifest entry and :func:`read_shard`'s arrays
+
+    Raises
+    ------
+    ValueError
+        one line naming the file when the manifest or a shard is missing, corrupt or unreadable
+    """
+    directory = Path(directory)
+    manifest = read_manifest(directory, fmt, need_sha=verify)
+    out = []
+    for entry in manifest["shards"]:
+        sha = entry["sha256"] if verify else None
+        out.append((entry, read_shard(directory / entry["file"], expect_sha=sha)))
+    return manifest, out
+
+
+@contextmanager
+def malformed(name: str):
+    """Turn a ``KeyError``, ``TypeError`` or ``ValueError`` raised while reading shard ``name``'s
+    arrays into the one-line ``ValueError`` "dataset shard NAME is malformed: ..."."""
+    try:
+        yield
+    except KeyError as exc:
+        raise ValueError(f"dataset shard {name} is malformed: no {exc}") from None
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"dataset shard {name} is malformed: {exc}") from None
 
 
 def remove_stale_temp_files(directory) -> int:

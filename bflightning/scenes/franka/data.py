@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -46,8 +45,8 @@ from bflightning.franka.scene import (
     sample_task,
 )
 from bflightning.scenes import dataset, shards
-from bflightning.scenes.config import check_integer, check_number, read_yaml
-from bflightning.scenes.dataset import GenerationSummary, seed31
+from bflightning.scenes.config import check_integer, check_number
+from bflightning.scenes.dataset import seed31
 from bflightning.scenes.franka.experts import JointExpertConfig, expert_trajectory
 
 __all__ = [
@@ -135,21 +134,6 @@ def _check(cfg: dict) -> None:
     if not isinstance(cfg["name"], str) or not cfg["name"]:
         raise ValueError("config name must be a non-empty string")
     _expert_config(cfg)
-
-
-def validate_config(given: dict) -> dict:
-    """``given`` merged over :data:`DEFAULT_CONFIG` and checked (one-line ``ValueError``)."""
-    return dataset.validate_config(SPEC, given)
-
-
-def load_config(path) -> dict:
-    """Read a YAML generator config (``yaml.safe_load``) and validate it."""
-    return validate_config(read_yaml(path))
-
-
-def config_sha256(cfg: dict) -> str:
-    """sha256 of the canonical JSON of the config, :data:`GENERATOR_VERSION` and :data:`FORMAT`."""
-    return dataset.config_sha256(SPEC, cfg)
 
 
 def scene_plan(cfg: dict) -> list:
@@ -272,16 +256,8 @@ def _entry(job, arrays) -> dict:
     }
 
 
-def _counts(cfg: dict, entries: list) -> dict:
-    tasks = sum(e["tasks"] for e in entries)
-    return {
-        "scenes": len(entries),
-        "tasks": tasks,
-        "train_tasks": sum(e["train_tasks"] for e in entries),
-        "experts_per_task": cfg["experts_per_task"],
-        "waypoints": cfg["waypoints"],
-        "trajectories": tasks * cfg["experts_per_task"],
-    }
+def _task_counts(entries: list) -> dict:
+    return {"train_tasks": sum(e["train_tasks"] for e in entries)}
 
 
 def _seeds(cfg: dict) -> dict:
@@ -306,31 +282,14 @@ SPEC = dataset.DatasetSpec(
     generate=generate_scene_shard,
     tasks_per_shard=_tasks_per_shard,
     entry=_entry,
-    counts=_counts,
     seeds=_seeds,
+    task_counts=_task_counts,
     hash_format=True,
 )
-
-
-def generate_dataset(
-    cfg: dict, out, *, workers: int = 1, shard=(0, 1), progress=None
-) -> GenerationSummary:
-    """Generate, resume or repair the Franka dataset of ``cfg`` in ``out``: one shard per scene
-    (:func:`bflightning.scenes.dataset.generate_dataset` with :data:`SPEC`).
-
-    Parameters
-    ----------
-    cfg : dict, a generator config
-    out : path of the output directory
-    workers : int >= 1, processes
-    shard : (i, n) with 0 <= i < n: generate only scenes whose index is i mod n
-    progress : callable(GenerationProgress) or None
-
-    Returns
-    -------
-    GenerationSummary
-    """
-    return dataset.generate_dataset(SPEC, cfg, out, workers=workers, shard=shard, progress=progress)
+validate_config = SPEC.validate_config
+load_config = SPEC.load_config
+config_sha256 = SPEC.config_sha256
+generate_dataset = SPEC.generate_dataset
 
 
 @dataclass(frozen=True)
@@ -361,31 +320,23 @@ class FrankaDataset:
 
 
 def load_dataset(path, *, verify: bool = True) -> FrankaDataset:
-    """Load a Franka dataset directory.
+    """Load a Franka dataset directory (:func:`bflightning.scenes.shards.read_dataset`).
 
     Parameters
     ----------
-    path : directory holding ``manifest.json``
+    path : directory holding ``manifest.json`` and its shards
     verify : bool, default True: check each shard's sha256 against the manifest
 
     Returns
     -------
-    FrankaDataset
-
-    Raises
-    ------
-    ValueError
-        one line naming the file when the manifest or a shard is missing, corrupt, malformed
-        or mismatched (see :func:`bflightning.scenes.shards.read_manifest`).
+    FrankaDataset; a one-line ``ValueError`` names a missing, corrupt or malformed file
     """
-    path = Path(path)
-    manifest = shards.read_manifest(path, FORMAT, need_sha=verify)
+    manifest, shard_arrays = shards.read_dataset(path, FORMAT, verify=verify)
     keys = ("starts", "goals", "trajectories", "start_region", "goal_region", "split", "task_id")
     parts = {k: [] for k in ("scene_index",) + keys}
     scenes = []
-    for entry in manifest["shards"]:
-        z = shards.read_shard(path / entry["file"], expect_sha=entry["sha256"] if verify else None)
-        try:
+    for entry, z in shard_arrays:
+        with shards.malformed(entry["file"]):
             T = z["task_id"].shape[0]
             if (
                 z["starts"].shape != (T, 7)
@@ -396,10 +347,6 @@ def load_dataset(path, *, verify: bool = True) -> FrankaDataset:
             scene = TabletopScene.from_dict(json.loads(str(z["scene_json"])))
             for k in keys:
                 parts[k].append(z[k])
-        except KeyError as exc:
-            raise ValueError(f"dataset shard {entry['file']} is malformed: no {exc}") from None
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"dataset shard {entry['file']} is malformed: {exc}") from None
         scenes.append(scene)
         parts["scene_index"].append(np.full(T, len(scenes) - 1, dtype=np.int64))
     cat = {k: np.concatenate(v) for k, v in parts.items()}

@@ -114,7 +114,7 @@ def trajectory_free(checker, trajectory, resolution: float = 0.02) -> bool:
     )
 
 
-class JointExpertSpace:
+class JointExpertSpace(experts.CheckerSpace):
     """The :class:`bflightning.scenes.experts.ExpertSpace` of the Panda in a tabletop scene.
 
     Parameters
@@ -122,18 +122,16 @@ class JointExpertSpace:
     checker : FrankaCollisionChecker with the benchmark margin
     shortcut_checker : FrankaCollisionChecker with margin ``margin + shortcut_clearance``, or
         None when only RRT-Connect is run
-    config : JointExpertConfig
+    config : JointExpertConfig or None (the defaults)
     """
 
+    config_class = JointExpertConfig
     dim = 7
     distance = staticmethod(experts.max_norm)
 
-    def __init__(self, checker, shortcut_checker=None, config=None):
-        self.checker = checker
-        self.shortcut_checker = shortcut_checker
-        self.config = JointExpertConfig() if config is None else config
-        self.spacing = float(self.config.spacing)
-        self._resolution = float(self.config.resolution)
+    @property
+    def spacing(self) -> float:
+        return float(self.config.spacing)
 
     def bounds(self):
         return self.checker.robot.limits
@@ -147,10 +145,12 @@ class JointExpertSpace:
     def motion_valid(self, s1, s2) -> bool:
         a = np.array([s1[i] for i in range(7)])
         b = np.array([s2[i] for i in range(7)])
-        return motion_free(self.checker, a, b, self._resolution) and self.checker.is_valid(b)
+        return motion_free(
+            self.checker, a, b, float(self.config.resolution)
+        ) and self.checker.is_valid(b)
 
     def shortcut_free(self, a, b) -> bool:
-        return motion_free(self.shortcut_checker, a, b, self._resolution)
+        return motion_free(self.shortcut_checker, a, b, float(self.config.resolution))
 
     def trajectory_free(self, trajectory) -> bool:
         return trajectory_free(self.checker, trajectory, self.config.dense_resolution)

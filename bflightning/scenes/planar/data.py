@@ -32,14 +32,13 @@ its time-reversed copy (start and goal swapped, waypoints reversed) ``id + 1``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from bflightning.collision2d import FCLChecker2D
 from bflightning.scenes import dataset, shards
-from bflightning.scenes.config import check_integer, check_number, read_yaml
-from bflightning.scenes.dataset import GenerationSummary, seed31
+from bflightning.scenes.config import check_integer, check_number
+from bflightning.scenes.dataset import seed31
 from bflightning.scenes.planar.experts import (
     PlanarExpertConfig,
     count_homotopy_classes,
@@ -169,24 +168,6 @@ def _expert_config(cfg: dict) -> PlanarExpertConfig:
     e = dict(cfg["expert"])
     e["smoothing"] = tuple(e["smoothing"])
     return PlanarExpertConfig(**e)
-
-
-def validate_config(given: dict) -> dict:
-    """The full generator config: ``given`` merged over :data:`DEFAULT_CONFIG`, checked.
-
-    Raises a one-line ``ValueError`` for an unknown key or a value out of its domain.
-    """
-    return dataset.validate_config(SPEC, given)
-
-
-def load_config(path) -> dict:
-    """Read a YAML generator config (``yaml.safe_load``) and validate it."""
-    return validate_config(read_yaml(path))
-
-
-def config_sha256(cfg: dict) -> str:
-    """sha256 of the canonical JSON of the config and :data:`GENERATOR_VERSION`."""
-    return dataset.config_sha256(SPEC, cfg)
 
 
 def scene_plan(cfg: dict) -> list:
@@ -328,16 +309,10 @@ def _entry(job, arrays) -> dict:
     }
 
 
-def _counts(cfg: dict, entries: list) -> dict:
-    tasks = sum(e["tasks"] for e in entries)
+def _scene_counts(entries: list) -> dict:
     return {
-        "scenes": len(entries),
         "train_scenes": sum(e["split"] == "train" for e in entries),
         "unseen_scenes": sum(e["split"] == "unseen" for e in entries),
-        "tasks": tasks,
-        "experts_per_task": cfg["experts_per_task"],
-        "waypoints": cfg["waypoints"],
-        "trajectories": tasks * cfg["experts_per_task"],
     }
 
 
@@ -364,57 +339,32 @@ SPEC = dataset.DatasetSpec(
     generate=generate_scene_shard,
     tasks_per_shard=_tasks_per_shard,
     entry=_entry,
-    counts=_counts,
     seeds=_seeds,
+    scene_counts=_scene_counts,
 )
-
-
-def generate_dataset(
-    cfg: dict, out, *, workers: int = 1, shard=(0, 1), progress=None
-) -> GenerationSummary:
-    """Generate, resume or repair the planar dataset of ``cfg`` in ``out``: one shard per scene
-    (:func:`bflightning.scenes.dataset.generate_dataset` with :data:`SPEC`).
-
-    Parameters
-    ----------
-    cfg : dict, a generator config
-    out : path of the output directory
-    workers : int >= 1, processes
-    shard : (i, n) with 0 <= i < n: generate only scenes whose global index is i mod n
-    progress : callable(GenerationProgress) or None
-
-    Returns
-    -------
-    GenerationSummary
-    """
-    return dataset.generate_dataset(SPEC, cfg, out, workers=workers, shard=shard, progress=progress)
+validate_config = SPEC.validate_config
+load_config = SPEC.load_config
+config_sha256 = SPEC.config_sha256
+generate_dataset = SPEC.generate_dataset
 
 
 # -- loading -----------------------------------------------------------------------------------
 def load_dataset(path, *, verify: bool = True) -> Dataset2D:
-    """Load a dataset directory (``manifest.json`` and the shards it lists).
+    """Load a planar dataset directory (:func:`bflightning.scenes.shards.read_dataset`).
 
     Parameters
     ----------
-    path : directory holding ``manifest.json``
+    path : directory holding ``manifest.json`` and its shards
     verify : bool, default True: check each shard's sha256 against the manifest
 
     Returns
     -------
-    Dataset2D
-
-    Raises
-    ------
-    ValueError
-        one line naming the file when the manifest or a shard is missing, corrupt, malformed
-        or mismatched (see :func:`bflightning.scenes.shards.read_manifest`).
+    Dataset2D; a one-line ``ValueError`` names a missing, corrupt or malformed file
     """
-    path = Path(path)
-    manifest = shards.read_manifest(path, FORMAT, need_sha=verify)
+    manifest, parts = shards.read_dataset(path, FORMAT, verify=verify)
     scenes, split, starts, goals, trajs, sidx, tid = [], [], [], [], [], [], []
-    for g, entry in enumerate(manifest["shards"]):
-        z = shards.read_shard(path / entry["file"], expect_sha=entry["sha256"] if verify else None)
-        try:
+    for g, (entry, z) in enumerate(parts):
+        with shards.malformed(entry["file"]):
             if int(z["scene_index"]) != g or int(entry["scene_index"]) != g:
                 raise ValueError("scene index out of order")
             T = z["task_id"].shape[0]
@@ -425,13 +375,8 @@ def load_dataset(path, *, verify: bool = True) -> Dataset2D:
                 or z["goals"].shape != (T, 2)
             ):
                 raise ValueError("array shapes do not agree")
-            scene = Scene2D(z["circles"], z["boxes"], z["workspace"])
-        except KeyError as exc:
-            raise ValueError(f"dataset shard {entry['file']} is malformed: no {exc}") from None
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"dataset shard {entry['file']} is malformed: {exc}") from None
-        scenes.append(scene)
-        split.append(str(z["split"]))
+            scenes.append(Scene2D(z["circles"], z["boxes"], z["workspace"]))
+            split.append(str(z["split"]))
         starts.append(z["starts"])
         goals.append(z["goals"])
         trajs.append(z["trajectories"])

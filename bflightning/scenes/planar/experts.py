@@ -80,7 +80,7 @@ def trajectory_free(checker, trajectory, checks_per_segment: int = 5) -> bool:
     return checker.segment_free_points(dense_points(x[None], int(checks_per_segment))[0])
 
 
-class PlanarExpertSpace:
+class PlanarExpertSpace(experts.CheckerSpace):
     """The :class:`bflightning.scenes.experts.ExpertSpace` of a planar scene (world frame).
 
     Parameters
@@ -88,18 +88,13 @@ class PlanarExpertSpace:
     checker : FCLChecker2D with the benchmark margin (validity and the final re-check)
     shortcut_checker : FCLChecker2D with margin ``margin + shortcut_clearance``, or None when
         only RRT-Connect is run
-    config : PlanarExpertConfig
+    config : PlanarExpertConfig or None (the defaults)
     """
 
+    config_class = PlanarExpertConfig
     dim = 2
     spacing = 0.02
     distance = staticmethod(experts.euclidean)
-
-    def __init__(self, checker, shortcut_checker=None, config=None):
-        self.checker = checker
-        self.shortcut_checker = shortcut_checker
-        self.config = PlanarExpertConfig() if config is None else config
-        self._free = checker.is_free
 
     def bounds(self):
         cx, cy, hw, hh, ang = self.checker.scene.workspace
@@ -111,7 +106,7 @@ class PlanarExpertSpace:
         check_task(self.checker, start, goal)
 
     def state_valid(self, state) -> bool:
-        return self._free(state[0], state[1])
+        return self.checker.is_free(state[0], state[1])
 
     def motion_valid(self, s1, s2) -> bool:
         return self.checker.segment_free((s1[0], s1[1]), (s2[0], s2[1]))
