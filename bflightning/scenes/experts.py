@@ -35,7 +35,7 @@ JointExpertSpace` (joint limits, batched FK + FCL).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from scipy.interpolate import splev, splprep
@@ -55,6 +55,8 @@ __all__ = [
     "fit_resample",
     "smooth_resample",
     "expert_trajectory",
+    "TaskExperts",
+    "task_experts",
 ]
 
 
@@ -385,3 +387,70 @@ def expert_trajectory(space: ExpertSpace, start, goal, seed: int, n: int, config
         if space.trajectory_free(x):
             return x, True
     return None, True
+
+
+class TaskExperts(NamedTuple):
+    """One task slot's result (:func:`task_experts`).
+
+    Fields
+    ------
+    start, goal : (d,) float64 arrays, float32-representable
+    info : what the robot's ``draw`` attached to the task (or None)
+    trajectories : (K, N, d) float32 array, ``[k, 0] == start``, ``[k, -1] == goal``
+    failed_tasks : int, draws dropped before this one (unusable, no path, too few experts)
+    failed_trajectories : int, expert tries that failed the dense re-check
+    """
+
+    start: np.ndarray
+    goal: np.ndarray
+    info: object
+    trajectories: np.ndarray
+    failed_tasks: int
+    failed_trajectories: int
+
+
+def task_experts(space: ExpertSpace, cfg: dict, config: ExpertConfig, draw, seed_of):
+    """Draw a task and its ``K`` experts, redrawing the task until every expert exists.
+
+    Attempt ``a = 0, 1, ...`` (at most ``cfg["max_task_attempts"]``) draws a task with
+    ``draw(a)``; expert ``k`` gets up to ``cfg["expert_attempts"]`` tries ``r`` of
+    :func:`expert_trajectory` with seed ``seed_of(a, k, r)``. The attempt is dropped when
+    RRT-Connect finds no path (the task is infeasible) or an expert fails all its tries.
+
+    Parameters
+    ----------
+    space : ExpertSpace of the scene
+    cfg : dict, a dataset config with ``experts_per_task``, ``expert_attempts``,
+        ``max_task_attempts`` and ``waypoints``
+    config : ExpertConfig of the pipeline
+    draw : callable(a) -> ``(start, goal, info)``, or None for an unusable draw
+    seed_of : callable(a, k, r) -> int in [1, 2**31 - 1]
+
+    Returns
+    -------
+    TaskExperts, or None when every attempt failed
+    """
+    failed_tasks = failed_traj = 0
+    K = cfg["experts_per_task"]
+    for a in range(cfg["max_task_attempts"]):
+        task = draw(a)
+        if task is None:
+            failed_tasks += 1
+            continue
+        start, goal, info = task
+        kept = []
+        for k in range(K):
+            for r in range(cfg["expert_attempts"]):
+                x, planned = expert_trajectory(
+                    space, start, goal, seed_of(a, k, r), cfg["waypoints"], config
+                )
+                if x is not None or not planned:
+                    break
+                failed_traj += 1
+            if x is None:
+                break
+            kept.append(x)
+        if len(kept) == K:
+            return TaskExperts(start, goal, info, np.stack(kept), failed_tasks, failed_traj)
+        failed_tasks += 1
+    return None

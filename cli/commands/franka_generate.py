@@ -23,6 +23,6 @@ def franka_generate(config_path, out, workers, shard, no_progress, as_json):
     written atomically; rerunning the same command resumes (shards are verified against the
     manifest's sha256 before reuse). One run at a time per output directory.
     """
-    from bflightning.scenes.franka import data
+    from bflightning.scenes.franka import data  # imported when run: `bf --help` stays light
 
     run_generation(data, config_path, out, workers, shard, no_progress, as_json)

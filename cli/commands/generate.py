@@ -147,6 +147,6 @@ def generate(config_path, out, workers, shard, no_progress, as_json):
     one is regenerated). manifest.json is written once every shard of the config is present.
     One run at a time per output directory (a lock file holds the pid).
     """
-    from bflightning.scenes.planar import data
+    from bflightning.scenes.planar import data  # imported when run: `bf --help` stays light
 
     run_generation(data, config_path, out, workers, shard, no_progress, as_json)

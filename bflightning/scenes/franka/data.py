@@ -31,6 +31,7 @@ config_sha256      () str            sha256 of the canonical JSON of the generat
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import dataclass
 
@@ -47,7 +48,8 @@ from bflightning.franka.scene import (
 from bflightning.scenes import dataset, shards
 from bflightning.scenes.config import check_integer, check_number
 from bflightning.scenes.dataset import seed31
-from bflightning.scenes.franka.experts import JointExpertConfig, expert_trajectory
+from bflightning.scenes.experts import task_experts
+from bflightning.scenes.franka.experts import JointExpertConfig, JointExpertSpace
 
 __all__ = [
     "FORMAT",
@@ -166,63 +168,42 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
     seed = cfg["seed"]
     scene = _scene(cfg, i)
     ecfg = _expert_config(cfg)
-    checker = FrankaCollisionChecker(scene, margin=float(cfg["margin"]))
-    sc_checker = FrankaCollisionChecker(
-        scene, margin=float(cfg["margin"]) + ecfg.shortcut_clearance
-    )
+    margin = float(cfg["margin"])
+    checker = FrankaCollisionChecker(scene, margin=margin)
+    sc_checker = FrankaCollisionChecker(scene, margin=margin + ecfg.shortcut_clearance)
+    space = JointExpertSpace(checker, sc_checker, ecfg)
     solver = IKSolver(checker.robot)
-    K, N = cfg["experts_per_task"], cfg["waypoints"]
     pairs = [(p, "train") for p in cfg["train_pairs"]] + [(p, "eval") for p in cfg["eval_pairs"]]
     rows = []
     failed_tasks = failed_traj = 0
-    for pi, (pair, split) in enumerate(pairs):
-        for j in range(cfg["tasks_per_pair"]):
-            for a in range(cfg["max_task_attempts"]):
-                rng = np.random.default_rng([seed, i, 1, pi, j, a])
-                try:
-                    task = sample_task(scene, pair[0], pair[1], rng, checker=checker, solver=solver)
-                except ValueError:
-                    failed_tasks += 1
-                    continue
-                qs = _float32_task(checker.robot, checker, task.q_start)
-                qg = _float32_task(checker.robot, checker, task.q_goal)
-                if qs is None or qg is None:
-                    failed_tasks += 1
-                    continue
-                kept, dropped = [], False
-                for k in range(K):
-                    for r in range(cfg["expert_attempts"]):
-                        x, planned = expert_trajectory(
-                            checker,
-                            sc_checker,
-                            qs,
-                            qg,
-                            seed31(seed, i, 2, pi, j, a, k, r),
-                            N,
-                            ecfg,
-                        )
-                        if x is not None:
-                            kept.append(x)
-                            break
-                        failed_traj += 1
-                        if not planned:
-                            break
-                    if len(kept) < k + 1:
-                        dropped = True
-                        break
-                if not dropped:
-                    rows.append((task, qs, qg, np.stack(kept), split))
-                    break
-                failed_tasks += 1
-            else:
-                raise ValueError(
-                    f"scene {i}: task {pair} slot {j} failed {cfg['max_task_attempts']} "
-                    "times (no IK solution or no expert trajectories)"
-                )
-            if progress is not None:
-                progress(1)
+    for (pi, (pair, split)), j in itertools.product(enumerate(pairs), range(cfg["tasks_per_pair"])):
+
+        def draw(a, pi=pi, pair=pair, j=j):
+            rng = np.random.default_rng([seed, i, 1, pi, j, a])
+            try:
+                task = sample_task(scene, pair[0], pair[1], rng, checker=checker, solver=solver)
+            except ValueError:
+                return None
+            qs = _float32_task(checker.robot, checker, task.q_start)
+            qg = _float32_task(checker.robot, checker, task.q_goal)
+            return None if qs is None or qg is None else (qs, qg, task)
+
+        def seed_of(a, k, r, pi=pi, j=j):
+            return seed31(seed, i, 2, pi, j, a, k, r)
+
+        got = task_experts(space, cfg, ecfg, draw, seed_of)
+        if got is None:
+            raise ValueError(
+                f"scene {i}: task {pair} slot {j} failed {cfg['max_task_attempts']} "
+                "times (no IK solution or no expert trajectories)"
+            )
+        failed_tasks += got.failed_tasks
+        failed_traj += got.failed_trajectories
+        rows.append((got.info, got.start, got.goal, got.trajectories, split))
+        if progress is not None:
+            progress(1)
     solver.close()
-    T = len(rows)
+    T, K = len(rows), cfg["experts_per_task"]
     per_scene = len(pairs) * cfg["tasks_per_pair"]
     return {
         "obstacles": scene.obstacles.copy(),

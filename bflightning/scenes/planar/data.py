@@ -39,10 +39,11 @@ from bflightning.collision2d import FCLChecker2D
 from bflightning.scenes import dataset, shards
 from bflightning.scenes.config import check_integer, check_number
 from bflightning.scenes.dataset import seed31
+from bflightning.scenes.experts import task_experts
 from bflightning.scenes.planar.experts import (
     PlanarExpertConfig,
+    PlanarExpertSpace,
     count_homotopy_classes,
-    expert_trajectory,
 )
 from bflightning.scenes.planar.scenes import FAMILIES, generate_scene, sample_task
 from bfref.scene import Scene2D
@@ -216,55 +217,39 @@ def generate_scene_shard(
     ecfg = _expert_config(cfg)
     margin = float(cfg["margin"])
     checker = FCLChecker2D(scene, margin)
-    sc_checker = FCLChecker2D(scene, margin + ecfg.shortcut_clearance)
-    K, N = cfg["experts_per_task"], cfg["waypoints"]
+    space = PlanarExpertSpace(checker, FCLChecker2D(scene, margin + ecfg.shortcut_clearance), ecfg)
+    K = cfg["experts_per_task"]
     centres = np.concatenate([scene.circles[:, :2], scene.boxes[:, :2]], axis=0)
+    where = f"scene {global_index} ({split} {family_index})"
     starts, goals, trajs, classes = [], [], [], []
     failed_tasks = failed_traj = 0
     for j in range(cfg["tasks_per_scene"]):
-        for a in range(cfg["max_task_attempts"]):
+
+        def draw(a, j=j):
             rng = np.random.default_rng([seed, fam, family_index, 1, j, a])
             try:
                 start, goal = sample_task(
                     checker, rng, min_distance=float(cfg["min_task_distance"])
                 )
             except ValueError as exc:
-                raise ValueError(f"scene {global_index} ({split} {family_index}): {exc}") from None
-            kept, dropped = [], False
-            for k in range(K):
-                for r in range(cfg["expert_attempts"]):
-                    x, planned = expert_trajectory(
-                        checker,
-                        sc_checker,
-                        start,
-                        goal,
-                        seed31(seed, fam, family_index, 2, j, a, k, r),
-                        N,
-                        ecfg,
-                    )
-                    if not planned:
-                        dropped = True
-                        break
-                    if x is not None:
-                        kept.append(x)
-                        break
-                    failed_traj += 1
-                if dropped or len(kept) < k + 1:
-                    dropped = True
-                    break
-            if not dropped:
-                break
-            failed_tasks += 1
-        else:
+                raise ValueError(f"{where}: {exc}") from None
+            return start, goal, None
+
+        def seed_of(a, k, r, j=j):
+            return seed31(seed, fam, family_index, 2, j, a, k, r)
+
+        got = task_experts(space, cfg, ecfg, draw, seed_of)
+        if got is None:
             raise ValueError(
-                f"scene {global_index} ({split} {family_index}): task slot {j} failed "
-                f"{cfg['max_task_attempts']} times (no expert trajectories found)"
+                f"{where}: task slot {j} failed {cfg['max_task_attempts']} times "
+                "(no expert trajectories found)"
             )
-        x = np.stack(kept)
-        classes.append(count_homotopy_classes(x, start, goal, centres))
-        starts.append(start)
-        goals.append(goal)
-        trajs.append(x)
+        failed_tasks += got.failed_tasks
+        failed_traj += got.failed_trajectories
+        classes.append(count_homotopy_classes(got.trajectories, got.start, got.goal, centres))
+        starts.append(got.start)
+        goals.append(got.goal)
+        trajs.append(got.trajectories)
         if progress is not None:
             progress(1)
     starts, goals, trajs = np.array(starts), np.array(goals), np.stack(trajs)
