@@ -57,6 +57,7 @@ __all__ = [
     "expert_trajectory",
     "TaskExperts",
     "task_experts",
+    "scene_experts",
 ]
 
 
@@ -454,3 +455,38 @@ def task_experts(space: ExpertSpace, cfg: dict, config: ExpertConfig, draw, seed
             return TaskExperts(start, goal, info, np.stack(kept), failed_tasks, failed_traj)
         failed_tasks += 1
     return None
+
+
+def scene_experts(space, cfg, config, slots, draw, seed_of, failure, progress=None):
+    """:func:`task_experts` for every task slot of a scene, in order.
+
+    Parameters
+    ----------
+    space, cfg, config : as for :func:`task_experts`
+    slots : list of the scene's task slots (any hashable key, e.g. ``j`` or ``(pair, j)``)
+    draw : callable(slot, a) -> ``(start, goal, info)`` or None
+    seed_of : callable(slot, a, k, r) -> int in [1, 2**31 - 1]
+    failure : callable(slot) -> str, the one-line error when a slot fails every attempt
+    progress : callable(1) or None, called after each slot
+
+    Returns
+    -------
+    tasks : list of TaskExperts, one per slot
+    failed_tasks, failed_trajectories : int, totals over the slots
+    """
+    tasks = []
+    for slot in slots:
+        got = task_experts(
+            space,
+            cfg,
+            config,
+            lambda a, slot=slot: draw(slot, a),
+            lambda a, k, r, slot=slot: seed_of(slot, a, k, r),
+        )
+        if got is None:
+            raise ValueError(failure(slot))
+        tasks.append(got)
+        if progress is not None:
+            progress(1)
+    failed_tasks = sum(t.failed_tasks for t in tasks)
+    return tasks, failed_tasks, sum(t.failed_trajectories for t in tasks)

@@ -48,7 +48,7 @@ from bflightning.franka.scene import (
 from bflightning.scenes import dataset, shards
 from bflightning.scenes.config import check_integer, check_number
 from bflightning.scenes.dataset import seed31
-from bflightning.scenes.experts import task_experts
+from bflightning.scenes.experts import scene_experts
 from bflightning.scenes.franka.experts import JointExpertConfig, JointExpertSpace
 
 __all__ = [
@@ -174,34 +174,37 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
     space = JointExpertSpace(checker, sc_checker, ecfg)
     solver = IKSolver(checker.robot)
     pairs = [(p, "train") for p in cfg["train_pairs"]] + [(p, "eval") for p in cfg["eval_pairs"]]
-    rows = []
-    failed_tasks = failed_traj = 0
-    for (pi, (pair, split)), j in itertools.product(enumerate(pairs), range(cfg["tasks_per_pair"])):
 
-        def draw(a, pi=pi, pair=pair, j=j):
-            rng = np.random.default_rng([seed, i, 1, pi, j, a])
-            try:
-                task = sample_task(scene, pair[0], pair[1], rng, checker=checker, solver=solver)
-            except ValueError:
-                return None
-            qs = _float32_task(checker.robot, checker, task.q_start)
-            qg = _float32_task(checker.robot, checker, task.q_goal)
-            return None if qs is None or qg is None else (qs, qg, task)
+    def draw(slot, a):
+        (pi, (pair, _)), j = slot
+        rng = np.random.default_rng([seed, i, 1, pi, j, a])
+        try:
+            task = sample_task(scene, pair[0], pair[1], rng, checker=checker, solver=solver)
+        except ValueError:
+            return None
+        qs = _float32_task(checker.robot, checker, task.q_start)
+        qg = _float32_task(checker.robot, checker, task.q_goal)
+        return None if qs is None or qg is None else (qs, qg, task)
 
-        def seed_of(a, k, r, pi=pi, j=j):
-            return seed31(seed, i, 2, pi, j, a, k, r)
+    def seed_of(slot, a, k, r):
+        (pi, _), j = slot
+        return seed31(seed, i, 2, pi, j, a, k, r)
 
-        got = task_experts(space, cfg, ecfg, draw, seed_of)
-        if got is None:
-            raise ValueError(
-                f"scene {i}: task {pair} slot {j} failed {cfg['max_task_attempts']} "
-                "times (no IK solution or no expert trajectories)"
-            )
-        failed_tasks += got.failed_tasks
-        failed_traj += got.failed_trajectories
-        rows.append((got.info, got.start, got.goal, got.trajectories, split))
-        if progress is not None:
-            progress(1)
+    def failure(slot):
+        (_, (pair, _)), j = slot
+        return (
+            f"scene {i}: task {pair} slot {j} failed {cfg['max_task_attempts']} "
+            "times (no IK solution or no expert trajectories)"
+        )
+
+    slots = list(itertools.product(enumerate(pairs), range(cfg["tasks_per_pair"])))
+    tasks, failed_tasks, failed_traj = scene_experts(
+        space, cfg, ecfg, slots, draw, seed_of, failure, progress
+    )
+    splits = [split for (_, (_, split)), _ in slots]
+    rows = [
+        (t.info, t.start, t.goal, t.trajectories, sp) for t, sp in zip(tasks, splits, strict=True)
+    ]
     solver.close()
     T, K = len(rows), cfg["experts_per_task"]
     per_scene = len(pairs) * cfg["tasks_per_pair"]

@@ -39,7 +39,7 @@ from bflightning.collision2d import FCLChecker2D
 from bflightning.scenes import dataset, shards
 from bflightning.scenes.config import check_integer, check_number
 from bflightning.scenes.dataset import seed31
-from bflightning.scenes.experts import task_experts
+from bflightning.scenes.experts import scene_experts
 from bflightning.scenes.planar.experts import (
     PlanarExpertConfig,
     PlanarExpertSpace,
@@ -181,6 +181,35 @@ def scene_plan(cfg: dict) -> list:
 
 
 # -- generation --------------------------------------------------------------------------------
+def _scene(cfg: dict, split: str, family_index: int) -> Scene2D:
+    sc = cfg["scene"]
+    return generate_scene(
+        cfg["seed"],
+        split,
+        family_index,
+        occupancy=sc["occupancy"],
+        size_range=tuple(sc["size_range"]),
+        box_fraction=sc["box_fraction"],
+        occupancy_grid=sc["occupancy_grid"],
+    )
+
+
+def _directed_tasks(tasks: list, base, time_reversal: bool):
+    """``(starts, goals, trajectories, task_id)`` of the sampled tasks (TaskExperts) with ids
+    ``base``, plus with ``time_reversal`` their reversed copies (start and goal swapped,
+    waypoints reversed, id ``+ 1``), sorted by id."""
+    starts = np.array([t.start for t in tasks])
+    goals = np.array([t.goal for t in tasks])
+    trajs = np.stack([t.trajectories for t in tasks])
+    if not time_reversal:
+        return starts, goals, trajs, base
+    starts, goals = np.concatenate([starts, goals]), np.concatenate([goals, starts])
+    trajs = np.concatenate([trajs, trajs[:, :, ::-1]])
+    task_id = np.concatenate([base, base + 1])
+    order = np.argsort(task_id, kind="stable")
+    return starts[order], goals[order], trajs[order], task_id[order]
+
+
 def generate_scene_shard(
     cfg: dict, global_index: int, split: str, family_index: int, progress=None
 ) -> dict:
@@ -204,63 +233,39 @@ def generate_scene_shard(
         ``trajectories``, ``failed_tasks``, ``failed_trajectories``, ``homotopy_classes`` (list)
     """
     seed, fam = cfg["seed"], FAMILIES[split]
-    sc = cfg["scene"]
-    scene = generate_scene(
-        seed,
-        split,
-        family_index,
-        occupancy=sc["occupancy"],
-        size_range=tuple(sc["size_range"]),
-        box_fraction=sc["box_fraction"],
-        occupancy_grid=sc["occupancy_grid"],
-    )
+    scene = _scene(cfg, split, family_index)
     ecfg = _expert_config(cfg)
     margin = float(cfg["margin"])
     checker = FCLChecker2D(scene, margin)
     space = PlanarExpertSpace(checker, FCLChecker2D(scene, margin + ecfg.shortcut_clearance), ecfg)
-    K = cfg["experts_per_task"]
-    centres = np.concatenate([scene.circles[:, :2], scene.boxes[:, :2]], axis=0)
     where = f"scene {global_index} ({split} {family_index})"
-    starts, goals, trajs, classes = [], [], [], []
-    failed_tasks = failed_traj = 0
-    for j in range(cfg["tasks_per_scene"]):
 
-        def draw(a, j=j):
-            rng = np.random.default_rng([seed, fam, family_index, 1, j, a])
-            try:
-                start, goal = sample_task(
-                    checker, rng, min_distance=float(cfg["min_task_distance"])
-                )
-            except ValueError as exc:
-                raise ValueError(f"{where}: {exc}") from None
-            return start, goal, None
+    def draw(j, a):
+        rng = np.random.default_rng([seed, fam, family_index, 1, j, a])
+        try:
+            start, goal = sample_task(checker, rng, min_distance=float(cfg["min_task_distance"]))
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
+        return start, goal, None
 
-        def seed_of(a, k, r, j=j):
-            return seed31(seed, fam, family_index, 2, j, a, k, r)
+    def seed_of(j, a, k, r):
+        return seed31(seed, fam, family_index, 2, j, a, k, r)
 
-        got = task_experts(space, cfg, ecfg, draw, seed_of)
-        if got is None:
-            raise ValueError(
-                f"{where}: task slot {j} failed {cfg['max_task_attempts']} times "
-                "(no expert trajectories found)"
-            )
-        failed_tasks += got.failed_tasks
-        failed_traj += got.failed_trajectories
-        classes.append(count_homotopy_classes(got.trajectories, got.start, got.goal, centres))
-        starts.append(got.start)
-        goals.append(got.goal)
-        trajs.append(got.trajectories)
-        if progress is not None:
-            progress(1)
-    starts, goals, trajs = np.array(starts), np.array(goals), np.stack(trajs)
+    def failure(j):
+        return (
+            f"{where}: task slot {j} failed {cfg['max_task_attempts']} times "
+            "(no expert trajectories found)"
+        )
+
+    slots = range(cfg["tasks_per_scene"])
+    tasks, failed_tasks, failed_traj = scene_experts(
+        space, cfg, ecfg, slots, draw, seed_of, failure, progress
+    )
+    centres = np.concatenate([scene.circles[:, :2], scene.boxes[:, :2]], axis=0)
+    classes = [count_homotopy_classes(t.trajectories, t.start, t.goal, centres) for t in tasks]
+    K = cfg["experts_per_task"]
     base = 2 * (global_index * cfg["tasks_per_scene"] + np.arange(cfg["tasks_per_scene"]))
-    task_id = base
-    if cfg["time_reversal"]:
-        starts, goals = np.concatenate([starts, goals]), np.concatenate([goals, starts])
-        trajs = np.concatenate([trajs, trajs[:, :, ::-1]])
-        task_id = np.concatenate([base, base + 1])
-        order = np.argsort(task_id, kind="stable")
-        starts, goals, trajs, task_id = starts[order], goals[order], trajs[order], task_id[order]
+    starts, goals, trajs, task_id = _directed_tasks(tasks, base, cfg["time_reversal"])
     T = len(task_id)
     return {
         "circles": scene.circles.copy(),
