@@ -13,7 +13,7 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ["merge_config", "read_text", "read_yaml", "check_integer", "check_number"]
+__all__ = ["merge_config", "read_text", "read_parsed", "read_yaml", "check_integer", "check_number"]
 
 
 def merge_config(defaults: dict, given: dict, where: str = "") -> dict:
@@ -90,6 +90,30 @@ def read_text(path, what: str) -> str:
         raise ValueError(f"{what} {path} cannot be read: {exc.strerror}") from None
 
 
+def read_parsed(path, what: str, kind: str, parse, errors, detail):
+    """``parse`` of a text file's contents, or a one-line ``ValueError`` naming ``what``, the
+    path and the parser's complaint.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str, what the file is (e.g. ``"dataset manifest"``)
+    kind : str, the format's name for the message (e.g. ``"JSON"``)
+    parse : callable(str) -> object, e.g. ``json.loads`` or ``yaml.safe_load``
+    errors : exception type(s) ``parse`` raises for bad input
+    detail : callable(exception) -> str, the one-line complaint
+
+    Returns
+    -------
+    object, what ``parse`` returned
+    """
+    text = read_text(path, what)
+    try:
+        return parse(text)
+    except errors as exc:
+        raise ValueError(f"{what} {path} is not valid {kind}: {detail(exc)}") from None
+
+
 def read_yaml(path) -> dict:
     """Read a YAML file as data (``yaml.safe_load``); one-line errors for a missing or bad file.
 
@@ -101,11 +125,12 @@ def read_yaml(path) -> dict:
     -------
     dict, ``{}`` for an empty file
     """
-    text = read_text(path, "config file")
-    try:
-        given = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValueError(
-            f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}"
-        ) from None
+    given = read_parsed(
+        path,
+        "config file",
+        "YAML",
+        yaml.safe_load,
+        yaml.YAMLError,
+        lambda exc: str(exc).splitlines()[0],
+    )
     return given or {}

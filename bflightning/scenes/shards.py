@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from numpy.lib import format as npformat
 
-from bflightning.scenes.config import read_text
+from bflightning.scenes.config import read_parsed
 
 __all__ = [
     "MANIFEST",
@@ -151,13 +151,14 @@ def read_manifest(directory, fmt: str, *, need_sha: bool = True) -> dict:
     mpath = directory / MANIFEST
     if directory.exists() and not directory.is_dir():
         raise ValueError(f"dataset path {directory} is a file, not a directory with {MANIFEST}")
-    text = read_text(mpath, "dataset manifest")
-    try:
-        manifest = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(
-            f"dataset manifest {mpath} is not valid JSON: {exc.msg} (line {exc.lineno})"
-        ) from None
+    manifest = read_parsed(
+        mpath,
+        "dataset manifest",
+        "JSON",
+        json.loads,
+        json.JSONDecodeError,
+        lambda exc: f"{exc.msg} (line {exc.lineno})",
+    )
     if not isinstance(manifest, dict) or manifest.get("format") != fmt:
         raise ValueError(f"{mpath} is not a {fmt} manifest")
     if not isinstance(manifest.get("config"), dict):
