@@ -33,6 +33,10 @@ from dataclasses import dataclass, field
 
 import torch
 
+from bflightning.nets import PlannerNet
+from bflightning.planners import DiffusionSettings, FlowSettings, load, make_planner
+from bflightning.tasks import PlanarSpace
+
 __all__ = [
     "BenchConfig",
     "default_planners",
@@ -82,55 +86,30 @@ def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None
 
     Returns
     -------
-    (planners, weights) : list of planner objects, and dict name -> "checkpoint PATH" or
-        "random-init"
+    (planners, weights) : list of Planner, and dict name -> "checkpoint PATH" or "random-init"
     """
-    from bflightning.diffusion import DiffusionPlanner, default_planner_settings
-    from bflightning.evaluation import FlowPlanner, load_method
-    from bflightning.nets import PlannerNet
-
     checkpoints = dict(checkpoints or {})
-    loaded = {name: load_method(path, name=name) for name, path in checkpoints.items()}
+    loaded = {name: load(path, name=name) for name, path in checkpoints.items()}
     arch = dict(net_kwargs or {})
-    flow = {
-        "sigma": 0.5,
-        "pin_endpoints": False,
-        "map_channels": ["occupancy", "sdf"],
-        "map_size": 3.0,
-        "map_resolution": 64,
-        "omega": 1.0,
-    }
-    if net_kwargs is None and "bridgeflow" in checkpoints:  # the trained model's architecture
-        from bflightning.checkpoint import load_planner
-
-        _, hp = load_planner(checkpoints["bridgeflow"])
-        arch = dict(hp["net"])
-        flow.update(
-            {
-                k: hp["planner"][k]
-                for k in ("map_channels", "map_size", "map_resolution")
-                if k in hp["planner"]
-            }
-        )
+    if net_kwargs is None and "bridgeflow" in loaded:  # the trained model's architecture
+        arch = dict(loaded["bridgeflow"].net_kwargs)
+        space = PlanarSpace(**{k: getattr(loaded["bridgeflow"].space, k)
+                               for k in ("map_channels", "map_size", "map_resolution")})
     else:
-        flow["map_resolution"] = int(arch.get("map_resolution", 64))
-        flow["map_size"] = float(arch.get("map_size", 3.0))
-        if "map_channels" in arch:
-            flow["map_channels"] = ["occupancy", "sdf"][: int(arch["map_channels"])]
+        space = PlanarSpace(map_channels=PlanarSpace().map_channels[: int(arch.get("map_channels", 2))],
+                            map_size=float(arch.get("map_size", 3.0)),
+                            map_resolution=int(arch.get("map_resolution", 64)))
+    arch["endpoint_cond"] = False  # the random planners are canonical
 
-    def fresh():
-        return PlannerNet(**arch).eval()
+    def fresh(settings, name):
+        net = PlannerNet(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in arch.items()})
+        return make_planner(space, net.eval(), settings, net_kwargs=arch, name=name)
 
-    maps = {k: flow[k] for k in ("map_channels", "map_size", "map_resolution")}
     made = {
-        "bridgeflow": lambda: FlowPlanner(fresh(), {**flow, "prior": "bridge"}, "bridgeflow"),
-        "flowmp": lambda: FlowPlanner(fresh(), {**flow, "prior": "gaussian"}, "flowmp"),
-        "mpd": lambda: DiffusionPlanner(
-            fresh(), {**default_planner_settings(cost_guidance=True), **maps}, "mpd"
-        ),
-        "mpd-prior": lambda: DiffusionPlanner(
-            fresh(), {**default_planner_settings(cost_guidance=False), **maps}, "mpd-prior"
-        ),
+        "bridgeflow": lambda: fresh(FlowSettings(prior="bridge", pin_endpoints=False), "bridgeflow"),
+        "flowmp": lambda: fresh(FlowSettings(prior="gaussian", pin_endpoints=False), "flowmp"),
+        "mpd": lambda: fresh(DiffusionSettings(), "mpd"),
+        "mpd-prior": lambda: fresh(DiffusionSettings(guidance=None), "mpd-prior"),
     }
     planners, weights = [], {}
     for name, make in made.items():
@@ -147,54 +126,38 @@ def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None
 
 
 def _steps_of(planner, config: BenchConfig):
-    from bflightning.diffusion import DiffusionPlanner
-
-    return tuple(
-        config.diffusion_steps if isinstance(planner, DiffusionPlanner) else config.flow_steps
-    )
+    return tuple(config.diffusion_steps if planner.method == "diffusion" else config.flow_steps)
 
 
-def part_calls(planner, start, goal, scene, eps, *, omega: float | None = 1.0) -> dict:
-    """Zero-argument calls of the parts of one BridgeFlow plan, for timing them apart.
+def part_calls(planner, start, goal, scene, eps) -> dict:
+    """Zero-argument calls of the parts of one flow plan, for timing them apart.
 
     Parameters
     ----------
-    planner : FlowPlanner
-    start, goal : (1, 2) float64 tensors; scene : Scene2D; eps : (1, K, N, 2) tensor
-    omega : the guidance weight: not None doubles the batch (both CFG branches in one call)
+    planner : FlowPlanner (its ``settings.omega`` not None doubles the batch: both CFG branches
+        in one call)
+    start, goal : (1, d) float64 tensors; scene : the task's scene; eps : (1, K, N, d) tensor
 
     Returns
     -------
-    dict with ``"map"`` (the canonical map of the task), ``"encode"`` (the map encoder on the
-    batch the sampler encodes: two copies with CFG) and ``"forward"`` (one batched network forward,
-    ``2 x K`` trajectories with CFG, map already encoded)
+    dict with ``"map"`` (the task batch with its map in the network's frame), ``"encode"`` (the
+    map encoder on the batch the planner encodes: two copies with CFG unless
+    ``settings.encode_map_once``) and ``"forward"`` (one guided field evaluation: one batched
+    network forward of ``2 x K`` trajectories with CFG, map already encoded)
     """
-    from bflightning import canon, sampler
-    from bflightning.scene import canonical_map
-
-    s = planner.settings
-    net = planner.net
+    net, omega = planner.net, planner.settings.omega
     dtype = next(net.parameters()).dtype
-    size, res = float(s.get("map_size", 3.0)), int(s.get("map_resolution", 64))
-    ch = tuple(s["map_channels"])
 
     def make_map():
-        return sampler.canonical_maps(
-            [scene],
-            start,
-            goal,
-            map_fn=lambda sc, a, b: canonical_map(sc, a, b, size=size, resolution=res, channels=ch),
-        ).to(dtype)
+        return planner.task(start, goal, [scene])
 
-    maps = make_map()
-    d = canon.goal_canon(start, goal)[:, 0].to(dtype)
-    x = eps.to(dtype)
-    null = torch.zeros(1, dtype=torch.bool)
-    if omega is not None:
-        maps, d, x = torch.cat([maps, maps]), torch.cat([d, d]), torch.cat([x, x])
-        null = torch.cat([null, ~null])
+    task = make_map()
+    maps = task.maps.to(dtype)
+    if omega is not None and not planner.settings.encode_map_once:
+        maps = torch.cat([maps, maps])
     with torch.no_grad():
-        code = net.encode_map(maps)
+        field = planner.space.condition(net, task, omega, encode_map_once=True)
+    x = torch.as_tensor(eps).double()
 
     def encode():
         with torch.no_grad():
@@ -202,15 +165,15 @@ def part_calls(planner, start, goal, scene, eps, *, omega: float | None = 1.0) -
 
     def forward():
         with torch.no_grad():
-            net.field(x, 0.5, d, code, null)
+            field(x, 0.5)
 
     return {"map": make_map, "encode": encode, "forward": forward}
 
 
-def forward_time(planner, start, goal, scene, eps, *, repeats: int = 20, omega: float | None = 1.0):
-    """Median time (seconds) of one batched forward of ``planner.net`` as the flow sampler calls
-    it, over ``repeats`` calls after one warm-up (see :func:`part_calls`)."""
-    call = part_calls(planner, start, goal, scene, eps, omega=omega)["forward"]
+def forward_time(planner, start, goal, scene, eps, *, repeats: int = 20):
+    """Median time (seconds) of one guided field evaluation of ``planner`` as the flow sampler
+    calls it, over ``repeats`` calls after one warm-up (see :func:`part_calls`)."""
+    call = part_calls(planner, start, goal, scene, eps)["forward"]
     times = []
     for i in range(int(repeats) + 1):
         t0 = time.perf_counter()
@@ -241,7 +204,7 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
 
     Parameters
     ----------
-    planners : list of planner objects (``name``, ``n_waypoints``, ``plan``); one must be named
+    planners : list of Planner; one must be named
         ``bridgeflow`` for the ratios
     tasks : bflightning.evaluation.EvalTasks
     config : BenchConfig
@@ -285,7 +248,6 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
                 goals[i],
                 tasks.scenes[i],
                 noise[bf.n_waypoints][i],
-                omega=bf.settings.get("omega"),
             )
             for i in range(T)
         ]

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from lightning.pytorch.callbacks import Callback
 
+from bflightning.equivariance import as_planner, check_equivariance
 from bfref.scene import Scene2D
 
 __all__ = ["EquivarianceCheckCallback"]
@@ -39,8 +40,9 @@ class EquivarianceCheckCallback(Callback):
     """Check SE(2) equivariance of the planner network at the end of validation.
 
     Logs ``equivariance/<check>/<dtype>`` (max errors) and ``equivariance/passed`` (1.0 or 0.0).
-    The network is taken from ``pl_module.planner_net`` (the EMA weights when the module has
-    them), else ``pl_module.net``; it is deep-copied, never modified. Skipped during Lightning's
+    The planner is ``pl_module.planner()`` (the EMA weights when the module has them; else the
+    bare ``pl_module.planner_net`` or ``pl_module.net``); its network is deep-copied, never
+    modified. Skipped during Lightning's
     sanity check.
 
     Parameters
@@ -86,29 +88,29 @@ class EquivarianceCheckCallback(Callback):
         self.last_report = None
 
     @staticmethod
-    def _network(pl_module):
+    def _planner(pl_module):
+        """The module's planner (``pl_module.planner()``); a diffusion planner's network, or a
+        module without ``planner()``, is checked as a bare field (:func:`as_planner`)."""
+        if hasattr(pl_module, "planner"):
+            planner = pl_module.planner()
+            if planner.method == "flow":
+                return planner
+            return as_planner(planner.net, channels=planner.space.map_channels)
         net = getattr(pl_module, "planner_net", None)
         if net is None:
             net = getattr(pl_module, "net", None)
         if net is None or not hasattr(net, "field"):
             raise ValueError(
-                "EquivarianceCheckCallback needs pl_module.planner_net or pl_module.net "
-                "with a field(x_canon, t, goal_distance, map_canon, null_mask) method"
+                "EquivarianceCheckCallback needs pl_module.planner(), pl_module.planner_net or "
+                "pl_module.net with a field(x_canon, t, goal_distance, map_canon, null_mask) method"
             )
-        return net
+        hp = getattr(pl_module, "hparams", {}) or {}
+        return as_planner(net, channels=hp.get("map_channels") or None)
 
     def on_validation_epoch_end(self, trainer, pl_module):
         if trainer.sanity_checking or trainer.current_epoch % self.every_n_epochs:
             return
-        from bflightning.equivariance import check_equivariance
-
-        hp = getattr(pl_module, "hparams", {}) or {}
-        kw = dict(self.kwargs)
-        if "sigma" in hp:
-            kw["sigma"] = float(hp["sigma"])
-        if hp.get("map_channels"):
-            kw["channels"] = tuple(hp["map_channels"])
-        report = check_equivariance(self._network(pl_module), self.scenes, **kw)
+        report = check_equivariance(self._planner(pl_module), self.scenes, **self.kwargs)
         self.last_report = report
         for c in report.checks:
             pl_module.log(f"equivariance/{c.name}/{c.dtype}", c.max_error, rank_zero_only=True)

@@ -21,6 +21,7 @@ decanonicalization are float64 in both; only the network's inputs differ). Toler
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -30,7 +31,9 @@ import torch
 from torch import nn
 
 from bflightning import canon, cfg, prior, sampler
+from bflightning.planners import FlowPlanner, FlowSettings, Planner
 from bflightning.scene import MAP_CHANNELS, canonical_map, sample_canonical_map
+from bflightning.tasks import PlanarSpace
 from bfref.scene import Scene2D
 
 __all__ = [
@@ -41,6 +44,8 @@ __all__ = [
     "bfref_map_fn",
     "random_tasks",
     "check_equivariance",
+    "as_planner",
+    "NET_SIGMA",
 ]
 
 #: (check name, dtype) -> tolerance on the max absolute error (world units; velocities in world
@@ -267,14 +272,29 @@ def _world_velocity(net_field, x_world, start, goal, maps, t, omega, dtype):
     return canon.velocity_to_world(v, start, goal)
 
 
+#: prior scale of the check's plans when it is given a bare network (no planner settings)
+NET_SIGMA = 0.3
+
+
+def as_planner(net, *, channels: Sequence[str] | None = None) -> Planner:
+    """A Planner around a bare canonical field (e.g. :class:`TinyField`): the 2D task space of
+    the net's map attributes, a bridge prior of scale :data:`NET_SIGMA`, unpinned ends, and the
+    doubled guidance batch encoded per call (the network needs no ``encode_map``)."""
+    space = PlanarSpace(map_channels=_channels(net, channels),
+                        map_size=float(getattr(net, "map_size", 3.0)),
+                        map_resolution=int(getattr(net, "map_resolution", 64)))
+    settings = FlowSettings(sigma=NET_SIGMA, pin_endpoints=False, encode_map_once=False)
+    return FlowPlanner(space, net, settings, name="network")
+
+
 def check_equivariance(
-    net: nn.Module,
+    planner,
     scenes: Sequence[Scene2D],
     *,
     transforms: int = 16,
     candidates: int = 4,
     steps: int = 2,
-    sigma: float = 0.3,
+    sigma: float | None = None,
     omega: float = 2.0,
     max_translation: float = 10.0,
     reference_tasks: int = 2,
@@ -286,21 +306,25 @@ def check_equivariance(
     map_fn: Callable | None = None,
     tolerances: dict | None = None,
 ) -> EquivarianceReport:
-    """Run every check of the module docstring on ``net`` (left unchanged; copies are cast).
+    """Run every check of the module docstring on ``planner`` (left unchanged; copies of its
+    network are cast).
 
-    Runs on the CPU (the network copies are moved there); bfref's side is NumPy.
+    Runs on the CPU (the network copies are moved there); bfref's side is NumPy. The plans are
+    ``planner.plan`` with the bridge prior, unpinned ends and the check's ``sigma``, ``steps``
+    and ``omega``.
 
     Parameters
     ----------
-    net : nn.Module with ``field(x_canon, t, goal_distance, map_canon, null_mask)`` (e.g.
-        :class:`bflightning.nets.PlannerNet`); ``n_waypoints``, ``map_channels``, ``map_size``
-        and ``map_resolution`` attributes are used when present
+    planner : 2D flow Planner, or a bare nn.Module with ``field(x_canon, t, goal_distance,
+        map_canon, null_mask)`` (e.g. :class:`TinyField`; wrapped by :func:`as_planner`)
     scenes : bfref.scene.Scene2D scenes; task ``j`` lies on ``scenes[j % len(scenes)]``
     transforms : int, number of random tasks, each with its own random SE(2) transform
-    candidates, steps, sigma, omega : K, Euler steps, prior scale and guidance weight of the plans
+    candidates, steps, omega : K, Euler steps and guidance weight of the plans
+    sigma : float, prior scale of the plans; default the planner's
     max_translation : float, translations uniform in ``[-max_translation, max_translation]^2``
     reference_tasks : int, tasks also planned by bfref for ``torch_vs_bfref``
-    channels : map channel names, default from ``net.map_channels`` (``("occupancy", "sdf")[:C]``)
+    channels : map channel names of a bare network, default from ``net.map_channels``
+        (``("occupancy", "sdf")[:C]``); a Planner's are its task space's
     n_waypoints : N, default ``net.n_waypoints`` (or 16)
     dtypes : network dtypes to check, default both
     seed : int, seeds the tasks, transforms, noise and ``t`` (a local generator; nothing global)
@@ -316,11 +340,18 @@ def check_equivariance(
     from bfref import sampler as ref_sampler
     from bfref.testing import random_se2
 
+    if not isinstance(planner, Planner):
+        planner = as_planner(planner, channels=channels)
+    if planner.method != "flow" or planner.space.kind != "planar":
+        raise ValueError(f"check_equivariance checks 2D flow planners, got {planner.name} "
+                         f"({planner.method}, {planner.space.kind})")
+    net = planner.net
+    sigma = planner.settings.sigma if sigma is None else float(sigma)
+    planner = planner.with_settings(prior="bridge", pin_endpoints=False, sigma=sigma, steps=steps)
     tol = {**TOLERANCES, **(tolerances or {})}
     rng = np.random.default_rng(seed)
-    channels = _channels(net, channels)
-    size = float(getattr(net, "map_size", 3.0))
-    res = int(getattr(net, "map_resolution", 64))
+    channels = planner.space.map_channels
+    size, res = planner.space.map_size, planner.space.map_resolution
     N = int(n_waypoints or getattr(net, "n_waypoints", 16))
     B, K, batch_size = int(transforms), int(candidates), int(batch_size)
     if B < 1 or K < 1 or batch_size < 1:
@@ -404,6 +435,7 @@ def check_equivariance(
         for dt, net_d in nets.items():
             dtype = next(net_d.parameters()).dtype
             f = net_d.field
+            planner_d = dataclasses.replace(planner, net=net_d)
             for name, om in (("unguided", None), ("guided", omega)):
                 v = _world_velocity(f, x_probe, st_c, gt_c, maps_c, t_probe, om, dtype)
                 v_moved = _world_velocity(
@@ -414,9 +446,9 @@ def check_equivariance(
                 )
             plans = {}
             for name, om in (("unguided", None), ("guided", omega)):
-                kw = dict(sigma=sigma, steps=steps, omega=om, map_fn=map_fn, dtype=dtype)
-                a = sampler.plan(f, st_c, gt_c, eps_c, scenes=sc_c, **kw)
-                b = sampler.plan(f, ms_c, mg_c, eps_c, scenes=mv_c, **kw)
+                p = planner_d.with_settings(omega=om)
+                a = p.plan(st_c, gt_c, sc_c, eps_c, maps=maps_c)
+                b = p.plan(ms_c, mg_c, mv_c, eps_c, maps=maps_moved_c)
                 plans[name] = a
                 note(f"plan_{name}", dt, np.abs(b.numpy() - T_apply(a.numpy())).max())
             ref_field = sampler.bfref_field_from_torch(f, dtype=dtype, null_map=maps_c[0].numpy())

@@ -20,12 +20,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 import torch
 
+from bflightning import canon
+from bflightning.planners import FlowPlanner, Planner
+from bflightning.planners.diffusion import guide
+from bflightning.tasks import collision_cost
 from bfref import metrics
 from bfref.scene import Scene2D
 
@@ -34,8 +37,6 @@ __all__ = [
     "EvalTasks",
     "make_tasks",
     "transform_scene",
-    "FlowPlanner",
-    "load_method",
     "task_noise",
     "bootstrap_ci",
     "evaluate_planner",
@@ -169,117 +170,6 @@ def task_noise(seed: int, task: int, K: int, N: int):
     return torch.randn(1, int(K), int(N), 2, generator=g, dtype=torch.float64)
 
 
-# -- planners ------------------------------------------------------------------------------------
-@dataclass
-class FlowPlanner:
-    """A trained flow planner (BridgeFlow, its ablations, FlowMP-style baselines).
-
-    Fields
-    ------
-    net : PlannerNet, eval mode
-    settings : dict, the checkpoint's planner settings (``sigma``, ``prior``, ``pin_endpoints``,
-        ``map_channels``, ``map_size``, ``map_resolution``, ``omega``)
-    name : str, the method's name in tables
-    """
-
-    net: torch.nn.Module
-    settings: dict
-    name: str = "bridgeflow"
-
-    @property
-    def n_waypoints(self) -> int:
-        return int(self.net.n_waypoints)
-
-    def plan(self, start, goal, scenes, eps, steps: int, *, omega="default"):
-        """Candidates of a task batch.
-
-        Parameters
-        ----------
-        start, goal : (B, 2) float64 tensors, world frame
-        scenes : list of B Scene2D
-        eps : (B, K, N, 2) tensor, standard normal noise, canonical frame
-        steps : int >= 1, Euler steps
-        omega : float or None, guidance weight; default the checkpoint's
-
-        Returns
-        -------
-        x_world : (B, K, N, 2) float64 tensor
-        """
-        from bflightning.network import plan_with_net
-
-        s = self.settings
-        omega = s.get("omega") if omega == "default" else omega
-        with torch.no_grad():
-            return plan_with_net(
-                self.net,
-                start,
-                goal,
-                eps,
-                list(scenes),
-                sigma=float(s.get("sigma", 0.5)),
-                steps=int(steps),
-                omega=omega,
-                pin_endpoints=bool(s.get("pin_endpoints", False)),
-                prior_kind=str(s.get("prior", "bridge")),
-                map_channels=tuple(s.get("map_channels", ("occupancy", "sdf"))),
-                map_size=float(s.get("map_size", 3.0)),
-                map_resolution=int(s.get("map_resolution", 64)),
-                canonicalize=bool(s.get("canonicalize", True)),
-            )
-
-
-def without_guidance(planner):
-    """The same diffusion planner sampled without cost guidance (MPD -> MPD Prior): same weights,
-    same settings otherwise. Raises ValueError for a planner without cost guidance settings."""
-    import dataclasses
-
-    if "guidance" not in getattr(planner, "settings", {}):
-        raise ValueError(f"{planner.name} is not a diffusion planner: it has no cost guidance to remove")
-    return dataclasses.replace(planner, settings={**planner.settings, "guidance": None,
-                                                  "guidance_weight": 0.0})
-
-
-def _default_name(planner: dict, info: dict) -> str:
-    if info.get("method"):
-        return str(info["method"])
-    if planner.get("method") == "diffusion":
-        return "mpd" if planner.get("guidance_weight", 0) else "mpd-prior"
-    return "bridgeflow" if planner.get("prior", "bridge") == "bridge" else "flowmp"
-
-
-def load_method(path, *, name: str | None = None):
-    """Load a planner checkpoint (flow or diffusion) as a planner object with ``.plan``.
-
-    Parameters
-    ----------
-    path : exported planner file or Lightning ``.ckpt`` (BridgeFlowModule or
-        :class:`bflightning.diffusion.DiffusionModule`)
-    name : str, optional; the method's name in tables (default from the checkpoint: its
-        ``info["method"]``, else ``"bridgeflow"``/``"flowmp"``/``"mpd"``/``"mpd-prior"``)
-
-    Returns
-    -------
-    FlowPlanner or bflightning.diffusion.DiffusionPlanner
-    """
-    from pathlib import Path
-
-    from bflightning.checkpoint import load_planner
-
-    p = Path(path)
-    if p.suffix == ".ckpt" and p.is_file():
-        from bflightning.diffusion import is_diffusion_checkpoint, load_diffusion
-
-        if is_diffusion_checkpoint(p):
-            return load_diffusion(p, name=name)
-    net, hp = load_planner(p)
-    planner, info = hp["planner"], hp["info"]
-    if planner.get("method") == "diffusion":
-        from bflightning.diffusion import DiffusionPlanner
-
-        return DiffusionPlanner(net, planner, name or _default_name(planner, info))
-    return FlowPlanner(net, planner, name or _default_name(planner, info))
-
-
 # -- statistics ----------------------------------------------------------------------------------
 def bootstrap_ci(values, *, rng: np.random.Generator, n_boot: int = 1000, level: float = 0.95):
     """Percentile bootstrap interval of the mean of ``values`` (NaNs dropped).
@@ -352,7 +242,7 @@ def evaluate_planner(
 
     Parameters
     ----------
-    planner : object with ``name``, ``n_waypoints`` and ``plan(start, goal, scenes, eps, steps)``
+    planner : Planner (:func:`bflightning.planners.load`)
     tasks : EvalTasks
     steps : sequence of int >= 1
     candidates : int, K per task (default 40)
@@ -360,7 +250,8 @@ def evaluate_planner(
     n_boot : int, bootstrap resamples
     progress : bool, a tqdm bar on stderr
     margin : float, the point mass's radius
-    planner_kwargs : dict, extra keywords for ``planner.plan`` (e.g. ``omega``)
+    planner_kwargs : dict, settings overrides (``planner.with_settings(**planner_kwargs)``,
+        e.g. ``omega``)
     repair_steps : int >= 0, default 0; when > 0, also report rows ``"<name>+repair"`` for the same
         candidates after :func:`repair` (their ``time_s`` includes planning and repair); the pure
         planner's rows are unchanged
@@ -378,7 +269,8 @@ def evaluate_planner(
         raise ValueError(f"steps must be a non-empty list of integers >= 1, got {steps}")
     T = len(tasks.starts)
     N = int(planner.n_waypoints)
-    kw = dict(planner_kwargs or {})
+    if planner_kwargs:
+        planner = planner.with_settings(**planner_kwargs)
     variants = [(s, False) for s in steps] + [(s, True) for s in steps if int(repair_steps) > 0]
     per = {v: [] for v in variants}
     times = {v: [] for v in variants}
@@ -396,7 +288,6 @@ def evaluate_planner(
             [tasks.scenes[0]],
             task_noise(seed, 0, candidates, N),
             s,
-            **kw,
         )
     for i in range(T):
         start = torch.as_tensor(tasks.starts[i : i + 1], dtype=torch.float64)
@@ -404,7 +295,7 @@ def evaluate_planner(
         eps = task_noise(seed, i, candidates, N)
         for s in steps:
             t0 = time.perf_counter()
-            x = planner.plan(start, goal, [tasks.scenes[i]], eps, s, **kw)
+            x = planner.plan(start, goal, [tasks.scenes[i]], eps, s)
             t_plan = time.perf_counter() - t0
             outs = [(False, x, t_plan)]
             if int(repair_steps) > 0:
@@ -469,7 +360,8 @@ def repair(
     clearance: float = 0.02,
 ):
     """Cheap repair of near-valid candidates: ``steps`` projected gradient steps on the scene's
-    signed-distance hinge (:func:`bflightning.diffusion.guide` without smoothness), each
+    signed-distance hinge (:func:`bflightning.planners.diffusion.guide` on
+    :func:`bflightning.tasks.collision_cost`), each
     waypoint moving at most ``max_step`` per step, end waypoints fixed.
 
     Parameters
@@ -482,23 +374,16 @@ def repair(
     -------
     (B, K, N, 2) float64 tensor, world frame
     """
-    from bflightning import canon
-    from bflightning.diffusion import guide
-
     x_canon = canon.canonicalize(x_world.double(), start, goal)
-    y = guide(
-        x_canon,
-        start,
-        goal,
-        list(scenes),
-        collision_weight=1.0,
-        smooth_weight=0.0,
-        guide_steps=int(steps),
-        lr=1.0,
-        max_step=float(max_step),
-        margin=margin,
-        clearance=clearance,
-    )
+    with torch.inference_mode(False):
+        fs, fg = start.detach().clone().double(), goal.detach().clone().double()
+    scenes = list(scenes)
+
+    def cost(x):
+        xw = canon.decanonicalize(x, fs, fg)
+        return 1.0 * collision_cost(xw, scenes, margin=margin, clearance=clearance)
+
+    y = guide(x_canon, cost, guide_steps=int(steps), lr=1.0, max_step=float(max_step))
     out = canon.decanonicalize(y, start, goal)
     out[..., 0, :], out[..., -1, :] = x_world[..., 0, :].double(), x_world[..., -1, :].double()
     return out
@@ -550,7 +435,7 @@ def draw_flow_steps(
 
     Parameters
     ----------
-    planner : FlowPlanner with a bridge prior (the path comes from :func:`bflightning.sampler.plan`)
+    planner : FlowPlanner of a canonicalized 2D bridge-prior checkpoint
     scene : Scene2D; start, goal : (2,) float arrays, world frame
     path : PNG file to write
     steps, candidates, seed : Euler steps, K, seed of the noise
@@ -566,35 +451,19 @@ def draw_flow_steps(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from bflightning import sampler
-    from bflightning.scene import canonical_map, canonical_signed_distance
+    from bflightning.scene import canonical_signed_distance
 
-    s = planner.settings
-    if (not isinstance(planner, FlowPlanner) or s.get("prior", "bridge") != "bridge"
-            or not s.get("canonicalize", True)):
+    if (not isinstance(planner, FlowPlanner) or planner.settings.prior != "bridge"
+            or not getattr(planner.space, "canonicalize", False) or planner.space.kind != "planar"):
         raise ValueError(
-            "--figure needs a canonicalized bridge-prior checkpoint (it draws the canonical frame)"
+            "--figure needs a canonicalized 2D bridge-prior checkpoint (it draws the canonical frame)"
         )
-    size, res = float(s.get("map_size", 3.0)), int(s.get("map_resolution", 64))
-    ch = tuple(s.get("map_channels", ("occupancy", "sdf")))
+    size = planner.space.map_size
     st = torch.as_tensor(np.asarray(start, dtype=np.float64))[None]
     gl = torch.as_tensor(np.asarray(goal, dtype=np.float64))[None]
     eps = task_noise(seed, 0, candidates, planner.n_waypoints)
-    kw = dict(
-        sigma=float(s.get("sigma", 0.5)),
-        steps=int(steps),
-        omega=s.get("omega"),
-        scenes=[scene],
-        map_size=size,
-        map_resolution=res,
-        pin_endpoints=bool(s.get("pin_endpoints", False)),
-        return_path=True,
-        map_fn=lambda sc, a, b: canonical_map(sc, a, b, size=size, resolution=res, channels=ch),
-    )
-    world = sampler.plan(planner.net.field, st, gl, eps, frame="world", **kw)[
-        :, 0
-    ].numpy()  # (S+1, K, N, 2)
-    canon_path = sampler.plan(planner.net.field, st, gl, eps, frame="canon", **kw)[:, 0].numpy()
+    world = planner.path(st, gl, [scene], eps, int(steps))[:, 0].numpy()  # (S+1, K, N, 2)
+    canon_path = planner.path(st, gl, [scene], eps, int(steps), frame="net")[:, 0].numpy()
     valid = metrics.evaluate(world[-1], scene, margin=margin, start=start, goal=goal).valid
     sdf_c = canonical_signed_distance(scene, st[0], gl[0], size=size, resolution=256).numpy()
     d = float(np.hypot(*(np.asarray(goal) - np.asarray(start))))

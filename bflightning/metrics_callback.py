@@ -1,8 +1,8 @@
 """``PlanningMetricsCallback``: log planning metrics of the current planner at validation time.
 
-A plug-in for any Lightning Trainer whose LightningModule exposes ``planner_net`` (a
-:class:`~bflightning.nets.PlannerNet`) and ``planner_settings()`` (as
-:class:`~bflightning.module.BridgeFlowModule` does). It plans a fixed set of tasks with fixed
+A plug-in for any Lightning Trainer whose LightningModule exposes ``planner()`` (a
+:class:`~bflightning.planners.Planner` of its planning weights and settings, as
+:class:`~bflightning.module.BridgeFlowModule` does; 2D tasks). It plans a fixed set of tasks with fixed
 noise (so successive values are comparable), scores them with :func:`bfref.metrics.evaluate` and
 logs ``<prefix>/success_rate``, ``<prefix>/valid_rate``, ``<prefix>/collision_intensity`` and
 ``<prefix>/path_length``; every result is also kept in ``callback.history``.
@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 from lightning.pytorch.callbacks import Callback
+
+from bfref import metrics
 
 __all__ = ["PlanningMetricsCallback"]
 
@@ -85,24 +87,21 @@ class PlanningMetricsCallback(Callback):
 
     def compute(self, pl_module, trainer=None) -> dict:
         """Plan the tasks with ``pl_module``'s planner and return the summary as a dict."""
-        from bflightning.network import plan_with_net
-        from bfref import metrics
-
         scenes, starts, goals = self._resolve(trainer)
-        p = pl_module.planner_settings()
-        net = pl_module.planner_net
+        planner = pl_module.planner()  # the module's planning weights and settings
+        if self.omega is not None:
+            planner = planner.with_settings(omega=self.omega)
+        net = planner.net
         g = torch.Generator().manual_seed(self.seed)
-        eps = torch.randn(len(scenes), self.candidates, net.n_waypoints, 2, generator=g, dtype=torch.float64)
+        eps = torch.randn(len(scenes), self.candidates, planner.n_waypoints, planner.d, generator=g,
+                          dtype=torch.float64)
         was_training = net.training
         net.eval()
-        with torch.no_grad():
-            x = plan_with_net(net, torch.as_tensor(starts), torch.as_tensor(goals), eps, scenes,
-                              sigma=p["sigma"], steps=p["steps"] if self.steps is None else self.steps,
-                              omega=p["omega"] if self.omega is None else self.omega,
-                              pin_endpoints=p["pin_endpoints"], prior_kind=p["prior"],
-                              map_channels=p["map_channels"], map_size=p["map_size"],
-                              map_resolution=p["map_resolution"]).cpu().numpy()
-        net.train(was_training)
+        try:
+            x = planner.plan(torch.as_tensor(starts), torch.as_tensor(goals), scenes, eps,
+                             self.steps).cpu().numpy()
+        finally:
+            net.train(was_training)
         res = [metrics.evaluate(x[b], scenes[b], start=starts[b], goal=goals[b]) for b in range(len(scenes))]
         s = metrics.summarize(res)
         return {"success_rate": s.success_rate, "valid_rate": s.valid_rate,

@@ -27,19 +27,19 @@ from __future__ import annotations
 
 import copy
 import math
+from pathlib import Path
 
 import numpy as np
 import torch
 from lightning.pytorch import LightningModule
 
-from bflightning import canon, coupling, flow, frames, prior
+from bflightning import canon, coupling, flow, frames, planners, prior
 from bflightning.nets import MAP_MODES, PlannerNet
-from bflightning.network import plan_with_net
+from bflightning.planners.settings import PRIORS
 
-__all__ = ["BridgeFlowModule", "OT_MODES", "PRIORS", "plan_with_net"]
+__all__ = ["BridgeFlowModule", "OT_MODES", "PRIORS"]
 
 OT_MODES = ("context", "global", "none")
-PRIORS = ("bridge", "gaussian")
 
 
 def frame_batch(x1_world, start, goal, canonicalize: bool = True):
@@ -175,14 +175,13 @@ class BridgeFlowModule(LightningModule):
                 "map_width": int(h.map_width), "cond_dim": int(h.cond_dim),
                 "endpoint_cond": not bool(h.canonicalize)}
 
-    def planner_settings(self) -> dict:
-        """What a planner needs besides the weights (stored in the exported checkpoint)."""
-        h = self.hparams
-        return {"sigma": float(h.sigma), "prior": str(h.prior), "pin_endpoints": bool(h.pin_endpoints or h.val_pin_endpoints),
-                "map_channels": [str(c) for c in h.map_channels], "map_size": float(h.map_size),
-                "map_resolution": int(h.map_resolution), "steps": int(h.val_steps),
-                "omega": None if h.val_omega is None else float(h.val_omega),
-                "canonicalize": bool(h.canonicalize)}
+    def planner(self) -> planners.Planner:
+        """The planner of the planning weights (EMA when enabled) and the validation settings
+        (``val_steps``, ``val_omega``, ``pin_endpoints or val_pin_endpoints``)."""
+        return planners.planner_from_hparams(self.hparams, self.planner_net)
+
+    def on_save_checkpoint(self, checkpoint) -> None:
+        checkpoint["planner"] = planners.spec(self.planner())
 
     @property
     def planner_net(self) -> PlannerNet:
@@ -281,34 +280,7 @@ class BridgeFlowModule(LightningModule):
         sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
-    # -- planning and validation ---------------------------------------------------------------
-    def plan(self, start, goal, scenes, eps, *, steps=None, omega="default",
-             net: PlannerNet | None = None, pin_endpoints: bool | None = None):
-        """Plan a batch of tasks with the planning weights (EMA when enabled).
-
-        Parameters
-        ----------
-        start, goal : (B, 2) float64 tensors, world frame
-        scenes : list of B Scene2D
-        eps : (B, K, N, 2) tensor, standard normal noise, canonical frame
-        steps : int, default ``val_steps``; omega : float or None, default ``val_omega``
-        pin_endpoints : bool, default the planner setting (``pin_endpoints or val_pin_endpoints``)
-
-        Returns
-        -------
-        x_world : (B, K, N, 2) float64 tensor, world frame
-        """
-        h = self.hparams
-        net = self.planner_net if net is None else net
-        steps = int(h.val_steps) if steps is None else int(steps)
-        omega = h.val_omega if omega == "default" else omega
-        pin = bool(h.pin_endpoints or h.val_pin_endpoints) if pin_endpoints is None else bool(pin_endpoints)
-        return plan_with_net(net, start, goal, eps, scenes, sigma=float(h.sigma), steps=steps,
-                             omega=omega, pin_endpoints=pin, prior_kind=h.prior,
-                             map_channels=h.map_channels, map_size=float(h.map_size),
-                             map_resolution=int(h.map_resolution),
-                             canonicalize=bool(h.canonicalize))
-
+    # -- validation ------------------------------------------------------------------------------
     def validation_step(self, batch, batch_idx):
         from bfref import metrics
 
@@ -317,11 +289,11 @@ class BridgeFlowModule(LightningModule):
         B = start.shape[0]
         g = torch.Generator(device="cpu").manual_seed(int(h.val_seed) * 100_003 + batch_idx)
         eps = torch.randn(B, int(h.val_candidates), int(h.n_waypoints), 2, generator=g).to(self.device)
-        with torch.no_grad():
-            x = self.plan(start, goal, batch["scenes"], eps).double().cpu().numpy()
-            k_raw = min(8, int(h.val_candidates))
-            raw = self.plan(start, goal, batch["scenes"], eps[:, :k_raw],
-                            pin_endpoints=False).double().cpu().numpy()
+        planner = self.planner()
+        x = planner.plan(start, goal, batch["scenes"], eps).cpu().numpy()
+        k_raw = min(8, int(h.val_candidates))
+        raw = planner.with_settings(pin_endpoints=False) if planner.method == "flow" else planner
+        raw = raw.plan(start, goal, batch["scenes"], eps[:, :k_raw]).cpu().numpy()
         s, gl = start.cpu().numpy(), goal.cpu().numpy()
         for b in range(B):
             m = metrics.evaluate(x[b], batch["scenes"][b], start=s[b], goal=gl[b])
@@ -348,12 +320,8 @@ class BridgeFlowModule(LightningModule):
                      batch_size=len(rows))
 
     def on_fit_end(self):
-        from pathlib import Path
-
-        from bflightning.checkpoint import save_planner
-
         if self.trainer is None or not self.trainer.is_global_zero:
             return
         root = Path(self.trainer.log_dir or self.trainer.default_root_dir)
-        save_planner(self, root / "planner.pt",
-                     info={"global_step": int(self.global_step)})
+        planners.save(self.planner(), root / "planner.pt",
+                      info={"global_step": int(self.global_step)})

@@ -83,7 +83,7 @@ def test_random_planners_share_one_architecture():
     shapes = {tuple((k, tuple(v.shape)) for k, v in p.net.state_dict().items()) for p in planners}
     assert len(shapes) == 1
     assert [p.name for p in planners] == ["bridgeflow", "flowmp", "mpd", "mpd-prior"]
-    assert planners[2].settings["guidance"] is not None and planners[3].settings["guidance"] is None
+    assert planners[2].settings.guidance is not None and planners[3].settings.guidance is None
 
 
 def test_markdown_names_random_init(result):
@@ -96,13 +96,13 @@ def test_markdown_names_random_init(result):
 
 
 def test_bf_bench_command_on_the_tiny_tier(capsys, tmp_path):
-    from bflightning.checkpoint import save_planner
+    from bflightning import planners
     from bflightning.module import BridgeFlowModule
     from cli.main import main
 
     torch.set_num_threads(1)
     m = BridgeFlowModule(**{k: v for k, v in SMALL_NET.items()}, ema_decay=0.0)
-    ckpt = save_planner(m, tmp_path / "bf.pt")
+    ckpt = planners.save(m.planner(), tmp_path / "bf.pt")
     main(
         [
             "bench",

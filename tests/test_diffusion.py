@@ -13,15 +13,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bflightning import canon
-from bflightning.diffusion import (
-    alphas_cumprod,
-    collision_cost,
-    ddim_sample,
-    ddim_timesteps,
-    guide,
-    inpaint_endpoints,
-    smoothness_cost,
-)
+from bflightning.planners import DiffusionPlanner, DiffusionSettings
+from bflightning.planners.diffusion import alphas_cumprod, ddim_timesteps, guide
+from bflightning.tasks import PlanarSpace, collision_cost, inpaint, smoothness_cost
 from bfref.scene import Scene2D
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -81,6 +75,12 @@ class OracleNet(torch.nn.Module):
         return (x - torch.sqrt(a) * x0) / torch.sqrt(1 - a)
 
 
+def _oracle_planner(net, **settings):
+    """A DiffusionPlanner on an oracle network: T = 50 cosine steps, no cost guidance."""
+    kw = {"diffusion_steps": 50, "guidance": None, **settings}
+    return DiffusionPlanner(PlanarSpace(map_resolution=16), net, DiffusionSettings(**kw))
+
+
 @pytest.mark.parametrize("steps", [1, 5, 15])
 @pytest.mark.parametrize("omega", [None, 1.5])
 def test_ddim_with_oracle_recovers_the_clean_trajectory(steps, omega):
@@ -94,16 +94,8 @@ def test_ddim_with_oracle_recovers_the_clean_trajectory(steps, omega):
     x0[:, 1, :, 1] *= -1.0
     abar = alphas_cumprod(50, "cosine")
     eps = torch.randn(1, K, N, 2, generator=g, dtype=torch.float64)
-    out = ddim_sample(
-        OracleNet(x0, abar),
-        start,
-        goal,
-        eps,
-        [SCENE],
-        steps=steps,
-        abar=abar,
-        omega=omega,
-        map_resolution=16,
+    out = _oracle_planner(OracleNet(x0, abar), steps=steps, omega=omega).plan(
+        start, goal, [SCENE], eps
     )
     torch.testing.assert_close(out, canon.decanonicalize(x0, start, goal), atol=1e-9, rtol=0)
     torch.testing.assert_close(out[0, :, 0], start.expand(K, 2), atol=1e-12, rtol=0)
@@ -113,7 +105,8 @@ def test_ddim_with_oracle_recovers_the_clean_trajectory(steps, omega):
 def test_inpaint_sets_endpoints_exactly_and_keeps_interior():
     x = torch.randn(2, 3, 8, 2, dtype=torch.float64)
     d = torch.tensor([1.25, 2.5], dtype=torch.float64)
-    y = inpaint_endpoints(x, d)
+    z = torch.zeros_like(d)
+    y = inpaint(x, torch.stack([z, z], -1), torch.stack([d, z], -1))
     assert torch.equal(y[:, :, 0], torch.zeros(2, 3, 2, dtype=torch.float64))
     assert torch.equal(y[:, :, -1, 0], d[:, None].expand(2, 3))
     assert torch.equal(y[:, :, -1, 1], torch.zeros(2, 3, dtype=torch.float64))
@@ -137,13 +130,17 @@ def test_guidance_lowers_the_collision_cost_keeps_endpoints_and_clips_steps():
     d = 1.6
     s = torch.linspace(0, 1, 32, dtype=torch.float64)
     x = torch.stack([d * s, torch.zeros_like(s)], -1)[None, None]  # straight through the circle
-    kw = dict(collision_weight=1.0, smooth_weight=0.0, lr=1.0, max_step=0.01)
-    y = guide(x, start, goal, [SCENE], guide_steps=5, **kw)
+    kw = dict(lr=1.0, max_step=0.01)
+
+    def cost(x):
+        return collision_cost(canon.decanonicalize(x, start, goal), [SCENE])
+
+    y = guide(x, cost, guide_steps=5, **kw)
     before = collision_cost(canon.decanonicalize(x, start, goal), [SCENE]).item()
     after = collision_cost(canon.decanonicalize(y, start, goal), [SCENE]).item()
     assert after < before
     assert torch.equal(y[..., 0, :], x[..., 0, :]) and torch.equal(y[..., -1, :], x[..., -1, :])
-    one = guide(x, start, goal, [SCENE], guide_steps=1, **kw)
+    one = guide(x, cost, guide_steps=1, **kw)
     assert torch.linalg.vector_norm(one - x, dim=-1).max().item() <= 0.01 + 1e-12
 
 
@@ -169,10 +166,8 @@ def _tiny_module(**kw):
 def test_training_fits_validates_and_checkpoints_round_trip(tmp_path):
     from lightning.pytorch import Trainer
 
-    from bflightning.checkpoint import save_planner
+    from bflightning import planners
     from bflightning.datamodule import PlannerDataModule
-    from bflightning.diffusion import DiffusionPlanner, load_diffusion
-    from bflightning.evaluation import load_method
 
     torch.set_num_threads(1)
     m = _tiny_module()
@@ -204,21 +199,20 @@ def test_training_fits_validates_and_checkpoints_round_trip(tmp_path):
     np.testing.assert_allclose(metrics["val/endpoint_error"], 0.0, atol=1e-6)  # in-painted
     ckpt = tmp_path / "mpd.ckpt"
     tr.save_checkpoint(ckpt)
-    p = load_diffusion(ckpt)
-    assert (
-        isinstance(p, DiffusionPlanner) and p.name == "mpd" and p.settings["diffusion_steps"] == 20
-    )
+    p = planners.load(ckpt)
+    assert isinstance(p, DiffusionPlanner) and p.name == "mpd" and p.settings.diffusion_steps == 20
     for a, b in zip(p.net.state_dict().values(), m.planner_net.state_dict().values(), strict=True):
         assert torch.equal(a, b)
-    save_planner(m, tmp_path / "planner.pt")
-    q = load_method(tmp_path / "planner.pt")
-    assert isinstance(q, DiffusionPlanner) and q.settings["guidance"] is not None
-    assert load_method(ckpt, name="x").name == "x"
+    planners.save(m.planner(), tmp_path / "planner.pt")
+    q = planners.load(tmp_path / "planner.pt")
+    assert isinstance(q, DiffusionPlanner) and q.settings.guidance is not None
+    assert q.settings == p.settings == m.planner().settings
+    assert planners.load(ckpt, name="x").name == "x"
 
 
 def test_mpd_prior_has_no_guidance():
-    m = _tiny_module(cost_guidance=False)
-    assert m.planner_settings()["guidance"] is None and m.guidance_settings() is None
+    p = _tiny_module(cost_guidance=False).planner()
+    assert p.settings.guidance is None and p.name == "mpd-prior"
 
 
 def test_bad_settings_are_one_line_errors():
@@ -284,8 +278,6 @@ def test_clip_denoised_keeps_a_small_noise_error_small(steps):
     """abar[T-1] = 2.4e-7: without the clip of x0_hat the first DDIM step multiplies a noise error
     of 0.05 by ~200-800 in the state (an oracle recovers later; a network, far off its training
     distribution, would not); with the clip the first state stays near the error-free one."""
-    from bflightning.diffusion import clip_to_window
-
     start = torch.tensor([[-0.7, -0.6]], dtype=torch.float64)
     goal = torch.tensor([[0.6, 0.7]], dtype=torch.float64)
     d = float(torch.linalg.vector_norm(goal - start))
@@ -298,13 +290,14 @@ def test_clip_denoised_keeps_a_small_noise_error_small(steps):
     err = 0.05 * torch.randn(1, K, N, 2, generator=g, dtype=torch.float64)
     out = {}
     for clip in (True, False):
-        kw = dict(steps=steps, abar=abar, map_resolution=16, clip_denoised=clip, return_path=True)
-        exact = ddim_sample(OracleNet(x0, abar), start, goal, eps, [SCENE], **kw)
-        noisy = ddim_sample(_NoisyOracle(x0, abar, err), start, goal, eps, [SCENE], **kw)
+        kw = dict(diffusion_steps=100, steps=steps, clip_x0=clip)
+        exact = _oracle_planner(OracleNet(x0, abar), **kw).path(start, goal, [SCENE], eps)
+        noisy = _oracle_planner(_NoisyOracle(x0, abar, err), **kw).path(start, goal, [SCENE], eps)
         out[clip] = float((noisy[1] - exact[1]).abs().max())
     # with the clip the first state is off by at most sqrt(abar_prev) x the window (3): 1.14 at
     # 5 steps, 0.33 at 15; without it by ~100x more
     assert out[True] < 1.2 and out[False] > 20 * out[True], out
     x = torch.tensor([[[[-3.0, 2.0], [0.5, -0.1], [9.0, -9.0]]]], dtype=torch.float64)
-    c = clip_to_window(x, torch.tensor([1.0]), 3.0)
+    task = PlanarSpace().task(torch.tensor([[0.0, 0.0]]), torch.tensor([[1.0, 0.0]]))
+    c = PlanarSpace().clip_x0(x, task)
     assert c.tolist() == [[[[-1.0, 1.5], [0.5, -0.1], [2.0, -1.5]]]]

@@ -39,7 +39,7 @@ def data():
 
 @pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory):
-    from bflightning.checkpoint import save_planner
+    from bflightning import planners
     from bflightning.module import BridgeFlowModule
 
     m = BridgeFlowModule(
@@ -51,8 +51,8 @@ def tiny_checkpoint(tmp_path_factory):
         map_resolution=16,
         ema_decay=0.0,
     )
-    return save_planner(
-        m, tmp_path_factory.mktemp("ckpt") / "tiny.pt", info={"note": "random init"}
+    return planners.save(
+        m.planner(), tmp_path_factory.mktemp("ckpt") / "tiny.pt", info={"note": "random init"}
     )
 
 
@@ -344,13 +344,14 @@ def test_evaltasks_fields():
 
 
 def test_bf_evaluate_unguided_mpd_prior_from_one_checkpoint(tmp_path, capsys):
-    from bflightning.checkpoint import save_planner
+    from bflightning import planners
     from bflightning.diffusion import DiffusionModule
     from cli.main import main
 
     torch.manual_seed(0)
-    path = save_planner(DiffusionModule(base_width=8, map_features=4, map_width=8, cond_dim=16,
-                                        canonicalize=False, ema_decay=0.0), tmp_path / "mpd.pt")
+    module = DiffusionModule(base_width=8, map_features=4, map_width=8, cond_dim=16,
+                             canonicalize=False, ema_decay=0.0)
+    path = planners.save(module.planner(), tmp_path / "mpd.pt")
     common = ["evaluate", "--data", str(TINY), "--steps", "2", "--candidates", "3", "--tasks", "2",
               "--split", "train", "--bootstrap", "20", "--quiet"]
     main(common + ["--checkpoint", f"mpd={path}", "--checkpoint", f"mpd-prior={path}",
@@ -358,11 +359,9 @@ def test_bf_evaluate_unguided_mpd_prior_from_one_checkpoint(tmp_path, capsys):
     rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)}
     assert set(rows) == {"mpd", "mpd-prior"}
     # the same weights and noise: only the cost guidance differs, and it moves the waypoints
-    from bflightning.evaluation import load_method, without_guidance
-
-    guided = load_method(path)
-    plain = without_guidance(guided)
-    assert plain.settings["guidance"] is None and guided.settings["guidance"] is not None
+    guided = planners.load(path)
+    plain = guided.with_settings(guidance=None)
+    assert plain.settings.guidance is None and guided.settings.guidance is not None
     data = load_dataset(TINY)
     sc = data.scenes[0]
     start = torch.tensor([[-0.8, -0.8]], dtype=torch.float64)
@@ -370,8 +369,9 @@ def test_bf_evaluate_unguided_mpd_prior_from_one_checkpoint(tmp_path, capsys):
     eps = torch.randn(1, 3, 64, 2, generator=torch.Generator().manual_seed(0))
     a, b = guided.plan(start, goal, [sc], eps, 2), plain.plan(start, goal, [sc], eps, 2)
     assert (a - b).abs().max() > 1e-4
-    with pytest.raises(ValueError, match="not a diffusion planner"):
-        without_guidance(type("FlowLike", (), {"name": "x", "settings": {"sigma": 0.5}})())
+    flow = planners.FlowPlanner(guided.space, guided.net, planners.FlowSettings())
+    with pytest.raises(ValueError, match="unknown FlowSettings key"):  # a flow has no guidance
+        flow.with_settings(guidance=None)
     with pytest.raises(SystemExit) as exc:
         main(common + ["--checkpoint", f"mpd={path}", "--unguided", "nope"])
     assert exc.value.code == 2 and "--unguided nope" in capsys.readouterr().err

@@ -85,14 +85,14 @@ def test_fast_dev_run_every_config(path, tmp_path):
     run_cli(_dev_args(path, tmp_path))
     written = list(tmp_path.rglob("planner.pt"))
     assert written, "the exported planner is written at the end of fit"
-    from bflightning.checkpoint import load_planner
+    from bflightning.planners import load
 
-    net, hp = load_planner(written[0])
-    assert hp["planner"]["map_channels"] == ["occupancy", "sdf"]
+    p = load(written[0])
+    assert p.space.map_channels == ("occupancy", "sdf")
     # the frame is a data setting linked into the model, and it reaches the exported planner
     world = path in BASELINES
-    assert hp["planner"]["canonicalize"] is (not world) and net.endpoint_cond is world
-    assert (hp["planner"].get("method") == "diffusion") is (path.name == "mpd.yaml")
+    assert p.space.canonicalize is (not world) and p.net.endpoint_cond is world
+    assert (p.method == "diffusion") is (path.name == "mpd.yaml")
 
 
 def test_unknown_key_is_one_line_error(capsys):
@@ -121,7 +121,7 @@ def test_bad_value_is_one_line_error(capsys):
 def test_fit_overwrites_config_and_resumes(tmp_path):
     import torch
 
-    from bflightning.checkpoint import load_planner
+    from bflightning.planners import load
 
     base = ["--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--data.path", str(TINY),
             "--trainer.default_root_dir", str(tmp_path), "--trainer.logger", "false",
@@ -136,7 +136,6 @@ def test_fit_overwrites_config_and_resumes(tmp_path):
     run_cli(base + ["--trainer.max_steps", "4", "--ckpt_path", str(last)])
     ckpt = torch.load(last, weights_only=True)
     assert ckpt["global_step"] == 4
-    net, hp = load_planner(last)  # a Lightning checkpoint loads without any config file
-    assert hp["info"]["global_step"] == 4 and hp["info"]["weights"] == "net_ema"
-    _, hp2 = load_planner(tmp_path / "planner.pt")
-    assert hp2["info"]["global_step"] == 4
+    p = load(last)  # a Lightning checkpoint loads without any config file
+    assert p.info["global_step"] == 4 and p.info["weights"] == "net_ema"
+    assert load(tmp_path / "planner.pt").info["global_step"] == 4

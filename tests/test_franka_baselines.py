@@ -15,23 +15,14 @@ from bflightning.franka.datamodule import (
     franka_canonical_maps,
     franka_world_maps,
 )
-from bflightning.franka.diffusion import (
-    FrankaDiffusionModule,
-    ddim_joint,
-    guide_joint,
-    joint_abar,
-    joint_limit_cost,
-)
-from bflightning.franka.module import (
-    Q1_LOWER,
-    Q1_UPPER,
-    FrankaModule,
-    evaluate_planner,
-    fit_cli,
-    load_franka_planner,
-    plan_joint,
-)
+from bflightning import planners
+from bflightning.franka.diffusion import FrankaDiffusionModule
+from bflightning.franka.evaluation import evaluate_planner
+from bflightning.franka.module import FrankaModule, fit_cli
 from bflightning.nets import FrankaNet
+from bflightning.planners import DiffusionPlanner, DiffusionSettings, FlowPlanner, FlowSettings
+from bflightning.planners.diffusion import guide
+from bflightning.tasks import JointSpace, joint_limit_cost
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "franka-tiny"
@@ -82,40 +73,23 @@ def _tiny_batch(map_frame: str, M: int = 4):
 def _plan_flow(net, scene, qs, qg, eps, canonicalize):
     fn = franka_canonical_maps if canonicalize else franka_world_maps
     m = fn([scene], np.array([0]), qs[None])
-    return plan_joint(
-        net,
-        torch.from_numpy(qs[None]),
-        torch.from_numpy(qg[None]),
-        eps,
-        torch.from_numpy(m),
-        sigma=0.3,
-        steps=3,
-        prior="gaussian",
-        canonicalize=canonicalize,
-    )
+    p = FlowPlanner(JointSpace(canonicalize=canonicalize), net,
+                    FlowSettings(prior="gaussian", sigma=0.3, steps=3))
+    return p.plan(torch.from_numpy(qs[None]), torch.from_numpy(qg[None]), None, eps,
+                  maps=torch.from_numpy(m))
 
 
 def _plan_ddim(net, scene, qs, qg, eps, canonicalize, guided=True):
     fn = franka_canonical_maps if canonicalize else franka_world_maps
     m = fn([scene], np.array([0]), qs[None])
-    st = {"diffusion_steps": 20, "beta_schedule": "cosine"}
     # the joint-limit guidance uses the robot's fixed limits: it breaks the symmetry on its own
-    guidance = FrankaDiffusionModule(**SMALL_NET).guidance_settings() if guided else None
     # (the x0 clip uses the fixed limits too; the normalisation is symmetric for joint 1)
-    mod = FrankaDiffusionModule(**SMALL_NET)
-    return ddim_joint(
-        net,
-        torch.from_numpy(qs[None]),
-        torch.from_numpy(qg[None]),
-        eps,
-        torch.from_numpy(m),
-        steps=4,
-        abar=joint_abar(st),
-        guidance=guidance,
-        canonicalize=canonicalize,
-        x0_clip=mod.x0_clip() if guided else None,
-        state_scale=mod.state_scale(),
-    )
+    mod = FrankaDiffusionModule(diffusion_steps=20, canonicalize=canonicalize, **SMALL_NET)
+    p = planners.planner_from_hparams(mod.hparams, net)
+    if not guided:
+        p = p.with_settings(guidance=None, clip_x0=False)
+    return p.plan(torch.from_numpy(qs[None]), torch.from_numpy(qg[None]), None, eps, 4,
+                  maps=torch.from_numpy(m))
 
 
 # -- frames ------------------------------------------------------------------------------------
@@ -178,9 +152,8 @@ def test_flow_batch_world_frame_gaussian_prior_no_ot():
     # the network sees the world start and goal, the robot's fixed joint-1 interval
     np.testing.assert_array_equal(fb["start_canon"].numpy(), batch["start"].float().numpy())
     np.testing.assert_array_equal(fb["goal_canon"].numpy(), batch["goal"].float().numpy())
-    np.testing.assert_allclose(
-        fb["limits_canon"].numpy(), np.tile([Q1_LOWER, Q1_UPPER], (B, 1)), atol=1e-6
-    )
+    q1 = (JointSpace().lower[0], JointSpace().upper[0])
+    np.testing.assert_allclose(fb["limits_canon"].numpy(), np.tile(q1, (B, 1)), atol=1e-6)
     assert fb["ot_cost_after"] == fb["ot_cost_before"]
     # x0 = eps with the world start and goal in-painted; x1 = the raw (world) experts
     x0 = fb["xt"] - fb["t"][..., None, None] * fb["ut"]
@@ -225,9 +198,8 @@ def test_joint_limit_guidance_moves_violations_inside_and_keeps_ends():
     x = x[None, None].clone()
     x[0, 0, 5, 3] = float(hi[3]) + 0.3  # joint 4 past its upper limit
     before = float(joint_limit_cost(x, lo, hi))
-    y = guide_joint(
-        x, lo, hi, limit_weight=10.0, smooth_weight=0.0, guide_steps=5, lr=0.05, max_step=0.1
-    )
+    y = guide(x, lambda q: 10.0 * joint_limit_cost(q, lo, hi), guide_steps=5, lr=0.05,
+              max_step=0.1)
     assert float(joint_limit_cost(y, lo, hi)) < before
     assert torch.equal(y[..., 0, :], x[..., 0, :]) and torch.equal(y[..., -1, :], x[..., -1, :])
     assert float((y - x).norm(dim=-1).max()) <= 5 * 0.1 + 1e-12  # clipped steps
@@ -237,10 +209,10 @@ def test_joint_limit_guidance_moves_violations_inside_and_keeps_ends():
 def test_default_module_is_the_canonical_bridge_planner():
     m = FrankaModule(**SMALL_NET)
     assert m.hparams.prior == "bridge" and m.hparams.canonicalize is True
-    st = m.planner_settings()
-    assert (st["method"], st["prior"], st["canonicalize"]) == ("flow", "bridge", True)
-    _, shipped = load_franka_planner(ROOT / "fixtures" / "checkpoints" / "franka-small.pt")
-    assert (shipped["method"], shipped["prior"], shipped["canonicalize"]) == (
+    p = m.planner()
+    assert (p.method, p.settings.prior, p.space.canonicalize) == ("flow", "bridge", True)
+    shipped = planners.load(ROOT / "fixtures" / "checkpoints" / "franka-small.pt")
+    assert (shipped.method, shipped.settings.prior, shipped.space.canonicalize) == (
         "flow",
         "bridge",
         True,
@@ -295,7 +267,7 @@ def test_baseline_config_fast_dev_run_exports_and_evaluates(
         assert 0.0 <= float(metrics[k]) <= 1.0
     (ck,) = tmp_path.rglob("franka-planner.pt")
     raw = torch.load(ck, weights_only=True)
-    assert raw["planner"]["method"] == method and raw["planner"]["canonicalize"] is False
+    assert raw["settings"]["method"] == method and raw["space"]["canonicalize"] is False
     rows = evaluate_planner(ck, TINY, tasks_per_pair=1, candidates=2, pairs=["AB", "BC"], steps=2)
     assert [r["pair"] for r in rows] == ["AB", "BC"]
     for r in rows:
@@ -303,15 +275,14 @@ def test_baseline_config_fast_dev_run_exports_and_evaluates(
 
 
 def test_diffusion_module_round_trips_through_a_lightning_checkpoint(tmp_path):
-    from bflightning.franka.module import planner_from_lightning_checkpoint
-
     m = FrankaDiffusionModule(ema_decay=0.9, cost_guidance=False, **SMALL_NET)
     assert "sigma" not in m.hparams and "prior" not in m.hparams
     raw = {"hyper_parameters": dict(m.hparams), "state_dict": m.state_dict(), "global_step": 3}
     torch.save(raw, tmp_path / "last.ckpt")
-    out = planner_from_lightning_checkpoint(tmp_path / "last.ckpt", tmp_path / "p.pt")
-    net, st = load_franka_planner(out)
-    assert st["method"] == "diffusion" and st["guidance"] is None and st["steps"] == 15
+    out = planners.export(tmp_path / "last.ckpt", tmp_path / "p.pt")
+    p = planners.load(out)
+    assert p.method == "diffusion" and p.settings.guidance is None and p.settings.steps == 15
+    assert p.name == "mpd-prior" and p.settings == m.planner().settings
 
 
 def test_table_task_sets_and_summary_on_the_tiny_fixture(tmp_path):
@@ -344,10 +315,14 @@ def test_ddim_x0_clip_keeps_a_random_network_inside_the_joint_limits():
     net = _net()
     eps = torch.randn(1, 4, net.n_waypoints, 7, generator=torch.Generator().manual_seed(4)).double()
     m = torch.from_numpy(franka_world_maps([default_scene()], np.array([0]), Q_START[None]))
-    kw = dict(steps=4, abar=joint_abar({"diffusion_steps": 20, "beta_schedule": "cosine"}))
     q = torch.from_numpy(Q_START[None]), torch.from_numpy(Q_GOAL[None])
-    free = ddim_joint(net, *q, eps, m, **kw)
-    x = ddim_joint(net, *q, eps, m, x0_clip=[list(lim.lower), list(lim.upper)], **kw)
+
+    def ddim(clip):
+        st = DiffusionSettings(diffusion_steps=20, steps=4, guidance=None, clip_x0=clip,
+                               skip_last_step=True)
+        return DiffusionPlanner(JointSpace(canonicalize=False), net, st).plan(*q, None, eps, maps=m)
+
+    free, x = ddim(False), ddim(True)
     lo, hi = torch.tensor(lim.lower), torch.tensor(lim.upper)
     assert not bool(((free >= lo) & (free <= hi)).all())  # unclipped: a random net leaves them
     assert bool(((x >= lo) & (x <= hi)).all())

@@ -9,14 +9,11 @@ import pytest
 import torch
 
 from bflightning.franka.equivariance import F32_TOL, F64_TOL, check
-from bflightning.franka.module import (
-    FrankaModule,
-    fit_cli,
-    load_franka_planner,
-    plan_joint,
-    save_franka_planner,
-)
+from bflightning import planners
+from bflightning.franka.module import FrankaModule, fit_cli
 from bflightning.nets import FrankaNet
+from bflightning.planners import FlowPlanner, FlowSettings
+from bflightning.tasks import JointSpace
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "franka-tiny"
@@ -121,12 +118,17 @@ def test_context_ot_stays_inside_each_task():
         assert torch.all(dist.min(dim=1).values < 1e-4)
 
 
-def test_plan_joint_ends_exactly_and_shapes():
+def _flow(net):
+    return FlowPlanner(JointSpace(), net, FlowSettings(sigma=0.3, steps=3))
+
+
+def test_joint_flow_planner_ends_exactly_and_shapes():
     net = _random_net(True).double()
     batch = _tiny_batch()
     B = batch["start"].shape[0]
     eps = torch.randn(B, 3, 64, 7, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
-    x = plan_joint(net, batch["start"], batch["goal"], eps, batch["map_canon"], sigma=0.3, steps=3)
+    p = _flow(net)
+    x = p.plan(batch["start"], batch["goal"], None, eps, maps=batch["map_canon"])
     assert x.shape == (B, 3, 64, 7) and x.dtype == torch.float64
     np.testing.assert_allclose(
         x[:, :, 0].numpy(), batch["start"][:, None].expand(B, 3, 7).numpy(), atol=1e-12
@@ -134,16 +136,7 @@ def test_plan_joint_ends_exactly_and_shapes():
     np.testing.assert_allclose(
         x[:, :, -1].numpy(), batch["goal"][:, None].expand(B, 3, 7).numpy(), atol=1e-12
     )
-    xc = plan_joint(
-        net,
-        batch["start"],
-        batch["goal"],
-        eps,
-        batch["map_canon"],
-        sigma=0.3,
-        steps=3,
-        frame="canon",
-    )
+    xc = p.space.to_net(x, p.task(batch["start"], batch["goal"]))
     assert torch.all(xc[:, :, 0, 0] == 0)
 
 
@@ -151,15 +144,7 @@ def test_bad_input_is_one_line_valueerror():
     net = _random_net(True)
     m = torch.zeros(1, 4, 32, 32)
     with pytest.raises(ValueError, match="shape \\(B, 7\\)"):
-        plan_joint(
-            net,
-            torch.zeros(1, 6),
-            torch.zeros(1, 6),
-            torch.zeros(1, 2, 64, 6),
-            m,
-            sigma=0.3,
-            steps=2,
-        )
+        _flow(net).space.task(torch.zeros(1, 6), torch.zeros(1, 6), maps=m)
     with pytest.raises(ValueError, match="map_canon must have shape"):
         net.encode_map(torch.zeros(1, 3, 32, 32))
     with pytest.raises(ValueError, match="limits_canon"):
@@ -172,27 +157,17 @@ def test_bad_input_is_one_line_valueerror():
 
 def test_planner_checkpoint_round_trip(tmp_path):
     m = FrankaModule(condition_on_limits=True, ema_decay=0.0, **SMALL_NET)
-    path = save_franka_planner(m, tmp_path / "p.pt")
-    net, settings = load_franka_planner(path)
+    path = planners.save(m.planner(), tmp_path / "p.pt")
+    loaded = planners.load(path)
+    assert loaded.settings == m.planner().settings and loaded.space == m.planner().space
     batch = _tiny_batch()
     B = batch["start"].shape[0]
     eps = torch.randn(B, 2, 64, 7, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
-    a = m.plan(batch["start"], batch["goal"], batch["map_canon"], eps)
-    b = plan_joint(
-        net,
-        batch["start"],
-        batch["goal"],
-        eps,
-        batch["map_canon"],
-        sigma=settings["sigma"],
-        steps=settings["steps"],
-        omega=settings["omega"],
-        q1_lower=settings["q1_lower"],
-        q1_upper=settings["q1_upper"],
-    )
+    a = m.planner().plan(batch["start"], batch["goal"], None, eps, maps=batch["map_canon"])
+    b = loaded.plan(batch["start"], batch["goal"], None, eps, maps=batch["map_canon"])
     np.testing.assert_array_equal(a.numpy(), b.numpy())
     with pytest.raises(ValueError, match="not found"):
-        load_franka_planner(tmp_path / "missing.pt")
+        planners.load(tmp_path / "missing.pt")
 
 
 # -- configs through LightningCLI in subclass mode ----------------------------------------------
@@ -227,8 +202,6 @@ def test_tiny_config_fast_dev_run(tmp_path, monkeypatch):
 
 
 def test_export_from_lightning_checkpoint_dict(tmp_path):
-    from bflightning.franka.module import planner_from_lightning_checkpoint
-
     m = FrankaModule(ema_decay=0.9, **SMALL_NET)
     with torch.no_grad():
         for p in m.net_ema.parameters():
@@ -239,17 +212,18 @@ def test_export_from_lightning_checkpoint_dict(tmp_path):
         "global_step": 7,
     }
     torch.save(raw, tmp_path / "last.ckpt")
-    out = planner_from_lightning_checkpoint(tmp_path / "last.ckpt", tmp_path / "p.pt")
-    net, _ = load_franka_planner(out)
+    out = planners.export(tmp_path / "last.ckpt", tmp_path / "p.pt", half=False)
+    net = planners.load(out).net
     for (k, a), b in zip(net.state_dict().items(), m.net_ema.state_dict().values(), strict=True):
         assert torch.equal(a, b.float()), k
     assert torch.load(out, weights_only=True)["info"]["global_step"] == 7
 
 
 def test_shipped_small_checkpoint_loads_and_is_equivariant():
-    net, settings = load_franka_planner(ROOT / "fixtures" / "checkpoints" / "franka-small.pt")
+    p = planners.load(ROOT / "fixtures" / "checkpoints" / "franka-small.pt")
+    net = p.net
     assert net.condition_on_limits and net.n_waypoints == 64
-    assert settings["map_resolution"] == net.map_resolution == 32
-    np.testing.assert_allclose([settings["q1_lower"], settings["q1_upper"]], [-2.9671, 2.9671])
-    r = check(net, sigma=settings["sigma"], steps=settings["steps"])
+    assert p.space.map_resolution == net.map_resolution == 32
+    np.testing.assert_allclose([p.space.lower[0], p.space.upper[0]], [-2.9671, 2.9671])
+    r = check(p, sigma=p.settings.sigma, steps=p.settings.steps)
     assert r.passed, r

@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from bflightning import checkpoint
+from bflightning import planners
 from bflightning.datamodule import PlannerDataModule, TaskBatchSampler
 from bflightning.module import BridgeFlowModule
-from bflightning.network import plan_with_net
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
@@ -139,7 +138,7 @@ def test_pin_endpoints_plans_hit_start_and_goal(dm):
     m = BridgeFlowModule(pin_endpoints=True, **NET)
     vb = next(iter(dm.val_dataloader()))
     eps = torch.randn(len(vb["scenes"]), 3, 64, 2, generator=torch.Generator().manual_seed(0))
-    x = m.plan(vb["start"], vb["goal"], vb["scenes"], eps, steps=2)
+    x = m.planner().plan(vb["start"], vb["goal"], vb["scenes"], eps, 2)
     torch.testing.assert_close(x[:, :, 0], vb["start"][:, None].expand_as(x[:, :, 0]), rtol=0, atol=1e-12)
     torch.testing.assert_close(x[:, :, -1], vb["goal"][:, None].expand_as(x[:, :, -1]), rtol=0, atol=1e-12)
 
@@ -154,7 +153,7 @@ def test_gaussian_prior_trains_and_plans(batch, dm):
     assert fb["xt"][..., 1:-1, 1].abs().max() > 0.5
     vb = next(iter(dm.val_dataloader()))
     eps = torch.randn(len(vb["scenes"]), 2, 64, 2, generator=torch.Generator().manual_seed(0))
-    assert torch.isfinite(m.plan(vb["start"], vb["goal"], vb["scenes"], eps, steps=2)).all()
+    assert torch.isfinite(m.planner().plan(vb["start"], vb["goal"], vb["scenes"], eps, 2)).all()
 
 
 @pytest.mark.parametrize("kw, msg", [({"ot": "x"}, "ot must be"), ({"prior": "x"}, "prior must be"),
@@ -166,11 +165,11 @@ def test_bad_hparams(kw, msg):
 
 def test_checkpoint_round_trip_half_and_errors(tmp_path, dm):
     m = BridgeFlowModule(ema_decay=0.0, **NET)
-    full = checkpoint.save_planner(m, tmp_path / "p.pt")
-    half = checkpoint.export_planner(full, tmp_path / "h.pt", half=True)
-    net, hp = checkpoint.load_planner(full)
-    neth, hph = checkpoint.load_planner(half)
-    assert hp["planner"]["sigma"] == m.hparams.sigma and hph["info"]["half"] is True
+    full = planners.save(m.planner(), tmp_path / "p.pt")
+    half = planners.export(full, tmp_path / "h.pt", half=True)
+    p, ph = planners.load(full), planners.load(half)
+    net, neth = p.net, ph.net
+    assert p.settings == m.planner().settings and ph.info["half"] is True
     assert half.stat().st_size < 0.7 * full.stat().st_size
     x = torch.randn(2, 3, 64, 2)
     mp = torch.randn(2, 2, 64, 64)
@@ -188,7 +187,7 @@ def test_checkpoint_round_trip_half_and_errors(tmp_path, dm):
     for name, msg in [("v.pt", "version 99"), ("f.pt", "other-model"), ("n.pt", "not a BridgeFlow"),
                       ("t.pt", "not a readable"), ("missing.pt", "not found")]:
         with pytest.raises(ValueError, match=msg) as e:
-            checkpoint.load_planner(tmp_path / name)
+            planners.load(tmp_path / name)
         assert "\n" not in str(e.value)
 
 
@@ -204,13 +203,13 @@ def test_metrics_callback_logs_from_explicit_tasks(dm):
     assert set(out) == {"success_rate", "valid_rate", "collision_intensity", "path_length"}
 
 
-def test_plan_with_net_is_batch_consistent(dm):
+def test_planner_is_batch_consistent(dm):
     """Planning two tasks together equals planning them one by one (maps are per task)."""
     m = BridgeFlowModule(**NET)
     vb = next(iter(dm.val_dataloader()))
     eps = torch.randn(2, 3, 64, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-    kw = dict(sigma=0.5, steps=2, omega=1.5)
-    net = m.net.double().eval()  # float64: batch-size-dependent float32 rounding stays out
-    both = plan_with_net(net, vb["start"][:2], vb["goal"][:2], eps, vb["scenes"][:2], **kw)
-    one = plan_with_net(net, vb["start"][1:2], vb["goal"][1:2], eps[1:2], vb["scenes"][1:2], **kw)
+    m.planner_net.double().eval()  # float64: batch-size-dependent float32 rounding stays out
+    p = m.planner().with_settings(sigma=0.5, steps=2, omega=1.5)
+    both = p.plan(vb["start"][:2], vb["goal"][:2], vb["scenes"][:2], eps)
+    one = p.plan(vb["start"][1:2], vb["goal"][1:2], vb["scenes"][1:2], eps[1:2])
     torch.testing.assert_close(both[1:2], one, rtol=0, atol=1e-10)

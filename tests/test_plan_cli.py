@@ -17,13 +17,13 @@ TASK = ["--start", "-0.85,-0.85", "--goal", "0.85,0.8"]
 @pytest.fixture(scope="module")
 def planner(tmp_path_factory):
     """A small random-weight planner file (the CLI path does not depend on training)."""
-    from bflightning.checkpoint import save_planner
+    from bflightning import planners
     from bflightning.module import BridgeFlowModule
 
     path = tmp_path_factory.mktemp("ckpt") / "planner.pt"
     m = BridgeFlowModule(base_width=8, map_features=4, map_width=8, cond_dim=16, val_steps=2,
                          val_omega=1.5, ema_decay=0.0)
-    save_planner(m, path, info={"note": "random weights, for tests"})
+    planners.save(m.planner(), path, info={"note": "random weights, for tests"})
     return path
 
 
@@ -107,7 +107,9 @@ def test_waypoint_mismatch_and_reference_conflict(planner, tmp_path, capsys):
 def test_shipped_checkpoint_is_small_self_describing_and_plans(tmp_path, capsys):
     import hashlib
 
-    from bflightning.checkpoint import load_planner
+    import torch
+
+    from bflightning.planners import load
     from cli.commands.plan import SHIPPED_CHECKPOINT
 
     assert SHIPPED_CHECKPOINT.is_file()
@@ -115,11 +117,14 @@ def test_shipped_checkpoint_is_small_self_describing_and_plans(tmp_path, capsys)
     assert len(data) <= 10 * 2**20
     manifest = json.loads(SHIPPED_CHECKPOINT.with_suffix(".manifest.json").read_text())
     assert manifest["sha256"] == hashlib.sha256(data).hexdigest()
-    net, hp = load_planner(SHIPPED_CHECKPOINT)  # no config file needed
-    assert hp["net"] == manifest["net"] and hp["planner"] == manifest["planner"]
+    raw = torch.load(SHIPPED_CHECKPOINT, weights_only=True)
+    assert raw["net"] == manifest["net"] and raw["planner"] == manifest["planner"]
+    planner = load(SHIPPED_CHECKPOINT)  # no config file needed
+    assert planner.net_kwargs == manifest["net"] and planner.name == "bridgeflow"
+    assert planner.settings.sigma == manifest["planner"]["sigma"]
     _plan([], tmp_path)  # bf plan uses it by default
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert res["planner"] == f"checkpoint {SHIPPED_CHECKPOINT}"
+    assert res["planner"] == f"checkpoint {SHIPPED_CHECKPOINT}" and res["method"] == "bridgeflow"
     assert 0.0 <= res["valid_rate"] <= 1.0
 
 
@@ -127,17 +132,18 @@ def test_shipped_checkpoint_is_small_self_describing_and_plans(tmp_path, capsys)
 def test_baseline_checkpoints_plan_with_their_own_sampler(kind, tmp_path, capsys):
     """A diffusion checkpoint plans by DDIM (not as a flow), a world-frame FlowMP in its frame; both
     end exactly on the task."""
-    from bflightning.checkpoint import save_planner
+    from bflightning import planners
     from bflightning.diffusion import DiffusionModule
     from bflightning.module import BridgeFlowModule
 
     net = dict(base_width=8, map_features=4, map_width=8, cond_dim=16, ema_decay=0.0, canonicalize=False)
     m = (DiffusionModule(val_steps=3, **net) if kind == "mpd"
          else BridgeFlowModule(prior="gaussian", ot="none", val_steps=3, **net))
-    path = save_planner(m, tmp_path / f"{kind}.pt")
+    path = planners.save(m.planner(), tmp_path / f"{kind}.pt")
     _plan(["--checkpoint", str(path)], tmp_path)
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["steps"] == 3 and (res["sigma"] is None) is (kind == "mpd")
+    assert res["method"] == kind
     with np.load(tmp_path / "candidates.npz", allow_pickle=False) as z:
         x = z["trajectories"]
     np.testing.assert_allclose(x[:, 0], np.tile([-0.85, -0.85], (6, 1)), rtol=0, atol=1e-12)

@@ -71,7 +71,7 @@ def test_bad_input_is_a_one_line_error(args, msg, capsys):
 def test_passes_on_a_saved_checkpoint(tmp_path, capsys):
     import torch
 
-    from bflightning.checkpoint import save_planner
+    from bflightning import planners
     from bflightning.module import BridgeFlowModule
 
     with torch.random.fork_rng(devices=[]):
@@ -85,7 +85,7 @@ def test_passes_on_a_saved_checkpoint(tmp_path, capsys):
             map_channels=("sdf",),
             map_resolution=32,
         )
-    path = save_planner(module, tmp_path / "planner.pt")
+    path = planners.save(module.planner(), tmp_path / "planner.pt")
     code, out, err = run([*FAST, "--checkpoint", str(path), "--json"], capsys)
     assert code == 0, err
     assert json.loads(out)["passed"] is True

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from bflightning import checkpoint, frames
+from bflightning import frames, planners
 from bflightning.datamodule import PlannerDataModule
 from bflightning.diffusion import DiffusionModule
-from bflightning.evaluation import load_method, transform_scene
+from bflightning.evaluation import transform_scene
 from bflightning.module import BridgeFlowModule
 from bflightning.scene import canonical_map
 
@@ -144,11 +144,11 @@ def test_world_planner_exact_ends_and_not_equivariant(dm_world, cls):
     for canon_ in (True, False):
         torch.manual_seed(0)
         m = cls(canonicalize=canon_, **NET).eval()
-        x = m.plan(start, goal, scenes, eps, steps=3)
+        x = m.planner().plan(start, goal, scenes, eps, 3)
         torch.testing.assert_close(x[:, :, 0], start[:, None].expand(1, 3, 2), rtol=0, atol=1e-12)
         torch.testing.assert_close(x[:, :, -1], goal[:, None].expand(1, 3, 2), rtol=0, atol=1e-12)
         s2, g2, sc2, T = _moved(start, goal, scenes)
-        x2 = m.plan(s2, g2, sc2, eps, steps=3)
+        x2 = m.planner().plan(s2, g2, sc2, eps, 3)
         results[canon_] = float(np.abs(T.apply(x.numpy()) - x2.numpy()).max())
     assert results[True] < 1e-9, results  # canonical: equivariant to rounding
     assert results[False] > 1e-3, results  # world frame: the moved task gets another plan
@@ -156,14 +156,15 @@ def test_world_planner_exact_ends_and_not_equivariant(dm_world, cls):
 
 def test_world_checkpoint_round_trip(tmp_path, dm_world):
     m = BridgeFlowModule(canonicalize=False, prior="gaussian", ema_decay=0.0, **NET).eval()
-    path = checkpoint.save_planner(m, tmp_path / "w.pt")
-    planner = load_method(path)
-    assert planner.settings["canonicalize"] is False and planner.net.endpoint_cond
+    path = planners.save(m.planner(), tmp_path / "w.pt")
+    planner = planners.load(path)
+    assert planner.space.canonicalize is False and planner.net.endpoint_cond
+    assert planner.name == "flowmp"
     start, goal, scenes = _task(dm_world)
     eps = torch.randn(1, 2, 64, 2, generator=torch.Generator().manual_seed(2))
     torch.testing.assert_close(
         planner.plan(start, goal, scenes, eps, 2),
-        m.plan(start, goal, scenes, eps, steps=2),
+        m.planner().plan(start, goal, scenes, eps, 2),
         rtol=0,
         atol=0,
     )
@@ -187,7 +188,7 @@ def test_check_equivariance_refuses_a_world_frame_checkpoint(tmp_path, capsys):
     from cli.main import main
 
     m = BridgeFlowModule(canonicalize=False, ema_decay=0.0, **NET)
-    path = checkpoint.save_planner(m, tmp_path / "w.pt")
+    path = planners.save(m.planner(), tmp_path / "w.pt")
     with pytest.raises(SystemExit) as exc:
         main(["check-equivariance", "--checkpoint", str(path), "--no-franka", "--transforms", "1"])
     assert exc.value.code == 2

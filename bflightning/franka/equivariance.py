@@ -21,10 +21,17 @@ which the physical robot does not shift with the scene. :func:`check` then shift
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from typing import NamedTuple
 
 import numpy as np
 import torch
+
+from bflightning.franka import joint
+from bflightning.franka.scene import canonical_map, default_scene
+from bflightning.planners import FlowPlanner, FlowSettings, Planner
+from bflightning.tasks import JointSpace
 
 __all__ = ["check", "EquivarianceResult", "F64_TOL", "F32_TOL"]
 
@@ -56,7 +63,7 @@ class EquivarianceResult(NamedTuple):
 
 
 def check(
-    net,
+    planner,
     *,
     scene=None,
     q_start=None,
@@ -67,38 +74,51 @@ def check(
     steps: int = 3,
     omega: float | None = 1.0,
     shift_limits: bool = True,
-    map_size: float = 1.6,
+    map_size: float | None = None,
     map_resolution: int | None = None,
-    map_heights=(0.05, 0.15, 0.3, 0.5),
+    map_heights=None,
+    dtype: torch.dtype | None = None,
     seed: int = 0,
 ) -> EquivarianceResult:
     """Check that planning commutes with turning the scene and shifting q1 by ``alpha``.
 
     Parameters
     ----------
-    net : FrankaNet (float32 or float64; a copy runs on the CPU)
+    planner : Panda flow Planner (:func:`bflightning.planners.load`), or a bare FrankaNet
+        (planned on the default :class:`~bflightning.tasks.JointSpace`); a copy of its network
+        runs on the CPU
     scene : TabletopScene, default :func:`bflightning.franka.scene.default_scene`
     q_start, q_goal : (7,) float arrays (radians); default a fixed pair inside the limits
     alphas : sequence of float (radians)
-    candidates : int, K; sigma, steps, omega : planner settings
+    candidates : int, K; sigma, steps, omega : the bridge-prior flow settings of the check's plans
     shift_limits : bool, shift the joint-1 limits with the scene (see the module docstring)
-    map_size, map_resolution (default the network's), map_heights : the canonical map
+    map_size, map_resolution, map_heights : the canonical map, default the planner's task space
+        (a bare network: the default JointSpace and the network's resolution)
+    dtype : torch.float32 or torch.float64, the network's dtype (default: as it is)
     seed : int, seeds the noise (an explicit ``torch.Generator``)
 
     Returns
     -------
     EquivarianceResult
     """
-    import copy
-
-    from bflightning.franka import joint
-    from bflightning.franka.module import Q1_LOWER, Q1_UPPER, plan_joint
-    from bflightning.franka.scene import canonical_map, default_scene
-
-    net = copy.deepcopy(net).cpu().eval()
+    if not isinstance(planner, Planner):
+        space = JointSpace(map_resolution=planner.map_resolution)
+        planner = FlowPlanner(space, planner, FlowSettings(), name="network")
+    space = planner.space
+    if space.kind != "joint" or planner.method != "flow":
+        raise ValueError(f"the q1-shift check needs a Panda flow planner, got {planner.name}")
+    net = copy.deepcopy(planner.net).cpu().eval()
+    if dtype is not None:
+        net = net.to(dtype)
     dtype = next(net.parameters()).dtype
     if dtype not in (torch.float32, torch.float64):
         raise ValueError(f"net must be float32 or float64, got {dtype}")
+    planner = dataclasses.replace(planner, net=net).with_settings(
+        prior="bridge", sigma=sigma, steps=steps, omega=omega, pin_endpoints=True
+    )
+    map_size = space.map_size if map_size is None else float(map_size)
+    res = space.map_resolution if map_resolution is None else int(map_resolution)
+    map_heights = space.map_heights if map_heights is None else tuple(map_heights)
     scene = default_scene() if scene is None else scene
     q_start = np.array(
         [0.7, -0.3, 0.1, -2.2, 0.05, 1.9, 0.8] if q_start is None else q_start, float
@@ -108,33 +128,24 @@ def check(
         raise ValueError(
             f"q_start and q_goal must have 7 joint values, got {q_start.shape} and {q_goal.shape}"
         )
-    res = net.map_resolution if map_resolution is None else int(map_resolution)
     g = torch.Generator().manual_seed(int(seed))
     eps = torch.randn(1, int(candidates), net.n_waypoints, 7, generator=g, dtype=torch.float64)
+    lower, upper = space.lower, space.upper
 
-    def plan(sc, qs, qg, lo, hi):
+    def plan(sc, qs, qg, shift):
         m = canonical_map(sc, qs, size=map_size, resolution=res, heights=map_heights)
-        x = plan_joint(
-            net,
-            torch.from_numpy(qs[None]),
-            torch.from_numpy(qg[None]),
-            eps,
-            torch.from_numpy(m[None]),
-            sigma=sigma,
-            steps=steps,
-            omega=omega,
-            q1_lower=lo,
-            q1_upper=hi,
-        )
+        p = planner.with_space(lower=(lower[0] + shift,) + lower[1:],
+                               upper=(upper[0] + shift,) + upper[1:])
+        x = p.plan(torch.from_numpy(qs[None]), torch.from_numpy(qg[None]), None, eps,
+                   maps=torch.from_numpy(m[None]))
         return m, x
 
-    m0, x0 = plan(scene, q_start, q_goal, Q1_LOWER, Q1_UPPER)
+    m0, x0 = plan(scene, q_start, q_goal, 0.0)
     errors, maps_equal = [], True
     for a in alphas:
         a = float(a)
         qs, qg = joint_shift(q_start, a), joint_shift(q_goal, a)
-        shift = a if shift_limits else 0.0
-        m1, x1 = plan(scene.rotated(a), qs, qg, Q1_LOWER + shift, Q1_UPPER + shift)
+        m1, x1 = plan(scene.rotated(a), qs, qg, a if shift_limits else 0.0)
         maps_equal &= bool(np.array_equal(m0, m1))
         expected = joint.shift_q1(x0, a)
         errors.append(float((x1 - expected).abs().max()))

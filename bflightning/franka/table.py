@@ -1,6 +1,6 @@
 """The Franka comparison (docs/results.md, section 5): saved planners on one task protocol.
 
-Every planner is scored by :func:`bflightning.franka.module.evaluate_planner` on the same tasks in
+Every planner is scored by :func:`bflightning.franka.evaluation.evaluate_planner` on the same tasks in
 the same order with the same noise (one ``torch.Generator`` seeded with ``seed``, K candidates
 per task), so methods differ only in their weights and sampler:
 
@@ -28,6 +28,9 @@ import json
 from pathlib import Path
 
 import numpy as np
+
+from bflightning.franka.evaluation import evaluate_planner
+from bflightning.planners import load
 
 __all__ = ["task_sets", "summarize_rows", "evaluate_table", "markdown", "main"]
 
@@ -66,7 +69,8 @@ def evaluate_table(
 
     Parameters
     ----------
-    planners : list of (str, path, list of int) tuples
+    planners : list of (str, path or Planner, list of int) tuples; an empty name takes the
+        planner's own (:attr:`bflightning.planners.Planner.name`)
     data : dataset path; candidates : int, K; seed : int, noise and bootstrap seed
     sets : dict of name -> task indices (default :func:`task_sets`)
     out : directory or None; per-task rows are written to ``<out>/<name>-s<steps>.json``
@@ -76,22 +80,20 @@ def evaluate_table(
     list of dict, one per planner x steps x set (:func:`summarize_rows` plus ``method``,
     ``steps``, ``set``)
     """
-    import bflightning.franka.diffusion  # noqa: F401  (loaded once, before any planner runs)
-    from bflightning.franka.module import evaluate_planner
-
     sets = task_sets(data, seed=seed) if sets is None else sets
     table = []
     for name, ck, steps_list in planners:
+        planner = ck if hasattr(ck, "plan") else load(ck)
+        name = name or planner.name
         for steps in steps_list:
             per_set = {}
             for set_name, idx in sets.items():
                 rows = evaluate_planner(
-                    ck, data, candidates=candidates, seed=seed, steps=steps, task_indices=idx
+                    planner, data, candidates=candidates, seed=seed, steps=steps, task_indices=idx
                 )
                 per_set[set_name] = rows
                 summary = summarize_rows(rows, n_boot=n_boot, seed=seed)
                 table.append({"method": name, "steps": int(steps), "set": set_name, **summary})
-                print(json.dumps(table[-1]), flush=True)
             if out is not None:
                 Path(out).mkdir(parents=True, exist_ok=True)
                 Path(out, f"{name}-s{steps}.json").write_text(json.dumps(per_set))
@@ -149,6 +151,8 @@ def main(argv=None) -> None:
         sets=sets,
         out=a.out,
     )
+    for row in table:
+        print(json.dumps(row))
     if a.out is not None:
         Path(a.out, "table.json").write_text(json.dumps(table))
     print(markdown(table))

@@ -27,9 +27,16 @@ def _scene_paths(scenes) -> list[Path]:
     return paths
 
 
-def _load_net(checkpoint, seed):
-    """The network and its planner settings: from a checkpoint, or a random PlannerNet."""
+#: prior scale of the check's plans on a random network (a trained planner uses its own)
+RANDOM_NET_SIGMA = 0.3
+
+
+def _load_planner(checkpoint, seed):
+    """The 2D planner: from a checkpoint, or a random PlannerNet (reproducible from ``seed``)."""
     import torch
+
+    from bflightning.planners import FlowPlanner, FlowSettings, load
+    from bflightning.tasks import PlanarSpace
 
     if checkpoint is None:
         from bflightning.nets import PlannerNet
@@ -38,58 +45,23 @@ def _load_net(checkpoint, seed):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             net = PlannerNet()
-        return net, {}
-    try:
-        from bflightning.checkpoint import load_planner
-    except ImportError:
-        raise ValueError(
-            "loading a checkpoint needs bflightning.checkpoint, which is not installed"
-        ) from None
-    net, hparams = load_planner(checkpoint)
-    _refuse_world_frame(checkpoint, (hparams or {}).get("planner", {}))
-    return net, dict(hparams or {})
+        settings = FlowSettings(sigma=RANDOM_NET_SIGMA, pin_endpoints=False, encode_map_once=False)
+        return FlowPlanner(PlanarSpace(), net.eval(), settings, name="random")
+    planner = load(checkpoint)
+    _refuse(checkpoint, planner, "planar")
+    return planner
 
 
-def _refuse_world_frame(path, settings) -> None:
+def _refuse(path, planner, kind) -> None:
     """A world-frame planner (a non-canonicalized baseline) is not equivariant by design, and this
     check feeds it canonical inputs: refuse it instead of measuring the wrong planner."""
-    if settings.get("canonicalize", True) is False:
+    if planner.space.kind != kind:
+        raise ValueError(f"{path} is a {planner.space.kind} planner; expected a {kind} one here")
+    if not planner.space.canonicalize:
         raise ValueError(f"{path} is a world-frame planner (canonicalize=False): it is not "
                          "SE(2)-equivariant by design; measure it with bf evaluate --split se2")
-    if settings.get("method") == "diffusion":
+    if planner.method == "diffusion":
         raise ValueError(f"{path} is a diffusion planner; bf check-equivariance checks flow planners")
-
-
-def _run(
-    run_check,
-    net,
-    hp,
-    scene_list,
-    transforms,
-    candidates,
-    steps,
-    omega,
-    max_translation,
-    reference_tasks,
-    seed,
-):
-    settings = hp.get("planner", {})  # the planner settings stored in the checkpoint
-    kw = {}
-    if settings.get("map_channels"):
-        kw["channels"] = tuple(settings["map_channels"])
-    return run_check(
-        net,
-        scene_list,
-        transforms=transforms,
-        candidates=candidates,
-        steps=steps,
-        sigma=float(settings.get("sigma", 0.3)),
-        omega=omega,
-        max_translation=max_translation,
-        reference_tasks=reference_tasks,
-        seed=seed,
-        **kw,
-    )
 
 
 def _franka_checks(checkpoint, seed):
@@ -99,21 +71,20 @@ def _franka_checks(checkpoint, seed):
 
     from bflightning.equivariance import Check
     from bflightning.franka.equivariance import check as franka_check
+    from bflightning.planners import load
 
     if checkpoint:
-        from bflightning.franka.module import load_franka_planner
-
-        net, fhp = load_franka_planner(checkpoint)
-        _refuse_world_frame(checkpoint, (fhp or {}).get("planner", fhp or {}))
+        planner = load(checkpoint)
+        _refuse(checkpoint, planner, "joint")
     else:
         from bflightning.nets import FrankaNet
 
         with torch.random.fork_rng():
             torch.manual_seed(seed)
-            net = FrankaNet()
+            planner = FrankaNet()
     rows = []
     for dtype in (torch.float64, torch.float32):
-        r = franka_check(net.to(dtype), seed=seed)
+        r = franka_check(planner, dtype=dtype, seed=seed)
         name = str(dtype).replace("torch.", "")
         rows.append(Check("franka_plan_q1", name, float(r.max_error), float(r.tolerance)))
         rows.append(Check("franka_map", name, 0.0 if r.maps_equal else float("inf"), 0.0))
@@ -220,24 +191,22 @@ def check_equivariance(
     from bfref.scene import Scene2D
 
     scene_list = [Scene2D.load(p) for p in _scene_paths(scenes)]
-    net, hp = _load_net(checkpoint, seed)
+    planner = _load_planner(checkpoint, seed)
     # Small batches: one thread avoids OpenMP spinning on a shared CPU (measured on 2 busy cores:
     # 0.8 s with one thread, 21 s with two, for the same check).
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        report = _run(
-            run_check,
-            net,
-            hp,
+        report = run_check(
+            planner,
             scene_list,
-            transforms,
-            candidates,
-            steps,
-            omega,
-            max_translation,
-            reference_tasks,
-            seed,
+            transforms=transforms,
+            candidates=candidates,
+            steps=steps,
+            omega=omega,
+            max_translation=max_translation,
+            reference_tasks=reference_tasks,
+            seed=seed,
         )
         if franka:
             report.checks.extend(_franka_checks(franka_checkpoint, seed))

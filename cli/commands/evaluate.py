@@ -9,6 +9,8 @@ import click
 from cli.options import INT_LIST
 
 DEFAULT_DATA = "fixtures/data/pointmass2d-tiny"
+#: step counts evaluated when --steps is not given, per planner method
+DEFAULT_STEPS = {"flow": [2, 3, 4, 5], "diffusion": [5, 10, 15]}
 
 
 def json_safe(obj):
@@ -50,15 +52,11 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     planners = []
     for spec in checkpoints:
         name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
-        planners.append((name or "bridgeflow", path, list(steps or [2, 10])))
+        planners.append((name, path, list(steps or [2, 10])))
     every = task_sets(data, seed=seed, seen="seen" in split_list)
     sets = {FRANKA_SPLITS[s]: every[FRANKA_SPLITS[s]] for s in split_list}
-    import contextlib
-    import io
-
-    with contextlib.redirect_stdout(io.StringIO()):  # evaluate_table prints a JSON line per row
-        table = evaluate_table(planners, data, candidates=candidates, seed=seed, n_boot=n_boot,
-                               sets=sets)
+    table = evaluate_table(planners, data, candidates=candidates, seed=seed, n_boot=n_boot,
+                           sets=sets)
     rows = [{"method": r["method"], "steps": r["steps"],
              "split": next(k for k, v in FRANKA_SPLITS.items() if v == r["set"]),
              "success_rate": 100.0 * r["success"], "valid_rate": 100.0 * r["valid_rate"],
@@ -203,12 +201,11 @@ def evaluate(
         SPLITS,
         draw_flow_steps,
         evaluate_planner,
-        load_method,
         make_tasks,
         markdown_table,
-        without_guidance,
     )
     from bflightning.scenes.planar.data import load_dataset
+    from bflightning.planners import load
 
     torch.set_num_threads(threads)
     split_list = [s.strip() for s in splits.split(",") if s.strip()]
@@ -223,11 +220,11 @@ def evaluate(
     planners = []
     for spec in checkpoints:
         name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
-        planners.append(load_method(path, name=name or None))
+        planners.append(load(path, name=name or None))
     for name in unguided:
-        if not any(p.name == name and "guidance" in p.settings for p in planners):
+        if not any(p.name == name and p.method == "diffusion" for p in planners):
             raise ValueError(f"--unguided {name}: no diffusion checkpoint is named {name!r}")
-        planners = [without_guidance(p) if p.name == name else p for p in planners]
+        planners = [p.with_settings(guidance=None) if p.name == name else p for p in planners]
     dataset = load_dataset(data)
     task_sets = {
         s: make_tasks(dataset, s, tasks=tasks, seed=seed, max_translation=max_translation)
@@ -235,7 +232,7 @@ def evaluate(
     }
     rows = []
     for planner in planners:
-        st = steps or list(getattr(planner, "default_steps", (2, 3, 4, 5)))
+        st = steps or DEFAULT_STEPS[planner.method]
         kw = {} if omega is None else {"omega": omega}
         for s in split_list:
             rows += evaluate_planner(

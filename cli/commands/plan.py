@@ -30,34 +30,32 @@ SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "fixtures" / "checkpo
 
 
 def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
-    """Plan one task with a trained checkpoint; returns ``(x_world (K, N, 2), settings dict)``."""
+    """Plan one task with any planner file; returns ``(x_world (K, N, 2), planner, used)`` where
+    ``used`` holds the steps, sigma (None for diffusion) and omega that ran."""
     import numpy as np
     import torch
 
-    from bflightning.checkpoint import load_planner
-    from bflightning.network import plan_with_net
+    from bflightning.planners import load
 
-    net, hp = load_planner(path)
-    p = hp["planner"]
-    if eps.shape[-2] != net.n_waypoints:
+    planner = load(path)
+    if planner.space.kind != "planar":
+        raise ValueError(f"{path} is a {planner.space.kind} planner; bf plan plans 2D scenes")
+    if eps.shape[-2] != planner.n_waypoints:
         raise ValueError(f"--waypoints {eps.shape[-2]} does not match the checkpoint's "
-                         f"{net.n_waypoints} waypoints")
-    steps = p.get("steps", 5) if steps is None else steps
-    omega = p.get("omega") if omega is None else omega
-    if p.get("method") == "diffusion":  # MPD: DDIM steps, no prior scale
-        from bflightning.diffusion import DiffusionPlanner
-
-        planner = DiffusionPlanner(net, p)
-        x = planner.plan(torch.as_tensor(start[None]), torch.as_tensor(goal[None]), [scene],
-                         torch.as_tensor(eps[None]), int(steps), omega=omega)
-        return np.asarray(x[0].numpy(), dtype=np.float64), {"steps": steps, "sigma": None, "omega": omega}
-    sigma = p["sigma"] if sigma is None else sigma
-    x = plan_with_net(net, torch.as_tensor(start[None]), torch.as_tensor(goal[None]),
-                      torch.as_tensor(eps[None]), [scene], sigma=sigma, steps=steps, omega=omega,
-                      pin_endpoints=bool(p.get("pin_endpoints", False)), prior_kind=p.get("prior", "bridge"),
-                      map_channels=p["map_channels"], map_size=p["map_size"],
-                      map_resolution=p["map_resolution"], canonicalize=bool(p.get("canonicalize", True)))
-    return np.asarray(x[0].numpy(), dtype=np.float64), {"steps": steps, "sigma": sigma, "omega": omega}
+                         f"{planner.n_waypoints} waypoints")
+    changes = {} if omega is None else {"omega": omega}
+    if sigma is not None:
+        if planner.method != "flow":
+            raise ValueError(f"--sigma: {path} is a {planner.name} ({planner.method}) planner "
+                             "without a prior scale")
+        changes["sigma"] = sigma
+    planner = planner.with_settings(**changes)
+    s = planner.settings
+    steps = s.steps if steps is None else steps
+    x = planner.plan(torch.as_tensor(start[None]), torch.as_tensor(goal[None]), [scene],
+                     torch.as_tensor(eps[None]), int(steps))
+    used = {"steps": steps, "sigma": getattr(s, "sigma", None), "omega": s.omega}
+    return np.asarray(x[0].numpy(), dtype=np.float64), planner, used
 
 
 @click.command("plan")
@@ -71,7 +69,8 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
 @click.option("--reference", is_flag=True,
               help="Use the reference planner (bfref's fixed analytic field, no network).")
 @click.option("--steps", default=None, type=click.IntRange(min=1),
-              help="Euler steps [default: the checkpoint's, 5 for the reference planner].")
+              help="Euler (flow) or DDIM (diffusion) steps [default: the checkpoint's, 5 for the "
+                   "reference planner].")
 @click.option("--candidates", default=40, show_default=True, type=click.IntRange(min=1))
 @click.option("--sigma", default=None, type=click.FloatRange(min=0),
               help="Bridge prior scale [default: the checkpoint's, 0.1 for the reference planner].")
@@ -112,11 +111,13 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         x = sampler.plan(fields.repulsion_field(), start, goal, eps, sigma=sigma, steps=steps,
                          scene=scene)
         name, label = "reference (repulsion field)", "reference planner"
+        method = "reference"
     else:
-        x, used = plan_with_checkpoint(checkpoint, scene, start, goal, eps, steps=steps, sigma=sigma,
-                                       omega=omega)
+        x, planner, used = plan_with_checkpoint(checkpoint, scene, start, goal, eps, steps=steps,
+                                                sigma=sigma, omega=omega)
         steps, sigma, omega = used["steps"], used["sigma"], used["omega"]
-        name, label = f"checkpoint {checkpoint}", f"BridgeFlow ({Path(checkpoint).name})"
+        name, label = f"checkpoint {checkpoint}", f"{planner.display_name} ({Path(checkpoint).name})"
+        method = planner.name
     m = metrics.evaluate(x, scene, margin=margin, start=start, goal=goal)
     order = np.lexsort((metrics.path_length(x), ~m.valid))
     x, valid = x[order], m.valid[order]
@@ -124,7 +125,7 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "candidates.npz", trajectories=x, valid=valid, start=start, goal=goal)
     result = {
-        "planner": name, "steps": steps, "sigma": sigma, "omega": omega, "candidates": candidates,
+        "planner": name, "method": method, "steps": steps, "sigma": sigma, "omega": omega, "candidates": candidates,
         "success": m.success, "valid_rate": m.valid_rate,
         "collision_intensity": m.collision_intensity, "path_length": m.path_length,
         "diversity": m.diversity,

@@ -1,0 +1,83 @@
+"""The flow planner: prior sample, Euler integration of the guided field (Eqs. (1), (6), (7) of
+docs/method.md), for any task space. The prior and the integrator are the torch twins
+(:func:`bflightning.prior.bridge_from_noise`, :func:`bflightning.sampler.euler`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from bflightning import prior, sampler
+from bflightning.planners.base import Planner
+from bflightning.planners.settings import FlowSettings
+from bflightning.tasks import TaskBatch, inpaint
+
+__all__ = ["FlowPlanner", "prior_from_noise"]
+
+
+def prior_from_noise(prior_name: str, start_net, goal_net, eps, sigma: float):
+    """Prior sample of the flow from standard-normal noise, in the network's frame.
+
+    Parameters
+    ----------
+    prior_name : "bridge" (Eq. (1) from ``start_net`` to ``goal_net``, scale ``sigma``) or
+        "gaussian" (``x0 = eps`` with the end waypoints in-painted, plain flow matching)
+    start_net, goal_net : (B, d) tensors; eps : (B, K, N, d) tensor; sigma : float >= 0
+
+    Returns
+    -------
+    x0 : (B, K, N, d) tensor, dtype of ``eps``
+    """
+    if prior_name == "bridge":
+        s, g = start_net.to(eps)[:, None, :], goal_net.to(eps)[:, None, :]
+        return prior.bridge_from_noise(s, g, eps, float(sigma))
+    if prior_name == "gaussian":
+        return inpaint(eps, start_net, goal_net)
+    raise ValueError(f"prior must be 'bridge' or 'gaussian', got {prior_name!r}")
+
+
+@dataclass(frozen=True)
+class FlowPlanner(Planner):
+    """BridgeFlow, FlowMP and their variants: ``settings`` is a :class:`FlowSettings`."""
+
+    def __post_init__(self):
+        if not isinstance(self.settings, FlowSettings):
+            raise ValueError(f"FlowPlanner needs FlowSettings, got {type(self.settings).__name__}")
+        super().__post_init__()
+
+    def velocity(self, task: TaskBatch):
+        """The guided (and, with ``pin_endpoints``, end-pinned) field ``v(x_net, t)``, float64."""
+        s = self.settings
+        field = self.space.condition(self.net, task, s.omega, encode_map_once=s.encode_map_once)
+        if not s.pin_endpoints:
+            return field
+
+        def pinned(x, t):
+            v = field(x, t).clone()
+            v[..., 0, :] = 0.0
+            v[..., -1, :] = 0.0
+            return v
+
+        return pinned
+
+    def sample(self, task: TaskBatch, eps, steps: int):
+        s = self.settings
+        x0 = prior_from_noise(s.prior, task.start_net, task.goal_net, eps, s.sigma)
+        return sampler.euler(self.velocity(task), x0, int(steps))
+
+    def path(self, start, goal, scenes, eps, steps: int | None = None, *, maps=None,
+             frame: str = "world"):
+        """Every Euler state ``(S + 1, B, K, N, d)`` float64, in ``frame`` ("world" or "net")."""
+        if frame not in ("world", "net"):
+            raise ValueError(f"frame must be 'world' or 'net', got {frame!r}")
+        task = self.space.task(start, goal, scenes, maps)
+        s = self.settings
+        x0 = prior_from_noise(s.prior, task.start_net, task.goal_net,
+                              torch.as_tensor(eps).double(), s.sigma)
+        with torch.no_grad():
+            p = sampler.euler(self.velocity(task), x0, int(s.steps if steps is None else steps),
+                              return_path=True)
+        if frame == "net":
+            return p
+        return self.space.to_world(p.movedim(0, 1), task).movedim(1, 0)

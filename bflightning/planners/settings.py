@@ -1,0 +1,212 @@
+"""Typed planner settings: every default written once, saved in the planner file.
+
+A planner is a network, a task space (:mod:`bflightning.tasks`) and one of these frozen
+dataclasses. ``to_dict`` gives plain types (for ``torch.load(weights_only=True)`` files and
+JSON); ``from_dict`` rebuilds them and raises a one-line ``ValueError`` naming an unknown or bad
+key. Overrides go through :meth:`replace` (``settings.replace(omega=2.0)``), which validates too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+__all__ = ["FlowSettings", "DiffusionSettings", "GuidanceSettings", "PRIORS", "SCHEDULES"]
+
+#: priors of the flow: BridgeFlow's Brownian bridge, or plain flow matching's Gaussian (FlowMP)
+PRIORS = ("bridge", "gaussian")
+#: DDPM noise schedules of :func:`bflightning.planners.diffusion.alphas_cumprod`
+SCHEDULES = ("cosine", "linear")
+
+
+def _finite(name, v, *, lo=None, lo_open=False, optional=False):
+    if v is None and optional:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        raise ValueError(f"planner setting {name} must be a finite number, got {v!r}")
+    v = float(v)
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ValueError(f"planner setting {name} must be {'>' if lo_open else '>='} {lo}, got {v}")
+    return v
+
+
+def _int(name, v, *, lo=1):
+    if isinstance(v, bool) or not isinstance(v, int) and not (isinstance(v, float) and v.is_integer()):
+        raise ValueError(f"planner setting {name} must be an integer, got {v!r}")
+    if int(v) < lo:
+        raise ValueError(f"planner setting {name} must be >= {lo}, got {v}")
+    return int(v)
+
+
+def _bool(name, v):
+    if not isinstance(v, bool):
+        raise ValueError(f"planner setting {name} must be true or false, got {v!r}")
+    return v
+
+
+class _Settings:
+    """Shared ``to_dict`` / ``from_dict`` / ``replace`` of the settings dataclasses."""
+
+    def to_dict(self) -> dict:
+        """Plain types only (nested settings become dicts, tuples become lists)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, _Settings):
+                v = v.to_dict()
+            elif isinstance(v, tuple):
+                v = [list(x) if isinstance(x, tuple) else x for x in v]
+            out[f.name] = v
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        """Rebuild from :meth:`to_dict`'s output; missing keys take the defaults.
+
+        Raises
+        ------
+        ValueError
+            one line naming an unknown key or a bad value.
+        """
+        if not isinstance(d, dict):
+            raise ValueError(f"{cls.__name__} must be read from a dict, got {type(d).__name__}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown {cls.__name__} key(s) {unknown}; known: {sorted(names)}")
+        return cls(**d)
+
+    def replace(self, **changes):
+        """A copy with ``changes`` (validated; unknown keys raise a one-line ValueError)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ValueError(f"unknown {type(self).__name__} key(s) {unknown}; known: {sorted(names)}")
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class FlowSettings(_Settings):
+    """Settings of a flow planner (BridgeFlow, FlowMP and their variants).
+
+    Parameters
+    ----------
+    prior : "bridge" (Eq. (1) of docs/method.md from start to goal, scale ``sigma``) or
+        "gaussian" (plain flow matching: ``x0 = eps`` with the end waypoints in-painted)
+    sigma : float >= 0, bridge prior scale (state units: world units in 2D, radians on the arm)
+    steps : int >= 1, Euler steps, Eq. (7)
+    omega : float or None, classifier-free guidance weight, Eq. (6) (None: conditional branch only)
+    pin_endpoints : bool, zero the velocity of the first and last waypoint (exact ends)
+    encode_map_once : bool, encode each task's map once and reuse the code in both guidance
+        branches (default). False encodes the doubled batch, as the 2D sampler of planner files
+        version 1 did; the two differ at float32 rounding level, so version-1 files keep it for
+        digit-for-digit identical plans.
+    """
+
+    prior: str = "bridge"
+    sigma: float = 0.5
+    steps: int = 5
+    omega: float | None = 1.0
+    pin_endpoints: bool = True
+    encode_map_once: bool = True
+
+    method = "flow"
+
+    def __post_init__(self):
+        if self.prior not in PRIORS:
+            raise ValueError(f"planner setting prior must be one of {PRIORS}, got {self.prior!r}")
+        object.__setattr__(self, "sigma", _finite("sigma", self.sigma, lo=0.0))
+        object.__setattr__(self, "steps", _int("steps", self.steps))
+        object.__setattr__(self, "omega", _finite("omega", self.omega, optional=True))
+        _bool("pin_endpoints", self.pin_endpoints)
+        _bool("encode_map_once", self.encode_map_once)
+
+
+@dataclass(frozen=True)
+class GuidanceSettings(_Settings):
+    """Cost guidance of a diffusion planner: after every DDIM update, ``guide_steps`` gradient
+    steps on ``weight * space_cost + smooth_weight * smoothness``, each waypoint's step clipped to
+    norm ``max_step``; the space cost is the task space's (2D: collision hinge on the signed
+    distance; Panda: joint-limit hinge).
+
+    Parameters
+    ----------
+    weight : float >= 0, weight of the task space's cost
+    smooth_weight : float >= 0, weight of ``sum_i ||x_{i+1} - x_i||^2``
+    guide_steps : int >= 0; lr : float >= 0, gradient scale
+    max_step : float > 0, clip of each waypoint's step (state units)
+    clearance : float >= 0, distance the hinge keeps (world units / radians)
+    """
+
+    weight: float = 1.0
+    smooth_weight: float = 0.05
+    guide_steps: int = 2
+    lr: float = 0.01
+    max_step: float = 0.02
+    clearance: float = 0.02
+
+    def __post_init__(self):
+        for k in ("weight", "smooth_weight", "lr", "clearance"):
+            object.__setattr__(self, k, _finite(k, getattr(self, k), lo=0.0))
+        object.__setattr__(self, "max_step", _finite("max_step", self.max_step, lo=0.0, lo_open=True))
+        object.__setattr__(self, "guide_steps", _int("guide_steps", self.guide_steps, lo=0))
+
+
+@dataclass(frozen=True)
+class DiffusionSettings(_Settings):
+    """Settings of a DDIM planner (MPD with cost guidance, MPD-prior without).
+
+    Parameters
+    ----------
+    diffusion_steps : int >= 1, T of the training schedule
+    beta_schedule : "cosine" or "linear"
+    steps : int, DDIM steps (a sub-sequence of the T training steps)
+    omega : float or None, guidance weight on the predicted noise
+    guidance : GuidanceSettings or None (no cost guidance: MPD-prior)
+    clip_x0 : bool, clip each predicted clean trajectory to the data range of the task space
+        (2D: the map window; Panda: the joint limits) and recompute the noise from it
+    state_scale : None or ``(center, half_range)``, two tuples of d floats: the diffusion runs on
+        ``z = (x_net - center) / half_range`` (MPD's normalisation of the joints to [-1, 1])
+    skip_last_step : bool, start the DDIM sub-sequence one stride below ``T - 1``
+        (``ddim_timesteps(T, steps + 1)[1:]``), where ``abar`` is tiny and amplifies the noise
+        error (the Panda MPD's choice)
+    """
+
+    diffusion_steps: int = 100
+    beta_schedule: str = "cosine"
+    steps: int = 15
+    omega: float | None = 1.0
+    guidance: GuidanceSettings | None = GuidanceSettings()
+    clip_x0: bool = True
+    state_scale: tuple | None = None
+    skip_last_step: bool = False
+
+    method = "diffusion"
+
+    def __post_init__(self):
+        object.__setattr__(self, "diffusion_steps", _int("diffusion_steps", self.diffusion_steps))
+        if self.beta_schedule not in SCHEDULES:
+            raise ValueError(f"planner setting beta_schedule must be one of {SCHEDULES}, "
+                             f"got {self.beta_schedule!r}")
+        object.__setattr__(self, "steps", _int("steps", self.steps))
+        object.__setattr__(self, "omega", _finite("omega", self.omega, optional=True))
+        if isinstance(self.guidance, dict):
+            object.__setattr__(self, "guidance", GuidanceSettings.from_dict(self.guidance))
+        if self.guidance is not None and not isinstance(self.guidance, GuidanceSettings):
+            raise ValueError(f"planner setting guidance must be a dict or None, got {self.guidance!r}")
+        _bool("clip_x0", self.clip_x0)
+        _bool("skip_last_step", self.skip_last_step)
+        if self.state_scale is not None:
+            try:
+                center, half = (tuple(float(v) for v in part) for part in self.state_scale)
+            except (TypeError, ValueError):
+                raise ValueError("planner setting state_scale must be [center, half_range] "
+                                 f"(two lists of floats), got {self.state_scale!r}") from None
+            if len(center) != len(half) or not all(h > 0 for h in half):
+                raise ValueError("planner setting state_scale must be two lists of equal length "
+                                 "with half_range > 0")
+            object.__setattr__(self, "state_scale", (center, half))
+        if self.steps > self.diffusion_steps:
+            raise ValueError(f"planner setting steps={self.steps} exceeds "
+                             f"diffusion_steps={self.diffusion_steps}")
