@@ -96,7 +96,8 @@ def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None
         space = PlanarSpace(**{k: getattr(loaded["bridgeflow"].space, k)
                                for k in ("map_channels", "map_size", "map_resolution")})
     else:
-        space = PlanarSpace(map_channels=PlanarSpace().map_channels[: int(arch.get("map_channels", 2))],
+        n_channels = int(arch.get("map_channels", 2))
+        space = PlanarSpace(map_channels=PlanarSpace().map_channels[:n_channels],
                             map_size=float(arch.get("map_size", 3.0)),
                             map_resolution=int(arch.get("map_resolution", 64)))
     arch["endpoint_cond"] = False  # the random planners are canonical
@@ -106,7 +107,7 @@ def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None
         return make_planner(space, net.eval(), settings, net_kwargs=arch, name=name)
 
     made = {
-        "bridgeflow": lambda: fresh(FlowSettings(prior="bridge", pin_endpoints=False), "bridgeflow"),
+        "bridgeflow": lambda: fresh(FlowSettings(pin_endpoints=False), "bridgeflow"),
         "flowmp": lambda: fresh(FlowSettings(prior="gaussian", pin_endpoints=False), "flowmp"),
         "mpd": lambda: fresh(DiffusionSettings(), "mpd"),
         "mpd-prior": lambda: fresh(DiffusionSettings(guidance=None), "mpd-prior"),

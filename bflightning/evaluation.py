@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from bflightning import canon
-from bflightning.planners import FlowPlanner, Planner
+from bflightning.planners import FlowPlanner
 from bflightning.planners.diffusion import guide
 from bflightning.tasks import collision_cost
 from bfref import metrics
@@ -456,7 +456,8 @@ def draw_flow_steps(
     if (not isinstance(planner, FlowPlanner) or planner.settings.prior != "bridge"
             or not getattr(planner.space, "canonicalize", False) or planner.space.kind != "planar"):
         raise ValueError(
-            "--figure needs a canonicalized 2D bridge-prior checkpoint (it draws the canonical frame)"
+            "--figure needs a canonicalized 2D bridge-prior checkpoint "
+            "(it draws the canonical frame)"
         )
     size = planner.space.map_size
     st = torch.as_tensor(np.asarray(start, dtype=np.float64))[None]

@@ -2,7 +2,8 @@
 
 A plug-in for any Lightning Trainer whose LightningModule exposes ``planner()`` (a
 :class:`~bflightning.planners.Planner` of its planning weights and settings, as
-:class:`~bflightning.module.BridgeFlowModule` does; 2D tasks). It plans a fixed set of tasks with fixed
+:class:`~bflightning.module.BridgeFlowModule` does; 2D tasks). It plans a fixed set of tasks with
+fixed
 noise (so successive values are comparable), scores them with :func:`bfref.metrics.evaluate` and
 logs ``<prefix>/success_rate``, ``<prefix>/valid_rate``, ``<prefix>/collision_intensity`` and
 ``<prefix>/path_length``; every result is also kept in ``callback.history``.
@@ -78,10 +79,12 @@ class PlanningMetricsCallback(Callback):
                 raise ValueError("PlanningMetricsCallback needs tasks: pass dataset=... or "
                                  "scenes/starts/goals, or use PlannerDataModule")
             d = dm.data
-            idx = np.asarray(dm.val_unseen_idx if self.split == "unseen" else dm.val_train_idx)[: self.n_tasks]
+            held = dm.val_unseen_idx if self.split == "unseen" else dm.val_train_idx
+            idx = np.asarray(held)[: self.n_tasks]
         if idx.size == 0:
             raise ValueError(f"no {self.split} tasks to plan")
-        self._tasks = ([d.scenes[int(d.scene_index[i])] for i in idx], np.asarray(d.starts[idx], np.float64),
+        self._tasks = ([d.scenes[int(d.scene_index[i])] for i in idx],
+                       np.asarray(d.starts[idx], np.float64),
                        np.asarray(d.goals[idx], np.float64))
         return self._tasks
 
@@ -102,7 +105,8 @@ class PlanningMetricsCallback(Callback):
                              self.steps).cpu().numpy()
         finally:
             net.train(was_training)
-        res = [metrics.evaluate(x[b], scenes[b], start=starts[b], goal=goals[b]) for b in range(len(scenes))]
+        res = [metrics.evaluate(x[b], scenes[b], start=starts[b], goal=goals[b])
+               for b in range(len(scenes))]
         s = metrics.summarize(res)
         return {"success_rate": s.success_rate, "valid_rate": s.valid_rate,
                 "collision_intensity": s.collision_intensity, "path_length": s.path_length}

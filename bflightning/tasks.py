@@ -166,7 +166,7 @@ class TaskSpace:
         return inpaint(x_net, task.start_net, task.goal_net)
 
     # -- the network ---------------------------------------------------------------------------
-    def condition(self, net, task: TaskBatch, omega, *, encode_map_once: bool = True):  # pragma: no cover
+    def condition(self, net, task: TaskBatch, omega, *, encode_map_once: bool = True):
         """The network's field of the task batch, ``field(x_net, t) -> v`` (float64 in and out,
         ``(B, K, N, d)``), guided by Eq. (6) with weight ``omega`` (None: conditional only), both
         branches in one batched call. ``net`` runs in its own dtype."""
@@ -196,7 +196,8 @@ class TaskSpace:
         names = {f.name for f in dataclasses.fields(self)}
         unknown = sorted(set(changes) - names)
         if unknown:
-            raise ValueError(f"unknown {type(self).__name__} key(s) {unknown}; known: {sorted(names)}")
+            raise ValueError(f"unknown {type(self).__name__} key(s) {unknown}; "
+                             f"known: {sorted(names)}")
         return dataclasses.replace(self, **changes)
 
 
@@ -434,7 +435,8 @@ class JointSpace(TaskSpace):
         if len(lower) != self.d or len(upper) != self.d or not all(
             a < b for a, b in zip(lower, upper, strict=True)
         ):
-            raise ValueError(f"joint limits must be 7 pairs with lower < upper, got {lower}, {upper}")
+            raise ValueError(f"joint limits must be 7 pairs with lower < upper, "
+                             f"got {lower}, {upper}")
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "upper", upper)
 

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import torch
 
+from bflightning import planners
 from bflightning.franka import joint
 from bflightning.franka.datamodule import (
     FrankaDataModule,
     franka_canonical_maps,
     franka_world_maps,
 )
-from bflightning import planners
 from bflightning.franka.diffusion import FrankaDiffusionModule
 from bflightning.franka.evaluation import evaluate_planner
 from bflightning.franka.module import FrankaModule, fit_cli

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from bflightning.franka.equivariance import F32_TOL, F64_TOL, check
 from bflightning import planners
+from bflightning.franka.equivariance import F32_TOL, F64_TOL, check
 from bflightning.franka.module import FrankaModule, fit_cli
 from bflightning.nets import FrankaNet
 from bflightning.planners import FlowPlanner, FlowSettings

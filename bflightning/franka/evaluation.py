@@ -8,9 +8,9 @@ import numpy as np
 import torch
 
 from bflightning.franka.collision import FrankaCollisionChecker
-from bflightning.scenes.franka.data import load_dataset
 from bflightning.franka.metrics import evaluate
 from bflightning.planners import load
+from bflightning.scenes.franka.data import load_dataset
 
 __all__ = ["evaluate_planner"]
 

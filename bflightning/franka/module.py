@@ -13,7 +13,8 @@ Per training batch of ``B`` tasks x ``M`` expert trajectories
    ``u_t`` with the map replaced by the null embedding with probability ``p_drop`` (CFG).
 
 Planning is the planner object of :meth:`FrankaModule.planner` (:mod:`bflightning.planners`
-on the :class:`~bflightning.tasks.JointSpace`). Validation plans held-out tasks with ``val_candidates`` candidates and
+on the :class:`~bflightning.tasks.JointSpace`). Validation plans held-out tasks with
+``val_candidates`` candidates and
 logs the joint-space metrics of :mod:`bflightning.franka.metrics` (joint-limit violations are
 invalid) per split: ``val/train/*`` (held-out tasks starting in A) and ``val/eval/*`` (tasks
 starting in B, C, D: zero-shot transfer).

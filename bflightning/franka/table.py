@@ -1,6 +1,7 @@
 """The Franka comparison (docs/results.md, section 5): saved planners on one task protocol.
 
-Every planner is scored by :func:`bflightning.franka.evaluation.evaluate_planner` on the same tasks in
+Every planner is scored by :func:`bflightning.franka.evaluation.evaluate_planner` on the same
+tasks in
 the same order with the same noise (one ``torch.Generator`` seeded with ``seed``, K candidates
 per task), so methods differ only in their weights and sampler:
 

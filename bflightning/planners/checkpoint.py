@@ -116,7 +116,8 @@ def export(src, dst, *, half: bool = True, info: dict | None = None) -> Path:
 # -- reading ----------------------------------------------------------------------------------
 def _settings(method, d: dict, path):
     if method not in PLANNERS:
-        raise ValueError(f"{path}: unknown planner method {method!r}; expected 'flow' or 'diffusion'")
+        raise ValueError(f"{path}: unknown planner method {method!r}; "
+                         "expected 'flow' or 'diffusion'")
     return PLANNERS[method][1].from_dict(d)
 
 
@@ -208,7 +209,8 @@ def planner_from_hparams(hp, net=None, *, info: dict | None = None) -> Planner:
         net_kwargs = {"n_waypoints": int(hp["n_waypoints"]), "base_width": int(hp["base_width"]),
                       "multipliers": [int(m) for m in hp["multipliers"]],
                       "map_channels": len(hp["map_heights"]),
-                      "map_resolution": int(hp["map_resolution"]), "map_width": int(hp["map_width"]),
+                      "map_resolution": int(hp["map_resolution"]),
+                      "map_width": int(hp["map_width"]),
                       "cond_dim": int(hp["cond_dim"]),
                       "condition_on_limits": bool(hp["condition_on_limits"])}
     else:
@@ -218,7 +220,8 @@ def planner_from_hparams(hp, net=None, *, info: dict | None = None) -> Planner:
         net_kwargs = {"n_waypoints": int(hp["n_waypoints"]), "base_width": int(hp["base_width"]),
                       "multipliers": [int(m) for m in hp["multipliers"]],
                       "map_channels": len(hp["map_channels"]),
-                      "map_resolution": int(hp["map_resolution"]), "map_size": float(hp["map_size"]),
+                      "map_resolution": int(hp["map_resolution"]),
+                      "map_size": float(hp["map_size"]),
                       "map_mode": str(hp["map_mode"]), "map_features": int(hp["map_features"]),
                       "map_width": int(hp["map_width"]), "cond_dim": int(hp["cond_dim"]),
                       "endpoint_cond": not bool(hp["canonicalize"])}
@@ -227,7 +230,8 @@ def planner_from_hparams(hp, net=None, *, info: dict | None = None) -> Planner:
         if not hp["cost_guidance"]:
             guidance = None
         elif joint_robot:
-            guidance = GuidanceSettings(weight=hp["limit_weight"], smooth_weight=hp["smooth_weight"],
+            guidance = GuidanceSettings(weight=hp["limit_weight"],
+                                        smooth_weight=hp["smooth_weight"],
                                         guide_steps=hp["guide_steps"], lr=hp["guide_lr"],
                                         max_step=hp["max_step"], clearance=hp["limit_clearance"])
         else:

@@ -32,7 +32,8 @@ def _finite(name, v, *, lo=None, lo_open=False, optional=False):
 
 
 def _int(name, v, *, lo=1):
-    if isinstance(v, bool) or not isinstance(v, int) and not (isinstance(v, float) and v.is_integer()):
+    integral = isinstance(v, int) or (isinstance(v, float) and v.is_integer())
+    if isinstance(v, bool) or not integral:
         raise ValueError(f"planner setting {name} must be an integer, got {v!r}")
     if int(v) < lo:
         raise ValueError(f"planner setting {name} must be >= {lo}, got {v}")
@@ -82,7 +83,8 @@ class _Settings:
         names = {f.name for f in dataclasses.fields(self)}
         unknown = sorted(set(changes) - names)
         if unknown:
-            raise ValueError(f"unknown {type(self).__name__} key(s) {unknown}; known: {sorted(names)}")
+            raise ValueError(f"unknown {type(self).__name__} key(s) {unknown}; "
+                             f"known: {sorted(names)}")
         return dataclasses.replace(self, **changes)
 
 
@@ -149,7 +151,8 @@ class GuidanceSettings(_Settings):
     def __post_init__(self):
         for k in ("weight", "smooth_weight", "lr", "clearance"):
             object.__setattr__(self, k, _finite(k, getattr(self, k), lo=0.0))
-        object.__setattr__(self, "max_step", _finite("max_step", self.max_step, lo=0.0, lo_open=True))
+        max_step = _finite("max_step", self.max_step, lo=0.0, lo_open=True)
+        object.__setattr__(self, "max_step", max_step)
         object.__setattr__(self, "guide_steps", _int("guide_steps", self.guide_steps, lo=0))
 
 
@@ -194,7 +197,8 @@ class DiffusionSettings(_Settings):
         if isinstance(self.guidance, dict):
             object.__setattr__(self, "guidance", GuidanceSettings.from_dict(self.guidance))
         if self.guidance is not None and not isinstance(self.guidance, GuidanceSettings):
-            raise ValueError(f"planner setting guidance must be a dict or None, got {self.guidance!r}")
+            raise ValueError("planner setting guidance must be a dict or None, "
+                             f"got {self.guidance!r}")
         _bool("clip_x0", self.clip_x0)
         _bool("skip_last_step", self.skip_last_step)
         if self.state_scale is not None:

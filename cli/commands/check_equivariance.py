@@ -61,7 +61,8 @@ def _refuse(path, planner, kind) -> None:
         raise ValueError(f"{path} is a world-frame planner (canonicalize=False): it is not "
                          "SE(2)-equivariant by design; measure it with bf evaluate --split se2")
     if planner.method == "diffusion":
-        raise ValueError(f"{path} is a diffusion planner; bf check-equivariance checks flow planners")
+        raise ValueError(f"{path} is a diffusion planner; bf check-equivariance checks flow "
+                         "planners")
 
 
 def _franka_checks(checkpoint, seed):
@@ -154,7 +155,8 @@ def _franka_checks(checkpoint, seed):
     "--franka/--no-franka",
     default=True,
     show_default=True,
-    help="Also check the Franka planner: scene turned by alpha about the base axis, q1 shifted by alpha.",
+    help="Also check the Franka planner: scene turned by alpha about the base axis, q1 shifted "
+    "by alpha.",
 )
 @click.option(
     "--franka-checkpoint",

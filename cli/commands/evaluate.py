@@ -204,8 +204,8 @@ def evaluate(
         make_tasks,
         markdown_table,
     )
-    from bflightning.scenes.planar.data import load_dataset
     from bflightning.planners import load
+    from bflightning.scenes.planar.data import load_dataset
 
     torch.set_num_threads(threads)
     split_list = [s.strip() for s in splits.split(",") if s.strip()]

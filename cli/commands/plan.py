@@ -19,14 +19,17 @@ def check_task(scene, start, goal, margin):
             raise ValueError(f"{name} {p} contains NaN or inf")
         sd = float(scene.signed_distance(np.asarray(p)))
         if sd < margin:
-            where = "outside the workspace or inside an obstacle" if sd < 0 else "too close to an obstacle or wall"
-            raise ValueError(f"{name} {tuple(p)} is {where} (signed distance {sd:.3g} < margin {margin:g})")
+            where = ("outside the workspace or inside an obstacle" if sd < 0
+                     else "too close to an obstacle or wall")
+            raise ValueError(f"{name} {tuple(p)} is {where} (signed distance {sd:.3g} < margin "
+                             f"{margin:g})")
     if np.allclose(start, goal):
         raise ValueError(f"start equals goal {tuple(start)}")
 
 
 #: The small trained planner shipped with the project (used when --checkpoint is not given).
-SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "fixtures" / "checkpoints" / "pointmass2d-small.pt"
+SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkpoints"
+                      / "pointmass2d-small.pt")
 
 
 def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
@@ -65,7 +68,8 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
 @click.option("--goal", required=True, type=POINT, help="Goal x,y (world frame).")
 @click.option("--checkpoint", "checkpoint", default=None, type=click.Path(dir_okay=False),
               help="Trained planner (.pt from bf fit, or a Lightning .ckpt). Default: the shipped "
-                   "fixtures/checkpoints/pointmass2d-small.pt when it exists, else the reference planner.")
+                   "fixtures/checkpoints/pointmass2d-small.pt when it exists, else the "
+                   "reference planner.")
 @click.option("--reference", is_flag=True,
               help="Use the reference planner (bfref's fixed analytic field, no network).")
 @click.option("--steps", default=None, type=click.IntRange(min=1),
@@ -116,7 +120,8 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         x, planner, used = plan_with_checkpoint(checkpoint, scene, start, goal, eps, steps=steps,
                                                 sigma=sigma, omega=omega)
         steps, sigma, omega = used["steps"], used["sigma"], used["omega"]
-        name, label = f"checkpoint {checkpoint}", f"{planner.display_name} ({Path(checkpoint).name})"
+        name = f"checkpoint {checkpoint}"
+        label = f"{planner.display_name} ({Path(checkpoint).name})"
         method = planner.name
     m = metrics.evaluate(x, scene, margin=margin, start=start, goal=goal)
     order = np.lexsort((metrics.path_length(x), ~m.valid))
@@ -125,7 +130,8 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "candidates.npz", trajectories=x, valid=valid, start=start, goal=goal)
     result = {
-        "planner": name, "method": method, "steps": steps, "sigma": sigma, "omega": omega, "candidates": candidates,
+        "planner": name, "method": method, "steps": steps, "sigma": sigma, "omega": omega,
+        "candidates": candidates,
         "success": m.success, "valid_rate": m.valid_rate,
         "collision_intensity": m.collision_intensity, "path_length": m.path_length,
         "diversity": m.diversity,
