@@ -1,5 +1,8 @@
 """Task spaces: the only robot difference that planners (and the trainer) see.
 
+(Over 500 lines on purpose: the two task spaces sit side by side, method for method, so that
+what differs between the point mass and the arm reads in one file.)
+
 A task is a start and a goal in the robot's state space, plus a scene. A :class:`TaskSpace` says
 what the planner network sees of it:
 
@@ -32,7 +35,14 @@ import torch
 
 from bflightning import canon, cfg, frames, sampler
 from bflightning.franka import joint
-from bflightning.scene import canonical_map, signed_distance
+from bflightning.franka import scene as joint_scene
+from bflightning.scene import (
+    DEFAULT_MAP_RESOLUTION,
+    DEFAULT_MAP_SIZE,
+    MAP_CHANNELS,
+    canonical_map,
+    signed_distance,
+)
 from bfref.metrics import DEFAULT_MARGIN
 
 __all__ = [
@@ -222,9 +232,9 @@ class PlanarSpace(TaskSpace):
     """
 
     canonicalize: bool = True
-    map_channels: tuple = ("occupancy", "sdf")
-    map_size: float = 3.0
-    map_resolution: int = 64
+    map_channels: tuple = MAP_CHANNELS
+    map_size: float = DEFAULT_MAP_SIZE
+    map_resolution: int = DEFAULT_MAP_RESOLUTION
     margin: float = DEFAULT_MARGIN
 
     kind = "planar"
@@ -415,9 +425,9 @@ class JointSpace(TaskSpace):
     """
 
     canonicalize: bool = True
-    map_heights: tuple = (0.05, 0.15, 0.3, 0.5)
-    map_size: float = 1.6
-    map_resolution: int = 32
+    map_heights: tuple = joint_scene.DEFAULT_MAP_HEIGHTS
+    map_size: float = joint_scene.DEFAULT_MAP_SIZE
+    map_resolution: int = 32  # the Panda planners' (the map function's own default is 64)
     lower: tuple | None = None
     upper: tuple | None = None
 
@@ -452,13 +462,12 @@ class JointSpace(TaskSpace):
         -------
         (B, C, H, W) float32 tensor of 0/1
         """
-        from bflightning.franka.scene import canonical_map as joint_map  # Franka scenes only
-
         q = np.asarray(torch.as_tensor(q_start, dtype=torch.float64).cpu().numpy())
         if not self.canonicalize:
             q = np.zeros_like(q)
-        maps = [joint_map(sc, q[i], size=self.map_size, resolution=self.map_resolution,
-                          heights=self.map_heights) for i, sc in enumerate(scenes)]
+        maps = [joint_scene.canonical_map(sc, q[i], size=self.map_size,
+                                          resolution=self.map_resolution, heights=self.map_heights)
+                for i, sc in enumerate(scenes)]
         if not maps:
             return torch.zeros(0, len(self.map_heights), self.map_resolution, self.map_resolution)
         return torch.from_numpy(np.stack(maps).astype(np.float32))

@@ -27,16 +27,13 @@ def _scene_paths(scenes) -> list[Path]:
     return paths
 
 
-#: prior scale of the check's plans on a random network (a trained planner uses its own)
-RANDOM_NET_SIGMA = 0.3
-
-
 def _load_planner(checkpoint, seed):
-    """The 2D planner: from a checkpoint, or a random PlannerNet (reproducible from ``seed``)."""
+    """The 2D planner: from a checkpoint, or a random PlannerNet (reproducible from ``seed``)
+    planned as a bare field (:func:`bflightning.equivariance.as_planner`)."""
     import torch
 
-    from bflightning.planners import FlowPlanner, FlowSettings, load
-    from bflightning.tasks import PlanarSpace
+    from bflightning.equivariance import as_planner
+    from bflightning.planners import load
 
     if checkpoint is None:
         from bflightning.nets import PlannerNet
@@ -45,8 +42,7 @@ def _load_planner(checkpoint, seed):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             net = PlannerNet()
-        settings = FlowSettings(sigma=RANDOM_NET_SIGMA, pin_endpoints=False, encode_map_once=False)
-        return FlowPlanner(PlanarSpace(), net.eval(), settings, name="random")
+        return as_planner(net.eval())
     planner = load(checkpoint)
     _refuse(checkpoint, planner, "planar")
     return planner
