@@ -245,3 +245,16 @@ def test_bf_plan_names_the_method_and_plans_a_diffusion_ckpt(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(args + ["--checkpoint", str(tmp_path / "mpd.ckpt"), "--sigma", "0.2"])
     assert e.value.code == 2 and "--sigma" in capsys.readouterr().err
+
+
+def test_metrics_callback_plans_a_world_frame_module():
+    """The callback plans with the module's planner, frame included (it used to drop
+    ``canonicalize`` and fail on a world-frame module)."""
+    from bflightning.metrics_callback import PlanningMetricsCallback
+    from bflightning.module import BridgeFlowModule
+
+    cb = PlanningMetricsCallback(scenes=[DEMO, DEMO], starts=[[-0.85, -0.85], [0.5, -0.7]],
+                                 goals=[[0.85, 0.8], [-0.6, 0.6]], candidates=3, steps=2)
+    m = BridgeFlowModule(canonicalize=False, **NET2D)
+    out = cb.compute(m)
+    assert 0.0 <= out["valid_rate"] <= 1.0 and m.planner().space.canonicalize is False
