@@ -16,33 +16,66 @@ def as_float_array(x, name: str, *, last_dim: int | None = None, min_ndim: int =
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be a numeric array, got {type(x).__name__}") from exc
     if arr.ndim < min_ndim:
-        raise ValueError(f"{name} must have at least {min_ndim} dimension(s), got shape {arr.shape}")
+        raise ValueError(
+            f"{name} must have at least {min_ndim} dimension(s), got shape {arr.shape}")
     if last_dim is not None and (arr.ndim == 0 or arr.shape[-1] != last_dim):
-        raise ValueError(f"{name} must have a last dimension of size {last_dim}, got shape {arr.shape}")
+        raise ValueError(
+            f"{name} must have a last dimension of size {last_dim}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains NaN or inf")
     return arr
 
 
-def check_sigma(sigma) -> float:
-    sigma = float(sigma)
-    if not np.isfinite(sigma) or sigma < 0:
-        raise ValueError(f"sigma must be a finite number >= 0, got {sigma}")
-    return sigma
+def check_number(x, name: str, *, minimum: float | None = None, strict: bool = False) -> float:
+    """A finite real number, optionally ``>= minimum`` (``> minimum`` when ``strict``).
+
+    ``None``, strings, booleans, NaN and inf are refused with a ``ValueError`` naming ``name``.
+    """
+    bound = "" if minimum is None else f" {'>' if strict else '>='} {minimum:g}"
+    if isinstance(x, (bool, np.bool_, str, bytes)) or np.ndim(x) != 0:
+        raise ValueError(f"{name} must be a finite number{bound}, got {x!r}")
+    try:
+        value = float(x)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number{bound}, got {x!r}") from None
+    if not np.isfinite(value) or (
+        minimum is not None and (value <= minimum if strict else value < minimum)
+    ):
+        raise ValueError(f"{name} must be a finite number{bound}, got {value:g}")
+    return value
 
 
-def check_n(n) -> int:
-    if isinstance(n, bool) or int(n) != n or int(n) < 2:
-        raise ValueError(f"n (number of waypoints) must be an integer >= 2, got {n!r}")
+def check_int(n, name: str, *, minimum: int | None = None) -> int:
+    """An integer (an ``int``, a NumPy integer or an integral float), optionally ``>= minimum``.
+
+    ``None``, strings, booleans, fractional or non-finite numbers are refused with a
+    ``ValueError`` naming ``name``.
+    """
+    bound = "" if minimum is None else f" >= {minimum}"
+    ok = not isinstance(n, (bool, np.bool_, str, bytes)) and np.ndim(n) == 0
+    if ok:
+        try:
+            ok = bool(np.isfinite(float(n))) and int(n) == n
+        except (TypeError, ValueError, OverflowError):
+            ok = False
+    if not ok or (minimum is not None and int(n) < minimum):
+        raise ValueError(f"{name} must be an integer{bound}, got {n!r}")
     return int(n)
 
 
+def check_sigma(sigma) -> float:
+    return check_number(sigma, "sigma", minimum=0)
+
+
+def check_n(n) -> int:
+    return check_int(n, "n (number of waypoints)", minimum=2)
+
+
 def check_steps(steps) -> int:
-    if isinstance(steps, bool) or int(steps) != steps or int(steps) < 1:
-        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    return int(steps)
+    return check_int(steps, "steps", minimum=1)
 
 
 def check_same_shape(a: np.ndarray, b: np.ndarray, name_a: str, name_b: str) -> None:
     if a.shape != b.shape:
-        raise ValueError(f"{name_a} and {name_b} must have the same shape, got {a.shape} and {b.shape}")
+        raise ValueError(
+            f"{name_a} and {name_b} must have the same shape, got {a.shape} and {b.shape}")

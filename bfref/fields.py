@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from bfref._validate import check_int, check_number
 from bfref.prior import bridge_gamma
 from bfref.scene import DEFAULT_MAP_SIZE, sample_canonical_map
 
@@ -32,6 +33,9 @@ def random_mlp_field(rng: np.random.Generator, *, hidden: int = 16,
     map_size : float, the map window side used to locate waypoints on the map
     scale : float, output scale
     """
+    hidden = check_int(hidden, "hidden", minimum=1)
+    map_size = check_number(map_size, "map_size", minimum=0, strict=True)
+    scale = check_number(scale, "scale")
     W1 = rng.standard_normal((7, hidden)) / np.sqrt(7)
     b1 = rng.standard_normal(hidden) * 0.1
     W2 = rng.standard_normal((hidden, 2)) * scale / np.sqrt(hidden)
@@ -64,7 +68,14 @@ def repulsion_field(*, map_size: float = DEFAULT_MAP_SIZE, clearance: float = 0.
     Distances are computed on the map (``scipy.ndimage.distance_transform_edt``), once per map.
     With ``map_canon is None`` the field is zero (the prior is returned unchanged).
     ``min_gradient`` (default 1e-9, > 0) guards the normalisation of a vanishing gradient.
+    ``map_size``, ``clearance`` and ``min_gradient`` must be finite and > 0, ``gain`` and
+    ``smoothing`` finite and >= 0 (``ValueError`` otherwise).
     """
+    map_size = check_number(map_size, "map_size", minimum=0, strict=True)
+    clearance = check_number(clearance, "clearance", minimum=0, strict=True)
+    gain = check_number(gain, "gain", minimum=0)
+    smoothing = check_number(smoothing, "smoothing", minimum=0)
+    min_gradient = check_number(min_gradient, "min_gradient", minimum=0, strict=True)
     cache: dict[int, tuple] = {}
 
     def field(x, t, goal_canon, map_canon):

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bfref._validate import as_float_array
+from bfref._validate import as_float_array, check_int, check_number
 from bfref.scene import Scene2D
 
 __all__ = ["TaskMetrics", "Summary", "dense_points", "path_length", "diversity", "evaluate",
@@ -86,9 +86,7 @@ def dense_points(trajectories, checks_per_segment: int = DEFAULT_CHECKS_PER_SEGM
            [1. ]])
     """
     x = as_float_array(trajectories, "trajectories", min_ndim=2)
-    c = int(checks_per_segment)
-    if c < 0:
-        raise ValueError(f"checks_per_segment must be >= 0, got {checks_per_segment}")
+    c = check_int(checks_per_segment, "checks_per_segment", minimum=0)
     s = (np.arange(c + 1, dtype=np.float64) / (c + 1))[:, None]  # (c+1, 1), s[0] = 0
     a, b = x[..., :-1, None, :], x[..., 1:, None, :]
     seg = (1.0 - s) * a + s * b  # (..., N-1, c+1, d)
@@ -127,19 +125,24 @@ def evaluate(trajectories, scene: Scene2D, *, margin: float = DEFAULT_MARGIN,
     ----------
     trajectories : (K, N, 2) float array, world frame
     scene : Scene2D
-    margin : float, default 0.01 (the point mass's radius)
-    checks_per_segment : int, default 5
+    margin : float >= 0, default 0.01 (the point mass's radius); NaN, inf or a negative margin
+        raise ``ValueError`` (they would score colliding candidates as valid, or every one invalid)
+    checks_per_segment : int >= 0, default 5
     start, goal : (2,) float arrays, optional; when given, a candidate whose first/last waypoint is
         farther than ``endpoint_tolerance`` (default 1e-3) from them is invalid
-    endpoint_tolerance : float >= 0
+    endpoint_tolerance : finite float >= 0
 
     Returns
     -------
     TaskMetrics
     """
     x = as_float_array(trajectories, "trajectories", last_dim=2)
-    if x.ndim != 3:
-        raise ValueError(f"trajectories must have shape (K, N, 2), got {x.shape}")
+    if x.ndim != 3 or x.shape[0] < 1 or x.shape[1] < 1:
+        raise ValueError(f"trajectories must have shape (K, N, 2) with K, N >= 1, got {x.shape}")
+    if not callable(getattr(scene, "occupied", None)):
+        raise ValueError(f"scene must be a Scene2D, got {type(scene).__name__}")
+    margin = check_number(margin, "margin", minimum=0)
+    endpoint_tolerance = check_number(endpoint_tolerance, "endpoint_tolerance", minimum=0)
     K = x.shape[0]
     pts = dense_points(x, checks_per_segment)
     hit = scene.occupied(pts, margin=margin)  # (K, P)

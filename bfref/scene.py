@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 
 from bfref import canon
-from bfref._validate import as_float_array
+from bfref._validate import as_float_array, check_number
 
-__all__ = ["Scene2D", "canonical_grid", "sample_canonical_map", "DEFAULT_MAP_SIZE", "DEFAULT_MAP_RESOLUTION"]
+__all__ = ["Scene2D", "canonical_grid", "sample_canonical_map", "DEFAULT_MAP_SIZE",
+           "DEFAULT_MAP_RESOLUTION"]
 
 #: Side of the square canonical map window (world units) and its number of cells per side.
 DEFAULT_MAP_SIZE = 3.0
@@ -89,19 +90,22 @@ class Scene2D:
     def __init__(self, circles, boxes, workspace=None):
         circles = as_float_array(np.reshape(circles, (-1, 3)) if np.size(circles) == 0 else circles,
                                  "circles")
-        boxes = as_float_array(np.reshape(boxes, (-1, 5)) if np.size(boxes) == 0 else boxes, "boxes")
+        boxes = as_float_array(np.reshape(boxes, (-1, 5)) if np.size(boxes) == 0 else boxes,
+                               "boxes")
         if circles.ndim != 2 or circles.shape[1] != 3:
-            raise ValueError(f"circles must have shape (m, 3) rows [cx, cy, r], got {circles.shape}")
-        if boxes.ndim != 2 or boxes.shape[1] != 5:
             raise ValueError(
-                f"boxes must have shape (k, 5) rows [cx, cy, half_w, half_h, angle], got {boxes.shape}")
+                f"circles must have shape (m, 3) rows [cx, cy, r], got {circles.shape}")
+        if boxes.ndim != 2 or boxes.shape[1] != 5:
+            raise ValueError(f"boxes must have shape (k, 5) rows [cx, cy, half_w, half_h, angle], "
+                             f"got {boxes.shape}")
         if np.any(circles[:, 2] <= 0):
             raise ValueError("circle radii must be > 0")
         if np.any(boxes[:, 2:4] <= 0):
             raise ValueError("box half sizes must be > 0")
         workspace = _UNIT_SQUARE if workspace is None else as_float_array(workspace, "workspace")
         if workspace.shape != (5,) or np.any(workspace[2:4] <= 0):
-            raise ValueError("workspace must be (5,) [cx, cy, half_w, half_h, angle] with half sizes > 0")
+            raise ValueError(
+                "workspace must be (5,) [cx, cy, half_w, half_h, angle] with half sizes > 0")
         self.circles = circles.copy()
         self.boxes = boxes.copy()
         self.workspace = workspace.copy()
@@ -140,16 +144,23 @@ class Scene2D:
         Parameters
         ----------
         points : (..., 2) float array, world frame
-        margin : float, default 0 (a point robot); the point mass's radius in the benchmark
+        margin : finite float, default 0 (a point robot); the point mass's radius in the
+            benchmark. NaN or inf raise ``ValueError`` (NaN would mark every point free).
 
         Returns
         -------
         (...,) bool array
         """
-        return self.signed_distance(points) < float(margin)
+        return self.signed_distance(points) < check_number(margin, "margin")
 
     def transformed(self, theta, translation):
         """The scene moved by ``T(p) = R(theta) p + translation``, workspace included.
+
+        A quarter turn (``theta`` one of the angles of :func:`bfref.se2.quarter_turns`, e.g.
+        ``SE2.quarter_turn(k).theta``) is applied exactly: centres are permuted and negated with
+        exact cosine and sine, and a box keeps its angle with its half sizes swapped for an odd
+        ``k`` (the same box; adding ``pi / 2`` to the angle would round). With no translation the
+        moved scene's signed distance at ``R p`` is then bit-identical to the original's at ``p``.
 
         Parameters
         ----------
@@ -164,18 +175,19 @@ class Scene2D:
 
         theta = float(as_float_array(theta, "theta"))
         translation = as_float_array(translation, "translation", last_dim=2)
+        k = se2.quarter_turns(theta)
 
         def move(rows):
             out = rows.copy()
             out[:, :2] = se2.apply(theta, translation, rows[:, :2])
+            if out.shape[1] == 5:  # boxes: turn the box itself
+                if k is None:
+                    out[:, 4] += theta
+                elif k % 2:
+                    out[:, [2, 3]] = out[:, [3, 2]]
             return out
 
-        circles = move(self.circles)
-        boxes = move(self.boxes)
-        boxes[:, 4] += theta
-        ws = move(self.workspace[None, :])[0]
-        ws[4] += theta
-        return Scene2D(circles, boxes, ws)
+        return Scene2D(move(self.circles), move(self.boxes), move(self.workspace[None, :])[0])
 
     # -- canonical maps ------------------------------------------------------------------------
     def canonical_signed_distance(self, start, goal, *, size: float = DEFAULT_MAP_SIZE,
@@ -200,13 +212,15 @@ class Scene2D:
         start, goal : (2,) float arrays, world frame
         size : float, default 3.0, side of the square window centred on the start-goal midpoint
         resolution : int, default 64
-        margin : float, default 0
+        margin : finite float, default 0
 
         Returns
         -------
         map_canon : (H, W) bool array, row = canonical y, column = canonical x
         """
-        return self.canonical_signed_distance(start, goal, size=size, resolution=resolution) < margin
+        margin = check_number(margin, "margin")
+        sdf = self.canonical_signed_distance(start, goal, size=size, resolution=resolution)
+        return sdf < margin
 
     # -- io --------------------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -228,11 +242,18 @@ class Scene2D:
     def load(cls, path) -> Scene2D:
         path = Path(path)
         try:
-            d = json.loads(path.read_text())
+            d = json.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ValueError(f"scene file not found: {path}") from None
+        except IsADirectoryError:
+            raise ValueError(f"scene file {path} is a directory") from None
+        except PermissionError:
+            raise ValueError(f"scene file {path} is not readable (permission denied)") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"scene file {path} is not UTF-8 text (byte {exc.start})") from None
         except json.JSONDecodeError as exc:
-            raise ValueError(f"scene file {path} is not valid JSON: {exc.msg} (line {exc.lineno})") from None
+            raise ValueError(
+                f"scene file {path} is not valid JSON: {exc.msg} (line {exc.lineno})") from None
         if not isinstance(d, dict):
             raise ValueError(f"scene file {path} must hold a JSON object")
         return cls.from_dict(d)

@@ -18,6 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from bfref._validate import check_int, check_number
 from bfref.se2 import SE2
 
 __all__ = ["to_numpy", "assert_se2_equivariant", "assert_matches_reference", "random_se2"]
@@ -34,7 +35,8 @@ def to_numpy(x):
 
 def random_se2(rng: np.random.Generator, *, max_translation: float = 10.0) -> SE2:
     """A random rigid motion: angle uniform in [-pi, pi), translation uniform in a square of
-    half-side ``max_translation``."""
+    half-side ``max_translation`` (finite, >= 0)."""
+    max_translation = check_number(max_translation, "max_translation", minimum=0)
     return SE2.from_angle(rng.uniform(-np.pi, np.pi),
                           rng.uniform(-max_translation, max_translation, size=2))
 
@@ -53,7 +55,7 @@ def assert_se2_equivariant(plan_fn: Callable, scene, start, goal, *, transforms:
     plan_fn : callable ``(scene, start, goal) -> (..., 2)`` array-like
     scene : bfref.scene.Scene2D
     start, goal : (2,) float arrays, world frame
-    transforms : int, number of random transforms (default 20)
+    transforms : int >= 1, number of random transforms (default 20)
     rng : numpy.random.Generator, optional; default ``np.random.default_rng(0)``
     max_translation : float, default 10
     atol, rtol : float, tolerances (default 1e-9, 0)
@@ -62,6 +64,9 @@ def assert_se2_equivariant(plan_fn: Callable, scene, start, goal, *, transforms:
     -------
     float, the largest absolute error seen
     """
+    transforms = check_int(transforms, "transforms", minimum=1)
+    atol = check_number(atol, "atol", minimum=0)
+    rtol = check_number(rtol, "rtol", minimum=0)
     rng = np.random.default_rng(0) if rng is None else rng
     start = np.asarray(start, dtype=np.float64)
     goal = np.asarray(goal, dtype=np.float64)
@@ -93,15 +98,18 @@ def assert_matches_reference(fn: Callable, ref_fn: Callable, *args, rtol: float 
 
     Outputs may be arrays, torch tensors or NamedTuples of them (compared field by field).
     Arguments are passed unchanged to both: convert them yourself if ``fn`` needs tensors, or
-    pass ``fn`` as a wrapper.
+    pass ``fn`` as a wrapper. ``rtol`` and ``atol`` must be finite and >= 0.
     """
+    rtol = check_number(rtol, "rtol", minimum=0)
+    atol = check_number(atol, "atol", minimum=0)
     got = to_numpy(fn(*args, **kwargs))
     want = to_numpy(ref_fn(*args, **kwargs))
     if hasattr(want, "_fields"):
         for name, g, w in zip(want._fields, got, want, strict=True):
-            np.testing.assert_allclose(np.asarray(g, dtype=np.float64), np.asarray(w, dtype=np.float64),
+            np.testing.assert_allclose(np.asarray(g, dtype=np.float64),
+                                       np.asarray(w, dtype=np.float64),
                                        rtol=rtol, atol=atol, err_msg=f"field {name!r} differs")
         return
-    np.testing.assert_allclose(np.asarray(got, dtype=np.float64), np.asarray(want, dtype=np.float64),
-                               rtol=rtol, atol=atol,
+    np.testing.assert_allclose(np.asarray(got, dtype=np.float64),
+                               np.asarray(want, dtype=np.float64), rtol=rtol, atol=atol,
                                err_msg=f"{getattr(fn, '__name__', fn)} differs from reference")
