@@ -10,9 +10,11 @@ from bfref.se2 import SE2
 
 SCENE = Scene2D([[0.0, 0.0, 0.3]], np.zeros((0, 5)))
 FIELD = lambda x, t, g, m: np.zeros_like(x)  # noqa: E731
+STEPS = "steps must be an integer"
 EPS = np.zeros((2, 8, 2))
 START, GOAL = np.array([-0.8, 0.0]), np.array([0.8, 0.0])
-LINE = np.linspace(START, GOAL, 16)[None].repeat(3, axis=0)  # (3, 16, 2) straight through the circle
+# (3, 16, 2): straight lines through the circle
+LINE = np.linspace(START, GOAL, 16)[None].repeat(3, axis=0)
 
 
 def test_straight_line_through_an_obstacle_is_invalid():
@@ -31,23 +33,23 @@ def test_straight_line_through_an_obstacle_is_invalid():
     (lambda: metrics.evaluate(LINE, SCENE, checks_per_segment=2.5), "checks_per_segment"),
     (lambda: metrics.evaluate(LINE, SCENE, start=START, endpoint_tolerance=np.nan),
      "endpoint_tolerance"),
-    (lambda: metrics.evaluate(LINE, SCENE, start=START, endpoint_tolerance=-1), "endpoint_tolerance"),
+    (lambda: metrics.evaluate(LINE, SCENE, start=START, endpoint_tolerance=-1), "endpoint_tol"),
     (lambda: metrics.evaluate(LINE[:0], SCENE), r"K, N >= 1"),
     (lambda: metrics.evaluate(LINE, None), "scene must be a Scene2D"),
     (lambda: metrics.dense_points(LINE, np.nan), "checks_per_segment"),
     (lambda: SCENE.occupied(LINE, margin=np.nan), "margin must be a finite number"),
     (lambda: SCENE.canonical_occupancy(START, GOAL, margin=np.nan), "margin"),
-    (lambda: sampler.plan(FIELD, START, GOAL, EPS, sigma=0.1, steps=None), "steps must be an integer"),
-    (lambda: sampler.plan(FIELD, START, GOAL, EPS, sigma=0.1, steps="3"), "steps must be an integer"),
+    (lambda: sampler.plan(FIELD, START, GOAL, EPS, sigma=0.1, steps=None), STEPS),
+    (lambda: sampler.plan(FIELD, START, GOAL, EPS, sigma=0.1, steps="3"), STEPS),
     (lambda: sampler.plan(FIELD, START, GOAL, EPS, sigma=None, steps=2), "sigma must be a finite"),
-    (lambda: sampler.euler(lambda x, t: x, np.zeros((3, 2)), None), "steps must be an integer"),
+    (lambda: sampler.euler(lambda x, t: x, np.zeros((3, 2)), None), STEPS),
     (lambda: prior.bridge_mean(START, GOAL, None), r"n \(number of waypoints\)"),
     (lambda: fields.repulsion_field(clearance=np.nan), "clearance"),
     (lambda: fields.repulsion_field(clearance=-0.1), "clearance"),
     (lambda: fields.repulsion_field(map_size=np.nan), "map_size"),
     (lambda: fields.repulsion_field(gain=-1.0), "gain"),
     (lambda: fields.random_mlp_field(np.random.default_rng(0), hidden=-1), "hidden"),
-    (lambda: testing.random_se2(np.random.default_rng(0), max_translation=np.nan), "max_translation"),
+    (lambda: testing.random_se2(np.random.default_rng(0), max_translation=np.nan), "max_transl"),
     (lambda: testing.assert_se2_equivariant(lambda s, a, b: LINE, SCENE, START, GOAL, transforms=0),
      "transforms must be an integer >= 1"),
     (lambda: testing.assert_se2_equivariant(lambda s, a, b: LINE, SCENE, START, GOAL, atol=np.nan),
