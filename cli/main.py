@@ -7,7 +7,10 @@ Subcommands are registered by import path in ``COMMANDS`` and imported only when
 from __future__ import annotations
 
 import importlib
+import os
+import re
 import sys
+from typing import NoReturn
 
 import click
 
@@ -27,12 +30,16 @@ COMMANDS: dict[str, str] = {
 #: one-line help shown by ``bf --help`` without importing the command modules
 HELP: dict[str, str] = {
     "plan": "Plan one task on a scene and write candidates, a PNG and metrics.",
-    "check-equivariance": "Measure SE(2) equivariance of a planner network (maps, velocities, plans, torch vs bfref).",
-    "franka-render": "PNG of a Panda trajectory (pybullet TinyRenderer): arm poses and end-effector path.",
-    "franka-generate": "Generate a Franka tabletop joint-space expert dataset (IK tasks, OMPL experts).",
+    "check-equivariance": "Measure SE(2) equivariance of a planner network (maps, velocities, "
+                          "plans, torch vs bfref).",
+    "franka-render": "PNG of a Panda trajectory (pybullet TinyRenderer): arm poses and "
+                     "end-effector path.",
+    "franka-generate": "Generate a Franka tabletop joint-space expert dataset (IK tasks, "
+                       "OMPL experts).",
     "generate": "Generate a PointMass2D expert dataset (scenes, tasks, OMPL trajectories).",
     "show-scene": "Draw a dataset scene with its tasks' expert trajectories as a PNG.",
-    "fit": "Train a planner with LightningCLI (--config, --print_config, --trainer.*, --ckpt_path).",
+    "fit": "Train a planner with LightningCLI (--config, --print_config, --trainer.*, "
+           "--ckpt_path).",
     "evaluate": "Evaluate planner checkpoints on dataset tasks (SR, VR, intensity, ...).",
     "bench": "Latency of every method and step count, ratios to BridgeFlow at 2 steps.",
 }
@@ -61,25 +68,89 @@ def bf():
     """BridgeFlow: fast, strictly SE(2)-equivariant generative motion planning."""
 
 
+#: ``np.float64(0.85)``, ``np.int64(3)``, ``np.True_``: NumPy scalar reprs inside a message
+_NUMPY_REPR = re.compile(r"\bnp\.(?:float|int|uint|complex)\d*\(([^()]*)\)|\bnp\.(True|False)_")
+
+
+def one_line(text: str) -> str:
+    """``text`` as one line: whitespace runs (newlines included) become one space, NumPy scalar
+    reprs become plain numbers (``np.float64(0.85)`` -> ``0.85``)."""
+    text = _NUMPY_REPR.sub(lambda m: m.group(1) if m.group(1) is not None else m.group(2), text)
+    return " ".join(text.split())
+
+
+def describe(exc: BaseException) -> str:
+    """The one-line message for an input error ``exc``: what is wrong and with which file or key.
+
+    ``OSError`` gives ``PATH: reason`` (not its errno), ``UnicodeDecodeError`` says the input is
+    not UTF-8 text, ``KeyError`` names the missing key, anything else is ``str(exc)``.
+    """
+    if isinstance(exc, UnicodeDecodeError):
+        return f"input is not {exc.encoding} text (byte {exc.start}: {exc.reason})"
+    if isinstance(exc, OSError) and (exc.filename is not None or exc.strerror):
+        reason = exc.strerror or type(exc).__name__
+        if exc.filename is None:
+            return one_line(reason)
+        names = os.fsdecode(exc.filename)
+        if exc.filename2 is not None:
+            names = f"{names} -> {os.fsdecode(exc.filename2)}"
+        return one_line(f"{names}: {reason}")
+    if isinstance(exc, KeyError):
+        key = exc.args[0] if exc.args else None
+        return one_line(f"missing key {key!r}" if key is not None else "missing key")
+    text = str(exc).strip()
+    return one_line(text) if text else type(exc).__name__
+
+
+def usage_message(exc: click.UsageError) -> str:
+    """A click usage error (unknown option, missing option, bad value) as one line that names the
+    option and, when known, the command to ask for help."""
+    msg = one_line(exc.format_message())
+    ctx = exc.ctx
+    if ctx is not None and ctx.command_path:
+        msg = f"{msg} (see '{ctx.command_path} --help')"
+    return msg
+
+
+def fail(message: str, code: int = 2) -> NoReturn:
+    """Print ``bf: error: MESSAGE`` (one line) to stderr and exit with ``code``."""
+    click.echo(f"bf: error: {one_line(message)}", err=True)
+    sys.exit(code)
+
+
+#: exceptions that mean bad input (a user's file, option or value), never a bug
+INPUT_ERRORS = (ValueError, OSError, KeyError)
+
+
 def main(argv=None):
-    """Run ``bf``; a ``ValueError`` from the library becomes a one-line error, exit status 2."""
+    """Run ``bf``. Bad input is one line ``bf: error: ...`` on stderr with exit status 2:
+
+    - click's usage errors (unknown option or command, missing option, bad value) with the
+      option's name and value, and a pointer to ``--help``;
+    - a ``ValueError`` from the library (its message), an ``OSError`` as ``PATH: reason``, a
+      ``KeyError`` as the missing key (see :func:`describe`).
+
+    Any other exception is a bug and keeps its traceback.
+    """
     try:
         rc = bf.main(args=argv, standalone_mode=False)
         # with standalone_mode=False click returns ctx.exit(n)'s code instead of exiting
         if isinstance(rc, int) and rc:
             sys.exit(rc)
+    except click.exceptions.NoArgsIsHelpError as exc:  # plain `bf`: the help, as click shows it
+        exc.show()
+        sys.exit(exc.exit_code)
     except click.exceptions.Abort:
         click.echo("aborted", err=True)
         sys.exit(130)
+    except click.UsageError as exc:
+        fail(usage_message(exc), exc.exit_code)
     except click.ClickException as exc:
-        exc.show()
-        sys.exit(exc.exit_code)
+        fail(exc.format_message(), 2)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
-    except (ValueError, FileNotFoundError, KeyError) as exc:
-        msg = exc.args[0] if exc.args else type(exc).__name__
-        click.echo(f"bf: error: {msg}", err=True)
-        sys.exit(2)
+    except INPUT_ERRORS as exc:
+        fail(describe(exc))
 
 
 if __name__ == "__main__":

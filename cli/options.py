@@ -1,12 +1,20 @@
-"""Shared click parameter types."""
+"""Shared click parameter types and the output-location checks every command runs before work."""
 
 from __future__ import annotations
 
+import math
+import os
+import tempfile
+from pathlib import Path
+
 import click
+
+__all__ = ["Point", "IntList", "FiniteFloat", "POINT", "INT_LIST", "SEED", "check_output_dir",
+           "check_output_file"]
 
 
 class Point(click.ParamType):
-    """A 2D point written ``x,y``."""
+    """A 2D point written ``x,y`` with finite coordinates."""
 
     name = "x,y"
 
@@ -19,22 +27,126 @@ class Point(click.ParamType):
             self.fail(f"{value!r} is not a point x,y", param, ctx)
         if len(parts) != 2:
             self.fail(f"{value!r} is not a point x,y (needs two numbers)", param, ctx)
+        if not all(math.isfinite(v) for v in parts):
+            self.fail(f"{value!r} is not a point x,y (NaN or inf)", param, ctx)
         return tuple(parts)
 
 
 class IntList(click.ParamType):
-    """A comma-separated list of integers, e.g. ``2,3,5``."""
+    """A non-empty comma-separated list of integers ``>= min`` (default 1), e.g. ``2,3,5``."""
 
     name = "n[,n...]"
+
+    def __init__(self, min: int | None = 1):  # noqa: A002 - the name click's ranges use
+        self.min = min
 
     def convert(self, value, param, ctx):
         if isinstance(value, (list, tuple)):
             return list(value)
         try:
-            return [int(v) for v in str(value).split(",") if v]
+            out = [int(v) for v in str(value).split(",") if v.strip()]
         except ValueError:
             self.fail(f"{value!r} is not a comma-separated list of integers", param, ctx)
+        if not out:
+            self.fail(f"{value!r} is not a comma-separated list of integers (empty)", param, ctx)
+        if self.min is not None and min(out) < self.min:
+            self.fail(f"{value!r}: every value must be >= {self.min}", param, ctx)
+        return out
+
+
+class FiniteFloat(click.ParamType):
+    """A finite float (no NaN, no inf), optionally ``>= min``.
+
+    ``click.FloatRange(min=0)`` lets NaN through (``nan < 0`` is false); this type does not.
+    """
+
+    name = "float"
+
+    def __init__(self, min: float | None = None):  # noqa: A002 - the name click's ranges use
+        self.min = min
+
+    def convert(self, value, param, ctx):
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(x):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        if self.min is not None and x < self.min:
+            self.fail(f"{value!r} is negative; it must be >= {self.min:g}"
+                      if self.min == 0 else f"{value!r} must be >= {self.min:g}", param, ctx)
+        return x
 
 
 POINT = Point()
 INT_LIST = IntList()
+#: a seed for numpy.random.default_rng / torch.Generator.manual_seed: an integer >= 0
+SEED = click.IntRange(min=0)
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path
+    while not os.path.lexists(p) and p.parent != p:
+        p = p.parent
+    return p
+
+
+def check_output_dir(path, option: str) -> Path:
+    """Refuse, before any work, an output directory that cannot be created or written.
+
+    Creates nothing: the nearest existing ancestor of ``path`` must be a writable directory
+    (checked with a temporary file that is removed at once, so read-only file systems and
+    permission bits are both caught, also for root).
+
+    Parameters
+    ----------
+    path : the output directory (it may not exist yet)
+    option : the option's name for the message, e.g. ``"--out"``
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ValueError
+        one line naming the option, the path and what is wrong.
+    """
+    path = Path(path)
+    if os.path.lexists(path) and not path.is_dir():
+        raise ValueError(f"{option} {path}: exists and is not a directory")
+    _check_parent(path, path, option)
+    return path
+
+
+def _check_parent(path: Path, shown: Path, option: str) -> None:
+    anc = _nearest_existing(path)
+    if not anc.is_dir():
+        raise ValueError(f"{option} {shown}: {anc} is a file, not a directory")
+    try:
+        with tempfile.TemporaryFile(dir=anc):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ValueError(f"{option} {shown}: cannot write in {anc} ({reason})") from None
+
+
+def check_output_file(path, option: str) -> Path:
+    """Refuse, before any work, an output file that cannot be written: a directory, an existing
+    read-only file, or a parent that :func:`check_output_dir` refuses.
+
+    Raises
+    ------
+    ValueError
+        one line naming the option, the path and what is wrong.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{option} {path}: is a directory, not a file")
+    if os.path.lexists(path) and not os.access(path, os.W_OK):
+        raise ValueError(f"{option} {path}: the file exists and is not writable")
+    parent = path.parent
+    if os.path.lexists(parent) and not parent.is_dir():
+        raise ValueError(f"{option} {path}: {parent} is a file, not a directory")
+    _check_parent(parent, path, option)
+    return path

@@ -7,24 +7,42 @@ from pathlib import Path
 
 import click
 
-from cli.options import POINT
+from cli.options import POINT, SEED, FiniteFloat, check_output_dir
+
+
+def _point(p) -> str:
+    """``(x, y)`` with plain numbers (no ``np.float64(...)`` reprs)."""
+    return "(" + ", ".join(f"{float(v):g}" for v in p) + ")"
 
 
 def check_task(scene, start, goal, margin):
-    """One-line errors for an impossible task."""
+    """One-line errors for an impossible task.
+
+    Start and goal closer than ``bfref.canon.DEFAULT_MIN_DISTANCE`` (1e-6, absolute, the distance
+    below which bfref's canonical frame is undefined) are refused as "start equals goal".
+    """
     import numpy as np
+
+    from bfref.canon import DEFAULT_MIN_DISTANCE
 
     for name, p in (("start", start), ("goal", goal)):
         if not np.all(np.isfinite(p)):
-            raise ValueError(f"{name} {p} contains NaN or inf")
+            raise ValueError(f"--{name} {_point(p)} contains NaN or inf")
         sd = float(scene.signed_distance(np.asarray(p)))
         if sd < margin:
             where = ("outside the workspace or inside an obstacle" if sd < 0
                      else "too close to an obstacle or wall")
-            raise ValueError(f"{name} {tuple(p)} is {where} (signed distance {sd:.3g} < margin "
-                             f"{margin:g})")
-    if np.allclose(start, goal):
-        raise ValueError(f"start equals goal {tuple(start)}")
+            raise ValueError(f"--{name} {_point(p)} is {where} (signed distance {sd:.3g} < "
+                             f"margin {margin:g})")
+    distance = float(np.hypot(*(np.asarray(goal) - np.asarray(start))))
+    if distance < DEFAULT_MIN_DISTANCE:
+        raise ValueError(f"start equals goal {_point(start)}: --start and --goal are "
+                         f"{distance:.3g} apart, less than {DEFAULT_MIN_DISTANCE:g}")
+
+
+def _number(x, fmt: str, what: str) -> str:
+    """``x`` formatted, or ``n/a (what)`` when it is NaN (e.g. no valid candidate)."""
+    return f"n/a ({what})" if x != x else format(x, fmt)
 
 
 #: The small trained planner shipped with the project (used when --checkpoint is not given).
@@ -76,14 +94,14 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
               help="Euler (flow) or DDIM (diffusion) steps [default: the checkpoint's, 5 for the "
                    "reference planner].")
 @click.option("--candidates", default=40, show_default=True, type=click.IntRange(min=1))
-@click.option("--sigma", default=None, type=click.FloatRange(min=0),
+@click.option("--sigma", default=None, type=FiniteFloat(min=0),
               help="Bridge prior scale [default: the checkpoint's, 0.1 for the reference planner].")
-@click.option("--omega", default=None, type=float,
+@click.option("--omega", default=None, type=FiniteFloat(),
               help="Guidance weight (checkpoints only) [default: the checkpoint's].")
-@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the prior noise.")
+@click.option("--seed", default=0, show_default=True, type=SEED, help="Seed of the prior noise.")
 @click.option("--waypoints", default=64, show_default=True, type=click.IntRange(min=2))
-@click.option("--margin", default=0.01, show_default=True, type=float,
-              help="Point-mass radius used for validity.")
+@click.option("--margin", default=0.01, show_default=True, type=FiniteFloat(min=0),
+              help="Point-mass radius used for validity (>= 0).")
 @click.option("--out", default="out/plan", show_default=True, type=click.Path(file_okay=False),
               help="Directory for candidates.npz, plan.json and plan.png.")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
@@ -99,6 +117,7 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     from bfref.scene import Scene2D
     from cli.plotting import draw_plan
 
+    check_output_dir(out, "--out")  # before any work
     if reference and checkpoint:
         raise ValueError("give either --checkpoint or --reference, not both")
     if checkpoint is None and not reference and SHIPPED_CHECKPOINT.is_file():
@@ -136,6 +155,8 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         "collision_intensity": m.collision_intensity, "path_length": m.path_length,
         "diversity": m.diversity,
     }
+    # NaN (no valid candidate, fewer than two for diversity) is null: plan.json stays JSON
+    result = {k: None if isinstance(v, float) and v != v else v for k, v in result.items()}
     (out / "plan.json").write_text(json.dumps(result, indent=1) + "\n")
     png = draw_plan(out / "plan.png", scene, x, valid, start, goal,
                     title=f"{label}, {steps} steps: {m.n_valid}/{candidates} valid")
@@ -144,5 +165,6 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     else:
         click.echo(f"{label}: valid {m.n_valid}/{candidates} (rate {m.valid_rate:.2f}), "
                    f"collision intensity {m.collision_intensity:.2f}%, "
-                   f"mean length {m.path_length:.3f}, diversity {m.diversity:.4f}")
+                   f"mean length {_number(m.path_length, '.3f', 'no valid candidate')}, "
+                   f"diversity {_number(m.diversity, '.4f', 'fewer than 2 valid')}")
         click.echo(f"wrote {out / 'candidates.npz'}, {out / 'plan.json'}, {png}")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from cli.options import check_output_file
+
 
 @click.command("show-scene")
 @click.option(
@@ -39,6 +41,9 @@ def show_scene(data_dir, scene_index, max_tasks, out):
     """Draw scene INDEX of a dataset with the expert trajectories of its first tasks."""
     import numpy as np
 
+    out = out or f"out/show-scene/scene-{scene_index}.png"
+    check_output_file(out, "--out")  # before any work
+
     from bflightning.scenes.planar.data import load_dataset
     from cli.plotting import draw_scene_tasks
 
@@ -50,7 +55,6 @@ def show_scene(data_dir, scene_index, max_tasks, out):
     rows = np.flatnonzero((ds.scene_index == scene_index) & (ds.task_id % 2 == 0))[:max_tasks]
     scene = ds.scenes[scene_index]
     K = ds.trajectories.shape[1]
-    out = out or f"out/show-scene/scene-{scene_index}.png"
     title = (
         f"{ds.config.get('name', '')} scene {scene_index} ({ds.scene_split[scene_index]}): "
         f"{len(rows)} tasks x {K} experts"
