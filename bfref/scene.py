@@ -256,7 +256,10 @@ class Scene2D:
                 f"scene file {path} is not valid JSON: {exc.msg} (line {exc.lineno})") from None
         if not isinstance(d, dict):
             raise ValueError(f"scene file {path} must hold a JSON object")
-        return cls.from_dict(d)
+        try:
+            return cls.from_dict(d)
+        except ValueError as exc:
+            raise ValueError(f"scene file {path}: {exc}") from None
 
     def __eq__(self, other) -> bool:
         return (isinstance(other, Scene2D) and np.array_equal(self.circles, other.circles)

@@ -7,7 +7,7 @@ import json
 import click
 
 from cli.commands.evaluate import DEFAULT_DATA, json_safe
-from cli.options import INT_LIST
+from cli.options import INT_LIST, SEED
 
 
 @click.command("bench")
@@ -44,7 +44,7 @@ from cli.options import INT_LIST
 @click.option("--flow-steps", type=INT_LIST, default="2,3,4,5", show_default=True)
 @click.option("--diffusion-steps", type=INT_LIST, default="5,10,15", show_default=True)
 @click.option("--no-rrt", is_flag=True, help="Skip OMPL RRT-Connect.")
-@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--seed", default=0, show_default=True, type=SEED)
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def bench(

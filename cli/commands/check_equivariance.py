@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from cli.options import SEED, FiniteFloat
+
 DEFAULT_SCENES = Path(__file__).resolve().parents[2] / "fixtures" / "scenes"
 
 
@@ -122,10 +124,10 @@ def _franka_checks(checkpoint, seed):
     "--omega",
     default=2.0,
     show_default=True,
-    type=float,
+    type=FiniteFloat(),
     help="Guidance weight of the guided checks.",
 )
-@click.option("--max-translation", default=10.0, show_default=True, type=click.FloatRange(min=0))
+@click.option("--max-translation", default=10.0, show_default=True, type=FiniteFloat(min=0))
 @click.option(
     "--reference-tasks",
     default=2,
@@ -137,7 +139,7 @@ def _franka_checks(checkpoint, seed):
     "--seed",
     default=0,
     show_default=True,
-    type=int,
+    type=SEED,
     help="Seeds tasks, transforms, noise and the random network.",
 )
 @click.option(

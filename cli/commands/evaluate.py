@@ -6,7 +6,7 @@ import json
 
 import click
 
-from cli.options import INT_LIST
+from cli.options import INT_LIST, SEED, FiniteFloat
 
 DEFAULT_DATA = "fixtures/data/pointmass2d-tiny"
 #: step counts evaluated when --steps is not given, per planner method
@@ -117,20 +117,20 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     help="Tasks per split [default: every task of the split].",
 )
 @click.option(
-    "--omega", default=None, type=float, help="Guidance weight [default: the checkpoint's]."
+    "--omega", default=None, type=FiniteFloat(), help="Guidance weight [default: the checkpoint's]."
 )
 @click.option(
     "--seed",
     default=0,
     show_default=True,
-    type=int,
+    type=SEED,
     help="Seeds the task subset, the SE(2) motions, the noise and the bootstrap.",
 )
 @click.option(
     "--max-translation",
     default=1.0,
     show_default=True,
-    type=click.FloatRange(min=0),
+    type=FiniteFloat(min=0),
     help="Half-side of the translation square of the se2 split (world units).",
 )
 @click.option(
