@@ -84,7 +84,8 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
               help="Scene JSON (e.g. fixtures/scenes/demo.json).")
 @click.option("--start", required=True, type=POINT, help="Start x,y (world frame).")
 @click.option("--goal", required=True, type=POINT, help="Goal x,y (world frame).")
-@click.option("--checkpoint", "checkpoint", default=None, type=click.Path(dir_okay=False),
+@click.option("--checkpoint", "checkpoint", default=None,
+              type=click.Path(exists=True, dir_okay=False),
               help="Trained planner (.pt from bf fit, or a Lightning .ckpt). Default: the shipped "
                    "fixtures/checkpoints/pointmass2d-small.pt when it exists, else the "
                    "reference planner.")

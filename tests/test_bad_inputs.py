@@ -1,0 +1,312 @@
+"""Bad input through the real ``bf`` executable: one line ``bf: error: ...``, exit status 2.
+
+Each row of ``CASES`` runs ``bf`` in a subprocess, in its own empty working directory, and asserts:
+exit status 2; stderr is exactly one line, starting ``bf: error:`` and naming the offending option,
+file or value; no traceback; no file left behind (neither in the working directory nor in the
+shared input directory). Cases are cheap (most fail while click parses the arguments, before
+torch is imported) and run in parallel threads, each its own process.
+
+A row marked ``owner=...`` is a known failure whose fix belongs to another part of the code (named
+in the reason); it is ``xfail(strict=True)``, so it turns into a failure, to be unmarked, once
+fixed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "fixtures" / "scenes" / "demo.json"
+TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
+CKPT = ROOT / "fixtures" / "checkpoints" / "pointmass2d-small.pt"
+TINY_CONFIG = ROOT / "configs" / "data" / "pointmass2d-tiny.yaml"
+IS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
+
+
+def bf_command() -> list[str]:
+    """The installed ``bf`` next to this interpreter, else ``bf`` on PATH, else ``-m cli.main``."""
+    exe = Path(sys.executable).with_name("bf")
+    if exe.is_file():
+        return [str(exe)]
+    found = shutil.which("bf")
+    return [found] if found else [sys.executable, "-m", "cli.main"]
+
+
+@dataclass(frozen=True)
+class Case:
+    id: str
+    args: tuple[str, ...]
+    names: tuple[str, ...]  # each must appear in the error line
+    owner: str = ""  # "helper: what is missing" for a known failure (xfail strict)
+    needs_non_root: bool = False
+
+
+PLAN = ("plan", "--scene", "{DEMO}", "--reference")
+TASK = ("--start", "-0.85,-0.85", "--goal", "0.85,0.8")
+SHOW = ("show-scene", "--data", "{TINY}")
+EVAL = ("evaluate", "--checkpoint", "{CKPT}", "--data", "{TINY}")
+EQUIV = ("check-equivariance",)
+BENCH = ("bench", "--tasks", "1", "--repeats", "1")
+GEN = ("generate", "--config", "{TINY_CONFIG}", "--no-progress")
+
+
+def c(id, args, *names, owner="", needs_non_root=False):
+    return Case(id, tuple(args), tuple(names), owner, needs_non_root)
+
+
+CASES = [
+    # --- bf (the group) ---
+    c("unknown-command", ["plna"], "plna"),
+    c("unknown-global-option", ["--verbose", "plan"], "--verbose"),
+    # --- bf plan: the scene file ---
+    c("plan-scene-missing", ["plan", "--scene", "{IN}/missing.json", *TASK], "missing.json"),
+    c("plan-scene-not-utf8", ["plan", "--scene", "{IN}/latin1.json", *TASK], "latin1.json",
+      "UTF-8"),
+    c("plan-scene-not-json", ["plan", "--scene", "{IN}/notjson.json", *TASK], "notjson.json"),
+    c("plan-scene-json-list", ["plan", "--scene", "{IN}/list.json", *TASK], "list.json"),
+    c("plan-scene-unknown-key", ["plan", "--scene", "{IN}/unknown_key.json", *TASK],
+      "unknown_key.json", "polygons"),
+    c("plan-scene-bad-radius", ["plan", "--scene", "{IN}/bad_radius.json", *TASK],
+      "bad_radius.json", "radii"),
+    c("plan-scene-nan", ["plan", "--scene", "{IN}/nan.json", *TASK], "nan.json", "NaN"),
+    c("plan-scene-is-dir", ["plan", "--scene", "{IN}/adir", *TASK], "--scene", "adir"),
+    c("plan-scene-option-missing", ["plan", *TASK], "--scene"),
+    # --- bf plan: the task ---
+    c("plan-goal-missing", [*PLAN, "--start", "0,0"], "--goal"),
+    c("plan-start-one-number", [*PLAN, "--start", "1", "--goal", "0.85,0.8"], "--start", "'1'"),
+    c("plan-start-three-numbers", [*PLAN, "--start", "0,0,0", "--goal", "0.85,0.8"], "--start"),
+    c("plan-start-text", [*PLAN, "--start", "a,b", "--goal", "0.85,0.8"], "--start", "a,b"),
+    c("plan-start-nan", [*PLAN, "--start", "nan,0", "--goal", "0.85,0.8"], "--start", "NaN"),
+    c("plan-goal-inf", [*PLAN, "--start", "-0.85,-0.85", "--goal", "inf,0"], "--goal", "inf"),
+    c("plan-start-in-obstacle", [*PLAN, "--start", "0.05,-0.05", "--goal", "0.85,0.8"],
+      "--start", "(0.05, -0.05)", "inside an obstacle"),
+    c("plan-goal-outside", [*PLAN, "--start", "-0.85,-0.85", "--goal", "3,0"], "--goal", "(3, 0)",
+      "outside the workspace"),
+    c("plan-start-equals-goal", [*PLAN, "--start", "0.9,0.9", "--goal", "0.9,0.9"],
+      "start equals goal", "(0.9, 0.9)"),
+    c("plan-start-near-goal", [*PLAN, "--start", "0.85,0.8", "--goal", "0.85,0.8000001"],
+      "start equals goal", "1e-06"),
+    # --- bf plan: options ---
+    c("plan-margin-nan", [*PLAN, *TASK, "--margin", "nan"], "--margin", "nan"),
+    c("plan-margin-negative", [*PLAN, *TASK, "--margin", "-0.5"], "--margin", "-0.5"),
+    c("plan-margin-inf", [*PLAN, *TASK, "--margin", "inf"], "--margin", "inf"),
+    c("plan-margin-text", [*PLAN, *TASK, "--margin", "wide"], "--margin", "wide"),
+    c("plan-margin-too-big", [*PLAN, *TASK, "--margin", "0.5"], "--start", "margin 0.5"),
+    c("plan-steps-zero", [*PLAN, *TASK, "--steps", "0"], "--steps", "0"),
+    c("plan-steps-text", [*PLAN, *TASK, "--steps", "five"], "--steps", "five"),
+    c("plan-candidates-zero", [*PLAN, *TASK, "--candidates", "0"], "--candidates"),
+    c("plan-waypoints-one", [*PLAN, *TASK, "--waypoints", "1"], "--waypoints"),
+    c("plan-sigma-negative", [*PLAN, *TASK, "--sigma", "-1"], "--sigma", "-1"),
+    c("plan-sigma-nan", [*PLAN, *TASK, "--sigma", "nan"], "--sigma", "nan"),
+    c("plan-omega-nan", [*PLAN, *TASK, "--omega", "nan"], "--omega", "nan"),
+    c("plan-omega-reference", [*PLAN, *TASK, "--omega", "1.5"], "--omega", "--checkpoint"),
+    c("plan-seed-negative", [*PLAN, *TASK, "--seed", "-1"], "--seed", "-1"),
+    c("plan-seed-text", [*PLAN, *TASK, "--seed", "x"], "--seed"),
+    c("plan-unknown-option", [*PLAN, *TASK, "--stpes", "2"], "--stpes"),
+    c("plan-flag-with-value", [*PLAN, *TASK, "--json=yes"], "--json"),
+    # --- bf plan: output location, checked before any work ---
+    c("plan-out-is-file", [*PLAN, *TASK, "--out", "{IN}/afile"], "--out", "afile"),
+    c("plan-out-below-file", [*PLAN, *TASK, "--out", "{IN}/afile/sub"], "--out", "afile"),
+    c("plan-out-read-only-fs", [*PLAN, *TASK, "--out", "/sys/bf-out"], "--out", "/sys"),
+    c("plan-out-read-only-dir", [*PLAN, *TASK, "--out", "{IN}/ro/sub"], "--out", "ro",
+      needs_non_root=True),
+    # --- bf plan: the checkpoint ---
+    c("plan-ckpt-and-reference", [*PLAN, *TASK, "--checkpoint", "{CKPT}"], "--checkpoint",
+      "--reference"),
+    c("plan-ckpt-missing", ["plan", "--scene", "{DEMO}", *TASK, "--checkpoint", "{IN}/none.pt"],
+      "--checkpoint", "none.pt"),
+    c("plan-ckpt-is-dir", ["plan", "--scene", "{DEMO}", *TASK, "--checkpoint", "{IN}/adir"],
+      "--checkpoint", "adir"),
+    c("plan-ckpt-empty", ["plan", "--scene", "{DEMO}", *TASK, "--checkpoint", "{IN}/empty.pt"],
+      "empty.pt"),
+    c("plan-ckpt-keys-missing",
+      ["plan", "--scene", "{DEMO}", *TASK, "--checkpoint", "{IN}/nokeys.pt"], "nokeys.pt", "net",
+      owner="planners: load_planner raises a bare KeyError('net') (bflightning/checkpoint.py)"),
+    # --- bf show-scene ---
+    c("show-data-missing", ["show-scene", "--data", "{IN}/nodata"], "nodata"),
+    c("show-data-is-file", ["show-scene", "--data", "{IN}/afile"], "--data", "afile"),
+    c("show-data-no-manifest", ["show-scene", "--data", "{IN}/adir"], "adir", "manifest"),
+    c("show-manifest-not-json", ["show-scene", "--data", "{IN}/ds_badjson"], "ds_badjson"),
+    c("show-manifest-other-format", ["show-scene", "--data", "{IN}/ds_format"], "ds_format"),
+    c("show-manifest-no-shards", ["show-scene", "--data", "{IN}/ds_noshards"], "ds_noshards",
+      "shards", owner="scenes: load_dataset raises a bare KeyError('shards') (data2d.py)"),
+    c("show-manifest-shards-not-list", ["show-scene", "--data", "{IN}/ds_shards_str"],
+      "ds_shards_str", "shards",
+      owner="scenes: load_dataset iterates a string 'shards' and raises TypeError (data2d.py)"),
+    c("show-manifest-no-sha256", ["show-scene", "--data", "{IN}/ds_nosha"], "ds_nosha", "sha256",
+      owner="scenes: load_dataset raises a bare KeyError('sha256') (data2d.py)"),
+    c("show-scene-out-of-range", [*SHOW, "--scene", "99"], "--scene", "99"),
+    c("show-scene-negative", [*SHOW, "--scene", "-1"], "--scene", "-1"),
+    c("show-tasks-zero", [*SHOW, "--tasks", "0"], "--tasks"),
+    c("show-out-is-dir", [*SHOW, "--out", "{IN}/adir"], "--out", "adir"),
+    c("show-out-below-file", [*SHOW, "--out", "{IN}/afile/x.png"], "--out", "afile"),
+    c("show-out-read-only-fs", [*SHOW, "--out", "/sys/x.png"], "--out", "/sys"),
+    c("show-out-read-only-dir", [*SHOW, "--out", "{IN}/ro/x.png"], "--out", "ro",
+      needs_non_root=True),
+    # --- bf evaluate (parse-time errors) ---
+    c("eval-checkpoint-missing-option", ["evaluate", "--data", "{TINY}"], "--checkpoint"),
+    c("eval-steps-zero", [*EVAL, "--steps", "0"], "--steps", "0"),
+    c("eval-steps-text", [*EVAL, "--steps", "2,x"], "--steps", "2,x"),
+    c("eval-steps-empty", [*EVAL, "--steps", ","], "--steps"),
+    c("eval-candidates-zero", [*EVAL, "--candidates", "0"], "--candidates"),
+    c("eval-seed-negative", [*EVAL, "--seed", "-3"], "--seed", "-3"),
+    c("eval-omega-nan", [*EVAL, "--omega", "nan"], "--omega", "nan"),
+    c("eval-max-translation-nan", [*EVAL, "--max-translation", "nan"], "--max-translation"),
+    c("eval-bootstrap-zero", [*EVAL, "--bootstrap", "0"], "--bootstrap"),
+    c("eval-data-is-file", ["evaluate", "--checkpoint", "{CKPT}", "--data", "{IN}/afile"],
+      "--data", "afile"),
+    # --- bf check-equivariance ---
+    c("equiv-steps-zero", [*EQUIV, "--steps", "0"], "--steps"),
+    c("equiv-candidates-text", [*EQUIV, "--candidates", "many"], "--candidates", "many"),
+    c("equiv-omega-inf", [*EQUIV, "--omega", "inf"], "--omega", "inf"),
+    c("equiv-max-translation-negative", [*EQUIV, "--max-translation", "-2"], "--max-translation"),
+    c("equiv-seed-negative", [*EQUIV, "--seed", "-1"], "--seed"),
+    c("equiv-unknown-option", [*EQUIV, "--tolerance", "1"], "--tolerance"),
+    # --- bf bench ---
+    c("bench-tasks-zero", ["bench", "--tasks", "0"], "--tasks"),
+    c("bench-repeats-negative", ["bench", "--repeats", "-1"], "--repeats"),
+    c("bench-flow-steps-zero", [*BENCH, "--flow-steps", "0,2"], "--flow-steps", "0,2"),
+    c("bench-diffusion-steps-text", [*BENCH, "--diffusion-steps", "ten"], "--diffusion-steps"),
+    c("bench-seed-negative", [*BENCH, "--seed", "-1"], "--seed"),
+    c("bench-data-is-file", [*BENCH, "--data", "{IN}/afile"], "--data", "afile"),
+    # --- bf generate (config and arguments) ---
+    c("gen-config-option-missing", ["generate"], "--config"),
+    c("gen-config-missing", ["generate", "--config", "{IN}/none.yaml"], "none.yaml"),
+    c("gen-config-not-yaml", ["generate", "--config", "{IN}/notyaml.yaml"], "notyaml.yaml"),
+    c("gen-config-python-tag", ["generate", "--config", "{IN}/python_tag.yaml"], "python_tag.yaml"),
+    c("gen-config-unknown-key", ["generate", "--config", "{IN}/unknown_key.yaml"], "waypoint"),
+    c("gen-workers-zero", [*GEN, "--workers", "0"], "--workers"),
+    c("gen-shard-order", [*GEN, "--shard", "3/2"], "--shard", "3/2"),
+    c("gen-shard-text", [*GEN, "--shard", "half"], "--shard", "half"),
+    c("gen-out-is-file", [*GEN, "--out", "{IN}/afile"], "--out", "afile"),
+    c("gen-out-below-file", ["generate", "--config", "{IN}/one_scene.yaml", "--no-progress",
+                             "--out", "{IN}/afile/data"], "--out", "afile",
+      owner="scenes: bf generate checks --out only after computing a scene (generate.py)"),
+    # --- bf fit (fails while parsing, before any training) ---
+    c("fit-config-missing", ["fit", "--config", "{IN}/none.yaml"], "none.yaml"),
+]
+
+assert len(CASES) >= 60 and len({k.id for k in CASES}) == len(CASES)
+
+SCENE = {"circles": [[0.0, 0.0, 0.2]], "boxes": []}
+MANIFEST_FORMAT = "bridgeflow-pointmass2d/1"
+
+
+def _make_inputs(d: Path) -> None:
+    """The bad input files the cases point at (``{IN}``)."""
+    d.mkdir()
+    (d / "afile").write_text("a plain file\n")
+    (d / "adir").mkdir()
+    (d / "latin1.json").write_bytes('{"circles": [], "note": "d\xe9mo"}'.encode("latin-1"))
+    (d / "notjson.json").write_text("{circles: [}\n")
+    (d / "list.json").write_text("[1, 2, 3]\n")
+    (d / "unknown_key.json").write_text(json.dumps({**SCENE, "polygons": []}))
+    (d / "bad_radius.json").write_text(json.dumps({"circles": [[0.0, 0.0, -0.2]], "boxes": []}))
+    (d / "nan.json").write_text('{"circles": [[0.0, NaN, 0.2]], "boxes": []}')
+    (d / "empty.pt").write_bytes(b"")
+    for name, manifest in [("ds_badjson", "{"),
+                           ("ds_format", json.dumps({"format": "something-else/1", "shards": []})),
+                           ("ds_noshards", json.dumps({"format": MANIFEST_FORMAT})),
+                           ("ds_shards_str", json.dumps({"format": MANIFEST_FORMAT,
+                                                         "shards": "shard-00000.npz"})),
+                           ("ds_nosha", json.dumps({"format": MANIFEST_FORMAT, "shards": [
+                               {"file": "shard-00000.npz", "scene_index": 0}]}))]:
+        (d / name).mkdir()
+        (d / name / "manifest.json").write_text(manifest)
+    shutil.copy(TINY / "shard-00000.npz", d / "ds_nosha" / "shard-00000.npz")
+    (d / "notyaml.yaml").write_text("name: [unclosed\n")
+    (d / "python_tag.yaml").write_text("name: !!python/object/apply:os.system ['echo hi']\n")
+    cfg = TINY_CONFIG.read_text()
+    (d / "unknown_key.yaml").write_text(cfg + "waypoint: 8\n")
+    (d / "one_scene.yaml").write_text(
+        "name: one\nseed: 0\nscenes: {train: 1, unseen: 0}\ntasks_per_scene: 1\n"
+        "experts_per_task: 1\nwaypoints: 16\nmargin: 0.01\nmin_task_distance: 1.0\n")
+    (d / "ro").mkdir()
+    (d / "ro").chmod(0o555)
+    try:  # a planner file with its format but none of its keys (needs torch to write)
+        import torch
+
+        torch.save({"format": "bridgeflow-planner", "version": 1}, d / "nokeys.pt")
+    except ImportError:
+        pass
+
+
+def _snapshot(d: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(d)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in sorted(d.rglob("*")) if p.is_file() or p.is_dir()}
+
+
+def _expand(s: str, inputs: Path) -> str:
+    return s.format(IN=inputs, DEMO=DEMO, TINY=TINY, CKPT=CKPT, TINY_CONFIG=TINY_CONFIG)
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    """Run every case once, in parallel; ``{id: (CompletedProcess, files left behind)}``."""
+    base = tmp_path_factory.mktemp("bad_inputs")
+    inputs = base / "in"
+    _make_inputs(inputs)
+    before = _snapshot(inputs)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+    cmd = bf_command()
+
+    def run(case: Case):
+        cwd = base / case.id
+        cwd.mkdir()
+        t0 = time.perf_counter()
+        proc = subprocess.run([*cmd, *(_expand(a, inputs) for a in case.args)], cwd=cwd, env=env,
+                              capture_output=True, text=True, timeout=300)
+        seconds = time.perf_counter() - t0
+        return case.id, proc, sorted(str(p.relative_to(cwd)) for p in cwd.rglob("*")), seconds
+
+    runnable = [k for k in CASES if not (k.needs_non_root and IS_ROOT)]
+    try:
+        with ThreadPoolExecutor(max_workers=4) as pool:
+            out = {cid: (proc, left) for cid, proc, left, _ in pool.map(run, runnable)}
+        changed = _snapshot(inputs)
+        out["__inputs__"] = sorted(set(changed.items()) ^ set(before.items()))
+        yield out
+    finally:
+        (inputs / "ro").chmod(0o755)
+
+
+def _params():
+    params = []
+    for case in CASES:
+        marks = []
+        if case.owner:
+            marks.append(pytest.mark.xfail(strict=True, reason=f"owned by {case.owner}"))
+        if case.needs_non_root:
+            marks.append(pytest.mark.skipif(IS_ROOT, reason="root writes to read-only dirs"))
+        params.append(pytest.param(case, id=case.id, marks=marks))
+    return params
+
+
+@pytest.mark.parametrize("case", _params())
+def test_bad_input_is_one_line_exit_2(case, results):
+    proc, left = results[case.id]
+    err = proc.stderr
+    assert "Traceback" not in err, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    line = lines[0]
+    assert line.startswith("bf: error: "), line
+    for name in case.names:
+        assert name in line, f"{name!r} not named in: {line}"
+    assert "np.float64(" not in line and "np.int64(" not in line, line
+    assert proc.returncode == 2, (proc.returncode, line)
+    assert left == [], f"left behind in the working directory: {left}"
+
+
+def test_no_input_file_changed_or_added(results):
+    assert results["__inputs__"] == []
