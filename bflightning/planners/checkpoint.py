@@ -58,9 +58,19 @@ def make_planner(space, net, settings, *, net_kwargs=None, name: str = "", info=
 
 
 # -- writing ----------------------------------------------------------------------------------
+def _umask() -> int:
+    """The process's file-mode creation mask (reading it means setting it: set it straight back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def _atomic_save(obj, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    # mkstemp creates the file 0600; give it the mode any other written file gets (0644 under
+    # the usual umask 022), since os.replace keeps it
+    os.fchmod(fd, 0o666 & ~_umask())
     os.close(fd)
     try:
         torch.save(obj, tmp)
