@@ -2,7 +2,9 @@
 
 ``T(p) = R(theta) p + translation`` on points, ``R(theta) v`` on velocities (Eq. (9) of
 docs/method.md). Functions keep the dtype and device of their tensor inputs (arrays that are not
-tensors become float64).
+tensors become float64). Quarter-turn angles are exact as in bfref (see
+:func:`bfref.se2.quarter_turns`): in a tensor's own dtype, an angle equal to ``j * (pi / 2)``
+rounded to that dtype has cosine and sine exactly 0 and +-1.
 """
 
 from __future__ import annotations
@@ -13,8 +15,52 @@ import numpy as np
 import torch
 
 from bflightning._validate import as_float_tensor
+from bfref import se2 as _ref
 
-__all__ = ["rotation", "apply", "rotate", "SE2"]
+__all__ = ["rotation", "apply", "rotate", "quarter_turns", "cos_sin", "SE2"]
+
+_QUARTER_COS_SIN = ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))
+
+
+def quarter_turns(theta) -> int | None:
+    """The number ``k`` in {0, 1, 2, 3} of quarter turns that the angle ``theta`` is, or None.
+
+    Mirrors bfref.se2.quarter_turns; ``theta`` a Python float (float64) or a one-element tensor,
+    compared in its own dtype as in :func:`cos_sin`.
+    """
+    if not isinstance(theta, torch.Tensor):
+        return _ref.quarter_turns(theta)
+    t = as_float_tensor(theta, "theta").reshape(())
+    half_pi = torch.tensor(np.pi / 2, dtype=t.dtype, device=t.device)
+    j = int(torch.round(t / half_pi))
+    return j % 4 if abs(j) <= 4 and bool(j * half_pi == t) else None
+
+
+def cos_sin(theta):
+    """``(cos(theta), sin(theta))``, exact (0 and +-1) for quarter-turn angles.
+
+    Mirrors bfref.se2.cos_sin; an angle is a quarter turn when it equals ``j * (pi / 2)``
+    (``|j| <= 4``) computed in its own dtype.
+
+    Parameters
+    ----------
+    theta : (...,) float tensor, radians
+
+    Returns
+    -------
+    c, s : (...,) tensors, dtype and device of ``theta``
+    """
+    theta = as_float_tensor(theta, "theta")
+    c, s = torch.cos(theta), torch.sin(theta)
+    half_pi = torch.tensor(np.pi / 2, dtype=theta.dtype, device=theta.device)
+    j = torch.round(theta / half_pi)
+    exact = (j.abs() <= 4) & (j * half_pi == theta)
+    if bool(exact.any()):
+        k = torch.where(exact, j, torch.zeros_like(j)).to(torch.int64) % 4
+        table = torch.tensor(_QUARTER_COS_SIN, dtype=theta.dtype, device=theta.device)
+        c = torch.where(exact, table[k, 0], c)
+        s = torch.where(exact, table[k, 1], s)
+    return c, s
 
 
 def rotation(theta):
@@ -30,8 +76,7 @@ def rotation(theta):
     -------
     R : (..., 2, 2) tensor, dtype and device of ``theta``
     """
-    theta = as_float_tensor(theta, "theta")
-    c, s = torch.cos(theta), torch.sin(theta)
+    c, s = cos_sin(theta)
     return torch.stack([torch.stack([c, -s], dim=-1), torch.stack([s, c], dim=-1)], dim=-2)
 
 
@@ -56,7 +101,7 @@ def rotate(theta, vectors):
     """
     vectors = as_float_tensor(vectors, "vectors", last_dim=2)
     theta = as_float_tensor(theta, "theta", dtype=vectors.dtype, device=vectors.device)
-    return _rotate_cs(torch.cos(theta), torch.sin(theta), vectors)
+    return _rotate_cs(*cos_sin(theta), vectors)
 
 
 def apply(theta, translation, points):
@@ -95,16 +140,22 @@ class SE2:
 
     @classmethod
     def from_angle(cls, theta: float, translation=(0.0, 0.0)) -> SE2:
-        theta = float(theta)
+        """Mirrors bfref.se2.SE2.from_angle (quarter-turn angles exact)."""
+        c, s = _ref.cos_sin(float(theta))
         t = np.asarray(translation, dtype=np.float64).reshape(2)
-        return cls(float(np.cos(theta)), float(np.sin(theta)), (float(t[0]), float(t[1])))
+        return cls(float(c), float(s), (float(t[0]), float(t[1])))
 
     @classmethod
     def quarter_turn(cls, k: int, translation=(0.0, 0.0)) -> SE2:
-        """Rotation by ``k * 90`` degrees with exact cosine and sine."""
-        c, s = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)][int(k) % 4]
-        t = np.asarray(translation, dtype=np.float64).reshape(2)
-        return cls(c, s, (float(t[0]), float(t[1])))
+        """Rotation by ``k * 90`` degrees (``k`` an integer) with exact cosine and sine."""
+        ref = _ref.SE2.quarter_turn(k, translation)
+        return cls(ref.cos, ref.sin, ref.translation)
+
+    @property
+    def quarter(self) -> int | None:
+        """Mirrors bfref.se2.SE2.quarter: ``k`` for an exact quarter turn, else None."""
+        pair = (self.cos, self.sin)
+        return _QUARTER_COS_SIN.index(pair) if pair in _QUARTER_COS_SIN else None
 
     @classmethod
     def from_bfref(cls, T) -> SE2:
