@@ -84,8 +84,7 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
               help="Scene JSON (e.g. fixtures/scenes/demo.json).")
 @click.option("--start", required=True, type=POINT, help="Start x,y (world frame).")
 @click.option("--goal", required=True, type=POINT, help="Goal x,y (world frame).")
-@click.option("--checkpoint", "checkpoint", default=None,
-              type=click.Path(exists=True, dir_okay=False),
+@click.option("--checkpoint", "checkpoint", default=None, type=click.Path(dir_okay=False),
               help="Trained planner (.pt from bf fit, or a Lightning .ckpt). Default: the shipped "
                    "fixtures/checkpoints/pointmass2d-small.pt when it exists, else the "
                    "reference planner.")
@@ -119,6 +118,8 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     from cli.plotting import draw_plan
 
     check_output_dir(out, "--out")  # before any work
+    if checkpoint is not None and not Path(checkpoint).is_file():  # before importing torch
+        raise ValueError(f"--checkpoint {checkpoint}: checkpoint not found")
     if reference and checkpoint:
         raise ValueError("give either --checkpoint or --reference, not both")
     if checkpoint is None and not reference and SHIPPED_CHECKPOINT.is_file():
