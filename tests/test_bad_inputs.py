@@ -139,12 +139,10 @@ CASES = [
     c("show-manifest-not-json", ["show-scene", "--data", "{IN}/ds_badjson"], "ds_badjson"),
     c("show-manifest-other-format", ["show-scene", "--data", "{IN}/ds_format"], "ds_format"),
     c("show-manifest-no-shards", ["show-scene", "--data", "{IN}/ds_noshards"], "ds_noshards",
-      "shards", owner="scenes: load_dataset raises a bare KeyError('shards') (data2d.py)"),
+      "shards"),
     c("show-manifest-shards-not-list", ["show-scene", "--data", "{IN}/ds_shards_str"],
-      "ds_shards_str", "shards",
-      owner="scenes: load_dataset iterates a string 'shards' and raises TypeError (data2d.py)"),
-    c("show-manifest-no-sha256", ["show-scene", "--data", "{IN}/ds_nosha"], "ds_nosha", "sha256",
-      owner="scenes: load_dataset raises a bare KeyError('sha256') (data2d.py)"),
+      "ds_shards_str", "shards"),
+    c("show-manifest-no-sha256", ["show-scene", "--data", "{IN}/ds_nosha"], "ds_nosha", "sha256"),
     c("show-scene-out-of-range", [*SHOW, "--scene", "99"], "--scene", "99"),
     c("show-scene-negative", [*SHOW, "--scene", "-1"], "--scene", "-1"),
     c("show-tasks-zero", [*SHOW, "--tasks", "0"], "--tasks"),
@@ -190,8 +188,7 @@ CASES = [
     c("gen-shard-text", [*GEN, "--shard", "half"], "--shard", "half"),
     c("gen-out-is-file", [*GEN, "--out", "{IN}/afile"], "--out", "afile"),
     c("gen-out-below-file", ["generate", "--config", "{IN}/one_scene.yaml", "--no-progress",
-                             "--out", "{IN}/afile/data"], "--out", "afile",
-      owner="scenes: bf generate checks --out only after computing a scene (generate.py)"),
+                             "--out", "{IN}/afile/data"], "afile/data"),
     # --- bf fit (fails while parsing, before any training) ---
     c("fit-config-missing", ["fit", "--config", "{IN}/none.yaml"], "none.yaml"),
 ]
@@ -200,6 +197,13 @@ assert len(CASES) >= 60 and len({k.id for k in CASES}) == len(CASES)
 
 SCENE = {"circles": [[0.0, 0.0, 0.2]], "boxes": []}
 MANIFEST_FORMAT = "bridgeflow-pointmass2d/1"
+
+
+def _without_sha256(manifest: Path) -> dict:
+    """The tiny dataset's manifest with the first shard entry's checksum removed."""
+    m = json.loads(manifest.read_text())
+    del m["shards"][0]["sha256"]
+    return m
 
 
 def _make_inputs(d: Path) -> None:
@@ -219,11 +223,11 @@ def _make_inputs(d: Path) -> None:
                            ("ds_noshards", json.dumps({"format": MANIFEST_FORMAT})),
                            ("ds_shards_str", json.dumps({"format": MANIFEST_FORMAT,
                                                          "shards": "shard-00000.npz"})),
-                           ("ds_nosha", json.dumps({"format": MANIFEST_FORMAT, "shards": [
-                               {"file": "shard-00000.npz", "scene_index": 0}]}))]:
+                           ("ds_nosha", json.dumps(_without_sha256(TINY / "manifest.json")))]:
         (d / name).mkdir()
         (d / name / "manifest.json").write_text(manifest)
-    shutil.copy(TINY / "shard-00000.npz", d / "ds_nosha" / "shard-00000.npz")
+    for shard in TINY.glob("shard-*.npz"):
+        shutil.copy(shard, d / "ds_nosha" / shard.name)
     (d / "notyaml.yaml").write_text("name: [unclosed\n")
     (d / "python_tag.yaml").write_text("name: !!python/object/apply:os.system ['echo hi']\n")
     cfg = TINY_CONFIG.read_text()
