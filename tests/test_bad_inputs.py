@@ -130,8 +130,8 @@ CASES = [
     c("plan-ckpt-empty", ["plan", "--scene", "{DEMO}", *TASK, "--checkpoint", "{IN}/empty.pt"],
       "empty.pt"),
     c("plan-ckpt-keys-missing",
-      ["plan", "--scene", "{DEMO}", *TASK, "--checkpoint", "{IN}/nokeys.pt"], "nokeys.pt", "net",
-      owner="planners: load_planner raises a bare KeyError('net') (bflightning/checkpoint.py)"),
+      ["plan", "--scene", "{DEMO}", *TASK, "--checkpoint", "{IN}/nokeys.pt"], "nokeys.pt",
+      "planner"),
     # --- bf show-scene ---
     c("show-data-missing", ["show-scene", "--data", "{IN}/nodata"], "nodata"),
     c("show-data-is-file", ["show-scene", "--data", "{IN}/afile"], "--data", "afile"),
