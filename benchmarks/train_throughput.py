@@ -357,7 +357,8 @@ def compare(candidates, *, warmup: int, steps: int, repeats: int, root: str, dat
                 cmd += ["--matmul", opts["matmul"]]
             if opts.get("compile"):
                 cmd += ["--compile"]
-            cmd += ["--", *args]
+            if args:
+                cmd += ["--", *args]
             e = dict(env, OMP_NUM_THREADS=opts.get("threads", "1"))
             out = subprocess.run(cmd, env=e, cwd=ROOT, capture_output=True, text=True)
             if out.returncode:

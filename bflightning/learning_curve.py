@@ -1,0 +1,355 @@
+"""The learning-curve instrument: planning quality against training cost, at equal CPU time.
+
+:class:`LearningCurveCallback` is a Lightning callback. At the start of training, every
+``interval_s`` seconds of *training* wall time and at the end, it plans a fixed set of tasks with
+fixed noise, scores them with :func:`bfref.metrics.evaluate` and appends one CSV row per
+(split, Euler step count) with the valid rate, success rate and collision intensity against:
+
+- ``train_wall_s``: wall seconds since training started, without the instrument's own time;
+- ``train_cpu_s``: CPU seconds of this process (``time.process_time``) since training started,
+  without the instrument's own CPU time (validation, logging and checkpointing count as training);
+- ``global_step`` (optimiser steps) and ``samples`` (expert trajectories seen, the sum of
+  ``B x M`` over the training batches);
+- ``instrument_wall_s``, ``instrument_cpu_s``: the instrument's own cumulative time (planning,
+  scoring and writing), measured and reported separately.
+
+Tasks are :func:`bflightning.evaluation.make_tasks` of each split (``"train"``: tasks on the
+training scenes, as ``bf evaluate --split train``; ``"unseen"``: unseen scenes), ``tasks`` per
+split, seeded by ``seed``; task ``i``'s noise is :func:`bflightning.evaluation.task_noise`
+``(seed, i, candidates, N)``. Tasks and noise are therefore pure functions of ``seed`` and the
+dataset, the same at every point of the curve and in every run, and a point of the curve equals
+``bf evaluate --split train,unseen --tasks T --seed S --candidates K --steps 2,5`` on the planner
+of that moment (up to float rounding of batched planning).
+
+The CSV is rewritten atomically (a temporary file, then ``os.replace``) after every point, so a
+reader never sees a half-written file. It is resumable: the callback's state (times, samples,
+rows written) is saved in Lightning checkpoints, and resuming with ``--ckpt_path`` keeps the rows
+written up to that checkpoint and continues the clocks from there. A fresh (not resumed) run
+starts a new CSV. With ``png`` set, :func:`plot_learning_curve` redraws the PNG after each point.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import os
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from lightning.pytorch.callbacks import Callback
+
+from bflightning.evaluation import make_tasks, task_noise
+from bfref import metrics
+
+__all__ = ["LearningCurveCallback", "COLUMNS", "read_curve", "plot_learning_curve",
+           "module_planner"]
+
+log = logging.getLogger(__name__)
+
+#: The CSV's columns, in order (valid and success rates are fractions in [0, 1]; collision
+#: intensity is in percent, as :func:`bfref.metrics.evaluate` gives it).
+COLUMNS = ("point", "event", "global_step", "samples", "train_wall_s", "train_cpu_s",
+           "instrument_wall_s", "instrument_cpu_s", "split", "steps", "tasks", "candidates",
+           "valid_rate", "success_rate", "collision_intensity")
+
+
+def module_planner(pl_module):
+    """The planner of a training module: ``pl_module.planner()`` when the module has it (the
+    planner API of :mod:`bflightning.planners`), else a planner object over the module's
+    planning weights and settings (:class:`bflightning.evaluation.FlowPlanner`, or
+    :class:`bflightning.diffusion.DiffusionPlanner` for a diffusion module). Either has
+    ``plan(start, goal, scenes, eps, steps)`` and ``n_waypoints``."""
+    if callable(getattr(pl_module, "planner", None)):
+        return pl_module.planner()
+    settings = pl_module.planner_settings()
+    if settings.get("method") == "diffusion":
+        from bflightning.diffusion import DiffusionPlanner  # only for diffusion modules
+
+        return DiffusionPlanner(pl_module.planner_net, settings)
+    from bflightning.evaluation import FlowPlanner
+
+    return FlowPlanner(pl_module.planner_net, settings)
+
+
+def _write_atomic(path: Path, rows: list[dict]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def read_curve(path) -> list[dict]:
+    """The rows of a learning-curve CSV, numbers parsed (``split``, ``event`` stay strings)."""
+    rows = []
+    with open(path, newline="") as fh:
+        for r in csv.DictReader(fh):
+            out = {}
+            for k in COLUMNS:
+                v = r.get(k, "")
+                if k in ("split", "event"):
+                    out[k] = v
+                elif k in ("point", "global_step", "samples", "steps", "tasks", "candidates"):
+                    out[k] = int(v)
+                else:
+                    out[k] = float(v) if v not in ("", "nan") else float("nan")
+            rows.append(out)
+    return rows
+
+
+class LearningCurveCallback(Callback):
+    """Plan fixed tasks with fixed noise at fixed intervals of training wall time; write a CSV.
+
+    Parameters
+    ----------
+    out : str, the CSV file (its folder is created)
+    png : str, optional; a PNG redrawn after every point (:func:`plot_learning_curve`);
+        default None (no plot; ``benchmarks/learning_curve.py`` passes one)
+    data : str, optional; the dataset folder the tasks come from. Default: the dataset of the
+        Trainer's DataModule (``trainer.datamodule.data``, e.g. :class:`PlannerDataModule`)
+    interval_s : float > 0, seconds of training wall time between points, default 300
+    tasks : int >= 1, tasks per split, default 32
+    candidates : int >= 1, K per task, default 40
+    steps : sequence of int >= 1, Euler steps (DDIM steps for a diffusion module), default (2, 5)
+    splits : sequence of "train" / "unseen" / "se2", default ("train", "unseen")
+    seed : int, seeds tasks and noise, default 0
+    at_start : bool, also a point before the first optimiser step, default True
+    batch_tasks : int >= 1, tasks planned per batched call, default 8
+    """
+
+    def __init__(self, out: str, png: str | None = None, data: str | None = None,
+                 interval_s: float = 300.0, tasks: int = 32, candidates: int = 40,
+                 steps: Sequence[int] = (2, 5), splits: Sequence[str] = ("train", "unseen"),
+                 seed: int = 0, at_start: bool = True, batch_tasks: int = 8):
+        super().__init__()
+        if not interval_s > 0:
+            raise ValueError(f"interval_s must be > 0, got {interval_s}")
+        if min(int(tasks), int(candidates), int(batch_tasks)) < 1:
+            raise ValueError("tasks, candidates and batch_tasks must be >= 1")
+        steps = tuple(int(s) for s in steps)
+        if not steps or min(steps) < 1:
+            raise ValueError(f"steps must be a non-empty list of integers >= 1, got {list(steps)}")
+        self.out = Path(out)
+        self.png = Path(png) if png else None
+        self.data, self.interval_s = data, float(interval_s)
+        self.n_tasks, self.candidates, self.steps = int(tasks), int(candidates), steps
+        self.splits, self.seed = tuple(splits), int(seed)
+        self.at_start, self.batch_tasks = bool(at_start), int(batch_tasks)
+        self._tasks = None
+        self.rows: list[dict] = []
+        # clocks: totals up to the last (re)start, plus this session's counters
+        self._base = {"wall": 0.0, "cpu": 0.0, "iwall": 0.0, "icpu": 0.0}
+        self._t0 = self._c0 = None
+        self._iwall = self._icpu = 0.0  # instrument time in this session
+        self.samples = 0
+        self._last_grid = 0.0
+        self._restored_rows: int | None = None
+
+    @property
+    def state_key(self) -> str:
+        return self._generate_state_key(out=str(self.out))
+
+    # -- clocks ------------------------------------------------------------------------------
+    def train_time(self) -> tuple[float, float]:
+        """(training wall s, training CPU s) so far, without the instrument's time."""
+        if self._t0 is None:
+            return self._base["wall"], self._base["cpu"]
+        wall = self._base["wall"] + (time.perf_counter() - self._t0) - self._iwall
+        cpu = self._base["cpu"] + (time.process_time() - self._c0) - self._icpu
+        return wall, cpu
+
+    def instrument_time(self) -> tuple[float, float]:
+        """(instrument wall s, instrument CPU s) so far."""
+        return self._base["iwall"] + self._iwall, self._base["icpu"] + self._icpu
+
+    def state_dict(self) -> dict:
+        wall, cpu = self.train_time()
+        iwall, icpu = self.instrument_time()
+        return {"train_wall_s": wall, "train_cpu_s": cpu, "instrument_wall_s": iwall,
+                "instrument_cpu_s": icpu, "samples": int(self.samples),
+                "last_grid_s": float(self._last_grid), "rows": len(self.rows)}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self._base = {"wall": float(state_dict["train_wall_s"]),
+                      "cpu": float(state_dict["train_cpu_s"]),
+                      "iwall": float(state_dict["instrument_wall_s"]),
+                      "icpu": float(state_dict["instrument_cpu_s"])}
+        self.samples = int(state_dict["samples"])
+        self._last_grid = float(state_dict["last_grid_s"])
+        self._restored_rows = int(state_dict["rows"])
+
+    # -- tasks -------------------------------------------------------------------------------
+    def _resolve_tasks(self, trainer):
+        if self._tasks is not None:
+            return self._tasks
+        if self.data is not None:
+            from bflightning.data2d import load_dataset
+
+            data = load_dataset(self.data)
+        else:
+            data = getattr(getattr(trainer, "datamodule", None), "data", None)
+            if data is None:
+                raise ValueError("LearningCurveCallback needs data=... or a DataModule with .data")
+        self._tasks = {s: make_tasks(data, s, tasks=self.n_tasks, seed=self.seed)
+                       for s in self.splits}
+        return self._tasks
+
+    # -- hooks -------------------------------------------------------------------------------
+    def on_train_start(self, trainer, pl_module):
+        if not trainer.is_global_zero:
+            return
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        if self._restored_rows is not None and self.out.exists():
+            self.rows = read_curve(self.out)[: self._restored_rows]
+            _write_atomic(self.out, self.rows)
+        else:
+            self.rows = []
+        self._resolve_tasks(trainer)
+        self._t0, self._c0 = time.perf_counter(), time.process_time()
+        self._iwall = self._icpu = 0.0
+        if self.at_start and not self.rows:
+            self._record(trainer, pl_module, "start")
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if not trainer.is_global_zero:
+            return
+        x1 = batch.get("x1_world") if isinstance(batch, dict) else None
+        if x1 is not None:
+            self.samples += int(x1.shape[0] * x1.shape[1])
+        wall, _ = self.train_time()
+        if wall >= self._last_grid + self.interval_s:
+            self._record(trainer, pl_module, "interval")
+
+    def on_train_end(self, trainer, pl_module):
+        if not trainer.is_global_zero:
+            return
+        if self.rows and self.rows[-1]["global_step"] == trainer.global_step:
+            return  # this step has its point already
+        self._record(trainer, pl_module, "end")
+
+    # -- one point ---------------------------------------------------------------------------
+    def evaluate(self, pl_module) -> list[dict]:
+        """Plan and score every split and step count with the module's current planner.
+
+        Returns
+        -------
+        list of dict with ``split``, ``steps``, ``tasks``, ``candidates``, ``valid_rate``,
+        ``success_rate`` (fractions), ``collision_intensity`` (percent)
+        """
+        planner = module_planner(pl_module)
+        net = getattr(planner, "net", None)
+        was_training = bool(net is not None and net.training)
+        if net is not None:
+            net.eval()
+        out = []
+        try:
+            for split, tasks in self._tasks.items():
+                T, N = len(tasks.starts), int(planner.n_waypoints)
+                eps = torch.cat([task_noise(self.seed, i, self.candidates, N) for i in range(T)])
+                for s in self.steps:
+                    res = []
+                    for a in range(0, T, self.batch_tasks):
+                        b = min(a + self.batch_tasks, T)
+                        with torch.no_grad():
+                            x = planner.plan(torch.as_tensor(tasks.starts[a:b]),
+                                             torch.as_tensor(tasks.goals[a:b]),
+                                             list(tasks.scenes[a:b]), eps[a:b], s)
+                        x = x.double().cpu().numpy()
+                        res += [metrics.evaluate(x[i - a], tasks.scenes[i],
+                                                 start=tasks.starts[i], goal=tasks.goals[i])
+                                for i in range(a, b)]
+                    summ = metrics.summarize(res)
+                    out.append({"split": split, "steps": s, "tasks": T,
+                                "candidates": self.candidates, "valid_rate": summ.valid_rate,
+                                "success_rate": summ.success_rate,
+                                "collision_intensity": summ.collision_intensity})
+        finally:
+            if net is not None:
+                net.train(was_training)
+        return out
+
+    def _record(self, trainer, pl_module, event: str) -> None:
+        w0, c0 = time.perf_counter(), time.process_time()
+        wall, cpu = self.train_time()
+        point = (self.rows[-1]["point"] + 1) if self.rows else 0
+        results = self.evaluate(pl_module)
+        while self._last_grid + self.interval_s <= wall:  # points stay on the interval grid
+            self._last_grid += self.interval_s
+        iwall, icpu = self.instrument_time()
+        for r in results:
+            self.rows.append({"point": point, "event": event,
+                              "global_step": int(trainer.global_step), "samples": self.samples,
+                              "train_wall_s": wall, "train_cpu_s": cpu,
+                              "instrument_wall_s": iwall, "instrument_cpu_s": icpu, **r})
+        _write_atomic(self.out, self.rows)
+        if self.png is not None:
+            plot_learning_curve(self.rows, self.png)
+        self._iwall += time.perf_counter() - w0
+        self._icpu += time.process_time() - c0
+        log.info("learning curve point %d at step %d: %s", point, trainer.global_step,
+                 ", ".join(f"{r['split']}@{r['steps']} VR {r['valid_rate']:.3f}" for r in results))
+
+
+def plot_learning_curve(rows, path, *, x: str = "train_cpu_s"):
+    """Draw valid rate, success rate and collision intensity against ``x`` (a CSV column:
+    ``train_cpu_s`` (default), ``train_wall_s``, ``global_step`` or ``samples``), one line per
+    split and step count; written atomically to ``path`` (PNG).
+
+    Parameters
+    ----------
+    rows : list of dict (:func:`read_curve`) or a CSV path
+    path : PNG file
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    import matplotlib  # optional heavy dependency (the "train" extra), only for the figure
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if isinstance(rows, (str, Path)):
+        rows = read_curve(rows)
+    if x not in ("train_cpu_s", "train_wall_s", "global_step", "samples"):
+        raise ValueError(f"x must be a time, step or samples column, got {x!r}")
+    scale, label = {"train_cpu_s": (1 / 60, "training CPU minutes (instrument excluded)"),
+                    "train_wall_s": (1 / 60, "training wall minutes (instrument excluded)"),
+                    "global_step": (1, "optimiser steps"),
+                    "samples": (1e-6, "trajectory samples seen (millions)")}[x]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), dpi=100)
+    keys = sorted({(r["split"], r["steps"]) for r in rows})
+    for split, s in keys:
+        sel = [r for r in rows if r["split"] == split and r["steps"] == s]
+        xs = np.array([r[x] for r in sel], dtype=np.float64) * scale
+        style = "-" if split == "train" else "--"
+        for ax, key in zip(axes, ("valid_rate", "success_rate", "collision_intensity"),
+                           strict=True):
+            pct = 1.0 if key == "collision_intensity" else 100.0  # CI is in percent already
+            ax.plot(xs, [pct * r[key] for r in sel], style, marker="o", ms=3,
+                    label=f"{split} scenes, {s} steps")
+    for ax, title in zip(axes, ("valid rate (%)", "success rate (%)", "collision intensity (%)"),
+                         strict=True):
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel(label, fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    if rows:
+        last = rows[-1]
+        fig.suptitle(f"learning curve: step {last['global_step']}, {last['samples']:,} samples, "
+                     f"{last['tasks']} tasks x {last['candidates']} candidates per split; "
+                     f"instrument {last['instrument_cpu_s']:.0f} CPU s", fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
