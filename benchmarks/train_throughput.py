@@ -74,7 +74,6 @@ def bench_data(path: str) -> str:
 
 #: The candidates of ``compare`` when none are given: (name, config, extra bf fit arguments).
 DEFAULT_CANDIDATES = (
-    "threads2=configs/pointmass2d.yaml,@threads=2",
     "bf16=configs/pointmass2d.yaml,--trainer.precision=bf16-mixed",
     "layout8x16=configs/pointmass2d.yaml,--data.tasks_per_batch=8,--data.trajectories_per_task=16",
     "narrow=configs/experiments/throughput-narrow.yaml",

@@ -216,15 +216,21 @@ class LearningCurveCallback(Callback):
         if self.at_start and not self.rows:
             self._record(trainer, pl_module, "start")
 
-    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
-        if not trainer.is_global_zero:
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        # A point is measured here, before the next step: the state after ``global_step``
+        # complete steps (Lightning runs the module's own on_train_batch_end, e.g. its EMA
+        # update, after the callbacks' one).
+        if not trainer.is_global_zero or (self.rows and
+                                          self.rows[-1]["global_step"] == trainer.global_step):
             return
-        x1 = batch.get("x1_world") if isinstance(batch, dict) else None
-        if x1 is not None:
-            self.samples += int(x1.shape[0] * x1.shape[1])
         wall, _ = self.train_time()
         if wall >= self._last_grid + self.interval_s:
             self._record(trainer, pl_module, "interval")
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        x1 = batch.get("x1_world") if isinstance(batch, dict) else None
+        if x1 is not None:
+            self.samples += int(x1.shape[0] * x1.shape[1])
 
     def on_train_end(self, trainer, pl_module):
         if not trainer.is_global_zero:
