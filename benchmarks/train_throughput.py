@@ -410,8 +410,13 @@ def main(argv=None):
     ap.add_argument("--root", default="runs/throughput", help="run directories")
     ap.add_argument("--data", default="runs/throughput-data", help="benchmark dataset (made once)")
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("fit_args", nargs="*", help="after --: bf fit arguments for the config")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    fit_args = []
+    if "--" in argv:  # after --: bf fit arguments for the config
+        i = argv.index("--")
+        argv, fit_args = argv[:i], argv[i + 1:]
     a = ap.parse_args(argv)
+    a.fit_args = fit_args
     os.chdir(ROOT)
     data = bench_data(a.data)
     if a.mode == "_measure":

@@ -348,8 +348,10 @@ def plot_learning_curve(rows, path, *, x: str = "train_cpu_s"):
     axes[0].legend(fontsize=7)
     if rows:
         last = rows[-1]
-        fig.suptitle(f"learning curve: step {last['global_step']}, {last['samples']:,} samples, "
-                     f"{last['tasks']} tasks x {last['candidates']} candidates per split; "
+        sizes = ", ".join(f"{sp} {n}" for sp, n in sorted({(r["split"], r["tasks"]) for r in rows
+                                                            if r["point"] == last["point"]}))
+        fig.suptitle(f"learning curve: step {last['global_step']}, {last['samples']:,} samples; "
+                     f"tasks {sizes} x {last['candidates']} candidates; "
                      f"instrument {last['instrument_cpu_s']:.0f} CPU s", fontsize=9)
     fig.tight_layout()
     path = Path(path)
