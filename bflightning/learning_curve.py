@@ -13,6 +13,10 @@ fixed noise, scores them with :func:`bfref.metrics.evaluate` and appends one CSV
 - ``instrument_wall_s``, ``instrument_cpu_s``: the instrument's own cumulative time (planning,
   scoring and writing), measured and reported separately.
 
+Planning goes through the module's planner object (``pl_module.planner().plan``, the Planner
+API of :mod:`bflightning.planners`), so every method and robot the planners support is measured
+the same way as ``bf evaluate`` measures it.
+
 Tasks are :func:`bflightning.evaluation.make_tasks` of each split (``"train"``: tasks on the
 training scenes, as ``bf evaluate --split train``; ``"unseen"``: unseen scenes), ``tasks`` per
 split, seeded by ``seed``; task ``i``'s noise is :func:`bflightning.evaluation.task_noise`
@@ -57,21 +61,12 @@ COLUMNS = ("point", "event", "global_step", "samples", "train_wall_s", "train_cp
 
 
 def module_planner(pl_module):
-    """The planner of a training module: ``pl_module.planner()`` when the module has it (the
-    planner API of :mod:`bflightning.planners`), else a planner object over the module's
-    planning weights and settings (:class:`bflightning.evaluation.FlowPlanner`, or
-    :class:`bflightning.diffusion.DiffusionPlanner` for a diffusion module). Either has
-    ``plan(start, goal, scenes, eps, steps)`` and ``n_waypoints``."""
-    if callable(getattr(pl_module, "planner", None)):
-        return pl_module.planner()
-    settings = pl_module.planner_settings()
-    if settings.get("method") == "diffusion":
-        from bflightning.diffusion import DiffusionPlanner  # only for diffusion modules
-
-        return DiffusionPlanner(pl_module.planner_net, settings)
-    from bflightning.evaluation import FlowPlanner
-
-    return FlowPlanner(pl_module.planner_net, settings)
+    """The planner of a training module at this moment: ``pl_module.planner()``, the
+    :class:`bflightning.planners.Planner` of its planning (EMA) weights and settings."""
+    if not callable(getattr(pl_module, "planner", None)):
+        raise ValueError(f"{type(pl_module).__name__} has no planner() method: the learning curve "
+                         "needs a module of bflightning.module / bflightning.diffusion")
+    return pl_module.planner()
 
 
 def _write_atomic(path: Path, rows: list[dict]) -> None:
@@ -189,7 +184,7 @@ class LearningCurveCallback(Callback):
         if self._tasks is not None:
             return self._tasks
         if self.data is not None:
-            from bflightning.data2d import load_dataset
+            from bflightning.scenes.planar.data import load_dataset
 
             data = load_dataset(self.data)
         else:
@@ -248,11 +243,10 @@ class LearningCurveCallback(Callback):
         list of dict with ``split``, ``steps``, ``tasks``, ``candidates``, ``valid_rate``,
         ``success_rate`` (fractions), ``collision_intensity`` (percent)
         """
+        nets = [m for m in pl_module.modules() if m is not pl_module]
+        modes = [m.training for m in nets]  # restored afterwards: planning runs in eval mode
         planner = module_planner(pl_module)
-        net = getattr(planner, "net", None)
-        was_training = bool(net is not None and net.training)
-        if net is not None:
-            net.eval()
+        planner.net.eval()
         out = []
         try:
             for split, tasks in self._tasks.items():
@@ -276,8 +270,8 @@ class LearningCurveCallback(Callback):
                                 "success_rate": summ.success_rate,
                                 "collision_intensity": summ.collision_intensity})
         finally:
-            if net is not None:
-                net.train(was_training)
+            for m, mode in zip(nets, modes, strict=True):
+                m.training = mode
         return out
 
     def _record(self, trainer, pl_module, event: str) -> None:

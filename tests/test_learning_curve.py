@@ -22,7 +22,8 @@ from bflightning.module import BridgeFlowModule
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
-pytestmark = pytest.mark.skipif(not (TINY / "manifest.json").exists(), reason="tiny fixture missing")
+pytestmark = pytest.mark.skipif(not (TINY / "manifest.json").exists(),
+                                reason="tiny fixture missing")
 
 B, M = 4, 4  # tasks x trajectories per training batch
 STEPS = (1, 2)  # Euler steps of the instrument (small for speed)
