@@ -144,3 +144,25 @@ def test_interval_and_plot(tmp_path):
 def test_bad_arguments(tmp_path, kw):
     with pytest.raises(ValueError):
         _callback(tmp_path, **kw)
+
+
+def test_the_command_on_the_tiny_config(tmp_path):
+    """benchmarks/learning_curve.py: bf fit with the callback appended to the config's."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("lc_cmd",
+                                                  ROOT / "benchmarks" / "learning_curve.py")
+    cmd = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cmd)
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit, match="bf: error: --resume"):
+        cmd.main(["--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--out", str(out),
+                  "--resume"])
+    cmd.main(["--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--out", str(out),
+              "--interval", "1e6", "--tasks", "1", "--candidates", "2", "--steps", "1", "--",
+              "--trainer.max_steps", "2", "--trainer.num_sanity_val_steps", "0",
+              "--trainer.enable_progress_bar", "false", "--data.path", str(TINY)])
+    pts = read_curve(out / "curve.csv")
+    assert [(r["event"], r["global_step"], r["split"]) for r in pts] == [
+        ("start", 0, "train"), ("start", 0, "unseen"), ("end", 2, "train"), ("end", 2, "unseen")]
+    assert (out / "curve.png").exists() and list(out.glob("csv/version_*/planner.pt"))
