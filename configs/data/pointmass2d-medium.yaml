@@ -6,6 +6,9 @@
 # this tier's first ones (with the small tier's first 10 task slots of each): a planner trained on
 # either tier can be evaluated on the small tier's unseen tasks.
 # bf generate --config configs/data/pointmass2d-medium.yaml --workers 2 --out data/pointmass2d-medium
+# Estimated from 12 of its scenes (bf generate --shard 0/110, then 1/55; 1 worker): 1.5-2.7 CPU s
+# per scene, about 17 CPU minutes for the 440 (roughly 9 minutes with 2 workers on 2 free cores);
+# on the 2 shared cores under load the same scenes took 6-22 s of wall time each.
 name: pointmass2d-medium
 seed: 1
 scenes: {train: 400, unseen: 40}
