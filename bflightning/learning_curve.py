@@ -9,7 +9,9 @@ fixed noise, scores them with :func:`bfref.metrics.evaluate` and appends one CSV
 - ``train_cpu_s``: CPU seconds of this process (``time.process_time``) since training started,
   without the instrument's own CPU time (validation, logging and checkpointing count as training);
 - ``global_step`` (optimiser steps) and ``samples`` (expert trajectories seen, the sum of
-  ``B x M`` over the training batches);
+  ``B x M`` over the training batches, times the number of DDP ranks);
+
+Under DDP the instrument runs on rank 0 only and its CPU time is that of rank 0's process.
 - ``instrument_wall_s``, ``instrument_cpu_s``: the instrument's own cumulative time (planning,
   scoring and writing), measured and reported separately.
 
@@ -224,8 +226,8 @@ class LearningCurveCallback(Callback):
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
         x1 = batch.get("x1_world") if isinstance(batch, dict) else None
-        if x1 is not None:
-            self.samples += int(x1.shape[0] * x1.shape[1])
+        if x1 is not None:  # every DDP rank draws its own batch of this size
+            self.samples += int(x1.shape[0] * x1.shape[1]) * int(trainer.world_size)
 
     def on_train_end(self, trainer, pl_module):
         if not trainer.is_global_zero:
