@@ -8,14 +8,15 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from bfref import canon
 from bfref._validate import as_float_array, check_number
 
-__all__ = ["Scene2D", "canonical_grid", "sample_canonical_map", "DEFAULT_MAP_SIZE",
-           "DEFAULT_MAP_RESOLUTION"]
+__all__ = ["Scene2D", "SignedDistance", "canonical_grid", "sample_canonical_map",
+           "DEFAULT_MAP_SIZE", "DEFAULT_MAP_RESOLUTION"]
 
 #: Side of the square canonical map window (world units) and its number of cells per side.
 DEFAULT_MAP_SIZE = 3.0
@@ -34,6 +35,45 @@ def _box_signed_distance(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
     inside = np.minimum(np.maximum(qx, qy), 0.0)
     return outside + inside
+
+
+def _box_signed_distance_and_gradient(points: np.ndarray, boxes: np.ndarray):
+    """Signed distance of each point ``(P, 2)`` to its own oriented box ``(P, 5)``, and its
+    gradient: ``(P,)`` and ``(P, 2)``, world frame.
+
+    In the box frame ``l = R(-angle) (p - centre)``, ``q = |l| - half``. Outside (``max(q) > 0``)
+    the distance is ``||max(q, 0)||`` with gradient ``sign(l) * max(q, 0) / ||max(q, 0)||``;
+    inside it is ``max(q)`` with gradient ``sign(l)`` along the axis of the larger ``q`` (the first
+    axis on a tie). ``sign(0)`` is taken as +1, so the gradient is a unit vector everywhere.
+    """
+    c, s = np.cos(boxes[:, 4]), np.sin(boxes[:, 4])
+    dx = points[:, 0] - boxes[:, 0]
+    dy = points[:, 1] - boxes[:, 1]
+    lx, ly = c * dx + s * dy, c * dy - s * dx
+    sx, sy = np.where(lx >= 0.0, 1.0, -1.0), np.where(ly >= 0.0, 1.0, -1.0)
+    qx, qy = np.abs(lx) - boxes[:, 2], np.abs(ly) - boxes[:, 3]
+    ox, oy = np.maximum(qx, 0.0), np.maximum(qy, 0.0)
+    outside = np.hypot(ox, oy)
+    is_out = outside > 0.0
+    safe = np.where(is_out, outside, 1.0)
+    x_axis = qx >= qy
+    gx = np.where(is_out, sx * ox / safe, np.where(x_axis, sx, 0.0))
+    gy = np.where(is_out, sy * oy / safe, np.where(x_axis, 0.0, sy))
+    sd = outside + np.minimum(np.maximum(qx, qy), 0.0)
+    return sd, np.stack([c * gx - s * gy, s * gx + c * gy], axis=-1)
+
+
+class SignedDistance(NamedTuple):
+    """The scene's signed distance at points and its gradient.
+
+    Fields
+    ------
+    distance : (...,) float array, negative inside an obstacle or outside the workspace
+    gradient : (..., 2) float array, world frame, d distance / d point (a unit vector)
+    """
+
+    distance: np.ndarray
+    gradient: np.ndarray
 
 
 def canonical_grid(start, goal, *, size: float = DEFAULT_MAP_SIZE,
@@ -136,6 +176,64 @@ class Scene2D:
         if len(self.boxes):
             sd = np.minimum(sd, _box_signed_distance(P, self.boxes).min(axis=1))
         return sd.reshape(points.shape[:-1])
+
+    def signed_distance_and_gradient(self, points) -> SignedDistance:
+        """:meth:`signed_distance` and its exact analytic gradient, world frame.
+
+        The scene's distance is the minimum of the wall term (minus the workspace box's signed
+        distance), the circles' ``||p - c|| - r`` and the boxes' signed distances; its gradient
+        is that of the minimising term (the first one on a tie). Each term's gradient is a unit
+        vector: ``(p - c) / ||p - c||`` for a circle (``(1, 0)`` at its exact centre) and, for a
+        box, the outward normal of the nearest face or the direction from the nearest corner
+        (see ``_box_signed_distance_and_gradient``). The distance is not differentiable on the
+        medial axes (equidistant from two faces or obstacles) and at centres: there one of the
+        one-sided gradients is returned. ``distance`` equals :meth:`signed_distance` exactly.
+
+        Parameters
+        ----------
+        points : (..., 2) float array, world frame
+
+        Returns
+        -------
+        SignedDistance
+            ``distance (...,)`` and ``gradient (..., 2)``, world frame
+
+        Examples
+        --------
+        >>> scene = Scene2D([[0.0, 0.0, 0.5]], [[0.5, 0.5, 0.1, 0.1, 0.0]])
+        >>> sd = scene.signed_distance_and_gradient([[0.0, -0.7], [0.5, 0.65], [0.95, 0.0]])
+        >>> sd.distance
+        array([0.2 , 0.05, 0.05])
+        >>> sd.gradient                   # away from the circle, the box's top face, the wall
+        array([[ 0., -1.],
+               [ 0.,  1.],
+               [-1., -0.]])
+        """
+        points = as_float_array(points, "points", last_dim=2)
+        P = points.reshape(-1, 2)
+        rows = np.arange(len(P))
+        ws = np.broadcast_to(self.workspace, (len(P), 5))
+        ws_sd, ws_grad = _box_signed_distance_and_gradient(P, ws)
+        sd, grad = -ws_sd, -ws_grad
+        if len(self.circles):
+            vx = P[:, None, 0] - self.circles[None, :, 0]
+            vy = P[:, None, 1] - self.circles[None, :, 1]
+            norm = np.hypot(vx, vy)
+            dc = norm - self.circles[None, :, 2]
+            j = dc.argmin(axis=1)
+            d, n = dc[rows, j], norm[rows, j]
+            at_centre = n == 0.0
+            safe = np.where(at_centre, 1.0, n)
+            g = np.stack([np.where(at_centre, 1.0, vx[rows, j] / safe),
+                          np.where(at_centre, 0.0, vy[rows, j] / safe)], axis=-1)
+            closer = d < sd
+            sd, grad = np.where(closer, d, sd), np.where(closer[:, None], g, grad)
+        if len(self.boxes):
+            j = _box_signed_distance(P, self.boxes).argmin(axis=1)
+            d, g = _box_signed_distance_and_gradient(P, self.boxes[j])
+            closer = d < sd
+            sd, grad = np.where(closer, d, sd), np.where(closer[:, None], g, grad)
+        return SignedDistance(sd.reshape(points.shape[:-1]), grad.reshape(points.shape))
 
     def occupied(self, points, margin: float = 0.0):
         """``signed_distance(points) < margin``: inside an obstacle inflated by ``margin``, or
