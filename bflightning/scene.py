@@ -15,6 +15,8 @@ task.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -28,6 +30,11 @@ __all__ = [
     "canonical_grid",
     "sample_canonical_map",
     "signed_distance",
+    "signed_distance_and_gradient",
+    "SignedDistance",
+    "PaddedScenes",
+    "pad_scenes",
+    "padded_signed_distance",
     "occupied",
     "canonical_signed_distance",
     "canonical_occupancy",
@@ -103,6 +110,181 @@ def signed_distance(scene: Scene2D, points):
         (ws[:, :2], ws[:, 2:4], axes(ws)),
     )
     return sd.reshape(points.shape[:-1])
+
+
+class SignedDistance(NamedTuple):
+    """Mirrors bfref.scene.SignedDistance (tensors).
+
+    Fields
+    ------
+    distance : (...,) tensor
+    gradient : (..., 2) tensor, world frame
+    """
+
+    distance: torch.Tensor
+    gradient: torch.Tensor
+
+
+class PaddedScenes(NamedTuple):
+    """The geometry of ``B`` scenes as padded tensors.
+
+    No bfref twin: the batched form of a list of scenes for :func:`padded_signed_distance`.
+    Padding rows have an infinite distance everywhere (circles of radius ``-inf``, boxes of half
+    sizes ``-inf``), so they never win the minimum and need no mask.
+
+    Fields
+    ------
+    circles : (B, Mc, 3) tensor ``[cx, cy, r]``
+    boxes : (B, Mb, 5) tensor ``[cx, cy, half_w, half_h, angle]``
+    box_axes : (B, Mb, 2) tensor, ``(cos, sin)`` of the angle
+    workspace : (B, 5) tensor; workspace_axes : (B, 2)
+    """
+
+    circles: torch.Tensor
+    boxes: torch.Tensor
+    box_axes: torch.Tensor
+    workspace: torch.Tensor
+    workspace_axes: torch.Tensor
+
+    def select(self, index) -> PaddedScenes:
+        """The geometry of scenes ``index`` (an int tensor ``(A,)``): ``A`` rows."""
+        return PaddedScenes(*(t[index] for t in self))
+
+
+def pad_scenes(scenes, dtype, device) -> PaddedScenes:
+    """Stack the circles, boxes and workspaces of ``scenes`` (a list of B Scene2D) as tensors.
+
+    No bfref twin (torch batching); returns :class:`PaddedScenes` of ``dtype`` on ``device``.
+    """
+    scenes = list(scenes)
+    for sc in scenes:
+        if not isinstance(sc, Scene2D):
+            raise ValueError(
+                f"scenes must hold bfref.scene.Scene2D objects, got {type(sc).__name__}")
+    B = len(scenes)
+    mc = max([len(sc.circles) for sc in scenes], default=0)
+    mb = max([len(sc.boxes) for sc in scenes], default=0)
+    circles, boxes = np.zeros((B, mc, 3)), np.zeros((B, mb, 5))
+    circles[..., 2], boxes[..., 2:4] = -np.inf, -np.inf  # padding: +inf distance, never nearest
+    for b, sc in enumerate(scenes):
+        circles[b, : len(sc.circles)] = sc.circles
+        boxes[b, : len(sc.boxes)] = sc.boxes
+    ws = np.array([sc.workspace for sc in scenes], dtype=np.float64).reshape(B, 5)
+    t = lambda a: torch.as_tensor(a, device=device).to(dtype)  # noqa: E731
+    boxes_t, ws_t = t(boxes), t(ws)
+    axes = lambda r: torch.stack([torch.cos(r[..., 4]), torch.sin(r[..., 4])], dim=-1)  # noqa: E731
+    return PaddedScenes(t(circles), boxes_t, axes(boxes_t), ws_t, axes(ws_t))
+
+
+def _norm(x, y):
+    """``sqrt(x^2 + y^2)``: torch.hypot is not vectorised on CPU and was measured 6x slower; this
+    agrees with ``np.hypot`` (bfref) to an ulp for the coordinates of a scene, and is symmetric
+    in ``x, y`` bit for bit (a quarter turn swaps them)."""
+    return torch.sqrt(x * x + y * y)
+
+
+def _box_sd_grad(px, py, cx, cy, hw, hh, c, s):
+    """Mirrors bfref.scene._box_signed_distance_and_gradient: points and their own boxes, all
+    of one shape; returns the distance and the world-frame gradient ``(gx, gy)``."""
+    dx, dy = px - cx, py - cy
+    lx, ly = c * dx + s * dy, c * dy - s * dx
+    one = torch.ones_like(lx)
+    sx, sy = torch.where(lx >= 0.0, one, -one), torch.where(ly >= 0.0, one, -one)
+    qx, qy = torch.abs(lx) - hw, torch.abs(ly) - hh
+    ox, oy = torch.clamp(qx, min=0.0), torch.clamp(qy, min=0.0)
+    outside = _norm(ox, oy)
+    is_out = outside > 0.0
+    safe = torch.where(is_out, outside, one)
+    x_axis = qx >= qy
+    zero = torch.zeros_like(lx)
+    gx = torch.where(is_out, sx * ox / safe, torch.where(x_axis, sx, zero))
+    gy = torch.where(is_out, sy * oy / safe, torch.where(x_axis, zero, sy))
+    sd = outside + torch.clamp(torch.maximum(qx, qy), max=0.0)
+    return sd, c * gx - s * gy, s * gx + c * gy
+
+
+def _box_sd_broadcast(px, py, cx, cy, hw, hh, c, s):
+    """Signed distance only, the same operations as :func:`_box_sd_grad` (broadcasting)."""
+    dx, dy = px - cx, py - cy
+    qx = torch.abs(c * dx + s * dy) - hw
+    qy = torch.abs(c * dy - s * dx) - hh
+    outside = _norm(torch.clamp(qx, min=0.0), torch.clamp(qy, min=0.0))
+    return outside + torch.clamp(torch.maximum(qx, qy), max=0.0)
+
+
+def padded_signed_distance(geometry: PaddedScenes, points, *, gradient: bool = True):
+    """Signed distance (and its gradient) of points ``(A, P, 2)`` in the scenes of ``geometry``
+    (``A`` rows, one scene per row), vectorised over the obstacles.
+
+    No bfref twin: the batched kernel of :func:`signed_distance_and_gradient`, with the same
+    terms, ties and formulas as bfref.scene.Scene2D.signed_distance_and_gradient. The minimum
+    over obstacles is taken on distances alone; the gradient is then computed for the nearest
+    obstacle of each point only.
+
+    Returns
+    -------
+    distance : (A, P) tensor; gradient : (A, P, 2) tensor, world frame (None when
+        ``gradient=False``)
+    """
+    g = geometry
+    px, py = points[..., 0], points[..., 1]
+    ws, wa = g.workspace[:, None, :], g.workspace_axes[:, None, :]
+    args = (ws[..., 0], ws[..., 1], ws[..., 2], ws[..., 3], wa[..., 0], wa[..., 1])
+    if gradient:
+        wd, wgx, wgy = _box_sd_grad(px, py, *args)
+        sd, gx, gy = -wd, -wgx, -wgy
+    else:
+        sd = -_box_sd_broadcast(px, py, *args)
+    if g.circles.shape[1]:
+        cc = g.circles[:, None, :, :]  # (A, 1, Mc, 3)
+        vx, vy = px[..., None] - cc[..., 0], py[..., None] - cc[..., 1]
+        norm = _norm(vx, vy)
+        d, j = (norm - cc[..., 2]).min(dim=-1)
+        closer = d < sd
+        sd = torch.where(closer, d, sd)
+        if gradient:
+            j = j[..., None]
+            n = norm.gather(-1, j)[..., 0]
+            at_centre = n == 0.0
+            safe = torch.where(at_centre, torch.ones_like(n), n)
+            cx = torch.where(at_centre, 1.0, vx.gather(-1, j)[..., 0] / safe)
+            cy = torch.where(at_centre, 0.0, vy.gather(-1, j)[..., 0] / safe)
+            gx, gy = torch.where(closer, cx, gx), torch.where(closer, cy, gy)
+    if g.boxes.shape[1]:
+        bb, ba = g.boxes[:, None, :, :], g.box_axes[:, None, :, :]  # (A, 1, Mb, .)
+        db = _box_sd_broadcast(px[..., None], py[..., None], bb[..., 0], bb[..., 1],
+                               bb[..., 2], bb[..., 3], ba[..., 0], ba[..., 1])
+        d, j = db.min(dim=-1)
+        closer = d < sd
+        sd = torch.where(closer, d, sd)
+        if gradient:
+            rows = torch.arange(j.shape[0], device=j.device)[:, None]
+            sel, axs = g.boxes[rows, j], g.box_axes[rows, j]  # (A, P, 5), (A, P, 2)
+            _, bx, by = _box_sd_grad(px, py, sel[..., 0], sel[..., 1], sel[..., 2], sel[..., 3],
+                                     axs[..., 0], axs[..., 1])
+            gx, gy = torch.where(closer, bx, gx), torch.where(closer, by, gy)
+    return sd, (torch.stack([gx, gy], dim=-1) if gradient else None)
+
+
+def signed_distance_and_gradient(scene: Scene2D, points) -> SignedDistance:
+    """The scene's signed distance and its exact analytic gradient, world frame.
+
+    Mirrors bfref.scene.Scene2D.signed_distance_and_gradient; dtype/device of ``points``.
+
+    Parameters
+    ----------
+    scene : bfref.scene.Scene2D
+    points : (..., 2) tensor, world frame
+
+    Returns
+    -------
+    SignedDistance
+        ``distance (...,)``, ``gradient (..., 2)`` world frame
+    """
+    points = as_float_tensor(points, "points", last_dim=2)
+    geometry = pad_scenes([scene], points.dtype, points.device)
+    sd, grad = padded_signed_distance(geometry, points.reshape(1, -1, 2))
+    return SignedDistance(sd.reshape(points.shape[:-1]), grad.reshape(points.shape))
 
 
 def occupied(scene: Scene2D, points, margin: float = 0.0):

@@ -92,11 +92,9 @@ class RefineCost(NamedTuple):
     gradient: np.ndarray
 
 
-def _check(trajectories, iterations, margin, clearance, segment_points, checks_per_segment,
-           smooth_weight, damping, max_step):
-    x = as_float_array(trajectories, "trajectories", last_dim=2)
-    if x.ndim != 3 or x.shape[1] < 2:
-        raise ValueError(f"trajectories must have shape (K, N, 2) with N >= 2, got {x.shape}")
+def _check_options(iterations, margin, clearance, segment_points, checks_per_segment,
+                   smooth_weight, damping, max_step):
+    """Raise ValueError naming the first bad option (shared with the torch twin)."""
     for name, v in (("iterations", iterations), ("segment_points", segment_points),
                     ("checks_per_segment", checks_per_segment)):
         if isinstance(v, bool) or int(v) != v or v < 0:
@@ -109,6 +107,13 @@ def _check(trajectories, iterations, margin, clearance, segment_points, checks_p
         raise ValueError(f"max_step must be a finite number > 0, got {max_step}")
     if damping == 0 and smooth_weight == 0:
         raise ValueError("smooth_weight and damping cannot both be 0 (a singular step metric)")
+
+
+def _check(trajectories, *options):
+    x = as_float_array(trajectories, "trajectories", last_dim=2)
+    if x.ndim != 3 or x.shape[1] < 2:
+        raise ValueError(f"trajectories must have shape (K, N, 2) with N >= 2, got {x.shape}")
+    _check_options(*options)
     return x
 
 

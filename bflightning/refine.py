@@ -1,0 +1,248 @@
+"""Refinement of candidate trajectories, torch twin of :mod:`bfref.refine` (Sec. 8 of
+docs/method.md).
+
+Batched over tasks and candidates: ``trajectories (B, K, N, 2)`` with ``scenes`` a list of ``B``
+scenes (bfref's ``scene`` becomes ``scenes``, as in :func:`bflightning.sampler.plan`); the
+obstacles of each scene are padded into tensors and every distance is computed for all of them at
+once (:func:`bflightning.scene.padded_signed_distance`). Candidates that are valid drop out of the
+batch, so an iteration costs in proportion to the candidates still active. Runs in the dtype and
+on the device of ``trajectories`` (float64 for arrays); the validity in the result is that dtype's
+check (float64: the check of :func:`bfref.metrics.evaluate`).
+
+The step's metric ``M`` is applied as a dense ``(N-2) x (N-2)`` inverse computed once in float64
+(bfref solves the same banded system with ``scipy.linalg.solveh_banded``); ``M`` is well
+conditioned (eigenvalues in ``[damping, damping + 16 smooth_weight]``), so both agree to rounding.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from bflightning._validate import as_float_tensor
+from bflightning.scene import pad_scenes, padded_signed_distance
+from bfref import metrics
+from bfref import refine as _ref
+from bfref.refine import (
+    DEFAULT_CLEARANCE,
+    DEFAULT_DAMPING,
+    DEFAULT_ITERATIONS,
+    DEFAULT_MAX_STEP,
+    DEFAULT_SEGMENT_POINTS,
+    DEFAULT_SMOOTH_WEIGHT,
+)
+
+__all__ = [
+    "RefineResult",
+    "RefineCost",
+    "refine",
+    "refine_cost",
+    "smoothness_metric",
+    "DEFAULT_ITERATIONS",
+    "DEFAULT_CLEARANCE",
+    "DEFAULT_SEGMENT_POINTS",
+    "DEFAULT_SMOOTH_WEIGHT",
+    "DEFAULT_DAMPING",
+    "DEFAULT_MAX_STEP",
+]
+
+
+class RefineResult(NamedTuple):
+    """Mirrors bfref.refine.RefineResult, batched.
+
+    Fields
+    ------
+    trajectories : (B, K, N, 2) tensor, world frame
+    valid : (B, K) bool tensor
+    iterations : (B, K) int64 tensor
+    cost : (B, K) tensor
+    """
+
+    trajectories: torch.Tensor
+    valid: torch.Tensor
+    iterations: torch.Tensor
+    cost: torch.Tensor
+
+
+class RefineCost(NamedTuple):
+    """Mirrors bfref.refine.RefineCost, batched: ``cost (B, K)``, ``gradient (B, K, N, 2)``."""
+
+    cost: torch.Tensor
+    gradient: torch.Tensor
+
+
+def smoothness_metric(
+    n: int,
+    smooth_weight: float = DEFAULT_SMOOTH_WEIGHT,
+    damping: float = DEFAULT_DAMPING,
+    *,
+    dtype=torch.float64,
+    device=None,
+):
+    """The step's metric ``M`` of Eq. (16) in the upper banded form ``(3, N-2)``.
+
+    Mirrors bfref.refine.smoothness_metric (the same float64 numbers, cast to ``dtype``).
+    """
+    bands = _ref.smoothness_metric(n, smooth_weight, damping)
+    return torch.as_tensor(bands, device=device).to(dtype)
+
+
+def _dense_inverse(n, smooth_weight, damping, dtype, device):
+    """``M^{-1}`` ``(N-2, N-2)`` from the banded form, inverted in float64."""
+    bands = _ref.smoothness_metric(n, smooth_weight, damping)
+    m = bands.shape[1]
+    M = torch.zeros(m, m, dtype=torch.float64)
+    for k in range(3):
+        d = torch.as_tensor(bands[2 - k, k:])
+        M += torch.diag(d, k) + (torch.diag(d, -k) if k else 0)
+    return torch.linalg.inv(M).to(dtype=dtype, device=device)
+
+
+def _dense_points(x, c: int):
+    """Mirrors bfref.metrics.dense_points for ``(A, N, 2)``: ``(A, N + (N-1) c, 2)``."""
+    A, N, d = x.shape
+    s = (torch.arange(c + 1, dtype=torch.float64) / (c + 1)).to(x.dtype).to(x.device)[:, None]
+    seg = (1.0 - s) * x[:, :-1, None, :] + s * x[:, 1:, None, :]
+    return torch.cat([seg.reshape(A, -1, d), x[:, -1:, :]], dim=1)
+
+
+def _cost_terms(x, sd, grad_sd, eps: float, c: int, smooth_weight: float):
+    """Mirrors bfref.refine._cost_terms on ``(A, N, 2)``: cost ``(A,)``, gradient ``(A, N, 2)``."""
+    A, N, _ = x.shape
+    r = torch.clamp(eps - sd, min=0.0)
+    w = 1.0 / (c + 1)
+    cost = w * 0.5 * (r * r).sum(dim=1)
+    gp = -w * r[..., None] * grad_sd
+    s = (torch.arange(c + 1, dtype=torch.float64) / (c + 1)).to(x.dtype).to(x.device)[:, None]
+    seg = gp[:, :-1].reshape(A, N - 1, c + 1, 2)
+    grad = torch.zeros_like(x)
+    grad[:, :-1] += ((1.0 - s) * seg).sum(dim=2)
+    grad[:, 1:] += (s * seg).sum(dim=2)
+    grad[:, -1] += gp[:, -1]
+    acc = x[:, :-2] - 2.0 * x[:, 1:-1] + x[:, 2:]
+    cost = cost + 0.5 * smooth_weight * (acc * acc).sum(dim=(1, 2))
+    ga = smooth_weight * acc
+    grad[:, :-2] += ga
+    grad[:, 1:-1] -= 2.0 * ga
+    grad[:, 2:] += ga
+    return cost, grad
+
+
+def _check(trajectories, scenes):
+    x = as_float_tensor(trajectories, "trajectories", last_dim=2)
+    if x.ndim != 4 or x.shape[2] < 2:
+        raise ValueError(
+            f"trajectories must have shape (B, K, N, 2) with N >= 2, got {tuple(x.shape)}"
+        )
+    scenes = list(scenes)
+    if len(scenes) != x.shape[0]:
+        raise ValueError(f"scenes must hold one scene per task: {x.shape[0]}, got {len(scenes)}")
+    return x, scenes
+
+
+def refine_cost(
+    trajectories,
+    scenes,
+    *,
+    margin: float = metrics.DEFAULT_MARGIN,
+    clearance: float = DEFAULT_CLEARANCE,
+    segment_points: int = DEFAULT_SEGMENT_POINTS,
+    smooth_weight: float = DEFAULT_SMOOTH_WEIGHT,
+) -> RefineCost:
+    """The objective Eq. (15) and its exact gradient, batched.
+
+    Mirrors bfref.refine.refine_cost; ``trajectories (B, K, N, 2)``, world frame, ``scenes`` a
+    list of B Scene2D. Returns ``cost (B, K)`` and ``gradient (B, K, N, 2)``.
+    """
+    x, scenes = _check(trajectories, scenes)
+    _ref._check_options(0, margin, clearance, segment_points, 0, smooth_weight, 1.0, 1.0)
+    B, K, N, _ = x.shape
+    c = int(segment_points)
+    flat = x.reshape(B * K, N, 2)
+    geometry = pad_scenes(scenes, x.dtype, x.device).select(
+        torch.arange(B, device=x.device).repeat_interleave(K)
+    )
+    sd, grad_sd = padded_signed_distance(geometry, _dense_points(flat, c))
+    cost, grad = _cost_terms(flat, sd, grad_sd, float(margin) + float(clearance), c,
+                             float(smooth_weight))
+    return RefineCost(cost.reshape(B, K), grad.reshape(B, K, N, 2))
+
+
+def refine(
+    trajectories,
+    scenes,
+    *,
+    iterations: int = DEFAULT_ITERATIONS,
+    margin: float = metrics.DEFAULT_MARGIN,
+    clearance: float = DEFAULT_CLEARANCE,
+    segment_points: int = DEFAULT_SEGMENT_POINTS,
+    checks_per_segment: int = metrics.DEFAULT_CHECKS_PER_SEGMENT,
+    smooth_weight: float = DEFAULT_SMOOTH_WEIGHT,
+    damping: float = DEFAULT_DAMPING,
+    max_step: float = DEFAULT_MAX_STEP,
+) -> RefineResult:
+    """Refine candidates by preconditioned gradient steps, batched over tasks and candidates.
+
+    Mirrors bfref.refine.refine: ``trajectories (B, K, N, 2)``, world frame, ``scenes`` a list of
+    B Scene2D; returns ``trajectories (B, K, N, 2)`` (end waypoints bit-identical to the input),
+    ``valid (B, K)``, ``iterations (B, K)``, ``cost (B, K)``. Runs under ``torch.no_grad``.
+
+    When ``checks_per_segment + 1`` is a multiple of ``segment_points + 1`` the cost points are
+    among the validity points (the same numbers, bit for bit), so a candidate with a cost point
+    below ``margin`` is known invalid without the full check; only the others are checked at
+    ``checks_per_segment``. The result is that of bfref either way.
+    """
+    x, scenes = _check(trajectories, scenes)
+    B, K, N, _ = x.shape
+    if N < 3:
+        raise ValueError(f"trajectories need N >= 3 waypoints to refine, got N = {N}")
+    _ref._check_options(iterations, margin, clearance, segment_points, checks_per_segment,
+                        smooth_weight, damping, max_step)
+    c, cv = int(segment_points), int(checks_per_segment)
+    nested = (cv + 1) % (c + 1) == 0
+    eps, margin = float(margin) + float(clearance), float(margin)
+    dev = x.device
+    with torch.no_grad():
+        flat = x.reshape(B * K, N, 2).clone()
+        Minv = _dense_inverse(N, smooth_weight, damping, x.dtype, dev)
+        geometry = pad_scenes(scenes, x.dtype, dev)
+        task = torch.arange(B, device=dev).repeat_interleave(K)
+        valid = torch.zeros(B * K, dtype=torch.bool, device=dev)
+        used = torch.zeros(B * K, dtype=torch.int64, device=dev)
+        active = torch.arange(B * K, device=dev)
+        tiny = torch.finfo(x.dtype).tiny
+        for it in range(int(iterations) + 1):
+            if active.numel() == 0:
+                break
+            xa = flat[active]
+            ga = geometry.select(task[active])
+            last = it == int(iterations)
+            sd, grad_sd = padded_signed_distance(ga, _dense_points(xa, c), gradient=not last)
+            ok = (sd >= margin).all(dim=1)
+            if cv != c:
+                need = ok if nested else torch.ones_like(ok)
+                if bool(need.any()):
+                    idx = need.nonzero()[:, 0]
+                    sdv, _ = padded_signed_distance(
+                        ga.select(idx), _dense_points(xa[idx], cv), gradient=False
+                    )
+                    ok = ok.clone()
+                    ok[idx] = (sdv >= margin).all(dim=1)
+            valid[active[ok]] = True
+            if last:
+                break
+            keep = ~ok
+            active, xa, sd, grad_sd = active[keep], xa[keep], sd[keep], grad_sd[keep]
+            if active.numel() == 0:
+                break
+            _, grad = _cost_terms(xa, sd, grad_sd, eps, c, float(smooth_weight))
+            step = -(Minv @ grad[:, 1:-1])  # (A, N-2, 2)
+            longest = torch.sqrt((step * step).sum(dim=-1)).amax(dim=1)
+            scale = torch.clamp(float(max_step) / torch.clamp(longest, min=tiny), max=1.0)
+            flat[active, 1:-1] = xa[:, 1:-1] + scale[:, None, None] * step
+            used[active] += 1
+        out = flat.reshape(B, K, N, 2)
+        cost = refine_cost(out, scenes, margin=margin, clearance=clearance, segment_points=c,
+                           smooth_weight=smooth_weight).cost
+    return RefineResult(out, valid.reshape(B, K), used.reshape(B, K), cost)
