@@ -51,13 +51,14 @@ __all__ = ["RefineResult", "RefineCost", "refine", "refine_cost", "smoothness_me
 #: Largest number of iterations (steps) per candidate.
 DEFAULT_ITERATIONS = 30
 #: Extra distance the collision hinge asks for beyond ``margin`` (world units).
-DEFAULT_CLEARANCE = 0.02
-#: Points strictly inside each segment where the collision cost is evaluated.
-DEFAULT_SEGMENT_POINTS = metrics.DEFAULT_CHECKS_PER_SEGMENT
+DEFAULT_CLEARANCE = 0.05
+#: Points strictly inside each segment where the collision cost is evaluated (the segment's
+#: midpoint; one of the validity check's points when ``checks_per_segment`` is odd).
+DEFAULT_SEGMENT_POINTS = 1
 #: Weight of the squared finite-difference acceleration term (world units^-2 per waypoint).
 DEFAULT_SMOOTH_WEIGHT = 1.0
 #: Diagonal of the step's metric ``M`` (the collision term's curvature scale).
-DEFAULT_DAMPING = 1.0
+DEFAULT_DAMPING = 0.01
 #: Trust region: largest move of one waypoint in one iteration (world units).
 DEFAULT_MAX_STEP = 0.03
 
@@ -190,8 +191,8 @@ def refine_cost(trajectories, scene: Scene2D, *, margin: float = metrics.DEFAULT
     trajectories : (K, N, 2) float array, world frame
     scene : Scene2D
     margin : float, default 0.01 (the point mass's radius)
-    clearance : float >= 0, default 0.02; the hinge is active below ``margin + clearance``
-    segment_points : int >= 0, default 5, cost points strictly inside each segment
+    clearance : float >= 0, default 0.05; the hinge is active below ``margin + clearance``
+    segment_points : int >= 0, default 1, cost points strictly inside each segment
     smooth_weight : float >= 0, default 1.0
 
     Returns
@@ -235,11 +236,11 @@ def refine(trajectories, scene: Scene2D, *, iterations: int = DEFAULT_ITERATIONS
     scene : Scene2D, world frame
     iterations : int >= 0, default 30, most steps per candidate
     margin : float, default 0.01, the validity margin (the point mass's radius)
-    clearance : float >= 0, default 0.02, extra distance the hinge asks for
-    segment_points : int >= 0, default 5, cost points strictly inside each segment
+    clearance : float >= 0, default 0.05, extra distance the hinge asks for
+    segment_points : int >= 0, default 1, cost points strictly inside each segment
     checks_per_segment : int >= 0, default 5, validity points strictly inside each segment
     smooth_weight : float >= 0, default 1.0, weight of the acceleration term
-    damping : float >= 0, default 1.0, diagonal of the metric ``M``
+    damping : float >= 0, default 0.01, diagonal of the metric ``M``
     max_step : float > 0, default 0.03, trust region radius per waypoint and iteration
 
     Returns

@@ -9,7 +9,7 @@ import inspect
 from pathlib import Path
 
 MODULES = ["se2", "canon", "joint", "prior", "flow", "coupling", "cfg", "sampler", "scene", "metrics",
-           "fields", "testing"]
+           "refine", "fields", "testing"]
 
 HEADER = """# bfref API
 
@@ -20,7 +20,7 @@ which carry the shapes, frames and equation numbers of [method.md](method.md).
 
 ## Torch twins (`bflightning`)
 
-`bflightning.{se2, canon, prior, flow, coupling, cfg, sampler, scene}` and `bflightning.franka.joint`
+`bflightning.{se2, canon, prior, flow, coupling, cfg, sampler, scene, refine}` and `bflightning.franka.joint`
 re-implement these functions in torch with the same names, argument order and defaults
 (`tests/test_twin_signatures.py` walks this API and lists every allowed difference). Differences:
 `generator: torch.Generator | None` replaces `rng`; `dtype`/`device` keywords where a function makes

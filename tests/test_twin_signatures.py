@@ -22,6 +22,7 @@ import bflightning.cfg
 import bflightning.coupling
 import bflightning.flow
 import bflightning.prior
+import bflightning.refine
 import bflightning.sampler
 import bflightning.scene
 import bflightning.se2
@@ -30,24 +31,36 @@ import bfref.cfg
 import bfref.coupling
 import bfref.flow
 import bfref.prior
+import bfref.refine
 import bfref.sampler
 import bfref.scene
 import bfref.se2
 
-MODULES = ["se2", "canon", "prior", "flow", "coupling", "cfg", "sampler", "scene"]
+MODULES = ["se2", "canon", "prior", "flow", "coupling", "cfg", "sampler", "scene", "refine"]
 IGNORED = {"rng", "generator"}
 TORCH_ONLY_KEYWORDS = {"dtype", "device"}
 #: torch-only keywords of one twin: ``sampler.plan(canonicalize=False)`` plans the world-frame
 #: baselines (bflightning.frames), which bfref, the spec of the canonical method, does not define
 TWIN_ONLY_KEYWORDS = {("sampler", "plan"): {"canonicalize"}}
-RENAMED = {("sampler", "plan"): {"scene": "scenes"}}
+RENAMED = {
+    ("sampler", "plan"): {"scene": "scenes"},
+    # refinement is batched over tasks too: (B, K, N, 2) trajectories and a list of B scenes
+    ("refine", "refine"): {"scene": "scenes"},
+    ("refine", "refine_cost"): {"scene": "scenes"},
+}
 NO_TWIN = {
     ("scene", "Scene2D"): "the scene is plain geometry: torch twins take a bfref Scene2D itself "
     "(bflightning.scene re-exports it); its geometry methods are twinned "
     "below as functions, its io (to_dict/from_dict/save/load) and "
     "transformed() are NumPy data handling, not maths the planner runs",
 }
-SCENE_METHODS = ["signed_distance", "occupied", "canonical_signed_distance", "canonical_occupancy"]
+SCENE_METHODS = [
+    "signed_distance",
+    "signed_distance_and_gradient",
+    "occupied",
+    "canonical_signed_distance",
+    "canonical_occupancy",
+]
 SCENE_METHODS_WITHOUT_TWIN = {"transformed", "to_dict", "from_dict", "save", "load"}
 
 
@@ -73,7 +86,8 @@ def assert_same_signature(
     twin = _params(twin_fn, drop_first=drop_scene)
     extra = twin[len(ref) :]
     for p in extra:
-        assert p.name in TORCH_ONLY_KEYWORDS | set(allowed) and p.kind is inspect.Parameter.KEYWORD_ONLY, (
+        keyword_only = p.kind is inspect.Parameter.KEYWORD_ONLY
+        assert p.name in TORCH_ONLY_KEYWORDS | set(allowed) and keyword_only, (
             f"{where}: extra twin parameter {p.name!r} is not an allowed torch-only keyword"
         )
     twin = twin[: len(ref)]
@@ -148,6 +162,8 @@ def test_renames_and_extras_are_really_used():
     # the allowance lists must not drift into dead entries that would hide a real mismatch
     plan = inspect.signature(bflightning.sampler.plan).parameters
     assert "scenes" in plan and "scene" not in plan and "dtype" in plan
+    for fn in (bflightning.refine.refine, bflightning.refine.refine_cost):
+        assert list(inspect.signature(fn).parameters)[:2] == ["trajectories", "scenes"]
     assert "dtype" in inspect.signature(bflightning.prior.bridge_gamma).parameters
     assert list(inspect.signature(bflightning.prior.sample_bridge).parameters)[4] == "generator"
 

@@ -37,3 +37,9 @@ F64_EQUIVARIANCE = 1e-9
 #: round to the neighbouring float32 (relative 6e-8) and the field's Lipschitz constant (~1-10)
 #: and the Euler steps amplify it
 F32_EQUIVARIANCE = 1e-5
+
+#: float32 refinement vs bfref's float64 (tests/test_twin_refine.py): each step is a float32
+#: gradient (distances of magnitude <= ~2, rounding ~1e-7) through M^{-1} (condition number
+#: <= 1 + 16 smooth_weight / damping) clipped to max_step; over ~10 steps the waypoints drift by
+#: ~1e-6 where the nearest obstacle is the same, measured 4e-6 at worst on the tiny fixture
+F32_REFINE = 1e-4
