@@ -3,15 +3,26 @@ docs/method.md).
 
 Batched over tasks and candidates: ``trajectories (B, K, N, 2)`` with ``scenes`` a list of ``B``
 scenes (bfref's ``scene`` becomes ``scenes``, as in :func:`bflightning.sampler.plan`); the
-obstacles of each scene are padded into tensors and every distance is computed for all of them at
-once (:func:`bflightning.scene.padded_signed_distance`). Candidates that are valid drop out of the
-batch, so an iteration costs in proportion to the candidates still active. Runs in the dtype and
-on the device of ``trajectories`` (float64 for arrays); the validity in the result is that dtype's
-check (float64: the check of :func:`bfref.metrics.evaluate`).
+obstacles of each scene are padded into tensors and distances are computed for all of them at
+once (:func:`bflightning.scene.padded_signed_distance`). Two exact shortcuts make it cheaper than
+a literal translation, with the same results:
+
+- every ``REFRESH_EVERY`` iterations each segment gets the list of obstacles that can come within
+  ``margin + clearance`` of it before the next rebuild (waypoints move at most ``max_step`` per
+  iteration); distances are taken over those lists only (:func:`_near_geometry`), which leaves
+  out only obstacles beyond the hinge;
+- a candidate with a cost point below ``margin`` is invalid without the full validity check
+  when the cost points are among the check's points.
+
+Candidates that are valid drop out of the batch, so an iteration costs in proportion to the
+candidates still active. Runs in the dtype and on the device of ``trajectories`` (float64 for
+arrays); the validity in the result is that dtype's check (float64: the check of
+:func:`bfref.metrics.evaluate`).
 
 The step's metric ``M`` is applied as a dense ``(N-2) x (N-2)`` inverse computed once in float64
-(bfref solves the same banded system with ``scipy.linalg.solveh_banded``); ``M`` is well
-conditioned (eigenvalues in ``[damping, damping + 16 smooth_weight]``), so both agree to rounding.
+(bfref solves the same banded system with ``scipy.linalg.solveh_banded``); ``M`` is symmetric
+positive definite (eigenvalues in ``[damping, damping + 16 smooth_weight]``), inverted once in
+float64, so both agree to rounding.
 """
 
 from __future__ import annotations
@@ -21,7 +32,7 @@ from typing import NamedTuple
 import torch
 
 from bflightning._validate import as_float_tensor
-from bflightning.scene import pad_scenes, padded_signed_distance
+from bflightning.scene import PaddedScenes, pad_scenes, padded_signed_distance
 from bfref import metrics
 from bfref import refine as _ref
 from bfref.refine import (
@@ -107,6 +118,15 @@ def _dense_points(x, c: int):
     return torch.cat([seg.reshape(A, -1, d), x[:, -1:, :]], dim=1)
 
 
+def _cost(x, sd, eps: float, c: int, smooth_weight: float):
+    """The objective Eq. (15) alone, ``(A,)``, from the distances at the dense points."""
+    r = torch.clamp(eps - sd, min=0.0)
+    acc = x[:, :-2] - 2.0 * x[:, 1:-1] + x[:, 2:]
+    return (1.0 / (c + 1)) * 0.5 * (r * r).sum(dim=1) + 0.5 * smooth_weight * (acc * acc).sum(
+        dim=(1, 2)
+    )
+
+
 def _cost_terms(x, sd, grad_sd, eps: float, c: int, smooth_weight: float):
     """Mirrors bfref.refine._cost_terms on ``(A, N, 2)``: cost ``(A,)``, gradient ``(A, N, 2)``."""
     A, N, _ = x.shape
@@ -169,6 +189,80 @@ def refine_cost(
     return RefineCost(cost.reshape(B, K), grad.reshape(B, K, N, 2))
 
 
+#: Iterations between two rebuilds of the per-segment obstacle lists (:func:`_near_geometry`).
+REFRESH_EVERY = 8
+
+
+def _grouped_points(x, c: int):
+    """The points of :func:`_dense_points` grouped by segment: ``(A, N, c + 1, 2)``; row ``i < N-1``
+    holds segment ``i``'s points (``s = j / (c + 1)``), row ``N-1`` the last waypoint repeated."""
+    A, N, d = x.shape
+    s = (torch.arange(c + 1, dtype=torch.float64) / (c + 1)).to(x.dtype).to(x.device)[:, None]
+    seg = (1.0 - s) * x[:, :-1, None, :] + s * x[:, 1:, None, :]
+    return torch.cat([seg, x[:, -1:, None, :].expand(A, 1, c + 1, d)], dim=1)
+
+
+def _ungroup(v, N: int, c: int):
+    """``(A, N, c + 1, ...)`` grouped values back to the order of :func:`_dense_points`."""
+    A = v.shape[0]
+    head = v[:, : N - 1].reshape((A, (N - 1) * (c + 1)) + tuple(v.shape[3:]))
+    return torch.cat([head, v[:, N - 1, :1]], dim=1)
+
+
+def _near_geometry(x, geometry: PaddedScenes, reach: float) -> PaddedScenes:
+    """Per-segment obstacle lists: ``A * N`` geometry rows, one per segment (and one for the last
+    waypoint, with the last segment's list), holding every obstacle that can come within
+    ``reach`` of a point of the segment.
+
+    A point of segment ``i`` lies in the ball of centre ``(x_i + x_{i+1}) / 2`` and radius
+    ``||x_{i+1} - x_i|| / 2``; an obstacle inside its bounding circle ``(c, R)`` is farther than
+    ``||mid - c|| - half - R`` from every such point. Obstacles whose bound is ``>= reach`` are
+    left out: with ``reach = margin + clearance + delta`` they change neither the cost, nor its
+    gradient, nor the validity of a segment whose waypoints move by at most ``delta`` (the
+    nearest obstacle of a point with ``sd < margin + clearance`` is always listed). Lists are
+    padded to the longest with the nearest of the rest, so no result depends on the padding.
+    """
+    A, N, _ = x.shape
+    mid = 0.5 * (x[:, :-1] + x[:, 1:])
+    half = 0.5 * torch.sqrt(((x[:, 1:] - x[:, :-1]) ** 2).sum(dim=-1))
+    mid, half = torch.cat([mid, mid[:, -1:]], dim=1), torch.cat([half, half[:, -1:]], dim=1)
+    rows = torch.arange(A, device=x.device)[:, None, None]
+
+    def pick(centres, radii, *tables):
+        if centres.shape[1] == 0:
+            return tuple(t[:, None].expand((A, N) + tuple(t.shape[1:])) for t in tables)
+        v = mid[:, :, None, :] - centres[:, None, :, :]
+        bound = torch.sqrt((v * v).sum(dim=-1)) - half[..., None] - radii[:, None, :]
+        k = int((bound < reach).sum(dim=-1).max())
+        idx = torch.topk(bound, k, dim=-1, largest=False).indices  # (A, N, k)
+        return tuple(t[rows, idx] for t in tables)
+
+    g = geometry
+    (circles,) = pick(g.circles[..., :2], g.circles[..., 2], g.circles)
+    hw, hh = g.boxes[..., 2], g.boxes[..., 3]
+    box_r = torch.where(hw > 0, torch.sqrt(hw * hw + hh * hh), -torch.inf)  # padding: -inf
+    boxes, axes = pick(g.boxes[..., :2], box_r, g.boxes, g.box_axes)
+    flat = lambda t: t.reshape((A * N,) + tuple(t.shape[2:]))  # noqa: E731
+    ws = g.workspace[:, None].expand(A, N, 5)
+    wa = g.workspace_axes[:, None].expand(A, N, 2)
+    return PaddedScenes(flat(circles), flat(boxes), flat(axes), flat(ws), flat(wa))
+
+
+def _distance(near: PaddedScenes, x, c: int, gradient: bool):
+    """Signed distance (and gradient) at :func:`_dense_points` ``(A, P)`` from per-segment lists."""
+    A, N, _ = x.shape
+    pts = _grouped_points(x, c).reshape(A * N, c + 1, 2)
+    sd, grad = padded_signed_distance(near, pts, gradient=gradient)
+    sd = _ungroup(sd.reshape(A, N, c + 1), N, c)
+    return sd, (_ungroup(grad.reshape(A, N, c + 1, 2), N, c) if gradient else None)
+
+
+def _rows(near: PaddedScenes, keep, N: int) -> PaddedScenes:
+    """The per-segment rows of the candidates ``keep`` (a bool or index tensor over A)."""
+    return PaddedScenes(*(t.reshape((-1, N) + tuple(t.shape[1:]))[keep].flatten(0, 1)
+                          for t in near))
+
+
 def refine(
     trajectories,
     scenes,
@@ -203,6 +297,7 @@ def refine(
     nested = (cv + 1) % (c + 1) == 0
     eps, margin = float(margin) + float(clearance), float(margin)
     dev = x.device
+    reach = eps + REFRESH_EVERY * float(max_step)
     with torch.no_grad():
         flat = x.reshape(B * K, N, 2).clone()
         Minv = _dense_inverse(N, smooth_weight, damping, x.dtype, dev)
@@ -210,32 +305,37 @@ def refine(
         task = torch.arange(B, device=dev).repeat_interleave(K)
         valid = torch.zeros(B * K, dtype=torch.bool, device=dev)
         used = torch.zeros(B * K, dtype=torch.int64, device=dev)
+        cost = torch.zeros(B * K, dtype=x.dtype, device=dev)
         active = torch.arange(B * K, device=dev)
         tiny = torch.finfo(x.dtype).tiny
+        near = None
         for it in range(int(iterations) + 1):
             if active.numel() == 0:
                 break
             xa = flat[active]
-            ga = geometry.select(task[active])
+            if it % REFRESH_EVERY == 0:
+                near = _near_geometry(xa, geometry.select(task[active]), reach)
             last = it == int(iterations)
-            sd, grad_sd = padded_signed_distance(ga, _dense_points(xa, c), gradient=not last)
+            sd, grad_sd = _distance(near, xa, c, gradient=not last)
             ok = (sd >= margin).all(dim=1)
             if cv != c:
                 need = ok if nested else torch.ones_like(ok)
                 if bool(need.any()):
                     idx = need.nonzero()[:, 0]
-                    sdv, _ = padded_signed_distance(
-                        ga.select(idx), _dense_points(xa[idx], cv), gradient=False
-                    )
+                    sdv, _ = _distance(_rows(near, idx, N), xa[idx], cv, gradient=False)
                     ok = ok.clone()
                     ok[idx] = (sdv >= margin).all(dim=1)
             valid[active[ok]] = True
+            done = torch.ones_like(ok) if last else ok  # returned as they are now: their cost
+            if bool(done.any()):
+                cost[active[done]] = _cost(xa[done], sd[done], eps, c, float(smooth_weight))
             if last:
                 break
             keep = ~ok
             active, xa, sd, grad_sd = active[keep], xa[keep], sd[keep], grad_sd[keep]
             if active.numel() == 0:
                 break
+            near = _rows(near, keep, N)
             _, grad = _cost_terms(xa, sd, grad_sd, eps, c, float(smooth_weight))
             step = -(Minv @ grad[:, 1:-1])  # (A, N-2, 2)
             longest = torch.sqrt((step * step).sum(dim=-1)).amax(dim=1)
@@ -243,6 +343,6 @@ def refine(
             flat[active, 1:-1] = xa[:, 1:-1] + scale[:, None, None] * step
             used[active] += 1
         out = flat.reshape(B, K, N, 2)
-        cost = refine_cost(out, scenes, margin=margin, clearance=clearance, segment_points=c,
-                           smooth_weight=smooth_weight).cost
-    return RefineResult(out, valid.reshape(B, K), used.reshape(B, K), cost)
+    # every candidate was returned by the `done` branch above (valid, or at the last iteration):
+    # the cost from the listed obstacles is the full one (unlisted ones are beyond the hinge)
+    return RefineResult(out, valid.reshape(B, K), used.reshape(B, K), cost.reshape(B, K))
