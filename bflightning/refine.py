@@ -40,6 +40,8 @@ from bfref.refine import (
     DEFAULT_DAMPING,
     DEFAULT_ITERATIONS,
     DEFAULT_MAX_STEP,
+    DEFAULT_MIN_PROGRESS,
+    DEFAULT_PATIENCE,
     DEFAULT_SEGMENT_POINTS,
     DEFAULT_SMOOTH_WEIGHT,
 )
@@ -56,6 +58,8 @@ __all__ = [
     "DEFAULT_SMOOTH_WEIGHT",
     "DEFAULT_DAMPING",
     "DEFAULT_MAX_STEP",
+    "DEFAULT_PATIENCE",
+    "DEFAULT_MIN_PROGRESS",
 ]
 
 
@@ -259,7 +263,8 @@ def _distance(near: PaddedScenes, x, c: int, gradient: bool):
 
 def _rows(near: PaddedScenes, keep, N: int) -> PaddedScenes:
     """The per-segment rows of the candidates ``keep`` (a bool or index tensor over A)."""
-    return PaddedScenes(*(t.reshape((-1, N) + tuple(t.shape[1:]))[keep].flatten(0, 1)
+    A = near.workspace.shape[0] // N
+    return PaddedScenes(*(t.reshape((A, N) + tuple(t.shape[1:]))[keep].flatten(0, 1)
                           for t in near))
 
 
@@ -275,6 +280,8 @@ def refine(
     smooth_weight: float = DEFAULT_SMOOTH_WEIGHT,
     damping: float = DEFAULT_DAMPING,
     max_step: float = DEFAULT_MAX_STEP,
+    patience: int | None = DEFAULT_PATIENCE,
+    min_progress: float = DEFAULT_MIN_PROGRESS,
 ) -> RefineResult:
     """Refine candidates by preconditioned gradient steps, batched over tasks and candidates.
 
@@ -292,7 +299,7 @@ def refine(
     if N < 3:
         raise ValueError(f"trajectories need N >= 3 waypoints to refine, got N = {N}")
     _ref._check_options(iterations, margin, clearance, segment_points, checks_per_segment,
-                        smooth_weight, damping, max_step)
+                        smooth_weight, damping, max_step, patience, min_progress)
     c, cv = int(segment_points), int(checks_per_segment)
     nested = (cv + 1) % (c + 1) == 0
     eps, margin = float(margin) + float(clearance), float(margin)
@@ -306,6 +313,8 @@ def refine(
         valid = torch.zeros(B * K, dtype=torch.bool, device=dev)
         used = torch.zeros(B * K, dtype=torch.int64, device=dev)
         cost = torch.zeros(B * K, dtype=x.dtype, device=dev)
+        best = torch.full((B * K,), torch.inf, dtype=x.dtype, device=dev)
+        since = torch.zeros(B * K, dtype=torch.int64, device=dev)
         active = torch.arange(B * K, device=dev)
         tiny = torch.finfo(x.dtype).tiny
         near = None
@@ -326,12 +335,18 @@ def refine(
                     ok = ok.clone()
                     ok[idx] = (sdv >= margin).all(dim=1)
             valid[active[ok]] = True
-            done = torch.ones_like(ok) if last else ok  # returned as they are now: their cost
+            done = torch.ones_like(ok) if last else ok.clone()
+            if patience is not None and not last:
+                depth = (margin - torch.clamp(sd, max=eps)).amax(dim=1)  # as bfref: exact
+                better = depth < best[active] - float(min_progress)
+                best[active] = torch.where(better, depth, best[active])
+                since[active] = torch.where(better, 0, since[active] + 1)
+                done |= since[active] > int(patience)
             if bool(done.any()):
                 cost[active[done]] = _cost(xa[done], sd[done], eps, c, float(smooth_weight))
             if last:
                 break
-            keep = ~ok
+            keep = ~done
             active, xa, sd, grad_sd = active[keep], xa[keep], sd[keep], grad_sd[keep]
             if active.numel() == 0:
                 break

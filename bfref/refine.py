@@ -20,7 +20,8 @@ candidate and both coordinates), then shrinks the step so that no waypoint moves
 ``max_step`` (a trust region). ``M^{-1}`` spreads an obstacle's push over the neighbouring
 waypoints, so a candidate that cuts through an obstacle slides around it instead of splitting.
 A candidate stops as soon as it is valid in the sense of :func:`bfref.metrics.evaluate` (no
-checked point with ``sd < margin`` at ``checks_per_segment``): it is then returned unchanged.
+checked point with ``sd < margin`` at ``checks_per_segment``): it is then returned unchanged. One
+whose deepest penetration stops decreasing is given up (``patience``, ``min_progress``).
 Cost, constraints and step commute with rigid motions, so refinement is SE(2)-equivariant.
 
 >>> import numpy as np
@@ -46,7 +47,8 @@ from bfref.scene import Scene2D
 
 __all__ = ["RefineResult", "RefineCost", "refine", "refine_cost", "smoothness_metric",
            "DEFAULT_ITERATIONS", "DEFAULT_CLEARANCE", "DEFAULT_SEGMENT_POINTS",
-           "DEFAULT_SMOOTH_WEIGHT", "DEFAULT_DAMPING", "DEFAULT_MAX_STEP"]
+           "DEFAULT_SMOOTH_WEIGHT", "DEFAULT_DAMPING", "DEFAULT_MAX_STEP", "DEFAULT_PATIENCE",
+           "DEFAULT_MIN_PROGRESS"]
 
 #: Largest number of iterations (steps) per candidate.
 DEFAULT_ITERATIONS = 30
@@ -61,6 +63,10 @@ DEFAULT_SMOOTH_WEIGHT = 1.0
 DEFAULT_DAMPING = 0.01
 #: Trust region: largest move of one waypoint in one iteration (world units).
 DEFAULT_MAX_STEP = 0.03
+#: A candidate whose deepest penetration has not fallen by ``DEFAULT_MIN_PROGRESS`` (world units)
+#: for more than this many consecutive checks stops (it is in a local minimum).
+DEFAULT_PATIENCE = 5
+DEFAULT_MIN_PROGRESS = 0.003
 
 
 class RefineResult(NamedTuple):
@@ -94,8 +100,13 @@ class RefineCost(NamedTuple):
 
 
 def _check_options(iterations, margin, clearance, segment_points, checks_per_segment,
-                   smooth_weight, damping, max_step):
+                   smooth_weight, damping, max_step, patience=None, min_progress=0.0):
     """Raise ValueError naming the first bad option (shared with the torch twin)."""
+    if patience is not None and (isinstance(patience, bool) or int(patience) != patience
+                                 or patience < 0):
+        raise ValueError(f"patience must be None or an integer >= 0, got {patience!r}")
+    if not (np.isfinite(min_progress) and min_progress >= 0):
+        raise ValueError(f"min_progress must be a finite number >= 0, got {min_progress}")
     for name, v in (("iterations", iterations), ("segment_points", segment_points),
                     ("checks_per_segment", checks_per_segment)):
         if isinstance(v, bool) or int(v) != v or v < 0:
@@ -219,15 +230,19 @@ def refine(trajectories, scene: Scene2D, *, iterations: int = DEFAULT_ITERATIONS
            segment_points: int = DEFAULT_SEGMENT_POINTS,
            checks_per_segment: int = metrics.DEFAULT_CHECKS_PER_SEGMENT,
            smooth_weight: float = DEFAULT_SMOOTH_WEIGHT, damping: float = DEFAULT_DAMPING,
-           max_step: float = DEFAULT_MAX_STEP) -> RefineResult:
+           max_step: float = DEFAULT_MAX_STEP, patience: int | None = DEFAULT_PATIENCE,
+           min_progress: float = DEFAULT_MIN_PROGRESS) -> RefineResult:
     """Refine candidates by preconditioned gradient steps on Eq. (15), Eq. (16).
 
     Each iteration first checks every still-active candidate (validity of
     :func:`bfref.metrics.evaluate`: no point of ``dense_points(x, checks_per_segment)`` with
-    ``signed_distance < margin``); a valid one stops and is returned as it is. The others take
-    the step ``dx = -M^{-1} grad J`` on their interior waypoints, scaled down so that no waypoint
-    moves by more than ``max_step``. After ``iterations`` steps a candidate is checked once more
-    and returned, valid or not.
+    ``signed_distance < margin``); a valid one stops and is returned as it is. So does one that
+    has stalled: its depth ``max_p (margin - min(sd(p), margin + clearance))`` over the cost
+    points has not fallen by ``min_progress`` below its best for more than ``patience``
+    consecutive checks (a candidate caught in a local minimum, typically in the seam of two
+    overlapping obstacles, which more steps would not repair). The others take the step ``dx = -M^{-1} grad J`` on their interior
+    waypoints, scaled down so that no waypoint moves by more than ``max_step``. After
+    ``iterations`` steps a candidate is checked once more and returned, valid or not.
 
     Parameters
     ----------
@@ -242,6 +257,8 @@ def refine(trajectories, scene: Scene2D, *, iterations: int = DEFAULT_ITERATIONS
     smooth_weight : float >= 0, default 1.0, weight of the acceleration term
     damping : float >= 0, default 0.01, diagonal of the metric ``M``
     max_step : float > 0, default 0.03, trust region radius per waypoint and iteration
+    patience : int >= 0 or None, default 5; None never gives up before ``iterations``
+    min_progress : float >= 0, default 0.003, decrease of the depth that counts as progress
 
     Returns
     -------
@@ -250,7 +267,7 @@ def refine(trajectories, scene: Scene2D, *, iterations: int = DEFAULT_ITERATIONS
         ``cost (K,)``
     """
     x = _check(trajectories, iterations, margin, clearance, segment_points, checks_per_segment,
-               smooth_weight, damping, max_step).copy()
+               smooth_weight, damping, max_step, patience, min_progress).copy()
     K, N, _ = x.shape
     if N < 3:
         raise ValueError(f"trajectories need N >= 3 waypoints to refine, got N = {N}")
@@ -259,6 +276,8 @@ def refine(trajectories, scene: Scene2D, *, iterations: int = DEFAULT_ITERATIONS
     bands = smoothness_metric(N, smooth_weight, damping)
     valid = np.zeros(K, dtype=bool)
     used = np.zeros(K, dtype=np.int64)
+    best = np.full(K, np.inf)  # smallest depth seen
+    since = np.zeros(K, dtype=np.int64)  # checks since the last progress
     active = np.arange(K)
     for it in range(int(iterations) + 1):
         if active.size == 0:
@@ -270,7 +289,14 @@ def refine(trajectories, scene: Scene2D, *, iterations: int = DEFAULT_ITERATIONS
         valid[active[ok]] = True
         if it == int(iterations):
             break
-        keep = ~ok
+        done = ok.copy()
+        if patience is not None:
+            depth = (float(margin) - np.minimum(sdg.distance, eps)).max(axis=1)
+            better = depth < best[active] - float(min_progress)
+            best[active] = np.where(better, depth, best[active])
+            since[active] = np.where(better, 0, since[active] + 1)
+            done |= since[active] > int(patience)
+        keep = ~done
         active, xa = active[keep], xa[keep]
         sdg = type(sdg)(sdg.distance[keep], sdg.gradient[keep])
         if active.size == 0:

@@ -145,6 +145,21 @@ def test_a_valid_candidate_is_returned_unchanged_and_invalid_ones_stop_at_the_bu
     np.testing.assert_array_equal(zero.valid, ok)
 
 
+def test_a_stalled_candidate_is_given_up_and_patience_none_runs_the_budget():
+    # a line straight through the middle of a lone circle: the push is symmetric, the depth
+    # cannot fall, so the candidate stalls; a second candidate off-centre slides out
+    sc = Scene2D([[0.0, 0.0, 0.3]], np.zeros((0, 5)))
+    s = np.linspace(0.0, 1.0, 33)[:, None]
+    x = np.stack([(1 - s) * np.array([-0.8, 0.0]) + s * np.array([0.8, 0.0]),
+                  (1 - s) * np.array([-0.8, 0.1]) + s * np.array([0.8, 0.1])])
+    out = refine(x, sc, iterations=40, patience=3)
+    assert not out.valid[0] and out.iterations[0] < 40
+    assert out.valid[1]
+    full = refine(x, sc, iterations=40, patience=None)
+    assert full.iterations[0] == 40 and not full.valid[0]
+    np.testing.assert_array_equal(full.trajectories[1], out.trajectories[1])
+
+
 def test_validity_points_and_cost_points_may_differ():
     x = _line(n=32, k=4, seed=8)
     out = refine(x, SCENE, iterations=40, segment_points=1, checks_per_segment=7)
@@ -161,6 +176,9 @@ def test_validity_points_and_cost_points_may_differ():
         ({"segment_points": 1.5}, "segment_points"),
         ({"smooth_weight": 0.0, "damping": 0.0}, "both be 0"),
         ({"margin": float("nan")}, "margin"),
+        ({"patience": -1}, "patience"),
+        ({"patience": 2.5}, "patience"),
+        ({"min_progress": float("inf")}, "min_progress"),
     ],
 )
 def test_bad_options_raise(kw, match):

@@ -105,6 +105,8 @@ def test_refine_cost_matches_bfref_in_float64():
         {"segment_points": 1, "iterations": 25},
         {"segment_points": 2, "checks_per_segment": 3, "damping": 0.1, "clearance": 0.05},
         {"max_step": 0.01, "smooth_weight": 0.0},
+        {"patience": None, "iterations": 40},
+        {"patience": 1, "min_progress": 0.01},
     ],
 )
 def test_refine_matches_bfref_in_float64(kw):
@@ -149,6 +151,8 @@ def test_bad_input_raises():
         trefine.refine(x[0], [SCENE])
     with pytest.raises(ValueError, match="max_step"):
         trefine.refine(x, [SCENE], max_step=-1.0)
+    with pytest.raises(ValueError, match="patience"):
+        trefine.refine(x, [SCENE], patience=-1)
     with pytest.raises(ValueError, match="Scene2D"):
         trefine.refine(x, ["scene.json"])
 
