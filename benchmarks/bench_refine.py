@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bflightning.data2d import load_dataset
+from bflightning.scenes.planar.data import load_dataset
 from bflightning.evaluation import bootstrap_ci, load_method, make_tasks, task_noise
 from bflightning.refine import refine
 from bfref import metrics
