@@ -102,12 +102,14 @@ def run(checkpoint, data, *, steps, candidates, dtype, seed, refine_kw, repeats)
 
 
 def _value(v):
+    if v.lower() == "none":
+        return None
     for cast in (int, float):
         try:
             return cast(v)
         except ValueError:
             pass
-    raise argparse.ArgumentTypeError(f"--set value {v!r} is not a number")
+    raise argparse.ArgumentTypeError(f"--set value {v!r} is not a number or none")
 
 
 def main(argv=None):
