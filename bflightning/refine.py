@@ -32,7 +32,12 @@ from typing import NamedTuple
 import torch
 
 from bflightning._validate import as_float_tensor
-from bflightning.scene import PaddedScenes, pad_scenes, padded_signed_distance
+from bflightning.scene import (
+    PaddedScenes,
+    box_distance_and_gradient,
+    pad_scenes,
+    padded_signed_distance,
+)
 from bfref import metrics
 from bfref import refine as _ref
 from bfref.refine import (
@@ -213,10 +218,28 @@ def _ungroup(v, N: int, c: int):
     return torch.cat([head, v[:, N - 1, :1]], dim=1)
 
 
-def _near_geometry(x, geometry: PaddedScenes, reach: float) -> PaddedScenes:
-    """Per-segment obstacle lists: ``A * N`` geometry rows, one per segment (and one for the last
-    waypoint, with the last segment's list), holding every obstacle that can come within
-    ``reach`` of a point of the segment.
+class _Near(NamedTuple):
+    """Per-segment obstacle lists of ``A`` candidates (row ``i < N-1``: segment ``i``; row
+    ``N-1``: the last waypoint, with the last segment's list).
+
+    Fields
+    ------
+    circles : (A, N, Kc, 3) ``[cx, cy, r]``
+    boxes : (A, N, Kb, 6) ``[cx, cy, half_w, half_h, cos, sin]``
+    wall : (A, N, 6), the workspace box in the same layout
+    """
+
+    circles: torch.Tensor
+    boxes: torch.Tensor
+    wall: torch.Tensor
+
+    def select(self, keep) -> _Near:
+        return _Near(*(t[keep] for t in self))
+
+
+def _near_geometry(x, geometry: PaddedScenes, reach: float) -> _Near:
+    """Per-segment obstacle lists: every obstacle that can come within ``reach`` of a point of a
+    segment.
 
     A point of segment ``i`` lies in the ball of centre ``(x_i + x_{i+1}) / 2`` and radius
     ``||x_{i+1} - x_i|| / 2``; an obstacle inside its bounding circle ``(c, R)`` is farther than
@@ -232,40 +255,69 @@ def _near_geometry(x, geometry: PaddedScenes, reach: float) -> PaddedScenes:
     mid, half = torch.cat([mid, mid[:, -1:]], dim=1), torch.cat([half, half[:, -1:]], dim=1)
     rows = torch.arange(A, device=x.device)[:, None, None]
 
-    def pick(centres, radii, *tables):
+    def pick(centres, radii, table):
         if centres.shape[1] == 0:
-            return tuple(t[:, None].expand((A, N) + tuple(t.shape[1:])) for t in tables)
+            return table[:, None].expand((A, N) + tuple(table.shape[1:]))
         v = mid[:, :, None, :] - centres[:, None, :, :]
         bound = torch.sqrt((v * v).sum(dim=-1)) - half[..., None] - radii[:, None, :]
         k = int((bound < reach).sum(dim=-1).max())
         idx = torch.topk(bound, k, dim=-1, largest=False).indices  # (A, N, k)
-        return tuple(t[rows, idx] for t in tables)
+        return table[rows, idx]
 
     g = geometry
-    (circles,) = pick(g.circles[..., :2], g.circles[..., 2], g.circles)
+    circles = pick(g.circles[..., :2], g.circles[..., 2], g.circles)
     hw, hh = g.boxes[..., 2], g.boxes[..., 3]
     box_r = torch.where(hw > 0, torch.sqrt(hw * hw + hh * hh), -torch.inf)  # padding: -inf
-    boxes, axes = pick(g.boxes[..., :2], box_r, g.boxes, g.box_axes)
-    flat = lambda t: t.reshape((A * N,) + tuple(t.shape[2:]))  # noqa: E731
-    ws = g.workspace[:, None].expand(A, N, 5)
-    wa = g.workspace_axes[:, None].expand(A, N, 2)
-    return PaddedScenes(flat(circles), flat(boxes), flat(axes), flat(ws), flat(wa))
+    boxes = pick(g.boxes[..., :2], box_r, torch.cat([g.boxes[..., :4], g.box_axes], dim=-1))
+    wall = torch.cat([g.workspace[..., :4], g.workspace_axes], dim=-1)[:, None].expand(A, N, 6)
+    return _Near(circles, boxes, wall)
 
 
-def _distance(near: PaddedScenes, x, c: int, gradient: bool):
-    """Signed distance (and gradient) at :func:`_dense_points` ``(A, P)`` from per-segment lists."""
+def _distance(near: _Near, x, c: int, gradient: bool):
+    """Signed distance ``(A, P)`` (and gradient ``(A, P, 2)``) at :func:`_dense_points` from the
+    per-segment lists: the operations of :func:`bflightning.scene.padded_signed_distance`, on
+    the listed obstacles only."""
     A, N, _ = x.shape
-    pts = _grouped_points(x, c).reshape(A * N, c + 1, 2)
-    sd, grad = padded_signed_distance(near, pts, gradient=gradient)
-    sd = _ungroup(sd.reshape(A, N, c + 1), N, c)
-    return sd, (_ungroup(grad.reshape(A, N, c + 1, 2), N, c) if gradient else None)
-
-
-def _rows(near: PaddedScenes, keep, N: int) -> PaddedScenes:
-    """The per-segment rows of the candidates ``keep`` (a bool or index tensor over A)."""
-    A = near.workspace.shape[0] // N
-    return PaddedScenes(*(t.reshape((A, N) + tuple(t.shape[1:]))[keep].flatten(0, 1)
-                          for t in near))
+    px, py = _grouped_points(x, c).unbind(-1)  # (A, N, c + 1)
+    wx, wy, ww, wh, wc, ws = near.wall[:, :, None].unbind(-1)  # (A, N, 1)
+    dx, dy = px - wx, py - wy
+    lx, ly = wc * dx + ws * dy, wc * dy - ws * dx
+    wd, wgx, wgy = box_distance_and_gradient(lx, ly, torch.abs(lx) - ww, torch.abs(ly) - wh, wc,
+                                             ws)
+    sd, gx, gy = -wd, -wgx, -wgy
+    if near.circles.shape[2]:
+        cx, cy, r = near.circles[:, :, None].unbind(-1)  # (A, N, 1, Kc)
+        vx, vy = px[..., None] - cx, py[..., None] - cy
+        norm = torch.sqrt(vx * vx + vy * vy)
+        d, j = (norm - r).min(dim=-1)
+        closer = d < sd
+        sd = torch.where(closer, d, sd)
+        if gradient:
+            j = j[..., None]
+            n = norm.gather(-1, j)[..., 0]
+            at_centre = n == 0.0
+            safe = torch.where(at_centre, torch.ones_like(n), n)
+            ux = torch.where(at_centre, 1.0, vx.gather(-1, j)[..., 0] / safe)
+            uy = torch.where(at_centre, 0.0, vy.gather(-1, j)[..., 0] / safe)
+            gx, gy = torch.where(closer, ux, gx), torch.where(closer, uy, gy)
+    if near.boxes.shape[2]:
+        bx, by, bw, bh, bc, bs = near.boxes[:, :, None].unbind(-1)  # (A, N, 1, Kb)
+        dx, dy = px[..., None] - bx, py[..., None] - by
+        lx, ly = bc * dx + bs * dy, bc * dy - bs * dx
+        qx, qy = torch.abs(lx) - bw, torch.abs(ly) - bh
+        ox, oy = torch.clamp(qx, min=0.0), torch.clamp(qy, min=0.0)
+        outside = torch.sqrt(ox * ox + oy * oy)
+        d, j = (outside + torch.clamp(torch.maximum(qx, qy), max=0.0)).min(dim=-1)
+        closer = d < sd
+        sd = torch.where(closer, d, sd)
+        if gradient:
+            j = j[..., None]
+            pick = lambda t: t.expand_as(lx).gather(-1, j)[..., 0]  # noqa: E731
+            _, ux, uy = box_distance_and_gradient(pick(lx), pick(ly), pick(qx), pick(qy),
+                                                  pick(bc), pick(bs))
+            gx, gy = torch.where(closer, ux, gx), torch.where(closer, uy, gy)
+    sd = _ungroup(sd, N, c)
+    return sd, (_ungroup(torch.stack([gx, gy], dim=-1), N, c) if gradient else None)
 
 
 def refine(
@@ -331,7 +383,7 @@ def refine(
                 need = ok if nested else torch.ones_like(ok)
                 if bool(need.any()):
                     idx = need.nonzero()[:, 0]
-                    sdv, _ = _distance(_rows(near, idx, N), xa[idx], cv, gradient=False)
+                    sdv, _ = _distance(near.select(idx), xa[idx], cv, gradient=False)
                     ok = ok.clone()
                     ok[idx] = (sdv >= margin).all(dim=1)
             valid[active[ok]] = True
@@ -350,7 +402,7 @@ def refine(
             active, xa, sd, grad_sd = active[keep], xa[keep], sd[keep], grad_sd[keep]
             if active.numel() == 0:
                 break
-            near = _rows(near, keep, N)
+            near = near.select(keep)
             _, grad = _cost_terms(xa, sd, grad_sd, eps, c, float(smooth_weight))
             step = -(Minv @ grad[:, 1:-1])  # (A, N-2, 2)
             longest = torch.sqrt((step * step).sum(dim=-1)).amax(dim=1)

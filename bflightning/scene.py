@@ -35,6 +35,7 @@ __all__ = [
     "PaddedScenes",
     "pad_scenes",
     "padded_signed_distance",
+    "box_distance_and_gradient",
     "occupied",
     "canonical_signed_distance",
     "canonical_occupancy",
@@ -188,9 +189,20 @@ def _box_sd_grad(px, py, cx, cy, hw, hh, c, s):
     of one shape; returns the distance and the world-frame gradient ``(gx, gy)``."""
     dx, dy = px - cx, py - cy
     lx, ly = c * dx + s * dy, c * dy - s * dx
+    qx, qy = torch.abs(lx) - hw, torch.abs(ly) - hh
+    return box_distance_and_gradient(lx, ly, qx, qy, c, s)
+
+
+def box_distance_and_gradient(lx, ly, qx, qy, c, s):
+    """A box's signed distance and world-frame gradient from a point's box-frame coordinates
+    ``l = R(-angle) (p - centre)`` and ``q = |l| - half``, all of one shape, and the box axis
+    ``(c, s) = (cos, sin)(angle)``: ``(sd, gx, gy)``.
+
+    No bfref twin: the last part of bfref.scene._box_signed_distance_and_gradient, shared by
+    :func:`padded_signed_distance` and :mod:`bflightning.refine` (same operations, same bits).
+    """
     one = torch.ones_like(lx)
     sx, sy = torch.where(lx >= 0.0, one, -one), torch.where(ly >= 0.0, one, -one)
-    qx, qy = torch.abs(lx) - hw, torch.abs(ly) - hh
     ox, oy = torch.clamp(qx, min=0.0), torch.clamp(qy, min=0.0)
     outside = _norm(ox, oy)
     is_out = outside > 0.0
