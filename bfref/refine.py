@@ -42,7 +42,7 @@ import numpy as np
 from scipy.linalg import solveh_banded
 
 from bfref import metrics
-from bfref._validate import as_float_array
+from bfref._validate import as_float_array, check_int, check_number
 from bfref.scene import Scene2D
 
 __all__ = ["RefineResult", "RefineCost", "refine", "refine_cost", "smoothness_metric",
@@ -102,21 +102,16 @@ class RefineCost(NamedTuple):
 def _check_options(iterations, margin, clearance, segment_points, checks_per_segment,
                    smooth_weight, damping, max_step, patience=None, min_progress=0.0):
     """Raise ValueError naming the first bad option (shared with the torch twin)."""
-    if patience is not None and (isinstance(patience, bool) or int(patience) != patience
-                                 or patience < 0):
-        raise ValueError(f"patience must be None or an integer >= 0, got {patience!r}")
-    if not (np.isfinite(min_progress) and min_progress >= 0):
-        raise ValueError(f"min_progress must be a finite number >= 0, got {min_progress}")
     for name, v in (("iterations", iterations), ("segment_points", segment_points),
                     ("checks_per_segment", checks_per_segment)):
-        if isinstance(v, bool) or int(v) != v or v < 0:
-            raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
-    for name, v, lo in (("margin", margin, -np.inf), ("clearance", clearance, 0.0),
-                        ("smooth_weight", smooth_weight, 0.0), ("damping", damping, 0.0)):
-        if not (np.isfinite(v) and v >= lo):
-            raise ValueError(f"{name} must be a finite number >= {lo}, got {v}")
-    if not (np.isfinite(max_step) and max_step > 0):
-        raise ValueError(f"max_step must be a finite number > 0, got {max_step}")
+        check_int(v, name, minimum=0)
+    if patience is not None:
+        check_int(patience, "patience (or None)", minimum=0)
+    check_number(margin, "margin")
+    for name, v in (("clearance", clearance), ("smooth_weight", smooth_weight),
+                    ("damping", damping), ("min_progress", min_progress)):
+        check_number(v, name, minimum=0)
+    check_number(max_step, "max_step", minimum=0, strict=True)
     if damping == 0 and smooth_weight == 0:
         raise ValueError("smooth_weight and damping cannot both be 0 (a singular step metric)")
 
@@ -240,8 +235,9 @@ def refine(trajectories, scene: Scene2D, *, iterations: int = DEFAULT_ITERATIONS
     has stalled: its depth ``max_p (margin - min(sd(p), margin + clearance))`` over the cost
     points has not fallen by ``min_progress`` below its best for more than ``patience``
     consecutive checks (a candidate caught in a local minimum, typically in the seam of two
-    overlapping obstacles, which more steps would not repair). The others take the step ``dx = -M^{-1} grad J`` on their interior
-    waypoints, scaled down so that no waypoint moves by more than ``max_step``. After
+    overlapping obstacles, which more steps would not repair). The others take the step
+    ``dx = -M^{-1} grad J`` on their interior waypoints, scaled down so that no waypoint moves
+    by more than ``max_step``. After
     ``iterations`` steps a candidate is checked once more and returned, valid or not.
 
     Parameters
