@@ -28,6 +28,7 @@ import torch
 from bflightning import canon
 from bflightning.planners import FlowPlanner
 from bflightning.planners.diffusion import guide
+from bflightning.refine import refine
 from bflightning.tasks import collision_cost
 from bfref import metrics
 from bfref.scene import Scene2D
@@ -237,6 +238,7 @@ def evaluate_planner(
     margin: float = metrics.DEFAULT_MARGIN,
     planner_kwargs: dict | None = None,
     repair_steps: int = 0,
+    refine_iterations: int = 0,
 ):
     """Plan every task at every step count and aggregate the metrics into table rows.
 
@@ -255,10 +257,14 @@ def evaluate_planner(
     repair_steps : int >= 0, default 0; when > 0, also report rows ``"<name>+repair"`` for the same
         candidates after :func:`repair` (their ``time_s`` includes planning and repair); the pure
         planner's rows are unchanged
+    refine_iterations : int >= 0, default 0; when > 0, also report rows ``"<name>+refine"`` for
+        the same candidates after :func:`bflightning.refine.refine` with at most this many
+        iterations (its other settings at their defaults, ``margin`` as given); ``time_s``
+        includes planning and refinement; the pure planner's rows are unchanged
 
     Returns
     -------
-    list of dict, one per step count (and one more per step count with repair), with
+    list of dict, one per step count (and one more per step count with repair or refine), with
     :data:`ROW_KEYS` (rates in percent) plus ``success_rate_ci``, ``valid_rate_ci``,
     ``collision_intensity_ci`` ([low, high]), ``tasks``, ``scenes``, ``candidates``
     """
@@ -271,7 +277,9 @@ def evaluate_planner(
     N = int(planner.n_waypoints)
     if planner_kwargs:
         planner = planner.with_settings(**planner_kwargs)
-    variants = [(s, False) for s in steps] + [(s, True) for s in steps if int(repair_steps) > 0]
+    stages = [""] + ["+repair"] * (int(repair_steps) > 0)
+    stages += ["+refine"] * (int(refine_iterations) > 0)
+    variants = [(s, stage) for stage in stages for s in steps]
     per = {v: [] for v in variants}
     times = {v: [] for v in variants}
     bar = tqdm(
@@ -297,16 +305,22 @@ def evaluate_planner(
             t0 = time.perf_counter()
             x = planner.plan(start, goal, [tasks.scenes[i]], eps, s)
             t_plan = time.perf_counter() - t0
-            outs = [(False, x, t_plan)]
+            outs = [("", x, t_plan)]
             if int(repair_steps) > 0:
                 t1 = time.perf_counter()
                 xr = repair(
                     x, start, goal, [tasks.scenes[i]], steps=int(repair_steps), margin=margin
                 )
-                outs.append((True, xr, t_plan + time.perf_counter() - t1))
-            for fixed, xx, dt in outs:
-                times[(s, fixed)].append(dt)
-                per[(s, fixed)].append(
+                outs.append(("+repair", xr, t_plan + time.perf_counter() - t1))
+            if int(refine_iterations) > 0:
+                t1 = time.perf_counter()
+                xf = refine(
+                    x, [tasks.scenes[i]], iterations=int(refine_iterations), margin=margin
+                ).trajectories
+                outs.append(("+refine", xf, t_plan + time.perf_counter() - t1))
+            for stage, xx, dt in outs:
+                times[(s, stage)].append(dt)
+                per[(s, stage)].append(
                     metrics.evaluate(
                         xx[0].double().cpu().numpy(),
                         tasks.scenes[i],
@@ -318,8 +332,8 @@ def evaluate_planner(
             bar.update(1)
     bar.close()
     rows = []
-    for s, fixed in variants:
-        res = per[(s, fixed)]
+    for s, stage in variants:
+        res = per[(s, stage)]
         summ = metrics.summarize(res)
         rng = np.random.default_rng([int(seed), 7, s])
 
@@ -328,7 +342,7 @@ def evaluate_planner(
 
         rows.append(
             {
-                "method": planner.name + ("+repair" if fixed else ""),
+                "method": planner.name + stage,
                 "steps": s,
                 "split": tasks.split,
                 "success_rate": 100.0 * summ.success_rate,
@@ -336,7 +350,7 @@ def evaluate_planner(
                 "collision_intensity": summ.collision_intensity,
                 "path_length": summ.path_length,
                 "diversity": summ.diversity,
-                "time_s": float(np.mean(times[(s, fixed)])),
+                "time_s": float(np.mean(times[(s, stage)])),
                 "success_rate_ci": ci([float(r.success) for r in res], 100.0),
                 "valid_rate_ci": ci([r.valid_rate for r in res], 100.0),
                 "collision_intensity_ci": ci([r.collision_intensity for r in res], 1.0),

@@ -166,6 +166,16 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     "signed-distance hinge, endpoints fixed (0: off). The pure planner's rows are unchanged.",
 )
 @click.option(
+    "--refine",
+    "refine_iterations",
+    default=0,
+    show_default=True,
+    type=click.IntRange(min=0),
+    help="Also report '<method>+refine' rows: the same candidates after at most this many "
+    "iterations of trajectory optimisation (bflightning.refine, docs/method.md Sec. 8; 0: off). "
+    "The pure planner's rows are unchanged.",
+)
+@click.option(
     "--unguided",
     "unguided",
     multiple=True,
@@ -190,6 +200,7 @@ def evaluate(
     figure,
     threads,
     repair_steps,
+    refine_iterations,
     unguided,
     quiet,
 ):
@@ -245,6 +256,7 @@ def evaluate(
                 progress=not quiet,
                 planner_kwargs=kw,
                 repair_steps=repair_steps,
+                refine_iterations=refine_iterations,
             )
     if figure:
         first = planners[0]

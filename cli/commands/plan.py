@@ -102,11 +102,17 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
 @click.option("--waypoints", default=64, show_default=True, type=click.IntRange(min=2))
 @click.option("--margin", default=0.01, show_default=True, type=FiniteFloat(min=0),
               help="Point-mass radius used for validity (>= 0).")
+@click.option("--refine", "refine_iterations", default=0, show_default=True,
+              type=click.IntRange(min=0),
+              help="Refine the candidates with at most this many iterations of trajectory "
+                   "optimisation (bfref.refine, docs/method.md Sec. 8; 0: off); the method "
+                   "becomes '<method>+refine' and plan.json keeps the planner's own metrics "
+                   "under 'before_refine'.")
 @click.option("--out", default="out/plan", show_default=True, type=click.Path(file_okay=False),
               help="Directory for candidates.npz, plan.json and plan.png.")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
 def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigma, omega, seed,
-         waypoints, margin, out, as_json):
+         waypoints, margin, refine_iterations, out, as_json):
     """Plan one task with a trained planner (or the reference planner) and report metrics.
 
     Candidates are returned ranked: valid first, then by length.
@@ -114,6 +120,7 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     import numpy as np
 
     from bfref import fields, metrics, sampler
+    from bfref.refine import refine
     from bfref.scene import Scene2D
     from cli.plotting import draw_plan
 
@@ -145,6 +152,13 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         label = f"{planner.display_name} ({Path(checkpoint).name})"
         method = planner.name
     m = metrics.evaluate(x, scene, margin=margin, start=start, goal=goal)
+    before = None
+    if refine_iterations:
+        before = {"success": m.success, "valid_rate": m.valid_rate,
+                  "collision_intensity": m.collision_intensity}
+        x = refine(x, scene, iterations=refine_iterations, margin=margin).trajectories
+        m = metrics.evaluate(x, scene, margin=margin, start=start, goal=goal)
+        method, label = f"{method}+refine", f"{label} + refine"
     order = np.lexsort((metrics.path_length(x), ~m.valid))
     x, valid = x[order], m.valid[order]
     out = Path(out)
@@ -157,6 +171,9 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         "collision_intensity": m.collision_intensity, "path_length": m.path_length,
         "diversity": m.diversity,
     }
+    if before is not None:
+        result["refine"] = refine_iterations
+        result["before_refine"] = before
     # NaN (no valid candidate, fewer than two for diversity) is null: plan.json stays JSON
     result = {k: None if isinstance(v, float) and v != v else v for k, v in result.items()}
     (out / "plan.json").write_text(json.dumps(result, indent=1) + "\n")
