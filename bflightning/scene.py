@@ -11,6 +11,10 @@ evaluation to rounding (~1e-15) and, unlike it, gives bit-identical maps for a q
 whose coordinates are exactly representable (dyadic): every canonical quantity is then computed
 from the same numbers in permuted order. Maps are float64 (dtype of ``start``), computed once per
 task.
+
+The second half holds the batched signed distance and its analytic gradient
+(:func:`signed_distance_and_gradient`, :func:`padded_signed_distance`) for refinement, kept next
+to the distance they differentiate (so the file is about 500 lines).
 """
 
 from __future__ import annotations
