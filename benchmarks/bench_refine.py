@@ -24,7 +24,8 @@ import numpy as np
 import torch
 
 from bflightning.scenes.planar.data import load_dataset
-from bflightning.evaluation import bootstrap_ci, load_method, make_tasks, task_noise
+from bflightning.evaluation import bootstrap_ci, make_tasks, task_noise
+from bflightning.planners import load
 from bflightning.refine import refine
 from bfref import metrics
 
@@ -52,7 +53,7 @@ def _rates(res, seed):
 
 
 def run(checkpoint, data, *, steps, candidates, dtype, seed, refine_kw, repeats):
-    planner = load_method(checkpoint)
+    planner = load(checkpoint)
     dataset = load_dataset(data)
     N = planner.n_waypoints
     rows = []
