@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bflightning.scenes.planar.data import load_dataset
 from bflightning.evaluation import bootstrap_ci, make_tasks, task_noise
 from bflightning.planners import load
 from bflightning.refine import refine
+from bflightning.scenes.planar.data import load_dataset
 from bfref import metrics
 
 ROOT = Path(__file__).resolve().parents[1]
