@@ -209,3 +209,17 @@ def test_continuous_motions_batched():
         assert torch.equal(out.iterations[i], out.iterations[0])
         np.testing.assert_allclose(out.trajectories[i].numpy(),
                                    T.apply(out.trajectories[0].numpy()), atol=F64_EQUIVARIANCE)
+
+
+def test_per_segment_obstacle_lists_change_nothing(monkeypatch):
+    """The exact culling of bflightning.refine: lists rebuilt every iteration, every 8, or never
+    culled (a reach beyond the workspace lists every obstacle) give the same bits."""
+    x = torch.as_tensor(np.stack([candidates(k=6, seed=12), candidates(k=6, seed=13)]))
+    runs = []
+    for every in (1, 8, 10**6):
+        monkeypatch.setattr(trefine, "REFRESH_EVERY", every)
+        runs.append(trefine.refine(x, [SCENE, SMALL], iterations=25))
+    assert bool((runs[0].iterations > 3).any())
+    for other in runs[1:]:
+        for a, b in zip(runs[0], other, strict=True):
+            assert torch.equal(a, b)
