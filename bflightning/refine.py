@@ -119,10 +119,24 @@ def _dense_inverse(n, smooth_weight, damping, dtype, device):
     return torch.linalg.inv(M).to(dtype=dtype, device=device)
 
 
+#: Memo of :func:`_fractions`, keyed by ``(c, dtype, device)``.
+_FRACTIONS: dict = {}
+
+
+def _fractions(c: int, dtype, device):
+    """``s = j / (c + 1)``, ``j = 0..c``, as a ``(c + 1, 1)`` tensor (computed in float64, as in
+    bfref, then cast), memoised: refinement asks for it at every step."""
+    key = (int(c), dtype, str(device))
+    if key not in _FRACTIONS:
+        s = torch.arange(c + 1, dtype=torch.float64) / (c + 1)
+        _FRACTIONS[key] = s.to(dtype=dtype, device=device)[:, None]
+    return _FRACTIONS[key]
+
+
 def _dense_points(x, c: int):
     """Mirrors bfref.metrics.dense_points for ``(A, N, 2)``: ``(A, N + (N-1) c, 2)``."""
     A, N, d = x.shape
-    s = (torch.arange(c + 1, dtype=torch.float64) / (c + 1)).to(x.dtype).to(x.device)[:, None]
+    s = _fractions(c, x.dtype, x.device)
     seg = (1.0 - s) * x[:, :-1, None, :] + s * x[:, 1:, None, :]
     return torch.cat([seg.reshape(A, -1, d), x[:, -1:, :]], dim=1)
 
@@ -143,7 +157,7 @@ def _cost_terms(x, sd, grad_sd, eps: float, c: int, smooth_weight: float):
     w = 1.0 / (c + 1)
     cost = w * 0.5 * (r * r).sum(dim=1)
     gp = -w * r[..., None] * grad_sd
-    s = (torch.arange(c + 1, dtype=torch.float64) / (c + 1)).to(x.dtype).to(x.device)[:, None]
+    s = _fractions(c, x.dtype, x.device)
     seg = gp[:, :-1].reshape(A, N - 1, c + 1, 2)
     grad = torch.zeros_like(x)
     grad[:, :-1] += ((1.0 - s) * seg).sum(dim=2)
@@ -206,7 +220,7 @@ def _grouped_points(x, c: int):
     """The points of :func:`_dense_points` grouped by segment: ``(A, N, c + 1, 2)``; row ``i < N-1``
     holds segment ``i``'s points (``s = j / (c + 1)``), row ``N-1`` the last waypoint repeated."""
     A, N, d = x.shape
-    s = (torch.arange(c + 1, dtype=torch.float64) / (c + 1)).to(x.dtype).to(x.device)[:, None]
+    s = _fractions(c, x.dtype, x.device)
     seg = (1.0 - s) * x[:, :-1, None, :] + s * x[:, 1:, None, :]
     return torch.cat([seg, x[:, -1:, None, :].expand(A, 1, c + 1, d)], dim=1)
 
@@ -222,15 +236,20 @@ class _Near(NamedTuple):
     """Per-segment obstacle lists of ``A`` candidates (row ``i < N-1``: segment ``i``; row
     ``N-1``: the last waypoint, with the last segment's list).
 
+    Circles and boxes share one layout, a rounded box ``[cx, cy, half_w, half_h, cos, sin, r]``
+    whose distance is the box's minus ``r``: a box has ``r = 0``, a circle is the point box
+    ``half_w = half_h = 0``, ``(cos, sin) = (1, 0)`` rounded by its radius. Both give the same
+    bits as their own formulas (``||l|| - r`` and the box distance; the centre of a circle gets
+    the gradient ``(1, 0)`` either way), and one pass over the list replaces two.
+
     Fields
     ------
-    circles : (A, N, Kc, 3) ``[cx, cy, r]``
-    boxes : (A, N, Kb, 6) ``[cx, cy, half_w, half_h, cos, sin]``
-    wall : (A, N, 6), the workspace box in the same layout
+    obstacles : (A, N, K, 7) rounded boxes, circles first (so a tie goes to the circle, as in
+        bfref)
+    wall : (A, N, 6), the workspace box ``[cx, cy, half_w, half_h, cos, sin]``
     """
 
-    circles: torch.Tensor
-    boxes: torch.Tensor
+    obstacles: torch.Tensor
     wall: torch.Tensor
 
     def select(self, keep) -> _Near:
@@ -250,27 +269,28 @@ def _near_geometry(x, geometry: PaddedScenes, reach: float) -> _Near:
     padded to the longest with the nearest of the rest, so no result depends on the padding.
     """
     A, N, _ = x.shape
+    g = geometry
+    zeros = torch.zeros_like(g.circles[..., :1])
+    circles = torch.cat([g.circles[..., :2], zeros, zeros, zeros + 1.0, zeros,
+                         g.circles[..., 2:]], dim=-1)
+    boxes = torch.cat([g.boxes[..., :4], g.box_axes, torch.zeros_like(g.boxes[..., :1])], dim=-1)
+    table = torch.cat([circles, boxes], dim=1)  # (A, M, 7), circles first
+    hw, hh = g.boxes[..., 2], g.boxes[..., 3]
+    box_r = torch.where(hw > 0, torch.sqrt(hw * hw + hh * hh), -torch.inf)  # padding: -inf
+    radii = torch.cat([g.circles[..., 2], box_r], dim=1)
+    wall = torch.cat([g.workspace[..., :4], g.workspace_axes], dim=-1)[:, None].expand(A, N, 6)
+    if table.shape[1] == 0:
+        return _Near(table[:, None].expand(A, N, 0, 7), wall)
     mid = 0.5 * (x[:, :-1] + x[:, 1:])
     half = 0.5 * torch.sqrt(((x[:, 1:] - x[:, :-1]) ** 2).sum(dim=-1))
     mid, half = torch.cat([mid, mid[:, -1:]], dim=1), torch.cat([half, half[:, -1:]], dim=1)
-    rows = torch.arange(A, device=x.device)[:, None, None]
-
-    def pick(centres, radii, table):
-        if centres.shape[1] == 0:
-            return table[:, None].expand((A, N) + tuple(table.shape[1:]))
-        v = mid[:, :, None, :] - centres[:, None, :, :]
-        bound = torch.sqrt((v * v).sum(dim=-1)) - half[..., None] - radii[:, None, :]
-        k = int((bound < reach).sum(dim=-1).max())
-        idx = torch.topk(bound, k, dim=-1, largest=False).indices  # (A, N, k)
-        return table[rows, idx]
-
-    g = geometry
-    circles = pick(g.circles[..., :2], g.circles[..., 2], g.circles)
-    hw, hh = g.boxes[..., 2], g.boxes[..., 3]
-    box_r = torch.where(hw > 0, torch.sqrt(hw * hw + hh * hh), -torch.inf)  # padding: -inf
-    boxes = pick(g.boxes[..., :2], box_r, torch.cat([g.boxes[..., :4], g.box_axes], dim=-1))
-    wall = torch.cat([g.workspace[..., :4], g.workspace_axes], dim=-1)[:, None].expand(A, N, 6)
-    return _Near(circles, boxes, wall)
+    v = mid[:, :, None, :] - table[:, None, :, :2]
+    bound = torch.sqrt((v * v).sum(dim=-1)) - half[..., None] - radii[:, None, :]
+    near = bound < reach  # (A, N, M)
+    k = int(near.sum(dim=-1).max())
+    # the k nearest by bound, then back in table order (circles first, as bfref breaks ties)
+    idx = torch.topk(bound, k, dim=-1, largest=False).indices.sort(dim=-1).values
+    return _Near(table[torch.arange(A, device=x.device)[:, None, None], idx], wall)
 
 
 def _distance(near: _Near, x, c: int, gradient: bool):
@@ -282,32 +302,21 @@ def _distance(near: _Near, x, c: int, gradient: bool):
     wx, wy, ww, wh, wc, ws = near.wall[:, :, None].unbind(-1)  # (A, N, 1)
     dx, dy = px - wx, py - wy
     lx, ly = wc * dx + ws * dy, wc * dy - ws * dx
-    wd, wgx, wgy = box_distance_and_gradient(lx, ly, torch.abs(lx) - ww, torch.abs(ly) - wh, wc,
-                                             ws)
-    sd, gx, gy = -wd, -wgx, -wgy
-    if near.circles.shape[2]:
-        cx, cy, r = near.circles[:, :, None].unbind(-1)  # (A, N, 1, Kc)
-        vx, vy = px[..., None] - cx, py[..., None] - cy
-        norm = torch.sqrt(vx * vx + vy * vy)
-        d, j = (norm - r).min(dim=-1)
-        closer = d < sd
-        sd = torch.where(closer, d, sd)
-        if gradient:
-            j = j[..., None]
-            n = norm.gather(-1, j)[..., 0]
-            at_centre = n == 0.0
-            safe = torch.where(at_centre, torch.ones_like(n), n)
-            ux = torch.where(at_centre, 1.0, vx.gather(-1, j)[..., 0] / safe)
-            uy = torch.where(at_centre, 0.0, vy.gather(-1, j)[..., 0] / safe)
-            gx, gy = torch.where(closer, ux, gx), torch.where(closer, uy, gy)
-    if near.boxes.shape[2]:
-        bx, by, bw, bh, bc, bs = near.boxes[:, :, None].unbind(-1)  # (A, N, 1, Kb)
+    qx, qy = torch.abs(lx) - ww, torch.abs(ly) - wh
+    if gradient:
+        wd, wgx, wgy = box_distance_and_gradient(lx, ly, qx, qy, wc, ws)
+        sd, gx, gy = -wd, -wgx, -wgy
+    else:
+        ox, oy = torch.clamp(qx, min=0.0), torch.clamp(qy, min=0.0)
+        sd = -(torch.sqrt(ox * ox + oy * oy) + torch.clamp(torch.maximum(qx, qy), max=0.0))
+    if near.obstacles.shape[2]:
+        bx, by, bw, bh, bc, bs, br = near.obstacles[:, :, None].unbind(-1)  # (A, N, 1, K)
         dx, dy = px[..., None] - bx, py[..., None] - by
         lx, ly = bc * dx + bs * dy, bc * dy - bs * dx
         qx, qy = torch.abs(lx) - bw, torch.abs(ly) - bh
         ox, oy = torch.clamp(qx, min=0.0), torch.clamp(qy, min=0.0)
         outside = torch.sqrt(ox * ox + oy * oy)
-        d, j = (outside + torch.clamp(torch.maximum(qx, qy), max=0.0)).min(dim=-1)
+        d, j = ((outside + torch.clamp(torch.maximum(qx, qy), max=0.0)) - br).min(dim=-1)
         closer = d < sd
         sd = torch.where(closer, d, sd)
         if gradient:
