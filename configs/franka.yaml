@@ -1,7 +1,7 @@
 # Joint-space BridgeFlow for the Panda on the small tier (data/franka-small, regenerate with
 #   bf franka-generate --config configs/data/franka-small.yaml), trainable on 2 CPU cores:
 #   bf fit --config configs/franka.yaml
-#   bf fit --config configs/franka.yaml --model.init_args.condition_on_limits true   (limit-aware)
+#   bf fit --config configs/franka.yaml --model.space.init_args.condition_on_limits true   (limit-aware)
 # Training tasks start in region A only; validation plans held-out A tasks (val/train/*) and
 # tasks starting in B, C, D (val/eval/*, zero-shot transfer). Measurements: docs/franka.md.
 seed_everything: false
@@ -12,6 +12,7 @@ trainer:
   val_check_interval: 1000
   check_val_every_n_epoch: null
   log_every_n_steps: 25
+  enable_checkpointing: false  # last.ckpt comes from LastCheckpoint below
   default_root_dir: runs/franka
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
@@ -19,21 +20,26 @@ trainer:
       save_dir: runs/franka
       name: csv
   callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args:
-        save_last: true
-        save_top_k: 0
+  - class_path: bflightning.training.LastCheckpoint
+    init_args:
+      every_n_steps: 100
+  - class_path: bflightning.training.ExportPlanner
 model:
-  class_path: bflightning.franka.module.FrankaModule
+  class_path: bflightning.training.FlowMatchingModule
   init_args:
+    space:
+      class_path: bflightning.training.JointSpace
+      init_args:
+        map_heights: [0.05, 0.15, 0.3, 0.5]
+        map_size: 1.6
+        map_resolution: 32
+        condition_on_limits: false
+        margin: 0.0
+        canonicalize: true
     base_width: 16
     multipliers: [1, 2, 4]
     map_width: 8
     cond_dim: 64
-    map_heights: [0.05, 0.15, 0.3, 0.5]
-    map_size: 1.6
-    map_resolution: 32
-    condition_on_limits: false
     sigma: 0.3
     ot: context
     p_drop: 0.1
@@ -43,16 +49,10 @@ model:
     val_candidates: 16
     val_steps: 10
     val_omega: 1.0
-    val_margin: 0.0
 data:
-  class_path: bflightning.franka.datamodule.FrankaDataModule
-  init_args:
-    path: data/franka-small
-    tasks_per_batch: 8
-    trajectories_per_task: 8
-    batches_per_epoch: 500
-    val_train_tasks: 6
-    val_eval_tasks: 36
-    map_size: 1.6
-    map_resolution: 32
-    map_heights: [0.05, 0.15, 0.3, 0.5]
+  path: data/franka-small
+  tasks_per_batch: 8
+  trajectories_per_task: 8
+  batches_per_epoch: 500
+  val_train_tasks: 6
+  val_unseen_tasks: 36

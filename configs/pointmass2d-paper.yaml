@@ -1,7 +1,7 @@
 # BridgeFlow on PointMass2D at paper scale, data-parallel (DDP) across GPUs and nodes.
 #   bf fit --config configs/pointmass2d-paper.yaml --trainer.devices 8 --trainer.num_nodes 2
-# Each DDP rank draws its own task batches (PlannerDataModule seeds its sampler by rank), so
-# Lightning's distributed sampler is switched off. On a CPU machine it also runs (gloo):
+# Each DDP rank draws its own task batches (PlannerDataModule seeds its sampler by rank; bf fit switches
+# Lightning's distributed sampler off). On a CPU machine it also runs (gloo):
 #   bf fit --config configs/pointmass2d-paper.yaml --trainer.accelerator cpu --trainer.devices 2
 seed_everything: false
 trainer:
@@ -24,31 +24,40 @@ trainer:
       save_dir: runs/pointmass2d-paper
       name: csv
   callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args:
-        save_last: true
-        save_top_k: 3
-        monitor: val/valid_rate
-        mode: max
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-      init_args:
-        logging_interval: step
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      save_top_k: 3
+      monitor: val/valid_rate
+      mode: max
+  - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+    init_args:
+      logging_interval: step
+  - class_path: bflightning.training.LastCheckpoint
+    init_args:
+      every_n_steps: 1000
+  - class_path: bflightning.training.ExportPlanner
 model:
-  map_mode: both
-  sigma: 0.5
-  prior: bridge
-  ot: context
-  p_drop: 0.1
-  reflect: true
-  pin_endpoints: false
-  ema_decay: 0.999
-  lr: 0.001
-  warmup_steps: 1000
-  lr_schedule: cosine
-  min_lr_ratio: 0.05
-  val_candidates: 40
-  val_steps: 5
-  val_omega: 1.0
+  class_path: bflightning.training.FlowMatchingModule
+  init_args:
+    space:
+      class_path: bflightning.training.PlanarSpace
+      init_args:
+        canonicalize: true
+        map_mode: both
+        reflect: true
+    sigma: 0.5
+    prior: bridge
+    ot: context
+    p_drop: 0.1
+    pin_endpoints: false
+    ema_decay: 0.999
+    lr: 0.001
+    warmup_steps: 1000
+    lr_schedule: cosine
+    min_lr_ratio: 0.05
+    val_candidates: 40
+    val_steps: 5
+    val_omega: 1.0
 data:
   path: data/pointmass2d-paper
   tasks_per_batch: 32

@@ -196,7 +196,7 @@ def test_training_fits_validates_and_checkpoints_round_trip(tmp_path):
     assert any(not torch.equal(a, b) for a, b in zip(before, m.net.parameters(), strict=True))
     metrics = tr.validate(m, dm, verbose=False)[0]
     assert 0.0 <= metrics["val/valid_rate"] <= 1.0
-    np.testing.assert_allclose(metrics["val/endpoint_error"], 0.0, atol=1e-6)  # in-painted
+    assert 0.0 <= metrics["val/unseen/valid_rate"] <= 1.0
     ckpt = tmp_path / "mpd.ckpt"
     tr.save_checkpoint(ckpt)
     p = planners.load(ckpt)
@@ -220,7 +220,7 @@ def test_bad_settings_are_one_line_errors():
         _tiny_module(beta_schedule="square")
     from bflightning.diffusion import DiffusionModule
 
-    with pytest.raises(ValueError, match="exceeds diffusion_steps"):
+    with pytest.raises(ValueError, match="val_steps must lie in"):
         DiffusionModule(diffusion_steps=10, val_steps=15)
 
 
@@ -228,19 +228,16 @@ def test_bad_settings_are_one_line_errors():
 def test_diffusion_configs_parse(name, capsys):
     import yaml
 
-    from bflightning.diffusion import run_cli as module_cli
     from cli.commands.fit import run_cli as bf_fit
 
     cfg = str(ROOT / "configs" / "baselines" / f"{name}.yaml")
     bf_fit(["--config", cfg, "--print_config"])  # bf fit: DiffusionModule by model.class_path
     printed = yaml.safe_load(capsys.readouterr().out)
-    assert printed["model"]["class_path"] == "bflightning.diffusion.DiffusionModule"
+    assert printed["model"]["class_path"] == "bflightning.training.DiffusionModule"
     assert printed["model"]["init_args"]["cost_guidance"] is (name == "mpd")
-    assert printed["data"]["canonicalize"] is False  # linked into the model (tests/test_fit.py)
-    with pytest.raises(SystemExit) as exc:  # python -m bflightning.diffusion: the same config
-        module_cli(["--config", cfg, "--print_config"])
-    assert exc.value.code in (0, None)
-    assert yaml.safe_load(capsys.readouterr().out)["model"] == printed["model"]
+    space = printed["model"]["init_args"]["space"]  # the frame: one key, the data reads it
+    assert space["class_path"] == "bflightning.training.PlanarSpace"
+    assert space["init_args"]["canonicalize"] is False and "canonicalize" not in printed["data"]
 
 
 FLOW_CONFIGS = sorted(
@@ -258,8 +255,14 @@ def test_flow_baseline_configs_parse_with_bf_fit(name, capsys):
     run_cli(["--config", str(ROOT / "configs" / "baselines" / name), "--print_config"])
     printed = yaml.safe_load(capsys.readouterr().out)
     wanted = yaml.safe_load((ROOT / "configs" / "baselines" / name).read_text())["model"]
-    for k, v in wanted.items():
-        assert printed["model"][k] == v, (name, k)
+    assert printed["model"]["class_path"] == wanted["class_path"]
+    for k, v in wanted["init_args"].items():
+        if k == "space":
+            assert printed["model"]["init_args"][k]["class_path"] == v["class_path"], name
+            for kk, vv in v["init_args"].items():
+                assert printed["model"]["init_args"][k]["init_args"][kk] == vv, (name, kk)
+        else:
+            assert printed["model"]["init_args"][k] == v, (name, k)
 
 
 class _NoisyOracle(OracleNet):

@@ -12,17 +12,17 @@ import torch
 from bflightning import planners
 from bflightning.franka import joint
 from bflightning.franka.datamodule import (
-    FrankaDataModule,
     franka_canonical_maps,
     franka_world_maps,
 )
-from bflightning.franka.diffusion import FrankaDiffusionModule
 from bflightning.franka.evaluation import evaluate_planner
-from bflightning.franka.module import FrankaModule, fit_cli
 from bflightning.nets import FrankaNet
 from bflightning.planners import DiffusionPlanner, DiffusionSettings, FlowPlanner, FlowSettings
 from bflightning.planners.diffusion import guide
 from bflightning.tasks import JointSpace, joint_limit_cost
+from bflightning.training import DiffusionModule, FlowMatchingModule
+from bflightning.training.legacy import FrankaDataModule, FrankaDiffusionModule, FrankaModule
+from cli.commands.fit import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "franka-tiny"
@@ -30,11 +30,11 @@ SMALL_NET = {"base_width": 8, "cond_dim": 32, "map_width": 8}
 Q_START = np.array([0.7, -0.3, 0.1, -2.2, 0.05, 1.9, 0.8])
 Q_GOAL = np.array([-1.2, 0.2, -0.1, -1.8, -0.1, 2.1, 0.3])
 TINY_DATA = [
-    "--data.init_args.path=fixtures/data/franka-tiny",
-    "--data.init_args.tasks_per_batch=3",
-    "--data.init_args.trajectories_per_task=4",
-    "--data.init_args.val_train_tasks=1",
-    "--data.init_args.val_eval_tasks=3",
+    "--data.path=fixtures/data/franka-tiny",
+    "--data.tasks_per_batch=3",
+    "--data.trajectories_per_task=4",
+    "--data.val_train_tasks=1",
+    "--data.val_unseen_tasks=3",
     "--model.init_args.val_candidates=4",
 ]
 
@@ -66,6 +66,7 @@ def _tiny_batch(map_frame: str, M: int = 4):
         "start": torch.from_numpy(d.starts[idx]),
         "goal": torch.from_numpy(d.goals[idx]),
         key: torch.from_numpy(fn(d.scenes, d.scene_index[idx], d.starts[idx])),
+        "maps": torch.from_numpy(fn(d.scenes, d.scene_index[idx], d.starts[idx])),
         "task_id": torch.from_numpy(d.task_id[idx]),
     }
 
@@ -85,7 +86,7 @@ def _plan_ddim(net, scene, qs, qg, eps, canonicalize, guided=True):
     # the joint-limit guidance uses the robot's fixed limits: it breaks the symmetry on its own
     # (the x0 clip uses the fixed limits too; the normalisation is symmetric for joint 1)
     mod = FrankaDiffusionModule(diffusion_steps=20, canonicalize=canonicalize, **SMALL_NET)
-    p = planners.planner_from_hparams(mod.hparams, net)
+    p = mod.planner(net)
     if not guided:
         p = p.with_settings(guidance=None, clip_x0=False)
     return p.plan(torch.from_numpy(qs[None]), torch.from_numpy(qg[None]), None, eps, 4,
@@ -150,18 +151,18 @@ def test_flow_batch_world_frame_gaussian_prior_no_ot():
     fb = m.flow_batch(batch, generator=torch.Generator().manual_seed(3))
     B, M, N, d = batch["x1_world"].shape
     # the network sees the world start and goal, the robot's fixed joint-1 interval
-    np.testing.assert_array_equal(fb["start_canon"].numpy(), batch["start"].float().numpy())
-    np.testing.assert_array_equal(fb["goal_canon"].numpy(), batch["goal"].float().numpy())
+    np.testing.assert_array_equal(fb["framed"].start.numpy(), batch["start"].float().numpy())
+    np.testing.assert_array_equal(fb["framed"].goal.numpy(), batch["goal"].float().numpy())
     q1 = (JointSpace().lower[0], JointSpace().upper[0])
-    np.testing.assert_allclose(fb["limits_canon"].numpy(), np.tile(q1, (B, 1)), atol=1e-6)
+    np.testing.assert_allclose(fb["framed"].cond.numpy(), np.tile(q1, (B, 1)), atol=1e-6)
     assert fb["ot_cost_after"] == fb["ot_cost_before"]
     # x0 = eps with the world start and goal in-painted; x1 = the raw (world) experts
     x0 = fb["xt"] - fb["t"][..., None, None] * fb["ut"]
     np.testing.assert_allclose(
-        x0[:, :, 0].numpy(), fb["start_canon"][:, None].expand(B, M, d).numpy(), atol=1e-5
+        x0[:, :, 0].numpy(), fb["framed"].start[:, None].expand(B, M, d).numpy(), atol=1e-5
     )
     np.testing.assert_allclose(
-        x0[:, :, -1].numpy(), fb["goal_canon"][:, None].expand(B, M, d).numpy(), atol=1e-5
+        x0[:, :, -1].numpy(), fb["framed"].goal[:, None].expand(B, M, d).numpy(), atol=1e-5
     )
     x1 = fb["xt"] + (1 - fb["t"])[..., None, None] * fb["ut"]
     np.testing.assert_allclose(x1.numpy(), batch["x1_world"].float().numpy(), atol=1e-5)
@@ -208,7 +209,7 @@ def test_joint_limit_guidance_moves_violations_inside_and_keeps_ends():
 # -- defaults and bad input --------------------------------------------------------------------
 def test_default_module_is_the_canonical_bridge_planner():
     m = FrankaModule(**SMALL_NET)
-    assert m.hparams.prior == "bridge" and m.hparams.canonicalize is True
+    assert m.hparams.prior == "bridge" and m.canonicalize is True
     p = m.planner()
     assert (p.method, p.settings.prior, p.space.canonicalize) == ("flow", "bridge", True)
     shipped = planners.load(ROOT / "fixtures" / "checkpoints" / "franka-small.pt")
@@ -226,10 +227,6 @@ def test_bad_input_is_one_line_valueerror():
         (lambda: FrankaDataModule(map_frame="polar"), "map_frame"),
         (lambda: FrankaDiffusionModule(beta_schedule="sqrt"), "beta_schedule"),
         (lambda: FrankaDiffusionModule(val_steps=200, diffusion_steps=100), "val_steps"),
-        (
-            lambda: FrankaModule(canonicalize=False, **SMALL_NET).flow_batch(_tiny_batch("canon")),
-            "map_frame",
-        ),
     ]
     for fn, word in cases:
         with pytest.raises(ValueError, match=word) as e:
@@ -241,18 +238,15 @@ def test_bad_input_is_one_line_valueerror():
 @pytest.mark.parametrize(
     "name,cls,method",
     [
-        ("franka-flowmp.yaml", FrankaModule, "flow"),
-        ("franka-mpd.yaml", FrankaDiffusionModule, "diffusion"),
+        ("franka-flowmp.yaml", FlowMatchingModule, "flow"),
+        ("franka-mpd.yaml", DiffusionModule, "diffusion"),
     ],
 )
 def test_baseline_config_fast_dev_run_exports_and_evaluates(
     name, cls, method, tmp_path, monkeypatch
 ):
     monkeypatch.chdir(ROOT)
-    cli = fit_cli(
-        [
-            "fit",
-            "--config",
+    cli = run_cli(["--config",
             f"configs/baselines/{name}",
             "--trainer.fast_dev_run=true",
             f"--trainer.default_root_dir={tmp_path}",
@@ -260,10 +254,10 @@ def test_baseline_config_fast_dev_run_exports_and_evaluates(
             *TINY_DATA,
         ]
     )
-    assert type(cli.model) is cls and cli.model.canonical is False
+    assert type(cli.model) is cls and cli.model.canonicalize is False
     metrics = cli.trainer.callback_metrics
     assert torch.isfinite(metrics["train/loss"])
-    for k in ("val/train/valid_rate", "val/eval/valid_rate"):
+    for k in ("val/train/valid_rate", "val/unseen/valid_rate"):
         assert 0.0 <= float(metrics[k]) <= 1.0
     (ck,) = tmp_path.rglob("franka-planner.pt")
     raw = torch.load(ck, weights_only=True)
@@ -277,7 +271,8 @@ def test_baseline_config_fast_dev_run_exports_and_evaluates(
 def test_diffusion_module_round_trips_through_a_lightning_checkpoint(tmp_path):
     m = FrankaDiffusionModule(ema_decay=0.9, cost_guidance=False, **SMALL_NET)
     assert "sigma" not in m.hparams and "prior" not in m.hparams
-    raw = {"hyper_parameters": dict(m.hparams), "state_dict": m.state_dict(), "global_step": 3}
+    raw = {"hyper_parameters": dict(m.hparams), "state_dict": m.state_dict(), "global_step": 3,
+           "planner": planners.spec(m.planner())}  # what bf fit's checkpoints carry
     torch.save(raw, tmp_path / "last.ckpt")
     out = planners.export(tmp_path / "last.ckpt", tmp_path / "p.pt")
     p = planners.load(out)

@@ -10,10 +10,12 @@ import torch
 
 from bflightning import planners
 from bflightning.franka.equivariance import F32_TOL, F64_TOL, check
-from bflightning.franka.module import FrankaModule, fit_cli
 from bflightning.nets import FrankaNet
 from bflightning.planners import FlowPlanner, FlowSettings
 from bflightning.tasks import JointSpace
+from bflightning.training import FlowMatchingModule
+from bflightning.training.legacy import FrankaModule
+from cli.commands.fit import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "franka-tiny"
@@ -48,6 +50,7 @@ def _tiny_batch(M: int = 4):
         "start": torch.from_numpy(d.starts[idx]),
         "goal": torch.from_numpy(d.goals[idx]),
         "map_canon": torch.from_numpy(maps),
+        "maps": torch.from_numpy(maps),
         "task_id": torch.from_numpy(d.task_id[idx]),
     }
 
@@ -81,22 +84,22 @@ def test_flow_batch_canonical_frame_bridge_and_context_ot():
     fb = m.flow_batch(batch, generator=g)
     B, M, N, d = batch["x1_world"].shape
     assert fb["xt"].shape == (B, M, N, d) and fb["ut"].shape == (B, M, N, d)
-    assert torch.all(fb["start_canon"][:, 0] == 0)
+    assert torch.all(fb["framed"].start[:, 0] == 0)
     np.testing.assert_array_equal(
-        fb["start_canon"][:, 1:].numpy(), batch["start"][:, 1:].float().numpy()
+        fb["framed"].start[:, 1:].numpy(), batch["start"][:, 1:].float().numpy()
     )
     q1 = (batch["goal"][:, 0] - batch["start"][:, 0]).float()
-    np.testing.assert_allclose(fb["goal_canon"][:, 0].numpy(), q1.numpy(), atol=1e-6)
+    np.testing.assert_allclose(fb["framed"].goal[:, 0].numpy(), q1.numpy(), atol=1e-6)
     # x0 = x1 - ut, and the bridge prior ends exactly at the canonical start and goal
     x0 = fb["xt"] - fb["t"][..., None, None] * fb["ut"]
     np.testing.assert_allclose(
-        x0[:, :, 0].numpy(), fb["start_canon"][:, None].expand(B, M, d).numpy(), atol=1e-5
+        x0[:, :, 0].numpy(), fb["framed"].start[:, None].expand(B, M, d).numpy(), atol=1e-5
     )
     np.testing.assert_allclose(
-        x0[:, :, -1].numpy(), fb["goal_canon"][:, None].expand(B, M, d).numpy(), atol=1e-5
+        x0[:, :, -1].numpy(), fb["framed"].goal[:, None].expand(B, M, d).numpy(), atol=1e-5
     )
     assert fb["ot_cost_after"] <= fb["ot_cost_before"] + 1e-6
-    lo, hi = fb["limits_canon"][:, 0], fb["limits_canon"][:, 1]
+    lo, hi = fb["framed"].cond[:, 0], fb["framed"].cond[:, 1]
     np.testing.assert_allclose((hi - lo).numpy(), 2 * 2.9671, atol=1e-5)
     np.testing.assert_allclose(
         lo.numpy(), (-2.9671 - batch["start"][:, 0]).float().numpy(), atol=1e-5
@@ -152,7 +155,7 @@ def test_bad_input_is_one_line_valueerror():
             torch.zeros(1, 2, 64, 7), 0.5, torch.zeros(1, 7), torch.zeros(1, 7), torch.zeros(1, 32)
         )
     with pytest.raises(ValueError, match="ot must be"):
-        FrankaModule(ot="global")
+        FrankaModule(ot="nope")  # global OT is allowed on every space now
 
 
 def test_planner_checkpoint_round_trip(tmp_path):
@@ -173,32 +176,27 @@ def test_planner_checkpoint_round_trip(tmp_path):
 # -- configs through LightningCLI in subclass mode ----------------------------------------------
 @pytest.mark.parametrize("name", ["franka.yaml", "franka-tiny.yaml"])
 def test_config_validates_with_print_config(name, capsys):
-    with pytest.raises(SystemExit) as exc:
-        fit_cli(["fit", "--config", str(ROOT / "configs" / name), "--print_config"])
-    assert exc.value.code in (0, None)
+    assert run_cli(["--config", str(ROOT / "configs" / name), "--print_config"]) is None
     out = capsys.readouterr().out
-    assert "bflightning.franka.module.FrankaModule" in out
-    assert "bflightning.franka.datamodule.FrankaDataModule" in out
+    assert "bflightning.training.FlowMatchingModule" in out
+    assert "bflightning.training.JointSpace" in out
 
 
 def test_tiny_config_fast_dev_run(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
-    cli = fit_cli(
-        [
-            "fit",
-            "--config",
+    cli = run_cli(["--config",
             "configs/franka-tiny.yaml",
             "--trainer.fast_dev_run=true",
             f"--trainer.default_root_dir={tmp_path}",
             f"--trainer.logger.init_args.save_dir={tmp_path}",
-            "--model.init_args.condition_on_limits=true",
+            "--model.init_args.space.init_args.condition_on_limits=true",
         ]
     )
     metrics = cli.trainer.callback_metrics
     assert torch.isfinite(metrics["train/loss"])
-    for k in ("val/train/valid_rate", "val/eval/valid_rate"):
+    for k in ("val/train/valid_rate", "val/unseen/valid_rate"):
         assert 0.0 <= float(metrics[k]) <= 1.0
-    assert isinstance(cli.model, FrankaModule) and cli.model.hparams.condition_on_limits
+    assert isinstance(cli.model, FlowMatchingModule) and cli.model.space.condition_on_limits
 
 
 def test_export_from_lightning_checkpoint_dict(tmp_path):
@@ -210,6 +208,7 @@ def test_export_from_lightning_checkpoint_dict(tmp_path):
         "hyper_parameters": {**dict(m.hparams), "_instantiator": "lightning.pytorch.cli"},
         "state_dict": m.state_dict(),
         "global_step": 7,
+        "planner": planners.spec(m.planner()),  # what bf fit's checkpoints carry
     }
     torch.save(raw, tmp_path / "last.ckpt")
     out = planners.export(tmp_path / "last.ckpt", tmp_path / "p.pt", half=False)

@@ -9,6 +9,7 @@ import torch
 from bflightning import planners
 from bflightning.datamodule import PlannerDataModule, TaskBatchSampler
 from bflightning.module import BridgeFlowModule
+from bflightning.training.base import ema_update
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
@@ -33,7 +34,7 @@ def batch(dm):
 def test_batch_layout_and_groups(dm, batch):
     B, M = 4, 6
     assert batch["x1_world"].shape == (B, M, 64, 2) and batch["x1_world"].dtype == torch.float64
-    assert batch["map_canon"].shape == (B, 2, 64, 64)
+    assert batch["maps"].shape == (B, 2, 64, 64)
     assert len(set(batch["task_id"].tolist())) == B  # distinct tasks
     # every trajectory of a group belongs to its task: endpoints equal the task's start/goal
     torch.testing.assert_close(batch["x1_world"][:, :, 0], batch["start"][:, None].expand(B, M, 2),
@@ -89,9 +90,9 @@ def test_bridge_targets_vanish_at_the_ends(batch):
 def test_reflection_mirrors_map_rows_and_canonical_y(batch):
     base = _flow(BridgeFlowModule(reflect=False, ot="none", **NET), batch)
     refl = _flow(BridgeFlowModule(reflect=True, ot="none", **NET), batch)
-    flipped = [b for b in range(4) if not torch.equal(refl["map_canon"][b], base["map_canon"][b])]
+    flipped = [b for b in range(4) if not torch.equal(refl["maps"][b], base["maps"][b])]
     for b in flipped:
-        torch.testing.assert_close(refl["map_canon"][b], base["map_canon"][b].flip(-2), rtol=0, atol=0)
+        torch.testing.assert_close(refl["maps"][b], base["maps"][b].flip(-2), rtol=0, atol=0)
 
 
 def test_training_inputs_are_invariant_under_a_quarter_turn(batch):
@@ -104,8 +105,9 @@ def test_training_inputs_are_invariant_under_a_quarter_turn(batch):
     moved["goal"] = batch["goal"] @ R.T + shift
     m = BridgeFlowModule(**NET)
     a, b = _flow(m, batch), _flow(m, moved)
-    for k in ("xt", "t", "ut", "goal_distance"):
+    for k in ("xt", "t", "ut"):
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+    torch.testing.assert_close(a["framed"].cond, b["framed"].cond, rtol=0, atol=0)
 
 
 def test_a_few_steps_lower_the_loss(batch):
@@ -114,7 +116,7 @@ def test_a_few_steps_lower_the_loss(batch):
     fb = _flow(m, batch)
     losses = []
     for _ in range(30):
-        v = m.net.field(fb["xt"], fb["t"], fb["goal_distance"], fb["map_canon"], fb["null_mask"])
+        v = m.net.field(fb["xt"], fb["t"], fb["framed"].cond, fb["maps"], fb["null_mask"])
         loss = torch.mean((v - fb["ut"]) ** 2)
         opt.zero_grad()
         loss.backward()
@@ -129,7 +131,7 @@ def test_ema_tracks_the_weights(batch):
         for p in m.net.parameters():
             p.add_(1.0)
     before = [p.clone() for p in m.net_ema.parameters()]
-    m.on_train_batch_end(None, batch, 0)  # step 0: decay min(0.5, 1/10) = 0.1
+    ema_update(m.net_ema, m.net, 0.5, 0)  # what each optimiser step does; decay min(0.5, 1/10)
     for pe, p, b in zip(m.net_ema.parameters(), m.net.parameters(), before, strict=True):
         torch.testing.assert_close(pe, 0.1 * b + 0.9 * p)
 
@@ -149,7 +151,7 @@ def test_gaussian_prior_trains_and_plans(batch, dm):
     # plain flow matching: x0 = eps inside, the ends in-painted (canonical start and goal), so
     # x_t's ends are the task's ends and the interior is not a bridge
     torch.testing.assert_close(fb["xt"][..., 0, :], torch.zeros_like(fb["xt"][..., 0, :]))
-    torch.testing.assert_close(fb["xt"][..., -1, 0], fb["goal_distance"][:, None].expand_as(fb["xt"][..., -1, 0]))
+    torch.testing.assert_close(fb["xt"][..., -1, 0], fb["framed"].cond[:, None].expand_as(fb["xt"][..., -1, 0]))
     assert fb["xt"][..., 1:-1, 1].abs().max() > 0.5
     vb = next(iter(dm.val_dataloader()))
     eps = torch.randn(len(vb["scenes"]), 2, 64, 2, generator=torch.Generator().manual_seed(0))

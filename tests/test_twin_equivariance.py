@@ -272,7 +272,7 @@ TINY = Path(__file__).resolve().parents[1] / "fixtures" / "data" / "pointmass2d-
 def test_equivariance_callback_in_a_lightning_trainer(tmp_path):
     from lightning.pytorch import Trainer
 
-    from bflightning.datamodule import PlannerDataModule
+    from bflightning.training.legacy import PlannerDataModule2D as PlannerDataModule
     from bflightning.module import BridgeFlowModule
 
     dm = PlannerDataModule(

@@ -91,7 +91,7 @@ def test_world_flow_batch_ends_are_the_task_in_world_coordinates(dm_world, prior
     shift = torch.tensor([1.0, 0.0])
     s_f = (batch["start"] + shift).float()
     g_f = (batch["goal"] + shift).float()
-    torch.testing.assert_close(fb["endpoints"], torch.cat([s_f, g_f], 1), rtol=0, atol=1e-6)
+    torch.testing.assert_close(torch.cat([fb["framed"].start, fb["framed"].goal], -1), torch.cat([s_f, g_f], 1), rtol=0, atol=1e-6)
     torch.testing.assert_close(
         fb["xt"][..., 0, :], s_f[:, None].expand_as(fb["xt"][..., 0, :]), rtol=0, atol=1e-6
     )
@@ -99,7 +99,7 @@ def test_world_flow_batch_ends_are_the_task_in_world_coordinates(dm_world, prior
         fb["xt"][..., -1, :], g_f[:, None].expand_as(fb["xt"][..., -1, :]), rtol=0, atol=1e-6
     )
     assert (
-        fb["goal_distance"] == 2.0
+        fb["framed"].cond == 2.0
     ).all()  # the reference segment's length places the map window
     loss = m.training_step(batch, 0)
     assert torch.isfinite(loss)
@@ -111,13 +111,13 @@ def test_world_reflection_mirrors_endpoints(dm_world):
     fb = m.flow_batch(batch, generator=torch.Generator().manual_seed(3))
     # whatever was flipped, x_t's ends stay the (possibly mirrored) endpoints given to the network
     torch.testing.assert_close(
-        fb["xt"][..., 0, :], fb["endpoints"][:, None, :2].expand_as(fb["xt"][..., 0, :])
+        fb["xt"][..., 0, :], torch.cat([fb["framed"].start, fb["framed"].goal], -1)[:, None, :2].expand_as(fb["xt"][..., 0, :])
     )
     torch.testing.assert_close(
-        fb["xt"][..., -1, :], fb["endpoints"][:, None, 2:].expand_as(fb["xt"][..., -1, :])
+        fb["xt"][..., -1, :], torch.cat([fb["framed"].start, fb["framed"].goal], -1)[:, None, 2:].expand_as(fb["xt"][..., -1, :])
     )
     assert (
-        fb["endpoints"][:, 1] * (batch["start"][:, 1]).float() < 0
+        torch.cat([fb["framed"].start, fb["framed"].goal], -1)[:, 1] * (batch["start"][:, 1]).float() < 0
     ).any()  # some task was mirrored
 
 

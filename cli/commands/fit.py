@@ -1,38 +1,33 @@
-"""``bf fit``: train a BridgeFlow planner with LightningCLI.
+"""``bf fit``: train a planner with LightningCLI -- the project's only training launcher.
 
 Every argument is handed unchanged to LightningCLI's ``fit`` subcommand, so ``--config``,
-``--print_config``, ``--trainer.*``, ``--model.*``, ``--data.*`` and ``--ckpt_path`` (resume)
-behave as for any Lightning project. A configuration error (an unknown key, a bad value) is one
-line ``bf: error: ...``, exit status 2.
+``--print_config``, ``--trainer.*``, ``--model.*``, ``--data.*`` and ``--ckpt_path`` behave as for
+any Lightning project; the one addition is ``--resume DIR``, which resumes from the newest
+``last.ckpt`` under ``DIR`` (a run directory or its parent). The model is named by
+``model.class_path`` (:class:`bflightning.training.FlowMatchingModule` or
+:class:`bflightning.training.DiffusionModule`) and carries the task space
+(``model.init_args.space``: planar or joint); the DataModule is always
+:class:`bflightning.training.PlannerDataModule` and receives the model's space, so the robot,
+its maps and the frame (``canonicalize``) are written once in a config.
+
+``sys.argv`` is left as it is: Lightning's DDP launcher starts ranks 1.. by re-running it
+(``bf fit ... --trainer.strategy ddp --trainer.devices 2``). Under ``torchrun`` every rank is
+started by torchrun instead (docs/training.md). A configuration error (an unknown key, a bad
+value, an unreadable ``--ckpt_path``, a log directory that cannot be written) is one line
+``bf: error: ...``, exit status 2.
 """
 
 from __future__ import annotations
 
+import os
+import re
 import sys
+import warnings
+from pathlib import Path
 
 import click
 
-__all__ = ["fit", "BridgeFlowCLI", "run_cli"]
-
-
-def _cli_class():
-    from lightning.pytorch.cli import LightningCLI
-
-    class BridgeFlowCLI(LightningCLI):
-        """LightningCLI with the map settings and the frame of the data linked into the model
-        (also in subclass mode, where the model is any BridgeFlowModule subclass named by
-        ``model.class_path``, e.g. bflightning.diffusion.DiffusionModule)."""
-
-        def add_arguments_to_parser(self, parser):
-            prefix = "model.init_args" if self.subclass_mode_model else "model"
-            for key in ("map_channels", "map_size", "map_resolution", "canonicalize"):
-                parser.link_arguments(f"data.{key}", f"{prefix}.{key}")
-
-    return BridgeFlowCLI
-
-
-def BridgeFlowCLI(*args, **kwargs):  # noqa: N802 - a factory that reads like the class
-    return _cli_class()(*args, **kwargs)
+__all__ = ["fit", "run_cli", "resolve_resume"]
 
 
 def _one_line(exc: BaseException) -> str:
@@ -40,93 +35,170 @@ def _one_line(exc: BaseException) -> str:
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     if not lines:
         return type(exc).__name__
+    if any("Union subtypes" in ln for ln in lines):  # subclass mode: the errors are bullets
+        key = re.match(r'Parser key "([^"]+)"', lines[0])
+        errors = []
+        for i, ln in enumerate(lines):
+            if not ln.startswith("- ") or "NoneType" in ln:
+                continue
+            msg = ln[2:]
+            if msg.startswith("Problem with given class_path") and i + 1 < len(lines):
+                cls = re.search(r"'([^']+)'", msg)
+                msg = f"{cls.group(1) if cls else 'class_path'}: {lines[i + 1]}"
+            errors.append(msg)
+        if errors:
+            return ((f"{key.group(1)}: " if key else "") + "; ".join(errors))[:300]
     # jsonargparse: "Validation failed: Key "x" is not expected" / "Unrecognized arguments: ..."
     msg = lines[0]
     for ln in lines[1:]:
         if len(msg) > 160:
             break
-        if ln.lower().startswith(("key", "unrecognized", "does not", "expected", "problem")) or "not expected" in ln:
+        if (ln.lower().startswith(("key", "unrecognized", "does not", "expected", "problem"))
+                or "not expected" in ln):
             msg = f"{msg} {ln}"
     return msg[:300]
 
 
-def _config_paths(args) -> list[str]:
-    """The values of every ``--config PATH`` / ``--config=PATH`` in ``args``."""
-    paths = []
-    for i, a in enumerate(args):
-        if a == "--config" and i + 1 < len(args):
-            paths.append(args[i + 1])
-        elif a.startswith("--config="):
-            paths.append(a.split("=", 1)[1])
-    return paths
+def _option(args: list[str], name: str) -> tuple[str | None, list[str]]:
+    """The value of ``--name V`` / ``--name=V`` in ``args`` (the last one) and ``args`` without
+    it."""
+    value, rest, i = None, [], 0
+    while i < len(args):
+        a = args[i]
+        if a == name:
+            if i + 1 >= len(args):
+                raise ValueError(f"{name} needs a value")
+            value, i = args[i + 1], i + 2
+            continue
+        if a.startswith(name + "="):
+            value = a.split("=", 1)[1]
+        else:
+            rest.append(a)
+        i += 1
+    return value, rest
 
 
-def _class_paths(args) -> tuple[bool, bool]:
-    """Whether a ``--config`` names its model / its data by ``class_path``."""
-    import yaml
-
-    model = data = False
-    for path in _config_paths(args):
-        try:
-            with open(path) as fh:
-                cfg = yaml.safe_load(fh)
-        except FileNotFoundError:
-            raise ValueError(f"config file not found: {path}") from None
-        except yaml.YAMLError as exc:
-            raise ValueError(f"config file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
-        if isinstance(cfg, dict):
-            model |= isinstance(cfg.get("model"), dict) and "class_path" in cfg["model"]
-            data |= isinstance(cfg.get("data"), dict) and "class_path" in cfg["data"]
-    return model, data
+def resolve_resume(path) -> Path:
+    """The checkpoint ``bf fit --resume PATH`` resumes from: ``PATH`` itself when it is a file,
+    else the most recently written ``last.ckpt`` below the directory ``PATH``."""
+    path = Path(path)
+    if path.is_file():
+        return path
+    if not path.is_dir():
+        raise ValueError(f"--resume {path}: no such file or directory")
+    found = sorted(path.rglob("last.ckpt"), key=lambda p: p.stat().st_mtime)
+    if not found:
+        raise ValueError(f"--resume {path}: no last.ckpt below it (is it a bf fit run "
+                         f"directory?)")
+    return found[-1]
 
 
-def run_cli(args) -> None:
+def check_checkpoint(path) -> None:
+    """A one-line ValueError unless ``path`` is a readable Lightning checkpoint of ``bf fit``."""
+    import torch  # noqa: PLC0415 - bf --help must not import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"--ckpt_path {path}: no such file")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - unpickling errors of any kind -> one line
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ValueError(f"--ckpt_path {path} is not a readable checkpoint "
+                         f"({type(exc).__name__}: {first[:120]})") from None
+    need = ("state_dict", "hyper_parameters", "loops", "optimizer_states")
+    if not isinstance(ckpt, dict) or any(k not in ckpt for k in need):
+        raise ValueError(f"--ckpt_path {path} is not a training checkpoint of bf fit (a "
+                         f"Lightning .ckpt with {', '.join(need)}); an exported planner file "
+                         "cannot be resumed")
+
+
+def _writable(folder: Path, what: str) -> None:
+    probe = None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".bf-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+    except OSError as exc:
+        raise ValueError(f"{what} {folder} is not writable ({exc.strerror or exc})") from None
+    finally:
+        if probe is not None:
+            probe.unlink(missing_ok=True)
+
+
+def _cli_class():
+    from lightning.pytorch.cli import LightningCLI  # noqa: PLC0415 - heavy, only for bf fit
+
+    class BridgeFlowCLI(LightningCLI):
+        """LightningCLI whose DataModule receives the model's task space, and which checks the
+        trainer's settings and output locations before training starts."""
+
+        def add_arguments_to_parser(self, parser):
+            parser.link_arguments("model.space", "data.space", apply_on="instantiate")
+
+        def before_fit(self):
+            t = self.trainer
+            if t.max_steps < -1 or t.max_steps == 0:
+                raise ValueError(f"--trainer.max_steps must be a positive number of steps or -1 "
+                                 f"(no limit), got {t.max_steps}")
+            if t.is_global_zero:
+                _writable(Path(t.default_root_dir), "--trainer.default_root_dir")
+                if t.logger is not None and getattr(t.logger, "save_dir", None):
+                    _writable(Path(t.logger.save_dir), "the logger's save_dir")
+
+    return BridgeFlowCLI
+
+
+def run_cli(args):
     """Run LightningCLI ``fit`` with ``args`` (a list of strings, e.g. ``["--config", "c.yaml"]``).
 
-    A config whose ``data`` has a ``class_path`` (the Franka configs) runs LightningCLI in subclass
-    mode for model and data; otherwise the data is PlannerDataModule and the model
-    BridgeFlowModule, or the subclass of it that ``model.class_path`` names (the MPD configs:
-    bflightning.diffusion.DiffusionModule). Raises ``ValueError`` (one line) for configuration errors.
+    Returns the LightningCLI object (its ``trainer`` and ``model``), or None after ``--help`` /
+    ``--print_config``. Raises ``ValueError`` (one line) for configuration errors.
     """
-    from lightning.pytorch.cli import LightningCLI
+    from lightning.fabric.utilities.exceptions import (  # noqa: PLC0415 - heavy, only for bf fit
+        MisconfigurationException,
+    )
 
-    common = dict(args=["fit", *args], save_config_kwargs={"overwrite": True},
-                  parser_kwargs={"exit_on_error": False})
-    argv, sys.argv = sys.argv, sys.argv[:1]  # the arguments come from ``args`` only
+    from bflightning.training import PlannerDataModule, PlannerModule  # noqa: PLC0415 - torch
+
+    warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
+    args = list(args)
+    resume, args = _option(args, "--resume")
+    if resume is not None:
+        args += ["--ckpt_path", str(resolve_resume(resume))]
+    ckpt, _ = _option(args, "--ckpt_path")
+    if ckpt not in (None, "", "null", "None"):
+        check_checkpoint(ckpt)
     try:
-        model_class, data_class = _class_paths(args)
-        if data_class:  # the Franka configs: model and data both named by class_path
-            from lightning.pytorch import LightningDataModule, LightningModule
-
-            LightningCLI(LightningModule, LightningDataModule, subclass_mode_model=True,
-                         subclass_mode_data=True, **common)
-        else:  # the 2D configs: PlannerDataModule and BridgeFlowModule or a subclass of it
-            from bflightning.datamodule import PlannerDataModule
-            from bflightning.module import BridgeFlowModule
-
-            BridgeFlowCLI(BridgeFlowModule, PlannerDataModule, subclass_mode_model=model_class, **common)
+        return _cli_class()(PlannerModule, PlannerDataModule, subclass_mode_model=True,
+                     args=["fit", *args], save_config_kwargs={"overwrite": True},
+                     parser_kwargs={"exit_on_error": False},
+                     trainer_defaults={"use_distributed_sampler": False})
     except SystemExit as exc:  # --help / --print_config exit 0; argparse errors exit 2
         if exc.code not in (0, None):
             raise ValueError(f"bf fit: invalid arguments (exit {exc.code})") from None
-        return
+        return None
+    except MisconfigurationException as exc:
+        raise ValueError(_one_line(exc)) from None
     except Exception as exc:
-        if type(exc).__name__ in ("ArgumentError", "NSKeyError") or "jsonargparse" in type(exc).__module__:
+        if (type(exc).__name__ in ("ArgumentError", "NSKeyError")
+                or "jsonargparse" in type(exc).__module__ or "Union subtypes" in str(exc)):
             raise ValueError(_one_line(exc)) from None
         raise
-    finally:
-        sys.argv = argv
 
 
 @click.command("fit", context_settings={"ignore_unknown_options": True, "allow_extra_args": True,
                                         "help_option_names": []})
 @click.argument("args", nargs=-1, type=click.UNPROCESSED)
 def fit(args):
-    """Train a planner: every argument goes to LightningCLI ``fit`` unchanged.
+    """Train a planner: every argument goes to LightningCLI ``fit`` unchanged (plus
+    ``--resume DIR``: continue from the newest last.ckpt below DIR).
 
     Examples: ``bf fit --config configs/pointmass2d.yaml``,
     ``bf fit --config configs/pointmass2d.yaml --print_config``,
     ``bf fit --config configs/pointmass2d.yaml --trainer.max_steps 100``,
-    ``bf fit --config configs/pointmass2d.yaml --ckpt_path last.ckpt``.
+    ``bf fit --config configs/pointmass2d.yaml --resume runs/pointmass2d``,
+    ``bf fit --config configs/pointmass2d-tiny.yaml --trainer.strategy ddp --trainer.devices 2``.
     """
     sys.stdout.flush()
     run_cli(list(args))

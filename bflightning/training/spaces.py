@@ -1,0 +1,377 @@
+"""Task spaces of the trainer: the only place where the planar point mass and the arm differ.
+
+A task space answers, for one robot, every question the training loop, the DataModule and
+validation ask: how a dataset is read and split, which map a task has, how expert trajectories
+enter the network's frame (``canonicalize``), which network is built and how it is called, how a
+batch is planned and scored. :class:`~bflightning.training.flow.FlowMatchingModule`,
+:class:`~bflightning.training.diffusion.DiffusionModule` and
+:class:`~bflightning.training.data.PlannerDataModule` are written once against this interface.
+
+- :class:`PlanarSpace`: the 2D point mass, state ``d = 2``, SE(2) canonical frame (Eq. (10) of
+  docs/method.md), :class:`bflightning.network.PlannerNet`, occupancy/SDF maps;
+- :class:`JointSpace`: the 7-DoF Panda in joint space, ``d = 7``, the q1-shift canonical frame,
+  :class:`bflightning.franka.network.FrankaNet`, height-sliced top-down maps.
+
+``canonicalize`` is the one name of the frame choice: True trains and plans in the task's
+canonical frame (equivariant planner), False in one fixed world frame with the task's start and
+goal as network inputs (the FlowMP/MPD baselines). The DataModule reads it from the model's
+space (``bf fit`` links the two once), so data, model and config cannot disagree.
+
+Each training space holds the planners' task space (:mod:`bflightning.tasks`,
+``planner_space``), which does the frames and the maps; it adds what only training needs (the
+network's robot-specific shape, augmentation, dataset reading and the validation scores) and
+builds the planner object (:meth:`TaskSpace.planner`) that validation and export use. The
+settings of a space are plain values (stored in every checkpoint as
+``{"class_path": ..., "init_args": {...}}``, see :meth:`TaskSpace.config`).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from bflightning import frames, tasks
+from bflightning.franka.collision import FrankaCollisionChecker
+from bflightning.franka.metrics import evaluate as evaluate_joint
+from bflightning.franka.scene import TabletopScene
+from bflightning.nets import MAP_MODES, FrankaNet, PlannerNet
+from bflightning.planners import make_planner
+from bflightning.scenes.franka.data import load_dataset as load_joint_dataset
+from bflightning.scenes.planar.data import load_dataset as load_planar_dataset
+from bfref import metrics
+
+__all__ = ["TaskSpace", "PlanarSpace", "JointSpace", "Framed", "space_from_config", "SPLITS"]
+
+#: validation splits: held-out tasks of the training distribution, and tasks it never saw (unseen
+#: scenes in 2D, starts outside region A on the arm; Franka files store the latter as "eval")
+SPLITS = ("train", "unseen")
+
+
+class Framed(NamedTuple):
+    """A task batch in the network's frame (float64).
+
+    x1 : (B, M, N, d) expert trajectories; start, goal : (B, d) the task's ends;
+    cond : the space's extra task input: (B,) reference-segment length (planar) or (B, 2) q1
+    limit interval (joint)
+    """
+
+    x1: torch.Tensor
+    start: torch.Tensor
+    goal: torch.Tensor
+    cond: torch.Tensor
+
+
+class TaskSpace:
+    """Base of the training task spaces (see the module docstring). Subclasses set ``d``,
+    ``name``, ``planner_file``, ``planner_space`` and implement the methods below."""
+
+    d: int
+    name: str
+    planner_file: str
+    canonicalize: bool
+    planner_space: tasks.TaskSpace
+    encode_map_once: bool
+    skip_last_step: bool
+
+    def config(self) -> dict:
+        """``{"class_path", "init_args"}`` of plain values: how a checkpoint rebuilds the space."""
+        cls = type(self)
+        return {"class_path": f"{cls.__module__}.{cls.__qualname__}", "init_args": self._args()}
+
+    def _args(self) -> dict:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def __eq__(self, other) -> bool:
+        return type(other) is type(self) and other._args() == self._args()
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self._args().items())
+        return f"{type(self).__name__}({args})"
+
+    # -- network ------------------------------------------------------------------------------
+    def net_kwargs(self, **shape) -> dict:  # pragma: no cover - abstract
+        """Keyword arguments of the space's network from the shared shape (``n_waypoints``,
+        ``base_width``, ``multipliers``, ``map_width``, ``cond_dim``)."""
+        raise NotImplementedError
+
+    def build_net(self, net_kwargs: dict) -> torch.nn.Module:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def field(self, net, x, t, framed: Framed, maps, null_mask):  # pragma: no cover
+        """The network's output ``(B, K, N, d)`` for ``x`` in the network frame."""
+        raise NotImplementedError
+
+    def _cond(self, task: tasks.TaskBatch) -> torch.Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    # -- training batches ---------------------------------------------------------------------
+    def frame(self, x1_world, start, goal) -> Framed:
+        """The experts and the task in the network's frame (the planner space's frame: Eq. (10)
+        or the q1 shift when ``canonicalize``, else the fixed world frame)."""
+        task = self.planner_space.task(start, goal)
+        x1 = self.planner_space.to_net(x1_world.double(), task)
+        return Framed(x1, task.start_net, task.goal_net, self._cond(task))
+
+    def augment(self, framed: Framed, maps, generator=None) -> tuple[Framed, torch.Tensor]:
+        """An exact symmetry of the problem applied at random as augmentation (default none:
+        draws no random numbers)."""
+        return framed, maps
+
+    def state_scale(self):
+        """``(center, half_range)`` of the state's bounds (diffusion normalises to [-1, 1]), or
+        None for a space without bounds."""
+        return None
+
+    # -- datasets -----------------------------------------------------------------------------
+    def load_dataset(self, path):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def task_split(self, data) -> np.ndarray:  # pragma: no cover - abstract
+        """(T,) str array of :data:`SPLITS`, one per task."""
+        raise NotImplementedError
+
+    def maps(self, data, tasks) -> np.ndarray:  # pragma: no cover - abstract
+        """(len(tasks), C, H, W) float32 maps of the tasks in the network's frame."""
+        raise NotImplementedError
+
+    def scene_item(self, data, task: int):  # pragma: no cover - abstract
+        """What a validation batch carries for a task's scene (it must survive Lightning's batch
+        transfer)."""
+        raise NotImplementedError
+
+    def plan_scenes(self, scene_items):
+        """The scenes the planner gets for a validation batch (None: plan from the maps)."""
+        return None
+
+    def evaluate(self, x_world, scene_item, start, goal) -> dict:  # pragma: no cover
+        """``valid_rate``, ``success``, ``collision_intensity`` of one task's ``(K, N, d)``
+        candidates (world frame, NumPy)."""
+        raise NotImplementedError
+
+    # -- the planner --------------------------------------------------------------------------
+    def planner(self, net, settings, net_kwargs: dict):
+        """The planner object (:mod:`bflightning.planners`) of ``net`` with ``settings``."""
+        return make_planner(self.planner_space, net, settings, net_kwargs=net_kwargs)
+
+
+def _check_frame(canonicalize) -> bool:
+    if not isinstance(canonicalize, bool):
+        raise ValueError(f"canonicalize must be true or false, got {canonicalize!r}")
+    return canonicalize
+
+
+class PlanarSpace(TaskSpace):
+    """The 2D point mass (``d = 2``).
+
+    Parameters
+    ----------
+    canonicalize : bool, default True: the task's SE(2) canonical frame; False: the fixed world
+        frame of :mod:`bflightning.frames` with the endpoints as network inputs
+    map_channels : "occupancy" / "sdf" channels of the map, default both
+    map_size, map_resolution : map window side and cells per side (3.0, 64)
+    map_mode, map_features : map conditioning of :class:`PlannerNet` ("both", 16)
+    reflect : bool, mirror half of the training tasks across the frame's x-axis (map rows
+        flipped, y negated), an exact symmetry of the planar problem; default True
+    """
+
+    d, name, planner_file = 2, "planar", "planner.pt"
+    #: planner defaults the shipped 2D planners were measured with (bflightning.planners.settings)
+    encode_map_once, skip_last_step = False, False
+    CHANNELS = ("occupancy", "sdf")
+
+    def __init__(self, canonicalize: bool = True,
+                 map_channels: tuple[str, ...] = ("occupancy", "sdf"), map_size: float = 3.0,
+                 map_resolution: int = 64, map_mode: str = "both", map_features: int = 16,
+                 reflect: bool = True):
+        self.canonicalize = _check_frame(canonicalize)
+        bad = [c for c in map_channels if c not in self.CHANNELS]
+        if bad or not map_channels:
+            raise ValueError(f"map_channels must be a non-empty subset of {self.CHANNELS}, "
+                             f"got {list(map_channels)}")
+        if map_mode not in MAP_MODES:
+            raise ValueError(f"map_mode must be one of {MAP_MODES}, got {map_mode!r}")
+        self.map_channels = tuple(str(c) for c in map_channels)
+        self.map_size, self.map_resolution = float(map_size), int(map_resolution)
+        self.map_mode, self.map_features = str(map_mode), int(map_features)
+        self.reflect = bool(reflect)
+        self.planner_space = tasks.PlanarSpace(canonicalize=self.canonicalize,
+                                               map_channels=self.map_channels,
+                                               map_size=self.map_size,
+                                               map_resolution=self.map_resolution)
+
+    def _args(self) -> dict:
+        return {"canonicalize": self.canonicalize, "map_channels": list(self.map_channels),
+                "map_size": self.map_size, "map_resolution": self.map_resolution,
+                "map_mode": self.map_mode, "map_features": self.map_features,
+                "reflect": self.reflect}
+
+    def net_kwargs(self, *, n_waypoints, base_width, multipliers, map_width, cond_dim) -> dict:
+        return {"n_waypoints": int(n_waypoints), "base_width": int(base_width),
+                "multipliers": [int(m) for m in multipliers],
+                "map_channels": len(self.map_channels), "map_resolution": self.map_resolution,
+                "map_size": self.map_size, "map_mode": self.map_mode,
+                "map_features": self.map_features, "map_width": int(map_width),
+                "cond_dim": int(cond_dim), "endpoint_cond": not self.canonicalize}
+
+    def build_net(self, net_kwargs):
+        return PlannerNet(**net_kwargs)
+
+    def field(self, net, x, t, framed, maps, null_mask):
+        ends = torch.cat([framed.start, framed.goal], -1).to(x.dtype)
+        return net.field(x, t, framed.cond.to(x.dtype), maps, null_mask, ends)
+
+    def _cond(self, task):
+        return task.frame[2]  # the reference segment's length (the goal distance when canonical)
+
+    def augment(self, framed, maps, generator=None):
+        if not self.reflect:
+            return framed, maps
+        B = framed.x1.shape[0]
+        flip = torch.rand(B, generator=generator, device=framed.x1.device) < 0.5
+        sign = torch.where(flip, -1.0, 1.0).to(framed.x1.dtype)
+        x1 = torch.stack([framed.x1[..., 0], framed.x1[..., 1] * sign[:, None, None]], -1)
+        s = torch.stack([framed.start[:, 0], framed.start[:, 1] * sign], -1)
+        g = torch.stack([framed.goal[:, 0], framed.goal[:, 1] * sign], -1)
+        maps = torch.where(flip[:, None, None, None], maps.flip(-2), maps)
+        return Framed(x1, s, g, framed.cond), maps
+
+    def load_dataset(self, path):
+        return load_planar_dataset(path)
+
+    def task_split(self, data):
+        return np.asarray(data.scene_split)[np.asarray(data.scene_index)].astype(str)
+
+    def maps(self, data, tasks):
+        tasks = np.asarray(tasks, dtype=np.int64)
+        scenes = [data.scenes[int(s)] for s in np.asarray(data.scene_index)[tasks]]
+        start = torch.from_numpy(np.asarray(data.starts[tasks], dtype=np.float64))
+        goal = torch.from_numpy(np.asarray(data.goals[tasks], dtype=np.float64))
+        fs, fg = frames.reference_segment(start, goal, self.canonicalize)
+        return self.planner_space.maps(scenes, fs, fg).float().cpu().numpy()
+
+    def scene_item(self, data, task):
+        return data.scenes[int(data.scene_index[int(task)])]
+
+    def plan_scenes(self, scene_items):
+        return list(scene_items)  # the collision cost of diffusion guidance needs them
+
+    def evaluate(self, x_world, scene_item, start, goal):
+        m = metrics.evaluate(x_world, scene_item, start=start, goal=goal)
+        return {"valid_rate": m.valid_rate, "success": float(m.success),
+                "collision_intensity": m.collision_intensity}
+
+
+class JointSpace(TaskSpace):
+    """The 7-DoF Panda in joint space (``d = 7``).
+
+    Parameters
+    ----------
+    canonicalize : bool, default True: the q1-shift canonical frame (canonical start has
+        ``q1 = 0``); False: raw joint angles, the world map of the robot-base frame and the
+        fixed joint-1 interval (not q1-shift equivariant)
+    map_heights : height slices of the top-down map (metres), default (0.05, 0.15, 0.3, 0.5)
+    map_size, map_resolution : map window side (m) and cells per side (1.6, 32)
+    condition_on_limits : bool, condition the network on the joint-1 interval in its frame,
+        default False
+    margin : float >= 0, clearance of the validation collision checker (metres), default 0
+    """
+
+    d, name, planner_file = 7, "joint", "franka-planner.pt"
+    #: planner defaults the shipped arm planners were measured with (bflightning.planners.settings)
+    encode_map_once, skip_last_step = True, True
+
+    def __init__(self, canonicalize: bool = True,
+                 map_heights: tuple[float, ...] = (0.05, 0.15, 0.3, 0.5), map_size: float = 1.6,
+                 map_resolution: int = 32, condition_on_limits: bool = False,
+                 margin: float = 0.0):
+        self.canonicalize = _check_frame(canonicalize)
+        if not map_heights:
+            raise ValueError("map_heights must name at least one slice")
+        if not margin >= 0:
+            raise ValueError(f"margin must be >= 0, got {margin}")
+        self.map_heights = tuple(float(h) for h in map_heights)
+        self.map_size, self.map_resolution = float(map_size), int(map_resolution)
+        self.condition_on_limits, self.margin = bool(condition_on_limits), float(margin)
+        self.planner_space = tasks.JointSpace(canonicalize=self.canonicalize,
+                                              map_heights=self.map_heights,
+                                              map_size=self.map_size,
+                                              map_resolution=self.map_resolution)
+        self.lower, self.upper = list(self.planner_space.lower), list(self.planner_space.upper)
+        self._checkers: dict = {}
+
+    def _args(self) -> dict:
+        return {"canonicalize": self.canonicalize, "map_heights": list(self.map_heights),
+                "map_size": self.map_size, "map_resolution": self.map_resolution,
+                "condition_on_limits": self.condition_on_limits, "margin": self.margin}
+
+    def net_kwargs(self, *, n_waypoints, base_width, multipliers, map_width, cond_dim) -> dict:
+        return {"n_waypoints": int(n_waypoints), "base_width": int(base_width),
+                "multipliers": [int(m) for m in multipliers],
+                "map_channels": len(self.map_heights), "map_resolution": self.map_resolution,
+                "map_width": int(map_width), "cond_dim": int(cond_dim),
+                "condition_on_limits": self.condition_on_limits}
+
+    def build_net(self, net_kwargs):
+        return FrankaNet(**net_kwargs)
+
+    def field(self, net, x, t, framed, maps, null_mask):
+        emb = net.encode_map(maps)
+        dt = x.dtype
+        return net.field(x, t, framed.start.to(dt), framed.goal.to(dt), emb, null_mask,
+                         framed.cond.to(dt))
+
+    def _cond(self, task):
+        return task.frame[1]  # the joint-1 interval in the network's frame
+
+    def state_scale(self):
+        lo, hi = np.array(self.lower), np.array(self.upper)
+        return [((hi + lo) / 2).tolist(), ((hi - lo) / 2).tolist()]
+
+    def load_dataset(self, path):
+        return load_joint_dataset(path)
+
+    def task_split(self, data):
+        split = np.asarray(data.split).astype(str)
+        return np.where(split == "eval", "unseen", split)  # Franka files store "eval"
+
+    def maps(self, data, tasks):
+        tasks = np.asarray(tasks, dtype=np.int64)
+        scenes = [data.scenes[int(s)] for s in np.asarray(data.scene_index)[tasks]]
+        return self.planner_space.maps(scenes, data.starts[tasks]).float().cpu().numpy()
+
+    def scene_item(self, data, task):
+        # a frozen dataclass cannot cross Lightning's batch transfer: its JSON does
+        return json.dumps(data.scenes[int(data.scene_index[int(task)])].to_dict(), sort_keys=True)
+
+    def _checker(self, scene_json: str):
+        if scene_json not in self._checkers:
+            scene = TabletopScene.from_dict(json.loads(scene_json))
+            self._checkers[scene_json] = FrankaCollisionChecker(scene, margin=self.margin)
+        return self._checkers[scene_json]
+
+    def evaluate(self, x_world, scene_item, start, goal):
+        m = evaluate_joint(x_world, self._checker(scene_item), start=start, goal=goal)
+        return {"valid_rate": m.valid_rate, "success": float(m.success),
+                "collision_intensity": m.collision_intensity}
+
+
+SPACES = {"PlanarSpace": PlanarSpace, "JointSpace": JointSpace}
+
+
+def space_from_config(cfg) -> TaskSpace:
+    """A space from :meth:`TaskSpace.config` output (or a space, returned as is).
+
+    Only the classes of this module are accepted: a checkpoint never names code to run.
+    """
+    if isinstance(cfg, TaskSpace):
+        return cfg
+    if not isinstance(cfg, dict) or "class_path" not in cfg:
+        raise ValueError(f"space must be a task space or its config dict, got {type(cfg).__name__}")
+    name = str(cfg["class_path"]).rsplit(".", 1)[-1]
+    if name not in SPACES:
+        raise ValueError(f"unknown task space {cfg['class_path']!r}: expected one of "
+                         f"{sorted(SPACES)}")
+    return SPACES[name](**dict(cfg.get("init_args") or {}))

@@ -1,0 +1,154 @@
+"""`bf fit` as a real subprocess: exact resume after `kill -9`, DDP on CPU (gloo), and the
+one-line errors of bad training inputs (issue 13, items 1, 3 and 8)."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
+needs_tiny = pytest.mark.skipif(not (TINY / "manifest.json").exists(),
+                                reason="tiny fixture missing")
+# ``python -m cli.main`` is ``bf``; Lightning's DDP launcher re-runs it for rank 1
+BF = [sys.executable, "-m", "cli.main"]
+
+
+def _env():
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
+    env.pop("LOCAL_RANK", None)
+    return env
+
+
+def _config(tmp_path: Path, *, max_steps: int, every: int) -> Path:
+    """The tiny config, made smaller still: a narrow network, 5 batches per epoch (a resume
+    crosses epoch boundaries), validation every 4 steps, last.ckpt every ``every`` steps."""
+    cfg = yaml.safe_load((ROOT / "configs" / "pointmass2d-tiny.yaml").read_text())
+    t = cfg["trainer"]
+    t.update(max_steps=max_steps, val_check_interval=4, log_every_n_steps=1,
+             enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0)
+    t["logger"] = False
+    t["callbacks"] = [{"class_path": "bflightning.training.LastCheckpoint",
+                       "init_args": {"every_n_steps": every}},
+                      {"class_path": "bflightning.training.ExportPlanner"}]
+    m = cfg["model"]["init_args"]
+    m.update(base_width=8, map_width=8, cond_dim=16, val_candidates=2, val_steps=1,
+             warmup_steps=2)
+    m["space"]["init_args"]["map_features"] = 4
+    cfg["data"].update(path=str(TINY), tasks_per_batch=2, trajectories_per_task=4,
+                       batches_per_epoch=5, val_train_tasks=1, val_unseen_tasks=1)
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return path
+
+
+def _weights_hash(ckpt: Path) -> str:
+    sd = torch.load(ckpt, map_location="cpu", weights_only=True)["state_dict"]
+    h = hashlib.sha256()
+    for k in sorted(sd):
+        h.update(k.encode())
+        h.update(sd[k].contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _step(ckpt: Path) -> int:
+    try:
+        return int(torch.load(ckpt, map_location="cpu", weights_only=True)["global_step"])
+    except Exception:  # noqa: BLE001 - absent (an atomic write never shows a partial file)
+        return -1
+
+
+@needs_tiny
+def test_kill_9_and_resume_gives_bit_identical_weights(tmp_path):
+    cfg = _config(tmp_path, max_steps=14, every=2)
+    run = lambda root, *extra: [*BF, "fit", "--config", str(cfg),  # noqa: E731
+                                "--trainer.default_root_dir", str(root), *extra]
+    a, b = tmp_path / "a", tmp_path / "b"
+    subprocess.run(run(a), env=_env(), check=True, capture_output=True, timeout=300)
+    last_a = a / "checkpoints" / "last.ckpt"
+    assert _step(last_a) == 14
+
+    proc = subprocess.Popen(run(b), env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    last_b = b / "checkpoints" / "last.ckpt"
+    t0 = time.monotonic()
+    while _step(last_b) < 6 and proc.poll() is None and time.monotonic() - t0 < 240:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = _step(last_b)
+    assert 6 <= killed_at < 14
+    assert not list(Path(os.environ.get("TMPDIR", "/tmp")).glob("tmp*last.ckpt*"))
+
+    # --resume finds last.ckpt itself and removes what a killed write left
+    (b / "checkpoints" / ".last.ckpt.partial").write_bytes(b"half a checkpoint")
+    subprocess.run(run(b, "--resume", str(b)), env=_env(), check=True, capture_output=True,
+                   timeout=300)
+    assert _step(last_b) == 14
+    assert not (b / "checkpoints" / ".last.ckpt.partial").exists()
+    assert _weights_hash(last_b) == _weights_hash(last_a)  # net and EMA weights, bit for bit
+    pa = torch.load(a / "planner.pt", weights_only=True)["state_dict"]
+    pb = torch.load(b / "planner.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(pa[k], pb[k]) for k in pa)
+
+
+@needs_tiny
+def test_ddp_two_cpu_ranks_train_validate_and_export(tmp_path):
+    cfg = _config(tmp_path, max_steps=4, every=2)
+    out = tmp_path / "ddp"
+    r = subprocess.run([*BF, "fit", "--config", str(cfg), "--trainer.default_root_dir", str(out),
+                        "--trainer.strategy", "ddp", "--trainer.devices", "2",
+                        "--trainer.accelerator", "cpu", "--trainer.logger", "true"],
+                       env=_env(), capture_output=True, text=True, timeout=400)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "usage" not in r.stderr.lower()
+    assert (out / "lightning_logs" / "version_0" / "planner.pt").exists()
+    ckpt = torch.load(out / "lightning_logs" / "version_0" / "checkpoints" / "last.ckpt",
+                      weights_only=True)
+    assert ckpt["global_step"] == 4
+    gens = ckpt["training_generator"]
+    assert set(gens) == {"rank0", "rank1"} and not torch.equal(gens["rank0"], gens["rank1"])
+    metrics = (out / "lightning_logs" / "version_0" / "metrics.csv").read_text()
+    assert "val/valid_rate" in metrics and "val/unseen/valid_rate" in metrics
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--trainer.max_steps", "-5"], "max_steps"),
+    (["--ckpt_path", "{corrupt}"], "--ckpt_path"),
+    (["--ckpt_path", "{truncated}"], "--ckpt_path"),
+    (["--ckpt_path", "{planner}"], "not a training checkpoint"),
+    (["--resume", "{empty}"], "no last.ckpt"),
+    (["--trainer.default_root_dir", "{afile}/run"], "not writable"),
+    (["--trainer.default_root_dir", "/proc/bf-fit-run"], "not writable"),  # read-only (root too)
+])
+def test_bad_training_inputs_are_one_line(tmp_path, extra, needle):
+    corrupt = tmp_path / "corrupt.ckpt"
+    corrupt.write_bytes(b"not a zip file at all")
+    truncated = tmp_path / "truncated.ckpt"
+    torch.save({"state_dict": {"w": torch.zeros(1000)}}, truncated)
+    truncated.write_bytes(truncated.read_bytes()[:300])
+    (tmp_path / "afile").write_text("a file, not a directory")
+    (tmp_path / "empty").mkdir()
+    subs = {"corrupt": corrupt, "truncated": truncated, "afile": tmp_path / "afile",
+            "planner": ROOT / "fixtures" / "checkpoints" / "pointmass2d-small.pt",
+            "empty": tmp_path / "empty"}
+    args = [a.format(**subs) for a in extra]
+    cfg = _config(tmp_path, max_steps=2, every=1)
+    r = subprocess.run([*BF, "fit", "--config", str(cfg), *(
+        [] if "--trainer.default_root_dir" in args else
+        ["--trainer.default_root_dir", str(tmp_path / "out")]), *args],
+        env=_env(), capture_output=True, text=True, timeout=300)
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2, r.stderr[-1500:]
+    assert "Traceback" not in r.stderr
+    assert err[-1].startswith("bf: error:") and needle in err[-1], err[-3:]
