@@ -3,6 +3,7 @@ format, bf plan on any checkpoint kind."""
 
 from __future__ import annotations
 
+import inspect
 import json
 from pathlib import Path
 
@@ -176,6 +177,11 @@ def test_lightning_checkpoint_with_and_without_the_planner_entry(cls_name, tmp_p
     m.on_save_checkpoint(ck)
     torch.save(ck, tmp_path / "new.ckpt")
     del ck["planner"]
+    # a b70044d checkpoint: the flat hyper-parameters of the old class (the legacy constructor's
+    # signature, which is that class's) instead of the training module's space + settings
+    kw = dict(ema_decay=0.9, val_steps=3, **NET2D)
+    ck["hyper_parameters"] = {k: kw.get(k, p.default)
+                              for k, p in inspect.signature(cls).parameters.items() if k != "seed"}
     torch.save(ck, tmp_path / "old.ckpt")
     a, b = planners.load(tmp_path / "new.ckpt"), planners.load(tmp_path / "old.ckpt")
     assert a.settings == b.settings == m.planner().settings and a.space == b.space
