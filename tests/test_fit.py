@@ -1,4 +1,5 @@
-"""`bf fit`: every YAML under configs/ validates, fast_dev_run per config, errors, overwrite, resume."""
+"""`bf fit`: every YAML under configs/ validates, fast_dev_run per config, errors, overwrite,
+resume."""
 
 from pathlib import Path
 
@@ -25,7 +26,8 @@ def _runner(path: Path):
 
 LIGHTNING = [p for p in YAMLS if _is_lightning_config(p)]
 OWN = [p for p in LIGHTNING if p.parent.name == "configs" and p.name.startswith("pointmass2d")]
-needs_tiny = pytest.mark.skipif(not (TINY / "manifest.json").exists(), reason="tiny fixture missing")
+needs_tiny = pytest.mark.skipif(not (TINY / "manifest.json").exists(),
+                                reason="tiny fixture missing")
 
 
 def test_the_three_configs_exist():
@@ -72,11 +74,13 @@ def _dev_args(path, tmp_path):
             "--trainer.devices", "1", "--trainer.num_nodes", "1", "--trainer.strategy", "auto",
             "--trainer.default_root_dir", str(tmp_path), "--trainer.logger.init_args.save_dir",
             str(tmp_path), "--data.path", str(TINY), "--data.val_train_tasks", "2",
-            "--data.val_unseen_tasks", "2", "--data.num_workers", "0", "--model.val_candidates", "4",
+            "--data.val_unseen_tasks", "2", "--data.num_workers", "0",
+            "--model.val_candidates", "4",
             "--model.val_steps", "1"]
 
 
-BASELINES = [ROOT / "configs" / "baselines" / f"{n}.yaml" for n in ("flowmp", "mpd", "bridgeflow-no-canon")]
+BASELINES = [ROOT / "configs" / "baselines" / f"{n}.yaml"
+             for n in ("flowmp", "mpd", "bridgeflow-no-canon")]
 
 
 @needs_tiny
@@ -99,7 +103,8 @@ def test_unknown_key_is_one_line_error(capsys):
     from cli.main import main
 
     with pytest.raises(SystemExit) as e:
-        main(["fit", "--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--model.sigmaa", "1",
+        main(["fit", "--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"),
+              "--model.sigmaa", "1",
               "--print_config"])
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
@@ -110,7 +115,8 @@ def test_bad_value_is_one_line_error(capsys):
     from cli.main import main
 
     with pytest.raises(SystemExit) as e:
-        main(["fit", "--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--model.ot", "nope",
+        main(["fit", "--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"),
+              "--model.ot", "nope",
               "--data.path", str(TINY), "--trainer.fast_dev_run", "true"])
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()

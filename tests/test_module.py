@@ -15,12 +15,14 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
 NET = dict(base_width=8, map_features=4, map_width=8, cond_dim=16)
 
-pytestmark = pytest.mark.skipif(not (TINY / "manifest.json").exists(), reason="tiny fixture missing")
+pytestmark = pytest.mark.skipif(not (TINY / "manifest.json").exists(),
+                                reason="tiny fixture missing")
 
 
 @pytest.fixture(scope="module")
 def dm():
-    d = PlannerDataModule(str(TINY), tasks_per_batch=4, trajectories_per_task=6, batches_per_epoch=2,
+    d = PlannerDataModule(str(TINY), tasks_per_batch=4, trajectories_per_task=6,
+                          batches_per_epoch=2,
                           val_train_tasks=2, val_unseen_tasks=2)
     d.setup("fit")
     return d
@@ -58,7 +60,8 @@ def _flow(module, batch, seed=0):
 
 
 def test_context_ot_lowers_cost_and_global_lower_still(batch):
-    fbs = {ot: _flow(BridgeFlowModule(ot=ot, reflect=False, **NET), batch) for ot in ("none", "context", "global")}
+    fbs = {ot: _flow(BridgeFlowModule(ot=ot, reflect=False, **NET), batch)
+           for ot in ("none", "context", "global")}
     none, ctx, glob = fbs["none"], fbs["context"], fbs["global"]
     assert ctx["group_size"] == 6 and glob["group_size"] == 24
     assert none["ot_cost_after"] == pytest.approx(none["ot_cost_before"])
@@ -141,8 +144,10 @@ def test_pin_endpoints_plans_hit_start_and_goal(dm):
     vb = next(iter(dm.val_dataloader()))
     eps = torch.randn(len(vb["scenes"]), 3, 64, 2, generator=torch.Generator().manual_seed(0))
     x = m.planner().plan(vb["start"], vb["goal"], vb["scenes"], eps, 2)
-    torch.testing.assert_close(x[:, :, 0], vb["start"][:, None].expand_as(x[:, :, 0]), rtol=0, atol=1e-12)
-    torch.testing.assert_close(x[:, :, -1], vb["goal"][:, None].expand_as(x[:, :, -1]), rtol=0, atol=1e-12)
+    torch.testing.assert_close(x[:, :, 0], vb["start"][:, None].expand_as(x[:, :, 0]), rtol=0,
+                               atol=1e-12)
+    torch.testing.assert_close(x[:, :, -1], vb["goal"][:, None].expand_as(x[:, :, -1]), rtol=0,
+                               atol=1e-12)
 
 
 def test_gaussian_prior_trains_and_plans(batch, dm):
@@ -151,15 +156,18 @@ def test_gaussian_prior_trains_and_plans(batch, dm):
     # plain flow matching: x0 = eps inside, the ends in-painted (canonical start and goal), so
     # x_t's ends are the task's ends and the interior is not a bridge
     torch.testing.assert_close(fb["xt"][..., 0, :], torch.zeros_like(fb["xt"][..., 0, :]))
-    torch.testing.assert_close(fb["xt"][..., -1, 0], fb["framed"].cond[:, None].expand_as(fb["xt"][..., -1, 0]))
+    end = fb["xt"][..., -1, 0]
+    torch.testing.assert_close(end, fb["framed"].cond[:, None].expand_as(end))
     assert fb["xt"][..., 1:-1, 1].abs().max() > 0.5
     vb = next(iter(dm.val_dataloader()))
     eps = torch.randn(len(vb["scenes"]), 2, 64, 2, generator=torch.Generator().manual_seed(0))
     assert torch.isfinite(m.planner().plan(vb["start"], vb["goal"], vb["scenes"], eps, 2)).all()
 
 
-@pytest.mark.parametrize("kw, msg", [({"ot": "x"}, "ot must be"), ({"prior": "x"}, "prior must be"),
-                                     ({"p_drop": 2.0}, "p_drop"), ({"ema_decay": 1.0}, "ema_decay")])
+@pytest.mark.parametrize("kw, msg", [({"ot": "x"}, "ot must be"),
+                                     ({"prior": "x"}, "prior must be"),
+                                     ({"p_drop": 2.0}, "p_drop"),
+                                     ({"ema_decay": 1.0}, "ema_decay")])
 def test_bad_hparams(kw, msg):
     with pytest.raises(ValueError, match=msg):
         BridgeFlowModule(**kw)
