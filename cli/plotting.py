@@ -80,3 +80,71 @@ def draw_scene_tasks(path, scene, starts, goals, trajectories, *, title: str = "
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def draw_flow_steps(path, fs, *, margin: float = 0.01) -> Path:
+    """The paper's Fig. 3 for one task: the flow's state after each Euler step in the world frame
+    (top row) and in the task's canonical frame (bottom row); valid final candidates in colour,
+    invalid ones in grey.
+
+    Parameters
+    ----------
+    path : PNG file to write
+    fs : :class:`bflightning.evaluation.figure.FlowSteps`
+        (:func:`bflightning.evaluation.figure.flow_steps`)
+    margin : float, obstacles are drawn where the signed distance is below it
+    """
+    # matplotlib: an optional dependency, imported only when a figure is drawn
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    S = len(fs.world) - 1
+    valid = fs.valid
+    fig, axes = plt.subplots(2, S + 1, figsize=(2.2 * (S + 1), 4.6), dpi=110, squeeze=False)
+    rows = (
+        (fs.world, fs.sdf_world, fs.extent_world, fs.ends_world),
+        (fs.canon, fs.sdf_canon, fs.extent_canon, fs.ends_canon),
+    )
+    for row, (states, sdf, ext, ends) in enumerate(rows):
+        for k in range(S + 1):
+            ax = axes[row, k]
+            ax.imshow(
+                sdf < margin,
+                origin="lower",
+                extent=ext,
+                cmap="Greys",
+                vmin=0,
+                vmax=1.6,
+                interpolation="nearest",
+            )
+            for x, ok in zip(states[k], valid, strict=True):
+                ax.plot(
+                    x[:, 0],
+                    x[:, 1],
+                    color="#e8a500" if ok else "0.45",
+                    lw=0.7 if ok else 0.4,
+                    alpha=0.9 if ok else 0.5,
+                    zorder=3 if ok else 2,
+                )
+            ax.plot(*ends[0], "o", color="tab:green", ms=4, zorder=4)
+            ax.plot(*ends[1], "*", color="tab:red", ms=6, zorder=4)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_aspect("equal")
+            ax.set_xlim(ext[0], ext[1])
+            ax.set_ylim(ext[2], ext[3])
+            if row == 0:
+                ax.set_title(f"t = {k / S:.2f}", fontsize=8)
+        axes[row, 0].set_ylabel("world frame" if row == 0 else "canonical frame", fontsize=8)
+    fig.suptitle(
+        f"{fs.name}: {S} Euler steps, {int(valid.sum())}/{len(valid)} valid (orange)",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -210,13 +210,14 @@ def evaluate(
 
     from bflightning.evaluation import (
         SPLITS,
-        draw_flow_steps,
         evaluate_planner,
         make_tasks,
         markdown_table,
     )
+    from bflightning.evaluation.figure import flow_steps
     from bflightning.planners import load
     from bflightning.scenes.planar.data import load_dataset
+    from cli.plotting import draw_flow_steps
 
     torch.set_num_threads(threads)
     split_list = [s.strip() for s in splits.split(",") if s.strip()]
@@ -261,16 +262,16 @@ def evaluate(
     if figure:
         first = planners[0]
         ts = task_sets[split_list[0]]
-        png = draw_flow_steps(
+        fs = flow_steps(
             first,
             ts.scenes[0],
             ts.starts[0],
             ts.goals[0],
-            figure,
             steps=max(steps or [5]),
             candidates=candidates,
             seed=seed,
         )
+        png = draw_flow_steps(figure, fs)
         click.echo(f"wrote {png}", err=True)
     if as_json:
         click.echo(json.dumps(json_safe(rows)))

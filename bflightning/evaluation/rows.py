@@ -1,0 +1,152 @@
+"""Plan every evaluation task at every step count and aggregate the metrics into table rows
+(one row per method, step count and split; see :mod:`bflightning.evaluation`)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from bflightning.evaluation.repair import repair
+from bflightning.evaluation.stats import bootstrap_ci
+from bflightning.evaluation.tasks import EvalTasks, task_noise
+from bfref import metrics
+
+__all__ = ["ROW_KEYS", "evaluate_planner"]
+
+#: Keys every JSON row carries (rates in percent); ``*_ci`` keys hold ``[low, high]``.
+ROW_KEYS = (
+    "method",
+    "steps",
+    "split",
+    "success_rate",
+    "valid_rate",
+    "collision_intensity",
+    "path_length",
+    "diversity",
+    "time_s",
+)
+
+
+def evaluate_planner(
+    planner,
+    tasks: EvalTasks,
+    *,
+    steps: Sequence[int] = (2, 3, 4, 5),
+    candidates: int = 40,
+    seed: int = 0,
+    n_boot: int = 1000,
+    progress: bool = True,
+    margin: float = metrics.DEFAULT_MARGIN,
+    planner_kwargs: dict | None = None,
+    repair_steps: int = 0,
+):
+    """Plan every task at every step count and aggregate the metrics into table rows.
+
+    Parameters
+    ----------
+    planner : Planner (:func:`bflightning.planners.load`)
+    tasks : EvalTasks
+    steps : sequence of int >= 1
+    candidates : int, K per task (default 40)
+    seed : int, seeds the noise (:func:`task_noise`) and the bootstrap
+    n_boot : int, bootstrap resamples
+    progress : bool, a tqdm bar on stderr
+    margin : float, the point mass's radius
+    planner_kwargs : dict, settings overrides (``planner.with_settings(**planner_kwargs)``,
+        e.g. ``omega``)
+    repair_steps : int >= 0, default 0; when > 0, also report rows ``"<name>+repair"`` for the same
+        candidates after :func:`repair` (their ``time_s`` includes planning and repair); the pure
+        planner's rows are unchanged
+
+    Returns
+    -------
+    list of dict, one per step count (and one more per step count with repair), with
+    :data:`ROW_KEYS` (rates in percent) plus ``success_rate_ci``, ``valid_rate_ci``,
+    ``collision_intensity_ci`` ([low, high]), ``tasks``, ``scenes``, ``candidates``
+    """
+    steps = [int(s) for s in steps]
+    if not steps or min(steps) < 1:
+        raise ValueError(f"steps must be a non-empty list of integers >= 1, got {steps}")
+    T = len(tasks.starts)
+    N = int(planner.n_waypoints)
+    if planner_kwargs:
+        planner = planner.with_settings(**planner_kwargs)
+    variants = [(s, False) for s in steps] + [(s, True) for s in steps if int(repair_steps) > 0]
+    per = {v: [] for v in variants}
+    times = {v: [] for v in variants}
+    bar = tqdm(
+        total=T * len(steps),
+        desc=f"{planner.name} {tasks.split}",
+        unit="plan",
+        disable=not progress,
+        leave=False,
+    )
+    for s in steps:  # warm-up, untimed: the first call of a torch model pays one-off costs
+        planner.plan(
+            torch.as_tensor(tasks.starts[:1], dtype=torch.float64),
+            torch.as_tensor(tasks.goals[:1], dtype=torch.float64),
+            [tasks.scenes[0]],
+            task_noise(seed, 0, candidates, N),
+            s,
+        )
+    for i in range(T):
+        start = torch.as_tensor(tasks.starts[i : i + 1], dtype=torch.float64)
+        goal = torch.as_tensor(tasks.goals[i : i + 1], dtype=torch.float64)
+        eps = task_noise(seed, i, candidates, N)
+        for s in steps:
+            t0 = time.perf_counter()
+            x = planner.plan(start, goal, [tasks.scenes[i]], eps, s)
+            t_plan = time.perf_counter() - t0
+            outs = [(False, x, t_plan)]
+            if int(repair_steps) > 0:
+                t1 = time.perf_counter()
+                xr = repair(
+                    x, start, goal, [tasks.scenes[i]], steps=int(repair_steps), margin=margin
+                )
+                outs.append((True, xr, t_plan + time.perf_counter() - t1))
+            for fixed, xx, dt in outs:
+                times[(s, fixed)].append(dt)
+                per[(s, fixed)].append(
+                    metrics.evaluate(
+                        xx[0].double().cpu().numpy(),
+                        tasks.scenes[i],
+                        margin=margin,
+                        start=tasks.starts[i],
+                        goal=tasks.goals[i],
+                    )
+                )
+            bar.update(1)
+    bar.close()
+    rows = []
+    for s, fixed in variants:
+        res = per[(s, fixed)]
+        summ = metrics.summarize(res)
+        rng = np.random.default_rng([int(seed), 7, s])
+
+        def ci(vals, scale, rng=rng):
+            return [scale * c for c in bootstrap_ci(vals, rng=rng, n_boot=n_boot)]
+
+        rows.append(
+            {
+                "method": planner.name + ("+repair" if fixed else ""),
+                "steps": s,
+                "split": tasks.split,
+                "success_rate": 100.0 * summ.success_rate,
+                "valid_rate": 100.0 * summ.valid_rate,
+                "collision_intensity": summ.collision_intensity,
+                "path_length": summ.path_length,
+                "diversity": summ.diversity,
+                "time_s": float(np.mean(times[(s, fixed)])),
+                "success_rate_ci": ci([float(r.success) for r in res], 100.0),
+                "valid_rate_ci": ci([r.valid_rate for r in res], 100.0),
+                "collision_intensity_ci": ci([r.collision_intensity for r in res], 1.0),
+                "tasks": T,
+                "scenes": int(len(np.unique(tasks.scene_index))),
+                "candidates": int(candidates),
+            }
+        )
+    return rows
