@@ -35,8 +35,9 @@ def bench(n: int, seed: int) -> dict:
     import pybullet as pb
 
     from bflightning.franka.collision import FrankaCollisionChecker, PybulletOracle
+    from bflightning.franka.ik import IKSolver, sample_region_point
     from bflightning.franka.robot import load_panda, pybullet_link_frames, urdf_path
-    from bflightning.franka.scene import REGIONS, IKSolver, default_scene, sample_region_point
+    from bflightning.franka.scene import REGIONS, default_scene
 
     rng = np.random.default_rng(seed)
     robot = load_panda()

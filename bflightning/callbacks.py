@@ -17,12 +17,10 @@ from bfref.scene import Scene2D
 
 __all__ = ["EquivarianceCheckCallback"]
 
-DEFAULT_SCENES = Path(__file__).resolve().parents[1] / "fixtures" / "scenes"
-
 
 def _load_scenes(scenes) -> list[Scene2D]:
-    if scenes is None:
-        scenes = sorted(DEFAULT_SCENES.glob("*.json"))
+    if scenes is None or isinstance(scenes, str | Path | Scene2D):
+        scenes = [scenes] if scenes is not None else []
     out = []
     for s in scenes:
         if isinstance(s, Scene2D):
@@ -47,7 +45,8 @@ class EquivarianceCheckCallback(Callback):
 
     Parameters
     ----------
-    scenes : sequence of Scene2D, scene JSON paths or folders, optional; default fixtures/scenes/
+    scenes : sequence of Scene2D, scene JSON paths or folders (required: the library reads no
+        repository path; e.g. ``["fixtures/scenes"]`` from a checkout)
     transforms, candidates, steps, omega, reference_tasks : see
         :func:`bflightning.equivariance.check_equivariance` (defaults kept small: a few seconds)
     dtypes : network dtypes to check, default ("float64", "float32")
@@ -58,7 +57,7 @@ class EquivarianceCheckCallback(Callback):
 
     def __init__(
         self,
-        scenes: Sequence | None = None,
+        scenes: Sequence,
         *,
         transforms: int = 2,
         candidates: int = 2,

@@ -55,7 +55,7 @@ class FCLChecker2D:
         *,
         wall_thickness: float = DEFAULT_WALL_THICKNESS,
     ):
-        import fcl
+        import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
 
         margin = float(margin)
         if not (np.isfinite(margin) and margin > 0):

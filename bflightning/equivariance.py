@@ -34,7 +34,9 @@ from bflightning import canon, cfg, prior, sampler
 from bflightning.planners import FlowPlanner, FlowSettings, Planner
 from bflightning.scene import MAP_CHANNELS, canonical_map, sample_canonical_map
 from bflightning.tasks import PlanarSpace
+from bfref import sampler as ref_sampler
 from bfref.scene import Scene2D
+from bfref.testing import random_se2
 
 __all__ = [
     "TOLERANCES",
@@ -337,9 +339,6 @@ def check_equivariance(
     -------
     EquivarianceReport
     """
-    from bfref import sampler as ref_sampler
-    from bfref.testing import random_se2
-
     if not isinstance(planner, Planner):
         planner = as_planner(planner, channels=channels)
     if planner.method != "flow" or planner.space.kind != "planar":

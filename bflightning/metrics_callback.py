@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from lightning.pytorch.callbacks import Callback
 
+from bflightning.scenes.planar.data import load_dataset
 from bfref import metrics
 
 __all__ = ["PlanningMetricsCallback"]
@@ -68,8 +69,6 @@ class PlanningMetricsCallback(Callback):
         if self._tasks is not None:
             return self._tasks
         if self.dataset is not None:
-            from bflightning.scenes.planar.data import load_dataset
-
             d = load_dataset(self.dataset)
             split = np.asarray(d.scene_split)[np.asarray(d.scene_index)]
             idx = np.flatnonzero(split == self.split)[: self.n_tasks]

@@ -162,9 +162,7 @@ class SE2:
         return cls(float(T.cos), float(T.sin), (float(T.translation[0]), float(T.translation[1])))
 
     def to_bfref(self):
-        from bfref.se2 import SE2 as RefSE2
-
-        return RefSE2(self.cos, self.sin, self.translation)
+        return _ref.SE2(self.cos, self.sin, self.translation)
 
     @property
     def theta(self) -> float:

@@ -8,7 +8,7 @@ import numpy as np
 
 
 def _axes(ax, scene):
-    import matplotlib.patches as mpatches
+    import matplotlib.patches as mpatches  # optional heavy dependency: loaded only when drawing
 
     cx, cy, hw, hh, ang = scene.workspace
     ws = mpatches.Rectangle((-hw, -hh), 2 * hw, 2 * hh, fill=False, lw=1.5, ec="k")
@@ -24,6 +24,7 @@ def _axes(ax, scene):
 
 
 def _place(ax, patch, x, y, angle):
+    # optional heavy dependency: loaded only when drawing
     import matplotlib.transforms as mtransforms
 
     patch.set_transform(mtransforms.Affine2D().rotate(angle).translate(x, y) + ax.transData)
@@ -32,10 +33,10 @@ def _place(ax, patch, x, y, angle):
 
 def draw_plan(path, scene, trajectories, valid, start, goal, *, title: str = "") -> Path:
     """Draw candidates ``(K, N, 2)`` on the scene: valid in colour, invalid in black."""
-    import matplotlib
+    import matplotlib  # optional heavy dependency: loaded only when drawing
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # optional heavy dependency: loaded only when drawing
 
     fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
     _axes(ax, scene)
@@ -59,10 +60,10 @@ def draw_plan(path, scene, trajectories, valid, start, goal, *, title: str = "")
 def draw_scene_tasks(path, scene, starts, goals, trajectories, *, title: str = "") -> Path:
     """Draw a scene with its tasks' expert trajectories ``(T, K, N, 2)``, one colour per task,
     starts as circles and goals as stars (world frame)."""
-    import matplotlib
+    import matplotlib  # optional heavy dependency: loaded only when drawing
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # optional heavy dependency: loaded only when drawing
 
     fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
     _axes(ax, scene)
@@ -94,11 +95,10 @@ def draw_flow_steps(path, fs, *, margin: float = 0.01) -> Path:
         (:func:`bflightning.evaluation.figure.flow_steps`)
     margin : float, obstacles are drawn where the signed distance is below it
     """
-    # matplotlib: an optional dependency, imported only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # optional heavy dependency: loaded only when drawing
 
     S = len(fs.world) - 1
     valid = fs.valid

@@ -5,16 +5,15 @@ import numpy as np
 import pytest
 
 from bflightning.franka.collision import FrankaCollisionChecker
+from bflightning.franka.ik import IKSolver, sample_task
 from bflightning.franka.robot import load_panda
 from bflightning.franka.scene import (
     REGIONS,
-    IKSolver,
     TabletopScene,
     canonical_map,
     default_scene,
     random_scene,
     same_box_set,
-    sample_task,
 )
 from bfref import joint
 

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bflightning.franka.robot import LINKS, Panda, load_panda
+from bflightning.franka.robot import LINKS, Panda, load_panda, urdf_path
 
 __all__ = [
     "COLLISION_LINKS",
@@ -139,7 +139,7 @@ def link_meshes(robot: Panda | None = None, *, hull: bool = True) -> dict:
     -------
     dict link name -> (vertices (V, 3) float array, faces (F, 3) int array), link frame
     """
-    import trimesh
+    import trimesh  # optional heavy dependency: loaded when meshes are read
 
     robot = robot or load_panda()
     out = {}
@@ -156,7 +156,7 @@ def link_meshes(robot: Panda | None = None, *, hull: bool = True) -> dict:
 
 
 def _fcl_geometry(vertices, faces, hull: bool):
-    import fcl
+    import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
 
     if hull:
         flat = np.hstack([np.full((len(faces), 1), 3), faces]).ravel()
@@ -170,7 +170,7 @@ def _fcl_geometry(vertices, faces, hull: bool):
 
 def _box_object(box):
     """FCL box of a row ``[cx, cy, cz, hx, hy, hz, yaw]`` (world frame)."""
-    import fcl
+    import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
 
     cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in box)
     c, s = np.cos(yaw), np.sin(yaw)
@@ -206,7 +206,7 @@ class FrankaCollisionChecker:
         hull: bool = True,
         self_collision: bool = True,
     ):
-        import fcl
+        import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
 
         if not (np.isfinite(margin) and margin >= 0):
             raise ValueError(f"margin must be a finite number >= 0, got {margin}")
@@ -276,13 +276,13 @@ class FrankaCollisionChecker:
 
     @staticmethod
     def _collide(a, b) -> bool:
-        import fcl
+        import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
 
         return fcl.collide(a, b, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
 
     @staticmethod
     def _min_distance_to(obj, others) -> float:
-        import fcl
+        import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
 
         d = np.inf
         for o in others:
@@ -290,7 +290,7 @@ class FrankaCollisionChecker:
         return d
 
     def _env_collides(self) -> bool:
-        import fcl
+        import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
 
         self._arm.update()
         self._arm_no_link1.update()
@@ -325,7 +325,7 @@ class FrankaCollisionChecker:
         return False
 
     def _self_collides(self) -> bool:
-        import fcl
+        import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
 
         for left, right in self._self_groups:
             left.update()
@@ -370,7 +370,7 @@ class FrankaCollisionChecker:
     def scene_distance(self, q) -> np.ndarray:
         """Smallest distance between the moving links and the table or obstacles (metres;
         0 or negative when touching), ``(...,)`` for ``q`` of shape ``(..., 7)``."""
-        import fcl
+        import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
 
         q = np.asarray(q, dtype=np.float64)
         flat = q.reshape(-1, 7)
@@ -421,9 +421,7 @@ class PybulletOracle:
     """
 
     def __init__(self, scene=None, *, robot: Panda | None = None, remove_margin: bool = True):
-        import pybullet as pb
-
-        from bflightning.franka.robot import urdf_path
+        import pybullet as pb  # optional heavy dependency: loaded only for IK, rendering, oracles
 
         self.robot = robot or load_panda()
         self._pb = pb

@@ -32,6 +32,7 @@ from bflightning.franka import joint
 from bflightning.franka.scene import canonical_map, default_scene
 from bflightning.planners import FlowPlanner, FlowSettings, Planner
 from bflightning.tasks import JointSpace
+from bfref.joint import shift_q1
 
 __all__ = ["check", "EquivarianceResult", "F64_TOL", "F32_TOL"]
 
@@ -164,6 +165,4 @@ def check(
 
 def joint_shift(q, alpha: float) -> np.ndarray:
     """``q`` with ``q1 + alpha`` (:func:`bfref.joint.shift_q1`), as a float64 array."""
-    from bfref.joint import shift_q1
-
     return np.asarray(shift_q1(np.asarray(q, dtype=np.float64), alpha), dtype=np.float64)

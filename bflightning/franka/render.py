@@ -57,7 +57,7 @@ def render_trajectory(
     -------
     image : (height, width, 3) uint8 array
     """
-    import pybullet as pb
+    import pybullet as pb  # optional heavy dependency: loaded only for IK, rendering, oracles
 
     robot = robot or load_panda()
     q = check_configuration(robot, q, "trajectory")
@@ -128,7 +128,7 @@ def render_trajectory(
 
 def save_png(image: np.ndarray, path) -> Path:
     """Write an ``(H, W, 3)`` uint8 image as PNG (Pillow); returns the path."""
-    from PIL import Image
+    from PIL import Image  # optional dependency (Pillow): loaded only to write a PNG
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -64,7 +64,7 @@ EE_LINK = "panda_grasptarget"
 
 def urdf_path() -> Path:
     """Path of the Panda URDF shipped in ``pybullet_data`` (nothing is downloaded)."""
-    import pybullet_data
+    import pybullet_data  # optional heavy dependency: loaded only to locate the URDF
 
     path = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
     if not path.exists():
@@ -285,7 +285,7 @@ def pybullet_link_frames(q, *, finger: float = DEFAULT_FINGER, client=None) -> n
     Each configuration costs 7 + 2 ``resetJointState`` calls and one ``getLinkStates`` call
     (``computeForwardKinematics=True``; positions are ``worldLinkFramePosition``, the URDF frame).
     """
-    import pybullet as pb
+    import pybullet as pb  # optional heavy dependency: loaded only for IK, rendering, oracles
 
     own = client is None
     if own:

@@ -15,33 +15,30 @@ Per row: valid rate and success rate (means over tasks) with 95% percentile boot
 over tasks (:func:`bflightning.evaluation.bootstrap_ci`, seeded) and the median planning time
 per task (K candidates, one batched call).
 
-Command line::
-
-    OMP_NUM_THREADS=1 python -m bflightning.franka.table --data data/franka-small \\
-        --planner bridgeflow=runs/.../franka-planner.pt@2,10 --planner mpd=...@15 \\
-        --candidates 16 --out runs/franka-table/eval
+Command line: ``bf evaluate --data <franka dataset> --checkpoint name=path ... --steps 2,10
+--split train,unseen,seen`` (``train`` is ``in-dist``); the library returns the rows and never
+prints.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 
+from bflightning.evaluation import bootstrap_ci
+from bflightning.franka.datamodule import validation_split
 from bflightning.franka.evaluation import evaluate_planner
 from bflightning.planners import load
+from bflightning.scenes.franka.data import load_dataset
 
-__all__ = ["task_sets", "summarize_rows", "evaluate_table", "markdown", "main"]
+__all__ = ["task_sets", "summarize_rows", "evaluate_table", "markdown"]
 
 
 def task_sets(data, *, val_train_tasks: int = 6, seed: int = 0, seen: bool = False) -> dict:
     """``{"in-dist": held-out A-start task indices, "unseen": B/C/D-start task indices}``, plus
     ``"seen"`` (the A-start training tasks) when ``seen``."""
-    from bflightning.franka.datamodule import validation_split
-    from bflightning.scenes.franka.data import load_dataset
-
     d = load_dataset(data)
     train, held, _ = validation_split(d.split, val_train_tasks, 0, seed)
     sets = {"in-dist": held.tolist(), "unseen": np.flatnonzero(d.split == "eval").tolist()}
@@ -52,8 +49,6 @@ def task_sets(data, *, val_train_tasks: int = 6, seed: int = 0, seen: bool = Fal
 
 def summarize_rows(rows, *, n_boot: int = 1000, seed: int = 0) -> dict:
     """Means, 95% bootstrap intervals over tasks and the median time of per-task rows."""
-    from bflightning.evaluation import bootstrap_ci
-
     out = {"tasks": len(rows)}
     for k in ("valid_rate", "success"):
         v = np.array([r[k] for r in rows], dtype=np.float64)
@@ -124,40 +119,3 @@ def markdown(table) -> str:
         lines.append(f"| {m} | {s} | " + " | ".join(cells) + f" | {t:.0f} |")
     return "\n".join(lines)
 
-
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--planner", action="append", required=True, help="name=path@s1,s2")
-    ap.add_argument("--candidates", type=int, default=16)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--n-boot", type=int, default=1000)
-    ap.add_argument("--out", default=None)
-    ap.add_argument("--seen", action="store_true", help="also score the A-start training tasks")
-    a = ap.parse_args(argv)
-    planners = []
-    for spec in a.planner:
-        name, sep, rest = spec.partition("=")
-        path, at, steps = rest.rpartition("@")
-        if not sep or not at or not name:
-            raise ValueError(f"--planner must look like name=path@2,10, got {spec!r}")
-        planners.append((name, path, [int(s) for s in steps.split(",")]))
-    sets = task_sets(a.data, seed=a.seed, seen=a.seen)
-    table = evaluate_table(
-        planners,
-        a.data,
-        candidates=a.candidates,
-        seed=a.seed,
-        n_boot=a.n_boot,
-        sets=sets,
-        out=a.out,
-    )
-    for row in table:
-        print(json.dumps(row))
-    if a.out is not None:
-        Path(a.out, "table.json").write_text(json.dumps(table))
-    print(markdown(table))
-
-
-if __name__ == "__main__":
-    main()

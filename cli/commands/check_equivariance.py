@@ -6,6 +6,14 @@ import json
 from pathlib import Path
 
 import click
+import torch
+
+from bflightning.equivariance import Check, as_planner
+from bflightning.equivariance import check_equivariance as run_check
+from bflightning.franka.equivariance import check as franka_check
+from bflightning.nets import FrankaNet, PlannerNet
+from bflightning.planners import load
+from bfref.scene import Scene2D
 
 from cli.options import SEED, FiniteFloat
 
@@ -32,14 +40,7 @@ def _scene_paths(scenes) -> list[Path]:
 def _load_planner(checkpoint, seed):
     """The 2D planner: from a checkpoint, or a random PlannerNet (reproducible from ``seed``)
     planned as a bare field (:func:`bflightning.equivariance.as_planner`)."""
-    import torch
-
-    from bflightning.equivariance import as_planner
-    from bflightning.planners import load
-
     if checkpoint is None:
-        from bflightning.nets import PlannerNet
-
         # a random network, reproducible from --seed without touching the caller's RNG state
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
@@ -66,18 +67,10 @@ def _refuse(path, planner, kind) -> None:
 def _franka_checks(checkpoint, seed):
     """The Franka rows: plan(turned scene, q1-shifted task) == q1-shift(plan(task)), per dtype, and
     identical canonical maps (error 0 when equal, inf otherwise)."""
-    import torch
-
-    from bflightning.equivariance import Check
-    from bflightning.franka.equivariance import check as franka_check
-    from bflightning.planners import load
-
     if checkpoint:
         planner = load(checkpoint)
         _refuse(checkpoint, planner, "joint")
     else:
-        from bflightning.nets import FrankaNet
-
         with torch.random.fork_rng():
             torch.manual_seed(seed)
             planner = FrankaNet()
@@ -185,11 +178,6 @@ def check_equivariance(
     weights, with the network in float64 and float32. Exits with status 1 naming every check
     above its tolerance.
     """
-    import torch
-
-    from bflightning.equivariance import check_equivariance as run_check
-    from bfref.scene import Scene2D
-
     scene_list = [Scene2D.load(p) for p in _scene_paths(scenes)]
     planner = _load_planner(checkpoint, seed)
     # Small batches: one thread avoids OpenMP spinning on a shared CPU (measured on 2 busy cores:

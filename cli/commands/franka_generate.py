@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from bflightning.scenes.franka import data as franka_data
 from cli.commands.generate import generation_options, run_generation
 
 
@@ -23,6 +24,4 @@ def franka_generate(config_path, out, workers, shard, no_progress, as_json):
     written atomically; rerunning the same command resumes (shards are verified against the
     manifest's sha256 before reuse). One run at a time per output directory.
     """
-    from bflightning.scenes.franka import data  # imported when run: `bf --help` stays light
-
-    run_generation(data, config_path, out, workers, shard, no_progress, as_json)
+    run_generation(franka_data, config_path, out, workers, shard, no_progress, as_json)

@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import click
+import numpy as np
+
+from bflightning.franka.ik import sample_task
+from bflightning.franka.render import render_trajectory, save_png, straight_line
+from bflightning.franka.scene import TabletopScene, default_scene
 
 
 def load_trajectory(path):
     """``(N, 7)`` configurations from a .npz: key ``q``, else the only array; a ``(K, N, 7)``
     array gives its first candidate."""
-    import numpy as np
-
     try:
         data = np.load(path)
     except FileNotFoundError:
@@ -66,14 +72,6 @@ def franka_render(
     traj_path, scene_path, start_region, goal_region, seed, poses, width, height, out
 ):
     """Render a Panda trajectory: a few arm poses and the end-effector path."""
-    import json
-    from pathlib import Path
-
-    import numpy as np
-
-    from bflightning.franka.render import render_trajectory, save_png, straight_line
-    from bflightning.franka.scene import TabletopScene, default_scene, sample_task
-
     if scene_path is None:
         scene = default_scene()
     else:

@@ -11,6 +11,8 @@ from dataclasses import asdict
 
 import click
 
+from bflightning.scenes.planar import data as planar_data
+
 
 def parse_shard(value: str):
     """``"i/n"`` -> ``(i, n)`` with ``0 <= i < n``; a one-line ValueError otherwise."""
@@ -147,6 +149,4 @@ def generate(config_path, out, workers, shard, no_progress, as_json):
     one is regenerated). manifest.json is written once every shard of the config is present.
     One run at a time per output directory (a lock file holds the pid).
     """
-    from bflightning.scenes.planar import data  # imported when run: `bf --help` stays light
-
-    run_generation(data, config_path, out, workers, shard, no_progress, as_json)
+    run_generation(planar_data, config_path, out, workers, shard, no_progress, as_json)

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import click
+import numpy as np
 
+from bflightning.scenes.planar.data import load_dataset
 from cli.options import check_output_file
+from cli.plotting import draw_scene_tasks
 
 
 @click.command("show-scene")
@@ -39,14 +42,8 @@ from cli.options import check_output_file
 )
 def show_scene(data_dir, scene_index, max_tasks, out):
     """Draw scene INDEX of a dataset with the expert trajectories of its first tasks."""
-    import numpy as np
-
     out = out or f"out/show-scene/scene-{scene_index}.png"
     check_output_file(out, "--out")  # before any work
-
-    from bflightning.scenes.planar.data import load_dataset
-    from cli.plotting import draw_scene_tasks
-
     ds = load_dataset(data_dir)
     if scene_index >= len(ds.scenes):
         raise ValueError(

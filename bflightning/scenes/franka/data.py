@@ -38,13 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from bflightning.franka.collision import FrankaCollisionChecker
-from bflightning.franka.scene import (
-    IKSolver,
-    TabletopScene,
-    default_scene,
-    random_scene,
-    sample_task,
-)
+from bflightning.franka.ik import IKSolver, sample_task
+from bflightning.franka.scene import TabletopScene, default_scene, random_scene
 from bflightning.scenes import dataset, shards
 from bflightning.scenes.config import check_integer, check_number
 from bflightning.scenes.dataset import seed31

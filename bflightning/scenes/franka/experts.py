@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bflightning.franka.scene import check_task
+from bflightning.franka.ik import check_task
 from bflightning.scenes import experts
 
 __all__ = [

@@ -1,0 +1,216 @@
+"""IK tasks on the Panda's tabletop scene: a gripper-down IK solver (pybullet), random region
+targets, and start/goal pairs that are within the joint limits and collision-free.
+
+Frames: world = the robot's base frame (:mod:`bflightning.franka.scene`); configurations are
+``(7,)`` joint angles in radians.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from bflightning.franka.collision import FrankaCollisionChecker
+from bflightning.franka.robot import (
+    DOF,
+    EE_LINK,
+    LINKS,
+    Panda,
+    check_configuration,
+    load_panda,
+    urdf_path,
+)
+from bflightning.franka.scene import TabletopScene
+
+__all__ = [
+    "Task",
+    "IKSolver",
+    "gripper_down_quaternion",
+    "sample_region_point",
+    "sample_task",
+    "check_task",
+]
+
+
+def gripper_down_quaternion(yaw: float) -> np.ndarray:
+    """Quaternion ``(x, y, z, w)`` of ``Rz(yaw) Rx(pi)``: the gripper pointing straight down,
+    turned by ``yaw`` about the vertical."""
+    return np.array([np.cos(yaw / 2), np.sin(yaw / 2), 0.0, 0.0])
+
+
+def sample_region_point(scene: TabletopScene, region: str, rng: np.random.Generator) -> np.ndarray:
+    """A uniform random IK target ``(x, y, z)`` over a region's footprint, world frame."""
+    centre = scene.region_centre(region)
+    az = scene.region_azimuth(region)
+    u, v = rng.uniform(-scene.region_half, scene.region_half, size=2)
+    c, s = np.cos(az), np.sin(az)
+    z = rng.uniform(*scene.target_height)
+    return np.array([centre[0] + c * u - s * v, centre[1] + s * u + c * v, z])
+
+
+class IKSolver:
+    """pybullet (DIRECT) inverse kinematics of the Panda's gripper, checked with the NumPy FK.
+
+    Parameters
+    ----------
+    robot : Panda, default :func:`load_panda`
+    pos_tol : float, default 1e-3; accepted position error (metres) of the NumPy FK
+    rot_tol : float, default 1e-2; accepted orientation error (radians)
+    restarts : int, default 20; random seeds tried per target
+    """
+
+    def __init__(
+        self,
+        robot: Panda | None = None,
+        *,
+        pos_tol: float = 1e-3,
+        rot_tol: float = 1e-2,
+        restarts: int = 20,
+    ):
+        import pybullet as pb  # optional heavy dependency: loaded only for IK, rendering, oracles
+
+        self.robot = robot or load_panda()
+        self.pos_tol, self.rot_tol, self.restarts = float(pos_tol), float(rot_tol), int(restarts)
+        self._pb = pb
+        self._client = pb.connect(pb.DIRECT)
+        self._body = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=self._client)
+        self._ee = LINKS.index(EE_LINK) - 1
+        for f in (9, 10):
+            pb.resetJointState(self._body, f, self.robot.finger, physicsClientId=self._client)
+
+    def close(self):
+        if self._client is not None:
+            self._pb.disconnect(self._client)
+            self._client = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def solve(self, position, yaw: float, rng: np.random.Generator, *, checker=None):
+        """A configuration reaching ``position`` with the gripper down at ``yaw``, or None.
+
+        Parameters
+        ----------
+        position : (3,) float array, world frame (the grasp target between the fingertips)
+        yaw : float, radians
+        rng : numpy Generator, draws the IK seeds
+        checker : FrankaCollisionChecker or None; when given, colliding solutions are rejected
+
+        Returns
+        -------
+        q : (7,) float array within the joint limits, or None when no seed converged
+        """
+        pb, cid, body = self._pb, self._client, self._body
+        lo, hi = self.robot.limits
+        lo9 = list(lo) + [0.0, 0.0]
+        hi9 = list(hi) + [0.04, 0.04]
+        ranges = list(np.asarray(hi9) - np.asarray(lo9))
+        target_R = np.array(pb.getMatrixFromQuaternion(gripper_down_quaternion(yaw))).reshape(3, 3)
+        orn = list(gripper_down_quaternion(yaw))
+        for attempt in range(self.restarts):
+            seed = rng.uniform(lo, hi)
+            if attempt == 0:  # first try from a comfortable elbow-up posture facing the target
+                seed = np.array(
+                    [np.arctan2(position[1], position[0]), 0.3, 0.0, -2.0, 0.0, 2.3, 0.785]
+                )
+                seed = np.clip(seed, lo, hi)
+            for k in range(DOF):
+                pb.resetJointState(body, k, float(seed[k]), physicsClientId=cid)
+            rest = list(seed) + [self.robot.finger] * 2
+            for _ in range(3):
+                sol = pb.calculateInverseKinematics(
+                    body,
+                    self._ee,
+                    list(map(float, position)),
+                    orn,
+                    lowerLimits=lo9,
+                    upperLimits=hi9,
+                    jointRanges=ranges,
+                    restPoses=rest,
+                    maxNumIterations=200,
+                    residualThreshold=1e-6,
+                    physicsClientId=cid,
+                )
+                q = np.asarray(sol[:DOF])
+                for k in range(DOF):
+                    pb.resetJointState(body, k, float(q[k]), physicsClientId=cid)
+            if not self.robot.within_limits(q):
+                continue
+            T = self.robot.ee_pose(q[None])[0]
+            if np.linalg.norm(T[:3, 3] - position) > self.pos_tol:
+                continue
+            cos_err = (np.trace(T[:3, :3].T @ target_R) - 1.0) / 2.0
+            if np.arccos(np.clip(cos_err, -1.0, 1.0)) > self.rot_tol:
+                continue
+            if checker is not None and checker.in_collision(q[None])[0]:
+                continue
+            return q
+        return None
+
+
+class Task(NamedTuple):
+    """A start and a goal configuration with the targets they reach.
+
+    Fields
+    ------
+    q_start, q_goal : (7,) float arrays, radians
+    p_start, p_goal : (3,) float arrays, world frame, the IK targets
+    start_region, goal_region : str
+    """
+
+    q_start: np.ndarray
+    q_goal: np.ndarray
+    p_start: np.ndarray
+    p_goal: np.ndarray
+    start_region: str
+    goal_region: str
+
+
+def sample_task(
+    scene: TabletopScene,
+    start_region: str,
+    goal_region: str,
+    rng: np.random.Generator,
+    *,
+    checker=None,
+    solver: IKSolver | None = None,
+    max_targets: int = 10,
+) -> Task:
+    """A task between two regions: IK (gripper down, yaw = the target's azimuth) at a random
+    point of each region, both solutions within limits and collision-free.
+
+    Raises ``ValueError`` ("unreachable IK target") when no target of a region could be solved
+    in ``max_targets`` draws.
+    """
+    if start_region == goal_region:
+        raise ValueError(f"start and goal region are both {start_region!r}")
+    checker = checker or FrankaCollisionChecker(scene)
+    solver = solver or IKSolver(checker.robot)
+    out = []
+    for region in (start_region, goal_region):
+        for _ in range(max_targets):
+            p = sample_region_point(scene, region, rng)
+            q = solver.solve(p, float(np.arctan2(p[1], p[0])), rng, checker=checker)
+            if q is not None:
+                out.append((q, p))
+                break
+        else:
+            raise ValueError(
+                f"unreachable IK target: no collision-free gripper-down configuration "
+                f"found for region {region} in {max_targets} targets"
+            )
+    (qs, ps), (qg, pg) = out
+    return Task(qs, qg, ps, pg, start_region, goal_region)
+
+
+def check_task(robot: Panda, checker, q_start, q_goal) -> None:
+    """One-line ``ValueError`` for a wrong number of joints, a configuration outside the joint
+    limits, or a start/goal in collision."""
+    for name, q in (("start", q_start), ("goal", q_goal)):
+        q = check_configuration(robot, q, name)
+        if checker.in_collision(q.reshape(1, DOF))[0]:
+            raise ValueError(f"{name} configuration {np.round(q, 3).tolist()} is in collision")
