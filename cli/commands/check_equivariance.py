@@ -14,7 +14,6 @@ from bflightning.franka.equivariance import check as franka_check
 from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.planners import load
 from bfref.scene import Scene2D
-
 from cli.options import SEED, FiniteFloat
 
 DEFAULT_SCENES = Path(__file__).resolve().parents[2] / "fixtures" / "scenes"
