@@ -13,14 +13,17 @@ from pathlib import Path
 from lightning.pytorch.callbacks import Callback
 
 from bflightning.equivariance import as_planner, check_equivariance
+from bflightning.scenes.planar.scenes import bundled_scenes
 from bfref.scene import Scene2D
 
 __all__ = ["EquivarianceCheckCallback"]
 
 
 def _load_scenes(scenes) -> list[Scene2D]:
-    if scenes is None or isinstance(scenes, str | Path | Scene2D):
-        scenes = [scenes] if scenes is not None else []
+    if scenes is None:
+        return bundled_scenes()
+    if isinstance(scenes, str | Path | Scene2D):
+        scenes = [scenes]
     out = []
     for s in scenes:
         if isinstance(s, Scene2D):
@@ -45,8 +48,8 @@ class EquivarianceCheckCallback(Callback):
 
     Parameters
     ----------
-    scenes : sequence of Scene2D, scene JSON paths or folders (required: the library reads no
-        repository path; e.g. ``["fixtures/scenes"]`` from a checkout)
+    scenes : sequence of Scene2D, scene JSON paths or folders, optional; default the scenes
+        shipped with the package (:func:`bflightning.scenes.planar.scenes.bundled_scenes`)
     transforms, candidates, steps, omega, reference_tasks : see
         :func:`bflightning.equivariance.check_equivariance` (defaults kept small: a few seconds)
     dtypes : network dtypes to check, default ("float64", "float32")
@@ -57,7 +60,7 @@ class EquivarianceCheckCallback(Callback):
 
     def __init__(
         self,
-        scenes: Sequence,
+        scenes: Sequence | None = None,
         *,
         transforms: int = 2,
         candidates: int = 2,

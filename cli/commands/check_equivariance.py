@@ -13,16 +13,15 @@ from bflightning.equivariance import check_equivariance as run_check
 from bflightning.franka.equivariance import check as franka_check
 from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.planners import load
+from bflightning.scenes.planar.scenes import BUNDLED_SCENES
 from bfref.scene import Scene2D
 from cli.options import SEED, FiniteFloat
-
-DEFAULT_SCENES = Path(__file__).resolve().parents[2] / "fixtures" / "scenes"
 
 
 def _scene_paths(scenes) -> list[Path]:
     """Scene JSON files from ``--scenes`` (files or folders of ``*.json``), default the bundled."""
     paths = []
-    for p in scenes or (str(DEFAULT_SCENES),):
+    for p in scenes or (str(BUNDLED_SCENES),):
         p = Path(p)
         if p.is_dir():
             found = sorted(p.glob("*.json"))
@@ -93,7 +92,7 @@ def _franka_checks(checkpoint, seed):
     "--scenes",
     multiple=True,
     type=click.Path(),
-    help="Scene JSON file or folder of them (repeatable); default fixtures/scenes/.",
+    help="Scene JSON file or folder of them (repeatable); default the bundled demo scene.",
 )
 @click.option(
     "--transforms",

@@ -10,15 +10,32 @@ Tasks of a scene come from ``np.random.default_rng([seed, family, i, 1, attempt]
 a goal drawn uniformly in the workspace, rounded to float32 (so stored float32 trajectories end
 exactly on them), both free with ``margin`` according to the FCL checker, at least
 ``min_distance`` apart.
+
+The bundled scenes (:func:`bundled_scenes`, package data in ``bundled/``) are the demo scene of the
+README, shipped with the package so that the equivariance checks need no repository checkout.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 
 from bfref.scene import Scene2D
 
-__all__ = ["FAMILIES", "generate_scene", "occupied_fraction", "sample_task", "check_task"]
+__all__ = [
+    "FAMILIES",
+    "BUNDLED_SCENES",
+    "bundled_scenes",
+    "generate_scene",
+    "occupied_fraction",
+    "sample_task",
+    "check_task",
+]
+
+#: folder of the scene JSON files shipped with the package (written by
+#: ``fixtures/make_demo_scene.py``, identical to ``fixtures/scenes/``)
+BUNDLED_SCENES = Path(__file__).resolve().parent / "bundled"
 
 #: split name -> family code mixed into the seed
 FAMILIES = {"train": 0, "unseen": 1}
@@ -34,6 +51,18 @@ def occupied_fraction(scene: Scene2D, resolution: int = 128) -> float:
     """Fraction of the [-1, 1]^2 workspace inside an obstacle (grid of cell centres, margin 0)."""
     sd = scene.signed_distance(_grid(resolution))
     return float(np.mean(sd < 0.0))
+
+
+def bundled_scenes() -> list[Scene2D]:
+    """The scenes shipped with the package (:data:`BUNDLED_SCENES`, ``*.json`` in name order),
+    world frame.
+
+    Examples
+    --------
+    >>> [len(s.circles) for s in bundled_scenes()]
+    [7]
+    """
+    return [Scene2D.load(p) for p in sorted(BUNDLED_SCENES.glob("*.json"))]
 
 
 def generate_scene(
