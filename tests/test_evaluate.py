@@ -378,7 +378,8 @@ def test_bf_evaluate_unguided_mpd_prior_from_one_checkpoint(tmp_path, capsys):
 
 
 def test_bf_evaluate_franka_rows_on_the_tiny_fixture(capsys):
-    """A Franka dataset switches bf evaluate to the joint-space rows (bflightning.franka.table)."""
+    """A Franka dataset switches bf evaluate to the joint-space rows
+    (bflightning.evaluation.franka)."""
     from cli.main import main
 
     ck = ROOT / "fixtures" / "checkpoints" / "franka-small.pt"

@@ -10,12 +10,12 @@ import pytest
 import torch
 
 from bflightning import planners
+from bflightning.evaluation.franka import evaluate_planner
 from bflightning.franka import joint
 from bflightning.franka.datamodule import (
     franka_canonical_maps,
     franka_world_maps,
 )
-from bflightning.franka.evaluation import evaluate_planner
 from bflightning.nets import FrankaNet
 from bflightning.planners import DiffusionPlanner, DiffusionSettings, FlowPlanner, FlowSettings
 from bflightning.planners.diffusion import guide
@@ -281,7 +281,7 @@ def test_diffusion_module_round_trips_through_a_lightning_checkpoint(tmp_path):
 
 
 def test_table_task_sets_and_summary_on_the_tiny_fixture(tmp_path):
-    from bflightning.franka.table import evaluate_table, markdown, task_sets
+    from bflightning.evaluation.franka import evaluate_table, markdown, task_sets
     from bflightning.scenes.franka.data import load_dataset
 
     d = load_dataset(TINY)

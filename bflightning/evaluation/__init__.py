@@ -6,7 +6,10 @@ One module per concern:
 - :mod:`~bflightning.evaluation.stats`: bootstrap intervals and the order of candidates;
 - :mod:`~bflightning.evaluation.rows`: planning every task and aggregating the table rows;
 - :mod:`~bflightning.evaluation.repair`: the cheap gradient repair of near-valid candidates;
-- :mod:`~bflightning.evaluation.report`: the rows as a markdown table.
+- :mod:`~bflightning.evaluation.report`: the rows as a markdown table;
+- :mod:`~bflightning.evaluation.franka`: the Panda's joint-space rows and its comparison table
+  (imported on its own: ``from bflightning.evaluation.franka import evaluate_table``);
+- :mod:`~bflightning.evaluation.figure`: the states of the paper's Fig. 3.
 
 Three task splits, all drawn from a :class:`bflightning.scenes.planar.data.Dataset2D`:
 

@@ -41,9 +41,9 @@ def _is_franka(data) -> bool:
 
 
 def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json):
-    """The Franka rows (:mod:`bflightning.franka.table`): valid rate and success with 95%
+    """The Franka rows (:mod:`bflightning.evaluation.franka`): valid rate and success with 95%
     bootstrap intervals, median time per task, in joint space (joint-limit violations invalid)."""
-    from bflightning.franka.table import evaluate_table, markdown, task_sets
+    from bflightning.evaluation.franka import evaluate_table, markdown, task_sets
 
     bad = [s for s in split_list if s not in FRANKA_SPLITS]
     if bad or not split_list:

@@ -1,15 +1,18 @@
-"""The Franka comparison (docs/results.md, section 5): saved planners on one task protocol.
+"""Evaluation of saved Panda planners on dataset tasks, in joint space (docs/results.md, sec. 5).
 
-Every planner is scored by :func:`bflightning.franka.evaluation.evaluate_planner` on the same
-tasks in
-the same order with the same noise (one ``torch.Generator`` seeded with ``seed``, K candidates
-per task), so methods differ only in their weights and sampler:
+:func:`evaluate_planner` plans and scores tasks one by one (joint-space metrics,
+:func:`bflightning.franka.metrics.evaluate`); :func:`evaluate_table` runs it for several planners
+on one protocol and summarises the rows.
+
+Every planner is scored by :func:`evaluate_planner` on the same tasks in the same order with
+the same noise (one ``torch.Generator`` seeded with ``seed``, K candidates per task), so methods
+differ only in their weights and sampler:
 
 - ``in-dist``: the training-split tasks (start in A) that the DataModule held out of training
   (:func:`bflightning.franka.datamodule.validation_split` with the config's ``val_train_tasks``
   and ``seed``); the dataset has no A-start evaluation tasks;
 - ``unseen``: every evaluation task (start in B, C or D: the zero-shot transfer);
-- ``seen`` (optional, ``--seen``): the A-start tasks the planners were trained on.
+- ``seen`` (optional, ``seen=True``): the A-start tasks the planners were trained on.
 
 Per row: valid rate and success rate (means over tasks) with 95% percentile bootstrap intervals
 over tasks (:func:`bflightning.evaluation.bootstrap_ci`, seeded) and the median planning time
@@ -23,17 +26,103 @@ prints.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
-from bflightning.evaluation import bootstrap_ci
+from bflightning.evaluation.stats import bootstrap_ci
+from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.datamodule import validation_split
-from bflightning.franka.evaluation import evaluate_planner
+from bflightning.franka.metrics import evaluate
 from bflightning.planners import load
 from bflightning.scenes.franka.data import load_dataset
 
-__all__ = ["task_sets", "summarize_rows", "evaluate_table", "markdown"]
+__all__ = ["evaluate_planner", "task_sets", "summarize_rows", "evaluate_table", "markdown"]
+
+
+def evaluate_planner(
+    checkpoint,
+    data,
+    *,
+    tasks_per_pair: int = 2,
+    candidates: int = 16,
+    seed: int = 0,
+    margin: float = 0.0,
+    pairs=None,
+    steps: int | None = None,
+    task_indices=None,
+) -> list[dict]:
+    """Plan and score dataset tasks with a saved planner, per task (joint-space metrics).
+
+    Parameters
+    ----------
+    checkpoint : path of any Panda planner file :func:`bflightning.planners.load` reads, or a
+        loaded :class:`~bflightning.planners.Planner`
+    data : path of a Franka dataset (:func:`bflightning.scenes.franka.data.load_dataset`)
+    tasks_per_pair : int, the first tasks of each region pair (in dataset order)
+    candidates : int, K; seed : int, seeds the noise (``torch.Generator``)
+    margin : float, clearance of the collision checker (metres), default 0
+    pairs : list of str like "AB", default every pair of the dataset
+    steps : int or None, Euler (flow) or DDIM (diffusion) steps; None: the planner's stored steps
+    task_indices : sequence of int or None, dataset task indices to plan (in this order) instead
+        of ``tasks_per_pair`` / ``pairs``
+
+    Returns
+    -------
+    list of dict (``pair``, ``split``, ``task_id``, ``index``, ``valid_rate``, ``success``,
+    ``collision_intensity``, ``time_s``: wall time of planning the K candidates), one per task.
+    """
+    planner = checkpoint if hasattr(checkpoint, "plan") else load(checkpoint)
+    if planner.space.kind != "joint":
+        raise ValueError(f"{checkpoint} is a {planner.space.kind} planner, not a Panda planner")
+    d = load_dataset(data)
+    pair = np.char.add(d.start_region.astype(str), d.goal_region.astype(str))
+    if task_indices is not None:
+        idx = np.asarray(task_indices, dtype=int).reshape(-1)
+        if idx.size and (idx.min() < 0 or idx.max() >= len(pair)):
+            raise ValueError(f"task_indices must lie in [0, {len(pair)}), got {idx.tolist()}")
+    else:
+        want = sorted(set(pair.tolist())) if pairs is None else list(pairs)
+        idx = np.concatenate(
+            [np.flatnonzero(pair == p)[: int(tasks_per_pair)] for p in want]
+        ).astype(int)
+    maps = planner.space.maps([d.scenes[int(s)] for s in d.scene_index[idx]], d.starts[idx])
+    checkers = {}
+    g = torch.Generator().manual_seed(int(seed))
+    rows = []
+    for j, i in enumerate(idx):
+        eps = torch.randn(
+            1, int(candidates), planner.n_waypoints, planner.d, generator=g, dtype=torch.float64
+        )
+        t0 = time.perf_counter()
+        x = planner.plan(
+            torch.from_numpy(d.starts[i][None]),
+            torch.from_numpy(d.goals[i][None]),
+            None,
+            eps,
+            steps,
+            maps=maps[j : j + 1],
+        )[0].numpy()
+        elapsed = time.perf_counter() - t0
+        s = int(d.scene_index[i])
+        if s not in checkers:
+            checkers[s] = FrankaCollisionChecker(d.scenes[s], margin=float(margin))
+        m = evaluate(x, checkers[s], start=d.starts[i], goal=d.goals[i])
+        rows.append(
+            {
+                "pair": str(pair[i]),
+                "split": str(d.split[i]),
+                "task_id": int(d.task_id[i]),
+                "index": int(i),
+                "valid_rate": m.valid_rate,
+                "success": float(m.success),
+                "collision_intensity": m.collision_intensity,
+                "time_s": float(elapsed),
+            }
+        )
+    return rows
 
 
 def task_sets(data, *, val_train_tasks: int = 6, seed: int = 0, seen: bool = False) -> dict:
@@ -118,4 +207,3 @@ def markdown(table) -> str:
         t = next(r for r in rs[::-1] if r)["time_ms_median"]
         lines.append(f"| {m} | {s} | " + " | ".join(cells) + f" | {t:.0f} |")
     return "\n".join(lines)
-
