@@ -85,7 +85,58 @@ def evaluate_planner(
         disable=not progress,
         leave=False,
     )
-    for s in steps:  # warm-up, untimed: the first call of a torch model pays one-off costs
+    _warm_up(planner, tasks, steps, seed=seed, candidates=candidates)
+    for i in range(T):
+        for s, fixed, result, dt in _plan_task(
+            planner, tasks, i, steps, task_noise(seed, i, candidates, N),
+            repair_steps=int(repair_steps), margin=margin, on_plan=lambda: bar.update(1),
+        ):
+            per[(s, fixed)].append(result)
+            times[(s, fixed)].append(dt)
+    bar.close()
+    return [
+        _row(planner.name + ("+repair" if fixed else ""), s, tasks, per[(s, fixed)],
+             times[(s, fixed)], seed=seed, n_boot=n_boot, candidates=candidates)
+        for s, fixed in variants
+    ]
+
+
+def _plan_task(planner, tasks: EvalTasks, i: int, steps, eps, *, repair_steps: int, margin: float,
+               on_plan):
+    """Plan task ``i`` at every step count (and repair the candidates when ``repair_steps``).
+
+    Returns a list of ``(steps, repaired, bfref.metrics result, seconds)``; ``on_plan()`` is
+    called after each step count (the progress bar).
+    """
+    start = torch.as_tensor(tasks.starts[i : i + 1], dtype=torch.float64)
+    goal = torch.as_tensor(tasks.goals[i : i + 1], dtype=torch.float64)
+    out = []
+    for s in steps:
+        t0 = time.perf_counter()
+        x = planner.plan(start, goal, [tasks.scenes[i]], eps, s)
+        t_plan = time.perf_counter() - t0
+        outs = [(False, x, t_plan)]
+        if repair_steps > 0:
+            t1 = time.perf_counter()
+            xr = repair(x, start, goal, [tasks.scenes[i]], steps=repair_steps, margin=margin)
+            outs.append((True, xr, t_plan + time.perf_counter() - t1))
+        for fixed, xx, dt in outs:
+            result = metrics.evaluate(
+                xx[0].double().cpu().numpy(),
+                tasks.scenes[i],
+                margin=margin,
+                start=tasks.starts[i],
+                goal=tasks.goals[i],
+            )
+            out.append((s, fixed, result, dt))
+        on_plan()
+    return out
+
+
+def _warm_up(planner, tasks: EvalTasks, steps, *, seed: int, candidates: int) -> None:
+    """One untimed plan per step count: the first call of a torch model pays one-off costs."""
+    N = int(planner.n_waypoints)
+    for s in steps:
         planner.plan(
             torch.as_tensor(tasks.starts[:1], dtype=torch.float64),
             torch.as_tensor(tasks.goals[:1], dtype=torch.float64),
@@ -93,60 +144,32 @@ def evaluate_planner(
             task_noise(seed, 0, candidates, N),
             s,
         )
-    for i in range(T):
-        start = torch.as_tensor(tasks.starts[i : i + 1], dtype=torch.float64)
-        goal = torch.as_tensor(tasks.goals[i : i + 1], dtype=torch.float64)
-        eps = task_noise(seed, i, candidates, N)
-        for s in steps:
-            t0 = time.perf_counter()
-            x = planner.plan(start, goal, [tasks.scenes[i]], eps, s)
-            t_plan = time.perf_counter() - t0
-            outs = [(False, x, t_plan)]
-            if int(repair_steps) > 0:
-                t1 = time.perf_counter()
-                xr = repair(
-                    x, start, goal, [tasks.scenes[i]], steps=int(repair_steps), margin=margin
-                )
-                outs.append((True, xr, t_plan + time.perf_counter() - t1))
-            for fixed, xx, dt in outs:
-                times[(s, fixed)].append(dt)
-                per[(s, fixed)].append(
-                    metrics.evaluate(
-                        xx[0].double().cpu().numpy(),
-                        tasks.scenes[i],
-                        margin=margin,
-                        start=tasks.starts[i],
-                        goal=tasks.goals[i],
-                    )
-                )
-            bar.update(1)
-    bar.close()
-    rows = []
-    for s, fixed in variants:
-        res = per[(s, fixed)]
-        summ = metrics.summarize(res)
-        rng = np.random.default_rng([int(seed), 7, s])
 
-        def ci(vals, scale, rng=rng):
-            return [scale * c for c in bootstrap_ci(vals, rng=rng, n_boot=n_boot)]
 
-        rows.append(
-            {
-                "method": planner.name + ("+repair" if fixed else ""),
-                "steps": s,
-                "split": tasks.split,
-                "success_rate": 100.0 * summ.success_rate,
-                "valid_rate": 100.0 * summ.valid_rate,
-                "collision_intensity": summ.collision_intensity,
-                "path_length": summ.path_length,
-                "diversity": summ.diversity,
-                "time_s": float(np.mean(times[(s, fixed)])),
-                "success_rate_ci": ci([float(r.success) for r in res], 100.0),
-                "valid_rate_ci": ci([r.valid_rate for r in res], 100.0),
-                "collision_intensity_ci": ci([r.collision_intensity for r in res], 1.0),
-                "tasks": T,
-                "scenes": int(len(np.unique(tasks.scene_index))),
-                "candidates": int(candidates),
-            }
-        )
-    return rows
+def _row(name: str, s: int, tasks: EvalTasks, res, times, *, seed: int, n_boot: int,
+         candidates: int) -> dict:
+    """One table row: the metrics of ``res`` (one :func:`bfref.metrics.evaluate` result per
+    task) summarised, with bootstrap intervals seeded by ``(seed, 7, s)``."""
+    summ = metrics.summarize(res)
+    rng = np.random.default_rng([int(seed), 7, s])
+
+    def ci(vals, scale):
+        return [scale * c for c in bootstrap_ci(vals, rng=rng, n_boot=n_boot)]
+
+    return {
+        "method": name,
+        "steps": s,
+        "split": tasks.split,
+        "success_rate": 100.0 * summ.success_rate,
+        "valid_rate": 100.0 * summ.valid_rate,
+        "collision_intensity": summ.collision_intensity,
+        "path_length": summ.path_length,
+        "diversity": summ.diversity,
+        "time_s": float(np.mean(times)),
+        "success_rate_ci": ci([float(r.success) for r in res], 100.0),
+        "valid_rate_ci": ci([r.valid_rate for r in res], 100.0),
+        "collision_intensity_ci": ci([r.collision_intensity for r in res], 1.0),
+        "tasks": len(tasks.starts),
+        "scenes": int(len(np.unique(tasks.scene_index))),
+        "candidates": int(candidates),
+    }
