@@ -25,6 +25,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -289,6 +290,87 @@ def as_planner(net, *, channels: Sequence[str] | None = None) -> Planner:
     return FlowPlanner(space, net, settings, name="network")
 
 
+class _Drawn(NamedTuple):
+    """The random tasks of one check and their moved copies (world frame)."""
+
+    scenes: list
+    moved_scenes: list
+    Ts: list
+    s: np.ndarray
+    g: np.ndarray
+    st: torch.Tensor
+    gt: torch.Tensor
+    mst: torch.Tensor
+    mgt: torch.Tensor
+    eps: torch.Tensor
+    maps: torch.Tensor
+    maps_moved: torch.Tensor
+
+
+def _check_batch(planner, nets, drawn, lo: int, hi: int, *, sigma, steps, omega, t_probe,
+                 reference_tasks, ref_map, note) -> None:
+    """The velocity, plan and torch-vs-bfref checks of tasks ``lo:hi`` (``note(name, dtype,
+    error)`` keeps each check's largest error)."""
+    Ts, c = drawn.Ts, slice(lo, hi)
+    Tc = Ts[c]
+
+    def T_apply(x, rotate_only=False, Tc=Tc):  # per-task transform of (b, ...) arrays
+        x = np.asarray(x)
+        return np.stack(
+            [(T.rotate(x[i]) if rotate_only else T.apply(x[i])) for i, T in enumerate(Tc)]
+        )
+
+    sc_c, mv_c = drawn.scenes[c], drawn.moved_scenes[c]
+    st_c, gt_c, ms_c, mg_c = drawn.st[c], drawn.gt[c], drawn.mst[c], drawn.mgt[c]
+    eps_c, maps_c, maps_moved_c = drawn.eps[c], drawn.maps[c], drawn.maps_moved[c]
+    x_probe = canon.decanonicalize(
+        prior.bridge_from_noise(
+            torch.zeros(st_c.shape[0], 1, 2, dtype=torch.float64),
+            canon.goal_canon(st_c, gt_c)[:, None, :],
+            eps_c,
+            sigma,
+        ),
+        st_c,
+        gt_c,
+    )
+    x_probe_moved = torch.as_tensor(T_apply(x_probe.numpy()))
+    for dt, net_d in nets.items():
+        dtype = next(net_d.parameters()).dtype
+        f = net_d.field
+        planner_d = dataclasses.replace(planner, net=net_d)
+        for name, om in (("unguided", None), ("guided", omega)):
+            v = _world_velocity(f, x_probe, st_c, gt_c, maps_c, t_probe, om, dtype)
+            v_moved = _world_velocity(
+                f, x_probe_moved, ms_c, mg_c, maps_moved_c, t_probe, om, dtype
+            )
+            note(
+                f"velocity_{name}", dt, np.abs(v_moved.numpy() - T_apply(v.numpy(), True)).max()
+            )
+        plans = {}
+        for name, om in (("unguided", None), ("guided", omega)):
+            p = planner_d.with_settings(omega=om)
+            a = p.plan(st_c, gt_c, sc_c, eps_c, maps=maps_c)
+            b = p.plan(ms_c, mg_c, mv_c, eps_c, maps=maps_moved_c)
+            plans[name] = a
+            note(f"plan_{name}", dt, np.abs(b.numpy() - T_apply(a.numpy())).max())
+        ref_field = sampler.bfref_field_from_torch(f, dtype=dtype, null_map=maps_c[0].numpy())
+        note("torch_vs_bfref", dt, 0.0)
+        for i in range(max(0, min(int(reference_tasks) - lo, st_c.shape[0]))):
+            j = lo + i
+            r = ref_sampler.plan(
+                ref_field,
+                drawn.s[j],
+                drawn.g[j],
+                drawn.eps[j].numpy(),
+                sigma=sigma,
+                steps=steps,
+                omega=omega,
+                scene=drawn.scenes[j],
+                map_fn=ref_map,
+            )
+            note("torch_vs_bfref", dt, np.abs(r - plans["guided"][i].numpy()).max())
+
+
 def check_equivariance(
     planner,
     scenes: Sequence[Scene2D],
@@ -395,84 +477,22 @@ def check_equivariance(
     if "float32" in dtypes:
         add("canonical_map", "float32", (maps_moved.float() - maps.float()).abs().max())
 
-    nets = {
-        dt: copy.deepcopy(net)
-        .to("cpu", {"float64": torch.float64, "float32": torch.float32}[dt])
-        .eval()
-        for dt in dtypes
-    }
+    torch_dtypes = {"float64": torch.float64, "float32": torch.float32}
+    nets = {dt: copy.deepcopy(net).to("cpu", torch_dtypes[dt]).eval() for dt in dtypes}
     errors: dict[tuple[str, str], float] = {}
 
     def note(name, dt, err):
         errors[(name, dt)] = max(errors.get((name, dt), 0.0), float(err))
 
     ref_map = bfref_map_fn(channels, size=size, resolution=res)
+    drawn = _Drawn(task_scenes, moved_scenes, Ts, s, g, st, gt, mst, mgt, eps, maps, maps_moved)
     for lo in range(0, B, batch_size):
-        c = slice(lo, min(lo + batch_size, B))
-        Tc = Ts[c]
-
-        def T_apply(x, rotate_only=False, Tc=Tc):  # per-task transform of (b, ...) arrays
-            x = np.asarray(x)
-            return np.stack(
-                [(T.rotate(x[i]) if rotate_only else T.apply(x[i])) for i, T in enumerate(Tc)]
-            )
-
-        sc_c, mv_c = task_scenes[c], moved_scenes[c]
-        st_c, gt_c, ms_c, mg_c, eps_c = st[c], gt[c], mst[c], mgt[c], eps[c]
-        maps_c, maps_moved_c = maps[c], maps_moved[c]
-        x_probe = canon.decanonicalize(
-            prior.bridge_from_noise(
-                torch.zeros(st_c.shape[0], 1, 2, dtype=torch.float64),
-                canon.goal_canon(st_c, gt_c)[:, None, :],
-                eps_c,
-                sigma,
-            ),
-            st_c,
-            gt_c,
-        )
-        x_probe_moved = torch.as_tensor(T_apply(x_probe.numpy()))
-        for dt, net_d in nets.items():
-            dtype = next(net_d.parameters()).dtype
-            f = net_d.field
-            planner_d = dataclasses.replace(planner, net=net_d)
-            for name, om in (("unguided", None), ("guided", omega)):
-                v = _world_velocity(f, x_probe, st_c, gt_c, maps_c, t_probe, om, dtype)
-                v_moved = _world_velocity(
-                    f, x_probe_moved, ms_c, mg_c, maps_moved_c, t_probe, om, dtype
-                )
-                note(
-                    f"velocity_{name}", dt, np.abs(v_moved.numpy() - T_apply(v.numpy(), True)).max()
-                )
-            plans = {}
-            for name, om in (("unguided", None), ("guided", omega)):
-                p = planner_d.with_settings(omega=om)
-                a = p.plan(st_c, gt_c, sc_c, eps_c, maps=maps_c)
-                b = p.plan(ms_c, mg_c, mv_c, eps_c, maps=maps_moved_c)
-                plans[name] = a
-                note(f"plan_{name}", dt, np.abs(b.numpy() - T_apply(a.numpy())).max())
-            ref_field = sampler.bfref_field_from_torch(f, dtype=dtype, null_map=maps_c[0].numpy())
-            note("torch_vs_bfref", dt, 0.0)
-            for i in range(max(0, min(int(reference_tasks) - lo, st_c.shape[0]))):
-                j = lo + i
-                r = ref_sampler.plan(
-                    ref_field,
-                    s[j],
-                    g[j],
-                    eps[j].numpy(),
-                    sigma=sigma,
-                    steps=steps,
-                    omega=omega,
-                    scene=task_scenes[j],
-                    map_fn=ref_map,
-                )
-                note("torch_vs_bfref", dt, np.abs(r - plans["guided"][i].numpy()).max())
+        _check_batch(planner, nets, drawn, lo, min(lo + batch_size, B), sigma=sigma, steps=steps,
+                     omega=omega, t_probe=t_probe, reference_tasks=reference_tasks,
+                     ref_map=ref_map, note=note)
+    names = ("velocity_unguided", "velocity_guided", "plan_unguided", "plan_guided",
+             "torch_vs_bfref")
     for dt in dtypes:
-        for name in (
-            "velocity_unguided",
-            "velocity_guided",
-            "plan_unguided",
-            "plan_guided",
-            "torch_vs_bfref",
-        ):
+        for name in names:
             add(name, dt, errors[(name, dt)])
     return report
