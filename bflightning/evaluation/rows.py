@@ -13,6 +13,7 @@ from tqdm import tqdm
 from bflightning.evaluation.repair import repair
 from bflightning.evaluation.stats import bootstrap_ci
 from bflightning.evaluation.tasks import EvalTasks, task_noise
+from bflightning.refine import refine
 from bfref import metrics
 
 __all__ = ["ROW_KEYS", "evaluate_planner"]
@@ -43,6 +44,7 @@ def evaluate_planner(
     margin: float = metrics.DEFAULT_MARGIN,
     planner_kwargs: dict | None = None,
     repair_steps: int = 0,
+    refine_iterations: int = 0,
 ):
     """Plan every task at every step count and aggregate the metrics into table rows.
 
@@ -61,10 +63,14 @@ def evaluate_planner(
     repair_steps : int >= 0, default 0; when > 0, also report rows ``"<name>+repair"`` for the same
         candidates after :func:`repair` (their ``time_s`` includes planning and repair); the pure
         planner's rows are unchanged
+    refine_iterations : int >= 0, default 0; when > 0, also report rows ``"<name>+refine"`` for
+        the same candidates after :func:`bflightning.refine.refine` with at most this many
+        iterations (its other settings at their defaults, ``margin`` as given); ``time_s``
+        includes planning and refinement; the pure planner's rows are unchanged
 
     Returns
     -------
-    list of dict, one per step count (and one more per step count with repair), with
+    list of dict, one per step count (and one more per step count with repair or refine), with
     :data:`ROW_KEYS` (rates in percent) plus ``success_rate_ci``, ``valid_rate_ci``,
     ``collision_intensity_ci`` ([low, high]), ``tasks``, ``scenes``, ``candidates``
     """
@@ -75,7 +81,9 @@ def evaluate_planner(
     N = int(planner.n_waypoints)
     if planner_kwargs:
         planner = planner.with_settings(**planner_kwargs)
-    variants = [(s, False) for s in steps] + [(s, True) for s in steps if int(repair_steps) > 0]
+    stages = [""] + ["+repair"] * (int(repair_steps) > 0)
+    stages += ["+refine"] * (int(refine_iterations) > 0)
+    variants = [(s, stage) for stage in stages for s in steps]
     per = {v: [] for v in variants}
     times = {v: [] for v in variants}
     bar = tqdm(
@@ -87,26 +95,28 @@ def evaluate_planner(
     )
     _warm_up(planner, tasks, steps, seed=seed, candidates=candidates)
     for i in range(T):
-        for s, fixed, result, dt in _plan_task(
+        for s, stage, result, dt in _plan_task(
             planner, tasks, i, steps, task_noise(seed, i, candidates, N),
-            repair_steps=int(repair_steps), margin=margin, on_plan=lambda: bar.update(1),
+            repair_steps=int(repair_steps), refine_iterations=int(refine_iterations),
+            margin=margin, on_plan=lambda: bar.update(1),
         ):
-            per[(s, fixed)].append(result)
-            times[(s, fixed)].append(dt)
+            per[(s, stage)].append(result)
+            times[(s, stage)].append(dt)
     bar.close()
     return [
-        _row(planner.name + ("+repair" if fixed else ""), s, tasks, per[(s, fixed)],
-             times[(s, fixed)], seed=seed, n_boot=n_boot, candidates=candidates)
-        for s, fixed in variants
+        _row(planner.name + stage, s, tasks, per[(s, stage)], times[(s, stage)], seed=seed,
+             n_boot=n_boot, candidates=candidates)
+        for s, stage in variants
     ]
 
 
-def _plan_task(planner, tasks: EvalTasks, i: int, steps, eps, *, repair_steps: int, margin: float,
-               on_plan):
-    """Plan task ``i`` at every step count (and repair the candidates when ``repair_steps``).
+def _plan_task(planner, tasks: EvalTasks, i: int, steps, eps, *, repair_steps: int,
+               refine_iterations: int, margin: float, on_plan):
+    """Plan task ``i`` at every step count (then repair and / or refine the candidates).
 
-    Returns a list of ``(steps, repaired, bfref.metrics result, seconds)``; ``on_plan()`` is
-    called after each step count (the progress bar).
+    Returns a list of ``(steps, stage, bfref.metrics result, seconds)`` with ``stage`` one of
+    ``""``, ``"+repair"``, ``"+refine"``; ``on_plan()`` is called after each step count (the
+    progress bar).
     """
     start = torch.as_tensor(tasks.starts[i : i + 1], dtype=torch.float64)
     goal = torch.as_tensor(tasks.goals[i : i + 1], dtype=torch.float64)
@@ -115,12 +125,18 @@ def _plan_task(planner, tasks: EvalTasks, i: int, steps, eps, *, repair_steps: i
         t0 = time.perf_counter()
         x = planner.plan(start, goal, [tasks.scenes[i]], eps, s)
         t_plan = time.perf_counter() - t0
-        outs = [(False, x, t_plan)]
+        outs = [("", x, t_plan)]
         if repair_steps > 0:
             t1 = time.perf_counter()
             xr = repair(x, start, goal, [tasks.scenes[i]], steps=repair_steps, margin=margin)
-            outs.append((True, xr, t_plan + time.perf_counter() - t1))
-        for fixed, xx, dt in outs:
+            outs.append(("+repair", xr, t_plan + time.perf_counter() - t1))
+        if refine_iterations > 0:
+            t1 = time.perf_counter()
+            xf = refine(
+                x, [tasks.scenes[i]], iterations=refine_iterations, margin=margin
+            ).trajectories
+            outs.append(("+refine", xf, t_plan + time.perf_counter() - t1))
+        for stage, xx, dt in outs:
             result = metrics.evaluate(
                 xx[0].double().cpu().numpy(),
                 tasks.scenes[i],
@@ -128,7 +144,7 @@ def _plan_task(planner, tasks: EvalTasks, i: int, steps, eps, *, repair_steps: i
                 start=tasks.starts[i],
                 goal=tasks.goals[i],
             )
-            out.append((s, fixed, result, dt))
+            out.append((s, stage, result, dt))
         on_plan()
     return out
 
