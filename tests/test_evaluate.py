@@ -384,8 +384,9 @@ def test_bf_evaluate_franka_rows_on_the_tiny_fixture(capsys):
 
     ck = ROOT / "fixtures" / "checkpoints" / "franka-small.pt"
     data = ROOT / "fixtures" / "data" / "franka-tiny"
-    main(["evaluate", "--checkpoint", f"bridgeflow={ck}", "--data", str(data), "--split", "train,unseen",
-          "--steps", "2", "--candidates", "2", "--bootstrap", "20", "--json", "--quiet"])
+    main(["evaluate", "--checkpoint", f"bridgeflow={ck}", "--data", str(data),
+          "--split", "train,unseen", "--steps", "2", "--candidates", "2", "--bootstrap", "20",
+          "--json", "--quiet"])
     rows = json.loads(capsys.readouterr().out)
     assert [(r["method"], r["steps"], r["split"]) for r in rows] == [("bridgeflow", 2, "train"),
                                                                      ("bridgeflow", 2, "unseen")]
@@ -401,7 +402,8 @@ def test_bf_evaluate_franka_rows_on_the_tiny_fixture(capsys):
 TABLE2D = ROOT / "fixtures" / "checkpoints" / "table2d"
 
 
-@pytest.mark.parametrize("name, frame, method", [("bridgeflow", True, None), ("flowmp", False, None),
+@pytest.mark.parametrize("name, frame, method", [("bridgeflow", True, None),
+                                                 ("flowmp", False, None),
                                                  ("mpd", False, "diffusion")])
 def test_shipped_table_checkpoints_evaluate_without_training(name, frame, method, capsys):
     """The small-tier checkpoints of docs/results.md ship (<= 10 MB each, sha256 in a manifest) and
@@ -419,6 +421,7 @@ def test_shipped_table_checkpoints_evaluate_without_training(name, frame, method
     assert manifest["planner"].get("method") == method
     assert manifest["info"]["global_step"] == 1000
     main(["evaluate", "--checkpoint", f"{name}={path}", "--data", str(TINY), "--split", "unseen",
-          "--steps", "2", "--candidates", "2", "--tasks", "1", "--bootstrap", "10", "--json", "--quiet"])
+          "--steps", "2", "--candidates", "2", "--tasks", "1", "--bootstrap", "10", "--json",
+          "--quiet"])
     (row,) = json.loads(capsys.readouterr().out)
     assert row["method"] == name and row["tasks"] == 1 and 0 <= row["valid_rate"] <= 100
