@@ -1,6 +1,6 @@
 # Throughput experiment (docs/training.md, benchmarks/train_throughput.py): throughput-fast.yaml
 # (0.46 M-parameter network, bf16 autocast, 8 tasks x 16 trajectories) with a cheaper map: 32 x 32
-# cells over the same 3 x 3 window instead of 64 x 64 (data.map_resolution, linked into the model).
+# cells over the same 3 x 3 window instead of 64 x 64 (the space's map_resolution).
 # Recipe quality not yet measured on the learning curve.
 #   bf fit --config configs/experiments/throughput-fast-r32.yaml
 seed_everything: false
@@ -8,8 +8,8 @@ trainer:
   accelerator: cpu
   devices: 1
   precision: bf16-mixed
-  max_steps: 1000          # the CPU budget of every method in docs/results.md (same for all)
-  max_time: "00:01:30:00"  # a guard only; planner.pt is still exported when it stops a run
+  max_steps: 1000
+  max_time: "00:01:30:00"
   val_check_interval: 500
   check_val_every_n_epoch: null
   num_sanity_val_steps: 0
@@ -22,40 +22,48 @@ trainer:
       save_dir: runs/throughput-fast-r32
       name: csv
   callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args:
-        save_last: true
-        save_top_k: 1
-        monitor: val/valid_rate
-        mode: max
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-      init_args:
-        logging_interval: step
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      save_top_k: 1
+      monitor: val/valid_rate
+      mode: max
+  - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+    init_args:
+      logging_interval: step
+  - class_path: bflightning.training.LastCheckpoint
+    init_args:
+      every_n_steps: 100
+  - class_path: bflightning.training.ExportPlanner
 model:
-  map_mode: both
-  base_width: 16
-  cond_dim: 64
-  map_width: 16
-  sigma: 0.5
-  prior: bridge
-  ot: context
-  p_drop: 0.1
-  reflect: true
-  pin_endpoints: false
-  ema_decay: 0.995
-  lr: 0.002
-  warmup_steps: 100
-  lr_schedule: cosine
-  min_lr_ratio: 0.05
-  val_candidates: 40
-  val_steps: 5
-  val_omega: 1.0
+  class_path: bflightning.training.FlowMatchingModule
+  init_args:
+    space:
+      class_path: bflightning.training.PlanarSpace
+      init_args:
+        canonicalize: true
+        map_mode: both
+        reflect: true
+        map_resolution: 32
+    base_width: 16
+    cond_dim: 64
+    map_width: 16
+    sigma: 0.5
+    prior: bridge
+    ot: context
+    p_drop: 0.1
+    pin_endpoints: false
+    ema_decay: 0.995
+    lr: 0.002
+    warmup_steps: 100
+    lr_schedule: cosine
+    min_lr_ratio: 0.05
+    val_candidates: 40
+    val_steps: 5
+    val_omega: 1.0
 data:
-  path: data/pointmass2d-small   # bf generate --config configs/data/pointmass2d-small.yaml --out data/pointmass2d-small
-  canonicalize: true            # the network's frame (linked into the model): the task's canonical frame (SE(2)-equivariant)
+  path: data/pointmass2d-small
   tasks_per_batch: 8
   trajectories_per_task: 16
-  map_resolution: 32
   batches_per_epoch: 1000
   val_train_tasks: 16
   val_unseen_tasks: 16
