@@ -71,7 +71,9 @@ def frame(start, goal, *, min_distance: float = DEFAULT_MIN_DISTANCE) -> Canonic
     start = as_float_array(start, "start", last_dim=2)
     goal = as_float_array(goal, "goal", last_dim=2)
     if start.shape != goal.shape:
-        raise ValueError(f"start and goal must have the same shape, got {start.shape} and {goal.shape}")
+        raise ValueError(
+            f"start and goal must have the same shape, got {start.shape} and {goal.shape}"
+        )
     if not min_distance > 0:
         raise ValueError(f"min_distance must be > 0, got {min_distance}")
     delta = goal - start

@@ -96,7 +96,8 @@ def context_ot_permutation(x0, x1, context):
 
 
 def transport_cost(x0, x1, perm=None):
-    """Mean squared transport cost ``mean_k ||x0[k] - x1[perm[k]]||^2`` (identity if ``perm`` is None).
+    """Mean squared transport cost ``mean_k ||x0[k] - x1[perm[k]]||^2`` (identity if ``perm``
+    is None).
 
     Parameters
     ----------

@@ -25,7 +25,8 @@ def _expand_t(t, x0: np.ndarray) -> np.ndarray:
 def interpolate(x0, x1, t):
     """Point on the straight path ``xt = (1 - t) x0 + t x1``, Eq. (2).
 
-    Written in this form so that ``t = 1`` returns ``x1`` bit for bit (and ``t = 0`` returns ``x0``).
+    Written in this form so that ``t = 1`` returns ``x1`` bit for bit (and ``t = 0`` returns
+    ``x0``).
 
     Parameters
     ----------

@@ -45,7 +45,9 @@ def bridge_mean(start, goal, n):
     start = as_float_array(start, "start", min_ndim=1)
     goal = as_float_array(goal, "goal", min_ndim=1)
     if start.shape != goal.shape:
-        raise ValueError(f"start and goal must have the same shape, got {start.shape} and {goal.shape}")
+        raise ValueError(
+            f"start and goal must have the same shape, got {start.shape} and {goal.shape}"
+        )
     gamma = bridge_gamma(n)[:, None]
     return (1.0 - gamma) * start[..., None, :] + gamma * goal[..., None, :]
 
@@ -97,7 +99,9 @@ def bridge_from_noise(start, goal, eps, sigma):
     n = eps.shape[-2]
     mean = bridge_mean(start, goal, n)
     if mean.shape[-1] != eps.shape[-1]:
-        raise ValueError(f"eps has state dimension {eps.shape[-1]} but start/goal have {mean.shape[-1]}")
+        raise ValueError(
+            f"eps has state dimension {eps.shape[-1]} but start/goal have {mean.shape[-1]}"
+        )
     return mean + bridge_std(n, sigma)[:, None] * eps
 
 

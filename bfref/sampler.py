@@ -72,7 +72,8 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
     sigma : float >= 0, bridge prior scale
     steps : int >= 1, Euler steps
     omega : float, optional; guidance weight. ``None`` calls the field once per step with the map
-        (or with ``None`` when there is no scene); a value needs a scene and evaluates both branches.
+        (or with ``None`` when there is no scene); a value needs a scene and evaluates both
+        branches.
     scene : Scene2D, optional
     map_size, map_resolution : window side (default 3.0) and cells per side (default 64)
     map_fn : callable ``(scene, start, goal) -> array``, optional; replaces the default map
@@ -83,8 +84,8 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
     frame : {"world", "canon"}, default "world"; "canon" returns the result in the task's canonical
         frame, before decanonicalization (bit-identical for a quarter-turned task)
     prior : {"bridge", "gaussian"}, default "bridge". "gaussian" is plain flow matching's prior (the
-        FlowMP-style baseline): ``x0 = eps`` in the canonical frame with its first and last waypoints
-        in-painted to the canonical start and goal (``sigma`` is then unused); with
+        FlowMP-style baseline): ``x0 = eps`` in the canonical frame with its first and last
+        waypoints in-painted to the canonical start and goal (``sigma`` is then unused); with
         ``pin_endpoints=True`` they stay in-painted at every step.
 
     Returns
@@ -101,7 +102,10 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
     goal = as_float_array(goal, "goal", last_dim=2)
     eps = as_float_array(eps, "eps", last_dim=2, min_ndim=2)
     if start.shape != (2,) or goal.shape != (2,):
-        raise ValueError(f"plan takes one task: start and goal of shape (2,), got {start.shape}, {goal.shape}")
+        raise ValueError(
+            "plan takes one task: start and goal of shape (2,), "
+            f"got {start.shape}, {goal.shape}"
+        )
     g_canon = canon.goal_canon(start, goal)
     if omega is not None:
         omega = float(as_float_array(omega, "omega"))
@@ -119,7 +123,9 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
         if omega is None:
             v = field(x, t, g_canon, map_canon)
         else:
-            v = cfg.guided_velocity(field(x, t, g_canon, map_canon), field(x, t, g_canon, None), omega)
+            v = cfg.guided_velocity(
+                field(x, t, g_canon, map_canon), field(x, t, g_canon, None), omega
+            )
         v = np.array(v, dtype=np.float64)
         if pin_endpoints:
             v[..., 0, :] = 0.0

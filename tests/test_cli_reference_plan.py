@@ -34,8 +34,8 @@ def test_bad_task_is_one_line_error(tmp_path):
     for start, goal, msg in [("0.05,-0.05", "0.8,0.8", "inside an obstacle"),
                              ("0.9,0.9", "0.9,0.9", "start equals goal"),
                              ("3,0", "0.8,0.8", "outside the workspace")]:
-        r = bf("plan", "--scene", str(DEMO), "--start", start, "--goal", goal, "--out", str(tmp_path),
-               "--reference")
+        r = bf("plan", "--scene", str(DEMO), "--start", start, "--goal", goal,
+               "--out", str(tmp_path), "--reference")
         assert r.returncode == 2
         assert msg in r.stderr and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr

@@ -7,7 +7,8 @@ import torch
 from bflightning.nets import MapCode, PlannerNet, sample_feature_map
 from bfref.scene import sample_canonical_map
 
-SMALL = dict(n_waypoints=16, base_width=8, map_features=4, map_width=8, cond_dim=16, map_resolution=16)
+SMALL = dict(n_waypoints=16, base_width=8, map_features=4, map_width=8, cond_dim=16,
+             map_resolution=16)
 
 
 def _inputs(B=3, K=2, N=16, C=2, H=16, seed=0, dtype=torch.float32):

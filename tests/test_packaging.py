@@ -50,4 +50,6 @@ def test_public_api_has_numpydoc_docstrings():
         for name in mod.__all__:
             obj = getattr(mod, name)
             if inspect.isfunction(obj) or inspect.isclass(obj):
-                assert obj.__doc__ and len(obj.__doc__.strip()) > 20, f"{modname}.{name} lacks a docstring"
+                assert obj.__doc__ and len(obj.__doc__.strip()) > 20, (
+                    f"{modname}.{name} lacks a docstring"
+                )

@@ -86,4 +86,5 @@ def test_ot_cost_invariant_under_rigid_motion(seed, theta, tx, ty):
 def test_ot_reduces_cost():
     rng = np.random.default_rng(0)
     x0, x1 = rng.standard_normal((2, 32, 4, 2))
-    assert coupling.transport_cost(x0, x1, coupling.ot_permutation(x0, x1)) < coupling.transport_cost(x0, x1)
+    ot_cost = coupling.transport_cost(x0, x1, coupling.ot_permutation(x0, x1))
+    assert ot_cost < coupling.transport_cost(x0, x1)

@@ -20,13 +20,15 @@ def test_constant_field_bit_exact_dyadic(steps, c):
 def test_constant_field_exact(steps, seed):
     rng = np.random.default_rng(seed)
     x0, c = rng.standard_normal((2, 3, 5, 2))
-    np.testing.assert_allclose(sampler.euler(lambda x, t: c, x0, steps), x0 + c, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(sampler.euler(lambda x, t: c, x0, steps), x0 + c,
+                               rtol=1e-12, atol=1e-12)
 
 
 @settings(max_examples=30)
 @given(steps=st.integers(1, 40), a=st.floats(-3, 3), seed=st.integers(0, 2**32 - 1))
 def test_linear_field_closed_form(steps, a, seed):
-    # dx/dt = a x: the Euler recursion has the closed form (1 + a/S)^S x0, and it converges to e^a x0
+    # dx/dt = a x: the Euler recursion has the closed form (1 + a/S)^S x0, and it converges to
+    # e^a x0
     x0 = np.random.default_rng(seed).standard_normal((4, 2))
     x1 = sampler.euler(lambda x, t: a * x, x0, steps)
     np.testing.assert_allclose(x1, (1 + a / steps) ** steps * x0, rtol=1e-10, atol=1e-12)
@@ -34,7 +36,8 @@ def test_linear_field_closed_form(steps, a, seed):
 
 def test_linear_field_converges_to_ode_solution():
     x0 = np.array([[1.0, -2.0]])
-    errs = [np.abs(sampler.euler(lambda x, t: -x, x0, s) - np.exp(-1) * x0).max() for s in (10, 20, 40)]
+    errs = [np.abs(sampler.euler(lambda x, t: -x, x0, s) - np.exp(-1) * x0).max()
+            for s in (10, 20, 40)]
     assert errs[0] > errs[1] > errs[2]
     np.testing.assert_allclose(errs[0] / errs[1], 2.0, rtol=0.1)  # first-order method
 
@@ -56,7 +59,8 @@ def test_plan_with_zero_field_returns_prior():
     x = sampler.plan(lambda x, t, gc, m: np.zeros_like(x), s, g, eps, sigma=0.3, steps=3)
     from bfref import canon, prior
 
-    want = canon.decanonicalize(prior.bridge_from_noise([0, 0], canon.goal_canon(s, g), eps, 0.3), s, g)
+    want = canon.decanonicalize(prior.bridge_from_noise([0, 0], canon.goal_canon(s, g), eps, 0.3),
+                                s, g)
     np.testing.assert_allclose(x, want, rtol=1e-14, atol=1e-14)
     np.testing.assert_allclose(x[:, 0], np.broadcast_to(s, (3, 2)), atol=1e-15)
     np.testing.assert_allclose(x[:, -1], np.broadcast_to(g, (3, 2)), atol=1e-15)
@@ -77,14 +81,16 @@ def test_plan_cfg_calls_both_branches_and_pins():
                      pin_endpoints=True, map_resolution=8)
     assert sorted(calls) == [False, False, True, True]
     # guided velocity = 0 + 2 (1 - 0) = 2 per axis over t in [0, 1]; pinned ends stay put
-    np.testing.assert_allclose(x[:, 1:-1], np.broadcast_to(np.array([0.25, 0.5, 0.75])[:, None] * [1, 0] + 2.0, (2, 3, 2)))
+    inner = np.array([0.25, 0.5, 0.75])[:, None] * [1, 0] + 2.0
+    np.testing.assert_allclose(x[:, 1:-1], np.broadcast_to(inner, (2, 3, 2)))
     np.testing.assert_array_equal(x[:, 0], [[0.0, 0.0]] * 2)
     np.testing.assert_array_equal(x[:, -1], [[1.0, 0.0]] * 2)
 
 
 def test_plan_omega_without_scene_is_an_error():
     with pytest.raises(ValueError, match="omega"):
-        sampler.plan(lambda *a: 0, [0, 0], [1, 0], np.zeros((1, 4, 2)), sigma=0.1, steps=1, omega=1.0)
+        sampler.plan(lambda *a: 0, [0, 0], [1, 0], np.zeros((1, 4, 2)), sigma=0.1, steps=1,
+                     omega=1.0)
 
 
 def test_plan_gaussian_prior_inpaints_endpoints():

@@ -16,8 +16,10 @@ EMPTY = np.zeros((0, 3)), np.zeros((0, 5))
 def box_outline(cx, cy, hw, hh, a, n=4000):
     """Dense points on a box boundary (world frame)."""
     u = np.linspace(-1, 1, n)
-    local = np.concatenate([np.stack([u * hw, np.full(n, hh)], 1), np.stack([u * hw, np.full(n, -hh)], 1),
-                            np.stack([np.full(n, hw), u * hh], 1), np.stack([np.full(n, -hw), u * hh], 1)])
+    local = np.concatenate([np.stack([u * hw, np.full(n, hh)], 1),
+                            np.stack([u * hw, np.full(n, -hh)], 1),
+                            np.stack([np.full(n, hw), u * hh], 1),
+                            np.stack([np.full(n, -hw), u * hh], 1)])
     return se2.apply(a, [cx, cy], local)
 
 
@@ -38,8 +40,8 @@ def test_box_signed_distance_against_dense_outline(seed):
 
 def test_circle_and_workspace_signed_distance():
     sc = Scene2D([[0.5, 0.0, 0.2]], np.zeros((0, 5)))
-    np.testing.assert_allclose(sc.signed_distance([[0.5, 0.0], [0.0, 0.0], [0.0, 0.95], [1.5, 0.0]]),
-                               [-0.2, 0.3, 0.05, -0.5])
+    p = [[0.5, 0.0], [0.0, 0.0], [0.0, 0.95], [1.5, 0.0]]
+    np.testing.assert_allclose(sc.signed_distance(p), [-0.2, 0.3, 0.05, -0.5])
     assert sc.occupied([0.0, 0.95], margin=0.1) and not sc.occupied([0.0, 0.95], margin=0.01)
 
 
@@ -49,7 +51,8 @@ def test_circle_and_workspace_signed_distance():
 def test_transformed_scene_moves_the_field(seed, theta, tx, ty):
     rng = np.random.default_rng(seed)
     sc = Scene2D(np.c_[rng.uniform(-1, 1, (4, 2)), rng.uniform(0.05, 0.2, 4)],
-                 np.c_[rng.uniform(-1, 1, (3, 2)), rng.uniform(0.05, 0.2, (3, 2)), rng.uniform(-3, 3, 3)])
+                 np.c_[rng.uniform(-1, 1, (3, 2)), rng.uniform(0.05, 0.2, (3, 2)),
+                       rng.uniform(-3, 3, 3)])
     p = rng.uniform(-1.2, 1.2, (300, 2))
     moved = sc.transformed(theta, [tx, ty])
     np.testing.assert_allclose(moved.signed_distance(se2.apply(theta, [tx, ty], p)),

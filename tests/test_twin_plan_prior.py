@@ -1,4 +1,7 @@
-"""The `prior` keyword of plan: torch twin against bfref (plain flow matching's in-painted start)."""
+"""The `prior` keyword of plan: torch twin against bfref.
+
+The "gaussian" prior is plain flow matching's, with an in-painted start.
+"""
 
 import numpy as np
 import torch
@@ -20,7 +23,8 @@ def test_gaussian_prior_plan_matches_reference():
         return torch.tanh(x @ torch.as_tensor(A, dtype=x.dtype)) + t
 
     for prior in ("gaussian", "bridge"):
-        want = sampler.plan(ref_field, s, g, eps, sigma=0.3, steps=3, prior=prior, pin_endpoints=True)
+        want = sampler.plan(ref_field, s, g, eps, sigma=0.3, steps=3, prior=prior,
+                            pin_endpoints=True)
         got = tsampler.plan(torch_field, torch.tensor(s[None]), torch.tensor(g[None]),
                             torch.tensor(eps[None]), sigma=0.3, steps=3, prior=prior,
                             pin_endpoints=True, dtype=torch.float64)
