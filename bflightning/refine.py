@@ -40,6 +40,7 @@ from bflightning.scene import (
 )
 from bfref import metrics
 from bfref import refine as _ref
+from bfref.refine import _check_penalty
 from bfref.refine import (
     DEFAULT_CLEARANCE,
     DEFAULT_DAMPING,
@@ -47,6 +48,7 @@ from bfref.refine import (
     DEFAULT_MAX_STEP,
     DEFAULT_MIN_PROGRESS,
     DEFAULT_PATIENCE,
+    DEFAULT_PENALTY,
     DEFAULT_SEGMENT_POINTS,
     DEFAULT_SMOOTH_WEIGHT,
 )
@@ -65,6 +67,7 @@ __all__ = [
     "DEFAULT_MAX_STEP",
     "DEFAULT_PATIENCE",
     "DEFAULT_MIN_PROGRESS",
+    "DEFAULT_PENALTY",
 ]
 
 
@@ -141,22 +144,19 @@ def _dense_points(x, c: int):
     return torch.cat([seg.reshape(A, -1, d), x[:, -1:, :]], dim=1)
 
 
-def _cost(x, sd, eps: float, c: int, smooth_weight: float):
-    """The objective Eq. (15) alone, ``(A,)``, from the distances at the dense points."""
-    r = torch.clamp(eps - sd, min=0.0)
+def _cost(x, pen, c: int, smooth_weight: float):
+    """The objective Eq. (15) alone, ``(A,)``, from the collision terms ``pen (A, P)`` of the
+    dense points (:func:`_distance`)."""
     acc = x[:, :-2] - 2.0 * x[:, 1:-1] + x[:, 2:]
-    return (1.0 / (c + 1)) * 0.5 * (r * r).sum(dim=1) + 0.5 * smooth_weight * (acc * acc).sum(
-        dim=(1, 2)
-    )
+    return (1.0 / (c + 1)) * pen.sum(dim=1) + 0.5 * smooth_weight * (acc * acc).sum(dim=(1, 2))
 
 
-def _cost_terms(x, sd, grad_sd, eps: float, c: int, smooth_weight: float):
-    """Mirrors bfref.refine._cost_terms on ``(A, N, 2)``: cost ``(A,)``, gradient ``(A, N, 2)``."""
+def _cost_terms(x, pen, force, c: int, smooth_weight: float):
+    """Mirrors bfref.refine._cost_terms on ``(A, N, 2)``: cost ``(A,)``, gradient ``(A, N, 2)``
+    from the collision terms ``pen (A, P)`` and pushes ``force (A, P, 2)`` of the dense points."""
     A, N, _ = x.shape
-    r = torch.clamp(eps - sd, min=0.0)
     w = 1.0 / (c + 1)
-    cost = w * 0.5 * (r * r).sum(dim=1)
-    gp = -w * r[..., None] * grad_sd
+    gp = -w * force
     s = _fractions(c, x.dtype, x.device)
     seg = gp[:, :-1].reshape(A, N - 1, c + 1, 2)
     grad = torch.zeros_like(x)
@@ -164,7 +164,7 @@ def _cost_terms(x, sd, grad_sd, eps: float, c: int, smooth_weight: float):
     grad[:, 1:] += (s * seg).sum(dim=2)
     grad[:, -1] += gp[:, -1]
     acc = x[:, :-2] - 2.0 * x[:, 1:-1] + x[:, 2:]
-    cost = cost + 0.5 * smooth_weight * (acc * acc).sum(dim=(1, 2))
+    cost = w * pen.sum(dim=1) + 0.5 * smooth_weight * (acc * acc).sum(dim=(1, 2))
     ga = smooth_weight * acc
     grad[:, :-2] += ga
     grad[:, 1:-1] -= 2.0 * ga
@@ -192,6 +192,7 @@ def refine_cost(
     clearance: float = DEFAULT_CLEARANCE,
     segment_points: int = DEFAULT_SEGMENT_POINTS,
     smooth_weight: float = DEFAULT_SMOOTH_WEIGHT,
+    penalty: str = DEFAULT_PENALTY,
 ) -> RefineCost:
     """The objective Eq. (15) and its exact gradient, batched.
 
@@ -203,12 +204,13 @@ def refine_cost(
     B, K, N, _ = x.shape
     c = int(segment_points)
     flat = x.reshape(B * K, N, 2)
+    _check_penalty(penalty)
     geometry = pad_scenes(scenes, x.dtype, x.device).select(
         torch.arange(B, device=x.device).repeat_interleave(K)
     )
-    sd, grad_sd = padded_signed_distance(geometry, _dense_points(flat, c))
-    cost, grad = _cost_terms(flat, sd, grad_sd, float(margin) + float(clearance), c,
-                             float(smooth_weight))
+    near = _near_geometry(flat, geometry, torch.inf)  # every obstacle listed
+    _, pen, force = _distance(near, flat, c, True, float(margin) + float(clearance), penalty)
+    cost, grad = _cost_terms(flat, pen, force, c, float(smooth_weight))
     return RefineCost(cost.reshape(B, K), grad.reshape(B, K, N, 2))
 
 
@@ -293,40 +295,62 @@ def _near_geometry(x, geometry: PaddedScenes, reach: float) -> _Near:
     return _Near(table[torch.arange(A, device=x.device)[:, None, None], idx], wall)
 
 
-def _distance(near: _Near, x, c: int, gradient: bool):
-    """Signed distance ``(A, P)`` (and gradient ``(A, P, 2)``) at :func:`_dense_points` from the
-    per-segment lists: the operations of :func:`bflightning.scene.padded_signed_distance`, on
-    the listed obstacles only."""
+def _distance(near: _Near, x, c: int, gradient: bool, eps: float = 0.0, penalty: str = "nearest"):
+    """Signed distance ``(A, P)`` at :func:`_dense_points` from the per-segment lists (the
+    operations of :func:`bflightning.scene.padded_signed_distance`, on the listed obstacles
+    only), the collision term ``(A, P)`` of each point (:func:`_penalty_terms`) and, when
+    ``gradient``, the point's push ``(A, P, 2)``: ``sum_o r_o grad sd_o`` (``None`` otherwise)."""
     A, N, _ = x.shape
     px, py = _grouped_points(x, c).unbind(-1)  # (A, N, c + 1)
     wx, wy, ww, wh, wc, ws = near.wall[:, :, None].unbind(-1)  # (A, N, 1)
     dx, dy = px - wx, py - wy
     lx, ly = wc * dx + ws * dy, wc * dy - ws * dx
     qx, qy = torch.abs(lx) - ww, torch.abs(ly) - wh
-    if gradient:
+    summed = penalty == "sum"
+    if gradient or summed:
         wd, wgx, wgy = box_distance_and_gradient(lx, ly, qx, qy, wc, ws)
         sd, gx, gy = -wd, -wgx, -wgy
     else:
         ox, oy = torch.clamp(qx, min=0.0), torch.clamp(qy, min=0.0)
         sd = -(torch.sqrt(ox * ox + oy * oy) + torch.clamp(torch.maximum(qx, qy), max=0.0))
+    if summed:
+        r = torch.clamp(eps - sd, min=0.0)
+        pen = 0.5 * r * r
+        fx, fy = r * gx, r * gy
     if near.obstacles.shape[2]:
         bx, by, bw, bh, bc, bs, br = near.obstacles[:, :, None].unbind(-1)  # (A, N, 1, K)
         dx, dy = px[..., None] - bx, py[..., None] - by
         lx, ly = bc * dx + bs * dy, bc * dy - bs * dx
         qx, qy = torch.abs(lx) - bw, torch.abs(ly) - bh
-        ox, oy = torch.clamp(qx, min=0.0), torch.clamp(qy, min=0.0)
-        outside = torch.sqrt(ox * ox + oy * oy)
-        d, j = ((outside + torch.clamp(torch.maximum(qx, qy), max=0.0)) - br).min(dim=-1)
-        closer = d < sd
-        sd = torch.where(closer, d, sd)
-        if gradient:
-            j = j[..., None]
-            pick = lambda t: t.expand_as(lx).gather(-1, j)[..., 0]  # noqa: E731
-            _, ux, uy = box_distance_and_gradient(pick(lx), pick(ly), pick(qx), pick(qy),
-                                                  pick(bc), pick(bs))
-            gx, gy = torch.where(closer, ux, gx), torch.where(closer, uy, gy)
-    sd = _ungroup(sd, N, c)
-    return sd, (_ungroup(torch.stack([gx, gy], dim=-1), N, c) if gradient else None)
+        if summed:
+            d, ux, uy = box_distance_and_gradient(lx, ly, qx, qy, bc, bs)
+            d = d - br
+            ro = torch.clamp(eps - d, min=0.0)  # padding rows: d = inf, ro = 0
+            hit = ro > 0.0
+            pen = pen + (0.5 * ro * ro).sum(dim=-1)
+            if gradient:
+                fx = fx + torch.where(hit, ro * ux, 0.0).sum(dim=-1)
+                fy = fy + torch.where(hit, ro * uy, 0.0).sum(dim=-1)
+            sd = torch.minimum(sd, d.amin(dim=-1))
+        else:
+            ox, oy = torch.clamp(qx, min=0.0), torch.clamp(qy, min=0.0)
+            outside = torch.sqrt(ox * ox + oy * oy)
+            d, j = ((outside + torch.clamp(torch.maximum(qx, qy), max=0.0)) - br).min(dim=-1)
+            closer = d < sd
+            sd = torch.where(closer, d, sd)
+            if gradient:
+                j = j[..., None]
+                pick = lambda t: t.expand_as(lx).gather(-1, j)[..., 0]  # noqa: E731
+                _, ux, uy = box_distance_and_gradient(pick(lx), pick(ly), pick(qx), pick(qy),
+                                                      pick(bc), pick(bs))
+                gx, gy = torch.where(closer, ux, gx), torch.where(closer, uy, gy)
+    if not summed:
+        r = torch.clamp(eps - sd, min=0.0)
+        pen = 0.5 * r * r
+        fx, fy = (r * gx, r * gy) if gradient else (None, None)
+    sd, pen = _ungroup(sd, N, c), _ungroup(pen, N, c)
+    force = _ungroup(torch.stack([fx, fy], dim=-1), N, c) if gradient else None
+    return sd, pen, force
 
 
 def refine(
@@ -343,6 +367,7 @@ def refine(
     max_step: float = DEFAULT_MAX_STEP,
     patience: int | None = DEFAULT_PATIENCE,
     min_progress: float = DEFAULT_MIN_PROGRESS,
+    penalty: str = DEFAULT_PENALTY,
 ) -> RefineResult:
     """Refine candidates by preconditioned gradient steps, batched over tasks and candidates.
 
@@ -361,6 +386,7 @@ def refine(
         raise ValueError(f"trajectories need N >= 3 waypoints to refine, got N = {N}")
     _ref._check_options(iterations, margin, clearance, segment_points, checks_per_segment,
                         smooth_weight, damping, max_step, patience, min_progress)
+    _check_penalty(penalty)
     c, cv = int(segment_points), int(checks_per_segment)
     nested = (cv + 1) % (c + 1) == 0
     eps, margin = float(margin) + float(clearance), float(margin)
@@ -386,13 +412,13 @@ def refine(
             if it % REFRESH_EVERY == 0:
                 near = _near_geometry(xa, geometry.select(task[active]), reach)
             last = it == int(iterations)
-            sd, grad_sd = _distance(near, xa, c, gradient=not last)
+            sd, pen, force = _distance(near, xa, c, not last, eps, penalty)
             ok = (sd >= margin).all(dim=1)
             if cv != c:
                 need = ok if nested else torch.ones_like(ok)
                 if bool(need.any()):
                     idx = need.nonzero()[:, 0]
-                    sdv, _ = _distance(near.select(idx), xa[idx], cv, gradient=False)
+                    sdv = _distance(near.select(idx), xa[idx], cv, False)[0]
                     ok = ok.clone()
                     ok[idx] = (sdv >= margin).all(dim=1)
             valid[active[ok]] = True
@@ -404,15 +430,15 @@ def refine(
                 since[active] = torch.where(better, 0, since[active] + 1)
                 done |= since[active] > int(patience)
             if bool(done.any()):
-                cost[active[done]] = _cost(xa[done], sd[done], eps, c, float(smooth_weight))
+                cost[active[done]] = _cost(xa[done], pen[done], c, float(smooth_weight))
             if last:
                 break
             keep = ~done
-            active, xa, sd, grad_sd = active[keep], xa[keep], sd[keep], grad_sd[keep]
+            active, xa, pen, force = active[keep], xa[keep], pen[keep], force[keep]
             if active.numel() == 0:
                 break
             near = near.select(keep)
-            _, grad = _cost_terms(xa, sd, grad_sd, eps, c, float(smooth_weight))
+            _, grad = _cost_terms(xa, pen, force, c, float(smooth_weight))
             step = -(Minv @ grad[:, 1:-1])  # (A, N-2, 2)
             longest = torch.sqrt((step * step).sum(dim=-1)).amax(dim=1)
             scale = torch.clamp(float(max_step) / torch.clamp(longest, min=tiny), max=1.0)

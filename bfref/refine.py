@@ -48,7 +48,7 @@ from bfref.scene import Scene2D
 __all__ = ["RefineResult", "RefineCost", "refine", "refine_cost", "smoothness_metric",
            "DEFAULT_ITERATIONS", "DEFAULT_CLEARANCE", "DEFAULT_SEGMENT_POINTS",
            "DEFAULT_SMOOTH_WEIGHT", "DEFAULT_DAMPING", "DEFAULT_MAX_STEP", "DEFAULT_PATIENCE",
-           "DEFAULT_MIN_PROGRESS"]
+           "DEFAULT_MIN_PROGRESS", "DEFAULT_PENALTY", "PENALTIES"]
 
 #: Largest number of iterations (steps) per candidate.
 DEFAULT_ITERATIONS = 30
@@ -67,6 +67,10 @@ DEFAULT_MAX_STEP = 0.03
 #: for more than this many consecutive checks stops (it is in a local minimum).
 DEFAULT_PATIENCE = 5
 DEFAULT_MIN_PROGRESS = 0.003
+#: The collision term: ``"sum"`` of every obstacle's hinge (Eq. (15b); overlapping obstacles
+#: push a point out of their seam) or the hinge of the scene's distance, ``"nearest"``.
+DEFAULT_PENALTY = "sum"
+PENALTIES = ("sum", "nearest")
 
 
 class RefineResult(NamedTuple):
@@ -164,13 +168,34 @@ def smoothness_metric(n: int, smooth_weight: float = DEFAULT_SMOOTH_WEIGHT,
     return bands
 
 
-def _cost_terms(x, sdg, eps, c, smooth_weight):
-    """Cost ``(K,)`` and gradient ``(K, N, 2)`` from the scene's distance at the dense points."""
+def _check_penalty(penalty):
+    """Raise ValueError unless ``penalty`` is one of :data:`PENALTIES` (shared with the twin)."""
+    if penalty not in PENALTIES:
+        raise ValueError(f"penalty must be one of {', '.join(PENALTIES)}, got {penalty!r}")
+
+
+def _penalty_terms(scene: Scene2D, points, eps, penalty, gradient=True):
+    """Distance ``sd (K, P)``, collision term ``pen (K, P)`` and push ``force (K, P, 2)`` (None
+    unless ``gradient``) of each point ``(K, P, 2)``: with ``r_t = max(eps - sd_t, 0)``,
+    ``pen = 1/2 sum_t r_t^2`` and ``force = sum_t r_t grad sd_t`` over the terms of
+    :meth:`Scene2D.term_distances_and_gradients` (``"sum"``), or over the scene's distance
+    alone (``"nearest"``)."""
+    if penalty == "sum":
+        terms = scene.term_distances_and_gradients(points)
+        r = np.maximum(eps - terms.distance, 0.0)
+        force = (r[..., None] * terms.gradient).sum(axis=-2) if gradient else None
+        return terms.distance.min(axis=-1), (0.5 * r * r).sum(axis=-1), force
+    sdg = scene.signed_distance_and_gradient(points)
+    r = np.maximum(eps - sdg.distance, 0.0)
+    return sdg.distance, 0.5 * r * r, r[..., None] * sdg.gradient if gradient else None
+
+
+def _cost_terms(x, pen, force, c, smooth_weight):
+    """Cost ``(K,)`` and gradient ``(K, N, 2)`` from the collision terms ``pen (K, P)`` and the
+    pushes ``force (K, P, 2)`` at the dense points (:func:`_penalty_terms`)."""
     K, N, _ = x.shape
-    r = np.maximum(eps - sdg.distance, 0.0)  # (K, P)
     w = 1.0 / (c + 1)
-    cost = w * 0.5 * (r * r).sum(axis=1)
-    gp = -w * r[..., None] * sdg.gradient  # d cost / d point, (K, P, 2)
+    gp = -w * force  # d cost / d point, (K, P, 2)
     s = (np.arange(c + 1, dtype=np.float64) / (c + 1))[:, None]  # (c+1, 1)
     seg = gp[:, :-1].reshape(K, N - 1, c + 1, 2)
     grad = np.zeros_like(x)
@@ -178,7 +203,7 @@ def _cost_terms(x, sdg, eps, c, smooth_weight):
     grad[:, 1:] += (s * seg).sum(axis=2)
     grad[:, -1] += gp[:, -1]
     acc = x[:, :-2] - 2.0 * x[:, 1:-1] + x[:, 2:]  # (K, N-2, 2), at waypoints 1..N-2
-    cost = cost + 0.5 * smooth_weight * (acc * acc).sum(axis=(1, 2))
+    cost = w * pen.sum(axis=1) + 0.5 * smooth_weight * (acc * acc).sum(axis=(1, 2))
     ga = smooth_weight * acc
     grad[:, :-2] += ga
     grad[:, 1:-1] -= 2.0 * ga
@@ -189,7 +214,8 @@ def _cost_terms(x, sdg, eps, c, smooth_weight):
 def refine_cost(trajectories, scene: Scene2D, *, margin: float = metrics.DEFAULT_MARGIN,
                 clearance: float = DEFAULT_CLEARANCE,
                 segment_points: int = DEFAULT_SEGMENT_POINTS,
-                smooth_weight: float = DEFAULT_SMOOTH_WEIGHT) -> RefineCost:
+                smooth_weight: float = DEFAULT_SMOOTH_WEIGHT,
+                penalty: str = DEFAULT_PENALTY) -> RefineCost:
     """The refinement objective Eq. (15) of each candidate and its exact gradient.
 
     Parameters
@@ -214,9 +240,11 @@ def refine_cost(trajectories, scene: Scene2D, *, margin: float = metrics.DEFAULT
     array([2.])
     """
     x = _check(trajectories, 0, margin, clearance, segment_points, 0, smooth_weight, 1.0, 1.0)
+    _check_penalty(penalty)
     c = int(segment_points)
-    sdg = scene.signed_distance_and_gradient(metrics.dense_points(x, c))
-    cost, grad = _cost_terms(x, sdg, float(margin) + float(clearance), c, float(smooth_weight))
+    _, pen, force = _penalty_terms(scene, metrics.dense_points(x, c),
+                                   float(margin) + float(clearance), penalty)
+    cost, grad = _cost_terms(x, pen, force, c, float(smooth_weight))
     return RefineCost(cost, grad)
 
 
@@ -226,7 +254,8 @@ def refine(trajectories, scene: Scene2D, *, iterations: int = DEFAULT_ITERATIONS
            checks_per_segment: int = metrics.DEFAULT_CHECKS_PER_SEGMENT,
            smooth_weight: float = DEFAULT_SMOOTH_WEIGHT, damping: float = DEFAULT_DAMPING,
            max_step: float = DEFAULT_MAX_STEP, patience: int | None = DEFAULT_PATIENCE,
-           min_progress: float = DEFAULT_MIN_PROGRESS) -> RefineResult:
+           min_progress: float = DEFAULT_MIN_PROGRESS,
+           penalty: str = DEFAULT_PENALTY) -> RefineResult:
     """Refine candidates by preconditioned gradient steps on Eq. (15), Eq. (16).
 
     Each iteration first checks every still-active candidate (validity of
@@ -264,6 +293,7 @@ def refine(trajectories, scene: Scene2D, *, iterations: int = DEFAULT_ITERATIONS
     """
     x = _check(trajectories, iterations, margin, clearance, segment_points, checks_per_segment,
                smooth_weight, damping, max_step, patience, min_progress).copy()
+    _check_penalty(penalty)
     K, N, _ = x.shape
     if N < 3:
         raise ValueError(f"trajectories need N >= 3 waypoints to refine, got N = {N}")
@@ -279,25 +309,25 @@ def refine(trajectories, scene: Scene2D, *, iterations: int = DEFAULT_ITERATIONS
         if active.size == 0:
             break
         xa = x[active]
-        sdg = scene.signed_distance_and_gradient(metrics.dense_points(xa, c))
-        sd_check = sdg.distance if cv == c else scene.signed_distance(metrics.dense_points(xa, cv))
+        sd, pen, force = _penalty_terms(scene, metrics.dense_points(xa, c), eps, penalty)
+        sd_check = sd if cv == c else scene.signed_distance(metrics.dense_points(xa, cv))
         ok = (sd_check >= margin).all(axis=1)
         valid[active[ok]] = True
         if it == int(iterations):
             break
         done = ok.copy()
         if patience is not None:
-            depth = (float(margin) - np.minimum(sdg.distance, eps)).max(axis=1)
+            depth = (float(margin) - np.minimum(sd, eps)).max(axis=1)
             better = depth < best[active] - float(min_progress)
             best[active] = np.where(better, depth, best[active])
             since[active] = np.where(better, 0, since[active] + 1)
             done |= since[active] > int(patience)
         keep = ~done
         active, xa = active[keep], xa[keep]
-        sdg = type(sdg)(sdg.distance[keep], sdg.gradient[keep])
+        pen, force = pen[keep], force[keep]
         if active.size == 0:
             break
-        _, grad = _cost_terms(xa, sdg, eps, c, float(smooth_weight))
+        _, grad = _cost_terms(xa, pen, force, c, float(smooth_weight))
         Ka = active.size
         rhs = grad[:, 1:-1].transpose(1, 0, 2).reshape(N - 2, 2 * Ka)
         step = -solveh_banded(bands, rhs).reshape(N - 2, Ka, 2).transpose(1, 0, 2)
@@ -306,5 +336,5 @@ def refine(trajectories, scene: Scene2D, *, iterations: int = DEFAULT_ITERATIONS
         x[active, 1:-1] = xa[:, 1:-1] + scale[:, None, None] * step
         used[active] += 1
     cost = refine_cost(x, scene, margin=margin, clearance=clearance, segment_points=c,
-                       smooth_weight=smooth_weight).cost
+                       smooth_weight=smooth_weight, penalty=penalty).cost
     return RefineResult(x, valid, used, cost)

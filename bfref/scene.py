@@ -235,6 +235,54 @@ class Scene2D:
             sd, grad = np.where(closer, d, sd), np.where(closer[:, None], g, grad)
         return SignedDistance(sd.reshape(points.shape[:-1]), grad.reshape(points.shape))
 
+    def term_distances_and_gradients(self, points) -> SignedDistance:
+        """The terms whose minimum is :meth:`signed_distance`, each with its exact gradient.
+
+        Term 0 is the wall (minus the workspace box's signed distance), then one term per circle
+        (``||p - c|| - r``), then one per box, in the scene's order; gradients as in
+        :meth:`signed_distance_and_gradient`. ``distance.min(axis=-1)`` equals
+        :meth:`signed_distance` exactly.
+
+        Parameters
+        ----------
+        points : (..., 2) float array, world frame
+
+        Returns
+        -------
+        SignedDistance
+            ``distance (..., T)`` and ``gradient (..., T, 2)``, world frame, ``T = 1 +
+            len(circles) + len(boxes)``
+
+        Examples
+        --------
+        >>> scene = Scene2D([[0.0, 0.0, 0.5]], [[0.5, 0.5, 0.1, 0.1, 0.0]])
+        >>> scene.term_distances_and_gradients([[0.0, -0.7]]).distance
+        array([[0.3       , 0.2       , 1.06904497]])
+        """
+        points = as_float_array(points, "points", last_dim=2)
+        P = points.reshape(-1, 2)
+        ws_sd, ws_grad = _box_signed_distance_and_gradient(P, np.broadcast_to(self.workspace,
+                                                                              (len(P), 5)))
+        ds, gs = [-ws_sd[:, None]], [-ws_grad[:, None]]
+        if len(self.circles):
+            vx = P[:, None, 0] - self.circles[None, :, 0]
+            vy = P[:, None, 1] - self.circles[None, :, 1]
+            norm = np.hypot(vx, vy)
+            at_centre = norm == 0.0
+            safe = np.where(at_centre, 1.0, norm)
+            ds.append(norm - self.circles[None, :, 2])
+            gs.append(np.stack([np.where(at_centre, 1.0, vx / safe),
+                                np.where(at_centre, 0.0, vy / safe)], axis=-1))
+        if len(self.boxes):
+            m = len(self.boxes)
+            d, g = _box_signed_distance_and_gradient(np.repeat(P, m, axis=0),
+                                                     np.tile(self.boxes, (len(P), 1)))
+            ds.append(d.reshape(len(P), m))
+            gs.append(g.reshape(len(P), m, 2))
+        T = sum(d.shape[1] for d in ds)
+        return SignedDistance(np.concatenate(ds, axis=1).reshape(points.shape[:-1] + (T,)),
+                              np.concatenate(gs, axis=1).reshape(points.shape[:-1] + (T, 2)))
+
     def occupied(self, points, margin: float = 0.0):
         """``signed_distance(points) < margin``: inside an obstacle inflated by ``margin``, or
         closer than ``margin`` to (or beyond) the workspace boundary.

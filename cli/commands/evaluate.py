@@ -162,8 +162,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     default=0,
     show_default=True,
     type=click.IntRange(min=0),
-    help="Also report '<method>+repair' rows: this many projected gradient steps on the scene's "
-    "signed-distance hinge, endpoints fixed (0: off). The pure planner's rows are unchanged.",
+    help="Deprecated alias of --refine N (prints a one-line notice on stderr).",
 )
 @click.option(
     "--refine",
@@ -219,6 +218,13 @@ def evaluate(
     from bflightning.scenes.planar.data import load_dataset
     from cli.plotting import draw_flow_steps
 
+    if repair_steps:
+        if refine_iterations and refine_iterations != repair_steps:
+            raise ValueError(f"--repair {repair_steps} and --refine {refine_iterations} disagree: "
+                             "--repair is an alias of --refine, give one")
+        click.echo(f"bf: notice: --repair is replaced by --refine; running --refine {repair_steps}",
+                   err=True)
+        refine_iterations = repair_steps
     torch.set_num_threads(threads)
     split_list = [s.strip() for s in splits.split(",") if s.strip()]
     if _is_franka(data):
@@ -256,7 +262,6 @@ def evaluate(
                 n_boot=n_boot,
                 progress=not quiet,
                 planner_kwargs=kw,
-                repair_steps=repair_steps,
                 refine_iterations=refine_iterations,
             )
     if figure:
