@@ -67,10 +67,13 @@ DEFAULT_MAX_STEP = 0.03
 #: for more than this many consecutive checks stops (it is in a local minimum).
 DEFAULT_PATIENCE = 5
 DEFAULT_MIN_PROGRESS = 0.003
-#: The collision term: ``"sum"`` of every obstacle's hinge (Eq. (15b); overlapping obstacles
-#: push a point out of their seam) or the hinge of the scene's distance, ``"nearest"``.
-DEFAULT_PENALTY = "sum"
-PENALTIES = ("sum", "nearest")
+#: The collision term: the hinge of the scene's distance (its nearest obstacle, ``"nearest"``,
+#: Eq. (15)) or the ``"sum"`` of every obstacle's and the wall's hinge (Eq. (15b): at the seam
+#: of overlapping obstacles their pushes add instead of the nearest one winning). Measured on the
+#: tiny fixture (docs/method.md Sec. 8): the sum gains on train, not on unseen, and costs ~30%
+#: more time, so the default stays the nearest.
+DEFAULT_PENALTY = "nearest"
+PENALTIES = ("nearest", "sum")
 
 
 class RefineResult(NamedTuple):

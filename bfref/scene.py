@@ -257,7 +257,7 @@ class Scene2D:
         --------
         >>> scene = Scene2D([[0.0, 0.0, 0.5]], [[0.5, 0.5, 0.1, 0.1, 0.0]])
         >>> scene.term_distances_and_gradients([[0.0, -0.7]]).distance
-        array([[0.3       , 0.2       , 1.06904497]])
+        array([[0.3       , 0.2       , 1.17046999]])
         """
         points = as_float_array(points, "points", last_dim=2)
         P = points.reshape(-1, 2)

@@ -89,11 +89,13 @@ def test_padding_scenes_of_different_sizes_changes_nothing():
 
 
 # -- refine: parity with bfref ---------------------------------------------------------------------
-def test_refine_cost_matches_bfref_in_float64():
+@pytest.mark.parametrize("penalty", ["sum", "nearest"])
+def test_refine_cost_matches_bfref_in_float64(penalty):
     x = np.stack([candidates(seed=1), candidates(seed=2)])
-    got = trefine.refine_cost(torch.as_tensor(x), [SCENE, SMALL], clearance=0.04, segment_points=2)
+    got = trefine.refine_cost(torch.as_tensor(x), [SCENE, SMALL], clearance=0.04, segment_points=2,
+                              penalty=penalty)
     for b, sc in enumerate([SCENE, SMALL]):
-        want = rrefine.refine_cost(x[b], sc, clearance=0.04, segment_points=2)
+        want = rrefine.refine_cost(x[b], sc, clearance=0.04, segment_points=2, penalty=penalty)
         np.testing.assert_allclose(got.cost[b].numpy(), want.cost, rtol=F64, atol=F64)
         np.testing.assert_allclose(got.gradient[b].numpy(), want.gradient, atol=F64)
 
@@ -107,6 +109,8 @@ def test_refine_cost_matches_bfref_in_float64():
         {"max_step": 0.01, "smooth_weight": 0.0},
         {"patience": None, "iterations": 40},
         {"patience": 1, "min_progress": 0.01},
+        {"penalty": "nearest"},
+        {"penalty": "nearest", "segment_points": 2, "checks_per_segment": 3},
     ],
 )
 def test_refine_matches_bfref_in_float64(kw):
@@ -211,15 +215,23 @@ def test_continuous_motions_batched():
                                    T.apply(out.trajectories[0].numpy()), atol=F64_EQUIVARIANCE)
 
 
-def test_per_segment_obstacle_lists_change_nothing(monkeypatch):
+@pytest.mark.parametrize("penalty", ["nearest", "sum"])
+def test_per_segment_obstacle_lists_change_nothing(monkeypatch, penalty):
     """The exact culling of bflightning.refine: lists rebuilt every iteration, every 8, or never
-    culled (a reach beyond the workspace lists every obstacle) give the same bits."""
+    culled (a reach beyond the workspace lists every obstacle) give the same bits with the
+    nearest obstacle's hinge; with the sum, lists of other lengths only add exact zeros, which
+    changes the summation order (rounding), never a decision."""
     x = torch.as_tensor(np.stack([candidates(k=6, seed=12), candidates(k=6, seed=13)]))
     runs = []
     for every in (1, 8, 10**6):
         monkeypatch.setattr(trefine, "REFRESH_EVERY", every)
-        runs.append(trefine.refine(x, [SCENE, SMALL], iterations=25))
+        runs.append(trefine.refine(x, [SCENE, SMALL], iterations=25, penalty=penalty))
     assert bool((runs[0].iterations > 3).any())
     for other in runs[1:]:
+        assert torch.equal(runs[0].valid, other.valid)
+        assert torch.equal(runs[0].iterations, other.iterations)
         for a, b in zip(runs[0], other, strict=True):
-            assert torch.equal(a, b)
+            if penalty == "nearest":
+                assert torch.equal(a, b)
+            else:
+                np.testing.assert_allclose(a.double().numpy(), b.double().numpy(), atol=1e-12)

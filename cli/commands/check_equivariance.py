@@ -13,6 +13,7 @@ from bflightning.equivariance import check_equivariance as run_check
 from bflightning.franka.equivariance import check as franka_check
 from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.planners import load
+from bflightning.refine_check import refine_checks
 from bflightning.scenes.planar.scenes import BUNDLED_SCENES
 from bfref.scene import Scene2D
 from cli.options import SEED, FiniteFloat
@@ -172,7 +173,8 @@ def check_equivariance(
     """Check that plan(T task) == T plan(task) for random SE(2) transforms T.
 
     Reports the largest error of the canonical map, the network's world-frame velocity
-    (unguided and guided), the whole plan with the same noise, and torch against bfref on the same
+    (unguided and guided), the whole plan with the same noise, plan + refine (bflightning.refine,
+    30 iterations), and torch against bfref on the same
     weights, with the network in float64 and float32. Exits with status 1 naming every check
     above its tolerance.
     """
@@ -194,6 +196,9 @@ def check_equivariance(
             reference_tasks=reference_tasks,
             seed=seed,
         )
+        report.checks.extend(refine_checks(planner, scene_list, transforms=transforms,
+                                           candidates=candidates, steps=steps,
+                                           max_translation=max_translation, seed=seed))
         if franka:
             report.checks.extend(_franka_checks(franka_checkpoint, seed))
     finally:
