@@ -111,15 +111,27 @@ def smoothness_metric(
     return torch.as_tensor(bands, device=device).to(dtype)
 
 
+#: Memo of :func:`_dense_inverse`, keyed by its arguments.
+_INVERSES: dict = {}
+
+
 def _dense_inverse(n, smooth_weight, damping, dtype, device):
-    """``M^{-1}`` ``(N-2, N-2)`` from the banded form, inverted in float64."""
+    """``M^{-1}`` ``(N-2, N-2)`` from the banded form, inverted in float64, memoised (an
+    inversion costs ~1.5 ms, as much as two iterations of 40 candidates)."""
+    key = (int(n), float(smooth_weight), float(damping), dtype, str(device))
+    if key not in _INVERSES:
+        _INVERSES[key] = _invert(n, smooth_weight, damping).to(dtype=dtype, device=device)
+    return _INVERSES[key]
+
+
+def _invert(n, smooth_weight, damping):
     bands = _ref.smoothness_metric(n, smooth_weight, damping)
     m = bands.shape[1]
     M = torch.zeros(m, m, dtype=torch.float64)
     for k in range(3):
         d = torch.as_tensor(bands[2 - k, k:])
         M += torch.diag(d, k) + (torch.diag(d, -k) if k else 0)
-    return torch.linalg.inv(M).to(dtype=dtype, device=device)
+    return torch.linalg.inv(M)
 
 
 #: Memo of :func:`_fractions`, keyed by ``(c, dtype, device)``.
@@ -258,7 +270,39 @@ class _Near(NamedTuple):
         return _Near(*(t[keep] for t in self))
 
 
+class _Table(NamedTuple):
+    """The obstacles of ``B`` scenes in the layout of :class:`_Near`, built once per call.
+
+    Fields
+    ------
+    obstacles : (B, M, 7) rounded boxes, circles first; radii : (B, M) bounding radii (padding:
+    ``-inf``); wall : (B, 6)
+    """
+
+    obstacles: torch.Tensor
+    radii: torch.Tensor
+    wall: torch.Tensor
+
+
+def _table(geometry: PaddedScenes) -> _Table:
+    """The rounded-box table of :class:`_Near` for the scenes of ``geometry``."""
+    g = geometry
+    zeros = torch.zeros_like(g.circles[..., :1])
+    circles = torch.cat([g.circles[..., :2], zeros, zeros, zeros + 1.0, zeros,
+                         g.circles[..., 2:]], dim=-1)
+    boxes = torch.cat([g.boxes[..., :4], g.box_axes, torch.zeros_like(g.boxes[..., :1])], dim=-1)
+    hw, hh = g.boxes[..., 2], g.boxes[..., 3]
+    box_r = torch.where(hw > 0, torch.sqrt(hw * hw + hh * hh), -torch.inf)  # padding: -inf
+    return _Table(torch.cat([circles, boxes], dim=1), torch.cat([g.circles[..., 2], box_r], dim=1),
+                  torch.cat([g.workspace[..., :4], g.workspace_axes], dim=-1))
+
+
 def _near_geometry(x, geometry: PaddedScenes, reach: float) -> _Near:
+    """:func:`_near_lists` from padded scenes (one row of ``geometry`` per candidate)."""
+    return _near_lists(x, _table(geometry), torch.arange(x.shape[0], device=x.device), reach)
+
+
+def _near_lists(x, table: _Table, rows, reach: float) -> _Near:
     """Per-segment obstacle lists: every obstacle that can come within ``reach`` of a point of a
     segment.
 
@@ -268,31 +312,75 @@ def _near_geometry(x, geometry: PaddedScenes, reach: float) -> _Near:
     left out: with ``reach = margin + clearance + delta`` they change neither the cost, nor its
     gradient, nor the validity of a segment whose waypoints move by at most ``delta`` (the
     nearest obstacle of a point with ``sd < margin + clearance`` is always listed). Lists are
-    padded to the longest with the nearest of the rest, so no result depends on the padding.
+    padded to the longest with other obstacles
+    of the scene (beyond ``reach``), so no result depends on the padding.
     """
     A, N, _ = x.shape
-    g = geometry
-    zeros = torch.zeros_like(g.circles[..., :1])
-    circles = torch.cat([g.circles[..., :2], zeros, zeros, zeros + 1.0, zeros,
-                         g.circles[..., 2:]], dim=-1)
-    boxes = torch.cat([g.boxes[..., :4], g.box_axes, torch.zeros_like(g.boxes[..., :1])], dim=-1)
-    table = torch.cat([circles, boxes], dim=1)  # (A, M, 7), circles first
-    hw, hh = g.boxes[..., 2], g.boxes[..., 3]
-    box_r = torch.where(hw > 0, torch.sqrt(hw * hw + hh * hh), -torch.inf)  # padding: -inf
-    radii = torch.cat([g.circles[..., 2], box_r], dim=1)
-    wall = torch.cat([g.workspace[..., :4], g.workspace_axes], dim=-1)[:, None].expand(A, N, 6)
-    if table.shape[1] == 0:
-        return _Near(table[:, None].expand(A, N, 0, 7), wall)
+    obstacles, radii = table.obstacles[rows], table.radii[rows]  # (A, M, 7), (A, M)
+    wall = table.wall[rows][:, None].expand(A, N, 6)
+    if obstacles.shape[1] == 0:
+        return _Near(obstacles[:, None].expand(A, N, 0, 7), wall)
     mid = 0.5 * (x[:, :-1] + x[:, 1:])
     half = 0.5 * torch.sqrt(((x[:, 1:] - x[:, :-1]) ** 2).sum(dim=-1))
     mid, half = torch.cat([mid, mid[:, -1:]], dim=1), torch.cat([half, half[:, -1:]], dim=1)
-    v = mid[:, :, None, :] - table[:, None, :, :2]
+    v = mid[:, :, None, :] - obstacles[:, None, :, :2]
     bound = torch.sqrt((v * v).sum(dim=-1)) - half[..., None] - radii[:, None, :]
-    near = bound < reach  # (A, N, M)
-    k = int(near.sum(dim=-1).max())
-    # the k nearest by bound, then back in table order (circles first, as bfref breaks ties)
-    idx = torch.topk(bound, k, dim=-1, largest=False).indices.sort(dim=-1).values
-    return _Near(table[torch.arange(A, device=x.device)[:, None, None], idx], wall)
+    far = (bound >= reach).to(torch.uint8)  # (A, N, M)
+    k = int(obstacles.shape[1] - far.sum(dim=-1).min())
+    # the listed ones first, in table order (circles first, as bfref breaks ties): a stable sort
+    idx = torch.argsort(far, dim=-1, stable=True)[..., :k]
+    return _Near(obstacles[torch.arange(A, device=x.device)[:, None, None], idx], wall)
+
+
+def _rows_distance(obstacles, wall, px, py):
+    """Signed distance ``(R, P)`` of points ``px, py (R, P)``, row ``r`` against its own list
+    ``obstacles (R, K, 7)`` and wall ``(R, 6)``: the operations (and bits) of the no-gradient
+    path of :func:`_distance`."""
+    wx, wy, ww, wh, wc, ws = wall[:, None].unbind(-1)
+    dx, dy = px - wx, py - wy
+    qx = torch.abs(wc * dx + ws * dy) - ww
+    qy = torch.abs(wc * dy - ws * dx) - wh
+    ox, oy = torch.clamp(qx, min=0.0), torch.clamp(qy, min=0.0)
+    sd = -(torch.sqrt(ox * ox + oy * oy) + torch.clamp(torch.maximum(qx, qy), max=0.0))
+    if obstacles.shape[1]:
+        bx, by, bw, bh, bc, bs, br = obstacles[:, None].unbind(-1)  # (R, 1, K)
+        dx, dy = px[..., None] - bx, py[..., None] - by
+        qx = torch.abs(bc * dx + bs * dy) - bw
+        qy = torch.abs(bc * dy - bs * dx) - bh
+        ox, oy = torch.clamp(qx, min=0.0), torch.clamp(qy, min=0.0)
+        d = ((torch.sqrt(ox * ox + oy * oy) + torch.clamp(torch.maximum(qx, qy), max=0.0))
+             - br).amin(dim=-1)
+        sd = torch.where(d < sd, d, sd)
+    return sd
+
+
+def _valid_between(near: _Near, x, sd, c: int, cv: int, margin: float, slack: float):
+    """Validity at ``dense_points(x, cv)`` of candidates whose cost points ``sd (A, P)`` (at
+    ``dense_points(x, c)``, a subset: ``(cv + 1) % (c + 1) == 0``) are all ``>= margin``: ``(A,)``.
+
+    The scene's distance is 1-Lipschitz, so on a piece of length ``h`` between two cost points
+    of distances ``a, b`` every point has distance ``>= (a + b - h) / 2``; a piece whose bound is
+    ``>= margin + slack`` (``slack`` covers rounding) holds no invalid check point and is not
+    checked. The others' check points are computed as bfref computes them (same bits).
+    """
+    A, N, _ = x.shape
+    m = (cv + 1) // (c + 1)
+    seg_len = torch.sqrt(((x[:, 1:] - x[:, :-1]) ** 2).sum(dim=-1))  # (A, N-1)
+    h = (seg_len / (c + 1)).repeat_interleave(c + 1, dim=1)  # (A, (N-1)(c+1)), per piece
+    risky = 0.5 * (sd[:, :-1] + sd[:, 1:] - h) < margin + slack
+    if m == 1 or not bool(risky.any()):
+        return torch.ones(A, dtype=torch.bool, device=x.device)
+    a, t = risky.nonzero(as_tuple=True)  # pieces to check
+    i, j = t // (c + 1), t % (c + 1)  # segment, piece within it
+    s = _fractions(cv, x.dtype, x.device)[:, 0]  # (cv + 1,)
+    u = s[j[:, None] * m + torch.arange(1, m, device=x.device)]  # (R, m-1)
+    p0, p1 = x[a, i][:, None, :], x[a, i + 1][:, None, :]
+    p = (1.0 - u[..., None]) * p0 + u[..., None] * p1
+    d = _rows_distance(near.obstacles[a, i], near.wall[a, i], p[..., 0], p[..., 1])
+    bad = (d < margin).any(dim=1)
+    ok = torch.ones(A, dtype=torch.bool, device=x.device)
+    ok[a[bad]] = False
+    return ok
 
 
 def _distance(near: _Near, x, c: int, gradient: bool, eps: float = 0.0, penalty: str = "nearest"):
@@ -395,55 +483,67 @@ def refine(
     with torch.no_grad():
         flat = x.reshape(B * K, N, 2).clone()
         Minv = _dense_inverse(N, smooth_weight, damping, x.dtype, dev)
-        geometry = pad_scenes(scenes, x.dtype, dev)
+        table = _table(pad_scenes(scenes, x.dtype, dev))
         task = torch.arange(B, device=dev).repeat_interleave(K)
+        slack = 1024 * torch.finfo(x.dtype).eps
         valid = torch.zeros(B * K, dtype=torch.bool, device=dev)
         used = torch.zeros(B * K, dtype=torch.int64, device=dev)
         cost = torch.zeros(B * K, dtype=x.dtype, device=dev)
+        # the state of the active candidates, compacted (written back to `flat`, `used`, ...
+        # when a candidate is done): no scatter/gather of the whole batch per iteration
+        active = torch.arange(B * K, device=dev)
+        xa = flat.clone()
         best = torch.full((B * K,), torch.inf, dtype=x.dtype, device=dev)
         since = torch.zeros(B * K, dtype=torch.int64, device=dev)
-        active = torch.arange(B * K, device=dev)
+        steps_a = torch.zeros(B * K, dtype=torch.int64, device=dev)
         tiny = torch.finfo(x.dtype).tiny
         near = None
         for it in range(int(iterations) + 1):
-            if active.numel() == 0:
-                break
-            xa = flat[active]
             if it % REFRESH_EVERY == 0:
-                near = _near_geometry(xa, geometry.select(task[active]), reach)
+                near = _near_lists(xa, table, task[active], reach)
             last = it == int(iterations)
             sd, pen, force = _distance(near, xa, c, not last, eps, penalty)
             ok = (sd >= margin).all(dim=1)
-            if cv != c:
-                need = ok if nested else torch.ones_like(ok)
+            if cv != c and nested:
+                if bool(ok.any()):
+                    idx = ok.nonzero()[:, 0]
+                    ok = ok.clone()
+                    ok[idx] = _valid_between(near.select(idx), xa[idx], sd[idx], c, cv, margin,
+                                             slack)
+            elif cv != c:
+                need = torch.ones_like(ok)
                 if bool(need.any()):
                     idx = need.nonzero()[:, 0]
                     sdv = _distance(near.select(idx), xa[idx], cv, False)[0]
                     ok = ok.clone()
                     ok[idx] = (sdv >= margin).all(dim=1)
-            valid[active[ok]] = True
             done = torch.ones_like(ok) if last else ok.clone()
             if patience is not None and not last:
                 depth = (margin - torch.clamp(sd, max=eps)).amax(dim=1)  # as bfref: exact
-                better = depth < best[active] - float(min_progress)
-                best[active] = torch.where(better, depth, best[active])
-                since[active] = torch.where(better, 0, since[active] + 1)
-                done |= since[active] > int(patience)
+                better = depth < best - float(min_progress)
+                best = torch.where(better, depth, best)
+                since = torch.where(better, 0, since + 1)
+                done |= since > int(patience)
             if bool(done.any()):
-                cost[active[done]] = _cost(xa[done], pen[done], c, float(smooth_weight))
-            if last:
-                break
-            keep = ~done
-            active, xa, pen, force = active[keep], xa[keep], pen[keep], force[keep]
-            if active.numel() == 0:
-                break
-            near = near.select(keep)
+                gone = active[done]
+                valid[gone] = ok[done]
+                flat[gone] = xa[done]
+                used[gone] = steps_a[done]
+                cost[gone] = _cost(xa[done], pen[done], c, float(smooth_weight))
+                if last or bool(done.all()):
+                    break
+                keep = ~done
+                active, xa, pen, force = active[keep], xa[keep], pen[keep], force[keep]
+                best, since, steps_a = best[keep], since[keep], steps_a[keep]
+                near = near.select(keep)
             _, grad = _cost_terms(xa, pen, force, c, float(smooth_weight))
-            step = -(Minv @ grad[:, 1:-1])  # (A, N-2, 2)
+            A = xa.shape[0]  # one GEMM for every candidate and both coordinates
+            rhs = grad[:, 1:-1].transpose(0, 1).reshape(N - 2, 2 * A)
+            step = -(Minv @ rhs).reshape(N - 2, A, 2).transpose(0, 1)  # (A, N-2, 2)
             longest = torch.sqrt((step * step).sum(dim=-1)).amax(dim=1)
             scale = torch.clamp(float(max_step) / torch.clamp(longest, min=tiny), max=1.0)
-            flat[active, 1:-1] = xa[:, 1:-1] + scale[:, None, None] * step
-            used[active] += 1
+            xa[:, 1:-1] = xa[:, 1:-1] + scale[:, None, None] * step
+            steps_a += 1
         out = flat.reshape(B, K, N, 2)
     # every candidate was returned by the `done` branch above (valid, or at the last iteration):
     # the cost from the listed obstacles is the full one (unlisted ones are beyond the hinge)
