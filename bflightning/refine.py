@@ -36,11 +36,9 @@ from bflightning.scene import (
     PaddedScenes,
     box_distance_and_gradient,
     pad_scenes,
-    padded_signed_distance,
 )
 from bfref import metrics
 from bfref import refine as _ref
-from bfref.refine import _check_penalty
 from bfref.refine import (
     DEFAULT_CLEARANCE,
     DEFAULT_DAMPING,
@@ -51,6 +49,7 @@ from bfref.refine import (
     DEFAULT_PENALTY,
     DEFAULT_SEGMENT_POINTS,
     DEFAULT_SMOOTH_WEIGHT,
+    _check_penalty,
 )
 
 __all__ = [
@@ -475,76 +474,217 @@ def refine(
     _ref._check_options(iterations, margin, clearance, segment_points, checks_per_segment,
                         smooth_weight, damping, max_step, patience, min_progress)
     _check_penalty(penalty)
-    c, cv = int(segment_points), int(checks_per_segment)
-    nested = (cv + 1) % (c + 1) == 0
-    eps, margin = float(margin) + float(clearance), float(margin)
-    dev = x.device
-    reach = eps + REFRESH_EVERY * float(max_step)
     with torch.no_grad():
-        flat = x.reshape(B * K, N, 2).clone()
-        Minv = _dense_inverse(N, smooth_weight, damping, x.dtype, dev)
-        table = _table(pad_scenes(scenes, x.dtype, dev))
-        task = torch.arange(B, device=dev).repeat_interleave(K)
-        slack = 1024 * torch.finfo(x.dtype).eps
-        valid = torch.zeros(B * K, dtype=torch.bool, device=dev)
-        used = torch.zeros(B * K, dtype=torch.int64, device=dev)
-        cost = torch.zeros(B * K, dtype=x.dtype, device=dev)
-        # the state of the active candidates, compacted (written back to `flat`, `used`, ...
-        # when a candidate is done): no scatter/gather of the whole batch per iteration
-        active = torch.arange(B * K, device=dev)
-        xa = flat.clone()
-        best = torch.full((B * K,), torch.inf, dtype=x.dtype, device=dev)
-        since = torch.zeros(B * K, dtype=torch.int64, device=dev)
-        steps_a = torch.zeros(B * K, dtype=torch.int64, device=dev)
-        tiny = torch.finfo(x.dtype).tiny
-        near = None
-        for it in range(int(iterations) + 1):
-            if it % REFRESH_EVERY == 0:
-                near = _near_lists(xa, table, task[active], reach)
-            last = it == int(iterations)
-            sd, pen, force = _distance(near, xa, c, not last, eps, penalty)
-            ok = (sd >= margin).all(dim=1)
-            if cv != c and nested:
-                if bool(ok.any()):
-                    idx = ok.nonzero()[:, 0]
-                    ok = ok.clone()
-                    ok[idx] = _valid_between(near.select(idx), xa[idx], sd[idx], c, cv, margin,
-                                             slack)
-            elif cv != c:
-                need = torch.ones_like(ok)
-                if bool(need.any()):
-                    idx = need.nonzero()[:, 0]
-                    sdv = _distance(near.select(idx), xa[idx], cv, False)[0]
-                    ok = ok.clone()
-                    ok[idx] = (sdv >= margin).all(dim=1)
-            done = torch.ones_like(ok) if last else ok.clone()
-            if patience is not None and not last:
-                depth = (margin - torch.clamp(sd, max=eps)).amax(dim=1)  # as bfref: exact
-                better = depth < best - float(min_progress)
-                best = torch.where(better, depth, best)
-                since = torch.where(better, 0, since + 1)
-                done |= since > int(patience)
-            if bool(done.any()):
-                gone = active[done]
-                valid[gone] = ok[done]
-                flat[gone] = xa[done]
-                used[gone] = steps_a[done]
-                cost[gone] = _cost(xa[done], pen[done], c, float(smooth_weight))
-                if last or bool(done.all()):
-                    break
-                keep = ~done
-                active, xa, pen, force = active[keep], xa[keep], pen[keep], force[keep]
-                best, since, steps_a = best[keep], since[keep], steps_a[keep]
-                near = near.select(keep)
-            _, grad = _cost_terms(xa, pen, force, c, float(smooth_weight))
-            A = xa.shape[0]  # one GEMM for every candidate and both coordinates
-            rhs = grad[:, 1:-1].transpose(0, 1).reshape(N - 2, 2 * A)
-            step = -(Minv @ rhs).reshape(N - 2, A, 2).transpose(0, 1)  # (A, N-2, 2)
-            longest = torch.sqrt((step * step).sum(dim=-1)).amax(dim=1)
-            scale = torch.clamp(float(max_step) / torch.clamp(longest, min=tiny), max=1.0)
-            xa[:, 1:-1] = xa[:, 1:-1] + scale[:, None, None] * step
-            steps_a += 1
-        out = flat.reshape(B, K, N, 2)
-    # every candidate was returned by the `done` branch above (valid, or at the last iteration):
-    # the cost from the listed obstacles is the full one (unlisted ones are beyond the hinge)
-    return RefineResult(out, valid.reshape(B, K), used.reshape(B, K), cost.reshape(B, K))
+        hook = PlanarCost(scenes, x.dtype, x.device, margin=margin, clearance=clearance,
+                          segment_points=segment_points, checks_per_segment=checks_per_segment,
+                          max_step=max_step, penalty=penalty)
+        task = torch.arange(B, device=x.device).repeat_interleave(K)
+        out = descend(x.reshape(B * K, N, 2), task, hook, iterations=iterations,
+                      smooth_weight=smooth_weight, damping=damping, max_step=max_step,
+                      patience=patience, min_progress=min_progress)
+    # every candidate left the loop as done (valid, stalled, or at the last iteration): the cost
+    # from the listed obstacles is the full one (unlisted ones are beyond the hinge)
+    return RefineResult(out.trajectories.reshape(B, K, N, 2), out.valid.reshape(B, K),
+                        out.iterations.reshape(B, K), out.cost.reshape(B, K))
+
+
+class Evaluation(NamedTuple):
+    """What a cost hook of :func:`descend` reports on the active candidates ``(A, N, d)``.
+
+    Fields
+    ------
+    valid : (A,) bool, the candidate passes the hook's validity check
+    depth : (A,) the deepest violation (smaller is better; ``patience`` watches it)
+    cost : (A,) the collision part of the objective (:func:`descend` adds the smoothness term)
+    aux : tuple of (A, ...) tensors the hook needs for its gradient (selected with the batch)
+    """
+
+    valid: torch.Tensor
+    depth: torch.Tensor
+    cost: torch.Tensor
+    aux: tuple
+
+
+class Descent(NamedTuple):
+    """Result of :func:`descend` on ``C`` candidates: ``trajectories (C, N, d)``, ``valid (C,)``,
+    ``iterations (C,)``, ``cost (C,)`` (collision + smoothness at the returned trajectory)."""
+
+    trajectories: torch.Tensor
+    valid: torch.Tensor
+    iterations: torch.Tensor
+    cost: torch.Tensor
+
+
+def _smoothness(x, smooth_weight: float):
+    """Cost ``(A,)`` and gradient ``(A, N, d)`` of ``smooth_weight/2 sum ||x_{i-1} - 2 x_i +
+    x_{i+1}||^2``."""
+    acc = x[:, :-2] - 2.0 * x[:, 1:-1] + x[:, 2:]
+    ga = smooth_weight * acc
+    grad = torch.zeros_like(x)
+    grad[:, :-2] += ga
+    grad[:, 1:-1] -= 2.0 * ga
+    grad[:, 2:] += ga
+    return 0.5 * smooth_weight * (acc * acc).sum(dim=(1, 2)), grad
+
+
+def descend(
+    x,
+    rows,
+    hook,
+    *,
+    iterations: int = DEFAULT_ITERATIONS,
+    smooth_weight: float = DEFAULT_SMOOTH_WEIGHT,
+    damping: float = DEFAULT_DAMPING,
+    max_step: float = DEFAULT_MAX_STEP,
+    patience: int | None = DEFAULT_PATIENCE,
+    min_progress: float = DEFAULT_MIN_PROGRESS,
+) -> Descent:
+    """The refinement algorithm of Sec. 8 of docs/method.md for any collision cost: one loop, the
+    2D scenes and the Panda's joint space differ only in ``hook``.
+
+    Each iteration the hook evaluates the active candidates (validity, depth, collision cost);
+    a valid one, or one whose depth has not fallen by ``min_progress`` for more than
+    ``patience`` checks, is done and returned as it is. The others take the step
+    ``dx = -M^{-1} (grad_collision + grad_smoothness)`` of Eq. (16) on their interior
+    waypoints, shrunk so that no waypoint moves by more than ``max_step``, then the hook's
+    ``project`` (e.g. joint limits; identity in 2D). After ``iterations`` steps every candidate
+    is checked once more and returned.
+
+    Parameters
+    ----------
+    x : (C, N, d) tensor, N >= 3; end waypoints are never written (bit-identical on return)
+    rows : (C,) int64 tensor, the task (scene) of each candidate, passed to the hook
+    hook : object with ``start()``, ``evaluate(state, x, rows, it, last) -> (state,
+        Evaluation)``, ``select(state, keep) -> state``, ``gradient(x, aux) -> (A, N, d)``
+        (collision part) and ``project(x) -> x``; see :class:`PlanarCost`
+    iterations, smooth_weight, damping, max_step, patience, min_progress : as in
+        :func:`refine`
+
+    Returns
+    -------
+    Descent
+    """
+    C, N, d = x.shape
+    dev = x.device
+    sw = float(smooth_weight)
+    Minv = _dense_inverse(N, smooth_weight, damping, x.dtype, dev)
+    flat = x.clone()
+    valid = torch.zeros(C, dtype=torch.bool, device=dev)
+    used = torch.zeros(C, dtype=torch.int64, device=dev)
+    cost = torch.zeros(C, dtype=x.dtype, device=dev)
+    # the state of the active candidates, compacted (written back to `flat`, `used`, ... when a
+    # candidate is done): no scatter/gather of the whole batch per iteration
+    active = torch.arange(C, device=dev)
+    xa = flat.clone()
+    best = torch.full((C,), torch.inf, dtype=x.dtype, device=dev)
+    since = torch.zeros(C, dtype=torch.int64, device=dev)
+    steps_a = torch.zeros(C, dtype=torch.int64, device=dev)
+    tiny = torch.finfo(x.dtype).tiny
+    state = hook.start()
+    for it in range(int(iterations) + 1):
+        last = it == int(iterations)
+        state, ev = hook.evaluate(state, xa, rows[active], it, last)
+        ok = ev.valid
+        done = torch.ones_like(ok) if last else ok.clone()
+        if patience is not None and not last:
+            better = ev.depth < best - float(min_progress)
+            best = torch.where(better, ev.depth, best)
+            since = torch.where(better, 0, since + 1)
+            done |= since > int(patience)
+        aux = ev.aux
+        if bool(done.any()):
+            gone = active[done]
+            valid[gone] = ok[done]
+            flat[gone] = xa[done]
+            used[gone] = steps_a[done]
+            xd = xa[done]
+            acc = xd[:, :-2] - 2.0 * xd[:, 1:-1] + xd[:, 2:]
+            cost[gone] = ev.cost[done] + 0.5 * sw * (acc * acc).sum(dim=(1, 2))
+            if last or bool(done.all()):
+                break
+            keep = ~done
+            active, xa, best, since, steps_a = (t[keep] for t in (active, xa, best, since,
+                                                                     steps_a))
+            aux = tuple(t[keep] for t in aux)
+            state = hook.select(state, keep)
+        grad = hook.gradient(xa, aux)
+        _, g_smooth = _smoothness(xa, sw)
+        grad = grad + g_smooth
+        A = xa.shape[0]  # one GEMM for every candidate and every coordinate
+        rhs = grad[:, 1:-1].transpose(0, 1).reshape(N - 2, d * A)
+        step = -(Minv @ rhs).reshape(N - 2, A, d).transpose(0, 1)  # (A, N-2, d)
+        longest = torch.sqrt((step * step).sum(dim=-1)).amax(dim=1)
+        scale = torch.clamp(float(max_step) / torch.clamp(longest, min=tiny), max=1.0)
+        xa[:, 1:-1] = hook.project(xa[:, 1:-1] + scale[:, None, None] * step)
+        steps_a += 1
+    return Descent(flat, valid, used, cost)
+
+
+class PlanarCost:
+    """The 2D cost hook of :func:`descend`: Eq. (15)'s collision hinge over per-segment obstacle
+    lists, the validity of :func:`bfref.metrics.evaluate` (nested and Lipschitz-culled when the
+    cost points are among the check points), no projection.
+
+    Parameters
+    ----------
+    scenes : list of B Scene2D; dtype, device : of the candidates
+    margin, clearance, segment_points, checks_per_segment, max_step, penalty : as in
+        :func:`refine`
+    """
+
+    def __init__(self, scenes, dtype, device, *, margin, clearance, segment_points,
+                 checks_per_segment, max_step, penalty):
+        self.c, self.cv = int(segment_points), int(checks_per_segment)
+        self.nested = (self.cv + 1) % (self.c + 1) == 0
+        self.eps, self.margin = float(margin) + float(clearance), float(margin)
+        self.reach = self.eps + REFRESH_EVERY * float(max_step)
+        self.penalty = penalty
+        self.table = _table(pad_scenes(scenes, dtype, device))
+        self.slack = 1024 * torch.finfo(dtype).eps
+
+    def start(self):
+        return None
+
+    def select(self, near, keep):
+        return near.select(keep)
+
+    def project(self, x):
+        return x
+
+    def evaluate(self, near, xa, rows, it, last):
+        c, cv, margin = self.c, self.cv, self.margin
+        if it % REFRESH_EVERY == 0:
+            near = _near_lists(xa, self.table, rows, self.reach)
+        sd, pen, force = _distance(near, xa, c, not last, self.eps, self.penalty)
+        ok = (sd >= margin).all(dim=1)
+        if cv != c and self.nested:
+            if bool(ok.any()):
+                idx = ok.nonzero()[:, 0]
+                ok = ok.clone()
+                ok[idx] = _valid_between(near.select(idx), xa[idx], sd[idx], c, cv, margin,
+                                         self.slack)
+        elif cv != c:
+            sdv = _distance(near, xa, cv, False)[0]
+            ok = (sdv >= margin).all(dim=1)
+        depth = (margin - torch.clamp(sd, max=self.eps)).amax(dim=1)  # as bfref: exact
+        cost = (1.0 / (c + 1)) * pen.sum(dim=1)
+        return near, Evaluation(ok, depth, cost, (pen, force) if force is not None else ())
+
+    def gradient(self, xa, aux):
+        pen, force = aux
+        return _collision_gradient(xa, force, self.c)
+
+
+def _collision_gradient(x, force, c: int):
+    """d(collision cost)/dx ``(A, N, d)`` from the pushes ``force (A, P, d)`` at the dense points
+    (a point at fraction ``s`` of a segment passes ``1 - s`` to its first and ``s`` to its last
+    waypoint)."""
+    A, N, d = x.shape
+    gp = -(1.0 / (c + 1)) * force
+    s = _fractions(c, x.dtype, x.device)
+    seg = gp[:, :-1].reshape(A, N - 1, c + 1, d)
+    grad = torch.zeros_like(x)
+    grad[:, :-1] += ((1.0 - s) * seg).sum(dim=2)
+    grad[:, 1:] += (s * seg).sum(dim=2)
+    grad[:, -1] += gp[:, -1]
+    return grad

@@ -36,6 +36,7 @@ from bflightning.evaluation.stats import bootstrap_ci
 from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.datamodule import validation_split
 from bflightning.franka.metrics import evaluate
+from bflightning.franka.refine import refine_joint
 from bflightning.planners import load
 from bflightning.scenes.franka.data import load_dataset
 
@@ -53,6 +54,7 @@ def evaluate_planner(
     pairs=None,
     steps: int | None = None,
     task_indices=None,
+    refine_iterations: int = 0,
 ) -> list[dict]:
     """Plan and score dataset tasks with a saved planner, per task (joint-space metrics).
 
@@ -68,6 +70,11 @@ def evaluate_planner(
     steps : int or None, Euler (flow) or DDIM (diffusion) steps; None: the planner's stored steps
     task_indices : sequence of int or None, dataset task indices to plan (in this order) instead
         of ``tasks_per_pair`` / ``pairs``
+    refine_iterations : int >= 0, default 0; when > 0 each row also holds ``refine_valid_rate``,
+        ``refine_success``, ``refine_collision_intensity`` and ``refine_time_s`` (planning +
+        refinement) of the same candidates after
+        :func:`bflightning.franka.refine.refine_joint` with at most this many iterations,
+        scored by the same FCL check
 
     Returns
     -------
@@ -110,18 +117,25 @@ def evaluate_planner(
         if s not in checkers:
             checkers[s] = FrankaCollisionChecker(d.scenes[s], margin=float(margin))
         m = evaluate(x, checkers[s], start=d.starts[i], goal=d.goals[i])
-        rows.append(
-            {
-                "pair": str(pair[i]),
-                "split": str(d.split[i]),
-                "task_id": int(d.task_id[i]),
-                "index": int(i),
-                "valid_rate": m.valid_rate,
-                "success": float(m.success),
-                "collision_intensity": m.collision_intensity,
-                "time_s": float(elapsed),
-            }
-        )
+        row = {
+            "pair": str(pair[i]),
+            "split": str(d.split[i]),
+            "task_id": int(d.task_id[i]),
+            "index": int(i),
+            "valid_rate": m.valid_rate,
+            "success": float(m.success),
+            "collision_intensity": m.collision_intensity,
+            "time_s": float(elapsed),
+        }
+        if int(refine_iterations) > 0:
+            t1 = time.perf_counter()
+            xr = refine_joint(torch.from_numpy(x)[None], [d.scenes[s]],
+                              iterations=int(refine_iterations)).trajectories[0].numpy()
+            mr = evaluate(xr, checkers[s], start=d.starts[i], goal=d.goals[i])
+            row.update(refine_valid_rate=mr.valid_rate, refine_success=float(mr.success),
+                       refine_collision_intensity=mr.collision_intensity,
+                       refine_time_s=float(elapsed + time.perf_counter() - t1))
+        rows.append(row)
     return rows
 
 
@@ -148,7 +162,8 @@ def summarize_rows(rows, *, n_boot: int = 1000, seed: int = 0) -> dict:
 
 
 def evaluate_table(
-    planners, data, *, candidates: int = 16, seed: int = 0, n_boot: int = 1000, sets=None, out=None
+    planners, data, *, candidates: int = 16, seed: int = 0, n_boot: int = 1000, sets=None, out=None,
+    refine_iterations: int = 0,
 ) -> list[dict]:
     """Score every ``(name, checkpoint, steps)`` of ``planners`` on every task set.
 
@@ -159,6 +174,8 @@ def evaluate_table(
     data : dataset path; candidates : int, K; seed : int, noise and bootstrap seed
     sets : dict of name -> task indices (default :func:`task_sets`)
     out : directory or None; per-task rows are written to ``<out>/<name>-s<steps>.json``
+    refine_iterations : int >= 0; when > 0, a ``"<name>+refine"`` row follows each row: the same
+        candidates after joint-space refinement (:func:`bflightning.franka.refine.refine_joint`)
 
     Returns
     -------
@@ -174,11 +191,18 @@ def evaluate_table(
             per_set = {}
             for set_name, idx in sets.items():
                 rows = evaluate_planner(
-                    planner, data, candidates=candidates, seed=seed, steps=steps, task_indices=idx
+                    planner, data, candidates=candidates, seed=seed, steps=steps, task_indices=idx,
+                    refine_iterations=refine_iterations,
                 )
                 per_set[set_name] = rows
                 summary = summarize_rows(rows, n_boot=n_boot, seed=seed)
                 table.append({"method": name, "steps": int(steps), "set": set_name, **summary})
+                if int(refine_iterations) > 0:
+                    refined = [{k: r[f"refine_{k}"] for k in ("valid_rate", "success", "time_s")}
+                               for r in rows]
+                    table.append({"method": f"{name}+refine", "steps": int(steps),
+                                  "set": set_name,
+                                  **summarize_rows(refined, n_boot=n_boot, seed=seed)})
             if out is not None:
                 Path(out).mkdir(parents=True, exist_ok=True)
                 Path(out, f"{name}-s{steps}.json").write_text(json.dumps(per_set))

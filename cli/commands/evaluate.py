@@ -40,7 +40,8 @@ def _is_franka(data) -> bool:
     return str(fmt).startswith("bridgeflow-franka")
 
 
-def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json):
+def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json,
+                     refine_iterations=0):
     """The Franka rows (:mod:`bflightning.evaluation.franka`): valid rate and success with 95%
     bootstrap intervals, median time per task, in joint space (joint-limit violations invalid)."""
     from bflightning.evaluation.franka import evaluate_table, markdown, task_sets
@@ -56,7 +57,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     every = task_sets(data, seed=seed, seen="seen" in split_list)
     sets = {FRANKA_SPLITS[s]: every[FRANKA_SPLITS[s]] for s in split_list}
     table = evaluate_table(planners, data, candidates=candidates, seed=seed, n_boot=n_boot,
-                           sets=sets)
+                           sets=sets, refine_iterations=refine_iterations)
     rows = [{"method": r["method"], "steps": r["steps"],
              "split": next(k for k, v in FRANKA_SPLITS.items() if v == r["set"]),
              "success_rate": 100.0 * r["success"], "valid_rate": 100.0 * r["valid_rate"],
@@ -228,7 +229,8 @@ def evaluate(
     torch.set_num_threads(threads)
     split_list = [s.strip() for s in splits.split(",") if s.strip()]
     if _is_franka(data):
-        _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json)
+        _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json,
+                         refine_iterations)
         return
     bad = [s for s in split_list if s not in SPLITS]
     if bad or not split_list:
