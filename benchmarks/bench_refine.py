@@ -8,9 +8,11 @@ For every task of the tiny fixture's ``unseen`` and ``train`` splits (bflightnin
 (one task per call, as ``bf evaluate`` times it) and :func:`bflightning.refine.refine` refines the
 40 candidates on one CPU thread. Times are per task (40 candidates): wall clock and the process's
 CPU time (``time.process_time``; on a loaded shared machine the wall time includes waiting for a
-core). Rates come from :func:`bfref.metrics.evaluate` (the independent float64 check, margin 0.01,
-endpoints within 1e-3) on the returned candidates, in percent, with 95% bootstrap intervals over
-tasks. ``--set key=value`` overrides a refine keyword (repeatable).
+core). With ``--batched`` every task of a split is refined in one call (tasks x candidates in one
+batch) and the per-task time is that call's divided by the tasks. Rates come from
+:func:`bfref.metrics.evaluate` (the independent float64 check, margin 0.01, endpoints within 1e-3)
+on the returned candidates, in percent, with 95% bootstrap intervals over tasks.
+``--set key=value`` overrides a refine keyword (repeatable).
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ def _rates(res, seed):
     }
 
 
-def run(checkpoint, data, *, steps, candidates, dtype, seed, refine_kw, repeats):
+def run(checkpoint, data, *, steps, candidates, dtype, seed, refine_kw, repeats, batched=False):
     planner = load(checkpoint)
     dataset = load_dataset(data)
     N = planner.n_waypoints
@@ -60,6 +62,7 @@ def run(checkpoint, data, *, steps, candidates, dtype, seed, refine_kw, repeats)
     for split in ("unseen", "train"):
         tasks = make_tasks(dataset, split)
         before, after, t_plan, t_ref, c_plan, c_ref, iters = [], [], [], [], [], [], []
+        plans = []
         for i in range(len(tasks.starts)):
             start = torch.as_tensor(tasks.starts[i : i + 1], dtype=torch.float64)
             goal = torch.as_tensor(tasks.goals[i : i + 1], dtype=torch.float64)
@@ -83,6 +86,19 @@ def run(checkpoint, data, *, steps, candidates, dtype, seed, refine_kw, repeats)
             after.append(
                 metrics.evaluate(out.trajectories[0].double().numpy(), tasks.scenes[i], **kw)
             )
+            plans.append(xd)
+        if batched:  # one call for every task of the split
+            xb, sc = torch.cat(plans), list(tasks.scenes)
+            best_w, best_c = np.inf, np.inf
+            for _ in range(repeats):
+                out, w, c = _timed(lambda: refine(xb, sc, **refine_kw))  # noqa: B023
+                best_w, best_c = min(best_w, w), min(best_c, c)
+            B = len(plans)
+            t_ref, c_ref = [best_w / B] * B, [best_c / B] * B
+            iters = [float(out.iterations.double().mean())]
+            after = [metrics.evaluate(out.trajectories[i].double().numpy(), tasks.scenes[i],
+                                      margin=metrics.DEFAULT_MARGIN, start=tasks.starts[i],
+                                      goal=tasks.goals[i]) for i in range(B)]
         for label, res in (("planner", before), ("planner+refine", after)):
             rows.append(
                 {
@@ -123,6 +139,8 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--repeats", type=int, default=3, help="refine timing: best of this many")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--batched", action="store_true",
+                   help="refine all tasks of a split in one call (time per task = call / tasks)")
     p.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -131,11 +149,13 @@ def main(argv=None):
         k, _, v = item.partition("=")
         kw[k] = _value(v)
     rows = run(a.checkpoint, a.data, steps=a.steps, candidates=a.candidates,
-               dtype=getattr(torch, a.dtype), seed=a.seed, refine_kw=kw, repeats=a.repeats)
+               dtype=getattr(torch, a.dtype), seed=a.seed, refine_kw=kw, repeats=a.repeats,
+               batched=a.batched)
     if a.json:
         print(json.dumps({"refine": kw, "dtype": a.dtype, "rows": rows}, indent=1))
         return
-    print(f"refine settings: {kw or 'defaults'}, dtype {a.dtype}, one thread")
+    print(f"refine settings: {kw or 'defaults'}, dtype {a.dtype}, one thread"
+          + (", all tasks of a split in one call" if a.batched else ""))
     print("| method | split | SR % [95% CI] | VR % [95% CI] | plan ms (cpu) | refine ms (cpu) "
           "| iters |")
     print("|---|---|---|---|---|---|---|")
