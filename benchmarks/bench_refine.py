@@ -147,7 +147,7 @@ def main(argv=None):
     kw = {}
     for item in a.set:
         k, _, v = item.partition("=")
-        kw[k] = _value(v)
+        kw[k] = v if k == "penalty" else _value(v)
     rows = run(a.checkpoint, a.data, steps=a.steps, candidates=a.candidates,
                dtype=getattr(torch, a.dtype), seed=a.seed, refine_kw=kw, repeats=a.repeats,
                batched=a.batched)
