@@ -49,6 +49,7 @@ from bfref.refine import (
     DEFAULT_PENALTY,
     DEFAULT_SEGMENT_POINTS,
     DEFAULT_SMOOTH_WEIGHT,
+    PENALTIES,
     _check_penalty,
 )
 
@@ -67,6 +68,11 @@ __all__ = [
     "DEFAULT_PATIENCE",
     "DEFAULT_MIN_PROGRESS",
     "DEFAULT_PENALTY",
+    "PENALTIES",
+    "descend",
+    "Evaluation",
+    "Descent",
+    "PlanarCost",
 ]
 
 

@@ -35,6 +35,7 @@ __all__ = [
     "sample_canonical_map",
     "signed_distance",
     "signed_distance_and_gradient",
+    "term_distances_and_gradients",
     "SignedDistance",
     "PaddedScenes",
     "pad_scenes",
@@ -301,6 +302,41 @@ def signed_distance_and_gradient(scene: Scene2D, points) -> SignedDistance:
     geometry = pad_scenes([scene], points.dtype, points.device)
     sd, grad = padded_signed_distance(geometry, points.reshape(1, -1, 2))
     return SignedDistance(sd.reshape(points.shape[:-1]), grad.reshape(points.shape))
+
+
+def term_distances_and_gradients(scene: Scene2D, points) -> SignedDistance:
+    """The wall's, each circle's and each box's signed distance and gradient, world frame.
+
+    Mirrors bfref.scene.Scene2D.term_distances_and_gradients; dtype/device of ``points``.
+    Returns ``distance (..., T)``, ``gradient (..., T, 2)``, ``T = 1 + circles + boxes``.
+    """
+    points = as_float_tensor(points, "points", last_dim=2)
+    P = points.reshape(-1, 1, 2)
+    px, py = P[..., 0], P[..., 1]
+    t = lambda a: torch.as_tensor(a, device=points.device).to(points.dtype)  # noqa: E731
+    ws = t(scene.workspace)
+    wa = torch.stack([torch.cos(ws[4]), torch.sin(ws[4])])
+    wd, wgx, wgy = _box_sd_grad(px, py, ws[0], ws[1], ws[2], ws[3], wa[0], wa[1])
+    ds, gs = [-wd], [torch.stack([-wgx, -wgy], dim=-1)]
+    if len(scene.circles):
+        c = t(scene.circles)
+        vx, vy = px - c[:, 0], py - c[:, 1]
+        norm = _norm(vx, vy)
+        centre = norm == 0.0
+        safe = torch.where(centre, torch.ones_like(norm), norm)
+        ds.append(norm - c[:, 2])
+        gs.append(torch.stack([torch.where(centre, 1.0, vx / safe),
+                               torch.where(centre, 0.0, vy / safe)], dim=-1))
+    if len(scene.boxes):
+        b = t(scene.boxes)
+        cb, sb = torch.cos(b[:, 4]), torch.sin(b[:, 4])
+        d, gx, gy = _box_sd_grad(px, py, b[:, 0], b[:, 1], b[:, 2], b[:, 3], cb, sb)
+        ds.append(d)
+        gs.append(torch.stack([gx, gy], dim=-1))
+    d, g = torch.cat(ds, dim=1), torch.cat(gs, dim=1)
+    T = d.shape[1]
+    return SignedDistance(d.reshape(points.shape[:-1] + (T,)),
+                          g.reshape(points.shape[:-1] + (T, 2)))
 
 
 def occupied(scene: Scene2D, points, margin: float = 0.0):

@@ -235,3 +235,29 @@ def test_per_segment_obstacle_lists_change_nothing(monkeypatch, penalty):
                 assert torch.equal(a, b)
             else:
                 np.testing.assert_allclose(a.double().numpy(), b.double().numpy(), atol=1e-12)
+
+
+# -- per-term distances (the "sum" penalty) --------------------------------------------------------
+@pytest.mark.parametrize("dtype,atol", [(torch.float64, F64), (torch.float32, 1e-5)])
+def test_term_distances_match_bfref_and_their_minimum_is_the_scene_distance(dtype, atol):
+    p = np.random.default_rng(14).uniform(-1.2, 1.2, size=(2, 300, 2))
+    want = SCENE.term_distances_and_gradients(p)
+    assert want.distance.shape == (2, 300, 1 + 4 + 3)
+    np.testing.assert_array_equal(want.distance.min(axis=-1), SCENE.signed_distance(p))
+    got = tscene.term_distances_and_gradients(SCENE, torch.as_tensor(p).to(dtype))
+    np.testing.assert_allclose(got.distance.double().numpy(), want.distance, atol=atol)
+    np.testing.assert_allclose(got.gradient.double().numpy(), want.gradient, atol=atol * 10)
+
+
+def test_sum_penalty_pushes_out_of_a_seam_where_the_nearest_one_stalls():
+    """Two overlapping circles; a point in their seam, off the line of centres: the nearest
+    obstacle's push points across the seam (into the other circle), the summed pushes point out
+    of the union (away from the line of centres)."""
+    seam = Scene2D([[-0.1, 0.0, 0.15], [0.1, 0.0, 0.15]], np.zeros((0, 5)))
+    p = np.array([[0.0, 0.05]])
+    terms = seam.term_distances_and_gradients(p)
+    r = np.maximum(0.06 - terms.distance, 0.0)
+    push = (r[..., None] * terms.gradient).sum(axis=-2)[0]
+    nearest = seam.signed_distance_and_gradient(p).gradient[0]
+    assert abs(nearest[0]) > 0.8  # across the seam
+    assert push[1] > 0 and abs(push[0]) < 1e-12  # out of the union, perpendicular to the seam

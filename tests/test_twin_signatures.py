@@ -57,6 +57,7 @@ NO_TWIN = {
 SCENE_METHODS = [
     "signed_distance",
     "signed_distance_and_gradient",
+    "term_distances_and_gradients",
     "occupied",
     "canonical_signed_distance",
     "canonical_occupancy",
