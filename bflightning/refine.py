@@ -1,6 +1,9 @@
 """Refinement of candidate trajectories, torch twin of :mod:`bfref.refine` (Sec. 8 of
 docs/method.md).
 
+(Over 500 lines by intent: the generic loop :func:`descend`, the 2D cost hook and its exact
+distance kernels share private helpers and are read together against bfref.)
+
 Batched over tasks and candidates: ``trajectories (B, K, N, 2)`` with ``scenes`` a list of ``B``
 scenes (bfref's ``scene`` becomes ``scenes``, as in :func:`bflightning.sampler.plan`); the
 obstacles of each scene are padded into tensors and distances are computed for all of them at
@@ -159,13 +162,6 @@ def _dense_points(x, c: int):
     s = _fractions(c, x.dtype, x.device)
     seg = (1.0 - s) * x[:, :-1, None, :] + s * x[:, 1:, None, :]
     return torch.cat([seg.reshape(A, -1, d), x[:, -1:, :]], dim=1)
-
-
-def _cost(x, pen, c: int, smooth_weight: float):
-    """The objective Eq. (15) alone, ``(A,)``, from the collision terms ``pen (A, P)`` of the
-    dense points (:func:`_distance`)."""
-    acc = x[:, :-2] - 2.0 * x[:, 1:-1] + x[:, 2:]
-    return (1.0 / (c + 1)) * pen.sum(dim=1) + 0.5 * smooth_weight * (acc * acc).sum(dim=(1, 2))
 
 
 def _cost_terms(x, pen, force, c: int, smooth_weight: float):
