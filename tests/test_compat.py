@@ -90,6 +90,10 @@ def test_bf_evaluate_franka_is_digit_for_digit(capsys):
     assert _clean(_json_out(capsys)) == EXPECTED["evaluate_franka"]
 
 
+#: rows of `bf check-equivariance` that b70044d did not have
+NEW_EQUIVARIANCE_CHECKS = {"refine"}
+
+
 @pytest.mark.parametrize("key,args", [
     ("check_equivariance", []),
     ("check_equivariance_checkpoint", ["--checkpoint", str(CKPT / "pointmass2d-small.pt")]),
@@ -98,7 +102,12 @@ def test_bf_check_equivariance_matches(key, args, capsys):
     main(["check-equivariance", "--json", *args])
     got, want = _json_out(capsys), EXPECTED[key]
     assert got["passed"] is want["passed"] is True
-    assert [(c["name"], c["dtype"], c["tolerance"]) for c in got["checks"]] == [
+    # checks added since b70044d (plan + refine under SE(2)) are extra rows; every old row is
+    # still there, in the same order, with the same numbers
+    old_names = {c["name"] for c in want["checks"]}
+    assert {c["name"] for c in got["checks"]} - old_names == NEW_EQUIVARIANCE_CHECKS
+    got_old = [c for c in got["checks"] if c["name"] in old_names]
+    assert [(c["name"], c["dtype"], c["tolerance"]) for c in got_old] == [
         (c["name"], c["dtype"], c["tolerance"]) for c in want["checks"]]
-    np.testing.assert_allclose([c["max_error"] for c in got["checks"]],
+    np.testing.assert_allclose([c["max_error"] for c in got_old],
                                [c["max_error"] for c in want["checks"]], rtol=1e-6, atol=1e-15)
