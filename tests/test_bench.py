@@ -8,6 +8,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from make_modules import build_planar
+
+from bflightning.training import FlowMatchingModule
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
@@ -97,11 +100,10 @@ def test_markdown_names_random_init(result):
 
 def test_bf_bench_command_on_the_tiny_tier(capsys, tmp_path):
     from bflightning import planners
-    from bflightning.module import BridgeFlowModule
     from cli.main import main
 
     torch.set_num_threads(1)
-    m = BridgeFlowModule(**{k: v for k, v in SMALL_NET.items()}, ema_decay=0.0)
+    m = build_planar(FlowMatchingModule, **SMALL_NET, ema_decay=0.0)
     ckpt = planners.save(m.planner(), tmp_path / "bf.pt")
     main(
         [

@@ -11,11 +11,13 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from make_modules import build_planar
 
 from bflightning import canon
 from bflightning.planners import DiffusionPlanner, DiffusionSettings
 from bflightning.planners.diffusion import alphas_cumprod, ddim_timesteps, guide
 from bflightning.tasks import PlanarSpace, collision_cost, inpaint, smoothness_cost
+from bflightning.training import DiffusionModule, PlannerDataModule
 from bfref.scene import Scene2D
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -145,9 +147,8 @@ def test_guidance_lowers_the_collision_cost_keeps_endpoints_and_clips_steps():
 
 
 def _tiny_module(**kw):
-    from bflightning.diffusion import DiffusionModule
-
-    return DiffusionModule(
+    return build_planar(
+        DiffusionModule,
         base_width=8,
         multipliers=(1, 2),
         map_width=8,
@@ -167,12 +168,12 @@ def test_training_fits_validates_and_checkpoints_round_trip(tmp_path):
     from lightning.pytorch import Trainer
 
     from bflightning import planners
-    from bflightning.datamodule import PlannerDataModule
 
     torch.set_num_threads(1)
     m = _tiny_module()
     assert "sigma" not in m.hparams and "diffusion_steps" in m.hparams
-    dm = PlannerDataModule(
+    dm = build_planar(
+        PlannerDataModule,
         path=str(TINY),
         tasks_per_batch=2,
         trajectories_per_task=4,
@@ -218,8 +219,6 @@ def test_mpd_prior_has_no_guidance():
 def test_bad_settings_are_one_line_errors():
     with pytest.raises(ValueError, match="beta_schedule"):
         _tiny_module(beta_schedule="square")
-    from bflightning.diffusion import DiffusionModule
-
     with pytest.raises(ValueError, match="val_steps must lie in"):
         DiffusionModule(diffusion_steps=10, val_steps=15)
 

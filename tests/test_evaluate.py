@@ -12,6 +12,7 @@ import torch
 from click.testing import CliRunner
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from make_modules import build_planar
 
 from bflightning.evaluation import (
     ROW_KEYS,
@@ -25,6 +26,7 @@ from bflightning.evaluation import (
     transform_scene,
 )
 from bflightning.scenes.planar.data import load_dataset
+from bflightning.training import DiffusionModule, FlowMatchingModule
 from bfref import metrics
 from bfref.se2 import SE2
 
@@ -40,9 +42,9 @@ def data():
 @pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory):
     from bflightning import planners
-    from bflightning.module import BridgeFlowModule
 
-    m = BridgeFlowModule(
+    m = build_planar(
+        FlowMatchingModule,
         base_width=8,
         multipliers=(1, 2),
         map_width=8,
@@ -345,12 +347,11 @@ def test_evaltasks_fields():
 
 def test_bf_evaluate_unguided_mpd_prior_from_one_checkpoint(tmp_path, capsys):
     from bflightning import planners
-    from bflightning.diffusion import DiffusionModule
     from cli.main import main
 
     torch.manual_seed(0)
-    module = DiffusionModule(base_width=8, map_features=4, map_width=8, cond_dim=16,
-                             canonicalize=False, ema_decay=0.0)
+    module = build_planar(DiffusionModule, base_width=8, map_features=4, map_width=8, cond_dim=16,
+                    canonicalize=False, ema_decay=0.0)
     path = planners.save(module.planner(), tmp_path / "mpd.pt")
     common = ["evaluate", "--data", str(TINY), "--steps", "2", "--candidates", "3", "--tasks", "2",
               "--split", "train", "--bootstrap", "20", "--quiet"]

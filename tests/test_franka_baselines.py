@@ -8,25 +8,41 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from make_modules import build_joint
 
 from bflightning import planners
 from bflightning.evaluation.franka import evaluate_planner
 from bflightning.franka import joint
-from bflightning.franka.datamodule import (
-    franka_canonical_maps,
-    franka_world_maps,
-)
 from bflightning.nets import FrankaNet
 from bflightning.planners import DiffusionPlanner, DiffusionSettings, FlowPlanner, FlowSettings
 from bflightning.planners.diffusion import guide
 from bflightning.tasks import JointSpace, joint_limit_cost
-from bflightning.training import DiffusionModule, FlowMatchingModule
-from bflightning.training.legacy import FrankaDataModule, FrankaDiffusionModule, FrankaModule
+from bflightning.training import DiffusionModule, FlowMatchingModule, PlannerDataModule
 from cli.commands.fit import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "franka-tiny"
 SMALL_NET = {"base_width": 8, "cond_dim": 32, "map_width": 8}
+
+#: the arm's training settings (configs/franka.yaml, configs/baselines/franka-mpd.yaml) where they
+#: differ from the module defaults; SMALL_NET sizes the network
+ARM_FLOW = dict(sigma=0.3, warmup_steps=100, ema_decay=0.995, val_candidates=16, val_steps=10)
+ARM_MPD = dict(canonicalize=False, cost_weight=10.0, max_step=0.05, warmup_steps=100,
+               ema_decay=0.995, val_candidates=16)
+
+
+def _arm_flow(**kw) -> FlowMatchingModule:
+    return build_joint(FlowMatchingModule, **{**ARM_FLOW, **SMALL_NET, **kw})
+
+
+def _arm_mpd(**kw) -> DiffusionModule:
+    return build_joint(DiffusionModule, **{**ARM_MPD, **SMALL_NET, **kw})
+
+
+def _maps(scenes, scene_index, starts, canonicalize: bool = True) -> np.ndarray:
+    """(T, C, H, W) float32 maps of tasks in the network's frame (the planner space's maps)."""
+    return JointSpace(canonicalize=canonicalize).maps(
+        [scenes[int(s)] for s in scene_index], starts).numpy()
 Q_START = np.array([0.7, -0.3, 0.1, -2.2, 0.05, 1.9, 0.8])
 Q_GOAL = np.array([-1.2, 0.2, -0.1, -1.8, -0.1, 2.1, 0.3])
 TINY_DATA = [
@@ -59,21 +75,20 @@ def _tiny_batch(map_frame: str, M: int = 4):
 
     d = load_dataset(TINY)
     idx = np.flatnonzero(d.split == "train")
-    fn = franka_canonical_maps if map_frame == "canon" else franka_world_maps
-    key = "map_canon" if map_frame == "canon" else "map_world"
+    canon = map_frame == "canon"
+    key = "map_canon" if canon else "map_world"
     return {
         "x1_world": torch.from_numpy(d.trajectories[idx, :M].astype(np.float64)),
         "start": torch.from_numpy(d.starts[idx]),
         "goal": torch.from_numpy(d.goals[idx]),
-        key: torch.from_numpy(fn(d.scenes, d.scene_index[idx], d.starts[idx])),
-        "maps": torch.from_numpy(fn(d.scenes, d.scene_index[idx], d.starts[idx])),
+        key: torch.from_numpy(_maps(d.scenes, d.scene_index[idx], d.starts[idx], canon)),
+        "maps": torch.from_numpy(_maps(d.scenes, d.scene_index[idx], d.starts[idx], canon)),
         "task_id": torch.from_numpy(d.task_id[idx]),
     }
 
 
 def _plan_flow(net, scene, qs, qg, eps, canonicalize):
-    fn = franka_canonical_maps if canonicalize else franka_world_maps
-    m = fn([scene], np.array([0]), qs[None])
+    m = _maps([scene], np.array([0]), qs[None], canonicalize)
     p = FlowPlanner(JointSpace(canonicalize=canonicalize), net,
                     FlowSettings(prior="gaussian", sigma=0.3, steps=3))
     return p.plan(torch.from_numpy(qs[None]), torch.from_numpy(qg[None]), None, eps,
@@ -81,11 +96,10 @@ def _plan_flow(net, scene, qs, qg, eps, canonicalize):
 
 
 def _plan_ddim(net, scene, qs, qg, eps, canonicalize, guided=True):
-    fn = franka_canonical_maps if canonicalize else franka_world_maps
-    m = fn([scene], np.array([0]), qs[None])
+    m = _maps([scene], np.array([0]), qs[None], canonicalize)
     # the joint-limit guidance uses the robot's fixed limits: it breaks the symmetry on its own
     # (the x0 clip uses the fixed limits too; the normalisation is symmetric for joint 1)
-    mod = FrankaDiffusionModule(diffusion_steps=20, canonicalize=canonicalize, **SMALL_NET)
+    mod = _arm_mpd(diffusion_steps=20, canonicalize=canonicalize)
     p = mod.planner(net)
     if not guided:
         p = p.with_settings(guidance=None, clip_x0=False)
@@ -99,13 +113,13 @@ def test_world_map_is_the_canonical_map_of_rotation_zero_and_turns_with_the_scen
 
     sc = default_scene()
     qs = Q_START.copy()
-    w = franka_world_maps([sc], np.array([0]), qs[None])[0]
+    w = _maps([sc], np.array([0]), qs[None], False)[0]
     np.testing.assert_array_equal(w, canonical_map(sc, np.zeros(7), resolution=32))
     # the canonical map of a start at q1 differs from the world map (the rotation by -q1)
-    assert not np.array_equal(w, franka_canonical_maps([sc], np.array([0]), qs[None])[0])
+    assert not np.array_equal(w, _maps([sc], np.array([0]), qs[None])[0])
     # a world map does not depend on the start
     qs2 = joint.shift_q1(torch.from_numpy(qs), 1.0).numpy()
-    np.testing.assert_array_equal(w, franka_world_maps([sc], np.array([0]), qs2[None])[0])
+    np.testing.assert_array_equal(w, _maps([sc], np.array([0]), qs2[None], False)[0])
 
 
 def _plan_ddim_prior(*args):
@@ -147,7 +161,7 @@ def test_world_frame_plans_hit_the_endpoints_exactly(planner):
 
 def test_flow_batch_world_frame_gaussian_prior_no_ot():
     batch = _tiny_batch("world")
-    m = FrankaModule(prior="gaussian", canonicalize=False, ot="none", ema_decay=0.0, **SMALL_NET)
+    m = _arm_flow(prior="gaussian", canonicalize=False, ot="none", ema_decay=0.0)
     fb = m.flow_batch(batch, generator=torch.Generator().manual_seed(3))
     B, M, N, d = batch["x1_world"].shape
     # the network sees the world start and goal, the robot's fixed joint-1 interval
@@ -172,7 +186,7 @@ def test_flow_batch_world_frame_gaussian_prior_no_ot():
 
 def test_diffusion_batch_inpaints_world_endpoints():
     batch = _tiny_batch("world")
-    m = FrankaDiffusionModule(ema_decay=0.0, **SMALL_NET)
+    m = _arm_mpd(ema_decay=0.0)
     db = m.diffusion_batch(batch, generator=torch.Generator().manual_seed(0))
     B, M = batch["x1_world"].shape[:2]
     # the diffusion state is the joint angles normalised by the limits (each joint in [-1, 1])
@@ -182,7 +196,7 @@ def test_diffusion_batch_inpaints_world_endpoints():
     assert torch.equal(db["xk"][:, :, 0], z_start[:, None].expand(B, M, 7))
     assert torch.equal(db["xk"][:, :, -1], z_goal[:, None].expand(B, M, 7))
     assert float(z_start.abs().max()) <= 1.0
-    raw = FrankaDiffusionModule(ema_decay=0.0, normalize=False, **SMALL_NET)
+    raw = _arm_mpd(ema_decay=0.0, normalize=False)
     db = raw.diffusion_batch(batch, generator=torch.Generator().manual_seed(0))
     assert torch.equal(db["xk"][:, :, 0], batch["start"].float()[:, None].expand(B, M, 7))
     assert torch.all((db["t"] > 0) & (db["t"] <= 1))
@@ -208,7 +222,7 @@ def test_joint_limit_guidance_moves_violations_inside_and_keeps_ends():
 
 # -- defaults and bad input --------------------------------------------------------------------
 def test_default_module_is_the_canonical_bridge_planner():
-    m = FrankaModule(**SMALL_NET)
+    m = _arm_flow()
     assert m.hparams.prior == "bridge" and m.canonicalize is True
     p = m.planner()
     assert (p.method, p.settings.prior, p.space.canonicalize) == ("flow", "bridge", True)
@@ -222,11 +236,11 @@ def test_default_module_is_the_canonical_bridge_planner():
 
 def test_bad_input_is_one_line_valueerror():
     cases = [
-        (lambda: FrankaModule(prior="laplace"), "prior"),
-        (lambda: FrankaModule(canonicalize="yes"), "canonicalize"),
-        (lambda: FrankaDataModule(map_frame="polar"), "map_frame"),
-        (lambda: FrankaDiffusionModule(beta_schedule="sqrt"), "beta_schedule"),
-        (lambda: FrankaDiffusionModule(val_steps=200, diffusion_steps=100), "val_steps"),
+        (lambda: _arm_flow(prior="laplace"), "prior"),
+        (lambda: _arm_flow(canonicalize="yes"), "canonicalize"),
+        (lambda: build_joint(PlannerDataModule, canonicalize="polar"), "canonicalize"),
+        (lambda: _arm_mpd(beta_schedule="sqrt"), "beta_schedule"),
+        (lambda: _arm_mpd(val_steps=200, diffusion_steps=100), "val_steps"),
     ]
     for fn, word in cases:
         with pytest.raises(ValueError, match=word) as e:
@@ -269,7 +283,7 @@ def test_baseline_config_fast_dev_run_exports_and_evaluates(
 
 
 def test_diffusion_module_round_trips_through_a_lightning_checkpoint(tmp_path):
-    m = FrankaDiffusionModule(ema_decay=0.9, cost_guidance=False, **SMALL_NET)
+    m = _arm_mpd(ema_decay=0.9, cost_guidance=False)
     assert "sigma" not in m.hparams and "prior" not in m.hparams
     raw = {"hyper_parameters": dict(m.hparams), "state_dict": m.state_dict(), "global_step": 3,
            "planner": planners.spec(m.planner())}  # what bf fit's checkpoints carry
@@ -286,7 +300,8 @@ def test_table_task_sets_and_summary_on_the_tiny_fixture(tmp_path):
 
     d = load_dataset(TINY)
     sets = task_sets(TINY, val_train_tasks=1, seed=0)
-    dm = FrankaDataModule(path=str(TINY), val_train_tasks=1, val_eval_tasks=0, seed=0)
+    dm = build_joint(PlannerDataModule, path=str(TINY), val_train_tasks=1, val_unseen_tasks=0,
+                     seed=0)
     dm.setup()
     assert sets["in-dist"] == dm.val_train_idx.tolist()  # the tasks the DataModule held out
     assert all(d.split[i] == "eval" for i in sets["unseen"]) and len(sets["unseen"]) == 3
@@ -309,7 +324,7 @@ def test_ddim_x0_clip_keeps_a_random_network_inside_the_joint_limits():
     lim = load_panda().limits
     net = _net()
     eps = torch.randn(1, 4, net.n_waypoints, 7, generator=torch.Generator().manual_seed(4)).double()
-    m = torch.from_numpy(franka_world_maps([default_scene()], np.array([0]), Q_START[None]))
+    m = torch.from_numpy(_maps([default_scene()], np.array([0]), Q_START[None], False))
     q = torch.from_numpy(Q_START[None]), torch.from_numpy(Q_GOAL[None])
 
     def ddim(clip):

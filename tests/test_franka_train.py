@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from make_modules import build_joint
 
 from bflightning import planners
 from bflightning.franka.equivariance import F32_TOL, F64_TOL, check
@@ -14,12 +15,27 @@ from bflightning.nets import FrankaNet
 from bflightning.planners import FlowPlanner, FlowSettings
 from bflightning.tasks import JointSpace
 from bflightning.training import FlowMatchingModule
-from bflightning.training.legacy import FrankaModule
 from cli.commands.fit import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "franka-tiny"
 SMALL_NET = {"base_width": 8, "cond_dim": 32, "map_width": 8}
+
+#: the arm's training settings (configs/franka.yaml, configs/baselines/franka-mpd.yaml) where they
+#: differ from the module defaults; SMALL_NET sizes the network
+ARM_FLOW = dict(sigma=0.3, warmup_steps=100, ema_decay=0.995, val_candidates=16, val_steps=10)
+ARM_MPD = dict(canonicalize=False, cost_weight=10.0, max_step=0.05, warmup_steps=100,
+               ema_decay=0.995, val_candidates=16)
+
+
+def _arm_flow(**kw) -> FlowMatchingModule:
+    return build_joint(FlowMatchingModule, **{**ARM_FLOW, **SMALL_NET, **kw})
+
+
+def _maps(scenes, scene_index, starts, canonicalize: bool = True) -> np.ndarray:
+    """(T, C, H, W) float32 maps of tasks in the network's frame (the planner space's maps)."""
+    return JointSpace(canonicalize=canonicalize).maps(
+        [scenes[int(s)] for s in scene_index], starts).numpy()
 
 
 @pytest.fixture(autouse=True)
@@ -39,12 +55,11 @@ def _random_net(condition_on_limits: bool) -> FrankaNet:
 
 
 def _tiny_batch(M: int = 4):
-    from bflightning.franka.datamodule import franka_canonical_maps
     from bflightning.scenes.franka.data import load_dataset
 
     d = load_dataset(TINY)
     idx = np.flatnonzero(d.split == "train")
-    maps = franka_canonical_maps(d.scenes, d.scene_index[idx], d.starts[idx])
+    maps = _maps(d.scenes, d.scene_index[idx], d.starts[idx])
     return {
         "x1_world": torch.from_numpy(d.trajectories[idx, :M].astype(np.float64)),
         "start": torch.from_numpy(d.starts[idx]),
@@ -79,7 +94,7 @@ def test_fixed_limits_break_the_symmetry_of_a_limit_aware_network():
 # -- Algorithm 1 in joint space ----------------------------------------------------------------
 def test_flow_batch_canonical_frame_bridge_and_context_ot():
     batch = _tiny_batch()
-    m = FrankaModule(sigma=0.3, ema_decay=0.0, **SMALL_NET)
+    m = _arm_flow(sigma=0.3, ema_decay=0.0)
     g = torch.Generator().manual_seed(3)
     fb = m.flow_batch(batch, generator=g)
     B, M, N, d = batch["x1_world"].shape
@@ -111,7 +126,7 @@ def test_context_ot_stays_inside_each_task():
     from bflightning.franka import joint
 
     batch = _tiny_batch()
-    m = FrankaModule(ema_decay=0.0, **SMALL_NET)
+    m = _arm_flow(ema_decay=0.0)
     fb = m.flow_batch(batch, generator=torch.Generator().manual_seed(0))
     x1 = fb["xt"] + (1 - fb["t"])[..., None, None] * fb["ut"]
     experts = joint.canonicalize(batch["x1_world"], batch["start"]).float()
@@ -155,11 +170,11 @@ def test_bad_input_is_one_line_valueerror():
             torch.zeros(1, 2, 64, 7), 0.5, torch.zeros(1, 7), torch.zeros(1, 7), torch.zeros(1, 32)
         )
     with pytest.raises(ValueError, match="ot must be"):
-        FrankaModule(ot="nope")  # global OT is allowed on every space now
+        _arm_flow(ot="nope")  # global OT is allowed on every space now
 
 
 def test_planner_checkpoint_round_trip(tmp_path):
-    m = FrankaModule(condition_on_limits=True, ema_decay=0.0, **SMALL_NET)
+    m = _arm_flow(condition_on_limits=True, ema_decay=0.0)
     path = planners.save(m.planner(), tmp_path / "p.pt")
     loaded = planners.load(path)
     assert loaded.settings == m.planner().settings and loaded.space == m.planner().space
@@ -200,7 +215,7 @@ def test_tiny_config_fast_dev_run(tmp_path, monkeypatch):
 
 
 def test_export_from_lightning_checkpoint_dict(tmp_path):
-    m = FrankaModule(ema_decay=0.9, **SMALL_NET)
+    m = _arm_flow(ema_decay=0.9)
     with torch.no_grad():
         for p in m.net_ema.parameters():
             p.add_(0.01)  # EMA weights differ from the raw ones: the export must take the EMA

@@ -8,8 +8,8 @@ import pytest
 import torch
 from lightning.pytorch import Trainer
 from lightning.pytorch.callbacks import ModelCheckpoint
+from make_modules import build_planar
 
-from bflightning.datamodule import PlannerDataModule
 from bflightning.evaluation import evaluate_planner, make_tasks
 from bflightning.learning_curve import (
     COLUMNS,
@@ -18,7 +18,7 @@ from bflightning.learning_curve import (
     plot_learning_curve,
     read_curve,
 )
-from bflightning.module import BridgeFlowModule
+from bflightning.training import FlowMatchingModule, PlannerDataModule
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
@@ -31,8 +31,8 @@ STEPS = (1, 2)  # Euler steps of the instrument (small for speed)
 
 def _module():
     torch.manual_seed(0)  # the module's initial weights (the test asserts no value of them)
-    return BridgeFlowModule(base_width=8, multipliers=(1, 2), map_width=8, map_features=4,
-                            cond_dim=32, warmup_steps=1, ema_decay=0.9)
+    return build_planar(FlowMatchingModule, base_width=8, multipliers=(1, 2), map_width=8,
+                  map_features=4, cond_dim=32, warmup_steps=1, ema_decay=0.9)
 
 
 def _fit(tmp_path, callback, max_steps, *, ckpt_path=None, module=None, checkpoint=None):

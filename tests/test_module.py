@@ -1,14 +1,15 @@
-"""BridgeFlowModule (Algorithm 1), PlannerDataModule batches, checkpoints, the metrics callback."""
+"""FlowMatchingModule (Algorithm 1) on the planar space, PlannerDataModule batches, checkpoints,
+the metrics callback."""
 
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from make_modules import build_planar
 
 from bflightning import planners
-from bflightning.datamodule import PlannerDataModule, TaskBatchSampler
-from bflightning.module import BridgeFlowModule
+from bflightning.training import FlowMatchingModule, PlannerDataModule, TaskBatchSampler
 from bflightning.training.base import ema_update
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,7 +61,7 @@ def _flow(module, batch, seed=0):
 
 
 def test_context_ot_lowers_cost_and_global_lower_still(batch):
-    fbs = {ot: _flow(BridgeFlowModule(ot=ot, reflect=False, **NET), batch)
+    fbs = {ot: _flow(build_planar(FlowMatchingModule, ot=ot, reflect=False, **NET), batch)
            for ot in ("none", "context", "global")}
     none, ctx, glob = fbs["none"], fbs["context"], fbs["global"]
     assert ctx["group_size"] == 6 and glob["group_size"] == 24
@@ -71,8 +72,8 @@ def test_context_ot_lowers_cost_and_global_lower_still(batch):
 
 
 def test_context_ot_only_permutes_within_a_task(batch):
-    fb = _flow(BridgeFlowModule(reflect=False, **NET), batch)
-    none = _flow(BridgeFlowModule(ot="none", reflect=False, **NET), batch)
+    fb = _flow(build_planar(FlowMatchingModule, reflect=False, **NET), batch)
+    none = _flow(build_planar(FlowMatchingModule, ot="none", reflect=False, **NET), batch)
     # ut = x1 - x0 with the same x0: x1 = ut + x0 is a permutation of the task's own experts
     x0 = none["xt"] - none["t"][..., None, None] * none["ut"]
     x1_ctx = fb["ut"] + x0
@@ -84,15 +85,15 @@ def test_context_ot_only_permutes_within_a_task(batch):
 
 
 def test_bridge_targets_vanish_at_the_ends(batch):
-    fb = _flow(BridgeFlowModule(**NET), batch)
+    fb = _flow(build_planar(FlowMatchingModule, **NET), batch)
     assert fb["xt"][..., 0, :].abs().max() == 0.0  # canonical start is the origin, exactly
     assert fb["ut"][..., 0, :].abs().max() == 0.0
     assert fb["ut"][..., -1, :].abs().max() < 1e-5
 
 
 def test_reflection_mirrors_map_rows_and_canonical_y(batch):
-    base = _flow(BridgeFlowModule(reflect=False, ot="none", **NET), batch)
-    refl = _flow(BridgeFlowModule(reflect=True, ot="none", **NET), batch)
+    base = _flow(build_planar(FlowMatchingModule, reflect=False, ot="none", **NET), batch)
+    refl = _flow(build_planar(FlowMatchingModule, reflect=True, ot="none", **NET), batch)
     flipped = [b for b in range(4) if not torch.equal(refl["maps"][b], base["maps"][b])]
     for b in flipped:
         torch.testing.assert_close(refl["maps"][b], base["maps"][b].flip(-2), rtol=0, atol=0)
@@ -106,7 +107,7 @@ def test_training_inputs_are_invariant_under_a_quarter_turn(batch):
     moved["x1_world"] = batch["x1_world"] @ R.T + shift
     moved["start"] = batch["start"] @ R.T + shift
     moved["goal"] = batch["goal"] @ R.T + shift
-    m = BridgeFlowModule(**NET)
+    m = build_planar(FlowMatchingModule, **NET)
     a, b = _flow(m, batch), _flow(m, moved)
     for k in ("xt", "t", "ut"):
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
@@ -114,7 +115,7 @@ def test_training_inputs_are_invariant_under_a_quarter_turn(batch):
 
 
 def test_a_few_steps_lower_the_loss(batch):
-    m = BridgeFlowModule(reflect=False, p_drop=0.0, ema_decay=0.0, **NET)
+    m = build_planar(FlowMatchingModule, reflect=False, p_drop=0.0, ema_decay=0.0, **NET)
     opt = torch.optim.Adam(m.net.parameters(), lr=3e-3)
     fb = _flow(m, batch)
     losses = []
@@ -129,7 +130,7 @@ def test_a_few_steps_lower_the_loss(batch):
 
 
 def test_ema_tracks_the_weights(batch):
-    m = BridgeFlowModule(ema_decay=0.5, **NET)
+    m = build_planar(FlowMatchingModule, ema_decay=0.5, **NET)
     with torch.no_grad():
         for p in m.net.parameters():
             p.add_(1.0)
@@ -140,7 +141,7 @@ def test_ema_tracks_the_weights(batch):
 
 
 def test_pin_endpoints_plans_hit_start_and_goal(dm):
-    m = BridgeFlowModule(pin_endpoints=True, **NET)
+    m = build_planar(FlowMatchingModule, pin_endpoints=True, **NET)
     vb = next(iter(dm.val_dataloader()))
     eps = torch.randn(len(vb["scenes"]), 3, 64, 2, generator=torch.Generator().manual_seed(0))
     x = m.planner().plan(vb["start"], vb["goal"], vb["scenes"], eps, 2)
@@ -151,7 +152,7 @@ def test_pin_endpoints_plans_hit_start_and_goal(dm):
 
 
 def test_gaussian_prior_trains_and_plans(batch, dm):
-    m = BridgeFlowModule(prior="gaussian", **NET)
+    m = build_planar(FlowMatchingModule, prior="gaussian", **NET)
     fb = _flow(m, batch)
     # plain flow matching: x0 = eps inside, the ends in-painted (canonical start and goal), so
     # x_t's ends are the task's ends and the interior is not a bridge
@@ -170,11 +171,11 @@ def test_gaussian_prior_trains_and_plans(batch, dm):
                                      ({"ema_decay": 1.0}, "ema_decay")])
 def test_bad_hparams(kw, msg):
     with pytest.raises(ValueError, match=msg):
-        BridgeFlowModule(**kw)
+        build_planar(FlowMatchingModule, **kw)
 
 
 def test_checkpoint_round_trip_half_and_errors(tmp_path, dm):
-    m = BridgeFlowModule(ema_decay=0.0, **NET)
+    m = build_planar(FlowMatchingModule, ema_decay=0.0, **NET)
     full = planners.save(m.planner(), tmp_path / "p.pt")
     half = planners.export(full, tmp_path / "h.pt", half=True)
     p, ph = planners.load(full), planners.load(half)
@@ -208,14 +209,14 @@ def test_metrics_callback_logs_from_explicit_tasks(dm):
     idx = dm.val_unseen_idx[:2]
     cb = PlanningMetricsCallback(scenes=[d.scenes[int(d.scene_index[i])] for i in idx],
                                  starts=d.starts[idx], goals=d.goals[idx], candidates=4, steps=2)
-    out = cb.compute(BridgeFlowModule(**NET))
+    out = cb.compute(build_planar(FlowMatchingModule, **NET))
     assert 0.0 <= out["valid_rate"] <= 1.0 and 0.0 <= out["collision_intensity"] <= 100.0
     assert set(out) == {"success_rate", "valid_rate", "collision_intensity", "path_length"}
 
 
 def test_planner_is_batch_consistent(dm):
     """Planning two tasks together equals planning them one by one (maps are per task)."""
-    m = BridgeFlowModule(**NET)
+    m = build_planar(FlowMatchingModule, **NET)
     vb = next(iter(dm.val_dataloader()))
     eps = torch.randn(2, 3, 64, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     m.planner_net.double().eval()  # float64: batch-size-dependent float32 rounding stays out

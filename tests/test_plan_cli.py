@@ -5,7 +5,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from make_modules import build_planar
 
+from bflightning.training import DiffusionModule, FlowMatchingModule
 from bfref.scene import Scene2D
 from cli.main import main
 
@@ -18,17 +20,17 @@ TASK = ["--start", "-0.85,-0.85", "--goal", "0.85,0.8"]
 def planner(tmp_path_factory):
     """A small random-weight planner file (the CLI path does not depend on training)."""
     from bflightning import planners
-    from bflightning.module import BridgeFlowModule
 
     path = tmp_path_factory.mktemp("ckpt") / "planner.pt"
-    m = BridgeFlowModule(base_width=8, map_features=4, map_width=8, cond_dim=16, val_steps=2,
-                         val_omega=1.5, ema_decay=0.0)
+    m = build_planar(FlowMatchingModule, base_width=8, map_features=4, map_width=8, cond_dim=16,
+               val_steps=2, val_omega=1.5, ema_decay=0.0)
     planners.save(m.planner(), path, info={"note": "random weights, for tests"})
     return path
 
 
 def _plan(args, out):
-    main(["plan", "--scene", str(DEMO), *TASK, "--out", str(out), "--json", "--candidates", "6", *args])
+    main(["plan", "--scene", str(DEMO), *TASK, "--out", str(out), "--json", "--candidates", "6",
+          *args])
 
 
 def test_checkpoint_plan_writes_ranked_outputs(planner, tmp_path, capsys):
@@ -50,7 +52,8 @@ def test_checkpoint_plan_writes_ranked_outputs(planner, tmp_path, capsys):
 
 
 def test_options_override_the_checkpoint(planner, tmp_path, capsys):
-    _plan(["--checkpoint", str(planner), "--steps", "1", "--omega", "0", "--sigma", "0.2"], tmp_path)
+    _plan(["--checkpoint", str(planner), "--steps", "1", "--omega", "0", "--sigma", "0.2"],
+          tmp_path)
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert (res["steps"], res["omega"], res["sigma"]) == (1, 0.0, 0.2)
 
@@ -60,10 +63,12 @@ def test_shipped_checkpoint_is_the_default(planner, tmp_path, capsys, monkeypatc
 
     monkeypatch.setattr(plan_cmd, "SHIPPED_CHECKPOINT", planner)
     _plan([], tmp_path)
-    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["planner"].startswith("checkpoint")
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert last["planner"].startswith("checkpoint")
     monkeypatch.setattr(plan_cmd, "SHIPPED_CHECKPOINT", tmp_path / "absent.pt")
     _plan([], tmp_path)
-    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["planner"].startswith("reference")
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert last["planner"].startswith("reference")
 
 
 def test_plan_is_equivariant_under_a_rigid_motion(planner, tmp_path, capsys):
@@ -74,11 +79,13 @@ def test_plan_is_equivariant_under_a_rigid_motion(planner, tmp_path, capsys):
     s, g = np.array([-0.85, -0.85]), np.array([0.85, 0.8])
     s2, g2 = R @ s + shift, R @ g + shift
     _plan(["--checkpoint", str(planner)], tmp_path / "a")
-    main(["plan", "--scene", str(tmp_path / "moved.json"), "--start", f"{float(s2[0])!r},{float(s2[1])!r}",
-          "--goal", f"{float(g2[0])!r},{float(g2[1])!r}", "--out", str(tmp_path / "b"), "--json", "--candidates", "6",
-          "--checkpoint", str(planner)])
+    main(["plan", "--scene", str(tmp_path / "moved.json"),
+          "--start", f"{float(s2[0])!r},{float(s2[1])!r}",
+          "--goal", f"{float(g2[0])!r},{float(g2[1])!r}", "--out", str(tmp_path / "b"), "--json",
+          "--candidates", "6", "--checkpoint", str(planner)])
     capsys.readouterr()
-    with np.load(tmp_path / "a" / "candidates.npz") as a, np.load(tmp_path / "b" / "candidates.npz") as b:
+    with (np.load(tmp_path / "a" / "candidates.npz") as a,
+          np.load(tmp_path / "b" / "candidates.npz") as b):
         np.testing.assert_allclose(a["trajectories"] @ R.T + shift, b["trajectories"], atol=1e-5)
         assert np.array_equal(a["valid"], b["valid"])
 
@@ -133,12 +140,11 @@ def test_baseline_checkpoints_plan_with_their_own_sampler(kind, tmp_path, capsys
     """A diffusion checkpoint plans by DDIM (not as a flow), a world-frame FlowMP in its frame; both
     end exactly on the task."""
     from bflightning import planners
-    from bflightning.diffusion import DiffusionModule
-    from bflightning.module import BridgeFlowModule
 
-    net = dict(base_width=8, map_features=4, map_width=8, cond_dim=16, ema_decay=0.0, canonicalize=False)
-    m = (DiffusionModule(val_steps=3, **net) if kind == "mpd"
-         else BridgeFlowModule(prior="gaussian", ot="none", val_steps=3, **net))
+    net = dict(base_width=8, map_features=4, map_width=8, cond_dim=16, ema_decay=0.0,
+               canonicalize=False)
+    m = (build_planar(DiffusionModule, val_steps=3, **net) if kind == "mpd"
+         else build_planar(FlowMatchingModule, prior="gaussian", ot="none", val_steps=3, **net))
     path = planners.save(m.planner(), tmp_path / f"{kind}.pt")
     _plan(["--checkpoint", str(path)], tmp_path)
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

@@ -3,13 +3,13 @@ format, bf plan on any checkpoint kind."""
 
 from __future__ import annotations
 
-import inspect
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from make_modules import build_planar
 
 from bflightning import planners
 from bflightning.planners import (
@@ -20,6 +20,7 @@ from bflightning.planners import (
     GuidanceSettings,
 )
 from bflightning.tasks import JointSpace, PlanarSpace, space_from_dict
+from bflightning.training import DiffusionModule, FlowMatchingModule
 from bfref.scene import Scene2D
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,6 +34,23 @@ SHIPPED = {
 }
 NET2D = dict(base_width=8, map_features=4, map_width=8, cond_dim=16)
 DEMO = Scene2D.load(ROOT / "fixtures" / "scenes" / "demo.json")
+
+#: ``hparams`` of the 2D module classes of b70044d (``bflightning.module.BridgeFlowModule``,
+#: ``bflightning.diffusion.DiffusionModule``) at their defaults: what their Lightning checkpoints
+#: carry, read by ``bflightning.planners.checkpoint.planner_from_hparams``
+_B70044D_NET = dict(n_waypoints=64, base_width=32, multipliers=(1, 2, 4), map_mode="both",
+                    map_features=16, map_width=32, cond_dim=128,
+                    map_channels=("occupancy", "sdf"), map_size=3.0, map_resolution=64,
+                    p_drop=0.1, reflect=True, canonicalize=True, lr=1e-3, weight_decay=0.0,
+                    warmup_steps=200, lr_schedule="cosine", min_lr_ratio=0.1, ema_decay=0.999,
+                    val_candidates=40, val_omega=1.0, val_seed=0)
+B70044D_HPARAMS = {
+    "BridgeFlowModule": {**_B70044D_NET, "sigma": 0.5, "prior": "bridge", "ot": "context",
+                         "pin_endpoints": False, "val_steps": 5, "val_pin_endpoints": True},
+    "DiffusionModule": {**_B70044D_NET, "diffusion_steps": 100, "beta_schedule": "cosine",
+                        "cost_guidance": True, "collision_weight": 1.0, "smooth_weight": 0.05,
+                        "guide_steps": 2, "guide_lr": 0.01, "max_step": 0.02, "val_steps": 15},
+}
 
 
 def _task2d(K=3, seed=0):
@@ -164,11 +182,8 @@ def test_truncated_file_is_a_one_line_error(tmp_path):
 def test_lightning_checkpoint_with_and_without_the_planner_entry(cls_name, tmp_path):
     """A .ckpt of the current modules carries the planner spec; one of b70044d (no spec) is read
     from its hyper-parameters: the same planner either way, EMA weights taken."""
-    from bflightning.diffusion import DiffusionModule
-    from bflightning.module import BridgeFlowModule
-
-    cls = {"BridgeFlowModule": BridgeFlowModule, "DiffusionModule": DiffusionModule}[cls_name]
-    m = cls(ema_decay=0.9, val_steps=3, **NET2D)
+    cls = {"BridgeFlowModule": FlowMatchingModule, "DiffusionModule": DiffusionModule}[cls_name]
+    m = build_planar(cls, ema_decay=0.9, val_steps=3, **NET2D)
     with torch.no_grad():
         for p in m.net_ema.parameters():
             p.add_(0.01)
@@ -177,15 +192,14 @@ def test_lightning_checkpoint_with_and_without_the_planner_entry(cls_name, tmp_p
     m.on_save_checkpoint(ck)
     torch.save(ck, tmp_path / "new.ckpt")
     del ck["planner"]
-    # a b70044d checkpoint: the flat hyper-parameters of the old class (the legacy constructor's
-    # signature, which is that class's) instead of the training module's space + settings
-    kw = dict(ema_decay=0.9, val_steps=3, **NET2D)
-    ck["hyper_parameters"] = {k: kw.get(k, p.default)
-                              for k, p in inspect.signature(cls).parameters.items() if k != "seed"}
+    # a b70044d checkpoint: the flat hyper-parameters of the old class instead of the training
+    # module's space + settings
+    ck["hyper_parameters"] = {**B70044D_HPARAMS[cls_name], "ema_decay": 0.9, "val_steps": 3,
+                              **NET2D}
     torch.save(ck, tmp_path / "old.ckpt")
     a, b = planners.load(tmp_path / "new.ckpt"), planners.load(tmp_path / "old.ckpt")
     assert a.settings == b.settings == m.planner().settings and a.space == b.space
-    assert a.name == b.name == ("bridgeflow" if cls is BridgeFlowModule else "mpd")
+    assert a.name == b.name == ("bridgeflow" if cls is FlowMatchingModule else "mpd")
     for x, y in zip(a.net.state_dict().values(), m.net_ema.state_dict().values(), strict=True):
         assert torch.equal(x, y)
     start, goal, eps = _task2d(K=2)
@@ -230,10 +244,9 @@ def test_diffusion_planner_without_scenes_cannot_guide():
 
 
 def test_bf_plan_names_the_method_and_plans_a_diffusion_ckpt(tmp_path, capsys):
-    from bflightning.diffusion import DiffusionModule
     from cli.main import main
 
-    m = DiffusionModule(val_steps=3, ema_decay=0.0, **NET2D)
+    m = build_planar(DiffusionModule, val_steps=3, ema_decay=0.0, **NET2D)
     ck = {"pytorch-lightning_version": "2", "hyper_parameters": dict(m.hparams),
           "state_dict": m.state_dict(), "global_step": 1}
     m.on_save_checkpoint(ck)
@@ -257,10 +270,9 @@ def test_metrics_callback_plans_a_world_frame_module():
     """The callback plans with the module's planner, frame included (it used to drop
     ``canonicalize`` and fail on a world-frame module)."""
     from bflightning.metrics_callback import PlanningMetricsCallback
-    from bflightning.module import BridgeFlowModule
 
     cb = PlanningMetricsCallback(scenes=[DEMO, DEMO], starts=[[-0.85, -0.85], [0.5, -0.7]],
                                  goals=[[0.85, 0.8], [-0.6, 0.6]], candidates=3, steps=2)
-    m = BridgeFlowModule(canonicalize=False, **NET2D)
+    m = build_planar(FlowMatchingModule, canonicalize=False, **NET2D)
     out = cb.compute(m)
     assert 0.0 <= out["valid_rate"] <= 1.0 and m.planner().space.canonicalize is False

@@ -6,7 +6,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from make_modules import build_planar
 
+from bflightning.training import FlowMatchingModule
 from cli.main import main
 
 
@@ -72,11 +74,11 @@ def test_passes_on_a_saved_checkpoint(tmp_path, capsys):
     import torch
 
     from bflightning import planners
-    from bflightning.module import BridgeFlowModule
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(5)
-        module = BridgeFlowModule(
+        module = build_planar(
+            FlowMatchingModule,
             n_waypoints=16,
             base_width=8,
             map_width=8,

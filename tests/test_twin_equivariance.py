@@ -14,11 +14,13 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from make_modules import build_planar
 from tolerances import F32_EQUIVARIANCE, F64_EQUIVARIANCE
 
 from bflightning import sampler, scene
 from bflightning.callbacks import EquivarianceCheckCallback
 from bflightning.equivariance import TOLERANCES, TinyField, check_equivariance
+from bflightning.training import FlowMatchingModule, PlannerDataModule
 from bfref.scene import Scene2D
 from bfref.se2 import SE2
 from bfref.testing import assert_se2_equivariant
@@ -272,9 +274,6 @@ TINY = Path(__file__).resolve().parents[1] / "fixtures" / "data" / "pointmass2d-
 def test_equivariance_callback_in_a_lightning_trainer(tmp_path):
     from lightning.pytorch import Trainer
 
-    from bflightning.training.legacy import PlannerDataModule2D as PlannerDataModule
-    from bflightning.module import BridgeFlowModule
-
     dm = PlannerDataModule(
         str(TINY),
         tasks_per_batch=2,
@@ -285,7 +284,8 @@ def test_equivariance_callback_in_a_lightning_trainer(tmp_path):
     )
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(0)
-        module = BridgeFlowModule(
+        module = build_planar(
+            FlowMatchingModule,
             base_width=8, map_features=4, map_width=8, cond_dim=16, val_candidates=2, val_steps=1
         )
     cb = EquivarianceCheckCallback(

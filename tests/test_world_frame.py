@@ -7,13 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from make_modules import build_planar
 
 from bflightning import frames, planners
-from bflightning.datamodule import PlannerDataModule
-from bflightning.diffusion import DiffusionModule
 from bflightning.evaluation import transform_scene
-from bflightning.module import BridgeFlowModule
 from bflightning.scene import canonical_map
+from bflightning.training import DiffusionModule, FlowMatchingModule, PlannerDataModule
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
@@ -26,7 +25,8 @@ pytestmark = pytest.mark.skipif(
 
 @pytest.fixture(scope="module")
 def dm_world():
-    d = PlannerDataModule(
+    d = build_planar(
+        PlannerDataModule,
         str(TINY),
         tasks_per_batch=4,
         trajectories_per_task=6,
@@ -86,12 +86,13 @@ def test_world_maps_are_one_per_scene(dm_world):
 @pytest.mark.parametrize("prior", ["bridge", "gaussian"])
 def test_world_flow_batch_ends_are_the_task_in_world_coordinates(dm_world, prior):
     batch = next(iter(dm_world.train_dataloader()))
-    m = BridgeFlowModule(canonicalize=False, prior=prior, reflect=False, **NET)
+    m = build_planar(FlowMatchingModule, canonicalize=False, prior=prior, reflect=False, **NET)
     fb = m.flow_batch(batch, generator=torch.Generator().manual_seed(0))
     shift = torch.tensor([1.0, 0.0])
     s_f = (batch["start"] + shift).float()
     g_f = (batch["goal"] + shift).float()
-    torch.testing.assert_close(torch.cat([fb["framed"].start, fb["framed"].goal], -1), torch.cat([s_f, g_f], 1), rtol=0, atol=1e-6)
+    ends = torch.cat([fb["framed"].start, fb["framed"].goal], -1)
+    torch.testing.assert_close(ends, torch.cat([s_f, g_f], 1), rtol=0, atol=1e-6)
     torch.testing.assert_close(
         fb["xt"][..., 0, :], s_f[:, None].expand_as(fb["xt"][..., 0, :]), rtol=0, atol=1e-6
     )
@@ -107,17 +108,17 @@ def test_world_flow_batch_ends_are_the_task_in_world_coordinates(dm_world, prior
 
 def test_world_reflection_mirrors_endpoints(dm_world):
     batch = next(iter(dm_world.train_dataloader()))
-    m = BridgeFlowModule(canonicalize=False, reflect=True, **NET)
+    m = build_planar(FlowMatchingModule, canonicalize=False, reflect=True, **NET)
     fb = m.flow_batch(batch, generator=torch.Generator().manual_seed(3))
     # whatever was flipped, x_t's ends stay the (possibly mirrored) endpoints given to the network
     torch.testing.assert_close(
-        fb["xt"][..., 0, :], torch.cat([fb["framed"].start, fb["framed"].goal], -1)[:, None, :2].expand_as(fb["xt"][..., 0, :])
+        fb["xt"][..., 0, :], fb["framed"].start[:, None].expand_as(fb["xt"][..., 0, :])
     )
     torch.testing.assert_close(
-        fb["xt"][..., -1, :], torch.cat([fb["framed"].start, fb["framed"].goal], -1)[:, None, 2:].expand_as(fb["xt"][..., -1, :])
+        fb["xt"][..., -1, :], fb["framed"].goal[:, None].expand_as(fb["xt"][..., -1, :])
     )
     assert (
-        torch.cat([fb["framed"].start, fb["framed"].goal], -1)[:, 1] * (batch["start"][:, 1]).float() < 0
+        fb["framed"].start[:, 1] * (batch["start"][:, 1]).float() < 0
     ).any()  # some task was mirrored
 
 
@@ -135,7 +136,7 @@ def _moved(start, goal, scenes, angle=0.7, shift=(0.3, -0.2)):
     return s2, g2, [transform_scene(scenes[0], T)], T
 
 
-@pytest.mark.parametrize("cls", [BridgeFlowModule, DiffusionModule])
+@pytest.mark.parametrize("cls", [FlowMatchingModule, DiffusionModule])
 def test_world_planner_exact_ends_and_not_equivariant(dm_world, cls):
     torch.manual_seed(0)
     start, goal, scenes = _task(dm_world)
@@ -143,7 +144,7 @@ def test_world_planner_exact_ends_and_not_equivariant(dm_world, cls):
     results = {}
     for canon_ in (True, False):
         torch.manual_seed(0)
-        m = cls(canonicalize=canon_, **NET).eval()
+        m = build_planar(cls, canonicalize=canon_, **NET).eval()
         x = m.planner().plan(start, goal, scenes, eps, 3)
         torch.testing.assert_close(x[:, :, 0], start[:, None].expand(1, 3, 2), rtol=0, atol=1e-12)
         torch.testing.assert_close(x[:, :, -1], goal[:, None].expand(1, 3, 2), rtol=0, atol=1e-12)
@@ -155,7 +156,8 @@ def test_world_planner_exact_ends_and_not_equivariant(dm_world, cls):
 
 
 def test_world_checkpoint_round_trip(tmp_path, dm_world):
-    m = BridgeFlowModule(canonicalize=False, prior="gaussian", ema_decay=0.0, **NET).eval()
+    m = build_planar(FlowMatchingModule, canonicalize=False, prior="gaussian", ema_decay=0.0,
+                     **NET).eval()
     path = planners.save(m.planner(), tmp_path / "w.pt")
     planner = planners.load(path)
     assert planner.space.canonicalize is False and planner.net.endpoint_cond
@@ -187,7 +189,7 @@ def test_endpoint_network_needs_endpoints():
 def test_check_equivariance_refuses_a_world_frame_checkpoint(tmp_path, capsys):
     from cli.main import main
 
-    m = BridgeFlowModule(canonicalize=False, ema_decay=0.0, **NET)
+    m = build_planar(FlowMatchingModule, canonicalize=False, ema_decay=0.0, **NET)
     path = planners.save(m.planner(), tmp_path / "w.pt")
     with pytest.raises(SystemExit) as exc:
         main(["check-equivariance", "--checkpoint", str(path), "--no-franka", "--transforms", "1"])
