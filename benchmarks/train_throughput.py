@@ -6,7 +6,7 @@ and trajectory samples per CPU-second of candidate configs against the default, 
         [--candidates NAME=CONFIG[,ARG=VALUE...] ...] [--json]
 
 Both build the model, data and Trainer from a ``bf fit`` config exactly as ``bf fit`` does
-(LightningCLI, :func:`cli.commands.fit.BridgeFlowCLI`), on a small dataset of the small tier's
+(LightningCLI, ``cli.commands.fit``'s launcher class), on a small dataset of the small tier's
 generator with 16 experts per task (:data:`BENCH_DATA`, generated once by ``bf generate`` into
 ``--data``, default ``runs/throughput-data``, about 15 s; the step's cost does not depend on the
 dataset's size, but a batch layout of M trajectories per task needs M experts per task), and run
@@ -17,10 +17,11 @@ machine) and wall seconds.
 
 ``profile`` wraps the functions a step calls (in this process only; nothing in the library is
 changed) and reports each part's exclusive time per step, in ms and % of the step:
-batch assembly (dataset ``__getitem__`` + collate), canonicalization (``frame_batch`` and the
-mirror augmentation), OT (the Hungarian coupling and the transport costs), forward (map encoder
-and the rest of the field), the rest of ``training_step`` (prior, path, loss), backward, the
-optimiser (AdamW and gradient clipping), EMA, logging (``self.log``, the logger, the LR monitor),
+batch assembly (dataset ``__getitem__`` + collate), canonicalization (the task space's
+``frame`` and its mirror ``augment``), OT (the Hungarian coupling and the transport costs),
+forward (map encoder and the rest of the field), the rest of ``training_step`` (prior, path,
+loss), backward, the optimiser (AdamW and gradient clipping), EMA, logging (``self.log``, the
+logger, the LR monitor),
 the Lightning loop (the remainder), and validation (one validation run, amortised over
 ``val_check_interval`` steps).
 
@@ -87,9 +88,8 @@ DEFAULT_CANDIDATES = (
 def build(config: str, args: list[str], *, steps: int, root: str, data: str):
     """Model, DataModule and Trainer of ``bf fit --config config *args`` (not fitted) on the
     dataset ``data`` (unless ``args`` name a ``--data.path``)."""
-    from bflightning.datamodule import PlannerDataModule
-    from bflightning.module import BridgeFlowModule
-    from cli.commands.fit import BridgeFlowCLI, _class_paths
+    from bflightning.training import PlannerDataModule, PlannerModule
+    from cli.commands.fit import _cli_class
 
     argv = ["--config", config, *args]
     if not any(a.startswith("--data.path") for a in args):
@@ -97,11 +97,11 @@ def build(config: str, args: list[str], *, steps: int, root: str, data: str):
     argv += ["--trainer.max_steps", str(steps), "--trainer.max_time", "null",
              "--trainer.default_root_dir", root, "--trainer.logger.init_args.save_dir", root,
              "--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false"]
-    model_class, _ = _class_paths(argv)
     saved, sys.argv = sys.argv, sys.argv[:1]
     try:
-        cli = BridgeFlowCLI(BridgeFlowModule, PlannerDataModule, subclass_mode_model=model_class,
-                            run=False, args=argv, save_config_callback=None)
+        cli = _cli_class()(PlannerModule, PlannerDataModule, subclass_mode_model=True, run=False,
+                           args=argv, save_config_callback=None,
+                           trainer_defaults={"use_distributed_sampler": False})
     finally:
         sys.argv = saved
     return cli.model, cli.datamodule, cli.trainer
@@ -202,18 +202,18 @@ def profile(config: str, args: list[str], *, warmup: int, steps: int, root: str,
     import torch
 
     from bflightning import coupling
-    from bflightning import datamodule as dm_mod
-    from bflightning import module as mod
+    from bflightning.training import base as base_mod
+    from bflightning.training import data as dm_mod
 
     _settings(threads, matmul)
     model, dm, trainer = build(config, args, steps=warmup + steps, root=root, data=data)
     clk = _Clock()
     # the functions a step calls, wrapped in this process only
-    mod.frame_batch = clk.wrap("canon", mod.frame_batch)
-    mod.reflect_batch = clk.wrap("canon", mod.reflect_batch)
+    model.space.frame = clk.wrap("canon", model.space.frame)
+    model.space.augment = clk.wrap("canon", model.space.augment)
     for name in ("context_ot_permutation", "ot_permutation", "transport_cost"):
         setattr(coupling, name, clk.wrap("ot", getattr(coupling, name)))
-    mod.ema_update = clk.wrap("ema", mod.ema_update)
+    base_mod.ema_update = clk.wrap("ema", base_mod.ema_update)
     dm_mod._TrainTasks.__getitem__ = clk.wrap("batch", dm_mod._TrainTasks.__getitem__)
     model.net.encode_map = clk.wrap("encoder", model.net.encode_map)
     model.net.field = clk.wrap("field", model.net.field)

@@ -67,7 +67,7 @@ def module_planner(pl_module):
     :class:`bflightning.planners.Planner` of its planning (EMA) weights and settings."""
     if not callable(getattr(pl_module, "planner", None)):
         raise ValueError(f"{type(pl_module).__name__} has no planner() method: the learning curve "
-                         "needs a module of bflightning.module / bflightning.diffusion")
+                         "needs a module of bflightning.training")
     return pl_module.planner()
 
 

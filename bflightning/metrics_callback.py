@@ -2,8 +2,8 @@
 
 A plug-in for any Lightning Trainer whose LightningModule exposes ``planner()`` (a
 :class:`~bflightning.planners.Planner` of its planning weights and settings, as
-:class:`~bflightning.module.BridgeFlowModule` does; 2D tasks). It plans a fixed set of tasks with
-fixed
+:class:`~bflightning.training.FlowMatchingModule` does; 2D tasks). It plans a fixed set of tasks
+with fixed
 noise (so successive values are comparable), scores them with :func:`bfref.metrics.evaluate` and
 logs ``<prefix>/success_rate``, ``<prefix>/valid_rate``, ``<prefix>/collision_intensity`` and
 ``<prefix>/path_length``; every result is also kept in ``callback.history``.
@@ -26,7 +26,7 @@ class PlanningMetricsCallback(Callback):
 
     Tasks come from, in this order: the explicit ``scenes``/``starts``/``goals``; the dataset at
     ``dataset`` (its tasks on ``split`` scenes, the first ``tasks`` of them); or the Trainer's
-    DataModule, when it is a :class:`~bflightning.datamodule.PlannerDataModule` (its unseen-scene
+    DataModule, when it is a :class:`~bflightning.training.PlannerDataModule` (its unseen-scene
     validation tasks).
 
     Parameters
