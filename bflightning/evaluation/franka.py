@@ -9,7 +9,7 @@ the same noise (one ``torch.Generator`` seeded with ``seed``, K candidates per t
 differ only in their weights and sampler:
 
 - ``in-dist``: the training-split tasks (start in A) that the DataModule held out of training
-  (:func:`bflightning.franka.datamodule.validation_split` with the config's ``val_train_tasks``
+  (:func:`bflightning.scenes.split.validation_split` with the config's ``val_train_tasks``
   and ``seed``); the dataset has no A-start evaluation tasks;
 - ``unseen``: every evaluation task (start in B, C or D: the zero-shot transfer);
 - ``seen`` (optional, ``seen=True``): the A-start tasks the planners were trained on.
@@ -34,11 +34,11 @@ import torch
 
 from bflightning.evaluation.stats import bootstrap_ci
 from bflightning.franka.collision import FrankaCollisionChecker
-from bflightning.franka.datamodule import validation_split
 from bflightning.franka.metrics import evaluate
 from bflightning.franka.refine import refine_joint
 from bflightning.planners import load
 from bflightning.scenes.franka.data import load_dataset
+from bflightning.scenes.split import validation_split
 
 __all__ = ["evaluate_planner", "task_sets", "summarize_rows", "evaluate_table", "markdown"]
 
@@ -143,7 +143,7 @@ def task_sets(data, *, val_train_tasks: int = 6, seed: int = 0, seen: bool = Fal
     """``{"in-dist": held-out A-start task indices, "unseen": B/C/D-start task indices}``, plus
     ``"seen"`` (the A-start training tasks) when ``seen``."""
     d = load_dataset(data)
-    train, held, _ = validation_split(d.split, val_train_tasks, 0, seed)
+    train, held, _ = validation_split(d.split, val_train_tasks, 0, seed, unseen="eval")
     sets = {"in-dist": held.tolist(), "unseen": np.flatnonzero(d.split == "eval").tolist()}
     if seen:
         sets["seen"] = train.tolist()

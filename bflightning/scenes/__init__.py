@@ -7,6 +7,7 @@
   the manifest, parameterised by a robot's :class:`~.dataset.DatasetSpec`;
 - :mod:`.experts`: the expert pipeline (OMPL RRT-Connect, shortcutting, B-spline smoothing and
   resampling, dense re-check), parameterised by a robot's :class:`~.experts.ExpertSpace`;
+- :mod:`.split`: the validation split of a dataset's tasks (training and evaluation share it);
 - :mod:`.planar` and :mod:`.franka`: only what differs per robot (scene generation, state
   validity, the per-robot config keys, the shard arrays).
 

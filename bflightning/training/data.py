@@ -34,9 +34,11 @@ import torch
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from bflightning.scenes.split import validation_split
 from bflightning.training.spaces import SPLITS, PlanarSpace, TaskSpace
 
 __all__ = ["PlannerDataModule", "TaskBatchSampler"]
+
 
 
 class TaskBatchSampler(Sampler):
@@ -196,12 +198,8 @@ class PlannerDataModule(LightningDataModule):
         split = self.space.task_split(d)
         if not np.any(split == "train"):
             raise ValueError(f"dataset {self.path} has no training tasks")
-        rng = np.random.default_rng(self.seed)
-        held = rng.permutation(np.flatnonzero(split == "train"))
-        n_held = min(self.val_train_tasks, max(len(held) - 1, 0))
-        self.val_train_idx, self.train_idx = np.sort(held[:n_held]), np.sort(held[n_held:])
-        self.val_unseen_idx = np.sort(rng.permutation(np.flatnonzero(split == "unseen"))
-                                      [: self.val_unseen_tasks])
+        self.train_idx, self.val_train_idx, self.val_unseen_idx = validation_split(
+            split, self.val_train_tasks, self.val_unseen_tasks, self.seed, unseen=SPLITS[1])
         need = np.concatenate([self.train_idx, self.val_train_idx,
                                self.val_unseen_idx]).astype(np.int64)
         maps = self.space.maps(d, need)
