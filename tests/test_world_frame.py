@@ -27,7 +27,7 @@ pytestmark = pytest.mark.skipif(
 def dm_world():
     d = build_planar(
         PlannerDataModule,
-        str(TINY),
+        path=str(TINY),
         tasks_per_batch=4,
         trajectories_per_task=6,
         batches_per_epoch=2,
