@@ -175,7 +175,7 @@ def _settings(threads: int | None, matmul: str | None):
 # -- profile ---------------------------------------------------------------------------------
 PARTS = (
     ("batch", "batch assembly (dataset __getitem__ + collate)"),
-    ("canon", "canonicalization (frame_batch, mirror)"),
+    ("canon", "canonicalization (space frame, mirror augment)"),
     ("ot", "OT (Hungarian in each task, transport costs)"),
     ("encoder", "forward: map encoder"),
     ("field", "forward: rest of the field (U-Net, map reads)"),
