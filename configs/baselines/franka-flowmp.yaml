@@ -5,7 +5,7 @@
 # Everything else (network, data, CFG, EMA, 2000 steps) as configs/franka.yaml.
 #   bf fit --config configs/baselines/franka-flowmp.yaml
 # Exported planner: runs/baselines/franka-flowmp/csv/version_*/franka-planner.pt
-# (bflightning.franka.evaluation.evaluate_planner plans it in the world frame from its settings).
+# (bflightning.evaluation.franka.evaluate_planner plans it in the world frame from its settings).
 seed_everything: false
 trainer:
   accelerator: cpu
