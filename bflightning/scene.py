@@ -4,6 +4,10 @@ Scenes stay :class:`bfref.scene.Scene2D` objects (plain geometry); the functions
 their first argument where bfref has a method (``signed_distance(scene, points)`` mirrors
 ``scene.signed_distance(points)``).
 
+This file is over 500 lines on purpose: it is the twin of :mod:`bfref.scene` file for file (the
+twin-signature test walks both), and it also holds the padded, batched distance kernels that
+refinement needs, which share the geometry helpers above them.
+
 Canonical maps are computed in the canonical frame: the scene's circles, boxes and workspace are
 canonicalized (centres by Eq. (10), box axes rotated by ``R(-theta)`` as unit vectors) and the
 signed distance is evaluated at the canonical grid directly. This agrees with bfref's world-frame
