@@ -36,6 +36,7 @@ import torch
 from bflightning import canon, cfg, frames, sampler
 from bflightning.franka import joint
 from bflightning.franka import scene as joint_scene
+from bflightning.franka.kinematics import project_to_limits
 from bflightning.scene import (
     DEFAULT_MAP_RESOLUTION,
     DEFAULT_MAP_SIZE,
@@ -52,6 +53,8 @@ __all__ = [
     "TaskBatch",
     "inpaint",
     "collision_cost",
+    "segment_points",
+    "joint_collision_cost",
     "joint_limit_cost",
     "smoothness_cost",
     "joint_inputs",
@@ -98,8 +101,35 @@ def inpaint(x, start_net, goal_net):
     return out
 
 
-def collision_cost(x_world, scenes, *, margin: float = DEFAULT_MARGIN, clearance: float = 0.02):
-    """Hinge collision cost ``sum_i relu(margin + clearance - sd(x_i))`` per candidate (2D).
+def segment_points(x, points: int):
+    """The waypoints and ``points`` evenly spaced points inside each segment, in order.
+
+    Mirrors bfref.metrics.dense_points (torch, differentiable); ``points = 0`` returns ``x``
+    itself.
+
+    Parameters
+    ----------
+    x : (..., N, d) tensor, any frame; points : int >= 0
+
+    Returns
+    -------
+    (..., N + (N - 1) * points, d) tensor
+    """
+    c = int(points)
+    if c < 0:
+        raise ValueError(f"segment points must be >= 0, got {points}")
+    if c == 0:
+        return x
+    s = (torch.arange(c + 1, dtype=x.dtype, device=x.device) / (c + 1))[:, None]
+    seg = (1.0 - s) * x[..., :-1, None, :] + s * x[..., 1:, None, :]  # (..., N-1, c+1, d)
+    seg = seg.reshape(x.shape[:-2] + (-1, x.shape[-1]))
+    return torch.cat([seg, x[..., -1:, :]], dim=-2)
+
+
+def collision_cost(x_world, scenes, *, margin: float = DEFAULT_MARGIN, clearance: float = 0.02,
+                   points: int = 0):
+    """Hinge collision cost ``sum_p relu(margin + clearance - sd(p))`` per candidate (2D), over
+    the waypoints and ``points`` points inside each segment (:func:`segment_points`).
 
     Parameters
     ----------
@@ -107,6 +137,7 @@ def collision_cost(x_world, scenes, *, margin: float = DEFAULT_MARGIN, clearance
     scenes : list of B Scene2D
     margin : float, the point mass's radius (default 0.01)
     clearance : float >= 0, extra distance the hinge keeps (default 0.02)
+    points : int >= 0, points per segment besides the waypoints (default 0: waypoints only)
 
     Returns
     -------
@@ -114,6 +145,7 @@ def collision_cost(x_world, scenes, *, margin: float = DEFAULT_MARGIN, clearance
     """
     if len(scenes) != x_world.shape[0]:
         raise ValueError(f"{len(scenes)} scenes for a batch of {x_world.shape[0]} tasks")
+    x_world = segment_points(x_world, points)
     costs = [
         torch.relu(float(margin) + float(clearance) - signed_distance(sc, x_world[b])).sum(-1)
         for b, sc in enumerate(scenes)
@@ -132,6 +164,39 @@ def joint_limit_cost(q_world, lower, upper, *, clearance: float = 0.0):
     c = float(clearance)
     over = torch.relu(q_world - hi + c) ** 2 + torch.relu(lo + c - q_world) ** 2
     return over.sum(dim=(-1, -2))
+
+
+@lru_cache(maxsize=1)
+def _sphere_collision():
+    # the sphere model pulls in the FCL checker and the URDF: only when the arm is guided
+    from bflightning.franka.spheres import SphereCollision
+
+    return SphereCollision()
+
+
+def _scene_boxes(scenes):
+    from bflightning.franka.spheres import scene_boxes  # see _sphere_collision
+
+    return scene_boxes(list(scenes))
+
+
+def joint_collision_cost(q_world, boxes, *, clearance: float = 0.0, points: int = 0):
+    """The Panda sphere model's hinge collision cost per candidate, summed over the waypoints and
+    ``points`` configurations inside each segment (:func:`segment_points`, linear in joint space).
+
+    Parameters
+    ----------
+    q_world : (B, K, N, 7) tensor, world joint angles (radians; differentiable)
+    boxes : SceneBoxes of the B tasks' scenes (:func:`bflightning.franka.spheres.scene_boxes`)
+    clearance : float >= 0, metres each sphere keeps from the boxes (the hinge's margin)
+    points : int >= 0, default 0
+
+    Returns
+    -------
+    (B, K) tensor, metres: ``sum_{i,s,b} relu(clearance - sd_{s,b}(q_i))``
+    """
+    q = segment_points(q_world, points)
+    return _sphere_collision().collision_cost(q, boxes, margin=float(clearance)).sum(-1)
 
 
 def smoothness_cost(x):
@@ -366,7 +431,8 @@ class PlanarSpace(TaskSpace):
         def cost(x):
             xw = canon.decanonicalize(x, fs, fg)
             return float(guidance.weight) * collision_cost(
-                xw, scenes, margin=margin, clearance=guidance.clearance
+                xw, scenes, margin=margin, clearance=guidance.clearance,
+                points=guidance.segment_points,
             ) + float(guidance.smooth_weight) * smoothness_cost(xw)
 
         return guide_fn(x_net, cost, guide_steps=guidance.guide_steps, lr=guidance.lr,
@@ -541,17 +607,27 @@ class JointSpace(TaskSpace):
         return self.to_net(torch.maximum(torch.minimum(x_world, hi), lo), task)
 
     def guide(self, x_net, task: TaskBatch, guidance, guide_fn: Callable):
-        """Guidance on the joint-limit and smoothness cost, descended in the world frame. The cost
-        has no collision term (a differentiable arm-to-box distance is not implemented)."""
+        """Guidance on the sphere model's collision hinge (:func:`joint_collision_cost`, world
+        joint angles: the trajectory is decanonicalized first) plus smoothness, descended in the
+        world frame, with the joint limits as a hard projection after every gradient step
+        (:func:`bflightning.franka.kinematics.project_to_limits`). Without the tasks' scenes the
+        collision term is left out (limits and smoothness only)."""
         lower, upper = self.lower, self.upper
+        boxes = None if task.scenes is None else _scene_boxes(task.scenes)
 
         def cost(q):
-            return float(guidance.weight) * joint_limit_cost(
-                q, lower, upper, clearance=guidance.clearance
-            ) + float(guidance.smooth_weight) * smoothness_cost(q)
+            c = float(guidance.smooth_weight) * smoothness_cost(q)
+            if boxes is not None and float(guidance.weight) > 0.0:
+                c = c + float(guidance.weight) * joint_collision_cost(
+                    q, boxes, clearance=guidance.clearance, points=guidance.segment_points
+                )
+            return c
+
+        def project(q):
+            return project_to_limits(q, lower, upper)
 
         x_world = guide_fn(self.to_world(x_net, task), cost, guide_steps=guidance.guide_steps,
-                           lr=guidance.lr, max_step=guidance.max_step)
+                           lr=guidance.lr, max_step=guidance.max_step, project=project)
         return self.to_net(x_world, task)
 
 

@@ -73,18 +73,22 @@ def ddim_timesteps(T: int, steps: int) -> list[int]:
     return [int(k) for k in np.round(np.linspace(int(T) - 1, 0, steps)).astype(int)]
 
 
-def guide(x, cost: Callable, *, guide_steps: int, lr: float, max_step: float):
+def guide(x, cost: Callable, *, guide_steps: int, lr: float, max_step: float,
+          project: Callable | None = None):
     """Cost guidance: ``guide_steps`` clipped gradient steps of ``cost`` with respect to ``x``.
 
     Each step is ``lr * grad`` with every waypoint's step clipped to norm ``max_step``; the end
     waypoints are not moved. Runs with gradients even under ``no_grad``/``inference_mode``
-    (guidance also runs inside Lightning's validation loop).
+    (guidance also runs inside Lightning's validation loop). Used by the diffusion planner after
+    every DDIM update and by the flow planner inside its Euler steps.
 
     Parameters
     ----------
     x : (B, K, N, d) tensor, any frame
     cost : callable ``(B, K, N, d) tensor -> (B, K)`` tensor, differentiable
     guide_steps : int >= 0; lr : float; max_step : float > 0
+    project : callable ``(B, K, N, d) -> (B, K, N, d)`` or None, a hard projection applied after
+        every step (e.g. onto the joint limits); it must keep the end waypoints where they are
 
     Returns
     -------
@@ -102,6 +106,8 @@ def guide(x, cost: Callable, *, guide_steps: int, lr: float, max_step: float):
             step[..., 0, :] = 0.0
             step[..., -1, :] = 0.0
             x = x - step
+            if project is not None:
+                x = project(x)
     return x
 
 

@@ -10,6 +10,7 @@ import torch
 
 from bflightning import prior, sampler
 from bflightning.planners.base import Planner
+from bflightning.planners.diffusion import guide
 from bflightning.planners.settings import FlowSettings
 from bflightning.tasks import TaskBatch, inpaint
 
@@ -61,10 +62,50 @@ class FlowPlanner(Planner):
 
         return pinned
 
+    def guided_velocity(self, task: TaskBatch, steps: int):
+        """The field the Euler sampler integrates in ``steps`` steps: :meth:`velocity`, with the
+        task space's cost guidance acting inside the steps when ``settings.cost_guidance`` is
+        set (see :class:`FlowSettings`: ``guide_from``, ``guide_on``).
+
+        In the steps ``k`` with ``(k + 1) / steps > guide_from`` (``t = k / steps``, ``dt = 1 /
+        steps``), with ``g = guide`` (:func:`bflightning.planners.diffusion.guide` on
+        :meth:`TaskSpace.guide`'s cost, end waypoints fixed)::
+
+            "x1":  x1_hat = x + (1 - t) v;   v <- v + (g(x1_hat) - x1_hat) / (1 - t)
+            "xt":  v <- (g(x + dt v) - x) / dt      (the state after the step is guided)
+
+        Both act in the network's frame on a cost of the world-frame trajectory, so guidance
+        commutes with the frame (SE(2) for the planar space).
+        """
+        s, field = self.settings, self.velocity(task)
+        gs = s.cost_guidance
+        if gs is None:
+            return field
+        steps = int(steps)
+        dt = 1.0 / steps
+
+        def g(x):
+            return self.space.inpaint(self.space.guide(x, task, gs, guide), task)
+
+        def guided(x, t):
+            v = field(x, t)
+            k = round(t * steps)
+            if (k + 1) / steps <= s.guide_from:
+                return v
+            if s.guide_on == "x1":
+                x1_hat = x + (1.0 - t) * v
+                return v + (g(x1_hat) - x1_hat) / (1.0 - t)
+            return (g(x + dt * v) - x) / dt
+
+        return guided
+
     def sample(self, task: TaskBatch, eps, steps: int):
         s = self.settings
         x0 = prior_from_noise(s.prior, task.start_net, task.goal_net, eps, s.sigma)
-        return sampler.euler(self.velocity(task), x0, int(steps))
+        x = sampler.euler(self.guided_velocity(task, steps), x0, int(steps))
+        if s.cost_guidance is not None:  # the ends exactly (guidance works in float64 sums)
+            x = self.space.inpaint(x, task)
+        return x
 
     def path(self, start, goal, scenes, eps, steps: int | None = None, *, maps=None,
              frame: str = "world"):
@@ -75,9 +116,11 @@ class FlowPlanner(Planner):
         s = self.settings
         x0 = prior_from_noise(s.prior, task.start_net, task.goal_net,
                               torch.as_tensor(eps).double(), s.sigma)
+        steps = int(s.steps if steps is None else steps)
         with torch.no_grad():
-            p = sampler.euler(self.velocity(task), x0, int(s.steps if steps is None else steps),
-                              return_path=True)
+            p = sampler.euler(self.guided_velocity(task, steps), x0, steps, return_path=True)
+        if s.cost_guidance is not None:
+            p = torch.stack([self.space.inpaint(x, task) for x in p])
         if frame == "net":
             return p
         return self.space.to_world(p.movedim(0, 1), task).movedim(1, 0)

@@ -12,10 +12,13 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-__all__ = ["FlowSettings", "DiffusionSettings", "GuidanceSettings", "PRIORS", "SCHEDULES"]
+__all__ = ["FlowSettings", "DiffusionSettings", "GuidanceSettings", "FLOW_GUIDANCE", "PRIORS",
+           "SCHEDULES", "GUIDE_ON"]
 
 #: priors of the flow: BridgeFlow's Brownian bridge, or plain flow matching's Gaussian (FlowMP)
 PRIORS = ("bridge", "gaussian")
+#: what a flow's cost guidance moves: the clean-trajectory estimate or the state after the step
+GUIDE_ON = ("x1", "xt")
 #: DDPM noise schedules of :func:`bflightning.planners.diffusion.alphas_cumprod`
 SCHEDULES = ("cosine", "linear")
 
@@ -43,6 +46,15 @@ def _int(name, v, *, lo=1):
 def _bool(name, v):
     if not isinstance(v, bool):
         raise ValueError(f"planner setting {name} must be true or false, got {v!r}")
+    return v
+
+
+def _guidance(name, v):
+    """``v`` as GuidanceSettings (a dict is read with ``from_dict``) or None."""
+    if isinstance(v, dict):
+        return GuidanceSettings.from_dict(v)
+    if v is not None and not isinstance(v, GuidanceSettings):
+        raise ValueError(f"planner setting {name} must be a dict or None, got {v!r}")
     return v
 
 
@@ -104,6 +116,17 @@ class FlowSettings(_Settings):
         branches (default). False encodes the doubled batch, as the 2D sampler of planner files
         version 1 did; the two differ at float32 rounding level, so version-1 files keep it for
         digit-for-digit identical plans.
+    cost_guidance : GuidanceSettings or None, default None (off: the plain flow). Cost guidance
+        inside the Euler steps, as MPD's acts inside DDIM (:class:`GuidanceSettings`; the task
+        space's cost: 2D collision hinge, Panda sphere collision hinge), from the steps at
+        ``t >= guide_from`` on; end waypoints fixed exactly. A dict is read as GuidanceSettings.
+    guide_from : float in [0, 1), default 0.5: guidance acts in the Euler steps ``k`` (from
+        ``t = k / steps`` to ``(k + 1) / steps``) that end after it, ``(k + 1) / steps >
+        guide_from`` (0: every step; the last step is always guided)
+    guide_on : "x1" (default) or "xt". "x1": the clean-trajectory estimate
+        ``x1_hat = x + (1 - t) v`` is guided and the step heads for the guided estimate,
+        ``v <- v + (guide(x1_hat) - x1_hat) / (1 - t)`` (at the last step the new state *is* the
+        guided estimate). "xt": the state after the Euler step is guided.
     """
 
     prior: str = "bridge"
@@ -112,6 +135,9 @@ class FlowSettings(_Settings):
     omega: float | None = 1.0
     pin_endpoints: bool = True
     encode_map_once: bool = True
+    cost_guidance: GuidanceSettings | None = None
+    guide_from: float = 0.5
+    guide_on: str = "x1"
 
     method = "flow"
 
@@ -123,14 +149,24 @@ class FlowSettings(_Settings):
         object.__setattr__(self, "omega", _finite("omega", self.omega, optional=True))
         _bool("pin_endpoints", self.pin_endpoints)
         _bool("encode_map_once", self.encode_map_once)
+        object.__setattr__(self, "cost_guidance", _guidance("cost_guidance", self.cost_guidance))
+        guide_from = _finite("guide_from", self.guide_from, lo=0.0)
+        if guide_from >= 1.0:
+            raise ValueError(f"planner setting guide_from must lie in [0, 1), got {guide_from}")
+        object.__setattr__(self, "guide_from", guide_from)
+        if self.guide_on not in GUIDE_ON:
+            raise ValueError(f"planner setting guide_on must be one of {GUIDE_ON}, "
+                             f"got {self.guide_on!r}")
 
 
 @dataclass(frozen=True)
 class GuidanceSettings(_Settings):
-    """Cost guidance of a diffusion planner: after every DDIM update, ``guide_steps`` gradient
-    steps on ``weight * space_cost + smooth_weight * smoothness``, each waypoint's step clipped to
-    norm ``max_step``; the space cost is the task space's (2D: collision hinge on the signed
-    distance; Panda: joint-limit hinge).
+    """Cost guidance of a diffusion planner (after every DDIM update) or of a flow planner (inside
+    its Euler steps, :attr:`FlowSettings.cost_guidance`): ``guide_steps`` gradient steps on
+    ``weight * space_cost + smooth_weight * smoothness``, each waypoint's step clipped to norm
+    ``max_step``; the space cost is the task space's (2D: collision hinge on the signed distance;
+    Panda: the sphere model's collision hinge, joint limits as a hard projection after every
+    step; :meth:`bflightning.tasks.TaskSpace.guide`).
 
     Parameters
     ----------
@@ -138,7 +174,9 @@ class GuidanceSettings(_Settings):
     smooth_weight : float >= 0, weight of ``sum_i ||x_{i+1} - x_i||^2``
     guide_steps : int >= 0; lr : float >= 0, gradient scale
     max_step : float > 0, clip of each waypoint's step (state units)
-    clearance : float >= 0, distance the hinge keeps (world units / radians)
+    clearance : float >= 0, distance the hinge keeps (world units in 2D, metres on the arm)
+    segment_points : int >= 0, evenly spaced points inside each segment where the collision hinge
+        is evaluated too, besides the waypoints (default 0: waypoints only, as MPD)
     """
 
     weight: float = 1.0
@@ -147,6 +185,7 @@ class GuidanceSettings(_Settings):
     lr: float = 0.01
     max_step: float = 0.02
     clearance: float = 0.02
+    segment_points: int = 0
 
     def __post_init__(self):
         for k in ("weight", "smooth_weight", "lr", "clearance"):
@@ -154,6 +193,8 @@ class GuidanceSettings(_Settings):
         max_step = _finite("max_step", self.max_step, lo=0.0, lo_open=True)
         object.__setattr__(self, "max_step", max_step)
         object.__setattr__(self, "guide_steps", _int("guide_steps", self.guide_steps, lo=0))
+        object.__setattr__(self, "segment_points",
+                           _int("segment_points", self.segment_points, lo=0))
 
 
 @dataclass(frozen=True)
@@ -194,11 +235,7 @@ class DiffusionSettings(_Settings):
                              f"got {self.beta_schedule!r}")
         object.__setattr__(self, "steps", _int("steps", self.steps))
         object.__setattr__(self, "omega", _finite("omega", self.omega, optional=True))
-        if isinstance(self.guidance, dict):
-            object.__setattr__(self, "guidance", GuidanceSettings.from_dict(self.guidance))
-        if self.guidance is not None and not isinstance(self.guidance, GuidanceSettings):
-            raise ValueError("planner setting guidance must be a dict or None, "
-                             f"got {self.guidance!r}")
+        object.__setattr__(self, "guidance", _guidance("guidance", self.guidance))
         _bool("clip_x0", self.clip_x0)
         _bool("skip_last_step", self.skip_last_step)
         if self.state_scale is not None:
