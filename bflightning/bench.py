@@ -17,6 +17,15 @@ Also measured:
 - OMPL RRT-Connect's time to a first solution on the same tasks (the expert planner of
   :mod:`bflightning.scenes.planar.experts` with the FCL checker of
   :mod:`bflightning.collision2d`; the checker is built once per task, outside the timing);
+- the time to a first valid plan: a planner's latency plus the rank of its candidates (the
+  exact analytic validity check of :func:`bfref.metrics.evaluate` and
+  :func:`bflightning.evaluation.rank_candidates`, as ``bf plan`` returns them), timed in the same
+  interleaved rounds, with the count of calls that gave a valid candidate; against the expert
+  pipeline (OMPL RRT-Connect + shortcut + B-spline + dense re-check,
+  :func:`bflightning.scenes.planar.experts.expert_trajectory`) on the same tasks. A ``refine``
+  stage (a callable, :func:`bench`'s ``refine``) runs between the plan and the rank when given;
+  every row says whether it ran (``refine`` column);
+- the cost-guided flow (``bridgeflow+guide``, :meth:`FlowPlanner.with_guidance`) when asked for;
 - BridgeFlow's overhead ratio ``latency / (steps x t_forward)``, where ``t_forward`` is the median
   time of one batched network forward as the sampler calls it (both CFG branches, ``2 x K``
   trajectories, map already encoded), timed once per task in the same interleaved rounds: how
@@ -29,13 +38,23 @@ import os
 import platform
 import statistics
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
+from bflightning.evaluation import rank_candidates, task_noise
 from bflightning.nets import PlannerNet
-from bflightning.planners import DiffusionSettings, FlowSettings, load, make_planner
+from bflightning.planners import (
+    DiffusionSettings,
+    FlowSettings,
+    GuidanceSettings,
+    load,
+    make_planner,
+)
 from bflightning.tasks import PlanarSpace
+from bfref import metrics
 
 __all__ = [
     "BenchConfig",
@@ -44,6 +63,7 @@ __all__ = [
     "markdown_bench",
     "part_calls",
     "forward_time",
+    "rank_call",
 ]
 
 
@@ -61,6 +81,9 @@ class BenchConfig:
     diffusion_steps : tuple of int, DDIM steps of the diffusion planners (5, 10, 15)
     rrt : bool, time OMPL RRT-Connect too (default True)
     seed : int, seeds the tasks and the noise
+    first_valid : bool, time the rank of every plan too (time to a first valid plan) and, with
+        ``rrt``, the expert pipeline (RRT-Connect + shortcut + B-spline); default False (``bf
+        bench`` turns it on)
     """
 
     candidates: int = 40
@@ -71,11 +94,14 @@ class BenchConfig:
     diffusion_steps: tuple = (5, 10, 15)
     rrt: bool = True
     seed: int = 0
+    first_valid: bool = False
     extra: dict = field(default_factory=dict)
 
 
-def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None = None):
-    """The benchmarked planners: ``bridgeflow``, ``flowmp``, ``mpd``, ``mpd-prior``.
+def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None = None,
+                     guidance: GuidanceSettings | None = None):
+    """The benchmarked planners: ``bridgeflow``, ``flowmp``, ``mpd``, ``mpd-prior`` (and
+    ``bridgeflow+guide`` with ``guidance``).
 
     Parameters
     ----------
@@ -83,6 +109,9 @@ def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None
         is added as a flow or diffusion planner from its file)
     net_kwargs : dict, PlannerNet arguments of the random-initialised networks (default: those of
         the ``bridgeflow`` checkpoint when given, else PlannerNet's defaults)
+    guidance : GuidanceSettings or None; when given, ``bridgeflow`` is benchmarked a second time
+        with this cost guidance inside its Euler steps (:meth:`FlowPlanner.with_guidance`), as
+        ``bridgeflow+guide``, right after it
 
     Returns
     -------
@@ -120,6 +149,9 @@ def default_planners(checkpoints: dict | None = None, *, net_kwargs: dict | None
         else:
             planners.append(make())
             weights[name] = "random-init"
+        if name == "bridgeflow" and guidance is not None:
+            planners.append(planners[-1].with_guidance(guidance))
+            weights[planners[-1].name] = weights[name]
     for name, p in loaded.items():
         planners.append(p)
         weights[name] = f"checkpoint {checkpoints[name]}"
@@ -184,6 +216,44 @@ def forward_time(planner, start, goal, scene, eps, *, repeats: int = 20):
     return statistics.median(times)
 
 
+def rank_call(scene, start, goal, *, margin: float = metrics.DEFAULT_MARGIN):
+    """The rank stage of a plan: ``rank(x_world) -> (order, any_valid)`` for ``(1, K, N, 2)``
+    candidates, with the exact analytic check of :func:`bfref.metrics.evaluate` (margin, ends
+    within 1e-3) and :func:`bflightning.evaluation.rank_candidates` (valid first, then
+    shortest)."""
+
+    def rank(x_world):
+        x = x_world[0].double().cpu().numpy()
+        valid = metrics.evaluate(x, scene, margin=margin, start=start, goal=goal).valid
+        return rank_candidates(x, valid), bool(valid.any())
+
+    return rank
+
+
+def _expert_times(tasks, config: BenchConfig, n_waypoints: int):
+    """The expert pipeline per task (RRT-Connect, shortcut, B-spline, resample to N waypoints,
+    dense re-check; checkers built outside the timing): ``(times, solved)``, one float and one
+    bool per call."""
+    from bflightning.collision2d import FCLChecker2D  # FCL/OMPL: only when the experts run
+    from bflightning.scenes.planar.experts import PlanarExpertConfig, expert_trajectory
+
+    cfg = PlanarExpertConfig()
+    margin = metrics.DEFAULT_MARGIN
+    checkers = [(FCLChecker2D(sc, margin=margin),
+                 FCLChecker2D(sc, margin=margin + cfg.shortcut_clearance)) for sc in tasks.scenes]
+    times, solved = [], []
+    for r in range(int(config.repeats)):
+        for i, (chk, short) in enumerate(checkers):
+            seed = 1 + (int(config.seed) * 7919 + r * 104729 + i) % (2**31 - 2)
+            start = tasks.starts[i].astype(np.float32).astype(np.float64)
+            goal = tasks.goals[i].astype(np.float32).astype(np.float64)
+            t0 = time.perf_counter()
+            traj, _ = expert_trajectory(chk, short, start, goal, seed, int(n_waypoints), cfg)
+            times.append(time.perf_counter() - t0)
+            solved.append(traj is not None)
+    return times, solved
+
+
 def _rrt_times(tasks, config: BenchConfig):
     from bflightning.collision2d import FCLChecker2D
     from bflightning.scenes.planar.experts import rrt_connect
@@ -200,7 +270,8 @@ def _rrt_times(tasks, config: BenchConfig):
     return times, solved
 
 
-def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dict:
+def bench(planners, tasks, config: BenchConfig, *, progress: bool = True,
+          refine: Callable | None = None) -> dict:
     """Run the benchmark.
 
     Parameters
@@ -209,15 +280,22 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
         ``bridgeflow`` for the ratios
     tasks : bflightning.evaluation.EvalTasks
     config : BenchConfig
+    refine : callable or None, the refine stage of the time to a first valid plan (the hook of
+        issue 12's refinement): ``refine(x_world, start, goal, scenes) -> x_world`` with
+        ``x_world`` ``(1, K, N, 2)`` (world frame), ``start, goal`` ``(1, 2)`` tensors and a list
+        of one scene; run between plan and rank, timed apart (``refine_s``); the pure latency
+        rows (``median_s``) never include it
 
     Returns
     -------
-    dict with ``rows`` (list of ``{"method", "steps", "median_s", "ratio_to_bridgeflow_2", ...}``),
-    ``overhead_ratio`` (dict steps -> ratio for BridgeFlow), ``forward_s`` and the run's settings
+    dict with ``rows`` (list of ``{"method", "steps", "median_s", "ratio_to_bridgeflow_2", ...}``,
+    with ``config.first_valid`` also ``"rank_s"``, ``"first_valid_s"`` (median of plan + refine +
+    rank over the calls that found a valid candidate; None when none did), ``"found"`` (calls
+    with a valid candidate), ``"refine"`` (bool) and ``"refine_s"``; the expert pipeline's row is
+    ``"expert"``), ``overhead_ratio`` (dict steps -> ratio for BridgeFlow), ``forward_s`` and the
+    run's settings
     """
     from tqdm import tqdm
-
-    from bflightning.evaluation import task_noise
 
     torch.set_num_threads(int(config.threads))
     K = int(config.candidates)
@@ -255,12 +333,28 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
         for call in parts[0].values():
             call()
     t_parts = {"map": [], "encode": [], "forward": []}
+    ranks = [rank_call(tasks.scenes[i], tasks.starts[i], tasks.goals[i]) for i in range(T)]
+    first = {k: {"rank": [], "refine": [], "total": [], "found": 0} for k in times}
     for _ in range(int(config.repeats)):
         for i in range(T):
             for p, s in configs:
                 t0 = time.perf_counter()
-                p.plan(starts[i], goals[i], [tasks.scenes[i]], noise[p.n_waypoints][i], s)
-                times[(p.name, s)].append(time.perf_counter() - t0)
+                x = p.plan(starts[i], goals[i], [tasks.scenes[i]], noise[p.n_waypoints][i], s)
+                t_plan = time.perf_counter() - t0
+                times[(p.name, s)].append(t_plan)
+                if config.first_valid:
+                    f = first[(p.name, s)]
+                    t1 = time.perf_counter()
+                    if refine is not None:
+                        x = refine(x, starts[i], goals[i], [tasks.scenes[i]])
+                    t2 = time.perf_counter()
+                    _, found = ranks[i](x)
+                    t3 = time.perf_counter()
+                    f["refine"].append(t2 - t1)
+                    f["rank"].append(t3 - t2)
+                    if found:
+                        f["found"] += 1
+                        f["total"].append(t_plan + t3 - t1)
                 bar.update(1)
             for key, call in parts[i].items() if parts else ():
                 t0 = time.perf_counter()
@@ -279,6 +373,16 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
         }
         for (name, s), m in med.items()
     ]
+    if config.first_valid:
+        for r in rows:
+            f = first[(r["method"], r["steps"])]
+            r.update(
+                rank_s=statistics.median(f["rank"]),
+                first_valid_s=statistics.median(f["total"]) if f["total"] else None,
+                found=int(f["found"]),
+                refine=refine is not None,
+                refine_s=statistics.median(f["refine"]) if refine is not None else None,
+            )
     overhead, t_fwd = {}, None
     if bf is not None:
         t_fwd = statistics.median(t_parts["forward"])
@@ -298,6 +402,22 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
                 "ratio_to_bridgeflow_2": (m / ref) if ref else None,
                 "calls": len(rt),
                 "solved": int(solved),
+            }
+        )
+    if config.first_valid and config.rrt:
+        et, solved = _expert_times(tasks, config, planners[0].n_waypoints)
+        ok = [t for t, good in zip(et, solved, strict=True) if good]
+        m = statistics.median(et)
+        rows.append(
+            {
+                "method": "expert",
+                "steps": None,
+                "median_s": m,
+                "ratio_to_bridgeflow_2": (m / ref) if ref else None,
+                "calls": len(et),
+                "first_valid_s": statistics.median(ok) if ok else None,
+                "found": len(ok),
+                "refine": False,
             }
         )
     return {
@@ -320,10 +440,12 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True) -> dic
 
 def markdown_bench(result: dict, weights: dict | None = None) -> str:
     """The benchmark as a markdown table with a header naming the run's settings."""
+    fv = any("found" in r for r in result["rows"])
+    extra_head = " Rank (ms) | First valid (ms) | Found | Refine |" if fv else ""
     lines = [
         "| Method | Steps | Median latency (ms) | Ratio to BridgeFlow @ 2 | Overhead ratio "
-        "| Weights |",
-        "|---|---|---|---|---|---|",
+        "| Weights |" + extra_head,
+        "|---|---|---|---|---|---|" + ("---|---|---|---|" if fv else ""),
     ]
     weights = weights or {}
     for r in result["rows"]:
@@ -337,9 +459,18 @@ def markdown_bench(result: dict, weights: dict | None = None) -> str:
         w = weights.get(r["method"], "OMPL" if r["method"] == "rrt-connect" else "")
         if r["method"] == "rrt-connect":
             w = f"OMPL, solved {r.get('solved', '?')}/{r['calls']}"
-        lines.append(
-            f"| {r['method']} | {steps} | {1e3 * r['median_s']:.2f} | {ratio} | {over} | {w} |"
-        )
+        if r["method"] == "expert":
+            steps = "RRT-Connect + shortcut + B-spline"
+            w = "OMPL + FCL"
+        line = f"| {r['method']} | {steps} | {1e3 * r['median_s']:.2f} | {ratio} | {over} | {w} |"
+        if fv:
+            def ms(v):
+                return "" if v is None else f"{1e3 * v:.2f}"
+
+            found = f"{r['found']}/{r['calls']}" if "found" in r else ""
+            refine = "" if "refine" not in r else ("yes" if r["refine"] else "no")
+            line += f" {ms(r.get('rank_s'))} | {ms(r.get('first_valid_s'))} | {found} | {refine} |"
+        lines.append(line)
     fwd = result.get("forward_s")
     lines.append("")
     lines.append(
@@ -359,6 +490,13 @@ def markdown_bench(result: dict, weights: dict | None = None) -> str:
                 f"Once per task, inside BridgeFlow's latency: canonical map {ms_map:.2f} ms, "
                 f"map encoding (the sampler's CFG batch) {ms_enc:.2f} ms."
             )
+    if fv:
+        lines.append(
+            "First valid = plan (+ refine) + rank (exact validity check, valid first then "
+            "shortest), median over the calls that found a valid candidate (Found); expert = "
+            "RRT-Connect + shortcut + B-spline + dense re-check to N waypoints, on the same tasks "
+            "in the same run."
+        )
     if any(w == "random-init" for w in weights.values()):
         lines.append(
             "random-init: a randomly initialised network of the method's architecture; latency "

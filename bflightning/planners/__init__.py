@@ -16,7 +16,12 @@ from bflightning.planners.checkpoint import (
 )
 from bflightning.planners.diffusion import DiffusionPlanner
 from bflightning.planners.flow import FlowPlanner
-from bflightning.planners.settings import DiffusionSettings, FlowSettings, GuidanceSettings
+from bflightning.planners.settings import (
+    FLOW_GUIDANCE,
+    DiffusionSettings,
+    FlowSettings,
+    GuidanceSettings,
+)
 
 __all__ = [
     "Planner",
@@ -25,6 +30,7 @@ __all__ = [
     "FlowSettings",
     "DiffusionSettings",
     "GuidanceSettings",
+    "FLOW_GUIDANCE",
     "DISPLAY_NAMES",
     "default_name",
     "load",

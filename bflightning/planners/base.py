@@ -72,8 +72,10 @@ class Planner:
 
     @property
     def display_name(self) -> str:
-        """The name as tables write it (``BridgeFlow``, ``FlowMP``, ``MPD``, ...)."""
-        return DISPLAY_NAMES.get(self.name, self.name)
+        """The name as tables write it (``BridgeFlow``, ``FlowMP``, ``MPD``, ...; a stage such
+        as ``+guide`` is kept: ``BridgeFlow+guide``)."""
+        base, plus, stage = self.name.partition("+")
+        return DISPLAY_NAMES.get(base, base) + plus + stage
 
     def with_settings(self, **changes) -> Planner:
         """The same planner (same weights) with settings changed, e.g. ``omega=2.0`` or

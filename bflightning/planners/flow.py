@@ -4,6 +4,7 @@ docs/method.md), for any task space. The prior and the integrator are the torch 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -11,7 +12,7 @@ import torch
 from bflightning import prior, sampler
 from bflightning.planners.base import Planner
 from bflightning.planners.diffusion import guide
-from bflightning.planners.settings import FlowSettings
+from bflightning.planners.settings import FLOW_GUIDANCE, FlowSettings, GuidanceSettings
 from bflightning.tasks import TaskBatch, inpaint
 
 __all__ = ["FlowPlanner", "prior_from_noise"]
@@ -61,6 +62,18 @@ class FlowPlanner(Planner):
             return v
 
         return pinned
+
+    def with_guidance(self, guidance: GuidanceSettings | None = None, **changes) -> FlowPlanner:
+        """The same planner with cost guidance inside its Euler steps, named ``<name>+guide``.
+
+        Parameters
+        ----------
+        guidance : GuidanceSettings, default :data:`~bflightning.planners.settings.FLOW_GUIDANCE`
+        **changes : other FlowSettings (``guide_from``, ``guide_on``, ...)
+        """
+        gs = FLOW_GUIDANCE if guidance is None else guidance
+        q = self.with_settings(cost_guidance=gs, **changes)
+        return dataclasses.replace(q, name=f"{self.name}+guide")
 
     def guided_velocity(self, task: TaskBatch, steps: int):
         """The field the Euler sampler integrates in ``steps`` steps: :meth:`velocity`, with the

@@ -197,6 +197,12 @@ class GuidanceSettings(_Settings):
                            _int("segment_points", self.segment_points, lo=0))
 
 
+#: the flow's cost guidance of ``--guidance`` (``bf plan``, ``bf evaluate``, ``bf bench``):
+#: 3 gradient steps of step 0.02 x gradient, each waypoint clipped to 0.03 per step, the hinge also
+#: on 2 points inside each segment (the setting measured in issue 12's report)
+FLOW_GUIDANCE = GuidanceSettings(guide_steps=3, lr=0.02, max_step=0.03, segment_points=2)
+
+
 @dataclass(frozen=True)
 class DiffusionSettings(_Settings):
     """Settings of a DDIM planner (MPD with cost guidance, MPD-prior without).

@@ -43,7 +43,14 @@ from cli.options import INT_LIST, SEED
 )
 @click.option("--flow-steps", type=INT_LIST, default="2,3,4,5", show_default=True)
 @click.option("--diffusion-steps", type=INT_LIST, default="5,10,15", show_default=True)
-@click.option("--no-rrt", is_flag=True, help="Skip OMPL RRT-Connect.")
+@click.option("--no-rrt", is_flag=True,
+              help="Skip OMPL RRT-Connect (and the expert pipeline's time to a first valid plan).")
+@click.option("--guidance", is_flag=True,
+              help="Also bench bridgeflow+guide: BridgeFlow with cost guidance inside its Euler "
+                   "steps (FLOW_GUIDANCE).")
+@click.option("--first-valid/--no-first-valid", default=True, show_default=True,
+              help="Also time the rank of each plan (time to a first valid plan) and the expert "
+                   "pipeline (RRT-Connect + shortcut + B-spline) on the same tasks.")
 @click.option("--seed", default=0, show_default=True, type=SEED)
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
@@ -57,16 +64,20 @@ def bench(
     flow_steps,
     diffusion_steps,
     no_rrt,
+    guidance,
+    first_valid,
     seed,
     as_json,
     quiet,
 ):
     """Latency of generating K candidates for one task, every method and step count, in one
     process, interleaved and warm; median, ratio to BridgeFlow at 2 steps, BridgeFlow's overhead
-    over its network forwards, and OMPL RRT-Connect's time to a first solution."""
+    over its network forwards, OMPL RRT-Connect's time to a first solution, and each planner's
+    time to a first valid plan (plan + rank) against the expert pipeline's."""
     from bflightning.bench import BenchConfig, default_planners, markdown_bench
     from bflightning.bench import bench as run_bench
     from bflightning.evaluation import make_tasks
+    from bflightning.planners import FLOW_GUIDANCE
     from bflightning.scenes.planar.data import load_dataset
 
     ckpts = {}
@@ -77,7 +88,7 @@ def bench(
         ckpts[name] = path
     if 2 not in flow_steps:
         raise ValueError("--flow-steps must include 2 (the reference of the ratios)")
-    planners, weights = default_planners(ckpts)
+    planners, weights = default_planners(ckpts, guidance=FLOW_GUIDANCE if guidance else None)
     ts = make_tasks(load_dataset(data), "train", tasks=tasks, seed=seed)
     cfg = BenchConfig(
         candidates=candidates,
@@ -88,6 +99,7 @@ def bench(
         diffusion_steps=tuple(diffusion_steps),
         rrt=not no_rrt,
         seed=seed,
+        first_valid=first_valid,
     )
     result = run_bench(planners, ts, cfg, progress=not quiet)
     result["weights"] = weights
