@@ -184,6 +184,13 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     "--checkpoint mpd=P --checkpoint mpd-prior=P --unguided mpd-prior: MPD Prior is the MPD model "
     "sampled without guidance). Repeatable.",
 )
+@click.option(
+    "--guidance",
+    is_flag=True,
+    help="Also report '<method>+guide' rows for every flow checkpoint: cost guidance (collision "
+    "hinge + smoothness) inside its Euler steps, FLOW_GUIDANCE. The pure planner's rows are "
+    "unchanged.",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def evaluate(
     checkpoints,
@@ -202,6 +209,7 @@ def evaluate(
     repair_steps,
     refine_iterations,
     unguided,
+    guidance,
     quiet,
 ):
     """Success rate, valid rate, collision intensity, length, diversity and time of each
@@ -229,6 +237,8 @@ def evaluate(
     torch.set_num_threads(threads)
     split_list = [s.strip() for s in splits.split(",") if s.strip()]
     if _is_franka(data):
+        if guidance:
+            raise ValueError("--guidance is not available on a Franka dataset yet (2D only)")
         _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json,
                          refine_iterations)
         return
@@ -245,6 +255,9 @@ def evaluate(
         if not any(p.name == name and p.method == "diffusion" for p in planners):
             raise ValueError(f"--unguided {name}: no diffusion checkpoint is named {name!r}")
         planners = [p.with_settings(guidance=None) if p.name == name else p for p in planners]
+    if guidance:  # each flow planner a second time, guided, right after it
+        planners = [q for p in planners
+                    for q in ((p, p.with_guidance()) if p.method == "flow" else (p,))]
     dataset = load_dataset(data)
     task_sets = {
         s: make_tasks(dataset, s, tasks=tasks, seed=seed, max_translation=max_translation)

@@ -50,9 +50,10 @@ SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkp
                       / "pointmass2d-small.pt")
 
 
-def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
+def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, guidance=False):
     """Plan one task with any planner file; returns ``(x_world (K, N, 2), planner, used)`` where
-    ``used`` holds the steps, sigma (None for diffusion) and omega that ran."""
+    ``used`` holds the steps, sigma (None for diffusion) and omega that ran. ``guidance``: a flow
+    planner plans with cost guidance inside its Euler steps (``FlowPlanner.with_guidance``)."""
     import numpy as np
     import torch
 
@@ -71,6 +72,11 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
                              "without a prior scale")
         changes["sigma"] = sigma
     planner = planner.with_settings(**changes)
+    if guidance:
+        if planner.method != "flow":
+            raise ValueError(f"--guidance: {path} is a {planner.name} ({planner.method}) planner; "
+                             "its own settings say whether it is cost-guided")
+        planner = planner.with_guidance()
     s = planner.settings
     steps = s.steps if steps is None else steps
     x = planner.plan(torch.as_tensor(start[None]), torch.as_tensor(goal[None]), [scene],
@@ -110,9 +116,12 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega):
                    "under 'before_refine'.")
 @click.option("--out", default="out/plan", show_default=True, type=click.Path(file_okay=False),
               help="Directory for candidates.npz, plan.json and plan.png.")
+@click.option("--guidance", is_flag=True,
+              help="Cost guidance (collision hinge + smoothness) inside a flow planner's Euler "
+                   "steps (FLOW_GUIDANCE; checkpoints only).")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
 def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigma, omega, seed,
-         waypoints, margin, refine_iterations, out, as_json):
+         waypoints, margin, refine_iterations, out, as_json, guidance):
     """Plan one task with a trained planner (or the reference planner) and report metrics.
 
     Candidates are returned ranked: valid first, then by length.
@@ -133,6 +142,8 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         checkpoint = str(SHIPPED_CHECKPOINT)
     if checkpoint is None and omega is not None:
         raise ValueError("--omega needs a trained planner (--checkpoint)")
+    if checkpoint is None and guidance:
+        raise ValueError("--guidance needs a trained planner (--checkpoint)")
     scene = Scene2D.load(scene_path)
     start, goal = np.asarray(start), np.asarray(goal)
     check_task(scene, start, goal, margin)
@@ -146,7 +157,7 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         method = "reference"
     else:
         x, planner, used = plan_with_checkpoint(checkpoint, scene, start, goal, eps, steps=steps,
-                                                sigma=sigma, omega=omega)
+                                                sigma=sigma, omega=omega, guidance=guidance)
         steps, sigma, omega = used["steps"], used["sigma"], used["omega"]
         name = f"checkpoint {checkpoint}"
         label = f"{planner.display_name} ({Path(checkpoint).name})"
