@@ -291,7 +291,9 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True,
     dict with ``rows`` (list of ``{"method", "steps", "median_s", "ratio_to_bridgeflow_2", ...}``,
     with ``config.first_valid`` also ``"rank_s"``, ``"first_valid_s"`` (median of plan + refine +
     rank over the calls that found a valid candidate; None when none did), ``"found"`` (calls
-    with a valid candidate), ``"refine"`` (bool) and ``"refine_s"``; the expert pipeline's row is
+    with a valid candidate), ``"refine"`` (bool) and ``"refine_s"``; a staged method such as
+    ``bridgeflow+guide`` also has ``"ratio_to_base"``, its latency over ``bridgeflow``'s at the
+    same steps; the expert pipeline's row is
     ``"expert"``), ``overhead_ratio`` (dict steps -> ratio for BridgeFlow), ``forward_s`` and the
     run's settings
     """
@@ -373,6 +375,10 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True,
         }
         for (name, s), m in med.items()
     ]
+    for r in rows:  # a stage's cost: "<method>+guide" against "<method>" at the same steps
+        base = med.get((r["method"].partition("+")[0], r["steps"]))
+        if "+" in r["method"] and base:
+            r["ratio_to_base"] = r["median_s"] / base
     if config.first_valid:
         for r in rows:
             f = first[(r["method"], r["steps"])]
@@ -451,6 +457,8 @@ def markdown_bench(result: dict, weights: dict | None = None) -> str:
     for r in result["rows"]:
         ratio = "n/a" if r["ratio_to_bridgeflow_2"] is None else f"{r['ratio_to_bridgeflow_2']:.2f}"
         over = f"{r['overhead_ratio']:.3f}" if "overhead_ratio" in r else ""
+        if "ratio_to_base" in r:
+            over = f"x{r['ratio_to_base']:.2f} of base"
         steps = (
             "first solution"
             if r["steps"] is None
