@@ -198,9 +198,10 @@ class GuidanceSettings(_Settings):
 
 
 #: the flow's cost guidance of ``--guidance`` (``bf plan``, ``bf evaluate``, ``bf bench``):
-#: 3 gradient steps of step 0.02 x gradient, each waypoint clipped to 0.03 per step, the hinge also
-#: on 2 points inside each segment (the setting measured in issue 12's report)
-FLOW_GUIDANCE = GuidanceSettings(guide_steps=3, lr=0.02, max_step=0.03, segment_points=2)
+#: 10 gradient steps of 0.02 x gradient per guided Euler step, each waypoint's step clipped to 0.03,
+#: the hinge also on 2 points inside each segment (the best of the settings measured on the tiny
+#: fixture for issue 12; 3 steps: lower valid rate, less time)
+FLOW_GUIDANCE = GuidanceSettings(guide_steps=10, lr=0.02, max_step=0.03, segment_points=2)
 
 
 @dataclass(frozen=True)
