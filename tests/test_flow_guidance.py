@@ -138,3 +138,26 @@ def test_franka_guidance_lowers_the_sphere_cost_inside_the_limits():
     assert bool(((out >= lo - 1e-12) & (out <= hi + 1e-12)).all())
     np.testing.assert_allclose(out[..., [0, -1], :].numpy(), q[..., [0, -1], :].numpy(), rtol=0,
                                atol=1e-12)
+
+
+def test_bf_plan_and_evaluate_guidance_options(tmp_path, capsys):
+    from cli.main import main
+
+    demo = str(ROOT / "fixtures" / "scenes" / "demo.json")
+    args = ["plan", "--scene", demo, "--start", "-0.85,-0.85", "--goal", "0.85,0.8", "--out",
+            str(tmp_path), "--candidates", "4", "--steps", "2", "--json"]
+    main(args + ["--guidance"])
+    assert json.loads(capsys.readouterr().out)["method"] == "bridgeflow+guide"
+    with pytest.raises(SystemExit) as exc:
+        main(args + ["--guidance", "--reference"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--guidance" in err and len(err.strip().splitlines()) == 1
+    main(["evaluate", "--checkpoint", str(CKPT / "pointmass2d-small.pt"), "--split", "unseen",
+          "--tasks", "1", "--steps", "2", "--candidates", "4", "--bootstrap", "10", "--guidance",
+          "--json", "--quiet"])
+    rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert [r["method"] for r in rows] == ["bridgeflow", "bridgeflow+guide"]
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--checkpoint", str(CKPT / "franka-small.pt"), "--data",
+              str(ROOT / "fixtures" / "data" / "franka-tiny"), "--guidance", "--quiet"])
+    assert exc.value.code == 2 and "Franka" in capsys.readouterr().err
