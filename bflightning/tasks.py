@@ -142,14 +142,26 @@ def collision_cost(x_world, scenes, *, margin: float = DEFAULT_MARGIN, clearance
     Returns
     -------
     (B, K) tensor
+
+    Notes
+    -----
+    The hinge is 0 with a zero gradient wherever ``sd >= margin + clearance``, so the signed
+    distance is evaluated a second time, differentiably, only at the points where it is active
+    (found without gradients): the same values and gradients, with a backward pass through
+    those points alone.
     """
     if len(scenes) != x_world.shape[0]:
         raise ValueError(f"{len(scenes)} scenes for a batch of {x_world.shape[0]} tasks")
     x_world = segment_points(x_world, points)
-    costs = [
-        torch.relu(float(margin) + float(clearance) - signed_distance(sc, x_world[b])).sum(-1)
-        for b, sc in enumerate(scenes)
-    ]
+    threshold = float(margin) + float(clearance)
+    costs = []
+    for b, sc in enumerate(scenes):
+        p = x_world[b]  # (K, P, 2)
+        with torch.no_grad():
+            active = torch.nonzero(signed_distance(sc, p) < threshold, as_tuple=True)
+        hinge = torch.zeros(p.shape[:-1], dtype=p.dtype, device=p.device)
+        hinge = hinge.index_put(active, torch.relu(threshold - signed_distance(sc, p[active])))
+        costs.append(hinge.sum(-1))
     return torch.stack(costs)
 
 
