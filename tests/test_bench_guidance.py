@@ -60,7 +60,7 @@ def test_guided_rows_first_valid_and_the_refine_hook(tasks):
     assert "RRT-Connect + shortcut + B-spline" in text and "of base" in text
 
 
-def test_bf_bench_guidance_flag(capsys, tmp_path):
+def test_bf_bench_guidance_and_refine_flags(capsys, tmp_path):
     from bflightning import planners
     from bflightning.module import BridgeFlowModule
     from cli.main import main
@@ -70,11 +70,12 @@ def test_bf_bench_guidance_flag(capsys, tmp_path):
     ckpt = planners.save(m.planner(), tmp_path / "bf.pt")
     main(["bench", "--checkpoint", f"bridgeflow={ckpt}", "--data", str(TINY), "--tasks", "1",
           "--repeats", "1", "--candidates", "2", "--flow-steps", "2", "--diffusion-steps", "5",
-          "--guidance", "--json", "--quiet"])
+          "--guidance", "--refine", "3", "--json", "--quiet"])
     res = json.loads(capsys.readouterr().out)
     methods = [r["method"] for r in res["rows"]]
     assert methods == ["bridgeflow", "bridgeflow+guide", "flowmp", "mpd", "mpd-prior",
                        "rrt-connect", "expert"]
-    timed = [r for r in res["rows"] if r["method"] != "rrt-connect"]
-    assert all("found" in r and r["refine"] is False for r in timed)
+    planned = [r for r in res["rows"] if r["steps"] is not None]
+    assert all(r["refine"] is True and r["refine_s"] > 0 for r in planned)
+    assert res["rows"][-1]["refine"] is False  # the expert pipeline is not refined
     assert res["weights"]["bridgeflow+guide"] == res["weights"]["bridgeflow"]

@@ -48,6 +48,11 @@ from cli.options import INT_LIST, SEED
 @click.option("--guidance", is_flag=True,
               help="Also bench bridgeflow+guide: BridgeFlow with cost guidance inside its Euler "
                    "steps (FLOW_GUIDANCE).")
+@click.option("--refine", "refine_iterations", default=0, show_default=True,
+              type=click.IntRange(min=0),
+              help="Refine stage of the time to a first valid plan: at most this many iterations "
+                   "of trajectory optimisation (bflightning.refine) between plan and rank; 0: off. "
+                   "The latency columns never include it.")
 @click.option("--first-valid/--no-first-valid", default=True, show_default=True,
               help="Also time the rank of each plan (time to a first valid plan) and the expert "
                    "pipeline (RRT-Connect + shortcut + B-spline) on the same tasks.")
@@ -65,6 +70,7 @@ def bench(
     diffusion_steps,
     no_rrt,
     guidance,
+    refine_iterations,
     first_valid,
     seed,
     as_json,
@@ -101,7 +107,16 @@ def bench(
         seed=seed,
         first_valid=first_valid,
     )
-    result = run_bench(planners, ts, cfg, progress=not quiet)
+    refine = None
+    if refine_iterations:
+        if not first_valid:
+            raise ValueError("--refine times the first valid plan: drop --no-first-valid")
+        from bflightning.refine import refine as refine_batch
+
+        def refine(x, start, goal, scenes):
+            return refine_batch(x, scenes, iterations=refine_iterations).trajectories
+
+    result = run_bench(planners, ts, cfg, progress=not quiet, refine=refine)
     result["weights"] = weights
     if as_json:
         click.echo(json.dumps(json_safe(result)))
