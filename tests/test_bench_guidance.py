@@ -62,12 +62,16 @@ def test_guided_rows_first_valid_and_the_refine_hook(tasks):
 
 def test_bf_bench_guidance_and_refine_flags(capsys, tmp_path):
     from bflightning import planners
-    from bflightning.module import BridgeFlowModule
+    from bflightning.nets import PlannerNet
+    from bflightning.planners import FlowSettings, make_planner
+    from bflightning.tasks import PlanarSpace
     from cli.main import main
 
     torch.set_num_threads(1)
-    m = BridgeFlowModule(**SMALL_NET, ema_decay=0.0)
-    ckpt = planners.save(m.planner(), tmp_path / "bf.pt")
+    net = PlannerNet(**SMALL_NET).eval()
+    p = make_planner(PlanarSpace(map_resolution=16), net, FlowSettings(),
+                     net_kwargs={**SMALL_NET, "multipliers": [1, 2]})
+    ckpt = planners.save(p, tmp_path / "bf.pt")
     main(["bench", "--checkpoint", f"bridgeflow={ckpt}", "--data", str(TINY), "--tasks", "1",
           "--repeats", "1", "--candidates", "2", "--flow-steps", "2", "--diffusion-steps", "5",
           "--guidance", "--refine", "3", "--json", "--quiet"])
