@@ -47,7 +47,7 @@ class Case:
     id: str
     args: tuple[str, ...]
     names: tuple[str, ...]  # each must appear in the error line
-    owner: str = ""  # "helper: what is missing" for a known failure (xfail strict)
+    owner: str = ""  # "where the fix belongs: what is missing" for a known failure (xfail strict)
     needs_non_root: bool = False
 
 
