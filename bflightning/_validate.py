@@ -6,12 +6,15 @@ Arrays that are not tensors become float64 tensors; tensors keep their floating 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
 from bfref._validate import check_n, check_same_shape, check_sigma, check_steps
 
-__all__ = ["as_float_tensor", "check_n", "check_sigma", "check_steps", "check_same_shape"]
+__all__ = ["as_float_tensor", "replace_fields", "check_n", "check_sigma", "check_steps",
+           "check_same_shape"]
 
 
 def as_float_tensor(
@@ -46,3 +49,13 @@ def as_float_tensor(
     if check_finite and not bool(torch.isfinite(t).all()):
         raise ValueError(f"{name} contains NaN or inf")
     return t
+
+
+def replace_fields(obj, changes: dict):
+    """``dataclasses.replace(obj, **changes)`` with a one-line ValueError naming unknown keys (the
+    dataclass's own ``__post_init__`` checks the values)."""
+    names = {f.name for f in dataclasses.fields(obj)}
+    unknown = sorted(set(changes) - names)
+    if unknown:
+        raise ValueError(f"unknown {type(obj).__name__} key(s) {unknown}; known: {sorted(names)}")
+    return dataclasses.replace(obj, **changes)

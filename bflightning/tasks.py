@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from bflightning import canon, cfg, frames, sampler
+from bflightning._validate import replace_fields
 from bflightning.franka import joint
 from bflightning.franka import scene as joint_scene
 from bflightning.franka.kinematics import project_to_limits
@@ -280,12 +281,7 @@ class TaskSpace:
 
     def replace(self, **changes):
         """A copy with ``changes`` (unknown keys: one-line ValueError)."""
-        names = {f.name for f in dataclasses.fields(self)}
-        unknown = sorted(set(changes) - names)
-        if unknown:
-            raise ValueError(f"unknown {type(self).__name__} key(s) {unknown}; "
-                             f"known: {sorted(names)}")
-        return dataclasses.replace(self, **changes)
+        return replace_fields(self, changes)
 
 
 def _check_bool(name, v):

@@ -12,6 +12,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from bflightning._validate import replace_fields
+
 __all__ = ["FlowSettings", "DiffusionSettings", "GuidanceSettings", "FLOW_GUIDANCE", "PRIORS",
            "SCHEDULES", "GUIDE_ON"]
 
@@ -92,12 +94,7 @@ class _Settings:
 
     def replace(self, **changes):
         """A copy with ``changes`` (validated; unknown keys raise a one-line ValueError)."""
-        names = {f.name for f in dataclasses.fields(self)}
-        unknown = sorted(set(changes) - names)
-        if unknown:
-            raise ValueError(f"unknown {type(self).__name__} key(s) {unknown}; "
-                             f"known: {sorted(names)}")
-        return dataclasses.replace(self, **changes)
+        return replace_fields(self, changes)
 
 
 @dataclass(frozen=True)
