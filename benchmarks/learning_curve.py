@@ -3,7 +3,8 @@ collision intensity of fixed tasks with fixed noise against training wall time, 
 optimiser steps and samples seen, as CSV plus a PNG.
 
     OMP_NUM_THREADS=1 python benchmarks/learning_curve.py --config configs/pointmass2d.yaml \\
-        --out runs/curve/default [--interval 300] [--tasks 32] [--seed 0] [--resume] \\
+        --out runs/curve/default [--interval 300] [--clock cpu] [--cpu-budget 1200] [--tasks 32] \\
+        [--seed 0] [--resume] \\
         [-- any bf fit arguments, e.g. --trainer.max_steps 20000 --data.path data/pointmass2d-small]
     python benchmarks/learning_curve.py --plot runs/curve/default/curve.csv [--x train_wall_s]
 
@@ -35,7 +36,10 @@ def fit_args(a, extra: list[str]) -> list[str]:
             f"--trainer.callbacks.tasks={a.tasks}",
             f"--trainer.callbacks.candidates={a.candidates}",
             f"--trainer.callbacks.steps=[{','.join(str(s) for s in a.steps)}]",
-            f"--trainer.callbacks.seed={a.seed}"]
+            f"--trainer.callbacks.seed={a.seed}",
+            f"--trainer.callbacks.clock={a.clock}"]
+    if a.cpu_budget is not None:
+        args.append(f"--trainer.callbacks.cpu_budget_s={a.cpu_budget}")
     if a.curve_data:
         args.append(f"--trainer.callbacks.data={a.curve_data}")
     if a.resume:
@@ -58,7 +62,11 @@ def main(argv=None):
     ap.add_argument("--config", default="configs/pointmass2d.yaml")
     ap.add_argument("--out", default="runs/curve/default")
     ap.add_argument("--interval", type=float, default=300.0,
-                    help="training wall seconds between points (default 300)")
+                    help="training seconds between points, on --clock (default 300)")
+    ap.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                    help="the clock of --interval: training wall or CPU seconds (default wall)")
+    ap.add_argument("--cpu-budget", type=float, default=None, metavar="S",
+                    help="stop training at S training CPU seconds, after a last point")
     ap.add_argument("--tasks", type=int, default=32, help="tasks per split (default 32)")
     ap.add_argument("--candidates", type=int, default=40)
     ap.add_argument("--steps", type=int, nargs="+", default=[2, 5])

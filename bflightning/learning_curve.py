@@ -1,9 +1,10 @@
 """The learning-curve instrument: planning quality against training cost, at equal CPU time.
 
 :class:`LearningCurveCallback` is a Lightning callback. At the start of training, every
-``interval_s`` seconds of *training* wall time and at the end, it plans a fixed set of tasks with
-fixed noise, scores them with :func:`bfref.metrics.evaluate` and appends one CSV row per
-(split, Euler step count) with the valid rate, success rate and collision intensity against:
+``interval_s`` seconds of *training* time (wall or CPU, ``clock``) and at the end, it plans a
+fixed set of tasks with fixed noise, scores them with :func:`bfref.metrics.evaluate` and appends
+one CSV row per (split, Euler step count) with the valid rate, success rate and collision
+intensity against:
 
 - ``train_wall_s``: wall seconds since training started, without the instrument's own time;
 - ``train_cpu_s``: CPU seconds of this process (``time.process_time``) since training started,
@@ -110,7 +111,7 @@ class LearningCurveCallback(Callback):
         default None (no plot; ``benchmarks/learning_curve.py`` passes one)
     data : str, optional; the dataset folder the tasks come from. Default: the dataset of the
         Trainer's DataModule (``trainer.datamodule.data``, e.g. :class:`PlannerDataModule`)
-    interval_s : float > 0, seconds of training wall time between points, default 300
+    interval_s : float > 0, seconds of training time between points (on ``clock``), default 300
     tasks : int >= 1, tasks per split, default 32
     candidates : int >= 1, K per task, default 40
     steps : sequence of int >= 1, Euler steps (DDIM steps for a diffusion module), default (2, 5)
@@ -118,15 +119,28 @@ class LearningCurveCallback(Callback):
     seed : int, seeds tasks and noise, default 0
     at_start : bool, also a point before the first optimiser step, default True
     batch_tasks : int >= 1, tasks planned per batched call, default 8
+    clock : "wall" (default) or "cpu": which training clock ``interval_s`` counts (``train_wall_s``
+        or ``train_cpu_s``). On a shared machine the CPU clock puts the points of runs that run
+        side by side at the same training cost.
+    cpu_budget_s : float > 0, optional; stop training (``trainer.should_stop``) once
+        ``train_cpu_s`` reaches it, after recording a last point: runs compared at equal CPU
+        time end at the same cost, whatever their step rate. Default None (no budget).
     """
 
     def __init__(self, out: str, png: str | None = None, data: str | None = None,
                  interval_s: float = 300.0, tasks: int = 32, candidates: int = 40,
                  steps: Sequence[int] = (2, 5), splits: Sequence[str] = ("train", "unseen"),
-                 seed: int = 0, at_start: bool = True, batch_tasks: int = 8):
+                 seed: int = 0, at_start: bool = True, batch_tasks: int = 8,
+                 clock: str = "wall", cpu_budget_s: float | None = None):
         super().__init__()
         if not interval_s > 0:
             raise ValueError(f"interval_s must be > 0, got {interval_s}")
+        if clock not in ("wall", "cpu"):
+            raise ValueError(f"clock must be 'wall' or 'cpu', got {clock!r}")
+        if cpu_budget_s is not None and not float(cpu_budget_s) > 0:
+            raise ValueError(f"cpu_budget_s must be > 0, got {cpu_budget_s}")
+        self.clock = clock
+        self.cpu_budget_s = None if cpu_budget_s is None else float(cpu_budget_s)
         if min(int(tasks), int(candidates), int(batch_tasks)) < 1:
             raise ValueError("tasks, candidates and batch_tasks must be >= 1")
         steps = tuple(int(s) for s in steps)
@@ -220,21 +234,34 @@ class LearningCurveCallback(Callback):
         if not trainer.is_global_zero or (self.rows and
                                           self.rows[-1]["global_step"] == trainer.global_step):
             return
-        wall, _ = self.train_time()
-        if wall >= self._last_grid + self.interval_s:
+        wall, cpu = self.train_time()
+        if self._clock_now(wall, cpu) >= self._last_grid + self.interval_s:
             self._record(trainer, pl_module, "interval")
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
         x1 = batch.get("x1_world") if isinstance(batch, dict) else None
         if x1 is not None:  # every DDP rank draws its own batch of this size
             self.samples += int(x1.shape[0] * x1.shape[1]) * int(trainer.world_size)
+        if self.cpu_budget_s is None:
+            return
+        spent = trainer.is_global_zero and self._budget_spent()  # rank 0's clock decides
+        if trainer.world_size > 1:
+            spent = trainer.strategy.reduce_boolean_decision(spent, all=False)
+        if spent:  # Lightning stops after this step; on_train_end measures it
+            trainer.should_stop = True
+
+    def _budget_spent(self) -> bool:
+        return self.cpu_budget_s is not None and self.train_time()[1] >= self.cpu_budget_s
 
     def on_train_end(self, trainer, pl_module):
         if not trainer.is_global_zero:
             return
         if self.rows and self.rows[-1]["global_step"] == trainer.global_step:
             return  # this step has its point already
-        self._record(trainer, pl_module, "end")
+        self._record(trainer, pl_module, "budget" if self._budget_spent() else "end")
+
+    def _clock_now(self, wall: float, cpu: float) -> float:
+        return cpu if self.clock == "cpu" else wall
 
     # -- one point ---------------------------------------------------------------------------
     def evaluate(self, pl_module) -> list[dict]:
@@ -281,7 +308,8 @@ class LearningCurveCallback(Callback):
         wall, cpu = self.train_time()
         point = (self.rows[-1]["point"] + 1) if self.rows else 0
         results = self.evaluate(pl_module)
-        while self._last_grid + self.interval_s <= wall:  # points stay on the interval grid
+        now = self._clock_now(wall, cpu)
+        while self._last_grid + self.interval_s <= now:  # points stay on the interval grid
             self._last_grid += self.interval_s
         iwall, icpu = self.instrument_time()
         for r in results:

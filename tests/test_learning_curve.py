@@ -139,8 +139,20 @@ def test_interval_and_plot(tmp_path):
         plot_learning_curve(tmp_path / "curve.csv", tmp_path / "x.png", x="loss")
 
 
+def test_cpu_clock_and_budget(tmp_path):
+    """A CPU budget stops training after a last point at the first step past it; the CPU clock
+    places the points."""
+    cb = _callback(tmp_path, interval_s=1e6, clock="cpu", cpu_budget_s=1e-9)
+    _, trainer = _fit(tmp_path, cb, 50)
+    pts = _points(read_curve(tmp_path / "curve.csv"))
+    # the start point (step 0), then the budget is already spent before step 1
+    assert [(p["event"], p["global_step"]) for p in pts] == [("start", 0), ("budget", 1)]
+    assert trainer.global_step == 1
+    assert pts[-1]["train_cpu_s"] >= 1e-9
+
+
 @pytest.mark.parametrize("kw", [dict(interval_s=0), dict(tasks=0), dict(steps=()),
-                                dict(steps=(0,))])
+                                dict(steps=(0,)), dict(clock="gpu"), dict(cpu_budget_s=0)])
 def test_bad_arguments(tmp_path, kw):
     with pytest.raises(ValueError):
         _callback(tmp_path, **kw)
