@@ -5,8 +5,9 @@ from __future__ import annotations
 import torch
 
 from bflightning._validate import as_float_tensor, check_same_shape
+from bfref.flow import X1_T_MIN
 
-__all__ = ["interpolate", "target_velocity"]
+__all__ = ["interpolate", "target_velocity", "velocity_from_x1", "X1_T_MIN"]
 
 
 def _expand_t(t, x0: torch.Tensor) -> torch.Tensor:
@@ -62,3 +63,28 @@ def target_velocity(x0, x1):
     x1 = as_float_tensor(x1, "x1", min_ndim=2, dtype=x0.dtype, device=x0.device)
     check_same_shape(x0, x1, "x0", "x1")
     return x1 - x0
+
+
+def velocity_from_x1(x1_hat, xt, t, t_min: float = X1_T_MIN):
+    """Velocity implied by a clean-trajectory estimate ``v = (x1_hat - xt) / max(1 - t, t_min)``.
+
+    Mirrors bfref.flow.velocity_from_x1; ``t`` is cast to the dtype/device of ``xt``
+    (differentiable in ``x1_hat`` and ``xt``).
+
+    Parameters
+    ----------
+    x1_hat, xt : (..., N, d) tensors, same frame
+    t : float in [0, 1], or a leading-batch-shaped tensor (e.g. (B, M))
+    t_min : float in (0, 1], default :data:`bfref.flow.X1_T_MIN` (0.05)
+
+    Returns
+    -------
+    v : (..., N, d) tensor
+    """
+    if not 0.0 < float(t_min) <= 1.0:
+        raise ValueError(f"t_min must lie in (0, 1], got {t_min}")
+    xt = as_float_tensor(xt, "xt", min_ndim=2)
+    x1_hat = as_float_tensor(x1_hat, "x1_hat", min_ndim=2, dtype=xt.dtype, device=xt.device)
+    check_same_shape(x1_hat, xt, "x1_hat", "xt")
+    t = _expand_t(t, xt)
+    return (x1_hat - xt) / torch.clamp(1.0 - t, min=float(t_min))

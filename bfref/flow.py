@@ -6,7 +6,11 @@ import numpy as np
 
 from bfref._validate import as_float_array, check_same_shape
 
-__all__ = ["interpolate", "target_velocity"]
+__all__ = ["interpolate", "target_velocity", "velocity_from_x1", "X1_T_MIN"]
+
+#: default floor of ``1 - t`` in :func:`velocity_from_x1` (the clean-trajectory prediction's
+#: implied velocity stays bounded as ``t -> 1``)
+X1_T_MIN = 0.05
 
 
 def _expand_t(t, x0: np.ndarray) -> np.ndarray:
@@ -66,3 +70,35 @@ def target_velocity(x0, x1):
     x1 = as_float_array(x1, "x1", min_ndim=2)
     check_same_shape(x0, x1, "x0", "x1")
     return x1 - x0
+
+
+def velocity_from_x1(x1_hat, xt, t, t_min: float = X1_T_MIN):
+    """Velocity implied by a clean-trajectory estimate ``v = (x1_hat - xt) / max(1 - t, t_min)``.
+
+    On the straight path (Eq. (2)) ``x1 = xt + (1 - t) ut``, so a network that predicts
+    ``x1_hat`` defines the field ``(x1_hat - xt) / (1 - t)``; the floor ``t_min`` keeps it
+    bounded near ``t = 1`` (there it under-shoots by the factor ``(1 - t) / t_min``).
+
+    Parameters
+    ----------
+    x1_hat, xt : (..., N, d) float arrays, same frame
+    t : float in [0, 1], or a leading-batch-shaped array (as :func:`interpolate`)
+    t_min : float in (0, 1], default :data:`X1_T_MIN` (0.05)
+
+    Returns
+    -------
+    v : (..., N, d) float array
+
+    Examples
+    --------
+    >>> velocity_from_x1(np.ones((2, 1)), np.zeros((2, 1)), 0.5)
+    array([[2.],
+           [2.]])
+    """
+    if not 0.0 < float(t_min) <= 1.0:
+        raise ValueError(f"t_min must lie in (0, 1], got {t_min}")
+    x1_hat = as_float_array(x1_hat, "x1_hat", min_ndim=2)
+    xt = as_float_array(xt, "xt", min_ndim=2)
+    check_same_shape(x1_hat, xt, "x1_hat", "xt")
+    t = _expand_t(t, xt)
+    return (x1_hat - xt) / np.maximum(1.0 - t, float(t_min))

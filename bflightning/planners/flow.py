@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import torch
 
-from bflightning import prior, sampler
+from bflightning import flow, prior, sampler
 from bflightning.planners.base import Planner
 from bflightning.planners.diffusion import guide
 from bflightning.planners.settings import FLOW_GUIDANCE, FlowSettings, GuidanceSettings
@@ -49,9 +49,19 @@ class FlowPlanner(Planner):
         super().__post_init__()
 
     def velocity(self, task: TaskBatch):
-        """The guided (and, with ``pin_endpoints``, end-pinned) field ``v(x_net, t)``, float64."""
+        """The guided (and, with ``pin_endpoints``, end-pinned) field ``v(x_net, t)``, float64.
+
+        With ``prediction="x1"`` the network's (CFG-mixed) output is the clean-trajectory
+        estimate and the field is its implied velocity ``(x1_hat - x) / max(1 - t, x1_t_min)``.
+        """
         s = self.settings
         field = self.space.condition(self.net, task, s.omega, encode_map_once=s.encode_map_once)
+        if s.prediction == "x1":
+            net_field = field
+
+            def field(x, t):
+                return flow.velocity_from_x1(net_field(x, t), x, t, s.x1_t_min)
+
         if not s.pin_endpoints:
             return field
 

@@ -15,10 +15,13 @@ from dataclasses import dataclass
 from bflightning._validate import replace_fields
 
 __all__ = ["FlowSettings", "DiffusionSettings", "GuidanceSettings", "FLOW_GUIDANCE", "PRIORS",
-           "SCHEDULES", "GUIDE_ON"]
+           "SCHEDULES", "GUIDE_ON", "PREDICTIONS"]
 
 #: priors of the flow: BridgeFlow's Brownian bridge, or plain flow matching's Gaussian (FlowMP)
 PRIORS = ("bridge", "gaussian")
+#: what a flow network outputs: the velocity field, or the clean trajectory x1_hat (the planner
+#: integrates the implied velocity, :func:`bflightning.flow.velocity_from_x1`)
+PREDICTIONS = ("velocity", "x1")
 #: what a flow's cost guidance moves: the clean-trajectory estimate or the state after the step
 GUIDE_ON = ("x1", "xt")
 #: DDPM noise schedules of :func:`bflightning.planners.diffusion.alphas_cumprod`
@@ -124,6 +127,12 @@ class FlowSettings(_Settings):
         ``x1_hat = x + (1 - t) v`` is guided and the step heads for the guided estimate,
         ``v <- v + (guide(x1_hat) - x1_hat) / (1 - t)`` (at the last step the new state *is* the
         guided estimate). "xt": the state after the Euler step is guided.
+    prediction : "velocity" (default: the network outputs the field) or "x1" (it outputs the
+        clean-trajectory estimate ``x1_hat``; the planner integrates the implied velocity
+        ``(x1_hat - x) / max(1 - t, x1_t_min)``, :func:`bflightning.flow.velocity_from_x1`,
+        after CFG mixing, which commutes with it since Eq. (6)'s weights sum to 1; files
+        without the key are "velocity")
+    x1_t_min : float in (0, 1], floor of ``1 - t`` of the "x1" prediction, default 0.05
     """
 
     prior: str = "bridge"
@@ -135,6 +144,8 @@ class FlowSettings(_Settings):
     cost_guidance: GuidanceSettings | None = None
     guide_from: float = 0.5
     guide_on: str = "x1"
+    prediction: str = "velocity"
+    x1_t_min: float = 0.05
 
     method = "flow"
 
@@ -154,6 +165,13 @@ class FlowSettings(_Settings):
         if self.guide_on not in GUIDE_ON:
             raise ValueError(f"planner setting guide_on must be one of {GUIDE_ON}, "
                              f"got {self.guide_on!r}")
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f"planner setting prediction must be one of {PREDICTIONS}, "
+                             f"got {self.prediction!r}")
+        x1_t_min = _finite("x1_t_min", self.x1_t_min, lo=0.0, lo_open=True)
+        if x1_t_min > 1.0:
+            raise ValueError(f"planner setting x1_t_min must lie in (0, 1], got {x1_t_min}")
+        object.__setattr__(self, "x1_t_min", x1_t_min)
 
 
 @dataclass(frozen=True)

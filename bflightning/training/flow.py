@@ -11,8 +11,21 @@ Per training batch of ``B`` tasks x ``M`` expert trajectories (layout in
    or a standard Gaussian with the ends in-painted (``prior="gaussian"``);
 4. priors and experts paired by the Hungarian assignment inside each task's group (context-aware
    OT, Eqs. (4)-(5)), over the whole batch (``ot="global"``) or not at all (``ot="none"``);
-5. ``t ~ U(0, 1)``, ``x_t = (1 - t) x0 + t x1``, regress the field onto ``x1 - x0`` (Eqs. (2)-(3))
-   with the map replaced by the null embedding with probability ``p_drop`` (CFG).
+5. ``t ~ U(0, 1)`` (or another ``time_sampling``, :func:`sample_flow_time`), ``x_t = (1 - t) x0
+   + t x1``, regress the field onto ``x1 - x0`` (Eqs. (2)-(3)) with the map replaced by the null
+   embedding with probability ``p_drop`` (CFG).
+
+Objective levers (each default is the paper's objective, bit for bit):
+
+- ``prediction="x1"``: the network's output is the clean-trajectory estimate ``x1_hat`` (network
+  frame); the loss is the MSE of its implied velocity ``(x1_hat - x_t) / max(1 - t, x1_t_min)``
+  (:func:`bflightning.flow.velocity_from_x1`) against ``u_t = x1 - x0``, so the loss is on the
+  same scale as the velocity loss; the exported planner integrates that implied velocity;
+- ``time_sampling``: the law of ``t`` (:func:`sample_flow_time`);
+- ``collision_weight > 0``: adds ``collision_weight`` x the task space's collision hinge
+  (:meth:`~bflightning.training.spaces.TaskSpace.collision_loss`) of the predicted clean
+  trajectory (``x_t + (1 - t) v``, or ``x1_hat`` itself), averaged over the trajectories whose
+  map is not dropped by CFG. ``train/flow_loss`` and ``train/collision_loss`` are logged.
 
 Every formula is a call into the torch twins of :mod:`bfref`; nothing is re-derived here.
 """
@@ -27,13 +40,58 @@ import torch
 from bflightning import coupling, flow
 from bflightning.planners import FlowSettings
 from bflightning.planners.flow import prior_from_noise
-from bflightning.planners.settings import PRIORS
+from bflightning.planners.settings import PREDICTIONS, PRIORS
+from bflightning.tasks import inpaint
 from bflightning.training.base import VAL_KEYS, PlannerModule
 from bflightning.training.spaces import TaskSpace
 
-__all__ = ["FlowMatchingModule", "OT_MODES"]
+__all__ = ["FlowMatchingModule", "OT_MODES", "TIME_SAMPLINGS", "SAMPLER_TIMES",
+           "sample_flow_time"]
 
 OT_MODES = ("context", "global", "none")
+#: laws of the flow time ``t`` in training (:func:`sample_flow_time`)
+TIME_SAMPLINGS = ("uniform", "logit_normal", "sampler")
+#: the times at which the 2- and 5-step Euler samplers evaluate the field (0 by both)
+SAMPLER_TIMES = (0.0, 0.5, 0.0, 0.2, 0.4, 0.6, 0.8)
+
+
+def sample_flow_time(B: int, M: int, mode: str = "uniform", *, mu: float = 0.0, s: float = 1.0,
+                     mix: float = 0.5, jitter: float = 0.02,
+                     generator: torch.Generator | None = None, device=None) -> torch.Tensor:
+    """Flow times of one training batch, ``(B, M)`` float32 in [0, 1].
+
+    Parameters
+    ----------
+    B, M : int, tasks and trajectories per task
+    mode : "uniform" (default): ``t ~ U(0, 1)``, one ``torch.rand(B, M)`` draw (today's numbers);
+        "logit_normal": ``t = sigmoid(mu + s z)``, ``z ~ N(0, 1)`` (one ``torch.randn(B, M)``);
+        "sampler": a mixture: with probability ``mix`` one of the 7 field evaluations of the
+        2- and 5-step Euler samplers, :data:`SAMPLER_TIMES` (equally likely, so ``t = 0`` has
+        weight 2/7) plus ``U(0, jitter)``, else ``U(0, 1)``. Draws, in order: ``rand(B, M)``
+        (the uniform branch), ``rand(B, M)`` (the branch choice), ``randint(0, 7, (B, M))``,
+        ``rand(B, M)`` (the jitter).
+    mu, s : float, location and scale (s > 0) of "logit_normal", default 0 and 1
+    mix : float in [0, 1], weight of the sampler points in "sampler", default 0.5
+    jitter : float in [0, 0.2], width of the jitter after each sampler point, default 0.02
+    generator : torch.Generator or None; device : the tensor's device
+
+    Returns
+    -------
+    t : (B, M) float32 tensor
+    """
+    if mode == "uniform":
+        return torch.rand(B, M, generator=generator, device=device)
+    if mode == "logit_normal":
+        z = torch.randn(B, M, generator=generator, device=device)
+        return torch.sigmoid(float(mu) + float(s) * z)
+    if mode == "sampler":
+        u = torch.rand(B, M, generator=generator, device=device)
+        pick = torch.rand(B, M, generator=generator, device=device) < float(mix)
+        idx = torch.randint(0, len(SAMPLER_TIMES), (B, M), generator=generator, device=device)
+        jit = float(jitter) * torch.rand(B, M, generator=generator, device=device)
+        points = torch.tensor(SAMPLER_TIMES, dtype=u.dtype, device=u.device)[idx] + jit
+        return torch.where(pick, points, u)
+    raise ValueError(f"time_sampling must be one of {TIME_SAMPLINGS}, got {mode!r}")
 
 
 class FlowMatchingModule(PlannerModule):
@@ -54,6 +112,16 @@ class FlowMatchingModule(PlannerModule):
         unpinned and logs their endpoint error and valid rate (``val/endpoint_error``,
         ``val/unpinned_valid_rate``): whether the network learned the ends.
     val_steps : int, Euler steps of the validation planner, default 5
+    prediction : "velocity" (default) or "x1": what the network outputs (module docstring); saved
+        in the planner settings
+    x1_t_min : float in (0, 1], floor of ``1 - t`` of the "x1" prediction, default 0.05
+    time_sampling : "uniform" (default), "logit_normal" or "sampler" (:func:`sample_flow_time`)
+    time_mu, time_s : location and scale of "logit_normal" (0.0, 1.0)
+    time_mix, time_jitter : sampler-point weight and jitter of "sampler" (0.5, 0.02)
+    collision_weight : float >= 0, weight of the collision hinge of the predicted clean
+        trajectory, default 0 (off; the arm's space has none and raises)
+    collision_clearance : float >= 0, distance the hinge keeps beyond the robot's margin (world
+        units in 2D), default 0.02
     """
 
     def __init__(self, space: TaskSpace | None = None, n_waypoints: int = 64,
@@ -64,7 +132,10 @@ class FlowMatchingModule(PlannerModule):
                  warmup_steps: int = 200, lr_schedule: str = "cosine", min_lr_ratio: float = 0.1,
                  ema_decay: float = 0.999, val_candidates: int = 40, val_steps: int = 5,
                  val_omega: float | None = 1.0, val_pin_endpoints: bool = True,
-                 val_seed: int = 0, seed: int = 0):
+                 val_seed: int = 0, seed: int = 0, prediction: str = "velocity",
+                 x1_t_min: float = 0.05, time_sampling: str = "uniform", time_mu: float = 0.0,
+                 time_s: float = 1.0, time_mix: float = 0.5, time_jitter: float = 0.02,
+                 collision_weight: float = 0.0, collision_clearance: float = 0.02):
         super().__init__(space, n_waypoints, base_width, multipliers, map_width, cond_dim,
                          p_drop, lr, weight_decay, warmup_steps, lr_schedule, min_lr_ratio,
                          ema_decay, val_candidates, val_omega, val_seed, seed)
@@ -74,8 +145,33 @@ class FlowMatchingModule(PlannerModule):
             raise ValueError(f"ot must be one of {OT_MODES}, got {ot!r}")
         if not (math.isfinite(sigma) and sigma >= 0):
             raise ValueError(f"sigma must be a finite number >= 0, got {sigma}")
+        self._check_objective(prediction, x1_t_min, time_sampling, time_mu, time_s, time_mix,
+                              time_jitter, collision_weight, collision_clearance)
         self.save_hyperparameters(ignore=["space"])
         self._finish_init()
+
+    def _check_objective(self, prediction, x1_t_min, time_sampling, time_mu, time_s, time_mix,
+                         time_jitter, collision_weight, collision_clearance) -> None:
+        """One-line ValueErrors for the objective levers (module docstring)."""
+        if prediction not in PREDICTIONS:
+            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
+        if not 0.0 < float(x1_t_min) <= 1.0:
+            raise ValueError(f"x1_t_min must lie in (0, 1], got {x1_t_min}")
+        if time_sampling not in TIME_SAMPLINGS:
+            raise ValueError(f"time_sampling must be one of {TIME_SAMPLINGS}, "
+                             f"got {time_sampling!r}")
+        if not (math.isfinite(time_mu) and math.isfinite(time_s) and time_s > 0):
+            raise ValueError(f"time_mu must be finite and time_s > 0, got {time_mu}, {time_s}")
+        if not 0.0 <= float(time_mix) <= 1.0:
+            raise ValueError(f"time_mix must lie in [0, 1], got {time_mix}")
+        if not 0.0 <= float(time_jitter) <= 0.2:
+            raise ValueError(f"time_jitter must lie in [0, 0.2], got {time_jitter}")
+        for name, v in (("collision_weight", collision_weight),
+                        ("collision_clearance", collision_clearance)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v}")
+        if collision_weight > 0:
+            self.space.check_collision_loss()
 
     def planner_settings(self) -> FlowSettings:
         """The flow planner's settings (saved with the exported weights)."""
@@ -83,7 +179,8 @@ class FlowMatchingModule(PlannerModule):
         return FlowSettings(prior=str(h.prior), sigma=float(h.sigma), steps=int(h.val_steps),
                             omega=None if h.val_omega is None else float(h.val_omega),
                             pin_endpoints=bool(h.pin_endpoints or h.val_pin_endpoints),
-                            encode_map_once=self.space.encode_map_once)
+                            encode_map_once=self.space.encode_map_once,
+                            prediction=str(h.prediction), x1_t_min=float(h.x1_t_min))
 
     # -- training -----------------------------------------------------------------------------
     def flow_batch(self, batch, generator: torch.Generator | None = None) -> dict:
@@ -114,7 +211,9 @@ class FlowMatchingModule(PlannerModule):
             b = b[coupling.ot_permutation(a, b)]
         cost_after = coupling.transport_cost(a, b)
         x1 = b.reshape(B, M, N, d)
-        t = torch.rand(B, M, generator=generator, device=dev)
+        t = sample_flow_time(B, M, str(h.time_sampling), mu=float(h.time_mu), s=float(h.time_s),
+                             mix=float(h.time_mix), jitter=float(h.time_jitter),
+                             generator=generator, device=dev)
         null_mask = torch.rand(B, generator=generator, device=dev) < float(h.p_drop)
         return {"xt": flow.interpolate(x0, x1, t), "t": t, "ut": flow.target_velocity(x0, x1),
                 "framed": framed._replace(x1=x1), "maps": maps, "null_mask": null_mask,
@@ -130,11 +229,43 @@ class FlowMatchingModule(PlannerModule):
         return v * mask
 
     def loss(self, batch, generator=None) -> dict:
+        """``loss = flow_loss + collision_weight * collision_loss`` of one batch (module
+        docstring), with the floats to log."""
+        h = self.hparams
         fb = self.flow_batch(batch, generator)
-        v = self._pinned(self.space.field(self.net, fb["xt"], fb["t"], fb["framed"], fb["maps"],
-                                          fb["null_mask"]))
-        return {"loss": torch.mean((v - fb["ut"]) ** 2), "group_size": fb["group_size"],
-                "ot_cost_before": fb["ot_cost_before"], "ot_cost_after": fb["ot_cost_after"]}
+        out = self.space.field(self.net, fb["xt"], fb["t"], fb["framed"], fb["maps"],
+                               fb["null_mask"])
+        if h.prediction == "x1":
+            v = self._pinned(flow.velocity_from_x1(out, fb["xt"], fb["t"], float(h.x1_t_min)))
+        else:
+            v = self._pinned(out)
+        flow_loss = torch.mean((v - fb["ut"]) ** 2)
+        logs = {"group_size": fb["group_size"], "ot_cost_before": fb["ot_cost_before"],
+                "ot_cost_after": fb["ot_cost_after"], "flow_loss": flow_loss.detach()}
+        if float(h.collision_weight) <= 0:
+            return {"loss": flow_loss, **logs}
+        coll = self.collision_term(out, v, fb)
+        logs["collision_loss"] = coll.detach()
+        return {"loss": flow_loss + float(h.collision_weight) * coll, **logs}
+
+    def collision_term(self, out, v, fb: dict) -> torch.Tensor:
+        """Mean collision hinge of the predicted clean trajectories whose map is kept by CFG.
+
+        ``x1_hat = x_t + (1 - t) v`` (velocity prediction, ``v`` end-pinned when
+        ``pin_endpoints``) or the network output ``out`` (x1 prediction; ends replaced by the
+        task's ends when ``pin_endpoints``), scored by
+        :meth:`~bflightning.training.spaces.TaskSpace.collision_loss` and averaged over the
+        ``(B - n_dropped) * M`` kept trajectories (0 when every map is dropped).
+        """
+        h, framed = self.hparams, fb["framed"]
+        if h.prediction == "x1":
+            x1_hat = inpaint(out, framed.start, framed.goal) if h.pin_endpoints else out
+        else:
+            x1_hat = fb["xt"] + (1.0 - fb["t"])[..., None, None] * v
+        c = self.space.collision_loss(x1_hat, framed, fb["maps"],
+                                      clearance=float(h.collision_clearance))  # (B, M)
+        keep = (~fb["null_mask"]).to(c.dtype)[:, None]
+        return (c * keep).sum() / (keep.sum() * c.shape[1]).clamp_min(1.0)
 
     # -- planning and validation --------------------------------------------------------------
     def validation_keys(self):

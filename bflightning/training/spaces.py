@@ -39,6 +39,7 @@ from bflightning.franka.metrics import evaluate as evaluate_joint
 from bflightning.franka.scene import TabletopScene
 from bflightning.nets import MAP_MODES, FrankaNet, PlannerNet
 from bflightning.planners import make_planner
+from bflightning.scene import sample_canonical_map
 from bflightning.scenes.franka.data import load_dataset as load_joint_dataset
 from bflightning.scenes.planar.data import load_dataset as load_planar_dataset
 from bfref import metrics
@@ -124,6 +125,17 @@ class TaskSpace:
         """``(center, half_range)`` of the state's bounds (diffusion normalises to [-1, 1]), or
         None for a space without bounds."""
         return None
+
+    # -- the collision loss of training --------------------------------------------------------
+    def check_collision_loss(self) -> None:
+        """Raise a one-line ValueError unless :meth:`collision_loss` works on this space's
+        training batches (default: it does not)."""
+        raise ValueError(f"collision_weight > 0 is not available on the {self.name} task space")
+
+    def collision_loss(self, x_net, framed: Framed, maps, *, clearance: float = 0.02):
+        """Differentiable collision hinge of trajectories in the network frame, ``(B, M)``
+        (the FlowMatchingModule's ``collision_weight`` term; subclasses)."""
+        self.check_collision_loss()
 
     # -- datasets -----------------------------------------------------------------------------
     def load_dataset(self, path):  # pragma: no cover - abstract
@@ -238,6 +250,35 @@ class PlanarSpace(TaskSpace):
         maps = torch.where(flip[:, None, None, None], maps.flip(-2), maps)
         return Framed(x1, s, g, framed.cond), maps
 
+    def check_collision_loss(self):
+        if "sdf" not in self.map_channels:
+            raise ValueError("collision_weight > 0 needs the 'sdf' map channel, got "
+                             f"map_channels {list(self.map_channels)}")
+
+    def collision_loss(self, x_net, framed, maps, *, clearance=0.02):
+        """Mean squared hinge ``relu(margin + clearance - sd(x_i))^2`` over the ``N`` waypoints
+        of each trajectory, ``sd`` read bilinearly from the map's signed-distance channel.
+
+        Parameters
+        ----------
+        x_net : (B, M, N, 2) tensor, network frame (differentiable)
+        framed : Framed of the batch (``cond``: the window's reference length); maps : (B, C, H,
+            W) maps of the batch in the network frame (after augmentation), canonical layout
+        clearance : float >= 0, world units kept beyond the point mass's radius
+            (``planner_space.margin``, 0.01)
+
+        Returns
+        -------
+        (B, M) tensor, world units squared. The map's signed distance is exact at the cell
+        centres (world units; the frame is an isometry) and clamped to the border value outside
+        the ``map_size`` window.
+        """
+        self.check_collision_loss()
+        sdf = maps[:, self.map_channels.index("sdf")][:, None]  # (B, 1, H, W)
+        sd = sample_canonical_map(sdf, x_net, framed.cond, size=self.map_size)[:, 0]  # (B, M, N)
+        threshold = float(self.planner_space.margin) + float(clearance)
+        return (torch.relu(threshold - sd.to(x_net.dtype)) ** 2).mean(-1)
+
     def load_dataset(self, path):
         return load_planar_dataset(path)
 
@@ -329,6 +370,11 @@ class JointSpace(TaskSpace):
     def state_scale(self):
         lo, hi = np.array(self.lower), np.array(self.upper)
         return [((hi + lo) / 2).tolist(), ((hi - lo) / 2).tolist()]
+
+    def check_collision_loss(self):
+        raise ValueError("collision_weight > 0 is not available on the joint task space: its "
+                         "training batches carry height-sliced occupancy maps, no scene geometry "
+                         "for the sphere model")
 
     def load_dataset(self, path):
         return load_joint_dataset(path)
