@@ -3,16 +3,24 @@
 ``x0_i = (1 - gamma_i) start + gamma_i goal + sigma * sqrt(gamma_i (1 - gamma_i)) * eps_i`` with
 ``gamma_i = i / (n - 1)``; the standard deviation is exactly zero at both ends, so
 ``x0[0] == start``
-and ``x0[-1] == goal`` bit for bit in every dtype.
+and ``x0[-1] == goal`` bit for bit in every dtype. Correlated bridges (``correlation="walk"`` or
+``"smooth"``) as in :mod:`bfref.prior`: ``x0 = mean + sigma * L @ eps`` along the waypoint axis.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
+import bfref.prior
 from bflightning._validate import as_float_tensor, check_n, check_sigma
 
+#: correlations of the bridge prior's noise along the waypoints (:func:`bridge_noise_factor`)
+CORRELATIONS = bfref.prior.CORRELATIONS
+
 __all__ = [
+    "CORRELATIONS",
+    "bridge_noise_factor",
     "bridge_gamma",
     "bridge_mean",
     "bridge_std",
@@ -68,7 +76,21 @@ def bridge_std(n, sigma, *, dtype: torch.dtype = torch.float64, device=None):
     return (sigma * torch.sqrt(gamma * (1.0 - gamma))).to(dtype)
 
 
-def bridge_from_noise(start, goal, eps, sigma):
+def bridge_noise_factor(n, correlation="independent", length=0.1, *, jitter=1e-8,
+                        dtype: torch.dtype = torch.float64, device=None):
+    """Fixed factor ``L`` ``(n, n)`` of the bridge prior's noise along the waypoints, unit scale.
+
+    Mirrors bfref.prior.bridge_noise_factor (``diag(L L^T) = gamma (1 - gamma)``, rows 0 and
+    ``n - 1`` exactly zero), cast to ``dtype`` (torch-only keyword, default float64) on ``device``.
+    The float64 factor is bfref's own array (a constant, cached per arguments there): the smooth
+    prior's Cholesky factor of a numerically singular matrix differs between LAPACK builds by up
+    to 1e-7, so one computation serves both sides and the planners sample the same ``x0``.
+    """
+    L = bfref.prior.bridge_noise_factor(n, correlation, length, jitter=jitter)
+    return torch.from_numpy(np.array(L)).to(dtype=dtype, device=device)  # a writable copy
+
+
+def bridge_from_noise(start, goal, eps, sigma, correlation="independent", length=0.1):
     """Deterministic bridge-prior sample from standard-normal noise, Eq. (1).
 
     Mirrors bfref.prior.bridge_from_noise; runs in the dtype and on the device of ``eps``
@@ -79,6 +101,11 @@ def bridge_from_noise(start, goal, eps, sigma):
     start, goal : (d,) or (..., d) tensors broadcastable against ``eps[..., 0, :]``
     eps : (..., n, d) tensor, standard normal noise (frame of ``start``/``goal``)
     sigma : float >= 0
+    correlation : "independent" (default, Eq. (1) bit for bit), "walk" or "smooth":
+        ``x0 = mean + sigma * L @ eps`` with ``L`` of :func:`bridge_noise_factor` (same mean and
+        per-waypoint variance; ``L`` acts on the waypoint axis only, so the map is
+        SE(2)-equivariant as Eq. (1))
+    length : float > 0, the smooth prior's length scale (fraction of the trajectory), default 0.1
 
     Returns
     -------
@@ -87,12 +114,16 @@ def bridge_from_noise(start, goal, eps, sigma):
     eps = as_float_tensor(eps, "eps", min_ndim=2)
     n = eps.shape[-2]
     start = as_float_tensor(start, "start", min_ndim=1, dtype=eps.dtype, device=eps.device)
+    L = bridge_noise_factor(n, correlation, length, dtype=eps.dtype, device=eps.device)
     mean = bridge_mean(start, goal, n)
     if mean.shape[-1] != eps.shape[-1]:
         raise ValueError(
             f"eps has state dimension {eps.shape[-1]} but start/goal have {mean.shape[-1]}"
         )
-    return mean + bridge_std(n, sigma, dtype=eps.dtype, device=eps.device)[:, None] * eps
+    if correlation == "independent":
+        return mean + bridge_std(n, sigma, dtype=eps.dtype, device=eps.device)[:, None] * eps
+    sigma = check_sigma(sigma)
+    return mean + sigma * (L @ eps)
 
 
 def _lead(size) -> tuple:
@@ -103,12 +134,14 @@ def _lead(size) -> tuple:
     return tuple(int(s) for s in size)
 
 
-def sample_bridge(start, goal, n, sigma, generator: torch.Generator | None = None, size=None):
+def sample_bridge(start, goal, n, sigma, generator: torch.Generator | None = None, size=None,
+                  correlation="independent", length=0.1):
     """Draw bridge-prior samples: ``eps ~ N(0, I)`` from ``generator``, then
     :func:`bridge_from_noise`.
 
     Mirrors bfref.prior.sample_bridge (``rng`` -> ``generator``; None uses torch's default
-    generator, never reseeded). dtype/device of ``start``.
+    generator, never reseeded). dtype/device of ``start``. ``correlation``, ``length``: as
+    :func:`bridge_from_noise`.
 
     Returns
     -------
@@ -122,7 +155,7 @@ def sample_bridge(start, goal, n, sigma, generator: torch.Generator | None = Non
         dtype=start.dtype,
         device=start.device,
     )
-    return bridge_from_noise(start, goal, eps, sigma)
+    return bridge_from_noise(start, goal, eps, sigma, correlation, length)
 
 
 def sample_gaussian(
