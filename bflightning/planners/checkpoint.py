@@ -261,7 +261,9 @@ def planner_from_hparams(hp, net=None, *, info: dict | None = None) -> Planner:
         pin = True if joint_robot else bool(hp["pin_endpoints"] or hp["val_pin_endpoints"])
         settings = FlowSettings(prior=str(hp.get("prior", "bridge")), sigma=float(hp["sigma"]),
                                 steps=int(hp["val_steps"]), omega=omega, pin_endpoints=pin,
-                                encode_map_once=joint_robot)
+                                encode_map_once=joint_robot,
+                                prior_correlation=str(hp.get("prior_correlation", "independent")),
+                                prior_length=float(hp.get("prior_length", 0.1)))
     if net is None:
         net = NETS[space.kind](**_net_args(net_kwargs))
     return make_planner(space, net, settings, net_kwargs=net_kwargs, info=info)

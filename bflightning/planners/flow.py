@@ -18,7 +18,8 @@ from bflightning.tasks import TaskBatch, inpaint
 __all__ = ["FlowPlanner", "prior_from_noise"]
 
 
-def prior_from_noise(prior_name: str, start_net, goal_net, eps, sigma: float):
+def prior_from_noise(prior_name: str, start_net, goal_net, eps, sigma: float,
+                     correlation: str = "independent", length: float = 0.1):
     """Prior sample of the flow from standard-normal noise, in the network's frame.
 
     Parameters
@@ -26,6 +27,9 @@ def prior_from_noise(prior_name: str, start_net, goal_net, eps, sigma: float):
     prior_name : "bridge" (Eq. (1) from ``start_net`` to ``goal_net``, scale ``sigma``) or
         "gaussian" (``x0 = eps`` with the end waypoints in-painted, plain flow matching)
     start_net, goal_net : (B, d) tensors; eps : (B, K, N, d) tensor; sigma : float >= 0
+    correlation, length : the bridge's noise along the waypoints
+        (:func:`bflightning.prior.bridge_from_noise`): "independent" (default, Eq. (1)), "walk"
+        or "smooth" with length scale ``length``; the "gaussian" prior takes only "independent"
 
     Returns
     -------
@@ -33,8 +37,10 @@ def prior_from_noise(prior_name: str, start_net, goal_net, eps, sigma: float):
     """
     if prior_name == "bridge":
         s, g = start_net.to(eps)[:, None, :], goal_net.to(eps)[:, None, :]
-        return prior.bridge_from_noise(s, g, eps, float(sigma))
+        return prior.bridge_from_noise(s, g, eps, float(sigma), correlation, float(length))
     if prior_name == "gaussian":
+        if correlation != "independent":
+            raise ValueError(f"the gaussian prior has no correlation, got {correlation!r}")
         return inpaint(eps, start_net, goal_net)
     raise ValueError(f"prior must be 'bridge' or 'gaussian', got {prior_name!r}")
 
@@ -124,7 +130,8 @@ class FlowPlanner(Planner):
 
     def sample(self, task: TaskBatch, eps, steps: int):
         s = self.settings
-        x0 = prior_from_noise(s.prior, task.start_net, task.goal_net, eps, s.sigma)
+        x0 = prior_from_noise(s.prior, task.start_net, task.goal_net, eps, s.sigma,
+                              s.prior_correlation, s.prior_length)
         x = sampler.euler(self.guided_velocity(task, steps), x0, int(steps))
         if s.cost_guidance is not None:  # the ends exactly (guidance works in float64 sums)
             x = self.space.inpaint(x, task)
@@ -138,7 +145,8 @@ class FlowPlanner(Planner):
         task = self.space.task(start, goal, scenes, maps)
         s = self.settings
         x0 = prior_from_noise(s.prior, task.start_net, task.goal_net,
-                              torch.as_tensor(eps).double(), s.sigma)
+                              torch.as_tensor(eps).double(), s.sigma, s.prior_correlation,
+                              s.prior_length)
         steps = int(s.steps if steps is None else steps)
         with torch.no_grad():
             p = sampler.euler(self.guided_velocity(task, steps), x0, steps, return_path=True)

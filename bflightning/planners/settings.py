@@ -13,9 +13,10 @@ import math
 from dataclasses import dataclass
 
 from bflightning._validate import replace_fields
+from bflightning.prior import CORRELATIONS
 
 __all__ = ["FlowSettings", "DiffusionSettings", "GuidanceSettings", "FLOW_GUIDANCE", "PRIORS",
-           "SCHEDULES", "GUIDE_ON", "PREDICTIONS"]
+           "SCHEDULES", "GUIDE_ON", "PREDICTIONS", "CORRELATIONS"]
 
 #: priors of the flow: BridgeFlow's Brownian bridge, or plain flow matching's Gaussian (FlowMP)
 PRIORS = ("bridge", "gaussian")
@@ -133,6 +134,12 @@ class FlowSettings(_Settings):
         after CFG mixing, which commutes with it since Eq. (6)'s weights sum to 1; files
         without the key are "velocity")
     x1_t_min : float in (0, 1], floor of ``1 - t`` of the "x1" prediction, default 0.05
+    prior_correlation : "independent" (default: Eq. (1)), "walk" or "smooth": the bridge prior's
+        noise along the waypoints (:func:`bflightning.prior.bridge_noise_factor`; same mean and
+        per-waypoint variance). The "gaussian" prior takes only "independent". Files without the
+        key load with the default.
+    prior_length : float > 0, default 0.1: the "smooth" prior's length scale (fraction of the
+        trajectory)
     """
 
     prior: str = "bridge"
@@ -146,6 +153,8 @@ class FlowSettings(_Settings):
     guide_on: str = "x1"
     prediction: str = "velocity"
     x1_t_min: float = 0.05
+    prior_correlation: str = "independent"
+    prior_length: float = 0.1
 
     method = "flow"
 
@@ -172,6 +181,14 @@ class FlowSettings(_Settings):
         if x1_t_min > 1.0:
             raise ValueError(f"planner setting x1_t_min must lie in (0, 1], got {x1_t_min}")
         object.__setattr__(self, "x1_t_min", x1_t_min)
+        if self.prior_correlation not in CORRELATIONS:
+            raise ValueError(f"planner setting prior_correlation must be one of {CORRELATIONS}, "
+                             f"got {self.prior_correlation!r}")
+        if self.prior == "gaussian" and self.prior_correlation != "independent":
+            raise ValueError("planner setting prior_correlation must be 'independent' with the "
+                             f"gaussian prior, got {self.prior_correlation!r}")
+        object.__setattr__(self, "prior_length",
+                           _finite("prior_length", self.prior_length, lo=0.0, lo_open=True))
 
 
 @dataclass(frozen=True)

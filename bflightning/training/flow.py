@@ -40,7 +40,7 @@ import torch
 from bflightning import coupling, flow
 from bflightning.planners import FlowSettings
 from bflightning.planners.flow import prior_from_noise
-from bflightning.planners.settings import PREDICTIONS, PRIORS
+from bflightning.planners.settings import CORRELATIONS, PREDICTIONS, PRIORS
 from bflightning.tasks import inpaint
 from bflightning.training.base import VAL_KEYS, PlannerModule
 from bflightning.training.spaces import TaskSpace
@@ -122,6 +122,11 @@ class FlowMatchingModule(PlannerModule):
         trajectory, default 0 (off; the arm's space has none and raises)
     collision_clearance : float >= 0, distance the hinge keeps beyond the robot's margin (world
         units in 2D), default 0.02
+    prior_correlation : "independent" (default: Eq. (1)), "walk" or "smooth": the bridge prior's
+        noise along the waypoints (:func:`bflightning.prior.bridge_noise_factor`), saved in the
+        exported planner's settings
+    prior_length : float > 0, the "smooth" prior's length scale (fraction of the trajectory),
+        default 0.1
     """
 
     def __init__(self, space: TaskSpace | None = None, n_waypoints: int = 64,
@@ -135,7 +140,8 @@ class FlowMatchingModule(PlannerModule):
                  val_seed: int = 0, seed: int = 0, prediction: str = "velocity",
                  x1_t_min: float = 0.05, time_sampling: str = "uniform", time_mu: float = 0.0,
                  time_s: float = 1.0, time_mix: float = 0.5, time_jitter: float = 0.02,
-                 collision_weight: float = 0.0, collision_clearance: float = 0.02):
+                 collision_weight: float = 0.0, collision_clearance: float = 0.02,
+                 prior_correlation: str = "independent", prior_length: float = 0.1):
         super().__init__(space, n_waypoints, base_width, multipliers, map_width, cond_dim,
                          p_drop, lr, weight_decay, warmup_steps, lr_schedule, min_lr_ratio,
                          ema_decay, val_candidates, val_omega, val_seed, seed)
@@ -147,6 +153,14 @@ class FlowMatchingModule(PlannerModule):
             raise ValueError(f"sigma must be a finite number >= 0, got {sigma}")
         self._check_objective(prediction, x1_t_min, time_sampling, time_mu, time_s, time_mix,
                               time_jitter, collision_weight, collision_clearance)
+        if prior_correlation not in CORRELATIONS:
+            raise ValueError(f"prior_correlation must be one of {CORRELATIONS}, "
+                             f"got {prior_correlation!r}")
+        if prior == "gaussian" and prior_correlation != "independent":
+            raise ValueError("prior_correlation must be 'independent' with the gaussian prior, "
+                             f"got {prior_correlation!r}")
+        if not (math.isfinite(prior_length) and prior_length > 0):
+            raise ValueError(f"prior_length must be a finite number > 0, got {prior_length}")
         self.save_hyperparameters(ignore=["space"])
         self._finish_init()
 
@@ -180,7 +194,9 @@ class FlowMatchingModule(PlannerModule):
                             omega=None if h.val_omega is None else float(h.val_omega),
                             pin_endpoints=bool(h.pin_endpoints or h.val_pin_endpoints),
                             encode_map_once=self.space.encode_map_once,
-                            prediction=str(h.prediction), x1_t_min=float(h.x1_t_min))
+                            prediction=str(h.prediction), x1_t_min=float(h.x1_t_min),
+                            prior_correlation=str(h.prior_correlation),
+                            prior_length=float(h.prior_length))
 
     # -- training -----------------------------------------------------------------------------
     def flow_batch(self, batch, generator: torch.Generator | None = None) -> dict:
@@ -201,7 +217,8 @@ class FlowMatchingModule(PlannerModule):
         framed, maps = self.space.augment(framed, batch["maps"].float(), generator)
         framed = type(framed)(*(v.float() for v in framed))
         eps = torch.randn(B, M, N, d, generator=generator, device=dev)
-        x0 = prior_from_noise(h.prior, framed.start, framed.goal, eps, float(h.sigma))
+        x0 = prior_from_noise(h.prior, framed.start, framed.goal, eps, float(h.sigma),
+                              h.prior_correlation, float(h.prior_length))
         a, b = x0.reshape(B * M, N, d), framed.x1.reshape(B * M, N, d)
         cost_before = coupling.transport_cost(a, b)
         if h.ot == "context":
