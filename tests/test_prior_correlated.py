@@ -227,3 +227,13 @@ def test_module_rejects_bad_prior_options():
                     ({"prior": "gaussian", "prior_correlation": "smooth"}, "gaussian prior")]:
         with pytest.raises(ValueError, match=msg):
             build_planar(FlowMatchingModule, **kw, **NET)
+
+
+def test_lightning_checkpoint_carries_the_correlation(tmp_path):
+    m = build_planar(FlowMatchingModule, prior_correlation="smooth", prior_length=0.2, **NET)
+    ck = {"pytorch-lightning_version": "2", "hyper_parameters": dict(m.hparams),
+          "state_dict": m.state_dict(), "global_step": 1}
+    m.on_save_checkpoint(ck)
+    torch.save(ck, tmp_path / "m.ckpt")
+    p = planners.load(tmp_path / "m.ckpt")
+    assert (p.settings.prior_correlation, p.settings.prior_length) == ("smooth", 0.2)
