@@ -53,7 +53,7 @@ from bflightning.planners import (
     load,
     make_planner,
 )
-from bflightning.tasks import PlanarSpace
+from bflightning.tasks import PlanarSpace, _needs_null  # the one CFG-doubling rule
 from bfref import metrics
 
 __all__ = [
@@ -167,8 +167,8 @@ def part_calls(planner, start, goal, scene, eps) -> dict:
 
     Parameters
     ----------
-    planner : FlowPlanner (its ``settings.omega`` not None doubles the batch: both CFG branches
-        in one call)
+    planner : FlowPlanner (its ``settings.omega`` not None and not 1 doubles the batch: both
+        CFG branches in one call; at omega 1 the null branch is skipped)
     start, goal : (1, d) float64 tensors; scene : the task's scene; eps : (1, K, N, d) tensor
 
     Returns
@@ -176,7 +176,8 @@ def part_calls(planner, start, goal, scene, eps) -> dict:
     dict with ``"map"`` (the task batch with its map in the network's frame), ``"encode"`` (the
     map encoder on the batch the planner encodes: two copies with CFG unless
     ``settings.encode_map_once``) and ``"forward"`` (one guided field evaluation: one batched
-    network forward of ``2 x K`` trajectories with CFG, map already encoded)
+    network forward of ``2 x K`` trajectories with CFG at omega != 1, of ``K`` otherwise, map
+    already encoded)
     """
     net, omega = planner.net, planner.settings.omega
     dtype = next(net.parameters()).dtype
@@ -186,7 +187,7 @@ def part_calls(planner, start, goal, scene, eps) -> dict:
 
     task = make_map()
     maps = task.maps.to(dtype)
-    if omega is not None and not planner.settings.encode_map_once:
+    if _needs_null(omega) and not planner.settings.encode_map_once:
         maps = torch.cat([maps, maps])
     with torch.no_grad():
         field = planner.space.condition(net, task, omega, encode_map_once=True)

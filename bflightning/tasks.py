@@ -217,13 +217,22 @@ def smoothness_cost(x):
     return (torch.diff(x, dim=-2) ** 2).sum(dim=(-1, -2))
 
 
+def _needs_null(omega) -> bool:
+    """Whether the guided field of Eq. (6) needs the null-map branch: not for ``omega`` None
+    (conditional only) nor for ``omega == 1`` exactly, where ``v_null + 1 (v_M - v_null)`` is
+    ``v_M`` (the skip changes the result only at rounding level: float ``v_u + (v_c - v_u)`` is
+    not always ``v_c``, and a batch of B may round apart from one of 2B)."""
+    return omega is not None and float(omega) != 1.0
+
+
 def _guided(call: Callable, x, t, omega, device):
     """The field ``call(x_in, t, null_mask, doubled) -> v`` (float64), guided by Eq. (6) when
-    ``omega`` is given: both branches in one call on the doubled batch (maps ``[M, M]``,
-    ``null_mask = [False] * B + [True] * B``)."""
+    ``omega`` is given and not 1: both branches in one call on the doubled batch (maps
+    ``[M, M]``, ``null_mask = [False] * B + [True] * B``). With ``omega`` None or 1 (see
+    :func:`_needs_null`), one call on the batch of B: the conditional branch."""
     B = x.shape[0]
     no = torch.zeros(B, dtype=torch.bool, device=device)
-    if omega is None:
+    if not _needs_null(omega):
         return call(x, t, no, False)
     v2 = call(torch.cat([x, x]), t, torch.cat([no, ~no]), True)
     return cfg.guided_velocity(v2[:B], v2[B:], float(omega))
@@ -404,9 +413,10 @@ class PlanarSpace(TaskSpace):
                 return torch.cat([c, c])
             return type(c)(*(None if a is None else torch.cat([a, a]) for a in c))  # MapCode
 
-        code2 = twice(code) if omega is not None else code
-        d2 = torch.cat([d_in, d_in]) if omega is not None else d_in
-        extra2 = tuple(torch.cat([e, e]) for e in extra) if omega is not None else extra
+        doubled_inputs = _needs_null(omega)  # omega None or 1: the batch is never doubled
+        code2 = twice(code) if doubled_inputs else code
+        d2 = torch.cat([d_in, d_in]) if doubled_inputs else d_in
+        extra2 = tuple(torch.cat([e, e]) for e in extra) if doubled_inputs else extra
 
         def call(xin, t, null, doubled):
             if doubled:
@@ -590,13 +600,15 @@ class JointSpace(TaskSpace):
         m = task.maps.to(dtype)
         limits = task.frame[1].to(dtype)
         s_in, g_in = task.start_net.to(dtype), task.goal_net.to(dtype)
-        if omega is not None and not encode_map_once:
+        doubled_inputs = _needs_null(omega)  # omega None or 1: the batch is never doubled
+        if doubled_inputs and not encode_map_once:
             emb2 = net.encode_map(torch.cat([m, m]))
             emb = emb2[:B]
         else:
             emb = net.encode_map(m)
-            emb2 = torch.cat([emb, emb]) if omega is not None else None
-        s2, g2, l2 = (torch.cat([a, a]) for a in (s_in, g_in, limits))
+            emb2 = torch.cat([emb, emb]) if doubled_inputs else None
+        s2, g2, l2 = ((torch.cat([a, a]) for a in (s_in, g_in, limits)) if doubled_inputs
+                      else (None, None, None))
 
         def call(xin, t, null, doubled):
             if doubled:
