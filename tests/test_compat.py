@@ -3,8 +3,22 @@
 for digit (expected values: fixtures/compat/b70044d.json, written by
 fixtures/compat/make_expected.py from b70044d's outputs; wall times are not compared).
 
-Plans and evaluation rows are compared exactly (``==`` on floats, SHA-256 of the candidates'
-float64 bytes). Equivariance max errors are round-off measurements (1e-15 .. 1e-6): a change of
+Plans and evaluation rows were compared exactly (``==`` on floats, SHA-256 of the candidates'
+float64 bytes) until the guided field stopped computing the null-map branch at omega == 1 (issue
+11's latency target: ``v_null + 1 (v_M - v_null)`` is ``v_M``, one forward of K candidates per
+step instead of one of 2K). That is the same maths but not the same rounding (float32 network:
+a batch of K rounds apart from one of 2K, and ``v_u + (v_c - v_u)`` is not always ``v_c``), so:
+
+- the demo plan is still checked digit for digit against b70044d with the doubled batch forced
+  (``tasks._needs_null`` patched to the old rule): everything else is unchanged bit for bit;
+- today's skipped-branch plan is compared with that one: the valid mask and every counted number
+  exactly, candidates within ``PLAN_ATOL`` (measured: max |diff| 3.6e-7, world units);
+- evaluation rows: rates, their intervals and counts exactly (measured: identical), the continuous
+  metrics (collision intensity, path length, diversity and their intervals) within
+  ``EVAL_RTOL`` (measured worst relative differences: BridgeFlow 9.0e-7, FlowMP 9.7e-6, MPD 5.7e-5
+  on collision_intensity_ci; MPD's 2-5 denoising steps amplify the rounding most).
+
+Equivariance max errors are round-off measurements (1e-15 .. 1e-6): a change of
 float operation order may move them without any change of behaviour, so they are compared with
 ``rtol=1e-6`` and an absolute floor of 1e-15 (the pass/fail flags exactly); they are currently
 identical to b70044d's.
@@ -20,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bflightning import tasks
 from cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,35 +68,71 @@ def _json_out(capsys):
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
 
+#: candidates of the omega == 1 demo plan against the doubled-batch plan (world units; measured
+#: max |diff| 3.6e-7: float32 network rounding carried through 2 Euler steps)
+PLAN_ATOL = 2e-6
+#: relative tolerance of the continuous evaluation metrics at omega == 1 (measured worst 5.7e-5)
+EVAL_RTOL = 2e-4
+#: evaluation-row keys compared with EVAL_RTOL; every other key exactly
+CONTINUOUS = {"collision_intensity", "collision_intensity_ci", "path_length", "path_length_ci",
+              "diversity", "diversity_ci"}
+
+
 def _sha(a) -> str:
     return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
 
 
-def test_bf_plan_demo_is_digit_for_digit(tmp_path, capsys):
+def _plan_demo(out, capsys):
     main(["plan", "--scene", str(ROOT / "fixtures" / "scenes" / "demo.json"), "--start",
-          "-0.85,-0.85", "--goal", "0.85,0.8", "--out", str(tmp_path), "--json"])
+          "-0.85,-0.85", "--goal", "0.85,0.8", "--out", str(out), "--json"])
     got = _clean(_json_out(capsys))
-    want = EXPECTED["plan"]
     assert got.pop("method") == "bridgeflow"
     got.pop("planner")
+    with np.load(out / "candidates.npz", allow_pickle=False) as z:
+        return got, z["trajectories"], z["valid"]
+
+
+def test_bf_plan_demo_is_digit_for_digit(tmp_path, capsys, monkeypatch):
+    want = EXPECTED["plan"]
+    with monkeypatch.context() as m:  # b70044d's doubled batch at omega == 1: bit for bit
+        m.setattr(tasks, "_needs_null", lambda omega: omega is not None)
+        got, x2, valid2 = _plan_demo(tmp_path / "doubled", capsys)
     assert got == want["result"]
-    with np.load(tmp_path / "candidates.npz", allow_pickle=False) as z:
-        x, valid = z["trajectories"], z["valid"]
-    assert [list(x.shape), str(x.dtype)] == [want["trajectories"]["shape"],
-                                             want["trajectories"]["dtype"]]
-    assert _sha(x) == want["trajectories"]["sha256"]
-    assert _sha(valid) == want["valid"]["sha256"]
+    assert [list(x2.shape), str(x2.dtype)] == [want["trajectories"]["shape"],
+                                               want["trajectories"]["dtype"]]
+    assert _sha(x2) == want["trajectories"]["sha256"]
+    assert _sha(valid2) == want["valid"]["sha256"]
+    # today: the null branch skipped at omega == 1; same plan up to rounding
+    got1, x1, valid1 = _plan_demo(tmp_path / "skip", capsys)
+    np.testing.assert_array_equal(valid1, valid2)
+    np.testing.assert_allclose(x1, x2, rtol=0, atol=PLAN_ATOL)
+    assert float(np.abs(x1 - x2).max()) > 0  # the skip is in effect (one forward of K per step)
+    assert got1.pop("path_length") == pytest.approx(got.pop("path_length"), rel=1e-6)
+    assert got1 == got
+
+
+def _assert_rows_match(rows, want):
+    assert len(rows) == len(want)
+    for r, w in zip(rows, want, strict=True):
+        assert r.keys() == w.keys()
+        assert {k: v for k, v in r.items() if k not in CONTINUOUS} == {
+            k: v for k, v in w.items() if k not in CONTINUOUS}
+        for k in CONTINUOUS & w.keys():
+            if w[k] is None:
+                assert r[k] is None, k
+            else:
+                np.testing.assert_allclose(r[k], w[k], rtol=EVAL_RTOL, atol=0, err_msg=k)
 
 
 @pytest.mark.parametrize("spec", EVAL_2D, ids=["bridgeflow", "mpd", "flowmp"])
-def test_bf_evaluate_2d_is_digit_for_digit(spec, capsys):
+def test_bf_evaluate_2d_matches(spec, capsys):
     main(["evaluate", "--checkpoint", spec, "--split", "train,unseen,se2", "--steps", "2,5",
           "--json", "--quiet"])
     rows = _clean(_json_out(capsys))
     # the baseline ran the three checkpoints in one command; each method's rows depend only on
     # its own checkpoint (the noise is keyed by seed and task)
     want = [r for r in EXPECTED["evaluate"] if r["method"] == rows[0]["method"]]
-    assert rows == want
+    _assert_rows_match(rows, want)
 
 
 def test_bf_evaluate_franka_is_digit_for_digit(capsys):
