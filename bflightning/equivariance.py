@@ -212,6 +212,9 @@ def bfref_map_fn(channels=MAP_CHANNELS, *, size: float = 3.0, resolution: int = 
     def map_fn(scene, start, goal):
         sdf = scene.canonical_signed_distance(start, goal, size=size, resolution=resolution)
         planes = {"occupancy": (sdf < 0).astype(np.float64), "sdf": sdf}
+        if "sdf_dx" in channels or "sdf_dy" in channels:
+            grad = scene.canonical_sdf_gradient(start, goal, size=size, resolution=resolution)
+            planes["sdf_dx"], planes["sdf_dy"] = grad[..., 0], grad[..., 1]
         return np.stack([planes[c] for c in channels])
 
     return map_fn

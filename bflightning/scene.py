@@ -48,8 +48,10 @@ __all__ = [
     "occupied",
     "canonical_signed_distance",
     "canonical_occupancy",
+    "canonical_sdf_gradient",
     "canonical_map",
     "MAP_CHANNELS",
+    "MAP_CHANNEL_NAMES",
     "DEFAULT_MAP_SIZE",
     "DEFAULT_MAP_RESOLUTION",
 ]
@@ -57,6 +59,10 @@ __all__ = [
 #: Channels :func:`canonical_map` can produce: occupancy (1.0 inside an obstacle or outside the
 #: workspace, else 0.0) and the signed distance (world units, negative inside).
 MAP_CHANNELS = ("occupancy", "sdf")
+
+#: Every channel :func:`canonical_map` knows: :data:`MAP_CHANNELS` and the signed distance's
+#: analytic gradient in the canonical frame (:func:`canonical_sdf_gradient`; unit vectors).
+MAP_CHANNEL_NAMES = MAP_CHANNELS + ("sdf_dx", "sdf_dy")
 
 
 def _box_sd(px, py, cx, cy, hw, hh, c, s):
@@ -429,6 +435,49 @@ def canonical_signed_distance(
     return sd.reshape(grid.shape[:-1])
 
 
+def canonical_sdf_gradient(
+    scene: Scene2D,
+    start,
+    goal,
+    *,
+    size: float = DEFAULT_MAP_SIZE,
+    resolution: int = DEFAULT_MAP_RESOLUTION,
+):
+    """Analytic gradient of the signed distance at the canonical grid's cell centres, canonical
+    frame.
+
+    Mirrors bfref.scene.Scene2D.canonical_sdf_gradient; like :func:`canonical_signed_distance`
+    it is evaluated in the canonical frame (the geometry canonicalized, then the kernel of
+    :func:`padded_signed_distance` at the canonical grid), which equals bfref's rotated
+    world-frame gradient to rounding away from medial axes, and is bit-identical for a
+    quarter-turned dyadic task. dtype/device of ``start``.
+
+    Returns
+    -------
+    grad_canon : (H, W, 2) tensor, canonical frame; row = canonical y, column = canonical x
+    """
+    start = as_float_tensor(start, "start", last_dim=2)
+    goal = as_float_tensor(goal, "goal", last_dim=2, dtype=start.dtype, device=start.device)
+    grid = canonical_grid(start, goal, size=size, resolution=resolution)
+    f = canon.frame(start, goal)
+    c, s = f.cos, f.sin
+    g = pad_scenes([scene], start.dtype, start.device)
+
+    def to_canon(rows):  # (1, M, 5) world rows -> canonical centres, half sizes, axes
+        centre = canon.canonicalize(rows[0, :, :2], start, goal)
+        cb, sb = torch.cos(rows[0, :, 4]), torch.sin(rows[0, :, 4])
+        axis = torch.stack([c * cb + s * sb, c * sb - s * cb], dim=-1)
+        return (torch.cat([centre, rows[0, :, 2:4], rows[0, :, 4:5]], -1)[None], axis[None])
+
+    boxes, box_axes = to_canon(g.boxes)
+    ws, ws_axes = to_canon(g.workspace[:, None, :])
+    circles = torch.cat([canon.canonicalize(g.circles[0, :, :2], start, goal),
+                         g.circles[0, :, 2:3]], -1)[None]
+    geometry = PaddedScenes(circles, boxes, box_axes, ws[:, 0], ws_axes[:, 0])
+    _, grad = padded_signed_distance(geometry, grid.reshape(1, -1, 2))
+    return grad.reshape(grid.shape)
+
+
 def canonical_occupancy(
     scene: Scene2D,
     start,
@@ -461,25 +510,31 @@ def canonical_map(
     """The network's canonical map of one task: stacked channels of :data:`MAP_CHANNELS`.
 
     No bfref twin; equals ``np.stack([scene.canonical_occupancy(...),
-    scene.canonical_signed_distance(...)])``
-    to rounding (see :func:`bflightning.equivariance.bfref_map_fn`).
+    scene.canonical_signed_distance(...)])`` (and the planes of
+    ``scene.canonical_sdf_gradient(...)`` for the gradient channels) to rounding (see :func:`bflightning.equivariance.bfref_map_fn`).
 
     Parameters
     ----------
     scene : bfref.scene.Scene2D
     start, goal : (2,) tensors, world frame
     size, resolution : window side (default 3.0) and cells per side (default 64)
-    channels : sequence of names from ``("occupancy", "sdf")``, default both, in that order
+    channels : sequence of names from :data:`MAP_CHANNEL_NAMES` (``"occupancy"``, ``"sdf"``,
+        ``"sdf_dx"``, ``"sdf_dy"``: the signed distance's analytic gradient in the canonical
+        frame), in the order given; default ``("occupancy", "sdf")``
 
     Returns
     -------
     map_canon : (C, H, W) tensor, dtype of ``start`` (float64 for arrays); occupancy as 0.0/1.0
     """
     channels = tuple(channels)
-    if not channels or any(ch not in MAP_CHANNELS for ch in channels):
-        raise ValueError(f"channels must be a non-empty sequence of {MAP_CHANNELS}, got {channels}")
+    if not channels or any(ch not in MAP_CHANNEL_NAMES for ch in channels):
+        raise ValueError(
+            f"channels must be a non-empty sequence of {MAP_CHANNEL_NAMES}, got {channels}")
     sdf = canonical_signed_distance(scene, start, goal, size=size, resolution=resolution)
     planes = {"occupancy": (sdf < 0).to(sdf.dtype), "sdf": sdf}
+    if "sdf_dx" in channels or "sdf_dy" in channels:
+        grad = canonical_sdf_gradient(scene, start, goal, size=size, resolution=resolution)
+        planes["sdf_dx"], planes["sdf_dy"] = grad[..., 0], grad[..., 1]
     return torch.stack([planes[ch] for ch in channels])
 
 

@@ -348,6 +348,31 @@ class Scene2D:
         grid = canonical_grid(start, goal, size=size, resolution=resolution)
         return self.signed_distance(canon.decanonicalize(grid, start, goal))
 
+    def canonical_sdf_gradient(self, start, goal, *, size: float = DEFAULT_MAP_SIZE,
+                               resolution: int = DEFAULT_MAP_RESOLUTION):
+        """Analytic gradient of the signed distance at the canonical grid's cell centres, in the
+        canonical frame: ``R(-theta) grad sd(world_from_canon(p_canon))``.
+
+        The gradient is :meth:`signed_distance_and_gradient`'s (exact, a unit vector; one of the
+        one-sided gradients on a medial axis), evaluated at the grid's world points and rotated
+        into the task's canonical frame, so that the map of a moved scene and task is the same
+        array (the map channels ``"sdf_dx"``, ``"sdf_dy"`` of the network).
+
+        Parameters
+        ----------
+        start, goal : (2,) float arrays, world frame
+        size : float, default 3.0; resolution : int, default 64
+
+        Returns
+        -------
+        grad_canon : (H, W, 2) float array, canonical frame ``(d/dx_canon, d/dy_canon)``; row =
+        canonical y, column = canonical x (see :func:`canonical_grid`)
+        """
+        grid = canonical_grid(start, goal, size=size, resolution=resolution)
+        grad_world = self.signed_distance_and_gradient(
+            canon.decanonicalize(grid, start, goal)).gradient
+        return canon.velocity_to_canon(grad_world, start, goal)
+
     def canonical_occupancy(self, start, goal, *, size: float = DEFAULT_MAP_SIZE,
                             resolution: int = DEFAULT_MAP_RESOLUTION, margin: float = 0.0):
         """Occupancy in the task's canonical frame, sampled from the geometry (never a rotated

@@ -61,6 +61,7 @@ SCENE_METHODS = [
     "occupied",
     "canonical_signed_distance",
     "canonical_occupancy",
+    "canonical_sdf_gradient",
 ]
 SCENE_METHODS_WITHOUT_TWIN = {"transformed", "to_dict", "from_dict", "save", "load"}
 

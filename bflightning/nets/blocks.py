@@ -23,7 +23,28 @@ __all__ = [
     "group_count", "SinusoidalEmbedding", "CoordinateEmbedding", "angle_features", "mlp",
     "embedding_mlp", "time_embedding", "ResBlock1d", "conv2d_block", "MapEncoder",
     "check_levels", "check_map", "broadcast_time", "keep_weights", "mix_null", "WaypointUNet",
+    "ACTIVATIONS", "DEFAULT_ACTIVATION", "activation_layer",
 ]
+
+#: The nonlinearities a field can be built with (``activation=`` of the networks): name ->
+#: parameter-free module class. The choice changes no parameter, so a seeded initialisation is
+#: the same for every activation.
+ACTIVATIONS = {"mish": nn.Mish, "silu": nn.SiLU, "gelu": nn.GELU, "relu": nn.ReLU}
+#: The activation of every shipped network.
+DEFAULT_ACTIVATION = "mish"
+
+
+def activation_layer(name: str = DEFAULT_ACTIVATION) -> nn.Module:
+    """A new activation module named by a key of :data:`ACTIVATIONS`.
+
+    Raises
+    ------
+    ValueError
+        for an unknown name.
+    """
+    if name not in ACTIVATIONS:
+        raise ValueError(f"activation must be one of {tuple(ACTIVATIONS)}, got {name!r}")
+    return ACTIVATIONS[name]()
 
 
 def group_count(channels: int, groups: int) -> int:
@@ -84,37 +105,40 @@ def angle_features(sin: SinusoidalEmbedding, a: torch.Tensor) -> torch.Tensor:
     return torch.cat([a[..., None], sin(a.reshape(-1)).reshape(B, m, -1)], -1).reshape(B, -1)
 
 
-def mlp(d_in: int, d_out: int) -> nn.Sequential:
-    """``Linear(d_in, d_out) -> Mish -> Linear(d_out, d_out)``."""
-    return nn.Sequential(nn.Linear(d_in, d_out), nn.Mish(), nn.Linear(d_out, d_out))
+def mlp(d_in: int, d_out: int, activation: str = DEFAULT_ACTIVATION) -> nn.Sequential:
+    """``Linear(d_in, d_out) -> activation -> Linear(d_out, d_out)`` (Mish by default)."""
+    return nn.Sequential(nn.Linear(d_in, d_out), activation_layer(activation),
+                         nn.Linear(d_out, d_out))
 
 
-def embedding_mlp(features: nn.Module, d_in: int, d_out: int) -> nn.Sequential:
+def embedding_mlp(features: nn.Module, d_in: int, d_out: int,
+                  activation: str = DEFAULT_ACTIVATION) -> nn.Sequential:
     """``features`` (parameter-free, ``d_in`` outputs) followed by :func:`mlp` in one Sequential
     (so the linear layers are its entries 1 and 3)."""
-    return nn.Sequential(features, *mlp(d_in, d_out))
+    return nn.Sequential(features, *mlp(d_in, d_out, activation))
 
 
-def time_embedding(cond_dim: int) -> nn.Sequential:
+def time_embedding(cond_dim: int, activation: str = DEFAULT_ACTIVATION) -> nn.Sequential:
     """The flow-time embedding of both fields: 64 sinusoidal features (scale 100) and an MLP,
     ``(M,) -> (M, cond_dim)``."""
-    return embedding_mlp(SinusoidalEmbedding(64, 100.0), 64, cond_dim)
+    return embedding_mlp(SinusoidalEmbedding(64, 100.0), 64, cond_dim, activation)
 
 
 class ResBlock1d(nn.Module):
-    """Two Conv1d -> GroupNorm -> Mish layers with FiLM conditioning and a residual path:
-    ``(B', c_in, N), (B', cond_dim) -> (B', c_out, N)``."""
+    """Two Conv1d -> GroupNorm -> activation (Mish by default) layers with FiLM conditioning
+    and a residual path: ``(B', c_in, N), (B', cond_dim) -> (B', c_out, N)``."""
 
-    def __init__(self, c_in: int, c_out: int, cond_dim: int, *, kernel: int = 5, groups: int = 8):
+    def __init__(self, c_in: int, c_out: int, cond_dim: int, *, kernel: int = 5, groups: int = 8,
+                 activation: str = DEFAULT_ACTIVATION):
         super().__init__()
         pad = kernel // 2
         self.conv1 = nn.Conv1d(c_in, c_out, kernel, padding=pad)
         self.norm1 = nn.GroupNorm(group_count(c_out, groups), c_out)
         self.conv2 = nn.Conv1d(c_out, c_out, kernel, padding=pad)
         self.norm2 = nn.GroupNorm(group_count(c_out, groups), c_out)
-        self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))
+        self.film = nn.Sequential(activation_layer(activation), nn.Linear(cond_dim, 2 * c_out))
         self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
-        self.act = nn.Mish()
+        self.act = activation_layer(activation)
 
     def forward(self, x, cond):
         h = self.act(self.norm1(self.conv1(x)))
@@ -124,10 +148,12 @@ class ResBlock1d(nn.Module):
         return h + self.skip(x)
 
 
-def conv2d_block(c_in: int, c_out: int, stride: int, groups: int) -> nn.Sequential:
-    """``Conv2d(3x3, stride) -> GroupNorm -> Mish``."""
+def conv2d_block(c_in: int, c_out: int, stride: int, groups: int,
+                 activation: str = DEFAULT_ACTIVATION) -> nn.Sequential:
+    """``Conv2d(3x3, stride) -> GroupNorm -> activation`` (Mish by default)."""
     return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1),
-                         nn.GroupNorm(group_count(c_out, groups), c_out), nn.Mish())
+                         nn.GroupNorm(group_count(c_out, groups), c_out),
+                         activation_layer(activation))
 
 
 class MapEncoder(nn.Module):
@@ -143,25 +169,28 @@ class MapEncoder(nn.Module):
     width : int, CNN width
     groups : int, GroupNorm groups
     want_features, want_global : bool, which of the two outputs to build
+    activation : str, a key of :data:`ACTIVATIONS`, default ``"mish"``
     """
 
     def __init__(self, map_channels: int, resolution: int, cond_dim: int, features: int,
-                 width: int, groups: int, want_features: bool, want_global: bool):
+                 width: int, groups: int, want_features: bool, want_global: bool,
+                 activation: str = DEFAULT_ACTIVATION):
         super().__init__()
         if resolution < 16 or resolution % 16:
             raise ValueError(f"map_resolution must be a multiple of 16, got {resolution}")
         self.want_features, self.want_global = want_features, want_global
-        self.stem = nn.Sequential(conv2d_block(map_channels, width, 1, groups),
-                                  conv2d_block(width, width, 2, groups),
-                                  conv2d_block(width, width, 1, groups))  # H/2
+        act = activation
+        self.stem = nn.Sequential(conv2d_block(map_channels, width, 1, groups, act),
+                                  conv2d_block(width, width, 2, groups, act),
+                                  conv2d_block(width, width, 1, groups, act))  # H/2
         self.feature_head = nn.Conv2d(width, features, 1) if want_features else None
         if want_global:
-            self.trunk = nn.Sequential(conv2d_block(width, 2 * width, 2, groups),      # H/4
-                                       conv2d_block(2 * width, 4 * width, 2, groups),  # H/8
-                                       conv2d_block(4 * width, 4 * width, 2, groups))  # H/16
-            side = resolution // 16
+            self.trunk = nn.Sequential(conv2d_block(width, 2 * width, 2, groups, act),  # H/4
+                                       conv2d_block(2 * width, 4 * width, 2, groups, act),  # H/8
+                                       conv2d_block(4 * width, 4 * width, 2, groups, act))
+            side = resolution // 16  # the trunk ends at H/16
             self.global_head = nn.Sequential(nn.Flatten(),
-                                             *mlp(4 * width * side * side, cond_dim))
+                                             *mlp(4 * width * side * side, cond_dim, act))
         else:
             self.trunk = self.global_head = None
 
@@ -253,7 +282,7 @@ class WaypointUNet(nn.Module):
 
     def _build_unet(self, *, state_dim: int, extra_channels: int, n_waypoints: int,
                     base_width: int, multipliers: tuple[int, ...], cond_dim: int, kernel: int,
-                    groups: int) -> None:
+                    groups: int, activation: str = DEFAULT_ACTIVATION) -> None:
         """Register ``gamma`` and the trunk: ``downs`` (pairs of residual blocks and a stride-2
         convolution), ``mid``, ``ups`` (skip-concatenating pairs and a transposed convolution),
         ``out_block`` and ``head``; level widths ``base_width * multipliers``."""
@@ -261,7 +290,8 @@ class WaypointUNet(nn.Module):
         self.register_buffer("gamma", torch.linspace(0.0, 1.0, n_waypoints), persistent=False)
 
         def res(c_in, c_out):
-            return ResBlock1d(c_in, c_out, cond_dim, kernel=kernel, groups=groups)
+            return ResBlock1d(c_in, c_out, cond_dim, kernel=kernel, groups=groups,
+                              activation=activation)
 
         widths = [base_width * m for m in multipliers]
         self.downs = nn.ModuleList()
@@ -282,7 +312,8 @@ class WaypointUNet(nn.Module):
         self.out_block = res(2 * widths[0], widths[0])
         self.head = nn.Sequential(nn.Conv1d(widths[0], widths[0], kernel, padding=kernel // 2),
                                   nn.GroupNorm(group_count(widths[0], groups), widths[0]),
-                                  nn.Mish(), nn.Conv1d(widths[0], state_dim, 1))
+                                  activation_layer(activation),
+                                  nn.Conv1d(widths[0], state_dim, 1))
 
     def _unpack(self, x_canon) -> tuple[int, int, int, int]:
         """Validate ``x_canon`` (B, K, N, d) against the network; returns ``(B, K, N, d)``."""

@@ -25,9 +25,11 @@ from torch import nn
 
 from bflightning.franka.robot import DOF
 from bflightning.nets.blocks import (
+    DEFAULT_ACTIVATION,
     MapEncoder,
     SinusoidalEmbedding,
     WaypointUNet,
+    activation_layer,
     angle_features,
     broadcast_time,
     check_levels,
@@ -56,31 +58,36 @@ class FrankaNet(WaypointUNet):
     condition_on_limits : bool, add the canonical joint-1 limit interval, default False
     kernel : int, Conv1d kernel size, default 5
     groups : int, GroupNorm groups, default 8
+    activation : str, the nonlinearity of every block, a key of
+        :data:`bflightning.nets.blocks.ACTIVATIONS`, default ``"mish"``
     """
 
     def __init__(self, *, n_waypoints: int = 64, base_width: int = 32,
                  multipliers: tuple[int, ...] = (1, 2, 4), map_channels: int = 4,
                  map_resolution: int = 32, map_width: int = 16, cond_dim: int = 128,
-                 condition_on_limits: bool = False, kernel: int = 5, groups: int = 8):
+                 condition_on_limits: bool = False, kernel: int = 5, groups: int = 8,
+                 activation: str = DEFAULT_ACTIVATION):
         super().__init__()
+        activation_layer(activation)  # validate the name before building anything
+        self.activation = str(activation)
         multipliers = check_levels(n_waypoints, multipliers)
         self.n_waypoints = int(n_waypoints)
         self.map_channels, self.map_resolution = int(map_channels), int(map_resolution)
         self.condition_on_limits = bool(condition_on_limits)
 
         self.encoder = MapEncoder(self.map_channels, self.map_resolution, cond_dim, 1, map_width,
-                                  groups, False, True)
+                                  groups, False, True, activation)
         self.null_embedding = nn.Parameter(torch.zeros(cond_dim))
-        self.time_embed = time_embedding(cond_dim)
+        self.time_embed = time_embedding(cond_dim, activation)
         # canonical start (q1 = 0) and goal: 14 angles, each embedded with a few frequencies
         self.task_sin = SinusoidalEmbedding(8, 4.0)
-        self.task_embed = mlp(2 * DOF * (8 + 1), cond_dim)
+        self.task_embed = mlp(2 * DOF * (8 + 1), cond_dim, activation)
         if self.condition_on_limits:
             self.limit_sin = SinusoidalEmbedding(16, 4.0)
-            self.limit_embed = mlp(2 * (16 + 1), cond_dim)
+            self.limit_embed = mlp(2 * (16 + 1), cond_dim, activation)
         self._build_unet(state_dim=DOF, extra_channels=0, n_waypoints=self.n_waypoints,
                          base_width=base_width, multipliers=multipliers, cond_dim=cond_dim,
-                         kernel=kernel, groups=groups)
+                         kernel=kernel, groups=groups, activation=activation)
 
     def encode_map(self, map_canon) -> torch.Tensor:
         """Global embedding of canonical maps, once per task: ``(B, C, H, W) -> (B, cond_dim)``."""

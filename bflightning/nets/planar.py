@@ -16,6 +16,11 @@ Map conditioning (``map_mode``):
   fed per waypoint into the U-Net input;
 - ``"both"`` (default): both of the above.
 
+With ``waypoint_patch = p >= 1`` the raw map is read not only at each waypoint but on a ``p x p``
+grid of canonical points around it (spacing ``patch_spacing``, default one map cell; the
+waypoint itself for odd ``p``), all concatenated to the per-waypoint features: a local patch.
+Its offsets are fixed in the canonical frame, so the field stays exactly equivariant.
+
 Classifier-free guidance: where ``null_mask`` is True the map is replaced by learned null
 embeddings (a global vector and a per-waypoint feature vector), so one batched forward evaluates
 both branches of Eq. (6) of docs/method.md.
@@ -29,10 +34,12 @@ import torch
 from torch import nn
 
 from bflightning.nets.blocks import (
+    DEFAULT_ACTIVATION,
     CoordinateEmbedding,
     MapEncoder,
     SinusoidalEmbedding,
     WaypointUNet,
+    activation_layer,
     broadcast_time,
     check_levels,
     check_map,
@@ -107,6 +114,13 @@ class PlannerNet(WaypointUNet):
         network's frame (``endpoints`` of :meth:`field`). Needed by the world-frame planners
         (:mod:`bflightning.frames`), where the goal distance no longer says where the task is;
         in the canonical frame the endpoints are ``(0, 0), (d, 0)`` and carry nothing new.
+    activation : str, the nonlinearity of every block, a key of
+        :data:`bflightning.nets.blocks.ACTIVATIONS`, default ``"mish"``
+    waypoint_patch : int >= 0, default 0 (off): ``p``, read the raw map on a ``p x p`` patch
+        around each waypoint instead of at the waypoint alone (``"waypoint"``/``"both"`` only;
+        ``C p^2`` channels instead of ``C``)
+    patch_spacing : float > 0 or None, the patch's spacing in world units, default None: one
+        map cell, ``map_size / map_resolution``
     """
 
     def __init__(self, *, n_waypoints: int = 64, base_width: int = 32,
@@ -114,10 +128,24 @@ class PlannerNet(WaypointUNet):
                  map_resolution: int = DEFAULT_MAP_RESOLUTION, map_size: float = DEFAULT_MAP_SIZE,
                  map_mode: str = "both", map_features: int = 16, map_width: int = 32,
                  cond_dim: int = 128, kernel: int = 5, groups: int = 8,
-                 endpoint_cond: bool = False):
+                 endpoint_cond: bool = False, activation: str = DEFAULT_ACTIVATION,
+                 waypoint_patch: int = 0, patch_spacing: float | None = None):
         super().__init__()
         if map_mode not in MAP_MODES:
             raise ValueError(f"map_mode must be one of {MAP_MODES}, got {map_mode!r}")
+        activation_layer(activation)  # validate the name before building anything
+        self.activation = str(activation)
+        if isinstance(waypoint_patch, bool) or int(waypoint_patch) != waypoint_patch \
+                or waypoint_patch < 0:
+            raise ValueError(f"waypoint_patch must be an integer >= 0, got {waypoint_patch!r}")
+        if waypoint_patch and map_mode == "global":
+            raise ValueError("waypoint_patch needs map_mode 'waypoint' or 'both'")
+        self.waypoint_patch = int(waypoint_patch)
+        spacing = float(map_size) / int(map_resolution) if patch_spacing is None \
+            else float(patch_spacing)
+        if not (spacing > 0 and spacing != float("inf")):
+            raise ValueError(f"patch_spacing must be a finite number > 0, got {patch_spacing}")
+        self.patch_spacing = spacing
         multipliers = check_levels(n_waypoints, multipliers)
         self.n_waypoints, self.map_channels = n_waypoints, map_channels
         self.map_resolution = map_resolution
@@ -126,19 +154,21 @@ class PlannerNet(WaypointUNet):
         self.use_global = map_mode in ("global", "both")
 
         self.encoder = MapEncoder(map_channels, map_resolution, cond_dim, map_features, map_width,
-                                  groups, self.use_waypoint, self.use_global)
+                                  groups, self.use_waypoint, self.use_global, activation)
         self.null_embedding = nn.Parameter(torch.zeros(cond_dim)) if self.use_global else None
-        wp_dim = map_features + map_channels if self.use_waypoint else 0
+        raw_dim = map_channels * max(self.waypoint_patch, 1) ** 2
+        wp_dim = map_features + raw_dim if self.use_waypoint else 0
         self.null_waypoint = nn.Parameter(torch.zeros(wp_dim)) if self.use_waypoint else None
 
-        self.time_embed = time_embedding(cond_dim)
-        self.dist_embed = embedding_mlp(SinusoidalEmbedding(32, 10.0), 32, cond_dim)
+        self.time_embed = time_embedding(cond_dim, activation)
+        self.dist_embed = embedding_mlp(SinusoidalEmbedding(32, 10.0), 32, cond_dim, activation)
         self.endpoint_cond = bool(endpoint_cond)
-        self.endpoint_embed = (embedding_mlp(CoordinateEmbedding(16, 10.0), 4 * 16, cond_dim)
+        self.endpoint_embed = (embedding_mlp(CoordinateEmbedding(16, 10.0), 4 * 16, cond_dim,
+                                             activation)
                                if self.endpoint_cond else None)
         self._build_unet(state_dim=2, extra_channels=wp_dim, n_waypoints=n_waypoints,
                          base_width=base_width, multipliers=multipliers, cond_dim=cond_dim,
-                         kernel=kernel, groups=groups)
+                         kernel=kernel, groups=groups, activation=activation)
         self._cache: tuple | None = None
 
     # ---------------------------------------------------------------------------------------
@@ -227,9 +257,26 @@ class PlannerNet(WaypointUNet):
         wp = None
         if self.use_waypoint:
             feats = sample_feature_map(code.features, x_canon, goal_distance, size=self.map_size)
-            raw = sample_feature_map(code.raw, x_canon, goal_distance, size=self.map_size)
-            wp = torch.cat([feats, raw], dim=1).permute(0, 2, 1, 3)  # (B, K, F + C, N)
+            raw = self._raw_reads(code.raw, x_canon, goal_distance)
+            wp = torch.cat([feats, raw], dim=1).permute(0, 2, 1, 3)  # (B, K, F + C p^2, N)
             wp = mix_null(keep, wp, self.null_waypoint[None, None, :, None])
         return self._run_unet(x_canon, cond, wp)
+
+    def patch_offsets(self, dtype=torch.float64, device=None) -> torch.Tensor:
+        """The canonical offsets of the local patch, ``(p^2, 2)`` (x fastest), centred on 0."""
+        p = self.waypoint_patch
+        a = (torch.arange(p, dtype=torch.float64, device=device) - (p - 1) / 2) * self.patch_spacing
+        Y, X = torch.meshgrid(a, a, indexing="ij")
+        return torch.stack([X, Y], dim=-1).reshape(p * p, 2).to(dtype)
+
+    def _raw_reads(self, raw, x_canon, goal_distance):
+        """The raw map at each waypoint, or on its patch: ``(B, C p^2, K, N)`` (C fastest)."""
+        if not self.waypoint_patch:
+            return sample_feature_map(raw, x_canon, goal_distance, size=self.map_size)
+        B, K, N, _ = x_canon.shape
+        off = self.patch_offsets(x_canon.dtype, x_canon.device)  # (P, 2)
+        pts = x_canon[:, :, :, None, :] + off  # (B, K, N, P, 2)
+        r = sample_feature_map(raw, pts, goal_distance, size=self.map_size)  # (B, C, K, N, P)
+        return r.permute(0, 4, 1, 2, 3).reshape(B, -1, K, N)
 
     forward = field

@@ -28,6 +28,7 @@ import torch
 from lightning.pytorch import LightningModule
 
 from bflightning import planners
+from bflightning.nets.blocks import ACTIVATIONS, DEFAULT_ACTIVATION
 from bflightning.training.spaces import PlanarSpace, TaskSpace, space_from_config
 
 __all__ = ["PlannerModule", "ema_update", "lr_factor", "LR_SCHEDULES", "VAL_KEYS"]
@@ -84,6 +85,8 @@ class PlannerModule(LightningModule):
     val_candidates : int, K per validation task (40); val_omega : CFG weight (1.0 or None)
     val_seed : int, seeds the validation noise; seed : int, seeds the initial weights and the
         training noise (rank ``r`` draws from ``seed + 1_000_003 r``)
+    activation : str, the network's nonlinearity, a key of
+        :data:`bflightning.nets.blocks.ACTIVATIONS`, default ``"mish"`` (every shipped planner)
     """
 
     def __init__(self, space: TaskSpace | None = None, n_waypoints: int = 64,
@@ -91,8 +94,11 @@ class PlannerModule(LightningModule):
                  map_width: int = 32, cond_dim: int = 128, p_drop: float = 0.1, lr: float = 1e-3,
                  weight_decay: float = 0.0, warmup_steps: int = 200, lr_schedule: str = "cosine",
                  min_lr_ratio: float = 0.1, ema_decay: float = 0.999, val_candidates: int = 40,
-                 val_omega: float | None = 1.0, val_seed: int = 0, seed: int = 0):
+                 val_omega: float | None = 1.0, val_seed: int = 0, seed: int = 0,
+                 activation: str = DEFAULT_ACTIVATION):
         super().__init__()
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {tuple(ACTIVATIONS)}, got {activation!r}")
         if lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
         if not 0.0 <= p_drop <= 1.0:
@@ -121,7 +127,8 @@ class PlannerModule(LightningModule):
         h = self.hparams
         return self.space.net_kwargs(n_waypoints=h.n_waypoints, base_width=h.base_width,
                                      multipliers=h.multipliers, map_width=h.map_width,
-                                     cond_dim=h.cond_dim)
+                                     cond_dim=h.cond_dim,
+                                     activation=h.get("activation", DEFAULT_ACTIVATION))
 
     @property
     def planner_net(self) -> torch.nn.Module:

@@ -38,7 +38,7 @@ class DiffusionModule(PlannerModule):
     ----------
     space, n_waypoints, base_width, multipliers, map_width, cond_dim, p_drop, lr, weight_decay,
     warmup_steps, lr_schedule, min_lr_ratio, ema_decay, val_candidates, val_omega, val_seed,
-    seed : as :class:`~bflightning.training.base.PlannerModule`
+    seed, activation : as :class:`~bflightning.training.base.PlannerModule`
     diffusion_steps : int, T, default 100
     beta_schedule : "cosine" (default) or "linear"
     normalize : bool, diffuse the state scaled by the space's bounds to [-1, 1] (the arm's joint
@@ -66,10 +66,11 @@ class DiffusionModule(PlannerModule):
                  weight_decay: float = 0.0, warmup_steps: int = 200, lr_schedule: str = "cosine",
                  min_lr_ratio: float = 0.1, ema_decay: float = 0.999, val_candidates: int = 40,
                  val_steps: int = 15, val_omega: float | None = 1.0, val_seed: int = 0,
-                 seed: int = 0):
+                 seed: int = 0, activation: str = "mish"):
         super().__init__(space, n_waypoints, base_width, multipliers, map_width, cond_dim,
                          p_drop, lr, weight_decay, warmup_steps, lr_schedule, min_lr_ratio,
-                         ema_decay, val_candidates, val_omega, val_seed, seed)
+                         ema_decay, val_candidates, val_omega, val_seed, seed,
+                         activation=activation)
         if beta_schedule not in SCHEDULES:
             raise ValueError(f"beta_schedule must be one of {SCHEDULES}, got {beta_schedule!r}")
         if not 1 <= int(val_steps) <= int(diffusion_steps):

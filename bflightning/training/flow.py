@@ -101,7 +101,7 @@ class FlowMatchingModule(PlannerModule):
     ----------
     space, n_waypoints, base_width, multipliers, map_width, cond_dim, p_drop, lr, weight_decay,
     warmup_steps, lr_schedule, min_lr_ratio, ema_decay, val_candidates, val_omega, val_seed,
-    seed : as :class:`~bflightning.training.base.PlannerModule`
+    seed, activation : as :class:`~bflightning.training.base.PlannerModule`
     sigma : float >= 0, bridge prior scale, default 0.5
     prior : "bridge" (default) or "gaussian"
     ot : "context" (default), "global" or "none"
@@ -141,10 +141,12 @@ class FlowMatchingModule(PlannerModule):
                  x1_t_min: float = 0.05, time_sampling: str = "uniform", time_mu: float = 0.0,
                  time_s: float = 1.0, time_mix: float = 0.5, time_jitter: float = 0.02,
                  collision_weight: float = 0.0, collision_clearance: float = 0.02,
-                 prior_correlation: str = "independent", prior_length: float = 0.1):
+                 prior_correlation: str = "independent", prior_length: float = 0.1,
+                 activation: str = "mish"):
         super().__init__(space, n_waypoints, base_width, multipliers, map_width, cond_dim,
                          p_drop, lr, weight_decay, warmup_steps, lr_schedule, min_lr_ratio,
-                         ema_decay, val_candidates, val_omega, val_seed, seed)
+                         ema_decay, val_candidates, val_omega, val_seed, seed,
+                         activation=activation)
         if prior not in PRIORS:
             raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
         if ot not in OT_MODES:

@@ -38,9 +38,11 @@ from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.metrics import evaluate as evaluate_joint
 from bflightning.franka.scene import TabletopScene
 from bflightning.nets import MAP_MODES, FrankaNet, PlannerNet
+from bflightning.nets.blocks import DEFAULT_ACTIVATION
 from bflightning.planners import make_planner
 from bflightning.scene import sample_canonical_map
 from bflightning.scenes.franka.data import load_dataset as load_joint_dataset
+from bflightning.scene import MAP_CHANNEL_NAMES
 from bflightning.scenes.planar.data import load_dataset as load_planar_dataset
 from bfref import metrics
 
@@ -95,7 +97,7 @@ class TaskSpace:
     # -- network ------------------------------------------------------------------------------
     def net_kwargs(self, **shape) -> dict:  # pragma: no cover - abstract
         """Keyword arguments of the space's network from the shared shape (``n_waypoints``,
-        ``base_width``, ``multipliers``, ``map_width``, ``cond_dim``)."""
+        ``base_width``, ``multipliers``, ``map_width``, ``cond_dim``, ``activation``)."""
         raise NotImplementedError
 
     def build_net(self, net_kwargs: dict) -> torch.nn.Module:  # pragma: no cover - abstract
@@ -182,22 +184,28 @@ class PlanarSpace(TaskSpace):
     ----------
     canonicalize : bool, default True: the task's SE(2) canonical frame; False: the fixed world
         frame of :mod:`bflightning.frames` with the endpoints as network inputs
-    map_channels : "occupancy" / "sdf" channels of the map, default both
+    map_channels : channels of the map from :data:`bflightning.scene.MAP_CHANNEL_NAMES`
+        ("occupancy", "sdf", and the signed distance's canonical gradient "sdf_dx", "sdf_dy"),
+        default ("occupancy", "sdf")
     map_size, map_resolution : map window side and cells per side (3.0, 64)
     map_mode, map_features : map conditioning of :class:`PlannerNet` ("both", 16)
     reflect : bool, mirror half of the training tasks across the frame's x-axis (map rows
-        flipped, y negated), an exact symmetry of the planar problem; default True
+        flipped, y negated, and so the "sdf_dy" channel), an exact symmetry of the planar
+        problem; default True
+    waypoint_patch, patch_spacing : the raw map read on a ``p x p`` patch around each waypoint
+        (:class:`PlannerNet`; default 0, off) and its spacing (default None: one map cell)
     """
 
     d, name, planner_file = 2, "planar", "planner.pt"
     #: planner defaults the shipped 2D planners were measured with (bflightning.planners.settings)
     encode_map_once, skip_last_step = False, False
-    CHANNELS = ("occupancy", "sdf")
+    CHANNELS = MAP_CHANNEL_NAMES
 
     def __init__(self, canonicalize: bool = True,
                  map_channels: tuple[str, ...] = ("occupancy", "sdf"), map_size: float = 3.0,
                  map_resolution: int = 64, map_mode: str = "both", map_features: int = 16,
-                 reflect: bool = True):
+                 reflect: bool = True, waypoint_patch: int = 0,
+                 patch_spacing: float | None = None):
         self.canonicalize = _check_frame(canonicalize)
         bad = [c for c in map_channels if c not in self.CHANNELS]
         if bad or not map_channels:
@@ -209,6 +217,8 @@ class PlanarSpace(TaskSpace):
         self.map_size, self.map_resolution = float(map_size), int(map_resolution)
         self.map_mode, self.map_features = str(map_mode), int(map_features)
         self.reflect = bool(reflect)
+        self.waypoint_patch = int(waypoint_patch)
+        self.patch_spacing = None if patch_spacing is None else float(patch_spacing)
         self.planner_space = tasks.PlanarSpace(canonicalize=self.canonicalize,
                                                map_channels=self.map_channels,
                                                map_size=self.map_size,
@@ -218,15 +228,19 @@ class PlanarSpace(TaskSpace):
         return {"canonicalize": self.canonicalize, "map_channels": list(self.map_channels),
                 "map_size": self.map_size, "map_resolution": self.map_resolution,
                 "map_mode": self.map_mode, "map_features": self.map_features,
-                "reflect": self.reflect}
+                "reflect": self.reflect, "waypoint_patch": self.waypoint_patch,
+                "patch_spacing": self.patch_spacing}
 
-    def net_kwargs(self, *, n_waypoints, base_width, multipliers, map_width, cond_dim) -> dict:
+    def net_kwargs(self, *, n_waypoints, base_width, multipliers, map_width, cond_dim,
+                   activation: str = DEFAULT_ACTIVATION) -> dict:
         return {"n_waypoints": int(n_waypoints), "base_width": int(base_width),
                 "multipliers": [int(m) for m in multipliers],
                 "map_channels": len(self.map_channels), "map_resolution": self.map_resolution,
                 "map_size": self.map_size, "map_mode": self.map_mode,
                 "map_features": self.map_features, "map_width": int(map_width),
-                "cond_dim": int(cond_dim), "endpoint_cond": not self.canonicalize}
+                "cond_dim": int(cond_dim), "endpoint_cond": not self.canonicalize,
+                "activation": str(activation), "waypoint_patch": self.waypoint_patch,
+                "patch_spacing": self.patch_spacing}
 
     def build_net(self, net_kwargs):
         return PlannerNet(**net_kwargs)
@@ -247,7 +261,11 @@ class PlanarSpace(TaskSpace):
         x1 = torch.stack([framed.x1[..., 0], framed.x1[..., 1] * sign[:, None, None]], -1)
         s = torch.stack([framed.start[:, 0], framed.start[:, 1] * sign], -1)
         g = torch.stack([framed.goal[:, 0], framed.goal[:, 1] * sign], -1)
-        maps = torch.where(flip[:, None, None, None], maps.flip(-2), maps)
+        flipped = maps.flip(-2)
+        if "sdf_dy" in self.map_channels:  # the mirror negates the gradient's y-component
+            dy = torch.tensor([c == "sdf_dy" for c in self.map_channels], device=maps.device)
+            flipped = torch.where(dy[:, None, None], -flipped, flipped)
+        maps = torch.where(flip[:, None, None, None], flipped, maps)
         return Framed(x1, s, g, framed.cond), maps
 
     def check_collision_loss(self):
@@ -348,12 +366,14 @@ class JointSpace(TaskSpace):
                 "map_size": self.map_size, "map_resolution": self.map_resolution,
                 "condition_on_limits": self.condition_on_limits, "margin": self.margin}
 
-    def net_kwargs(self, *, n_waypoints, base_width, multipliers, map_width, cond_dim) -> dict:
+    def net_kwargs(self, *, n_waypoints, base_width, multipliers, map_width, cond_dim,
+                   activation: str = DEFAULT_ACTIVATION) -> dict:
         return {"n_waypoints": int(n_waypoints), "base_width": int(base_width),
                 "multipliers": [int(m) for m in multipliers],
                 "map_channels": len(self.map_heights), "map_resolution": self.map_resolution,
                 "map_width": int(map_width), "cond_dim": int(cond_dim),
-                "condition_on_limits": self.condition_on_limits}
+                "condition_on_limits": self.condition_on_limits,
+                "activation": str(activation)}
 
     def build_net(self, net_kwargs):
         return FrankaNet(**net_kwargs)
