@@ -18,7 +18,7 @@ task.
 
 The second half holds the batched signed distance and its analytic gradient
 (:func:`signed_distance_and_gradient`, :func:`padded_signed_distance`) for refinement, kept next
-to the distance they differentiate (so the file is about 500 lines).
+to the distance they differentiate (so the file is about 600 lines).
 """
 
 from __future__ import annotations
@@ -511,7 +511,8 @@ def canonical_map(
 
     No bfref twin; equals ``np.stack([scene.canonical_occupancy(...),
     scene.canonical_signed_distance(...)])`` (and the planes of
-    ``scene.canonical_sdf_gradient(...)`` for the gradient channels) to rounding (see :func:`bflightning.equivariance.bfref_map_fn`).
+    ``scene.canonical_sdf_gradient(...)`` for the gradient channels) to rounding (see
+    :func:`bflightning.equivariance.bfref_map_fn`).
 
     Parameters
     ----------

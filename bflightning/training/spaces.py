@@ -40,9 +40,8 @@ from bflightning.franka.scene import TabletopScene
 from bflightning.nets import MAP_MODES, FrankaNet, PlannerNet
 from bflightning.nets.blocks import DEFAULT_ACTIVATION
 from bflightning.planners import make_planner
-from bflightning.scene import sample_canonical_map
+from bflightning.scene import MAP_CHANNEL_NAMES, sample_canonical_map
 from bflightning.scenes.franka.data import load_dataset as load_joint_dataset
-from bflightning.scene import MAP_CHANNEL_NAMES
 from bflightning.scenes.planar.data import load_dataset as load_planar_dataset
 from bfref import metrics
 
