@@ -10,9 +10,9 @@ from make_modules import build_planar
 
 from bflightning import planners
 from bflightning.equivariance import check_equivariance
-from bflightning.nets import PlannerNet
+from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.nets.blocks import ACTIVATIONS
-from bflightning.training import FlowMatchingModule
+from bflightning.training import FlowMatchingModule, JointSpace
 from bfref.scene import Scene2D
 
 GRAD_CHANNELS = ["occupancy", "sdf", "sdf_dx", "sdf_dy"]
@@ -114,3 +114,19 @@ def test_planner_file_round_trip_and_equivariance(option, tmp_path):
     report = check_equivariance(planners.load(path, dtype=torch.float64), [SCENE], transforms=3,
                                 candidates=2, reference_tasks=1, dtypes=("float64",), seed=0)
     assert report.passed, report.table()
+
+
+def test_franka_net_takes_the_same_activation_option():
+    torch.manual_seed(0)
+    base = FrankaNet(n_waypoints=16, base_width=8, multipliers=(1, 2), map_width=8, cond_dim=16)
+    torch.manual_seed(0)
+    silu = FrankaNet(n_waypoints=16, base_width=8, multipliers=(1, 2), map_width=8, cond_dim=16,
+                     activation="silu")
+    for k, v in base.state_dict().items():
+        torch.testing.assert_close(silu.state_dict()[k], v, rtol=0, atol=0)
+    assert not any(isinstance(a, torch.nn.Mish) for a in silu.modules())
+    assert any(isinstance(a, torch.nn.SiLU) for a in silu.modules())
+    space = JointSpace()
+    kw = space.net_kwargs(n_waypoints=16, base_width=8, multipliers=(1, 2), map_width=8,
+                          cond_dim=16, activation="silu")
+    assert kw["activation"] == "silu" and space.build_net(kw).activation == "silu"
