@@ -33,7 +33,7 @@ from torch import nn
 
 from bflightning import canon, cfg, prior, sampler
 from bflightning.planners import FlowPlanner, FlowSettings, Planner
-from bflightning.scene import MAP_CHANNELS, canonical_map, sample_canonical_map
+from bflightning.scene import MAP_CHANNEL_NAMES, MAP_CHANNELS, canonical_map, sample_canonical_map
 from bflightning.tasks import PlanarSpace
 from bfref import sampler as ref_sampler
 from bfref.scene import Scene2D
@@ -201,7 +201,7 @@ def _channels(net, channels):
     if channels is not None:
         return tuple(channels)
     C = int(getattr(net, "map_channels", len(MAP_CHANNELS)))
-    return MAP_CHANNELS[:C] if C <= len(MAP_CHANNELS) else MAP_CHANNELS
+    return MAP_CHANNEL_NAMES[:C] if C <= len(MAP_CHANNEL_NAMES) else MAP_CHANNELS
 
 
 def bfref_map_fn(channels=MAP_CHANNELS, *, size: float = 3.0, resolution: int = 64) -> Callable:
@@ -411,7 +411,8 @@ def check_equivariance(
     max_translation : float, translations uniform in ``[-max_translation, max_translation]^2``
     reference_tasks : int, tasks also planned by bfref for ``torch_vs_bfref``
     channels : map channel names of a bare network, default from ``net.map_channels``
-        (``("occupancy", "sdf")[:C]``); a Planner's are its task space's
+        (the first C of ``("occupancy", "sdf", "sdf_dx", "sdf_dy")``); a Planner's are its task
+        space's
     n_waypoints : N, default ``net.n_waypoints`` (or 16)
     dtypes : network dtypes to check, default both
     seed : int, seeds the tasks, transforms, noise and ``t`` (a local generator; nothing global)
