@@ -45,6 +45,10 @@ def _number(x, fmt: str, what: str) -> str:
     return f"n/a ({what})" if x != x else format(x, fmt)
 
 
+#: ``bf plan --refine`` default: at most this many refinement iterations (the number
+#: bfref.refine.DEFAULT_ITERATIONS also uses; written here so ``bf --help`` imports no SciPy)
+DEFAULT_REFINE = 30
+
 #: The small trained planner shipped with the project (used when --checkpoint is not given).
 SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkpoints"
                       / "pointmass2d-small.pt")
@@ -108,12 +112,14 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
 @click.option("--waypoints", default=64, show_default=True, type=click.IntRange(min=2))
 @click.option("--margin", default=0.01, show_default=True, type=FiniteFloat(min=0),
               help="Point-mass radius used for validity (>= 0).")
-@click.option("--refine", "refine_iterations", default=0, show_default=True,
+@click.option("--refine", "refine_iterations", default=DEFAULT_REFINE, show_default=True,
               type=click.IntRange(min=0),
               help="Refine the candidates with at most this many iterations of trajectory "
-                   "optimisation (bfref.refine, docs/method.md Sec. 8; 0: off); the method "
-                   "becomes '<method>+refine' and plan.json keeps the planner's own metrics "
-                   "under 'before_refine'.")
+                   "optimisation (bfref.refine, docs/method.md Sec. 8; a candidate stops once "
+                   "valid); 0: the raw samples, exactly as sampled. The method becomes "
+                   "'<method>+refine', the summary gives the valid count after refinement and "
+                   "as sampled, plan.json keeps the planner's own metrics under "
+                   "'before_refine' and candidates.npz the sampled candidates alongside.")
 @click.option("--out", default="out/plan", show_default=True, type=click.Path(file_okay=False),
               help="Directory for candidates.npz, plan.json and plan.png.")
 @click.option("--guidance", is_flag=True,
@@ -124,7 +130,8 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
          waypoints, margin, refine_iterations, out, as_json, guidance):
     """Plan one task with a trained planner (or the reference planner) and report metrics.
 
-    Candidates are returned ranked: valid first, then by length.
+    Candidates are refined (``--refine``, default 30 iterations; ``--refine 0`` for the raw
+    samples) and returned ranked: valid first, then by length.
     """
     import numpy as np
 
@@ -163,10 +170,11 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         label = f"{planner.display_name} ({Path(checkpoint).name})"
         method = planner.name
     m = metrics.evaluate(x, scene, margin=margin, start=start, goal=goal)
-    before = None
+    before = x_sampled = None
     if refine_iterations:
         before = {"success": m.success, "valid_rate": m.valid_rate,
-                  "collision_intensity": m.collision_intensity}
+                  "collision_intensity": m.collision_intensity, "n_valid": m.n_valid}
+        x_sampled, valid_sampled = x, m.valid
         x = refine(x, scene, iterations=refine_iterations, margin=margin).trajectories
         m = metrics.evaluate(x, scene, margin=margin, start=start, goal=goal)
         method, label = f"{method}+refine", f"{label} + refine"
@@ -174,7 +182,11 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     x, valid = x[order], m.valid[order]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    np.savez(out / "candidates.npz", trajectories=x, valid=valid, start=start, goal=goal)
+    arrays = dict(trajectories=x, valid=valid, start=start, goal=goal)
+    if x_sampled is not None:  # row i of each is the same candidate, before and after refinement
+        arrays.update(refine=np.int64(refine_iterations), sampled_trajectories=x_sampled[order],
+                      sampled_valid=valid_sampled[order])
+    np.savez(out / "candidates.npz", **arrays)
     result = {
         "planner": name, "method": method, "steps": steps, "sigma": sigma, "omega": omega,
         "candidates": candidates,
@@ -184,16 +196,25 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     }
     if before is not None:
         result["refine"] = refine_iterations
+        result["n_valid"] = m.n_valid
         result["before_refine"] = before
     # NaN (no valid candidate, fewer than two for diversity) is null: plan.json stays JSON
     result = {k: None if isinstance(v, float) and v != v else v for k, v in result.items()}
     (out / "plan.json").write_text(json.dumps(result, indent=1) + "\n")
+    counts = f"{m.n_valid}/{candidates} valid"
+    if before is not None:
+        counts += f" ({before['n_valid']}/{candidates} as sampled)"
     png = draw_plan(out / "plan.png", scene, x, valid, start, goal,
-                    title=f"{label}, {steps} steps: {m.n_valid}/{candidates} valid")
+                    title=f"{label}, {steps} steps: {counts}")
     if as_json:
         click.echo(json.dumps(result))
     else:
-        click.echo(f"{label}: valid {m.n_valid}/{candidates} (rate {m.valid_rate:.2f}), "
+        valid_text = f"valid {m.n_valid}/{candidates} (rate {m.valid_rate:.2f})"
+        if before is not None:
+            valid_text = (f"valid {m.n_valid}/{candidates} after refine (up to "
+                          f"{refine_iterations} iterations; {before['n_valid']}/{candidates} "
+                          f"as sampled)")
+        click.echo(f"{label}: {valid_text}, "
                    f"collision intensity {m.collision_intensity:.2f}%, "
                    f"mean length {_number(m.path_length, '.3f', 'no valid candidate')}, "
                    f"diversity {_number(m.diversity, '.4f', 'fewer than 2 valid')}")
