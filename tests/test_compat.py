@@ -82,9 +82,13 @@ def _sha(a) -> str:
     return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
 
 
+DEMO_TASK = ["--scene", str(ROOT / "fixtures" / "scenes" / "demo.json"), "--start", "-0.85,-0.85",
+             "--goal", "0.85,0.8"]
+
+
 def _plan_demo(out, capsys):
-    main(["plan", "--scene", str(ROOT / "fixtures" / "scenes" / "demo.json"), "--start",
-          "-0.85,-0.85", "--goal", "0.85,0.8", "--out", str(out), "--json"])
+    # b70044d had no refinement: its plan is today's raw samples (--refine 0)
+    main(["plan", *DEMO_TASK, "--out", str(out), "--json", "--refine", "0"])
     got = _clean(_json_out(capsys))
     assert got.pop("method") == "bridgeflow"
     got.pop("planner")
@@ -109,6 +113,26 @@ def test_bf_plan_demo_is_digit_for_digit(tmp_path, capsys, monkeypatch):
     assert float(np.abs(x1 - x2).max()) > 0  # the skip is in effect (one forward of K per step)
     assert got1.pop("path_length") == pytest.approx(got.pop("path_length"), rel=1e-6)
     assert got1 == got
+
+
+def test_bf_plan_demo_default_is_refined_and_mostly_valid(tmp_path, capsys):
+    """The README's demo as a user runs it (refined by default): at least 30/40 valid (issue 11's
+    target; measured 38/40), the sampled candidates kept alongside, endpoints exactly the task's."""
+    main(["plan", *DEMO_TASK, "--out", str(tmp_path), "--json"])
+    got = _json_out(capsys)
+    assert got["method"] == "bridgeflow+refine" and got["refine"] == 30
+    assert got["candidates"] == 40 and got["n_valid"] >= 30
+    assert got["before_refine"]["n_valid"] == round(EXPECTED["plan"]["result"]["valid_rate"] * 40)
+    with np.load(tmp_path / "candidates.npz", allow_pickle=False) as z:
+        x, valid, x0 = z["trajectories"], z["valid"], z["sampled_trajectories"]
+        start, goal, sampled_valid = z["start"], z["goal"], z["sampled_valid"]
+    assert int(valid.sum()) == got["n_valid"] and int(sampled_valid.sum()) == 1
+    assert list(valid) == sorted(valid, reverse=True)  # ranked: valid first
+    # the planner's world-from-canonical map rounds the ends by up to one ulp (measured 1.1e-16);
+    # refinement never writes them: bit for bit the sampled candidates' ends
+    np.testing.assert_allclose(x[:, 0], np.broadcast_to(start, (40, 2)), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(x[:, -1], np.broadcast_to(goal, (40, 2)), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(x[:, [0, -1]], x0[:, [0, -1]])
 
 
 def _assert_rows_match(rows, want):

@@ -131,7 +131,8 @@ def test_shipped_checkpoint_is_small_self_describing_and_plans(tmp_path, capsys)
     assert planner.settings.sigma == manifest["planner"]["sigma"]
     _plan([], tmp_path)  # bf plan uses it by default
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert res["planner"] == f"checkpoint {SHIPPED_CHECKPOINT}" and res["method"] == "bridgeflow"
+    assert res["planner"] == f"checkpoint {SHIPPED_CHECKPOINT}"
+    assert res["method"] == "bridgeflow+refine" and res["refine"] == 30  # refined by default
     assert 0.0 <= res["valid_rate"] <= 1.0
 
 
@@ -149,7 +150,7 @@ def test_baseline_checkpoints_plan_with_their_own_sampler(kind, tmp_path, capsys
     _plan(["--checkpoint", str(path)], tmp_path)
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["steps"] == 3 and (res["sigma"] is None) is (kind == "mpd")
-    assert res["method"] == kind
+    assert res["method"] == f"{kind}+refine"  # refined by default; refinement keeps the ends
     with np.load(tmp_path / "candidates.npz", allow_pickle=False) as z:
         x = z["trajectories"]
     np.testing.assert_allclose(x[:, 0], np.tile([-0.85, -0.85], (6, 1)), rtol=0, atol=1e-12)

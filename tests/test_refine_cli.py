@@ -25,12 +25,13 @@ def _plan(args, out, capsys):
 
 
 def test_bf_plan_refine_is_its_own_method_and_keeps_the_planners_metrics(tmp_path, capsys):
-    raw = _plan([], tmp_path / "raw", capsys)
+    raw = _plan(["--refine", "0"], tmp_path / "raw", capsys)
     ref = _plan(["--refine", "30"], tmp_path / "ref", capsys)
     assert raw["method"] == "bridgeflow" and "before_refine" not in raw
     assert ref["method"] == "bridgeflow+refine" and ref["refine"] == 30
-    assert ref["before_refine"] == {k: raw[k] for k in ("success", "valid_rate",
-                                                        "collision_intensity")}
+    assert ref["before_refine"] == {**{k: raw[k] for k in ("success", "valid_rate",
+                                                           "collision_intensity")},
+                                    "n_valid": round(raw["valid_rate"] * 8)}
     assert ref["valid_rate"] > raw["valid_rate"]
     with np.load(tmp_path / "ref" / "candidates.npz", allow_pickle=False) as z:
         x, valid, start, goal = z["trajectories"], z["valid"], z["start"], z["goal"]
@@ -43,7 +44,33 @@ def test_bf_plan_refine_is_its_own_method_and_keeps_the_planners_metrics(tmp_pat
     np.testing.assert_allclose(x[:, -1], np.broadcast_to(goal, (8, 2)), atol=1e-12)
     m = metrics.evaluate(x, Scene2D.load(DEMO), start=start, goal=goal)
     np.testing.assert_array_equal(m.valid, valid)
-    assert ref["valid_rate"] == m.valid_rate
+    assert ref["valid_rate"] == m.valid_rate and ref["n_valid"] == m.n_valid
+
+
+def test_bf_plan_refines_by_default_and_says_so(tmp_path, capsys):
+    """No --refine: 30 iterations, the same plan as --refine 30; the summary line gives both
+    counts; candidates.npz holds the sampled candidates row for row alongside."""
+    dflt = _plan([], tmp_path / "default", capsys)
+    ref = _plan(["--refine", "30"], tmp_path / "ref", capsys)
+    dflt.pop("planner"), ref.pop("planner")
+    assert dflt == ref and dflt["refine"] == 30
+    with (np.load(tmp_path / "default" / "candidates.npz", allow_pickle=False) as a,
+          np.load(tmp_path / "ref" / "candidates.npz", allow_pickle=False) as b):
+        assert sorted(a.files) == sorted(b.files) and int(a["refine"]) == 30
+        for k in a.files:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        np.testing.assert_array_equal(a["sampled_trajectories"][:, [0, -1]],
+                                      a["trajectories"][:, [0, -1]])
+        n, n0 = int(a["valid"].sum()), int(a["sampled_valid"].sum())
+    main(["plan", "--scene", str(DEMO), *TASK, "--out", str(tmp_path / "text"), "--candidates",
+          "8", "--checkpoint", str(SHIPPED), "--steps", "2"])
+    line = capsys.readouterr().out.splitlines()[0]
+    assert line.startswith("BridgeFlow (pointmass2d-small.pt) + refine: ")
+    assert f"valid {n}/8 after refine (up to 30 iterations; {n0}/8 as sampled)" in line, line
+    main(["plan", "--scene", str(DEMO), *TASK, "--out", str(tmp_path / "raw"), "--candidates",
+          "8", "--checkpoint", str(SHIPPED), "--steps", "2", "--refine", "0"])
+    line = capsys.readouterr().out.splitlines()[0]
+    assert f"valid {n0}/8 (rate " in line and "refine" not in line, line
 
 
 def test_bf_evaluate_refine_rows_are_separate(capsys):
