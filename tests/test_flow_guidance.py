@@ -147,7 +147,7 @@ def test_bf_plan_and_evaluate_guidance_options(tmp_path, capsys):
     args = ["plan", "--scene", demo, "--start", "-0.85,-0.85", "--goal", "0.85,0.8", "--out",
             str(tmp_path), "--candidates", "4", "--steps", "2", "--json"]
     main(args + ["--guidance"])
-    assert json.loads(capsys.readouterr().out)["method"] == "bridgeflow+guide"
+    assert json.loads(capsys.readouterr().out)["method"] == "bridgeflow+guide+refine"
     with pytest.raises(SystemExit) as exc:
         main(args + ["--guidance", "--reference"])
     err = capsys.readouterr().err

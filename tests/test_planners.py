@@ -255,12 +255,12 @@ def test_bf_plan_names_the_method_and_plans_a_diffusion_ckpt(tmp_path, capsys):
             "-0.85,-0.85", "--goal", "0.85,0.8", "--out", str(tmp_path), "--candidates", "4"]
     main(args + ["--checkpoint", str(tmp_path / "mpd.ckpt")])
     out = capsys.readouterr().out
-    assert out.startswith("MPD (mpd.ckpt): valid")
+    assert out.startswith("MPD (mpd.ckpt) + refine: valid")  # refined by default
     main(args + ["--checkpoint", str(tmp_path / "mpd.ckpt"), "--json"])
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert res["method"] == "mpd" and res["steps"] == 3 and res["sigma"] is None
+    assert res["method"] == "mpd+refine" and res["steps"] == 3 and res["sigma"] is None
     main(args + ["--checkpoint", str(CKPT / "table2d" / "flowmp.pt")])
-    assert capsys.readouterr().out.startswith("FlowMP (flowmp.pt): valid")
+    assert capsys.readouterr().out.startswith("FlowMP (flowmp.pt) + refine: valid")
     with pytest.raises(SystemExit) as e:
         main(args + ["--checkpoint", str(tmp_path / "mpd.ckpt"), "--sigma", "0.2"])
     assert e.value.code == 2 and "--sigma" in capsys.readouterr().err
