@@ -9,7 +9,9 @@ float64 bytes) until the guided field stopped computing the null-map branch at o
 step instead of one of 2K). That is the same maths but not the same rounding (float32 network:
 a batch of K rounds apart from one of 2K, and ``v_u + (v_c - v_u)`` is not always ``v_c``), so:
 
-- the demo plan is still checked digit for digit against b70044d with the doubled batch forced
+- the demo plan as sampled (``--refine 0``; b70044d had no refinement, today's default refines
+  30 iterations and is checked on its own: at least 30/40 valid) is still checked digit for digit
+  against b70044d with the doubled batch forced
   (``tasks._needs_null`` patched to the old rule): everything else is unchanged bit for bit;
 - today's skipped-branch plan is compared with that one: the valid mask and every counted number
   exactly, candidates within ``PLAN_ATOL`` (measured: max |diff| 3.6e-7, world units);
