@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# The recipe-lever runs of issue 11 (docs/training.md, "Recipe levers at equal CPU time"): each
+# lever is today's default recipe (configs/pointmass2d.yaml) with one override, trained on the
+# learning-curve instrument until 1,200 training CPU seconds (--cpu-budget), points every 240 CPU
+# seconds, 32 tasks per split x K = 40, one torch thread, constant learning rate after warm-up
+# (so every run is at the same point of its schedule whatever its step rate).
+#   benchmarks/levers.sh DATA OUT NAME...     e.g. benchmarks/levers.sh data/pointmass2d-levers runs/levers base walk
+# Runs the named levers one after another (start several invocations to use several cores);
+# RESUME=1 resumes each from its newest last.ckpt. Names: see the case below. Report:
+#   python benchmarks/lever_report.py OUT base walk ... [--png docs/figures/levers-recipe.png]
+set -euo pipefail
+DATA=$1; OUT=$2; shift 2
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+PY=${PY:-python}
+GRAD='[occupancy, sdf, sdf_dx, sdf_dy]'
+for NAME in "$@"; do
+  case $NAME in
+    base)      X=() ;;
+    hinge)     X=(--model.init_args.collision_weight 1.0) ;;
+    x1)        X=(--model.init_args.prediction x1) ;;
+    walk)      X=(--model.init_args.prior_correlation walk) ;;
+    walk-s1)   X=(--model.init_args.prior_correlation walk --model.init_args.seed 1) ;;
+    smooth)    X=(--model.init_args.prior_correlation smooth) ;;
+    grad)      X=(--model.init_args.space.init_args.map_channels "$GRAD") ;;
+    time)      X=(--model.init_args.time_sampling sampler) ;;
+    small)     X=(--model.init_args.base_width 16 --model.init_args.map_width 8
+                  --model.init_args.cond_dim 64 --model.init_args.activation silu) ;;
+    walk-grad) X=(--model.init_args.prior_correlation walk
+                  --model.init_args.space.init_args.map_channels "$GRAD") ;;
+    *) echo "bf: error: unknown lever $NAME" >&2; exit 2 ;;
+  esac
+  RES=${RESUME:+--resume}
+  $PY benchmarks/learning_curve.py --config configs/pointmass2d.yaml --out "$OUT/$NAME" \
+    --clock cpu --interval 240 --cpu-budget 1200 --tasks 32 --seed 0 $RES -- \
+    --data.path "$DATA" --trainer.max_steps 100000 --trainer.max_time 00:04:00:00 \
+    --model.init_args.lr_schedule constant --trainer.val_check_interval 1000 \
+    --data.val_train_tasks 4 --data.val_unseen_tasks 4 "${X[@]}"
+done
