@@ -29,6 +29,9 @@ cd "$(dirname "$0")/.."
 PY=${PY:-python}
 BF=${BF:-bf}
 CONFIG=${CONFIG:-configs/experiments/throughput-fast-r32.yaml}
+# recipe overrides on CONFIG: the lever that won the CPU screen (docs/training.md, "Recipe levers
+# at equal CPU time"): the pinned-random-walk bridge prior. Word-split on spaces.
+RECIPE=${RECIPE:---model.init_args.prior_correlation walk}
 TRAIN_S=${TRAIN_S:-420}             # training wall budget (seconds); the run must end under 480
 TASKS_PER_BATCH=${TASKS_PER_BATCH:-64}
 TRAJ_PER_TASK=${TRAJ_PER_TASK:-16}  # the medium tier has 20 experts per task
@@ -50,6 +53,8 @@ t_data=$(( $(date +%s) - t0 ))
 FIT_ARGS=(--trainer.accelerator gpu --trainer.devices 1 --data.path "$DATA"
           --data.tasks_per_batch "$TASKS_PER_BATCH" --data.trajectories_per_task "$TRAJ_PER_TASK"
           --data.num_workers 0)
+read -r -a RECIPE_ARGS <<< "$RECIPE"
+FIT_ARGS+=("${RECIPE_ARGS[@]}")
 
 calibrate() {  # $1 = steps; prints the wall seconds of a bf fit run of that many steps
     local s=$1 a b
