@@ -4,6 +4,7 @@
 # FlowMP-sized network (base_width 16, map_width 8, cond_dim 64, silu: 0.38 M parameters, about
 # 3x the default's samples per CPU second). Cosine schedule over 50,000 steps (about 2 CPU hours
 # at 0.14 CPU s per step on one thread); resumable, and meant to be resumed across sessions:
+#   bf fit --config configs/pointmass2d-long.yaml --data.path data/pointmass2d-small   # plain
 #   OMP_NUM_THREADS=1 python benchmarks/learning_curve.py --config configs/pointmass2d-long.yaml \
 #     --out runs/long --clock cpu --interval 600 --cpu-budget 7500 --tasks 32 --seed 0 [--resume]
 # (the same command with --resume continues from the newest runs/long/csv/version_*/checkpoints/

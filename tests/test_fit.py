@@ -92,7 +92,10 @@ def test_fast_dev_run_every_config(path, tmp_path):
     from bflightning.planners import load
 
     p = load(written[0])
-    assert p.space.map_channels == ("occupancy", "sdf")
+    # the map channels the config names (default occupancy and sdf) reach the exported planner
+    space = yaml.safe_load(path.read_text())["model"]["init_args"].get("space", {})
+    channels = space.get("init_args", {}).get("map_channels", ["occupancy", "sdf"])
+    assert p.space.map_channels == tuple(channels)
     # the frame is a data setting linked into the model, and it reaches the exported planner
     world = path in BASELINES
     assert p.space.canonicalize is (not world) and p.net.endpoint_cond is world
