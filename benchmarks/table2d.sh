@@ -7,6 +7,8 @@
 #   bash benchmarks/table2d.sh evaluate     # only the evaluations (needs the runs)
 #   bash benchmarks/table2d.sh sweep|sigma|bench   # the omega sweep, the sigma runs, the latency
 #   LANES=1 bash benchmarks/table2d.sh      # one training/evaluation at a time
+#   BUDGET=600 bash benchmarks/table2d.sh recipe   # issue 11 item 6: the recipe applied to
+#       BridgeFlow, FlowMP and MPD, two seeds each, BUDGET training CPU seconds per run
 #
 # Every step is resumable: a finished run (its planner.pt exists) is skipped, an interrupted run
 # resumes from its last.ckpt, a finished evaluation (its JSON exists) is skipped. Runs go to
@@ -162,6 +164,63 @@ sigma-1.0:configs/pointmass2d.yaml:--model.sigma 1.0"
         --tasks 50 --seed 1 --json --quiet --checkpoint "sigma-$s=$(ckpt sigma-$s)" > "$f.tmp" \
         && mv "$f.tmp" "$f"; }
   done
+fi
+
+if [ "$what" = recipe ]; then
+  # The winning recipe of docs/training.md ("Recipe levers at equal CPU time") applied to every
+  # method where it applies: the FlowMP-sized silu network and the signed distance's gradient
+  # channels for all three, the pinned-random-walk prior for BridgeFlow only (FlowMP's prior is a
+  # Gaussian, MPD's objective stays epsilon prediction). Equal budget = equal training CPU seconds
+  # (the learning-curve instrument's --cpu-budget), constant learning rate after warm-up (every
+  # method at the same point of its schedule whatever its step rate), seeds 0 and 1 (weights and
+  # training noise). Runs: runs/recipe/<method>-s<seed>; float16 exports next to them; rows in
+  # runs/table2d/recipe-<method>-s<seed>-<split>.json.
+  BUDGET=${BUDGET:-600}
+  SMALL="--model.init_args.base_width 16 --model.init_args.map_width 8 --model.init_args.cond_dim 64 --model.init_args.activation silu"
+  GRAD="--model.init_args.space.init_args.map_channels [occupancy,sdf,sdf_dx,sdf_dy]"
+  RUNS=""
+  for seed in 0 1; do
+    RUNS+="bridgeflow-s$seed|configs/pointmass2d.yaml|$seed|--model.init_args.prior_correlation walk
+flowmp-s$seed|configs/baselines/flowmp.yaml|$seed|
+mpd-s$seed|configs/baselines/mpd.yaml|$seed|
+"
+  done
+  recipe_train() {  # name config seed extra
+    local dir=runs/recipe/$1
+    if [ -f "$dir/$1.pt" ]; then echo "[recipe] $1: done"; return 0; fi
+    local res=()
+    ls "$dir"/csv/version_*/checkpoints/last.ckpt > /dev/null 2>&1 && res=(--resume)
+    echo "[recipe] $1: start $(date -u +%H:%M:%S) ${res[*]:-}"
+    "${PY:-.venv/bin/python}" benchmarks/learning_curve.py --config "$2" --out "$dir" --clock cpu \
+        --interval "$((BUDGET / 2))" --cpu-budget "$BUDGET" --tasks 16 --steps 5 --seed 0 "${res[@]}" -- \
+        --data.path "$DATA" --model.init_args.seed "$3" --trainer.max_steps 200000 \
+        --trainer.max_time 00:04:00:00 --model.init_args.lr_schedule constant \
+        --trainer.val_check_interval 100000 --data.val_train_tasks 4 --data.val_unseen_tasks 4 \
+        $SMALL $GRAD $4 > "logs/recipe-$1.log" 2>&1
+    local src
+    src=$(ls "$dir"/csv/version_*/planner.pt | tail -1)
+    local steps
+    steps=$("${PY:-.venv/bin/python}" -c "import torch,sys;print(torch.load(sys.argv[1],weights_only=True)['info'].get('global_step'))" "$src")
+    printf '{"method": "%s", "command": "BUDGET=%s bash benchmarks/table2d.sh recipe (learning_curve.py --config %s --cpu-budget %s, seed %s, overrides: %s %s %s)", "global_step": %s, "train_cpu_s": %s, "data": "%s", "script": "benchmarks/table2d.sh recipe"}' \
+        "$1" "$BUDGET" "$2" "$BUDGET" "$3" "$SMALL" "$GRAD" "$4" "$steps" "$BUDGET" "$DATA" > "$dir/info.json"
+    "${PY:-.venv/bin/python}" fixtures/checkpoints/export_checkpoint.py "$src" "$dir/$1.pt" --info "$dir/info.json"
+    echo "[recipe] $1: end $(date -u +%H:%M:%S)"
+  }
+  export -f recipe_train
+  export BUDGET SMALL GRAD
+  printf '%s' "$RUNS" | xargs -P "$LANES" -I{} bash -c \
+      'IFS="|" read -r n c s x <<< "$1"; recipe_train "$n" "$c" "$s" "$x"' _ {}
+  JOBS=""
+  for seed in 0 1; do
+    for split in train unseen; do
+      JOBS+="recipe-bridgeflow-s$seed|$split|2,5|--checkpoint bridgeflow=runs/recipe/bridgeflow-s$seed/bridgeflow-s$seed.pt
+recipe-flowmp-s$seed|$split|2,5|--checkpoint flowmp=runs/recipe/flowmp-s$seed/flowmp-s$seed.pt
+recipe-mpd-s$seed|$split|5,15|--checkpoint mpd=runs/recipe/mpd-s$seed/mpd-s$seed.pt
+"
+    done
+  done
+  printf '%s' "$JOBS" | xargs -P "$LANES" -I{} bash -c \
+      'IFS="|" read -r n s k a <<< "$1"; eval_one "$n" "$s" "$k" $a' _ {}
 fi
 
 if [ "$what" = all ] || [ "$what" = bench ]; then

@@ -5,11 +5,11 @@ from pathlib import Path
 
 import pytest
 import yaml
+from make_modules import TINY_2D as TINY
 
 from cli.commands.fit import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
 YAMLS = sorted((ROOT / "configs").rglob("*.yaml"))
 
 
@@ -26,8 +26,6 @@ def _runner(path: Path):
 
 LIGHTNING = [p for p in YAMLS if _is_lightning_config(p)]
 OWN = [p for p in LIGHTNING if p.parent.name == "configs" and p.name.startswith("pointmass2d")]
-needs_tiny = pytest.mark.skipif(not (TINY / "manifest.json").exists(),
-                                reason="tiny fixture missing")
 
 
 def test_the_three_configs_exist():
@@ -83,7 +81,6 @@ BASELINES = [ROOT / "configs" / "baselines" / f"{n}.yaml"
              for n in ("flowmp", "mpd", "bridgeflow-no-canon")]
 
 
-@needs_tiny
 @pytest.mark.parametrize("path", OWN + BASELINES, ids=lambda p: p.name)
 def test_fast_dev_run_every_config(path, tmp_path):
     run_cli(_dev_args(path, tmp_path))
@@ -126,7 +123,6 @@ def test_bad_value_is_one_line_error(capsys):
     assert err.startswith("bf: error:") and len(err.splitlines()) == 1
 
 
-@needs_tiny
 def test_fit_overwrites_config_and_resumes(tmp_path):
     import torch
 

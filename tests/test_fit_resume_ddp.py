@@ -14,11 +14,9 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from make_modules import TINY_2D as TINY
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
-needs_tiny = pytest.mark.skipif(not (TINY / "manifest.json").exists(),
-                                reason="tiny fixture missing")
 # ``python -m cli.main`` is ``bf``; Lightning's DDP launcher re-runs it for rank 1
 BF = [sys.executable, "-m", "cli.main"]
 
@@ -67,7 +65,6 @@ def _step(ckpt: Path) -> int:
         return -1
 
 
-@needs_tiny
 def test_kill_9_and_resume_gives_bit_identical_weights(tmp_path):
     cfg = _config(tmp_path, max_steps=14, every=2)
     run = lambda root, *extra: [*BF, "fit", "--config", str(cfg),  # noqa: E731
@@ -102,7 +99,6 @@ def test_kill_9_and_resume_gives_bit_identical_weights(tmp_path):
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
 
 
-@needs_tiny
 def test_ddp_two_cpu_ranks_train_validate_and_export(tmp_path):
     cfg = _config(tmp_path, max_steps=4, every=2)
     out = tmp_path / "ddp"

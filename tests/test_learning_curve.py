@@ -8,6 +8,7 @@ import pytest
 import torch
 from lightning.pytorch import Trainer
 from lightning.pytorch.callbacks import ModelCheckpoint
+from make_modules import TINY_2D as TINY
 from make_modules import build_planar
 
 from bflightning.evaluation import evaluate_planner, make_tasks
@@ -21,9 +22,6 @@ from bflightning.learning_curve import (
 from bflightning.training import FlowMatchingModule, PlannerDataModule
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
-pytestmark = pytest.mark.skipif(not (TINY / "manifest.json").exists(),
-                                reason="tiny fixture missing")
 
 B, M = 4, 4  # tasks x trajectories per training batch
 STEPS = (1, 2)  # Euler steps of the instrument (small for speed)

@@ -6,27 +6,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from make_modules import build_planar
+from make_modules import build_planar, tiny_planar_data
 
 from bflightning import planners
-from bflightning.training import FlowMatchingModule, PlannerDataModule, TaskBatchSampler
+from bflightning.training import FlowMatchingModule, TaskBatchSampler
 from bflightning.training.base import ema_update
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
 NET = dict(base_width=8, map_features=4, map_width=8, cond_dim=16)
-
-pytestmark = pytest.mark.skipif(not (TINY / "manifest.json").exists(),
-                                reason="tiny fixture missing")
 
 
 @pytest.fixture(scope="module")
 def dm():
-    d = PlannerDataModule(str(TINY), tasks_per_batch=4, trajectories_per_task=6,
-                          batches_per_epoch=2,
-                          val_train_tasks=2, val_unseen_tasks=2)
-    d.setup("fit")
-    return d
+    return tiny_planar_data(tasks_per_batch=4, trajectories_per_task=6, batches_per_epoch=2,
+                            val_train_tasks=2, val_unseen_tasks=2)
 
 
 @pytest.fixture(scope="module")

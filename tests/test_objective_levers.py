@@ -7,30 +7,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from make_modules import build_joint, build_planar
+from make_modules import build_joint, build_planar, tiny_planar_data
 
 import bfref.flow
 from bflightning import flow, planners
 from bflightning.planners import FlowSettings
-from bflightning.training import FlowMatchingModule, PlannerDataModule
+from bflightning.training import FlowMatchingModule
 from bflightning.training.flow import SAMPLER_TIMES, sample_flow_time
 from bflightning.training.spaces import Framed, PlanarSpace
 from bfref.scene import Scene2D
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
 NET = dict(base_width=8, map_features=4, map_width=8, cond_dim=16)
-
-needs_tiny = pytest.mark.skipif(not (TINY / "manifest.json").exists(),
-                                reason="tiny fixture missing")
 
 
 @pytest.fixture(scope="module")
 def dm():
-    d = PlannerDataModule(str(TINY), tasks_per_batch=4, trajectories_per_task=6,
-                          batches_per_epoch=2, val_train_tasks=2, val_unseen_tasks=2)
-    d.setup("fit")
-    return d
+    return tiny_planar_data(tasks_per_batch=4, trajectories_per_task=6, batches_per_epoch=2,
+                            val_train_tasks=2, val_unseen_tasks=2)
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +37,6 @@ def _gen(seed=0):
 
 
 # -- defaults ------------------------------------------------------------------------------------
-@needs_tiny
 def test_defaults_reproduce_todays_loss(batch):
     plain = build_planar(FlowMatchingModule, **NET)
     explicit = build_planar(FlowMatchingModule, prediction="velocity", time_sampling="uniform",
@@ -102,7 +95,6 @@ def test_joint_space_has_no_collision_loss():
 
 
 # -- every option trains -------------------------------------------------------------------------
-@needs_tiny
 @pytest.mark.parametrize("kw", [
     dict(prediction="x1"),
     dict(prediction="x1", pin_endpoints=True, x1_t_min=0.2),
@@ -126,7 +118,6 @@ def test_each_option_gives_a_finite_loss_with_gradients(batch, kw):
                                    out["flow_loss"] + kw["collision_weight"] * c)
 
 
-@needs_tiny
 def test_time_sampling_changes_only_t(batch):
     ref = build_planar(FlowMatchingModule, **NET).flow_batch(batch, _gen(2))
     ln = build_planar(FlowMatchingModule, time_sampling="logit_normal", **NET).flow_batch(
@@ -179,7 +170,6 @@ def test_velocity_from_x1_twin_and_floor():
                                atol=1e-12)
 
 
-@needs_tiny
 def test_x1_planner_round_trips_and_integrates_the_implied_velocity(tmp_path, dm):
     m = build_planar(FlowMatchingModule, prediction="x1", x1_t_min=0.1, ema_decay=0.0, **NET)
     planner = m.planner()

@@ -8,17 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from make_modules import build_planar
+from make_modules import build_planar, tiny_planar_data
 
 import bfref.prior
 from bflightning import planners
 from bflightning import prior as tprior
 from bflightning.planners import FlowSettings
 from bflightning.planners.flow import prior_from_noise
-from bflightning.training import FlowMatchingModule, PlannerDataModule
+from bflightning.training import FlowMatchingModule
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
 NET = dict(base_width=8, map_features=4, map_width=8, cond_dim=16)
 CORRELATED = ("walk", "smooth")
 SIZES = (2, 3, 8, 64, 129)
@@ -184,19 +183,12 @@ def test_prior_from_noise_uses_the_correlation():
         prior_from_noise("gaussian", s, g, eps, 0.5, "walk")
 
 
-needs_tiny = pytest.mark.skipif(not (TINY / "manifest.json").exists(),
-                                reason="tiny fixture missing")
-
-
 @pytest.fixture(scope="module")
 def dm():
-    d = PlannerDataModule(str(TINY), tasks_per_batch=3, trajectories_per_task=4,
-                          batches_per_epoch=1, val_train_tasks=2, val_unseen_tasks=2)
-    d.setup("fit")
-    return d
+    return tiny_planar_data(tasks_per_batch=3, trajectories_per_task=4, batches_per_epoch=1,
+                            val_train_tasks=2, val_unseen_tasks=2)
 
 
-@needs_tiny
 def test_module_with_a_walk_prior_trains_and_exports_it(dm, tmp_path):
     m = build_planar(FlowMatchingModule, prior_correlation="walk", ema_decay=0.0, **NET)
     batch = next(iter(dm.train_dataloader()))

@@ -6,7 +6,6 @@ each waypoint (:class:`bflightning.equivariance.TinyField`), in two tiers:
 - quarter turns with dyadic translations: canonical inputs and canonical outputs bit-identical.
 """
 
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -14,6 +13,7 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from make_modules import TINY_2D as TINY
 from make_modules import build_planar
 from tolerances import F32_EQUIVARIANCE, F64_EQUIVARIANCE
 
@@ -267,10 +267,6 @@ def test_quarter_turn_bit_exact_through_a_planner_net(dtype):
         assert torch.equal(a, b), (k, d)
 
 
-TINY = Path(__file__).resolve().parents[1] / "fixtures" / "data" / "pointmass2d-tiny"
-
-
-@pytest.mark.skipif(not (TINY / "manifest.json").exists(), reason="tiny fixture missing")
 def test_equivariance_callback_in_a_lightning_trainer(tmp_path):
     from lightning.pytorch import Trainer
 

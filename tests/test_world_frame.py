@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from make_modules import TINY_2D as TINY
 from make_modules import build_planar
 
 from bflightning import frames, planners
@@ -15,12 +16,7 @@ from bflightning.scene import canonical_map
 from bflightning.training import DiffusionModule, FlowMatchingModule, PlannerDataModule
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
 NET = dict(base_width=8, map_features=4, map_width=8, cond_dim=16)
-
-pytestmark = pytest.mark.skipif(
-    not (TINY / "manifest.json").exists(), reason="tiny fixture missing"
-)
 
 
 @pytest.fixture(scope="module")
