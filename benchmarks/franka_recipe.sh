@@ -8,18 +8,26 @@
 #
 #   bash benchmarks/franka_recipe.sh [DATA]      # default data/franka-small; resumable
 #   FIT_ARGS="--trainer.max_steps 3" ...          # extra bf fit arguments (a smoke run)
+#   VARIANT=default bash benchmarks/franka_recipe.sh   # the control: today's configs unchanged
 #
-# Runs: runs/franka-recipe/<method> (planner: csv/version_0/franka-planner.pt); rows:
-# runs/franka-recipe/eval-<method>.json (bf evaluate --json, K = 16, seed 0, train/unseen/seen).
+# Runs: runs/franka-<variant>/<method> (planner: csv/version_0/franka-planner.pt); rows:
+# runs/franka-<variant>/eval-<method>.json (bf evaluate --json, K = 16, seed 0, train/unseen/seen).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BF=${BF:-.venv/bin/bf}
 DATA=${1:-data/franka-small}
-OUT=runs/franka-recipe
+VARIANT=${VARIANT:-recipe}
+OUT=runs/franka-$VARIANT
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 mkdir -p "$OUT" logs
 SILU="--model.init_args.activation silu"
-RUNS="bridgeflow|configs/franka.yaml|2,10|--model.init_args.prior_correlation walk $SILU
+WALK="--model.init_args.prior_correlation walk"
+case $VARIANT in
+  recipe) ;;
+  default) SILU=""; WALK="" ;;
+  *) echo "bf: error: VARIANT must be recipe or default, got $VARIANT" >&2; exit 2 ;;
+esac
+RUNS="bridgeflow|configs/franka.yaml|2,10|$WALK $SILU
 flowmp|configs/baselines/franka-flowmp.yaml|2,10|$SILU
 mpd|configs/baselines/franka-mpd.yaml|10,15|$SILU"
 while IFS="|" read -r m cfg steps extra; do
@@ -31,7 +39,7 @@ while IFS="|" read -r m cfg steps extra; do
     # shellcheck disable=SC2086
     "$BF" fit --config "$cfg" --data.path "$DATA" --trainer.default_root_dir "$dir" \
         --trainer.logger.init_args.save_dir "$dir" --trainer.logger.init_args.version 0 \
-        "${res[@]}" $extra ${FIT_ARGS:-} > "logs/franka-recipe-$m.log" 2>&1
+        "${res[@]}" $extra ${FIT_ARGS:-} > "logs/franka-$VARIANT-$m.log" 2>&1
     echo "[train] $m: end $(date -u +%H:%M:%S)"
   fi
   f=$OUT/eval-$m.json
