@@ -174,7 +174,8 @@ if [ "$what" = recipe ]; then
   # (the learning-curve instrument's --cpu-budget), constant learning rate after warm-up (every
   # method at the same point of its schedule whatever its step rate), seeds 0 and 1 (weights and
   # training noise). Runs: runs/recipe/<method>-s<seed>; float16 exports next to them; rows in
-  # runs/table2d/recipe-<method>-s<seed>-<split>.json.
+  # runs/table2d/recipe/recipe-<method>-s<seed>-<split>.json
+  # (python benchmarks/table2d_report.py runs/table2d prints their table and the targets).
   BUDGET=${BUDGET:-600}
   SMALL="--model.init_args.base_width 16 --model.init_args.map_width 8 --model.init_args.cond_dim 64 --model.init_args.activation silu"
   GRAD="--model.init_args.space.init_args.map_channels [occupancy,sdf,sdf_dx,sdf_dy]"
@@ -219,6 +220,7 @@ recipe-mpd-s$seed|$split|5,15|--checkpoint mpd=runs/recipe/mpd-s$seed/mpd-s$seed
 "
     done
   done
+  OUT=$OUT/recipe; mkdir -p "$OUT"; export OUT
   printf '%s' "$JOBS" | xargs -P "$LANES" -I{} bash -c \
       'IFS="|" read -r n s k a <<< "$1"; eval_one "$n" "$s" "$k" $a' _ {}
 fi

@@ -7,6 +7,9 @@ table (each method's valid rate on the training tasks and on the same tasks move
 rigid motion), the ablations, the repair rows, the guidance sweep and the latency ratios; then
 each target with the measured figures and whether it was met. Nothing is computed
 here that the JSON does not hold, except differences and ratios of its numbers.
+
+``ROOT/recipe/`` (``bash benchmarks/table2d.sh recipe``: the recipe on every method, equal training
+CPU, two seeds) gets its own table, per seed, and issue 11's targets checked on each seed.
 """
 
 from __future__ import annotations
@@ -44,6 +47,58 @@ def load(root: Path) -> list[dict]:
     return rows
 
 
+def load_recipe(root: Path) -> list[dict]:
+    """The rows of ``recipe-<method>-s<seed>-<split>.json``, each with its ``seed``."""
+    rows = []
+    for f in sorted(root.glob("recipe-*.json")):
+        run = f.stem[len("recipe-"):].rsplit("-", 1)[0]
+        method, seed = run.rsplit("-s", 1)
+        for r in json.loads(f.read_text()):
+            rows.append({**r, "method": method, "seed": int(seed)})
+    return rows
+
+
+def recipe_report(rows) -> list[str]:
+    """The recipe table (one row per method, seed, split, steps) and issue 11's targets per seed."""
+    out = ["### The recipe on every method: equal training CPU, two seeds\n"]
+    order = {"bridgeflow": 0, "flowmp": 1, "mpd": 2}
+    rows = sorted(rows, key=lambda r: (r["split"] != "train", order.get(r["method"], 9),
+                                       r["method"], r["seed"], r["steps"]))
+    out.append(markdown_table([{**r, "method": f"{r['method']} s{r['seed']}"} for r in rows]))
+    out.append("\n### Targets of issue 11 on the recipe table (each seed; as measured)\n")
+
+    def get(method, seed, split, steps):
+        return next((r for r in rows if (r["method"], r["seed"], r["split"], r["steps"])
+                     == (method, seed, split, steps)), None)
+
+    goals = {"train": (60.0, 95.0), "unseen": (30.0, 85.0)}
+    for seed in sorted({r["seed"] for r in rows}):
+        for split, (vr_goal, sr_goal) in goals.items():
+            b2, b5 = get("bridgeflow", seed, split, 2), get("bridgeflow", seed, split, 5)
+            if b5 is None:
+                out.append(f"- seed {seed}, {split}: BridgeFlow rows missing")
+                continue
+            line = (f"- seed {seed}, {split}: BridgeFlow VR@5 {fmt(b5['valid_rate'])} >= "
+                    f"{vr_goal:g}: {'met' if b5['valid_rate'] >= vr_goal else 'missed'}; "
+                    f"SR@5 {fmt(b5['success_rate'], 0)} >= {sr_goal:g}: "
+                    f"{'met' if b5['success_rate'] >= sr_goal else 'missed'}")
+            if b2 is not None and b5["valid_rate"] > 0:
+                ratio = b2["valid_rate"] / b5["valid_rate"]
+                line += (f"; VR@2 / VR@5 = {ratio:.2f} >= 0.85: "
+                         f"{'met' if ratio >= 0.85 else 'missed'}")
+            for other, k in (("flowmp", 5), ("mpd", 15)):
+                o = get(other, seed, split, k)
+                if b2 is None or o is None:
+                    continue
+                apart = b2["valid_rate_ci"][0] > o["valid_rate_ci"][1]
+                line += (f"; VR@2 {fmt(b2['valid_rate'])} {list(map(fmt, b2['valid_rate_ci']))} "
+                         f"above {other}@{k} {fmt(o['valid_rate'])} "
+                         f"{list(map(fmt, o['valid_rate_ci']))} with intervals apart: "
+                         f"{'met' if apart else 'missed'}")
+            out.append(line.replace("'", ""))
+    return out
+
+
 def pick(rows, methods, splits, steps=None):
     order = {m: i for i, m in enumerate(methods)}
     sel = [
@@ -69,9 +124,13 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     root = Path(argv[0] if argv else "runs/table2d")
     rows = load(root)
-    if not rows:
+    recipe = load_recipe(root / "recipe")
+    if not rows and not recipe:
         print(f"no results under {root}: run bash benchmarks/table2d.sh first", file=sys.stderr)
         return 1
+    if not rows:
+        print("\n".join(recipe_report(recipe)))
+        return 0
     out = []
     out.append("### Main table: training scenes (`train`) and unseen scenes (`unseen`)\n")
     out.append(markdown_table(pick(rows, MAIN, ["train", "unseen"])))
@@ -173,6 +232,8 @@ def main(argv=None) -> int:
                 + ", ".join(f"{k}: {v:.3f}" for k, v in sorted(b.get("overhead_ratio", {}).items()))
                 + " (target <= 1.15)"
             )
+    if recipe:
+        out += ["", *recipe_report(recipe)]
     print("\n".join(out))
     return 0
 

@@ -59,3 +59,26 @@ def test_report_tables_and_verdicts(tmp_path, capsys):
 def test_report_without_results_is_one_line_error(tmp_path, capsys):
     assert _report().main([str(tmp_path)]) == 1
     assert "no results" in capsys.readouterr().err
+
+
+def test_recipe_table_and_targets_per_seed(tmp_path, capsys):
+    d = tmp_path / "recipe"
+    d.mkdir()
+    vrs = {("bridgeflow", 2): 55.0, ("bridgeflow", 5): 62.0, ("flowmp", 5): 20.0,
+           ("mpd", 15): 54.5}
+    for seed in (0, 1):
+        for (m, k), v in vrs.items():
+            f = d / f"recipe-{m}-s{seed}-train.json"
+            old = json.loads(f.read_text()) if f.exists() else []
+            f.write_text(json.dumps(old + [_row(m, k, "train", v - seed)]))
+    assert _report().main([str(tmp_path)]) == 0  # recipe rows only: no main table needed
+    out = capsys.readouterr().out
+    assert "| bridgeflow s1 | 5 | train | 50 [40, 60] | 61.00 [60.00, 62.00]" in out
+    # seed 0: 62 >= 60 met, SR 50 < 95 missed, 55 / 62 = 0.89 met; apart from FlowMP (54 > 21),
+    # not from MPD (54 < 55.5); seed 1: 61 met
+    assert ("- seed 0, train: BridgeFlow VR@5 62.00 >= 60: met; SR@5 50 >= 95: missed; "
+            "VR@2 / VR@5 = 0.89 >= 0.85: met") in out
+    assert "above flowmp@5 20.00 [19.00, 21.00] with intervals apart: met" in out
+    assert "above mpd@15 54.50 [53.50, 55.50] with intervals apart: missed" in out
+    assert "- seed 1, train: BridgeFlow VR@5 61.00 >= 60: met" in out
+    assert "seed 0, unseen: BridgeFlow rows missing" in out
