@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The GPU path of issue 11 (item 5), ready to fire: on a machine with one CUDA accelerator,
-# generate the medium tier, train the fastest recipe measured so far (throughput-fast-r32: the
-# 0.41 M-parameter network, bf16 autocast, 32 x 32 maps; docs/training.md "First lever runs") at
-# the largest batch and step count whose training finishes in under 8 minutes, with the learning
-# curve, and write the planner, the curve and the logs under $OUT.
+# generate the medium tier, train the best recipe measured on the CPU (configs/pointmass2d-long.yaml:
+# the pinned-random-walk prior, the sdf-gradient map channels, the 0.38 M silu network; the recipe
+# of the long run, docs/training.md "The long run") at the largest batch and step count whose
+# training finishes in under 8 minutes, with the learning curve, and write the planner, the curve
+# and the logs under $OUT.
 #
 #   OUT=/some/dir bash benchmarks/gpu_train.sh            # everything
 #   OUT=/some/dir TRAIN_S=300 TASKS_PER_BATCH=32 bash benchmarks/gpu_train.sh
@@ -28,10 +29,10 @@ cd "$(dirname "$0")/.."
 : "${OUT:?set OUT to the output folder}"
 PY=${PY:-python}
 BF=${BF:-bf}
-CONFIG=${CONFIG:-configs/experiments/throughput-fast-r32.yaml}
-# recipe overrides on CONFIG: the lever that won the CPU screen (docs/training.md, "Recipe levers
-# at equal CPU time"): the pinned-random-walk bridge prior. Word-split on spaces.
-RECIPE=${RECIPE:---model.init_args.prior_correlation walk}
+CONFIG=${CONFIG:-configs/pointmass2d-long.yaml}
+# extra overrides on CONFIG (word-split on spaces); the long config already holds the recipe, e.g.
+# CONFIG=configs/experiments/throughput-fast-r32.yaml RECIPE="--model.init_args.prior_correlation walk"
+RECIPE=${RECIPE:-}
 TRAIN_S=${TRAIN_S:-420}             # training wall budget (seconds); the run must end under 480
 TASKS_PER_BATCH=${TASKS_PER_BATCH:-64}
 TRAJ_PER_TASK=${TRAJ_PER_TASK:-16}  # the medium tier has 20 experts per task
