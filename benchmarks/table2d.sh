@@ -7,8 +7,9 @@
 #   bash benchmarks/table2d.sh evaluate     # only the evaluations (needs the runs)
 #   bash benchmarks/table2d.sh sweep|sigma|bench   # the omega sweep, the sigma runs, the latency
 #   LANES=1 bash benchmarks/table2d.sh      # one training/evaluation at a time
-#   BUDGET=600 bash benchmarks/table2d.sh recipe   # issue 11 item 6: the recipe applied to
+#   BUDGET=360 bash benchmarks/table2d.sh recipe   # issue 11 item 6: the recipe applied to
 #       BridgeFlow, FlowMP and MPD, two seeds each, BUDGET training CPU seconds per run
+#       (RECIPE_SEEDS="1" for one seed: two invocations with different seeds may run side by side)
 #
 # Every step is resumable: a finished run (its planner.pt exists) is skipped, an interrupted run
 # resumes from its last.ckpt, a finished evaluation (its JSON exists) is skipped. Runs go to
@@ -176,11 +177,11 @@ if [ "$what" = recipe ]; then
   # training noise). Runs: runs/recipe/<method>-s<seed>; float16 exports next to them; rows in
   # runs/table2d/recipe/recipe-<method>-s<seed>-<split>.json
   # (python benchmarks/table2d_report.py runs/table2d prints their table and the targets).
-  BUDGET=${BUDGET:-600}
+  BUDGET=${BUDGET:-360}
   SMALL="--model.init_args.base_width 16 --model.init_args.map_width 8 --model.init_args.cond_dim 64 --model.init_args.activation silu"
   GRAD="--model.init_args.space.init_args.map_channels [occupancy,sdf,sdf_dx,sdf_dy]"
   RUNS=""
-  for seed in 0 1; do
+  for seed in ${RECIPE_SEEDS:-0 1}; do
     RUNS+="bridgeflow-s$seed|configs/pointmass2d.yaml|$seed|--model.init_args.prior_correlation walk
 flowmp-s$seed|configs/baselines/flowmp.yaml|$seed|
 mpd-s$seed|configs/baselines/mpd.yaml|$seed|
@@ -193,7 +194,7 @@ mpd-s$seed|configs/baselines/mpd.yaml|$seed|
     ls "$dir"/csv/version_*/checkpoints/last.ckpt > /dev/null 2>&1 && res=(--resume)
     echo "[recipe] $1: start $(date -u +%H:%M:%S) ${res[*]:-}"
     "${PY:-.venv/bin/python}" benchmarks/learning_curve.py --config "$2" --out "$dir" --clock cpu \
-        --interval "$((BUDGET / 2))" --cpu-budget "$BUDGET" --tasks 16 --steps 5 --seed 0 "${res[@]}" -- \
+        --interval "$BUDGET" --cpu-budget "$BUDGET" --tasks 16 --steps 5 --seed 0 "${res[@]}" -- \
         --data.path "$DATA" --model.init_args.seed "$3" --trainer.max_steps 200000 \
         --trainer.max_time 00:04:00:00 --model.init_args.lr_schedule constant \
         --trainer.val_check_interval 100000 --data.val_train_tasks 4 --data.val_unseen_tasks 4 \
@@ -212,11 +213,11 @@ mpd-s$seed|configs/baselines/mpd.yaml|$seed|
   printf '%s' "$RUNS" | xargs -P "$LANES" -I{} bash -c \
       'IFS="|" read -r n c s x <<< "$1"; recipe_train "$n" "$c" "$s" "$x"' _ {}
   JOBS=""
-  for seed in 0 1; do
+  for seed in ${RECIPE_SEEDS:-0 1}; do
     for split in train unseen; do
       JOBS+="recipe-bridgeflow-s$seed|$split|2,5|--checkpoint bridgeflow=runs/recipe/bridgeflow-s$seed/bridgeflow-s$seed.pt
 recipe-flowmp-s$seed|$split|2,5|--checkpoint flowmp=runs/recipe/flowmp-s$seed/flowmp-s$seed.pt
-recipe-mpd-s$seed|$split|5,15|--checkpoint mpd=runs/recipe/mpd-s$seed/mpd-s$seed.pt
+recipe-mpd-s$seed|$split|15|--checkpoint mpd=runs/recipe/mpd-s$seed/mpd-s$seed.pt
 "
     done
   done
