@@ -164,7 +164,10 @@ class PlannerModule(LightningModule):
             key = f"rank{int(self.global_rank)}"
             if self.trainer is not None and self.trainer.world_size > 1:
                 states = self.all_gather(state.to(self.device))  # (world, n) uint8
-                checkpoint["training_generator"] = {f"rank{r}": s.cpu()
+                # clone: a row of the gathered tensor is a view at an offset into one storage,
+                # and torch.Generator.set_state does not honour a view's offset (rank 1's state
+                # came back "Invalid mt19937 state" on resume)
+                checkpoint["training_generator"] = {f"rank{r}": s.cpu().clone()
                                                     for r, s in enumerate(states)}
             else:
                 checkpoint["training_generator"] = {key: state.cpu()}
@@ -174,7 +177,9 @@ class PlannerModule(LightningModule):
         rank = int(getattr(self.trainer, "global_rank", 0)) if self._trainer else 0
         state = states.get(f"rank{rank}")
         if state is not None:
-            self._generator, self._generator_state = None, state.to(torch.uint8).cpu()
+            # clone: checkpoints written before the clone above hold each rank's state as a view
+            # into the gathered tensor (see on_save_checkpoint); a standalone copy restores it
+            self._generator, self._generator_state = None, state.to(torch.uint8).cpu().clone()
 
     # -- training -----------------------------------------------------------------------------
     def loss(self, batch, generator: torch.Generator | None = None) -> dict:
