@@ -114,8 +114,42 @@ def test_ddp_two_cpu_ranks_train_validate_and_export(tmp_path):
     assert ckpt["global_step"] == 4
     gens = ckpt["training_generator"]
     assert set(gens) == {"rank0", "rank1"} and not torch.equal(gens["rank0"], gens["rank1"])
+    for state in gens.values():  # each rank's own tensor, which a generator takes back
+        assert state.storage_offset() == 0 and state.untyped_storage().nbytes() == state.numel()
+        torch.Generator().set_state(state)
     metrics = (out / "lightning_logs" / "version_0" / "metrics.csv").read_text()
     assert "val/valid_rate" in metrics and "val/unseen/valid_rate" in metrics
+
+    # and the DDP run resumes: both ranks restore their generators and train on to step 6
+    r = subprocess.run([*BF, "fit", "--config", str(cfg), "--trainer.default_root_dir", str(out),
+                        "--trainer.strategy", "ddp", "--trainer.devices", "2",
+                        "--trainer.accelerator", "cpu", "--trainer.max_steps", "6",
+                        "--resume", str(out)],
+                       env=_env(), capture_output=True, text=True, timeout=400)
+    assert r.returncode == 0, r.stderr[-2000:]
+    newest = max(out.rglob("last.ckpt"), key=lambda p: p.stat().st_mtime)  # the resumed run's
+    resumed = torch.load(newest, weights_only=True)
+    assert resumed["global_step"] == 6
+    assert not any(torch.equal(resumed["training_generator"][k], gens[k]) for k in gens)
+
+
+def test_a_generator_state_saved_as_an_offset_view_is_restored():
+    """Checkpoints of 282cf0e's parent and earlier hold rank 1's generator state as a row of the
+    gathered (world, n) tensor: a view at an offset, which Generator.set_state misreads. Loading
+    copies it, and the module then draws what that rank's generator would have drawn."""
+    from make_modules import build_planar
+
+    from bflightning.training import FlowMatchingModule
+
+    g0, g1 = torch.Generator().manual_seed(0), torch.Generator().manual_seed(1_000_003)
+    torch.rand(7, generator=g1)  # a rank that has drawn already
+    gathered = torch.stack([g0.get_state(), g1.get_state()])
+    view = gathered[1]
+    assert view.storage_offset() > 0
+    module = build_planar(FlowMatchingModule, base_width=8, map_features=4, map_width=8,
+                          cond_dim=16)
+    module.on_load_checkpoint({"training_generator": {"rank0": view}})  # no trainer: rank 0
+    assert torch.equal(torch.rand(5, generator=module.generator), torch.rand(5, generator=g1))
 
 
 @pytest.mark.parametrize("extra, needle", [
