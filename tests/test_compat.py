@@ -88,9 +88,13 @@ DEMO_TASK = ["--scene", str(ROOT / "fixtures" / "scenes" / "demo.json"), "--star
              "--goal", "0.85,0.8"]
 
 
+#: b70044d's default planner (bf plan's default until issue 11 shipped pointmass2d-long.pt)
+B70044D_PLANNER = ["--checkpoint", str(CKPT / "pointmass2d-small.pt")]
+
+
 def _plan_demo(out, capsys):
     # b70044d had no refinement: its plan is today's raw samples (--refine 0)
-    main(["plan", *DEMO_TASK, "--out", str(out), "--json", "--refine", "0"])
+    main(["plan", *DEMO_TASK, *B70044D_PLANNER, "--out", str(out), "--json", "--refine", "0"])
     got = _clean(_json_out(capsys))
     assert got.pop("method") == "bridgeflow"
     got.pop("planner")
@@ -117,10 +121,10 @@ def test_bf_plan_demo_is_digit_for_digit(tmp_path, capsys, monkeypatch):
     assert got1 == got
 
 
-def test_bf_plan_demo_default_is_refined_and_mostly_valid(tmp_path, capsys):
-    """The README's demo as a user runs it (refined by default): at least 30/40 valid (issue 11's
-    target; measured 38/40), the sampled candidates kept alongside, endpoints exactly the task's."""
-    main(["plan", *DEMO_TASK, "--out", str(tmp_path), "--json"])
+def test_bf_plan_demo_refined_by_default_and_mostly_valid(tmp_path, capsys):
+    """b70044d's planner on the README's demo, refined as bf plan does by default: at least 30/40
+    valid (measured 38/40), the sampled candidates kept alongside, endpoints exactly the task's."""
+    main(["plan", *DEMO_TASK, *B70044D_PLANNER, "--out", str(tmp_path), "--json"])
     got = _json_out(capsys)
     assert got["method"] == "bridgeflow+refine" and got["refine"] == 30
     assert got["candidates"] == 40 and got["n_valid"] >= 30

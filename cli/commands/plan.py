@@ -49,9 +49,11 @@ def _number(x, fmt: str, what: str) -> str:
 #: bfref.refine.DEFAULT_ITERATIONS also uses; written here so ``bf --help`` imports no SciPy)
 DEFAULT_REFINE = 30
 
-#: The small trained planner shipped with the project (used when --checkpoint is not given).
+#: The trained planner shipped with the project, used when --checkpoint is not given: the long run
+#: of configs/pointmass2d-long.yaml (docs/training.md, "The long run"). The earlier default,
+#: fixtures/checkpoints/pointmass2d-small.pt, stays as the compatibility tests' fixture.
 SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkpoints"
-                      / "pointmass2d-small.pt")
+                      / "pointmass2d-long.pt")
 
 
 def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, guidance=False):
