@@ -98,7 +98,7 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
 @click.option("--goal", required=True, type=POINT, help="Goal x,y (world frame).")
 @click.option("--checkpoint", "checkpoint", default=None, type=click.Path(dir_okay=False),
               help="Trained planner (.pt from bf fit, or a Lightning .ckpt). Default: the shipped "
-                   "fixtures/checkpoints/pointmass2d-small.pt when it exists, else the "
+                   "fixtures/checkpoints/pointmass2d-long.pt when it exists, else the "
                    "reference planner.")
 @click.option("--reference", is_flag=True,
               help="Use the reference planner (bfref's fixed analytic field, no network).")
