@@ -190,5 +190,8 @@ def test_bf_check_equivariance_matches(key, args, capsys):
     got_old = [c for c in got["checks"] if c["name"] in old_names]
     assert [(c["name"], c["dtype"], c["tolerance"]) for c in got_old] == [
         (c["name"], c["dtype"], c["tolerance"]) for c in want["checks"]]
-    np.testing.assert_allclose([c["max_error"] for c in got_old],
-                               [c["max_error"] for c in want["checks"]], rtol=1e-6, atol=1e-15)
+    # the errors are float rounding (1e-15 in float64, 1e-5 in float32): their digits follow the
+    # CPU's vector width and the BLAS build, not the code, so they are held to b70044d's order of
+    # magnitude (a regression that breaks equivariance shows as orders more, and as passed False)
+    for c, w in zip(got_old, want["checks"], strict=True):
+        assert c["max_error"] <= max(10 * w["max_error"], 1e-13), (c["name"], c["max_error"], w)

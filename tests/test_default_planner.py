@@ -15,7 +15,7 @@ DEMO_TASK = ["--scene", str(ROOT / "fixtures" / "scenes" / "demo.json"), "--star
              "--goal", "0.85,0.8"]
 #: measured on this file, 2026-12-20: RAW_VALID of 40 demo candidates valid as sampled (5 Euler
 #: steps, the planner's default), REFINED_VALID after bf plan's default refinement
-RAW_VALID, REFINED_VALID = None, None
+RAW_VALID, REFINED_VALID = 23, 38
 
 
 def test_default_planner_is_the_long_run():
@@ -36,7 +36,9 @@ def test_readme_demo_with_the_default_planner(tmp_path, capsys):
     assert got["planner"] == f"checkpoint {SHIPPED_CHECKPOINT}"
     assert got["method"] == "bridgeflow+refine" and got["candidates"] == 40
     assert got["n_valid"] >= 30  # issue 11's target for the demo
-    assert got["before_refine"]["n_valid"] >= RAW_VALID - 2  # float32 rounding may flip a border case
+    assert got["n_valid"] >= REFINED_VALID - 2
+    # float32 rounding may flip a border case
+    assert got["before_refine"]["n_valid"] >= RAW_VALID - 2
     with np.load(tmp_path / "candidates.npz", allow_pickle=False) as z:
         x, start, goal = z["trajectories"], z["start"], z["goal"]
     np.testing.assert_allclose(x[:, 0], np.broadcast_to(start, (40, 2)), rtol=0, atol=1e-12)
