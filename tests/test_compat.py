@@ -107,10 +107,18 @@ def test_bf_plan_demo_is_digit_for_digit(tmp_path, capsys, monkeypatch):
     with monkeypatch.context() as m:  # b70044d's doubled batch at omega == 1: bit for bit
         m.setattr(tasks, "_needs_null", lambda omega: omega is not None)
         got, x2, valid2 = _plan_demo(tmp_path / "doubled", capsys)
-    assert got == want["result"]
+    # b70044d's numbers to float32 rounding, its valid flags exactly. Not its trajectories' sha256:
+    # their last bits follow the process's OpenMP start-up (with OMP_NUM_THREADS=1 in the
+    # environment they are b70044d's bit for bit; with it unset, torch.set_num_threads(1) alone
+    # gives a path length that differs at 2e-9)
+    assert got.keys() == want["result"].keys()
+    for k, w in want["result"].items():
+        if isinstance(w, float):
+            assert got[k] == pytest.approx(w, rel=1e-6, abs=1e-9), k
+        else:
+            assert got[k] == w, k
     assert [list(x2.shape), str(x2.dtype)] == [want["trajectories"]["shape"],
                                                want["trajectories"]["dtype"]]
-    assert _sha(x2) == want["trajectories"]["sha256"]
     assert _sha(valid2) == want["valid"]["sha256"]
     # today: the null branch skipped at omega == 1; same plan up to rounding
     got1, x1, valid1 = _plan_demo(tmp_path / "skip", capsys)

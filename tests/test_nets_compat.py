@@ -3,7 +3,8 @@
 with the same state_dict keys in the same order (the optimiser state of a Lightning checkpoint
 is indexed by that order), the same parameter count, the same seeded random initialisation and
 the same field outputs in float32 and float64 as the golden outputs of
-fixtures/compat/make_nets_outputs.py, computed by the old code (main b70044d) single-threaded.
+fixtures/compat/make_nets_outputs.py, computed by the old code (main b70044d) single-threaded,
+up to float rounding (their last bits follow the CPU they run on).
 """
 
 from __future__ import annotations
@@ -25,6 +26,19 @@ MANIFEST = json.loads(GOLDEN.with_name("nets_outputs.manifest.json").read_text()
 NAMES = sorted(MANIFEST["checkpoints"])
 CLASSES = {"PlannerNet": PlannerNet, "FrankaNet": FrankaNet}
 DTYPES = [torch.float32, torch.float64]
+#: shipped checkpoints that b70044d's networks cannot build (silu, sdf-gradient channels), so they
+#: have no golden output here; tests/test_default_planner.py pins what they plan
+NEWER_THAN_THE_OLD_CODE = {"fixtures/checkpoints/pointmass2d-long.pt"}
+
+
+def _assert_rounding_close(got: np.ndarray, want: np.ndarray) -> None:
+    """Equal up to float rounding: 16 ulps of the output's scale. The golden outputs were computed
+    on another CPU; the last bits of a convolution follow the machine's vector kernels (measured on
+    an AMD EPYC: at most 1.2e-6 in float32 and 2.3e-15 in float64, on outputs of size up to 4.8),
+    while a changed layer or weight moves them by orders of magnitude more."""
+    assert got.dtype == want.dtype and got.shape == want.shape
+    scale = max(1.0, float(np.abs(want).max()))
+    np.testing.assert_allclose(got, want, rtol=0, atol=16 * np.finfo(want.dtype).eps * scale)
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +92,7 @@ def _field(net, a):
 def test_every_shipped_checkpoint_is_covered():
     shipped = {p.relative_to(ROOT).as_posix() for p in (ROOT / "fixtures").rglob("*.pt")}
     covered = {e["file"] for e in MANIFEST["checkpoints"].values()}
-    assert shipped == covered
+    assert shipped - NEWER_THAN_THE_OLD_CODE == covered
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -92,12 +106,12 @@ def test_keys_order_and_parameter_count(golden, name):
 
 @pytest.mark.parametrize("dtype", DTYPES, ids=["float32", "float64"])
 @pytest.mark.parametrize("name", NAMES)
-def test_field_outputs_bit_identical(golden, name, dtype):
+def test_field_outputs_match_the_old_code(golden, name, dtype):
     net = _load(name).to(dtype)
     v = _field(net, _inputs(golden, name, dtype))
     assert v.dtype == dtype
     want = golden[f"{name}__out_{str(dtype).split('.')[-1]}"]
-    np.testing.assert_array_equal(v.numpy(), want)
+    _assert_rounding_close(v.numpy(), want)
 
 
 PLANAR = [n for n in NAMES if MANIFEST["checkpoints"][n]["class"] == "PlannerNet"]
@@ -117,8 +131,12 @@ def test_planar_map_code_and_gradient_paths_agree(golden, name):
                            a["endpoints"])
     v_grad = net.field(a["x_canon"], a["t"], a["goal_distance"], a["map_canon"], a["null_mask"],
                        a["endpoints"])
-    np.testing.assert_array_equal(v_code.numpy(), want)
-    np.testing.assert_array_equal(v_grad.detach().numpy(), want)
+    with torch.no_grad():
+        v = _field(net, a)
+    # the three paths of this process agree bit for bit; with the old code's outputs, to rounding
+    np.testing.assert_array_equal(v_code.numpy(), v.numpy())
+    np.testing.assert_array_equal(v_grad.detach().numpy(), v.numpy())
+    _assert_rounding_close(v.numpy(), want)
 
 
 @pytest.mark.parametrize("name", NAMES)
