@@ -110,7 +110,7 @@ def test_bf_plan_demo_is_digit_for_digit(tmp_path, capsys, monkeypatch):
     # b70044d's numbers to float32 rounding, its valid flags exactly. Not its trajectories' sha256:
     # their last bits follow the process's OpenMP start-up (with OMP_NUM_THREADS=1 in the
     # environment they are b70044d's bit for bit; with it unset, torch.set_num_threads(1) alone
-    # gives a path length that differs at 2e-9)
+    # gives a path length that differs by 5e-9)
     assert got.keys() == want["result"].keys()
     for k, w in want["result"].items():
         if isinstance(w, float):

@@ -125,13 +125,11 @@ def test_shipped_checkpoint_is_small_self_describing_and_plans(tmp_path, capsys)
     manifest = json.loads(SHIPPED_CHECKPOINT.with_suffix(".manifest.json").read_text())
     assert manifest["sha256"] == hashlib.sha256(data).hexdigest()
     raw = torch.load(SHIPPED_CHECKPOINT, weights_only=True)
-    # the manifest repeats what the file says of itself (format 2: net, space, settings, info)
-    described = [k for k in ("net", "planner", "space", "settings", "info") if k in raw]
-    assert "net" in described and ("planner" in described or "settings" in described)
-    assert all(raw[k] == manifest[k] for k in described)
+    # the manifest repeats what the file (format 2) says of itself
+    assert all(raw[k] == manifest[k] for k in ("net", "space", "settings", "info"))
     planner = load(SHIPPED_CHECKPOINT)  # no config file needed
     assert planner.net_kwargs == manifest["net"] and planner.name == "bridgeflow"
-    assert planner.settings.sigma == manifest.get("settings", manifest.get("planner"))["sigma"]
+    assert planner.settings.sigma == manifest["settings"]["sigma"]
     _plan([], tmp_path)  # bf plan uses it by default
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["planner"] == f"checkpoint {SHIPPED_CHECKPOINT}"
