@@ -11,10 +11,10 @@ import dataclasses
 import numpy as np
 import torch
 
-from bfref._validate import check_n, check_same_shape, check_sigma, check_steps
+from bfref._validate import check_n, check_same_shape, check_sigma, check_steps, check_time_power
 
 __all__ = ["as_float_tensor", "replace_fields", "check_n", "check_sigma", "check_steps",
-           "check_same_shape"]
+           "check_same_shape", "check_time_power"]
 
 
 def as_float_tensor(

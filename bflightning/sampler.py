@@ -14,14 +14,40 @@ import numpy as np
 import torch
 
 from bflightning import canon, cfg, frames, prior
-from bflightning._validate import as_float_tensor, check_sigma, check_steps
+from bflightning._validate import as_float_tensor, check_sigma, check_steps, check_time_power
 from bflightning.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D, canonical_map
 
-__all__ = ["euler", "plan", "bfref_field_from_torch", "canonical_maps"]
+__all__ = ["euler", "euler_grid", "euler_times", "plan", "bfref_field_from_torch", "canonical_maps"]
 
 
-def euler(field: Callable, x0, steps, *, return_path: bool = False):
-    """Integrate ``dx/dt = field(x, t)`` from 0 to 1 in ``steps`` uniform Euler steps, Eq. (7).
+def euler_times(steps, time_power=1.0):
+    """The Euler steps' times ``t_k = (k / steps) ** time_power``, ``(steps + 1,)`` float64
+    tensor; twin of :func:`bfref.sampler.euler_times` (1 is Eq. (7)'s uniform grid)."""
+    steps = check_steps(steps)
+    p = check_time_power(time_power)
+    return torch.tensor([(k / steps) ** p for k in range(steps + 1)], dtype=torch.float64)
+
+
+def euler_grid(steps, time_power=1.0) -> tuple[list[float], list[float]]:
+    """The start time and length of each Euler step, as Python floats: ``(t_k, t_{k+1} - t_k)``
+    for ``k = 0..steps-1`` on the grid of :func:`euler_times`. At ``time_power = 1`` they are
+    ``k / steps`` and ``1 / steps`` exactly, as Eq. (7) writes them.
+
+    Examples
+    --------
+    >>> euler_grid(4)
+    ([0.0, 0.25, 0.5, 0.75], [0.25, 0.25, 0.25, 0.25])
+    """
+    steps = check_steps(steps)
+    if check_time_power(time_power) == 1.0:
+        return [k / steps for k in range(steps)], [1.0 / steps] * steps
+    t = euler_times(steps, time_power).tolist()
+    return t[:-1], [b - a for a, b in zip(t[:-1], t[1:])]
+
+
+def euler(field: Callable, x0, steps, *, time_power: float = 1.0, return_path: bool = False):
+    """Integrate ``dx/dt = field(x, t)`` from 0 to 1 in ``steps`` Euler steps, Eq. (7), on the
+    grid of :func:`euler_times` (uniform at the default ``time_power = 1``).
 
     Mirrors bfref.sampler.euler; the state keeps the dtype/device of ``x0`` and the field's output
     is cast to it.
@@ -31,6 +57,7 @@ def euler(field: Callable, x0, steps, *, return_path: bool = False):
     field : callable ``(x, t) -> v``, ``t`` a Python float
     x0 : (..., N, d) tensor
     steps : int >= 1
+    time_power : float > 0, default 1.0
     return_path : bool, default False; return every state ``(steps + 1, ...)``
 
     Returns
@@ -39,13 +66,13 @@ def euler(field: Callable, x0, steps, *, return_path: bool = False):
     """
     steps = check_steps(steps)
     x = as_float_tensor(x0, "x0")
-    dt = 1.0 / steps
+    ts, dts = euler_grid(steps, time_power)
     path = [x]
     for k in range(steps):
-        v = torch.as_tensor(field(x, k / steps)).to(dtype=x.dtype, device=x.device)
+        v = torch.as_tensor(field(x, ts[k])).to(dtype=x.dtype, device=x.device)
         if v.shape != x.shape:
             raise ValueError(f"field returned shape {tuple(v.shape)}, expected {tuple(x.shape)}")
-        x = x + dt * v
+        x = x + dts[k] * v
         path.append(x)
     return torch.stack(path) if return_path else x
 
@@ -110,6 +137,7 @@ def _plan_canonical(
     dtype,
     prior_name,
     canonicalize=True,
+    time_power=1.0,
 ):
     """Steps 1-3 of :func:`plan`: returns ``(x_frame, frame_start, frame_goal)`` as float64
     tensors (the frame's reference segment is the task itself when ``canonicalize``)."""
@@ -181,7 +209,8 @@ def _plan_canonical(
         x0_canon[..., 0, :] = s_in[:, None, :]
         x0_canon[..., -1, :] = g_in[:, None, :]
     with torch.no_grad():
-        return euler(canonical_field, x0_canon, steps, return_path=return_path), fs, fg
+        return euler(canonical_field, x0_canon, steps, time_power=time_power,
+                     return_path=return_path), fs, fg
 
 
 def plan(
@@ -201,6 +230,7 @@ def plan(
     return_path: bool = False,
     frame: str = "world",
     prior: str = "bridge",
+    time_power: float = 1.0,
     dtype: torch.dtype = torch.float32,
     canonicalize: bool = True,
 ):
@@ -240,6 +270,8 @@ def plan(
         decanonicalization (bit-identical for a quarter-turned task)
     prior : {"bridge", "gaussian"}, default "bridge"; "gaussian": ``x0 = eps`` with its end
         waypoints in-painted to the canonical start and goal (plain flow matching)
+    time_power : float > 0, default 1.0; the Euler grid ``t_k = (k / steps) ** time_power``
+        (:func:`euler_times`; 1 is Eq. (7)'s uniform grid)
     dtype : torch dtype fed to the field (default float32); its output is cast back to float64
     canonicalize : bool, default True. False (torch only; the non-canonicalized baselines) plans
         in the fixed world frame of :mod:`bflightning.frames` instead of each task's canonical
@@ -273,6 +305,7 @@ def plan(
         dtype=dtype,
         prior_name=prior,
         canonicalize=bool(canonicalize),
+        time_power=time_power,
     )
     if frame == "canon":
         return x_canon

@@ -75,6 +75,16 @@ def check_steps(steps) -> int:
     return check_int(steps, "steps", minimum=1)
 
 
+def check_time_power(time_power) -> float:
+    """``time_power`` as a float, or a one-line ValueError unless it is finite and > 0."""
+    if isinstance(time_power, bool) or not isinstance(time_power, (int, float, np.floating)):
+        raise ValueError(f"time_power must be a number, got {time_power!r}")
+    time_power = float(time_power)
+    if not np.isfinite(time_power) or time_power <= 0.0:
+        raise ValueError(f"time_power must be finite and > 0, got {time_power}")
+    return time_power
+
+
 def check_same_shape(a: np.ndarray, b: np.ndarray, name_a: str, name_b: str) -> None:
     if a.shape != b.shape:
         raise ValueError(

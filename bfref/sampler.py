@@ -8,22 +8,51 @@ from collections.abc import Callable
 import numpy as np
 
 from bfref import canon, cfg
-from bfref._validate import as_float_array, check_sigma, check_steps
+from bfref._validate import as_float_array, check_sigma, check_steps, check_time_power
 from bfref.prior import bridge_from_noise
 from bfref.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D
 
-__all__ = ["euler", "plan"]
+__all__ = ["euler", "euler_grid", "euler_times", "plan"]
 
 
-def euler(field: Callable, x0, steps, *, return_path: bool = False):
-    """Integrate ``dx/dt = field(x, t)`` from ``t = 0`` to ``1`` in ``steps`` uniform Euler steps,
-    Eq. (7): ``x_{k+1} = x_k + (1/steps) field(x_k, k/steps)``.
+def euler_times(steps, time_power=1.0):
+    """The times of the Euler steps, ``t_k = (k / steps) ** time_power`` for ``k = 0..steps``.
+
+    ``time_power = 1`` is Eq. (7)'s uniform grid. A power below 1 makes the first steps longer and
+    the last ones shorter (with 2 steps the middle time is ``0.5 ** time_power``: 0.707 at 0.5).
+
+    Parameters
+    ----------
+    steps : int >= 1
+    time_power : float > 0, default 1.0
+
+    Returns
+    -------
+    t : (steps + 1,) float64 array, ``t[0] = 0``, ``t[-1] = 1``, increasing
+
+    Examples
+    --------
+    >>> euler_times(2)
+    array([0. , 0.5, 1. ])
+    >>> euler_times(2, 0.5).round(4)
+    array([0.    , 0.7071, 1.    ])
+    """
+    steps = check_steps(steps)
+    time_power = check_time_power(time_power)
+    return np.array([(k / steps) ** time_power for k in range(steps + 1)], dtype=np.float64)
+
+
+def euler(field: Callable, x0, steps, *, time_power: float = 1.0, return_path: bool = False):
+    """Integrate ``dx/dt = field(x, t)`` from ``t = 0`` to ``1`` in ``steps`` Euler steps,
+    Eq. (7): ``x_{k+1} = x_k + (1/steps) field(x_k, k/steps)``; with ``time_power`` other than 1
+    on the grid of :func:`euler_times`, ``x_{k+1} = x_k + (t_{k+1} - t_k) field(x_k, t_k)``.
 
     Parameters
     ----------
     field : callable ``(x, t) -> v`` with ``x, v`` of the shape of ``x0`` and ``t`` a Python float
     x0 : (..., N, d) float array
     steps : int >= 1
+    time_power : float > 0, default 1.0 (the uniform grid of Eq. (7), bit for bit)
     return_path : bool, default False; if True return every state ``(steps + 1, ...)``, ``[0]`` is
         ``x0`` and ``[-1]`` the result
 
@@ -35,25 +64,44 @@ def euler(field: Callable, x0, steps, *, return_path: bool = False):
     --------
     >>> euler(lambda x, t: np.ones_like(x), np.zeros((1, 2)), 4)
     array([[1., 1.]])
+    >>> euler(lambda x, t: np.full_like(x, t), np.zeros((1, 1)), 2, time_power=0.5).round(4)
+    array([[0.2071]])
     """
     steps = check_steps(steps)
     x = as_float_array(x0, "x0")
-    dt = 1.0 / steps
+    ts, dts = euler_grid(steps, time_power)
     path = [x]
     for k in range(steps):
-        v = np.asarray(field(x, k / steps), dtype=np.float64)
+        v = np.asarray(field(x, ts[k]), dtype=np.float64)
         if v.shape != x.shape:
             raise ValueError(f"field returned shape {v.shape}, expected {x.shape}")
-        x = x + dt * v
+        x = x + dts[k] * v
         path.append(x)
     return np.stack(path) if return_path else x
+
+
+def euler_grid(steps, time_power=1.0) -> tuple[list[float], list[float]]:
+    """The start time and length of each Euler step, as Python floats: ``(t_k, t_{k+1} - t_k)``
+    for ``k = 0..steps-1`` on the grid of :func:`euler_times`. At ``time_power = 1`` they are
+    ``k / steps`` and ``1 / steps`` exactly, as Eq. (7) writes them.
+
+    Examples
+    --------
+    >>> euler_grid(4)
+    ([0.0, 0.25, 0.5, 0.75], [0.25, 0.25, 0.25, 0.25])
+    """
+    steps = check_steps(steps)
+    if check_time_power(time_power) == 1.0:
+        return [k / steps for k in range(steps)], [1.0 / steps] * steps
+    t = euler_times(steps, time_power).tolist()
+    return t[:-1], [b - a for a, b in zip(t[:-1], t[1:])]
 
 
 def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
          scene: Scene2D | None = None, map_size: float = DEFAULT_MAP_SIZE,
          map_resolution: int = DEFAULT_MAP_RESOLUTION, map_fn: Callable | None = None,
          pin_endpoints: bool = False, return_path: bool = False, frame: str = "world",
-         prior: str = "bridge"):
+         prior: str = "bridge", time_power: float = 1.0):
     """Plan one task with a canonical vector field: Canonicalize, Infer, Decanonicalize.
 
     1. the canonical goal ``goal_canon = (||goal - start||, 0)`` and, with a scene, the canonical
@@ -87,6 +135,8 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
         FlowMP-style baseline): ``x0 = eps`` in the canonical frame with its first and last
         waypoints in-painted to the canonical start and goal (``sigma`` is then unused); with
         ``pin_endpoints=True`` they stay in-painted at every step.
+    time_power : float > 0, default 1.0; the Euler grid ``t_k = (k / steps) ** time_power``
+        (:func:`euler_times`; 1 is Eq. (7)'s uniform grid)
 
     Returns
     -------
@@ -138,5 +188,6 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
         x0_canon = eps.copy()
         x0_canon[..., 0, :] = 0.0
         x0_canon[..., -1, :] = g_canon
-    x_canon = euler(canonical_field, x0_canon, steps, return_path=return_path)
+    x_canon = euler(canonical_field, x0_canon, steps, time_power=time_power,
+                    return_path=return_path)
     return x_canon if frame == "canon" else canon.decanonicalize(x_canon, start, goal)

@@ -55,15 +55,16 @@ class IntList(click.ParamType):
 
 
 class FiniteFloat(click.ParamType):
-    """A finite float (no NaN, no inf), optionally ``>= min``.
+    """A finite float (no NaN, no inf), optionally ``>= min`` (``> min`` with ``min_open``).
 
     ``click.FloatRange(min=0)`` lets NaN through (``nan < 0`` is false); this type does not.
     """
 
     name = "float"
 
-    def __init__(self, min: float | None = None):  # noqa: A002 - the name click's ranges use
+    def __init__(self, min: float | None = None, min_open: bool = False):  # noqa: A002
         self.min = min
+        self.min_open = bool(min_open)
 
     def convert(self, value, param, ctx):
         try:
@@ -72,6 +73,8 @@ class FiniteFloat(click.ParamType):
             self.fail(f"{value!r} is not a number", param, ctx)
         if not math.isfinite(x):
             self.fail(f"{value!r} is not a finite number", param, ctx)
+        if self.min is not None and self.min_open and x <= self.min:
+            self.fail(f"{value!r} must be > {self.min:g}", param, ctx)
         if self.min is not None and x < self.min:
             self.fail(f"{value!r} is negative; it must be >= {self.min:g}"
                       if self.min == 0 else f"{value!r} must be >= {self.min:g}", param, ctx)

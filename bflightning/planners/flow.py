@@ -96,8 +96,9 @@ class FlowPlanner(Planner):
         task space's cost guidance acting inside the steps when ``settings.cost_guidance`` is
         set (see :class:`FlowSettings`: ``guide_from``, ``guide_on``).
 
-        In the steps ``k`` with ``(k + 1) / steps > guide_from`` (``t = k / steps``, ``dt = 1 /
-        steps``), with ``g = guide`` (:func:`bflightning.planners.diffusion.guide` on
+        In the steps ``k`` with ``t_{k+1} > guide_from`` (``t = t_k``, ``dt = t_{k+1} - t_k`` on
+        the grid of :func:`bflightning.sampler.euler_times`: ``t_k = k / steps`` at the default
+        ``time_power``), with ``g = guide`` (:func:`bflightning.planners.diffusion.guide` on
         :meth:`TaskSpace.guide`'s cost, end waypoints fixed)::
 
             "x1":  x1_hat = x + (1 - t) v;   v <- v + (g(x1_hat) - x1_hat) / (1 - t)
@@ -110,17 +111,18 @@ class FlowPlanner(Planner):
         gs = s.cost_guidance
         if gs is None:
             return field
-        steps = int(steps)
-        dt = 1.0 / steps
+        times, dts = sampler.euler_grid(int(steps), s.time_power)
+        times = times + [1.0]
 
         def g(x):
             return self.space.inpaint(self.space.guide(x, task, gs, guide), task)
 
         def guided(x, t):
             v = field(x, t)
-            k = round(t * steps)
-            if (k + 1) / steps <= s.guide_from:
+            k = min(range(len(times) - 1), key=lambda i: abs(times[i] - t))
+            if times[k + 1] <= s.guide_from:
                 return v
+            dt = dts[k]
             if s.guide_on == "x1":
                 x1_hat = x + (1.0 - t) * v
                 return v + (g(x1_hat) - x1_hat) / (1.0 - t)
@@ -132,7 +134,8 @@ class FlowPlanner(Planner):
         s = self.settings
         x0 = prior_from_noise(s.prior, task.start_net, task.goal_net, eps, s.sigma,
                               s.prior_correlation, s.prior_length)
-        x = sampler.euler(self.guided_velocity(task, steps), x0, int(steps))
+        x = sampler.euler(self.guided_velocity(task, steps), x0, int(steps),
+                          time_power=s.time_power)
         if s.cost_guidance is not None:  # the ends exactly (guidance works in float64 sums)
             x = self.space.inpaint(x, task)
         return x
@@ -149,7 +152,8 @@ class FlowPlanner(Planner):
                               s.prior_length)
         steps = int(s.steps if steps is None else steps)
         with torch.no_grad():
-            p = sampler.euler(self.guided_velocity(task, steps), x0, steps, return_path=True)
+            p = sampler.euler(self.guided_velocity(task, steps), x0, steps,
+                              time_power=s.time_power, return_path=True)
         if s.cost_guidance is not None:
             p = torch.stack([self.space.inpaint(x, task) for x in p])
         if frame == "net":

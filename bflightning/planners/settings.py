@@ -140,6 +140,10 @@ class FlowSettings(_Settings):
         key load with the default.
     prior_length : float > 0, default 0.1: the "smooth" prior's length scale (fraction of the
         trajectory)
+    time_power : float > 0, default 1.0: the Euler grid ``t_k = (k / steps) ** time_power``
+        (:func:`bflightning.sampler.euler_times`). 1 is Eq. (7)'s uniform grid; below 1 the first
+        steps are longer (2 steps at 0.5: ``t = 0, 0.707, 1``). A sampling setting only: the
+        network is the same. Files without the key load with 1.
     """
 
     prior: str = "bridge"
@@ -155,6 +159,7 @@ class FlowSettings(_Settings):
     x1_t_min: float = 0.05
     prior_correlation: str = "independent"
     prior_length: float = 0.1
+    time_power: float = 1.0
 
     method = "flow"
 
@@ -189,6 +194,8 @@ class FlowSettings(_Settings):
                              f"gaussian prior, got {self.prior_correlation!r}")
         object.__setattr__(self, "prior_length",
                            _finite("prior_length", self.prior_length, lo=0.0, lo_open=True))
+        object.__setattr__(self, "time_power",
+                           _finite("time_power", self.time_power, lo=0.0, lo_open=True))
 
 
 @dataclass(frozen=True)

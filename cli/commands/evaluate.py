@@ -121,6 +121,13 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     "--omega", default=None, type=FiniteFloat(), help="Guidance weight [default: the checkpoint's]."
 )
 @click.option(
+    "--time-power",
+    default=None,
+    type=FiniteFloat(min=0, min_open=True),
+    help="Euler grid t_k = (k/steps)^p of the flow planners (1: uniform, Eq. (7)) [default: the "
+    "checkpoint's].",
+)
+@click.option(
     "--seed",
     default=0,
     show_default=True,
@@ -200,6 +207,7 @@ def evaluate(
     candidates,
     tasks,
     omega,
+    time_power,
     seed,
     max_translation,
     n_boot,
@@ -264,9 +272,13 @@ def evaluate(
         for s in split_list
     }
     rows = []
+    if time_power is not None and not any(p.method == "flow" for p in planners):
+        raise ValueError("--time-power sets the Euler grid of flow planners; no checkpoint is one")
     for planner in planners:
         st = steps or DEFAULT_STEPS[planner.method]
         kw = {} if omega is None else {"omega": omega}
+        if time_power is not None and planner.method == "flow":
+            kw["time_power"] = time_power
         for s in split_list:
             rows += evaluate_planner(
                 planner,

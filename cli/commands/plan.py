@@ -56,10 +56,12 @@ SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkp
                       / "pointmass2d-long.pt")
 
 
-def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, guidance=False):
+def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, guidance=False,
+                         time_power=None):
     """Plan one task with any planner file; returns ``(x_world (K, N, 2), planner, used)`` where
-    ``used`` holds the steps, sigma (None for diffusion) and omega that ran. ``guidance``: a flow
-    planner plans with cost guidance inside its Euler steps (``FlowPlanner.with_guidance``)."""
+    ``used`` holds the steps, sigma and time_power (None for diffusion) and omega that ran.
+    ``guidance``: a flow planner plans with cost guidance inside its Euler steps
+    (``FlowPlanner.with_guidance``); ``time_power``: a flow planner's Euler grid."""
     import numpy as np
     import torch
 
@@ -77,6 +79,11 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
             raise ValueError(f"--sigma: {path} is a {planner.name} ({planner.method}) planner "
                              "without a prior scale")
         changes["sigma"] = sigma
+    if time_power is not None:
+        if planner.method != "flow":
+            raise ValueError(f"--time-power: {path} is a {planner.name} ({planner.method}) "
+                             "planner; its steps are DDIM steps, not an Euler grid")
+        changes["time_power"] = time_power
     planner = planner.with_settings(**changes)
     if guidance:
         if planner.method != "flow":
@@ -87,7 +94,8 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
     steps = s.steps if steps is None else steps
     x = planner.plan(torch.as_tensor(start[None]), torch.as_tensor(goal[None]), [scene],
                      torch.as_tensor(eps[None]), int(steps))
-    used = {"steps": steps, "sigma": getattr(s, "sigma", None), "omega": s.omega}
+    used = {"steps": steps, "sigma": getattr(s, "sigma", None), "omega": s.omega,
+            "time_power": getattr(s, "time_power", None)}
     return np.asarray(x[0].numpy(), dtype=np.float64), planner, used
 
 
@@ -110,6 +118,9 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
               help="Bridge prior scale [default: the checkpoint's, 0.1 for the reference planner].")
 @click.option("--omega", default=None, type=FiniteFloat(),
               help="Guidance weight (checkpoints only) [default: the checkpoint's].")
+@click.option("--time-power", default=None, type=FiniteFloat(min=0, min_open=True),
+              help="Euler grid t_k = (k/steps)^p of a flow planner (1: uniform, Eq. (7)) "
+                   "[default: the checkpoint's, 1 for the reference planner].")
 @click.option("--seed", default=0, show_default=True, type=SEED, help="Seed of the prior noise.")
 @click.option("--waypoints", default=64, show_default=True, type=click.IntRange(min=2))
 @click.option("--margin", default=0.01, show_default=True, type=FiniteFloat(min=0),
@@ -128,8 +139,8 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
               help="Cost guidance (collision hinge + smoothness) inside a flow planner's Euler "
                    "steps (FLOW_GUIDANCE; checkpoints only).")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
-def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigma, omega, seed,
-         waypoints, margin, refine_iterations, out, as_json, guidance):
+def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigma, omega,
+         time_power, seed, waypoints, margin, refine_iterations, out, as_json, guidance):
     """Plan one task with a trained planner (or the reference planner) and report metrics.
 
     Candidates are refined (``--refine``, default 30 iterations; ``--refine 0`` for the raw
@@ -160,14 +171,17 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     if checkpoint is None:
         steps = 5 if steps is None else steps
         sigma = 0.1 if sigma is None else sigma
+        time_power = 1.0 if time_power is None else time_power
         x = sampler.plan(fields.repulsion_field(), start, goal, eps, sigma=sigma, steps=steps,
-                         scene=scene)
+                         scene=scene, time_power=time_power)
         name, label = "reference (repulsion field)", "reference planner"
         method = "reference"
     else:
         x, planner, used = plan_with_checkpoint(checkpoint, scene, start, goal, eps, steps=steps,
-                                                sigma=sigma, omega=omega, guidance=guidance)
+                                                sigma=sigma, omega=omega, guidance=guidance,
+                                                time_power=time_power)
         steps, sigma, omega = used["steps"], used["sigma"], used["omega"]
+        time_power = used["time_power"]
         name = f"checkpoint {checkpoint}"
         label = f"{planner.display_name} ({Path(checkpoint).name})"
         method = planner.name
@@ -191,7 +205,7 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     np.savez(out / "candidates.npz", **arrays)
     result = {
         "planner": name, "method": method, "steps": steps, "sigma": sigma, "omega": omega,
-        "candidates": candidates,
+        "time_power": time_power, "candidates": candidates,
         "success": m.success, "valid_rate": m.valid_rate,
         "collision_intensity": m.collision_intensity, "path_length": m.path_length,
         "diversity": m.diversity,
