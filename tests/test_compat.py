@@ -98,6 +98,8 @@ def _plan_demo(out, capsys):
     got = _clean(_json_out(capsys))
     assert got.pop("method") == "bridgeflow"
     got.pop("planner")
+    # a key added after b70044d (its grid was always uniform): the rest is b70044d's
+    assert got.pop("time_power") == 1.0
     with np.load(out / "candidates.npz", allow_pickle=False) as z:
         return got, z["trajectories"], z["valid"]
 
