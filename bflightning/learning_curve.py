@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from lightning.pytorch.callbacks import Callback
+from lightning.pytorch.utilities import rank_zero_warn
 
 from bflightning.evaluation import make_tasks, task_noise
 from bfref import metrics
@@ -194,6 +195,22 @@ class LearningCurveCallback(Callback):
         self.samples = int(state_dict["samples"])
         self._last_grid = float(state_dict["last_grid_s"])
         self._restored_rows = int(state_dict["rows"])
+
+    def on_load_checkpoint(self, trainer, pl_module, checkpoint: dict) -> None:
+        """A run folder moved or copied elsewhere has a new ``out`` and so a new
+        :attr:`state_key`: take the checkpoint's one learning-curve state then, with a warning,
+        instead of silently restarting the clocks (Lightning restores only matching keys)."""
+        states = checkpoint.get("callbacks") or {}
+        if self.state_key in states:
+            return
+        mine = [k for k in states if isinstance(k, str) and k.startswith(type(self).__name__)]
+        if len(mine) == 1:
+            rank_zero_warn(f"learning curve: the checkpoint's curve state is {mine[0]}, not "
+                           f"{self.state_key}; continuing its clocks and rows in {self.out}")
+            self.load_state_dict(states[mine[0]])
+        elif mine:
+            rank_zero_warn(f"learning curve: the checkpoint has {len(mine)} curve states and none "
+                           f"for {self.out}; the clocks start again")
 
     # -- tasks -------------------------------------------------------------------------------
     def _resolve_tasks(self, trainer):

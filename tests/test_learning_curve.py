@@ -124,6 +124,30 @@ def test_resume_keeps_rows_up_to_the_checkpoint(tmp_path):
         assert np.all(np.diff([p[key] for p in pts]) >= 0), key
 
 
+def test_resume_of_a_moved_run_keeps_its_clocks(tmp_path):
+    """A run folder copied elsewhere (a new ``out``, so a new state key) continues the clocks and
+    rows of the checkpoint's curve instead of restarting them at zero."""
+    import shutil
+
+    ckpt_dir = tmp_path / "a" / "ckpt"
+    _fit(tmp_path, _callback(tmp_path / "a", interval_s=1e9), 3,
+         checkpoint=ModelCheckpoint(dirpath=str(ckpt_dir), save_last=True,
+                                    every_n_train_steps=3, save_top_k=-1))
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    first = read_curve(tmp_path / "b" / "curve.csv")
+    assert [p["global_step"] for p in _points(first)] == [0, 3]  # the start and the end point
+    cb = _callback(tmp_path / "b", interval_s=1e9)
+    with pytest.warns(UserWarning, match="continuing its clocks"):
+        _fit(tmp_path, cb, 5, ckpt_path=str(tmp_path / "b" / "ckpt" / "last.ckpt"),
+             module=_module())
+    pts = _points(read_curve(tmp_path / "b" / "curve.csv"))
+    # the step-3 checkpoint is written before that step's point: the start row is kept, and the
+    # samples and clocks of the end point count from step 0, not from the resume
+    assert [p["global_step"] for p in pts] == [0, 5]
+    assert [p["samples"] for p in pts] == [0, 5 * B * M]
+    assert pts[1]["train_cpu_s"] > first[-1]["train_cpu_s"] * 0.5 > 0
+
+
 def test_interval_and_plot(tmp_path):
     # a long interval: only the start and the end are measured
     cb = _callback(tmp_path, interval_s=1e6, png=str(tmp_path / "curve.png"))
