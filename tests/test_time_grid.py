@@ -179,3 +179,22 @@ def test_bf_plan_and_evaluate_take_time_power(tmp_path, capsys):
               str(ROOT / "fixtures" / "data" / "pointmass2d-tiny"), "--time-power", "0.5", "--quiet"])
     err = capsys.readouterr().err
     assert e.value.code == 2 and "--time-power" in err and err.count("\n") == 1
+
+
+def test_export_script_stores_setting_overrides(tmp_path):
+    import subprocess
+    import sys
+
+    script = ROOT / "fixtures" / "checkpoints" / "export_checkpoint.py"
+    dst = tmp_path / "p.pt"
+    r = subprocess.run([sys.executable, str(script), str(CKPT / "pointmass2d-small.pt"), str(dst),
+                        "--set", "omega=2", "--set", "time_power=0.65"],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    s = planners.load(dst).settings
+    assert (s.omega, s.time_power) == (2.0, 0.65)
+    manifest = json.loads(dst.with_suffix(".manifest.json").read_text())
+    assert manifest["settings"]["omega"] == 2.0 and manifest["settings"]["time_power"] == 0.65
+    r = subprocess.run([sys.executable, str(script), str(CKPT / "pointmass2d-small.pt"), str(dst),
+                        "--set", "time_power=0"], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2 and "time_power" in r.stderr.splitlines()[-1]

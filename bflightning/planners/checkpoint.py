@@ -117,10 +117,15 @@ def save(planner: Planner, path, *, half: bool = False, info: dict | None = None
     return path
 
 
-def export(src, dst, *, half: bool = True, info: dict | None = None) -> Path:
+def export(src, dst, *, half: bool = True, info: dict | None = None,
+           settings: dict | None = None) -> Path:
     """Re-write any file :func:`load` reads (a Lightning ``.ckpt``, a version-1 file) as a
-    version-2 planner file, float16 weights by default."""
-    return save(load(src), dst, half=half, info=info)
+    version-2 planner file, float16 weights by default. ``settings``: planner-setting overrides
+    stored in the file (``{"omega": 2.0}``; validated by ``with_settings``)."""
+    planner = load(src)
+    if settings:
+        planner = planner.with_settings(**settings)
+    return save(planner, dst, half=half, info=info)
 
 
 # -- reading ----------------------------------------------------------------------------------
