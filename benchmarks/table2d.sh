@@ -198,9 +198,11 @@ mpd-s$seed|configs/baselines/mpd.yaml|$seed|
         --data.path "$DATA" --model.init_args.seed "$3" --trainer.max_steps 200000 \
         --trainer.max_time 00:04:00:00 --model.init_args.lr_schedule constant \
         --trainer.val_check_interval 100000 --data.val_train_tasks 4 --data.val_unseen_tasks 4 \
-        $SMALL $GRAD $4 > "logs/recipe-$1.log" 2>&1
+        $SMALL $GRAD $4 > "logs/recipe-$1.log" 2>&1 \
+        || { echo "[recipe] $1: FAILED, see logs/recipe-$1.log"; return 1; }
     local src
-    src=$(ls "$dir"/csv/version_*/planner.pt | tail -1)
+    src=$(ls "$dir"/csv/version_*/planner.pt 2> /dev/null | sort -V | tail -1)
+    [ -n "$src" ] || { echo "[recipe] $1: no planner.pt in $dir/csv"; return 1; }
     local steps
     steps=$("${PY:-.venv/bin/python}" -c "import torch,sys;print(torch.load(sys.argv[1],weights_only=True)['info'].get('global_step'))" "$src")
     printf '{"method": "%s", "command": "BUDGET=%s bash benchmarks/table2d.sh recipe (learning_curve.py --config %s --cpu-budget %s, seed %s, overrides: %s %s %s)", "global_step": %s, "train_cpu_s": %s, "data": "%s", "script": "benchmarks/table2d.sh recipe"}' \

@@ -31,6 +31,8 @@ SHIPPED = {
     "table2d/flowmp.pt": ("flowmp", "flow", "planar"),
     "table2d/mpd.pt": ("mpd", "diffusion", "planar"),
     "franka-small.pt": ("bridgeflow", "flow", "joint"),
+    **{f"table2d-recipe/{m}-s{seed}.pt": (m, kind, "planar") for seed in (0, 1)
+       for m, kind in (("bridgeflow", "flow"), ("flowmp", "flow"), ("mpd", "diffusion"))},
 }
 NET2D = dict(base_width=8, map_features=4, map_width=8, cond_dim=16)
 DEMO = Scene2D.load(ROOT / "fixtures" / "scenes" / "demo.json")
@@ -114,6 +116,23 @@ def test_every_shipped_checkpoint_loads_as_a_planner(rel):
     name, method, kind = SHIPPED[rel]
     assert (p.name, p.method, p.space.kind) == (name, method, kind)
     assert not p.net.training and p.n_waypoints == 64 and p.d == (2 if kind == "planar" else 7)
+
+
+@pytest.mark.parametrize("rel", sorted(r for r in SHIPPED if r.startswith("table2d-recipe/")))
+def test_recipe_table_files_match_their_manifests(rel):
+    """docs/results.md's recipe table: each file is what its manifest says (bytes, the recipe's
+    network and prior, the equal CPU budget of the table)."""
+    import hashlib
+
+    path = CKPT / rel
+    manifest = json.loads(path.with_suffix(".manifest.json").read_text())
+    assert manifest["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert manifest["dtype_stored"] == "float16" and manifest["info"]["train_cpu_s"] == 360
+    p = planners.load(path)
+    assert sum(q.numel() for q in p.net.parameters()) == manifest["parameters"] < 400_000
+    assert list(p.space.map_channels) == ["occupancy", "sdf", "sdf_dx", "sdf_dy"]
+    if p.name == "bridgeflow":
+        assert p.settings.prior_correlation == "walk"
 
 
 @pytest.mark.parametrize("rel", ["pointmass2d-small.pt", "table2d/mpd.pt", "table2d/flowmp.pt"])
