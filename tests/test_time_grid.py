@@ -198,3 +198,48 @@ def test_export_script_stores_setting_overrides(tmp_path):
     r = subprocess.run([sys.executable, str(script), str(CKPT / "pointmass2d-small.pt"), str(dst),
                         "--set", "time_power=0"], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 2 and "time_power" in r.stderr.splitlines()[-1]
+
+
+# -- the guidance weight per step count (FlowSettings.step_omega) ------------------------------
+def test_step_omega_round_trips_and_rejects_bad_pairs():
+    s = FlowSettings(omega=2.0, step_omega=[[2, 1.25]])
+    assert s.step_omega == ((2, 1.25),) and s.omega_at(2) == 1.25 and s.omega_at(5) == 2.0
+    assert FlowSettings.from_dict(json.loads(json.dumps(s.to_dict()))) == s
+    assert FlowSettings().step_omega == () and FlowSettings.from_dict({}).omega_at(2) == 1.0
+    for bad in ([[2, 1.0], [2, 1.5]], [[0, 1.0]], [[2]], [2, 1.0], "2:1.25", [[2, float("nan")]]):
+        with pytest.raises(ValueError, match="step_omega") as e:
+            FlowSettings(step_omega=bad)
+        assert "\n" not in str(e.value)
+
+
+def test_an_explicit_omega_clears_step_omega():
+    s = FlowSettings(omega=2.0, step_omega=((2, 1.25),))
+    assert s.replace(omega=3.0).step_omega == () and s.replace(omega=3.0).omega_at(2) == 3.0
+    assert s.replace(omega=3.0, step_omega=((5, 1.0),)).omega_at(5) == 1.0
+    assert s.replace(time_power=0.5).step_omega == ((2, 1.25),)
+
+
+def test_planner_plans_each_step_count_at_its_weight():
+    p = planners.load(CKPT / "pointmass2d-small.pt", dtype=torch.float64)
+    q = p.with_settings(omega=2.0, step_omega=((2, 1.25),))
+    start, goal, eps = _task()
+    for steps, w in ((2, 1.25), (3, 2.0)):
+        want = p.with_settings(omega=w).plan(start, goal, [DEMO], eps, steps)
+        assert torch.equal(q.plan(start, goal, [DEMO], eps, steps), want)
+        path = q.path(start, goal, [DEMO], eps, steps)
+        assert torch.equal(path[-1], want)
+
+
+def test_bf_plan_reports_the_weight_it_used(tmp_path, capsys):
+    from cli.main import main
+
+    src = tmp_path / "p.pt"
+    planners.save(planners.load(CKPT / "pointmass2d-small.pt").with_settings(
+        omega=2.0, step_omega=((2, 1.25),)), src)
+    args = ["plan", "--scene", str(ROOT / "fixtures" / "scenes" / "demo.json"), "--start",
+            "-0.85,-0.85", "--goal", "0.85,0.8", "--out", str(tmp_path), "--candidates", "2",
+            "--json", "--refine", "0", "--checkpoint", str(src)]
+    for extra, w in ((["--steps", "2"], 1.25), (["--steps", "3"], 2.0),
+                     (["--steps", "2", "--omega", "3"], 3.0)):
+        main(args + extra)
+        assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["omega"] == w

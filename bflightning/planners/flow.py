@@ -130,7 +130,18 @@ class FlowPlanner(Planner):
 
         return guided
 
+    def at_steps(self, steps: int) -> FlowPlanner:
+        """This planner as it plans with ``steps`` Euler steps: its guidance weight is
+        ``settings.omega_at(steps)`` (:attr:`FlowSettings.step_omega`)."""
+        s = self.settings
+        w = s.omega_at(steps)
+        if w == s.omega and not s.step_omega:
+            return self
+        return dataclasses.replace(self, settings=s.replace(omega=w, step_omega=()))
+
     def sample(self, task: TaskBatch, eps, steps: int):
+        if self.settings.step_omega:
+            return self.at_steps(steps).sample(task, eps, steps)
         s = self.settings
         x0 = prior_from_noise(s.prior, task.start_net, task.goal_net, eps, s.sigma,
                               s.prior_correlation, s.prior_length)
@@ -147,10 +158,13 @@ class FlowPlanner(Planner):
             raise ValueError(f"frame must be 'world' or 'net', got {frame!r}")
         task = self.space.task(start, goal, scenes, maps)
         s = self.settings
+        steps = int(s.steps if steps is None else steps)
+        if s.step_omega:
+            return self.at_steps(steps).path(start, goal, scenes, eps, steps, maps=maps,
+                                             frame=frame)
         x0 = prior_from_noise(s.prior, task.start_net, task.goal_net,
                               torch.as_tensor(eps).double(), s.sigma, s.prior_correlation,
                               s.prior_length)
-        steps = int(s.steps if steps is None else steps)
         with torch.no_grad():
             p = sampler.euler(self.guided_velocity(task, steps), x0, steps,
                               time_power=s.time_power, return_path=True)

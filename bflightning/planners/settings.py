@@ -64,6 +64,23 @@ def _guidance(name, v):
     return v
 
 
+def _step_omega(v) -> tuple:
+    """``v`` as a tuple of ``(steps, omega)`` pairs with distinct step counts."""
+    if not isinstance(v, (list, tuple)):
+        raise ValueError(f"planner setting step_omega must be a list of [steps, omega] pairs, "
+                         f"got {v!r}")
+    out = []
+    for pair in v:
+        if not isinstance(pair, (list, tuple)) or len(pair) != 2:
+            raise ValueError(f"planner setting step_omega must hold [steps, omega] pairs, "
+                             f"got {pair!r}")
+        out.append((_int("step_omega steps", pair[0]), _finite("step_omega omega", pair[1])))
+    steps = [k for k, _ in out]
+    if len(set(steps)) != len(steps):
+        raise ValueError(f"planner setting step_omega lists a step count twice: {steps}")
+    return tuple(out)
+
+
 class _Settings:
     """Shared ``to_dict`` / ``from_dict`` / ``replace`` of the settings dataclasses."""
 
@@ -144,6 +161,11 @@ class FlowSettings(_Settings):
         (:func:`bflightning.sampler.euler_times`). 1 is Eq. (7)'s uniform grid; below 1 the first
         steps are longer (2 steps at 0.5: ``t = 0, 0.707, 1``). A sampling setting only: the
         network is the same. Files without the key load with 1.
+    step_omega : sequence of ``(steps, omega)`` pairs, default ``()``: the guidance weight of a plan
+        with that many Euler steps, instead of ``omega`` (the best weight depends on the step
+        count: docs/training.md, "Sampling levers"). Plans with an unlisted step count use
+        ``omega``. Changing ``omega`` through :meth:`replace` without naming ``step_omega``
+        clears it, so an explicit weight (``bf plan --omega``) applies to every step count.
     """
 
     prior: str = "bridge"
@@ -160,8 +182,19 @@ class FlowSettings(_Settings):
     prior_correlation: str = "independent"
     prior_length: float = 0.1
     time_power: float = 1.0
+    step_omega: tuple = ()
 
     method = "flow"
+
+    def omega_at(self, steps: int) -> float | None:
+        """The guidance weight of a plan with ``steps`` Euler steps (:attr:`step_omega`, else
+        :attr:`omega`)."""
+        return dict(self.step_omega).get(int(steps), self.omega)
+
+    def replace(self, **changes):
+        if "omega" in changes and "step_omega" not in changes:
+            changes = {**changes, "step_omega": ()}
+        return super().replace(**changes)
 
     def __post_init__(self):
         if self.prior not in PRIORS:
@@ -196,6 +229,7 @@ class FlowSettings(_Settings):
                            _finite("prior_length", self.prior_length, lo=0.0, lo_open=True))
         object.__setattr__(self, "time_power",
                            _finite("time_power", self.time_power, lo=0.0, lo_open=True))
+        object.__setattr__(self, "step_omega", _step_omega(self.step_omega))
 
 
 @dataclass(frozen=True)

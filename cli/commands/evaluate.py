@@ -118,7 +118,8 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     help="Tasks per split [default: every task of the split].",
 )
 @click.option(
-    "--omega", default=None, type=FiniteFloat(), help="Guidance weight [default: the checkpoint's]."
+    "--omega", default=None, type=FiniteFloat(),
+    help="Guidance weight, for every step count [default: the checkpoint's, per step count].",
 )
 @click.option(
     "--time-power",

@@ -94,7 +94,8 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
     steps = s.steps if steps is None else steps
     x = planner.plan(torch.as_tensor(start[None]), torch.as_tensor(goal[None]), [scene],
                      torch.as_tensor(eps[None]), int(steps))
-    used = {"steps": steps, "sigma": getattr(s, "sigma", None), "omega": s.omega,
+    omega = s.omega_at(steps) if hasattr(s, "omega_at") else s.omega  # a flow's step_omega
+    used = {"steps": steps, "sigma": getattr(s, "sigma", None), "omega": omega,
             "time_power": getattr(s, "time_power", None)}
     return np.asarray(x[0].numpy(), dtype=np.float64), planner, used
 
@@ -117,7 +118,8 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
 @click.option("--sigma", default=None, type=FiniteFloat(min=0),
               help="Bridge prior scale [default: the checkpoint's, 0.1 for the reference planner].")
 @click.option("--omega", default=None, type=FiniteFloat(),
-              help="Guidance weight (checkpoints only) [default: the checkpoint's].")
+              help="Guidance weight (checkpoints only) [default: the checkpoint's for the step "
+                   "count].")
 @click.option("--time-power", default=None, type=FiniteFloat(min=0, min_open=True),
               help="Euler grid t_k = (k/steps)^p of a flow planner (1: uniform, Eq. (7)) "
                    "[default: the checkpoint's, 1 for the reference planner].")
