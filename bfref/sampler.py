@@ -94,7 +94,7 @@ def euler_grid(steps, time_power=1.0) -> tuple[list[float], list[float]]:
     if check_time_power(time_power) == 1.0:
         return [k / steps for k in range(steps)], [1.0 / steps] * steps
     t = euler_times(steps, time_power).tolist()
-    return t[:-1], [b - a for a, b in zip(t[:-1], t[1:])]
+    return t[:-1], [t[k + 1] - t[k] for k in range(steps)]
 
 
 def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,

@@ -37,7 +37,8 @@ def test_power_one_is_the_uniform_grid_bit_for_bit(steps):
     def field(x, t):
         return np.sin(3.0 * x) * (1.0 + t)
 
-    np.testing.assert_array_equal(rsampler.euler(field, x0, steps), _uniform_euler(field, x0, steps))
+    np.testing.assert_array_equal(rsampler.euler(field, x0, steps),
+                                  _uniform_euler(field, x0, steps))
     ts, dts = rsampler.euler_grid(steps)
     assert ts == [k / steps for k in range(steps)] and dts == [1.0 / steps] * steps
     assert tsampler.euler_grid(steps) == (ts, dts)
@@ -176,7 +177,8 @@ def test_bf_plan_and_evaluate_take_time_power(tmp_path, capsys):
     assert e.value.code == 2 and "--time-power" in err and "diffusion" in err
     with pytest.raises(SystemExit) as e:
         main(["evaluate", "--checkpoint", f"mpd={CKPT / 'table2d' / 'mpd.pt'}", "--data",
-              str(ROOT / "fixtures" / "data" / "pointmass2d-tiny"), "--time-power", "0.5", "--quiet"])
+              str(ROOT / "fixtures" / "data" / "pointmass2d-tiny"), "--time-power", "0.5",
+              "--quiet"])
     err = capsys.readouterr().err
     assert e.value.code == 2 and "--time-power" in err and err.count("\n") == 1
 
