@@ -400,6 +400,35 @@ def test_bf_evaluate_franka_rows_on_the_tiny_fixture(capsys):
     assert exc.value.code == 2 and "Franka dataset" in capsys.readouterr().err
 
 
+def test_bf_evaluate_franka_applies_omega_and_time_power(capsys, monkeypatch):
+    """--omega and --time-power reach the Franka planners (they used to be dropped there
+    silently); options the Franka rows cannot honour are one-line errors."""
+    from bflightning.evaluation import franka
+    from cli.main import main
+
+    seen = []
+    table = franka.evaluate_table
+
+    def spy(planners, *a, **k):
+        seen.extend(p for _, p, _ in planners)
+        return table(planners, *a, **k)
+
+    monkeypatch.setattr(franka, "evaluate_table", spy)
+    ck = ROOT / "fixtures" / "checkpoints" / "franka-small.pt"
+    data = ROOT / "fixtures" / "data" / "franka-tiny"
+    common = ["evaluate", "--checkpoint", f"bridgeflow={ck}", "--data", str(data), "--split",
+              "train", "--steps", "2", "--candidates", "2", "--bootstrap", "20", "--json",
+              "--quiet"]
+    main(common + ["--omega", "1.5", "--time-power", "0.65"])
+    capsys.readouterr()
+    assert (seen[0].settings.omega, seen[0].settings.time_power) == (1.5, 0.65)
+    for extra, flag in ((["--tasks", "3"], "--tasks"), (["--unguided", "x"], "--unguided")):
+        with pytest.raises(SystemExit) as exc:
+            main(common + extra)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and flag in err and err.count("\n") == 1
+
+
 TABLE2D = ROOT / "fixtures" / "checkpoints" / "table2d"
 
 

@@ -41,10 +41,13 @@ def _is_franka(data) -> bool:
 
 
 def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json,
-                     refine_iterations=0):
+                     refine_iterations=0, changes=None, flow_changes=None):
     """The Franka rows (:mod:`bflightning.evaluation.franka`): valid rate and success with 95%
-    bootstrap intervals, median time per task, in joint space (joint-limit violations invalid)."""
+    bootstrap intervals, median time per task, in joint space (joint-limit violations invalid).
+    ``changes``: settings overrides of every planner (``omega``); ``flow_changes``: of the flow
+    planners only (``time_power``)."""
     from bflightning.evaluation.franka import evaluate_table, markdown, task_sets
+    from bflightning.planners import load
 
     bad = [s for s in split_list if s not in FRANKA_SPLITS]
     if bad or not split_list:
@@ -53,7 +56,10 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     planners = []
     for spec in checkpoints:
         name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
-        planners.append((name, path, list(steps or [2, 10])))
+        planner = load(path)
+        kw = {**(changes or {}), **((flow_changes or {}) if planner.method == "flow" else {})}
+        planners.append((name, planner.with_settings(**kw) if kw else planner,
+                         list(steps or [2, 10])))
     every = task_sets(data, seed=seed, seen="seen" in split_list)
     sets = {FRANKA_SPLITS[s]: every[FRANKA_SPLITS[s]] for s in split_list}
     table = evaluate_table(planners, data, candidates=candidates, seed=seed, n_boot=n_boot,
@@ -248,8 +254,16 @@ def evaluate(
     if _is_franka(data):
         if guidance:
             raise ValueError("--guidance is not available on a Franka dataset yet (2D only)")
+        for flag, given in (("--tasks", tasks is not None), ("--unguided", bool(unguided)),
+                            ("--figure", bool(figure))):
+            if given:  # never ignored silently
+                raise ValueError(f"{flag} is not available on a Franka dataset (its task sets "
+                                 "are fixed, docs/franka.md)" if flag == "--tasks" else
+                                 f"{flag} is not available on a Franka dataset (2D only)")
         _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json,
-                         refine_iterations)
+                         refine_iterations,
+                         changes={} if omega is None else {"omega": omega},
+                         flow_changes={} if time_power is None else {"time_power": time_power})
         return
     bad = [s for s in split_list if s not in SPLITS]
     if bad or not split_list:
