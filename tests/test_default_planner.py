@@ -14,8 +14,9 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO_TASK = ["--scene", str(ROOT / "fixtures" / "scenes" / "demo.json"), "--start", "-0.85,-0.85",
              "--goal", "0.85,0.8"]
 #: measured on this file, 2026-12-20: RAW_VALID of 40 demo candidates valid as sampled (5 Euler
-#: steps, the planner's default), REFINED_VALID after bf plan's default refinement
-RAW_VALID, REFINED_VALID = 23, 38
+#: steps, the planner's default, at its omega 2 and time_power 0.65), REFINED_VALID after bf
+#: plan's default refinement
+RAW_VALID, REFINED_VALID = 34, 40
 
 
 def test_default_planner_is_the_long_run():
@@ -27,6 +28,10 @@ def test_default_planner_is_the_long_run():
     assert info["train_cpu_s_total"] >= 7200  # the "at least 2 hours of CPU"
     p = load(SHIPPED_CHECKPOINT)
     assert p.settings.prior_correlation == "walk"
+    # the sampling settings chosen on held-out tasks (docs/training.md, "Sampling levers")
+    assert (p.settings.steps, p.settings.omega, p.settings.time_power) == (5, 2.0, 0.65)
+    assert p.settings.step_omega == ((2, 1.25),) and p.settings.encode_map_once
+    assert manifest["settings"]["step_omega"] == [[2, 1.25]]
     assert list(p.space.map_channels) == ["occupancy", "sdf", "sdf_dx", "sdf_dy"]
 
 
@@ -39,6 +44,8 @@ def test_readme_demo_with_the_default_planner(tmp_path, capsys):
     assert got["n_valid"] >= REFINED_VALID - 2
     # float32 rounding may flip a border case
     assert got["before_refine"]["n_valid"] >= RAW_VALID - 2
+    assert got["before_refine"]["n_valid"] >= 30  # the target, met by the raw samples too
+    assert (got["steps"], got["omega"], got["time_power"]) == (5, 2.0, 0.65)
     with np.load(tmp_path / "candidates.npz", allow_pickle=False) as z:
         x, start, goal = z["trajectories"], z["start"], z["goal"]
     np.testing.assert_allclose(x[:, 0], np.broadcast_to(start, (40, 2)), rtol=0, atol=1e-12)
