@@ -22,7 +22,8 @@
 #      max_steps, so the run ends with its learning rate decayed; trainer.max_time is a guard at
 #      TRAIN_S + 60 s) through benchmarks/learning_curve.py (curve points every CURVE_S seconds,
 #      on the medium tier's train and unseen tasks: K = 40, 2 and 5 steps);
-#   4. copies planner.pt, curve.csv and curve.png to $OUT and writes $OUT/summary.txt.
+#   4. copies planner.pt, curve.csv and curve.png to $OUT, writes planner-sampling.pt (the same
+#      weights with the shipped default's sampling settings) and $OUT/summary.txt.
 # Logs: $OUT/logs/*.log. Rerunning with the same $OUT skips the data and resumes nothing else.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -86,6 +87,10 @@ t_train=$(( $(date +%s) - t1 ))
 
 planner=$(ls -t "$OUT"/run/csv/version_*/planner.pt | head -1)
 cp "$planner" "$OUT/planner.pt"
+# the same weights with the shipped default's sampling settings (docs/training.md, "Sampling
+# levers"; the curve is at the training config's omega 1 and uniform grid)
+"$PY" fixtures/checkpoints/export_checkpoint.py "$planner" "$OUT/planner-sampling.pt" \
+    --set omega=2 --set 'step_omega=[[2,1.25]]' --set time_power=0.65 --set encode_map_once=true
 cp "$OUT/run/curve.csv" "$OUT/run/curve.png" "$OUT/"
 {
     echo "config $CONFIG; batch $TASKS_PER_BATCH x $TRAJ_PER_TASK; max_steps $max_steps"
