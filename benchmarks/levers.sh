@@ -27,6 +27,15 @@ for NAME in "$@"; do
                   --model.init_args.cond_dim 64 --model.init_args.activation silu) ;;
     walk-grad) X=(--model.init_args.prior_correlation walk
                   --model.init_args.space.init_args.map_channels "$GRAD") ;;
+    # the long run's recipe (walk-small-grad) and single changes of it
+    walk-small-grad|smooth-small-grad|logit-small-grad)
+               PRIOR=walk; [ "$NAME" = smooth-small-grad ] && PRIOR=smooth
+               X=(--model.init_args.prior_correlation "$PRIOR"
+                  --model.init_args.base_width 16 --model.init_args.map_width 8
+                  --model.init_args.cond_dim 64 --model.init_args.activation silu
+                  --model.init_args.space.init_args.map_channels "$GRAD")
+               [ "$NAME" = logit-small-grad ] && X+=(--model.init_args.time_sampling logit_normal)
+               ;;
     *) echo "bf: error: unknown lever $NAME" >&2; exit 2 ;;
   esac
   RES=${RESUME:+--resume}
