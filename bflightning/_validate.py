@@ -11,10 +11,10 @@ import dataclasses
 import numpy as np
 import torch
 
-from bfref._validate import check_n, check_same_shape, check_sigma, check_steps, check_time_power
+from bfref._validate import check_n, check_same_shape, check_sigma, check_steps
 
 __all__ = ["as_float_tensor", "replace_fields", "check_n", "check_sigma", "check_steps",
-           "check_same_shape", "check_time_power"]
+           "check_same_shape"]
 
 
 def as_float_tensor(

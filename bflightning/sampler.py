@@ -14,8 +14,9 @@ import numpy as np
 import torch
 
 from bflightning import canon, cfg, frames, prior
-from bflightning._validate import as_float_tensor, check_sigma, check_steps, check_time_power
+from bflightning._validate import as_float_tensor, check_sigma, check_steps
 from bflightning.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D, canonical_map
+from bfref import sampler as _ref_sampler
 
 __all__ = ["euler", "euler_grid", "euler_times", "plan", "bfref_field_from_torch", "canonical_maps"]
 
@@ -23,26 +24,11 @@ __all__ = ["euler", "euler_grid", "euler_times", "plan", "bfref_field_from_torch
 def euler_times(steps, time_power=1.0):
     """The Euler steps' times ``t_k = (k / steps) ** time_power``, ``(steps + 1,)`` float64
     tensor; twin of :func:`bfref.sampler.euler_times` (1 is Eq. (7)'s uniform grid)."""
-    steps = check_steps(steps)
-    p = check_time_power(time_power)
-    return torch.tensor([(k / steps) ** p for k in range(steps + 1)], dtype=torch.float64)
+    return torch.as_tensor(_ref_sampler.euler_times(steps, time_power))
 
 
-def euler_grid(steps, time_power=1.0) -> tuple[list[float], list[float]]:
-    """The start time and length of each Euler step, as Python floats: ``(t_k, t_{k+1} - t_k)``
-    for ``k = 0..steps-1`` on the grid of :func:`euler_times`. At ``time_power = 1`` they are
-    ``k / steps`` and ``1 / steps`` exactly, as Eq. (7) writes them.
-
-    Examples
-    --------
-    >>> euler_grid(4)
-    ([0.0, 0.25, 0.5, 0.75], [0.25, 0.25, 0.25, 0.25])
-    """
-    steps = check_steps(steps)
-    if check_time_power(time_power) == 1.0:
-        return [k / steps for k in range(steps)], [1.0 / steps] * steps
-    t = euler_times(steps, time_power).tolist()
-    return t[:-1], [t[k + 1] - t[k] for k in range(steps)]
+#: the step times and lengths as Python floats, shared with the spec (no array type involved)
+euler_grid = _ref_sampler.euler_grid
 
 
 def euler(field: Callable, x0, steps, *, time_power: float = 1.0, return_path: bool = False):

@@ -254,12 +254,12 @@ def evaluate(
     if _is_franka(data):
         if guidance:
             raise ValueError("--guidance is not available on a Franka dataset yet (2D only)")
-        for flag, given in (("--tasks", tasks is not None), ("--unguided", bool(unguided)),
-                            ("--figure", bool(figure))):
-            if given:  # never ignored silently
-                raise ValueError(f"{flag} is not available on a Franka dataset (its task sets "
-                                 "are fixed, docs/franka.md)" if flag == "--tasks" else
-                                 f"{flag} is not available on a Franka dataset (2D only)")
+        if tasks is not None:  # never ignored silently
+            raise ValueError("--tasks is not available on a Franka dataset (its task sets are "
+                             "fixed, docs/franka.md)")
+        for flag, given in (("--unguided", unguided), ("--figure", figure)):
+            if given:
+                raise ValueError(f"{flag} is not available on a Franka dataset (2D only)")
         _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json,
                          refine_iterations,
                          changes={} if omega is None else {"omega": omega},
