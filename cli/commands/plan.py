@@ -94,7 +94,7 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
     steps = s.steps if steps is None else steps
     x = planner.plan(torch.as_tensor(start[None]), torch.as_tensor(goal[None]), [scene],
                      torch.as_tensor(eps[None]), int(steps))
-    omega = s.omega_at(steps) if hasattr(s, "omega_at") else s.omega  # a flow's step_omega
+    omega = s.omega_at(steps) if planner.method == "flow" else s.omega  # a flow's step_omega
     used = {"steps": steps, "sigma": getattr(s, "sigma", None), "omega": omega,
             "time_power": getattr(s, "time_power", None)}
     return np.asarray(x[0].numpy(), dtype=np.float64), planner, used
