@@ -87,6 +87,10 @@ class PlannerModule(LightningModule):
         training noise (rank ``r`` draws from ``seed + 1_000_003 r``)
     activation : str, the network's nonlinearity, a key of
         :data:`bflightning.nets.blocks.ACTIVATIONS`, default ``"mish"`` (every shipped planner)
+    init_from : str or None, a planner file (``.pt`` or ``.ckpt``, :func:`planners.load`) whose
+        weights start the network and its EMA copy instead of the ``seed``'s random ones (a
+        fine-tune); its network's shape must be this module's (one-line ValueError otherwise). A
+        resumed run takes its weights from the checkpoint, as always. Default None
     """
 
     def __init__(self, space: TaskSpace | None = None, n_waypoints: int = 64,
@@ -95,7 +99,7 @@ class PlannerModule(LightningModule):
                  weight_decay: float = 0.0, warmup_steps: int = 200, lr_schedule: str = "cosine",
                  min_lr_ratio: float = 0.1, ema_decay: float = 0.999, val_candidates: int = 40,
                  val_omega: float | None = 1.0, val_seed: int = 0, seed: int = 0,
-                 activation: str = DEFAULT_ACTIVATION):
+                 activation: str = DEFAULT_ACTIVATION, init_from: str | None = None):
         super().__init__()
         if activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {tuple(ACTIVATIONS)}, got {activation!r}")
@@ -116,10 +120,26 @@ class PlannerModule(LightningModule):
         with torch.random.fork_rng(devices=[]):  # the initial weights from ``seed`` alone
             torch.manual_seed(int(h.seed))
             self.net = self.space.build_net(self.net_kwargs())
+        if h.get("init_from"):
+            self._load_init_weights(str(h.init_from))
         self.net_ema = copy.deepcopy(self.net).requires_grad_(False) if h.ema_decay > 0 else None
         self._generator: torch.Generator | None = None
         self._generator_state: torch.Tensor | None = None
         self._val_rows: list[dict] = []
+
+    def _load_init_weights(self, path: str) -> None:
+        """The ``init_from`` planner's weights into ``self.net`` (see the class docstring)."""
+        src = planners.load(path)
+        mine = planners.spec(self.space.planner(self.net, self.planner_settings(),
+                                                self.net_kwargs()))
+        theirs = planners.spec(src)
+        for key, what in (("net", "network shape"), ("space", "task space")):
+            if mine[key] != theirs[key]:
+                raise ValueError(f"init_from {path}: its {what} {theirs[key]} differs from "
+                                 f"this model's {mine[key]}")
+        with torch.no_grad():
+            self.net.load_state_dict({k: v.to(torch.float32)
+                                      for k, v in src.net.state_dict().items()})
 
     # -- the network --------------------------------------------------------------------------
     def net_kwargs(self) -> dict:

@@ -27,17 +27,26 @@ Objective levers (each default is the paper's objective, bit for bit):
   trajectory (``x_t + (1 - t) v``, or ``x1_hat`` itself), averaged over the trajectories whose
   map is not dropped by CFG. ``train/flow_loss`` and ``train/collision_loss`` are logged.
 
+Reflow (``teacher``, beyond the paper): the targets are a trained flow planner's own plans,
+each paired with the prior sample it started from (rectified flow's reflow, with the teacher's
+guidance weight and time grid inside its plans). Straight paths between those pairs are what a
+2-step sampler integrates without error, and a teacher guided at ``omega > 1`` is distilled into
+the map-conditioned branch, which then plans at ``omega = 1`` with one network pass per step.
+Start the student from the teacher's weights (``init_from``) and set ``p_drop: 0`` (the null
+branch would learn the guided plans too).
+
 Every formula is a call into the torch twins of :mod:`bfref`; nothing is re-derived here.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import torch
 
-from bflightning import coupling, flow
+from bflightning import coupling, flow, planners
 from bflightning.planners import FlowSettings
 from bflightning.planners.flow import prior_from_noise
 from bflightning.planners.settings import CORRELATIONS, PREDICTIONS, PRIORS
@@ -127,6 +136,13 @@ class FlowMatchingModule(PlannerModule):
         exported planner's settings
     prior_length : float > 0, the "smooth" prior's length scale (fraction of the trajectory),
         default 0.1
+    init_from : str or None, a planner file whose weights start the network (a fine-tune;
+        :class:`~bflightning.training.base.PlannerModule`), default None
+    teacher : str or None, a flow planner file: reflow (module docstring). Each training pair is
+        a prior sample and the teacher's plan from it (:meth:`teacher_batch`), instead of an
+        OT-paired expert; ``ot`` is then unused. The teacher's task space and prior must be this
+        module's. Default None (the experts)
+    teacher_steps : int >= 1, Euler steps of the teacher's plans, default 5
     """
 
     def __init__(self, space: TaskSpace | None = None, n_waypoints: int = 64,
@@ -142,11 +158,12 @@ class FlowMatchingModule(PlannerModule):
                  time_s: float = 1.0, time_mix: float = 0.5, time_jitter: float = 0.02,
                  collision_weight: float = 0.0, collision_clearance: float = 0.02,
                  prior_correlation: str = "independent", prior_length: float = 0.1,
-                 activation: str = "mish"):
+                 activation: str = "mish", init_from: str | None = None,
+                 teacher: str | None = None, teacher_steps: int = 5):
         super().__init__(space, n_waypoints, base_width, multipliers, map_width, cond_dim,
                          p_drop, lr, weight_decay, warmup_steps, lr_schedule, min_lr_ratio,
                          ema_decay, val_candidates, val_omega, val_seed, seed,
-                         activation=activation)
+                         activation=activation, init_from=init_from)
         if prior not in PRIORS:
             raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
         if ot not in OT_MODES:
@@ -163,7 +180,12 @@ class FlowMatchingModule(PlannerModule):
                              f"got {prior_correlation!r}")
         if not (math.isfinite(prior_length) and prior_length > 0):
             raise ValueError(f"prior_length must be a finite number > 0, got {prior_length}")
+        if int(teacher_steps) < 1:
+            raise ValueError(f"teacher_steps must be >= 1, got {teacher_steps}")
         self.save_hyperparameters(ignore=["space"])
+        self._teacher = None
+        if teacher is not None:
+            self.teacher_planner()  # a wrong file or a mismatched prior fails here, in one line
         self._finish_init()
 
     def _check_objective(self, prediction, x1_t_min, time_sampling, time_mu, time_s, time_mix,
@@ -200,6 +222,72 @@ class FlowMatchingModule(PlannerModule):
                             prior_correlation=str(h.prior_correlation),
                             prior_length=float(h.prior_length))
 
+    # -- the teacher (reflow) -----------------------------------------------------------------
+    def teacher_planner(self):
+        """The ``teacher`` planner file, loaded once onto the module's device (not a submodule:
+        its weights are neither trained nor saved in checkpoints).
+
+        Raises
+        ------
+        ValueError
+            one line, when the file is missing or unreadable, is not a flow planner, or its
+            task space or prior (``prior``, ``sigma``, ``prior_correlation``, ``prior_length``)
+            differs from this module's: the pairs would then not be the teacher's.
+        """
+        h = self.hparams
+        if self._teacher is None:
+            t = planners.load(str(h.teacher))
+            if t.method != "flow":
+                raise ValueError(f"teacher {h.teacher} is a {t.method} planner; reflow needs a "
+                                 "flow planner")
+            if t.space.to_dict() != self.space.planner_space.to_dict():
+                raise ValueError(f"teacher {h.teacher}: its task space {t.space.to_dict()} "
+                                 f"differs from this model's {self.space.planner_space.to_dict()}")
+            ts = t.settings
+            mine = (str(h.prior), float(h.sigma), str(h.prior_correlation), float(h.prior_length))
+            theirs = (ts.prior, float(ts.sigma), ts.prior_correlation, float(ts.prior_length))
+            if mine != theirs:
+                raise ValueError(f"teacher {h.teacher}: its prior (prior, sigma, correlation, "
+                                 f"length) {theirs} differs from this model's {mine}")
+            self._teacher = t
+        if next(self._teacher.net.parameters()).device != self.device:
+            self._teacher = dataclasses.replace(self._teacher,
+                                                net=self._teacher.net.to(self.device))
+        return self._teacher
+
+    def teacher_batch(self, batch, generator: torch.Generator | None = None) -> dict:
+        """:meth:`flow_batch` with the teacher's samples as targets (``teacher`` set).
+
+        The batch's experts give only the tasks and their number per task ``M``. Draws, in
+        order: the noise ``eps`` (B, M, N, d), the space's augmentation, the flow times, the CFG
+        mask. ``x1`` is the teacher's plan from ``eps`` in ``teacher_steps`` steps with its own
+        settings (guidance weight, time grid), ``x0`` the prior sample of the same ``eps``; the
+        augmentation acts on both together, so each pair stays the teacher's; no OT.
+        """
+        h = self.hparams
+        teacher = self.teacher_planner()
+        start, goal = batch["start"], batch["goal"]
+        B, M, N, d = batch["x1_world"].shape
+        eps = torch.randn(B, M, N, d, generator=generator, device=start.device)
+        with torch.no_grad():
+            x1_world = teacher.plan(start, goal, None, eps, int(h.teacher_steps),
+                                    maps=batch["maps"])
+        framed = self.space.frame(x1_world, start, goal)
+        x0 = prior_from_noise(h.prior, framed.start, framed.goal, eps.double(), float(h.sigma),
+                              h.prior_correlation, float(h.prior_length))
+        both = framed._replace(x1=torch.cat([framed.x1, x0], 1))
+        both, maps = self.space.augment(both, batch["maps"].float(), generator)
+        both = type(both)(*(v.float() for v in both))
+        x1, x0 = both.x1[:, :M], both.x1[:, M:]
+        t = sample_flow_time(B, M, str(h.time_sampling), mu=float(h.time_mu), s=float(h.time_s),
+                             mix=float(h.time_mix), jitter=float(h.time_jitter),
+                             generator=generator, device=start.device)
+        null_mask = torch.rand(B, generator=generator, device=start.device) < float(h.p_drop)
+        cost = float(coupling.transport_cost(x0.reshape(B * M, N, d), x1.reshape(B * M, N, d)))
+        return {"xt": flow.interpolate(x0, x1, t), "t": t, "ut": flow.target_velocity(x0, x1),
+                "framed": both._replace(x1=x1), "maps": maps, "null_mask": null_mask,
+                "group_size": 1.0, "ot_cost_before": cost, "ot_cost_after": cost}
+
     # -- training -----------------------------------------------------------------------------
     def flow_batch(self, batch, generator: torch.Generator | None = None) -> dict:
         """Algorithm 1 on one batch: the network inputs and the regression target.
@@ -212,6 +300,8 @@ class FlowMatchingModule(PlannerModule):
         floats ``group_size``, ``ot_cost_before``, ``ot_cost_after``
         """
         h = self.hparams
+        if h.teacher is not None:
+            return self.teacher_batch(batch, generator)
         x1_world = batch["x1_world"]
         B, M, N, d = x1_world.shape
         dev = x1_world.device
