@@ -1,0 +1,143 @@
+"""Reflow and fine-tuning in FlowMatchingModule (issue 11, the 2-step lever): ``teacher=`` trains
+on a flow planner's own plans paired with the prior samples they started from, ``init_from=``
+starts the network from a planner file's weights."""
+
+from pathlib import Path
+
+import pytest
+import torch
+from make_modules import build_planar, tiny_planar_data
+
+from bflightning import planners
+from bflightning.planners.flow import prior_from_noise
+from bflightning.training import DiffusionModule, FlowMatchingModule
+
+ROOT = Path(__file__).resolve().parents[1]
+NET = dict(base_width=8, map_features=4, map_width=8, cond_dim=16)
+
+
+@pytest.fixture(scope="module")
+def batch():
+    dm = tiny_planar_data(tasks_per_batch=4, trajectories_per_task=3, batches_per_epoch=2,
+                          val_train_tasks=2, val_unseen_tasks=2)
+    return next(iter(dm.train_dataloader()))
+
+
+@pytest.fixture(scope="module")
+def teacher(tmp_path_factory):
+    """A small planar flow planner guided at omega 2 on the 0.65 time grid (weights of seed 4)."""
+    m = build_planar(FlowMatchingModule, seed=4, prior_correlation="walk", **NET)
+    p = m.planner().with_settings(omega=2.0, time_power=0.65)
+    return planners.save(p, tmp_path_factory.mktemp("teacher") / "teacher.pt")
+
+
+def _gen(seed):
+    return torch.Generator().manual_seed(seed)
+
+
+def _student(teacher, **kw):
+    return build_planar(FlowMatchingModule, teacher=str(teacher),
+                        **{**NET, "prior_correlation": "walk", "p_drop": 0.0, **kw})
+
+
+def test_init_from_starts_from_the_files_weights(teacher):
+    m = build_planar(FlowMatchingModule, seed=9, init_from=str(teacher), **NET)
+    ref = planners.load(teacher).net.state_dict()
+    fresh = build_planar(FlowMatchingModule, seed=9, **NET).net.state_dict()
+    for k, v in m.net.state_dict().items():
+        assert torch.equal(v, ref[k]), k
+        assert torch.equal(m.net_ema.state_dict()[k], ref[k]), k
+    assert any(not torch.equal(fresh[k], ref[k]) for k in ref)  # seed 9 alone differs
+
+
+def test_init_from_refuses_another_shape(teacher):
+    with pytest.raises(ValueError, match=r"init_from .*teacher.pt: its network shape") as e:
+        build_planar(FlowMatchingModule, init_from=str(teacher), **{**NET, "base_width": 16})
+    assert "\n" not in str(e.value)
+
+
+def test_pairs_are_the_teachers_plans_of_their_own_prior_samples(teacher, batch):
+    m = _student(teacher, reflect=False)
+    fb = m.flow_batch(batch, _gen(3))
+    B, M, N, d = batch["x1_world"].shape
+    eps = torch.randn(B, M, N, d, generator=_gen(3))  # the first draw of the batch
+    t = planners.load(teacher)
+    want = t.plan(batch["start"], batch["goal"], None, eps, 5, maps=batch["maps"])
+    framed = m.space.frame(want, batch["start"], batch["goal"])
+    x0 = prior_from_noise("bridge", framed.start, framed.goal, eps.double(), 0.5, "walk")
+    torch.testing.assert_close(fb["framed"].x1, framed.x1.float(), rtol=0, atol=0)
+    torch.testing.assert_close(fb["ut"], (framed.x1.float() - x0.float()), rtol=0, atol=1e-6)
+    # the plan is the teacher's own setting: omega 2 on the 0.65 grid, not the conditional branch
+    plain = t.with_settings(omega=1.0, time_power=1.0).plan(batch["start"], batch["goal"], None,
+                                                           eps, 5, maps=batch["maps"])
+    assert float((plain - want).abs().max()) > 1e-3
+    assert fb["group_size"] == 1.0 and fb["ot_cost_before"] == fb["ot_cost_after"]
+
+
+def test_the_mirror_acts_on_both_ends_of_each_pair(teacher, batch):
+    plain = _student(teacher, reflect=False).flow_batch(batch, _gen(3))
+    mirrored = _student(teacher, reflect=True).flow_batch(batch, _gen(3))
+    x0p = plain["xt"] - plain["t"][..., None, None] * plain["ut"]
+    x1p = plain["framed"].x1
+    x1m = mirrored["framed"].x1
+    x0m = mirrored["xt"] - mirrored["t"][..., None, None] * mirrored["ut"]
+    flipped = 0
+    for b in range(x1p.shape[0]):
+        same = torch.equal(x1m[b], x1p[b])
+        sign = torch.tensor([1.0, -1.0])
+        mirror = torch.equal(x1m[b], x1p[b] * sign)
+        assert same or mirror, b
+        want0 = x0p[b] if same else x0p[b] * sign
+        torch.testing.assert_close(x0m[b], want0, rtol=0, atol=1e-5)
+        flipped += int(mirror and not same)
+    assert 0 < flipped < x1p.shape[0]  # this draw mirrors some tasks and keeps others
+
+
+def test_reflow_loss_trains_and_keeps_the_teacher_out_of_the_checkpoint(teacher, batch):
+    m = _student(teacher, init_from=str(teacher))
+    out = m.loss(batch, _gen(1))
+    out["loss"].backward()
+    assert torch.isfinite(out["loss"]) and out["loss"].item() > 0
+    assert all(p.grad is not None for p in m.net.parameters() if p.requires_grad)
+    assert all(k.startswith(("net.", "net_ema.")) for k in m.state_dict())
+    # the student plans at its own settings: omega 1, no null branch
+    assert m.planner().settings.omega == 1.0
+
+
+@pytest.mark.parametrize("kw, msg", [
+    (dict(prior_correlation="independent"), r"teacher .*its prior .* differs"),
+    (dict(sigma=0.3), r"teacher .*its prior .* differs"),
+    (dict(reflect=False, map_channels=("occupancy",)), r"teacher .*its task space"),
+    (dict(teacher_steps=0), r"teacher_steps must be >= 1"),
+])
+def test_a_mismatched_teacher_is_one_line(teacher, kw, msg):
+    with pytest.raises(ValueError, match=msg) as e:
+        _student(teacher, **kw)
+    assert "\n" not in str(e.value)
+
+
+def test_a_missing_or_diffusion_teacher_is_one_line(tmp_path, teacher):
+    with pytest.raises(ValueError, match="checkpoint not found"):
+        _student(tmp_path / "nope.pt")
+    diff = planners.save(build_planar(DiffusionModule, **NET).planner(), tmp_path / "mpd.pt")
+    with pytest.raises(ValueError, match="is a diffusion planner; reflow needs a flow planner"):
+        _student(diff)
+
+
+def test_reflow_config_trains_from_the_shipped_planner(tmp_path, monkeypatch):
+    """configs/pointmass2d-reflow.yaml through ``bf fit``'s LightningCLI, one batch on the tiny
+    fixture: the student starts from the shipped planner and plans at omega 1."""
+    from cli.commands.fit import run_cli
+
+    monkeypatch.chdir(ROOT)
+    cli = run_cli(["--config", "configs/pointmass2d-reflow.yaml", "--trainer.fast_dev_run=true",
+                   "--data.path", "fixtures/data/pointmass2d-tiny",
+                   "--data.tasks_per_batch", "2", "--data.val_train_tasks", "1",
+                   "--data.val_unseen_tasks", "1", "--model.init_args.val_candidates", "2",
+                   f"--trainer.default_root_dir={tmp_path}",
+                   f"--trainer.logger.init_args.save_dir={tmp_path}"])
+    assert torch.isfinite(cli.trainer.callback_metrics["train/loss"])
+    m = cli.model
+    assert m.hparams.teacher == m.hparams.init_from == "fixtures/checkpoints/pointmass2d-long.pt"
+    assert m.hparams.p_drop == 0.0 and m.planner().settings.omega == 1.0
+    assert m.teacher_planner().settings.omega_at(5) == 2.0
