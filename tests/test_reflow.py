@@ -141,3 +141,26 @@ def test_reflow_config_trains_from_the_shipped_planner(tmp_path, monkeypatch):
     assert m.hparams.teacher == m.hparams.init_from == "fixtures/checkpoints/pointmass2d-long.pt"
     assert m.hparams.p_drop == 0.0 and m.planner().settings.omega == 1.0
     assert m.teacher_planner().settings.omega_at(5) == 2.0
+
+
+def test_distill_term_is_the_students_own_two_step_plan_against_the_teachers(teacher, batch):
+    m = _student(teacher, distill_steps=2, distill_weight=0.5)
+    out = m.loss(batch, _gen(2))
+    fb = m.flow_batch(batch, _gen(2))
+    x0, framed = fb["x0"], fb["framed"]
+    B, M = x0.shape[:2]
+    keep = torch.zeros(B, dtype=torch.bool)
+    with torch.no_grad():
+        x = x0
+        for t in (0.0, 0.5):
+            v = m.space.field(m.net, x, torch.full((B, M), t), framed, fb["maps"], keep)
+            x = x + 0.5 * v
+        want = torch.mean((x - framed.x1) ** 2)
+    torch.testing.assert_close(out["distill_loss"], want, rtol=1e-6, atol=0)
+    torch.testing.assert_close(out["loss"], out["flow_loss"] + 0.5 * want, rtol=1e-6, atol=0)
+    out["loss"].backward()
+    assert all(torch.isfinite(p.grad).all() for p in m.net.parameters() if p.grad is not None)
+    with pytest.raises(ValueError, match="distill_steps > 0 needs a teacher"):
+        build_planar(FlowMatchingModule, distill_steps=2, **NET)
+    with pytest.raises(ValueError, match="distill_steps must be >= 0"):
+        _student(teacher, distill_steps=-1)

@@ -46,7 +46,7 @@ import math
 import numpy as np
 import torch
 
-from bflightning import coupling, flow, planners
+from bflightning import coupling, flow, planners, sampler
 from bflightning.planners import FlowSettings
 from bflightning.planners.flow import prior_from_noise
 from bflightning.planners.settings import CORRELATIONS, PREDICTIONS, PRIORS
@@ -143,6 +143,10 @@ class FlowMatchingModule(PlannerModule):
         OT-paired expert; ``ot`` is then unused. The teacher's task space and prior must be this
         module's. Default None (the experts)
     teacher_steps : int >= 1, Euler steps of the teacher's plans, default 5
+    distill_steps : int >= 0, with a teacher: adds ``distill_weight`` x the error of the
+        network's own ``distill_steps``-step plan of each pair's prior sample against the
+        teacher's plan (:meth:`distill_term`; few-step distillation), default 0 (off)
+    distill_weight : float >= 0, default 1.0
     """
 
     def __init__(self, space: TaskSpace | None = None, n_waypoints: int = 64,
@@ -159,7 +163,8 @@ class FlowMatchingModule(PlannerModule):
                  collision_weight: float = 0.0, collision_clearance: float = 0.02,
                  prior_correlation: str = "independent", prior_length: float = 0.1,
                  activation: str = "mish", init_from: str | None = None,
-                 teacher: str | None = None, teacher_steps: int = 5):
+                 teacher: str | None = None, teacher_steps: int = 5, distill_steps: int = 0,
+                 distill_weight: float = 1.0):
         super().__init__(space, n_waypoints, base_width, multipliers, map_width, cond_dim,
                          p_drop, lr, weight_decay, warmup_steps, lr_schedule, min_lr_ratio,
                          ema_decay, val_candidates, val_omega, val_seed, seed,
@@ -182,6 +187,11 @@ class FlowMatchingModule(PlannerModule):
             raise ValueError(f"prior_length must be a finite number > 0, got {prior_length}")
         if int(teacher_steps) < 1:
             raise ValueError(f"teacher_steps must be >= 1, got {teacher_steps}")
+        if int(distill_steps) < 0 or not (math.isfinite(distill_weight) and distill_weight >= 0):
+            raise ValueError("distill_steps must be >= 0 and distill_weight a finite number >= 0, "
+                             f"got {distill_steps}, {distill_weight}")
+        if int(distill_steps) > 0 and (teacher is None or prediction != "velocity"):
+            raise ValueError("distill_steps > 0 needs a teacher and prediction 'velocity'")
         self.save_hyperparameters(ignore=["space"])
         self._teacher = None
         if teacher is not None:
@@ -285,7 +295,7 @@ class FlowMatchingModule(PlannerModule):
         null_mask = torch.rand(B, generator=generator, device=start.device) < float(h.p_drop)
         cost = float(coupling.transport_cost(x0.reshape(B * M, N, d), x1.reshape(B * M, N, d)))
         return {"xt": flow.interpolate(x0, x1, t), "t": t, "ut": flow.target_velocity(x0, x1),
-                "framed": both._replace(x1=x1), "maps": maps, "null_mask": null_mask,
+                "x0": x0, "framed": both._replace(x1=x1), "maps": maps, "null_mask": null_mask,
                 "group_size": 1.0, "ot_cost_before": cost, "ot_cost_after": cost}
 
     # -- training -----------------------------------------------------------------------------
@@ -338,8 +348,8 @@ class FlowMatchingModule(PlannerModule):
         return v * mask
 
     def loss(self, batch, generator=None) -> dict:
-        """``loss = flow_loss + collision_weight * collision_loss`` of one batch (module
-        docstring), with the floats to log."""
+        """``loss = flow_loss + collision_weight * collision_loss + distill_weight *
+        distill_loss`` of one batch (module docstring), with the floats to log."""
         h = self.hparams
         fb = self.flow_batch(batch, generator)
         out = self.space.field(self.net, fb["xt"], fb["t"], fb["framed"], fb["maps"],
@@ -351,11 +361,31 @@ class FlowMatchingModule(PlannerModule):
         flow_loss = torch.mean((v - fb["ut"]) ** 2)
         logs = {"group_size": fb["group_size"], "ot_cost_before": fb["ot_cost_before"],
                 "ot_cost_after": fb["ot_cost_after"], "flow_loss": flow_loss.detach()}
-        if float(h.collision_weight) <= 0:
-            return {"loss": flow_loss, **logs}
-        coll = self.collision_term(out, v, fb)
-        logs["collision_loss"] = coll.detach()
-        return {"loss": flow_loss + float(h.collision_weight) * coll, **logs}
+        loss = flow_loss
+        if float(h.collision_weight) > 0:
+            coll = self.collision_term(out, v, fb)
+            logs["collision_loss"] = coll.detach()
+            loss = loss + float(h.collision_weight) * coll
+        if int(h.distill_steps) > 0:
+            dist = self.distill_term(fb)
+            logs["distill_loss"] = dist.detach()
+            loss = loss + float(h.distill_weight) * dist
+        return {"loss": loss, **logs}
+
+    def distill_term(self, fb: dict) -> torch.Tensor:
+        """Mean squared error of the network's own ``distill_steps``-step Euler plan from each
+        pair's prior sample against the teacher's plan of it (both in the network frame,
+        conditional branch, on the grid of the planner's ``time_power``), differentiated through
+        every step."""
+        h, framed = self.hparams, fb["framed"]
+        x = fb["x0"]
+        B, M = x.shape[:2]
+        keep = torch.zeros(B, dtype=torch.bool, device=x.device)
+        times, dts = sampler.euler_grid(int(h.distill_steps), self.planner_settings().time_power)
+        for t, dt in zip(times, dts, strict=True):
+            tt = torch.full((B, M), float(t), dtype=x.dtype, device=x.device)
+            x = x + dt * self._pinned(self.space.field(self.net, x, tt, framed, fb["maps"], keep))
+        return torch.mean((x - framed.x1) ** 2)
 
     def collision_term(self, out, v, fb: dict) -> torch.Tensor:
         """Mean collision hinge of the predicted clean trajectories whose map is kept by CFG.
