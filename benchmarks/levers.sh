@@ -6,7 +6,9 @@
 # (so every run is at the same point of its schedule whatever its step rate).
 #   benchmarks/levers.sh DATA OUT NAME...     e.g. benchmarks/levers.sh data/pointmass2d-levers runs/levers base walk
 # Runs the named levers one after another (start several invocations to use several cores);
-# RESUME=1 resumes each from its newest last.ckpt. Names: see the case below. Report:
+# RESUME=1 resumes each from its newest last.ckpt; SEED=S (default 0) seeds the weights and the
+# training noise (--model.init_args.seed) and writes OUT/NAME-sS for S != 0. Names: see the case
+# below. Report:
 #   python benchmarks/lever_report.py OUT base walk ... [--png docs/figures/levers-recipe.png]
 set -euo pipefail
 DATA=$1; OUT=$2; shift 2
@@ -39,7 +41,9 @@ for NAME in "$@"; do
     *) echo "bf: error: unknown lever $NAME" >&2; exit 2 ;;
   esac
   RES=${RESUME:+--resume}
-  $PY benchmarks/learning_curve.py --config configs/pointmass2d.yaml --out "$OUT/$NAME" \
+  SEED=${SEED:-0}; DIR=$NAME; [ "$SEED" != 0 ] && DIR=$NAME-s$SEED
+  [ "$SEED" != 0 ] && X+=(--model.init_args.seed "$SEED")
+  $PY benchmarks/learning_curve.py --config configs/pointmass2d.yaml --out "$OUT/$DIR" \
     --clock cpu --interval 240 --cpu-budget 1200 --tasks 32 --seed 0 $RES -- \
     --data.path "$DATA" --trainer.max_steps 100000 --trainer.max_time 00:04:00:00 \
     --model.init_args.lr_schedule constant --trainer.val_check_interval 1000 \
