@@ -164,3 +164,29 @@ def test_distill_term_is_the_students_own_two_step_plan_against_the_teachers(tea
         build_planar(FlowMatchingModule, distill_steps=2, **NET)
     with pytest.raises(ValueError, match="distill_steps must be >= 0"):
         _student(teacher, distill_steps=-1)
+
+
+def test_teacher_keep_clear_trains_on_the_clear_pairs_only(teacher, batch):
+    m = _student(teacher, teacher_keep="clear")
+
+    class Teacher:  # plans the experts, except the straight line (blocked here) for the last
+        def plan(self, start, goal, scenes, eps, steps, *, maps=None):
+            x = batch["x1_world"].clone()
+            g = torch.linspace(0, 1, x.shape[2], dtype=x.dtype)[:, None]
+            x[:, -1] = start[:, None] * (1 - g) + goal[:, None] * g
+            return x
+
+    m.teacher_planner = Teacher
+    fb = m.flow_batch(batch, _gen(3))
+    hinge = m.space.collision_loss(fb["framed"].x1, fb["framed"], fb["maps"], clearance=0.0)
+    torch.testing.assert_close(fb["keep"], (hinge == 0).float(), rtol=0, atol=0)
+    assert fb["keep"][:, :-1].all() and not fb["keep"][:, -1].any()  # the line is blocked
+    out = m.loss(batch, _gen(3))
+    v = m.space.field(m.net, fb["xt"], fb["t"], fb["framed"], fb["maps"], fb["null_mask"])
+    per = ((v - fb["ut"]) ** 2).mean((-2, -1))
+    want = (per * fb["keep"]).sum() / fb["keep"].sum()
+    torch.testing.assert_close(out["flow_loss"], want, rtol=1e-6, atol=0)
+    assert out["teacher_kept"] == float(fb["keep"].mean())
+    assert _student(teacher).flow_batch(batch, _gen(3))["keep"] is None
+    with pytest.raises(ValueError, match="teacher_keep must be one of"):
+        _student(teacher, teacher_keep="valid")

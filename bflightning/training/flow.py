@@ -54,10 +54,12 @@ from bflightning.tasks import inpaint
 from bflightning.training.base import VAL_KEYS, PlannerModule
 from bflightning.training.spaces import TaskSpace
 
-__all__ = ["FlowMatchingModule", "OT_MODES", "TIME_SAMPLINGS", "SAMPLER_TIMES",
-           "sample_flow_time"]
+__all__ = ["FlowMatchingModule", "OT_MODES", "TEACHER_KEEPS", "TIME_SAMPLINGS",
+           "SAMPLER_TIMES", "sample_flow_time"]
 
 OT_MODES = ("context", "global", "none")
+#: which teacher pairs reflow trains on (``FlowMatchingModule(teacher_keep=)``)
+TEACHER_KEEPS = ("all", "clear")
 #: laws of the flow time ``t`` in training (:func:`sample_flow_time`)
 TIME_SAMPLINGS = ("uniform", "logit_normal", "sampler")
 #: the times at which the 2- and 5-step Euler samplers evaluate the field (0 by both)
@@ -103,6 +105,14 @@ def sample_flow_time(B: int, M: int, mode: str = "uniform", *, mu: float = 0.0, 
     raise ValueError(f"time_sampling must be one of {TIME_SAMPLINGS}, got {mode!r}")
 
 
+def _mean(sq: torch.Tensor, keep: torch.Tensor | None) -> torch.Tensor:
+    """The mean of ``(B, M, N, d)`` squared errors: over everything (``keep`` None), or over
+    the pairs ``keep`` (B, M) marks (0 when none is kept)."""
+    if keep is None:
+        return torch.mean(sq)
+    return (sq.mean((-2, -1)) * keep).sum() / keep.sum().clamp_min(1.0)
+
+
 class FlowMatchingModule(PlannerModule):
     """Flow-matching training of the space's network (see the module docstring).
 
@@ -143,6 +153,11 @@ class FlowMatchingModule(PlannerModule):
         OT-paired expert; ``ot`` is then unused. The teacher's task space and prior must be this
         module's. Default None (the experts)
     teacher_steps : int >= 1, Euler steps of the teacher's plans, default 5
+    teacher_keep : "all" (default) or "clear": train only on the pairs whose teacher plan keeps
+        every waypoint clear of the obstacles by the robot's margin, read from the map's
+        signed distance (the space's collision hinge is zero; the losses are averaged over the
+        kept pairs, ``train/teacher_kept`` logs their fraction). Planar space only (the arm's
+        space has no hinge); default "all"
     distill_steps : int >= 0, with a teacher: adds ``distill_weight`` x the error of the
         network's own ``distill_steps``-step plan of each pair's prior sample against the
         teacher's plan (:meth:`distill_term`; few-step distillation), default 0 (off)
@@ -163,8 +178,8 @@ class FlowMatchingModule(PlannerModule):
                  collision_weight: float = 0.0, collision_clearance: float = 0.02,
                  prior_correlation: str = "independent", prior_length: float = 0.1,
                  activation: str = "mish", init_from: str | None = None,
-                 teacher: str | None = None, teacher_steps: int = 5, distill_steps: int = 0,
-                 distill_weight: float = 1.0):
+                 teacher: str | None = None, teacher_steps: int = 5, teacher_keep: str = "all",
+                 distill_steps: int = 0, distill_weight: float = 1.0):
         super().__init__(space, n_waypoints, base_width, multipliers, map_width, cond_dim,
                          p_drop, lr, weight_decay, warmup_steps, lr_schedule, min_lr_ratio,
                          ema_decay, val_candidates, val_omega, val_seed, seed,
@@ -187,6 +202,10 @@ class FlowMatchingModule(PlannerModule):
             raise ValueError(f"prior_length must be a finite number > 0, got {prior_length}")
         if int(teacher_steps) < 1:
             raise ValueError(f"teacher_steps must be >= 1, got {teacher_steps}")
+        if teacher_keep not in TEACHER_KEEPS:
+            raise ValueError(f"teacher_keep must be one of {TEACHER_KEEPS}, got {teacher_keep!r}")
+        if teacher_keep == "clear":
+            self.space.check_collision_loss()
         if int(distill_steps) < 0 or not (math.isfinite(distill_weight) and distill_weight >= 0):
             raise ValueError("distill_steps must be >= 0 and distill_weight a finite number >= 0, "
                              f"got {distill_steps}, {distill_weight}")
@@ -294,9 +313,14 @@ class FlowMatchingModule(PlannerModule):
                              generator=generator, device=start.device)
         null_mask = torch.rand(B, generator=generator, device=start.device) < float(h.p_drop)
         cost = float(coupling.transport_cost(x0.reshape(B * M, N, d), x1.reshape(B * M, N, d)))
+        framed = both._replace(x1=x1)
+        keep = None
+        if h.teacher_keep == "clear":
+            with torch.no_grad():
+                keep = (self.space.collision_loss(x1, framed, maps, clearance=0.0) == 0).float()
         return {"xt": flow.interpolate(x0, x1, t), "t": t, "ut": flow.target_velocity(x0, x1),
-                "x0": x0, "framed": both._replace(x1=x1), "maps": maps, "null_mask": null_mask,
-                "group_size": 1.0, "ot_cost_before": cost, "ot_cost_after": cost}
+                "x0": x0, "framed": framed, "maps": maps, "null_mask": null_mask,
+                "group_size": 1.0, "ot_cost_before": cost, "ot_cost_after": cost, "keep": keep}
 
     # -- training -----------------------------------------------------------------------------
     def flow_batch(self, batch, generator: torch.Generator | None = None) -> dict:
@@ -358,9 +382,12 @@ class FlowMatchingModule(PlannerModule):
             v = self._pinned(flow.velocity_from_x1(out, fb["xt"], fb["t"], float(h.x1_t_min)))
         else:
             v = self._pinned(out)
-        flow_loss = torch.mean((v - fb["ut"]) ** 2)
+        keep = fb.get("keep")
+        flow_loss = _mean((v - fb["ut"]) ** 2, keep)
         logs = {"group_size": fb["group_size"], "ot_cost_before": fb["ot_cost_before"],
                 "ot_cost_after": fb["ot_cost_after"], "flow_loss": flow_loss.detach()}
+        if keep is not None:
+            logs["teacher_kept"] = float(keep.mean())
         loss = flow_loss
         if float(h.collision_weight) > 0:
             coll = self.collision_term(out, v, fb)
@@ -385,7 +412,7 @@ class FlowMatchingModule(PlannerModule):
         for t, dt in zip(times, dts, strict=True):
             tt = torch.full((B, M), float(t), dtype=x.dtype, device=x.device)
             x = x + dt * self._pinned(self.space.field(self.net, x, tt, framed, fb["maps"], keep))
-        return torch.mean((x - framed.x1) ** 2)
+        return _mean((x - framed.x1) ** 2, fb.get("keep"))
 
     def collision_term(self, out, v, fb: dict) -> torch.Tensor:
         """Mean collision hinge of the predicted clean trajectories whose map is kept by CFG.
