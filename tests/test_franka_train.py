@@ -241,3 +241,29 @@ def test_shipped_small_checkpoint_loads_and_is_equivariant():
     np.testing.assert_allclose([p.space.lower[0], p.space.upper[0]], [-2.9671, 2.9671])
     r = check(p, sigma=p.settings.sigma, steps=p.settings.steps)
     assert r.passed, r
+
+
+# -- reflow on the arm (the same FlowMatchingModule code path as in 2D) -------------------------
+def test_reflow_pairs_on_the_arm_are_the_teachers_plans(tmp_path):
+    from bflightning import planners
+    from bflightning.planners.flow import prior_from_noise
+
+    t_file = planners.save(_arm_flow(seed=3).planner().with_settings(omega=1.5),
+                           tmp_path / "arm-teacher.pt")
+    m = _arm_flow(teacher=str(t_file), teacher_steps=3, init_from=str(t_file), p_drop=0.0,
+                  distill_steps=2)
+    batch = _tiny_batch(M=2)
+    fb = m.flow_batch(batch, torch.Generator().manual_seed(5))
+    B, M, N, d = batch["x1_world"].shape
+    eps = torch.randn(B, M, N, d, generator=torch.Generator().manual_seed(5))
+    want = planners.load(t_file).plan(batch["start"], batch["goal"], None, eps, 3,
+                                      maps=batch["maps"])
+    framed = m.space.frame(want, batch["start"], batch["goal"])
+    torch.testing.assert_close(fb["framed"].x1, framed.x1.float(), rtol=0, atol=0)
+    x0 = prior_from_noise("bridge", framed.start, framed.goal, eps.double(), 0.3)
+    torch.testing.assert_close(fb["x0"], x0.float(), rtol=0, atol=1e-6)
+    out = m.loss(batch, torch.Generator().manual_seed(5))
+    out["loss"].backward()
+    assert torch.isfinite(out["loss"]) and torch.isfinite(out["distill_loss"])
+    with pytest.raises(ValueError, match="joint task space"):
+        _arm_flow(teacher=str(t_file), teacher_keep="clear")
