@@ -190,3 +190,46 @@ def test_teacher_keep_clear_trains_on_the_clear_pairs_only(teacher, batch):
     assert _student(teacher).flow_batch(batch, _gen(3))["keep"] is None
     with pytest.raises(ValueError, match="teacher_keep must be one of"):
         _student(teacher, teacher_keep="valid")
+
+
+# -- the shipped reflow planner (fixtures/checkpoints/pointmass2d-reflow.pt) ----------------------
+REFLOW_FILE = ROOT / "fixtures" / "checkpoints" / "pointmass2d-reflow.pt"
+#: measured on this file, 2026-12-20, on the README's demo task (40 candidates): valid as sampled
+#: at 5 steps (omega 1.5) and at 2 steps (omega 1), and after bf plan's default refinement
+DEMO_RAW5, DEMO_RAW2, DEMO_REFINED5 = 35, 22, 40
+
+
+def test_shipped_reflow_planner_manifest_and_settings():
+    import hashlib
+    import json
+
+    manifest = json.loads(REFLOW_FILE.with_suffix(".manifest.json").read_text())
+    assert manifest["sha256"] == hashlib.sha256(REFLOW_FILE.read_bytes()).hexdigest()
+    assert manifest["dtype_stored"] == "float16"
+    info = manifest["info"]
+    assert info["config"] == "configs/pointmass2d-reflow.yaml" and info["weights"] == "net_ema"
+    assert "pointmass2d-long.pt" in info["teacher"]
+    p = planners.load(REFLOW_FILE)
+    s = p.settings
+    assert (s.steps, s.omega, s.time_power, s.step_omega) == (5, 1.5, 0.65, ((2, 1.0),))
+    assert s.omega_at(2) == 1.0  # 2 steps: the conditional branch alone, one pass per step
+    teacher = planners.load(ROOT / "fixtures" / "checkpoints" / "pointmass2d-long.pt")
+    assert p.space == teacher.space and p.net_kwargs == teacher.net_kwargs
+
+
+def test_shipped_reflow_planner_on_the_readme_demo(tmp_path, capsys):
+    import json
+
+    from cli.main import main
+
+    demo = ["--scene", str(ROOT / "fixtures" / "scenes" / "demo.json"), "--start", "-0.85,-0.85",
+            "--goal", "0.85,0.8", "--checkpoint", str(REFLOW_FILE), "--json"]
+    got = {}
+    for steps in (5, 2):
+        main(["plan", *demo, "--steps", str(steps), "--out", str(tmp_path / str(steps))])
+        got[steps] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert got[5]["omega"] == 1.5 and got[2]["omega"] == 1.0
+    # float32 rounding may flip a border case
+    assert got[5]["before_refine"]["n_valid"] >= DEMO_RAW5 - 2
+    assert got[2]["before_refine"]["n_valid"] >= DEMO_RAW2 - 2
+    assert got[5]["n_valid"] >= DEMO_REFINED5 - 2
