@@ -4,6 +4,9 @@
 # plan of it (teacher; the teacher plans with its shipped settings: omega 2, time grid 0.65), so
 # the guidance is distilled into the map-conditioned branch (p_drop 0, planned at omega 1: one
 # network pass per step) and the paths straighten for 2 steps. Otherwise the long run's recipe.
+# The shipped fixtures/checkpoints/pointmass2d-reflow.pt added teacher_keep: clear and a cosine
+# learning rate (its manifest has the command). Run from the repository root (the paths):
+#   bf fit --config configs/pointmass2d-reflow.yaml --data.path data/pointmass2d-small   # plain
 #   OMP_NUM_THREADS=1 python benchmarks/learning_curve.py --config configs/pointmass2d-reflow.yaml \
 #     --out runs/reflow --clock cpu --interval 300 --cpu-budget 1500 --tasks 32 --seed 0 [--resume]
 seed_everything: false
