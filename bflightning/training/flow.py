@@ -313,13 +313,13 @@ class FlowMatchingModule(PlannerModule):
                              generator=generator, device=start.device)
         null_mask = torch.rand(B, generator=generator, device=start.device) < float(h.p_drop)
         cost = float(coupling.transport_cost(x0.reshape(B * M, N, d), x1.reshape(B * M, N, d)))
-        framed = both._replace(x1=x1)
+        targets = both._replace(x1=x1)
         keep = None
         if h.teacher_keep == "clear":
             with torch.no_grad():
-                keep = (self.space.collision_loss(x1, framed, maps, clearance=0.0) == 0).float()
+                keep = (self.space.collision_loss(x1, targets, maps, clearance=0.0) == 0).float()
         return {"xt": flow.interpolate(x0, x1, t), "t": t, "ut": flow.target_velocity(x0, x1),
-                "x0": x0, "framed": framed, "maps": maps, "null_mask": null_mask,
+                "x0": x0, "framed": targets, "maps": maps, "null_mask": null_mask,
                 "group_size": 1.0, "ot_cost_before": cost, "ot_cost_after": cost, "keep": keep}
 
     # -- training -----------------------------------------------------------------------------
