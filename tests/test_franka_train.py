@@ -267,3 +267,36 @@ def test_reflow_pairs_on_the_arm_are_the_teachers_plans(tmp_path):
     assert torch.isfinite(out["loss"]) and torch.isfinite(out["distill_loss"])
     with pytest.raises(ValueError, match="joint task space"):
         _arm_flow(teacher=str(t_file), teacher_keep="clear")
+
+
+def test_reflow_on_the_arm_refines_the_teachers_plans(tmp_path):
+    """teacher_refine / teacher_keep "valid" on the arm: the targets are refine_joint's plans of
+    the teacher's, the kept pairs those its sphere model finds free, from the batch's scenes."""
+    import json
+
+    from bflightning import planners
+    from bflightning.franka.refine import refine_joint
+    from bflightning.franka.scene import TabletopScene
+    from bflightning.training import PlannerDataModule
+
+    t_file = planners.save(_arm_flow(seed=3).planner(), tmp_path / "arm-teacher.pt")
+    m = _arm_flow(teacher=str(t_file), teacher_steps=2, p_drop=0.0, teacher_refine=3,
+                  teacher_keep="valid")
+    dm = PlannerDataModule(str(TINY), tasks_per_batch=2, trajectories_per_task=2,
+                           batches_per_epoch=1, val_train_tasks=1, val_unseen_tasks=1,
+                           space=m.space)
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    fb = m.flow_batch(batch, torch.Generator().manual_seed(5))
+    B, M, N, d = batch["x1_world"].shape
+    eps = torch.randn(B, M, N, d, generator=torch.Generator().manual_seed(5))
+    raw = planners.load(t_file).plan(batch["start"], batch["goal"], None, eps, 2,
+                                     maps=batch["maps"])
+    scenes = [TabletopScene.from_dict(json.loads(s)) for s in batch["scenes"]]
+    want = refine_joint(raw, scenes, iterations=3)
+    framed = m.space.frame(want.trajectories, batch["start"], batch["goal"])
+    torch.testing.assert_close(fb["framed"].x1, framed.x1.float(), rtol=0, atol=0)
+    torch.testing.assert_close(fb["keep"], want.sphere_free.float(), rtol=0, atol=0)
+    assert float((want.trajectories - raw).abs().max()) > 1e-4  # refinement moved some plans
+    out = m.loss(batch, torch.Generator().manual_seed(5))
+    assert out["teacher_kept"] == float(fb["keep"].mean())

@@ -189,7 +189,101 @@ def test_teacher_keep_clear_trains_on_the_clear_pairs_only(teacher, batch):
     assert out["teacher_kept"] == float(fb["keep"].mean())
     assert _student(teacher).flow_batch(batch, _gen(3))["keep"] is None
     with pytest.raises(ValueError, match="teacher_keep must be one of"):
-        _student(teacher, teacher_keep="valid")
+        _student(teacher, teacher_keep="nope")
+
+
+def test_training_batches_carry_their_tasks_scenes():
+    dm = tiny_planar_data(tasks_per_batch=4, trajectories_per_task=3, batches_per_epoch=2,
+                          val_train_tasks=2, val_unseen_tasks=2)
+    d, batch = dm.data, next(iter(dm.train_dataloader()))
+    assert len(batch["scenes"]) == batch["start"].shape[0]
+    for i, scene in enumerate(batch["scenes"]):
+        task = next(k for k in range(len(d.starts))
+                    if int(d.task_id[k]) == int(batch["task_id"][i]))
+        assert scene is d.scenes[int(d.scene_index[task])]
+
+
+def test_teacher_refine_trains_on_the_refined_plans(teacher, batch):
+    from bflightning.refine import refine
+
+    m = _student(teacher, reflect=False, teacher_refine=7)
+    fb = m.flow_batch(batch, _gen(3))
+    B, M, N, d = batch["x1_world"].shape
+    eps = torch.randn(B, M, N, d, generator=_gen(3))
+    raw = planners.load(teacher).plan(batch["start"], batch["goal"], None, eps, 5,
+                                      maps=batch["maps"])
+    want = refine(raw.double(), batch["scenes"], iterations=7)
+    framed = m.space.frame(want.trajectories, batch["start"], batch["goal"])
+    torch.testing.assert_close(fb["framed"].x1, framed.x1.float(), rtol=0, atol=0)
+    assert float((want.trajectories - raw).abs().max()) > 1e-4  # refinement moved some plans
+    assert fb["keep"] is None  # teacher_keep "all"
+    kept = _student(teacher, reflect=False, teacher_refine=7, teacher_keep="valid")
+    fk = kept.flow_batch(batch, _gen(3))
+    torch.testing.assert_close(fk["keep"], want.valid.float(), rtol=0, atol=0)
+    torch.testing.assert_close(fk["framed"].x1, fb["framed"].x1, rtol=0, atol=0)
+
+
+def test_teacher_keep_valid_is_the_exact_check_of_the_plans(teacher, batch):
+    import numpy as np
+
+    from bfref import metrics
+
+    m = _student(teacher, teacher_keep="valid")
+
+    class Teacher:  # the experts, except the straight line for the last of each task
+        def plan(self, start, goal, scenes, eps, steps, *, maps=None):
+            x = batch["x1_world"].clone()
+            g = torch.linspace(0, 1, x.shape[2], dtype=x.dtype)[:, None]
+            x[:, -1] = start[:, None] * (1 - g) + goal[:, None] * g
+            return x
+
+    m.teacher_planner = Teacher
+    fb = m.flow_batch(batch, _gen(3))
+    x = Teacher().plan(batch["start"], batch["goal"], None, None, 5)
+    want = [[bool(metrics.evaluate(x[b, k:k + 1].numpy(), batch["scenes"][b],
+                                   start=batch["start"][b].numpy(),
+                                   goal=batch["goal"][b].numpy()).valid_rate == 1.0)
+             for k in range(x.shape[1])] for b in range(x.shape[0])]
+    np.testing.assert_array_equal(fb["keep"].numpy(), np.array(want, dtype=np.float32))
+    assert 0 < fb["keep"].sum() < fb["keep"].numel()
+    out = m.loss(batch, _gen(3))
+    assert out["teacher_kept"] == float(fb["keep"].mean())
+    no_scenes = {k: v for k, v in batch.items() if k != "scenes"}
+    with pytest.raises(ValueError, match="need the batch's scenes"):
+        m.flow_batch(no_scenes, _gen(3))
+
+
+@pytest.mark.parametrize("kw, msg", [
+    (dict(teacher_refine=-1), r"teacher_refine must be >= 0"),
+    (dict(val_time_power=0.0), r"val_time_power must be a finite number > 0"),
+])
+def test_bad_refine_options_are_one_line(teacher, kw, msg):
+    with pytest.raises(ValueError, match=msg) as e:
+        _student(teacher, **kw)
+    assert "\n" not in str(e.value)
+
+
+def test_refine_and_keep_need_a_teacher():
+    for kw in (dict(teacher_refine=5), dict(teacher_keep="valid")):
+        with pytest.raises(ValueError, match="need a teacher"):
+            build_planar(FlowMatchingModule, **NET, **kw)
+
+
+def test_val_time_power_sets_the_grid_of_plans_and_of_the_distill_term(teacher, batch):
+    m = _student(teacher, distill_steps=2, val_time_power=0.5)
+    assert m.planner().settings.time_power == 0.5
+    fb = m.flow_batch(batch, _gen(2))
+    x0, framed = fb["x0"], fb["framed"]
+    B, M = x0.shape[:2]
+    keep = torch.zeros(B, dtype=torch.bool)
+    with torch.no_grad():
+        x = x0
+        for t, dt in ((0.0, 0.5 ** 0.5), (0.5 ** 0.5, 1 - 0.5 ** 0.5)):
+            v = m.space.field(m.net, x, torch.full((B, M), t), framed, fb["maps"], keep)
+            x = x + dt * v
+        want = torch.mean((x - framed.x1) ** 2)
+    torch.testing.assert_close(m.loss(batch, _gen(2))["distill_loss"], want, rtol=1e-5, atol=0)
+    assert build_planar(FlowMatchingModule, **NET).planner().settings.time_power == 1.0
 
 
 # -- the shipped reflow planner (fixtures/checkpoints/pointmass2d-reflow.pt) ----------------------

@@ -9,10 +9,11 @@ A training batch is a dict of ``B`` tasks with ``M`` expert trajectories each:
 - ``maps`` : (B, C, H, W) float32 tensor, the task's map in the network's frame (canonical, or
   the world map when the space's ``canonicalize`` is False), computed once per task
 - ``task_id`` : (B,) int64 tensor, unique per directed task (the OT context label)
+- ``scenes`` : list of B scene items of the space (:meth:`TaskSpace.scene_item`; what the
+  refinement of a reflow teacher's plans needs, ``FlowMatchingModule(teacher_refine=)``)
 
-A validation batch has ``start``, ``goal``, ``maps``, ``task_id`` as above plus ``index`` (B,)
-int64 (the task's position in the validation set: it seeds the task's noise), ``scenes`` (list
-of B scene items of the space) and ``split`` (list of B str, ``"train"`` for held-out tasks of
+A validation batch has ``start``, ``goal``, ``maps``, ``task_id``, ``scenes`` as above plus
+``index`` (B,) int64 (the task's position in the validation set: it seeds the task's noise) and ``split`` (list of B str, ``"train"`` for held-out tasks of
 the training distribution, ``"unseen"`` for the others: unseen scenes in 2D, starts outside
 region A on the arm).
 
@@ -96,8 +97,9 @@ class TaskBatchSampler(Sampler):
 
 
 class _TrainTasks(Dataset):
-    def __init__(self, data, maps):
-        self.data, self.maps = data, maps
+    def __init__(self, data, maps, space):
+        self.data, self.maps, self.space = data, maps, space
+        self._scenes: dict = {}  # scene items by scene index (the arm's are JSON, made once)
 
     def __len__(self):
         return len(self.data.starts)
@@ -110,7 +112,21 @@ class _TrainTasks(Dataset):
                 "start": torch.from_numpy(np.asarray(d.starts[task], dtype=np.float64)),
                 "goal": torch.from_numpy(np.asarray(d.goals[task], dtype=np.float64)),
                 "maps": torch.from_numpy(self.maps[task]),
-                "task_id": torch.tensor(int(d.task_id[task]))}
+                "task_id": torch.tensor(int(d.task_id[task])),
+                "scene": self._scene(task)}
+
+    def _scene(self, task):
+        s = int(self.data.scene_index[int(task)])
+        if s not in self._scenes:
+            self._scenes[s] = self.space.scene_item(self.data, task)
+        return self._scenes[s]
+
+
+def _collate_train(items):
+    out = {k: torch.stack([it[k] for it in items])
+           for k in ("x1_world", "start", "goal", "maps", "task_id")}
+    out["scenes"] = [it["scene"] for it in items]
+    return out
 
 
 class _ValTasks(Dataset):
@@ -224,8 +240,8 @@ class PlannerDataModule(LightningDataModule):
             sampler.set_epoch(self._resume["epoch"])
             sampler.skip = self._resume["consumed"]
             self._resume = {}
-        return DataLoader(_TrainTasks(self.data, self.maps), batch_sampler=sampler,
-                          num_workers=self.num_workers)
+        return DataLoader(_TrainTasks(self.data, self.maps, self.space), batch_sampler=sampler,
+                          collate_fn=_collate_train, num_workers=self.num_workers)
 
     def val_dataloader(self):
         tasks = np.concatenate([self.val_train_idx, self.val_unseen_idx]).astype(np.int64)

@@ -33,7 +33,10 @@ guidance weight and time grid inside its plans). Straight paths between those pa
 2-step sampler integrates without error, and a teacher guided at ``omega > 1`` is distilled into
 the map-conditioned branch, which then plans at ``omega = 1`` with one network pass per step.
 Start the student from the teacher's weights (``init_from``) and set ``p_drop: 0`` (the null
-branch would learn the guided plans too).
+branch would learn the guided plans too). ``teacher_refine`` passes the teacher's plans through
+the space's refinement (docs/method.md, Sec. 8) before they become targets, and
+``teacher_keep`` can drop the pairs whose plan still collides, so the student learns plans
+better than its teacher's raw ones.
 
 Every formula is a call into the torch twins of :mod:`bfref`; nothing is re-derived here.
 """
@@ -59,7 +62,7 @@ __all__ = ["FlowMatchingModule", "OT_MODES", "TEACHER_KEEPS", "TIME_SAMPLINGS",
 
 OT_MODES = ("context", "global", "none")
 #: which teacher pairs reflow trains on (``FlowMatchingModule(teacher_keep=)``)
-TEACHER_KEEPS = ("all", "clear")
+TEACHER_KEEPS = ("all", "clear", "valid")
 #: laws of the flow time ``t`` in training (:func:`sample_flow_time`)
 TIME_SAMPLINGS = ("uniform", "logit_normal", "sampler")
 #: the times at which the 2- and 5-step Euler samplers evaluate the field (0 by both)
@@ -153,15 +156,24 @@ class FlowMatchingModule(PlannerModule):
         OT-paired expert; ``ot`` is then unused. The teacher's task space and prior must be this
         module's. Default None (the experts)
     teacher_steps : int >= 1, Euler steps of the teacher's plans, default 5
-    teacher_keep : "all" (default) or "clear": train only on the pairs whose teacher plan keeps
-        every waypoint clear of the obstacles by the robot's margin, read from the map's
-        signed distance (the space's collision hinge is zero; the losses are averaged over the
-        kept pairs, ``train/teacher_kept`` logs their fraction). Planar space only (the arm's
-        space has no hinge); default "all"
+    teacher_keep : "all" (default), "clear" or "valid": which pairs are trained on (the losses
+        are averaged over the kept pairs, ``train/teacher_kept`` logs their fraction).
+        "clear": those whose teacher plan keeps every waypoint clear of the obstacles by the
+        robot's margin, read from the map's signed distance (the space's collision hinge is
+        zero; planar space only, the arm's space has no hinge). "valid": those whose plan
+        (after ``teacher_refine``) passes the check of the space's refinement
+        (:meth:`~bflightning.training.spaces.TaskSpace.refine_plans`: the exact check of the
+        evaluation in 2D, the sphere model on the arm), read from the batch's scenes
+    teacher_refine : int >= 0, with a teacher: refine each teacher plan for at most this many
+        iterations (:meth:`~bflightning.training.spaces.TaskSpace.refine_plans`, world frame,
+        the refinement's defaults) before it becomes the target; default 0 (the raw plans)
     distill_steps : int >= 0, with a teacher: adds ``distill_weight`` x the error of the
         network's own ``distill_steps``-step plan of each pair's prior sample against the
         teacher's plan (:meth:`distill_term`; few-step distillation), default 0 (off)
     distill_weight : float >= 0, default 1.0
+    val_time_power : float > 0, the Euler grid of validation plans, of the exported planner's
+        settings and of ``distill_steps`` (``t_k = (k / steps) ** val_time_power``,
+        :class:`~bflightning.planners.FlowSettings`), default 1.0 (uniform)
     """
 
     def __init__(self, space: TaskSpace | None = None, n_waypoints: int = 64,
@@ -179,7 +191,8 @@ class FlowMatchingModule(PlannerModule):
                  prior_correlation: str = "independent", prior_length: float = 0.1,
                  activation: str = "mish", init_from: str | None = None,
                  teacher: str | None = None, teacher_steps: int = 5, teacher_keep: str = "all",
-                 distill_steps: int = 0, distill_weight: float = 1.0):
+                 distill_steps: int = 0, distill_weight: float = 1.0,
+                 teacher_refine: int = 0, val_time_power: float = 1.0):
         super().__init__(space, n_waypoints, base_width, multipliers, map_width, cond_dim,
                          p_drop, lr, weight_decay, warmup_steps, lr_schedule, min_lr_ratio,
                          ema_decay, val_candidates, val_omega, val_seed, seed,
@@ -206,6 +219,13 @@ class FlowMatchingModule(PlannerModule):
             raise ValueError(f"teacher_keep must be one of {TEACHER_KEEPS}, got {teacher_keep!r}")
         if teacher_keep == "clear":
             self.space.check_collision_loss()
+        if int(teacher_refine) < 0:
+            raise ValueError(f"teacher_refine must be >= 0, got {teacher_refine}")
+        if teacher is None and (int(teacher_refine) > 0 or teacher_keep != "all"):
+            raise ValueError("teacher_refine > 0 and teacher_keep other than 'all' need a "
+                             "teacher")
+        if not (math.isfinite(val_time_power) and val_time_power > 0):
+            raise ValueError(f"val_time_power must be a finite number > 0, got {val_time_power}")
         if int(distill_steps) < 0 or not (math.isfinite(distill_weight) and distill_weight >= 0):
             raise ValueError("distill_steps must be >= 0 and distill_weight a finite number >= 0, "
                              f"got {distill_steps}, {distill_weight}")
@@ -249,7 +269,8 @@ class FlowMatchingModule(PlannerModule):
                             encode_map_once=self.space.encode_map_once,
                             prediction=str(h.prediction), x1_t_min=float(h.x1_t_min),
                             prior_correlation=str(h.prior_correlation),
-                            prior_length=float(h.prior_length))
+                            prior_length=float(h.prior_length),
+                            time_power=float(h.get("val_time_power", 1.0)))
 
     # -- the teacher (reflow) -----------------------------------------------------------------
     def teacher_planner(self):
@@ -291,7 +312,9 @@ class FlowMatchingModule(PlannerModule):
         order: the noise ``eps`` (B, M, N, d), the space's augmentation, the flow times, the CFG
         mask. ``x1`` is the teacher's plan from ``eps`` in ``teacher_steps`` steps with its own
         settings (guidance weight, time grid), ``x0`` the prior sample of the same ``eps``; the
-        augmentation acts on both together, so each pair stays the teacher's; no OT.
+        augmentation acts on both together, so each pair stays the teacher's; no OT. With
+        ``teacher_refine`` (or ``teacher_keep="valid"``) the plans are refined in the world
+        frame against the batch's ``scenes`` first.
         """
         h = self.hparams
         teacher = self.teacher_planner()
@@ -301,6 +324,14 @@ class FlowMatchingModule(PlannerModule):
         with torch.no_grad():
             x1_world = teacher.plan(start, goal, None, eps, int(h.teacher_steps),
                                     maps=batch["maps"])
+        valid = None
+        if int(h.get("teacher_refine", 0)) > 0 or h.teacher_keep == "valid":
+            if "scenes" not in batch:
+                raise ValueError("teacher_refine and teacher_keep 'valid' need the batch's "
+                                 "scenes (PlannerDataModule's training batches carry them)")
+            with torch.no_grad():
+                x1_world, valid = self.space.refine_plans(x1_world, batch["scenes"],
+                                                          int(h.get("teacher_refine", 0)))
         framed = self.space.frame(x1_world, start, goal)
         x0 = prior_from_noise(h.prior, framed.start, framed.goal, eps.double(), float(h.sigma),
                               h.prior_correlation, float(h.prior_length))
@@ -318,6 +349,8 @@ class FlowMatchingModule(PlannerModule):
         if h.teacher_keep == "clear":
             with torch.no_grad():
                 keep = (self.space.collision_loss(x1, targets, maps, clearance=0.0) == 0).float()
+        elif h.teacher_keep == "valid":
+            keep = valid.to(device=x1.device, dtype=x1.dtype)
         return {"xt": flow.interpolate(x0, x1, t), "t": t, "ut": flow.target_velocity(x0, x1),
                 "x0": x0, "framed": targets, "maps": maps, "null_mask": null_mask,
                 "group_size": 1.0, "ot_cost_before": cost, "ot_cost_after": cost, "keep": keep}

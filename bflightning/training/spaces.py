@@ -36,10 +36,12 @@ import torch
 from bflightning import frames, tasks
 from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.metrics import evaluate as evaluate_joint
+from bflightning.franka.refine import refine_joint
 from bflightning.franka.scene import TabletopScene
 from bflightning.nets import MAP_MODES, FrankaNet, PlannerNet
 from bflightning.nets.blocks import DEFAULT_ACTIVATION
 from bflightning.planners import make_planner
+from bflightning.refine import refine
 from bflightning.scene import MAP_CHANNEL_NAMES, sample_canonical_map
 from bflightning.scenes.franka.data import load_dataset as load_joint_dataset
 from bflightning.scenes.planar.data import load_dataset as load_planar_dataset
@@ -162,6 +164,21 @@ class TaskSpace:
     def evaluate(self, x_world, scene_item, start, goal) -> dict:  # pragma: no cover
         """``valid_rate``, ``success``, ``collision_intensity`` of one task's ``(K, N, d)``
         candidates (world frame, NumPy)."""
+        raise NotImplementedError
+
+    def refine_plans(self, x_world, scene_items, iterations: int):  # pragma: no cover
+        """The space's refinement of a batch of plans (docs/method.md, Sec. 8).
+
+        Parameters
+        ----------
+        x_world : (B, K, N, d) tensor, world frame; scene_items : list of B scene items
+            (:meth:`scene_item`); iterations : int >= 0, most steps per plan
+
+        Returns
+        -------
+        (trajectories (B, K, N, d) tensor, world frame, in ``x_world``'s dtype;
+        valid (B, K) bool tensor: the refinement's own check of each returned plan)
+        """
         raise NotImplementedError
 
     # -- the planner --------------------------------------------------------------------------
@@ -321,6 +338,12 @@ class PlanarSpace(TaskSpace):
         return {"valid_rate": m.valid_rate, "success": float(m.success),
                 "collision_intensity": m.collision_intensity}
 
+    def refine_plans(self, x_world, scene_items, iterations):
+        """:func:`bflightning.refine.refine` in float64 (its defaults); ``valid`` is the exact
+        check of :func:`bfref.metrics.evaluate` (margin, segment checks)."""
+        r = refine(x_world.double(), list(scene_items), iterations=int(iterations))
+        return r.trajectories.to(x_world.dtype), r.valid
+
 
 class JointSpace(TaskSpace):
     """The 7-DoF Panda in joint space (``d = 7``).
@@ -421,6 +444,13 @@ class JointSpace(TaskSpace):
         m = evaluate_joint(x_world, self._checker(scene_item), start=start, goal=goal)
         return {"valid_rate": m.valid_rate, "success": float(m.success),
                 "collision_intensity": m.collision_intensity}
+
+    def refine_plans(self, x_world, scene_items, iterations):
+        """:func:`bflightning.franka.refine.refine_joint` (its defaults); ``valid`` is its
+        sphere model's check (``sphere_free``), not the FCL checker of :meth:`evaluate`."""
+        scenes = [TabletopScene.from_dict(json.loads(s)) for s in scene_items]
+        r = refine_joint(x_world, scenes, iterations=int(iterations))
+        return r.trajectories.to(x_world.dtype), r.sphere_free
 
 
 SPACES = {"PlanarSpace": PlanarSpace, "JointSpace": JointSpace}
