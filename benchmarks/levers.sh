@@ -30,13 +30,23 @@ for NAME in "$@"; do
     walk-grad) X=(--model.init_args.prior_correlation walk
                   --model.init_args.space.init_args.map_channels "$GRAD") ;;
     # the long run's recipe (walk-small-grad) and single changes of it
-    walk-small-grad|smooth-small-grad|logit-small-grad)
+    *-small-grad)
                PRIOR=walk; [ "$NAME" = smooth-small-grad ] && PRIOR=smooth
                X=(--model.init_args.prior_correlation "$PRIOR"
                   --model.init_args.base_width 16 --model.init_args.map_width 8
                   --model.init_args.cond_dim 64 --model.init_args.activation silu
                   --model.init_args.space.init_args.map_channels "$GRAD")
-               [ "$NAME" = logit-small-grad ] && X+=(--model.init_args.time_sampling logit_normal)
+               case $NAME in
+                 walk-small-grad|smooth-small-grad) ;;
+                 logit-small-grad) X+=(--model.init_args.time_sampling logit_normal) ;;
+                 # a 3 x 3 patch of the raw map around each waypoint, one cell apart
+                 patch-small-grad) X+=(--model.init_args.space.init_args.waypoint_patch 3) ;;
+                 # 8 tasks x 16 trajectories: the same 128 per step, larger OT groups
+                 m16-small-grad) X+=(--data.tasks_per_batch 8 --data.trajectories_per_task 16) ;;
+                 lr1e3-small-grad) X+=(--model.init_args.lr 0.001) ;;
+                 sigma03-small-grad) X+=(--model.init_args.sigma 0.3) ;;
+                 *) echo "bf: error: unknown lever $NAME" >&2; exit 2 ;;
+               esac
                ;;
     *) echo "bf: error: unknown lever $NAME" >&2; exit 2 ;;
   esac
