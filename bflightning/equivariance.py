@@ -370,6 +370,7 @@ def _check_batch(planner, nets, drawn, lo: int, hi: int, *, sigma, steps, omega,
                 omega=omega,
                 scene=drawn.scenes[j],
                 map_fn=ref_map,
+                time_power=planner.settings.time_power,
             )
             note("torch_vs_bfref", dt, np.abs(r - plans["guided"][i].numpy()).max())
 
@@ -397,8 +398,9 @@ def check_equivariance(
     network are cast).
 
     Runs on the CPU (the network copies are moved there); bfref's side is NumPy. The plans are
-    ``planner.plan`` with the bridge prior, unpinned ends and the check's ``sigma``, ``steps``
-    and ``omega``.
+    ``planner.plan`` with the bridge prior of Eq. (1) (independent noise per waypoint, whatever
+    the planner's ``prior_correlation``), unpinned ends, the check's ``sigma``, ``steps`` and
+    ``omega`` and the planner's Euler grid (``time_power``).
 
     Parameters
     ----------
@@ -432,7 +434,10 @@ def check_equivariance(
                          f"({planner.method}, {planner.space.kind})")
     net = planner.net
     sigma = planner.settings.sigma if sigma is None else float(sigma)
-    planner = planner.with_settings(prior="bridge", pin_endpoints=False, sigma=sigma, steps=steps)
+    # the plans bfref also makes: Eq. (1)'s independent bridge noise (bfref.sampler.plan has no
+    # correlated prior), on the planner's own Euler grid
+    planner = planner.with_settings(prior="bridge", prior_correlation="independent",
+                                    pin_endpoints=False, sigma=sigma, steps=steps)
     tol = {**TOLERANCES, **(tolerances or {})}
     rng = np.random.default_rng(seed)
     channels = planner.space.map_channels

@@ -114,3 +114,17 @@ def test_passes_on_the_shipped_checkpoint(capsys):
     code, out, err = run([*FAST, "--checkpoint", str(SHIPPED), "--json"], capsys)
     assert code == 0, err
     assert json.loads(out)["passed"] is True
+
+
+@pytest.mark.parametrize("name", ["pointmass2d-long.pt", "pointmass2d-reflow.pt"])
+def test_passes_on_the_shipped_walk_prior_planners(name, capsys):
+    """The default and the reflow planner sample a pinned-random-walk prior on the 0.65 grid.
+    The check plans both sides with Eq. (1)'s noise on the planner's grid, so torch and bfref
+    agree (before, torch kept the walk prior and bfref did not: errors of order 1)."""
+    ckpt = Path(__file__).resolve().parents[1] / "fixtures" / "checkpoints" / name
+    code, out, err = run(["--checkpoint", str(ckpt), "--no-franka", "--transforms", "2",
+                          "--candidates", "2", "--steps", "2", "--reference-tasks", "2",
+                          "--json"], capsys)
+    assert code == 0, err
+    checks = {(c["name"], c["dtype"]): c["max_error"] for c in json.loads(out)["checks"]}
+    assert checks[("torch_vs_bfref", "float64")] <= 1e-9
