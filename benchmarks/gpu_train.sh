@@ -2,9 +2,9 @@
 # The GPU path of issue 11 (item 5), ready to fire: on a machine with one CUDA accelerator,
 # generate the medium tier, train the best recipe measured on the CPU (configs/pointmass2d-long.yaml:
 # the pinned-random-walk prior, the sdf-gradient map channels, the 0.38 M silu network; the recipe
-# of the long run, docs/training.md "The long run") at the largest batch and step count whose
-# training finishes in under 8 minutes, with the learning curve, and write the planner, the curve
-# and the logs under $OUT.
+# of the long run, docs/training.md "The long run"; plus the waypoint patch, RECIPE below) at the
+# largest batch and step count whose training finishes in under 8 minutes, with the learning
+# curve, and write the planner, the curve and the logs under $OUT.
 #
 #   OUT=/some/dir bash benchmarks/gpu_train.sh            # everything
 #   OUT=/some/dir TRAIN_S=300 TASKS_PER_BATCH=32 bash benchmarks/gpu_train.sh
@@ -31,9 +31,11 @@ cd "$(dirname "$0")/.."
 PY=${PY:-python}
 BF=${BF:-bf}
 CONFIG=${CONFIG:-configs/pointmass2d-long.yaml}
-# extra overrides on CONFIG (word-split on spaces); the long config already holds the recipe, e.g.
-# CONFIG=configs/experiments/throughput-fast-r32.yaml RECIPE="--model.init_args.prior_correlation walk"
-RECIPE=${RECIPE:-}
+# extra overrides on CONFIG (word-split on spaces). The default adds the one lever that won on
+# the CPU since the long run (docs/training.md, "Recipe levers at equal CPU time": a 3 x 3 patch
+# of the raw map around each waypoint, ahead on both seeds); RECIPE="" trains the long config as
+# it is, e.g. CONFIG=configs/experiments/throughput-fast-r32.yaml RECIPE="--model.init_args.prior_correlation walk"
+RECIPE=${RECIPE-"--model.init_args.space.init_args.waypoint_patch 3"}
 TRAIN_S=${TRAIN_S:-420}             # training wall budget (seconds); the run must end under 480
 TASKS_PER_BATCH=${TASKS_PER_BATCH:-64}
 TRAJ_PER_TASK=${TRAJ_PER_TASK:-16}  # the medium tier has 20 experts per task
