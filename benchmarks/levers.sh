@@ -7,8 +7,9 @@
 #   benchmarks/levers.sh DATA OUT NAME...     e.g. benchmarks/levers.sh data/pointmass2d-levers runs/levers base walk
 # Runs the named levers one after another (start several invocations to use several cores);
 # RESUME=1 resumes each from its newest last.ckpt; SEED=S (default 0) seeds the weights and the
-# training noise (--model.init_args.seed) and writes OUT/NAME-sS for S != 0. Names: see the case
-# below. Report:
+# training noise (--model.init_args.seed) and writes OUT/NAME-sS for S != 0; CURVE_DATA=DIR takes
+# the curve's tasks from another dataset (--curve-data: two data tiers on the same tasks). Names:
+# see the case below. Report:
 #   python benchmarks/lever_report.py OUT base walk ... [--png docs/figures/levers-recipe.png]
 set -euo pipefail
 DATA=$1; OUT=$2; shift 2
@@ -54,7 +55,8 @@ for NAME in "$@"; do
   SEED=${SEED:-0}; DIR=$NAME; [ "$SEED" != 0 ] && DIR=$NAME-s$SEED
   [ "$SEED" != 0 ] && X+=(--model.init_args.seed "$SEED")
   $PY benchmarks/learning_curve.py --config configs/pointmass2d.yaml --out "$OUT/$DIR" \
-    --clock cpu --interval 240 --cpu-budget 1200 --tasks 32 --seed 0 $RES -- \
+    --clock cpu --interval 240 --cpu-budget 1200 --tasks 32 --seed 0 $RES \
+    ${CURVE_DATA:+--curve-data "$CURVE_DATA"} -- \
     --data.path "$DATA" --trainer.max_steps 100000 --trainer.max_time 00:04:00:00 \
     --model.init_args.lr_schedule constant --trainer.val_check_interval 1000 \
     --data.val_train_tasks 4 --data.val_unseen_tasks 4 "${X[@]}"
