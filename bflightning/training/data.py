@@ -13,9 +13,9 @@ A training batch is a dict of ``B`` tasks with ``M`` expert trajectories each:
   refinement of a reflow teacher's plans needs, ``FlowMatchingModule(teacher_refine=)``)
 
 A validation batch has ``start``, ``goal``, ``maps``, ``task_id``, ``scenes`` as above plus
-``index`` (B,) int64 (the task's position in the validation set: it seeds the task's noise) and ``split`` (list of B str, ``"train"`` for held-out tasks of
-the training distribution, ``"unseen"`` for the others: unseen scenes in 2D, starts outside
-region A on the arm).
+``index`` (B,) int64 (the task's position in the validation set: it seeds the task's noise) and
+``split`` (list of B str, ``"train"`` for held-out tasks of the training distribution,
+``"unseen"`` for the others: unseen scenes in 2D, starts outside region A on the arm).
 
 :class:`TaskBatchSampler` draws ``tasks_per_batch`` distinct tasks, then
 ``trajectories_per_task`` expert trajectories of each (without replacement when the task has
