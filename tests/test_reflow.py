@@ -166,17 +166,24 @@ def test_distill_term_is_the_students_own_two_step_plan_against_the_teachers(tea
         _student(teacher, distill_steps=-1)
 
 
+class _ExpertsAndALine:
+    """A stand-in teacher: plans the batch's experts, except the straight line from start to goal
+    for the last of each task."""
+
+    def __init__(self, batch):
+        self.batch = batch
+
+    def plan(self, start, goal, scenes, eps, steps, *, maps=None):
+        x = self.batch["x1_world"].clone()
+        g = torch.linspace(0, 1, x.shape[2], dtype=x.dtype)[:, None]
+        x[:, -1] = start[:, None] * (1 - g) + goal[:, None] * g
+        return x
+
+
 def test_teacher_keep_clear_trains_on_the_clear_pairs_only(teacher, batch):
     m = _student(teacher, teacher_keep="clear")
 
-    class Teacher:  # plans the experts, except the straight line (blocked here) for the last
-        def plan(self, start, goal, scenes, eps, steps, *, maps=None):
-            x = batch["x1_world"].clone()
-            g = torch.linspace(0, 1, x.shape[2], dtype=x.dtype)[:, None]
-            x[:, -1] = start[:, None] * (1 - g) + goal[:, None] * g
-            return x
-
-    m.teacher_planner = Teacher
+    m.teacher_planner = lambda: _ExpertsAndALine(batch)  # the line is blocked here
     fb = m.flow_batch(batch, _gen(3))
     hinge = m.space.collision_loss(fb["framed"].x1, fb["framed"], fb["maps"], clearance=0.0)
     torch.testing.assert_close(fb["keep"], (hinge == 0).float(), rtol=0, atol=0)
@@ -230,16 +237,9 @@ def test_teacher_keep_valid_is_the_exact_check_of_the_plans(teacher, batch):
 
     m = _student(teacher, teacher_keep="valid")
 
-    class Teacher:  # the experts, except the straight line for the last of each task
-        def plan(self, start, goal, scenes, eps, steps, *, maps=None):
-            x = batch["x1_world"].clone()
-            g = torch.linspace(0, 1, x.shape[2], dtype=x.dtype)[:, None]
-            x[:, -1] = start[:, None] * (1 - g) + goal[:, None] * g
-            return x
-
-    m.teacher_planner = Teacher
+    m.teacher_planner = lambda: _ExpertsAndALine(batch)
     fb = m.flow_batch(batch, _gen(3))
-    x = Teacher().plan(batch["start"], batch["goal"], None, None, 5)
+    x = _ExpertsAndALine(batch).plan(batch["start"], batch["goal"], None, None, 5)
     want = [[bool(metrics.evaluate(x[b, k:k + 1].numpy(), batch["scenes"][b],
                                    start=batch["start"][b].numpy(),
                                    goal=batch["goal"][b].numpy()).valid_rate == 1.0)
