@@ -138,9 +138,35 @@ def test_fit_overwrites_config_and_resumes(tmp_path):
     last = tmp_path / "checkpoints" / "last.ckpt"
     assert last.exists() and (tmp_path / "config.yaml").exists()
     # a second run in the same directory: SaveConfigCallback overwrites config.yaml; resume to 4
-    run_cli(base + ["--trainer.max_steps", "4", "--ckpt_path", str(last)])
+    calls = []
+    real = torch.load
+
+    def spy(*a, **k):
+        calls.append(k.get("weights_only"))
+        return real(*a, **k)
+
+    import lightning.fabric.utilities.cloud_io as cloud_io
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(cloud_io.torch, "load", spy)
+        run_cli(base + ["--trainer.max_steps", "4", "--ckpt_path", str(last)])
+    # every load of the resume point, Lightning's included, is weights-only (never runs code)
+    assert calls and all(w is True for w in calls), calls
     ckpt = torch.load(last, weights_only=True)
     assert ckpt["global_step"] == 4
     p = load(last)  # a Lightning checkpoint loads without any config file
     assert p.info["global_step"] == 4 and p.info["weights"] == "net_ema"
     assert load(tmp_path / "planner.pt").info["global_step"] == 4
+
+
+def test_resume_refuses_weights_only_false(tmp_path):
+    base = ["--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--data.path", str(TINY),
+            "--trainer.default_root_dir", str(tmp_path), "--trainer.logger", "false",
+            "--trainer.max_steps", "1", "--data.batches_per_epoch", "1",
+            "--data.tasks_per_batch", "2", "--data.trajectories_per_task", "4",
+            "--trainer.limit_val_batches", "0"]
+    run_cli(base)
+    last = tmp_path / "checkpoints" / "last.ckpt"
+    with pytest.raises(ValueError, match=r"^--weights_only false: bf fit resumes with "
+                                         r"weights_only true only") as e:
+        run_cli(base + ["--ckpt_path", str(last), "--weights_only", "false"])
+    assert "\n" not in str(e.value)

@@ -169,6 +169,14 @@ def run_cli(args):
     ckpt, _ = _option(args, "--ckpt_path")
     if ckpt not in (None, "", "null", "None"):
         check_checkpoint(ckpt)
+        # Lightning's own load of the resume point: tensors and plain types only, never code
+        # (Trainer.fit(weights_only=...); left unset it unpickles with weights_only=False)
+        only, _ = _option(args, "--weights_only")
+        if only is None:
+            args += ["--weights_only", "true"]
+        elif only.lower() not in ("true", "1", "yes"):
+            raise ValueError(f"--weights_only {only}: bf fit resumes with weights_only true "
+                             "only (loading never executes code)")
     try:
         return _cli_class()(PlannerModule, PlannerDataModule, subclass_mode_model=True,
                      args=["fit", *args], save_config_kwargs={"overwrite": True},
