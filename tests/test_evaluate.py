@@ -401,7 +401,7 @@ def test_bf_evaluate_franka_rows_on_the_tiny_fixture(capsys):
 
 
 def test_bf_evaluate_franka_applies_omega_and_time_power(capsys, monkeypatch):
-    """--omega and --time-power reach the Franka planners (they used to be dropped there
+    """--omega, --time-power and --sigma reach the Franka planners (they used to be dropped there
     silently); options the Franka rows cannot honour are one-line errors."""
     from bflightning.evaluation import franka
     from cli.main import main
@@ -419,9 +419,10 @@ def test_bf_evaluate_franka_applies_omega_and_time_power(capsys, monkeypatch):
     common = ["evaluate", "--checkpoint", f"bridgeflow={ck}", "--data", str(data), "--split",
               "train", "--steps", "2", "--candidates", "2", "--bootstrap", "20", "--json",
               "--quiet"]
-    main(common + ["--omega", "1.5", "--time-power", "0.65"])
+    main(common + ["--omega", "1.5", "--time-power", "0.65", "--sigma", "0.2"])
     capsys.readouterr()
-    assert (seen[0].settings.omega, seen[0].settings.time_power) == (1.5, 0.65)
+    assert (seen[0].settings.omega, seen[0].settings.time_power,
+            seen[0].settings.sigma) == (1.5, 0.65, 0.2)
     for extra, flag in ((["--tasks", "3"], "--tasks"), (["--unguided", "x"], "--unguided")):
         with pytest.raises(SystemExit) as exc:
             main(common + extra)
@@ -455,3 +456,43 @@ def test_shipped_table_checkpoints_evaluate_without_training(name, frame, method
           "--quiet"])
     (row,) = json.loads(capsys.readouterr().out)
     assert row["method"] == name and row["tasks"] == 1 and 0 <= row["valid_rate"] <= 100
+
+
+def test_bf_evaluate_sigma_is_the_planner_setting(tmp_path, capsys):
+    """--sigma plans every flow checkpoint at that prior scale: the rows are those of the same
+    weights stored with sigma set (export_checkpoint.py --set), except the times; it is refused
+    where no checkpoint is a flow, and for a scale <= 0."""
+    import subprocess
+    import sys
+
+    from cli.main import main
+
+    ck = ROOT / "fixtures" / "checkpoints" / "pointmass2d-long.pt"
+    data = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
+    narrow = tmp_path / "narrow.pt"
+    r = subprocess.run([sys.executable, str(ROOT / "fixtures" / "checkpoints" /
+                                            "export_checkpoint.py"), str(ck), str(narrow),
+                        "--set", "sigma=0.25"], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    common = ["evaluate", "--data", str(data), "--split", "train,unseen", "--steps", "2",
+              "--candidates", "8", "--tasks", "4", "--bootstrap", "20", "--json", "--quiet"]
+
+    def rows(extra):
+        main(common + extra)
+        out = json.loads(capsys.readouterr().out)
+        for row in out:
+            row.pop("time_s")
+        return out
+
+    flag = rows(["--checkpoint", f"b={ck}", "--sigma", "0.25"])
+    stored = rows(["--checkpoint", f"b={narrow}"])
+    default = rows(["--checkpoint", f"b={ck}"])
+    assert flag == stored
+    assert flag != default  # the scale is used: another prior, other candidates
+    mpd = ROOT / "fixtures" / "checkpoints" / "table2d" / "mpd.pt"
+    for extra in (["--checkpoint", f"mpd={mpd}", "--sigma", "0.3"],
+                  ["--checkpoint", f"b={ck}", "--sigma", "0"]):
+        with pytest.raises(SystemExit) as e:
+            main(common + extra)
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and "--sigma" in err and err.count("\n") == 1

@@ -45,7 +45,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     """The Franka rows (:mod:`bflightning.evaluation.franka`): valid rate and success with 95%
     bootstrap intervals, median time per task, in joint space (joint-limit violations invalid).
     ``changes``: settings overrides of every planner (``omega``); ``flow_changes``: of the flow
-    planners only (``time_power``)."""
+    planners only (``time_power``, ``sigma``)."""
     from bflightning.evaluation.franka import evaluate_table, markdown, task_sets
     from bflightning.planners import load
 
@@ -135,6 +135,13 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     "checkpoint's].",
 )
 @click.option(
+    "--sigma",
+    default=None,
+    type=FiniteFloat(min=0, min_open=True),
+    help="Scale of the flow planners' bridge prior (its width; narrower: fewer collisions, less "
+    "diversity) [default: the checkpoint's].",
+)
+@click.option(
     "--seed",
     default=0,
     show_default=True,
@@ -215,6 +222,7 @@ def evaluate(
     tasks,
     omega,
     time_power,
+    sigma,
     seed,
     max_translation,
     n_boot,
@@ -250,6 +258,8 @@ def evaluate(
                    err=True)
         refine_iterations = repair_steps
     torch.set_num_threads(threads)
+    flow_changes = {k: v for k, v in (("time_power", time_power), ("sigma", sigma))
+                    if v is not None}
     split_list = [s.strip() for s in splits.split(",") if s.strip()]
     if _is_franka(data):
         if guidance:
@@ -263,7 +273,7 @@ def evaluate(
         _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json,
                          refine_iterations,
                          changes={} if omega is None else {"omega": omega},
-                         flow_changes={} if time_power is None else {"time_power": time_power})
+                         flow_changes=flow_changes)
         return
     bad = [s for s in split_list if s not in SPLITS]
     if bad or not split_list:
@@ -289,11 +299,13 @@ def evaluate(
     rows = []
     if time_power is not None and not any(p.method == "flow" for p in planners):
         raise ValueError("--time-power sets the Euler grid of flow planners; no checkpoint is one")
+    if sigma is not None and not any(p.method == "flow" for p in planners):
+        raise ValueError("--sigma sets the bridge prior of flow planners; no checkpoint is one")
     for planner in planners:
         st = steps or DEFAULT_STEPS[planner.method]
         kw = {} if omega is None else {"omega": omega}
-        if time_power is not None and planner.method == "flow":
-            kw["time_power"] = time_power
+        if planner.method == "flow":
+            kw.update(flow_changes)
         for s in split_list:
             rows += evaluate_planner(
                 planner,
