@@ -300,3 +300,27 @@ def test_reflow_on_the_arm_refines_the_teachers_plans(tmp_path):
     assert float((want.trajectories - raw).abs().max()) > 1e-4  # refinement moved some plans
     out = m.loss(batch, torch.Generator().manual_seed(5))
     assert out["teacher_kept"] == float(fb["keep"].mean())
+
+
+def test_joint_space_parses_each_scene_item_once(monkeypatch):
+    """The arm's scene items (JSON text) are parsed once per distinct text, for refinement and
+    validation alike; the parsed scene is the item's scene."""
+    import json
+
+    import numpy as np
+
+    from bflightning.franka.scene import TabletopScene, default_scene
+    from bflightning.training import spaces
+
+    spaces._tabletop_scene.cache_clear()
+    calls = []
+    real = TabletopScene.from_dict
+    monkeypatch.setattr(TabletopScene, "from_dict", lambda d: (calls.append(1), real(d))[1])
+    scene = default_scene()
+    item = json.dumps(scene.to_dict(), sort_keys=True)
+    other = json.dumps(scene.quarter_turned(1).to_dict(), sort_keys=True)
+    got = [spaces._tabletop_scene(t) for t in (item, other, item, other, item)]
+    assert len(calls) == 2 and got[0] is got[2] is got[4] and got[1] is got[3]
+    np.testing.assert_array_equal(got[0].obstacles, scene.obstacles)
+    np.testing.assert_array_equal(got[1].obstacles, scene.quarter_turned(1).obstacles)
+    spaces._tabletop_scene.cache_clear()

@@ -27,6 +27,7 @@ settings of a space are plain values (stored in every checkpoint as
 
 from __future__ import annotations
 
+import functools
 import json
 from typing import NamedTuple
 
@@ -185,6 +186,13 @@ class TaskSpace:
     def planner(self, net, settings, net_kwargs: dict):
         """The planner object (:mod:`bflightning.planners`) of ``net`` with ``settings``."""
         return make_planner(self.planner_space, net, settings, net_kwargs=net_kwargs)
+
+
+@functools.lru_cache(maxsize=1024)
+def _tabletop_scene(scene_json: str) -> TabletopScene:
+    """The arm's scene item (JSON text, :meth:`JointSpace.scene_item`) as a scene, parsed once
+    per distinct text (a scene is immutable: its obstacle array is read-only)."""
+    return TabletopScene.from_dict(json.loads(scene_json))
 
 
 def _check_frame(canonicalize) -> bool:
@@ -436,7 +444,7 @@ class JointSpace(TaskSpace):
 
     def _checker(self, scene_json: str):
         if scene_json not in self._checkers:
-            scene = TabletopScene.from_dict(json.loads(scene_json))
+            scene = _tabletop_scene(scene_json)
             self._checkers[scene_json] = FrankaCollisionChecker(scene, margin=self.margin)
         return self._checkers[scene_json]
 
@@ -448,7 +456,7 @@ class JointSpace(TaskSpace):
     def refine_plans(self, x_world, scene_items, iterations):
         """:func:`bflightning.franka.refine.refine_joint` (its defaults); ``valid`` is its
         sphere model's check (``sphere_free``), not the FCL checker of :meth:`evaluate`."""
-        scenes = [TabletopScene.from_dict(json.loads(s)) for s in scene_items]
+        scenes = [_tabletop_scene(s) for s in scene_items]
         r = refine_joint(x_world, scenes, iterations=int(iterations))
         return r.trajectories.to(x_world.dtype), r.sphere_free
 
