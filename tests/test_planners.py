@@ -127,7 +127,7 @@ def test_recipe_table_files_match_their_manifests(rel):
     path = CKPT / rel
     manifest = json.loads(path.with_suffix(".manifest.json").read_text())
     assert manifest["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
-    assert manifest["dtype_stored"] == "float16" and manifest["info"]["train_cpu_s"] == 360
+    assert manifest["dtype_stored"] == "float16" and manifest["info"]["train_cpu_s"] == 1200
     p = planners.load(path)
     assert sum(q.numel() for q in p.net.parameters()) == manifest["parameters"] < 400_000
     assert list(p.space.map_channels) == ["occupancy", "sdf", "sdf_dx", "sdf_dy"]
