@@ -400,7 +400,7 @@ def test_bf_evaluate_franka_rows_on_the_tiny_fixture(capsys):
     assert exc.value.code == 2 and "Franka dataset" in capsys.readouterr().err
 
 
-def test_bf_evaluate_franka_applies_omega_and_time_power(capsys, monkeypatch):
+def test_bf_evaluate_franka_applies_omega_and_time_power(capsys, monkeypatch, tmp_path):
     """--omega, --time-power and --sigma reach the Franka planners (they used to be dropped there
     silently); options the Franka rows cannot honour are one-line errors."""
     from bflightning.evaluation import franka
@@ -426,6 +426,19 @@ def test_bf_evaluate_franka_applies_omega_and_time_power(capsys, monkeypatch):
     for extra, flag in ((["--tasks", "3"], "--tasks"), (["--unguided", "x"], "--unguided")):
         with pytest.raises(SystemExit) as exc:
             main(common + extra)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and flag in err and err.count("\n") == 1
+    # an arm diffusion planner alone: the flow settings are refused, not dropped
+    from make_modules import build_joint
+
+    from bflightning.planners import save
+    from bflightning.training import DiffusionModule
+
+    mpd = save(build_joint(DiffusionModule, base_width=8, map_width=4, cond_dim=16,
+                           diffusion_steps=10, val_steps=2).planner(), tmp_path / "mpd.pt")
+    for flag in ("--sigma", "--time-power"):
+        with pytest.raises(SystemExit) as exc:
+            main([*common[:1], "--checkpoint", f"mpd={mpd}", *common[3:], flag, "0.2"])
         err = capsys.readouterr().err
         assert exc.value.code == 2 and flag in err and err.count("\n") == 1
 

@@ -60,6 +60,9 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
         kw = {**(changes or {}), **((flow_changes or {}) if planner.method == "flow" else {})}
         planners.append((name, planner.with_settings(**kw) if kw else planner,
                          list(steps or [2, 10])))
+    if flow_changes and not any(p.method == "flow" for _, p, _ in planners):
+        flags = ", ".join("--" + k.replace("_", "-") for k in flow_changes)
+        raise ValueError(f"{flags}: settings of flow planners; no checkpoint is one")
     every = task_sets(data, seed=seed, seen="seen" in split_list)
     sets = {FRANKA_SPLITS[s]: every[FRANKA_SPLITS[s]] for s in split_list}
     table = evaluate_table(planners, data, candidates=candidates, seed=seed, n_boot=n_boot,
