@@ -40,6 +40,15 @@ def _is_franka(data) -> bool:
     return str(fmt).startswith("bridgeflow-franka")
 
 
+def _check_flow_changes(flow_changes: dict, planners) -> None:
+    """One line unless some planner is a flow when flow-only settings (``--time-power``,
+    ``--sigma``) are given: they are refused, never dropped."""
+    if flow_changes and not any(p.method == "flow" for p in planners):
+        flags = ", ".join("--" + k.replace("_", "-") for k in flow_changes)
+        raise ValueError(f"{flags}: settings of flow planners (the Euler grid, the bridge "
+                         "prior); no checkpoint is one")
+
+
 def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json,
                      refine_iterations=0, changes=None, flow_changes=None):
     """The Franka rows (:mod:`bflightning.evaluation.franka`): valid rate and success with 95%
@@ -60,9 +69,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
         kw = {**(changes or {}), **((flow_changes or {}) if planner.method == "flow" else {})}
         planners.append((name, planner.with_settings(**kw) if kw else planner,
                          list(steps or [2, 10])))
-    if flow_changes and not any(p.method == "flow" for _, p, _ in planners):
-        flags = ", ".join("--" + k.replace("_", "-") for k in flow_changes)
-        raise ValueError(f"{flags}: settings of flow planners; no checkpoint is one")
+    _check_flow_changes(flow_changes, [p for _, p, _ in planners])
     every = task_sets(data, seed=seed, seen="seen" in split_list)
     sets = {FRANKA_SPLITS[s]: every[FRANKA_SPLITS[s]] for s in split_list}
     table = evaluate_table(planners, data, candidates=candidates, seed=seed, n_boot=n_boot,
@@ -300,10 +307,7 @@ def evaluate(
         for s in split_list
     }
     rows = []
-    if time_power is not None and not any(p.method == "flow" for p in planners):
-        raise ValueError("--time-power sets the Euler grid of flow planners; no checkpoint is one")
-    if sigma is not None and not any(p.method == "flow" for p in planners):
-        raise ValueError("--sigma sets the bridge prior of flow planners; no checkpoint is one")
+    _check_flow_changes(flow_changes, planners)
     for planner in planners:
         st = steps or DEFAULT_STEPS[planner.method]
         kw = {} if omega is None else {"omega": omega}
