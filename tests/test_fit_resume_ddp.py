@@ -65,26 +65,61 @@ def _step(ckpt: Path) -> int:
         return -1
 
 
+HOLD = """
+import time
+from pathlib import Path
+
+from lightning.pytorch.callbacks import Callback
+
+
+class HoldAt(Callback):
+    \"\"\"Stops the run in place once ``step`` steps are done and their checkpoint is written.\"\"\"
+
+    def __init__(self, step: int, marker: str):
+        self.step, self.marker = step, marker
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        if trainer.global_step == self.step:
+            Path(self.marker).write_text(str(self.step))
+            while True:
+                time.sleep(1)
+"""
+
+
 def test_kill_9_and_resume_gives_bit_identical_weights(tmp_path):
     cfg = _config(tmp_path, max_steps=14, every=2)
-    run = lambda root, *extra: [*BF, "fit", "--config", str(cfg),  # noqa: E731
-                                "--trainer.default_root_dir", str(root), *extra]
+    run = lambda root, *extra, config=cfg: [  # noqa: E731
+        *BF, "fit", "--config", str(config), "--trainer.default_root_dir", str(root), *extra]
     a, b = tmp_path / "a", tmp_path / "b"
     subprocess.run(run(a), env=_env(), check=True, capture_output=True, timeout=300)
     last_a = a / "checkpoints" / "last.ckpt"
     assert _step(last_a) == 14
 
-    proc = subprocess.Popen(run(b), env=_env(), stdout=subprocess.DEVNULL,
+    # the killed run holds still after step 6 (its checkpoint written), so the kill lands there
+    # on every machine, however fast its steps are
+    (tmp_path / "hold_at.py").write_text(HOLD)
+    marker = tmp_path / "held"
+    held = yaml.safe_load(cfg.read_text())
+    held["trainer"]["callbacks"].append({"class_path": "hold_at.HoldAt",
+                                         "init_args": {"step": 6, "marker": str(marker)}})
+    cfg_held = tmp_path / "held.yaml"
+    cfg_held.write_text(yaml.safe_dump(held, sort_keys=False))
+    env = _env()
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(tmp_path)])
+    proc = subprocess.Popen(run(b, config=cfg_held), env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     last_b = b / "checkpoints" / "last.ckpt"
-    t0 = time.monotonic()
-    while _step(last_b) < 6 and proc.poll() is None and time.monotonic() - t0 < 240:
-        time.sleep(0.05)
-    assert proc.poll() is None, "the run ended before it could be killed"
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    killed_at = _step(last_b)
-    assert 6 <= killed_at < 14
+    try:
+        t0 = time.monotonic()
+        while not marker.exists() and proc.poll() is None and time.monotonic() - t0 < 240:
+            time.sleep(0.05)
+        assert proc.poll() is None, "the run ended before it could be killed"
+        assert marker.exists(), "the run did not reach step 6 in 240 s"
+    finally:  # a held run never ends by itself
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert _step(last_b) == 6
     assert not list(Path(os.environ.get("TMPDIR", "/tmp")).glob("tmp*last.ckpt*"))
 
     # --resume finds last.ckpt itself and removes what a killed write left
