@@ -138,31 +138,47 @@ def test_regenerating_tiny_reproduces_the_fixture(tmp_path):
     assert (tmp_path / "manifest.json").read_bytes() == (FIXTURE / "manifest.json").read_bytes()
 
 
+HOLD_AFTER_TWO_SHARDS = """
+import sys, time
+from pathlib import Path
+from bflightning.scenes import shards
+from cli.main import main
+
+write, written, marker = shards.write_npz, [], Path(sys.argv.pop(1))
+
+
+def write_then_hold(path, arrays):
+    write(path, arrays)
+    written.append(path)
+    if len(written) == 2:  # two whole shards on disk, then the run stands still until killed
+        marker.write_text("2")
+        while True:
+            time.sleep(1)
+
+
+shards.write_npz = write_then_hold
+main()
+"""
+
+
 def test_interrupted_generation_resumes_to_the_same_dataset(tmp_path):
-    out = tmp_path / "tiny"
-    cmd = [
-        sys.executable,
-        "-m",
-        "cli.main",
-        "generate",
-        "--config",
-        str(TINY),
-        "--out",
-        str(out),
-        "--no-progress",
-    ]
+    out, marker = tmp_path / "tiny", tmp_path / "held"
+    # ``bf generate`` with its second shard write held, so the kill lands after exactly two
+    # shards on any machine
+    cmd = [sys.executable, "-c", HOLD_AFTER_TWO_SHARDS, str(marker),
+           "generate", "--config", str(TINY), "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 120
-        while not list(out.glob("shard-*.npz")) and time.monotonic() < deadline:
+        deadline = time.monotonic() + 240
+        while not marker.exists() and time.monotonic() < deadline:
             assert proc.poll() is None, "generation ended before it could be interrupted"
             time.sleep(0.02)
-        time.sleep(0.1)
+        assert marker.exists(), "generation wrote no second shard in 240 s"
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     shards = sorted(p.name for p in out.glob("shard-*.npz"))
-    assert 1 <= len(shards) < 6, shards
+    assert len(shards) == 2, shards
     assert not (out / "manifest.json").exists()
     for name in shards:  # every shard present is whole
         assert (out / name).read_bytes() == (FIXTURE / name).read_bytes()
