@@ -40,6 +40,10 @@ def _no_counts(entries: list) -> dict:
     return {}
 
 
+def _whole_config(cfg: dict) -> dict:
+    return cfg
+
+
 @dataclass(frozen=True)
 class DatasetSpec:
     """One robot's dataset: what it adds to the shared layer (the fields) and the shared
@@ -65,6 +69,9 @@ class DatasetSpec:
     seeds : callable(cfg) -> dict, the manifest's ``seeds`` (how each random stream is seeded)
     hash_format : bool, whether ``config_sha256`` also hashes ``format`` (the Franka layout
         did from its start; kept so existing shards stay valid)
+    hashed : callable(cfg) -> dict, the part of the config that ``config_sha256`` hashes
+        (default: all of it; a robot drops keys added later while they are unset, so existing
+        shards stay valid)
     """
 
     format: str
@@ -79,6 +86,7 @@ class DatasetSpec:
     scene_counts: Callable = _no_counts
     task_counts: Callable = _no_counts
     hash_format: bool = False
+    hashed: Callable = _whole_config
 
     def validate_config(self, given: dict | None) -> dict:
         """The full generator config: ``given`` merged over the defaults, checked.
@@ -96,7 +104,7 @@ class DatasetSpec:
     def config_sha256(self, cfg: dict) -> str:
         """sha256 of the canonical JSON of the config and the generator version (and format);
         stored in every shard, so a resume never mixes shards of two configs or versions."""
-        key = {"config": cfg, "generator_version": self.generator_version}
+        key = {"config": self.hashed(cfg), "generator_version": self.generator_version}
         if self.hash_format:
             key["format"] = self.format
         return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()

@@ -13,6 +13,13 @@ A->D``) and **evaluation tasks start in the other regions** (``B->*``, ``C->*``,
 are quarter turns of training tasks in the symmetric scene (the zero-shot transfer of the paper's
 Table II). There is no time reversal (a reversed training task would start outside A).
 
+``tasks_per_pair`` tasks are drawn for each training pair and ``eval_tasks_per_pair`` (default:
+``tasks_per_pair``) for each evaluation pair. With ``heldout_tasks_per_pair: h`` the last ``h``
+slots of each training pair are stored with split ``"heldout"``: region-A tasks that no training
+run sees, so the in-distribution evaluation set is a property of the dataset, not of a seed.
+Both keys are left out of ``config_sha256`` while unset (``null``), so datasets written before
+they existed keep their digest.
+
 =================  ================  ======================================================
 key                shape, dtype      meaning
 =================  ================  ======================================================
@@ -22,7 +29,8 @@ scene_index        () int64          scene number
 starts, goals      (T, 7) float64    configurations (radians, float32-representable)
 p_starts, p_goals  (T, 3) float64    their IK targets, world frame
 start_region       (T,) str          "A".."D"; ``goal_region`` likewise
-split              (T,) str          "train" (starts in A) or "eval"
+split              (T,) str          "train" (starts in A), "heldout" (starts in A, never
+                                     trained on) or "eval"
 trajectories       (T, K, N, 7) f32  experts, ``[t, k, 0] == starts[t]``, ``[t, k, -1] == goals[t]``
 task_id            (T,) int64        unique over the dataset
 config_sha256      () str            sha256 of the canonical JSON of the generator config
@@ -31,7 +39,6 @@ config_sha256      () str            sha256 of the canonical JSON of the generat
 
 from __future__ import annotations
 
-import itertools
 import json
 from dataclasses import dataclass
 
@@ -73,6 +80,8 @@ DEFAULT_CONFIG: dict = {
     "train_pairs": ["AB", "AC", "AD"],
     "eval_pairs": ["BA", "BC", "BD", "CA", "CB", "CD", "DA", "DB", "DC"],
     "tasks_per_pair": 1,
+    "eval_tasks_per_pair": None,
+    "heldout_tasks_per_pair": None,
     "experts_per_task": 20,
     "waypoints": 64,
     "margin": 0.01,
@@ -120,6 +129,14 @@ def _check(cfg: dict) -> None:
         ("expert_attempts", 1),
     ):
         check_integer(name, cfg[name], lo)
+    for name, lo in (("eval_tasks_per_pair", 1), ("heldout_tasks_per_pair", 0)):
+        if cfg[name] is not None:
+            check_integer(name, cfg[name], lo)
+    if _heldout(cfg) >= cfg["tasks_per_pair"]:
+        raise ValueError(
+            f"config heldout_tasks_per_pair ({_heldout(cfg)}) must be below tasks_per_pair "
+            f"({cfg['tasks_per_pair']}): no training task would be left"
+        )
     check_integer("scene.n_motif", cfg["scene"]["n_motif"], 0)
     if cfg["scene"]["kind"] not in ("default", "random"):
         raise ValueError(
@@ -131,6 +148,37 @@ def _check(cfg: dict) -> None:
     if not isinstance(cfg["name"], str) or not cfg["name"]:
         raise ValueError("config name must be a non-empty string")
     _expert_config(cfg)
+
+
+def _eval_per_pair(cfg: dict) -> int:
+    e = cfg["eval_tasks_per_pair"]
+    return cfg["tasks_per_pair"] if e is None else e
+
+
+def _heldout(cfg: dict) -> int:
+    return cfg["heldout_tasks_per_pair"] or 0
+
+
+def _slots(cfg: dict) -> list:
+    """``[((pair_number, (pair, split)), slot), ...]`` in shard order: train pairs first."""
+    pairs = [(p, "train") for p in cfg["train_pairs"]] + [(p, "eval") for p in cfg["eval_pairs"]]
+    n_train = cfg["tasks_per_pair"]
+    out = []
+    for pi, (pair, split) in enumerate(pairs):
+        n = n_train if split == "train" else _eval_per_pair(cfg)
+        for j in range(n):
+            sp = "heldout" if split == "train" and j >= n_train - _heldout(cfg) else split
+            out.append(((pi, (pair, sp)), j))
+    return out
+
+
+def _hashed(cfg: dict) -> dict:
+    """The config as hashed: the optional count keys dropped while unset."""
+    return {
+        k: v
+        for k, v in cfg.items()
+        if not (k in ("eval_tasks_per_pair", "heldout_tasks_per_pair") and v is None)
+    }
 
 
 def scene_plan(cfg: dict) -> list:
@@ -168,7 +216,6 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
     sc_checker = FrankaCollisionChecker(scene, margin=margin + ecfg.shortcut_clearance)
     space = JointExpertSpace(checker, sc_checker, ecfg)
     solver = IKSolver(checker.robot)
-    pairs = [(p, "train") for p in cfg["train_pairs"]] + [(p, "eval") for p in cfg["eval_pairs"]]
 
     def draw(slot, a):
         (pi, (pair, _)), j = slot
@@ -192,7 +239,7 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
             "times (no IK solution or no expert trajectories)"
         )
 
-    slots = list(itertools.product(enumerate(pairs), range(cfg["tasks_per_pair"])))
+    slots = _slots(cfg)
     tasks, failed_tasks, failed_traj = scene_experts(
         space, cfg, ecfg, slots, draw, seed_of, failure, progress
     )
@@ -202,7 +249,7 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
     ]
     solver.close()
     T, K = len(rows), cfg["experts_per_task"]
-    per_scene = len(pairs) * cfg["tasks_per_pair"]
+    per_scene = _tasks_per_shard(cfg)
     return {
         "obstacles": scene.obstacles.copy(),
         "scene_json": np.array(json.dumps(scene.to_dict())),
@@ -228,15 +275,23 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
 
 
 def _entry(job, arrays) -> dict:
-    return {
+    out = {
         "scene_index": job[0],
         "tasks": int(len(arrays["task_id"])),
         "train_tasks": int(np.sum(arrays["split"] == "train")),
     }
+    heldout = int(np.sum(arrays["split"] == "heldout"))
+    if heldout:  # only datasets that hold tasks out say so (older manifests stay as they were)
+        out["heldout_tasks"] = heldout
+    return out
 
 
 def _task_counts(entries: list) -> dict:
-    return {"train_tasks": sum(e["train_tasks"] for e in entries)}
+    out = {"train_tasks": sum(e["train_tasks"] for e in entries)}
+    heldout = sum(e.get("heldout_tasks", 0) for e in entries)
+    if heldout:
+        out["heldout_tasks"] = heldout
+    return out
 
 
 def _seeds(cfg: dict) -> dict:
@@ -249,7 +304,9 @@ def _seeds(cfg: dict) -> dict:
 
 
 def _tasks_per_shard(cfg: dict) -> int:
-    return (len(cfg["train_pairs"]) + len(cfg["eval_pairs"])) * cfg["tasks_per_pair"]
+    return len(cfg["train_pairs"]) * cfg["tasks_per_pair"] + len(cfg["eval_pairs"]) * (
+        _eval_per_pair(cfg)
+    )
 
 
 SPEC = dataset.DatasetSpec(
@@ -264,6 +321,7 @@ SPEC = dataset.DatasetSpec(
     seeds=_seeds,
     task_counts=_task_counts,
     hash_format=True,
+    hashed=_hashed,
 )
 validate_config = SPEC.validate_config
 load_config = SPEC.load_config
