@@ -20,7 +20,12 @@ Planning goes through the module's planner object (``pl_module.planner().plan``,
 API of :mod:`bflightning.planners`), so every method and robot the planners support is measured
 the same way as ``bf evaluate`` measures it.
 
-Tasks are :func:`bflightning.evaluation.make_tasks` of each split (``"train"``: tasks on the
+**The arm** (a module whose task space is the joint one): the tasks are the DataModule's
+validation tasks (``"train"``: its held-out region-A tasks; ``"unseen"``: tasks starting in B, C,
+D), the first ``tasks`` of each; the score is :func:`bflightning.franka.metrics.evaluate` with the
+space's checker, and the rows add the smoothness columns of :data:`SMOOTHNESS`.
+
+2D tasks are :func:`bflightning.evaluation.make_tasks` of each split (``"train"``: tasks on the
 training scenes, as ``bf evaluate --split train``; ``"unseen"``: unseen scenes), ``tasks`` per
 split, seeded by ``seed``; task ``i``'s noise is :func:`bflightning.evaluation.task_noise`
 ``(seed, i, candidates, N)``. Tasks and noise are therefore pure functions of ``seed`` and the
@@ -43,6 +48,7 @@ import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -50,6 +56,7 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.utilities import rank_zero_warn
 
 from bflightning.evaluation import make_tasks, task_noise
+from bflightning.franka.metrics import evaluate as evaluate_joint
 from bfref import metrics
 
 __all__ = ["LearningCurveCallback", "COLUMNS", "read_curve", "plot_learning_curve",
@@ -61,7 +68,13 @@ log = logging.getLogger(__name__)
 #: intensity is in percent, as :func:`bfref.metrics.evaluate` gives it).
 COLUMNS = ("point", "event", "global_step", "samples", "train_wall_s", "train_cpu_s",
            "instrument_wall_s", "instrument_cpu_s", "split", "steps", "tasks", "candidates",
-           "valid_rate", "success_rate", "collision_intensity")
+           "valid_rate", "success_rate", "collision_intensity", "second_difference",
+           "length_ratio")
+#: The arm's smoothness columns (empty in 2D rows): ``second_difference``, the mean
+#: ``|x_{i+1} - 2 x_i + x_{i-1}|`` per waypoint and joint over the valid candidates (radians),
+#: and ``length_ratio``, the median over tasks of the valid candidates' mean joint-space length
+#: over the task's mean expert length.
+SMOOTHNESS = ("second_difference", "length_ratio")
 
 
 def module_planner(pl_module):
@@ -71,6 +84,33 @@ def module_planner(pl_module):
         raise ValueError(f"{type(pl_module).__name__} has no planner() method: the learning curve "
                          "needs a module of bflightning.training")
     return pl_module.planner()
+
+
+class _JointTasks(NamedTuple):
+    """The arm's tasks of one split: world-frame starts and goals (T, 7), the scenes (for the
+    planner), the space's scene items (for its checker) and the mean expert length (T,)."""
+
+    starts: np.ndarray
+    goals: np.ndarray
+    scenes: list
+    items: list
+    expert_length: np.ndarray
+
+
+def _path_length(x) -> np.ndarray:
+    """Joint-space polyline length ``(...,)`` of ``(..., N, d)`` trajectories."""
+    return np.linalg.norm(np.diff(np.asarray(x, np.float64), axis=-2), axis=-1).sum(-1)
+
+
+def _smoothness(plans, results, expert_length) -> dict:
+    """The :data:`SMOOTHNESS` columns of one split's plans (``(K, N, d)`` each) and their
+    per-candidate verdicts (NaN when no candidate is valid)."""
+    valid = [x[r.valid] for x, r in zip(plans, results, strict=True)]
+    second = [np.abs(np.diff(v, 2, axis=-2)).mean() for v in valid if len(v)]
+    ratio = [_path_length(v).mean() / e for v, e in zip(valid, expert_length, strict=True)
+             if len(v) and e > 0]
+    return {"second_difference": float(np.mean(second)) if second else float("nan"),
+            "length_ratio": float(np.median(ratio)) if ratio else float("nan")}
 
 
 def _write_atomic(path: Path, rows: list[dict]) -> None:
@@ -85,7 +125,8 @@ def _write_atomic(path: Path, rows: list[dict]) -> None:
 
 
 def read_curve(path) -> list[dict]:
-    """The rows of a learning-curve CSV, numbers parsed (``split``, ``event`` stay strings)."""
+    """The rows of a learning-curve CSV, numbers parsed (``split``, ``event`` stay strings; the
+    :data:`SMOOTHNESS` columns are None where empty)."""
     rows = []
     with open(path, newline="") as fh:
         for r in csv.DictReader(fh):
@@ -94,6 +135,8 @@ def read_curve(path) -> list[dict]:
                 v = r.get(k, "")
                 if k in ("split", "event"):
                     out[k] = v
+                elif k in SMOOTHNESS and v == "":
+                    out[k] = None  # a 2D row (or a CSV from before these columns)
                 elif k in ("point", "global_step", "samples", "steps", "tasks", "candidates"):
                     out[k] = int(v)
                 else:
@@ -224,9 +267,33 @@ class LearningCurveCallback(Callback):
             data = getattr(getattr(trainer, "datamodule", None), "data", None)
             if data is None:
                 raise ValueError("LearningCurveCallback needs data=... or a DataModule with .data")
+        if getattr(getattr(trainer, "lightning_module", None), "space", None) is not None and \
+                trainer.lightning_module.space.name == "joint":
+            self._tasks = self._joint_tasks(trainer, data)
+            return self._tasks
         self._tasks = {s: make_tasks(data, s, tasks=self.n_tasks, seed=self.seed)
                        for s in self.splits}
         return self._tasks
+
+    def _joint_tasks(self, trainer, data):
+        """The arm's tasks per split: the DataModule's validation tasks (module docstring)."""
+        dm = trainer.datamodule
+        pools = {"train": dm.val_train_idx, "unseen": dm.val_unseen_idx}
+        bad = [s for s in self.splits if s not in pools]
+        if bad:
+            raise ValueError(f"the arm's learning curve has splits 'train' and 'unseen', got {bad}")
+        space = trainer.lightning_module.space
+        out = {}
+        for split in self.splits:
+            idx = np.asarray(pools[split], dtype=np.int64)[: self.n_tasks]
+            out[split] = _JointTasks(
+                starts=np.asarray(data.starts[idx], np.float64),
+                goals=np.asarray(data.goals[idx], np.float64),
+                scenes=[data.scenes[int(s)] for s in data.scene_index[idx]],
+                items=[space.scene_item(data, int(i)) for i in idx],
+                expert_length=np.array([_path_length(data.trajectories[int(i)]).mean()
+                                        for i in idx]))
+        return out
 
     # -- hooks -------------------------------------------------------------------------------
     def on_train_start(self, trainer, pl_module):
@@ -297,9 +364,10 @@ class LearningCurveCallback(Callback):
         try:
             for split, tasks in self._tasks.items():
                 T, N = len(tasks.starts), int(planner.n_waypoints)
-                eps = torch.cat([task_noise(self.seed, i, self.candidates, N) for i in range(T)])
+                eps = torch.cat([task_noise(self.seed, i, self.candidates, N, planner.d)
+                                 for i in range(T)])
                 for s in self.steps:
-                    res = []
+                    res, plans = [], []
                     for a in range(0, T, self.batch_tasks):
                         b = min(a + self.batch_tasks, T)
                         with torch.no_grad():
@@ -307,18 +375,28 @@ class LearningCurveCallback(Callback):
                                              torch.as_tensor(tasks.goals[a:b]),
                                              list(tasks.scenes[a:b]), eps[a:b], s)
                         x = x.double().cpu().numpy()
-                        res += [metrics.evaluate(x[i - a], tasks.scenes[i],
-                                                 start=tasks.starts[i], goal=tasks.goals[i])
-                                for i in range(a, b)]
+                        for i in range(a, b):
+                            res.append(self._score(pl_module, tasks, i, x[i - a]))
+                            plans.append(x[i - a])
                     summ = metrics.summarize(res)
-                    out.append({"split": split, "steps": s, "tasks": T,
-                                "candidates": self.candidates, "valid_rate": summ.valid_rate,
-                                "success_rate": summ.success_rate,
-                                "collision_intensity": summ.collision_intensity})
+                    row = {"split": split, "steps": s, "tasks": T,
+                           "candidates": self.candidates, "valid_rate": summ.valid_rate,
+                           "success_rate": summ.success_rate,
+                           "collision_intensity": summ.collision_intensity}
+                    if isinstance(tasks, _JointTasks):
+                        row.update(_smoothness(plans, res, tasks.expert_length))
+                    out.append(row)
         finally:
             for m, mode in zip(nets, modes, strict=True):
                 m.training = mode
         return out
+
+    @staticmethod
+    def _score(pl_module, tasks, i, x):
+        if isinstance(tasks, _JointTasks):
+            return evaluate_joint(x, pl_module.space._checker(tasks.items[i]),
+                                  start=tasks.starts[i], goal=tasks.goals[i])
+        return metrics.evaluate(x, tasks.scenes[i], start=tasks.starts[i], goal=tasks.goals[i])
 
     def _record(self, trainer, pl_module, event: str) -> None:
         w0, c0 = time.perf_counter(), time.process_time()

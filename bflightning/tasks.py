@@ -187,6 +187,35 @@ def _sphere_collision():
     return SphereCollision()
 
 
+@lru_cache(maxsize=4)
+def sphere_collision(dtype=torch.float64):
+    """One shared :class:`bflightning.franka.spheres.SphereCollision` per dtype."""
+    if dtype == torch.float64:
+        return _sphere_collision()
+    from bflightning.franka.spheres import SphereCollision  # see _sphere_collision
+
+    return SphereCollision(dtype=dtype)
+
+
+@lru_cache(maxsize=1)
+def _waypoint_features():
+    from bflightning.franka.features import WaypointFeatures  # see _sphere_collision
+
+    return WaypointFeatures()
+
+
+def waypoint_features(q_net, boxes):
+    """The arm's per-waypoint features ``(B, K, F, N)`` of waypoints ``q_net`` ``(B, K, N, 7)``
+    against packed boxes ``(B, nb, 9)``, both in the network's frame
+    (:class:`bflightning.franka.features.WaypointFeatures`, one shared instance)."""
+    return _waypoint_features()(q_net, boxes)
+
+
+def waypoint_feature_channels() -> int:
+    """F, the number of channels of :func:`waypoint_features`."""
+    return _waypoint_features().channels
+
+
 def _scene_boxes(scenes):
     from bflightning.franka.spheres import scene_boxes  # see _sphere_collision
 
@@ -609,16 +638,34 @@ class JointSpace(TaskSpace):
             emb2 = torch.cat([emb, emb]) if doubled_inputs else None
         s2, g2, l2 = ((torch.cat([a, a]) for a in (s_in, g_in, limits)) if doubled_inputs
                       else (None, None, None))
+        boxes = self.boxes(task, dtype) if getattr(net, "waypoint_features", 0) else None
 
         def call(xin, t, null, doubled):
+            # per-waypoint features of the current waypoints (doubled batches repeat them)
+            f = None if boxes is None else waypoint_features(xin[: B], boxes)
             if doubled:
-                return net.field(xin, t, s2, g2, emb2, null, l2).double()
-            return net.field(xin, t, s_in, g_in, emb, null, limits).double()
+                f2 = None if f is None else torch.cat([f, f])
+                return net.field(xin, t, s2, g2, emb2, null, l2, f2).double()
+            return net.field(xin, t, s_in, g_in, emb, null, limits, f).double()
 
         def field(x, t):
             return _guided(call, x.to(dtype), t, omega, task.start.device)
 
         return field
+
+    def boxes(self, task: TaskBatch, dtype=torch.float64):
+        """The tasks' scene boxes in the network's frame, packed ``(B, nb, 9)``
+        (:func:`bflightning.franka.features.packed_canonical_boxes`): what a network with
+        per-waypoint features reads.
+
+        Raises a one-line ValueError when the batch carries no scenes."""
+        from bflightning.franka.features import packed_canonical_boxes  # see _sphere_collision
+
+        if task.scenes is None:
+            raise ValueError("this planner reads the scene at every waypoint: pass the tasks' "
+                             "scenes, not only their maps")
+        return packed_canonical_boxes(task.scenes, task.frame[0],
+                                      canonicalize=self.canonicalize).to(dtype)
 
     def clip_x0(self, x_net, task: TaskBatch):
         """Clamp to the joint limits (world frame), back in the network's frame."""

@@ -265,8 +265,17 @@ def test_reflow_pairs_on_the_arm_are_the_teachers_plans(tmp_path):
     out = m.loss(batch, torch.Generator().manual_seed(5))
     out["loss"].backward()
     assert torch.isfinite(out["loss"]) and torch.isfinite(out["distill_loss"])
-    with pytest.raises(ValueError, match="joint task space"):
-        _arm_flow(teacher=str(t_file), teacher_keep="clear")
+    # the sphere model's hinge reads the batch's scenes, so "clear" pairs exist on the arm too
+    import json
+
+    from bflightning.scenes.franka.data import load_dataset
+
+    d = load_dataset(TINY)
+    idx = np.flatnonzero(d.split == "train")
+    scenes = [json.dumps(d.scenes[int(s)].to_dict(), sort_keys=True) for s in d.scene_index[idx]]
+    clear = _arm_flow(teacher=str(t_file), teacher_keep="clear")
+    out = clear.loss({**batch, "scenes": scenes}, torch.Generator().manual_seed(5))
+    assert torch.isfinite(out["loss"]) and 0.0 <= out["teacher_kept"] <= 1.0
 
 
 def test_reflow_on_the_arm_refines_the_teachers_plans(tmp_path):

@@ -111,11 +111,12 @@ def make_tasks(
     )
 
 
-def task_noise(seed: int, task: int, K: int, N: int):
-    """The standard normal noise of task ``task``: ``(1, K, N, 2)`` float64 tensor, canonical frame.
+def task_noise(seed: int, task: int, K: int, N: int, d: int = 2):
+    """The standard normal noise of task ``task``: ``(1, K, N, d)`` float64 tensor, canonical frame
+    (``d`` 2 for the point mass, 7 for the arm).
 
     A pure function of ``(seed, task)``: every method and step count plans a task from the same
     draw.
     """
     g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(task))
-    return torch.randn(1, int(K), int(N), 2, generator=g, dtype=torch.float64)
+    return torch.randn(1, int(K), int(N), int(d), generator=g, dtype=torch.float64)

@@ -14,8 +14,16 @@ conditioning vector. The joint limits are fixed to the robot, not the scene, so 
 part of the problem the symmetry does not remove: with it the planner is equivariant only under
 the joint action that shifts the limits too (what :mod:`bflightning.franka.equivariance` checks).
 
+``waypoint_features=F > 0`` adds ``F`` extra input channels per waypoint to the U-Net: the
+per-waypoint collision features of :mod:`bflightning.franka.features` (link-to-obstacle and
+link-to-table signed distances, the end effector's position, the gradient of a soft penetration
+potential; all in the canonical frame), computed by the task space from the current waypoints
+and the scene (``features``), so the network reads the scene at every waypoint, as the planar
+network does.
+
 Classifier-free guidance: where ``null_mask`` is True the map embedding is replaced by a learned
-null embedding, so one batched forward evaluates both branches of Eq. (6) of docs/method.md.
+null embedding (and the waypoint features by a learned null value per channel), so one batched
+forward evaluates both branches of Eq. (6) of docs/method.md.
 """
 
 from __future__ import annotations
@@ -60,13 +68,15 @@ class FrankaNet(WaypointUNet):
     groups : int, GroupNorm groups, default 8
     activation : str, the nonlinearity of every block, a key of
         :data:`bflightning.nets.blocks.ACTIVATIONS`, default ``"mish"``
+    waypoint_features : int >= 0, per-waypoint feature channels read with the waypoints (module
+        docstring), default 0 (none)
     """
 
     def __init__(self, *, n_waypoints: int = 64, base_width: int = 32,
                  multipliers: tuple[int, ...] = (1, 2, 4), map_channels: int = 4,
                  map_resolution: int = 32, map_width: int = 16, cond_dim: int = 128,
                  condition_on_limits: bool = False, kernel: int = 5, groups: int = 8,
-                 activation: str = DEFAULT_ACTIVATION):
+                 activation: str = DEFAULT_ACTIVATION, waypoint_features: int = 0):
         super().__init__()
         activation_layer(activation)  # validate the name before building anything
         self.activation = str(activation)
@@ -74,6 +84,10 @@ class FrankaNet(WaypointUNet):
         self.n_waypoints = int(n_waypoints)
         self.map_channels, self.map_resolution = int(map_channels), int(map_resolution)
         self.condition_on_limits = bool(condition_on_limits)
+        self.waypoint_features = int(waypoint_features)
+        if self.waypoint_features < 0:
+            raise ValueError(f"waypoint_features must be >= 0, got {waypoint_features}")
+        extra = self.waypoint_features
 
         self.encoder = MapEncoder(self.map_channels, self.map_resolution, cond_dim, 1, map_width,
                                   groups, False, True, activation)
@@ -85,7 +99,9 @@ class FrankaNet(WaypointUNet):
         if self.condition_on_limits:
             self.limit_sin = SinusoidalEmbedding(16, 4.0)
             self.limit_embed = mlp(2 * (16 + 1), cond_dim, activation)
-        self._build_unet(state_dim=DOF, extra_channels=0, n_waypoints=self.n_waypoints,
+        if self.waypoint_features:  # zeros draw no random numbers: the seeded init is unchanged
+            self.null_features = nn.Parameter(torch.zeros(extra))
+        self._build_unet(state_dim=DOF, extra_channels=extra, n_waypoints=self.n_waypoints,
                          base_width=base_width, multipliers=multipliers, cond_dim=cond_dim,
                          kernel=kernel, groups=groups, activation=activation)
 
@@ -95,7 +111,7 @@ class FrankaNet(WaypointUNet):
         return self.encoder(map_canon)[1]
 
     def field(self, x_canon, t, start_canon, goal_canon, map_embedding, null_mask=None,
-              limits_canon=None):
+              limits_canon=None, features=None):
         """Canonical velocity.
 
         Parameters
@@ -107,6 +123,10 @@ class FrankaNet(WaypointUNet):
         null_mask : (B,) bool tensor or None; True replaces the map by the null embedding
         limits_canon : (B, 2) tensor ``(lower, upper)`` of canonical q1, required when
             ``condition_on_limits`` (ignored otherwise)
+        features : (B, K, F, N) tensor, the per-waypoint features of ``x_canon``
+            (:class:`bflightning.franka.features.WaypointFeatures`), required when
+            ``waypoint_features`` is F > 0 (ignored otherwise); the null branch replaces them
+            by a learned value per channel
 
         Returns
         -------
@@ -125,6 +145,15 @@ class FrankaNet(WaypointUNet):
             lim = torch.as_tensor(limits_canon, dtype=dtype, device=device).reshape(B, 2)
             cond_task = cond_task + self.limit_embed(angle_features(self.limit_sin, lim))
         cond = self.time_embed(t.reshape(B * K)) + cond_task.repeat_interleave(K, 0)
-        return self._run_unet(x_canon, cond)
+        extra = None
+        if self.waypoint_features:
+            F = self.waypoint_features
+            if features is None or tuple(features.shape) != (B, K, F, N):
+                raise ValueError(f"this network reads {F} feature channels at every waypoint: "
+                                 f"pass features of shape {(B, K, F, N)}, got "
+                                 f"{None if features is None else tuple(features.shape)}")
+            null = self.null_features.to(dtype)[None, None, :, None]
+            extra = mix_null(keep, features.to(dtype), null)
+        return self._run_unet(x_canon, cond, extra)
 
     forward = field

@@ -123,7 +123,7 @@ class DiffusionModule(PlannerModule):
         x1_world = batch["x1_world"]
         B, M, N, d = x1_world.shape
         dev = x1_world.device
-        framed = self.space.frame(x1_world, batch["start"], batch["goal"])
+        framed = self.space.frame(x1_world, batch["start"], batch["goal"], batch.get("scenes"))
         framed, maps = self.space.augment(framed, batch["maps"].float(), generator)
         to_z, _ = state_maps(self.state_scale())
         x0, s_z, g_z = (to_z(v).float() for v in (framed.x1, framed.start, framed.goal))
@@ -134,7 +134,7 @@ class DiffusionModule(PlannerModule):
         xk = inpaint(torch.sqrt(a) * x0 + torch.sqrt(1 - a) * eps, s_z, g_z)
         null_mask = torch.rand(B, generator=generator, device=dev) < float(h.p_drop)
         return {"xk": xk, "t": (k + 1).float() / T, "eps": eps,
-                "framed": type(framed)(*(v.float() for v in framed)), "maps": maps,
+                "framed": framed.float(), "maps": maps,
                 "null_mask": null_mask}
 
     def loss(self, batch, generator=None) -> dict:

@@ -332,12 +332,12 @@ class FlowMatchingModule(PlannerModule):
             with torch.no_grad():
                 x1_world, valid = self.space.refine_plans(x1_world, batch["scenes"],
                                                           int(h.get("teacher_refine", 0)))
-        framed = self.space.frame(x1_world, start, goal)
+        framed = self.space.frame(x1_world, start, goal, batch.get("scenes"))
         x0 = prior_from_noise(h.prior, framed.start, framed.goal, eps.double(), float(h.sigma),
                               h.prior_correlation, float(h.prior_length))
         both = framed._replace(x1=torch.cat([framed.x1, x0], 1))
         both, maps = self.space.augment(both, batch["maps"].float(), generator)
-        both = type(both)(*(v.float() for v in both))
+        both = both.float()
         x1, x0 = both.x1[:, :M], both.x1[:, M:]
         t = sample_flow_time(B, M, str(h.time_sampling), mu=float(h.time_mu), s=float(h.time_s),
                              mix=float(h.time_mix), jitter=float(h.time_jitter),
@@ -372,9 +372,9 @@ class FlowMatchingModule(PlannerModule):
         x1_world = batch["x1_world"]
         B, M, N, d = x1_world.shape
         dev = x1_world.device
-        framed = self.space.frame(x1_world, batch["start"], batch["goal"])
+        framed = self.space.frame(x1_world, batch["start"], batch["goal"], batch.get("scenes"))
         framed, maps = self.space.augment(framed, batch["maps"].float(), generator)
-        framed = type(framed)(*(v.float() for v in framed))
+        framed = framed.float()
         eps = torch.randn(B, M, N, d, generator=generator, device=dev)
         x0 = prior_from_noise(h.prior, framed.start, framed.goal, eps, float(h.sigma),
                               h.prior_correlation, float(h.prior_length))

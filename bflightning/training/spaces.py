@@ -36,6 +36,7 @@ import torch
 
 from bflightning import frames, tasks
 from bflightning.franka.collision import FrankaCollisionChecker
+from bflightning.franka.features import unpack_boxes
 from bflightning.franka.metrics import evaluate as evaluate_joint
 from bflightning.franka.refine import refine_joint
 from bflightning.franka.scene import TabletopScene
@@ -60,13 +61,21 @@ class Framed(NamedTuple):
 
     x1 : (B, M, N, d) expert trajectories; start, goal : (B, d) the task's ends;
     cond : the space's extra task input: (B,) reference-segment length (planar) or (B, 2) q1
-    limit interval (joint)
+    limit interval (joint);
+    boxes : (B, nb, 9) packed scene boxes in the network's frame, or None (the arm's, when its
+    network reads the scene at every waypoint or its collision hinge is trained:
+    :func:`bflightning.franka.features.packed_canonical_boxes`)
     """
 
     x1: torch.Tensor
     start: torch.Tensor
     goal: torch.Tensor
     cond: torch.Tensor
+    boxes: torch.Tensor | None = None
+
+    def float(self) -> Framed:
+        """Every tensor as float32 (None stays None)."""
+        return Framed(*(None if v is None else v.float() for v in self))
 
 
 class TaskSpace:
@@ -113,9 +122,11 @@ class TaskSpace:
         raise NotImplementedError
 
     # -- training batches ---------------------------------------------------------------------
-    def frame(self, x1_world, start, goal) -> Framed:
+    def frame(self, x1_world, start, goal, scenes=None) -> Framed:
         """The experts and the task in the network's frame (the planner space's frame: Eq. (10)
-        or the q1 shift when ``canonicalize``, else the fixed world frame)."""
+        or the q1 shift when ``canonicalize``, else the fixed world frame). ``scenes``: the
+        batch's scene items (:meth:`scene_item`), for a space whose network or loss reads the
+        scene's geometry (default: unused)."""
         task = self.planner_space.task(start, goal)
         x1 = self.planner_space.to_net(x1_world.double(), task)
         return Framed(x1, task.start_net, task.goal_net, self._cond(task))
@@ -366,6 +377,8 @@ class JointSpace(TaskSpace):
     condition_on_limits : bool, condition the network on the joint-1 interval in its frame,
         default False
     margin : float >= 0, clearance of the validation collision checker (metres), default 0
+    waypoint_features : bool, the network reads the scene at every waypoint (the collision
+        features of :mod:`bflightning.franka.features`), default False
     """
 
     d, name, planner_file = 7, "joint", "franka-planner.pt"
@@ -375,7 +388,7 @@ class JointSpace(TaskSpace):
     def __init__(self, canonicalize: bool = True,
                  map_heights: tuple[float, ...] = (0.05, 0.15, 0.3, 0.5), map_size: float = 1.6,
                  map_resolution: int = 32, condition_on_limits: bool = False,
-                 margin: float = 0.0):
+                 margin: float = 0.0, waypoint_features: bool = False):
         self.canonicalize = _check_frame(canonicalize)
         if not map_heights:
             raise ValueError("map_heights must name at least one slice")
@@ -384,6 +397,9 @@ class JointSpace(TaskSpace):
         self.map_heights = tuple(float(h) for h in map_heights)
         self.map_size, self.map_resolution = float(map_size), int(map_resolution)
         self.condition_on_limits, self.margin = bool(condition_on_limits), float(margin)
+        if not isinstance(waypoint_features, bool):
+            raise ValueError(f"waypoint_features must be true or false, got {waypoint_features!r}")
+        self.waypoint_features = waypoint_features
         self.planner_space = tasks.JointSpace(canonicalize=self.canonicalize,
                                               map_heights=self.map_heights,
                                               map_size=self.map_size,
@@ -392,9 +408,12 @@ class JointSpace(TaskSpace):
         self._checkers: dict = {}
 
     def _args(self) -> dict:
-        return {"canonicalize": self.canonicalize, "map_heights": list(self.map_heights),
-                "map_size": self.map_size, "map_resolution": self.map_resolution,
-                "condition_on_limits": self.condition_on_limits, "margin": self.margin}
+        out = {"canonicalize": self.canonicalize, "map_heights": list(self.map_heights),
+               "map_size": self.map_size, "map_resolution": self.map_resolution,
+               "condition_on_limits": self.condition_on_limits, "margin": self.margin}
+        if self.waypoint_features:  # older checkpoints' configs stay as they were
+            out["waypoint_features"] = True
+        return out
 
     def net_kwargs(self, *, n_waypoints, base_width, multipliers, map_width, cond_dim,
                    activation: str = DEFAULT_ACTIVATION) -> dict:
@@ -403,16 +422,33 @@ class JointSpace(TaskSpace):
                 "map_channels": len(self.map_heights), "map_resolution": self.map_resolution,
                 "map_width": int(map_width), "cond_dim": int(cond_dim),
                 "condition_on_limits": self.condition_on_limits,
-                "activation": str(activation)}
+                "activation": str(activation),
+                **({"waypoint_features": tasks.waypoint_feature_channels()}
+                   if self.waypoint_features else {})}
 
     def build_net(self, net_kwargs):
         return FrankaNet(**net_kwargs)
 
+    def frame(self, x1_world, start, goal, scenes=None) -> Framed:
+        """:meth:`TaskSpace.frame` with the scenes' packed boxes in the network's frame
+        (``boxes``) when the batch carries ``scenes``."""
+        framed = super().frame(x1_world, start, goal)
+        if scenes is None:
+            return framed
+        task = self.planner_space.task(start, goal, [_tabletop_scene(s) for s in scenes])
+        return framed._replace(boxes=self.planner_space.boxes(task))
+
     def field(self, net, x, t, framed, maps, null_mask):
         emb = net.encode_map(maps)
         dt = x.dtype
+        feats = None
+        if self.waypoint_features:
+            if framed.boxes is None:
+                raise ValueError("waypoint_features needs the batch's scenes (PlannerDataModule's "
+                                 "batches carry them)")
+            feats = tasks.waypoint_features(x, framed.boxes.to(dt))
         return net.field(x, t, framed.start.to(dt), framed.goal.to(dt), emb, null_mask,
-                         framed.cond.to(dt))
+                         framed.cond.to(dt), feats)
 
     def _cond(self, task):
         return task.frame[1]  # the joint-1 interval in the network's frame
@@ -422,9 +458,31 @@ class JointSpace(TaskSpace):
         return [((hi + lo) / 2).tolist(), ((hi - lo) / 2).tolist()]
 
     def check_collision_loss(self):
-        raise ValueError("collision_weight > 0 is not available on the joint task space: its "
-                         "training batches carry height-sliced occupancy maps, no scene geometry "
-                         "for the sphere model")
+        """The sphere model's hinge is available on every joint batch (it carries scenes)."""
+
+    def collision_loss(self, x_net, framed, maps, *, clearance=0.02):
+        """Mean over the ``N`` waypoints of the sphere model's hinge
+        ``sum_{s, b} relu(clearance - sd_{s, b}(q_i))`` (metres;
+        :meth:`bflightning.franka.spheres.SphereCollision.collision_cost`), read in the
+        network's frame against the batch's boxes in that frame (the distances are those of the
+        world frame: the q1 shift turns the arm and the scene together).
+
+        Parameters
+        ----------
+        x_net : (B, M, N, 7) tensor, network frame (differentiable)
+        framed : Framed with ``boxes`` (the batch's scenes); maps : unused
+        clearance : float >= 0, metres
+
+        Returns
+        -------
+        (B, M) tensor, metres
+        """
+        if framed.boxes is None:
+            raise ValueError("the joint collision hinge needs the batch's scenes")
+        boxes = unpack_boxes(framed.boxes.to(x_net.dtype))
+        cost = tasks.sphere_collision(x_net.dtype).collision_cost(x_net, boxes,
+                                                                  margin=float(clearance))
+        return cost.mean(-1)
 
     def load_dataset(self, path):
         return load_joint_dataset(path)
@@ -437,6 +495,13 @@ class JointSpace(TaskSpace):
         tasks = np.asarray(tasks, dtype=np.int64)
         scenes = [data.scenes[int(s)] for s in np.asarray(data.scene_index)[tasks]]
         return self.planner_space.maps(scenes, data.starts[tasks]).float().cpu().numpy()
+
+    def plan_scenes(self, scene_items):
+        """The scenes when the network reads them at every waypoint, else None (plan from the
+        maps, as the shipped planners were validated)."""
+        if not self.waypoint_features:
+            return None
+        return [_tabletop_scene(s) for s in scene_items]
 
     def scene_item(self, data, task):
         # a frozen dataclass cannot cross Lightning's batch transfer: its JSON does

@@ -1,0 +1,179 @@
+"""Per-waypoint collision features of the Panda: what the arm's network reads of the scene at
+every waypoint (torch, batched, differentiable FK of :mod:`bflightning.franka.spheres`).
+
+The 2D network reads its map at every waypoint; the arm's network used to see only a global
+embedding of a coarse top-down occupancy, so it could not tell which waypoint of a candidate is
+in collision. These features give it that view, in the canonical frame.
+
+Frames
+------
+The arm's canonical frame is the q1 shift of :mod:`bflightning.franka.joint`: ``q_canon = q -
+q1_start e1``, with the scene turned about the base's z-axis by ``-q1_start``
+(:func:`canonical_boxes`). Forward kinematics commutes with that pair: the sphere centres of
+``q_canon`` in the turned scene are the world centres of ``q`` turned by ``-q1_start``, so every
+distance below is the same in both frames and a network reading the features in the canonical
+frame stays exactly equivariant (up to float rounding of the rotation).
+
+Features (``F = 2 G + 3 + 7`` channels per waypoint, ``G`` = 10 link groups)
+------------------------------------------------------------------------------
+- ``tanh(sd_obstacles / scale)`` per link: the smallest signed distance (metres) of the link's
+  spheres to the obstacles, squashed (``scale`` 0.1 m);
+- ``tanh(sd_table / scale)`` per link (links that never meet the table read ``+1``);
+- the end effector's canonical position (metres, base frame);
+- ``tanh(d P / d q)``: the gradient in joint space of the soft penetration potential
+  ``P(q) = tau sum_g softplus((clearance - sd_g(q)) / tau)`` (``clearance`` 0.05 m, ``tau``
+  0.02 m), summed over the links' obstacle and table distances: the direction a waypoint would
+  move to clear the scene. It is computed by autograd and **detached** (a feature, not a path
+  for gradients: d features / d x is not propagated).
+
+Boxes travel as one packed tensor ``(B, nb, 9)``: ``[cx, cy, cz, hx, hy, hz, yaw, is_table,
+valid]`` (:func:`pack_boxes`), so they survive batching, dtype casts and CFG doubling like any
+other conditioning tensor.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from bflightning.franka.spheres import SceneBoxes, SphereCollision, scene_boxes
+
+__all__ = [
+    "FEATURE_SCALE",
+    "CLEARANCE",
+    "TAU",
+    "pack_boxes",
+    "unpack_boxes",
+    "canonical_boxes",
+    "packed_canonical_boxes",
+    "WaypointFeatures",
+]
+
+#: metres: the signed distances are fed as ``tanh(sd / FEATURE_SCALE)``
+FEATURE_SCALE = 0.1
+#: metres: the soft potential's clearance and temperature
+CLEARANCE, TAU = 0.05, 0.02
+
+
+def pack_boxes(boxes: SceneBoxes) -> torch.Tensor:
+    """``(..., nb, 9)`` tensor ``[box (7), is_table, valid]`` of :class:`SceneBoxes`."""
+    b = boxes.boxes
+    return torch.cat([b, boxes.is_table.to(b.dtype)[..., None], boxes.valid.to(b.dtype)[..., None]],
+                     -1)
+
+
+def unpack_boxes(packed) -> SceneBoxes:
+    """The :class:`SceneBoxes` of :func:`pack_boxes` output."""
+    if packed.shape[-1] != 9:
+        raise ValueError(f"packed boxes must have 9 columns, got shape {tuple(packed.shape)}")
+    return SceneBoxes(packed[..., :7], packed[..., 7] > 0.5, packed[..., 8] > 0.5)
+
+
+def canonical_boxes(boxes: SceneBoxes, q1_start) -> SceneBoxes:
+    """The boxes turned about the base's z-axis by ``-q1_start`` (the canonical frame).
+
+    Parameters
+    ----------
+    boxes : SceneBoxes with ``boxes`` ``(B, nb, 7)``, world (base) frame
+    q1_start : (B,) tensor, radians
+
+    Returns
+    -------
+    SceneBoxes, canonical frame: centres ``R(-q1) c``, yaw ``yaw - q1``, sizes unchanged
+    """
+    b = boxes.boxes
+    a = torch.as_tensor(q1_start, dtype=b.dtype, device=b.device).reshape(-1, 1)
+    c, s = torch.cos(a), torch.sin(a)
+    x, y = b[..., 0], b[..., 1]
+    out = torch.stack([c * x + s * y, c * y - s * x, b[..., 2], b[..., 3], b[..., 4], b[..., 5],
+                       b[..., 6] - a], -1)
+    return SceneBoxes(out, boxes.is_table, boxes.valid)
+
+
+def packed_canonical_boxes(scenes, q_start, *, canonicalize: bool = True) -> torch.Tensor:
+    """``(B, nb_max, 9)`` float64 packed boxes of B tabletop scenes in the network's frame.
+
+    Parameters
+    ----------
+    scenes : list of B TabletopScene; q_start : (B, 7) tensor, world frame (radians)
+    canonicalize : bool, default True: turn by ``-q1_start``; False: the world frame
+    """
+    q_start = torch.as_tensor(q_start, dtype=torch.float64)
+    boxes = scene_boxes(list(scenes), dtype=torch.float64, device=q_start.device)
+    if canonicalize:
+        boxes = canonical_boxes(boxes, q_start[:, 0])
+    return pack_boxes(boxes)
+
+
+class WaypointFeatures:
+    """The per-waypoint features of the module docstring.
+
+    Parameters
+    ----------
+    scale : float, metres, default :data:`FEATURE_SCALE`
+    clearance, tau : float, metres, the soft potential's (defaults :data:`CLEARANCE`, :data:`TAU`)
+
+    Attributes
+    ----------
+    groups : int, G link groups; channels : int, F = 2 G + 10
+    """
+
+    def __init__(self, scale: float = FEATURE_SCALE, clearance: float = CLEARANCE,
+                 tau: float = TAU):
+        for name, v in (("scale", scale), ("clearance", clearance), ("tau", tau)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"waypoint feature {name} must be a finite number > 0, got {v}")
+        self.scale, self.clearance, self.tau = float(scale), float(clearance), float(tau)
+        self._models: dict = {}
+        self.groups = len(self._model(torch.float64, None)._groups)
+        self.channels = 2 * self.groups + 3 + 7
+
+    def _model(self, dtype, device) -> SphereCollision:
+        key = (dtype, str(device))
+        if key not in self._models:
+            self._models[key] = SphereCollision(dtype=dtype, device=device)
+        return self._models[key]
+
+    def _link_distances(self, model: SphereCollision, q, boxes: SceneBoxes):
+        """``(obstacles, table)``, each ``(B, M, G)``: the smallest signed distance of each link
+        group's spheres to the obstacles and to the table (``+inf`` where a link meets none:
+        ``panda_link1`` and the table, padding boxes)."""
+        sd = model.signed_distance(q, boxes)  # (B, M, S, nb), +inf for the pairs not checked
+        table = boxes.is_table[:, None, None, :]
+        inf = torch.full_like(sd, torch.inf)
+        obst = torch.where(table, inf, sd).amin(-1)  # (B, M, S)
+        tab = torch.where(table, sd, inf).amin(-1)
+        return [torch.stack([v[..., sl].amin(-1) for _, sl in model._groups], -1)
+                for v in (obst, tab)]
+
+    def __call__(self, q_canon, packed_boxes) -> torch.Tensor:
+        """Features of every waypoint.
+
+        Parameters
+        ----------
+        q_canon : (B, K, N, 7) tensor, network frame (radians)
+        packed_boxes : (B, nb, 9) tensor, the same frame (:func:`packed_canonical_boxes`)
+
+        Returns
+        -------
+        (B, K, F, N) tensor in ``q_canon``'s dtype, detached (channels first, as the U-Net's
+        extra inputs)
+        """
+        B, K, N, d = q_canon.shape
+        dtype, device = q_canon.dtype, q_canon.device
+        model = self._model(dtype, device)
+        boxes = unpack_boxes(packed_boxes.to(dtype=dtype, device=device))
+        with torch.enable_grad():
+            q = q_canon.detach().reshape(B, K * N, d).requires_grad_(True)
+            obst, tab = self._link_distances(model, q, boxes)
+            both = torch.cat([obst, tab], -1)
+            finite = torch.isfinite(both)
+            safe = torch.where(finite, both, torch.full_like(both, 10.0))
+            potential = self.tau * torch.nn.functional.softplus(
+                (self.clearance - safe) / self.tau)
+            (grad,) = torch.autograd.grad(potential.sum(), q)
+        ee = model.kinematics.ee_position(q.detach())  # (B, K N, 3)
+        dist = torch.tanh(safe.detach() / self.scale)
+        feats = torch.cat([dist, ee, torch.tanh(grad)], -1)  # (B, K N, F)
+        return feats.reshape(B, K, N, self.channels).permute(0, 1, 3, 2).contiguous()
