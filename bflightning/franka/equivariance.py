@@ -137,7 +137,9 @@ def check(
         m = canonical_map(sc, qs, size=map_size, resolution=res, heights=map_heights)
         p = planner.with_space(lower=(lower[0] + shift,) + lower[1:],
                                upper=(upper[0] + shift,) + upper[1:])
-        x = p.plan(torch.from_numpy(qs[None]), torch.from_numpy(qg[None]), None, eps,
+        # a network with per-waypoint features reads the (turned) scene itself
+        scenes = [sc] if getattr(p.net, "waypoint_features", 0) else None
+        x = p.plan(torch.from_numpy(qs[None]), torch.from_numpy(qg[None]), scenes, eps,
                    maps=torch.from_numpy(m[None]))
         return m, x
 
