@@ -37,7 +37,12 @@ import math
 
 import torch
 
-from bflightning.franka.spheres import SceneBoxes, SphereCollision, scene_boxes
+from bflightning.franka.spheres import (
+    SceneBoxes,
+    SphereCollision,
+    box_signed_distance,
+    scene_boxes,
+)
 
 __all__ = [
     "FEATURE_SCALE",
@@ -136,16 +141,36 @@ class WaypointFeatures:
         return self._models[key]
 
     def _link_distances(self, model: SphereCollision, q, boxes: SceneBoxes):
-        """``(obstacles, table)``, each ``(B, M, G)``: the smallest signed distance of each link
-        group's spheres to the obstacles and to the table (``+inf`` where a link meets none:
-        ``panda_link1`` and the table, padding boxes)."""
-        sd = model.signed_distance(q, boxes)  # (B, M, S, nb), +inf for the pairs not checked
-        table = boxes.is_table[:, None, None, :]
-        inf = torch.full_like(sd, torch.inf)
-        obst = torch.where(table, inf, sd).amin(-1)  # (B, M, S)
-        tab = torch.where(table, sd, inf).amin(-1)
-        return [torch.stack([v[..., sl].amin(-1) for _, sl in model._groups], -1)
-                for v in (obst, tab)]
+        """``(B, M, 2 G)`` signed distances: per link group, its spheres' smallest distance to
+        the obstacles (the first ``G``) and to the table (the last ``G``); ``+inf`` where a link
+        meets none (``panda_link1`` and the table, padding boxes).
+
+        The minimising (sphere, box) pair is found without gradients over all pairs, then only
+        that pair's distance is recomputed, differentiably in ``q``: the same values, and the
+        gradient of a minimum (which flows through its argmin only) at a fraction of the cost of
+        differentiating every pair."""
+        B, M = q.shape[:2]
+        centres = model.sphere_centres(q)  # (B, M, S, 3), differentiable
+        with torch.no_grad():  # as model.signed_distance, from the same centres
+            sd = box_signed_distance(centres, boxes.boxes[:, None, None]) - model.radii[:, None]
+            sd = torch.where(model._checked(boxes, model._on_link1), sd, torch.inf)
+            table = boxes.is_table[:, None, None, :]
+            inf = torch.full_like(sd, torch.inf)
+            picks = []
+            for part in (torch.where(table, inf, sd), torch.where(table, sd, inf)):
+                for _, sl in model._groups:
+                    block = part[:, :, sl].flatten(-2)  # (B, M, k nb)
+                    best = block.argmin(-1)
+                    picks.append((best // part.shape[-1] + sl.start, best % part.shape[-1],
+                                  torch.isfinite(block.gather(-1, best[..., None])[..., 0])))
+        sphere = torch.stack([p[0] for p in picks], -1)  # (B, M, 2G)
+        box = torch.stack([p[1] for p in picks], -1)
+        finite = torch.stack([p[2] for p in picks], -1)
+        c = centres.gather(2, sphere[..., None].expand(B, M, sphere.shape[-1], 3))
+        b = boxes.boxes[:, None].expand(B, M, *boxes.boxes.shape[1:])  # (B, M, nb, 7)
+        b = b.gather(2, box[..., None].expand(*box.shape, 7))  # (B, M, 2G, 7)
+        d = box_signed_distance(c, b[..., None, :])[..., 0] - model.radii[sphere]
+        return torch.where(finite, d, torch.full_like(d, torch.inf))
 
     def __call__(self, q_canon, packed_boxes) -> torch.Tensor:
         """Features of every waypoint.
@@ -166,8 +191,7 @@ class WaypointFeatures:
         boxes = unpack_boxes(packed_boxes.to(dtype=dtype, device=device))
         with torch.enable_grad():
             q = q_canon.detach().reshape(B, K * N, d).requires_grad_(True)
-            obst, tab = self._link_distances(model, q, boxes)
-            both = torch.cat([obst, tab], -1)
+            both = self._link_distances(model, q, boxes)
             finite = torch.isfinite(both)
             safe = torch.where(finite, both, torch.full_like(both, 10.0))
             potential = self.tau * torch.nn.functional.softplus(
