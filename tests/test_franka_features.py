@@ -159,3 +159,31 @@ def _space_maps(d, idx):
     from bflightning.tasks import JointSpace
 
     return JointSpace().maps([d.scenes[int(s)] for s in d.scene_index[idx]], d.starts[idx])
+
+
+def test_closest_pair_distances_and_gradients_equal_the_dense_minimum():
+    # oracle: the minimum over every (sphere, box) pair of the sphere model, differentiated
+    # through all of them; the features' shortcut differentiates only the argmin pair
+    d = load_dataset(TINY)
+    pb = packed_canonical_boxes([d.scenes[0]] * 2, torch.zeros(2, 7, dtype=torch.float64))
+    boxes = unpack_boxes(pb)
+    g = torch.Generator().manual_seed(0)
+    q = (0.8 * torch.randn(2, 40, 7, dtype=torch.float64, generator=g)).requires_grad_(True)
+    model = FEATURES._model(torch.float64, None)
+    fast = FEATURES._link_distances(model, q, boxes)
+    sd = model.signed_distance(q, boxes)
+    table = boxes.is_table[:, None, None, :]
+    inf = torch.full_like(sd, torch.inf)
+    dense = torch.cat([torch.stack([v[..., sl].amin(-1) for _, sl in model._groups], -1)
+                       for v in (torch.where(table, inf, sd).amin(-1),
+                                 torch.where(table, sd, inf).amin(-1))], -1)
+    fin = torch.isfinite(dense)
+    assert torch.equal(fin, torch.isfinite(fast)) and fin.any() and not fin.all()
+    # the same pair, the same float64 operations: equal, not only close
+    torch.testing.assert_close(fast[fin], dense[fin], rtol=0, atol=0)
+    w = torch.randn(dense.shape, dtype=torch.float64, generator=g)
+    (g_fast,) = torch.autograd.grad((torch.where(fin, fast, 0.0) * w).sum(), q)
+    (g_dense,) = torch.autograd.grad((torch.where(fin, dense, 0.0) * w).sum(), q)
+    # the two graphs may add the FK chain's contributions in another order: float64 rounding of
+    # O(1) gradients, so 1e-12 leaves about 4,000 ulp of room (measured: 0 on this machine)
+    torch.testing.assert_close(g_fast, g_dense, rtol=0, atol=1e-12)
