@@ -187,7 +187,7 @@ class DatasetSpec:
         manifest = {
             "format": self.format,
             "generator_version": self.generator_version,
-            "config": cfg,
+            "config": self.hashed(cfg),  # the keys a robot adds later appear once set
             "config_sha256": digest,
             "seeds": self.seeds(cfg),
             "counts": counts,
