@@ -7,7 +7,8 @@ import torch
 from bflightning._validate import as_float_tensor, check_same_shape
 from bfref.flow import X1_T_MIN
 
-__all__ = ["interpolate", "target_velocity", "velocity_from_x1", "X1_T_MIN"]
+__all__ = ["interpolate", "target_velocity", "velocity_from_x1", "average_velocity_target",
+           "X1_T_MIN"]
 
 
 def _expand_t(t, x0: torch.Tensor) -> torch.Tensor:
@@ -88,3 +89,24 @@ def velocity_from_x1(x1_hat, xt, t, t_min: float = X1_T_MIN):
     check_same_shape(x1_hat, xt, "x1_hat", "xt")
     t = _expand_t(t, xt)
     return (x1_hat - xt) / torch.clamp(1.0 - t, min=float(t_min))
+
+
+def average_velocity_target(v, dudt, h):
+    """The average velocity's regression target ``u = v + h du/dt``, Eq. (19).
+
+    Mirrors bfref.flow.average_velocity_target; ``h`` is cast to the dtype/device of ``v``.
+    Differentiable in its inputs: a training loss detaches ``dudt`` (the stop-gradient) itself.
+
+    Parameters
+    ----------
+    v, dudt : (..., N, d) tensors
+    h : float in [0, 1], or a leading-batch-shaped tensor (e.g. (B, M))
+
+    Returns
+    -------
+    u_target : (..., N, d) tensor
+    """
+    v = as_float_tensor(v, "v", min_ndim=2)
+    dudt = as_float_tensor(dudt, "dudt", min_ndim=2, dtype=v.dtype, device=v.device)
+    check_same_shape(v, dudt, "v", "dudt")
+    return v + _expand_t(h, v) * dudt

@@ -18,7 +18,8 @@ from bflightning._validate import as_float_tensor, check_sigma, check_steps
 from bflightning.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D, canonical_map
 from bfref import sampler as _ref_sampler
 
-__all__ = ["euler", "euler_grid", "euler_times", "plan", "bfref_field_from_torch", "canonical_maps"]
+__all__ = ["euler", "euler_grid", "euler_times", "plan", "bfref_field_from_torch", "canonical_maps",
+           "average_euler", "average_velocity"]
 
 
 def euler_times(steps, time_power=1.0):
@@ -61,6 +62,80 @@ def euler(field: Callable, x0, steps, *, time_power: float = 1.0, return_path: b
         x = x + dts[k] * v
         path.append(x)
     return torch.stack(path) if return_path else x
+
+
+def average_euler(field: Callable, x0, steps, *, time_power: float = 1.0,
+                  return_path: bool = False):
+    """Integrate the flow in ``steps`` steps of its average velocity, Eq. (20):
+    ``x_{k+1} = x_k + h_k u(x_k, t_k, h_k)``, ``h_k = t_{k+1} - t_k`` on the grid of
+    :func:`euler_times`.
+
+    Mirrors bfref.sampler.average_euler; the state keeps the dtype/device of ``x0`` and the
+    field's output is cast to it.
+
+    Parameters
+    ----------
+    field : callable ``(x, t, h) -> u``, ``t`` and ``h`` Python floats
+    x0 : (..., N, d) tensor
+    steps : int >= 1
+    time_power : float > 0, default 1.0
+    return_path : bool, default False; return every state ``(steps + 1, ...)``
+
+    Returns
+    -------
+    x1 : (..., N, d) tensor, or the path ``(steps + 1, ..., N, d)``
+    """
+    steps = check_steps(steps)
+    x = as_float_tensor(x0, "x0")
+    ts, dts = euler_grid(steps, time_power)
+    path = [x]
+    for k in range(steps):
+        u = torch.as_tensor(field(x, ts[k], dts[k])).to(dtype=x.dtype, device=x.device)
+        if u.shape != x.shape:
+            raise ValueError(f"field returned shape {tuple(u.shape)}, expected {tuple(x.shape)}")
+        x = x + dts[k] * u
+        path.append(x)
+    return torch.stack(path) if return_path else x
+
+
+def average_velocity(field: Callable, x, t, h, *, substeps: int = 64):
+    """The average velocity of ``field`` from ``t`` over ``h``, Eq. (17), by RK4 quadrature in
+    ``substeps`` substeps (``h = 0``: ``field(x, t)``).
+
+    Mirrors bfref.sampler.average_velocity; runs in the dtype/device of ``x``.
+
+    Parameters
+    ----------
+    field : callable ``(x, t) -> v``, ``t`` a Python float
+    x : (..., N, d) tensor; t : float in [0, 1]; h : float >= 0; substeps : int >= 1
+
+    Returns
+    -------
+    u : (..., N, d) tensor
+    """
+    x = as_float_tensor(x, "x")
+    t, h = float(t), float(h)
+    if not (np.isfinite(t) and np.isfinite(h) and t >= 0 and h >= 0):
+        raise ValueError(f"t and h must be finite numbers >= 0, got {t}, {h}")
+    substeps = int(substeps)
+    if substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got {substeps}")
+
+    def f(y, s):
+        return torch.as_tensor(field(y, s)).to(dtype=x.dtype, device=x.device)
+
+    if h == 0.0:
+        return f(x, t)
+    dt = h / substeps
+    y = x
+    for i in range(substeps):
+        s = t + i * dt
+        k1 = f(y, s)
+        k2 = f(y + 0.5 * dt * k1, s + 0.5 * dt)
+        k3 = f(y + 0.5 * dt * k2, s + 0.5 * dt)
+        k4 = f(y + dt * k3, s + dt)
+        y = y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return (y - x) / h
 
 
 def canonical_maps(

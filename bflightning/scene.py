@@ -539,6 +539,87 @@ def canonical_map(
     return torch.stack([planes[ch] for ch in channels])
 
 
+class _GridSampleBorder(torch.autograd.Function):
+    """``F.grid_sample(mode="bilinear", padding_mode="border", align_corners=False)`` with a
+    forward-mode derivative (``jvp``), which torch's ``grid_sampler_2d`` lacks: the
+    average-velocity objective differentiates the network along the flow with
+    ``torch.func.jvp``. The forward and the backward are torch's own kernels, so values and
+    gradients are those of ``F.grid_sample`` bit for bit (first-order backward only)."""
+
+    @staticmethod
+    def forward(m, grid):
+        return F.grid_sample(m, grid, mode="bilinear", padding_mode="border",
+                             align_corners=False)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        m, grid = inputs
+        ctx.save_for_backward(m, grid)
+        ctx.save_for_forward(m, grid)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out):
+        m, grid = ctx.saved_tensors
+        mask = [bool(ctx.needs_input_grad[0]), bool(ctx.needs_input_grad[1])]
+        # interpolation 0 = bilinear, padding 1 = border, align_corners False
+        gm, gg = torch.ops.aten.grid_sampler_2d_backward(grad_out, m, grid, 0, 1, False, mask)
+        return (gm if mask[0] else None), (gg if mask[1] else None)
+
+    @staticmethod
+    def jvp(ctx, dm, dgrid):
+        m, grid = ctx.saved_tensors
+        out = 0.0
+        if dm is not None:  # linear in the map
+            out = F.grid_sample(dm, grid, mode="bilinear", padding_mode="border",
+                                align_corners=False)
+        if dgrid is not None:
+            out = out + _grid_sample_grid_jvp(m, grid, dgrid)
+        return out
+
+
+def _grid_sample_grid_jvp(m, grid, dgrid):
+    """The derivative of the border-padded bilinear read along the grid tangent ``dgrid``:
+    ``dout = d(out)/d(ix) dix + d(out)/d(iy) diy`` with ``ix = ((gx + 1) W - 1) / 2`` clipped to
+    ``[0, W - 1]`` (its derivative is 0 where clipped), ``iy`` likewise; ``(B, C, Ho, Wo)``."""
+    B, C, H, W = m.shape
+    _, Ho, Wo, _ = grid.shape
+    ix = ((grid[..., 0] + 1) * W - 1) / 2
+    iy = ((grid[..., 1] + 1) * H - 1) / 2
+    sx = torch.where((ix > 0) & (ix < W - 1), W / 2, 0.0).to(m.dtype)
+    sy = torch.where((iy > 0) & (iy < H - 1), H / 2, 0.0).to(m.dtype)
+    ix, iy = ix.clamp(0, W - 1), iy.clamp(0, H - 1)
+    x0, y0 = ix.floor(), iy.floor()
+    wx, wy = (ix - x0)[:, None], (iy - y0)[:, None]
+    x0, y0 = x0.long(), y0.long()
+    x1, y1 = (x0 + 1).clamp(max=W - 1), (y0 + 1).clamp(max=H - 1)
+    flat = m.reshape(B, C, H * W)
+
+    def at(yy, xx):
+        idx = (yy * W + xx).reshape(B, 1, Ho * Wo).expand(B, C, Ho * Wo)
+        return flat.gather(2, idx).reshape(B, C, Ho, Wo)
+
+    v00, v01, v10, v11 = at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1)
+    d_ix = (1 - wy) * (v01 - v00) + wy * (v11 - v10)
+    d_iy = (1 - wx) * (v10 - v00) + wx * (v11 - v01)
+    return d_ix * (sx * dgrid[..., 0])[:, None] + d_iy * (sy * dgrid[..., 1])[:, None]
+
+
+def grid_sample_border(m, grid):
+    """``F.grid_sample(m, grid, mode="bilinear", padding_mode="border", align_corners=False)``
+    (the same numbers and gradients) that ``torch.func.jvp`` can differentiate.
+
+    Parameters
+    ----------
+    m : (B, C, H, W) tensor; grid : (B, Ho, Wo, 2) tensor in [-1, 1] (x, y)
+
+    Returns
+    -------
+    (B, C, Ho, Wo) tensor
+    """
+    return _GridSampleBorder.apply(m, grid)
+
+
 def sample_canonical_map(map_canon, points_canon, distance, *, size: float = DEFAULT_MAP_SIZE):
     """Bilinear read of a canonical map at canonical points (border values outside the window).
 
@@ -580,13 +661,7 @@ def sample_canonical_map(map_canon, points_canon, distance, *, size: float = DEF
         q = p.reshape(B, 1, -1, 2)
         u = (q[..., 0] - 0.5 * d[:, None, None]) / half
         v = q[..., 1] / half
-        out = F.grid_sample(
-            m,
-            torch.stack([u, v], dim=-1),
-            mode="bilinear",
-            padding_mode="border",
-            align_corners=False,
-        )
+        out = grid_sample_border(m, torch.stack([u, v], dim=-1))
         return out.reshape((B, m.shape[1]) + lead)
     squeeze = m.ndim == 2
     mm = m[None, None] if squeeze else m[None]
@@ -594,8 +669,6 @@ def sample_canonical_map(map_canon, points_canon, distance, *, size: float = DEF
     q = p.reshape(1, 1, -1, 2)
     u = (q[..., 0] - 0.5 * float(distance)) / half
     v = q[..., 1] / half
-    out = F.grid_sample(
-        mm, torch.stack([u, v], dim=-1), mode="bilinear", padding_mode="border", align_corners=False
-    )
+    out = grid_sample_border(mm, torch.stack([u, v], dim=-1))
     out = out.reshape((mm.shape[1],) + lead)
     return out[0] if squeeze else out

@@ -1,4 +1,5 @@
-"""The straight (rectified) flow path between prior and data, Eqs. (2)-(3) of docs/method.md."""
+"""The straight (rectified) flow path between prior and data, Eqs. (2)-(3) of docs/method.md,
+and the training target of the average velocity, Eq. (19)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,8 @@ import numpy as np
 
 from bfref._validate import as_float_array, check_same_shape
 
-__all__ = ["interpolate", "target_velocity", "velocity_from_x1", "X1_T_MIN"]
+__all__ = ["interpolate", "target_velocity", "velocity_from_x1", "average_velocity_target",
+           "X1_T_MIN"]
 
 #: default floor of ``1 - t`` in :func:`velocity_from_x1` (the clean-trajectory prediction's
 #: implied velocity stays bounded as ``t -> 1``)
@@ -102,3 +104,36 @@ def velocity_from_x1(x1_hat, xt, t, t_min: float = X1_T_MIN):
     check_same_shape(x1_hat, xt, "x1_hat", "xt")
     t = _expand_t(t, xt)
     return (x1_hat - xt) / np.maximum(1.0 - t, float(t_min))
+
+
+def average_velocity_target(v, dudt, h):
+    """The average velocity's identity as a regression target, ``u = v + h du/dt``, Eq. (19).
+
+    The average velocity ``u(x_t, t, h) = (1/h) int_t^{t+h} v(x_s, s) ds`` over the step from
+    ``t`` to ``t + h`` (Eq. (17)) satisfies ``u = v(x_t, t) + h d/dt u(x_t, t, h)`` with ``d/dt``
+    the total derivative along the path, the step's end ``t + h`` held fixed:
+    ``d/dt u = v . grad_x u + du/dt - du/dh`` (Eq. (18)). At ``h = 0`` the target is ``v``
+    (plain flow matching), bit for bit.
+
+    Parameters
+    ----------
+    v : (..., N, d) float array, the (conditional) velocity at ``x_t``, e.g. ``x1 - x0``
+    dudt : (..., N, d) float array, the total derivative ``d/dt u(x_t, t, h)`` (network frame)
+    h : float in [0, 1], or a leading-batch-shaped array (as :func:`interpolate`'s ``t``), the
+        step length
+
+    Returns
+    -------
+    u_target : (..., N, d) float array
+
+    Examples
+    --------
+    >>> average_velocity_target(np.ones((2, 1)), np.full((2, 1), 2.0), 0.25)
+    array([[1.5],
+           [1.5]])
+    """
+    v = as_float_array(v, "v", min_ndim=2)
+    dudt = as_float_array(dudt, "dudt", min_ndim=2)
+    check_same_shape(v, dudt, "v", "dudt")
+    h = _expand_t(h, v)
+    return v + h * dudt

@@ -1,5 +1,6 @@
-"""Euler integration of the flow and the Canonicalize-Infer-Decanonicalize planner
-(Algorithm 2 and Eq. (7), (13) of docs/method.md)."""
+"""Euler integration of the flow, the average-velocity sampler and the
+Canonicalize-Infer-Decanonicalize planner (Algorithm 2 and Eqs. (7), (13), (17), (20) of
+docs/method.md)."""
 
 from __future__ import annotations
 
@@ -8,11 +9,18 @@ from collections.abc import Callable
 import numpy as np
 
 from bfref import canon, cfg
-from bfref._validate import as_float_array, check_sigma, check_steps, check_time_power
+from bfref._validate import (
+    as_float_array,
+    check_int,
+    check_number,
+    check_sigma,
+    check_steps,
+    check_time_power,
+)
 from bfref.prior import bridge_from_noise
 from bfref.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D
 
-__all__ = ["euler", "euler_grid", "euler_times", "plan"]
+__all__ = ["euler", "euler_grid", "euler_times", "plan", "average_euler", "average_velocity"]
 
 
 def euler_times(steps, time_power=1.0):
@@ -95,6 +103,98 @@ def euler_grid(steps, time_power=1.0) -> tuple[list[float], list[float]]:
         return [k / steps for k in range(steps)], [1.0 / steps] * steps
     t = euler_times(steps, time_power).tolist()
     return t[:-1], [t[k + 1] - t[k] for k in range(steps)]
+
+
+def average_euler(field: Callable, x0, steps, *, time_power: float = 1.0,
+                  return_path: bool = False):
+    """Integrate the flow in ``steps`` steps of its average velocity, Eq. (20):
+    ``x_{k+1} = x_k + h_k u(x_k, t_k, h_k)`` with ``h_k = t_{k+1} - t_k`` on the grid of
+    :func:`euler_times` (the grid of :func:`euler`). With the exact average velocity of a field
+    (Eq. (17)) every step lands on that field's ODE solution, whatever ``steps`` and the grid;
+    with ``u(x, t, h) = v(x, t)`` it is :func:`euler` bit for bit.
+
+    Parameters
+    ----------
+    field : callable ``(x, t, h) -> u``, ``x, u`` of the shape of ``x0``, ``t`` the step's start
+        and ``h`` its length, Python floats with ``0 <= t < t + h <= 1``
+    x0 : (..., N, d) float array, the prior sample (``t = 0``)
+    steps : int >= 1
+    time_power : float > 0, default 1.0 (uniform steps ``t_k = k / steps``)
+    return_path : bool, default False; if True return every state ``(steps + 1, ...)``
+
+    Returns
+    -------
+    x1 : (..., N, d) float array (``t = 1``), or the path ``(steps + 1, ..., N, d)``
+
+    Examples
+    --------
+    The exact average velocity of ``v = x`` is ``u = (e^h - 1) / h x``: one step gives ``e x0``.
+
+    >>> u = lambda x, t, h: np.expm1(h) / h * x
+    >>> average_euler(u, np.ones((1, 1)), 1).round(6)
+    array([[2.718282]])
+    >>> average_euler(u, np.ones((1, 1)), 3, time_power=0.5).round(6)
+    array([[2.718282]])
+    """
+    steps = check_steps(steps)
+    x = as_float_array(x0, "x0")
+    ts, dts = euler_grid(steps, time_power)
+    path = [x]
+    for k in range(steps):
+        u = np.asarray(field(x, ts[k], dts[k]), dtype=np.float64)
+        if u.shape != x.shape:
+            raise ValueError(f"field returned shape {u.shape}, expected {x.shape}")
+        x = x + dts[k] * u
+        path.append(x)
+    return np.stack(path) if return_path else x
+
+
+def average_velocity(field: Callable, x, t, h, *, substeps: int = 64):
+    """The average velocity of a field over one step, Eq. (17), by quadrature:
+    ``u(x, t, h) = (x(t + h) - x) / h`` with ``x(s)`` the solution of ``dx/ds = field(x, s)``
+    from ``x(t) = x``, integrated by the classical Runge-Kutta method (RK4) in ``substeps``
+    substeps (error ``O((h / substeps)^4)``). ``h = 0`` returns ``field(x, t)``.
+
+    The reference the trained average velocity approximates, for tests and oracles; the
+    planner never calls it.
+
+    Parameters
+    ----------
+    field : callable ``(x, t) -> v`` as :func:`euler` takes it
+    x : (..., N, d) float array, the state at ``t``
+    t : float in [0, 1], the step's start
+    h : float >= 0, the step's length (``t + h <= 1`` for a flow's field)
+    substeps : int >= 1, RK4 substeps, default 64
+
+    Returns
+    -------
+    u : (..., N, d) float array
+
+    Examples
+    --------
+    >>> average_velocity(lambda x, t: x, np.ones((1, 1)), 0.0, 1.0).round(6)
+    array([[1.718282]])
+    """
+    x = as_float_array(x, "x")
+    t = check_number(t, "t", minimum=0.0)
+    h = check_number(h, "h", minimum=0.0)
+    substeps = check_int(substeps, "substeps", minimum=1)
+
+    def f(y, s):
+        return np.asarray(field(y, s), dtype=np.float64)
+
+    if h == 0.0:
+        return f(x, t)
+    dt = h / substeps
+    y = x
+    for i in range(substeps):
+        s = t + i * dt
+        k1 = f(y, s)
+        k2 = f(y + 0.5 * dt * k1, s + 0.5 * dt)
+        k3 = f(y + 0.5 * dt * k2, s + 0.5 * dt)
+        k4 = f(y + dt * k3, s + dt)
+        y = y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return (y - x) / h
 
 
 def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
