@@ -225,16 +225,17 @@ def _needs_null(omega) -> bool:
     return omega is not None and float(omega) != 1.0
 
 
-def _guided(call: Callable, x, t, omega, device):
-    """The field ``call(x_in, t, null_mask, doubled) -> v`` (float64), guided by Eq. (6) when
-    ``omega`` is given and not 1: both branches in one call on the doubled batch (maps
-    ``[M, M]``, ``null_mask = [False] * B + [True] * B``). With ``omega`` None or 1 (see
-    :func:`_needs_null`), one call on the batch of B: the conditional branch."""
+def _guided(call: Callable, x, t, omega, device, interval=None):
+    """The field ``call(x_in, t, null_mask, doubled, interval) -> v`` (float64), guided by
+    Eq. (6) when ``omega`` is given and not 1: both branches in one call on the doubled batch
+    (maps ``[M, M]``, ``null_mask = [False] * B + [True] * B``). With ``omega`` None or 1 (see
+    :func:`_needs_null`), one call on the batch of B: the conditional branch. ``interval``: the
+    step length of an average-velocity field (a float or None), passed through."""
     B = x.shape[0]
     no = torch.zeros(B, dtype=torch.bool, device=device)
     if not _needs_null(omega):
-        return call(x, t, no, False)
-    v2 = call(torch.cat([x, x]), t, torch.cat([no, ~no]), True)
+        return call(x, t, no, False, interval)
+    v2 = call(torch.cat([x, x]), t, torch.cat([no, ~no]), True, interval)
     return cfg.guided_velocity(v2[:B], v2[B:], float(omega))
 
 
@@ -264,9 +265,11 @@ class TaskSpace:
 
     # -- the network ---------------------------------------------------------------------------
     def condition(self, net, task: TaskBatch, omega, *, encode_map_once: bool = True):
-        """The network's field of the task batch, ``field(x_net, t) -> v`` (float64 in and out,
-        ``(B, K, N, d)``), guided by Eq. (6) with weight ``omega`` (None: conditional only), both
-        branches in one batched call. ``net`` runs in its own dtype."""
+        """The network's field of the task batch, ``field(x_net, t, interval=None) -> v``
+        (float64 in and out, ``(B, K, N, d)``), guided by Eq. (6) with weight ``omega`` (None:
+        conditional only), both branches in one batched call. ``net`` runs in its own dtype.
+        ``interval`` (a float) is the step length of an average-velocity network
+        (``interval_cond``; docs/method.md, Sec. 5.2), None for an instantaneous field."""
         raise NotImplementedError
 
     # -- diffusion ------------------------------------------------------------------------------
@@ -418,13 +421,14 @@ class PlanarSpace(TaskSpace):
         d2 = torch.cat([d_in, d_in]) if doubled_inputs else d_in
         extra2 = tuple(torch.cat([e, e]) for e in extra) if doubled_inputs else extra
 
-        def call(xin, t, null, doubled):
+        def call(xin, t, null, doubled, interval=None):
+            h = {} if interval is None else {"interval": interval}
             if doubled:
-                return net.field(xin, t, d2, code2, null, *extra2).to(torch.float64)
-            return net.field(xin, t, d_in, code, null, *extra).to(torch.float64)
+                return net.field(xin, t, d2, code2, null, *extra2, **h).to(torch.float64)
+            return net.field(xin, t, d_in, code, null, *extra, **h).to(torch.float64)
 
-        def field(x, t):
-            return _guided(call, x.to(dtype), t, omega, task.start.device)
+        def field(x, t, interval=None):
+            return _guided(call, x.to(dtype), t, omega, task.start.device, interval)
 
         return field
 
@@ -610,13 +614,14 @@ class JointSpace(TaskSpace):
         s2, g2, l2 = ((torch.cat([a, a]) for a in (s_in, g_in, limits)) if doubled_inputs
                       else (None, None, None))
 
-        def call(xin, t, null, doubled):
+        def call(xin, t, null, doubled, interval=None):
+            h = {} if interval is None else {"interval": interval}
             if doubled:
-                return net.field(xin, t, s2, g2, emb2, null, l2).double()
-            return net.field(xin, t, s_in, g_in, emb, null, limits).double()
+                return net.field(xin, t, s2, g2, emb2, null, l2, **h).double()
+            return net.field(xin, t, s_in, g_in, emb, null, limits, **h).double()
 
-        def field(x, t):
-            return _guided(call, x.to(dtype), t, omega, task.start.device)
+        def field(x, t, interval=None):
+            return _guided(call, x.to(dtype), t, omega, task.start.device, interval)
 
         return field
 

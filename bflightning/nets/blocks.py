@@ -315,6 +315,38 @@ class WaypointUNet(nn.Module):
                                   activation_layer(activation),
                                   nn.Conv1d(widths[0], state_dim, 1))
 
+    def _build_interval(self, interval_cond: bool, cond_dim: int,
+                        activation: str = DEFAULT_ACTIVATION) -> None:
+        """Register ``interval_embed`` when ``interval_cond``: the embedding of the step length
+        ``h`` of an average-velocity field (docs/method.md, Sec. 5.2), added to the time
+        embedding. Its last layer starts at zero, so a new network's field does not depend on
+        ``h`` and equals the field without it; built last, so every other weight of a seeded
+        initialisation is that of the network without it."""
+        self.interval_cond = bool(interval_cond)
+        self.interval_embed = time_embedding(cond_dim, activation) if self.interval_cond else None
+        if self.interval_embed is not None:
+            nn.init.zeros_(self.interval_embed[-1].weight)
+            nn.init.zeros_(self.interval_embed[-1].bias)
+
+    def _interval_cond(self, interval, B: int, K: int, *, dtype, device):
+        """The embedding ``(B K, cond_dim)`` of the step length ``interval`` (float, (B,) or
+        (B, K)), or None when the field takes no interval and ``interval`` is None.
+
+        Raises
+        ------
+        ValueError
+            for an interval given to a network built without ``interval_cond``.
+        """
+        if not getattr(self, "interval_cond", False):
+            if interval is not None:
+                raise ValueError("this network takes no step length (built without "
+                                 "interval_cond): it is an instantaneous field")
+            return None
+        if interval is None:
+            interval = 0.0  # the instantaneous field, u(x, t, 0) = v(x, t)
+        h = broadcast_time(interval, B, K, dtype=dtype, device=device)
+        return self.interval_embed(h.reshape(B * K))
+
     def _unpack(self, x_canon) -> tuple[int, int, int, int]:
         """Validate ``x_canon`` (B, K, N, d) against the network; returns ``(B, K, N, d)``."""
         d = self.state_dim

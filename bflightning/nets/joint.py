@@ -60,13 +60,15 @@ class FrankaNet(WaypointUNet):
     groups : int, GroupNorm groups, default 8
     activation : str, the nonlinearity of every block, a key of
         :data:`bflightning.nets.blocks.ACTIVATIONS`, default ``"mish"``
+    interval_cond : bool, default False; also take the step length of an average-velocity field
+        (as :class:`bflightning.nets.PlannerNet`)
     """
 
     def __init__(self, *, n_waypoints: int = 64, base_width: int = 32,
                  multipliers: tuple[int, ...] = (1, 2, 4), map_channels: int = 4,
                  map_resolution: int = 32, map_width: int = 16, cond_dim: int = 128,
                  condition_on_limits: bool = False, kernel: int = 5, groups: int = 8,
-                 activation: str = DEFAULT_ACTIVATION):
+                 activation: str = DEFAULT_ACTIVATION, interval_cond: bool = False):
         super().__init__()
         activation_layer(activation)  # validate the name before building anything
         self.activation = str(activation)
@@ -88,6 +90,7 @@ class FrankaNet(WaypointUNet):
         self._build_unet(state_dim=DOF, extra_channels=0, n_waypoints=self.n_waypoints,
                          base_width=base_width, multipliers=multipliers, cond_dim=cond_dim,
                          kernel=kernel, groups=groups, activation=activation)
+        self._build_interval(interval_cond, cond_dim, activation)
 
     def encode_map(self, map_canon) -> torch.Tensor:
         """Global embedding of canonical maps, once per task: ``(B, C, H, W) -> (B, cond_dim)``."""
@@ -95,7 +98,7 @@ class FrankaNet(WaypointUNet):
         return self.encoder(map_canon)[1]
 
     def field(self, x_canon, t, start_canon, goal_canon, map_embedding, null_mask=None,
-              limits_canon=None):
+              limits_canon=None, *, interval=None):
         """Canonical velocity.
 
         Parameters
@@ -107,6 +110,8 @@ class FrankaNet(WaypointUNet):
         null_mask : (B,) bool tensor or None; True replaces the map by the null embedding
         limits_canon : (B, 2) tensor ``(lower, upper)`` of canonical q1, required when
             ``condition_on_limits`` (ignored otherwise)
+        interval : the step length of an average-velocity field, or None (as
+            :meth:`bflightning.nets.PlannerNet.field`; ``interval_cond`` networks only)
 
         Returns
         -------
@@ -125,6 +130,9 @@ class FrankaNet(WaypointUNet):
             lim = torch.as_tensor(limits_canon, dtype=dtype, device=device).reshape(B, 2)
             cond_task = cond_task + self.limit_embed(angle_features(self.limit_sin, lim))
         cond = self.time_embed(t.reshape(B * K)) + cond_task.repeat_interleave(K, 0)
+        h_cond = self._interval_cond(interval, B, K, dtype=dtype, device=device)
+        if h_cond is not None:
+            cond = cond + h_cond
         return self._run_unet(x_canon, cond)
 
     forward = field

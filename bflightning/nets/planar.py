@@ -121,6 +121,9 @@ class PlannerNet(WaypointUNet):
         ``C p^2`` channels instead of ``C``)
     patch_spacing : float > 0 or None, the patch's spacing in world units, default None: one
         map cell, ``map_size / map_resolution``
+    interval_cond : bool, default False; also take the step length ``h`` of an average-velocity
+        field (``interval`` of :meth:`field`; docs/method.md, Sec. 5.2), embedded and added to
+        the time embedding, zero at initialisation
     """
 
     def __init__(self, *, n_waypoints: int = 64, base_width: int = 32,
@@ -129,7 +132,8 @@ class PlannerNet(WaypointUNet):
                  map_mode: str = "both", map_features: int = 16, map_width: int = 32,
                  cond_dim: int = 128, kernel: int = 5, groups: int = 8,
                  endpoint_cond: bool = False, activation: str = DEFAULT_ACTIVATION,
-                 waypoint_patch: int = 0, patch_spacing: float | None = None):
+                 waypoint_patch: int = 0, patch_spacing: float | None = None,
+                 interval_cond: bool = False):
         super().__init__()
         if map_mode not in MAP_MODES:
             raise ValueError(f"map_mode must be one of {MAP_MODES}, got {map_mode!r}")
@@ -169,6 +173,7 @@ class PlannerNet(WaypointUNet):
         self._build_unet(state_dim=2, extra_channels=wp_dim, n_waypoints=n_waypoints,
                          base_width=base_width, multipliers=multipliers, cond_dim=cond_dim,
                          kernel=kernel, groups=groups, activation=activation)
+        self._build_interval(interval_cond, cond_dim, activation)
         self._cache: tuple | None = None
 
     # ---------------------------------------------------------------------------------------
@@ -211,7 +216,8 @@ class PlannerNet(WaypointUNet):
         except RuntimeError:  # parameters created under inference mode
             return (id(self), next(self.parameters()).dtype)
 
-    def field(self, x_canon, t, goal_distance, map_canon, null_mask=None, endpoints=None):
+    def field(self, x_canon, t, goal_distance, map_canon, null_mask=None, endpoints=None, *,
+              interval=None):
         """Canonical velocity ``v_theta(x_t, t | d, M)``.
 
         Parameters
@@ -225,6 +231,9 @@ class PlannerNet(WaypointUNet):
         endpoints : (B, 4) tensor ``[start, goal]`` in the network's frame; required when the
             network was built with ``endpoint_cond=True``, ignored otherwise. ``goal_distance``
             is then the distance of the frame's reference segment (it places the map window).
+        interval : float, (B,) or (B, K) tensor in [0, 1 - t], or None; the step length ``h`` of
+            an average-velocity field, ``u(x_t, t, h)`` (None: 0, the instantaneous field); only
+            for a network built with ``interval_cond=True``
 
         Returns
         -------
@@ -241,6 +250,9 @@ class PlannerNet(WaypointUNet):
 
         cond_dist = self.dist_embed(goal_distance).repeat_interleave(K, 0)
         cond = self.time_embed(t.reshape(B * K)) + cond_dist
+        h_cond = self._interval_cond(interval, B, K, dtype=dtype, device=device)
+        if h_cond is not None:
+            cond = cond + h_cond
         if self.endpoint_cond:
             if endpoints is None:
                 raise ValueError("this network conditions on the task's endpoints: "

@@ -59,9 +59,13 @@ class FlowPlanner(Planner):
 
         With ``prediction="x1"`` the network's (CFG-mixed) output is the clean-trajectory
         estimate and the field is its implied velocity ``(x1_hat - x) / max(1 - t, x1_t_min)``.
+        With ``average_velocity`` it is the average velocity ``u(x_net, t, h)`` of a step of
+        length ``h`` (:meth:`average_field`).
         """
         s = self.settings
         field = self.space.condition(self.net, task, s.omega, encode_map_once=s.encode_map_once)
+        if s.average_velocity:
+            return self.average_field(field)
         if s.prediction == "x1":
             net_field = field
 
@@ -78,6 +82,32 @@ class FlowPlanner(Planner):
             return v
 
         return pinned
+
+    def average_field(self, field):
+        """The average-velocity field ``u(x, t, h)`` of a conditioned network field
+        ``field(x, t, interval)``, end-pinned when ``pin_endpoints`` (an average of zero end
+        velocities is zero)."""
+        if not self.settings.pin_endpoints:
+            return field
+
+        def pinned(x, t, h):
+            u = field(x, t, h).clone()
+            u[..., 0, :] = 0.0
+            u[..., -1, :] = 0.0
+            return u
+
+        return pinned
+
+    def integrate(self, task: TaskBatch, x0, steps: int, *, return_path: bool = False):
+        """The sampler of the settings from ``x0`` (network frame): Euler on
+        :meth:`guided_velocity` (Eq. (7)), or average-velocity steps (Eq. (20),
+        :func:`bflightning.sampler.average_euler`) with ``average_velocity``."""
+        s = self.settings
+        if s.average_velocity:
+            return sampler.average_euler(self.velocity(task), x0, int(steps),
+                                         time_power=s.time_power, return_path=return_path)
+        return sampler.euler(self.guided_velocity(task, steps), x0, int(steps),
+                             time_power=s.time_power, return_path=return_path)
 
     def with_guidance(self, guidance: GuidanceSettings | None = None, **changes) -> FlowPlanner:
         """The same planner with cost guidance inside its Euler steps, named ``<name>+guide``.
@@ -145,8 +175,7 @@ class FlowPlanner(Planner):
         s = self.settings
         x0 = prior_from_noise(s.prior, task.start_net, task.goal_net, eps, s.sigma,
                               s.prior_correlation, s.prior_length)
-        x = sampler.euler(self.guided_velocity(task, steps), x0, int(steps),
-                          time_power=s.time_power)
+        x = self.integrate(task, x0, int(steps))
         if s.cost_guidance is not None:  # the ends exactly (guidance works in float64 sums)
             x = self.space.inpaint(x, task)
         return x
@@ -166,8 +195,7 @@ class FlowPlanner(Planner):
                               torch.as_tensor(eps).double(), s.sigma, s.prior_correlation,
                               s.prior_length)
         with torch.no_grad():
-            p = sampler.euler(self.guided_velocity(task, steps), x0, steps,
-                              time_power=s.time_power, return_path=True)
+            p = self.integrate(task, x0, steps, return_path=True)
         if s.cost_guidance is not None:
             p = torch.stack([self.space.inpaint(x, task) for x in p])
         if frame == "net":

@@ -166,6 +166,14 @@ class FlowSettings(_Settings):
         count: docs/training.md, "Sampling levers"). Plans with an unlisted step count use
         ``omega``. Changing ``omega`` through :meth:`replace` without naming ``step_omega``
         clears it, so an explicit weight (``bf plan --omega``) applies to every step count.
+    average_velocity : bool, default False: the network is an average-velocity field
+        ``u(x_t, t, h)`` (docs/method.md, Sec. 5.2; its constructor's ``interval_cond``) and the
+        planner steps with it, ``x_{k+1} = x_k + h_k u(x_k, t_k, h_k)``
+        (:func:`bflightning.sampler.average_euler`, Eq. (20)), on the grid of ``time_power``,
+        guided by Eq. (6) with ``omega`` as the instantaneous field is (the combination is
+        again an average velocity). Needs ``prediction="velocity"`` and no ``cost_guidance``.
+        Written to a file only when True, so the files of every other planner are unchanged;
+        files without the key load with False.
     """
 
     prior: str = "bridge"
@@ -183,8 +191,15 @@ class FlowSettings(_Settings):
     prior_length: float = 0.1
     time_power: float = 1.0
     step_omega: tuple = ()
+    average_velocity: bool = False
 
     method = "flow"
+
+    def to_dict(self) -> dict:
+        out = super().to_dict()
+        if not self.average_velocity:  # the files of instantaneous planners stay as they were
+            del out["average_velocity"]
+        return out
 
     def omega_at(self, steps: int) -> float | None:
         """The guidance weight of a plan with ``steps`` Euler steps (:attr:`step_omega`, else
@@ -230,6 +245,13 @@ class FlowSettings(_Settings):
         object.__setattr__(self, "time_power",
                            _finite("time_power", self.time_power, lo=0.0, lo_open=True))
         object.__setattr__(self, "step_omega", _step_omega(self.step_omega))
+        _bool("average_velocity", self.average_velocity)
+        if self.average_velocity and self.prediction != "velocity":
+            raise ValueError("planner setting average_velocity needs prediction 'velocity', "
+                             f"got {self.prediction!r}")
+        if self.average_velocity and self.cost_guidance is not None:
+            raise ValueError("planner setting average_velocity does not take cost_guidance "
+                             "(cost guidance acts on instantaneous Euler steps)")
 
 
 @dataclass(frozen=True)

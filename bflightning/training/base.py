@@ -90,7 +90,10 @@ class PlannerModule(LightningModule):
     init_from : str or None, a planner file (``.pt`` or ``.ckpt``, :func:`planners.load`) whose
         weights start the network and its EMA copy instead of the ``seed``'s random ones (a
         fine-tune); its network's shape must be this module's (one-line ValueError otherwise). A
-        resumed run takes its weights from the checkpoint, as always. Default None
+        resumed run takes its weights from the checkpoint, as always. An average-velocity network
+        (``interval_cond``) may start from an instantaneous one's file: its step-length
+        embedding keeps its zero initialisation, so the start plans as the file does. Default
+        None
     """
 
     def __init__(self, space: TaskSpace | None = None, n_waypoints: int = 64,
@@ -133,13 +136,21 @@ class PlannerModule(LightningModule):
         mine = planners.spec(self.space.planner(self.net, self.planner_settings(),
                                                 self.net_kwargs()))
         theirs = planners.spec(src)
+        # an average-velocity network may start from an instantaneous one: its step-length
+        # embedding (zero at initialisation) is the only difference and keeps its initial weights
+        grows = bool(mine["net"].get("interval_cond")) and not theirs["net"].get("interval_cond")
+        if grows:
+            mine = {**mine, "net": {k: v for k, v in mine["net"].items() if k != "interval_cond"}}
         for key, what in (("net", "network shape"), ("space", "task space")):
             if mine[key] != theirs[key]:
                 raise ValueError(f"init_from {path}: its {what} {theirs[key]} differs from "
                                  f"this model's {mine[key]}")
         with torch.no_grad():
-            self.net.load_state_dict({k: v.to(torch.float32)
-                                      for k, v in src.net.state_dict().items()})
+            missing, unexpected = self.net.load_state_dict(
+                {k: v.to(torch.float32) for k, v in src.net.state_dict().items()}, strict=not grows)
+        if any(not k.startswith("interval_embed.") for k in missing) or unexpected:
+            raise ValueError(f"init_from {path}: weights missing {missing}, "
+                             f"unexpected {unexpected}")
 
     # -- the network --------------------------------------------------------------------------
     def net_kwargs(self) -> dict:

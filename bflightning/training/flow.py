@@ -27,6 +27,22 @@ Objective levers (each default is the paper's objective, bit for bit):
   trajectory (``x_t + (1 - t) v``, or ``x1_hat`` itself), averaged over the trajectories whose
   map is not dropped by CFG. ``train/flow_loss`` and ``train/collision_loss`` are logged.
 
+Average velocity (``objective="meanflow"``, beyond the paper; docs/method.md, Sec. 5.2): the
+network also takes the step length ``h`` (``interval_cond``) and learns the average velocity
+``u(x_t, t, h)`` over the step from ``t`` to ``t + h`` (Eq. (17)), so that the planner's
+``S`` big steps (``average_euler``, Eq. (20)) follow the flow without the Euler error. For a
+fraction ``mean_fraction`` of the pairs a second time ``t' ~ U(0, 1)`` is drawn and the step is
+``[min(t, t'), max(t, t')]`` (the rest keep ``h = 0``: plain flow matching); ``x_t`` is the
+path's point at the step's start, and the target is the identity of Eq. (19),
+``u_tgt = v + h sg(d/dt u)``, with ``v = x1 - x0`` the conditional velocity and ``d/dt u`` the
+derivative along the path with the step's end fixed, one ``torch.func.jvp`` of the network in
+the direction ``(v, 1, -1)`` of ``(x_t, t, h)`` (Eq. (18)); its primal output is the prediction
+the loss trains. ``mean_omega = w`` folds classifier-free guidance into the target (MeanFlow's
+guided target): for the pairs that keep their map ``v`` is replaced by
+``w v + (1 - w) sg(u(x_t, t, 0 | null map))``, so the conditional branch alone plans the guided
+flow (sample with ``val_omega: null``, one network pass per step). Bridge prior, context OT,
+canonicalization, the augmentation and map dropout are those of the default objective.
+
 Reflow (``teacher``, beyond the paper): the targets are a trained flow planner's own plans,
 each paired with the prior sample it started from (rectified flow's reflow, with the teacher's
 guidance weight and time grid inside its plans). Straight paths between those pairs are what a
@@ -58,13 +74,16 @@ from bflightning.training.base import VAL_KEYS, PlannerModule
 from bflightning.training.spaces import TaskSpace
 
 __all__ = ["FlowMatchingModule", "OT_MODES", "TEACHER_KEEPS", "TIME_SAMPLINGS",
-           "SAMPLER_TIMES", "sample_flow_time"]
+           "SAMPLER_TIMES", "OBJECTIVES", "sample_flow_time", "sample_mean_interval"]
 
 OT_MODES = ("context", "global", "none")
 #: which teacher pairs reflow trains on (``FlowMatchingModule(teacher_keep=)``)
 TEACHER_KEEPS = ("all", "clear", "valid")
 #: laws of the flow time ``t`` in training (:func:`sample_flow_time`)
 TIME_SAMPLINGS = ("uniform", "logit_normal", "sampler")
+#: what the network learns: the instantaneous velocity (flow matching, the paper's) or the
+#: average velocity over a step (docs/method.md, Sec. 5.2)
+OBJECTIVES = ("flow", "meanflow")
 #: the times at which the 2- and 5-step Euler samplers evaluate the field (0 by both)
 SAMPLER_TIMES = (0.0, 0.5, 0.0, 0.2, 0.4, 0.6, 0.8)
 
@@ -106,6 +125,33 @@ def sample_flow_time(B: int, M: int, mode: str = "uniform", *, mu: float = 0.0, 
         points = torch.tensor(SAMPLER_TIMES, dtype=u.dtype, device=u.device)[idx] + jit
         return torch.where(pick, points, u)
     raise ValueError(f"time_sampling must be one of {TIME_SAMPLINGS}, got {mode!r}")
+
+
+def sample_mean_interval(t, fraction: float = 0.25, *,
+                         generator: torch.Generator | None = None):
+    """The steps of the average-velocity objective: for a random ``fraction`` of the pairs the
+    step between ``t`` and a second time ``t' ~ U(0, 1)``, ``[min(t, t'), max(t, t')]``; for the
+    others ``[t, t]`` (``h = 0``: plain flow matching).
+
+    Draws, in order: ``rand(t.shape)`` (``t'``), ``rand(t.shape)`` (the choice).
+
+    Parameters
+    ----------
+    t : (B, M) tensor in [0, 1], the flow times of the batch
+    fraction : float in [0, 1], default 0.25
+    generator : torch.Generator or None
+
+    Returns
+    -------
+    t_start, h : (B, M) tensors, the step's start and length (``t_start + h <= 1``)
+    """
+    if not 0.0 <= float(fraction) <= 1.0:
+        raise ValueError(f"mean_fraction must lie in [0, 1], got {fraction}")
+    t2 = torch.rand(t.shape, generator=generator, device=t.device, dtype=t.dtype)
+    pick = torch.rand(t.shape, generator=generator, device=t.device) < float(fraction)
+    lo = torch.where(pick, torch.minimum(t, t2), t)
+    hi = torch.where(pick, torch.maximum(t, t2), t)
+    return lo, hi - lo
 
 
 def _mean(sq: torch.Tensor, keep: torch.Tensor | None) -> torch.Tensor:
@@ -174,6 +220,13 @@ class FlowMatchingModule(PlannerModule):
     val_time_power : float > 0, the Euler grid of validation plans, of the exported planner's
         settings and of ``distill_steps`` (``t_k = (k / steps) ** val_time_power``,
         :class:`~bflightning.planners.FlowSettings`), default 1.0 (uniform)
+    objective : "flow" (default: the instantaneous velocity, every other option as documented)
+        or "meanflow": the average velocity (module docstring); the network gets
+        ``interval_cond`` and the exported planner ``average_velocity``. Needs prediction
+        "velocity", no collision term and no ``distill_steps``
+    mean_fraction : float in [0, 1], the fraction of pairs with a step ``h > 0``, default 0.25
+    mean_omega : float or None, the guidance weight folded into the "meanflow" target (module
+        docstring), default None (not folded: Eq. (6) at sampling, both branches)
     """
 
     def __init__(self, space: TaskSpace | None = None, n_waypoints: int = 64,
@@ -192,7 +245,9 @@ class FlowMatchingModule(PlannerModule):
                  activation: str = "mish", init_from: str | None = None,
                  teacher: str | None = None, teacher_steps: int = 5, teacher_keep: str = "all",
                  distill_steps: int = 0, distill_weight: float = 1.0,
-                 teacher_refine: int = 0, val_time_power: float = 1.0):
+                 teacher_refine: int = 0, val_time_power: float = 1.0,
+                 objective: str = "flow", mean_fraction: float = 0.25,
+                 mean_omega: float | None = None):
         super().__init__(space, n_waypoints, base_width, multipliers, map_width, cond_dim,
                          p_drop, lr, weight_decay, warmup_steps, lr_schedule, min_lr_ratio,
                          ema_decay, val_candidates, val_omega, val_seed, seed,
@@ -231,6 +286,8 @@ class FlowMatchingModule(PlannerModule):
                              f"got {distill_steps}, {distill_weight}")
         if int(distill_steps) > 0 and (teacher is None or prediction != "velocity"):
             raise ValueError("distill_steps > 0 needs a teacher and prediction 'velocity'")
+        self._check_mean(objective, mean_fraction, mean_omega, prediction, collision_weight,
+                         distill_steps)
         self.save_hyperparameters(ignore=["space"])
         self._teacher = None
         if teacher is not None:
@@ -260,6 +317,36 @@ class FlowMatchingModule(PlannerModule):
         if collision_weight > 0:
             self.space.check_collision_loss()
 
+    @staticmethod
+    def _check_mean(objective, mean_fraction, mean_omega, prediction, collision_weight,
+                    distill_steps) -> None:
+        """One-line ValueErrors for the average-velocity options (module docstring)."""
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+        if not (math.isfinite(mean_fraction) and 0.0 <= mean_fraction <= 1.0):
+            raise ValueError(f"mean_fraction must lie in [0, 1], got {mean_fraction}")
+        if mean_omega is not None and not math.isfinite(mean_omega):
+            raise ValueError(f"mean_omega must be a finite number or null, got {mean_omega}")
+        if objective == "flow" and mean_omega is not None:
+            raise ValueError("mean_omega needs objective 'meanflow'")
+        if objective == "meanflow" and (prediction != "velocity" or collision_weight > 0
+                                        or int(distill_steps) > 0):
+            raise ValueError("objective 'meanflow' needs prediction 'velocity', "
+                             "collision_weight 0 and distill_steps 0")
+
+    @property
+    def meanflow(self) -> bool:
+        """Whether the network learns the average velocity (``objective="meanflow"``)."""
+        return self.hparams.get("objective", "flow") == "meanflow"
+
+    def net_kwargs(self) -> dict:
+        """The space's network arguments, with ``interval_cond`` for the average velocity (the
+        key is absent otherwise, so the files of the default objective are unchanged)."""
+        kw = super().net_kwargs()
+        if self.meanflow:
+            kw["interval_cond"] = True
+        return kw
+
     def planner_settings(self) -> FlowSettings:
         """The flow planner's settings (saved with the exported weights)."""
         h = self.hparams
@@ -270,7 +357,8 @@ class FlowMatchingModule(PlannerModule):
                             prediction=str(h.prediction), x1_t_min=float(h.x1_t_min),
                             prior_correlation=str(h.prior_correlation),
                             prior_length=float(h.prior_length),
-                            time_power=float(h.get("val_time_power", 1.0)))
+                            time_power=float(h.get("val_time_power", 1.0)),
+                            average_velocity=self.meanflow)
 
     # -- the teacher (reflow) -----------------------------------------------------------------
     def teacher_planner(self):
@@ -392,7 +480,7 @@ class FlowMatchingModule(PlannerModule):
                              generator=generator, device=dev)
         null_mask = torch.rand(B, generator=generator, device=dev) < float(h.p_drop)
         return {"xt": flow.interpolate(x0, x1, t), "t": t, "ut": flow.target_velocity(x0, x1),
-                "framed": framed._replace(x1=x1), "maps": maps, "null_mask": null_mask,
+                "x0": x0, "framed": framed._replace(x1=x1), "maps": maps, "null_mask": null_mask,
                 "group_size": float(M) if h.ot == "context" else float(B * M),
                 "ot_cost_before": float(cost_before), "ot_cost_after": float(cost_after)}
 
@@ -406,9 +494,12 @@ class FlowMatchingModule(PlannerModule):
 
     def loss(self, batch, generator=None) -> dict:
         """``loss = flow_loss + collision_weight * collision_loss + distill_weight *
-        distill_loss`` of one batch (module docstring), with the floats to log."""
+        distill_loss`` of one batch (module docstring), with the floats to log; with
+        ``objective="meanflow"`` the loss of :meth:`mean_loss`."""
         h = self.hparams
         fb = self.flow_batch(batch, generator)
+        if self.meanflow:
+            return self.mean_loss(fb, generator)
         out = self.space.field(self.net, fb["xt"], fb["t"], fb["framed"], fb["maps"],
                                fb["null_mask"])
         if h.prediction == "x1":
@@ -430,6 +521,63 @@ class FlowMatchingModule(PlannerModule):
             dist = self.distill_term(fb)
             logs["distill_loss"] = dist.detach()
             loss = loss + float(h.distill_weight) * dist
+        return {"loss": loss, **logs}
+
+    def mean_target(self, fb: dict, t, interval, v) -> tuple[torch.Tensor, torch.Tensor]:
+        """The network's average velocity ``u(x_t, t, h)`` (with its graph) and the regression
+        target ``v + h sg(d/dt u)`` of Eq. (19) (detached), by one ``torch.func.jvp`` along
+        ``(x_t, t, h) -> (v, 1, -1)`` (Eq. (18)).
+
+        Parameters
+        ----------
+        fb : dict of :meth:`flow_batch` (``framed``, ``maps``, ``null_mask``), its ``xt`` the
+            path's point at ``t``
+        t, interval : (B, M) tensors, the step's start and length
+        v : (B, M, N, d) tensor, the velocity of the identity and of the tangent
+
+        Returns
+        -------
+        u, u_target : (B, M, N, d) tensors
+        """
+        framed, maps, null = fb["framed"], fb["maps"], fb["null_mask"]
+
+        def u_of(x, tt, hh):
+            return self._pinned(self.space.field(self.net, x, tt, framed, maps, null,
+                                                 interval=hh))
+
+        u, dudt = torch.func.jvp(u_of, (fb["xt"], t, interval),
+                                 (v, torch.ones_like(t), -torch.ones_like(interval)))
+        return u, flow.average_velocity_target(v, dudt, interval).detach()
+
+    def mean_loss(self, fb: dict, generator=None) -> dict:
+        """The average-velocity loss of one :meth:`flow_batch` (module docstring).
+
+        Draws, after the batch's: the steps (:func:`sample_mean_interval`). ``fb["xt"]`` is
+        recomputed at each step's start; the loss is the mean squared error of ``u`` against
+        the target (over the kept pairs with a teacher). Logs ``flow_loss`` (the loss) and
+        ``mean_interval`` (the mean ``h``).
+        """
+        h = self.hparams
+        x0, x1 = fb["x0"], fb["framed"].x1
+        t, interval = sample_mean_interval(fb["t"], float(h.mean_fraction), generator=generator)
+        fb = {**fb, "xt": flow.interpolate(x0, x1, t), "t": t}
+        v = fb["ut"]
+        if h.get("mean_omega") is not None:  # fold guidance into the target (kept maps only)
+            w = float(h.mean_omega)
+            all_null = torch.ones_like(fb["null_mask"])
+            with torch.no_grad():
+                v_null = self._pinned(self.space.field(self.net, fb["xt"], t, fb["framed"],
+                                                       fb["maps"], all_null,
+                                                       interval=torch.zeros_like(t)))
+            keep = (~fb["null_mask"])[:, None, None, None]
+            v = torch.where(keep, w * v + (1.0 - w) * v_null, v)
+        u, target = self.mean_target(fb, t, interval, v)
+        loss = _mean((u - target) ** 2, fb.get("keep"))
+        logs = {"group_size": fb["group_size"], "ot_cost_before": fb["ot_cost_before"],
+                "ot_cost_after": fb["ot_cost_after"], "flow_loss": loss.detach(),
+                "mean_interval": float(interval.mean())}
+        if fb.get("keep") is not None:
+            logs["teacher_kept"] = float(fb["keep"].mean())
         return {"loss": loss, **logs}
 
     def distill_term(self, fb: dict) -> torch.Tensor:

@@ -105,8 +105,10 @@ class TaskSpace:
     def build_net(self, net_kwargs: dict) -> torch.nn.Module:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def field(self, net, x, t, framed: Framed, maps, null_mask):  # pragma: no cover
-        """The network's output ``(B, K, N, d)`` for ``x`` in the network frame."""
+    def field(self, net, x, t, framed: Framed, maps, null_mask, *,
+              interval=None):  # pragma: no cover
+        """The network's output ``(B, K, N, d)`` for ``x`` in the network frame; ``interval``:
+        the step length of an average-velocity network (None: not passed)."""
         raise NotImplementedError
 
     def _cond(self, task: tasks.TaskBatch) -> torch.Tensor:  # pragma: no cover - abstract
@@ -269,9 +271,10 @@ class PlanarSpace(TaskSpace):
     def build_net(self, net_kwargs):
         return PlannerNet(**net_kwargs)
 
-    def field(self, net, x, t, framed, maps, null_mask):
+    def field(self, net, x, t, framed, maps, null_mask, *, interval=None):
         ends = torch.cat([framed.start, framed.goal], -1).to(x.dtype)
-        return net.field(x, t, framed.cond.to(x.dtype), maps, null_mask, ends)
+        h = {} if interval is None else {"interval": interval}
+        return net.field(x, t, framed.cond.to(x.dtype), maps, null_mask, ends, **h)
 
     def _cond(self, task):
         return task.frame[2]  # the reference segment's length (the goal distance when canonical)
@@ -408,11 +411,12 @@ class JointSpace(TaskSpace):
     def build_net(self, net_kwargs):
         return FrankaNet(**net_kwargs)
 
-    def field(self, net, x, t, framed, maps, null_mask):
+    def field(self, net, x, t, framed, maps, null_mask, *, interval=None):
         emb = net.encode_map(maps)
         dt = x.dtype
+        h = {} if interval is None else {"interval": interval}
         return net.field(x, t, framed.start.to(dt), framed.goal.to(dt), emb, null_mask,
-                         framed.cond.to(dt))
+                         framed.cond.to(dt), **h)
 
     def _cond(self, task):
         return task.frame[1]  # the joint-1 interval in the network's frame
