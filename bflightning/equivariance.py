@@ -371,6 +371,7 @@ def _check_batch(planner, nets, drawn, lo: int, hi: int, *, sigma, steps, omega,
                 scene=drawn.scenes[j],
                 map_fn=ref_map,
                 time_power=planner.settings.time_power,
+                average_velocity=planner.settings.average_velocity,
             )
             note("torch_vs_bfref", dt, np.abs(r - plans["guided"][i].numpy()).max())
 

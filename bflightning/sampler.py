@@ -199,6 +199,7 @@ def _plan_canonical(
     prior_name,
     canonicalize=True,
     time_power=1.0,
+    average_velocity=False,
 ):
     """Steps 1-3 of :func:`plan`: returns ``(x_frame, frame_start, frame_goal)`` as float64
     tensors (the frame's reference segment is the task itself when ``canonicalize``)."""
@@ -246,12 +247,14 @@ def _plan_canonical(
     else:
         null_mask = no_null if scenes is not None else ~no_null
 
-    def canonical_field(x, t):
+    def canonical_field(x, t, *h):  # h: the step length of an average-velocity field
         xin = x.to(dtype)
+        kw = {"interval": h[0]} if h else {}
         if omega is None:
-            v = field(xin, t, d_in, map_in, null_mask, *extra).to(torch.float64)
+            v = field(xin, t, d_in, map_in, null_mask, *extra, **kw).to(torch.float64)
         else:
-            v2 = field(torch.cat([xin, xin]), t, d_in, map_in, null_mask, *extra).to(torch.float64)
+            v2 = field(torch.cat([xin, xin]), t, d_in, map_in, null_mask, *extra,
+                       **kw).to(torch.float64)
             v = cfg.guided_velocity(v2[:B], v2[B:], omega)
         if pin_endpoints:
             v = v.clone()
@@ -269,9 +272,10 @@ def _plan_canonical(
         x0_canon = eps.clone()
         x0_canon[..., 0, :] = s_in[:, None, :]
         x0_canon[..., -1, :] = g_in[:, None, :]
+    integrate = average_euler if average_velocity else euler
     with torch.no_grad():
-        return euler(canonical_field, x0_canon, steps, time_power=time_power,
-                     return_path=return_path), fs, fg
+        return integrate(canonical_field, x0_canon, steps, time_power=time_power,
+                         return_path=return_path), fs, fg
 
 
 def plan(
@@ -292,6 +296,7 @@ def plan(
     frame: str = "world",
     prior: str = "bridge",
     time_power: float = 1.0,
+    average_velocity: bool = False,
     dtype: torch.dtype = torch.float32,
     canonicalize: bool = True,
 ):
@@ -333,6 +338,9 @@ def plan(
         waypoints in-painted to the canonical start and goal (plain flow matching)
     time_power : float > 0, default 1.0; the Euler grid ``t_k = (k / steps) ** time_power``
         (:func:`euler_times`; 1 is Eq. (7)'s uniform grid)
+    average_velocity : bool, default False; True: ``field`` is an average-velocity field, called
+        with the step length as the keyword ``interval`` (a float), and the steps are
+        :func:`average_euler`'s (Eq. (20))
     dtype : torch dtype fed to the field (default float32); its output is cast back to float64
     canonicalize : bool, default True. False (torch only; the non-canonicalized baselines) plans
         in the fixed world frame of :mod:`bflightning.frames` instead of each task's canonical
@@ -367,6 +375,7 @@ def plan(
         prior_name=prior,
         canonicalize=bool(canonicalize),
         time_power=time_power,
+        average_velocity=bool(average_velocity),
     )
     if frame == "canon":
         return x_canon
@@ -382,8 +391,9 @@ def bfref_field_from_torch(
     weights.
 
     The result is ``field(x_canon, t, goal_canon, map_canon) -> v_canon`` (NumPy, float64) as
-    :func:`bfref.sampler.plan` expects: ``x_canon`` of any shape ``(..., N, 2)`` becomes one task
-    ``(1, K, N, 2)`` in ``dtype``; ``map_canon`` ``(H, W)`` or ``(C, H, W)`` becomes
+    :func:`bfref.sampler.plan` expects (with a fifth argument ``h``, passed to ``net_field`` as
+    ``interval=h``, for ``average_velocity``): ``x_canon`` of any shape ``(..., N, 2)`` becomes
+    one task ``(1, K, N, 2)`` in ``dtype``; ``map_canon`` ``(H, W)`` or ``(C, H, W)`` becomes
     ``(1, C, H, W)``;
     ``map_canon is None`` calls the torch field with ``null_mask = [True]`` and the map
     ``null_map`` (a ``(C, H, W)`` array; default None passes None, for fields that accept it;
@@ -399,7 +409,7 @@ def bfref_field_from_torch(
     null = None if null_map is None else torch.as_tensor(np.asarray(null_map), dtype=dtype)[None]
     cache: dict = {}
 
-    def field(x_canon, t, goal_canon, map_canon):
+    def field(x_canon, t, goal_canon, map_canon, *h):  # h: an average-velocity step length
         x = np.asarray(x_canon, dtype=np.float64)
         shape = x.shape
         xin = torch.as_tensor(x.reshape((1, -1) + shape[-2:])).to(dtype)
@@ -415,8 +425,9 @@ def bfref_field_from_torch(
                 )
             m = cache["tensor"]  # one tensor per map, so a network may cache its map encoding
             mask = torch.zeros(1, dtype=torch.bool)
+        kw = {"interval": float(h[0])} if h else {}
         with torch.no_grad():
-            v = net_field(xin, float(t), d, m, mask)
+            v = net_field(xin, float(t), d, m, mask, **kw)
         return v.to(torch.float64).numpy().reshape(shape)
 
     return field

@@ -201,7 +201,7 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
          scene: Scene2D | None = None, map_size: float = DEFAULT_MAP_SIZE,
          map_resolution: int = DEFAULT_MAP_RESOLUTION, map_fn: Callable | None = None,
          pin_endpoints: bool = False, return_path: bool = False, frame: str = "world",
-         prior: str = "bridge", time_power: float = 1.0):
+         prior: str = "bridge", time_power: float = 1.0, average_velocity: bool = False):
     """Plan one task with a canonical vector field: Canonicalize, Infer, Decanonicalize.
 
     1. the canonical goal ``goal_canon = (||goal - start||, 0)`` and, with a scene, the canonical
@@ -237,6 +237,10 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
         ``pin_endpoints=True`` they stay in-painted at every step.
     time_power : float > 0, default 1.0; the Euler grid ``t_k = (k / steps) ** time_power``
         (:func:`euler_times`; 1 is Eq. (7)'s uniform grid)
+    average_velocity : bool, default False; True: ``field`` is an average-velocity field
+        ``(x_canon, t, goal_canon, map_canon, h) -> u_canon`` (Eq. (17), a fifth argument, the
+        step length) and the steps are :func:`average_euler`'s (Eq. (20)); guidance mixes the
+        two branches' average velocities by Eq. (6)
 
     Returns
     -------
@@ -269,12 +273,12 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
         map_canon = scene.canonical_occupancy(start, goal, size=map_size,
                                               resolution=map_resolution).astype(np.float64)
 
-    def canonical_field(x, t):
+    def canonical_field(x, t, *h):  # h: the step length of an average-velocity field
         if omega is None:
-            v = field(x, t, g_canon, map_canon)
+            v = field(x, t, g_canon, map_canon, *h)
         else:
             v = cfg.guided_velocity(
-                field(x, t, g_canon, map_canon), field(x, t, g_canon, None), omega
+                field(x, t, g_canon, map_canon, *h), field(x, t, g_canon, None, *h), omega
             )
         v = np.array(v, dtype=np.float64)
         if pin_endpoints:
@@ -288,6 +292,7 @@ def plan(field: Callable, start, goal, eps, *, sigma, steps, omega=None,
         x0_canon = eps.copy()
         x0_canon[..., 0, :] = 0.0
         x0_canon[..., -1, :] = g_canon
-    x_canon = euler(canonical_field, x0_canon, steps, time_power=time_power,
-                    return_path=return_path)
+    integrate = average_euler if average_velocity else euler
+    x_canon = integrate(canonical_field, x0_canon, steps, time_power=time_power,
+                        return_path=return_path)
     return x_canon if frame == "canon" else canon.decanonicalize(x_canon, start, goal)
