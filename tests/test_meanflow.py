@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from make_modules import build_joint, build_planar, tiny_planar_data
+from make_modules import build_planar, tiny_planar_data
 from scipy.integrate import solve_ivp
 from tolerances import F64
 
@@ -387,3 +387,48 @@ def test_check_equivariance_passes_for_a_meanflow_planner(tmp_path, capsys):
     checks = {(c["name"], c["dtype"]): c["max_error"] for c in report["checks"]}
     assert checks[("plan_guided", "float64")] <= 1e-9
     assert checks[("torch_vs_bfref", "float64")] <= 1e-9
+
+
+# -- bf plan and bf bench ------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def meanflow_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("mf") / "meanflow.pt"
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(2)
+        m = build_planar(FlowMatchingModule, objective="meanflow", val_steps=2, ema_decay=0.0,
+                         n_waypoints=16, multipliers=(1, 2), map_resolution=16, **NET)
+    planners.save(m.planner(), path)
+    return path
+
+
+@pytest.mark.parametrize("steps", [1, 2])
+def test_bf_plan_with_one_or_two_average_steps(meanflow_file, steps, tmp_path, capsys):
+    main(["plan", "--scene", str(ROOT / "fixtures" / "scenes" / "demo.json"), "--start",
+          "-0.8,-0.6", "--goal", "0.9,0.7", "--checkpoint", str(meanflow_file), "--steps",
+          str(steps), "--candidates", "4", "--waypoints", "16", "--out", str(tmp_path),
+          "--json"])
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["steps"] == steps
+    with np.load(tmp_path / "candidates.npz", allow_pickle=False) as z:
+        x = z["trajectories"]
+    assert x.shape == (4, 16, 2) and np.isfinite(x).all()
+
+
+def test_bench_times_a_meanflow_file_beside_the_default_and_mpd(meanflow_file):
+    # bf bench --checkpoint meanflow=PATH --flow-steps 1,2: any other name is benchmarked from
+    # its file, in the same interleaved run as bridgeflow and MPD
+    from bflightning.bench import BenchConfig, bench, default_planners
+    from bflightning.evaluation import make_tasks
+    from bflightning.scenes.planar.data import load_dataset
+
+    arch = dict(planners.load(meanflow_file).net_kwargs)
+    del arch["interval_cond"]
+    ps, weights = default_planners({"meanflow": str(meanflow_file)}, net_kwargs=arch)
+    tasks = make_tasks(load_dataset(ROOT / "fixtures" / "data" / "pointmass2d-tiny"), "train",
+                       tasks=1, seed=0)
+    cfg = BenchConfig(candidates=2, tasks=1, repeats=1, flow_steps=(1, 2),
+                      diffusion_steps=(15,), rrt=False, first_valid=False)
+    res = bench(ps, tasks, cfg, progress=False)
+    keys = {(r["method"], r["steps"]) for r in res["rows"]}
+    assert {("meanflow", 1), ("meanflow", 2), ("bridgeflow", 2), ("mpd", 15)} <= keys
+    assert weights["meanflow"] == f"checkpoint {meanflow_file}"
