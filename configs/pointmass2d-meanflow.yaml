@@ -6,7 +6,8 @@
 #   bf fit --config configs/pointmass2d-meanflow.yaml --data.path data/pointmass2d-small
 #   OMP_NUM_THREADS=1 python benchmarks/learning_curve.py --config configs/pointmass2d-meanflow.yaml \
 #     --out runs/meanflow --clock cpu --interval 600 --cpu-budget 7500 --tasks 32 --seed 0 [--resume]
-# About 2.2x the CPU per step of the plain objective (one jvp: a forward and its tangent).
+# About 2.3x the CPU per step of the plain objective (one jvp; docs/training.md, "The average
+# velocity").
 seed_everything: false
 trainer:
   accelerator: cpu
