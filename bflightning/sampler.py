@@ -18,7 +18,8 @@ from bflightning._validate import as_float_tensor, check_sigma, check_steps
 from bflightning.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D, canonical_map
 from bfref import sampler as _ref_sampler
 
-__all__ = ["euler", "euler_grid", "euler_times", "plan", "bfref_field_from_torch", "canonical_maps"]
+__all__ = ["euler", "euler_grid", "euler_times", "plan", "bfref_field_from_torch", "canonical_maps",
+           "average_euler", "average_velocity"]
 
 
 def euler_times(steps, time_power=1.0):
@@ -61,6 +62,80 @@ def euler(field: Callable, x0, steps, *, time_power: float = 1.0, return_path: b
         x = x + dts[k] * v
         path.append(x)
     return torch.stack(path) if return_path else x
+
+
+def average_euler(field: Callable, x0, steps, *, time_power: float = 1.0,
+                  return_path: bool = False):
+    """Integrate the flow in ``steps`` steps of its average velocity, Eq. (20):
+    ``x_{k+1} = x_k + h_k u(x_k, t_k, h_k)``, ``h_k = t_{k+1} - t_k`` on the grid of
+    :func:`euler_times`.
+
+    Mirrors bfref.sampler.average_euler; the state keeps the dtype/device of ``x0`` and the
+    field's output is cast to it.
+
+    Parameters
+    ----------
+    field : callable ``(x, t, h) -> u``, ``t`` and ``h`` Python floats
+    x0 : (..., N, d) tensor
+    steps : int >= 1
+    time_power : float > 0, default 1.0
+    return_path : bool, default False; return every state ``(steps + 1, ...)``
+
+    Returns
+    -------
+    x1 : (..., N, d) tensor, or the path ``(steps + 1, ..., N, d)``
+    """
+    steps = check_steps(steps)
+    x = as_float_tensor(x0, "x0")
+    ts, dts = euler_grid(steps, time_power)
+    path = [x]
+    for k in range(steps):
+        u = torch.as_tensor(field(x, ts[k], dts[k])).to(dtype=x.dtype, device=x.device)
+        if u.shape != x.shape:
+            raise ValueError(f"field returned shape {tuple(u.shape)}, expected {tuple(x.shape)}")
+        x = x + dts[k] * u
+        path.append(x)
+    return torch.stack(path) if return_path else x
+
+
+def average_velocity(field: Callable, x, t, h, *, substeps: int = 64):
+    """The average velocity of ``field`` from ``t`` over ``h``, Eq. (17), by RK4 quadrature in
+    ``substeps`` substeps (``h = 0``: ``field(x, t)``).
+
+    Mirrors bfref.sampler.average_velocity; runs in the dtype/device of ``x``.
+
+    Parameters
+    ----------
+    field : callable ``(x, t) -> v``, ``t`` a Python float
+    x : (..., N, d) tensor; t : float in [0, 1]; h : float >= 0; substeps : int >= 1
+
+    Returns
+    -------
+    u : (..., N, d) tensor
+    """
+    x = as_float_tensor(x, "x")
+    t, h = float(t), float(h)
+    if not (np.isfinite(t) and np.isfinite(h) and t >= 0 and h >= 0):
+        raise ValueError(f"t and h must be finite numbers >= 0, got {t}, {h}")
+    substeps = int(substeps)
+    if substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got {substeps}")
+
+    def f(y, s):
+        return torch.as_tensor(field(y, s)).to(dtype=x.dtype, device=x.device)
+
+    if h == 0.0:
+        return f(x, t)
+    dt = h / substeps
+    y = x
+    for i in range(substeps):
+        s = t + i * dt
+        k1 = f(y, s)
+        k2 = f(y + 0.5 * dt * k1, s + 0.5 * dt)
+        k3 = f(y + 0.5 * dt * k2, s + 0.5 * dt)
+        k4 = f(y + dt * k3, s + dt)
+        y = y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return (y - x) / h
 
 
 def canonical_maps(
@@ -124,6 +199,7 @@ def _plan_canonical(
     prior_name,
     canonicalize=True,
     time_power=1.0,
+    average_velocity=False,
 ):
     """Steps 1-3 of :func:`plan`: returns ``(x_frame, frame_start, frame_goal)`` as float64
     tensors (the frame's reference segment is the task itself when ``canonicalize``)."""
@@ -171,12 +247,14 @@ def _plan_canonical(
     else:
         null_mask = no_null if scenes is not None else ~no_null
 
-    def canonical_field(x, t):
+    def canonical_field(x, t, *h):  # h: the step length of an average-velocity field
         xin = x.to(dtype)
+        kw = {"interval": h[0]} if h else {}
         if omega is None:
-            v = field(xin, t, d_in, map_in, null_mask, *extra).to(torch.float64)
+            v = field(xin, t, d_in, map_in, null_mask, *extra, **kw).to(torch.float64)
         else:
-            v2 = field(torch.cat([xin, xin]), t, d_in, map_in, null_mask, *extra).to(torch.float64)
+            v2 = field(torch.cat([xin, xin]), t, d_in, map_in, null_mask, *extra,
+                       **kw).to(torch.float64)
             v = cfg.guided_velocity(v2[:B], v2[B:], omega)
         if pin_endpoints:
             v = v.clone()
@@ -194,9 +272,10 @@ def _plan_canonical(
         x0_canon = eps.clone()
         x0_canon[..., 0, :] = s_in[:, None, :]
         x0_canon[..., -1, :] = g_in[:, None, :]
+    integrate = average_euler if average_velocity else euler
     with torch.no_grad():
-        return euler(canonical_field, x0_canon, steps, time_power=time_power,
-                     return_path=return_path), fs, fg
+        return integrate(canonical_field, x0_canon, steps, time_power=time_power,
+                         return_path=return_path), fs, fg
 
 
 def plan(
@@ -217,6 +296,7 @@ def plan(
     frame: str = "world",
     prior: str = "bridge",
     time_power: float = 1.0,
+    average_velocity: bool = False,
     dtype: torch.dtype = torch.float32,
     canonicalize: bool = True,
 ):
@@ -258,6 +338,9 @@ def plan(
         waypoints in-painted to the canonical start and goal (plain flow matching)
     time_power : float > 0, default 1.0; the Euler grid ``t_k = (k / steps) ** time_power``
         (:func:`euler_times`; 1 is Eq. (7)'s uniform grid)
+    average_velocity : bool, default False; True: ``field`` is an average-velocity field, called
+        with the step length as the keyword ``interval`` (a float), and the steps are
+        :func:`average_euler`'s (Eq. (20))
     dtype : torch dtype fed to the field (default float32); its output is cast back to float64
     canonicalize : bool, default True. False (torch only; the non-canonicalized baselines) plans
         in the fixed world frame of :mod:`bflightning.frames` instead of each task's canonical
@@ -292,6 +375,7 @@ def plan(
         prior_name=prior,
         canonicalize=bool(canonicalize),
         time_power=time_power,
+        average_velocity=bool(average_velocity),
     )
     if frame == "canon":
         return x_canon
@@ -307,8 +391,9 @@ def bfref_field_from_torch(
     weights.
 
     The result is ``field(x_canon, t, goal_canon, map_canon) -> v_canon`` (NumPy, float64) as
-    :func:`bfref.sampler.plan` expects: ``x_canon`` of any shape ``(..., N, 2)`` becomes one task
-    ``(1, K, N, 2)`` in ``dtype``; ``map_canon`` ``(H, W)`` or ``(C, H, W)`` becomes
+    :func:`bfref.sampler.plan` expects (with a fifth argument ``h``, passed to ``net_field`` as
+    ``interval=h``, for ``average_velocity``): ``x_canon`` of any shape ``(..., N, 2)`` becomes
+    one task ``(1, K, N, 2)`` in ``dtype``; ``map_canon`` ``(H, W)`` or ``(C, H, W)`` becomes
     ``(1, C, H, W)``;
     ``map_canon is None`` calls the torch field with ``null_mask = [True]`` and the map
     ``null_map`` (a ``(C, H, W)`` array; default None passes None, for fields that accept it;
@@ -324,7 +409,7 @@ def bfref_field_from_torch(
     null = None if null_map is None else torch.as_tensor(np.asarray(null_map), dtype=dtype)[None]
     cache: dict = {}
 
-    def field(x_canon, t, goal_canon, map_canon):
+    def field(x_canon, t, goal_canon, map_canon, *h):  # h: an average-velocity step length
         x = np.asarray(x_canon, dtype=np.float64)
         shape = x.shape
         xin = torch.as_tensor(x.reshape((1, -1) + shape[-2:])).to(dtype)
@@ -340,8 +425,9 @@ def bfref_field_from_torch(
                 )
             m = cache["tensor"]  # one tensor per map, so a network may cache its map encoding
             mask = torch.zeros(1, dtype=torch.bool)
+        kw = {"interval": float(h[0])} if h else {}
         with torch.no_grad():
-            v = net_field(xin, float(t), d, m, mask)
+            v = net_field(xin, float(t), d, m, mask, **kw)
         return v.to(torch.float64).numpy().reshape(shape)
 
     return field

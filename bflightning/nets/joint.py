@@ -70,13 +70,16 @@ class FrankaNet(WaypointUNet):
         :data:`bflightning.nets.blocks.ACTIVATIONS`, default ``"mish"``
     waypoint_features : int >= 0, per-waypoint feature channels read with the waypoints (module
         docstring), default 0 (none)
+    interval_cond : bool, default False; also take the step length of an average-velocity field
+        (as :class:`bflightning.nets.PlannerNet`)
     """
 
     def __init__(self, *, n_waypoints: int = 64, base_width: int = 32,
                  multipliers: tuple[int, ...] = (1, 2, 4), map_channels: int = 4,
                  map_resolution: int = 32, map_width: int = 16, cond_dim: int = 128,
                  condition_on_limits: bool = False, kernel: int = 5, groups: int = 8,
-                 activation: str = DEFAULT_ACTIVATION, waypoint_features: int = 0):
+                 activation: str = DEFAULT_ACTIVATION, waypoint_features: int = 0,
+                 interval_cond: bool = False):
         super().__init__()
         activation_layer(activation)  # validate the name before building anything
         self.activation = str(activation)
@@ -104,6 +107,7 @@ class FrankaNet(WaypointUNet):
         self._build_unet(state_dim=DOF, extra_channels=extra, n_waypoints=self.n_waypoints,
                          base_width=base_width, multipliers=multipliers, cond_dim=cond_dim,
                          kernel=kernel, groups=groups, activation=activation)
+        self._build_interval(interval_cond, cond_dim, activation)
 
     def encode_map(self, map_canon) -> torch.Tensor:
         """Global embedding of canonical maps, once per task: ``(B, C, H, W) -> (B, cond_dim)``."""
@@ -111,7 +115,7 @@ class FrankaNet(WaypointUNet):
         return self.encoder(map_canon)[1]
 
     def field(self, x_canon, t, start_canon, goal_canon, map_embedding, null_mask=None,
-              limits_canon=None, features=None):
+              limits_canon=None, features=None, *, interval=None):
         """Canonical velocity.
 
         Parameters
@@ -127,6 +131,8 @@ class FrankaNet(WaypointUNet):
             (:class:`bflightning.franka.features.WaypointFeatures`), required when
             ``waypoint_features`` is F > 0 (ignored otherwise); the null branch replaces them
             by a learned value per channel
+        interval : the step length of an average-velocity field, or None (as
+            :meth:`bflightning.nets.PlannerNet.field`; ``interval_cond`` networks only)
 
         Returns
         -------
@@ -145,6 +151,9 @@ class FrankaNet(WaypointUNet):
             lim = torch.as_tensor(limits_canon, dtype=dtype, device=device).reshape(B, 2)
             cond_task = cond_task + self.limit_embed(angle_features(self.limit_sin, lim))
         cond = self.time_embed(t.reshape(B * K)) + cond_task.repeat_interleave(K, 0)
+        h_cond = self._interval_cond(interval, B, K, dtype=dtype, device=device)
+        if h_cond is not None:
+            cond = cond + h_cond
         extra = None
         if self.waypoint_features:
             F = self.waypoint_features
