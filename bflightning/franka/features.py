@@ -23,8 +23,8 @@ Features (``F = 2 G + 3 + 7`` channels per waypoint, ``G`` = 10 link groups)
 - ``tanh(d P / d q)``: the gradient in joint space of the soft penetration potential
   ``P(q) = tau sum_g softplus((clearance - sd_g(q)) / tau)`` (``clearance`` 0.05 m, ``tau``
   0.02 m), summed over the links' obstacle and table distances: the direction a waypoint would
-  move to clear the scene. It is computed by autograd and **detached** (a feature, not a path
-  for gradients: d features / d x is not propagated).
+  move to clear the scene (``torch.func.grad``, so the features compose with the jvp of the
+  average-velocity objective).
 
 Boxes travel as one packed tensor ``(B, nb, 9)``: ``[cx, cy, cz, hx, hy, hz, yaw, is_table,
 valid]`` (:func:`pack_boxes`), so they survive batching, dtype casts and CFG doubling like any
@@ -182,22 +182,25 @@ class WaypointFeatures:
 
         Returns
         -------
-        (B, K, F, N) tensor in ``q_canon``'s dtype, detached (channels first, as the U-Net's
-        extra inputs)
+        (B, K, F, N) tensor in ``q_canon``'s dtype (channels first, as the U-Net's extra inputs);
+        differentiable in ``q_canon`` where it carries a gradient or a tangent (the gradient
+        channels through a second derivative), a constant otherwise
         """
         B, K, N, d = q_canon.shape
         dtype, device = q_canon.dtype, q_canon.device
         model = self._model(dtype, device)
         boxes = unpack_boxes(packed_boxes.to(dtype=dtype, device=device))
-        with torch.enable_grad():
-            q = q_canon.detach().reshape(B, K * N, d).requires_grad_(True)
-            both = self._link_distances(model, q, boxes)
-            finite = torch.isfinite(both)
-            safe = torch.where(finite, both, torch.full_like(both, 10.0))
-            potential = self.tau * torch.nn.functional.softplus(
-                (self.clearance - safe) / self.tau)
-            (grad,) = torch.autograd.grad(potential.sum(), q)
-        ee = model.kinematics.ee_position(q.detach())  # (B, K N, 3)
-        dist = torch.tanh(safe.detach() / self.scale)
-        feats = torch.cat([dist, ee, torch.tanh(grad)], -1)  # (B, K N, F)
+        q = q_canon.reshape(B, K * N, d)
+
+        def potential(qq):
+            both = self._link_distances(model, qq, boxes)
+            safe = torch.where(torch.isfinite(both), both, torch.full_like(both, 10.0))
+            p = self.tau * torch.nn.functional.softplus((self.clearance - safe) / self.tau)
+            return p.sum(), safe
+
+        # torch.func.grad, not autograd: it composes with the jvp of the average-velocity
+        # objective and works under no_grad (planning)
+        grad, safe = torch.func.grad(potential, has_aux=True)(q)
+        ee = model.kinematics.ee_position(q)  # (B, K N, 3)
+        feats = torch.cat([torch.tanh(safe / self.scale), ee, torch.tanh(grad)], -1)
         return feats.reshape(B, K, N, self.channels).permute(0, 1, 3, 2).contiguous()
