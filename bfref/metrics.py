@@ -11,7 +11,10 @@ For one task and ``K`` candidate trajectories ``(K, N, 2)``:
 - collision intensity: points in collision / points checked over all candidates, in percent;
 - path length: mean over valid candidates of sum ||p_{i+1} - p_i||;
 - diversity: sum over waypoints i of the total variance of the valid candidates' i-th waypoints,
-  equal to the mean over ordered pairs (a, b) of ||x_a[i] - x_b[i]||^2 / 2 (see docs/metrics.md).
+  equal to the mean over ordered pairs (a, b) of ||x_a[i] - x_b[i]||^2 / 2 (see docs/metrics.md);
+- smoothness (:func:`second_difference`, :func:`jerk`): the mean over waypoints of the norm of the
+  second (third) finite difference ``||x_{i+1} - 2 x_i + x_{i-1}||`` (per waypoint, in the
+  trajectory's units; no time scale, the waypoints are the time grid).
 """
 
 from __future__ import annotations
@@ -23,8 +26,9 @@ import numpy as np
 from bfref._validate import as_float_array, check_int, check_number
 from bfref.scene import Scene2D
 
-__all__ = ["TaskMetrics", "Summary", "dense_points", "path_length", "diversity", "evaluate",
-           "summarize", "DEFAULT_MARGIN", "DEFAULT_CHECKS_PER_SEGMENT"]
+__all__ = ["TaskMetrics", "Summary", "dense_points", "path_length", "diversity",
+           "second_difference", "jerk", "evaluate", "summarize", "DEFAULT_MARGIN",
+           "DEFAULT_CHECKS_PER_SEGMENT"]
 
 #: Radius of the benchmark's point mass (world units).
 DEFAULT_MARGIN = 0.01
@@ -98,6 +102,39 @@ def path_length(trajectories):
     """Polyline length ``sum_i ||p_{i+1} - p_i||``: ``(..., N, d) -> (...,)``."""
     x = as_float_array(trajectories, "trajectories", min_ndim=2)
     return np.linalg.norm(np.diff(x, axis=-2), axis=-1).sum(axis=-1)
+
+
+def second_difference(trajectories):
+    """Mean size of the second difference per waypoint: ``(..., N, d) -> (...,)``.
+
+    ``mean_{i=1..N-2} ||x_{i+1} - 2 x_i + x_{i-1}||`` (NaN when N < 3): 0 for a straight line at
+    constant speed, large for a trajectory that zig-zags from one waypoint to the next.
+
+    Examples
+    --------
+    >>> float(second_difference(np.array([[0.0], [1.0], [0.0], [1.0]])))
+    2.0
+    """
+    x = as_float_array(trajectories, "trajectories", min_ndim=2)
+    if x.shape[-2] < 3:
+        return np.full(x.shape[:-2], np.nan)[()]
+    return np.linalg.norm(np.diff(x, n=2, axis=-2), axis=-1).mean(axis=-1)
+
+
+def jerk(trajectories):
+    """Mean size of the third difference per waypoint: ``(..., N, d) -> (...,)``.
+
+    ``mean_{i} ||x_{i+2} - 3 x_{i+1} + 3 x_i - x_{i-1}||`` (NaN when N < 4).
+
+    Examples
+    --------
+    >>> float(jerk(np.array([[0.0], [0.0], [0.0], [1.0]])))
+    1.0
+    """
+    x = as_float_array(trajectories, "trajectories", min_ndim=2)
+    if x.shape[-2] < 4:
+        return np.full(x.shape[:-2], np.nan)[()]
+    return np.linalg.norm(np.diff(x, n=3, axis=-2), axis=-1).mean(axis=-1)
 
 
 def diversity(trajectories):

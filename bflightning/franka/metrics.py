@@ -2,26 +2,66 @@
 
 The definitions of :mod:`bfref.metrics` with the point-mass collision test replaced by the arm's:
 a checked configuration *fails* when it is outside the joint limits or the arm touches the table,
-an obstacle (within the checker's margin) or itself. Checked configurations are the waypoints plus
-``checks_per_segment`` evenly spaced configurations strictly inside each joint-space segment
-(:func:`bfref.metrics.dense_points`). Joint-limit violations therefore make a candidate invalid
-and count in the collision intensity. Path length is the joint-space polyline length (radians)
-and diversity the summed per-waypoint variance, as in bfref.
+an obstacle (within the checker's margin) or itself. Checked configurations
+(:func:`check_configurations`) are the waypoints plus, inside each joint-space segment, evenly
+spaced configurations **at most** ``max_step`` **radians apart in every joint** (max-norm; default
+:data:`DEFAULT_MAX_STEP` = 0.02 rad, the expert generator's ``dense_resolution``, so a plan and
+an expert are checked alike). The spacing follows the trajectory: a 0.64 rad segment gets 32
+sub-steps, a 0.01 rad one none. Joint-limit violations make a candidate invalid and count in the
+collision intensity (the percentage of checked configurations that fail, over all candidates).
+Path length is the joint-space polyline length (radians) and diversity the summed per-waypoint
+variance, as in bfref.
+
+Smoothness (:func:`smoothness`, over the candidates it is given, the valid ones in the rows):
+the joint-space length relative to the task's expert (median over candidates of ``length /
+expert_length``), the end-effector path length (metres, the polyline of
+:data:`~bflightning.franka.robot.EE_LINK` through the waypoints) and the mean second and third
+difference per waypoint (:func:`bfref.metrics.second_difference`, :func:`bfref.metrics.jerk`,
+radians).
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
-from bfref.metrics import (
-    DEFAULT_CHECKS_PER_SEGMENT,
-    TaskMetrics,
-    dense_points,
-    diversity,
-    path_length,
-)
+from bfref.metrics import TaskMetrics, diversity, jerk, path_length, second_difference
 
-__all__ = ["evaluate", "failing_points"]
+__all__ = [
+    "DEFAULT_MAX_STEP",
+    "Smoothness",
+    "check_configurations",
+    "evaluate",
+    "failing_points",
+    "smoothness",
+]
+
+#: Largest joint step (radians, max-norm over the 7 joints) between checked configurations: the
+#: expert generator's dense re-check (``JointExpertConfig.dense_resolution``).
+DEFAULT_MAX_STEP = 0.02
+
+
+class Smoothness(NamedTuple):
+    """Smoothness of one task's candidates (NaN fields when there is none).
+
+    Fields
+    ------
+    length_ratio : float, median over candidates of joint-space length / ``expert_length``
+    path_length : float, mean joint-space length (radians)
+    ee_path_length : float, mean end-effector path length through the waypoints (metres)
+    second_difference : float, mean over candidates of the mean ||second difference|| per waypoint
+        (radians)
+    jerk : float, the same with the third difference (radians)
+    n : int, candidates measured
+    """
+
+    length_ratio: float
+    path_length: float
+    ee_path_length: float
+    second_difference: float
+    jerk: float
+    n: int
 
 
 def failing_points(checker, points) -> np.ndarray:
@@ -49,29 +89,77 @@ def failing_points(checker, points) -> np.ndarray:
     return out.reshape(q.shape[:-1])
 
 
+def check_configurations(trajectories, max_step: float = DEFAULT_MAX_STEP):
+    """The configurations a validity check visits: every waypoint and, inside each segment,
+    configurations at most ``max_step`` apart in every joint.
+
+    Segment ``a -> b`` is split into ``n = max(1, ceil(max_j |b_j - a_j| / max_step))`` equal
+    steps; its configurations are ``(1 - s) a + s b`` for ``s = 0, 1/n, ..., (n - 1)/n``, and each
+    candidate's last waypoint closes the list (the same points as the expert generator's
+    ``motion_points`` with ``ends``).
+
+    Parameters
+    ----------
+    trajectories : (K, N, 7) float array, radians
+    max_step : float > 0, radians, default :data:`DEFAULT_MAX_STEP`
+
+    Returns
+    -------
+    points : (P, 7) float64 array
+    owner : (P,) int64 array, the candidate each configuration belongs to (non-decreasing)
+
+    Examples
+    --------
+    >>> x = np.zeros((1, 2, 7)); x[0, 1, 0] = 0.05
+    >>> p, owner = check_configurations(x, 0.02)
+    >>> p[:, 0].round(6).tolist(), owner.tolist()
+    ([0.0, 0.016667, 0.033333, 0.05], [0, 0, 0, 0])
+    """
+    x = np.asarray(trajectories, dtype=np.float64)
+    if x.ndim != 3 or x.shape[-1] != 7:
+        raise ValueError(f"trajectories must have shape (K, N, 7), got {x.shape}")
+    if not (np.isfinite(max_step) and max_step > 0):
+        raise ValueError(f"max_step must be a finite number > 0 (radians), got {max_step}")
+    K, N, _ = x.shape
+    a, b = x[:, :-1].reshape(-1, 7), x[:, 1:].reshape(-1, 7)  # (K (N-1), 7), candidate-major
+    n = np.maximum(1, np.ceil(np.abs(b - a).max(axis=-1, initial=0.0) / max_step)).astype(np.int64)
+    seg = np.repeat(np.arange(n.size), n)
+    j = np.arange(seg.size) - np.repeat(np.cumsum(n) - n, n)
+    s = (j / n[seg])[:, None]
+    inner = (1.0 - s) * a[seg] + s * b[seg]
+    inner_owner = seg // max(N - 1, 1)
+    # insert each candidate's last waypoint after its segments, keeping the owners sorted
+    ends = np.searchsorted(inner_owner, np.arange(K), side="right")
+    points = np.insert(inner, ends, x[:, -1], axis=0)
+    owner = np.insert(inner_owner, ends, np.arange(K))
+    return points, owner.astype(np.int64)
+
+
 def evaluate(
     trajectories,
     checker,
     *,
-    checks_per_segment: int = DEFAULT_CHECKS_PER_SEGMENT,
+    max_step: float = DEFAULT_MAX_STEP,
     start=None,
     goal=None,
     endpoint_tolerance: float = 1e-3,
 ) -> TaskMetrics:
-    """Metrics of one task's ``K`` joint-space candidates (mirrors bfref.metrics.evaluate).
+    """Metrics of one task's ``K`` joint-space candidates (mirrors bfref.metrics.evaluate, with
+    the check spacing of :func:`check_configurations`).
 
     Parameters
     ----------
     trajectories : (K, N, 7) float array, radians
     checker : FrankaCollisionChecker of the task's scene
-    checks_per_segment : int >= 0, default 5
+    max_step : float > 0, radians between checked configurations (max-norm), default 0.02
     start, goal : (7,) float arrays, optional; a candidate whose first/last waypoint is farther
         than ``endpoint_tolerance`` (radians, Euclidean; default 1e-3) from them is invalid
     endpoint_tolerance : float >= 0
 
     Returns
     -------
-    bfref.metrics.TaskMetrics (path length in radians)
+    bfref.metrics.TaskMetrics (path length in radians; collision intensity in percent of the
+    checked configurations)
     """
     x = np.asarray(trajectories, dtype=np.float64)
     if x.ndim != 3 or x.shape[-1] != 7:
@@ -79,9 +167,9 @@ def evaluate(
     if not np.all(np.isfinite(x)):
         raise ValueError("trajectories contain NaN or inf")
     K = x.shape[0]
-    pts = dense_points(x, checks_per_segment)
-    hit = failing_points(checker, pts)  # (K, P)
-    valid = ~hit.any(axis=1)
+    pts, owner = check_configurations(x, max_step)
+    hit = failing_points(checker, pts)  # (P,)
+    valid = np.bincount(owner[hit], minlength=K) == 0
     for name, target, idx in (("start", start, 0), ("goal", goal, -1)):
         if target is not None:
             target = np.asarray(target, dtype=np.float64)
@@ -98,4 +186,39 @@ def evaluate(
         diversity=diversity(x[valid]) if n_valid >= 2 else float("nan"),
         n_valid=n_valid,
         valid=valid,
+    )
+
+
+def smoothness(trajectories, robot, *, expert_length: float | None = None) -> Smoothness:
+    """Length and smoothness of candidates (the valid ones, in the evaluation rows).
+
+    Parameters
+    ----------
+    trajectories : (K, N, 7) float array, radians (K may be 0: every field NaN)
+    robot : Panda (:func:`bflightning.franka.robot.load_panda`), for the end-effector path
+    expert_length : float > 0 or None, the task's mean expert joint-space length (radians);
+        None: ``length_ratio`` is NaN
+
+    Returns
+    -------
+    Smoothness
+    """
+    x = np.asarray(trajectories, dtype=np.float64)
+    if x.ndim != 3 or x.shape[-1] != 7:
+        raise ValueError(f"trajectories must have shape (K, N, 7), got {x.shape}")
+    K, N, _ = x.shape
+    if K == 0:
+        nan = float("nan")
+        return Smoothness(nan, nan, nan, nan, nan, 0)
+    lengths = path_length(x)
+    ratio = (float(np.median(lengths / float(expert_length)))
+             if expert_length is not None and expert_length > 0 else float("nan"))
+    ee = robot.ee_position(x.reshape(-1, 7)).reshape(K, N, 3)
+    return Smoothness(
+        length_ratio=ratio,
+        path_length=float(lengths.mean()),
+        ee_path_length=float(path_length(ee).mean()),
+        second_difference=float(np.mean(second_difference(x))),
+        jerk=float(np.mean(jerk(x))),
+        n=K,
     )
