@@ -3,7 +3,9 @@
 - :class:`ExportPlanner` writes the planner file (:func:`bflightning.planners.save` of the
   module's planner object: the EMA weights, the network's shape, the task space and the
   settings) into the run's log directory at the end of
-  fit, on rank 0 (``planner.pt`` in 2D, ``franka-planner.pt`` on the arm).
+  fit, on rank 0 (``planner.pt`` in 2D, ``franka-planner.pt`` on the arm), with the tasks the
+  run held out (``info["validation"]``, :func:`validation_record`) so that evaluation can use
+  the same in-distribution set.
 - :class:`LastCheckpoint` writes ``<log dir>/checkpoints/last.ckpt`` every ``every_n_steps``
   optimiser steps and at the end of fit, independent of any top-k checkpointing; with it,
   ``bf fit --resume DIR`` (or ``--ckpt_path DIR/.../last.ckpt``) continues bit-identically
@@ -20,6 +22,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import torch
 from lightning.pytorch import Callback
 from lightning.pytorch.plugins.io import TorchCheckpointIO
@@ -27,7 +30,7 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 from bflightning import planners
 
 __all__ = ["ExportPlanner", "LastCheckpoint", "AtomicCheckpointIO", "PARTIAL_SUFFIX",
-           "log_dir"]
+           "validation_record", "log_dir"]
 
 PARTIAL_SUFFIX = ".partial"
 
@@ -119,5 +122,23 @@ class ExportPlanner(Callback):
         if not trainer.is_global_zero:
             return
         name = self.filename or pl_module.space.planner_file
-        planners.save(pl_module.planner(), folder / name,
-                      info={"global_step": int(trainer.global_step)})
+        info = {"global_step": int(trainer.global_step)}
+        split = validation_record(getattr(trainer, "datamodule", None))
+        if split:
+            info["validation"] = split
+        planners.save(pl_module.planner(), folder / name, info=info)
+
+
+def validation_record(dm) -> dict:
+    """Which tasks a DataModule held out and validated (plain types, for a planner file's
+    ``info["validation"]``): the dataset path, the split seed, ``val_train_tasks``, the
+    ``task_id`` of the held-out training-distribution tasks it validated and whether they are the
+    dataset's own ``"heldout"`` tasks. Empty when ``dm`` is not a set-up PlannerDataModule."""
+    data, idx = getattr(dm, "data", None), getattr(dm, "val_train_idx", None)
+    if data is None or idx is None or not hasattr(data, "task_id"):
+        return {}
+    split = np.asarray(getattr(data, "split", []), dtype=str)
+    return {"dataset": str(dm.path), "seed": int(dm.seed),
+            "val_train_tasks": int(dm.val_train_tasks),
+            "val_train_task_ids": [int(t) for t in np.asarray(data.task_id)[idx]],
+            "dataset_heldout": bool(np.any(split == "heldout"))}

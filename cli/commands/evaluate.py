@@ -50,12 +50,21 @@ def _check_flow_changes(flow_changes: dict, planners) -> None:
 
 
 def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json,
-                     refine_iterations=0, changes=None, flow_changes=None):
-    """The Franka rows (:mod:`bflightning.evaluation.franka`): valid rate and success with 95%
-    bootstrap intervals, median time per task, in joint space (joint-limit violations invalid).
-    ``changes``: settings overrides of every planner (``omega``); ``flow_changes``: of the flow
-    planners only (``time_power``, ``sigma``)."""
-    from bflightning.evaluation.franka import evaluate_table, markdown, task_sets
+                     refine_iterations=0, changes=None, flow_changes=None, tasks=None,
+                     progress=True):
+    """The Franka rows (:mod:`bflightning.evaluation.franka`): the experts' row and each
+    planner's, with valid rate, success and collision intensity (95% bootstrap intervals),
+    length, diversity, smoothness and the median time per task, in joint space (joint-limit
+    violations invalid). ``changes``: settings overrides of every planner (``omega``);
+    ``flow_changes``: of the flow planners only (``time_power``, ``sigma``); ``tasks``: at most
+    this many tasks per split (seeded by ``seed``)."""
+    from bflightning.evaluation.franka import (
+        SMOOTHNESS_KEYS,
+        evaluate_table,
+        markdown,
+        split_source,
+        task_sets,
+    )
     from bflightning.planners import load
 
     bad = [s for s in split_list if s not in FRANKA_SPLITS]
@@ -70,23 +79,35 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
         planners.append((name, planner.with_settings(**kw) if kw else planner,
                          list(steps or [2, 10])))
     _check_flow_changes(flow_changes, [p for _, p, _ in planners])
-    every = task_sets(data, seed=seed, seen="seen" in split_list)
+    loaded = [p for _, p, _ in planners]
+    every = task_sets(data, seen="seen" in split_list, planners=loaded, tasks=tasks,
+                      subset_seed=seed)
+    source = split_source(data, planners=loaded)
     sets = {FRANKA_SPLITS[s]: every[FRANKA_SPLITS[s]] for s in split_list}
     table = evaluate_table(planners, data, candidates=candidates, seed=seed, n_boot=n_boot,
-                           sets=sets, refine_iterations=refine_iterations)
+                           sets=sets, refine_iterations=refine_iterations, experts=True,
+                           progress=progress)
     rows = [{"method": r["method"], "steps": r["steps"],
              "split": next(k for k, v in FRANKA_SPLITS.items() if v == r["set"]),
              "success_rate": 100.0 * r["success"], "valid_rate": 100.0 * r["valid_rate"],
+             "collision_intensity": r["collision_intensity"],
+             "path_length": r["path_length"], "diversity": r["diversity"],
+             **{k: r[k] for k in SMOOTHNESS_KEYS},
              "success_rate_ci": [100.0 * v for v in r["success_ci"]],
              "valid_rate_ci": [100.0 * v for v in r["valid_rate_ci"]],
-             "time_s": r["time_ms_median"] / 1e3, "tasks": r["tasks"]} for r in table]
+             "collision_intensity_ci": r["collision_intensity_ci"],
+             "time_s": r["time_ms_median"] / 1e3, "tasks": r["tasks"],
+             **({"in_dist": source} if r["set"] == "in-dist" else {})} for r in table]
     if as_json:
         click.echo(json.dumps(json_safe(rows)))
     else:
         click.echo(markdown(table))
         click.echo(f"\n{candidates} candidates per task; data {data}; seed {seed}; in-dist = "
-                   "held-out region-A tasks, unseen = tasks from B, C, D; intervals: 95% "
-                   "percentile bootstrap over tasks.")
+                   f"held-out region-A tasks ({source}), unseen = tasks from B, C, D; "
+                   "expert = the dataset's experts of the same tasks; length / expert: median "
+                   "over valid candidates of joint-space length / the task's mean expert length; "
+                   "2nd diff, jerk: mean |second|, |third difference| per waypoint; "
+                   "intervals: 95% percentile bootstrap over tasks.")
 
 
 @click.command("evaluate")
@@ -131,7 +152,9 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     "--tasks",
     default=None,
     type=click.IntRange(min=1),
-    help="Tasks per split [default: every task of the split].",
+    help="Tasks per split, a random subset seeded by --seed [default: every task of the split]. "
+    "On a Franka dataset the sets themselves never depend on --seed: in-dist is the dataset's "
+    "heldout tasks (or the planner file's recorded held-out tasks).",
 )
 @click.option(
     "--omega", default=None, type=FiniteFloat(),
@@ -156,7 +179,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     default=0,
     show_default=True,
     type=SEED,
-    help="Seeds the task subset, the SE(2) motions, the noise and the bootstrap.",
+    help="Seeds the task subset (--tasks), the SE(2) motions, the noise and the bootstrap.",
 )
 @click.option(
     "--max-translation",
@@ -274,16 +297,13 @@ def evaluate(
     if _is_franka(data):
         if guidance:
             raise ValueError("--guidance is not available on a Franka dataset yet (2D only)")
-        if tasks is not None:  # never ignored silently
-            raise ValueError("--tasks is not available on a Franka dataset (its task sets are "
-                             "fixed, docs/franka.md)")
         for flag, given in (("--unguided", unguided), ("--figure", figure)):
             if given:
                 raise ValueError(f"{flag} is not available on a Franka dataset (2D only)")
         _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_boot, as_json,
                          refine_iterations,
                          changes={} if omega is None else {"omega": omega},
-                         flow_changes=flow_changes)
+                         flow_changes=flow_changes, tasks=tasks, progress=not quiet)
         return
     bad = [s for s in split_list if s not in SPLITS]
     if bad or not split_list:
