@@ -20,6 +20,7 @@ COMMANDS: dict[str, str] = {
     "check-equivariance": "cli.commands.check_equivariance:check_equivariance",
     "franka-render": "cli.commands.franka_render:franka_render",
     "franka-generate": "cli.commands.franka_generate:franka_generate",
+    "franka-check": "cli.commands.franka_check:franka_check",
     "generate": "cli.commands.generate:generate",
     "show-scene": "cli.commands.show_scene:show_scene",
     "fit": "cli.commands.fit:fit",
@@ -36,6 +37,8 @@ HELP: dict[str, str] = {
                      "end-effector path.",
     "franka-generate": "Generate a Franka tabletop joint-space expert dataset (IK tasks, "
                        "OMPL experts).",
+    "franka-check": "Confusion matrix of the arm's validity verdicts against pybullet's own "
+                    "Panda model.",
     "generate": "Generate a PointMass2D expert dataset (scenes, tasks, OMPL trajectories).",
     "show-scene": "Draw a dataset scene with its tasks' expert trajectories as a PNG.",
     "fit": "Train a planner with LightningCLI (--config, --print_config, --trainer.*, "

@@ -46,7 +46,8 @@ from tqdm import tqdm
 
 from bflightning.evaluation.stats import bootstrap_ci
 from bflightning.franka.collision import FrankaCollisionChecker
-from bflightning.franka.metrics import evaluate, smoothness
+from bflightning.franka.metrics import DEFAULT_MAX_STEP, evaluate, smoothness
+from bflightning.franka.pybullet_check import PybulletChecker, confusion
 from bflightning.franka.refine import refine_joint
 from bflightning.franka.robot import load_panda
 from bflightning.planners import load
@@ -55,7 +56,7 @@ from bflightning.scenes.split import validation_split
 from bfref.metrics import path_length
 
 __all__ = ["SMOOTHNESS_KEYS", "METRIC_KEYS", "evaluate_planner", "evaluate_experts", "task_sets",
-           "split_source", "summarize_rows", "evaluate_table", "markdown"]
+           "split_source", "summarize_rows", "evaluate_table", "markdown", "pybullet_agreement"]
 
 #: smoothness keys of a row: length / the task's mean expert length (median over the valid
 #: candidates), end-effector path length (m), mean |second| and |third difference| (rad)
@@ -393,3 +394,78 @@ def markdown(table) -> str:
             f"{f(r['jerk'], 4)} | {f(r['diversity'], 2)} | {f(r['time_ms_median'], 0)} | "
             f"{r['tasks']} |")
     return "\n".join(lines)
+
+
+def pybullet_agreement(planner, data, *, task_indices, candidates: int = 16, seed: int = 0,
+                       steps: int | None = None, experts: bool = True,
+                       max_step: float = DEFAULT_MAX_STEP, points_per_segment: int = 10,
+                       pybullet_max_step: float = 0.01, on_task=None) -> dict:
+    """The project's validity verdict (FCL, :func:`bflightning.franka.metrics.evaluate` at margin
+    0, check spacing ``max_step``) against pybullet's own
+    (:class:`bflightning.franka.pybullet_check.PybulletChecker`), candidate by candidate.
+
+    Parameters
+    ----------
+    planner : path or Planner (Panda); None: only the experts
+    data : Franka dataset path; task_indices : sequence of int, the tasks
+    candidates, seed, steps : the plans, as :func:`evaluate_planner` (same noise)
+    experts : bool, also compare on the tasks' expert trajectories
+    max_step : float, the project's check spacing (radians)
+    points_per_segment, pybullet_max_step : pybullet's interpolation (see PybulletChecker)
+    on_task : callable or None, called after each task
+
+    Returns
+    -------
+    dict: ``"plans"`` and (with ``experts``) ``"experts"``, each ``{"confusion": Confusion as a
+    dict, "disagreements": [{"index", "candidate", "project_valid", "pybullet_valid",
+    "pybullet_min_distance"}, ...]}``, and ``"configurations"`` (pybullet's checked count)
+    """
+    d = load_dataset(data)
+    idx = [int(i) for i in task_indices]
+    planner = None if planner is None else (planner if hasattr(planner, "plan") else load(planner))
+    if planner is not None and planner.space.kind != "joint":
+        raise ValueError(f"{planner.name} is a {planner.space.kind} planner, not a Panda planner")
+    maps = (planner.space.maps([d.scenes[int(d.scene_index[i])] for i in idx], d.starts[idx])
+            if planner is not None and idx else None)
+    g = torch.Generator().manual_seed(int(seed))
+    kinds = (["plans"] if planner is not None else []) + (["experts"] if experts else [])
+    verdicts = {k: ([], [], []) for k in kinds}  # project, pybullet, (index, candidate, dmin)
+    fcl, pyb, n_conf = {}, {}, 0
+    try:
+        for j, i in enumerate(idx):
+            s = int(d.scene_index[i])
+            if s not in fcl:
+                fcl[s] = FrankaCollisionChecker(d.scenes[s], margin=0.0)
+                pyb[s] = PybulletChecker(d.scenes[s], points_per_segment=points_per_segment,
+                                         max_step=pybullet_max_step)
+            todo = {}
+            if planner is not None:
+                eps = torch.randn(1, int(candidates), planner.n_waypoints, planner.d,
+                                  generator=g, dtype=torch.float64)
+                todo["plans"] = planner.plan(torch.from_numpy(d.starts[i][None]),
+                                             torch.from_numpy(d.goals[i][None]), None, eps,
+                                             steps, maps=maps[j : j + 1])[0].numpy()
+            if experts:
+                todo["experts"] = np.asarray(d.trajectories[i], dtype=np.float64)
+            for kind, x in todo.items():
+                ours = evaluate(x, fcl[s], max_step=max_step).valid
+                theirs = pyb[s].verdicts(x)
+                n_conf += theirs.configurations
+                verdicts[kind][0].append(ours)
+                verdicts[kind][1].append(theirs.valid)
+                verdicts[kind][2].extend(
+                    {"index": i, "candidate": int(k), "project_valid": bool(ours[k]),
+                     "pybullet_valid": bool(theirs.valid[k]),
+                     "pybullet_min_distance": float(theirs.min_distance[k])}
+                    for k in np.flatnonzero(ours != theirs.valid))
+            if on_task is not None:
+                on_task()
+    finally:
+        for c in pyb.values():
+            c.close()
+    out = {"configurations": int(n_conf)}
+    for kind, (ours, theirs, dis) in verdicts.items():
+        c = confusion(np.concatenate(ours) if ours else np.zeros(0, bool),
+                      np.concatenate(theirs) if theirs else np.zeros(0, bool))
+        out[kind] = {"confusion": c._asdict(), "disagreements": dis}
+    return out
