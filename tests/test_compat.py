@@ -176,9 +176,15 @@ def test_bf_evaluate_2d_matches(spec, capsys):
 
 
 def test_bf_evaluate_franka_is_digit_for_digit(capsys):
+    """b70044d's keys of the planner's rows, digit for digit; rows and keys added since (the
+    experts' row, collision intensity, length, diversity, smoothness, the in-dist rule) are
+    extra. The check spacing changed from 5 points per segment to every 0.02 rad
+    (bflightning.franka.metrics): on these candidates the verdicts did not change."""
     main(["evaluate", "--checkpoint", str(CKPT / "franka-small.pt"), "--data",
-          str(ROOT / "fixtures" / "data" / "franka-tiny"), "--json"])
-    assert _clean(_json_out(capsys)) == EXPECTED["evaluate_franka"]
+          str(ROOT / "fixtures" / "data" / "franka-tiny"), "--json", "--quiet"])
+    rows = [r for r in _clean(_json_out(capsys)) if r["method"] != "expert"]
+    want = EXPECTED["evaluate_franka"]
+    assert [{k: r[k] for k in w} for r, w in zip(rows, want, strict=True)] == want
 
 
 #: rows of `bf check-equivariance` that b70044d did not have

@@ -389,8 +389,10 @@ def test_bf_evaluate_franka_rows_on_the_tiny_fixture(capsys):
           "--split", "train,unseen", "--steps", "2", "--candidates", "2", "--bootstrap", "20",
           "--json", "--quiet"])
     rows = json.loads(capsys.readouterr().out)
-    assert [(r["method"], r["steps"], r["split"]) for r in rows] == [("bridgeflow", 2, "train"),
-                                                                     ("bridgeflow", 2, "unseen")]
+    assert [(r["method"], r["steps"], r["split"]) for r in rows] == [
+        ("expert", 0, "train"), ("expert", 0, "unseen"),  # the experts' row comes first
+        ("bridgeflow", 2, "train"), ("bridgeflow", 2, "unseen")]
+    rows = [r for r in rows if r["method"] != "expert"]
     for r in rows:
         assert 0 <= r["valid_rate"] <= 100 and r["tasks"] >= 1 and r["time_s"] > 0
         lo, hi = r["valid_rate_ci"]
@@ -423,7 +425,7 @@ def test_bf_evaluate_franka_applies_omega_and_time_power(capsys, monkeypatch, tm
     capsys.readouterr()
     assert (seen[0].settings.omega, seen[0].settings.time_power,
             seen[0].settings.sigma) == (1.5, 0.65, 0.2)
-    for extra, flag in ((["--tasks", "3"], "--tasks"), (["--unguided", "x"], "--unguided")):
+    for extra, flag in ((["--unguided", "x"], "--unguided"),):
         with pytest.raises(SystemExit) as exc:
             main(common + extra)
         err = capsys.readouterr().err

@@ -68,5 +68,6 @@ def test_bf_evaluate_franka_refine_rows(capsys):
     main(["evaluate", "--checkpoint", str(CKPT), "--data", str(DATA), "--split", "unseen",
           "--steps", "2", "--candidates", "4", "--refine", "10", "--json"])
     rows = json.loads(capsys.readouterr().out)
-    assert [r["method"] for r in rows] == ["bridgeflow", "bridgeflow+refine"]
-    assert rows[1]["valid_rate"] >= rows[0]["valid_rate"] and rows[1]["time_s"] > 0
+    assert [r["method"] for r in rows] == ["expert", "bridgeflow", "bridgeflow+refine"]
+    assert rows[2]["valid_rate"] >= rows[1]["valid_rate"] and rows[2]["time_s"] > 0
+    assert rows[2]["second_difference"] is not None  # the refined rows carry smoothness too
