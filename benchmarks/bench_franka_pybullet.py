@@ -70,7 +70,7 @@ def main():
     planner = load(args.checkpoint)
     g = torch.Generator().manual_seed(args.seed)
     res = {k: {"old": [], "new": [], "pyb": [], "dis": []} for k in ("plans", "experts")}
-    cost = {"old": [0, 0.0], "new": [0, 0.0]}
+    cost = {(kind, s): [0, 0.0] for kind in ("plans", "experts") for s in ("old", "new")}
     fcl, pyb, n = {}, {}, 0
     for scene, start, goal, experts, split in _tasks(args):
         if split not in splits or (args.max_tasks and n >= args.max_tasks):
@@ -90,10 +90,10 @@ def main():
             new = evaluate(xx, fcl[key]).valid
             t2 = time.perf_counter()
             n_new = check_configurations(xx)[0].shape[0]
-            cost["old"][0] += n_old
-            cost["old"][1] += t1 - t0
-            cost["new"][0] += n_new
-            cost["new"][1] += t2 - t1
+            cost[kind, "old"][0] += n_old
+            cost[kind, "old"][1] += t1 - t0
+            cost[kind, "new"][0] += n_new
+            cost[kind, "new"][1] += t2 - t1
             v = pyb[key].verdicts(xx)
             r = res[kind]
             r["old"].append(old)
@@ -107,9 +107,9 @@ def main():
                                  "pybullet_min_mm": round(1e3 * float(v.min_distance[k]), 3),
                                  "max_joint_step": round(float(step), 3)})
         n += 1
-    out = {"tasks": n, "cost": {k: {"configurations": c[0], "seconds": round(c[1], 3),
-                                    "us_per_configuration": round(1e6 * c[1] / max(c[0], 1), 1)}
-                                for k, c in cost.items()}}
+    out = {"tasks": n, "cost": {f"{k[0]} {k[1]}": {
+        "configurations": c[0], "seconds": round(c[1], 3),
+        "us_per_configuration": round(1e6 * c[1] / max(c[0], 1), 1)} for k, c in cost.items()}}
     for kind, r in res.items():
         pv = np.concatenate(r["pyb"])
         out[kind] = {s: confusion(np.concatenate(r[s]), pv)._asdict() for s in ("old", "new")}

@@ -212,6 +212,12 @@ def test_tiny_config_fast_dev_run(tmp_path, monkeypatch):
     for k in ("val/train/valid_rate", "val/unseen/valid_rate"):
         assert 0.0 <= float(metrics[k]) <= 1.0
     assert isinstance(cli.model, FlowMatchingModule) and cli.model.space.condition_on_limits
+    # the planner file records which tasks the run held out (evaluation's in-dist set)
+    (path,) = tmp_path.rglob("franka-planner.pt")
+    rec = torch.load(path, weights_only=True)["info"]["validation"]
+    dm = cli.datamodule
+    assert rec["val_train_task_ids"] == dm.data.task_id[dm.val_train_idx].tolist()
+    assert rec["seed"] == dm.seed and rec["dataset_heldout"] is False
 
 
 def test_export_from_lightning_checkpoint_dict(tmp_path):
