@@ -130,3 +130,22 @@ def test_agreement_on_the_shipped_planners_plans():
     assert plans["total"] == 120 and experts["total"] == 24
     assert plans["agreement"] >= 0.99
     assert experts["agreement"] == 1.0 and experts["both_valid"] == 24
+
+
+def test_bf_franka_check_prints_the_matrix_and_refuses_bad_input(capsys):
+    from cli.main import main
+
+    main(["franka-check", "--data", str(TINY), "--split", "unseen", "--tasks", "1", "--quiet"])
+    out = capsys.readouterr().out
+    assert "experts: 4 candidates, agreement 100.00%" in out and "| project valid | 4 | 0 |" in out
+    for args, flag in ((["--data", "nope"], "--data"),
+                       (["--checkpoint", "nope.pt"], "--checkpoint"),
+                       (["--checkpoint", str(ROOT / "fixtures/checkpoints/pointmass2d-small.pt")],
+                        "--checkpoint"),
+                       (["--split", "se2"], "--split"),
+                       (["--no-experts"], "--no-experts")):
+        with pytest.raises(SystemExit) as exc:
+            main(["franka-check", "--quiet", *args])
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and flag in err and err.startswith("bf: error:"), err
+        assert err.count("\n") == 1

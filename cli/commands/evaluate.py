@@ -269,7 +269,9 @@ def evaluate(
     quiet,
 ):
     """Success rate, valid rate, collision intensity, length, diversity and time of each
-    checkpoint at each step count, with 95% bootstrap intervals, as a markdown table or JSON."""
+    checkpoint at each step count, with 95% bootstrap intervals, as a markdown table or JSON.
+    On a Franka dataset also smoothness (length relative to the experts', end-effector length,
+    second difference, jerk) and an 'expert' row of the dataset's experts."""
     import torch
 
     from bflightning.evaluation import (
