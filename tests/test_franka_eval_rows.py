@@ -86,6 +86,7 @@ def test_heldout_tasks_fix_the_in_distribution_set(heldout_data):
         assert dm.train_idx.tolist() == [0, 2] and dm.val_train_idx.tolist() == [1]
         rec = validation_record(dm)
         assert rec["val_train_task_ids"] == [int(dm.data.task_id[1])] and rec["dataset_heldout"]
+        assert rec["config_sha256"] == dm.data.manifest["config_sha256"]
 
 
 def test_older_datasets_use_the_recorded_split_then_a_fixed_seed(tmp_path):
@@ -96,12 +97,16 @@ def test_older_datasets_use_the_recorded_split_then_a_fixed_seed(tmp_path):
     # a planner file recording the run's held-out tasks fixes them
     p = load(CKPT)
     ids = [int(t) for t in np.load(TINY / "shard-00000.npz")["task_id"][[2]]]
-    rec = save(p, tmp_path / "rec.pt", info={"validation": {"seed": 4, "val_train_tasks": 1,
-                                                            "val_train_task_ids": ids}})
-    q = load(rec)
+    sha = json.loads((TINY / "manifest.json").read_text())["config_sha256"]
+    rec = {"seed": 4, "val_train_tasks": 1, "val_train_task_ids": ids, "config_sha256": sha}
+    q = load(save(p, tmp_path / "rec.pt", info={"validation": rec}))
     assert task_sets(TINY, planners=[q], seen=True) == {"in-dist": [2], "unseen": [3, 4, 5],
                                                        "seen": [0, 1]}
     assert "recorded held-out tasks (split seed 4" in split_source(TINY, planners=[q])
+    # a record of another dataset is not used
+    other = load(save(p, tmp_path / "other.pt",
+                      info={"validation": {**rec, "config_sha256": "0" * 64}}))
+    assert task_sets(TINY, planners=[other]) == base
 
 
 def test_rows_carry_smoothness_and_the_experts_row():

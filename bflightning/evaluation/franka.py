@@ -13,7 +13,8 @@ differ only in their weights and sampler. The task sets (:func:`task_sets`):
   (``heldout_tasks_per_pair`` of the generator) defines them: exactly those tasks. An older
   dataset has none; then they are the tasks the training run held out, recorded in its planner
   file (``info["validation"]["val_train_task_ids"]``, written by
-  :class:`bflightning.training.ExportPlanner`), or, for planner files without that record, the
+  :class:`bflightning.training.ExportPlanner`, used only when its ``config_sha256`` is this
+  dataset's), or, for planner files without that record, the
   draw of :func:`bflightning.scenes.split.validation_split` with the training configs'
   ``val_train_tasks = 6`` and split seed 0 (the DataModule's ``seed``). Never the evaluation
   seed: :func:`split_source` says which rule gave the set;
@@ -210,11 +211,13 @@ def evaluate_experts(data, *, task_indices, margin: float = 0.0, on_task=None) -
     return rows
 
 
-def _recorded_split(planners) -> tuple[list | None, str]:
-    """The held-out task ids recorded in the first planner file that has them."""
+def _recorded_split(planners, d) -> tuple[list | None, str]:
+    """The held-out task ids recorded in the first planner file that has them for dataset ``d``
+    (its ``config_sha256``: a record of another dataset is not used)."""
+    sha = str((d.manifest or {}).get("config_sha256", ""))
     for p in planners or ():
         rec = (getattr(p, "info", None) or {}).get("validation") or {}
-        if rec.get("val_train_task_ids") is not None:
+        if rec.get("val_train_task_ids") is not None and rec.get("config_sha256") == sha:
             return [int(t) for t in rec["val_train_task_ids"]], (
                 f"planner {p.name!r}'s recorded held-out tasks (split seed {rec.get('seed')}, "
                 f"val_train_tasks {rec.get('val_train_tasks')})")
@@ -227,11 +230,11 @@ def split_source(data, *, planners=None, val_train_tasks: int = DEFAULT_VAL_TRAI
     d = load_dataset(data)
     if np.any(np.asarray(d.split).astype(str) == "heldout"):
         return "the dataset's heldout tasks"
-    ids, why = _recorded_split(planners)
+    ids, why = _recorded_split(planners, d)
     if ids is not None:
         return why
     return (f"validation_split(val_train_tasks={int(val_train_tasks)}, split seed {int(seed)}): "
-            "the dataset stores no heldout tasks and the planner file no split")
+            "the dataset stores no heldout tasks and no planner file records its split")
 
 
 def task_sets(data, *, val_train_tasks: int = DEFAULT_VAL_TRAIN_TASKS,
@@ -248,7 +251,8 @@ def task_sets(data, *, val_train_tasks: int = DEFAULT_VAL_TRAIN_TASKS,
         (split ``"heldout"``) nor a planner file of ``planners`` fixes the held-out tasks
     seen : bool, add the training tasks
     planners : sequence of Planner or None; the first whose ``info["validation"]`` records
-        ``val_train_task_ids`` fixes ``in-dist`` on a dataset without ``"heldout"`` tasks
+        ``val_train_task_ids`` of this dataset (same ``config_sha256``) fixes ``in-dist`` on a
+        dataset without ``"heldout"`` tasks
     tasks : int >= 1 or None, at most this many tasks per set: a random subset seeded by
         ``np.random.default_rng([subset_seed, 5])``, as the 2D ``bf evaluate --tasks``
     subset_seed : int, seeds that subset (``bf evaluate --seed``)
@@ -260,7 +264,7 @@ def task_sets(data, *, val_train_tasks: int = DEFAULT_VAL_TRAIN_TASKS,
     d = load_dataset(data)
     split = np.asarray(d.split).astype(str)
     heldout = np.flatnonzero(split == "heldout")
-    ids, _ = _recorded_split(planners)
+    ids, _ = _recorded_split(planners, d)
     if heldout.size:
         held, train = heldout, np.flatnonzero(split == "train")
     elif ids is not None:

@@ -131,14 +131,17 @@ class ExportPlanner(Callback):
 
 def validation_record(dm) -> dict:
     """Which tasks a DataModule held out and validated (plain types, for a planner file's
-    ``info["validation"]``): the dataset path, the split seed, ``val_train_tasks``, the
+    ``info["validation"]``): the dataset path and its ``config_sha256``, the split seed,
+    ``val_train_tasks``, the
     ``task_id`` of the held-out training-distribution tasks it validated and whether they are the
     dataset's own ``"heldout"`` tasks. Empty when ``dm`` is not a set-up PlannerDataModule."""
     data, idx = getattr(dm, "data", None), getattr(dm, "val_train_idx", None)
     if data is None or idx is None or not hasattr(data, "task_id"):
         return {}
     split = np.asarray(getattr(data, "split", []), dtype=str)
-    return {"dataset": str(dm.path), "seed": int(dm.seed),
+    manifest = getattr(data, "manifest", None) or {}
+    return {"dataset": str(dm.path), "config_sha256": str(manifest.get("config_sha256", "")),
+            "seed": int(dm.seed),
             "val_train_tasks": int(dm.val_train_tasks),
             "val_train_task_ids": [int(t) for t in np.asarray(data.task_id)[idx]],
             "dataset_heldout": bool(np.any(split == "heldout"))}
