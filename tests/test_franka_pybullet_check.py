@@ -149,3 +149,26 @@ def test_bf_franka_check_prints_the_matrix_and_refuses_bad_input(capsys):
         err = capsys.readouterr().err
         assert exc.value.code == 2 and flag in err and err.startswith("bf: error:"), err
         assert err.count("\n") == 1
+
+
+def test_contact_distances_equal_per_pair_closest_points():
+    """The fast path (performCollisionDetection + getContactPoints, margins added back per link
+    of each contact) gives the distances of per-pair getClosestPoints (PybulletOracle, which adds
+    the same margins) on configurations in contact, self-contacts included: measured equal to
+    1e-16 (the same float64 sums), asserted to 1e-12."""
+    from bflightning.franka.collision import PybulletOracle
+
+    empty = TabletopScene(obstacles=np.zeros((0, 7)))
+    oracle, ours = PybulletOracle(empty), PybulletChecker(empty)
+    try:
+        lo, hi = oracle.robot.limits
+        q = np.random.default_rng(0).uniform(lo, hi, (60, 7))
+        a = oracle.distance(q)
+        b = np.array([ours.distance(qq) for qq in q])
+        hit = a < 0
+        assert hit.sum() >= 10  # random configurations self-collide often (docs/franka.md)
+        np.testing.assert_allclose(b[hit], a[hit], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(b < 0, hit)
+    finally:
+        oracle.close()
+        ours.close()

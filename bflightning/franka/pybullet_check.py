@@ -208,9 +208,9 @@ class PybulletChecker:
         pb.performCollisionDetection(physicsClientId=cid)
         d = np.inf
         for pt in pb.getContactPoints(bodyA=body, physicsClientId=cid):
-            _, _, a, b, la, lb = pt[:6]
-            corr = self._margin[la] + (self._margin[lb] if b == body else 0.0)
-            d = min(d, pt[8] + corr)
+            body_b, link_a, link_b, dist = pt[2], pt[3], pt[4], pt[8]
+            corr = self._margin[link_a] + (self._margin[link_b] if body_b == body else 0.0)
+            d = min(d, dist + corr)
         return d
 
     def verdicts(self, trajectories, *, stop_at_first: bool = True) -> PybulletVerdicts:
