@@ -69,6 +69,15 @@ METRIC_KEYS = ("collision_intensity", "path_length", "diversity") + SMOOTHNESS_K
 DEFAULT_VAL_TRAIN_TASKS, DEFAULT_SPLIT_SEED = 6, 0
 
 
+
+def _scenes_for(planner, d, i):
+    """``[scene]`` of task ``i`` for a planner whose network reads the scene at every waypoint
+    (the arm's ``waypoint_features``), else None: the others plan from the precomputed maps, as
+    they were measured."""
+    if getattr(planner.net, "waypoint_features", 0):
+        return [d.scenes[int(d.scene_index[i])]]
+    return None
+
 def _metrics(x, checker, robot, start, goal, expert_length) -> dict:
     """The per-task metrics of candidates ``x`` (K, N, 7) (valid rate, success, METRIC_KEYS)."""
     m = evaluate(x, checker, start=start, goal=goal)
@@ -149,7 +158,7 @@ def evaluate_planner(
         x = planner.plan(
             torch.from_numpy(d.starts[i][None]),
             torch.from_numpy(d.goals[i][None]),
-            None,
+            _scenes_for(planner, d, i),
             eps,
             steps,
             maps=maps[j : j + 1],
@@ -447,7 +456,8 @@ def pybullet_agreement(planner, data, *, task_indices, candidates: int = 16, see
                 eps = torch.randn(1, int(candidates), planner.n_waypoints, planner.d,
                                   generator=g, dtype=torch.float64)
                 todo["plans"] = planner.plan(torch.from_numpy(d.starts[i][None]),
-                                             torch.from_numpy(d.goals[i][None]), None, eps,
+                                             torch.from_numpy(d.goals[i][None]),
+                                             _scenes_for(planner, d, i), eps,
                                              steps, maps=maps[j : j + 1])[0].numpy()
             if experts:
                 todo["experts"] = np.asarray(d.trajectories[i], dtype=np.float64)
