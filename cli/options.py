@@ -9,8 +9,8 @@ from pathlib import Path
 
 import click
 
-__all__ = ["Point", "IntList", "FiniteFloat", "POINT", "INT_LIST", "SEED", "check_output_dir",
-           "check_output_file"]
+__all__ = ["Point", "IntList", "FiniteFloat", "TaskEnd", "POINT", "INT_LIST", "SEED",
+           "TASK_END", "check_output_dir", "check_output_file", "write_atomic"]
 
 
 class Point(click.ParamType):
@@ -81,8 +81,23 @@ class FiniteFloat(click.ParamType):
         return x
 
 
+class TaskEnd(click.ParamType):
+    """A task's start or goal as written: ``x,y`` (2D), ``q1,...,q7`` (the arm, radians) or a
+    region name (the arm: ``A``..``D``, solved by IK). Returned as the stripped text; the command
+    parses it once it knows the robot (:class:`Point` for 2D)."""
+
+    name = "x,y|q1,...,q7|REGION"
+
+    def convert(self, value, param, ctx):
+        text = str(value).strip()
+        if not text:
+            self.fail("empty value (give x,y, 7 joint angles or a region)", param, ctx)
+        return text
+
+
 POINT = Point()
 INT_LIST = IntList()
+TASK_END = TaskEnd()
 #: a seed for numpy.random.default_rng / torch.Generator.manual_seed: an integer >= 0
 SEED = click.IntRange(min=0)
 
@@ -152,4 +167,22 @@ def check_output_file(path, option: str) -> Path:
     if os.path.lexists(parent) and not parent.is_dir():
         raise ValueError(f"{option} {path}: {parent} is a file, not a directory")
     _check_parent(parent, path, option)
+    return path
+
+
+def write_atomic(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically: a temporary file beside it (created with the mode
+    any other file gets under the umask), fsync, then ``os.replace``; a failed write leaves the
+    previous file as it was and no temporary file behind."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path

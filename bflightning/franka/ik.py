@@ -29,6 +29,7 @@ __all__ = [
     "gripper_down_quaternion",
     "sample_region_point",
     "sample_task",
+    "region_configuration",
     "check_task",
 ]
 
@@ -190,21 +191,53 @@ def sample_task(
         raise ValueError(f"start and goal region are both {start_region!r}")
     checker = checker or FrankaCollisionChecker(scene)
     solver = solver or IKSolver(checker.robot)
-    out = []
-    for region in (start_region, goal_region):
-        for _ in range(max_targets):
-            p = sample_region_point(scene, region, rng)
-            q = solver.solve(p, float(np.arctan2(p[1], p[0])), rng, checker=checker)
-            if q is not None:
-                out.append((q, p))
-                break
-        else:
-            raise ValueError(
-                f"unreachable IK target: no collision-free gripper-down configuration "
-                f"found for region {region} in {max_targets} targets"
-            )
-    (qs, ps), (qg, pg) = out
+    qs, ps = region_configuration(scene, start_region, rng, checker=checker, solver=solver,
+                                  max_targets=max_targets)
+    qg, pg = region_configuration(scene, goal_region, rng, checker=checker, solver=solver,
+                                  max_targets=max_targets)
     return Task(qs, qg, ps, pg, start_region, goal_region)
+
+
+def region_configuration(
+    scene: TabletopScene,
+    region: str,
+    rng: np.random.Generator,
+    *,
+    checker=None,
+    solver: IKSolver | None = None,
+    max_targets: int = 10,
+):
+    """A collision-free, within-limits configuration with the gripper down over a region: IK
+    (yaw = the target's azimuth) at random points of the region until one is solved.
+
+    Parameters
+    ----------
+    scene : TabletopScene; region : one of ``REGIONS``
+    rng : numpy Generator, draws the targets and the IK seeds (deterministic given its state)
+    checker, solver : FrankaCollisionChecker / IKSolver, built when not given
+    max_targets : int >= 1, targets drawn before giving up
+
+    Returns
+    -------
+    (q, p) : (7,) radians and (3,) the IK target, world frame
+
+    Raises
+    ------
+    ValueError
+        an unknown region, or "unreachable IK target" when no target could be solved.
+    """
+    scene.region_azimuth(region)  # one-line ValueError for an unknown region
+    checker = checker or FrankaCollisionChecker(scene)
+    solver = solver or IKSolver(checker.robot)
+    for _ in range(max_targets):
+        p = sample_region_point(scene, region, rng)
+        q = solver.solve(p, float(np.arctan2(p[1], p[0])), rng, checker=checker)
+        if q is not None:
+            return q, p
+    raise ValueError(
+        f"unreachable IK target: no collision-free gripper-down configuration "
+        f"found for region {region} in {max_targets} targets"
+    )
 
 
 def check_task(robot: Panda, checker, q_start, q_goal) -> None:

@@ -14,7 +14,7 @@ import numpy as np
 from bflightning.franka.robot import DOF, Panda, check_configuration, load_panda, urdf_path
 from bflightning.franka.scene import REGIONS, TabletopScene
 
-__all__ = ["render_trajectory", "save_png", "straight_line"]
+__all__ = ["render_trajectory", "render_frames", "frame_indices", "save_png", "straight_line"]
 
 _REGION_RGBA = {
     "A": (0.9, 0.3, 0.3, 1),
@@ -122,6 +122,97 @@ def render_trajectory(
         )
         rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (int(height), int(width), 4))
         return rgba[..., :3].copy()
+    finally:
+        pb.disconnect(cid)
+
+
+def frame_indices(n_waypoints: int, frames: int) -> np.ndarray:
+    """``frames`` waypoint indices evenly spaced over ``0 .. n_waypoints - 1``, both ends included
+    (fewer when there are fewer waypoints), ascending int array."""
+    return np.unique(np.linspace(0, int(n_waypoints) - 1, max(int(frames), 1)).round().astype(int))
+
+
+def render_frames(
+    q,
+    scene: TabletopScene | None = None,
+    *,
+    frames: int = 16,
+    width: int = 320,
+    height: int = 240,
+    robot: Panda | None = None,
+    camera_distance: float = 1.9,
+    camera_yaw: float = 30.0,
+    camera_pitch: float = -40.0,
+) -> np.ndarray:
+    """Pictures of the arm moving along a trajectory: one pose per frame, the scene, the four
+    regions and the whole end-effector path (small spheres) in every frame; one pybullet
+    (DIRECT, TinyRenderer) session for all frames.
+
+    Parameters
+    ----------
+    q : (N, 7) float array, radians, within the joint limits
+    scene : TabletopScene or None (robot and a bare table)
+    frames : int >= 1, default 16; poses at :func:`frame_indices` ``(N, frames)``
+    width, height : ints, image size in pixels
+    camera_distance, camera_yaw, camera_pitch : as in :func:`render_trajectory`
+
+    Returns
+    -------
+    images : (F, height, width, 3) uint8 array, ``F = len(frame_indices(N, frames))``
+    """
+    import pybullet as pb  # optional heavy dependency: loaded only for IK, rendering, oracles
+
+    robot = robot or load_panda()
+    q = check_configuration(robot, q, "trajectory")
+    if q.ndim != 2:
+        raise ValueError(f"trajectory must have shape (N, {DOF}), got {q.shape}")
+    if int(frames) < 1:
+        raise ValueError(f"frames must be >= 1, got {frames}")
+    scene = scene if scene is not None else TabletopScene(np.zeros((0, 7)))
+    cid = pb.connect(pb.DIRECT)
+    try:
+
+        def box(row, rgba):
+            cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in row)
+            vis = pb.createVisualShape(
+                pb.GEOM_BOX, halfExtents=[hx, hy, hz], rgbaColor=rgba, physicsClientId=cid
+            )
+            pb.createMultiBody(0, -1, vis, [cx, cy, cz],
+                               pb.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=cid)
+
+        box(scene.table, (0.75, 0.65, 0.5, 1))
+        for row in scene.obstacles:
+            box(row, (0.45, 0.45, 0.5, 1))
+        for r in REGIONS:
+            c = scene.region_centre(r)
+            h = scene.region_half
+            box([c[0], c[1], 0.001, h, h, 0.001, scene.region_azimuth(r)], _REGION_RGBA[r])
+        sphere = pb.createVisualShape(
+            pb.GEOM_SPHERE, radius=0.008, rgbaColor=(0.1, 0.1, 0.1, 1), physicsClientId=cid
+        )
+        ee = robot.ee_position(q)
+        for p in ee[np.unique(np.linspace(0, len(q) - 1, min(len(q), 48)).round().astype(int))]:
+            pb.createMultiBody(0, -1, sphere, list(map(float, p)), physicsClientId=cid)
+        body = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=cid)
+        for f in (9, 10):
+            pb.resetJointState(body, f, robot.finger, physicsClientId=cid)
+        for link in range(-1, pb.getNumJoints(body, physicsClientId=cid)):
+            pb.changeVisualShape(body, link, rgbaColor=(0.55, 0.6, 0.85, 1.0),
+                                 physicsClientId=cid)
+        view = pb.computeViewMatrixFromYawPitchRoll(
+            [0.0, 0.0, 0.25], camera_distance, camera_yaw, camera_pitch, 0.0, 2, physicsClientId=cid
+        )
+        proj = pb.computeProjectionMatrixFOV(50.0, width / height, 0.05, 10.0, physicsClientId=cid)
+        out = []
+        for i in frame_indices(len(q), frames):
+            for k in range(DOF):
+                pb.resetJointState(body, k, float(q[i, k]), physicsClientId=cid)
+            img = pb.getCameraImage(int(width), int(height), view, proj,
+                                    renderer=pb.ER_TINY_RENDERER, lightDirection=[1.0, 1.0, 2.0],
+                                    physicsClientId=cid)
+            rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (int(height), int(width), 4))
+            out.append(rgba[..., :3].copy())
+        return np.stack(out)
     finally:
         pb.disconnect(cid)
 

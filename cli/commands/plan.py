@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import io
 import json
+import os
 from pathlib import Path
 
 import click
 
-from cli.options import POINT, SEED, FiniteFloat, check_output_dir
+from cli.options import POINT, SEED, TASK_END, FiniteFloat, check_output_dir, write_atomic
 
 
 def _point(p) -> str:
@@ -40,6 +42,15 @@ def check_task(scene, start, goal, margin):
                          f"{distance:.3g} apart, less than {DEFAULT_MIN_DISTANCE:g}")
 
 
+def npz_bytes(arrays: dict) -> bytes:
+    """``arrays`` as the bytes of an ``.npz`` file (``np.savez``), for an atomic write."""
+    import numpy as np
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
 def _number(x, fmt: str, what: str) -> str:
     """``x`` formatted, or ``n/a (what)`` when it is NaN (e.g. no valid candidate)."""
     return f"n/a ({what})" if x != x else format(x, fmt)
@@ -49,6 +60,14 @@ def _number(x, fmt: str, what: str) -> str:
 #: bfref.refine.DEFAULT_ITERATIONS also uses; written here so ``bf --help`` imports no SciPy)
 DEFAULT_REFINE = 30
 
+#: Largest ``--candidates`` and ``--waypoints`` (memory: K x N x d floats per network pass)
+MAX_CANDIDATES = 1000
+MAX_WAYPOINTS = 1024
+#: ``--margin`` when not given: the point mass's radius in 2D, zero clearance on the arm (the
+#: arm's benchmark margin, bflightning.evaluation.franka)
+DEFAULT_MARGIN_2D = 0.01
+DEFAULT_MARGIN_ARM = 0.0
+
 #: The trained planner shipped with the project, used when --checkpoint is not given: the long run
 #: of configs/pointmass2d-long.yaml (docs/training.md, "The long run"). The earlier default,
 #: fixtures/checkpoints/pointmass2d-small.pt, stays as the compatibility tests' fixture.
@@ -57,19 +76,21 @@ SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkp
 
 
 def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, guidance=False,
-                         time_power=None):
-    """Plan one task with any planner file; returns ``(x_world (K, N, 2), planner, used)`` where
-    ``used`` holds the steps, sigma and time_power (None for diffusion) and omega that ran.
-    ``guidance``: a flow planner plans with cost guidance inside its Euler steps
-    (``FlowPlanner.with_guidance``); ``time_power``: a flow planner's Euler grid."""
+                         time_power=None, planner=None):
+    """Plan one task with any planner file (2D or arm); returns ``(x_world (K, N, d), planner,
+    used)`` where ``used`` holds the steps, sigma and time_power (None for diffusion) and omega
+    that ran. ``guidance``: a flow planner plans with cost guidance inside its Euler steps
+    (``FlowPlanner.with_guidance``); ``time_power``: a flow planner's Euler grid; ``planner``:
+    the planner already loaded from ``path``."""
     import numpy as np
     import torch
 
     from bflightning.planners import load
 
-    planner = load(path)
-    if planner.space.kind != "planar":
-        raise ValueError(f"{path} is a {planner.space.kind} planner; bf plan plans 2D scenes")
+    planner = load(path) if planner is None else planner
+    if eps.shape[-1] != planner.d:
+        raise ValueError(f"{path} is a {planner.space.kind} planner (d = {planner.d}); the task "
+                         f"has d = {eps.shape[-1]}")
     if eps.shape[-2] != planner.n_waypoints:
         raise ValueError(f"--waypoints {eps.shape[-2]} does not match the checkpoint's "
                          f"{planner.n_waypoints} waypoints")
@@ -101,20 +122,26 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
 
 
 @click.command("plan")
-@click.option("--scene", "scene_path", required=True, type=click.Path(dir_okay=False),
-              help="Scene JSON (e.g. fixtures/scenes/demo.json).")
-@click.option("--start", required=True, type=POINT, help="Start x,y (world frame).")
-@click.option("--goal", required=True, type=POINT, help="Goal x,y (world frame).")
+@click.option("--scene", "scene_path", default=None, type=click.Path(dir_okay=False),
+              help="Scene JSON: a 2D scene (e.g. fixtures/scenes/demo.json; required in 2D) or, "
+                   "for an arm planner, a tabletop scene [default for the arm: "
+                   "fixtures/scenes/franka-tabletop.json].")
+@click.option("--start", required=True, type=TASK_END,
+              help="Start: x,y (2D, world frame); for an arm planner 7 joint angles "
+                   "q1,...,q7 (radians) or a region A, B, C or D (solved by IK, seeded by "
+                   "--seed).")
+@click.option("--goal", required=True, type=TASK_END, help="Goal, written as --start.")
 @click.option("--checkpoint", "checkpoint", default=None, type=click.Path(dir_okay=False),
-              help="Trained planner (.pt from bf fit, or a Lightning .ckpt). Default: the shipped "
-                   "fixtures/checkpoints/pointmass2d-long.pt when it exists, else the "
-                   "reference planner.")
+              help="Trained planner (.pt from bf fit, or a Lightning .ckpt), 2D or arm (the file "
+                   "says which). Default: the shipped fixtures/checkpoints/pointmass2d-long.pt "
+                   "when it exists, else the reference planner.")
 @click.option("--reference", is_flag=True,
               help="Use the reference planner (bfref's fixed analytic field, no network).")
 @click.option("--steps", default=None, type=click.IntRange(min=1),
               help="Euler (flow) or DDIM (diffusion) steps [default: the checkpoint's, 5 for the "
                    "reference planner].")
-@click.option("--candidates", default=40, show_default=True, type=click.IntRange(min=1))
+@click.option("--candidates", default=40, show_default=True,
+              type=click.IntRange(min=1, max=MAX_CANDIDATES))
 @click.option("--sigma", default=None, type=FiniteFloat(min=0),
               help="Bridge prior scale [default: the checkpoint's, 0.1 for the reference planner].")
 @click.option("--omega", default=None, type=FiniteFloat(),
@@ -124,9 +151,11 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
               help="Euler grid t_k = (k/steps)^p of a flow planner (1: uniform, Eq. (7)) "
                    "[default: the checkpoint's, 1 for the reference planner].")
 @click.option("--seed", default=0, show_default=True, type=SEED, help="Seed of the prior noise.")
-@click.option("--waypoints", default=64, show_default=True, type=click.IntRange(min=2))
-@click.option("--margin", default=0.01, show_default=True, type=FiniteFloat(min=0),
-              help="Point-mass radius used for validity (>= 0).")
+@click.option("--waypoints", default=None, type=click.IntRange(min=2, max=MAX_WAYPOINTS),
+              help="Waypoints N [default: the checkpoint's, 64 for the reference planner].")
+@click.option("--margin", default=None, type=FiniteFloat(min=0),
+              help="Validity margin (>= 0): the point mass's radius in 2D [default: 0.01], the "
+                   "arm's clearance to the table and obstacles in metres [default: 0].")
 @click.option("--refine", "refine_iterations", default=DEFAULT_REFINE, show_default=True,
               type=click.IntRange(min=0),
               help="Refine the candidates with at most this many iterations of trajectory "
@@ -136,17 +165,28 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
                    "as sampled, plan.json keeps the planner's own metrics under "
                    "'before_refine' and candidates.npz the sampled candidates alongside.")
 @click.option("--out", default="out/plan", show_default=True, type=click.Path(file_okay=False),
-              help="Directory for candidates.npz, plan.json and plan.png.")
+              help="Directory for candidates.npz, plan.json and plan.png (and plan.gif for the "
+                   "arm).")
+@click.option("--frames", default=16, show_default=True, type=click.IntRange(min=2, max=120),
+              help="Arm only: frames of the best plan in plan.gif (plan.png shows up to 6 of "
+                   "them, in rows of 3).")
+@click.option("--width", default=320, show_default=True, type=click.IntRange(min=32, max=1920),
+              help="Arm only: width of one rendered frame (pixels).")
+@click.option("--height", default=240, show_default=True, type=click.IntRange(min=32, max=1080),
+              help="Arm only: height of one rendered frame (pixels).")
 @click.option("--guidance", is_flag=True,
               help="Cost guidance (collision hinge + smoothness) inside a flow planner's Euler "
                    "steps (FLOW_GUIDANCE; checkpoints only).")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
 def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigma, omega,
-         time_power, seed, waypoints, margin, refine_iterations, out, as_json, guidance):
+         time_power, seed, waypoints, margin, refine_iterations, out, frames, width, height,
+         as_json, guidance):
     """Plan one task with a trained planner (or the reference planner) and report metrics.
 
     Candidates are refined (``--refine``, default 30 iterations; ``--refine 0`` for the raw
-    samples) and returned ranked: valid first, then by length.
+    samples) and returned ranked: valid first, then by length. An arm planner file
+    (e.g. ``--checkpoint fixtures/checkpoints/franka-small.pt``) plans a tabletop task in joint
+    space and also draws the best plan's motion (plan.png: 6 frames in rows of 3; plan.gif).
     """
     import numpy as np
 
@@ -156,6 +196,7 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     from cli.plotting import draw_plan
 
     check_output_dir(out, "--out")  # before any work
+    explicit = checkpoint is not None  # only a given file can be an arm planner
     if checkpoint is not None and not Path(checkpoint).is_file():  # before importing torch
         raise ValueError(f"--checkpoint {checkpoint}: checkpoint not found")
     if reference and checkpoint:
@@ -166,6 +207,31 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         raise ValueError("--omega needs a trained planner (--checkpoint)")
     if checkpoint is None and guidance:
         raise ValueError("--guidance needs a trained planner (--checkpoint)")
+    loaded = None
+    if explicit:
+        from bflightning.planners import load  # torch: only with a checkpoint
+
+        loaded = load(checkpoint)
+        if loaded.space.kind == "joint":
+            from cli.commands.plan_arm import plan_arm
+
+            return plan_arm(loaded, checkpoint, scene_path=scene_path, start=start, goal=goal,
+                            steps=steps, candidates=candidates, sigma=sigma, omega=omega,
+                            time_power=time_power, seed=seed, waypoints=waypoints,
+                            margin=DEFAULT_MARGIN_ARM if margin is None else margin,
+                            refine_iterations=refine_iterations, out=out, frames=frames,
+                            width=width, height=height, as_json=as_json, guidance=guidance)
+        if loaded.space.kind != "planar":
+            raise ValueError(f"{checkpoint} is a {loaded.space.kind} planner; bf plan plans 2D "
+                             "scenes and the Panda arm")
+    ctx = click.get_current_context()
+    params = {p.name: p for p in ctx.command.params}
+    start = POINT.convert(start, params["start"], ctx)  # click's wording for a bad x,y
+    goal = POINT.convert(goal, params["goal"], ctx)
+    if scene_path is None:
+        raise click.MissingParameter(ctx=ctx, param=params["scene_path"])
+    margin = DEFAULT_MARGIN_2D if margin is None else margin
+    waypoints = 64 if waypoints is None else waypoints
     scene = Scene2D.load(scene_path)
     start, goal = np.asarray(start), np.asarray(goal)
     check_task(scene, start, goal, margin)
@@ -181,7 +247,7 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     else:
         x, planner, used = plan_with_checkpoint(checkpoint, scene, start, goal, eps, steps=steps,
                                                 sigma=sigma, omega=omega, guidance=guidance,
-                                                time_power=time_power)
+                                                time_power=time_power, planner=loaded)
         steps, sigma, omega = used["steps"], used["sigma"], used["omega"]
         time_power = used["time_power"]
         name = f"checkpoint {checkpoint}"
@@ -204,7 +270,7 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     if x_sampled is not None:  # row i of each is the same candidate, before and after refinement
         arrays.update(refine=np.int64(refine_iterations), sampled_trajectories=x_sampled[order],
                       sampled_valid=valid_sampled[order])
-    np.savez(out / "candidates.npz", **arrays)
+    write_atomic(out / "candidates.npz", npz_bytes(arrays))
     result = {
         "planner": name, "method": method, "steps": steps, "sigma": sigma, "omega": omega,
         "time_power": time_power, "candidates": candidates,
@@ -218,12 +284,14 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         result["before_refine"] = before
     # NaN (no valid candidate, fewer than two for diversity) is null: plan.json stays JSON
     result = {k: None if isinstance(v, float) and v != v else v for k, v in result.items()}
-    (out / "plan.json").write_text(json.dumps(result, indent=1) + "\n")
+    write_atomic(out / "plan.json", (json.dumps(result, indent=1) + "\n").encode())
     counts = f"{m.n_valid}/{candidates} valid"
     if before is not None:
         counts += f" ({before['n_valid']}/{candidates} as sampled)"
-    png = draw_plan(out / "plan.png", scene, x, valid, start, goal,
-                    title=f"{label}, {steps} steps: {counts}")
+    png = out / "plan.png"
+    partial = draw_plan(out / f".plan.partial-{os.getpid()}.png", scene, x, valid, start, goal,
+                        title=f"{label}, {steps} steps: {counts}")
+    os.replace(partial, png)  # atomic: a reader never sees half a picture
     if as_json:
         click.echo(json.dumps(result))
     else:

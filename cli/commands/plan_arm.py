@@ -1,0 +1,257 @@
+"""``bf plan`` with an arm planner file: a tabletop task for the 7-DoF Panda in joint space.
+
+The task's ends are 7 joint angles (radians) or regions (``A``..``D``, solved by the project's
+IK, :func:`bflightning.franka.ik.region_configuration`, seeded by ``--seed``). The candidates are
+scored by the project's checker (:func:`bflightning.franka.metrics.evaluate`: joint limits, the
+table, the obstacles and self-collision at 5 points per segment), refined in joint space by
+default (:func:`bflightning.franka.refine.refine_joint`) and ranked valid first, then by
+joint-space length. Written atomically into ``--out``: ``candidates.npz`` (``trajectories``
+``(K, N, 7)`` radians, valid first, the sampled ones alongside), ``plan.json`` and two pictures
+of the best plan (pybullet TinyRenderer, no display): ``plan.png``, up to 6 frames in rows of 3,
+and ``plan.gif``, every frame.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import click
+import numpy as np
+
+from cli.options import write_atomic
+
+__all__ = ["plan_arm", "parse_task_end", "DEFAULT_ARM_SCENE", "STRIP_FRAMES"]
+
+#: The bundled tabletop scene (written by fixtures/make_franka_scene.py); when it is absent (an
+#: installed copy without the fixtures) the same scene is built in code (``default_scene()``).
+DEFAULT_ARM_SCENE = (Path(__file__).resolve().parents[2] / "fixtures" / "scenes" / "franka"
+                     / "tabletop.json")
+#: frames of the best plan shown in plan.png (in rows of STRIP_COLUMNS)
+STRIP_FRAMES = 6
+#: frames per row of plan.png
+STRIP_COLUMNS = 3
+#: plan.gif's frame time (milliseconds)
+GIF_FRAME_MS = 120
+#: below this joint-space distance (radians) a start and a goal are the same configuration
+SAME_CONFIGURATION = 1e-6
+
+
+def parse_task_end(text: str, option: str):
+    """``--start`` / ``--goal`` of an arm task: a region name (str) or 7 joint angles
+    ``(7,)`` float array; a one-line ValueError naming ``option`` otherwise."""
+    from bflightning.franka.scene import REGIONS
+
+    if text.replace("_", "").isalpha():
+        if text not in REGIONS:
+            raise ValueError(f"{option} {text}: unknown region {text!r}; regions are "
+                             f"{', '.join(REGIONS)} (or give 7 joint angles q1,...,q7)")
+        return text
+    try:
+        q = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise ValueError(f"{option} {text!r}: not 7 comma-separated joint angles (radians) "
+                         f"nor a region A, B, C or D") from None
+    if len(q) != 7:
+        raise ValueError(f"{option} {text!r}: the Panda has 7 joints, got {len(q)} value"
+                         f"{'' if len(q) == 1 else 's'}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError(f"{option} {text!r}: contains NaN or inf")
+    return q
+
+
+def load_scene(path):
+    """The tabletop scene of ``--scene`` (the bundled one when ``path`` is None), with one-line
+    errors naming the file."""
+    from bflightning.franka.scene import TabletopScene, default_scene
+
+    if path is None:
+        if not DEFAULT_ARM_SCENE.is_file():
+            return default_scene(), "default tabletop scene"
+        path = DEFAULT_ARM_SCENE
+    try:
+        raw = Path(path).read_bytes()
+    except IsADirectoryError:
+        raise ValueError(f"--scene {path}: is a directory, not a scene file") from None
+    except FileNotFoundError:
+        raise ValueError(f"--scene {path}: scene file not found") from None
+    try:
+        d = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"--scene {path}: not UTF-8 text (byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--scene {path}: not JSON ({exc.msg}, line {exc.lineno})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"--scene {path}: a tabletop scene is a JSON object, got "
+                         f"{type(d).__name__}")
+    try:
+        scene = TabletopScene.from_dict(d)
+    except KeyError as exc:
+        raise ValueError(f"--scene {path}: not a tabletop scene (missing key "
+                         f"{exc.args[0]!r})") from None
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"--scene {path}: not a tabletop scene ({exc})") from None
+    return scene, str(path)
+
+
+def _resolve(scene, checker, start, goal, seed):
+    """World-frame ``(q_start, q_goal)`` from parsed ends; regions by IK with one generator
+    seeded by ``seed`` (start first), so ``--start A --goal C --seed s`` is
+    ``sample_task(scene, "A", "C", default_rng(s))``'s configurations."""
+    from bflightning.franka.ik import IKSolver, region_configuration
+    from bflightning.franka.robot import check_configuration
+
+    if isinstance(start, str) and isinstance(goal, str) and start == goal:
+        raise ValueError(f"--start {start} and --goal {goal} are the same region")
+    rng = np.random.default_rng(seed)
+    solver = None
+    out = []
+    for option, end in (("--start", start), ("--goal", goal)):
+        if isinstance(end, str):
+            solver = solver or IKSolver(checker.robot)
+            try:
+                q, _ = region_configuration(scene, end, rng, checker=checker, solver=solver)
+            except ValueError as exc:
+                raise ValueError(f"{option} {end}: {exc}") from None
+        else:
+            q = check_configuration(checker.robot, end, option)
+            if checker.in_collision(q[None])[0]:
+                raise ValueError(f"{option} {np.round(q, 4).tolist()}: the arm is in collision "
+                                 f"(table, an obstacle or itself; margin {checker.margin:g} m)")
+        out.append(q)
+    qs, qg = out
+    if np.linalg.norm(qg - qs) < SAME_CONFIGURATION:
+        raise ValueError(f"start equals goal: --start and --goal are {np.linalg.norm(qg - qs):.3g}"
+                         f" rad apart, less than {SAME_CONFIGURATION:g}")
+    return qs, qg
+
+
+def _pictures(frames: np.ndarray, idx: np.ndarray, n_waypoints: int, label: str):
+    """``(png_bytes, gif_bytes)``: up to :data:`STRIP_FRAMES` frames in rows of 3, and every
+    frame as an animated GIF (Pillow), each frame labelled with its waypoint."""
+    from PIL import Image, ImageDraw  # optional dependency (Pillow): loaded only to draw
+
+    images = []
+    for im, i in zip(frames, idx, strict=True):
+        img = Image.fromarray(im)
+        draw = ImageDraw.Draw(img)
+        draw.text((6, 4), f"waypoint {i + 1}/{n_waypoints}", fill=(20, 20, 20))
+        draw.text((6, img.height - 14), label, fill=(20, 20, 20))
+        images.append(img)
+    pick = np.unique(np.linspace(0, len(images) - 1, min(STRIP_FRAMES, len(images)))
+                     .round().astype(int))
+    w, h = images[0].size
+    cols = min(len(pick), STRIP_COLUMNS)
+    rows = -(-len(pick) // cols)
+    strip = Image.new("RGB", (w * cols, h * rows), (255, 255, 255))
+    for j, k in enumerate(pick):
+        strip.paste(images[k], ((j % cols) * w, (j // cols) * h))
+    png, gif = io.BytesIO(), io.BytesIO()
+    strip.save(png, format="PNG")
+    images[0].save(gif, format="GIF", save_all=True, append_images=images[1:],
+                   duration=GIF_FRAME_MS, loop=0)
+    return png.getvalue(), gif.getvalue()
+
+
+def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates, sigma, omega,
+             time_power, seed, waypoints, margin, refine_iterations, out, frames, width, height,
+             as_json, guidance):
+    """The arm's ``bf plan`` (module docstring); ``planner`` is the loaded arm planner."""
+    import torch
+
+    from bflightning.franka.collision import FrankaCollisionChecker
+    from bflightning.franka.metrics import evaluate, path_length
+    from bflightning.franka.motion import motion_stats
+    from bflightning.franka.refine import refine_joint
+    from bflightning.franka.render import frame_indices, render_frames
+    from cli.commands.plan import npz_bytes, plan_with_checkpoint
+
+    if waypoints is not None and waypoints != planner.n_waypoints:
+        raise ValueError(f"--waypoints {waypoints} does not match the checkpoint's "
+                         f"{planner.n_waypoints} waypoints")
+    start_end, goal_end = parse_task_end(start, "--start"), parse_task_end(goal, "--goal")
+    scene, scene_name = load_scene(scene_path)
+    checker = FrankaCollisionChecker(scene, margin=float(margin))  # an obstacle on the base: 1 line
+    q_start, q_goal = _resolve(scene, checker, start_end, goal_end, seed)
+    n = planner.n_waypoints
+    eps = np.random.default_rng(seed).standard_normal((candidates, n, 7))
+    x, planner, used = plan_with_checkpoint(checkpoint, scene, q_start, q_goal, eps, steps=steps,
+                                            sigma=sigma, omega=omega, guidance=guidance,
+                                            time_power=time_power, planner=planner)
+    m = evaluate(x, checker, start=q_start, goal=q_goal)
+    method, label = planner.name, f"{planner.display_name} ({Path(checkpoint).name})"
+    before = x_sampled = None
+    if refine_iterations:
+        stats = motion_stats(x, checker.robot)
+        before = {"success": m.success, "valid_rate": m.valid_rate,
+                  "collision_intensity": m.collision_intensity, "n_valid": m.n_valid,
+                  "second_difference": float(stats.second_difference.mean())}
+        x_sampled, valid_sampled = x, m.valid
+        x = refine_joint(torch.from_numpy(x)[None], [scene],
+                         iterations=refine_iterations).trajectories[0].numpy()
+        m = evaluate(x, checker, start=q_start, goal=q_goal)
+        method, label = f"{method}+refine", f"{label} + refine"
+    order = np.lexsort((path_length(x), ~m.valid))
+    x, valid = x[order], m.valid[order]
+    stats = motion_stats(x, checker.robot)
+    # output: the planner's candidates, ranked, then the pictures of the best (row 0)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    arrays = dict(trajectories=x, valid=valid, start=q_start, goal=q_goal)
+    if x_sampled is not None:  # row i of each is the same candidate, before and after refinement
+        arrays.update(refine=np.int64(refine_iterations), sampled_trajectories=x_sampled[order],
+                      sampled_valid=valid_sampled[order])
+    for name, end in (("start_region", start_end), ("goal_region", goal_end)):
+        if isinstance(end, str):
+            arrays[name] = np.array(end)
+    lo, hi = checker.robot.limits
+    best = np.clip(x[0], lo, hi)  # a raw sample may leave the limits: drawn at the limit
+    idx = frame_indices(n, frames)
+    counts = f"{m.n_valid}/{candidates} valid"
+    if before is not None:
+        counts += f" ({before['n_valid']}/{candidates} as sampled)"
+    pictures = render_frames(best, scene, frames=frames, width=width, height=height,
+                             robot=checker.robot)
+    shown = "best plan" if valid[0] else "no valid plan: best-ranked (invalid) candidate"
+    png, gif = _pictures(pictures, idx, n, f"{planner.display_name}: {shown}")
+    result = {
+        "planner": f"checkpoint {checkpoint}", "method": method, "robot": "panda",
+        "scene": scene_name, "start": q_start.tolist(), "goal": q_goal.tolist(),
+        "start_region": start_end if isinstance(start_end, str) else None,
+        "goal_region": goal_end if isinstance(goal_end, str) else None,
+        "seed": seed, "steps": used["steps"], "sigma": used["sigma"], "omega": used["omega"],
+        "time_power": used["time_power"], "candidates": candidates, "waypoints": n,
+        "margin": float(margin),
+        "success": m.success, "valid_rate": m.valid_rate,
+        "collision_intensity": m.collision_intensity, "path_length": m.path_length,
+        "diversity": m.diversity,
+        "best": {"valid": bool(valid[0]), "path_length": float(stats.path_length[0]),
+                 "second_difference": float(stats.second_difference[0]),
+                 "ee_travel": float(stats.ee_travel[0])},
+        "second_difference": float(stats.second_difference.mean()),
+        "pictures": {"frames": len(idx), "width": width, "height": height},
+    }
+    if before is not None:
+        result["refine"] = refine_iterations
+        result["n_valid"] = m.n_valid
+        result["before_refine"] = before
+    result = {k: None if isinstance(v, float) and v != v else v for k, v in result.items()}
+    paths = [out / "candidates.npz", out / "plan.json", out / "plan.png", out / "plan.gif"]
+    write_atomic(paths[0], npz_bytes(arrays))
+    write_atomic(paths[1], (json.dumps(result, indent=1) + "\n").encode())
+    write_atomic(paths[2], png)
+    write_atomic(paths[3], gif)
+    if as_json:
+        click.echo(json.dumps(result))
+        return
+    valid_text = f"valid {m.n_valid}/{candidates} (rate {m.valid_rate:.2f})"
+    if before is not None:
+        valid_text = (f"valid {m.n_valid}/{candidates} after refine (up to {refine_iterations} "
+                      f"iterations; {before['n_valid']}/{candidates} as sampled)")
+    length = "n/a (no valid candidate)" if m.path_length != m.path_length else \
+        f"{m.path_length:.2f} rad"
+    click.echo(f"{label}, {used['steps']} steps: {valid_text}, mean length {length}; best plan "
+               f"{stats.ee_travel[0]:.2f} m of gripper travel, second difference "
+               f"{stats.second_difference[0]:.3f} rad/waypoint")
+    click.echo(f"wrote {', '.join(str(p) for p in paths)}")
