@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "fixtures" / "scenes" / "demo.json"
 TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
 CKPT = ROOT / "fixtures" / "checkpoints" / "pointmass2d-small.pt"
+ARM_CKPT = ROOT / "fixtures" / "checkpoints" / "franka-small.pt"
 TINY_CONFIG = ROOT / "configs" / "data" / "pointmass2d-tiny.yaml"
 IS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 
@@ -53,6 +54,7 @@ class Case:
 
 PLAN = ("plan", "--scene", "{DEMO}", "--reference")
 TASK = ("--start", "-0.85,-0.85", "--goal", "0.85,0.8")
+ARM = ("plan", "--checkpoint", "{ARM}")
 SHOW = ("show-scene", "--data", "{TINY}")
 EVAL = ("evaluate", "--checkpoint", "{CKPT}", "--data", "{TINY}")
 EQUIV = ("check-equivariance",)
@@ -96,6 +98,31 @@ CASES = [
       "start equals goal", "(0.9, 0.9)"),
     c("plan-start-near-goal", [*PLAN, "--start", "0.85,0.8", "--goal", "0.85,0.8000001"],
       "start equals goal", "1e-06"),
+    # --- bf plan with an arm planner file ---
+    c("plan-arm-joint-count", [*ARM, "--start", "0.1,0.2,0.3", "--goal", "C"], "--start",
+      "7 joints", "got 3"),
+    c("plan-arm-out-of-limits", [*ARM, "--start", "0,0,0,-1,0,1,9", "--goal", "C"], "--start",
+      "joint 7", "limits"),
+    c("plan-arm-goal-nan", [*ARM, "--start", "A", "--goal", "0,0,0,-1,0,1,nan"], "--goal", "NaN"),
+    c("plan-arm-unknown-region", [*ARM, "--start", "A", "--goal", "E"], "--goal", "region 'E'"),
+    c("plan-arm-same-region", [*ARM, "--start", "B", "--goal", "B"], "--start B", "same region"),
+    c("plan-arm-start-in-collision", [*ARM, "--start", "0,0,0,0,0,0,0", "--goal", "C"],
+      "--start", "in collision"),
+    c("plan-arm-scene-2d", [*ARM, "--scene", "{DEMO}", "--start", "A", "--goal", "C"], "--scene",
+      "demo.json", "not a tabletop scene"),
+    c("plan-arm-scene-list", [*ARM, "--scene", "{IN}/list.json", "--start", "A", "--goal", "C"],
+      "--scene", "list.json"),
+    c("plan-arm-scene-not-json", [*ARM, "--scene", "{IN}/notjson.json", "--start", "A",
+                                  "--goal", "C"], "--scene", "notjson.json", "not JSON"),
+    c("plan-arm-scene-obstacle-on-base", [*ARM, "--scene", "{IN}/arm_on_base.json", "--start",
+                                          "A", "--goal", "C"], "--scene", "arm_on_base.json"),
+    c("plan-arm-waypoints", [*ARM, "--start", "A", "--goal", "C", "--waypoints", "32"],
+      "--waypoints 32", "64"),
+    c("plan-arm-candidates-too-many", [*ARM, "--start", "A", "--goal", "C", "--candidates",
+                                       "100000"], "--candidates", "100000"),
+    c("plan-arm-frames-one", [*ARM, "--start", "A", "--goal", "C", "--frames", "1"], "--frames"),
+    c("plan-arm-width-huge", [*ARM, "--start", "A", "--goal", "C", "--width", "99999"],
+      "--width"),
     # --- bf plan: options ---
     c("plan-margin-nan", [*PLAN, *TASK, "--margin", "nan"], "--margin", "nan"),
     c("plan-margin-negative", [*PLAN, *TASK, "--margin", "-0.5"], "--margin", "-0.5"),
@@ -218,6 +245,8 @@ def _make_inputs(d: Path) -> None:
     (d / "bad_radius.json").write_text(json.dumps({"circles": [[0.0, 0.0, -0.2]], "boxes": []}))
     (d / "nan.json").write_text('{"circles": [[0.0, NaN, 0.2]], "boxes": []}')
     (d / "empty.pt").write_bytes(b"")
+    (d / "arm_on_base.json").write_text(json.dumps(
+        {"obstacles": [[0.0, 0.0, 0.1, 0.05, 0.05, 0.1, 0.0]]}))
     for name, manifest in [("ds_badjson", "{"),
                            ("ds_format", json.dumps({"format": "something-else/1", "shards": []})),
                            ("ds_noshards", json.dumps({"format": MANIFEST_FORMAT})),
@@ -251,7 +280,8 @@ def _snapshot(d: Path) -> dict[str, tuple[int, int]]:
 
 
 def _expand(s: str, inputs: Path) -> str:
-    return s.format(IN=inputs, DEMO=DEMO, TINY=TINY, CKPT=CKPT, TINY_CONFIG=TINY_CONFIG)
+    return s.format(IN=inputs, DEMO=DEMO, TINY=TINY, CKPT=CKPT, TINY_CONFIG=TINY_CONFIG,
+                    ARM=ARM_CKPT)
 
 
 @pytest.fixture(scope="module")

@@ -172,7 +172,10 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
                          f"{planner.n_waypoints} waypoints")
     start_end, goal_end = parse_task_end(start, "--start"), parse_task_end(goal, "--goal")
     scene, scene_name = load_scene(scene_path)
-    checker = FrankaCollisionChecker(scene, margin=float(margin))  # an obstacle on the base: 1 line
+    try:
+        checker = FrankaCollisionChecker(scene, margin=float(margin))
+    except ValueError as exc:  # e.g. an obstacle on the robot's base
+        raise ValueError(f"--scene {scene_name}: {exc}") from None
     q_start, q_goal = _resolve(scene, checker, start_end, goal_end, seed)
     n = planner.n_waypoints
     eps = np.random.default_rng(seed).standard_normal((candidates, n, 7))
