@@ -14,7 +14,6 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
     init_args:
-      save_dir: runs/franka-tiny
       name: csv
   callbacks:
   - class_path: bflightning.training.LastCheckpoint

@@ -1,7 +1,10 @@
 # Joint-space BridgeFlow for the Panda on the small tier (data/franka-small, regenerate with
 #   bf franka-generate --config configs/data/franka-small.yaml), trainable on 2 CPU cores:
 #   bf fit --config configs/franka.yaml
-#   bf fit --config configs/franka.yaml --model.space.init_args.condition_on_limits true   (limit-aware)
+#   bf fit --config configs/franka.yaml --model.init_args.space.init_args.condition_on_limits false   (no limit input)
+# Limit-aware (condition_on_limits: true), as the shipped fixtures/checkpoints/franka-small.pt that this
+# config made (its file: condition_on_limits true, 2,000 steps, the network and sampler settings below).
+# Everything the run writes goes under trainer.default_root_dir (the logger's save_dir follows it).
 # Training tasks start in region A only; validation plans held-out A tasks (val/train/*) and
 # tasks starting in B, C, D (val/eval/*, zero-shot transfer). Measurements: docs/franka.md.
 seed_everything: false
@@ -17,7 +20,6 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
     init_args:
-      save_dir: runs/franka
       name: csv
   callbacks:
   - class_path: bflightning.training.LastCheckpoint
@@ -33,7 +35,7 @@ model:
         map_heights: [0.05, 0.15, 0.3, 0.5]
         map_size: 1.6
         map_resolution: 32
-        condition_on_limits: false
+        condition_on_limits: true
         margin: 0.0
         canonicalize: true
     base_width: 16

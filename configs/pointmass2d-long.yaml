@@ -24,7 +24,6 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
     init_args:
-      save_dir: runs/long
       name: csv
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint

@@ -21,7 +21,6 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
     init_args:
-      save_dir: runs/pointmass2d-paper
       name: csv
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint

@@ -15,7 +15,6 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
     init_args:
-      save_dir: runs/pointmass2d-tiny
       name: csv
   callbacks:
   - class_path: bflightning.training.LastCheckpoint

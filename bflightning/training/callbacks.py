@@ -109,10 +109,16 @@ class ExportPlanner(Callback):
     Parameters
     ----------
     filename : str or None, default the space's (``planner.pt`` / ``franka-planner.pt``)
+
+    Attributes
+    ----------
+    path : Path or None, the file written at the end of fit (on rank 0; None before, and on the
+        other ranks), for the launcher to report (``bf fit`` prints it)
     """
 
     def __init__(self, filename: str | None = None):
         self.filename = filename
+        self.path = None
 
     def on_fit_end(self, trainer, pl_module) -> None:
         folder = log_dir(trainer)  # trainer.log_dir broadcasts: every rank asks
@@ -121,3 +127,4 @@ class ExportPlanner(Callback):
         name = self.filename or pl_module.space.planner_file
         planners.save(pl_module.planner(), folder / name,
                       info={"global_step": int(trainer.global_step)})
+        self.path = folder / name

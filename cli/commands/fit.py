@@ -135,6 +135,9 @@ def _cli_class():
 
         def add_arguments_to_parser(self, parser):
             parser.link_arguments("model.space", "data.space", apply_on="instantiate")
+            # one place for a run's files: the logger's directory follows default_root_dir
+            parser.link_arguments("trainer.default_root_dir", "trainer.logger.init_args.save_dir",
+                                  apply_on="parse")
 
         def before_fit(self):
             t = self.trainer
@@ -147,6 +150,28 @@ def _cli_class():
                     _writable(Path(t.logger.save_dir), "the logger's save_dir")
 
     return BridgeFlowCLI
+
+
+SAVE_DIR = "--trainer.logger.init_args.save_dir"
+ROOT_DIR = "--trainer.default_root_dir"
+
+
+def _follow_root_dir(args: list[str]) -> list[str]:
+    """The logger's ``save_dir`` is linked to ``--trainer.default_root_dir`` (so that
+    ``--trainer.default_root_dir D`` puts the logs, ``last.ckpt`` and the planner file under
+    ``D``). An explicit ``--trainer.logger.init_args.save_dir S`` is accepted when it names the
+    same directory (the form older scripts use) or stands alone (it then sets
+    ``default_root_dir``); naming another directory is a one-line error."""
+    save_dir, rest = _option(args, SAVE_DIR)
+    if save_dir is None:
+        return args
+    root, _ = _option(rest, ROOT_DIR)
+    if root is None:
+        return [*rest, ROOT_DIR, save_dir]
+    if Path(root).resolve() != Path(save_dir).resolve():
+        raise ValueError(f"{SAVE_DIR} {save_dir}: the logger's save_dir follows {ROOT_DIR} "
+                         f"({root}); give {ROOT_DIR} alone")
+    return rest
 
 
 def run_cli(args):
@@ -163,6 +188,7 @@ def run_cli(args):
 
     warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
     args = list(args)
+    args = _follow_root_dir(args)
     resume, args = _option(args, "--resume")
     if resume is not None:
         args += ["--ckpt_path", str(resolve_resume(resume))]
@@ -207,6 +233,16 @@ def fit(args):
     ``bf fit --config configs/pointmass2d.yaml --trainer.max_steps 100``,
     ``bf fit --config configs/pointmass2d.yaml --resume runs/pointmass2d``,
     ``bf fit --config configs/pointmass2d-tiny.yaml --trainer.strategy ddp --trainer.devices 2``.
+
+    ``--trainer.default_root_dir D`` puts everything the run writes under ``D`` (the logger's
+    ``save_dir`` follows it); at the end the path of the exported planner file is printed.
     """
     sys.stdout.flush()
-    run_cli(list(args))
+    cli = run_cli(list(args))
+    if cli is None or not cli.trainer.is_global_zero:
+        return
+    from bflightning.training import ExportPlanner  # noqa: PLC0415 - torch, only for bf fit
+
+    for cb in cli.trainer.callbacks:
+        if isinstance(cb, ExportPlanner) and cb.path is not None:
+            click.echo(f"planner file: {cb.path}")

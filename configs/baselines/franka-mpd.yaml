@@ -19,7 +19,6 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
     init_args:
-      save_dir: runs/baselines/franka-mpd
       name: csv
   callbacks:
   - class_path: bflightning.training.LastCheckpoint

@@ -19,7 +19,6 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
     init_args:
-      save_dir: runs/throughput-fast-r32
       name: csv
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint

@@ -20,7 +20,6 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
     init_args:
-      save_dir: runs/throughput-fast
       name: csv
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint

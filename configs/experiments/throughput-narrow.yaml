@@ -17,7 +17,6 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
     init_args:
-      save_dir: runs/throughput-narrow
       name: csv
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
