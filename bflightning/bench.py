@@ -64,6 +64,10 @@ __all__ = [
     "part_calls",
     "forward_time",
     "rank_call",
+    "ArmBenchConfig",
+    "arm_tasks",
+    "bench_arm",
+    "markdown_bench_arm",
 ]
 
 
@@ -511,4 +515,216 @@ def markdown_bench(result: dict, weights: dict | None = None) -> str:
             "random-init: a randomly initialised network of the method's architecture; latency "
             "depends on the architecture, the step count and the sampler, not on the weights."
         )
+    return "\n".join(lines)
+
+
+# -- the arm ----------------------------------------------------------------------------------
+@dataclass
+class ArmBenchConfig:
+    """Settings of one arm benchmark run (:func:`bench_arm`).
+
+    Fields
+    ------
+    candidates : tuple of int, the K of the latency rows (default 16 and 40)
+    steps : tuple of int, Euler steps of the latency rows (default 2 and 10)
+    first_valid_steps : int, steps of the time to a first valid plan (default 2)
+    refine : int >= 0, joint-space refinement iterations of the first-valid stage (default 30,
+        ``bf plan``'s; 0: plan + check only)
+    tasks : int, tasks of the dataset (evaluation split first, then training); default 6
+    repeats : int, interleaved rounds (default 3)
+    threads : int, ``torch.set_num_threads`` (default 1)
+    margin : float, clearance of the checker (metres), the same for the planner and the experts
+    rrt : bool, time the expert pipeline too (default True)
+    seed : int, seeds the noise and OMPL
+    """
+
+    candidates: tuple = (16, 40)
+    steps: tuple = (2, 10)
+    first_valid_steps: int = 2
+    refine: int = 30
+    tasks: int = 6
+    repeats: int = 3
+    threads: int = 1
+    margin: float = 0.0
+    rrt: bool = True
+    seed: int = 0
+
+
+def arm_tasks(data, n: int):
+    """The first ``n`` tasks of a Franka dataset, evaluation split (starts in B, C, D) first:
+    ``(starts (T, 7), goals (T, 7), scenes)``."""
+    from bflightning.scenes.franka.data import load_dataset  # the arm's dataset reader
+
+    d = load_dataset(data)
+    order = np.concatenate([np.flatnonzero(d.split == "eval"), np.flatnonzero(d.split != "eval")])
+    idx = order[: int(n)]
+    return (np.asarray(d.starts[idx], np.float64), np.asarray(d.goals[idx], np.float64),
+            [d.scenes[int(s)] for s in d.scene_index[idx]])
+
+
+def _arm_noise(seed: int, task: int, K: int, N: int):
+    g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(task))
+    return torch.randn(1, int(K), int(N), 7, generator=g, dtype=torch.float64)
+
+
+def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) -> dict:
+    """Latency and time to a first valid plan of an arm planner against the joint-space expert
+    pipeline, in one process, interleaved.
+
+    Per round and task: every ``(K, steps)`` of the latency rows plans once (``median_s``); at
+    ``first_valid_steps`` the same call is followed by
+    :func:`bflightning.franka.refine.refine_joint` (``config.refine`` iterations) and the
+    project's check (:func:`bflightning.franka.metrics.evaluate`: limits, table, obstacles,
+    self-collision; the same checker the experts use), and its time to a first valid plan is
+    plan + refine + check when a candidate is valid; then the expert pipeline
+    (:func:`bflightning.scenes.franka.experts.expert_trajectory`: OMPL RRT-Connect in the
+    joint-limit box, shortcut, cubic B-spline to N waypoints, dense re-check) plans the same task.
+    Checkers are built once per task, outside the timing.
+
+    Parameters
+    ----------
+    planner : an arm Planner (``space.kind == "joint"``)
+    tasks : ``(starts (T, 7), goals (T, 7), scenes)``, e.g. :func:`arm_tasks`
+    config : ArmBenchConfig
+
+    Returns
+    -------
+    dict with ``rows`` (planner rows ``{"method", "candidates", "steps", "median_s",
+    "ratio_to_base"}``, the base being ``base`` = (smallest K, ``first_valid_steps``),
+    first-valid rows with ``"first_valid_s"``, ``"found"``,
+    ``"refine_s"``, ``"check_s"``, ``"ratio_to_expert"``, and the ``"expert"`` row), and the
+    run's settings
+    """
+    from tqdm import tqdm
+
+    from bflightning.franka.collision import FrankaCollisionChecker
+    from bflightning.franka.metrics import evaluate
+    from bflightning.franka.refine import refine_joint
+
+    if planner.space.kind != "joint":
+        raise ValueError(f"bench_arm needs an arm planner, got a {planner.space.kind} planner")
+    torch.set_num_threads(int(config.threads))
+    starts, goals, scenes = tasks
+    T, N = len(starts), planner.n_waypoints
+    fv_steps = int(config.first_valid_steps)
+    configs = [(int(K), int(s)) for K in config.candidates for s in config.steps]
+    fv_configs = [(int(K), fv_steps) for K in config.candidates]
+    for fv in fv_configs:
+        if fv not in configs:
+            configs.append(fv)
+    noise = {K: [_arm_noise(config.seed, i, K, N) for i in range(T)] for K in config.candidates}
+    s_t = [torch.as_tensor(starts[i : i + 1]) for i in range(T)]
+    g_t = [torch.as_tensor(goals[i : i + 1]) for i in range(T)]
+    checkers = [FrankaCollisionChecker(sc, margin=float(config.margin)) for sc in scenes]
+    experts_ok = bool(config.rrt)
+    if experts_ok:
+        from bflightning.scenes.franka.experts import JointExpertConfig, expert_trajectory
+
+        ecfg = JointExpertConfig()
+        grown = float(config.margin) + ecfg.shortcut_clearance
+        shortcut = [FrankaCollisionChecker(sc, margin=grown) for sc in scenes]
+    for K, s in configs:  # warm-up, untimed
+        planner.plan(s_t[0], g_t[0], [scenes[0]], noise[K][0], s)
+    times = {c: [] for c in configs}
+    first = {c: {"refine": [], "check": [], "total": [], "found": 0} for c in fv_configs}
+    expert = {"times": [], "ok": []}
+    bar = tqdm(total=int(config.repeats) * T, desc="bench (arm)", unit="task",
+               disable=not progress, leave=False)
+    for r in range(int(config.repeats)):
+        for i in range(T):
+            for c in configs:
+                K, s = c
+                t0 = time.perf_counter()
+                x = planner.plan(s_t[i], g_t[i], [scenes[i]], noise[K][i], s)
+                t_plan = time.perf_counter() - t0
+                times[c].append(t_plan)
+                if c in first:
+                    f = first[c]
+                    t1 = time.perf_counter()
+                    if config.refine:
+                        x = refine_joint(x, [scenes[i]], iterations=int(config.refine)).trajectories
+                    t2 = time.perf_counter()
+                    ok = evaluate(x[0].numpy(), checkers[i], start=starts[i], goal=goals[i]).valid
+                    t3 = time.perf_counter()
+                    f["refine"].append(t2 - t1)
+                    f["check"].append(t3 - t2)
+                    if bool(ok.any()):
+                        f["found"] += 1
+                        f["total"].append(t3 - t0)
+            if experts_ok:
+                seed = 1 + (int(config.seed) * 7919 + r * 104729 + i) % (2**31 - 2)
+                t0 = time.perf_counter()
+                traj, _ = expert_trajectory(checkers[i], shortcut[i], starts[i], goals[i], seed, N,
+                                            ecfg)
+                expert["times"].append(time.perf_counter() - t0)
+                expert["ok"].append(traj is not None)
+            bar.update(1)
+    bar.close()
+    med = {c: statistics.median(v) for c, v in times.items()}
+    ref = med.get((min(config.candidates), fv_steps))
+    rows = [{"method": planner.name, "candidates": K, "steps": s, "median_s": m,
+             "ratio_to_base": m / ref if ref else None, "calls": len(times[(K, s)])}
+            for (K, s), m in med.items()]
+    ok_times = [t for t, good in zip(expert["times"], expert["ok"], strict=True) if good]
+    e_first = statistics.median(ok_times) if ok_times else None
+    for (K, s), f in first.items():
+        fv = statistics.median(f["total"]) if f["total"] else None
+        rows.append({
+            "method": f"{planner.name}+refine" if config.refine else planner.name,
+            "candidates": K, "steps": s, "stage": "first valid",
+            "first_valid_s": fv, "found": int(f["found"]), "calls": len(times[(K, s)]),
+            "plan_s": med[(K, s)], "refine_s": statistics.median(f["refine"]),
+            "check_s": statistics.median(f["check"]), "refine": int(config.refine),
+            "ratio_to_expert": (fv / e_first) if fv is not None and e_first else None,
+        })
+    if experts_ok:
+        rows.append({"method": "expert", "candidates": 1, "steps": None, "stage": "first valid",
+                     "first_valid_s": e_first, "found": len(ok_times),
+                     "calls": len(expert["times"]),
+                     "median_s": statistics.median(expert["times"]), "ratio_to_expert": 1.0})
+    return {
+        "robot": "panda", "rows": rows, "base": [min(config.candidates), fv_steps], "tasks": T,
+        "repeats": int(config.repeats),
+        "threads": int(config.threads), "refine": int(config.refine), "margin": config.margin,
+        "first_valid_steps": fv_steps, "waypoints": N, "torch": torch.__version__,
+        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "cpu_count": os.cpu_count(), "load_average": list(os.getloadavg()),
+        "parameters": int(sum(q.numel() for q in planner.net.parameters())),
+    }
+
+
+def markdown_bench_arm(result: dict, weights: str = "") -> str:
+    """The arm benchmark as two markdown tables (latency; time to a first valid plan)."""
+    ms = lambda v: "n/a" if v is None else f"{1e3 * v:.1f}"  # noqa: E731
+    rows = result["rows"]
+    lat = [r for r in rows if "stage" not in r]
+    K0, s0 = result["base"]
+    lines = [f"| Method | K | Steps | Median latency (ms) | Ratio to K = {K0}, {s0} steps |",
+             "|---|---|---|---|---|"]
+    for r in lat:
+        ratio = "" if r["ratio_to_base"] is None else f"{r['ratio_to_base']:.2f}"
+        lines.append(f"| {r['method']} | {r['candidates']} | {r['steps']} | {ms(r['median_s'])} "
+                     f"| {ratio} |")
+    lines += ["", "| Time to a first valid plan | K | Steps | Plan (ms) | Refine (ms) "
+              "| Check (ms) | First valid (ms) | Found | Ratio to expert |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r.get("stage") != "first valid":
+            continue
+        ratio = "" if r["ratio_to_expert"] is None else f"{r['ratio_to_expert']:.2f}"
+        if r["method"] == "expert":
+            lines.append(f"| expert (RRT-Connect + shortcut + B-spline + dense re-check) | | | "
+                         f"| | | {ms(r['first_valid_s'])} | {r['found']}/{r['calls']} | {ratio} |")
+        else:
+            lines.append(f"| {r['method']} | {r['candidates']} | {r['steps']} | "
+                         f"{ms(r['plan_s'])} | {ms(r['refine_s'])} | {ms(r['check_s'])} | "
+                         f"{ms(r['first_valid_s'])} | {r['found']}/{r['calls']} | {ratio} |")
+    lines += ["", f"{result['tasks']} tasks x {result['repeats']} interleaved rounds, medians "
+              f"after one warm-up call per configuration; {result['threads']} thread(s), torch "
+              f"{result['torch']}, {result['cpu_count']} CPUs ({result['machine']}), load average "
+              f"at the end {result['load_average'][0]:.2f}; planner {weights or 'as given'} "
+              f"({result['parameters']:,} parameters). First valid = plan + joint-space refine "
+              f"(up to {result['refine']} iterations) + the project's check (limits, table, "
+              f"obstacles, self-collision, margin {result['margin']:g} m), median over the calls "
+              f"that found a valid candidate; the expert uses the same checker."]
     return "\n".join(lines)

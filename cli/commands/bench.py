@@ -9,6 +9,11 @@ import click
 from cli.commands.evaluate import DEFAULT_DATA, json_safe
 from cli.options import INT_LIST, SEED
 
+#: the arm's tasks when --data is not given: the committed tiny Franka fixture (6 tasks)
+DEFAULT_ARM_DATA = "fixtures/data/franka-tiny"
+#: the arm's defaults: K, Euler steps and refinement iterations of the first valid plan
+ARM_CANDIDATES, ARM_STEPS, ARM_REFINE = (16, 40), (2, 10), 30
+
 
 @click.command("bench")
 @click.option(
@@ -16,24 +21,28 @@ from cli.options import INT_LIST, SEED
     "checkpoints",
     multiple=True,
     help="NAME=PATH: use this checkpoint for method NAME (bridgeflow, flowmp, mpd, mpd-prior, "
-    "or a new name); methods without one use a random-initialised network.",
+    "or a new name); methods without one use a random-initialised network. An arm planner file "
+    "(PATH or bridgeflow=PATH, e.g. fixtures/checkpoints/franka-small.pt) benches the arm: its "
+    "latency at every K and step count and its time to a first valid plan (plan + refine + "
+    "check) against the joint-space expert pipeline.",
 )
 @click.option(
     "--data",
-    default=DEFAULT_DATA,
-    show_default=True,
+    default=None,
     type=click.Path(file_okay=False),
-    help="Dataset whose training-scene tasks are planned.",
+    help=f"Dataset whose tasks are planned [default: {DEFAULT_DATA} (its training scenes); for "
+         f"the arm {DEFAULT_ARM_DATA} (evaluation tasks first)].",
 )
-@click.option("--tasks", default=5, show_default=True, type=click.IntRange(min=1))
+@click.option("--tasks", default=None, type=click.IntRange(min=1),
+              help="Tasks planned [default: 5; 6 for the arm].")
 @click.option(
     "--repeats",
-    default=10,
-    show_default=True,
+    default=None,
     type=click.IntRange(min=1),
-    help="Interleaved rounds over every task and configuration.",
+    help="Interleaved rounds over every task and configuration [default: 10; 3 for the arm].",
 )
-@click.option("--candidates", default=40, show_default=True, type=click.IntRange(min=1))
+@click.option("--candidates", default=None, type=INT_LIST,
+              help="K [default: 40; for the arm 16,40 (a list: each K is a row)].")
 @click.option(
     "--threads",
     default=1,
@@ -41,18 +50,19 @@ from cli.options import INT_LIST, SEED
     type=click.IntRange(min=1),
     help="torch.set_num_threads.",
 )
-@click.option("--flow-steps", type=INT_LIST, default="2,3,4,5", show_default=True)
+@click.option("--flow-steps", type=INT_LIST, default=None,
+              help="Euler steps of the flow planners [default: 2,3,4,5; 2,10 for the arm].")
 @click.option("--diffusion-steps", type=INT_LIST, default="5,10,15", show_default=True)
 @click.option("--no-rrt", is_flag=True,
               help="Skip OMPL RRT-Connect (and the expert pipeline's time to a first valid plan).")
 @click.option("--guidance", is_flag=True,
               help="Also bench bridgeflow+guide: BridgeFlow with cost guidance inside its Euler "
                    "steps (FLOW_GUIDANCE).")
-@click.option("--refine", "refine_iterations", default=0, show_default=True,
-              type=click.IntRange(min=0),
+@click.option("--refine", "refine_iterations", default=None, type=click.IntRange(min=0),
               help="Refine stage of the time to a first valid plan: at most this many iterations "
-                   "of trajectory optimisation (bflightning.refine) between plan and rank; 0: off. "
-                   "The latency columns never include it.")
+                   "of trajectory optimisation (bflightning.refine; the arm: "
+                   "bflightning.franka.refine) between plan and rank; 0: off [default: 0; 30 for "
+                   "the arm, as bf plan]. The latency columns never include it.")
 @click.option("--first-valid/--no-first-valid", default=True, show_default=True,
               help="Also time the rank of each plan (time to a first valid plan) and the expert "
                    "pipeline (RRT-Connect + shortcut + B-spline) on the same tasks.")
@@ -89,9 +99,27 @@ def bench(
     ckpts = {}
     for spec in checkpoints:
         name, sep, path = spec.partition("=")
+        if not sep and spec.endswith((".pt", ".ckpt")):  # a bare path: the bridgeflow planner
+            name, sep, path = "bridgeflow", "=", spec
         if not sep or not name or not path:
             raise ValueError(f"--checkpoint must be NAME=PATH, got {spec!r}")
         ckpts[name] = path
+    arm = _arm_planner(ckpts)
+    if arm is not None:
+        return _bench_arm(arm, ckpts, data, tasks, repeats, candidates, threads, flow_steps,
+                          no_rrt, guidance, refine_iterations, seed, as_json, quiet)
+    data = DEFAULT_DATA if data is None else data
+    tasks = 5 if tasks is None else tasks
+    repeats = 10 if repeats is None else repeats
+    flow_steps = [2, 3, 4, 5] if flow_steps is None else flow_steps
+    refine_iterations = 0 if refine_iterations is None else refine_iterations
+    if candidates is None:
+        candidates = 40
+    elif len(candidates) != 1:
+        raise ValueError(f"--candidates {','.join(map(str, candidates))}: the 2D bench takes one "
+                         "K (a list is for the arm)")
+    else:
+        candidates = candidates[0]
     if 2 not in flow_steps:
         raise ValueError("--flow-steps must include 2 (the reference of the ratios)")
     planners, weights = default_planners(ckpts, guidance=FLOW_GUIDANCE if guidance else None)
@@ -122,3 +150,46 @@ def bench(
         click.echo(json.dumps(json_safe(result)))
     else:
         click.echo(markdown_bench(result, weights))
+
+
+def _arm_planner(ckpts: dict):
+    """The arm planner among ``ckpts`` (name -> path), or None when every one is planar; an
+    arm file beside other files is a one-line error (the arm bench takes one planner)."""
+    from pathlib import Path
+
+    from bflightning.planners import load
+
+    for name, path in ckpts.items():
+        if not Path(path).is_file():
+            raise ValueError(f"--checkpoint {name}={path}: checkpoint not found")
+    found = {name: load(path, name=name) for name, path in ckpts.items()}
+    arms = {n: p for n, p in found.items() if p.space.kind == "joint"}
+    if not arms:
+        return None
+    if len(found) > 1:
+        raise ValueError(f"--checkpoint: {', '.join(arms)} is an arm planner; the arm bench "
+                         f"takes exactly one planner file, got {len(found)}")
+    return next(iter(arms.values()))
+
+
+def _bench_arm(planner, ckpts, data, tasks, repeats, candidates, threads, flow_steps, no_rrt,
+               guidance, refine_iterations, seed, as_json, quiet):
+    from bflightning.bench import ArmBenchConfig, arm_tasks, bench_arm, markdown_bench_arm
+
+    if guidance:
+        planner = planner.with_guidance()
+    steps = ARM_STEPS if flow_steps is None else tuple(flow_steps)
+    cfg = ArmBenchConfig(
+        candidates=ARM_CANDIDATES if candidates is None else tuple(candidates),
+        steps=steps, first_valid_steps=2 if 2 in steps else min(steps),
+        refine=ARM_REFINE if refine_iterations is None else refine_iterations,
+        tasks=6 if tasks is None else tasks, repeats=3 if repeats is None else repeats,
+        threads=threads, rrt=not no_rrt, seed=seed)
+    ts = arm_tasks(DEFAULT_ARM_DATA if data is None else data, cfg.tasks)
+    result = bench_arm(planner, ts, cfg, progress=not quiet)
+    path = next(iter(ckpts.values()))
+    result["weights"] = f"checkpoint {path}"
+    if as_json:
+        click.echo(json.dumps(json_safe(result)))
+    else:
+        click.echo(markdown_bench_arm(result, f"checkpoint {path}"))
