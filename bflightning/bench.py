@@ -567,6 +567,30 @@ def _arm_noise(seed: int, task: int, K: int, N: int):
     return torch.randn(1, int(K), int(N), 7, generator=g, dtype=torch.float64)
 
 
+def _first_valid_early(x, scene, checker, start, goal, refine: int):
+    """Stop at the first valid candidate: check the samples ``x (1, K, N, 7)`` one at a time in
+    the planner's order; when none is valid, refine them all (``refine`` iterations) and check
+    the refined ones one at a time, sphere-free first. Returns ``"sampled"``, ``"refined"`` or
+    None (no valid candidate)."""
+    from bflightning.franka.metrics import evaluate
+    from bflightning.franka.refine import refine_joint
+
+    def first_ok(q, order):
+        for k in order:
+            if evaluate(q[k : k + 1], checker, start=start, goal=goal).valid[0]:
+                return True
+        return False
+
+    q = x[0].numpy()
+    if first_ok(q, range(len(q))):
+        return "sampled"
+    if not refine:
+        return None
+    r = refine_joint(x, [scene], iterations=int(refine))
+    order = torch.argsort((~r.sphere_free[0]).to(torch.int8), stable=True).tolist()
+    return "refined" if first_ok(r.trajectories[0].numpy(), order) else None
+
+
 def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) -> dict:
     """Latency and time to a first valid plan of an arm planner against the joint-space expert
     pipeline, in one process, interleaved.
@@ -592,8 +616,10 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
     dict with ``rows`` (planner rows ``{"method", "candidates", "steps", "median_s",
     "ratio_to_base"}``, the base being ``base`` = (smallest K, ``first_valid_steps``),
     first-valid rows with ``"first_valid_s"``, ``"found"``,
-    ``"refine_s"``, ``"check_s"``, ``"ratio_to_expert"``, and the ``"expert"`` row), and the
-    run's settings
+    ``"refine_s"``, ``"check_s"``, ``"ratio_to_expert"`` (all K refined and checked, as ``bf
+    plan`` does) and ``"first_valid_early_s"``, ``"found_early"``, ``"from_samples"``,
+    ``"ratio_early_to_expert"`` (the early-exit pipeline of :func:`_first_valid_early` on the same
+    samples), and the ``"expert"`` row), and the run's settings
     """
     from tqdm import tqdm
 
@@ -626,7 +652,8 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
     for K, s in configs:  # warm-up, untimed
         planner.plan(s_t[0], g_t[0], [scenes[0]], noise[K][0], s)
     times = {c: [] for c in configs}
-    first = {c: {"refine": [], "check": [], "total": [], "found": 0} for c in fv_configs}
+    first = {c: {"refine": [], "check": [], "total": [], "found": 0, "early": [],
+                 "early_found": 0, "from_samples": 0} for c in fv_configs}
     expert = {"times": [], "ok": []}
     bar = tqdm(total=int(config.repeats) * T, desc="bench (arm)", unit="task",
                disable=not progress, leave=False)
@@ -640,6 +667,7 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
                 times[c].append(t_plan)
                 if c in first:
                     f = first[c]
+                    x_sampled = x
                     t1 = time.perf_counter()
                     if config.refine:
                         x = refine_joint(x, [scenes[i]], iterations=int(config.refine)).trajectories
@@ -651,6 +679,13 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
                     if bool(ok.any()):
                         f["found"] += 1
                         f["total"].append(t3 - t0)
+                    t4 = time.perf_counter()  # the early-exit pipeline on the same samples
+                    stage = _first_valid_early(x_sampled, scenes[i], checkers[i], starts[i],
+                                               goals[i], int(config.refine))
+                    if stage is not None:
+                        f["early_found"] += 1
+                        f["from_samples"] += stage == "sampled"
+                        f["early"].append(t_plan + time.perf_counter() - t4)
             if experts_ok:
                 seed = 1 + (int(config.seed) * 7919 + r * 104729 + i) % (2**31 - 2)
                 t0 = time.perf_counter()
@@ -676,6 +711,10 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
             "plan_s": med[(K, s)], "refine_s": statistics.median(f["refine"]),
             "check_s": statistics.median(f["check"]), "refine": int(config.refine),
             "ratio_to_expert": (fv / e_first) if fv is not None and e_first else None,
+            "first_valid_early_s": statistics.median(f["early"]) if f["early"] else None,
+            "found_early": int(f["early_found"]), "from_samples": int(f["from_samples"]),
+            "ratio_early_to_expert": (statistics.median(f["early"]) / e_first)
+            if f["early"] and e_first else None,
         })
     if experts_ok:
         rows.append({"method": "expert", "candidates": 1, "steps": None, "stage": "first valid",
@@ -706,19 +745,25 @@ def markdown_bench_arm(result: dict, weights: str = "") -> str:
         lines.append(f"| {r['method']} | {r['candidates']} | {r['steps']} | {ms(r['median_s'])} "
                      f"| {ratio} |")
     lines += ["", "| Time to a first valid plan | K | Steps | Plan (ms) | Refine (ms) "
-              "| Check (ms) | First valid (ms) | Found | Ratio to expert |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "| Check (ms) | First valid (ms) | Found | Ratio to expert | Early exit (ms) "
+              "| Found (from samples) | Early ratio to expert |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r.get("stage") != "first valid":
             continue
         ratio = "" if r["ratio_to_expert"] is None else f"{r['ratio_to_expert']:.2f}"
         if r["method"] == "expert":
             lines.append(f"| expert (RRT-Connect + shortcut + B-spline + dense re-check) | | | "
-                         f"| | | {ms(r['first_valid_s'])} | {r['found']}/{r['calls']} | {ratio} |")
+                         f"| | | {ms(r['first_valid_s'])} | {r['found']}/{r['calls']} | {ratio} "
+                         f"| | | |")
         else:
+            early = ("" if r["ratio_early_to_expert"] is None
+                     else f"{r['ratio_early_to_expert']:.2f}")
             lines.append(f"| {r['method']} | {r['candidates']} | {r['steps']} | "
                          f"{ms(r['plan_s'])} | {ms(r['refine_s'])} | {ms(r['check_s'])} | "
-                         f"{ms(r['first_valid_s'])} | {r['found']}/{r['calls']} | {ratio} |")
+                         f"{ms(r['first_valid_s'])} | {r['found']}/{r['calls']} | {ratio} | "
+                         f"{ms(r['first_valid_early_s'])} | {r['found_early']}/{r['calls']} "
+                         f"({r['from_samples']}) | {early} |")
     lines += ["", f"{result['tasks']} tasks x {result['repeats']} interleaved rounds, medians "
               f"after one warm-up call per configuration; {result['threads']} thread(s), torch "
               f"{result['torch']}, {result['cpu_count']} CPUs ({result['machine']}), load average "
@@ -726,5 +771,8 @@ def markdown_bench_arm(result: dict, weights: str = "") -> str:
               f"({result['parameters']:,} parameters). First valid = plan + joint-space refine "
               f"(up to {result['refine']} iterations) + the project's check (limits, table, "
               f"obstacles, self-collision, margin {result['margin']:g} m), median over the calls "
-              f"that found a valid candidate; the expert uses the same checker."]
+              f"that found a valid candidate; the expert uses the same checker. Early exit = "
+              f"plan, then check the samples one at a time and stop at the first valid one; "
+              f"when none is, refine them all and check the refined ones one at a time "
+              f"(sphere-free first); (from samples) = calls whose plan was a raw sample."]
     return "\n".join(lines)

@@ -46,6 +46,11 @@ def test_first_valid_rows_and_the_expert_in_the_same_run(result):
         assert r["refine_s"] > 0 and r["check_s"] > 0 and 0 <= r["found"] <= r["calls"] == 1
         if r["found"]:
             assert r["first_valid_s"] >= r["plan_s"]
+        # the early-exit pipeline ran on the same samples: it finds a plan whenever the full
+        # one does (it checks the same samples, then the same refinement)
+        assert r["found_early"] >= r["found"] and r["from_samples"] <= r["found_early"]
+        if r["found_early"]:
+            assert r["first_valid_early_s"] >= r["plan_s"]
     (expert,) = [r for r in fv if r["method"] == "expert"]
     assert expert["calls"] == 1 and expert["ratio_to_expert"] == 1.0
 
