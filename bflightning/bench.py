@@ -572,6 +572,7 @@ def _first_valid_early(x, scene, checker, start, goal, refine: int):
     the planner's order; when none is valid, refine them all (``refine`` iterations) and check
     the refined ones one at a time, sphere-free first. Returns ``"sampled"``, ``"refined"`` or
     None (no valid candidate)."""
+    # FCL, pybullet data and the sphere model: loaded only when the arm is benched
     from bflightning.franka.metrics import evaluate
     from bflightning.franka.refine import refine_joint
 
@@ -623,6 +624,7 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
     """
     from tqdm import tqdm
 
+    # FCL, pybullet data and the sphere model: loaded only when the arm is benched
     from bflightning.franka.collision import FrankaCollisionChecker
     from bflightning.franka.metrics import evaluate
     from bflightning.franka.refine import refine_joint
@@ -644,7 +646,10 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
     checkers = [FrankaCollisionChecker(sc, margin=float(config.margin)) for sc in scenes]
     experts_ok = bool(config.rrt)
     if experts_ok:
-        from bflightning.scenes.franka.experts import JointExpertConfig, expert_trajectory
+        from bflightning.scenes.franka.experts import (  # OMPL: only when the experts run
+            JointExpertConfig,
+            expert_trajectory,
+        )
 
         ecfg = JointExpertConfig()
         grown = float(config.margin) + ecfg.shortcut_clearance

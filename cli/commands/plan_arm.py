@@ -165,7 +165,7 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
     from bflightning.franka.motion import motion_stats
     from bflightning.franka.refine import refine_joint
     from bflightning.franka.render import frame_indices, render_frames
-    from cli.commands.plan import npz_bytes, plan_with_checkpoint
+    from cli.planning import npz_bytes, plan_with_checkpoint
 
     if waypoints is not None and waypoints != planner.n_waypoints:
         raise ValueError(f"--waypoints {waypoints} does not match the checkpoint's "
