@@ -112,10 +112,16 @@ class ExportPlanner(Callback):
     Parameters
     ----------
     filename : str or None, default the space's (``planner.pt`` / ``franka-planner.pt``)
+
+    Attributes
+    ----------
+    path : Path or None, the file written at the end of fit (on rank 0; None before, and on the
+        other ranks), for the launcher to report (``bf fit`` prints it)
     """
 
     def __init__(self, filename: str | None = None):
         self.filename = filename
+        self.path = None
 
     def on_fit_end(self, trainer, pl_module) -> None:
         folder = log_dir(trainer)  # trainer.log_dir broadcasts: every rank asks
@@ -127,6 +133,7 @@ class ExportPlanner(Callback):
         if split:
             info["validation"] = split
         planners.save(pl_module.planner(), folder / name, info=info)
+        self.path = folder / name
 
 
 def validation_record(dm) -> dict:
