@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from tolerances import F32_FIELD_VS_F64, F64
 
 from bflightning.nets import MapCode, PlannerNet, sample_feature_map
 from bfref.scene import sample_canonical_map
@@ -50,16 +51,20 @@ def test_null_mask_removes_the_map(mode):
 
 
 def test_tasks_are_independent_and_t_forms_agree():
-    net = PlannerNet(**SMALL).eval()
-    x, _, d, m = _inputs(B=4)
+    """In float64: a batch of 2 and one of 4 may take other matmul / convolution kernels, whose
+    float32 rounding differs by a few ulp with the CPU and the thread schedule (2.7e-6 was seen
+    on a loaded machine); in float64 that is ~1e-16, so ``F64`` separates rounding from a task
+    leaking into another by many orders of magnitude."""
+    net = PlannerNet(**SMALL).double().eval()
+    x, _, d, m = _inputs(B=4, dtype=torch.float64)
     with torch.no_grad():
         full = net.field(x, 0.3, d, m)
         part = net.field(x[1:3], 0.3, d[1:3], m[1:3])
-        as_b = net.field(x, torch.full((4,), 0.3), d, m)
-        as_bk = net.field(x, torch.full((4, 2), 0.3), d, m)
-    torch.testing.assert_close(full[1:3], part, rtol=1e-5, atol=1e-6)
-    torch.testing.assert_close(full, as_b, rtol=0, atol=0)
-    torch.testing.assert_close(full, as_bk, rtol=0, atol=0)
+        as_b = net.field(x, torch.full((4,), 0.3, dtype=torch.float64), d, m)
+        as_bk = net.field(x, torch.full((4, 2), 0.3, dtype=torch.float64), d, m)
+    torch.testing.assert_close(full[1:3], part, rtol=0, atol=F64)
+    torch.testing.assert_close(full, as_b, rtol=0, atol=F64)
+    torch.testing.assert_close(full, as_bk, rtol=0, atol=F64)
 
 
 def test_encoded_map_and_cache_match_fresh_encoding():
@@ -94,7 +99,7 @@ def test_float64_runs_and_agrees_with_float32():
         v32 = net.field(x, t, d, m)
         v64 = net.double().field(x.double(), t.double(), d.double(), m.double())
     assert v64.dtype == torch.float64
-    np.testing.assert_allclose(v64.numpy(), v32.double().numpy(), atol=1e-4)
+    np.testing.assert_allclose(v64.numpy(), v32.double().numpy(), rtol=0, atol=F32_FIELD_VS_F64)
 
 
 def test_feature_sampling_matches_bfref_oracle():

@@ -43,3 +43,10 @@ F32_EQUIVARIANCE = 1e-5
 #: <= 1 + 16 smooth_weight / damping) clipped to max_step; over ~10 steps the waypoints drift by
 #: ~1e-6 where the nearest obstacle is the same, measured 4e-6 at worst on the tiny fixture
 F32_REFINE = 1e-4
+
+#: float32 field vs the same network in float64 (tests/test_network.py, a random-init PlannerNet
+#: of outputs |v| <= ~1.6): every layer rounds to float32 (2^-24 relative), ~10 layers deep with
+#: sums of <= ~300 terms; measured 1.0e-6 .. 2.7e-6 at most over 4 seeds under OMP_NUM_THREADS=1,
+#: 2 and the non-vectorised kernels (ATEN_CPU_CAPABILITY=default, MKL_ENABLE_INSTRUCTIONS=SSE4_2);
+#: x10 for other CPUs. A wrong layer in one dtype moves it by ~1e-1
+F32_FIELD_VS_F64 = 3e-5
