@@ -28,6 +28,7 @@ the batches the uninterrupted run would have drawn.
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +39,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from bflightning.scenes.split import validation_split
 from bflightning.training.spaces import SPLITS, PlanarSpace, TaskSpace
 
-__all__ = ["PlannerDataModule", "TaskBatchSampler"]
+__all__ = ["PlannerDataModule", "TaskBatchSampler", "data_identity"]
 
 
 
@@ -155,6 +156,22 @@ def _collate_val(items):
     return out
 
 
+def data_identity(path, tasks_per_batch: int, trajectories_per_task: int,
+                  batches_per_epoch: int, seed: int) -> dict:
+    """The settings that make a training stream: the dataset (SHA-256 of its ``manifest.json``,
+    which lists every shard's checksum, so a moved copy is the same data and a regenerated one
+    is not; ``None`` when there is no manifest) and the batch sampler's settings, in the order
+    ``bf fit`` reports the first difference."""
+    manifest = Path(path) / "manifest.json"
+    try:
+        digest = hashlib.sha256(manifest.read_bytes()).hexdigest()
+    except OSError:
+        digest = None
+    return {"path": digest, "tasks_per_batch": int(tasks_per_batch),
+            "trajectories_per_task": int(trajectories_per_task),
+            "batches_per_epoch": int(batches_per_epoch), "seed": int(seed)}
+
+
 class PlannerDataModule(LightningDataModule):
     """Training and validation batches over a dataset of the task space (layout above).
 
@@ -256,6 +273,13 @@ class PlannerDataModule(LightningDataModule):
                           num_workers=self.num_workers)
 
     # -- exact resume -------------------------------------------------------------------------
+    def identity(self) -> dict:
+        """What makes the training stream this one (:func:`data_identity` of this module's
+        settings); stored in every checkpoint so that ``bf fit`` refuses to resume on other
+        data."""
+        return data_identity(self.path, self.tasks_per_batch, self.trajectories_per_task,
+                             self.batches_per_epoch, self.seed)
+
     def state_dict(self) -> dict:
         """The sampler's position: the epoch and the batches of it already trained on (read from
         the trainer's progress when a checkpoint is written after a training batch)."""
@@ -264,7 +288,7 @@ class PlannerDataModule(LightningDataModule):
             return {}
         progress = t.fit_loop.epoch_loop.batch_progress.current
         return {"epoch": int(t.fit_loop.epoch_progress.current.processed),
-                "consumed": int(progress.processed)}
+                "consumed": int(progress.processed), "data": self.identity()}
 
     def load_state_dict(self, state: dict) -> None:
         if not state:

@@ -19,6 +19,7 @@ value, an unreadable ``--ckpt_path``, a log directory that cannot be written) is
 
 from __future__ import annotations
 
+import importlib
 import os
 import re
 import sys
@@ -78,9 +79,21 @@ def _option(args: list[str], name: str) -> tuple[str | None, list[str]]:
     return value, rest
 
 
+def _run_root(last: Path) -> Path:
+    """The run a ``last.ckpt`` belongs to: its log directory without Lightning's
+    ``[NAME/]version_N`` levels (a resumed run logs into a new version of the same run)."""
+    log = last.parent.parent  # <log dir>/checkpoints/last.ckpt
+    if re.fullmatch(r"version_\d+", log.name):
+        log = log.parent  # <save dir>/<NAME>/version_N
+        if not (log / "config.yaml").exists() and (log.parent / "config.yaml").exists():
+            log = log.parent
+    return log
+
+
 def resolve_resume(path) -> Path:
     """The checkpoint ``bf fit --resume PATH`` resumes from: ``PATH`` itself when it is a file,
-    else the most recently written ``last.ckpt`` below the directory ``PATH``."""
+    else the most recently written ``last.ckpt`` below the directory ``PATH``, which must hold
+    one run (the versions of a run count as one; two runs are refused: name one)."""
     path = Path(path)
     if path.is_file():
         return path
@@ -90,11 +103,17 @@ def resolve_resume(path) -> Path:
     if not found:
         raise ValueError(f"--resume {path}: no last.ckpt below it (is it a bf fit run "
                          f"directory?)")
+    runs = sorted({str(_run_root(p)) for p in found})
+    if len(runs) > 1:
+        shown = ", ".join(runs[:3]) + (f" and {len(runs) - 3} more" if len(runs) > 3 else "")
+        raise ValueError(f"--resume {path} holds {len(runs)} runs ({shown}): name the run "
+                         "directory to continue")
     return found[-1]
 
 
-def check_checkpoint(path) -> None:
-    """A one-line ValueError unless ``path`` is a readable Lightning checkpoint of ``bf fit``."""
+def check_checkpoint(path) -> dict:
+    """The checkpoint ``path`` (a dict of tensors and plain types); a one-line ValueError unless
+    it is a readable Lightning checkpoint of ``bf fit``."""
     import torch  # noqa: PLC0415 - bf --help must not import torch
 
     path = Path(path)
@@ -110,7 +129,87 @@ def check_checkpoint(path) -> None:
     if not isinstance(ckpt, dict) or any(k not in ckpt for k in need):
         raise ValueError(f"--ckpt_path {path} is not a training checkpoint of bf fit (a "
                          f"Lightning .ckpt with {', '.join(need)}); an exported planner file "
-                         "cannot be resumed")
+                             "cannot be resumed")
+    return ckpt
+
+
+#: model hyper-parameters a resume may differ in: ``init_from`` only starts a run's weights (a
+#: resumed run takes its weights from the checkpoint)
+RESUME_FREE = {"init_from"}
+
+
+def _plain(value):
+    """Config values as plain comparable types: Namespaces as dicts, tuples as lists, a
+    class_path as the object it names (``bflightning.training.PlanarSpace`` is
+    ``bflightning.training.spaces.PlanarSpace``)."""
+    if hasattr(value, "as_dict"):
+        value = value.as_dict()
+    if isinstance(value, dict):
+        return {k: (_resolve(v) if k == "class_path" else _plain(v)) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _resolve(class_path):
+    module, _, name = str(class_path).rpartition(".")
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError, ValueError):
+        return str(class_path)
+
+
+def _first_difference(mine, theirs, where: str):
+    """``(key, mine, theirs)`` of the first setting of ``mine`` that ``theirs`` holds with
+    another value (keys ``theirs`` lacks are settings newer than the checkpoint: skipped)."""
+    if isinstance(mine, dict) and isinstance(theirs, dict):
+        for k, v in mine.items():
+            if k in theirs and k not in RESUME_FREE:
+                found = _first_difference(v, theirs[k], f"{where}.{k}")
+                if found:
+                    return found
+        return None
+    if isinstance(mine, dict) != isinstance(theirs, dict):
+        return where, mine, theirs
+    return None if mine == theirs else (where, mine, theirs)
+
+
+def _shown(v) -> str:
+    if isinstance(v, type):
+        return f"{v.__module__}.{v.__qualname__}"
+    return repr(v)
+
+
+def check_same_run(config, ckpt: dict, path) -> None:
+    """A resume continues the checkpoint's run: a one-line ValueError naming the first setting of
+    the parsed ``config`` (a LightningCLI ``fit`` Namespace) whose method (``model.class_path``),
+    network, task space, training settings or data differ from ``ckpt``'s, or whose
+    ``trainer.max_steps`` lies below the checkpoint's step."""
+    hp = dict(ckpt.get("hyper_parameters") or {})
+    hp.pop("_instantiator", None)
+    theirs = {"class_path": _resolve(hp.pop("_class_path", None)), "init_args": _plain(hp)}
+    found = _first_difference(_plain(config.model), theirs, "model")
+    data = (ckpt.get("PlannerDataModule") or {}).get("data")
+    if not found and isinstance(data, dict):  # checkpoints of older bf fit lack it
+        from bflightning.training.data import data_identity  # noqa: PLC0415 - torch
+
+        d = config.data
+        mine = data_identity(d.path, d.tasks_per_batch, d.trajectories_per_task,
+                             d.batches_per_epoch, d.seed)
+        found = _first_difference(mine, data, "data")
+        if found and found[0] == "data.path":
+            found = ("data.path", str(d.path), "another dataset (its manifest.json differs)")
+    if found:
+        key, mine_v, their_v = found
+        their_s = their_v if key == "data.path" else _shown(their_v)
+        raise ValueError(f"{key} is {_shown(mine_v)} here but {their_s} in the checkpoint "
+                         f"{path}: a resume continues that run unchanged (add --finetune to "
+                         f"train this config from its weights)")
+    step, max_steps = int(ckpt.get("global_step", 0)), config.trainer.max_steps
+    if max_steps is not None and max_steps != -1 and max_steps < step:
+        raise ValueError(f"--trainer.max_steps {max_steps} is below step {step} of the checkpoint "
+                         f"{path}: a resume cannot go back (use an earlier checkpoint, or "
+                         f"--finetune to start a new run from its weights)")
 
 
 def _writable(folder: Path, what: str) -> None:
@@ -133,10 +232,49 @@ def _cli_class():
         """LightningCLI whose DataModule receives the model's task space, and which checks the
         trainer's settings and output locations before training starts."""
 
+        #: (path, checkpoint) of --ckpt_path / --resume, set by run_cli
+        resume_from: tuple | None = None
+        #: (path, checkpoint) of --finetune
+        finetune_from: tuple | None = None
+
         def add_arguments_to_parser(self, parser):
             parser.link_arguments("model.space", "data.space", apply_on="instantiate")
 
+        def parse_arguments(self, parser, args):
+            # Lightning replaces the parsed `model` section by the checkpoint's hyper-parameters
+            # right after this (LightningCLI._parse_ckpt_path): compare before it can
+            super().parse_arguments(parser, args)
+            if self.resume_from is not None:
+                check_same_run(self.config["fit"], self.resume_from[1], self.resume_from[0])
+
+        def _load_finetune_weights(self):
+            import torch  # noqa: PLC0415 - bf --help must not import torch
+
+            path, ckpt = self.finetune_from
+            state = ckpt["state_dict"]
+            mine = self.model.state_dict()
+            bad = next((k for k in mine if k not in state or state[k].shape != mine[k].shape),
+                       None) or next((k for k in state if k not in mine), None)
+            if bad is not None:
+                theirs = tuple(state[bad].shape) if bad in state else "absent"
+                here = tuple(mine[bad].shape) if bad in mine else "absent"
+                raise ValueError(f"--finetune {path}: its weights do not fit this config's "
+                                 f"network ({bad}: {theirs} in the checkpoint, {here} here)")
+            with torch.no_grad():
+                self.model.load_state_dict(state, strict=True)
+            if self.trainer.is_global_zero:
+                hp = ckpt.get("hyper_parameters") or {}
+                click.echo(f"bf fit: fine-tuning from {path} (a {hp.get('_class_path', '?')} at "
+                           f"step {ckpt.get('global_step', '?')}): its weights only; method, "
+                           "settings, data and optimiser from this config, from step 0",
+                           err=True)
+
         def before_fit(self):
+            self._check_trainer()
+            if self.finetune_from is not None:
+                self._load_finetune_weights()
+
+        def _check_trainer(self):
             t = self.trainer
             if t.max_steps < -1 or t.max_steps == 0:
                 raise ValueError(f"--trainer.max_steps must be a positive number of steps or -1 "
@@ -163,12 +301,24 @@ def run_cli(args):
 
     warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
     args = list(args)
+    finetune = "--finetune" in args
+    args = [a for a in args if a != "--finetune"]
     resume, args = _option(args, "--resume")
     if resume is not None:
         args += ["--ckpt_path", str(resolve_resume(resume))]
-    ckpt, _ = _option(args, "--ckpt_path")
-    if ckpt not in (None, "", "null", "None"):
-        check_checkpoint(ckpt)
+    ckpt, rest = _option(args, "--ckpt_path")
+    cls = _cli_class()
+    if finetune:
+        if ckpt in (None, "", "null", "None"):
+            raise ValueError("--finetune needs the checkpoint to start from: --ckpt_path FILE or "
+                             "--resume DIR")
+        if any(a.startswith(("--model.init_args.init_from", "--model.init_from")) for a in rest):
+            raise ValueError("--finetune and --model.init_args.init_from both name initial "
+                             "weights: give one")
+        cls.finetune_from = (ckpt, check_checkpoint(ckpt))
+        args = rest  # the weights only: Lightning neither restores the run nor reads its hparams
+    elif ckpt not in (None, "", "null", "None"):
+        cls.resume_from = (ckpt, check_checkpoint(ckpt))
         # Lightning's own load of the resume point: tensors and plain types only, never code
         # (Trainer.fit(weights_only=...); left unset it unpickles with weights_only=False)
         only, _ = _option(args, "--weights_only")
@@ -178,7 +328,7 @@ def run_cli(args):
             raise ValueError(f"--weights_only {only}: bf fit resumes with weights_only true "
                              "only (loading never executes code)")
     try:
-        return _cli_class()(PlannerModule, PlannerDataModule, subclass_mode_model=True,
+        return cls(PlannerModule, PlannerDataModule, subclass_mode_model=True,
                      args=["fit", *args], save_config_kwargs={"overwrite": True},
                      parser_kwargs={"exit_on_error": False},
                      trainer_defaults={"use_distributed_sampler": False})
