@@ -1,0 +1,145 @@
+"""`bf fit --ckpt_path` / `--resume` continue the checkpoint's run, through ``bf``'s entry point
+(:func:`cli.main.main`, in-process: the refusals come before any training, so a subprocess would
+only add its start-up).
+
+LightningCLI replaces the parsed ``model`` section by the checkpoint's hyper-parameters, so a
+config of another method, network or setting would be dropped without a word (docs/training.md,
+"Resume"). ``bf fit`` compares first: a differing ``model.class_path``, network, space, model
+setting or data is refused in one line naming the first differing key (exit 2); ``max_steps``
+below the checkpoint's step is refused; ``--resume DIR`` refuses a DIR that holds two runs;
+``--finetune`` takes the weights only, lets the new config win and says so.
+
+Two 2-step runs (BridgeFlow without a logger, MPD with its CSV logger) are trained once per
+module; every refusal happens while the arguments are checked, before any training step.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+from cli.main import main
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "fixtures" / "data" / "pointmass2d-tiny"
+FLOW = ROOT / "configs" / "pointmass2d-tiny.yaml"
+MPD = ROOT / "configs" / "baselines" / "mpd.yaml"
+#: the smallest run of either config: 2 steps of 2 tasks x 4 trajectories, no validation
+SMALL = ["--data.path", str(TINY), "--trainer.max_steps", "2", "--trainer.limit_val_batches", "0",
+         "--data.batches_per_epoch", "2", "--data.tasks_per_batch", "2",
+         "--data.trajectories_per_task", "4", "--trainer.enable_progress_bar", "false"]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _bf(*args, capsys) -> SimpleNamespace:
+    """``bf fit ARGS``: its exit status and stderr."""
+    capsys.readouterr()
+    try:
+        main(["fit", *map(str, args)])
+        code = 0
+    except SystemExit as exc:
+        code = exc.code or 0
+    return SimpleNamespace(returncode=code, stderr=capsys.readouterr().err)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """``runs/flow`` (checkpoints/last.ckpt) and ``runs/mpd`` (csv/version_0/...), step 2."""
+    top = tmp_path_factory.mktemp("runs")
+    flow, mpd = top / "flow", top / "mpd"
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        main(["fit", "--config", str(FLOW), *SMALL, "--trainer.default_root_dir", str(flow),
+              "--trainer.logger", "false"])
+        main(["fit", "--config", str(MPD), *SMALL, "--trainer.default_root_dir", str(mpd),
+              "--trainer.logger.init_args.save_dir", str(mpd)])
+    finally:
+        torch.set_num_threads(n)
+    return {"top": top, "flow": flow / "checkpoints" / "last.ckpt",
+            "mpd": mpd / "csv" / "version_0" / "checkpoints" / "last.ckpt"}
+
+
+def _refused(r, *names):
+    assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
+    err = r.stderr.strip().splitlines()
+    assert err and err[-1].startswith("bf: error: "), r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
+    for name in names:
+        assert name in err[-1], (name, err[-1])
+    return err[-1]
+
+
+#: (id, config, extra arguments, names the error line must hold)
+MISMATCHES = [
+    ("method", MPD, [], ["model.class_path", "DiffusionModule", "FlowMatchingModule"]),
+    ("lr", FLOW, ["--model.init_args.lr", "0.5"], ["model.init_args.lr", "0.5", "0.001"]),
+    ("network", FLOW, ["--model.init_args.base_width", "8"], ["model.init_args.base_width"]),
+    ("space", FLOW, ["--model.init_args.space.init_args.map_mode", "global"],
+     ["model.init_args.space.init_args.map_mode"]),
+    ("data", FLOW, ["--data.seed", "3"], ["data.seed"]),
+    ("max_steps", FLOW, ["--trainer.max_steps", "1"], ["--trainer.max_steps 1", "step 2"]),
+]
+
+
+@pytest.mark.parametrize("name, config, extra, names", MISMATCHES, ids=[m[0] for m in MISMATCHES])
+def test_a_resume_that_differs_from_the_checkpoint_is_refused(runs, tmp_path, capsys, name,
+                                                              config, extra, names):
+    out = tmp_path / "out"
+    r = _bf("--config", config, *SMALL, "--trainer.default_root_dir", out,
+            "--trainer.logger", "false", "--ckpt_path", runs["flow"], *extra, capsys=capsys)
+    line = _refused(r, *names, str(runs["flow"]))
+    assert "--finetune" in line
+    assert not out.exists()  # refused before anything was written
+
+
+def test_resume_of_a_parent_of_two_runs_is_refused(runs, tmp_path, capsys):
+    r = _bf("--config", FLOW, *SMALL, "--trainer.logger", "false", "--resume", runs["top"],
+            capsys=capsys)
+    _refused(r, f"--resume {runs['top']}", "2 runs", str(runs["top"] / "flow"),
+             str(runs["top"] / "mpd"))
+    # a run's own versions are one run: resuming the MPD run by its directory continues it
+    mpd = runs["top"] / "mpd"
+    copy = tmp_path / "mpd"
+    shutil.copytree(mpd, copy)
+    r = _bf("--config", MPD, *SMALL, "--trainer.max_steps", "3", "--trainer.default_root_dir",
+            copy, "--trainer.logger.init_args.save_dir", copy, "--resume", copy, capsys=capsys)
+    assert r.returncode == 0, r.stderr[-2000:]
+    newest = max(copy.rglob("last.ckpt"), key=lambda p: p.stat().st_mtime)
+    assert newest.parent.parent.name == "version_1"
+    assert torch.load(newest, weights_only=True)["global_step"] == 3
+    r = _bf("--config", MPD, *SMALL, "--trainer.max_steps", "4", "--trainer.default_root_dir",
+            copy, "--trainer.logger.init_args.save_dir", copy, "--resume", copy, capsys=capsys)
+    assert r.returncode == 0, r.stderr[-2000:]  # two versions of one run: the newest, step 3
+
+
+def test_finetune_takes_the_weights_only_and_says_so(runs, tmp_path, capsys):
+    out = tmp_path / "ft"
+    r = _bf("--config", FLOW, *SMALL, "--trainer.max_steps", "1", "--trainer.default_root_dir",
+            out, "--trainer.logger", "false", "--model.init_args.lr", "0.5", "--ckpt_path",
+            runs["flow"], "--finetune", capsys=capsys)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (f"bf fit: fine-tuning from {runs['flow']} (a bflightning.training.FlowMatchingModule "
+            "at step 2): its weights only") in r.stderr
+    ckpt = torch.load(out / "checkpoints" / "last.ckpt", weights_only=True)
+    # the new config's settings, a new step count (1 < the checkpoint's 2)
+    assert ckpt["hyper_parameters"]["lr"] == 0.5 and ckpt["global_step"] == 1
+    assert "lr: 0.5" in (out / "config.yaml").read_text()
+    # another method's weights do not fit: refused in one line, before training
+    r = _bf("--config", MPD, *SMALL, "--trainer.default_root_dir", tmp_path / "ft-mpd",
+            "--trainer.logger.init_args.save_dir", tmp_path / "ft-mpd", "--ckpt_path",
+            runs["flow"], "--finetune", capsys=capsys)
+    _refused(r, f"--finetune {runs['flow']}", "do not fit")
+    r = _bf("--config", FLOW, *SMALL, "--finetune", capsys=capsys)
+    _refused(r, "--finetune", "--ckpt_path")
