@@ -2,8 +2,13 @@
 
 Every argument is handed unchanged to LightningCLI's ``fit`` subcommand, so ``--config``,
 ``--print_config``, ``--trainer.*``, ``--model.*``, ``--data.*`` and ``--ckpt_path`` behave as for
-any Lightning project; the one addition is ``--resume DIR``, which resumes from the newest
-``last.ckpt`` under ``DIR`` (a run directory or its parent). The model is named by
+any Lightning project; the additions are ``--resume DIR``, which resumes from the newest
+``last.ckpt`` under ``DIR`` (a run directory or its parent holding one run), and ``--finetune``
+(with ``--ckpt_path`` or ``--resume``: the checkpoint's weights only, the config's everything
+else). A resume continues the checkpoint's run: a config whose method, model settings or data
+differ from the checkpoint's, or whose ``max_steps`` lies below its step, is refused before
+LightningCLI replaces the ``model`` section by the checkpoint's hyper-parameters
+(:func:`check_same_run`, docs/training.md "Resume"). The model is named by
 ``model.class_path`` (:class:`bflightning.training.FlowMatchingModule` or
 :class:`bflightning.training.DiffusionModule`) and carries the task space
 (``model.init_args.space``: planar or joint); the DataModule is always
@@ -28,7 +33,7 @@ from pathlib import Path
 
 import click
 
-__all__ = ["fit", "run_cli", "resolve_resume"]
+__all__ = ["check_same_run", "fit", "run_cli", "resolve_resume"]
 
 
 def _one_line(exc: BaseException) -> str:
@@ -350,7 +355,8 @@ def run_cli(args):
 @click.argument("args", nargs=-1, type=click.UNPROCESSED)
 def fit(args):
     """Train a planner: every argument goes to LightningCLI ``fit`` unchanged (plus
-    ``--resume DIR``: continue from the newest last.ckpt below DIR).
+    ``--resume DIR``: continue the run in DIR from its newest last.ckpt; ``--finetune``: with
+    --ckpt_path or --resume, start a new run of this config from the checkpoint's weights).
 
     Examples: ``bf fit --config configs/pointmass2d.yaml``,
     ``bf fit --config configs/pointmass2d.yaml --print_config``,
