@@ -1,5 +1,13 @@
 """pytest configuration shared by every test: hypothesis profiles and doctest names.
 
+Float-sensitive tests: the modules of ``FLOAT_SENSITIVE`` compare results of torch's float32
+kernels (matmuls, convolutions, reductions, transcendental functions, whose last bits follow the
+CPU's vector width and the thread schedule) with recorded values or with a second computation.
+They carry the ``float_sensitive`` marker, and ``.ci/run`` runs them a second time under another
+thread count (``OMP_NUM_THREADS=1`` after the whole suite's ``OMP_NUM_THREADS=2``), so a green CI
+is not tied to one schedule; their tolerances and the perturbations measured to set them are in
+``tests/tolerances.py``.
+
 Hypothesis profiles (pick one with ``HYPOTHESIS_PROFILE=name``; default ``ci``):
 
 - ``ci``: ``derandomize=True``: every run tries the same examples (seeded from each test's
@@ -26,8 +34,25 @@ PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "ci")
 settings.load_profile(PROFILE)
 
 
+#: test modules whose assertions hold float32 torch results to a tolerance (see the docstring)
+FLOAT_SENSITIVE = {
+    # recorded outputs: b70044d's numbers, the golden network outputs
+    "test_compat", "test_nets_compat",
+    # a second computation of a network or a planner: another batch size, dtype, frame or twin
+    "test_network", "test_module", "test_features_nets", "test_cfg_skip", "test_reflow",
+    "test_twin_parity", "test_twin_equivariance", "test_twin_refine", "test_twin_plan_prior",
+    "test_quarter_turn_twin", "test_prior_correlated", "test_world_frame", "test_planners",
+    "test_plan_cli", "test_default_planner", "test_franka_spheres", "test_franka_joint_twin",
+    "test_franka_train", "test_franka_baselines", "test_learning_curve",
+}
+
+
 def pytest_collection_modifyitems(config, items):
-    """Under the ``long`` profile, scale each hypothesis test's own ``max_examples``."""
+    """Mark the ``FLOAT_SENSITIVE`` modules' tests; under the ``long`` profile, scale each
+    hypothesis test's own ``max_examples``."""
+    for item in items:
+        if item.path.stem in FLOAT_SENSITIVE:
+            item.add_marker(pytest.mark.float_sensitive)
     if PROFILE != "long":
         return
     factor = int(os.environ.get("HYPOTHESIS_LONG_FACTOR", "50"))

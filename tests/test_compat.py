@@ -15,10 +15,13 @@ a batch of K rounds apart from one of 2K, and ``v_u + (v_c - v_u)`` is not alway
   (``tasks._needs_null`` patched to the old rule): everything else is unchanged bit for bit;
 - today's skipped-branch plan is compared with that one: the valid mask and every counted number
   exactly, candidates within ``PLAN_ATOL`` (measured: max |diff| 3.6e-7, world units);
-- evaluation rows: rates, their intervals and counts exactly (measured: identical), the continuous
-  metrics (collision intensity, path length, diversity and their intervals) within
-  ``EVAL_RTOL`` (measured worst relative differences: BridgeFlow 9.0e-7, FlowMP 9.7e-6, MPD 5.7e-5
-  on collision_intensity_ci; MPD's 2-5 denoising steps amplify the rounding most).
+- evaluation rows: rates, their intervals and counts exactly (discrete outcomes: identical under
+  every perturbation measured), the continuous metrics (collision intensity, path length,
+  diversity and their intervals) within ``EVAL_RTOL_FLOW`` / ``EVAL_RTOL_DIFFUSION`` of
+  tests/tolerances.py. These were recorded in float32 on one CPU; another CPU's kernels move
+  MPD's diversity by 3.0e-4 (issue 24), so the tolerances come from measured perturbations
+  (``tools/float_drift.py``: one-ulp weights, 1 and 2 threads, the non-vectorised kernels), not
+  from this machine's agreement.
 
 Equivariance max errors are round-off measurements (1e-15 .. 1e-6): a change of
 float operation order may move them without any change of behaviour, so they are compared with
@@ -35,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tolerances import EVAL_RTOL_DIFFUSION, EVAL_RTOL_FLOW
 
 from bflightning import tasks
 from cli.main import main
@@ -73,8 +77,8 @@ def _json_out(capsys):
 #: candidates of the omega == 1 demo plan against the doubled-batch plan (world units; measured
 #: max |diff| 3.6e-7: float32 network rounding carried through 2 Euler steps)
 PLAN_ATOL = 2e-6
-#: relative tolerance of the continuous evaluation metrics at omega == 1 (measured worst 5.7e-5)
-EVAL_RTOL = 2e-4
+#: relative tolerance of the continuous evaluation metrics, per planner method (tests/tolerances.py)
+EVAL_RTOL = {"flow": EVAL_RTOL_FLOW, "diffusion": EVAL_RTOL_DIFFUSION}
 #: evaluation-row keys compared with EVAL_RTOL; every other key exactly
 CONTINUOUS = {"collision_intensity", "collision_intensity_ci", "path_length", "path_length_ci",
               "diversity", "diversity_ci"}
@@ -151,7 +155,7 @@ def test_bf_plan_demo_refined_by_default_and_mostly_valid(tmp_path, capsys):
     np.testing.assert_array_equal(x[:, [0, -1]], x0[:, [0, -1]])
 
 
-def _assert_rows_match(rows, want):
+def _assert_rows_match(rows, want, rtol):
     assert len(rows) == len(want)
     for r, w in zip(rows, want, strict=True):
         assert r.keys() == w.keys()
@@ -161,7 +165,7 @@ def _assert_rows_match(rows, want):
             if w[k] is None:
                 assert r[k] is None, k
             else:
-                np.testing.assert_allclose(r[k], w[k], rtol=EVAL_RTOL, atol=0, err_msg=k)
+                np.testing.assert_allclose(r[k], w[k], rtol=rtol, atol=0, err_msg=k)
 
 
 @pytest.mark.parametrize("spec", EVAL_2D, ids=["bridgeflow", "mpd", "flowmp"])
@@ -172,7 +176,7 @@ def test_bf_evaluate_2d_matches(spec, capsys):
     # the baseline ran the three checkpoints in one command; each method's rows depend only on
     # its own checkpoint (the noise is keyed by seed and task)
     want = [r for r in EXPECTED["evaluate"] if r["method"] == rows[0]["method"]]
-    _assert_rows_match(rows, want)
+    _assert_rows_match(rows, want, EVAL_RTOL["diffusion" if spec.startswith("mpd=") else "flow"])
 
 
 def test_bf_evaluate_franka_is_digit_for_digit(capsys):
