@@ -50,3 +50,22 @@ F32_REFINE = 1e-4
 #: 2 and the non-vectorised kernels (ATEN_CPU_CAPABILITY=default, MKL_ENABLE_INSTRUCTIONS=SSE4_2);
 #: x10 for other CPUs. A wrong layer in one dtype moves it by ~1e-1
 F32_FIELD_VS_F64 = 3e-5
+
+# -- bf evaluate against b70044d's recorded rows (tests/test_compat.py) --------------------------
+# The rows were recorded in float32 on one CPU. Measured with tools/float_drift.py (the
+# compatibility command's 6 rows per method), worst relative move of a continuous metric (collision
+# intensity, path length, diversity, their bootstrap intervals) away from the same planner run in
+# float64, under each perturbation: OMP_NUM_THREADS=1 / 2, every weight moved by one ulp, the
+# non-vectorised kernels (ATEN_CPU_CAPABILITY=default MKL_ENABLE_INSTRUCTIONS=SSE4_2). Two float32
+# runs on two CPUs are at most twice that apart; the tolerance adds a factor of ~3 on top. Rates,
+# counts and their intervals (discrete outcomes) moved under none of the perturbations and are
+# compared exactly.
+
+#: flow planners (BridgeFlow, FlowMP: 2-5 Euler steps): worst 6.1e-5 (BridgeFlow,
+#: collision_intensity_ci, one thread), FLOWMP_MEASURED below; 2 x 6.1e-5 x ~4
+EVAL_RTOL_FLOW = 5e-4
+
+#: MPD (a guided DDIM sampler, 2-5 steps, whose guidance gradient amplifies the rounding): worst
+#: 8.2e-4 (path_length, non-vectorised kernels), 3.5e-4 (diversity, one-ulp weights; another
+#: AMD EPYC moved it by 3.0e-4, issue 24); 2 x 8.2e-4 x 3
+EVAL_RTOL_DIFFUSION = 5e-3
