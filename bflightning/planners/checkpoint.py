@@ -48,6 +48,8 @@ VERSION = 2
 FRANKA_V1 = "bridgeflow-franka-planner/1"
 
 NETS = {"planar": PlannerNet, "joint": FrankaNet}
+#: dtypes a planner file's floating-point weights may have (float16: ``half=True`` exports)
+WEIGHT_DTYPES = (torch.float32, torch.float16, torch.float64, torch.bfloat16)
 PLANNERS = {"flow": (FlowPlanner, FlowSettings), "diffusion": (DiffusionPlanner, DiffusionSettings)}
 
 
@@ -136,14 +138,59 @@ def _settings(method, d: dict, path):
     return PLANNERS[method][1].from_dict(d)
 
 
+#: the entries of each file kind that must be mappings (``None`` allowed for the optional ones)
+MAPPINGS = {"v2": (("space", "settings", "net", "state_dict"), ("info",)),
+            "v1": (("planner", "net", "state_dict"), ("info",)),
+            "franka-v1": (("planner", "net_kwargs", "state_dict"), ("info",)),
+            "lightning": (("state_dict",), ("planner", "hyper_parameters"))}
+
+
+def _check_entries(ck: dict, kind: str, path) -> None:
+    """One-line ValueError naming the first entry of a planner file of ``kind`` whose type is
+    not the format's: the mappings of :data:`MAPPINGS`, a ``name`` string, ``state_dict`` of
+    tensors keyed by strings."""
+    required, optional = MAPPINGS[kind]
+    for key in required + optional:
+        if key not in ck:
+            if key in required:
+                raise ValueError(f"{path} is not a complete planner checkpoint (no {key!r} entry)")
+            continue
+        v = ck[key]
+        if not isinstance(v, dict) and not (key in optional and v is None):
+            raise ValueError(f"{path}: entry {key!r} must be a mapping, got "
+                             f"{type(v).__name__}")
+    if "name" in ck and ck["name"] is not None and not isinstance(ck["name"], str):
+        raise ValueError(f"{path}: entry 'name' must be a string, got {type(ck['name']).__name__}")
+    for k, v in ck["state_dict"].items():
+        if not isinstance(k, str) or not isinstance(v, torch.Tensor):
+            raise ValueError(f"{path}: entry 'state_dict' must map names to tensors, got "
+                             f"{type(k).__name__} -> {type(v).__name__} ({str(k)[:40]!r})")
+
+
+def _entry(path, key: str, fn, *args):
+    """``fn(*args)``, its TypeError / ValueError as one line naming the entry ``key``."""
+    try:
+        return fn(*args)
+    except (TypeError, ValueError, KeyError, AttributeError) as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ValueError(f"{path}: entry {key!r} is not valid ({first[:160]})") from None
+
+
 def _read_v2(ck: dict, path):
+    _check_entries(ck, "v2", path)
     settings = dict(ck["settings"])
     method = settings.pop("method", None)
-    return (space_from_dict(ck["space"]), dict(ck["net"]), _settings(method, settings, path),
+    return (_entry(path, "space", space_from_dict, ck["space"]), dict(ck["net"]),
+            _entry(path, "settings", _settings, method, settings, path),
             str(ck.get("name") or ""), dict(ck.get("info") or {}), ck["state_dict"])
 
 
 def _read_planar_v1(ck: dict, path):
+    _check_entries(ck, "v1", path)
+    return _entry(path, "planner", _planar_v1, ck, path)
+
+
+def _planar_v1(ck: dict, path):
     p, info = dict(ck["planner"]), dict(ck.get("info") or {})
     space = PlanarSpace(canonicalize=bool(p.get("canonicalize", True)),
                         map_channels=tuple(p.get("map_channels", ("occupancy", "sdf"))),
@@ -180,6 +227,11 @@ def _joint_space(p: dict, q1_limits, limits=None) -> JointSpace:
 
 
 def _read_franka_v1(ck: dict, path):
+    _check_entries(ck, "franka-v1", path)
+    return _entry(path, "planner", _franka_v1, ck, path)
+
+
+def _franka_v1(ck: dict, path):
     p, info = dict(ck["planner"]), dict(ck.get("info") or {})
     kw = dict(ck["net_kwargs"])
     if p.get("method", "flow") == "diffusion":
@@ -282,6 +334,7 @@ def _net_args(kw: dict) -> dict:
 
 
 def _read_lightning(ck: dict, path):
+    _check_entries(ck, "lightning", path)
     sd = ck["state_dict"]
     prefix = "net_ema." if any(k.startswith("net_ema.") for k in sd) else "net."
     state = {k[len(prefix):]: v for k, v in sd.items() if k.startswith(prefix)}
@@ -361,6 +414,15 @@ def load(path, *, name: str | None = None, dtype: torch.dtype = torch.float32,
         raise ValueError(f"{path} is not a complete planner checkpoint (bad 'net' or 'state_dict')")
     try:
         net = NETS[space.kind](**_net_args(kw))
+    except (TypeError, RuntimeError, ValueError, AttributeError) as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ValueError(f"{path}: entry 'net' does not build a network ({first[:160]})") from None
+    own = net.state_dict()
+    for k, v in state.items():  # a float weight stored as integers would load truncated
+        if k in own and own[k].is_floating_point() and v.dtype not in WEIGHT_DTYPES:
+            raise ValueError(f"{path}: weight {k!r} is {str(v.dtype).removeprefix('torch.')}; "
+                             "planner weights are float32 or float16")
+    try:
         net.load_state_dict({k: v.to(torch.float32) if v.is_floating_point() else v
                              for k, v in state.items()})
     except (TypeError, RuntimeError, ValueError, AttributeError) as exc:
