@@ -313,3 +313,16 @@ def test_scenes_are_torch_free():
         [sys.executable, "-c", BLOCK_TORCH], cwd=ROOT, capture_output=True, text=True, timeout=60
     )
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stderr
+
+
+def test_stale_temp_clean_up_takes_only_this_format_s_names(tmp_path):
+    """A killed run's ``.NAME.tmp-PID`` files go; a user's file that merely contains ``.tmp-``
+    (``.notes.tmp-draft``, issue 24) stays, as do near misses of the format's names."""
+    ours = [".shard-00001.npz.tmp-123", ".shard-123456.npz.tmp-7", ".manifest.json.tmp-9"]
+    theirs = [".notes.tmp-draft", ".manifest.json.tmp-draft", ".shard-1.npz.tmp-5",
+              ".shard-00001.npz.tmp-", "shard-00001.npz.tmp-3", ".x.shard-00001.npz.tmp-3"]
+    for name in ours + theirs:
+        (tmp_path / name).write_bytes(b"x")
+    (tmp_path / ".shard-00002.npz.tmp-4").mkdir()  # not a file: left alone
+    assert shards.remove_stale_temp_files(tmp_path) == len(ours)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(theirs + [".shard-00002.npz.tmp-4"])

@@ -22,6 +22,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import zipfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -226,13 +227,20 @@ def malformed(name: str):
         raise ValueError(f"dataset shard {name} is malformed: {exc}") from None
 
 
+#: the temp files :func:`atomic_write` makes for a dataset's files, by exact name: ``.NAME.tmp-PID``
+#: where NAME is a shard (:func:`shard_name`) or the manifest; nothing else in the directory (a
+#: user's ``.notes.tmp-draft``) matches
+STALE_TEMP = re.compile(r"\.(shard-\d{5,}\.npz|" + re.escape(MANIFEST) + r")\.tmp-\d+")
+
+
 def remove_stale_temp_files(directory) -> int:
-    """Delete temp files (``.NAME.tmp-PID``) left by a killed run; returns how many. Call only
-    while holding the directory's :class:`OutputLock`."""
+    """Delete the temp files of :data:`STALE_TEMP` left by a killed run; returns how many. Call
+    only while holding the directory's :class:`OutputLock`."""
     n = 0
     for stale in Path(directory).glob(".*.tmp-*"):
-        stale.unlink()
-        n += 1
+        if STALE_TEMP.fullmatch(stale.name) and stale.is_file() and not stale.is_symlink():
+            stale.unlink()
+            n += 1
     return n
 
 
