@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cli.atomic import atomic_output
+
 
 def _axes(ax, scene):
     import matplotlib.patches as mpatches  # optional heavy dependency: loaded only when drawing
@@ -52,7 +54,8 @@ def draw_plan(path, scene, trajectories, valid, start, goal, *, title: str = "")
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    with atomic_output(path) as f:  # a full disk leaves the previous picture
+        fig.savefig(f, format=path.suffix.lstrip(".").lower() or "png")
     plt.close(fig)
     return path
 
@@ -78,7 +81,8 @@ def draw_scene_tasks(path, scene, starts, goals, trajectories, *, title: str = "
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    with atomic_output(path) as f:  # a full disk leaves the previous picture
+        fig.savefig(f, format=path.suffix.lstrip(".").lower() or "png")
     plt.close(fig)
     return path
 
@@ -145,6 +149,7 @@ def draw_flow_steps(path, fs, *, margin: float = 0.01) -> Path:
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    with atomic_output(path) as f:  # a full disk leaves the previous picture
+        fig.savefig(f, format=path.suffix.lstrip(".").lower() or "png")
     plt.close(fig)
     return path

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from cli.atomic import atomic_output
 from cli.options import POINT, SEED, FiniteFloat, check_output_dir
 
 
@@ -204,7 +205,8 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     if x_sampled is not None:  # row i of each is the same candidate, before and after refinement
         arrays.update(refine=np.int64(refine_iterations), sampled_trajectories=x_sampled[order],
                       sampled_valid=valid_sampled[order])
-    np.savez(out / "candidates.npz", **arrays)
+    with atomic_output(out / "candidates.npz") as f:  # never half a file (a full disk)
+        np.savez(f, **arrays)
     result = {
         "planner": name, "method": method, "steps": steps, "sigma": sigma, "omega": omega,
         "time_power": time_power, "candidates": candidates,
@@ -218,7 +220,8 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         result["before_refine"] = before
     # NaN (no valid candidate, fewer than two for diversity) is null: plan.json stays JSON
     result = {k: None if isinstance(v, float) and v != v else v for k, v in result.items()}
-    (out / "plan.json").write_text(json.dumps(result, indent=1) + "\n")
+    with atomic_output(out / "plan.json") as f:
+        f.write((json.dumps(result, indent=1) + "\n").encode())
     counts = f"{m.n_valid}/{candidates} valid"
     if before is not None:
         counts += f" ({before['n_valid']}/{candidates} as sampled)"
