@@ -61,8 +61,9 @@ F32_FIELD_VS_F64 = 3e-5
 # counts and their intervals (discrete outcomes) moved under none of the perturbations and are
 # compared exactly.
 
-#: flow planners (BridgeFlow, FlowMP: 2-5 Euler steps): worst 6.1e-5 (BridgeFlow,
-#: collision_intensity_ci, one thread), FLOWMP_MEASURED below; 2 x 6.1e-5 x ~4
+#: flow planners (2 and 5 Euler steps): worst 6.1e-5 (BridgeFlow, collision_intensity_ci, one
+#: thread; one-ulp weights 3.0e-6 on diversity), FlowMP 2.7e-5 (collision_intensity_ci, one
+#: thread); 2 x 6.1e-5 x ~4
 EVAL_RTOL_FLOW = 5e-4
 
 #: MPD (a guided DDIM sampler, 2-5 steps, whose guidance gradient amplifies the rounding): worst
