@@ -12,6 +12,7 @@
 # - limit-aware (condition_on_limits), as every shipped arm planner.
 # Cosine schedule over 30,000 steps (about 3 CPU hours at ~0.35 CPU s per step on one thread);
 # resumable, meant to be resumed across sessions:
+#   bf fit --config configs/franka-long.yaml   # plain (data/franka-medium)
 #   OMP_NUM_THREADS=1 python benchmarks/learning_curve.py --config configs/franka-long.yaml \
 #     --out runs/franka-long --clock cpu --interval 900 --tasks 16 --candidates 16 --steps 2 10 \
 #     [--resume]
