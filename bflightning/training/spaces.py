@@ -36,7 +36,7 @@ import torch
 
 from bflightning import frames, tasks
 from bflightning.franka.collision import FrankaCollisionChecker
-from bflightning.franka.features import unpack_boxes
+from bflightning.franka.features import packed_canonical_boxes, unpack_boxes
 from bflightning.franka.metrics import evaluate as evaluate_joint
 from bflightning.franka.refine import refine_joint
 from bflightning.franka.scene import TabletopScene
@@ -438,8 +438,10 @@ class JointSpace(TaskSpace):
         framed = super().frame(x1_world, start, goal)
         if scenes is None:
             return framed
-        task = self.planner_space.task(start, goal, [_tabletop_scene(s) for s in scenes])
-        return framed._replace(boxes=self.planner_space.boxes(task))
+        boxes = packed_canonical_boxes([_tabletop_scene(s) for s in scenes],
+                                       torch.as_tensor(start).double(),
+                                       canonicalize=self.canonicalize)
+        return framed._replace(boxes=boxes)
 
     def field(self, net, x, t, framed, maps, null_mask, *, interval=None):
         emb = net.encode_map(maps)
