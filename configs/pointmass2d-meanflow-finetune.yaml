@@ -22,7 +22,6 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
     init_args:
-      save_dir: runs/meanflow-finetune
       name: csv
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint

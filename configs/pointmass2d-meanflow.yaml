@@ -23,7 +23,6 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.CSVLogger
     init_args:
-      save_dir: runs/meanflow
       name: csv
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint

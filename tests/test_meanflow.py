@@ -260,7 +260,7 @@ def test_jvp_target_equals_a_finite_difference_total_derivative(batch):
     fb = m.flow_batch(batch, torch.Generator().manual_seed(0))
     fb = {k: (v.double() if torch.is_tensor(v) and v.is_floating_point() else v)
           for k, v in fb.items()}
-    fb["framed"] = type(fb["framed"])(*(a.double() for a in fb["framed"]))
+    fb["framed"] = type(fb["framed"])(*(None if a is None else a.double() for a in fb["framed"]))
     g = torch.Generator().manual_seed(1)
     t = torch.rand(fb["t"].shape, generator=g, dtype=torch.float64) * 0.5
     h = torch.rand(t.shape, generator=g, dtype=torch.float64) * 0.4

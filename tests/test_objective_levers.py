@@ -88,10 +88,17 @@ def test_bad_lever_values(kw, msg):
         build_planar(FlowMatchingModule, **NET, **kw)
 
 
-def test_joint_space_has_no_collision_loss():
-    with pytest.raises(ValueError, match="joint task space: its training batches"):
-        build_joint(FlowMatchingModule, base_width=8, map_width=8, cond_dim=16,
+def test_joint_space_collision_loss_needs_the_batch_scenes():
+    # the arm's hinge reads the sphere model against the batch's scenes
+    # (tests/test_franka_features.py trains with it); a batch without them is refused
+    m = build_joint(FlowMatchingModule, base_width=8, map_width=8, cond_dim=16,
                     n_waypoints=16, collision_weight=0.5)
+    x = torch.zeros(1, 2, 16, 7)
+    framed = m.space.frame(torch.zeros(1, 2, 16, 7, dtype=torch.float64),
+                           torch.zeros(1, 7, dtype=torch.float64),
+                           torch.full((1, 7), 0.1, dtype=torch.float64))
+    with pytest.raises(ValueError, match="needs the batch's scenes"):
+        m.space.collision_loss(x, framed, None)
 
 
 # -- every option trains -------------------------------------------------------------------------
