@@ -23,7 +23,7 @@ __all__ = [
     "group_count", "SinusoidalEmbedding", "CoordinateEmbedding", "angle_features", "mlp",
     "embedding_mlp", "time_embedding", "ResBlock1d", "conv2d_block", "MapEncoder",
     "check_levels", "check_map", "broadcast_time", "keep_weights", "mix_null", "WaypointUNet",
-    "ACTIVATIONS", "DEFAULT_ACTIVATION", "activation_layer",
+    "sine_projection", "ACTIVATIONS", "DEFAULT_ACTIVATION", "activation_layer",
 ]
 
 #: The nonlinearities a field can be built with (``activation=`` of the networks): name ->
@@ -270,6 +270,42 @@ def mix_null(keep: torch.Tensor, value: torch.Tensor, null: torch.Tensor) -> tor
     return k * value + (1 - k) * null
 
 
+def sine_projection(n_waypoints: int, modes: int) -> torch.Tensor:
+    """The orthogonal projection onto a trajectory's first ``modes`` sine modes, ``(N, N)``.
+
+    The modes are ``phi_k(gamma_i) = sin(k pi gamma_i)``, ``k = 1..modes``, on the waypoint grid
+    ``gamma_i = i / (N - 1)``: the first terms of the Brownian bridge's sine (Karhunen-Loeve)
+    expansion, zero at both ends. Applied along the waypoint axis of a velocity it removes every
+    wavelength shorter than ``2 / modes`` of the trajectory and keeps the end velocities at zero;
+    it acts on the time axis only, so it commutes with every frame change of the state (the
+    SE(2) rotations, the arm's q1 shift).
+
+    Parameters
+    ----------
+    n_waypoints : int >= 3, N
+    modes : int in [1, N - 2]; the modes are orthogonal on the grid's N - 2 interior points
+
+    Returns
+    -------
+    (N, N) float64 tensor ``P``, symmetric and idempotent (``P @ P == P``); rows and columns 0
+    and N - 1 are zero
+
+    Examples
+    --------
+    >>> P = sine_projection(8, 2)
+    >>> bool(torch.allclose(P @ P, P)) and float(P.trace().round())
+    2.0
+    """
+    n, m = int(n_waypoints), int(modes)
+    if n < 3 or not 1 <= m <= n - 2:
+        raise ValueError(f"output_modes must be in [1, {max(n - 2, 1)}] for {n} waypoints "
+                         f"(or 0: no projection), got {modes}")
+    gamma = torch.linspace(0.0, 1.0, n, dtype=torch.float64)
+    k = torch.arange(1, m + 1, dtype=torch.float64)
+    q, _ = torch.linalg.qr(torch.sin(math.pi * gamma[:, None] * k[None, :]))  # (N, m) orthonormal
+    return q @ q.T
+
+
 class WaypointUNet(nn.Module):
     """Base class of the fields: a 1D temporal U-Net over the ``N`` waypoints of ``(B, K, N, d)``
     trajectories, every residual block FiLM-conditioned on one vector per trajectory.
@@ -327,6 +363,30 @@ class WaypointUNet(nn.Module):
         if self.interval_embed is not None:
             nn.init.zeros_(self.interval_embed[-1].weight)
             nn.init.zeros_(self.interval_embed[-1].bias)
+
+    def _build_output_modes(self, output_modes: int, n_waypoints: int) -> None:
+        """Keep the projection of :func:`sine_projection` when ``output_modes > 0``: the field's
+        output is then a sum of the first ``output_modes`` sine modes along the waypoints, a
+        smooth velocity by construction. Parameter-free and not in the state_dict, so a seeded
+        initialisation and the state_dict keys are those of the network without it; held in
+        float64 and cast at use (a float32 copy would round it for a float64 network); 0 (the
+        default) leaves the output as it was."""
+        self.output_modes = int(output_modes)
+        if self.output_modes < 0:
+            raise ValueError(f"output_modes must be >= 0, got {output_modes}")
+        self._projection64 = (sine_projection(n_waypoints, self.output_modes)
+                              if self.output_modes else None)
+        self._projection_cache: dict = {}
+
+    def _project_output(self, v: torch.Tensor) -> torch.Tensor:
+        """``v @ P`` for ``(..., N)`` outputs (``P`` is symmetric), ``P`` in ``v``'s dtype and
+        device (cast once per dtype and device)."""
+        key = (v.dtype, v.device)
+        P = self._projection_cache.get(key)
+        if P is None:
+            P = self._projection_cache[key] = self._projection64.to(device=v.device,
+                                                                    dtype=v.dtype)
+        return v @ P
 
     def _interval_cond(self, interval, B: int, K: int, *, dtype, device):
         """The embedding ``(B K, cond_dim)`` of the step length ``interval`` (float, (B,) or
@@ -387,4 +447,6 @@ class WaypointUNet(nn.Module):
             h = up(block2(h, cond))
         h = self.out_block(torch.cat([h, skips.pop()], dim=1), cond)
         v = self.head(h)  # (B K, d, N)
+        if getattr(self, "output_modes", 0):
+            v = self._project_output(v)
         return v.reshape(B, K, d, N).permute(0, 1, 3, 2)

@@ -72,6 +72,11 @@ class FrankaNet(WaypointUNet):
         docstring), default 0 (none)
     interval_cond : bool, default False; also take the step length of an average-velocity field
         (as :class:`bflightning.nets.PlannerNet`)
+    output_modes : int >= 0, default 0 (off); > 0: the output velocity is projected onto the
+        first ``output_modes`` sine modes along the waypoints
+        (:func:`bflightning.nets.blocks.sine_projection`), so the field is smooth from waypoint
+        to waypoint by construction and zero at the ends; pair it with a smooth prior, whose
+        noise it cannot remove (docs/franka.md, "A smooth output")
     """
 
     def __init__(self, *, n_waypoints: int = 64, base_width: int = 32,
@@ -79,7 +84,7 @@ class FrankaNet(WaypointUNet):
                  map_resolution: int = 32, map_width: int = 16, cond_dim: int = 128,
                  condition_on_limits: bool = False, kernel: int = 5, groups: int = 8,
                  activation: str = DEFAULT_ACTIVATION, waypoint_features: int = 0,
-                 interval_cond: bool = False):
+                 interval_cond: bool = False, output_modes: int = 0):
         super().__init__()
         activation_layer(activation)  # validate the name before building anything
         self.activation = str(activation)
@@ -108,6 +113,7 @@ class FrankaNet(WaypointUNet):
                          base_width=base_width, multipliers=multipliers, cond_dim=cond_dim,
                          kernel=kernel, groups=groups, activation=activation)
         self._build_interval(interval_cond, cond_dim, activation)
+        self._build_output_modes(output_modes, n_waypoints)
 
     def encode_map(self, map_canon) -> torch.Tensor:
         """Global embedding of canonical maps, once per task: ``(B, C, H, W) -> (B, cond_dim)``."""

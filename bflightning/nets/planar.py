@@ -124,6 +124,11 @@ class PlannerNet(WaypointUNet):
     interval_cond : bool, default False; also take the step length ``h`` of an average-velocity
         field (``interval`` of :meth:`field`; docs/method.md, Sec. 5.2), embedded and added to
         the time embedding, zero at initialisation
+    output_modes : int >= 0, default 0 (off); > 0: the output velocity is projected onto the
+        first ``output_modes`` sine modes along the waypoints
+        (:func:`bflightning.nets.blocks.sine_projection`), so the field is smooth from waypoint
+        to waypoint by construction and zero at the ends; pair it with a smooth prior, whose
+        noise it cannot remove (docs/franka.md, "A smooth output")
     """
 
     def __init__(self, *, n_waypoints: int = 64, base_width: int = 32,
@@ -133,7 +138,7 @@ class PlannerNet(WaypointUNet):
                  cond_dim: int = 128, kernel: int = 5, groups: int = 8,
                  endpoint_cond: bool = False, activation: str = DEFAULT_ACTIVATION,
                  waypoint_patch: int = 0, patch_spacing: float | None = None,
-                 interval_cond: bool = False):
+                 interval_cond: bool = False, output_modes: int = 0):
         super().__init__()
         if map_mode not in MAP_MODES:
             raise ValueError(f"map_mode must be one of {MAP_MODES}, got {map_mode!r}")
@@ -174,6 +179,7 @@ class PlannerNet(WaypointUNet):
                          base_width=base_width, multipliers=multipliers, cond_dim=cond_dim,
                          kernel=kernel, groups=groups, activation=activation)
         self._build_interval(interval_cond, cond_dim, activation)
+        self._build_output_modes(output_modes, n_waypoints)
         self._cache: tuple | None = None
 
     # ---------------------------------------------------------------------------------------

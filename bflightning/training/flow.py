@@ -227,6 +227,12 @@ class FlowMatchingModule(PlannerModule):
     mean_fraction : float in [0, 1], the fraction of pairs with a step ``h > 0``, default 0.25
     mean_omega : float or None, the guidance weight folded into the "meanflow" target (module
         docstring), default None (not folded: Eq. (6) at sampling, both branches)
+
+    output_modes : int >= 0, the network's output velocity projected onto the first
+        ``output_modes`` sine modes along the waypoints (``output_modes`` of
+        :class:`bflightning.nets.FrankaNet` and :class:`bflightning.nets.PlannerNet`): a smooth
+        field by construction. Needs prediction "velocity". Default 0 (off; the key is then
+        absent from the network arguments, so the files of older configs are unchanged)
     """
 
     def __init__(self, space: TaskSpace | None = None, n_waypoints: int = 64,
@@ -247,7 +253,7 @@ class FlowMatchingModule(PlannerModule):
                  distill_steps: int = 0, distill_weight: float = 1.0,
                  teacher_refine: int = 0, val_time_power: float = 1.0,
                  objective: str = "flow", mean_fraction: float = 0.25,
-                 mean_omega: float | None = None):
+                 mean_omega: float | None = None, output_modes: int = 0):
         super().__init__(space, n_waypoints, base_width, multipliers, map_width, cond_dim,
                          p_drop, lr, weight_decay, warmup_steps, lr_schedule, min_lr_ratio,
                          ema_decay, val_candidates, val_omega, val_seed, seed,
@@ -288,6 +294,13 @@ class FlowMatchingModule(PlannerModule):
             raise ValueError("distill_steps > 0 needs a teacher and prediction 'velocity'")
         self._check_mean(objective, mean_fraction, mean_omega, prediction, collision_weight,
                          distill_steps)
+        if isinstance(output_modes, bool) or int(output_modes) != output_modes or \
+                not 0 <= int(output_modes) <= int(n_waypoints) - 2:
+            raise ValueError(f"output_modes must be an integer in [0, {int(n_waypoints) - 2}] "
+                             f"(n_waypoints - 2), got {output_modes!r}")
+        if int(output_modes) and prediction != "velocity":
+            raise ValueError("output_modes > 0 projects a velocity: it needs prediction "
+                             f"'velocity', got {prediction!r}")
         self.save_hyperparameters(ignore=["space"])
         self._teacher = None
         if teacher is not None:
@@ -340,11 +353,14 @@ class FlowMatchingModule(PlannerModule):
         return self.hparams.get("objective", "flow") == "meanflow"
 
     def net_kwargs(self) -> dict:
-        """The space's network arguments, with ``interval_cond`` for the average velocity (the
-        key is absent otherwise, so the files of the default objective are unchanged)."""
+        """The space's network arguments, with ``interval_cond`` for the average velocity and
+        ``output_modes`` when set (each key is absent otherwise, so the files of the default
+        objective are unchanged)."""
         kw = super().net_kwargs()
         if self.meanflow:
             kw["interval_cond"] = True
+        if int(self.hparams.get("output_modes", 0)):
+            kw["output_modes"] = int(self.hparams["output_modes"])
         return kw
 
     def planner_settings(self) -> FlowSettings:
