@@ -9,6 +9,9 @@
 #   obstacles and the table, the end effector, a soft potential's joint-space gradient, all in
 #   the canonical frame) besides the global map embedding;
 # - the sphere model's collision hinge on the predicted clean trajectory (collision_weight 0.05);
+# - a smooth output (output_modes 6): the network's velocity is a sum of the first 6 sine modes
+#   along the waypoints, so plans have no waypoint-to-waypoint jitter of the network's own
+#   (docs/franka.md, "A smooth output"; the first long run, without it, is its control);
 # - limit-aware (condition_on_limits), as every shipped arm planner.
 # Cosine schedule over 30,000 steps (about 3 CPU hours at ~0.35 CPU s per step on one thread);
 # resumable, meant to be resumed across sessions:
@@ -66,6 +69,7 @@ model:
     p_drop: 0.1
     collision_weight: 0.05
     collision_clearance: 0.02
+    output_modes: 6
     ema_decay: 0.995
     lr: 0.001
     warmup_steps: 200
