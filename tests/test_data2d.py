@@ -249,8 +249,8 @@ def test_shards_hold_no_pickles():
 @pytest.mark.parametrize(
     "given, match",
     [
-        ({"tasks": 3}, "unknown config key tasks"),
-        ({"expert": {"resolution": 0.1}}, r"unknown config key expert\.resolution"),
+        ({"tasks": 3}, "tasks: unknown config key"),
+        ({"expert": {"resolution": 0.1}}, r"expert\.resolution: unknown config key"),
         ({"scene": {"occupancy": 0.95}}, "occupancy"),
         ({"experts_per_task": 0}, "experts_per_task"),
         ({"margin": -1}, "margin"),
@@ -282,7 +282,7 @@ def test_cli_reports_unknown_key_in_one_line(tmp_path):
     )
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [
-        "bf: error: unknown config key waypoint (allowed: "
+        f"bf: error: {cfg}: waypoint: unknown config key (allowed: "
         + r.stderr.split("(allowed: ")[1].strip()
     ]
     assert "Traceback" not in r.stderr

@@ -109,9 +109,9 @@ def test_planning_from_a_colliding_or_out_of_limit_start_raises(data):
 def test_bad_configs_raise_one_line_errors():
     with pytest.raises(ValueError, match="unknown config key"):
         validate_config({"scenez": 1})
-    with pytest.raises(ValueError, match="train_pairs must all start in region A"):
+    with pytest.raises(ValueError, match="train_pairs: must all start in region A"):
         validate_config({"train_pairs": ["BC"]})
-    with pytest.raises(ValueError, match="eval_pairs must not start in region A"):
+    with pytest.raises(ValueError, match="eval_pairs: must not start in region A"):
         validate_config({"eval_pairs": ["AB"]})
     with pytest.raises(ValueError, match="dataset manifest not found"):
         load_dataset(ROOT / "no-such-dir")
@@ -140,4 +140,4 @@ def test_cli_franka_generate_bad_config(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["franka-generate", "--config", str(cfg), "--out", str(tmp_path / "d")])
     assert exc.value.code == 2
-    assert "train_pairs must all start in region A" in capsys.readouterr().err
+    assert f"{cfg}: train_pairs: must all start in region A" in capsys.readouterr().err

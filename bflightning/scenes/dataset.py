@@ -22,6 +22,10 @@ from __future__ import annotations
 import hashlib
 import json
 import multiprocessing as mp
+import os
+import signal
+import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -98,8 +102,13 @@ class DatasetSpec:
         return cfg
 
     def load_config(self, path) -> dict:
-        """Read a YAML generator config (``yaml.safe_load``) and validate it."""
-        return self.validate_config(read_yaml(path))
+        """Read a YAML generator config (:func:`bflightning.scenes.config.read_yaml`) and
+        validate it; a value out of its domain is one line ``FILE: FIELD: problem``."""
+        given = read_yaml(path)
+        try:
+            return self.validate_config(given)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
 
     def config_sha256(self, cfg: dict) -> str:
         """sha256 of the canonical JSON of the config and the generator version (and format);
@@ -264,6 +273,36 @@ def _work(args):
     return job, spec.generate(cfg, *job)
 
 
+#: seconds between a worker's checks that its parent is alive (the portable fallback)
+PARENT_POLL_SECONDS = 1.0
+
+
+def _watch_parent(parent: int) -> None:
+    while True:
+        time.sleep(PARENT_POLL_SECONDS)
+        if os.getppid() != parent:  # re-parented: the generator died (kill -9 included)
+            os._exit(1)
+
+
+def _die_with_parent(parent: int) -> None:
+    """Pool initializer: a worker ends when the generating process dies, even by ``kill -9``
+    (a pool's own clean-up never runs then). On Linux the kernel sends SIGKILL at the parent's
+    death (``prctl(PR_SET_PDEATHSIG)``); everywhere, a daemon thread checks ``os.getppid()``
+    every :data:`PARENT_POLL_SECONDS` and exits once the parent is gone."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes  # only here: the Linux-only prctl call
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass  # the polling thread below still ends the worker
+    if os.getppid() != parent:  # the parent died before the call above
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
+                     name="bf-parent-watch").start()
+
+
 def _previous_sha(out: Path, spec: DatasetSpec) -> dict:
     """``{file: sha256}`` of the manifest an earlier run left in ``out`` (empty when none);
     a manifest that cannot be read is an error (its shards could not be verified)."""
@@ -340,11 +379,14 @@ def _generate(spec, cfg, out: Path, todo: list, workers: int, progress) -> dict:
         report()
 
     t0 = time.perf_counter()
+    workers = min(workers, max(len(todo), 1))  # never more processes than shards to write
     if workers == 1:
         for job in todo:
             finish(job, spec.generate(cfg, *job, progress=task_done), count_tasks=False)
     elif todo:
-        with mp.get_context("spawn").Pool(workers) as pool:
+        with mp.get_context("spawn").Pool(
+            workers, initializer=_die_with_parent, initargs=(os.getpid(),)
+        ) as pool:
             for job, arrays in pool.imap_unordered(_work, [(spec, cfg, job) for job in todo]):
                 finish(job, arrays, count_tasks=True)
     seconds = time.perf_counter() - t0

@@ -13,6 +13,9 @@ import click
 
 from bflightning.scenes.planar import data as planar_data
 
+#: ``--workers`` upper bound: each worker is a Python interpreter with OMPL (about 150 MB)
+MAX_WORKERS = 256
+
 
 def parse_shard(value: str):
     """``"i/n"`` -> ``(i, n)`` with ``0 <= i < n``; a one-line ValueError otherwise."""
@@ -114,8 +117,9 @@ def generation_options(fn):
                 "--workers",
                 default=1,
                 show_default=True,
-                type=click.IntRange(min=1),
-                help="Worker processes (one scene per job).",
+                type=click.IntRange(min=1, max=MAX_WORKERS),
+                help=f"Worker processes (one scene per job; at most {MAX_WORKERS}, never more "
+                     "than the scenes left to generate).",
             ),
             click.option(
                 "--shard",

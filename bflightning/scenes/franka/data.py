@@ -48,7 +48,16 @@ from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.ik import IKSolver, sample_task
 from bflightning.franka.scene import TabletopScene, default_scene, random_scene
 from bflightning.scenes import dataset, shards
-from bflightning.scenes.config import check_integer, check_number
+from bflightning.scenes.config import (
+    Choice,
+    Int,
+    Name,
+    Num,
+    NumList,
+    Optional,
+    check_fields,
+    show,
+)
 from bflightning.scenes.dataset import seed31
 from bflightning.scenes.experts import scene_experts
 from bflightning.scenes.franka.experts import JointExpertConfig, JointExpertSpace
@@ -106,47 +115,82 @@ def _expert_config(cfg: dict) -> JointExpertConfig:
     return JointExpertConfig(**e)
 
 
-def _check_pairs(name: str, pairs, *, from_a: bool) -> None:
-    if not isinstance(pairs, list) or not all(
-        isinstance(p, str) and len(p) == 2 and set(p) <= set("ABCD") and p[0] != p[1] for p in pairs
+#: Largest shard (one scene's experts, float32), bytes: the medium tier's is under 20 MB.
+MAX_SHARD_BYTES = 1 << 30
+
+
+def _pairs(value):
+    """A problem with a list of region pairs (``["AB", ...]``), or None."""
+    if not isinstance(value, list) or not all(
+        isinstance(p, str) and len(p) == 2 and set(p) <= set("ABCD") and p[0] != p[1]
+        for p in value
     ):
-        raise ValueError(f"config {name} must be a list of region pairs like 'AB', got {pairs!r}")
+        return f"must be a list of region pairs like 'AB', got {show(value)}"
+    if not value:
+        return "must name at least one region pair (no pairs, no tasks)"
+    if len(set(value)) != len(value):
+        return f"names a pair twice: {value}"
+    return None
+
+
+#: Every key's type and domain (docs/datasets.md, "Config bounds"); checked before any work.
+#: Upper bounds far above the shipped configs; the lower bounds of the radian steps keep one
+#: motion's checked configurations (about 6 rad / step) in the tens of thousands.
+SCHEMA: dict = {
+    "name": Name(),
+    "seed": Int(0, 2**63 - 1),
+    "scenes": Int(1, 100_000),
+    "scene": {"kind": Choice(("default", "random")), "n_motif": Int(0, 16)},
+    "train_pairs": _pairs,
+    "eval_pairs": _pairs,
+    "tasks_per_pair": Int(1, 10_000),
+    "eval_tasks_per_pair": Optional(Int(1, 10_000)),
+    "heldout_tasks_per_pair": Optional(Int(0, 10_000)),
+    "experts_per_task": Int(1, 1000),
+    "waypoints": Int(2, 4096),
+    "margin": Num(0.0, 0.2),  # metres added to every sphere
+    "max_task_attempts": Int(1, 10_000),
+    "expert_attempts": Int(1, 1000),
+    "expert": {
+        "max_checks": Int(1, 10_000_000),
+        "resolution": Num(1e-4, 1.0),
+        "subdivide": Num(1e-3, 10.0),
+        "shortcut_iterations": Int(0, 100_000),
+        "shortcut_clearance": Num(0.0, 0.2),
+        "smoothing": NumList(Num(0.0, 1.0), 1, 16),
+        "spacing": Num(1e-4, 1.0),
+        "dense_resolution": Num(1e-4, 1.0),
+    },
+}
+
+
+def _check_pairs(name: str, pairs, *, from_a: bool) -> None:
     if from_a and any(p[0] != "A" for p in pairs):
-        raise ValueError(f"config {name} must all start in region A, got {pairs}")
+        raise ValueError(f"{name}: must all start in region A, got {pairs}")
     if not from_a and any(p[0] == "A" for p in pairs):
-        raise ValueError(f"config {name} must not start in region A, got {pairs}")
+        raise ValueError(f"{name}: must not start in region A, got {pairs}")
 
 
 def _check(cfg: dict) -> None:
-    """Domain checks of a merged Franka config (one-line ``ValueError``)."""
-    for name, lo in (
-        ("seed", 0),
-        ("scenes", 1),
-        ("tasks_per_pair", 1),
-        ("experts_per_task", 1),
-        ("waypoints", 2),
-        ("max_task_attempts", 1),
-        ("expert_attempts", 1),
-    ):
-        check_integer(name, cfg[name], lo)
-    for name, lo in (("eval_tasks_per_pair", 1), ("heldout_tasks_per_pair", 0)):
-        if cfg[name] is not None:
-            check_integer(name, cfg[name], lo)
+    """Domain checks of a merged Franka config (one-line ``ValueError`` ``FIELD: problem``)."""
+    check_fields(SCHEMA, cfg)
     if _heldout(cfg) >= cfg["tasks_per_pair"]:
         raise ValueError(
-            f"config heldout_tasks_per_pair ({_heldout(cfg)}) must be below tasks_per_pair "
+            f"heldout_tasks_per_pair: ({_heldout(cfg)}) must be below tasks_per_pair "
             f"({cfg['tasks_per_pair']}): no training task would be left"
         )
-    check_integer("scene.n_motif", cfg["scene"]["n_motif"], 0)
-    if cfg["scene"]["kind"] not in ("default", "random"):
-        raise ValueError(
-            f"config scene.kind must be 'default' or 'random', got {cfg['scene']['kind']!r}"
-        )
+    if cfg["scene"]["kind"] == "random" and cfg["scene"]["n_motif"] < 1:
+        raise ValueError("scene.n_motif: must be >= 1 for a random scene (0 gives no obstacles)")
     _check_pairs("train_pairs", cfg["train_pairs"], from_a=True)
     _check_pairs("eval_pairs", cfg["eval_pairs"], from_a=False)
-    check_number("margin", cfg["margin"], 0, strict=False)
-    if not isinstance(cfg["name"], str) or not cfg["name"]:
-        raise ValueError("config name must be a non-empty string")
+    tasks = (len(cfg["train_pairs"]) * cfg["tasks_per_pair"]
+             + len(cfg["eval_pairs"]) * _eval_per_pair(cfg))
+    shard = tasks * cfg["experts_per_task"] * cfg["waypoints"] * 7 * 4
+    if shard > MAX_SHARD_BYTES:
+        raise ValueError(
+            f"tasks_per_pair x experts_per_task x waypoints: one scene's experts would take "
+            f"{shard / 2**30:.1f} GiB, over the limit of {MAX_SHARD_BYTES / 2**30:g} GiB per shard"
+        )
     _expert_config(cfg)
 
 

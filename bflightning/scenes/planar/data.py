@@ -37,7 +37,7 @@ import numpy as np
 
 from bflightning.collision2d import FCLChecker2D
 from bflightning.scenes import dataset, shards
-from bflightning.scenes.config import check_integer, check_number
+from bflightning.scenes.config import Bool, Int, Name, Num, NumList, check_fields
 from bflightning.scenes.dataset import seed31
 from bflightning.scenes.experts import scene_experts
 from bflightning.scenes.planar.experts import (
@@ -124,45 +124,60 @@ class Dataset2D:
 
 
 # -- config ------------------------------------------------------------------------------------
+#: Largest scene count per split: a shard per scene (the shipped configs use at most 400).
+MAX_SCENES = 100_000
+#: Largest shard (the arrays of one scene's experts, float32), bytes: the paper tier's is 10 MB.
+MAX_SHARD_BYTES = 1 << 30
+
+#: Every key's type and domain (docs/datasets.md, "Config bounds"); checked before any work.
+#: The upper bounds are far above every shipped config and keep one shard, one scene's obstacle
+#: test grid and one expert's checks within a few hundred MB.
+SCHEMA: dict = {
+    "name": Name(),
+    "seed": Int(0, 2**63 - 1),
+    "scenes": {"train": Int(0, MAX_SCENES), "unseen": Int(0, MAX_SCENES)},
+    "tasks_per_scene": Int(1, 100_000),
+    "experts_per_task": Int(1, 1000),
+    "waypoints": Int(2, 4096),
+    "margin": Num(0.0, 0.5, lo_open=True),  # the point mass's radius; the workspace is [-1, 1]^2
+    "min_task_distance": Num(0.0, 2.8),  # start-goal distance; 2.83 is the workspace diagonal
+    "time_reversal": Bool(),
+    "max_task_attempts": Int(1, 10_000),
+    "expert_attempts": Int(1, 1000),
+    "scene": {
+        # > 0: a scene with no obstacles is no planning problem (occupancy 0 wrote empty scenes)
+        "occupancy": Num(0.0, 0.9, lo_open=True),
+        "size_range": NumList(Num(0.0, 2.0, lo_open=True), 2, 2),  # radius, half sizes
+        "box_fraction": Num(0.0, 1.0),
+        "occupancy_grid": Int(8, 1024),  # grid points per side of the occupancy estimate
+    },
+    "expert": {
+        "max_checks": Int(1, 10_000_000),
+        "subdivide": Num(1e-3, 10.0),
+        "shortcut_iterations": Int(0, 100_000),
+        "shortcut_clearance": Num(0.0, 0.5),
+        "smoothing": NumList(Num(0.0, 1.0), 1, 16),
+        "dense_checks_per_segment": Int(0, 1000),
+    },
+}
+
+
 def _check(cfg: dict) -> None:
-    """Domain checks of a merged planar config (one-line ``ValueError``)."""
-    for name, lo in (
-        ("seed", 0),
-        ("tasks_per_scene", 1),
-        ("experts_per_task", 1),
-        ("waypoints", 2),
-        ("max_task_attempts", 1),
-        ("expert_attempts", 1),
-    ):
-        check_integer(name, cfg[name], lo)
-    check_integer("scenes.train", cfg["scenes"]["train"], 0)
-    check_integer("scenes.unseen", cfg["scenes"]["unseen"], 0)
+    """Domain checks of a merged planar config (one-line ``ValueError`` ``FIELD: problem``)."""
+    check_fields(SCHEMA, cfg)
     if cfg["scenes"]["train"] + cfg["scenes"]["unseen"] < 1:
-        raise ValueError("config scenes must hold at least one scene")
-    check_number("margin", cfg["margin"], 0, strict=True)
-    check_number("min_task_distance", cfg["min_task_distance"], 0, strict=False)
-    if not isinstance(cfg["time_reversal"], bool):
+        raise ValueError("scenes: must hold at least one scene (train + unseen >= 1)")
+    lo, hi = cfg["scene"]["size_range"]
+    if lo > hi:
+        raise ValueError(f"scene.size_range: must be [lo, hi] with lo <= hi, got {[lo, hi]}")
+    directed = cfg["tasks_per_scene"] * (2 if cfg["time_reversal"] else 1)
+    shard = directed * cfg["experts_per_task"] * cfg["waypoints"] * 2 * 4
+    if shard > MAX_SHARD_BYTES:
         raise ValueError(
-            f"config time_reversal must be true or false, got {cfg['time_reversal']!r}"
+            f"tasks_per_scene x experts_per_task x waypoints: one scene's experts would take "
+            f"{shard / 2**30:.1f} GiB, over the limit of {MAX_SHARD_BYTES / 2**30:g} GiB per shard"
         )
-    if not isinstance(cfg["name"], str) or not cfg["name"]:
-        raise ValueError("config name must be a non-empty string")
-    _expert_config(cfg)  # domain checks of the expert section
-    sc = cfg["scene"]
-    try:  # domain checks of the scene section, on a throwaway scene with no obstacles
-        generate_scene(
-            0,
-            "train",
-            0,
-            occupancy=0.0,
-            size_range=tuple(sc["size_range"]),
-            box_fraction=sc["box_fraction"],
-            occupancy_grid=8,
-        )
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"config scene: {exc}") from None
-    if not 0.0 <= sc["occupancy"] <= 0.9:
-        raise ValueError(f"config scene.occupancy must be in [0, 0.9], got {sc['occupancy']}")
+    _expert_config(cfg)  # the expert section's own checks
 
 
 def _expert_config(cfg: dict) -> PlanarExpertConfig:
