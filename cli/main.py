@@ -124,6 +124,28 @@ def fail(message: str, code: int = 2) -> NoReturn:
 #: exceptions that mean bad input (a user's file, option or value), never a bug
 INPUT_ERRORS = (ValueError, OSError, KeyError)
 
+#: how torch (and its allocators) word an allocation that failed: a RuntimeError, not MemoryError
+_OOM_TEXT = ("out of memory", "can't allocate memory", "bad_alloc", "not enough memory")
+
+
+def out_of_memory(exc: BaseException) -> str | None:
+    """The one-line message for an allocation that failed (``MemoryError``, NumPy's
+    ``_ArrayMemoryError``, torch's ``OutOfMemoryError`` or a ``RuntimeError`` from its CPU
+    allocator), else None."""
+    if isinstance(exc, MemoryError):
+        detail = str(exc).strip()
+    elif isinstance(exc, RuntimeError) and (
+        type(exc).__name__ == "OutOfMemoryError"
+        or any(t in str(exc).lower() for t in _OOM_TEXT)
+    ):
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        detail = re.sub(r"^\[enforce fail at [^\]]*\]\s*", "", detail)
+    else:
+        return None
+    detail = f" ({detail[:200]})" if detail else ""
+    return (f"out of memory{detail}: use smaller sizes (--candidates, --waypoints, --tasks, "
+            "...; docs/cli.md, 'Bounds') or free memory")
+
 
 def main(argv=None):
     """Run ``bf``. Bad input is one line ``bf: error: ...`` on stderr with exit status 2:
@@ -131,7 +153,11 @@ def main(argv=None):
     - click's usage errors (unknown option or command, missing option, bad value) with the
       option's name and value, and a pointer to ``--help``;
     - a ``ValueError`` from the library (its message), an ``OSError`` as ``PATH: reason``, a
-      ``KeyError`` as the missing key (see :func:`describe`).
+      ``KeyError`` as the missing key (see :func:`describe`);
+    - an allocation that failed (``MemoryError``, torch's out-of-memory ``RuntimeError``) as
+      ``out of memory (...)`` (:func:`out_of_memory`).
+
+    Ctrl-C is one line ``bf: error: interrupted ...`` with exit status 130.
 
     Any other exception is a bug and keeps its traceback.
     """
@@ -143,9 +169,14 @@ def main(argv=None):
     except click.exceptions.NoArgsIsHelpError as exc:  # plain `bf`: the help, as click shows it
         exc.show()
         sys.exit(exc.exit_code)
-    except click.exceptions.Abort:
+    except click.exceptions.Abort as exc:  # click turns Ctrl-C (KeyboardInterrupt) into Abort
+        cause = exc.__cause__ or exc.__context__
+        if isinstance(cause, KeyboardInterrupt):  # the conventional 128 + SIGINT
+            fail(str(cause) or "interrupted (Ctrl-C)", 130)
         click.echo("aborted", err=True)
         sys.exit(130)
+    except KeyboardInterrupt as exc:  # Ctrl-C outside click's own handler
+        fail(str(exc) or "interrupted (Ctrl-C)", 130)
     except click.UsageError as exc:
         fail(usage_message(exc), exc.exit_code)
     except click.ClickException as exc:
@@ -154,6 +185,11 @@ def main(argv=None):
         sys.exit(exc.exit_code)
     except INPUT_ERRORS as exc:
         fail(describe(exc))
+    except (MemoryError, RuntimeError) as exc:
+        message = out_of_memory(exc)
+        if message is None:
+            raise
+        fail(message)
 
 
 if __name__ == "__main__":

@@ -9,8 +9,14 @@ from pathlib import Path
 
 import click
 
+from cli.limits import MAX_CANDIDATES, MAX_STEPS
+
 __all__ = ["Point", "IntList", "FiniteFloat", "TaskEnd", "POINT", "INT_LIST", "SEED",
-           "TASK_END", "check_output_dir", "check_output_file", "write_atomic"]
+           "TASK_END", "STEP_LIST", "CANDIDATE_LIST", "check_output_dir", "check_output_file",
+           "write_atomic", "split_checkpoint", "default_data", "REPO_ROOT"]
+
+#: the checkout this code runs from (the bundled fixtures/ live here)
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 class Point(click.ParamType):
@@ -33,12 +39,14 @@ class Point(click.ParamType):
 
 
 class IntList(click.ParamType):
-    """A non-empty comma-separated list of integers ``>= min`` (default 1), e.g. ``2,3,5``."""
+    """A non-empty comma-separated list of at most 64 integers ``>= min`` (default 1) and
+    ``<= max`` (default none), e.g. ``2,3,5``."""
 
     name = "n[,n...]"
 
-    def __init__(self, min: int | None = 1):  # noqa: A002 - the name click's ranges use
+    def __init__(self, min: int | None = 1, max: int | None = None):  # noqa: A002 - click's names
         self.min = min
+        self.max = max
 
     def convert(self, value, param, ctx):
         if isinstance(value, (list, tuple)):
@@ -51,20 +59,27 @@ class IntList(click.ParamType):
             self.fail(f"{value!r} is not a comma-separated list of integers (empty)", param, ctx)
         if self.min is not None and min(out) < self.min:
             self.fail(f"{value!r}: every value must be >= {self.min}", param, ctx)
+        if self.max is not None and max(out) > self.max:
+            self.fail(f"{value!r}: every value must be <= {self.max}", param, ctx)
+        if len(out) > 64:
+            self.fail(f"{value!r}: at most 64 values", param, ctx)
         return out
 
 
 class FiniteFloat(click.ParamType):
-    """A finite float (no NaN, no inf), optionally ``>= min`` (``> min`` with ``min_open``).
+    """A finite float (no NaN, no inf), optionally ``>= min`` (``> min`` with ``min_open``) and
+    ``<= max``.
 
     ``click.FloatRange(min=0)`` lets NaN through (``nan < 0`` is false); this type does not.
     """
 
     name = "float"
 
-    def __init__(self, min: float | None = None, min_open: bool = False):  # noqa: A002
+    def __init__(self, min: float | None = None, min_open: bool = False,  # noqa: A002
+                 max: float | None = None):  # noqa: A002
         self.min = min
         self.min_open = bool(min_open)
+        self.max = max
 
     def convert(self, value, param, ctx):
         try:
@@ -78,6 +93,8 @@ class FiniteFloat(click.ParamType):
         if self.min is not None and x < self.min:
             self.fail(f"{value!r} is negative; it must be >= {self.min:g}"
                       if self.min == 0 else f"{value!r} must be >= {self.min:g}", param, ctx)
+        if self.max is not None and x > self.max:
+            self.fail(f"{value!r} is over the limit of {self.max:g}", param, ctx)
         return x
 
 
@@ -97,9 +114,42 @@ class TaskEnd(click.ParamType):
 
 POINT = Point()
 INT_LIST = IntList()
+#: step counts (``--steps 2,3``, ``--flow-steps``, ``--diffusion-steps``), each <= MAX_STEPS
+STEP_LIST = IntList(max=MAX_STEPS)
+#: candidate counts (``bf bench --candidates 16,40``), each <= MAX_CANDIDATES
+CANDIDATE_LIST = IntList(max=MAX_CANDIDATES)
 TASK_END = TaskEnd()
 #: a seed for numpy.random.default_rng / torch.Generator.manual_seed: an integer >= 0
 SEED = click.IntRange(min=0)
+
+
+def split_checkpoint(spec: str) -> tuple[str, str]:
+    """``--checkpoint NAME=PATH`` or ``--checkpoint PATH`` as ``(name, path)`` (``name`` empty
+    when not given); the same rule in ``bf evaluate`` and ``bf bench``: an existing file is a
+    path whatever it contains, else ``NAME`` is everything before the first ``=`` when that is
+    a plain name (no ``/``), so ``mpd=runs/a=b/planner.pt`` and ``runs/a=b/planner.pt`` both
+    work."""
+    spec = str(spec)
+    if os.path.isfile(spec) or "=" not in spec:
+        return "", spec
+    name, _, path = spec.partition("=")
+    if not name or os.sep in name or "/" in name:
+        return "", spec
+    return name, path
+
+
+def default_data(value: str, default: str, option: str = "--data") -> str:
+    """``value`` of a dataset option, with a default written relative to the repository
+    (``fixtures/data/...``) found from any working directory: the path as given when it exists
+    there, else the same path under :data:`REPO_ROOT`; a one-line ``ValueError`` when the
+    default is in neither place. A value the user gave is returned as it is."""
+    if str(value) != default or os.path.exists(value):
+        return value
+    bundled = REPO_ROOT / default
+    if bundled.is_dir():
+        return str(bundled)
+    raise ValueError(f"{option} {default} (the default): not found in {os.getcwd()} nor in "
+                     f"{REPO_ROOT}; give {option} DIR")
 
 
 def _nearest_existing(path: Path) -> Path:

@@ -113,7 +113,7 @@ CASES = [
     c("plan-arm-scene-list", [*ARM, "--scene", "{IN}/list.json", "--start", "A", "--goal", "C"],
       "--scene", "list.json"),
     c("plan-arm-scene-not-json", [*ARM, "--scene", "{IN}/notjson.json", "--start", "A",
-                                  "--goal", "C"], "--scene", "notjson.json", "not JSON"),
+                                  "--goal", "C"], "--scene", "notjson.json", "not valid JSON"),
     c("plan-arm-scene-obstacle-on-base", [*ARM, "--scene", "{IN}/arm_on_base.json", "--start",
                                           "A", "--goal", "C"], "--scene", "arm_on_base.json"),
     c("plan-arm-waypoints", [*ARM, "--start", "A", "--goal", "C", "--waypoints", "32"],

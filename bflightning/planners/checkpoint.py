@@ -75,7 +75,13 @@ def _atomic_save(obj, path: Path) -> None:
     os.fchmod(fd, 0o666 & ~_umask())
     os.close(fd)
     try:
-        torch.save(obj, tmp)
+        # through a file object, not the path: torch names the zip's root folder after a path it
+        # is given (here the random temp name), so identical weights gave different bytes; a
+        # file object gets the fixed name "archive"
+        with open(tmp, "wb") as fh:
+            torch.save(obj, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -12,6 +12,7 @@ and :func:`read_yaml`'s callers prefix the file (``FILE: FIELD: problem``).
 from __future__ import annotations
 
 import copy
+import json
 import math
 import os
 import re
@@ -24,10 +25,15 @@ import yaml
 
 __all__ = ["merge_config", "read_text", "read_parsed", "read_yaml", "check_integer", "check_number",
            "Int", "Num", "Bool", "Name", "Choice", "NumList", "Optional", "check_fields", "show",
-           "MAX_CONFIG_BYTES", "DuplicateKeyError", "load_yaml_data"]
+           "MAX_CONFIG_BYTES", "DuplicateKeyError", "load_yaml_data", "MAX_JSON_BYTES",
+           "MAX_JSON_DEPTH", "read_json", "json_depth"]
 
 #: largest generator config read (bytes): the shipped ones are under 1 KiB
 MAX_CONFIG_BYTES = 1 << 20
+#: largest JSON input read (scene files, manifests), bytes: the medium tier's manifest is 100 KB
+MAX_JSON_BYTES = 64 << 20
+#: deepest JSON input read: a scene is 3 deep, a manifest 4
+MAX_JSON_DEPTH = 32
 
 _short = reprlib.Repr()
 _short.maxstring = 40
@@ -388,3 +394,64 @@ def read_yaml(path) -> dict:
     except RecursionError:
         raise ValueError(f"config file {path} is nested too deeply to be read") from None
     return given or {}
+
+
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+_JSON_BRACKET = re.compile(r"[\[\]{}]")
+
+
+def json_depth(text: str, limit: int) -> int:
+    """The bracket nesting depth of JSON ``text`` (strings skipped), counted up to ``limit + 1``
+    (so a crafted file is never walked further than needed)."""
+    depth = best = 0
+    for m in _JSON_BRACKET.finditer(_JSON_STRING.sub('""', text)):
+        if m.group() in "[{":
+            depth += 1
+            if depth > best:
+                best = depth
+                if best > limit:
+                    return best
+        else:
+            depth -= 1
+    return best
+
+
+def _unique_keys(pairs):
+    out = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"duplicate key {show(key)}")
+        out[key] = value
+    return out
+
+
+def read_json(path, what: str, *, max_bytes: int = MAX_JSON_BYTES,
+              max_depth: int = MAX_JSON_DEPTH):
+    """A JSON file's value, or a one-line ``ValueError`` naming ``what`` and the path: only a
+    regular file of at most ``max_bytes`` (:func:`read_text`), nested at most ``max_depth``
+    deep, with no key written twice in one object.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str, what the file is (e.g. ``"scene file"``)
+    max_bytes, max_depth : int, the limits (defaults :data:`MAX_JSON_BYTES`,
+        :data:`MAX_JSON_DEPTH`)
+
+    Returns
+    -------
+    object, the parsed value (``NaN`` and ``Infinity`` parse as floats; the caller checks)
+    """
+    text = read_text(path, what, max_bytes)
+    if json_depth(text, max_depth) > max_depth:
+        raise ValueError(f"{what} {path} is nested deeper than {max_depth} levels")
+    try:
+        return json.loads(text, object_pairs_hook=_unique_keys)
+    except json.JSONDecodeError as exc:
+        raise ValueError(
+            f"{what} {path} is not valid JSON: {exc.msg} (line {exc.lineno})"
+        ) from None
+    except ValueError as exc:  # a duplicate key (_unique_keys)
+        raise ValueError(f"{what} {path}: {exc}") from None
+    except RecursionError:
+        raise ValueError(f"{what} {path} is nested too deeply to be read") from None

@@ -20,7 +20,6 @@ import errno
 import fcntl
 import hashlib
 import io
-import json
 import os
 import re
 import zipfile
@@ -30,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from numpy.lib import format as npformat
 
-from bflightning.scenes.config import read_parsed
+from bflightning.scenes.config import read_json
 
 __all__ = [
     "MANIFEST",
@@ -152,14 +151,7 @@ def read_manifest(directory, fmt: str, *, need_sha: bool = True) -> dict:
     mpath = directory / MANIFEST
     if directory.exists() and not directory.is_dir():
         raise ValueError(f"dataset path {directory} is a file, not a directory with {MANIFEST}")
-    manifest = read_parsed(
-        mpath,
-        "dataset manifest",
-        "JSON",
-        json.loads,
-        json.JSONDecodeError,
-        lambda exc: f"{exc.msg} (line {exc.lineno})",
-    )
+    manifest = read_json(mpath, "dataset manifest")  # regular file, size, depth, duplicates
     if not isinstance(manifest, dict) or manifest.get("format") != fmt:
         raise ValueError(f"{mpath} is not a {fmt} manifest")
     if not isinstance(manifest.get("config"), dict):

@@ -7,7 +7,8 @@ import json
 import click
 
 from cli.commands.evaluate import DEFAULT_DATA, json_safe
-from cli.options import INT_LIST, SEED
+from cli.limits import MAX_REPEATS, MAX_TASKS, MAX_THREADS
+from cli.options import CANDIDATE_LIST, SEED, STEP_LIST, default_data, split_checkpoint
 
 #: the arm's tasks when --data is not given: the committed tiny Franka fixture (6 tasks)
 DEFAULT_ARM_DATA = "fixtures/data/franka-tiny"
@@ -33,26 +34,26 @@ ARM_CANDIDATES, ARM_STEPS, ARM_REFINE = (16, 40), (2, 10), 30
     help=f"Dataset whose tasks are planned [default: {DEFAULT_DATA} (its training scenes); for "
          f"the arm {DEFAULT_ARM_DATA} (evaluation tasks first)].",
 )
-@click.option("--tasks", default=None, type=click.IntRange(min=1),
+@click.option("--tasks", default=None, type=click.IntRange(min=1, max=MAX_TASKS),
               help="Tasks planned [default: 5; 6 for the arm].")
 @click.option(
     "--repeats",
     default=None,
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=1, max=MAX_REPEATS),
     help="Interleaved rounds over every task and configuration [default: 10; 3 for the arm].",
 )
-@click.option("--candidates", default=None, type=INT_LIST,
+@click.option("--candidates", default=None, type=CANDIDATE_LIST,
               help="K [default: 40; for the arm 16,40 (a list: each K is a row)].")
 @click.option(
     "--threads",
     default=1,
     show_default=True,
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=1, max=MAX_THREADS),
     help="torch.set_num_threads.",
 )
-@click.option("--flow-steps", type=INT_LIST, default=None,
+@click.option("--flow-steps", type=STEP_LIST, default=None,
               help="Euler steps of the flow planners [default: 2,3,4,5; 2,10 for the arm].")
-@click.option("--diffusion-steps", type=INT_LIST, default="5,10,15", show_default=True)
+@click.option("--diffusion-steps", type=STEP_LIST, default="5,10,15", show_default=True)
 @click.option("--no-rrt", is_flag=True,
               help="Skip OMPL RRT-Connect (and the expert pipeline's time to a first valid plan).")
 @click.option("--guidance", is_flag=True,
@@ -98,17 +99,17 @@ def bench(
 
     ckpts = {}
     for spec in checkpoints:
-        name, sep, path = spec.partition("=")
-        if not sep and spec.endswith((".pt", ".ckpt")):  # a bare path: the bridgeflow planner
-            name, sep, path = "bridgeflow", "=", spec
-        if not sep or not name or not path:
+        name, path = split_checkpoint(spec)
+        if not name and path.endswith((".pt", ".ckpt")):  # a bare path: the bridgeflow planner
+            name = "bridgeflow"
+        if not name or not path:
             raise ValueError(f"--checkpoint must be NAME=PATH, got {spec!r}")
         ckpts[name] = path
     arm = _arm_planner(ckpts)
     if arm is not None:
         return _bench_arm(arm, ckpts, data, tasks, repeats, candidates, threads, flow_steps,
                           no_rrt, guidance, refine_iterations, seed, as_json, quiet)
-    data = DEFAULT_DATA if data is None else data
+    data = default_data(DEFAULT_DATA if data is None else data, DEFAULT_DATA)
     tasks = 5 if tasks is None else tasks
     repeats = 10 if repeats is None else repeats
     flow_steps = [2, 3, 4, 5] if flow_steps is None else flow_steps
@@ -152,6 +153,11 @@ def bench(
         click.echo(markdown_bench(result, weights))
 
 
+#: the bench's built-in method names and the planner kind each stands for
+BUILTIN_METHODS = {"bridgeflow": "flow", "flowmp": "flow", "mpd": "diffusion",
+                   "mpd-prior": "diffusion"}
+
+
 def _arm_planner(ckpts: dict):
     """The arm planner among ``ckpts`` (name -> path), or None when every one is planar; an
     arm file beside other files is a one-line error (the arm bench takes one planner)."""
@@ -163,6 +169,14 @@ def _arm_planner(ckpts: dict):
         if not Path(path).is_file():
             raise ValueError(f"--checkpoint {name}={path}: checkpoint not found")
     found = {name: load(path, name=name) for name, path in ckpts.items()}
+    for name, planner in found.items():  # a built-in name's rows are labelled by its method
+        expected = BUILTIN_METHODS.get(name)
+        if expected is not None and planner.method != expected:
+            raise ValueError(
+                f"--checkpoint {name}={ckpts[name]}: a {planner.method} planner, but {name!r} "
+                f"is the bench's {expected} method (its rows would be labelled "
+                f"{'DDIM' if expected == 'diffusion' else 'Euler'}); give it another name, "
+                f"e.g. my-{planner.method}={ckpts[name]}")
     arms = {n: p for n, p in found.items() if p.space.kind == "joint"}
     if not arms:
         return None
@@ -185,7 +199,8 @@ def _bench_arm(planner, ckpts, data, tasks, repeats, candidates, threads, flow_s
         refine=ARM_REFINE if refine_iterations is None else refine_iterations,
         tasks=6 if tasks is None else tasks, repeats=3 if repeats is None else repeats,
         threads=threads, rrt=not no_rrt, seed=seed)
-    ts = arm_tasks(DEFAULT_ARM_DATA if data is None else data, cfg.tasks)
+    ts = arm_tasks(default_data(DEFAULT_ARM_DATA if data is None else data, DEFAULT_ARM_DATA),
+                   cfg.tasks)
     result = bench_arm(planner, ts, cfg, progress=not quiet)
     path = next(iter(ckpts.values()))
     result["weights"] = f"checkpoint {path}"

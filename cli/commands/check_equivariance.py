@@ -15,7 +15,15 @@ from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.planners import load
 from bflightning.refine_check import refine_checks
 from bflightning.scenes.planar.scenes import BUNDLED_SCENES
-from bfref.scene import Scene2D
+from cli.inputs import load_scene_2d
+from cli.limits import (
+    MAX_CANDIDATES,
+    MAX_OMEGA,
+    MAX_STEPS,
+    MAX_THREADS,
+    MAX_TRANSFORMS,
+    MAX_TRANSLATION,
+)
 from cli.options import SEED, FiniteFloat
 
 
@@ -99,32 +107,36 @@ def _franka_checks(checkpoint, seed):
     "--transforms",
     default=16,
     show_default=True,
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=1, max=MAX_TRANSFORMS),
     help="Random tasks, each under its own random SE(2) transform.",
 )
 @click.option(
     "--candidates",
     default=4,
     show_default=True,
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=1, max=MAX_CANDIDATES),
     help="Candidates K per task.",
 )
 @click.option(
-    "--steps", default=2, show_default=True, type=click.IntRange(min=1), help="Euler steps."
+    "--steps", default=2, show_default=True, type=click.IntRange(min=1, max=MAX_STEPS),
+    help="Euler steps."
 )
 @click.option(
     "--omega",
     default=2.0,
     show_default=True,
-    type=FiniteFloat(),
+    type=FiniteFloat(min=-MAX_OMEGA, max=MAX_OMEGA),
     help="Guidance weight of the guided checks.",
 )
-@click.option("--max-translation", default=10.0, show_default=True, type=FiniteFloat(min=0))
+@click.option("--max-translation", default=10.0, show_default=True,
+              type=FiniteFloat(min=0, max=MAX_TRANSLATION),
+              help=f"Half-side of the random translations (world units, at most "
+                   f"{MAX_TRANSLATION:g}: float32 rounding grows with it).")
 @click.option(
     "--reference-tasks",
     default=2,
     show_default=True,
-    type=click.IntRange(min=0),
+    type=click.IntRange(min=0, max=MAX_TRANSFORMS),
     help="Tasks also planned by bfref (torch vs bfref on the same weights).",
 )
 @click.option(
@@ -138,7 +150,7 @@ def _franka_checks(checkpoint, seed):
     "--threads",
     default=1,
     show_default=True,
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=1, max=MAX_THREADS),
     help="torch CPU threads (restored afterwards); one is fastest for these small batches.",
 )
 @click.option(
@@ -178,7 +190,7 @@ def check_equivariance(
     weights, with the network in float64 and float32. Exits with status 1 naming every check
     above its tolerance.
     """
-    scene_list = [Scene2D.load(p) for p in _scene_paths(scenes)]
+    scene_list = [load_scene_2d(p, "--scenes") for p in _scene_paths(scenes)]
     planner = _load_planner(checkpoint, seed)
     # Small batches: one thread avoids OpenMP spinning on a shared CPU (measured on 2 busy cores:
     # 0.8 s with one thread, 21 s with two, for the same check).

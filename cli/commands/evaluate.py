@@ -6,7 +6,16 @@ import json
 
 import click
 
-from cli.options import INT_LIST, SEED, FiniteFloat
+from cli.inputs import read_json_input
+from cli.limits import (
+    MAX_BOOTSTRAP,
+    MAX_CANDIDATES,
+    MAX_OMEGA,
+    MAX_SIGMA,
+    MAX_TASKS,
+    MAX_TRANSLATION,
+)
+from cli.options import SEED, STEP_LIST, FiniteFloat, default_data, split_checkpoint
 
 DEFAULT_DATA = "fixtures/data/pointmass2d-tiny"
 #: step counts evaluated when --steps is not given, per planner method
@@ -28,13 +37,24 @@ def json_safe(obj):
 
 FRANKA_SPLITS = {"train": "in-dist", "unseen": "unseen", "seen": "seen"}
 
+_ROBOT = {"joint": "an arm (Franka)", "planar": "a 2D (PointMass2D)"}
+
+
+def _check_robot(planner, path, kind: str, data):
+    """``planner``, or a one-line ``ValueError`` when its robot is not the dataset's."""
+    mine = getattr(planner.space, "kind", None)
+    if mine != kind:
+        raise ValueError(f"--checkpoint {path}: {_ROBOT.get(mine, repr(mine))} planner, but "
+                         f"--data {data} is {_ROBOT[kind]} dataset")
+    return planner
+
 
 def _is_franka(data) -> bool:
     from pathlib import Path
 
     manifest = Path(data) / "manifest.json"
     try:
-        fmt = json.loads(manifest.read_text()).get("format", "")
+        fmt = read_json_input(manifest, "dataset manifest").get("format", "")
     except (OSError, ValueError, AttributeError):
         return False  # load_dataset reports a missing or corrupt manifest with its own message
     return str(fmt).startswith("bridgeflow-franka")
@@ -73,8 +93,9 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
                          f"{', '.join(FRANKA_SPLITS)}, got {','.join(split_list)!r}")
     planners = []
     for spec in checkpoints:
-        name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
+        name, path = split_checkpoint(spec)
         planner = load(path)
+        _check_robot(planner, path, "joint", data)
         kw = {**(changes or {}), **((flow_changes or {}) if planner.method == "flow" else {})}
         planners.append((name, planner.with_settings(**kw) if kw else planner,
                          list(steps or [2, 10])))
@@ -137,7 +158,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
 )
 @click.option(
     "--steps",
-    type=INT_LIST,
+    type=STEP_LIST,
     default=None,
     help="Comma-separated step counts [default: 2,3,4,5 for flows, 5,10,15 for diffusion].",
 )
@@ -145,19 +166,19 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     "--candidates",
     default=40,
     show_default=True,
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=1, max=MAX_CANDIDATES),
     help="Candidates K per task.",
 )
 @click.option(
     "--tasks",
     default=None,
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=1, max=MAX_TASKS),
     help="Tasks per split, a random subset seeded by --seed [default: every task of the split]. "
     "On a Franka dataset the sets themselves never depend on --seed: in-dist is the dataset's "
     "heldout tasks (or the planner file's recorded held-out tasks).",
 )
 @click.option(
-    "--omega", default=None, type=FiniteFloat(),
+    "--omega", default=None, type=FiniteFloat(min=-MAX_OMEGA, max=MAX_OMEGA),
     help="Guidance weight, for every step count [default: the checkpoint's, per step count].",
 )
 @click.option(
@@ -170,7 +191,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
 @click.option(
     "--sigma",
     default=None,
-    type=FiniteFloat(min=0, min_open=True),
+    type=FiniteFloat(min=0, min_open=True, max=MAX_SIGMA),
     help="Scale of the flow planners' bridge prior (its width; narrower: fewer collisions, less "
     "diversity) [default: the checkpoint's].",
 )
@@ -185,7 +206,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     "--max-translation",
     default=1.0,
     show_default=True,
-    type=FiniteFloat(min=0),
+    type=FiniteFloat(min=0, max=MAX_TRANSLATION),
     help="Half-side of the translation square of the se2 split (world units).",
 )
 @click.option(
@@ -193,7 +214,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     "n_boot",
     default=1000,
     show_default=True,
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=1, max=MAX_BOOTSTRAP),
     help="Bootstrap resamples of the 95% intervals.",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the rows as a JSON list.")
@@ -285,6 +306,7 @@ def evaluate(
     from bflightning.scenes.planar.data import load_dataset
     from cli.plotting import draw_flow_steps
 
+    data = default_data(data, DEFAULT_DATA)
     if repair_steps:
         if refine_iterations and refine_iterations != repair_steps:
             raise ValueError(f"--repair {repair_steps} and --refine {refine_iterations} disagree: "
@@ -314,8 +336,8 @@ def evaluate(
         )
     planners = []
     for spec in checkpoints:
-        name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
-        planners.append(load(path, name=name or None))
+        name, path = split_checkpoint(spec)
+        planners.append(_check_robot(load(path, name=name or None), path, "planar", data))
     for name in unguided:
         if not any(p.name == name and p.method == "diffusion" for p in planners):
             raise ValueError(f"--unguided {name}: no diffusion checkpoint is named {name!r}")

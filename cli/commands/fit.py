@@ -24,6 +24,7 @@ value, an unreadable ``--ckpt_path``, a log directory that cannot be written) is
 
 from __future__ import annotations
 
+import errno
 import importlib
 import os
 import re
@@ -241,6 +242,8 @@ def _cli_class():
         resume_from: tuple | None = None
         #: (path, checkpoint) of --finetune
         finetune_from: tuple | None = None
+        #: the Trainer once fit starts (run_cli reports an interrupt or a full disk with it)
+        fitting = None
 
         def add_arguments_to_parser(self, parser):
             parser.link_arguments("model.space", "data.space", apply_on="instantiate")
@@ -281,6 +284,13 @@ def _cli_class():
             self._check_trainer()
             if self.finetune_from is not None:
                 self._load_finetune_weights()
+            if self.resume_from is not None and self.trainer.is_global_zero:
+                # a write killed in the run resumed left .last.ckpt.partial beside it; remove
+                # that one file by its exact name (the run's own clean-up looks in its new log
+                # directory only)
+                stale = Path(self.resume_from[0])
+                stale.with_name(f".{stale.name}.partial").unlink(missing_ok=True)
+            type(self).fitting = self.trainer
 
         def _check_trainer(self):
             t = self.trainer
@@ -364,9 +374,17 @@ def run_cli(args):
                      parser_kwargs={"exit_on_error": False},
                      trainer_defaults={"use_distributed_sampler": False})
     except SystemExit as exc:  # --help / --print_config exit 0; argparse errors exit 2
+        if cls.fitting is not None and cls.fitting.interrupted:  # Lightning's exit(1) on Ctrl-C
+            raise KeyboardInterrupt(f"bf fit interrupted (Ctrl-C){_resume_hint(cls.fitting)}") \
+                from None
         if exc.code not in (0, None):
             raise ValueError(f"bf fit: invalid arguments (exit {exc.code})") from None
         return None
+    except (OSError, RuntimeError) as exc:
+        message = disk_full_message(exc, cls.fitting)
+        if message is None:
+            raise
+        raise ValueError(message) from None
     except MisconfigurationException as exc:
         raise ValueError(_one_line(exc)) from None
     except Exception as exc:
@@ -374,6 +392,50 @@ def run_cli(args):
                 or "jsonargparse" in type(exc).__module__ or "Union subtypes" in str(exc)):
             raise ValueError(_one_line(exc)) from None
         raise
+
+
+def _last_checkpoint(trainer) -> Path | None:
+    """The run's last good ``last.ckpt`` (:class:`bflightning.training.LastCheckpoint`), if
+    one was written."""
+    if trainer is None:
+        return None
+    for cb in trainer.callbacks:
+        path = getattr(cb, "path", None)
+        if callable(path) and type(cb).__name__ == "LastCheckpoint":
+            try:
+                last = Path(path(trainer))
+            except Exception:  # noqa: BLE001 - a hint only; the trainer may be torn down
+                return None
+            return last if last.is_file() else None
+    return None
+
+
+def _resume_hint(trainer) -> str:
+    last = _last_checkpoint(trainer)
+    return f"; the last checkpoint {last} is kept: resume with --ckpt_path {last}" if last else ""
+
+
+#: errno values of a full disk or quota
+_FULL = (errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC))
+
+
+def disk_full_message(exc: BaseException, trainer=None) -> str | None:
+    """One line for a write that failed because the disk is full (``OSError`` ENOSPC/EDQUOT,
+    or torch's ``RuntimeError`` from its zip writer: ``... file write failed``), naming the last
+    good checkpoint (writes are atomic: a failed one leaves the previous file); None for any
+    other error."""
+    if isinstance(exc, OSError):
+        if exc.errno not in _FULL:
+            return None
+        where = f" writing {exc.filename}" if exc.filename else ""
+    elif isinstance(exc, RuntimeError):
+        text = str(exc)
+        if not ("write failed" in text or "No space left" in text or "unexpected pos" in text):
+            return None
+        where = ""
+    else:
+        return None
+    return f"bf fit: the disk is full (no space left{where}){_resume_hint(trainer)}"
 
 
 @click.command("fit", context_settings={"ignore_unknown_options": True, "allow_extra_args": True,

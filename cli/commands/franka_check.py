@@ -7,7 +7,8 @@ from pathlib import Path
 
 import click
 
-from cli.options import SEED
+from cli.limits import MAX_CANDIDATES, MAX_STEPS, MAX_TASKS
+from cli.options import SEED, default_data
 
 DEFAULT_DATA = "fixtures/data/franka-tiny"
 SPLITS = {"train": "in-dist", "unseen": "unseen", "seen": "seen"}
@@ -31,11 +32,12 @@ def _matrix(name: str, c: dict) -> list[str]:
 @click.option("--split", "splits", default="train,unseen", show_default=True,
               help="Comma-separated task sets: train (held-out region-A tasks), unseen (B, C, D "
               "starts), seen (the A training tasks); as bf evaluate.")
-@click.option("--tasks", default=None, type=click.IntRange(min=1),
+@click.option("--tasks", default=None, type=click.IntRange(min=1, max=MAX_TASKS),
               help="Tasks per split, a random subset seeded by --seed [default: every task].")
-@click.option("--candidates", default=16, show_default=True, type=click.IntRange(min=1),
+@click.option("--candidates", default=16, show_default=True,
+              type=click.IntRange(min=1, max=MAX_CANDIDATES),
               help="Candidates K per task.")
-@click.option("--steps", default=None, type=click.IntRange(min=1),
+@click.option("--steps", default=None, type=click.IntRange(min=1, max=MAX_STEPS),
               help="Sampling steps [default: the planner's].")
 @click.option("--seed", default=0, show_default=True, type=SEED,
               help="Seeds the noise (as bf evaluate) and the --tasks subset.")
@@ -53,6 +55,7 @@ def franka_check(checkpoint, data, splits, tasks, candidates, steps, seed, exper
     from bflightning.evaluation.franka import pybullet_agreement, split_source, task_sets
     from bflightning.planners import load
 
+    data = default_data(data, DEFAULT_DATA)
     if not (Path(data) / "manifest.json").exists():
         raise ValueError(f"--data {data}: not a dataset directory (no manifest.json)")
     split_list = [s.strip() for s in splits.split(",") if s.strip()]

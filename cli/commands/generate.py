@@ -12,9 +12,7 @@ from dataclasses import asdict
 import click
 
 from bflightning.scenes.planar import data as planar_data
-
-#: ``--workers`` upper bound: each worker is a Python interpreter with OMPL (about 150 MB)
-MAX_WORKERS = 256
+from cli.limits import MAX_WORKERS
 
 
 def parse_shard(value: str):

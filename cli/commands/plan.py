@@ -8,6 +8,8 @@ from pathlib import Path
 
 import click
 
+from cli.inputs import load_scene_2d
+from cli.limits import MAX_CANDIDATES, MAX_OMEGA, MAX_SIGMA, MAX_STEPS, MAX_WAYPOINTS
 from cli.options import POINT, SEED, TASK_END, FiniteFloat, check_output_dir, write_atomic
 from cli.planning import npz_bytes, plan_with_checkpoint
 
@@ -51,9 +53,6 @@ def _number(x, fmt: str, what: str) -> str:
 #: bfref.refine.DEFAULT_ITERATIONS also uses; written here so ``bf --help`` imports no SciPy)
 DEFAULT_REFINE = 30
 
-#: Largest ``--candidates`` and ``--waypoints`` (memory: K x N x d floats per network pass)
-MAX_CANDIDATES = 1000
-MAX_WAYPOINTS = 1024
 #: ``--margin`` when not given: the point mass's radius in 2D, zero clearance on the arm (the
 #: arm's benchmark margin, bflightning.evaluation.franka)
 DEFAULT_MARGIN_2D = 0.01
@@ -82,14 +81,14 @@ SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkp
                    "when it exists, else the reference planner.")
 @click.option("--reference", is_flag=True,
               help="Use the reference planner (bfref's fixed analytic field, no network).")
-@click.option("--steps", default=None, type=click.IntRange(min=1),
+@click.option("--steps", default=None, type=click.IntRange(min=1, max=MAX_STEPS),
               help="Euler (flow) or DDIM (diffusion) steps [default: the checkpoint's, 5 for the "
                    "reference planner].")
 @click.option("--candidates", default=40, show_default=True,
               type=click.IntRange(min=1, max=MAX_CANDIDATES))
-@click.option("--sigma", default=None, type=FiniteFloat(min=0),
+@click.option("--sigma", default=None, type=FiniteFloat(min=0, max=MAX_SIGMA),
               help="Bridge prior scale [default: the checkpoint's, 0.1 for the reference planner].")
-@click.option("--omega", default=None, type=FiniteFloat(),
+@click.option("--omega", default=None, type=FiniteFloat(min=-MAX_OMEGA, max=MAX_OMEGA),
               help="Guidance weight (checkpoints only) [default: the checkpoint's for the step "
                    "count].")
 @click.option("--time-power", default=None, type=FiniteFloat(min=0, min_open=True),
@@ -137,7 +136,6 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
 
     from bfref import fields, metrics, sampler
     from bfref.refine import refine
-    from bfref.scene import Scene2D
     from cli.plotting import draw_plan
 
     check_output_dir(out, "--out")  # before any work
@@ -177,7 +175,7 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         raise click.MissingParameter(ctx=ctx, param=params["scene_path"])
     margin = DEFAULT_MARGIN_2D if margin is None else margin
     waypoints = 64 if waypoints is None else waypoints
-    scene = Scene2D.load(scene_path)
+    scene = load_scene_2d(scene_path, "--scene")
     start, goal = np.asarray(start), np.asarray(goal)
     check_task(scene, start, goal, margin)
     eps = np.random.default_rng(seed).standard_normal((candidates, waypoints, 2))

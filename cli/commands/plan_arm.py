@@ -20,6 +20,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from cli.inputs import load_tabletop_scene
 from cli.options import write_atomic
 
 __all__ = ["plan_arm", "parse_task_end", "DEFAULT_ARM_SCENE", "STRIP_FRAMES"]
@@ -64,34 +65,13 @@ def parse_task_end(text: str, option: str):
 def load_scene(path):
     """The tabletop scene of ``--scene`` (the bundled one when ``path`` is None), with one-line
     errors naming the file."""
-    from bflightning.franka.scene import TabletopScene, default_scene
+    from bflightning.franka.scene import default_scene
 
     if path is None:
         if not DEFAULT_ARM_SCENE.is_file():
             return default_scene(), "default tabletop scene"
         path = DEFAULT_ARM_SCENE
-    try:
-        raw = Path(path).read_bytes()
-    except IsADirectoryError:
-        raise ValueError(f"--scene {path}: is a directory, not a scene file") from None
-    except FileNotFoundError:
-        raise ValueError(f"--scene {path}: scene file not found") from None
-    try:
-        d = json.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"--scene {path}: not UTF-8 text (byte {exc.start})") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"--scene {path}: not JSON ({exc.msg}, line {exc.lineno})") from None
-    if not isinstance(d, dict):
-        raise ValueError(f"--scene {path}: a tabletop scene is a JSON object, got "
-                         f"{type(d).__name__}")
-    try:
-        scene = TabletopScene.from_dict(d)
-    except KeyError as exc:
-        raise ValueError(f"--scene {path}: not a tabletop scene (missing key "
-                         f"{exc.args[0]!r})") from None
-    except (ValueError, TypeError) as exc:
-        raise ValueError(f"--scene {path}: not a tabletop scene ({exc})") from None
+    scene = load_tabletop_scene(path, "--scene")
     return scene, str(path)
 
 
