@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 import tempfile
 from pathlib import Path
 
@@ -13,7 +14,8 @@ from cli.limits import MAX_CANDIDATES, MAX_STEPS
 
 __all__ = ["Point", "IntList", "FiniteFloat", "TaskEnd", "POINT", "INT_LIST", "SEED",
            "TASK_END", "STEP_LIST", "CANDIDATE_LIST", "check_output_dir", "check_output_file",
-           "write_atomic", "split_checkpoint", "default_data", "REPO_ROOT"]
+           "write_atomic", "split_checkpoint", "default_data", "REPO_ROOT",
+           "check_regular_file"]
 
 #: the checkout this code runs from (the bundled fixtures/ live here)
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -136,6 +138,25 @@ def split_checkpoint(spec: str) -> tuple[str, str]:
     if not name or os.sep in name or "/" in name:
         return "", spec
     return name, path
+
+
+def check_regular_file(path, option: str, max_bytes: int | None = None) -> Path:
+    """Refuse, before it is opened, an input ``path`` that exists but is not a regular file (a
+    directory, a FIFO that would block the read, a socket, a device) or is over ``max_bytes``;
+    a missing path is left to the reader (it says what the file was for)."""
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except OSError:
+        return path
+    if stat.S_ISDIR(st.st_mode):
+        raise ValueError(f"{option} {path}: is a directory, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{option} {path}: not a regular file (a FIFO, socket or device)")
+    if max_bytes is not None and st.st_size > max_bytes:
+        raise ValueError(f"{option} {path}: {st.st_size:,} bytes, over the limit of "
+                         f"{max_bytes:,} bytes")
+    return path
 
 
 def default_data(value: str, default: str, option: str = "--data") -> str:

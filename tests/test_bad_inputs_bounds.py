@@ -78,6 +78,10 @@ CASES = [
     ("render-poses-over-waypoints", [*RENDER, "--traj", "{IN}/traj3.npz", "--poses", "8"],
      "--poses 8", "3 waypoints"),
     ("render-traj-empty", [*RENDER, "--traj", "{IN}/traj_empty.npz"], "--traj", "traj_empty"),
+    ("render-traj-fifo", [*RENDER, "--traj", "{IN}/fifo.npz"], "--traj", "fifo.npz",
+     "not a regular file"),
+    ("fit-config-fifo", ["fit", "--config", "{IN}/fifo.yaml"], "--config", "fifo.yaml",
+     "not a regular file"),
     ("gen-workers-huge", [*GEN, "{TINY_CONFIG}", "--workers", "100000"], "--workers"),
     # --- typed generator configs (item 4): FILE: FIELD: problem, before any work ---
     ("gen-occupancy-text", [*GEN, "{IN}/occ_text.yaml"], "occ_text.yaml", "scene.occupancy",
@@ -159,6 +163,7 @@ def _make_inputs(d: Path) -> None:
     d.mkdir()
     os.mkfifo(d / "fifo.yaml")
     os.mkfifo(d / "fifo.json")
+    os.mkfifo(d / "fifo.npz")
     configs = {
         "occ_text": _yaml(GOOD_2D, scene="{occupancy: high}"),
         "occ_null": _yaml(GOOD_2D, scene="{occupancy: null}"),

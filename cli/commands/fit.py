@@ -34,6 +34,8 @@ from pathlib import Path
 
 import click
 
+from cli.options import check_regular_file
+
 __all__ = ["check_same_run", "fit", "run_cli", "resolve_resume"]
 
 
@@ -83,6 +85,21 @@ def _option(args: list[str], name: str) -> tuple[str | None, list[str]]:
             rest.append(a)
         i += 1
     return value, rest
+
+
+#: largest ``--config`` file read by ``bf fit`` (bytes); the shipped ones are under 4 KiB
+MAX_FIT_CONFIG_BYTES = 1 << 20
+
+
+def _check_config_files(args: list[str]) -> None:
+    """Refuse a ``--config`` that names a FIFO, device or directory (jsonargparse would block
+    on a FIFO) or a file over :data:`MAX_FIT_CONFIG_BYTES`; a value that is no path is left to
+    jsonargparse (it also takes inline YAML)."""
+    for i, a in enumerate(args):
+        value = args[i + 1] if a == "--config" and i + 1 < len(args) else (
+            a.split("=", 1)[1] if a.startswith("--config=") else None)
+        if value is not None and os.path.exists(value):
+            check_regular_file(value, "--config", MAX_FIT_CONFIG_BYTES)
 
 
 def _run_root(last: Path) -> Path:
@@ -341,6 +358,7 @@ def run_cli(args):
 
     warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
     args = list(args)
+    _check_config_files(args)
     finetune = "--finetune" in args
     args = [a for a in args if a != "--finetune"]
     args = _follow_root_dir(args)

@@ -10,12 +10,13 @@ from bflightning.franka.render import render_trajectory, save_png, straight_line
 from bflightning.franka.scene import default_scene
 from cli.inputs import load_tabletop_scene
 from cli.limits import MAX_IMAGE_SIDE, MAX_POSES
-from cli.options import SEED, check_output_file
+from cli.options import SEED, check_output_file, check_regular_file
 
 
 def load_trajectory(path):
     """``(N, 7)`` configurations from a .npz: key ``q``, else the only array; a ``(K, N, 7)``
     array gives its first candidate."""
+    check_regular_file(path, "--traj")
     try:
         data = np.load(path, allow_pickle=False)
     except FileNotFoundError:

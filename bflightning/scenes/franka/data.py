@@ -133,7 +133,8 @@ def _pairs(value):
     return None
 
 
-#: Every key's type and domain (docs/datasets.md, "Config bounds"); checked before any work.
+#: Every key's type and domain, checked before any work (docs/data.md, "The config, checked
+#: before any work").
 #: Upper bounds far above the shipped configs; the lower bounds of the radian steps keep one
 #: motion's checked configurations (about 6 rad / step) in the tens of thousands.
 SCHEMA: dict = {

@@ -129,7 +129,8 @@ MAX_SCENES = 100_000
 #: Largest shard (the arrays of one scene's experts, float32), bytes: the paper tier's is 10 MB.
 MAX_SHARD_BYTES = 1 << 30
 
-#: Every key's type and domain (docs/datasets.md, "Config bounds"); checked before any work.
+#: Every key's type and domain, checked before any work (docs/data.md, "The config, checked
+#: before any work").
 #: The upper bounds are far above every shipped config and keep one shard, one scene's obstacle
 #: test grid and one expert's checks within a few hundred MB.
 SCHEMA: dict = {
