@@ -143,3 +143,74 @@ def test_finetune_takes_the_weights_only_and_says_so(runs, tmp_path, capsys):
     _refused(r, f"--finetune {runs['flow']}", "do not fit")
     r = _bf("--config", FLOW, *SMALL, "--finetune", capsys=capsys)
     _refused(r, "--finetune", "--ckpt_path")
+
+
+# -- interrupts, a full disk and a killed write's leftover (issue 24, items 6 and 7) -----------
+def _copy_run(runs, tmp_path, name):
+    copy = tmp_path / name
+    shutil.copytree(runs["top"] / name, copy)
+    return copy
+
+
+def test_resume_removes_the_killed_writes_partial_file(runs, tmp_path, capsys):
+    copy = _copy_run(runs, tmp_path, "mpd")
+    last = copy / "csv" / "version_0" / "checkpoints" / "last.ckpt"
+    stale = last.with_name(".last.ckpt.partial")  # what a kill during a checkpoint write leaves
+    stale.write_bytes(b"half a checkpoint")
+    notes = last.with_name(".last.ckpt.partial-notes")  # not the run's: stays
+    notes.write_text("mine")
+    r = _bf("--config", MPD, *SMALL, "--trainer.max_steps", "3", "--trainer.default_root_dir",
+            copy, "--trainer.logger.init_args.save_dir", copy, "--ckpt_path", last,
+            capsys=capsys)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert not stale.exists() and notes.read_text() == "mine"
+
+
+def test_ctrl_c_in_fit_is_one_line_exit_130(runs, tmp_path, capsys, monkeypatch):
+    import signal
+
+    from bflightning.training import LastCheckpoint
+
+    copy = _copy_run(runs, tmp_path, "flow")
+    last = copy / "checkpoints" / "last.ckpt"
+
+    def ctrl_c(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(LastCheckpoint, "on_train_batch_end", ctrl_c)
+    handler = signal.getsignal(signal.SIGINT)  # Lightning ignores SIGINT after an interrupt
+    try:
+        r = _bf("--config", FLOW, *SMALL, "--trainer.max_steps", "4",
+                "--trainer.default_root_dir", copy, "--trainer.logger", "false", "--ckpt_path",
+                last, capsys=capsys)
+    finally:
+        signal.signal(signal.SIGINT, handler)
+    assert r.returncode == 130, r.stderr[-2000:]
+    line = r.stderr.strip().splitlines()[-1]
+    assert line.startswith("bf: error: bf fit interrupted (Ctrl-C)"), r.stderr[-2000:]
+    assert str(last) in line and "Traceback" not in r.stderr
+    assert "invalid arguments" not in r.stderr
+
+
+def test_a_full_disk_in_fit_is_one_line_and_keeps_the_last_checkpoint(runs, tmp_path, capsys,
+                                                                       monkeypatch):
+    import errno
+
+    copy = _copy_run(runs, tmp_path, "flow")
+    last = copy / "checkpoints" / "last.ckpt"
+    before = last.read_bytes()
+    real = torch.save
+
+    def full(obj, f, *args, **kwargs):  # the disk fills during the write
+        if hasattr(f, "write"):
+            f.write(b"\0" * 100)
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(obj, f, *args, **kwargs)
+
+    monkeypatch.setattr(torch, "save", full)
+    r = _bf("--config", FLOW, *SMALL, "--trainer.max_steps", "3", "--trainer.default_root_dir",
+            copy, "--trainer.logger", "false", "--ckpt_path", last, capsys=capsys)
+    line = _refused(r, "disk is full", str(last))
+    assert "Traceback" not in r.stderr, line
+    assert last.read_bytes() == before  # the last good checkpoint, untouched
+    assert not list(last.parent.glob(".*partial*"))  # and no half-written file beside it
