@@ -400,3 +400,52 @@ def test_planner_files_are_byte_identical_for_identical_weights(tmp_path):
     assert a.read_bytes() == b.read_bytes()
     assert {n.split("/")[0] for n in zipfile.ZipFile(a).namelist()} == {"archive"}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.pt", "b.pt"]  # no temp file
+
+
+def _dead(pid: int) -> bool:
+    """Whether process ``pid`` has ended (gone, or a zombie nobody reaped yet)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+    except OSError:  # no /proc (not Linux): ask the process itself
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc to see the worker end")
+def test_generate_workers_die_with_their_parent():
+    import signal
+    import time
+
+    script = textwrap.dedent("""
+        import multiprocessing as mp, os, sys, time
+        from bflightning.scenes.dataset import _die_with_parent
+        pool = mp.get_context("spawn").Pool(1, initializer=_die_with_parent,
+                                            initargs=(os.getpid(),))
+        print(pool.apply(os.getpid), flush=True)
+        pool.apply_async(time.sleep, (60,))  # busy, as while generating a shard: no EOF is read
+        time.sleep(0.5)
+        print("busy", flush=True)
+        time.sleep(120)
+    """)
+    env = {**os.environ, "OMP_NUM_THREADS": "1",
+           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
+                              env=env)
+    try:
+        worker = int(parent.stdout.readline())
+        assert parent.stdout.readline().strip() == "busy" and not _dead(worker)
+        os.kill(parent.pid, signal.SIGKILL)  # no clean-up of the pool can run
+        parent.wait(10)
+        deadline = time.monotonic() + 10
+        while not _dead(worker) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _dead(worker), f"worker {worker} outlived its parent"
+    finally:
+        parent.kill()
+        parent.stdout.close()
