@@ -14,7 +14,14 @@ __all__ = ["read_json_input", "load_scene_2d", "load_tabletop_scene"]
 
 
 def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+    """An int or float, not a boolean, that converts to a float (a 400-digit int does not)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        float(v)
+    except OverflowError:
+        return False
+    return True
 
 
 def read_json_input(path, option: str):

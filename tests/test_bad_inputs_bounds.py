@@ -107,6 +107,8 @@ CASES = [
     ("gen-shard-huge", [*GEN, "{IN}/shard_huge.yaml"], "GiB"),
     ("gen-tasks-bool", [*GEN, "{IN}/tasks_bool.yaml"], "tasks_per_scene", "a boolean"),
     ("gen-yaml-deep", [*GEN, "{IN}/deep.yaml"], "deep.yaml", "nested"),
+    ("gen-margin-400-digits", [*GEN, "{IN}/margin_digits.yaml"], "margin", "..."),
+    ("gen-seed-5000-digits", [*GEN, "{IN}/seed_digits.yaml"], "seed_digits.yaml"),
     ("gen-yaml-big", [*GEN, "{IN}/big.yaml"], "big.yaml", "limit"),
     ("gen-config-fifo", [*GEN, "{IN}/fifo.yaml"], "fifo.yaml", "not a regular file"),
     ("fgen-resolution-text", [*FGEN, "{IN}/arm_res.yaml"], "arm_res.yaml", "expert.resolution"),
@@ -124,6 +126,8 @@ CASES = [
      "circles[0]"),
     ("plan-scene-string", ["plan", "--scene", "{IN}/string.json", *PLAN_FILE], "string.json",
      "boxes[0]"),
+    ("plan-scene-int-overflow", ["plan", "--scene", "{IN}/digits.json", *PLAN_FILE],
+     "digits.json", "circles[0]"),
     ("plan-scene-too-many", ["plan", "--scene", "{IN}/many.json", *PLAN_FILE], "many.json",
      "10000"),
     ("plan-scene-too-big", ["plan", "--scene", "{IN}/huge.json", *PLAN_FILE], "huge.json",
@@ -184,6 +188,8 @@ def _make_inputs(d: Path) -> None:
         "shard_huge": _yaml(GOOD_2D, tasks_per_scene=100000, experts_per_task=1000),
         "tasks_bool": _yaml(GOOD_2D, tasks_per_scene="true"),
         "deep": "name: " + "[" * 5000 + "]" * 5000 + "\n",
+        "margin_digits": _yaml(GOOD_2D, margin="1" + "0" * 400),
+        "seed_digits": _yaml(GOOD_2D, seed="1" + "0" * 5000),
         "arm_res": _yaml(ARM_CONFIG.read_text(), expert="{resolution: fine}"),
         "arm_nopairs": _yaml(ARM_CONFIG.read_text(), train_pairs="[]"),
         "arm_nomotif": _yaml(ARM_CONFIG.read_text(), scene="{kind: random, n_motif: 0}"),
@@ -196,6 +202,7 @@ def _make_inputs(d: Path) -> None:
     scene = json.loads(DEMO.read_text())
     (d / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
     (d / "dup.json").write_text('{"circles": [], "boxes": [], "circles": [[0, 0, 0.1]]}')
+    (d / "digits.json").write_text('{"circles": [[1' + "0" * 400 + ', 0, 0.1]], "boxes": []}')
     (d / "bool.json").write_text(json.dumps({"circles": [[True, 0.0, 0.1]], "boxes": []}))
     (d / "string.json").write_text(json.dumps({"circles": [], "boxes": [[0, 0, "0.1", 0.1, 0]]}))
     (d / "many.json").write_text(json.dumps({"circles": [[0.9, 0.9, 0.001]] * 10_001,

@@ -80,7 +80,7 @@ class Int(_Spec):
         if isinstance(value, bool) or not isinstance(value, int):
             return f"must be an integer in [{self.lo}, {self.hi}], got {_got(value)}"
         if not self.lo <= value <= self.hi:
-            return f"must be an integer in [{self.lo}, {self.hi}], got {value}"
+            return f"must be an integer in [{self.lo}, {self.hi}], got {show(value)}"
         return None
 
 
@@ -102,10 +102,12 @@ class Num(_Spec):
             if isinstance(value, str) and re.fullmatch(r"[-+]?\d+[eE][-+]?\d+", value.strip()):
                 hint = " (YAML reads 1e-3 as text: write 1.0e-3)"
             return f"must be {self.describe()}, got {_got(value)}{hint}"
-        if not math.isfinite(value):
+        if isinstance(value, float) and not math.isfinite(value):
             return f"must be {self.describe()}, got {value}"
+        # an int is compared as it is (a 400-digit one has no float)
         if value < self.lo or (self.lo_open and value == self.lo) or value > self.hi:
-            return f"must be {self.describe()}, got {value:g}"
+            shown = f"{value:g}" if isinstance(value, float) else show(value)
+            return f"must be {self.describe()}, got {shown}"
         return None
 
 
@@ -242,7 +244,8 @@ def check_number(name: str, value, lo: float, *, strict: bool) -> None:
     """One-line ``ValueError`` unless ``value`` is a finite number ``> lo`` (``strict``) or
     ``>= lo``."""
     ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    ok = ok and math.isfinite(value) and (value > lo if strict else value >= lo)
+    ok = ok and (isinstance(value, int) or math.isfinite(value))
+    ok = ok and (value > lo if strict else value >= lo)
     if not ok:
         raise ValueError(
             f"{name}: must be a finite number {'>' if strict else '>='} {lo:g}, got {show(value)}"
@@ -391,6 +394,8 @@ def read_yaml(path) -> dict:
         raise ValueError(f"{path}: {exc}") from None
     except yaml.YAMLError as exc:
         raise ValueError(f"config file {path} is not valid YAML: {_yaml_detail(exc)}") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise ValueError(f"config file {path} is not valid YAML: {show(str(exc))}") from None
     except RecursionError:
         raise ValueError(f"config file {path} is nested too deeply to be read") from None
     return given or {}

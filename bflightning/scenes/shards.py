@@ -92,8 +92,16 @@ def write_npz(path, arrays: dict) -> str:
 
 
 def file_sha256(path) -> str:
-    """The sha256 hex digest of a file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    """The sha256 hex digest of a regular file's bytes, read in 1 MiB blocks (a FIFO or device
+    in a dataset directory is a one-line ``ValueError``, never a read that blocks)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"dataset shard {path} is not a regular file")
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def read_shard(path, *, expect_sha: str | None = None) -> dict:
