@@ -25,7 +25,12 @@ MAX_TASKS = 1_000_000
 MAX_REPEATS = 10_000
 #: ``bf check-equivariance --transforms`` and ``--reference-tasks`` (default 16 and 2)
 MAX_TRANSFORMS = 10_000
-#: ``bf bench --threads`` (torch.set_num_threads)
+#: ``--refine`` / ``--repair`` iterations (plan, evaluate, bench): default 30 in plan; a
+#: candidate that never becomes valid runs every iteration
+MAX_REFINE = 10_000
+#: ``--time-power`` p of the Euler grid t_k = (k/steps)^p (planners use 1 to 3)
+MAX_TIME_POWER = 100.0
+#: ``--threads`` (torch.set_num_threads)
 MAX_THREADS = 256
 #: ``bf generate --workers``: each worker is an interpreter with OMPL (about 150 MB); never more
 #: than the scenes left to generate

@@ -7,7 +7,7 @@ import json
 import click
 
 from cli.commands.evaluate import DEFAULT_DATA, json_safe
-from cli.limits import MAX_REPEATS, MAX_TASKS, MAX_THREADS
+from cli.limits import MAX_REFINE, MAX_REPEATS, MAX_TASKS, MAX_THREADS
 from cli.options import CANDIDATE_LIST, SEED, STEP_LIST, default_data, split_checkpoint
 
 #: the arm's tasks when --data is not given: the committed tiny Franka fixture (6 tasks)
@@ -59,7 +59,8 @@ ARM_CANDIDATES, ARM_STEPS, ARM_REFINE = (16, 40), (2, 10), 30
 @click.option("--guidance", is_flag=True,
               help="Also bench bridgeflow+guide: BridgeFlow with cost guidance inside its Euler "
                    "steps (FLOW_GUIDANCE).")
-@click.option("--refine", "refine_iterations", default=None, type=click.IntRange(min=0),
+@click.option("--refine", "refine_iterations", default=None,
+              type=click.IntRange(min=0, max=MAX_REFINE),
               help="Refine stage of the time to a first valid plan: at most this many iterations "
                    "of trajectory optimisation (bflightning.refine; the arm: "
                    "bflightning.franka.refine) between plan and rank; 0: off [default: 0; 30 for "

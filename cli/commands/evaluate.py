@@ -11,8 +11,11 @@ from cli.limits import (
     MAX_BOOTSTRAP,
     MAX_CANDIDATES,
     MAX_OMEGA,
+    MAX_REFINE,
     MAX_SIGMA,
     MAX_TASKS,
+    MAX_THREADS,
+    MAX_TIME_POWER,
     MAX_TRANSLATION,
 )
 from cli.options import SEED, STEP_LIST, FiniteFloat, default_data, split_checkpoint
@@ -184,7 +187,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
 @click.option(
     "--time-power",
     default=None,
-    type=FiniteFloat(min=0, min_open=True),
+    type=FiniteFloat(min=0, min_open=True, max=MAX_TIME_POWER),
     help="Euler grid t_k = (k/steps)^p of the flow planners (1: uniform, Eq. (7)) [default: the "
     "checkpoint's].",
 )
@@ -229,7 +232,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     "--threads",
     default=1,
     show_default=True,
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=1, max=MAX_THREADS),
     help="torch.set_num_threads for planning (fixed, so times are comparable).",
 )
 @click.option(
@@ -237,7 +240,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     "repair_steps",
     default=0,
     show_default=True,
-    type=click.IntRange(min=0),
+    type=click.IntRange(min=0, max=MAX_REFINE),
     help="Deprecated alias of --refine N (prints a one-line notice on stderr).",
 )
 @click.option(
@@ -245,7 +248,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     "refine_iterations",
     default=0,
     show_default=True,
-    type=click.IntRange(min=0),
+    type=click.IntRange(min=0, max=MAX_REFINE),
     help="Also report '<method>+refine' rows: the same candidates after at most this many "
     "iterations of trajectory optimisation (bflightning.refine, docs/method.md Sec. 8; 0: off). "
     "The pure planner's rows are unchanged.",

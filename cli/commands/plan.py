@@ -9,7 +9,15 @@ from pathlib import Path
 import click
 
 from cli.inputs import load_scene_2d
-from cli.limits import MAX_CANDIDATES, MAX_OMEGA, MAX_SIGMA, MAX_STEPS, MAX_WAYPOINTS
+from cli.limits import (
+    MAX_CANDIDATES,
+    MAX_OMEGA,
+    MAX_REFINE,
+    MAX_SIGMA,
+    MAX_STEPS,
+    MAX_TIME_POWER,
+    MAX_WAYPOINTS,
+)
 from cli.options import POINT, SEED, TASK_END, FiniteFloat, check_output_dir, write_atomic
 from cli.planning import npz_bytes, plan_with_checkpoint
 
@@ -91,7 +99,8 @@ SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkp
 @click.option("--omega", default=None, type=FiniteFloat(min=-MAX_OMEGA, max=MAX_OMEGA),
               help="Guidance weight (checkpoints only) [default: the checkpoint's for the step "
                    "count].")
-@click.option("--time-power", default=None, type=FiniteFloat(min=0, min_open=True),
+@click.option("--time-power", default=None,
+              type=FiniteFloat(min=0, min_open=True, max=MAX_TIME_POWER),
               help="Euler grid t_k = (k/steps)^p of a flow planner (1: uniform, Eq. (7)) "
                    "[default: the checkpoint's, 1 for the reference planner].")
 @click.option("--seed", default=0, show_default=True, type=SEED, help="Seed of the prior noise.")
@@ -101,7 +110,7 @@ SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkp
               help="Validity margin (>= 0): the point mass's radius in 2D [default: 0.01], the "
                    "arm's clearance to the table and obstacles in metres [default: 0].")
 @click.option("--refine", "refine_iterations", default=DEFAULT_REFINE, show_default=True,
-              type=click.IntRange(min=0),
+              type=click.IntRange(min=0, max=MAX_REFINE),
               help="Refine the candidates with at most this many iterations of trajectory "
                    "optimisation (bfref.refine, docs/method.md Sec. 8; a candidate stops once "
                    "valid); 0: the raw samples, exactly as sampled. The method becomes "

@@ -6,6 +6,7 @@ import click
 import numpy as np
 
 from bflightning.scenes.planar.data import load_dataset
+from cli.limits import MAX_TASKS
 from cli.options import check_output_file
 from cli.plotting import draw_scene_tasks
 
@@ -31,7 +32,7 @@ from cli.plotting import draw_scene_tasks
     "max_tasks",
     default=6,
     show_default=True,
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=1, max=MAX_TASKS),
     help="Draw at most this many tasks (forward tasks only; reversed copies overlap them).",
 )
 @click.option(
