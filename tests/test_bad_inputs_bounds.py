@@ -151,6 +151,8 @@ CASES = [
     # --- smaller (item 7) ---
     ("eval-2d-planner-arm-data", ["evaluate", "--checkpoint", "{CKPT}", "--data", "{ARM_TINY}"],
      "--checkpoint", "2D", "arm"),
+    ("eval-arm-planner-2d-data", ["evaluate", "--checkpoint", "{ARM_CKPT}", "--data", "{TINY}"],
+     "--checkpoint", "an arm", "2D"),
     ("bench-mpd-label-flow-file", ["bench", "--checkpoint", "mpd={CKPT}", "--tasks", "1"],
      "mpd=", "flow planner", "diffusion"),
 ]
