@@ -18,6 +18,10 @@ MAX_WAYPOINTS = 1024
 MAX_STEPS = 1000
 #: ``bf evaluate --bootstrap``: resamples of the 95% intervals (default 1000)
 MAX_BOOTSTRAP = 100_000
+#: memory of the bootstrap intervals (bflightning.evaluation.stats.bootstrap_ci draws all
+#: resamples at once: 16 bytes per resample and task); ``bf evaluate`` refuses above it, before
+#: planning (1,000 resamples of 100,000 tasks fit)
+MAX_BOOTSTRAP_BYTES = 2 << 30
 #: ``--tasks`` (evaluate, bench, franka-check, show-scene): documented uses go to 100; a split
 #: has at most this many tasks in every shipped dataset
 MAX_TASKS = 1_000_000

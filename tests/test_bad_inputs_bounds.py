@@ -461,3 +461,12 @@ def test_generate_workers_die_with_their_parent():
     finally:
         parent.kill()
         parent.stdout.close()
+
+
+def test_bootstrap_memory_is_estimated_before_planning():
+    from cli.commands.evaluate import check_bootstrap_memory
+
+    check_bootstrap_memory(1000, 100_000)  # the default over a large split: 1.5 GiB, allowed
+    with pytest.raises(ValueError, match=r"^--bootstrap 100000: the intervals over 200,000 "
+                                         r"tasks would need 298\.0 GiB"):
+        check_bootstrap_memory(100_000, 200_000)

@@ -9,6 +9,7 @@ import click
 from cli.inputs import read_json_input
 from cli.limits import (
     MAX_BOOTSTRAP,
+    MAX_BOOTSTRAP_BYTES,
     MAX_CANDIDATES,
     MAX_OMEGA,
     MAX_REFINE,
@@ -50,6 +51,18 @@ def _check_robot(planner, path, kind: str, data):
         raise ValueError(f"--checkpoint {path}: {_ROBOT.get(mine, repr(mine))} planner, but "
                          f"--data {data} is {_ROBOT[kind]} dataset")
     return planner
+
+
+def check_bootstrap_memory(n_boot: int, n_tasks: int) -> None:
+    """Refuse, before any planning, a ``--bootstrap`` whose intervals over ``n_tasks`` tasks
+    would need more than :data:`cli.limits.MAX_BOOTSTRAP_BYTES` (16 bytes per resample and
+    task: the resampled indices and values, drawn at once)."""
+    need = 16 * int(n_boot) * int(n_tasks)
+    if need > MAX_BOOTSTRAP_BYTES:
+        raise ValueError(
+            f"--bootstrap {n_boot}: the intervals over {n_tasks:,} tasks would need "
+            f"{need / 2**30:.1f} GiB, over the limit of {MAX_BOOTSTRAP_BYTES / 2**30:g} GiB; "
+            f"lower --bootstrap or --tasks")
 
 
 def _is_franka(data) -> bool:
@@ -108,6 +121,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
                       subset_seed=seed)
     source = split_source(data, planners=loaded)
     sets = {FRANKA_SPLITS[s]: every[FRANKA_SPLITS[s]] for s in split_list}
+    check_bootstrap_memory(n_boot, max((len(v) for v in sets.values()), default=0))
     table = evaluate_table(planners, data, candidates=candidates, seed=seed, n_boot=n_boot,
                            sets=sets, refine_iterations=refine_iterations, experts=True,
                            progress=progress)
@@ -353,6 +367,8 @@ def evaluate(
         s: make_tasks(dataset, s, tasks=tasks, seed=seed, max_translation=max_translation)
         for s in split_list
     }
+    check_bootstrap_memory(n_boot, max((len(ts.starts) for ts in task_sets.values()),
+                                       default=0))
     rows = []
     _check_flow_changes(flow_changes, planners)
     for planner in planners:
