@@ -19,7 +19,9 @@ its maps and the frame (``canonicalize``) are written once in a config.
 (``bf fit ... --trainer.strategy ddp --trainer.devices 2``). Under ``torchrun`` every rank is
 started by torchrun instead (docs/training.md). A configuration error (an unknown key, a bad
 value, an unreadable ``--ckpt_path``, a log directory that cannot be written) is one line
-``bf: error: ...``, exit status 2.
+``bf: error: ...``, exit status 2; so is a full disk during training (:func:`disk_full_message`,
+naming the last good ``last.ckpt``). Ctrl-C is one line with exit status 130 (Lightning itself
+exits 1 after its graceful shutdown).
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ import click
 
 from cli.options import check_regular_file
 
-__all__ = ["check_same_run", "fit", "run_cli", "resolve_resume"]
+__all__ = ["check_same_run", "disk_full_message", "fit", "run_cli", "resolve_resume"]
 
 
 def _one_line(exc: BaseException) -> str:
