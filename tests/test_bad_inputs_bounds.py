@@ -259,7 +259,10 @@ RUNNER = textwrap.dedent("""
 def _cap_memory():
     import resource
 
-    resource.setrlimit(resource.RLIMIT_AS, (MEMORY_CAP, MEMORY_CAP))
+    try:
+        resource.setrlimit(resource.RLIMIT_AS, (MEMORY_CAP, MEMORY_CAP))
+    except (ValueError, OSError):  # a platform without RLIMIT_AS (macOS): the time limit stays
+        pass
 
 
 def _snapshot(d: Path) -> dict:
