@@ -20,7 +20,6 @@ import errno
 import fcntl
 import hashlib
 import io
-import json
 import os
 import re
 import zipfile
@@ -30,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from numpy.lib import format as npformat
 
-from bflightning.scenes.config import read_parsed
+from bflightning.scenes.config import read_json
 
 __all__ = [
     "MANIFEST",
@@ -93,8 +92,16 @@ def write_npz(path, arrays: dict) -> str:
 
 
 def file_sha256(path) -> str:
-    """The sha256 hex digest of a file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    """The sha256 hex digest of a regular file's bytes, read in 1 MiB blocks (a FIFO or device
+    in a dataset directory is a one-line ``ValueError``, never a read that blocks)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"dataset shard {path} is not a regular file")
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def read_shard(path, *, expect_sha: str | None = None) -> dict:
@@ -152,14 +159,7 @@ def read_manifest(directory, fmt: str, *, need_sha: bool = True) -> dict:
     mpath = directory / MANIFEST
     if directory.exists() and not directory.is_dir():
         raise ValueError(f"dataset path {directory} is a file, not a directory with {MANIFEST}")
-    manifest = read_parsed(
-        mpath,
-        "dataset manifest",
-        "JSON",
-        json.loads,
-        json.JSONDecodeError,
-        lambda exc: f"{exc.msg} (line {exc.lineno})",
-    )
+    manifest = read_json(mpath, "dataset manifest")  # regular file, size, depth, duplicates
     if not isinstance(manifest, dict) or manifest.get("format") != fmt:
         raise ValueError(f"{mpath} is not a {fmt} manifest")
     if not isinstance(manifest.get("config"), dict):

@@ -19,11 +19,14 @@ its maps and the frame (``canonicalize``) are written once in a config.
 (``bf fit ... --trainer.strategy ddp --trainer.devices 2``). Under ``torchrun`` every rank is
 started by torchrun instead (docs/training.md). A configuration error (an unknown key, a bad
 value, an unreadable ``--ckpt_path``, a log directory that cannot be written) is one line
-``bf: error: ...``, exit status 2.
+``bf: error: ...``, exit status 2; so is a full disk during training (:func:`disk_full_message`,
+naming the last good ``last.ckpt``). Ctrl-C is one line with exit status 130 (Lightning itself
+exits 1 after its graceful shutdown).
 """
 
 from __future__ import annotations
 
+import errno
 import importlib
 import os
 import re
@@ -33,7 +36,9 @@ from pathlib import Path
 
 import click
 
-__all__ = ["check_same_run", "fit", "run_cli", "resolve_resume"]
+from cli.options import check_regular_file
+
+__all__ = ["check_same_run", "disk_full_message", "fit", "run_cli", "resolve_resume"]
 
 
 def _one_line(exc: BaseException) -> str:
@@ -82,6 +87,21 @@ def _option(args: list[str], name: str) -> tuple[str | None, list[str]]:
             rest.append(a)
         i += 1
     return value, rest
+
+
+#: largest ``--config`` file read by ``bf fit`` (bytes); the shipped ones are under 4 KiB
+MAX_FIT_CONFIG_BYTES = 1 << 20
+
+
+def _check_config_files(args: list[str]) -> None:
+    """Refuse a ``--config`` that names a FIFO, device or directory (jsonargparse would block
+    on a FIFO) or a file over :data:`MAX_FIT_CONFIG_BYTES`; a value that is no path is left to
+    jsonargparse (it also takes inline YAML)."""
+    for i, a in enumerate(args):
+        value = args[i + 1] if a == "--config" and i + 1 < len(args) else (
+            a.split("=", 1)[1] if a.startswith("--config=") else None)
+        if value is not None and os.path.exists(value):
+            check_regular_file(value, "--config", MAX_FIT_CONFIG_BYTES)
 
 
 def _run_root(last: Path) -> Path:
@@ -241,6 +261,8 @@ def _cli_class():
         resume_from: tuple | None = None
         #: (path, checkpoint) of --finetune
         finetune_from: tuple | None = None
+        #: the Trainer once fit starts (run_cli reports an interrupt or a full disk with it)
+        fitting = None
 
         def add_arguments_to_parser(self, parser):
             parser.link_arguments("model.space", "data.space", apply_on="instantiate")
@@ -281,6 +303,13 @@ def _cli_class():
             self._check_trainer()
             if self.finetune_from is not None:
                 self._load_finetune_weights()
+            if self.resume_from is not None and self.trainer.is_global_zero:
+                # a write killed in the run resumed left .last.ckpt.partial beside it; remove
+                # that one file by its exact name (the run's own clean-up looks in its new log
+                # directory only)
+                stale = Path(self.resume_from[0])
+                stale.with_name(f".{stale.name}.partial").unlink(missing_ok=True)
+            type(self).fitting = self.trainer
 
         def _check_trainer(self):
             t = self.trainer
@@ -331,6 +360,7 @@ def run_cli(args):
 
     warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
     args = list(args)
+    _check_config_files(args)
     finetune = "--finetune" in args
     args = [a for a in args if a != "--finetune"]
     args = _follow_root_dir(args)
@@ -364,9 +394,17 @@ def run_cli(args):
                      parser_kwargs={"exit_on_error": False},
                      trainer_defaults={"use_distributed_sampler": False})
     except SystemExit as exc:  # --help / --print_config exit 0; argparse errors exit 2
+        if cls.fitting is not None and cls.fitting.interrupted:  # Lightning's exit(1) on Ctrl-C
+            raise KeyboardInterrupt(f"bf fit interrupted (Ctrl-C){_resume_hint(cls.fitting)}") \
+                from None
         if exc.code not in (0, None):
             raise ValueError(f"bf fit: invalid arguments (exit {exc.code})") from None
         return None
+    except (OSError, RuntimeError) as exc:
+        message = disk_full_message(exc, cls.fitting)
+        if message is None:
+            raise
+        raise ValueError(message) from None
     except MisconfigurationException as exc:
         raise ValueError(_one_line(exc)) from None
     except Exception as exc:
@@ -374,6 +412,50 @@ def run_cli(args):
                 or "jsonargparse" in type(exc).__module__ or "Union subtypes" in str(exc)):
             raise ValueError(_one_line(exc)) from None
         raise
+
+
+def _last_checkpoint(trainer) -> Path | None:
+    """The run's last good ``last.ckpt`` (:class:`bflightning.training.LastCheckpoint`), if
+    one was written."""
+    if trainer is None:
+        return None
+    for cb in trainer.callbacks:
+        path = getattr(cb, "path", None)
+        if callable(path) and type(cb).__name__ == "LastCheckpoint":
+            try:
+                last = Path(path(trainer))
+            except Exception:  # noqa: BLE001 - a hint only; the trainer may be torn down
+                return None
+            return last if last.is_file() else None
+    return None
+
+
+def _resume_hint(trainer) -> str:
+    last = _last_checkpoint(trainer)
+    return f"; the last checkpoint {last} is kept: resume with --ckpt_path {last}" if last else ""
+
+
+#: errno values of a full disk or quota
+_FULL = (errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC))
+
+
+def disk_full_message(exc: BaseException, trainer=None) -> str | None:
+    """One line for a write that failed because the disk is full (``OSError`` ENOSPC/EDQUOT,
+    or torch's ``RuntimeError`` from its zip writer: ``... file write failed``), naming the last
+    good checkpoint (writes are atomic: a failed one leaves the previous file); None for any
+    other error."""
+    if isinstance(exc, OSError):
+        if exc.errno not in _FULL:
+            return None
+        where = f" writing {exc.filename}" if exc.filename else ""
+    elif isinstance(exc, RuntimeError):
+        text = str(exc)
+        if not ("write failed" in text or "No space left" in text or "unexpected pos" in text):
+            return None
+        where = ""
+    else:
+        return None
+    return f"bf fit: the disk is full (no space left{where}){_resume_hint(trainer)}"
 
 
 @click.command("fit", context_settings={"ignore_unknown_options": True, "allow_extra_args": True,

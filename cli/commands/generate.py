@@ -12,6 +12,7 @@ from dataclasses import asdict
 import click
 
 from bflightning.scenes.planar import data as planar_data
+from cli.limits import MAX_WORKERS
 
 
 def parse_shard(value: str):
@@ -114,8 +115,9 @@ def generation_options(fn):
                 "--workers",
                 default=1,
                 show_default=True,
-                type=click.IntRange(min=1),
-                help="Worker processes (one scene per job).",
+                type=click.IntRange(min=1, max=MAX_WORKERS),
+                help=f"Worker processes (one scene per job; at most {MAX_WORKERS}, never more "
+                     "than the scenes left to generate).",
             ),
             click.option(
                 "--shard",

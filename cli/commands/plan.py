@@ -8,6 +8,16 @@ from pathlib import Path
 
 import click
 
+from cli.inputs import load_scene_2d
+from cli.limits import (
+    MAX_CANDIDATES,
+    MAX_OMEGA,
+    MAX_REFINE,
+    MAX_SIGMA,
+    MAX_STEPS,
+    MAX_TIME_POWER,
+    MAX_WAYPOINTS,
+)
 from cli.options import POINT, SEED, TASK_END, FiniteFloat, check_output_dir, write_atomic
 from cli.planning import npz_bytes, plan_with_checkpoint
 
@@ -51,9 +61,6 @@ def _number(x, fmt: str, what: str) -> str:
 #: bfref.refine.DEFAULT_ITERATIONS also uses; written here so ``bf --help`` imports no SciPy)
 DEFAULT_REFINE = 30
 
-#: Largest ``--candidates`` and ``--waypoints`` (memory: K x N x d floats per network pass)
-MAX_CANDIDATES = 1000
-MAX_WAYPOINTS = 1024
 #: ``--margin`` when not given: the point mass's radius in 2D, zero clearance on the arm (the
 #: arm's benchmark margin, bflightning.evaluation.franka)
 DEFAULT_MARGIN_2D = 0.01
@@ -82,17 +89,18 @@ SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkp
                    "when it exists, else the reference planner.")
 @click.option("--reference", is_flag=True,
               help="Use the reference planner (bfref's fixed analytic field, no network).")
-@click.option("--steps", default=None, type=click.IntRange(min=1),
+@click.option("--steps", default=None, type=click.IntRange(min=1, max=MAX_STEPS),
               help="Euler (flow) or DDIM (diffusion) steps [default: the checkpoint's, 5 for the "
                    "reference planner].")
 @click.option("--candidates", default=40, show_default=True,
               type=click.IntRange(min=1, max=MAX_CANDIDATES))
-@click.option("--sigma", default=None, type=FiniteFloat(min=0),
+@click.option("--sigma", default=None, type=FiniteFloat(min=0, max=MAX_SIGMA),
               help="Bridge prior scale [default: the checkpoint's, 0.1 for the reference planner].")
-@click.option("--omega", default=None, type=FiniteFloat(),
+@click.option("--omega", default=None, type=FiniteFloat(min=-MAX_OMEGA, max=MAX_OMEGA),
               help="Guidance weight (checkpoints only) [default: the checkpoint's for the step "
                    "count].")
-@click.option("--time-power", default=None, type=FiniteFloat(min=0, min_open=True),
+@click.option("--time-power", default=None,
+              type=FiniteFloat(min=0, min_open=True, max=MAX_TIME_POWER),
               help="Euler grid t_k = (k/steps)^p of a flow planner (1: uniform, Eq. (7)) "
                    "[default: the checkpoint's, 1 for the reference planner].")
 @click.option("--seed", default=0, show_default=True, type=SEED, help="Seed of the prior noise.")
@@ -102,7 +110,7 @@ SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkp
               help="Validity margin (>= 0): the point mass's radius in 2D [default: 0.01], the "
                    "arm's clearance to the table and obstacles in metres [default: 0].")
 @click.option("--refine", "refine_iterations", default=DEFAULT_REFINE, show_default=True,
-              type=click.IntRange(min=0),
+              type=click.IntRange(min=0, max=MAX_REFINE),
               help="Refine the candidates with at most this many iterations of trajectory "
                    "optimisation (bfref.refine, docs/method.md Sec. 8; a candidate stops once "
                    "valid); 0: the raw samples, exactly as sampled. The method becomes "
@@ -137,7 +145,6 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
 
     from bfref import fields, metrics, sampler
     from bfref.refine import refine
-    from bfref.scene import Scene2D
     from cli.plotting import draw_plan
 
     check_output_dir(out, "--out")  # before any work
@@ -177,7 +184,7 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
         raise click.MissingParameter(ctx=ctx, param=params["scene_path"])
     margin = DEFAULT_MARGIN_2D if margin is None else margin
     waypoints = 64 if waypoints is None else waypoints
-    scene = Scene2D.load(scene_path)
+    scene = load_scene_2d(scene_path, "--scene")
     start, goal = np.asarray(start), np.asarray(goal)
     check_task(scene, start, goal, margin)
     eps = np.random.default_rng(seed).standard_normal((candidates, waypoints, 2))
