@@ -144,11 +144,27 @@ def test_planar_map_code_and_gradient_paths_agree(golden, name):
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_seeded_random_init_unchanged(golden, name):
+def test_seeded_random_init_unchanged(name):
     """Random-init networks (``bf check-equivariance`` and ``bf bench`` without a checkpoint)
-    draw the same weights from the same seed: the modules are created in the old order."""
+    draw the same weights from the same seed: the modules are created in the old order.
+
+    Compared with the rows of ``nets_init_summary.npz`` (``init_summary`` of the script: per
+    tensor three sums and the first values, recorded where the exact checksum equals b70044d's)
+    at 4 float32 ulps of each tensor's largest value (sums: of its sum of sizes; sums of
+    squares: 8 ulps): the random transforms' vector and scalar kernels differ by at most one
+    ulp of the draw's range (1.1e-7 of the largest value measured), while another creation
+    order moves a row by its own size."""
     spec = importlib.util.spec_from_file_location("make_nets_outputs", SCRIPT)
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
-    assert script.init_fingerprint(ROOT / MANIFEST["checkpoints"][name]["file"]) == str(
-        golden[f"{name}__init_sha256"])
+    with np.load(script.SUMMARY, allow_pickle=False) as z:
+        want = z[name]
+    got = script.init_summary(ROOT / MANIFEST["checkpoints"][name]["file"])
+    assert got.shape == want.shape
+    eps = float(np.finfo(np.float32).eps)
+    atol = np.empty_like(want)
+    atol[:, 0] = atol[:, 1] = 4 * eps * want[:, 1]  # |sum| and sum |v| move by <= eps sum |v|
+    atol[:, 2] = 8 * eps * want[:, 2]
+    atol[:, 3:] = 4 * eps * want[:, 3:4]  # max |v| and the values: ulps of the largest value
+    bad = np.flatnonzero((np.abs(got - want) > atol).any(1))
+    assert not bad.size, f"{bad.size} tensors differ from the old initialisation: rows {bad[:5]}"
