@@ -1,4 +1,5 @@
-"""Collision-checker speed on PointMass2D scenes: FCL (bflightning.collision2d) vs the analytic
+"""Collision-checker speed on PointMass2D scenes: FCL (bflightning.planar.collision2d) vs the
+analytic
 bfref ``Scene2D.occupied``.
 
     python benchmarks/bench_collision2d.py [--points 20000] [--json]
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bflightning.collision2d import FCLChecker2D
+from bflightning.planar.collision2d import FCLChecker2D
 from bflightning.scenes.planar.data import load_dataset
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures/data/pointmass2d-tiny"

@@ -5,7 +5,8 @@
 
 For every task of the tiny fixture's ``unseen`` and ``train`` splits (bflightning.evaluation's
 ``make_tasks`` and ``task_noise``, K = 40 candidates), the planner plans at ``--steps`` Euler steps
-(one task per call, as ``bf evaluate`` times it) and :func:`bflightning.refine.refine` refines the
+(one task per call, as ``bf evaluate`` times it) and :func:`bflightning.twins.refine.refine`
+refines the
 40 candidates on one CPU thread. Times are per task (40 candidates): wall clock and the process's
 CPU time (``time.process_time``; on a loaded shared machine the wall time includes waiting for a
 core). With ``--batched`` every task of a split is refined in one call (tasks x candidates in one
@@ -27,8 +28,8 @@ import torch
 
 from bflightning.evaluation import bootstrap_ci, make_tasks, task_noise
 from bflightning.planners import load
-from bflightning.refine import refine
 from bflightning.scenes.planar.data import load_dataset
+from bflightning.twins.refine import refine
 from bfref import metrics
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -4,7 +4,8 @@ Every task of a 2D data set (default: the tiny fixture), its M experts in the ca
 (the training space's :meth:`~bflightning.training.spaces.TaskSpace.frame`), ``R`` noise draws:
 the prior samples ``x0`` of each correlation from the same noise, the mean squared transport cost
 ``mean ||x0 - x1||^2`` with the identity pairing and after the Hungarian assignment inside each
-task (:func:`bflightning.coupling.context_ot_permutation`, as ``FlowMatchingModule.flow_batch``).
+task (:func:`bflightning.twins.coupling.context_ot_permutation`, as
+``FlowMatchingModule.flow_batch``).
 
     python benchmarks/prior_ot_cost.py [--data fixtures/data/pointmass2d-tiny] [--sigma 0.5]
         [--draws 50] [--length 0.1] [--json]
@@ -19,10 +20,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bflightning import coupling
 from bflightning.planners.flow import prior_from_noise
-from bflightning.prior import CORRELATIONS
 from bflightning.training import PlanarSpace
+from bflightning.twins import coupling
+from bflightning.twins.prior import CORRELATIONS
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -201,9 +201,9 @@ def profile(config: str, args: list[str], *, warmup: int, steps: int, root: str,
     import lightning.pytorch.loops.optimization.automatic as auto_opt
     import torch
 
-    from bflightning import coupling
     from bflightning.training import base as base_mod
     from bflightning.training import data as dm_mod
+    from bflightning.twins import coupling
 
     _settings(threads, matmul)
     model, dm, trainer = build(config, args, steps=warmup + steps, root=root, data=data)

@@ -16,7 +16,7 @@ Also measured:
 
 - OMPL RRT-Connect's time to a first solution on the same tasks (the expert planner of
   :mod:`bflightning.scenes.planar.experts` with the FCL checker of
-  :mod:`bflightning.collision2d`; the checker is built once per task, outside the timing);
+  :mod:`bflightning.planar.collision2d`; the checker is built once per task, outside the timing);
 - the time to a first valid plan: a planner's latency plus the rank of its candidates (the
   exact analytic validity check of :func:`bfref.metrics.evaluate` and
   :func:`bflightning.evaluation.rank_candidates`, as ``bf plan`` returns them), timed in the same
@@ -239,7 +239,7 @@ def _expert_times(tasks, config: BenchConfig, n_waypoints: int):
     """The expert pipeline per task (RRT-Connect, shortcut, B-spline, resample to N waypoints,
     dense re-check; checkers built outside the timing): ``(times, solved)``, one float and one
     bool per call."""
-    from bflightning.collision2d import FCLChecker2D  # FCL/OMPL: only when the experts run
+    from bflightning.planar.collision2d import FCLChecker2D  # FCL/OMPL: only when the experts run
     from bflightning.scenes.planar.experts import PlanarExpertConfig, expert_trajectory
 
     cfg = PlanarExpertConfig()
@@ -260,7 +260,7 @@ def _expert_times(tasks, config: BenchConfig, n_waypoints: int):
 
 
 def _rrt_times(tasks, config: BenchConfig):
-    from bflightning.collision2d import FCLChecker2D
+    from bflightning.planar.collision2d import FCLChecker2D
     from bflightning.scenes.planar.experts import rrt_connect
 
     times, solved = [], 0

@@ -10,7 +10,8 @@ For random tasks on scenes and random rigid motions ``T`` (angle uniform, transl
 - ``plan_unguided`` / ``plan_guided``: the whole plan with the same canonical noise,
   ``plan(T task)`` against ``T plan(task)``;
 - ``torch_vs_bfref``: the torch planner against :func:`bfref.sampler.plan` driving the same
-  weights through :func:`bflightning.sampler.bfref_field_from_torch` (first ``reference_tasks``
+  weights through :func:`bflightning.twins.sampler.bfref_field_from_torch` (first
+  ``reference_tasks``
   tasks; bfref plans one task at a time);
 
 each with the network in float64 and in float32 (canonicalization, prior, Euler state and
@@ -31,10 +32,15 @@ import numpy as np
 import torch
 from torch import nn
 
-from bflightning import canon, cfg, prior, sampler
 from bflightning.planners import FlowPlanner, FlowSettings, Planner
-from bflightning.scene import MAP_CHANNEL_NAMES, MAP_CHANNELS, canonical_map, sample_canonical_map
 from bflightning.tasks import PlanarSpace
+from bflightning.twins import canon, cfg, prior, sampler
+from bflightning.twins.scene import (
+    MAP_CHANNEL_NAMES,
+    MAP_CHANNELS,
+    canonical_map,
+    sample_canonical_map,
+)
 from bfref import sampler as ref_sampler
 from bfref.scene import Scene2D
 from bfref.testing import random_se2
@@ -127,7 +133,8 @@ class EquivarianceReport:
 class TinyField(nn.Module):
     """A small random canonical field with the planner-network signature, for tests and quick
     checks: a per-waypoint tanh MLP over the canonical position, ``t``, the goal distance,
-    ``gamma_i``, the map read at the waypoint (:func:`bflightning.scene.sample_canonical_map`) and
+    ``gamma_i``, the map read at the waypoint
+    (:func:`bflightning.twins.scene.sample_canonical_map`) and
     the map's channel means; where ``null_mask`` is True the map features are a learned null vector.
 
     Parameters
@@ -205,7 +212,8 @@ def _channels(net, channels):
 
 
 def bfref_map_fn(channels=MAP_CHANNELS, *, size: float = 3.0, resolution: int = 64) -> Callable:
-    """The bfref (NumPy, world-frame) counterpart of :func:`bflightning.scene.canonical_map`, as a
+    """The bfref (NumPy, world-frame) counterpart of :func:`bflightning.twins.scene.canonical_map`,
+    as a
     ``map_fn(scene, start, goal) -> (C, H, W)`` float64 array for :func:`bfref.sampler.plan`."""
     channels = tuple(channels)
 
@@ -421,7 +429,7 @@ def check_equivariance(
     seed : int, seeds the tasks, transforms, noise and ``t`` (a local generator; nothing global)
     batch_size : int, tasks per batched network call (bounds memory for many transforms)
     map_fn : callable ``(scene, start, goal) -> (C, H, W)`` tensor, optional; default
-        :func:`bflightning.scene.canonical_map` (replace it only to test the check itself)
+        :func:`bflightning.twins.scene.canonical_map` (replace it only to test the check itself)
     tolerances : dict, overrides of :data:`TOLERANCES`
 
     Returns

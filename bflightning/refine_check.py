@@ -18,7 +18,7 @@ import torch
 
 from bflightning.equivariance import Check, random_tasks
 from bflightning.planners import Planner
-from bflightning.refine import refine
+from bflightning.twins.refine import refine
 from bfref.scene import Scene2D
 from bfref.testing import random_se2
 

@@ -15,9 +15,9 @@ what the planner network sees of it:
   goal in the network's frame, endpoint in-painting;
 - the data range a diffusion planner clips to and the cost its guidance descends.
 
-:class:`PlanarSpace` calls :mod:`bflightning.canon` and :mod:`bflightning.frames` (SE(2)
+:class:`PlanarSpace` calls :mod:`bflightning.twins.canon` and :mod:`bflightning.twins.frames` (SE(2)
 canonicalization, Eq. (10) of docs/method.md, or the fixed reference segment of the world
-frame); :class:`JointSpace` calls :mod:`bflightning.franka.joint` (the q1 shift). Nothing here
+frame); :class:`JointSpace` calls :mod:`bflightning.twins.joint` (the q1 shift). Nothing here
 re-derives a formula. Every trajectory is ``(B, K, N, d)`` and every start/goal ``(B, d)``;
 frame conversions run in float64.
 """
@@ -33,12 +33,11 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from bflightning import canon, cfg, frames, sampler
-from bflightning._validate import replace_fields
-from bflightning.franka import joint
 from bflightning.franka import scene as joint_scene
 from bflightning.franka.kinematics import project_to_limits
-from bflightning.scene import (
+from bflightning.twins import canon, cfg, frames, joint, sampler
+from bflightning.twins._validate import replace_fields
+from bflightning.twins.scene import (
     DEFAULT_MAP_RESOLUTION,
     DEFAULT_MAP_SIZE,
     MAP_CHANNELS,
@@ -337,7 +336,7 @@ class PlanarSpace(TaskSpace):
     Parameters
     ----------
     canonicalize : bool, default True: the task's canonical frame (Eq. (10)); False: the fixed
-        world frame of :mod:`bflightning.frames` (the network is told the task's endpoints)
+        world frame of :mod:`bflightning.twins.frames` (the network is told the task's endpoints)
     map_channels : tuple of str, channels of the map (default occupancy and signed distance)
     map_size : float, side of the map window (world units), default 3.0
     map_resolution : int, cells per side, default 64
@@ -533,7 +532,7 @@ class JointSpace(TaskSpace):
     Parameters
     ----------
     canonicalize : bool, default True: ``q_canon = q - q1_start e1``
-        (:func:`bflightning.franka.joint.canonicalize`); False: raw joint angles (world frame)
+        (:func:`bflightning.twins.joint.canonicalize`); False: raw joint angles (world frame)
     map_heights : tuple of float, height slices of the top-down map (metres)
     map_size : float, side of the map window (metres), default 1.6
     map_resolution : int, cells per side, default 32

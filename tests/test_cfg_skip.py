@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from bflightning import cfg, planners
+from bflightning import planners
+from bflightning.twins import cfg
 
 ROOT = Path(__file__).resolve().parents[1]
 CKPT = ROOT / "fixtures" / "checkpoints"

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bflightning.collision2d import FCLChecker2D
+from bflightning.planar.collision2d import FCLChecker2D
 from bflightning.scenes.planar.data import load_dataset
 from bfref.metrics import dense_points
 from bfref.scene import Scene2D

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bflightning.collision2d import FCLChecker2D
+from bflightning.planar.collision2d import FCLChecker2D
 from bflightning.scenes.experts import import_ompl
 from bflightning.scenes.planar.data import (
     Dataset2D,

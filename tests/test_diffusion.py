@@ -13,11 +13,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from make_modules import build_planar
 
-from bflightning import canon
 from bflightning.planners import DiffusionPlanner, DiffusionSettings
 from bflightning.planners.diffusion import alphas_cumprod, ddim_timesteps, guide
 from bflightning.tasks import PlanarSpace, collision_cost, inpaint, smoothness_cost
 from bflightning.training import DiffusionModule, PlannerDataModule
+from bflightning.twins import canon
 from bfref.scene import Scene2D
 
 ROOT = Path(__file__).resolve().parents[1]

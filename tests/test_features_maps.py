@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from bflightning import scene
 from bflightning.training import PlanarSpace
 from bflightning.training.spaces import Framed
+from bflightning.twins import scene
 from bfref.scene import Scene2D
 from bfref.se2 import SE2
 

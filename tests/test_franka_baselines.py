@@ -12,12 +12,12 @@ from make_modules import build_joint
 
 from bflightning import planners
 from bflightning.evaluation.franka import evaluate_planner
-from bflightning.franka import joint
 from bflightning.nets import FrankaNet
 from bflightning.planners import DiffusionPlanner, DiffusionSettings, FlowPlanner, FlowSettings
 from bflightning.planners.diffusion import guide
 from bflightning.tasks import JointSpace, joint_limit_cost
 from bflightning.training import DiffusionModule, FlowMatchingModule, PlannerDataModule
+from bflightning.twins import joint
 from cli.commands.fit import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""bflightning.franka.joint is the torch twin of bfref.joint: same signatures, same values."""
+"""bflightning.twins.joint is the torch twin of bfref.joint: same signatures, same values."""
 
 import inspect
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-import bflightning.franka.joint as twin
+import bflightning.twins.joint as twin
 import bfref.joint as ref
 
 NO_TWIN = {"points_to_canon", "points_to_world", "boxes_to_canon"}  # NumPy map building only

@@ -123,7 +123,7 @@ def test_flow_batch_canonical_frame_bridge_and_context_ot():
 
 def test_context_ot_stays_inside_each_task():
     # x1 of task b after the coupling must still be one of task b's experts (canonical frame)
-    from bflightning.franka import joint
+    from bflightning.twins import joint
 
     batch = _tiny_batch()
     m = _arm_flow(ema_decay=0.0)

@@ -18,14 +18,14 @@ from make_modules import build_planar, tiny_planar_data
 from scipy.integrate import solve_ivp
 from tolerances import F64
 
-import bflightning.flow
-import bflightning.sampler
+import bflightning.twins.flow
+import bflightning.twins.sampler
 import bfref.flow
 from bflightning import planners
 from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.planners import FlowSettings
-from bflightning.scene import grid_sample_border
 from bflightning.training import FlowMatchingModule
+from bflightning.twins.scene import grid_sample_border
 from bfref import fields, sampler
 from bfref.scene import Scene2D
 from cli.commands.fit import run_cli
@@ -132,7 +132,7 @@ def test_twins_match_the_spec_in_float64():
     v, dudt = rng.standard_normal((2, 3, 8, 2))
     h = rng.uniform(0, 1, 3)
     np.testing.assert_allclose(
-        bflightning.flow.average_velocity_target(torch.as_tensor(v), torch.as_tensor(dudt),
+        bflightning.twins.flow.average_velocity_target(torch.as_tensor(v), torch.as_tensor(dudt),
                                                  torch.as_tensor(h)).numpy(),
         bfref.flow.average_velocity_target(v, dudt, h), rtol=F64, atol=F64)
     f = _mlp_field(8)
@@ -145,10 +145,10 @@ def test_twins_match_the_spec_in_float64():
         return sampler.average_velocity(f, x, t, h, substeps=8)
 
     def u_twin(x, t, h):
-        return bflightning.sampler.average_velocity(ft, x, t, h, substeps=8)
+        return bflightning.twins.sampler.average_velocity(ft, x, t, h, substeps=8)
 
     np.testing.assert_allclose(
-        bflightning.sampler.average_euler(u_twin, torch.as_tensor(x0), 2, time_power=0.65,
+        bflightning.twins.sampler.average_euler(u_twin, torch.as_tensor(x0), 2, time_power=0.65,
                                           return_path=True).numpy(),
         sampler.average_euler(u_ref, x0, 2, time_power=0.65, return_path=True),
         rtol=F64, atol=F64)
@@ -167,14 +167,15 @@ def test_torch_plan_twin_matches_bfref_plan_with_an_average_field():
     from bflightning.equivariance import bfref_map_fn
     map_fn = bfref_map_fn(("occupancy", "sdf"), resolution=32)
     null = np.zeros((2, 32, 32))  # a stand-in: the null branch ignores the map
-    ref = sampler.plan(bflightning.sampler.bfref_field_from_torch(net.field, dtype=torch.float64,
-                                                                  null_map=null),
+    twins_sampler = bflightning.twins.sampler
+    ref = sampler.plan(twins_sampler.bfref_field_from_torch(net.field, dtype=torch.float64,
+                                                            null_map=null),
                        s, g, eps[0], scene=scene, map_fn=map_fn, **kw)
-    twin = bflightning.sampler.plan(net.field, torch.as_tensor(s)[None], torch.as_tensor(g)[None],
-                                    torch.as_tensor(eps), scenes=[scene], map_resolution=32,
-                                    dtype=torch.float64, **kw)
+    twin = twins_sampler.plan(net.field, torch.as_tensor(s)[None], torch.as_tensor(g)[None],
+                              torch.as_tensor(eps), scenes=[scene], map_resolution=32,
+                              dtype=torch.float64, **kw)
     np.testing.assert_allclose(twin[0].numpy(), ref, rtol=0, atol=1e-9)  # F64 plan, map reads
-    plain = sampler.plan(bflightning.sampler.bfref_field_from_torch(net.field,
+    plain = sampler.plan(bflightning.twins.sampler.bfref_field_from_torch(net.field,
                                                                     dtype=torch.float64,
                                                                     null_map=null),
                          s, g, eps[0], scene=scene, map_fn=map_fn,
@@ -264,7 +265,7 @@ def test_jvp_target_equals_a_finite_difference_total_derivative(batch):
     g = torch.Generator().manual_seed(1)
     t = torch.rand(fb["t"].shape, generator=g, dtype=torch.float64) * 0.5
     h = torch.rand(t.shape, generator=g, dtype=torch.float64) * 0.4
-    fb["xt"] = bflightning.flow.interpolate(fb["x0"], fb["framed"].x1, t)
+    fb["xt"] = bflightning.twins.flow.interpolate(fb["x0"], fb["framed"].x1, t)
     v = fb["ut"]
     u, target = m.mean_target(fb, t, h, v)
     assert not target.requires_grad and u.requires_grad

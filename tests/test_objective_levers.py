@@ -10,11 +10,12 @@ import torch
 from make_modules import build_joint, build_planar, tiny_planar_data
 
 import bfref.flow
-from bflightning import flow, planners
+from bflightning import planners
 from bflightning.planners import FlowSettings
 from bflightning.training import FlowMatchingModule
 from bflightning.training.flow import SAMPLER_TIMES, sample_flow_time
 from bflightning.training.spaces import Framed, PlanarSpace
+from bflightning.twins import flow
 from bfref.scene import Scene2D
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -12,10 +12,10 @@ from make_modules import build_planar, tiny_planar_data
 
 import bfref.prior
 from bflightning import planners
-from bflightning import prior as tprior
 from bflightning.planners import FlowSettings
 from bflightning.planners.flow import prior_from_noise
 from bflightning.training import FlowMatchingModule
+from bflightning.twins import prior as tprior
 
 ROOT = Path(__file__).resolve().parents[1]
 NET = dict(base_width=8, map_features=4, map_width=8, cond_dim=16)

@@ -1,4 +1,5 @@
-"""The torch twin keeps quarter turns exact like bfref (bflightning.se2.cos_sin, SE2.quarter)."""
+"""The torch twin keeps quarter turns exact like bfref (bflightning.twins.se2.cos_sin,
+SE2.quarter)."""
 
 import numpy as np
 import pytest
@@ -6,7 +7,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 import bfref.se2  # noqa: E402
-from bflightning import se2  # noqa: E402
+from bflightning.twins import se2  # noqa: E402
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])

@@ -211,7 +211,7 @@ def test_training_batches_carry_their_tasks_scenes():
 
 
 def test_teacher_refine_trains_on_the_refined_plans(teacher, batch):
-    from bflightning.refine import refine
+    from bflightning.twins.refine import refine
 
     m = _student(teacher, reflect=False, teacher_refine=7)
     fb = m.flow_batch(batch, _gen(3))

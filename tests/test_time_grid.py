@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from bflightning import planners
-from bflightning import sampler as tsampler
 from bflightning.planners import FlowSettings
+from bflightning.twins import sampler as tsampler
 from bfref import fields
 from bfref import sampler as rsampler
 from bfref.scene import Scene2D

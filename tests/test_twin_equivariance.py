@@ -17,10 +17,10 @@ from make_modules import TINY_2D as TINY
 from make_modules import build_planar
 from tolerances import F32_EQUIVARIANCE, F64_EQUIVARIANCE
 
-from bflightning import sampler, scene
 from bflightning.callbacks import EquivarianceCheckCallback
 from bflightning.equivariance import TOLERANCES, TinyField, check_equivariance
 from bflightning.training import FlowMatchingModule, PlannerDataModule
+from bflightning.twins import sampler, scene
 from bfref.scene import Scene2D
 from bfref.se2 import SE2
 from bfref.testing import assert_se2_equivariant

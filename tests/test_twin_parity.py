@@ -16,8 +16,8 @@ from tolerances import (
 )
 
 import bfref
-from bflightning import canon, cfg, coupling, flow, prior, sampler, scene, se2
 from bflightning.equivariance import TinyField, bfref_map_fn
+from bflightning.twins import canon, cfg, coupling, flow, prior, sampler, scene, se2
 from bfref.scene import Scene2D
 from bfref.testing import assert_matches_reference
 

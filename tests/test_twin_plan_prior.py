@@ -6,7 +6,7 @@ The "gaussian" prior is plain flow matching's, with an in-painted start.
 import numpy as np
 import torch
 
-from bflightning import sampler as tsampler
+from bflightning.twins import sampler as tsampler
 from bfref import sampler
 
 

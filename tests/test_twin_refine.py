@@ -1,4 +1,5 @@
-"""bflightning.refine and bflightning.scene.signed_distance_and_gradient against bfref: float64
+"""bflightning.twins.refine and bflightning.twins.scene.signed_distance_and_gradient against bfref:
+float64
 parity (tight), float32 parity (tests/tolerances.py), batching over tasks with scenes of different
 sizes, exact endpoints, and SE(2) equivariance pathwise (quarter turns bit-exact, quarter turns
 with dyadic translations, continuous motions)."""
@@ -10,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from tolerances import F32_REFINE, F64, F64_EQUIVARIANCE
 
-from bflightning import refine as trefine
-from bflightning import scene as tscene
+from bflightning.twins import refine as trefine
+from bflightning.twins import scene as tscene
 from bfref import canon
 from bfref import refine as rrefine
 from bfref.scene import Scene2D
@@ -217,7 +218,8 @@ def test_continuous_motions_batched():
 
 @pytest.mark.parametrize("penalty", ["nearest", "sum"])
 def test_per_segment_obstacle_lists_change_nothing(monkeypatch, penalty):
-    """The exact culling of bflightning.refine: lists rebuilt every iteration, every 8, or never
+    """The exact culling of bflightning.twins.refine: lists rebuilt every iteration, every 8, or
+    never
     culled (a reach beyond the workspace lists every obstacle) give the same bits with the
     nearest obstacle's hinge; with the sum, lists of other lengths only add exact zeros, which
     changes the summation order (rounding), never a decision."""

@@ -13,19 +13,23 @@ Documented differences, and only these, are allowed:
   ``signed_distance(scene, points)``).
 """
 
+import ast
 import inspect
+from pathlib import Path
 
 import pytest
 
-import bflightning.canon
-import bflightning.cfg
-import bflightning.coupling
-import bflightning.flow
-import bflightning.prior
-import bflightning.refine
-import bflightning.sampler
-import bflightning.scene
-import bflightning.se2
+import bflightning.twins
+import bflightning.twins.canon
+import bflightning.twins.cfg
+import bflightning.twins.coupling
+import bflightning.twins.flow
+import bflightning.twins.prior
+import bflightning.twins.refine
+import bflightning.twins.sampler
+import bflightning.twins.scene
+import bflightning.twins.se2
+import bfref
 import bfref.canon
 import bfref.cfg
 import bfref.coupling
@@ -40,7 +44,8 @@ MODULES = ["se2", "canon", "prior", "flow", "coupling", "cfg", "sampler", "scene
 IGNORED = {"rng", "generator"}
 TORCH_ONLY_KEYWORDS = {"dtype", "device"}
 #: torch-only keywords of one twin: ``sampler.plan(canonicalize=False)`` plans the world-frame
-#: baselines (bflightning.frames), which bfref, the spec of the canonical method, does not define
+#: baselines (bflightning.twins.frames), which bfref, the spec of the canonical method, does not
+#: define
 TWIN_ONLY_KEYWORDS = {("sampler", "plan"): {"canonicalize"}}
 RENAMED = {
     ("sampler", "plan"): {"scene": "scenes"},
@@ -50,7 +55,7 @@ RENAMED = {
 }
 NO_TWIN = {
     ("scene", "Scene2D"): "the scene is plain geometry: torch twins take a bfref Scene2D itself "
-    "(bflightning.scene re-exports it); its geometry methods are twinned "
+    "(bflightning.twins.scene re-exports it); its geometry methods are twinned "
     "below as functions, its io (to_dict/from_dict/save/load) and "
     "transformed() are NumPy data handling, not maths the planner runs",
 }
@@ -71,7 +76,7 @@ def _ref(module):
 
 
 def _twin(module):
-    return getattr(bflightning, module)
+    return getattr(bflightning.twins, module)
 
 
 def _params(fn, *, drop_first=False):
@@ -115,7 +120,7 @@ def test_twin_exists_with_same_signature(module, name):
         assert NO_TWIN[(module, name)]
         return
     assert name in _twin(module).__all__, (
-        f"bflightning.{module} lacks a twin of bfref.{module}.{name}"
+        f"bflightning.twins.{module} lacks a twin of bfref.{module}.{name}"
     )
     twin = getattr(_twin(module), name)
     where = f"{module}.{name}"
@@ -150,7 +155,7 @@ def test_twin_exists_with_same_signature(module, name):
 @pytest.mark.parametrize("method", SCENE_METHODS)
 def test_scene_methods_twinned_as_functions(method):
     ref = getattr(bfref.scene.Scene2D, method)
-    twin = getattr(bflightning.scene, method)
+    twin = getattr(bflightning.twins.scene, method)
     assert_same_signature(ref, twin, where=f"Scene2D.{method}", drop_self=True, drop_scene=True)
     assert list(inspect.signature(twin).parameters)[0] == "scene"
 
@@ -162,12 +167,13 @@ def test_every_scene_method_is_accounted_for():
 
 def test_renames_and_extras_are_really_used():
     # the allowance lists must not drift into dead entries that would hide a real mismatch
-    plan = inspect.signature(bflightning.sampler.plan).parameters
+    plan = inspect.signature(bflightning.twins.sampler.plan).parameters
     assert "scenes" in plan and "scene" not in plan and "dtype" in plan
-    for fn in (bflightning.refine.refine, bflightning.refine.refine_cost):
+    for fn in (bflightning.twins.refine.refine, bflightning.twins.refine.refine_cost):
         assert list(inspect.signature(fn).parameters)[:2] == ["trajectories", "scenes"]
-    assert "dtype" in inspect.signature(bflightning.prior.bridge_gamma).parameters
-    assert list(inspect.signature(bflightning.prior.sample_bridge).parameters)[4] == "generator"
+    assert "dtype" in inspect.signature(bflightning.twins.prior.bridge_gamma).parameters
+    sample_bridge = bflightning.twins.prior.sample_bridge
+    assert list(inspect.signature(sample_bridge).parameters)[4] == "generator"
 
 
 def test_the_walker_catches_a_mismatch():
@@ -186,3 +192,28 @@ def test_the_walker_catches_a_mismatch():
     for bad in (swapped, other_default, extra):
         with pytest.raises(AssertionError):
             assert_same_signature(ref, bad, where="probe")
+
+
+#: bfref modules without a twin file, with the reason
+SPEC_WITHOUT_TWIN_FILE = {
+    "__init__": "the package face",
+    "fields": "closed-form reference fields for the sampler tests; the twins take any torch field",
+    "metrics": "evaluation scores run in NumPy on planned trajectories (bfref.metrics itself)",
+    "testing": "hypothesis strategies and random motions for tests",
+}
+#: twin files without a spec module: frames (the fixed world frame of the baselines)
+TWIN_WITHOUT_SPEC = {"__init__", "frames"}
+
+
+def test_twins_mirror_bfref_file_for_file():
+    twins = Path(bflightning.twins.__file__).parent
+    spec = Path(bfref.__file__).parent
+    twin_stems = {p.stem for p in twins.glob("*.py")}
+    spec_stems = {p.stem for p in spec.glob("*.py")}
+    assert twin_stems - TWIN_WITHOUT_SPEC == spec_stems - set(SPEC_WITHOUT_TWIN_FILE)
+    for stem in sorted(twin_stems - {"__init__"}):
+        doc = ast.get_docstring(ast.parse((twins / f"{stem}.py").read_text())) or ""
+        if stem in TWIN_WITHOUT_SPEC:
+            assert "Mirrors no bfref module" in doc, stem
+        else:
+            assert f"Mirrors bfref.{stem}." in doc, f"twins/{stem}.py lacks its Mirrors line"

@@ -13,7 +13,7 @@ import torch
 
 from bflightning.evaluation.tasks import task_noise
 from bflightning.planners import FlowPlanner
-from bflightning.scene import canonical_signed_distance
+from bflightning.twins.scene import canonical_signed_distance
 from bfref import metrics
 from bfref.scene import Scene2D
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import torch
 
-from bflightning import canon
 from bflightning.planners.diffusion import guide
 from bflightning.tasks import collision_cost
+from bflightning.twins import canon
 from bfref import metrics
 
 __all__ = ["repair"]

@@ -13,7 +13,7 @@ from tqdm import tqdm
 from bflightning.evaluation.repair import repair
 from bflightning.evaluation.stats import bootstrap_ci
 from bflightning.evaluation.tasks import EvalTasks, task_noise
-from bflightning.refine import refine
+from bflightning.twins.refine import refine
 from bfref import metrics
 
 __all__ = ["ROW_KEYS", "evaluate_planner"]
@@ -64,7 +64,7 @@ def evaluate_planner(
         candidates after :func:`repair` (their ``time_s`` includes planning and repair); the pure
         planner's rows are unchanged
     refine_iterations : int >= 0, default 0; when > 0, also report rows ``"<name>+refine"`` for
-        the same candidates after :func:`bflightning.refine.refine` with at most this many
+        the same candidates after :func:`bflightning.twins.refine.refine` with at most this many
         iterations (its other settings at their defaults, ``margin`` as given); ``time_s``
         includes planning and refinement; the pure planner's rows are unchanged
 

@@ -28,10 +28,10 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from bflightning.franka import joint
 from bflightning.franka.scene import canonical_map, default_scene
 from bflightning.planners import FlowPlanner, FlowSettings, Planner
 from bflightning.tasks import JointSpace
+from bflightning.twins import joint
 from bfref.joint import shift_q1
 
 __all__ = ["check", "EquivarianceResult", "F64_TOL", "F32_TOL"]

@@ -7,7 +7,7 @@ in collision. These features give it that view, in the canonical frame.
 
 Frames
 ------
-The arm's canonical frame is the q1 shift of :mod:`bflightning.franka.joint`: ``q_canon = q -
+The arm's canonical frame is the q1 shift of :mod:`bflightning.twins.joint`: ``q_canon = q -
 q1_start e1``, with the scene turned about the base's z-axis by ``-q1_start``
 (:func:`canonical_boxes`). Forward kinematics commutes with that pair: the sphere centres of
 ``q_canon`` in the turned scene are the world centres of ``q`` turned by ``-q1_start``, so every

@@ -24,8 +24,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from bflightning._validate import as_float_tensor
 from bflightning.franka.robot import DOF, LINKS, Panda, load_panda
+from bflightning.twins._validate import as_float_tensor
 
 __all__ = [
     "LinkPoses",

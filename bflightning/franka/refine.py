@@ -1,4 +1,5 @@
-"""Joint-space refinement of Panda candidates: the algorithm of :func:`bflightning.refine.descend`
+"""Joint-space refinement of Panda candidates: the algorithm of
+:func:`bflightning.twins.refine.descend`
 (Sec. 8 of docs/method.md) with the sphere model's collision cost and the joint limits.
 
 The objective of a candidate ``q (N, 7)``, radians, world frame (the base's yaw is q1), is
@@ -24,7 +25,7 @@ import torch
 
 from bflightning.franka.kinematics import project_to_limits
 from bflightning.franka.spheres import SceneBoxes, SphereCollision, scene_boxes
-from bflightning.refine import Evaluation, _collision_gradient, _dense_points, descend
+from bflightning.twins.refine import Evaluation, _collision_gradient, _dense_points, descend
 
 __all__ = ["JointRefineResult", "JointCost", "refine_joint", "DEFAULT_JOINT_CLEARANCE",
            "DEFAULT_JOINT_MAX_STEP"]
@@ -46,7 +47,7 @@ class JointRefineResult(NamedTuple):
 
 
 class JointCost:
-    """The joint-space cost hook of :func:`bflightning.refine.descend` (module docstring).
+    """The joint-space cost hook of :func:`bflightning.twins.refine.descend` (module docstring).
 
     Parameters
     ----------
@@ -115,7 +116,7 @@ def refine_joint(
     scenes : list of B TabletopScene (:mod:`bflightning.franka.scene`)
     iterations : int >= 0; clearance : metres; max_step : radians per waypoint and iteration
     segment_points, checks_per_segment, smooth_weight, damping, patience : as in
-        :func:`bflightning.refine.refine`
+        :func:`bflightning.twins.refine.refine`
     min_progress : float >= 0, decrease of the collision cost that counts as progress
     collision : SphereCollision or None (the shipped sphere model in ``q_world``'s dtype)
 

@@ -29,7 +29,7 @@ Frames and shapes
 World = the base frame of :mod:`bflightning.franka.robot`. Boxes are rows
 ``[cx, cy, cz, hx, hy, hz, yaw]`` (:class:`~bflightning.franka.scene.TabletopScene`). Tasks may
 carry different scenes: boxes are ``(*T, nb, 7)`` and configurations ``(*T, *M, 7)``, the task
-shape ``T`` leading (as ``q_start`` in :mod:`bflightning.franka.joint`): e.g. boxes ``(B, nb, 7)``
+shape ``T`` leading (as ``q_start`` in :mod:`bflightning.twins.joint`): e.g. boxes ``(B, nb, 7)``
 and ``q`` ``(B, K, N, 7)``, or boxes ``(nb, 7)`` shared by every configuration.
 
 Cost
@@ -55,7 +55,6 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from bflightning._validate import as_float_tensor
 from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.kinematics import PandaKinematics
 from bflightning.franka.robot import DOF, LINKS, Panda, load_panda
@@ -65,6 +64,7 @@ from bflightning.franka.sphere_fit import (
     SphereModel,
     load_sphere_model,
 )
+from bflightning.twins._validate import as_float_tensor
 
 __all__ = [
     "SPHERES_PATH",

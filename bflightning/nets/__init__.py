@@ -6,14 +6,14 @@
 - :mod:`.joint`: :class:`FrankaNet`, the Panda's joint-space field (``d = 7``).
 
 The constants are defined where their concept lives and only re-exported here:
-``MAP_CHANNELS`` (the planar map's channel names) in :mod:`bflightning.scene`, ``DOF`` (the
+``MAP_CHANNELS`` (the planar map's channel names) in :mod:`bflightning.twins.scene`, ``DOF`` (the
 Panda's joint count) in :mod:`bflightning.franka.robot`, ``MAP_MODES`` in :mod:`.planar`.
 """
 
 from bflightning.franka.robot import DOF
 from bflightning.nets.joint import FrankaNet
 from bflightning.nets.planar import MAP_MODES, MapCode, PlannerNet, sample_feature_map
-from bflightning.scene import MAP_CHANNELS
+from bflightning.twins.scene import MAP_CHANNELS
 
 __all__ = ["PlannerNet", "FrankaNet", "MapCode", "sample_feature_map", "MAP_MODES",
            "MAP_CHANNELS", "DOF"]

@@ -1,7 +1,7 @@
 """The joint-space vector field of BridgeFlow for the Panda: a 1D temporal U-Net over the
 waypoints (``d = 7``), built from :mod:`bflightning.nets.blocks`.
 
-The network sees canonical inputs only (the q1 shift of :mod:`bflightning.franka.joint`): the
+The network sees canonical inputs only (the q1 shift of :mod:`bflightning.twins.joint`): the
 waypoints ``x_canon`` (``d = 7`` channels), the flow time ``t``, the canonical start (its ``q1``
 is 0) and goal, and the canonical top-down map of :func:`bflightning.franka.scene.canonical_map`
 through a global CNN embedding (:class:`bflightning.nets.blocks.MapEncoder`). It is therefore
@@ -9,7 +9,7 @@ exactly equivariant under ``q1 -> q1 + alpha`` with the scene turned by ``alpha`
 decanonicalizes its output.
 
 ``condition_on_limits=True`` adds the canonical joint-1 limit interval
-``(lower - q1_start, upper - q1_start)`` (:func:`bflightning.franka.joint.q1_limits_canon`) to the
+``(lower - q1_start, upper - q1_start)`` (:func:`bflightning.twins.joint.q1_limits_canon`) to the
 conditioning vector. The joint limits are fixed to the robot, not the scene, so this input is the
 part of the problem the symmetry does not remove: with it the planner is equivariant only under
 the joint action that shifts the limits too (what :mod:`bflightning.franka.equivariance` checks).

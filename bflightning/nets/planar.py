@@ -48,7 +48,7 @@ from bflightning.nets.blocks import (
     mix_null,
     time_embedding,
 )
-from bflightning.scene import MAP_CHANNELS, sample_canonical_map
+from bflightning.twins.scene import MAP_CHANNELS, sample_canonical_map
 from bfref.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE
 
 __all__ = ["PlannerNet", "MapCode", "MAP_MODES", "sample_feature_map"]
@@ -76,7 +76,7 @@ class MapCode(NamedTuple):
 def sample_feature_map(fmap, points_canon, distance, *, size: float = DEFAULT_MAP_SIZE):
     """Bilinear read of canonical feature maps at canonical waypoints, batched over tasks.
 
-    Calls :func:`bflightning.scene.sample_canonical_map` (the twin of
+    Calls :func:`bflightning.twins.scene.sample_canonical_map` (the twin of
     :func:`bfref.scene.sample_canonical_map`): a map of any resolution covers the same window.
 
     Parameters
@@ -112,7 +112,7 @@ class PlannerNet(WaypointUNet):
     groups : int, GroupNorm groups (reduced to a divisor of the channels), default 8
     endpoint_cond : bool, default False; also condition on the task's start and goal in the
         network's frame (``endpoints`` of :meth:`field`). Needed by the world-frame planners
-        (:mod:`bflightning.frames`), where the goal distance no longer says where the task is;
+        (:mod:`bflightning.twins.frames`), where the goal distance no longer says where the task is;
         in the canonical frame the endpoints are ``(0, 0), (d, 0)`` and carry nothing new.
     activation : str, the nonlinearity of every block, a key of
         :data:`bflightning.nets.blocks.ACTIVATIONS`, default ``"mish"``

@@ -1,6 +1,6 @@
 """The flow planner: prior sample, Euler integration of the guided field (Eqs. (1), (6), (7) of
 docs/method.md), for any task space. The prior and the integrator are the torch twins
-(:func:`bflightning.prior.bridge_from_noise`, :func:`bflightning.sampler.euler`)."""
+(:func:`bflightning.twins.prior.bridge_from_noise`, :func:`bflightning.twins.sampler.euler`)."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ from dataclasses import dataclass
 
 import torch
 
-from bflightning import flow, prior, sampler
 from bflightning.planners.base import Planner
 from bflightning.planners.diffusion import guide
 from bflightning.planners.settings import FLOW_GUIDANCE, FlowSettings, GuidanceSettings
 from bflightning.tasks import TaskBatch, inpaint
+from bflightning.twins import flow, prior, sampler
 
 __all__ = ["FlowPlanner", "prior_from_noise"]
 
@@ -28,7 +28,8 @@ def prior_from_noise(prior_name: str, start_net, goal_net, eps, sigma: float,
         "gaussian" (``x0 = eps`` with the end waypoints in-painted, plain flow matching)
     start_net, goal_net : (B, d) tensors; eps : (B, K, N, d) tensor; sigma : float >= 0
     correlation, length : the bridge's noise along the waypoints
-        (:func:`bflightning.prior.bridge_from_noise`): "independent" (default, Eq. (1)), "walk"
+        (:func:`bflightning.twins.prior.bridge_from_noise`): "independent" (default, Eq. (1)),
+        "walk"
         or "smooth" with length scale ``length``; the "gaussian" prior takes only "independent"
 
     Returns
@@ -101,7 +102,7 @@ class FlowPlanner(Planner):
     def integrate(self, task: TaskBatch, x0, steps: int, *, return_path: bool = False):
         """The sampler of the settings from ``x0`` (network frame): Euler on
         :meth:`guided_velocity` (Eq. (7)), or average-velocity steps (Eq. (20),
-        :func:`bflightning.sampler.average_euler`) with ``average_velocity``."""
+        :func:`bflightning.twins.sampler.average_euler`) with ``average_velocity``."""
         s = self.settings
         if s.average_velocity:
             return sampler.average_euler(self.velocity(task), x0, int(steps),
@@ -127,7 +128,8 @@ class FlowPlanner(Planner):
         set (see :class:`FlowSettings`: ``guide_from``, ``guide_on``).
 
         In the steps ``k`` with ``t_{k+1} > guide_from`` (``t = t_k``, ``dt = t_{k+1} - t_k`` on
-        the grid of :func:`bflightning.sampler.euler_times`: ``t_k = k / steps`` at the default
+        the grid of :func:`bflightning.twins.sampler.euler_times`: ``t_k = k / steps`` at the
+        default
         ``time_power``), with ``g = guide`` (:func:`bflightning.planners.diffusion.guide` on
         :meth:`TaskSpace.guide`'s cost, end waypoints fixed)::
 

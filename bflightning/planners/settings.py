@@ -12,8 +12,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from bflightning._validate import replace_fields
-from bflightning.prior import CORRELATIONS
+from bflightning.twins._validate import replace_fields
+from bflightning.twins.prior import CORRELATIONS
 
 __all__ = ["FlowSettings", "DiffusionSettings", "GuidanceSettings", "FLOW_GUIDANCE", "PRIORS",
            "SCHEDULES", "GUIDE_ON", "PREDICTIONS", "CORRELATIONS"]
@@ -21,7 +21,7 @@ __all__ = ["FlowSettings", "DiffusionSettings", "GuidanceSettings", "FLOW_GUIDAN
 #: priors of the flow: BridgeFlow's Brownian bridge, or plain flow matching's Gaussian (FlowMP)
 PRIORS = ("bridge", "gaussian")
 #: what a flow network outputs: the velocity field, or the clean trajectory x1_hat (the planner
-#: integrates the implied velocity, :func:`bflightning.flow.velocity_from_x1`)
+#: integrates the implied velocity, :func:`bflightning.twins.flow.velocity_from_x1`)
 PREDICTIONS = ("velocity", "x1")
 #: what a flow's cost guidance moves: the clean-trajectory estimate or the state after the step
 GUIDE_ON = ("x1", "xt")
@@ -147,18 +147,20 @@ class FlowSettings(_Settings):
         guided estimate). "xt": the state after the Euler step is guided.
     prediction : "velocity" (default: the network outputs the field) or "x1" (it outputs the
         clean-trajectory estimate ``x1_hat``; the planner integrates the implied velocity
-        ``(x1_hat - x) / max(1 - t, x1_t_min)``, :func:`bflightning.flow.velocity_from_x1`,
+        ``(x1_hat - x) / max(1 - t, x1_t_min)``, :func:`bflightning.twins.flow.velocity_from_x1`,
         after CFG mixing, which commutes with it since Eq. (6)'s weights sum to 1; files
         without the key are "velocity")
     x1_t_min : float in (0, 1], floor of ``1 - t`` of the "x1" prediction, default 0.05
     prior_correlation : "independent" (default: Eq. (1)), "walk" or "smooth": the bridge prior's
-        noise along the waypoints (:func:`bflightning.prior.bridge_noise_factor`; same mean and
+        noise along the waypoints (:func:`bflightning.twins.prior.bridge_noise_factor`; same mean
+        and
         per-waypoint variance). The "gaussian" prior takes only "independent". Files without the
         key load with the default.
     prior_length : float > 0, default 0.1: the "smooth" prior's length scale (fraction of the
         trajectory)
     time_power : float > 0, default 1.0: the Euler grid ``t_k = (k / steps) ** time_power``
-        (:func:`bflightning.sampler.euler_times`). 1 is Eq. (7)'s uniform grid; below 1 the first
+        (:func:`bflightning.twins.sampler.euler_times`). 1 is Eq. (7)'s uniform grid; below 1 the
+        first
         steps are longer (2 steps at 0.5: ``t = 0, 0.707, 1``). A sampling setting only: the
         network is the same. Files without the key load with 1.
     step_omega : sequence of ``(steps, omega)`` pairs, default ``()``: the guidance weight of a plan
@@ -169,7 +171,7 @@ class FlowSettings(_Settings):
     average_velocity : bool, default False: the network is an average-velocity field
         ``u(x_t, t, h)`` (docs/method.md, Sec. 5.2; its constructor's ``interval_cond``) and the
         planner steps with it, ``x_{k+1} = x_k + h_k u(x_k, t_k, h_k)``
-        (:func:`bflightning.sampler.average_euler`, Eq. (20)), on the grid of ``time_power``,
+        (:func:`bflightning.twins.sampler.average_euler`, Eq. (20)), on the grid of ``time_power``,
         guided by Eq. (6) with ``omega`` as the instantaneous field is (the combination is
         again an average velocity). Needs ``prediction="velocity"`` and no ``cost_guidance``.
         Written to a file only when True, so the files of every other planner are unchanged;

@@ -19,7 +19,7 @@ Objective levers (each default is the paper's objective, bit for bit):
 
 - ``prediction="x1"``: the network's output is the clean-trajectory estimate ``x1_hat`` (network
   frame); the loss is the MSE of its implied velocity ``(x1_hat - x_t) / max(1 - t, x1_t_min)``
-  (:func:`bflightning.flow.velocity_from_x1`) against ``u_t = x1 - x0``, so the loss is on the
+  (:func:`bflightning.twins.flow.velocity_from_x1`) against ``u_t = x1 - x0``, so the loss is on the
   same scale as the velocity loss; the exported planner integrates that implied velocity;
 - ``time_sampling``: the law of ``t`` (:func:`sample_flow_time`);
 - ``collision_weight > 0``: adds ``collision_weight`` x the task space's collision hinge
@@ -65,13 +65,14 @@ import math
 import numpy as np
 import torch
 
-from bflightning import coupling, flow, planners, sampler
+from bflightning import planners
 from bflightning.planners import FlowSettings
 from bflightning.planners.flow import prior_from_noise
 from bflightning.planners.settings import CORRELATIONS, PREDICTIONS, PRIORS
 from bflightning.tasks import inpaint
 from bflightning.training.base import VAL_KEYS, PlannerModule
 from bflightning.training.spaces import TaskSpace
+from bflightning.twins import coupling, flow, sampler
 
 __all__ = ["FlowMatchingModule", "OT_MODES", "TEACHER_KEEPS", "TIME_SAMPLINGS",
            "SAMPLER_TIMES", "OBJECTIVES", "sample_flow_time", "sample_mean_interval"]
@@ -191,7 +192,8 @@ class FlowMatchingModule(PlannerModule):
     collision_clearance : float >= 0, distance the hinge keeps beyond the robot's margin (world
         units in 2D), default 0.02
     prior_correlation : "independent" (default: Eq. (1)), "walk" or "smooth": the bridge prior's
-        noise along the waypoints (:func:`bflightning.prior.bridge_noise_factor`), saved in the
+        noise along the waypoints (:func:`bflightning.twins.prior.bridge_noise_factor`), saved in
+        the
         exported planner's settings
     prior_length : float > 0, the "smooth" prior's length scale (fraction of the trajectory),
         default 0.1

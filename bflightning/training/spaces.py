@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from bflightning import frames, tasks
+from bflightning import tasks
 from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.features import packed_canonical_boxes, unpack_boxes
 from bflightning.franka.metrics import evaluate as evaluate_joint
@@ -43,10 +43,11 @@ from bflightning.franka.scene import TabletopScene
 from bflightning.nets import MAP_MODES, FrankaNet, PlannerNet
 from bflightning.nets.blocks import DEFAULT_ACTIVATION
 from bflightning.planners import make_planner
-from bflightning.refine import refine
-from bflightning.scene import MAP_CHANNEL_NAMES, sample_canonical_map
 from bflightning.scenes.franka.data import load_dataset as load_joint_dataset
 from bflightning.scenes.planar.data import load_dataset as load_planar_dataset
+from bflightning.twins import frames
+from bflightning.twins.refine import refine
+from bflightning.twins.scene import MAP_CHANNEL_NAMES, sample_canonical_map
 from bfref import metrics
 
 __all__ = ["TaskSpace", "PlanarSpace", "JointSpace", "Framed", "space_from_config", "SPLITS"]
@@ -220,8 +221,8 @@ class PlanarSpace(TaskSpace):
     Parameters
     ----------
     canonicalize : bool, default True: the task's SE(2) canonical frame; False: the fixed world
-        frame of :mod:`bflightning.frames` with the endpoints as network inputs
-    map_channels : channels of the map from :data:`bflightning.scene.MAP_CHANNEL_NAMES`
+        frame of :mod:`bflightning.twins.frames` with the endpoints as network inputs
+    map_channels : channels of the map from :data:`bflightning.twins.scene.MAP_CHANNEL_NAMES`
         ("occupancy", "sdf", and the signed distance's canonical gradient "sdf_dx", "sdf_dy"),
         default ("occupancy", "sdf")
     map_size, map_resolution : map window side and cells per side (3.0, 64)
@@ -361,7 +362,7 @@ class PlanarSpace(TaskSpace):
                 "collision_intensity": m.collision_intensity}
 
     def refine_plans(self, x_world, scene_items, iterations):
-        """:func:`bflightning.refine.refine` in float64 (its defaults); ``valid`` is the exact
+        """:func:`bflightning.twins.refine.refine` in float64 (its defaults); ``valid`` is the exact
         check of :func:`bfref.metrics.evaluate` (margin, segment checks)."""
         r = refine(x_world.double(), list(scene_items), iterations=int(iterations))
         return r.trajectories.to(x_world.dtype), r.valid

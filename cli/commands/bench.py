@@ -60,7 +60,7 @@ ARM_CANDIDATES, ARM_STEPS, ARM_REFINE = (16, 40), (2, 10), 30
                    "steps (FLOW_GUIDANCE).")
 @click.option("--refine", "refine_iterations", default=None, type=click.IntRange(min=0),
               help="Refine stage of the time to a first valid plan: at most this many iterations "
-                   "of trajectory optimisation (bflightning.refine; the arm: "
+                   "of trajectory optimisation (bflightning.twins.refine; the arm: "
                    "bflightning.franka.refine) between plan and rank; 0: off [default: 0; 30 for "
                    "the arm, as bf plan]. The latency columns never include it.")
 @click.option("--first-valid/--no-first-valid", default=True, show_default=True,
@@ -139,7 +139,7 @@ def bench(
     if refine_iterations:
         if not first_valid:
             raise ValueError("--refine times the first valid plan: drop --no-first-valid")
-        from bflightning.refine import refine as refine_batch
+        from bflightning.twins.refine import refine as refine_batch
 
         def refine(x, start, goal, scenes):
             return refine_batch(x, scenes, iterations=refine_iterations).trajectories

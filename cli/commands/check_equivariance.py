@@ -173,7 +173,8 @@ def check_equivariance(
     """Check that plan(T task) == T plan(task) for random SE(2) transforms T.
 
     Reports the largest error of the canonical map, the network's world-frame velocity
-    (unguided and guided), the whole plan with the same noise, plan + refine (bflightning.refine,
+    (unguided and guided), the whole plan with the same noise, plan + refine
+    (bflightning.twins.refine,
     30 iterations), and torch against bfref on the same
     weights, with the network in float64 and float32. Exits with status 1 naming every check
     above its tolerance.

@@ -226,7 +226,8 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     show_default=True,
     type=click.IntRange(min=0),
     help="Also report '<method>+refine' rows: the same candidates after at most this many "
-    "iterations of trajectory optimisation (bflightning.refine, docs/method.md Sec. 8; 0: off). "
+    "iterations of trajectory optimisation (bflightning.twins.refine, docs/method.md Sec. 8; "
+    "0: off). "
     "The pure planner's rows are unchanged.",
 )
 @click.option(

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bflightning.collision2d import FCLChecker2D
+from bflightning.planar.collision2d import FCLChecker2D
 from bflightning.scenes import dataset, shards
 from bflightning.scenes.config import check_integer, check_number
 from bflightning.scenes.dataset import seed31

@@ -4,7 +4,8 @@ The shared pipeline (:mod:`bflightning.scenes.experts`: RRT-Connect, shortcut, s
 resample, re-check) runs in :class:`PlanarExpertSpace`:
 
 - the planning box is the scene's (axis-aligned) workspace;
-- a state is valid when the FCL checker (:class:`bflightning.collision2d.FCLChecker2D`, margin =
+- a state is valid when the FCL checker (:class:`bflightning.planar.collision2d.FCLChecker2D`,
+margin =
   the point mass's radius) finds the point free; a straight motion is valid when one FCL query
   of the swept disc (a capsule, :meth:`FCLChecker2D.segment_free`) is free;
 - shortcuts must keep ``shortcut_clearance`` of extra clearance (a capsule query of a checker of

@@ -129,7 +129,7 @@ def check_task(checker, start, goal, *, min_distance: float = 0.0) -> None:
 
     Parameters
     ----------
-    checker : :class:`bflightning.collision2d.FCLChecker2D` of the scene (its margin is used)
+    checker : :class:`bflightning.planar.collision2d.FCLChecker2D` of the scene (its margin is used)
     start, goal : (2,) float arrays, world frame
     min_distance : float >= 0, the least allowed ``||goal - start||``
     """

@@ -5,9 +5,10 @@ docs/method.md).
 distance kernels share private helpers and are read together against bfref.)
 
 Batched over tasks and candidates: ``trajectories (B, K, N, 2)`` with ``scenes`` a list of ``B``
-scenes (bfref's ``scene`` becomes ``scenes``, as in :func:`bflightning.sampler.plan`); the
+scenes (bfref's ``scene`` becomes ``scenes``, as in :func:`bflightning.twins.sampler.plan`); the
 obstacles of each scene are padded into tensors and distances are computed for all of them at
-once (:func:`bflightning.scene.padded_signed_distance`). Two exact shortcuts make it cheaper than
+once (:func:`bflightning.twins.scene.padded_signed_distance`). Two exact shortcuts make it cheaper
+than
 a literal translation, with the same results:
 
 - every ``REFRESH_EVERY`` iterations each segment gets the list of obstacles that can come within
@@ -26,6 +27,8 @@ The step's metric ``M`` is applied as a dense ``(N-2) x (N-2)`` inverse computed
 (bfref solves the same banded system with ``scipy.linalg.solveh_banded``); ``M`` is symmetric
 positive definite (eigenvalues in ``[damping, damping + 16 smooth_weight]``), inverted once in
 float64, so both agree to rounding.
+
+Mirrors bfref.refine.
 """
 
 from __future__ import annotations
@@ -34,8 +37,8 @@ from typing import NamedTuple
 
 import torch
 
-from bflightning._validate import as_float_tensor
-from bflightning.scene import (
+from bflightning.twins._validate import as_float_tensor
+from bflightning.twins.scene import (
     PaddedScenes,
     box_distance_and_gradient,
     pad_scenes,
@@ -386,7 +389,7 @@ def _valid_between(near: _Near, x, sd, c: int, cv: int, margin: float, slack: fl
 
 def _distance(near: _Near, x, c: int, gradient: bool, eps: float = 0.0, penalty: str = "nearest"):
     """Signed distance ``(A, P)`` at :func:`_dense_points` from the per-segment lists (the
-    operations of :func:`bflightning.scene.padded_signed_distance`, on the listed obstacles
+    operations of :func:`bflightning.twins.scene.padded_signed_distance`, on the listed obstacles
     only), the collision term ``(A, P)`` of each point (:func:`_penalty_terms`) and, when
     ``gradient``, the point's push ``(A, P, 2)``: ``sum_o r_o grad sd_o`` (``None`` otherwise)."""
     A, N, _ = x.shape

@@ -5,6 +5,8 @@
 ``x0[0] == start``
 and ``x0[-1] == goal`` bit for bit in every dtype. Correlated bridges (``correlation="walk"`` or
 ``"smooth"``) as in :mod:`bfref.prior`: ``x0 = mean + sigma * L @ eps`` along the waypoint axis.
+
+Mirrors bfref.prior.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import numpy as np
 import torch
 
 import bfref.prior
-from bflightning._validate import as_float_tensor, check_n, check_sigma
+from bflightning.twins._validate import as_float_tensor, check_n, check_sigma
 
 #: correlations of the bridge prior's noise along the waypoints (:func:`bridge_noise_factor`)
 CORRELATIONS = bfref.prior.CORRELATIONS

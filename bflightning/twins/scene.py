@@ -19,6 +19,8 @@ task.
 The second half holds the batched signed distance and its analytic gradient
 (:func:`signed_distance_and_gradient`, :func:`padded_signed_distance`) for refinement, kept next
 to the distance they differentiate (so the file is about 600 lines).
+
+Mirrors bfref.scene.
 """
 
 from __future__ import annotations
@@ -29,8 +31,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from bflightning import canon
-from bflightning._validate import as_float_tensor
+from bflightning.twins import canon
+from bflightning.twins._validate import as_float_tensor
 from bfref.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D
 
 __all__ = [
@@ -214,7 +216,7 @@ def box_distance_and_gradient(lx, ly, qx, qy, c, s):
     ``(c, s) = (cos, sin)(angle)``: ``(sd, gx, gy)``.
 
     No bfref twin: the last part of bfref.scene._box_signed_distance_and_gradient, shared by
-    :func:`padded_signed_distance` and :mod:`bflightning.refine` (same operations, same bits).
+    :func:`padded_signed_distance` and :mod:`bflightning.twins.refine` (same operations, same bits).
     """
     one = torch.ones_like(lx)
     sx, sy = torch.where(lx >= 0.0, one, -one), torch.where(ly >= 0.0, one, -one)

@@ -4,13 +4,15 @@
 bfref: ``q_start`` is ``(*B, d)``, ``q`` is ``(*B, *M, d)``. Results keep the dtype/device of
 ``q`` (``q_start`` is cast to them). The obstacle rotations of bfref.joint (``points_to_canon``,
 ``boxes_to_canon``) have no twin: canonical maps are built once per task in NumPy.
+
+Mirrors bfref.joint.
 """
 
 from __future__ import annotations
 
 import torch
 
-from bflightning._validate import as_float_tensor
+from bflightning.twins._validate import as_float_tensor
 
 __all__ = [
     "canonicalize",

@@ -5,6 +5,8 @@ docs/method.md). Functions keep the dtype and device of their tensor inputs (arr
 tensors become float64). Quarter-turn angles are exact as in bfref (see
 :func:`bfref.se2.quarter_turns`): in a tensor's own dtype, an angle equal to ``j * (pi / 2)``
 rounded to that dtype has cosine and sine exactly 0 and +-1.
+
+Mirrors bfref.se2.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from bflightning._validate import as_float_tensor
+from bflightning.twins._validate import as_float_tensor
 from bfref import se2 as _ref
 
 __all__ = ["rotation", "apply", "rotate", "quarter_turns", "cos_sin", "SE2"]

@@ -5,6 +5,8 @@ Costs are computed in torch (any device, dtype of ``x0``); the exact assignment 
 ``scipy.optimize.linear_sum_assignment`` on a float64 CPU copy of the cost matrix, and the
 permutation comes back as an int64 tensor on the device of ``x0``. No gradients flow through a
 permutation.
+
+Mirrors bfref.coupling.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
-from bflightning._validate import as_float_tensor, check_same_shape
+from bflightning.twins._validate import as_float_tensor, check_same_shape
 
 __all__ = ["cost_matrix", "ot_permutation", "context_ot_permutation", "transport_cost"]
 

@@ -8,6 +8,8 @@ a task permutes the entries exactly and canonical coordinates stay bit-identical
 Batching as in bfref: ``start``, ``goal`` are ``(*B, 2)``; ``points`` are ``(*B, *M, 2)``.
 Computations run in the dtype of ``start``/``goal`` promoted with that of ``points``; call them
 in float64 for canonicalization (the planner does) and cast to float32 only for the network.
+
+Mirrors bfref.canon.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from typing import NamedTuple
 
 import torch
 
-from bflightning._validate import as_float_tensor
+from bflightning.twins._validate import as_float_tensor
 from bfref.canon import DEFAULT_MIN_DISTANCE
 
 __all__ = [

@@ -1,10 +1,13 @@
-"""The straight flow path, torch twin of :mod:`bfref.flow` (Eqs. (2)-(3) of docs/method.md)."""
+"""The straight flow path, torch twin of :mod:`bfref.flow` (Eqs. (2)-(3) of docs/method.md).
+
+Mirrors bfref.flow.
+"""
 
 from __future__ import annotations
 
 import torch
 
-from bflightning._validate import as_float_tensor, check_same_shape
+from bflightning.twins._validate import as_float_tensor, check_same_shape
 from bfref.flow import X1_T_MIN
 
 __all__ = ["interpolate", "target_velocity", "velocity_from_x1", "average_velocity_target",

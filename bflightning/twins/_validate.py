@@ -2,6 +2,8 @@
 
 Arrays that are not tensors become float64 tensors; tensors keep their floating dtype and device
 (integer tensors become float64). Errors are ``ValueError`` with one line naming the argument.
+
+Mirrors bfref._validate.
 """
 
 from __future__ import annotations

@@ -9,20 +9,24 @@ Both are expressed here as the frame of a *reference segment* ``(frame_start, fr
 - ``canonicalize=False``: it is the fixed segment :data:`WORLD_START` -> :data:`WORLD_GOAL`
   (from ``(-1, 0)`` to ``(1, 0)``) for every task, so the network frame is the world frame moved
   by ``(1, 0)``, not rotated, and the map window (centred on the segment's midpoint, see
-  :func:`bflightning.scene.canonical_map`) is the world square ``[-1.5, 1.5]^2`` around the
+  :func:`bflightning.twins.scene.canonical_map`) is the world square ``[-1.5, 1.5]^2`` around the
   workspace for a window side of 3. The network is then told where the task's start and goal
   are in that frame (:func:`endpoints_in_frame`); it sees absolute positions, so nothing makes it
   equivariant.
 
-Every conversion is a call of :mod:`bflightning.canon` with the reference segment in place of the
+Every conversion is a call of :mod:`bflightning.twins.canon` with the reference segment in place of
+the
 task, so the world frame reuses the canonical code path unchanged.
+
+Mirrors no bfref module: the one twin without a spec counterpart (bfref is the spec of the
+canonical method only; the fixed world frame of the baselines exists in torch alone).
 """
 
 from __future__ import annotations
 
 import torch
 
-from bflightning import canon
+from bflightning.twins import canon
 
 __all__ = ["WORLD_START", "WORLD_GOAL", "reference_segment", "endpoints_in_frame"]
 

@@ -1,9 +1,12 @@
 """Classifier-free guidance on the map, torch twin of :mod:`bfref.cfg` (Eq. (6) of
-docs/method.md)."""
+docs/method.md).
+
+Mirrors bfref.cfg.
+"""
 
 from __future__ import annotations
 
-from bflightning._validate import as_float_tensor, check_same_shape
+from bflightning.twins._validate import as_float_tensor, check_same_shape
 
 __all__ = ["guided_velocity"]
 

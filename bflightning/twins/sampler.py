@@ -4,6 +4,8 @@
 Canonicalization, the prior, the Euler state and decanonicalization run in float64; only the
 field is fed ``dtype`` (default float32), so the canonical inputs of a moved task are the same
 numbers. The canonical map is computed once per task per :func:`plan` call, never per step.
+
+Mirrors bfref.sampler.
 """
 
 from __future__ import annotations
@@ -13,9 +15,9 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import torch
 
-from bflightning import canon, cfg, frames, prior
-from bflightning._validate import as_float_tensor, check_sigma, check_steps
-from bflightning.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D, canonical_map
+from bflightning.twins import canon, cfg, frames, prior
+from bflightning.twins._validate import as_float_tensor, check_sigma, check_steps
+from bflightning.twins.scene import DEFAULT_MAP_RESOLUTION, DEFAULT_MAP_SIZE, Scene2D, canonical_map
 from bfref import sampler as _ref_sampler
 
 __all__ = ["euler", "euler_grid", "euler_times", "plan", "bfref_field_from_torch", "canonical_maps",
@@ -154,7 +156,7 @@ def canonical_maps(
     scenes : sequence of B bfref.scene.Scene2D
     start, goal : (B, 2) float64 tensors, world frame
     map_fn : callable ``(scene, start (2,), goal (2,)) -> (C, H, W)`` tensor, optional; default
-        :func:`bflightning.scene.canonical_map` with ``size=map_size``,
+        :func:`bflightning.twins.scene.canonical_map` with ``size=map_size``,
         ``resolution=map_resolution``
 
     Returns
@@ -329,7 +331,7 @@ def plan(
         ``null_mask`` all True
     map_size, map_resolution : map window side (default 3.0) and cells per side (default 64)
     map_fn : callable ``(scene, start (2,), goal (2,)) -> (C, H, W)`` tensor, optional; default
-        :func:`bflightning.scene.canonical_map` (occupancy and sdf channels)
+        :func:`bflightning.twins.scene.canonical_map` (occupancy and sdf channels)
     pin_endpoints : bool, default False; zero the velocity of the first and last waypoint
     return_path : bool, default False; return every state ``(steps + 1, B, K, N, 2)``
     frame : {"world", "canon"}, default "world"; "canon" returns the canonical result before
@@ -343,7 +345,7 @@ def plan(
         :func:`average_euler`'s (Eq. (20))
     dtype : torch dtype fed to the field (default float32); its output is cast back to float64
     canonicalize : bool, default True. False (torch only; the non-canonicalized baselines) plans
-        in the fixed world frame of :mod:`bflightning.frames` instead of each task's canonical
+        in the fixed world frame of :mod:`bflightning.twins.frames` instead of each task's canonical
         frame: the maps, the prior and the state live in that frame, ``frame="canon"`` returns
         the state in it, and ``field`` is called with a sixth argument, the task's endpoints in
         that frame ``(B', 4)`` (see :meth:`bflightning.nets.PlannerNet.field`). Not
