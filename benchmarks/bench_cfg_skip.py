@@ -3,10 +3,11 @@
     OMP_NUM_THREADS=1 python benchmarks/bench_cfg_skip.py            # table; --json for the dict
 
 At omega == 1 the guided field ``v_null + 1 (v_M - v_null)`` of Eq. (6) is ``v_M``, and
-:func:`bflightning.tasks._guided` runs only the conditional branch: one network forward of K
-candidates per Euler step. The comparison path is the doubled batch (both branches, 2K), forced
-by patching ``bflightning.tasks._needs_null`` to the rule before the skip (``omega is not None``),
-which is what main computed at omega == 1 before; its plans are the same up to rounding.
+:func:`bflightning.twins.cfg.guided_batch` runs only the conditional branch: one network forward
+of K candidates per Euler step. The comparison path is the doubled batch (both branches, 2K),
+forced by patching ``bflightning.twins.cfg.needs_null_branch`` to the rule before the skip
+(``omega is not None``), which is what main computed at omega == 1 before; its plans are the same
+up to rounding.
 
 The shipped planner (fixtures/checkpoints/pointmass2d-small.pt, float32) plans each of the first
 ``--tasks`` training tasks of the tiny fixture (``make_tasks`` / ``task_noise``, K candidates,
@@ -25,10 +26,10 @@ from pathlib import Path
 
 import torch
 
-from bflightning import tasks as task_spaces
 from bflightning.evaluation import make_tasks, task_noise
 from bflightning.planners import load
 from bflightning.scenes.planar.data import load_dataset
+from bflightning.twins import cfg
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -59,17 +60,17 @@ def main(argv=None) -> dict:
     starts = [torch.as_tensor(ev.starts[i : i + 1], dtype=torch.float64) for i in range(T)]
     goals = [torch.as_tensor(ev.goals[i : i + 1], dtype=torch.float64) for i in range(T)]
     noise = [task_noise(0, i, K, N) for i in range(T)]
-    skip_rule = task_spaces._needs_null
+    skip_rule = cfg.needs_null_branch
 
     def plan(i, rule):
-        task_spaces._needs_null = rule
+        cfg.needs_null_branch = rule
         try:
             t0 = time.perf_counter()
             with torch.no_grad():
                 planner.plan(starts[i], goals[i], [ev.scenes[i]], noise[i], a.steps)
             return time.perf_counter() - t0
         finally:
-            task_spaces._needs_null = skip_rule
+            cfg.needs_null_branch = skip_rule
 
     paths = {"skip": skip_rule, "doubled": _doubled}
     for rule in paths.values():  # warm-up, untimed

@@ -1,6 +1,6 @@
-"""Train with ``bf fit`` and record the learning curve (bflightning.learning_curve): VR / SR /
-collision intensity of fixed tasks with fixed noise against training wall time, CPU time,
-optimiser steps and samples seen, as CSV plus a PNG.
+"""Train with ``bf fit`` and record the learning curve (bflightning.evaluation.learning_curve,
+drawn by cli.learning_curve): VR / SR / collision intensity of fixed tasks with fixed noise
+against training wall time, CPU time, optimiser steps and samples seen, as CSV plus a PNG.
 
     OMP_NUM_THREADS=1 python benchmarks/learning_curve.py --config configs/pointmass2d.yaml \\
         --out runs/curve/default [--interval 300] [--clock cpu] [--cpu-budget 1200] [--tasks 32] \\
@@ -29,7 +29,7 @@ def fit_args(a, extra: list[str]) -> list[str]:
     out = Path(a.out)
     args = ["--config", a.config, *extra,
             "--trainer.default_root_dir", str(out), "--trainer.logger.init_args.save_dir", str(out),
-            "--trainer.callbacks+=bflightning.learning_curve.LearningCurveCallback",
+            "--trainer.callbacks+=cli.learning_curve.PlottedLearningCurve",
             f"--trainer.callbacks.out={out / 'curve.csv'}",
             f"--trainer.callbacks.png={out / 'curve.png'}",
             f"--trainer.callbacks.interval_s={a.interval}",
@@ -78,9 +78,10 @@ def main(argv=None):
                     choices=["train_cpu_s", "train_wall_s", "global_step", "samples"])
     a = ap.parse_args(argv)
     if a.plot:
-        from bflightning.learning_curve import plot_learning_curve
+        from bflightning.evaluation.learning_curve import read_curve
+        from cli.plotting import plot_learning_curve
 
-        png = plot_learning_curve(a.plot, Path(a.plot).with_suffix(".png"), x=a.x)
+        png = plot_learning_curve(read_curve(a.plot), Path(a.plot).with_suffix(".png"), x=a.x)
         print(png)
         return
     from cli.commands.fit import run_cli

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bflightning.learning_curve import read_curve
+from bflightning.evaluation.learning_curve import read_curve
 
 KEYS = (("train", 2), ("train", 5), ("unseen", 2), ("unseen", 5))
 

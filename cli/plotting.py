@@ -9,6 +9,28 @@ import numpy as np
 from cli.atomic import atomic_output
 
 
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend (no display)."""
+    import matplotlib  # optional heavy dependency: loaded only when drawing
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # optional heavy dependency: loaded only when drawing
+
+    return plt
+
+
+def _save(plt, fig, path) -> Path:
+    """Lay out ``fig``, write it to ``path`` atomically (a full disk leaves the previous
+    picture; the format is the suffix's, PNG by default) and close it."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_output(path) as f:
+        fig.savefig(f, format=path.suffix.lstrip(".").lower() or "png")
+    plt.close(fig)
+    return path
+
+
 def _axes(ax, scene):
     import matplotlib.patches as mpatches  # optional heavy dependency: loaded only when drawing
 
@@ -35,10 +57,7 @@ def _place(ax, patch, x, y, angle):
 
 def draw_plan(path, scene, trajectories, valid, start, goal, *, title: str = "") -> Path:
     """Draw candidates ``(K, N, 2)`` on the scene: valid in colour, invalid in black."""
-    import matplotlib  # optional heavy dependency: loaded only when drawing
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # optional heavy dependency: loaded only when drawing
+    plt = _pyplot()
 
     fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
     _axes(ax, scene)
@@ -51,22 +70,13 @@ def draw_plan(path, scene, trajectories, valid, start, goal, *, title: str = "")
     ax.plot(*goal, "*", color="tab:red", ms=11, zorder=4, label="goal")
     ax.legend(loc="upper right", fontsize=7)
     ax.set_title(title, fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_output(path) as f:  # a full disk leaves the previous picture
-        fig.savefig(f, format=path.suffix.lstrip(".").lower() or "png")
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def draw_scene_tasks(path, scene, starts, goals, trajectories, *, title: str = "") -> Path:
     """Draw a scene with its tasks' expert trajectories ``(T, K, N, 2)``, one colour per task,
     starts as circles and goals as stars (world frame)."""
-    import matplotlib  # optional heavy dependency: loaded only when drawing
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # optional heavy dependency: loaded only when drawing
+    plt = _pyplot()
 
     fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
     _axes(ax, scene)
@@ -78,13 +88,7 @@ def draw_scene_tasks(path, scene, starts, goals, trajectories, *, title: str = "
         ax.plot(*s, "o", color=col, mec="k", ms=6, zorder=4)
         ax.plot(*g, "*", color=col, mec="k", ms=10, zorder=4)
     ax.set_title(title, fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_output(path) as f:  # a full disk leaves the previous picture
-        fig.savefig(f, format=path.suffix.lstrip(".").lower() or "png")
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def draw_flow_steps(path, fs, *, margin: float = 0.01) -> Path:
@@ -99,10 +103,7 @@ def draw_flow_steps(path, fs, *, margin: float = 0.01) -> Path:
         (:func:`bflightning.evaluation.figure.flow_steps`)
     margin : float, obstacles are drawn where the signed distance is below it
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # optional heavy dependency: loaded only when drawing
+    plt = _pyplot()
 
     S = len(fs.world) - 1
     valid = fs.valid
@@ -146,10 +147,53 @@ def draw_flow_steps(path, fs, *, margin: float = 0.01) -> Path:
         f"{fs.name}: {S} Euler steps, {int(valid.sum())}/{len(valid)} valid (orange)",
         fontsize=9,
     )
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_output(path) as f:  # a full disk leaves the previous picture
-        fig.savefig(f, format=path.suffix.lstrip(".").lower() or "png")
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
+
+
+def plot_learning_curve(rows, path, *, x: str = "train_cpu_s"):
+    """Draw valid rate, success rate and collision intensity against ``x`` (a CSV column:
+    ``train_cpu_s`` (default), ``train_wall_s``, ``global_step`` or ``samples``), one line per
+    split and step count; written atomically to ``path`` (PNG).
+
+    Parameters
+    ----------
+    rows : list of dict, the curve's rows
+        (:func:`bflightning.evaluation.learning_curve.read_curve` of its CSV)
+    path : PNG file
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    if x not in ("train_cpu_s", "train_wall_s", "global_step", "samples"):
+        raise ValueError(f"x must be a time, step or samples column, got {x!r}")
+    scale, label = {"train_cpu_s": (1 / 60, "training CPU minutes (instrument excluded)"),
+                    "train_wall_s": (1 / 60, "training wall minutes (instrument excluded)"),
+                    "global_step": (1, "optimiser steps"),
+                    "samples": (1e-6, "trajectory samples seen (millions)")}[x]
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), dpi=100)
+    keys = sorted({(r["split"], r["steps"]) for r in rows})
+    for split, s in keys:
+        sel = [r for r in rows if r["split"] == split and r["steps"] == s]
+        xs = np.array([r[x] for r in sel], dtype=np.float64) * scale
+        style = "-" if split == "train" else "--"
+        for ax, key in zip(axes, ("valid_rate", "success_rate", "collision_intensity"),
+                           strict=True):
+            pct = 1.0 if key == "collision_intensity" else 100.0  # CI is in percent already
+            ax.plot(xs, [pct * r[key] for r in sel], style, marker="o", ms=3,
+                    label=f"{split} scenes, {s} steps")
+    for ax, title in zip(axes, ("valid rate (%)", "success rate (%)", "collision intensity (%)"),
+                         strict=True):
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel(label, fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    if rows:
+        last = rows[-1]
+        sizes = ", ".join(f"{sp} {n}" for sp, n in sorted({(r["split"], r["tasks"]) for r in rows
+                                                            if r["point"] == last["point"]}))
+        fig.suptitle(f"learning curve: step {last['global_step']}, {last['samples']:,} samples; "
+                     f"tasks {sizes} x {last['candidates']} candidates; "
+                     f"instrument {last['instrument_cpu_s']:.0f} CPU s", fontsize=9)
+    return _save(plt, fig, path)

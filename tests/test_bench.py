@@ -26,8 +26,8 @@ SMALL_NET = {
 
 @pytest.fixture(scope="module")
 def result():
-    from bflightning.bench import BenchConfig, bench, default_planners
     from bflightning.evaluation import make_tasks
+    from bflightning.evaluation.bench import BenchConfig, bench, default_planners
     from bflightning.scenes.planar.data import load_dataset
 
     planners, weights = default_planners(net_kwargs=SMALL_NET)
@@ -80,7 +80,7 @@ def test_overhead_ratio_uses_the_measured_forward(result):
 
 
 def test_random_planners_share_one_architecture():
-    from bflightning.bench import default_planners
+    from bflightning.evaluation.bench import default_planners
 
     planners, _ = default_planners(net_kwargs=SMALL_NET)
     shapes = {tuple((k, tuple(v.shape)) for k, v in p.net.state_dict().items()) for p in planners}
@@ -90,7 +90,7 @@ def test_random_planners_share_one_architecture():
 
 
 def test_markdown_names_random_init(result):
-    from bflightning.bench import markdown_bench
+    from bflightning.evaluation.bench import markdown_bench
 
     res, weights = result
     text = markdown_bench(res, weights)

@@ -24,7 +24,7 @@ def tasks():
 
 
 def test_guided_rows_first_valid_and_the_refine_hook(tasks):
-    from bflightning.bench import BenchConfig, bench, default_planners, markdown_bench
+    from bflightning.evaluation.bench import BenchConfig, bench, default_planners, markdown_bench
     from bflightning.planners import FLOW_GUIDANCE
 
     planners, weights = default_planners(net_kwargs=SMALL_NET, guidance=FLOW_GUIDANCE)
@@ -64,7 +64,7 @@ def test_bf_bench_guidance_and_refine_flags(capsys, tmp_path):
     from bflightning import planners
     from bflightning.nets import PlannerNet
     from bflightning.planners import FlowSettings, make_planner
-    from bflightning.tasks import PlanarSpace
+    from bflightning.spaces import PlanarSpace
     from cli.main import main
 
     torch.set_num_threads(1)

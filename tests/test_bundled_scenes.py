@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import tomllib
 
-from bflightning.callbacks import EquivarianceCheckCallback
+from bflightning.evaluation.callbacks import EquivarianceCheckCallback
 from bflightning.scenes.planar.scenes import BUNDLED_SCENES, bundled_scenes
 from bfref.scene import Scene2D
 

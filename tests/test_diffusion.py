@@ -15,7 +15,7 @@ from make_modules import build_planar
 
 from bflightning.planners import DiffusionPlanner, DiffusionSettings
 from bflightning.planners.diffusion import alphas_cumprod, ddim_timesteps, guide
-from bflightning.tasks import PlanarSpace, collision_cost, inpaint, smoothness_cost
+from bflightning.spaces import PlanarSpace, collision_cost, inpaint, smoothness_cost
 from bflightning.training import DiffusionModule, PlannerDataModule
 from bflightning.twins import canon
 from bfref.scene import Scene2D

@@ -1,7 +1,7 @@
 """The network options of the map-features levers: ``activation``, ``waypoint_patch`` and the
 gradient map channels. Defaults build today's network bit for bit; every option survives a planner
 file round trip (planners.save / planners.load) and keeps the planner exactly SE(2)-equivariant
-(:func:`bflightning.equivariance.check_equivariance`, float64 tier)."""
+(:func:`bflightning.evaluation.equivariance.check_equivariance`, float64 tier)."""
 
 import numpy as np
 import pytest
@@ -9,7 +9,7 @@ import torch
 from make_modules import build_planar
 
 from bflightning import planners
-from bflightning.equivariance import check_equivariance
+from bflightning.evaluation.equivariance import check_equivariance
 from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.nets.blocks import ACTIVATIONS
 from bflightning.training import FlowMatchingModule, JointSpace

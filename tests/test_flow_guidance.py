@@ -14,7 +14,7 @@ from bflightning import planners
 from bflightning.evaluation import transform_scene
 from bflightning.planners import FlowPlanner, FlowSettings, GuidanceSettings
 from bflightning.planners.diffusion import guide
-from bflightning.tasks import (
+from bflightning.spaces import (
     JointSpace,
     PlanarSpace,
     collision_cost,

@@ -15,7 +15,7 @@ from bflightning.evaluation.franka import evaluate_planner
 from bflightning.nets import FrankaNet
 from bflightning.planners import DiffusionPlanner, DiffusionSettings, FlowPlanner, FlowSettings
 from bflightning.planners.diffusion import guide
-from bflightning.tasks import JointSpace, joint_limit_cost
+from bflightning.spaces import JointSpace, joint_limit_cost
 from bflightning.training import DiffusionModule, FlowMatchingModule, PlannerDataModule
 from bflightning.twins import joint
 from cli.commands.fit import run_cli

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from bflightning.franka.equivariance import F32_TOL, F64_TOL, check
+from bflightning.evaluation.equivariance_arm import F32_TOL, F64_TOL, check
 from bflightning.franka.features import (
     WaypointFeatures,
     canonical_boxes,
@@ -156,7 +156,7 @@ def test_training_loss_reads_the_scene_and_the_hinge_pulls_out_of_collision():
 
 
 def _space_maps(d, idx):
-    from bflightning.tasks import JointSpace
+    from bflightning.spaces import JointSpace
 
     return JointSpace().maps([d.scenes[int(s)] for s in d.scene_index[idx]], d.starts[idx])
 

@@ -10,10 +10,10 @@ import torch
 from make_modules import build_joint
 
 from bflightning import planners
-from bflightning.franka.equivariance import F32_TOL, F64_TOL, check
+from bflightning.evaluation.equivariance_arm import F32_TOL, F64_TOL, check
 from bflightning.nets import FrankaNet
 from bflightning.planners import FlowPlanner, FlowSettings
-from bflightning.tasks import JointSpace
+from bflightning.spaces import JointSpace
 from bflightning.training import FlowMatchingModule
 from cli.commands.fit import run_cli
 

@@ -1,4 +1,5 @@
-"""The learning-curve instrument (bflightning.learning_curve) on the tiny fixture: rows and clocks,
+"""The learning-curve instrument (bflightning.evaluation.learning_curve) on the tiny fixture: rows
+and clocks,
 agreement with bf evaluate's planner on the same tasks and noise, resume, the PNG, bad input."""
 
 from pathlib import Path
@@ -12,14 +13,15 @@ from make_modules import TINY_2D as TINY
 from make_modules import build_planar
 
 from bflightning.evaluation import evaluate_planner, make_tasks
-from bflightning.learning_curve import (
+from bflightning.evaluation.learning_curve import (
     COLUMNS,
     LearningCurveCallback,
     module_planner,
-    plot_learning_curve,
     read_curve,
 )
 from bflightning.training import FlowMatchingModule, PlannerDataModule
+from cli.learning_curve import PlottedLearningCurve
+from cli.plotting import plot_learning_curve
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -46,10 +48,10 @@ def _fit(tmp_path, callback, max_steps, *, ckpt_path=None, module=None, checkpoi
     return module, trainer
 
 
-def _callback(tmp_path, **kw):
+def _callback(tmp_path, *, cls=LearningCurveCallback, **kw):
     args = dict(out=str(tmp_path / "curve.csv"), interval_s=1e-6, tasks=2, candidates=4,
                 steps=STEPS, seed=3)
-    return LearningCurveCallback(**{**args, **kw})
+    return cls(**{**args, **kw})
 
 
 def _points(rows):
@@ -150,15 +152,18 @@ def test_resume_of_a_moved_run_keeps_its_clocks(tmp_path):
 
 def test_interval_and_plot(tmp_path):
     # a long interval: only the start and the end are measured
-    cb = _callback(tmp_path, interval_s=1e6, png=str(tmp_path / "curve.png"))
+    cb = _callback(tmp_path, cls=PlottedLearningCurve, interval_s=1e6,
+                   png=str(tmp_path / "curve.png"))
+    assert cb.state_key == _callback(tmp_path).state_key  # resumes the library callback's state
     _fit(tmp_path, cb, 2)
     pts = _points(read_curve(tmp_path / "curve.csv"))
     assert [(p["event"], p["global_step"]) for p in pts] == [("start", 0), ("end", 2)]
     assert (tmp_path / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    out = plot_learning_curve(tmp_path / "curve.csv", tmp_path / "by_step.png", x="global_step")
+    rows = read_curve(tmp_path / "curve.csv")
+    out = plot_learning_curve(rows, tmp_path / "by_step.png", x="global_step")
     assert out.read_bytes()[:4] == b"\x89PNG"
     with pytest.raises(ValueError, match="x must be"):
-        plot_learning_curve(tmp_path / "curve.csv", tmp_path / "x.png", x="loss")
+        plot_learning_curve(rows, tmp_path / "x.png", x="loss")
 
 
 def test_cpu_clock_and_budget(tmp_path):

@@ -164,7 +164,7 @@ def test_torch_plan_twin_matches_bfref_plan_with_an_average_field():
     s, g = np.array([-0.8, -0.6]), np.array([0.9, 0.7])
     eps = np.random.default_rng(0).standard_normal((1, 3, 16, 2))
     kw = dict(sigma=0.3, steps=2, omega=1.5, time_power=0.65, average_velocity=True)
-    from bflightning.equivariance import bfref_map_fn
+    from bflightning.evaluation.equivariance import bfref_map_fn
     map_fn = bfref_map_fn(("occupancy", "sdf"), resolution=32)
     null = np.zeros((2, 32, 32))  # a stand-in: the null branch ignores the map
     twins_sampler = bflightning.twins.sampler
@@ -418,8 +418,8 @@ def test_bf_plan_with_one_or_two_average_steps(meanflow_file, steps, tmp_path, c
 def test_bench_times_a_meanflow_file_beside_the_default_and_mpd(meanflow_file):
     # bf bench --checkpoint meanflow=PATH --flow-steps 1,2: any other name is benchmarked from
     # its file, in the same interleaved run as bridgeflow and MPD
-    from bflightning.bench import BenchConfig, bench, default_planners
     from bflightning.evaluation import make_tasks
+    from bflightning.evaluation.bench import BenchConfig, bench, default_planners
     from bflightning.scenes.planar.data import load_dataset
 
     arch = dict(planners.load(meanflow_file).net_kwargs)

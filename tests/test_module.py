@@ -196,7 +196,7 @@ def test_checkpoint_round_trip_half_and_errors(tmp_path, dm):
 
 
 def test_metrics_callback_logs_from_explicit_tasks(dm):
-    from bflightning.metrics_callback import PlanningMetricsCallback
+    from bflightning.training.callbacks import PlanningMetricsCallback
 
     d = dm.data
     idx = dm.val_unseen_idx[:2]

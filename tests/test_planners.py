@@ -19,7 +19,7 @@ from bflightning.planners import (
     FlowSettings,
     GuidanceSettings,
 )
-from bflightning.tasks import JointSpace, PlanarSpace, space_from_dict
+from bflightning.spaces import JointSpace, PlanarSpace, space_from_dict
 from bflightning.training import DiffusionModule, FlowMatchingModule
 from bfref.scene import Scene2D
 
@@ -288,7 +288,7 @@ def test_bf_plan_names_the_method_and_plans_a_diffusion_ckpt(tmp_path, capsys):
 def test_metrics_callback_plans_a_world_frame_module():
     """The callback plans with the module's planner, frame included (it used to drop
     ``canonicalize`` and fail on a world-frame module)."""
-    from bflightning.metrics_callback import PlanningMetricsCallback
+    from bflightning.training.callbacks import PlanningMetricsCallback
 
     cb = PlanningMetricsCallback(scenes=[DEMO, DEMO], starts=[[-0.85, -0.85], [0.5, -0.7]],
                                  goals=[[0.85, 0.8], [-0.6, 0.6]], candidates=3, steps=2)

@@ -1,4 +1,5 @@
-"""The ``refine`` rows of ``bf check-equivariance`` (bflightning.refine_check): present in both
+"""The ``refine`` rows of ``bf check-equivariance`` (bflightning.evaluation.refine_check): present
+in both
 dtypes and within tolerance on the shipped planner, and a refinement that is not SE(2)-equivariant
 (a world-frame offset) is caught."""
 
@@ -8,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from bflightning import refine_check
+from bflightning.evaluation import refine_check
 from bflightning.planners import load
 from bfref.scene import Scene2D
 from cli.main import main

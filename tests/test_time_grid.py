@@ -134,7 +134,7 @@ def test_planner_setting_changes_the_plan_and_keeps_ends_and_equivariance():
 def test_cost_guidance_follows_the_grid(monkeypatch):
     """guide_from is compared with the steps' end times on the grid: 2 steps at power 0.5 end at
     0.707 and 1, so guide_from 0.6 guides both steps; at power 1 (0.5, 1) only the last."""
-    from bflightning.tasks import PlanarSpace
+    from bflightning.spaces import PlanarSpace
 
     calls = []
     guide = PlanarSpace.guide

@@ -94,7 +94,7 @@ def test_passes_on_a_saved_checkpoint(tmp_path, capsys):
 
 
 def test_exits_non_zero_naming_each_failing_check(monkeypatch, capsys):
-    from bflightning import equivariance
+    from bflightning.evaluation import equivariance
 
     monkeypatch.setitem(equivariance.TOLERANCES, ("plan_guided", "float64"), -1.0)
     monkeypatch.setitem(equivariance.TOLERANCES, ("velocity_unguided", "float32"), -1.0)

@@ -1,5 +1,5 @@
 """SE(2) equivariance of the torch planner with a fixed random torch field that reads the map at
-each waypoint (:class:`bflightning.equivariance.TinyField`), in two tiers:
+each waypoint (:class:`bflightning.evaluation.equivariance.TinyField`), in two tiers:
 
 - continuous random SE(2), translations up to 10: ``F64_EQUIVARIANCE`` in float64 and
   ``F32_EQUIVARIANCE`` with a float32 field (tests/tolerances.py);
@@ -17,14 +17,13 @@ from make_modules import TINY_2D as TINY
 from make_modules import build_planar
 from tolerances import F32_EQUIVARIANCE, F64_EQUIVARIANCE
 
-from bflightning.callbacks import EquivarianceCheckCallback
-from bflightning.equivariance import TOLERANCES, TinyField, check_equivariance
+from bflightning.evaluation.callbacks import EquivarianceCheckCallback
+from bflightning.evaluation.equivariance import TOLERANCES, TinyField, check_equivariance
 from bflightning.training import FlowMatchingModule, PlannerDataModule
 from bflightning.twins import sampler, scene
 from bfref.scene import Scene2D
 from bfref.se2 import SE2
 from bfref.testing import assert_se2_equivariant
-
 
 @pytest.fixture(autouse=True, scope="module")
 def _one_torch_thread():

@@ -16,11 +16,10 @@ from tolerances import (
 )
 
 import bfref
-from bflightning.equivariance import TinyField, bfref_map_fn
+from bflightning.evaluation.equivariance import TinyField, bfref_map_fn
 from bflightning.twins import canon, cfg, coupling, flow, prior, sampler, scene, se2
 from bfref.scene import Scene2D
 from bfref.testing import assert_matches_reference
-
 
 @pytest.fixture(autouse=True, scope="module")
 def _one_torch_thread():

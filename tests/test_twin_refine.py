@@ -19,7 +19,6 @@ from bfref.scene import Scene2D
 from bfref.se2 import SE2
 from bfref.testing import random_se2
 
-
 @pytest.fixture(autouse=True, scope="module")
 def _one_torch_thread():
     n = torch.get_num_threads()

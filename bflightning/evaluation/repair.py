@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from bflightning.planners.diffusion import guide
-from bflightning.tasks import collision_cost
+from bflightning.spaces import collision_cost
 from bflightning.twins import canon
 from bfref import metrics
 
@@ -25,7 +25,7 @@ def repair(
 ):
     """Cheap repair of near-valid candidates: ``steps`` projected gradient steps on the scene's
     signed-distance hinge (:func:`bflightning.planners.diffusion.guide` on
-    :func:`bflightning.tasks.collision_cost`), each
+    :func:`bflightning.spaces.collision_cost`), each
     waypoint moving at most ``max_step`` per step, end waypoints fixed.
 
     Parameters

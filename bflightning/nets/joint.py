@@ -12,7 +12,8 @@ decanonicalizes its output.
 ``(lower - q1_start, upper - q1_start)`` (:func:`bflightning.twins.joint.q1_limits_canon`) to the
 conditioning vector. The joint limits are fixed to the robot, not the scene, so this input is the
 part of the problem the symmetry does not remove: with it the planner is equivariant only under
-the joint action that shifts the limits too (what :mod:`bflightning.franka.equivariance` checks).
+the joint action that shifts the limits too (what :mod:`bflightning.evaluation.equivariance_arm`
+checks).
 
 ``waypoint_features=F > 0`` adds ``F`` extra input channels per waypoint to the U-Net: the
 per-waypoint collision features of :mod:`bflightning.franka.features` (link-to-obstacle and

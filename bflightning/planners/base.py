@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from bflightning.planners.settings import DiffusionSettings, FlowSettings
-from bflightning.tasks import TaskBatch, TaskSpace
+from bflightning.spaces import TaskBatch, TaskSpace
 
 __all__ = ["Planner", "DISPLAY_NAMES", "default_name"]
 
@@ -36,8 +36,8 @@ class Planner:
 
     Fields
     ------
-    space : TaskSpace (:class:`~bflightning.tasks.PlanarSpace` or
-        :class:`~bflightning.tasks.JointSpace`)
+    space : TaskSpace (:class:`~bflightning.spaces.PlanarSpace` or
+        :class:`~bflightning.spaces.JointSpace`)
     net : nn.Module in eval mode (its dtype is the dtype fed to the field)
     settings : FlowSettings or DiffusionSettings
     net_kwargs : dict, the network's constructor arguments (saved with the weights)

@@ -38,7 +38,7 @@ from bflightning.planners.base import Planner
 from bflightning.planners.diffusion import DiffusionPlanner
 from bflightning.planners.flow import FlowPlanner
 from bflightning.planners.settings import DiffusionSettings, FlowSettings, GuidanceSettings
-from bflightning.tasks import JointSpace, PlanarSpace, space_from_dict
+from bflightning.spaces import JointSpace, PlanarSpace, space_from_dict
 
 __all__ = ["FORMAT", "VERSION", "load", "save", "export", "spec", "make_planner",
            "planner_from_hparams"]
@@ -50,12 +50,30 @@ FRANKA_V1 = "bridgeflow-franka-planner/1"
 NETS = {"planar": PlannerNet, "joint": FrankaNet}
 #: dtypes a planner file's floating-point weights may have (float16: ``half=True`` exports)
 WEIGHT_DTYPES = (torch.float32, torch.float16, torch.float64, torch.bfloat16)
+#: The planner classes and their settings by method name (the settings' ``method``, saved in
+#: every file): a new method is one entry here, read and written by :func:`make_planner`,
+#: :func:`save` and :func:`load` with no change of their own
 PLANNERS = {"flow": (FlowPlanner, FlowSettings), "diffusion": (DiffusionPlanner, DiffusionSettings)}
 
 
 def make_planner(space, net, settings, *, net_kwargs=None, name: str = "", info=None) -> Planner:
-    """The planner class of ``settings`` (FlowPlanner / DiffusionPlanner) around ``net``."""
-    cls = FlowPlanner if isinstance(settings, FlowSettings) else DiffusionPlanner
+    """The planner class registered for ``settings.method`` (:data:`PLANNERS`) around ``net``.
+
+    Parameters
+    ----------
+    space : TaskSpace; net : the network; settings : the method's settings dataclass
+    net_kwargs : dict, the network's constructor arguments (saved in the file)
+    name, info : the planner's display name and free-form record
+
+    Returns
+    -------
+    Planner (a one-line ValueError for settings of no registered method)
+    """
+    method = getattr(settings, "method", None)
+    if method not in PLANNERS or not isinstance(settings, PLANNERS[method][1]):
+        raise ValueError(f"no planner registered for settings {type(settings).__name__}; "
+                         f"known methods: {sorted(PLANNERS)}")
+    cls = PLANNERS[method][0]
     return cls(space, net, settings, dict(net_kwargs or {}), str(name or ""), dict(info or {}))
 
 
@@ -134,7 +152,7 @@ def export(src, dst, *, half: bool = True, info: dict | None = None,
 def _settings(method, d: dict, path):
     if method not in PLANNERS:
         raise ValueError(f"{path}: unknown planner method {method!r}; "
-                         "expected 'flow' or 'diffusion'")
+                         f"expected one of {', '.join(repr(m) for m in PLANNERS)}")
     return PLANNERS[method][1].from_dict(d)
 
 

@@ -24,7 +24,7 @@ import torch
 
 from bflightning.planners.base import Planner
 from bflightning.planners.settings import SCHEDULES, DiffusionSettings
-from bflightning.tasks import TaskBatch, inpaint
+from bflightning.spaces import TaskBatch, inpaint
 
 __all__ = ["DiffusionPlanner", "alphas_cumprod", "ddim_timesteps", "guide", "state_maps",
            "SCHEDULES"]

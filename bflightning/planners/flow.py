@@ -12,7 +12,7 @@ import torch
 from bflightning.planners.base import Planner
 from bflightning.planners.diffusion import guide
 from bflightning.planners.settings import FLOW_GUIDANCE, FlowSettings, GuidanceSettings
-from bflightning.tasks import TaskBatch, inpaint
+from bflightning.spaces import TaskBatch, inpaint
 from bflightning.twins import flow, prior, sampler
 
 __all__ = ["FlowPlanner", "prior_from_noise"]

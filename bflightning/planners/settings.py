@@ -1,6 +1,6 @@
 """Typed planner settings: every default written once, saved in the planner file.
 
-A planner is a network, a task space (:mod:`bflightning.tasks`) and one of these frozen
+A planner is a network, a task space (:mod:`bflightning.spaces`) and one of these frozen
 dataclasses. ``to_dict`` gives plain types (for ``torch.load(weights_only=True)`` files and
 JSON); ``from_dict`` rebuilds them and raises a one-line ``ValueError`` naming an unknown or bad
 key. Overrides go through :meth:`replace` (``settings.replace(omega=2.0)``), which validates too.
@@ -263,7 +263,7 @@ class GuidanceSettings(_Settings):
     ``weight * space_cost + smooth_weight * smoothness``, each waypoint's step clipped to norm
     ``max_step``; the space cost is the task space's (2D: collision hinge on the signed distance;
     Panda: the sphere model's collision hinge, joint limits as a hard projection after every
-    step; :meth:`bflightning.tasks.TaskSpace.guide`).
+    step; :meth:`bflightning.spaces.TaskSpace.guide`).
 
     Parameters
     ----------

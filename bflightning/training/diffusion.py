@@ -24,7 +24,7 @@ import torch
 from bflightning.planners import DiffusionSettings, GuidanceSettings
 from bflightning.planners.diffusion import alphas_cumprod, state_maps
 from bflightning.planners.settings import SCHEDULES
-from bflightning.tasks import inpaint
+from bflightning.spaces import inpaint
 from bflightning.training.base import PlannerModule
 from bflightning.training.spaces import TaskSpace
 

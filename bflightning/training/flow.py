@@ -69,7 +69,7 @@ from bflightning import planners
 from bflightning.planners import FlowSettings
 from bflightning.planners.flow import prior_from_noise
 from bflightning.planners.settings import CORRELATIONS, PREDICTIONS, PRIORS
-from bflightning.tasks import inpaint
+from bflightning.spaces import inpaint
 from bflightning.training.base import VAL_KEYS, PlannerModule
 from bflightning.training.spaces import TaskSpace
 from bflightning.twins import coupling, flow, sampler

@@ -17,7 +17,7 @@ canonical frame (equivariant planner), False in one fixed world frame with the t
 goal as network inputs (the FlowMP/MPD baselines). The DataModule reads it from the model's
 space (``bf fit`` links the two once), so data, model and config cannot disagree.
 
-Each training space holds the planners' task space (:mod:`bflightning.tasks`,
+Each training space holds the planners' task space (:mod:`bflightning.spaces`,
 ``planner_space``), which does the frames and the maps; it adds what only training needs (the
 network's robot-specific shape, augmentation, dataset reading and the validation scores) and
 builds the planner object (:meth:`TaskSpace.planner`) that validation and export use. The
@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from bflightning import tasks
+from bflightning import spaces
 from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.features import packed_canonical_boxes, unpack_boxes
 from bflightning.franka.metrics import evaluate as evaluate_joint
@@ -87,7 +87,7 @@ class TaskSpace:
     name: str
     planner_file: str
     canonicalize: bool
-    planner_space: tasks.TaskSpace
+    planner_space: spaces.TaskSpace
     encode_map_once: bool
     skip_last_step: bool
 
@@ -121,7 +121,7 @@ class TaskSpace:
         the step length of an average-velocity network (None: not passed)."""
         raise NotImplementedError
 
-    def _cond(self, task: tasks.TaskBatch) -> torch.Tensor:  # pragma: no cover - abstract
+    def _cond(self, task: spaces.TaskBatch) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
 
     # -- training batches ---------------------------------------------------------------------
@@ -257,7 +257,7 @@ class PlanarSpace(TaskSpace):
         self.reflect = bool(reflect)
         self.waypoint_patch = int(waypoint_patch)
         self.patch_spacing = None if patch_spacing is None else float(patch_spacing)
-        self.planner_space = tasks.PlanarSpace(canonicalize=self.canonicalize,
+        self.planner_space = spaces.PlanarSpace(canonicalize=self.canonicalize,
                                                map_channels=self.map_channels,
                                                map_size=self.map_size,
                                                map_resolution=self.map_resolution)
@@ -404,7 +404,7 @@ class JointSpace(TaskSpace):
         if not isinstance(waypoint_features, bool):
             raise ValueError(f"waypoint_features must be true or false, got {waypoint_features!r}")
         self.waypoint_features = waypoint_features
-        self.planner_space = tasks.JointSpace(canonicalize=self.canonicalize,
+        self.planner_space = spaces.JointSpace(canonicalize=self.canonicalize,
                                               map_heights=self.map_heights,
                                               map_size=self.map_size,
                                               map_resolution=self.map_resolution)
@@ -427,7 +427,7 @@ class JointSpace(TaskSpace):
                 "map_width": int(map_width), "cond_dim": int(cond_dim),
                 "condition_on_limits": self.condition_on_limits,
                 "activation": str(activation),
-                **({"waypoint_features": tasks.waypoint_feature_channels()}
+                **({"waypoint_features": spaces.waypoint_feature_channels()}
                    if self.waypoint_features else {})}
 
     def build_net(self, net_kwargs):
@@ -453,7 +453,7 @@ class JointSpace(TaskSpace):
             if framed.boxes is None:
                 raise ValueError("waypoint_features needs the batch's scenes (PlannerDataModule's "
                                  "batches carry them)")
-            feats = tasks.waypoint_features(x, framed.boxes.to(dt))
+            feats = spaces.waypoint_features(x, framed.boxes.to(dt))
         return net.field(x, t, framed.start.to(dt), framed.goal.to(dt), emb, null_mask,
                          framed.cond.to(dt), feats, **h)
 
@@ -487,7 +487,7 @@ class JointSpace(TaskSpace):
         if framed.boxes is None:
             raise ValueError("the joint collision hinge needs the batch's scenes")
         boxes = unpack_boxes(framed.boxes.to(x_net.dtype))
-        cost = tasks.sphere_collision(x_net.dtype).collision_cost(x_net, boxes,
+        cost = spaces.sphere_collision(x_net.dtype).collision_cost(x_net, boxes,
                                                                   margin=float(clearance))
         return cost.mean(-1)
 

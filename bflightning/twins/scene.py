@@ -514,7 +514,7 @@ def canonical_map(
     No bfref twin; equals ``np.stack([scene.canonical_occupancy(...),
     scene.canonical_signed_distance(...)])`` (and the planes of
     ``scene.canonical_sdf_gradient(...)`` for the gradient channels) to rounding (see
-    :func:`bflightning.equivariance.bfref_map_fn`).
+    :func:`bflightning.evaluation.equivariance.bfref_map_fn`).
 
     Parameters
     ----------

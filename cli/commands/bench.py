@@ -90,9 +90,9 @@ def bench(
     process, interleaved and warm; median, ratio to BridgeFlow at 2 steps, BridgeFlow's overhead
     over its network forwards, OMPL RRT-Connect's time to a first solution, and each planner's
     time to a first valid plan (plan + rank) against the expert pipeline's."""
-    from bflightning.bench import BenchConfig, default_planners, markdown_bench
-    from bflightning.bench import bench as run_bench
     from bflightning.evaluation import make_tasks
+    from bflightning.evaluation.bench import BenchConfig, default_planners, markdown_bench
+    from bflightning.evaluation.bench import bench as run_bench
     from bflightning.planners import FLOW_GUIDANCE
     from bflightning.scenes.planar.data import load_dataset
 
@@ -174,7 +174,12 @@ def _arm_planner(ckpts: dict):
 
 def _bench_arm(planner, ckpts, data, tasks, repeats, candidates, threads, flow_steps, no_rrt,
                guidance, refine_iterations, seed, as_json, quiet):
-    from bflightning.bench import ArmBenchConfig, arm_tasks, bench_arm, markdown_bench_arm
+    from bflightning.evaluation.bench import (
+        ArmBenchConfig,
+        arm_tasks,
+        bench_arm,
+        markdown_bench_arm,
+    )
 
     if guidance:
         planner = planner.with_guidance()

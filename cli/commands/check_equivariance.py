@@ -8,12 +8,12 @@ from pathlib import Path
 import click
 import torch
 
-from bflightning.equivariance import Check, as_planner
-from bflightning.equivariance import check_equivariance as run_check
-from bflightning.franka.equivariance import check as franka_check
+from bflightning.evaluation.equivariance import Check, as_planner
+from bflightning.evaluation.equivariance import check_equivariance as run_check
+from bflightning.evaluation.equivariance_arm import check as franka_check
+from bflightning.evaluation.refine_check import refine_checks
 from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.planners import load
-from bflightning.refine_check import refine_checks
 from bflightning.scenes.planar.scenes import BUNDLED_SCENES
 from bfref.scene import Scene2D
 from cli.options import SEED, FiniteFloat
@@ -38,7 +38,7 @@ def _scene_paths(scenes) -> list[Path]:
 
 def _load_planner(checkpoint, seed):
     """The 2D planner: from a checkpoint, or a random PlannerNet (reproducible from ``seed``)
-    planned as a bare field (:func:`bflightning.equivariance.as_planner`)."""
+    planned as a bare field (:func:`bflightning.evaluation.equivariance.as_planner`)."""
     if checkpoint is None:
         # a random network, reproducible from --seed without touching the caller's RNG state
         with torch.random.fork_rng(devices=[]):

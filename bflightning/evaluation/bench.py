@@ -53,7 +53,8 @@ from bflightning.planners import (
     load,
     make_planner,
 )
-from bflightning.tasks import PlanarSpace, _needs_null  # the one CFG-doubling rule
+from bflightning.spaces import PlanarSpace
+from bflightning.twins import cfg
 from bfref import metrics
 
 __all__ = [
@@ -191,7 +192,7 @@ def part_calls(planner, start, goal, scene, eps) -> dict:
 
     task = make_map()
     maps = task.maps.to(dtype)
-    if _needs_null(omega) and not planner.settings.encode_map_once:
+    if cfg.needs_null_branch(omega) and not planner.settings.encode_map_once:
         maps = torch.cat([maps, maps])
     with torch.no_grad():
         field = planner.space.condition(net, task, omega, encode_map_once=True)

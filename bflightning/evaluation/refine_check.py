@@ -4,7 +4,7 @@ Refinement's cost, constraints and step commute with rigid motions (Sec. 8 of do
 so ``refine(plan(T task)) == T refine(plan(task))`` up to rounding, for the planner's candidates
 with the same noise. :func:`refine_checks` measures the largest world-frame error of that, with
 the network and the refinement in float64 and in float32, on random tasks each under its own
-random SE(2) motion, as :class:`bflightning.equivariance.Check` rows named ``"refine"``.
+random SE(2) motion, as :class:`bflightning.evaluation.equivariance.Check` rows named ``"refine"``.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from bflightning.equivariance import Check, random_tasks
+from bflightning.evaluation.equivariance import Check, random_tasks
 from bflightning.planners import Planner
 from bflightning.twins.refine import refine
 from bfref.scene import Scene2D

@@ -1,8 +1,11 @@
-"""Lightning callbacks of BridgeFlow that a user can add to their own ``Trainer``.
+"""The callbacks that run evaluation during training (evaluation may import training's
+modules' planners; training never imports evaluation, so these live here).
 
-:class:`EquivarianceCheckCallback` runs :func:`bflightning.equivariance.check_equivariance` on the
-module's planner network at the end of validation and logs every max error. (The planning-metrics
-callback lives with the trainer code.)
+:class:`EquivarianceCheckCallback` runs
+:func:`bflightning.evaluation.equivariance.check_equivariance` on the module's planner network at
+the end of validation and logs every max error. The learning-curve instrument is
+:class:`bflightning.evaluation.learning_curve.LearningCurveCallback`; the planning-metrics
+callback, which only scores plans, is :class:`bflightning.training.PlanningMetricsCallback`.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ from pathlib import Path
 
 from lightning.pytorch.callbacks import Callback
 
-from bflightning.equivariance import as_planner, check_equivariance
+from bflightning.evaluation.equivariance import as_planner, check_equivariance
 from bflightning.scenes.planar.scenes import bundled_scenes
 from bfref.scene import Scene2D
 
@@ -51,7 +54,8 @@ class EquivarianceCheckCallback(Callback):
     scenes : sequence of Scene2D, scene JSON paths or folders, optional; default the scenes
         shipped with the package (:func:`bflightning.scenes.planar.scenes.bundled_scenes`)
     transforms, candidates, steps, omega, reference_tasks : see
-        :func:`bflightning.equivariance.check_equivariance` (defaults kept small: a few seconds)
+        :func:`bflightning.evaluation.equivariance.check_equivariance` (defaults kept small: a few
+        seconds)
     dtypes : network dtypes to check, default ("float64", "float32")
     every_n_epochs : int, run on every n-th validation epoch (default 1)
     raise_on_failure : bool, default False; raise ``ValueError`` naming the failed checks

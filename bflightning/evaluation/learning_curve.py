@@ -37,7 +37,9 @@ The CSV is rewritten atomically (a temporary file, then ``os.replace``) after ev
 reader never sees a half-written file. It is resumable: the callback's state (times, samples,
 rows written) is saved in Lightning checkpoints, and resuming with ``--ckpt_path`` keeps the rows
 written up to that checkpoint and continues the clocks from there. A fresh (not resumed) run
-starts a new CSV. With ``png`` set, :func:`plot_learning_curve` redraws the PNG after each point.
+starts a new CSV. :meth:`LearningCurveCallback.on_point` is called after each point with the
+rows so far; the library draws nothing (``cli.learning_curve.PlottedLearningCurve`` redraws a PNG
+there, :func:`cli.plotting.plot_learning_curve`).
 """
 
 from __future__ import annotations
@@ -59,8 +61,7 @@ from bflightning.evaluation import make_tasks, task_noise
 from bflightning.franka.metrics import evaluate as evaluate_joint
 from bfref import metrics
 
-__all__ = ["LearningCurveCallback", "COLUMNS", "read_curve", "plot_learning_curve",
-           "module_planner"]
+__all__ = ["LearningCurveCallback", "COLUMNS", "read_curve", "module_planner", "STATE_NAME"]
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +76,9 @@ COLUMNS = ("point", "event", "global_step", "samples", "train_wall_s", "train_cp
 #: and ``length_ratio``, the median over tasks of the valid candidates' mean joint-space length
 #: over the task's mean expert length.
 SMOOTHNESS = ("second_difference", "length_ratio")
+#: The name the callback's state is saved under in a checkpoint (``STATE_NAME{'out': ...}``), the
+#: same for every subclass, so a run resumes its clocks whichever subclass records it
+STATE_NAME = "LearningCurveCallback"
 
 
 def module_planner(pl_module):
@@ -151,8 +155,6 @@ class LearningCurveCallback(Callback):
     Parameters
     ----------
     out : str, the CSV file (its folder is created)
-    png : str, optional; a PNG redrawn after every point (:func:`plot_learning_curve`);
-        default None (no plot; ``benchmarks/learning_curve.py`` passes one)
     data : str, optional; the dataset folder the tasks come from. Default: the dataset of the
         Trainer's DataModule (``trainer.datamodule.data``, e.g. :class:`PlannerDataModule`)
     interval_s : float > 0, seconds of training time between points (on ``clock``), default 300
@@ -171,7 +173,7 @@ class LearningCurveCallback(Callback):
         time end at the same cost, whatever their step rate. Default None (no budget).
     """
 
-    def __init__(self, out: str, png: str | None = None, data: str | None = None,
+    def __init__(self, out: str, data: str | None = None,
                  interval_s: float = 300.0, tasks: int = 32, candidates: int = 40,
                  steps: Sequence[int] = (2, 5), splits: Sequence[str] = ("train", "unseen"),
                  seed: int = 0, at_start: bool = True, batch_tasks: int = 8,
@@ -191,7 +193,6 @@ class LearningCurveCallback(Callback):
         if not steps or min(steps) < 1:
             raise ValueError(f"steps must be a non-empty list of integers >= 1, got {list(steps)}")
         self.out = Path(out)
-        self.png = Path(png) if png else None
         self.data, self.interval_s = data, float(interval_s)
         self.n_tasks, self.candidates, self.steps = int(tasks), int(candidates), steps
         self.splits, self.seed = tuple(splits), int(seed)
@@ -208,7 +209,11 @@ class LearningCurveCallback(Callback):
 
     @property
     def state_key(self) -> str:
-        return self._generate_state_key(out=str(self.out))
+        return f"{STATE_NAME}{ {'out': str(self.out)}!r}"
+
+    def on_point(self, rows: list[dict]) -> None:
+        """Called on rank 0 after every point, once the CSV holds ``rows`` (all rows so far,
+        as :func:`read_curve` reads them back); does nothing here (a subclass may draw)."""
 
     # -- clocks ------------------------------------------------------------------------------
     def train_time(self) -> tuple[float, float]:
@@ -246,7 +251,7 @@ class LearningCurveCallback(Callback):
         states = checkpoint.get("callbacks") or {}
         if self.state_key in states:
             return
-        mine = [k for k in states if isinstance(k, str) and k.startswith(type(self).__name__)]
+        mine = [k for k in states if isinstance(k, str) and k.startswith(STATE_NAME)]
         if len(mine) == 1:
             rank_zero_warn(f"learning curve: the checkpoint's curve state is {mine[0]}, not "
                            f"{self.state_key}; continuing its clocks and rows in {self.out}")
@@ -413,70 +418,9 @@ class LearningCurveCallback(Callback):
                               "train_wall_s": wall, "train_cpu_s": cpu,
                               "instrument_wall_s": iwall, "instrument_cpu_s": icpu, **r})
         _write_atomic(self.out, self.rows)
-        if self.png is not None:
-            plot_learning_curve(self.rows, self.png)
+        self.on_point(self.rows)
         self._iwall += time.perf_counter() - w0
         self._icpu += time.process_time() - c0
         log.info("learning curve point %d at step %d: %s", point, trainer.global_step,
                  ", ".join(f"{r['split']}@{r['steps']} VR {r['valid_rate']:.3f}" for r in results))
 
-
-def plot_learning_curve(rows, path, *, x: str = "train_cpu_s"):
-    """Draw valid rate, success rate and collision intensity against ``x`` (a CSV column:
-    ``train_cpu_s`` (default), ``train_wall_s``, ``global_step`` or ``samples``), one line per
-    split and step count; written atomically to ``path`` (PNG).
-
-    Parameters
-    ----------
-    rows : list of dict (:func:`read_curve`) or a CSV path
-    path : PNG file
-
-    Returns
-    -------
-    pathlib.Path
-    """
-    import matplotlib  # optional heavy dependency (the "train" extra), only for the figure
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    if isinstance(rows, (str, Path)):
-        rows = read_curve(rows)
-    if x not in ("train_cpu_s", "train_wall_s", "global_step", "samples"):
-        raise ValueError(f"x must be a time, step or samples column, got {x!r}")
-    scale, label = {"train_cpu_s": (1 / 60, "training CPU minutes (instrument excluded)"),
-                    "train_wall_s": (1 / 60, "training wall minutes (instrument excluded)"),
-                    "global_step": (1, "optimiser steps"),
-                    "samples": (1e-6, "trajectory samples seen (millions)")}[x]
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), dpi=100)
-    keys = sorted({(r["split"], r["steps"]) for r in rows})
-    for split, s in keys:
-        sel = [r for r in rows if r["split"] == split and r["steps"] == s]
-        xs = np.array([r[x] for r in sel], dtype=np.float64) * scale
-        style = "-" if split == "train" else "--"
-        for ax, key in zip(axes, ("valid_rate", "success_rate", "collision_intensity"),
-                           strict=True):
-            pct = 1.0 if key == "collision_intensity" else 100.0  # CI is in percent already
-            ax.plot(xs, [pct * r[key] for r in sel], style, marker="o", ms=3,
-                    label=f"{split} scenes, {s} steps")
-    for ax, title in zip(axes, ("valid rate (%)", "success rate (%)", "collision intensity (%)"),
-                         strict=True):
-        ax.set_title(title, fontsize=10)
-        ax.set_xlabel(label, fontsize=8)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    if rows:
-        last = rows[-1]
-        sizes = ", ".join(f"{sp} {n}" for sp, n in sorted({(r["split"], r["tasks"]) for r in rows
-                                                            if r["point"] == last["point"]}))
-        fig.suptitle(f"learning curve: step {last['global_step']}, {last['samples']:,} samples; "
-                     f"tasks {sizes} x {last['candidates']} candidates; "
-                     f"instrument {last['instrument_cpu_s']:.0f} CPU s", fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path

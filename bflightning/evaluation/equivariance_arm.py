@@ -30,7 +30,7 @@ import torch
 
 from bflightning.franka.scene import canonical_map, default_scene
 from bflightning.planners import FlowPlanner, FlowSettings, Planner
-from bflightning.tasks import JointSpace
+from bflightning.spaces import JointSpace
 from bflightning.twins import joint
 from bfref.joint import shift_q1
 
@@ -86,7 +86,7 @@ def check(
     Parameters
     ----------
     planner : Panda flow Planner (:func:`bflightning.planners.load`), or a bare FrankaNet
-        (planned on the default :class:`~bflightning.tasks.JointSpace`); a copy of its network
+        (planned on the default :class:`~bflightning.spaces.JointSpace`); a copy of its network
         runs on the CPU
     scene : TabletopScene, default :func:`bflightning.franka.scene.default_scene`
     q_start, q_goal : (7,) float arrays (radians); default a fixed pair inside the limits

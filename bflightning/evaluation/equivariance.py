@@ -33,7 +33,7 @@ import torch
 from torch import nn
 
 from bflightning.planners import FlowPlanner, FlowSettings, Planner
-from bflightning.tasks import PlanarSpace
+from bflightning.spaces import PlanarSpace
 from bflightning.twins import canon, cfg, prior, sampler
 from bflightning.twins.scene import (
     MAP_CHANNEL_NAMES,

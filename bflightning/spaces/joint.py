@@ -1,0 +1,319 @@
+"""The Panda arm's task space: ``d = 7`` joint angles, the q1-shift canonicalization.
+
+:class:`JointSpace` calls :mod:`bflightning.twins.joint` (the q1 shift); its cost guidance is the
+sphere model's collision hinge (:func:`joint_collision_cost`) plus smoothness, with the joint
+limits as a projection. The arm's models it uses (spheres, features, URDF) load only when needed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import torch
+
+from bflightning.franka import scene as joint_scene
+from bflightning.franka.kinematics import project_to_limits
+from bflightning.spaces.base import (
+    TaskBatch,
+    TaskSpace,
+    _check_bool,
+    register_space,
+    segment_points,
+    smoothness_cost,
+)
+from bflightning.twins import cfg, joint
+
+__all__ = ["JointSpace", "joint_inputs", "joint_limit_cost", "joint_collision_cost",
+           "sphere_collision", "waypoint_features", "waypoint_feature_channels"]
+
+
+def joint_limit_cost(q_world, lower, upper, *, clearance: float = 0.0):
+    """Hinge joint-limit cost ``sum_ij relu(q_ij - upper_j + c)^2 + relu(lower_j + c - q_ij)^2``.
+
+    q_world : (..., N, d) tensor, world frame (radians); lower, upper : (d,) limits;
+    clearance : float >= 0, radians kept inside the limits (default 0). Returns (...) tensor.
+    """
+    lo = torch.as_tensor(lower, dtype=q_world.dtype, device=q_world.device)
+    hi = torch.as_tensor(upper, dtype=q_world.dtype, device=q_world.device)
+    c = float(clearance)
+    over = torch.relu(q_world - hi + c) ** 2 + torch.relu(lo + c - q_world) ** 2
+    return over.sum(dim=(-1, -2))
+
+
+@lru_cache(maxsize=1)
+def _sphere_collision():
+    # the sphere model pulls in the FCL checker and the URDF: only when the arm is guided
+    from bflightning.franka.spheres import SphereCollision
+
+    return SphereCollision()
+
+
+@lru_cache(maxsize=4)
+def sphere_collision(dtype=torch.float64):
+    """One shared :class:`bflightning.franka.spheres.SphereCollision` per dtype."""
+    if dtype == torch.float64:
+        return _sphere_collision()
+    from bflightning.franka.spheres import SphereCollision  # see _sphere_collision
+
+    return SphereCollision(dtype=dtype)
+
+
+@lru_cache(maxsize=1)
+def _waypoint_features():
+    from bflightning.franka.features import WaypointFeatures  # see _sphere_collision
+
+    return WaypointFeatures()
+
+
+def waypoint_features(q_net, boxes):
+    """The arm's per-waypoint features ``(B, K, F, N)`` of waypoints ``q_net`` ``(B, K, N, 7)``
+    against packed boxes ``(B, nb, 9)``, both in the network's frame
+    (:class:`bflightning.franka.features.WaypointFeatures`, one shared instance)."""
+    return _waypoint_features()(q_net, boxes)
+
+
+def waypoint_feature_channels() -> int:
+    """F, the number of channels of :func:`waypoint_features`."""
+    return _waypoint_features().channels
+
+
+def _scene_boxes(scenes):
+    from bflightning.franka.spheres import scene_boxes  # see _sphere_collision
+
+    return scene_boxes(list(scenes))
+
+
+def joint_collision_cost(q_world, boxes, *, clearance: float = 0.0, points: int = 0):
+    """The Panda sphere model's hinge collision cost per candidate, summed over the waypoints and
+    ``points`` configurations inside each segment (:func:`segment_points`, linear in joint space).
+
+    Parameters
+    ----------
+    q_world : (B, K, N, 7) tensor, world joint angles (radians; differentiable)
+    boxes : SceneBoxes of the B tasks' scenes (:func:`bflightning.franka.spheres.scene_boxes`)
+    clearance : float >= 0, metres each sphere keeps from the boxes (the hinge's margin)
+    points : int >= 0, default 0
+
+    Returns
+    -------
+    (B, K) tensor, metres: ``sum_{i,s,b} relu(clearance - sd_{s,b}(q_i))``
+    """
+    q = segment_points(q_world, points)
+    return _sphere_collision().collision_cost(q, boxes, margin=float(clearance)).sum(-1)
+
+
+def joint_inputs(q_start, q_goal, q1_lower, q1_upper, canonicalize: bool = True):
+    """Start, goal and joint-1 interval of Panda tasks in the network's frame.
+
+    Parameters
+    ----------
+    q_start, q_goal : (B, 7) tensors, world frame (radians)
+    q1_lower, q1_upper : float, the robot's joint-1 limits
+    canonicalize : bool; True: the q1-shifted canonical frame (start q1 = 0, interval
+        ``(lower - q1_start, upper - q1_start)``); False: the world frame, the start and goal as
+        they are and the fixed interval ``(lower, upper)``
+
+    Returns
+    -------
+    start_net, goal_net : (B, 7) tensors; limits_net : (B, 2) tensor (dtype of ``q_start``)
+    """
+    if canonicalize:
+        s_n = joint.canonicalize(q_start, q_start)  # q1 exactly 0
+        g_n = joint.goal_canon(q_start, q_goal)
+        lo, hi = joint.q1_limits_canon(q_start, q1_lower, q1_upper)
+    else:
+        s_n, g_n = q_start.clone(), q_goal.to(q_start).clone()
+        lo = torch.full_like(q_start[:, 0], float(q1_lower))
+        hi = torch.full_like(q_start[:, 0], float(q1_upper))
+    return s_n, g_n, torch.stack([lo, hi], -1)
+
+
+@lru_cache(maxsize=1)
+def _panda_limits() -> tuple[tuple, tuple]:
+    from bflightning.franka.robot import (
+        load_panda,  # parses the URDF: only when a JointSpace needs it
+    )
+
+    lim = load_panda().limits
+    return tuple(float(v) for v in lim.lower), tuple(float(v) for v in lim.upper)
+
+
+@register_space
+@dataclass(frozen=True)
+class JointSpace(TaskSpace):
+    """The 7-DoF Panda in joint space: ``d = 7``, the q1-shift canonicalization.
+
+    Parameters
+    ----------
+    canonicalize : bool, default True: ``q_canon = q - q1_start e1``
+        (:func:`bflightning.twins.joint.canonicalize`); False: raw joint angles (world frame)
+    map_heights : tuple of float, height slices of the top-down map (metres)
+    map_size : float, side of the map window (metres), default 1.6
+    map_resolution : int, cells per side, default 32
+    lower, upper : tuples of 7 joint limits (radians), default the Panda URDF's; ``lower[0]``,
+        ``upper[0]`` are the joint-1 interval fed to a network with ``condition_on_limits``
+    """
+
+    canonicalize: bool = True
+    map_heights: tuple = joint_scene.DEFAULT_MAP_HEIGHTS
+    map_size: float = joint_scene.DEFAULT_MAP_SIZE
+    map_resolution: int = 32  # the Panda planners' (the map function's own default is 64)
+    lower: tuple | None = None
+    upper: tuple | None = None
+
+    kind = "joint"
+    d = 7
+
+    def __post_init__(self):
+        _check_bool("canonicalize", self.canonicalize)
+        object.__setattr__(self, "map_heights", tuple(float(h) for h in self.map_heights))
+        object.__setattr__(self, "map_size", float(self.map_size))
+        object.__setattr__(self, "map_resolution", int(self.map_resolution))
+        lo, hi = _panda_limits() if self.lower is None or self.upper is None else (None, None)
+        lower = tuple(float(v) for v in (lo if self.lower is None else self.lower))
+        upper = tuple(float(v) for v in (hi if self.upper is None else self.upper))
+        if len(lower) != self.d or len(upper) != self.d or not all(
+            a < b for a, b in zip(lower, upper, strict=True)
+        ):
+            raise ValueError(f"joint limits must be 7 pairs with lower < upper, "
+                             f"got {lower}, {upper}")
+        object.__setattr__(self, "lower", lower)
+        object.__setattr__(self, "upper", upper)
+
+    def maps(self, scenes: Sequence, q_start):
+        """Top-down maps in the network's frame: canonical (turned by ``-q1_start``) or, without
+        canonicalization, the world map of the robot-base frame (rotation 0).
+
+        Parameters
+        ----------
+        scenes : list of B TabletopScene; q_start : (B, 7) float array (radians)
+
+        Returns
+        -------
+        (B, C, H, W) float32 tensor of 0/1
+        """
+        q = np.asarray(torch.as_tensor(q_start, dtype=torch.float64).cpu().numpy())
+        if not self.canonicalize:
+            q = np.zeros_like(q)
+        maps = [joint_scene.canonical_map(sc, q[i], size=self.map_size,
+                                          resolution=self.map_resolution, heights=self.map_heights)
+                for i, sc in enumerate(scenes)]
+        if not maps:
+            return torch.zeros(0, len(self.map_heights), self.map_resolution, self.map_resolution)
+        return torch.from_numpy(np.stack(maps).astype(np.float32))
+
+    def task(self, start, goal, scenes=None, maps=None) -> TaskBatch:
+        """The task batch in the network's frame.
+
+        Parameters
+        ----------
+        start, goal : (B, 7) tensors, world frame (radians; converted to float64)
+        scenes : list of B TabletopScene, optional; maps : (B, C, H, W) tensor, optional
+        """
+        q_start = torch.as_tensor(start).double()
+        q_goal = torch.as_tensor(goal, device=q_start.device).double()
+        if q_start.ndim != 2 or q_start.shape[-1] != self.d or q_goal.shape != q_start.shape:
+            raise ValueError(f"q_start and q_goal must have shape (B, 7), got "
+                             f"{tuple(q_start.shape)} and {tuple(q_goal.shape)}")
+        s_n, g_n, limits = joint_inputs(q_start, q_goal, self.lower[0], self.upper[0],
+                                        self.canonicalize)
+        if maps is None and scenes is not None:
+            maps = self.maps(scenes, q_start)
+        elif maps is not None:
+            maps = torch.as_tensor(maps, device=q_start.device)
+        return TaskBatch(q_start, q_goal, s_n, g_n, maps, None if scenes is None else list(scenes),
+                         (q_start, limits))
+
+    def to_world(self, x_net, task: TaskBatch):
+        return joint.decanonicalize(x_net, task.frame[0]) if self.canonicalize else x_net
+
+    def to_net(self, x_world, task: TaskBatch):
+        return joint.canonicalize(x_world, task.frame[0]) if self.canonicalize else x_world
+
+    def velocity_to_world(self, v_net, task: TaskBatch):
+        """Velocities are unchanged by the q1 shift (a copy)."""
+        return joint.velocity_to_world(v_net, task.frame[0])
+
+    def velocity_to_net(self, v_world, task: TaskBatch):
+        """Velocities are unchanged by the q1 shift (a copy)."""
+        return joint.velocity_to_canon(v_world, task.frame[0])
+
+    def condition(self, net, task: TaskBatch, omega, *, encode_map_once: bool = True):
+        if task.maps is None:
+            raise ValueError("planning needs the tasks' scenes (or their maps)")
+        dtype = next(net.parameters()).dtype
+        B = task.start.shape[0]
+        m = task.maps.to(dtype)
+        limits = task.frame[1].to(dtype)
+        s_in, g_in = task.start_net.to(dtype), task.goal_net.to(dtype)
+        doubled_inputs = cfg.needs_null_branch(omega)  # omega None or 1: the batch is never doubled
+        if doubled_inputs and not encode_map_once:
+            emb2 = net.encode_map(torch.cat([m, m]))
+            emb = emb2[:B]
+        else:
+            emb = net.encode_map(m)
+            emb2 = torch.cat([emb, emb]) if doubled_inputs else None
+        s2, g2, l2 = ((torch.cat([a, a]) for a in (s_in, g_in, limits)) if doubled_inputs
+                      else (None, None, None))
+        boxes = self.boxes(task, dtype) if getattr(net, "waypoint_features", 0) else None
+
+        def call(xin, t, null, doubled, interval=None):
+            h = {} if interval is None else {"interval": interval}
+            # per-waypoint features of the current waypoints (doubled batches repeat them)
+            f = None if boxes is None else waypoint_features(xin[: B], boxes)
+            if doubled:
+                f2 = None if f is None else torch.cat([f, f])
+                return net.field(xin, t, s2, g2, emb2, null, l2, f2, **h).double()
+            return net.field(xin, t, s_in, g_in, emb, null, limits, f, **h).double()
+
+        def field(x, t, interval=None):
+            return cfg.guided_batch(call, x.to(dtype), t, omega, task.start.device, interval)
+
+        return field
+
+    def boxes(self, task: TaskBatch, dtype=torch.float64):
+        """The tasks' scene boxes in the network's frame, packed ``(B, nb, 9)``
+        (:func:`bflightning.franka.features.packed_canonical_boxes`): what a network with
+        per-waypoint features reads.
+
+        Raises a one-line ValueError when the batch carries no scenes."""
+        from bflightning.franka.features import packed_canonical_boxes  # see _sphere_collision
+
+        if task.scenes is None:
+            raise ValueError("this planner reads the scene at every waypoint: pass the tasks' "
+                             "scenes, not only their maps")
+        return packed_canonical_boxes(task.scenes, task.frame[0],
+                                      canonicalize=self.canonicalize).to(dtype)
+
+    def clip_x0(self, x_net, task: TaskBatch):
+        """Clamp to the joint limits (world frame), back in the network's frame."""
+        x_world = self.to_world(x_net, task)
+        lo, hi = (torch.as_tensor(v, dtype=x_world.dtype) for v in (self.lower, self.upper))
+        return self.to_net(torch.maximum(torch.minimum(x_world, hi), lo), task)
+
+    def guide(self, x_net, task: TaskBatch, guidance, guide_fn: Callable):
+        """Guidance on the sphere model's collision hinge (:func:`joint_collision_cost`, world
+        joint angles: the trajectory is decanonicalized first) plus smoothness, descended in the
+        world frame, with the joint limits as a hard projection after every gradient step
+        (:func:`bflightning.franka.kinematics.project_to_limits`). Without the tasks' scenes the
+        collision term is left out (limits and smoothness only)."""
+        lower, upper = self.lower, self.upper
+        boxes = None if task.scenes is None else _scene_boxes(task.scenes)
+
+        def cost(q):
+            c = float(guidance.smooth_weight) * smoothness_cost(q)
+            if boxes is not None and float(guidance.weight) > 0.0:
+                c = c + float(guidance.weight) * joint_collision_cost(
+                    q, boxes, clearance=guidance.clearance, points=guidance.segment_points
+                )
+            return c
+
+        def project(q):
+            return project_to_limits(q, lower, upper)
+
+        x_world = guide_fn(self.to_world(x_net, task), cost, guide_steps=guidance.guide_steps,
+                           lr=guidance.lr, max_step=guidance.max_step, project=project)
+        return self.to_net(x_world, task)
