@@ -20,12 +20,7 @@ DEMO_START = torch.tensor([[-0.85, -0.85]], dtype=torch.float64)
 DEMO_GOAL = torch.tensor([[0.85, 0.8]], dtype=torch.float64)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 class _CountingField:

@@ -34,12 +34,7 @@ SMALL = ["--data.path", str(TINY), "--trainer.max_steps", "2", "--trainer.limit_
          "--data.trajectories_per_task", "4", "--trainer.enable_progress_bar", "false"]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _bf(*args, capsys) -> SimpleNamespace:

@@ -38,12 +38,7 @@ def _maps(scenes, scene_index, starts, canonicalize: bool = True) -> np.ndarray:
         [scenes[int(s)] for s in scene_index], starts).numpy()
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _random_net(condition_on_limits: bool) -> FrankaNet:

@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 
 import pytest
-import torch
 
 from bflightning.evaluation import refine_check
 from bflightning.planners import load
@@ -19,12 +18,7 @@ SHIPPED = ROOT / "fixtures" / "checkpoints" / "pointmass2d-small.pt"
 DEMO = ROOT / "fixtures" / "scenes" / "demo.json"
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread_module")
 
 
 def test_refine_rows_pass_on_the_shipped_planner():

@@ -25,14 +25,7 @@ from bfref.scene import Scene2D
 from bfref.se2 import SE2
 from bfref.testing import assert_se2_equivariant
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    # tiny tensors: on the shared 2-core machine two OpenMP threads spin against other jobs and
-    # were measured 10-25x slower than one (e.g. 21 s vs 0.8 s for one small equivariance check)
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread_module")
 
 
 SCENE = Scene2D(

@@ -21,14 +21,7 @@ from bflightning.twins import canon, cfg, coupling, flow, prior, sampler, scene,
 from bfref.scene import Scene2D
 from bfref.testing import assert_matches_reference
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    # tiny tensors: on the shared 2-core machine two OpenMP threads spin against other jobs and
-    # were measured 10-25x slower than one (e.g. 21 s vs 0.8 s for one small equivariance check)
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread_module")
 
 
 seeds = st.integers(0, 2**32 - 1)

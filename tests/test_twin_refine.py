@@ -19,12 +19,7 @@ from bfref.scene import Scene2D
 from bfref.se2 import SE2
 from bfref.testing import random_se2
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread_module")
 
 
 SCENE = Scene2D(

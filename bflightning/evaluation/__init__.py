@@ -1,4 +1,5 @@
-"""Evaluation of trained planners on the PointMass2D benchmark (the paper's Tables I and II).
+"""Evaluation of trained planners: the PointMass2D benchmark (the paper's Tables I and II), the
+arm's table, latency, equivariance checks and the learning curve.
 
 One module per concern:
 
@@ -9,7 +10,14 @@ One module per concern:
 - :mod:`~bflightning.evaluation.report`: the rows as a markdown table;
 - :mod:`~bflightning.evaluation.franka`: the Panda's joint-space rows and its comparison table
   (imported on its own: ``from bflightning.evaluation.franka import evaluate_table``);
-- :mod:`~bflightning.evaluation.figure`: the states of the paper's Fig. 3.
+- :mod:`~bflightning.evaluation.figure`: the states of the paper's Fig. 3;
+- :mod:`~bflightning.evaluation.bench`: latency and quality of planners on the same tasks;
+- :mod:`~bflightning.evaluation.equivariance` (2D) and
+  :mod:`~bflightning.evaluation.equivariance_arm`: the equivariance checks of a planner;
+- :mod:`~bflightning.evaluation.refine_check`: equivariance of plan + refinement;
+- :mod:`~bflightning.evaluation.learning_curve` and :mod:`~bflightning.evaluation.callbacks`:
+  the evaluation that runs during training, as Lightning callbacks (training itself never
+  imports this package).
 
 Three task splits, all drawn from a :class:`bflightning.scenes.planar.data.Dataset2D`:
 

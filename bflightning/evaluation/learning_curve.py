@@ -59,6 +59,7 @@ from lightning.pytorch.utilities import rank_zero_warn
 
 from bflightning.evaluation import make_tasks, task_noise
 from bflightning.franka.metrics import evaluate as evaluate_joint
+from bflightning.scenes.planar.data import load_dataset
 from bfref import metrics
 
 __all__ = ["LearningCurveCallback", "COLUMNS", "read_curve", "module_planner", "STATE_NAME"]
@@ -265,8 +266,6 @@ class LearningCurveCallback(Callback):
         if self._tasks is not None:
             return self._tasks
         if self.data is not None:
-            from bflightning.scenes.planar.data import load_dataset
-
             data = load_dataset(self.data)
         else:
             data = getattr(getattr(trainer, "datamodule", None), "data", None)

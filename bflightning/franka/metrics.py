@@ -29,6 +29,7 @@ import numpy as np
 from bfref.metrics import TaskMetrics, diversity, jerk, path_length, second_difference
 
 __all__ = [
+    "joint_trajectories",
     "DEFAULT_MAX_STEP",
     "Smoothness",
     "check_configurations",
@@ -63,6 +64,17 @@ class Smoothness(NamedTuple):
     jerk: float
     n: int
 
+
+
+def joint_trajectories(trajectories) -> np.ndarray:
+    """``trajectories`` as a float64 ``(K, N, 7)`` array of finite joint angles (radians);
+    one-line ValueError for a wrong shape, NaN or inf."""
+    x = np.asarray(trajectories, dtype=np.float64)
+    if x.ndim != 3 or x.shape[-1] != 7:
+        raise ValueError(f"trajectories must have shape (K, N, 7), got {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("trajectories contain NaN or inf")
+    return x
 
 def failing_points(checker, points) -> np.ndarray:
     """Which configurations fail: outside the joint limits, or in collision.
@@ -161,11 +173,7 @@ def evaluate(
     bfref.metrics.TaskMetrics (path length in radians; collision intensity in percent of the
     checked configurations)
     """
-    x = np.asarray(trajectories, dtype=np.float64)
-    if x.ndim != 3 or x.shape[-1] != 7:
-        raise ValueError(f"trajectories must have shape (K, N, 7), got {x.shape}")
-    if not np.all(np.isfinite(x)):
-        raise ValueError("trajectories contain NaN or inf")
+    x = joint_trajectories(trajectories)
     K = x.shape[0]
     pts, owner = check_configurations(x, max_step)
     hit = failing_points(checker, pts)  # (P,)

@@ -39,6 +39,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from bflightning.franka.metrics import joint_trajectories
+
 __all__ = [
     "SKIPPED_SELF_PAIRS",
     "PybulletVerdicts",
@@ -225,11 +227,7 @@ class PybulletChecker:
         -------
         PybulletVerdicts
         """
-        x = np.asarray(trajectories, dtype=np.float64)
-        if x.ndim != 3 or x.shape[-1] != 7:
-            raise ValueError(f"trajectories must have shape (K, N, 7), got {x.shape}")
-        if not np.all(np.isfinite(x)):
-            raise ValueError("trajectories contain NaN or inf")
+        x = joint_trajectories(trajectories)
         K = x.shape[0]
         inside = np.all((x >= self.lower) & (x <= self.upper), axis=(1, 2))
         free = np.zeros(K, dtype=bool)

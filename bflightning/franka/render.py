@@ -31,6 +31,44 @@ def straight_line(q_start, q_goal, n: int = 64) -> np.ndarray:
     return (1 - t) * np.asarray(q_start, float)[None] + t * np.asarray(q_goal, float)[None]
 
 
+def _trajectory(robot: Panda, q) -> np.ndarray:
+    """``q`` checked as an ``(N, 7)`` trajectory within the joint limits (one-line ValueError)."""
+    q = check_configuration(robot, q, "trajectory")
+    if q.ndim != 2:
+        raise ValueError(f"trajectory must have shape (N, {DOF}), got {q.shape}")
+    return q
+
+
+def _draw_scene(pb, cid: int, scene: TabletopScene) -> None:
+    """The table, the obstacles and the four regions as boxes in pybullet session ``cid``."""
+
+    def box(row, rgba):
+        cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in row)
+        vis = pb.createVisualShape(
+            pb.GEOM_BOX, halfExtents=[hx, hy, hz], rgbaColor=rgba, physicsClientId=cid
+        )
+        pb.createMultiBody(0, -1, vis, [cx, cy, cz],
+                           pb.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=cid)
+
+    box(scene.table, (0.75, 0.65, 0.5, 1))
+    for row in scene.obstacles:
+        box(row, (0.45, 0.45, 0.5, 1))
+    for r in REGIONS:
+        c = scene.region_centre(r)
+        h = scene.region_half
+        box([c[0], c[1], 0.001, h, h, 0.001, scene.region_azimuth(r)], _REGION_RGBA[r])
+
+
+def _draw_path(pb, cid: int, robot: Panda, q) -> None:
+    """The end-effector path of ``q`` (at most 48 small spheres) in pybullet session ``cid``."""
+    sphere = pb.createVisualShape(
+        pb.GEOM_SPHERE, radius=0.008, rgbaColor=(0.1, 0.1, 0.1, 1), physicsClientId=cid
+    )
+    ee = robot.ee_position(q)
+    for p in ee[np.unique(np.linspace(0, len(q) - 1, min(len(q), 48)).round().astype(int))]:
+        pb.createMultiBody(0, -1, sphere, list(map(float, p)), physicsClientId=cid)
+
+
 def render_trajectory(
     q,
     scene: TabletopScene | None = None,
@@ -60,36 +98,13 @@ def render_trajectory(
     import pybullet as pb  # optional heavy dependency: loaded only for IK, rendering, oracles
 
     robot = robot or load_panda()
-    q = check_configuration(robot, q, "trajectory")
-    if q.ndim != 2:
-        raise ValueError(f"trajectory must have shape (N, {DOF}), got {q.shape}")
+    q = _trajectory(robot, q)
     if int(poses) < 1:
         raise ValueError(f"poses must be >= 1, got {poses}")
     scene = scene if scene is not None else TabletopScene(np.zeros((0, 7)))
     cid = pb.connect(pb.DIRECT)
     try:
-
-        def box(row, rgba):
-            cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in row)
-            vis = pb.createVisualShape(
-                pb.GEOM_BOX, halfExtents=[hx, hy, hz], rgbaColor=rgba, physicsClientId=cid
-            )
-            pb.createMultiBody(
-                0,
-                -1,
-                vis,
-                [cx, cy, cz],
-                pb.getQuaternionFromEuler([0, 0, yaw]),
-                physicsClientId=cid,
-            )
-
-        box(scene.table, (0.75, 0.65, 0.5, 1))
-        for row in scene.obstacles:
-            box(row, (0.45, 0.45, 0.5, 1))
-        for r in REGIONS:
-            c = scene.region_centre(r)
-            h = scene.region_half
-            box([c[0], c[1], 0.001, h, h, 0.001, scene.region_azimuth(r)], _REGION_RGBA[r])
+        _draw_scene(pb, cid, scene)
         idx = np.unique(np.linspace(0, len(q) - 1, int(poses)).round().astype(int))
         for n, i in enumerate(idx):
             body = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=cid)
@@ -101,12 +116,7 @@ def render_trajectory(
             rgba = [0.35 + 0.6 * s, 0.55, 0.95 - 0.6 * s, 1.0]
             for link in range(-1, pb.getNumJoints(body, physicsClientId=cid)):
                 pb.changeVisualShape(body, link, rgbaColor=rgba, physicsClientId=cid)
-        ee = robot.ee_position(q)
-        sphere = pb.createVisualShape(
-            pb.GEOM_SPHERE, radius=0.008, rgbaColor=(0.1, 0.1, 0.1, 1), physicsClientId=cid
-        )
-        for p in ee[np.unique(np.linspace(0, len(q) - 1, min(len(q), 48)).round().astype(int))]:
-            pb.createMultiBody(0, -1, sphere, list(map(float, p)), physicsClientId=cid)
+        _draw_path(pb, cid, robot, q)
         view = pb.computeViewMatrixFromYawPitchRoll(
             [0.0, 0.0, 0.35], camera_distance, camera_yaw, camera_pitch, 0.0, 2, physicsClientId=cid
         )
@@ -163,36 +173,14 @@ def render_frames(
     import pybullet as pb  # optional heavy dependency: loaded only for IK, rendering, oracles
 
     robot = robot or load_panda()
-    q = check_configuration(robot, q, "trajectory")
-    if q.ndim != 2:
-        raise ValueError(f"trajectory must have shape (N, {DOF}), got {q.shape}")
+    q = _trajectory(robot, q)
     if int(frames) < 1:
         raise ValueError(f"frames must be >= 1, got {frames}")
     scene = scene if scene is not None else TabletopScene(np.zeros((0, 7)))
     cid = pb.connect(pb.DIRECT)
     try:
-
-        def box(row, rgba):
-            cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in row)
-            vis = pb.createVisualShape(
-                pb.GEOM_BOX, halfExtents=[hx, hy, hz], rgbaColor=rgba, physicsClientId=cid
-            )
-            pb.createMultiBody(0, -1, vis, [cx, cy, cz],
-                               pb.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=cid)
-
-        box(scene.table, (0.75, 0.65, 0.5, 1))
-        for row in scene.obstacles:
-            box(row, (0.45, 0.45, 0.5, 1))
-        for r in REGIONS:
-            c = scene.region_centre(r)
-            h = scene.region_half
-            box([c[0], c[1], 0.001, h, h, 0.001, scene.region_azimuth(r)], _REGION_RGBA[r])
-        sphere = pb.createVisualShape(
-            pb.GEOM_SPHERE, radius=0.008, rgbaColor=(0.1, 0.1, 0.1, 1), physicsClientId=cid
-        )
-        ee = robot.ee_position(q)
-        for p in ee[np.unique(np.linspace(0, len(q) - 1, min(len(q), 48)).round().astype(int))]:
-            pb.createMultiBody(0, -1, sphere, list(map(float, p)), physicsClientId=cid)
+        _draw_scene(pb, cid, scene)
+        _draw_path(pb, cid, robot, q)
         body = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=cid)
         for f in (9, 10):
             pb.resetJointState(body, f, robot.finger, physicsClientId=cid)

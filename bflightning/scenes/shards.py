@@ -227,6 +227,41 @@ def malformed(name: str):
         raise ValueError(f"dataset shard {name} is malformed: {exc}") from None
 
 
+
+def gather_shards(directory, parts: list, keys, check, read_scene) -> tuple[list, dict]:
+    """The one shard loop of every robot's ``load_dataset``: each shard's scene and per-task
+    arrays, in shard order, concatenated over the shards.
+
+    Parameters
+    ----------
+    directory : the dataset directory (for messages)
+    parts : list of ``(entry, arrays)``, :func:`read_dataset`'s shards
+    keys : names of the per-task arrays to gather (each with the shard's ``T`` tasks first)
+    check : ``check(g, entry, arrays, T)``, raises ``ValueError`` when shard ``g``'s arrays do
+        not agree (its message is prefixed with the shard's name)
+    read_scene : ``read_scene(arrays) -> scene``, the shard's scene
+
+    Returns
+    -------
+    scenes : list, one per shard
+    arrays : dict of the concatenated ``keys`` plus ``"scene_index"`` ``(T_all,)`` int64 (the
+        shard of each task); a one-line ``ValueError`` when the shards disagree on the shape of
+        their ``trajectories`` ``(K, N, d)``
+    """
+    scenes, out = [], {k: [] for k in ("scene_index", *keys)}
+    for g, (entry, z) in enumerate(parts):
+        with malformed(entry["file"]):
+            T = z["task_id"].shape[0]
+            check(g, entry, z, T)
+            scenes.append(read_scene(z))
+            for k in keys:
+                out[k].append(z[k])
+        out["scene_index"].append(np.full(T, g, dtype=np.int64))
+    shapes = {t.shape[1:] for t in out.get("trajectories", [])}
+    if len(shapes) > 1:
+        raise ValueError(f"dataset shards in {directory} disagree on (K, N, d): {sorted(shapes)}")
+    return scenes, {k: np.concatenate(v) for k, v in out.items()}
+
 #: the temp files :func:`atomic_write` makes for a dataset's files, by exact name: ``.NAME.tmp-PID``
 #: where NAME is a shard (:func:`shard_name`) or the manifest; nothing else in the directory (a
 #: user's ``.notes.tmp-draft``) matches

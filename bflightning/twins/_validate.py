@@ -13,10 +13,20 @@ import dataclasses
 import numpy as np
 import torch
 
-from bfref._validate import check_n, check_same_shape, check_sigma, check_steps
+from bfref._validate import check_n, check_sigma, check_steps
 
 __all__ = ["as_float_tensor", "replace_fields", "check_n", "check_sigma", "check_steps",
            "check_same_shape"]
+
+
+def check_same_shape(a, b, name_a: str, name_b: str) -> None:
+    """One-line ValueError unless ``a`` and ``b`` (tensors or arrays) have the same shape.
+
+    Mirrors bfref._validate.check_same_shape; shapes are printed as tuples.
+    """
+    if tuple(a.shape) != tuple(b.shape):
+        raise ValueError(f"{name_a} and {name_b} must have the same shape, got "
+                         f"{tuple(a.shape)} and {tuple(b.shape)}")
 
 
 def as_float_tensor(

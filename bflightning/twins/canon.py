@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import torch
 
-from bflightning.twins._validate import as_float_tensor
+from bflightning.twins._validate import as_float_tensor, check_same_shape
 from bfref.canon import DEFAULT_MIN_DISTANCE
 
 __all__ = [
@@ -68,11 +68,7 @@ def frame(start, goal, *, min_distance: float = DEFAULT_MIN_DISTANCE) -> Canonic
     """
     start = as_float_tensor(start, "start", last_dim=2)
     goal = as_float_tensor(goal, "goal", last_dim=2, dtype=start.dtype, device=start.device)
-    if start.shape != goal.shape:
-        raise ValueError(
-            f"start and goal must have the same shape, got {tuple(start.shape)} and "
-            f"{tuple(goal.shape)}"
-        )
+    check_same_shape(start, goal, "start", "goal")
     if not min_distance > 0:
         raise ValueError(f"min_distance must be > 0, got {min_distance}")
     delta = goal - start

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from bflightning.twins._validate import as_float_tensor
+from bflightning.twins._validate import as_float_tensor, check_same_shape
 
 __all__ = [
     "canonicalize",
@@ -85,11 +85,7 @@ def goal_canon(q_start, q_goal):
     q_goal = as_float_tensor(
         q_goal, "q_goal", min_ndim=1, dtype=q_start.dtype, device=q_start.device
     )
-    if q_goal.shape != q_start.shape:
-        raise ValueError(
-            f"q_start and q_goal must have the same shape, got {tuple(q_start.shape)} "
-            f"and {tuple(q_goal.shape)}"
-        )
+    check_same_shape(q_start, q_goal, "q_start", "q_goal")
     return canonicalize(q_goal, q_start)
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 import bfref.prior
-from bflightning.twins._validate import as_float_tensor, check_n, check_sigma
+from bflightning.twins._validate import as_float_tensor, check_n, check_same_shape, check_sigma
 
 #: correlations of the bridge prior's noise along the waypoints (:func:`bridge_noise_factor`)
 CORRELATIONS = bfref.prior.CORRELATIONS
@@ -58,11 +58,7 @@ def bridge_mean(start, goal, n):
     """
     start = as_float_tensor(start, "start", min_ndim=1)
     goal = as_float_tensor(goal, "goal", min_ndim=1, dtype=start.dtype, device=start.device)
-    if start.shape != goal.shape:
-        raise ValueError(
-            f"start and goal must have the same shape, got {tuple(start.shape)} and "
-            f"{tuple(goal.shape)}"
-        )
+    check_same_shape(start, goal, "start", "goal")
     gamma = bridge_gamma(n, dtype=start.dtype, device=start.device)[:, None]
     return (1.0 - gamma) * start[..., None, :] + gamma * goal[..., None, :]
 

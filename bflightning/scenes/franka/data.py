@@ -368,23 +368,19 @@ def load_dataset(path, *, verify: bool = True) -> FrankaDataset:
     -------
     FrankaDataset; a one-line ``ValueError`` names a missing, corrupt or malformed file
     """
-    manifest, shard_arrays = shards.read_dataset(path, FORMAT, verify=verify)
+    manifest, parts = shards.read_dataset(path, FORMAT, verify=verify)
     keys = ("starts", "goals", "trajectories", "start_region", "goal_region", "split", "task_id")
-    parts = {k: [] for k in ("scene_index",) + keys}
-    scenes = []
-    for entry, z in shard_arrays:
-        with shards.malformed(entry["file"]):
-            T = z["task_id"].shape[0]
-            if (
-                z["starts"].shape != (T, 7)
-                or z["trajectories"].shape[0] != T
-                or z["trajectories"].shape[-1] != 7
-            ):
-                raise ValueError("array shapes do not agree")
-            scene = TabletopScene.from_dict(json.loads(str(z["scene_json"])))
-            for k in keys:
-                parts[k].append(z[k])
-        scenes.append(scene)
-        parts["scene_index"].append(np.full(T, len(scenes) - 1, dtype=np.int64))
-    cat = {k: np.concatenate(v) for k, v in parts.items()}
+
+    def check(g, entry, z, T):
+        if (
+            z["starts"].shape != (T, 7)
+            or z["trajectories"].shape[0] != T
+            or z["trajectories"].shape[-1] != 7
+        ):
+            raise ValueError("array shapes do not agree")
+
+    def read_scene(z):
+        return TabletopScene.from_dict(json.loads(str(z["scene_json"])))
+
+    scenes, cat = shards.gather_shards(path, parts, keys, check, read_scene)
     return FrankaDataset(scenes=scenes, manifest=manifest, **cat)

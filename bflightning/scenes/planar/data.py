@@ -352,36 +352,30 @@ def load_dataset(path, *, verify: bool = True) -> Dataset2D:
     Dataset2D; a one-line ``ValueError`` names a missing, corrupt or malformed file
     """
     manifest, parts = shards.read_dataset(path, FORMAT, verify=verify)
-    scenes, split, starts, goals, trajs, sidx, tid = [], [], [], [], [], [], []
-    for g, (entry, z) in enumerate(parts):
-        with shards.malformed(entry["file"]):
-            if int(z["scene_index"]) != g or int(entry["scene_index"]) != g:
-                raise ValueError("scene index out of order")
-            T = z["task_id"].shape[0]
-            if (
-                z["trajectories"].dtype != np.float32
-                or z["trajectories"].shape[0] != T
-                or z["starts"].shape != (T, 2)
-                or z["goals"].shape != (T, 2)
-            ):
-                raise ValueError("array shapes do not agree")
-            scenes.append(Scene2D(z["circles"], z["boxes"], z["workspace"]))
-            split.append(str(z["split"]))
-        starts.append(z["starts"])
-        goals.append(z["goals"])
-        trajs.append(z["trajectories"])
-        sidx.append(np.full(T, g, dtype=np.int64))
-        tid.append(z["task_id"].astype(np.int64))
-    shapes = {t.shape[1:] for t in trajs}
-    if len(shapes) != 1:
-        raise ValueError(f"dataset shards in {path} disagree on (K, N, 2): {sorted(shapes)}")
+
+    def check(g, entry, z, T):
+        if int(z["scene_index"]) != g or int(entry["scene_index"]) != g:
+            raise ValueError("scene index out of order")
+        if (
+            z["trajectories"].dtype != np.float32
+            or z["trajectories"].shape[0] != T
+            or z["starts"].shape != (T, 2)
+            or z["goals"].shape != (T, 2)
+        ):
+            raise ValueError("array shapes do not agree")
+
+    def read_scene(z):
+        return Scene2D(z["circles"], z["boxes"], z["workspace"]), str(z["split"])
+
+    read, arrays = shards.gather_shards(path, parts, ("starts", "goals", "trajectories",
+                                                      "task_id"), check, read_scene)
     return Dataset2D(
-        scenes=scenes,
-        scene_split=np.array(split),
-        starts=np.concatenate(starts),
-        goals=np.concatenate(goals),
-        trajectories=np.concatenate(trajs),
-        scene_index=np.concatenate(sidx),
-        task_id=np.concatenate(tid),
+        scenes=[sc for sc, _ in read],
+        scene_split=np.array([split for _, split in read]),
+        starts=arrays["starts"],
+        goals=arrays["goals"],
+        trajectories=arrays["trajectories"],
+        scene_index=arrays["scene_index"],
+        task_id=arrays["task_id"].astype(np.int64),
         config=manifest["config"],
     )
