@@ -72,17 +72,8 @@ def test_gradient_planes_match_central_differences_of_the_sdf_plane():
 @pytest.mark.parametrize("k", [1, 2, 3])
 def test_quarter_turn_gives_bit_identical_planes(k):
     Q = SE2.quarter_turn(k, np.array([0.375, -1.25]))
-    odd = k % 2 == 1
-
-    def move(rows):
-        out = np.array(rows, dtype=np.float64).reshape(-1, rows.shape[-1])
-        out[:, :2] = Q.apply(out[:, :2])
-        if out.shape[1] == 5 and odd:
-            out[:, [2, 3]] = out[:, [3, 2]]
-        return out
-
     sc = DYADIC_SCENE
-    moved = Scene2D(move(sc.circles), move(sc.boxes), move(sc.workspace[None])[0])
+    moved = sc.transformed(Q.theta, np.asarray(Q.translation))  # exact for a quarter turn
     s, g = np.array([-0.75, -0.625]), np.array([0.6875, 0.5])
     np.testing.assert_array_equal(grad_map(moved, Q.apply(s), Q.apply(g)), grad_map(sc, s, g))
 

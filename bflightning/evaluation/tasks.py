@@ -39,6 +39,11 @@ def transform_scene(scene: Scene2D, T) -> Scene2D:
 
     Circle and box centres and the workspace centre are mapped by ``T``; box and workspace
     angles gain ``T.theta``.
+
+    Not :meth:`bfref.scene.Scene2D.transformed`: that takes an angle and rebuilds cosine and sine
+    from it, while ``T`` of :func:`bfref.testing.random_se2` stores its own; ``cos(atan2(s, c))``
+    differs from ``c`` in the last bit for some angles, which would move the scenes of the
+    recorded ``"se2"`` rows (for quarter turns the two agree exactly).
     """
     circles = np.array(scene.circles, dtype=np.float64)
     boxes = np.array(scene.boxes, dtype=np.float64)
