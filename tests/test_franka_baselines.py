@@ -12,12 +12,12 @@ from make_modules import build_joint
 
 from bflightning import planners
 from bflightning.evaluation.franka import evaluate_planner
-from bflightning.franka import joint
 from bflightning.nets import FrankaNet
 from bflightning.planners import DiffusionPlanner, DiffusionSettings, FlowPlanner, FlowSettings
 from bflightning.planners.diffusion import guide
-from bflightning.tasks import JointSpace, joint_limit_cost
+from bflightning.spaces import JointSpace, joint_limit_cost
 from bflightning.training import DiffusionModule, FlowMatchingModule, PlannerDataModule
+from bflightning.twins import joint
 from cli.commands.fit import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,12 +55,7 @@ TINY_DATA = [
 ]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _net() -> FrankaNet:

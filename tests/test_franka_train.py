@@ -10,10 +10,10 @@ import torch
 from make_modules import build_joint
 
 from bflightning import planners
-from bflightning.franka.equivariance import F32_TOL, F64_TOL, check
+from bflightning.evaluation.equivariance_arm import F32_TOL, F64_TOL, check
 from bflightning.nets import FrankaNet
 from bflightning.planners import FlowPlanner, FlowSettings
-from bflightning.tasks import JointSpace
+from bflightning.spaces import JointSpace
 from bflightning.training import FlowMatchingModule
 from cli.commands.fit import run_cli
 
@@ -38,12 +38,7 @@ def _maps(scenes, scene_index, starts, canonicalize: bool = True) -> np.ndarray:
         [scenes[int(s)] for s in scene_index], starts).numpy()
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _random_net(condition_on_limits: bool) -> FrankaNet:
@@ -123,7 +118,7 @@ def test_flow_batch_canonical_frame_bridge_and_context_ot():
 
 def test_context_ot_stays_inside_each_task():
     # x1 of task b after the coupling must still be one of task b's experts (canonical frame)
-    from bflightning.franka import joint
+    from bflightning.twins import joint
 
     batch = _tiny_batch()
     m = _arm_flow(ema_decay=0.0)

@@ -10,7 +10,7 @@ import pytest
 import torch
 from make_modules import build_joint, build_planar
 
-from bflightning.franka.equivariance import F32_TOL, F64_TOL, check
+from bflightning.evaluation.equivariance_arm import F32_TOL, F64_TOL, check
 from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.nets.blocks import sine_projection
 from bflightning.planners import load, save

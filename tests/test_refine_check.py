@@ -1,4 +1,5 @@
-"""The ``refine`` rows of ``bf check-equivariance`` (bflightning.refine_check): present in both
+"""The ``refine`` rows of ``bf check-equivariance`` (bflightning.evaluation.refine_check): present
+in both
 dtypes and within tolerance on the shipped planner, and a refinement that is not SE(2)-equivariant
 (a world-frame offset) is caught."""
 
@@ -6,9 +7,8 @@ import json
 from pathlib import Path
 
 import pytest
-import torch
 
-from bflightning import refine_check
+from bflightning.evaluation import refine_check
 from bflightning.planners import load
 from bfref.scene import Scene2D
 from cli.main import main
@@ -18,12 +18,7 @@ SHIPPED = ROOT / "fixtures" / "checkpoints" / "pointmass2d-small.pt"
 DEMO = ROOT / "fixtures" / "scenes" / "demo.json"
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread_module")
 
 
 def test_refine_rows_pass_on_the_shipped_planner():

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import torch
 
-from bflightning import canon
 from bflightning.planners.diffusion import guide
-from bflightning.tasks import collision_cost
+from bflightning.spaces import collision_cost
+from bflightning.twins import canon
 from bfref import metrics
 
 __all__ = ["repair"]
@@ -25,7 +25,7 @@ def repair(
 ):
     """Cheap repair of near-valid candidates: ``steps`` projected gradient steps on the scene's
     signed-distance hinge (:func:`bflightning.planners.diffusion.guide` on
-    :func:`bflightning.tasks.collision_cost`), each
+    :func:`bflightning.spaces.collision_cost`), each
     waypoint moving at most ``max_step`` per step, end waypoints fixed.
 
     Parameters

@@ -62,7 +62,7 @@ ARM_CANDIDATES, ARM_STEPS, ARM_REFINE = (16, 40), (2, 10), 30
 @click.option("--refine", "refine_iterations", default=None,
               type=click.IntRange(min=0, max=MAX_REFINE),
               help="Refine stage of the time to a first valid plan: at most this many iterations "
-                   "of trajectory optimisation (bflightning.refine; the arm: "
+                   "of trajectory optimisation (bflightning.twins.refine; the arm: "
                    "bflightning.franka.refine) between plan and rank; 0: off [default: 0; 30 for "
                    "the arm, as bf plan]. The latency columns never include it.")
 @click.option("--first-valid/--no-first-valid", default=True, show_default=True,
@@ -92,9 +92,9 @@ def bench(
     process, interleaved and warm; median, ratio to BridgeFlow at 2 steps, BridgeFlow's overhead
     over its network forwards, OMPL RRT-Connect's time to a first solution, and each planner's
     time to a first valid plan (plan + rank) against the expert pipeline's."""
-    from bflightning.bench import BenchConfig, default_planners, markdown_bench
-    from bflightning.bench import bench as run_bench
     from bflightning.evaluation import make_tasks
+    from bflightning.evaluation.bench import BenchConfig, default_planners, markdown_bench
+    from bflightning.evaluation.bench import bench as run_bench
     from bflightning.planners import FLOW_GUIDANCE
     from bflightning.scenes.planar.data import load_dataset
 
@@ -141,7 +141,7 @@ def bench(
     if refine_iterations:
         if not first_valid:
             raise ValueError("--refine times the first valid plan: drop --no-first-valid")
-        from bflightning.refine import refine as refine_batch
+        from bflightning.twins.refine import refine as refine_batch
 
         def refine(x, start, goal, scenes):
             return refine_batch(x, scenes, iterations=refine_iterations).trajectories
@@ -189,7 +189,12 @@ def _arm_planner(ckpts: dict):
 
 def _bench_arm(planner, ckpts, data, tasks, repeats, candidates, threads, flow_steps, no_rrt,
                guidance, refine_iterations, seed, as_json, quiet):
-    from bflightning.bench import ArmBenchConfig, arm_tasks, bench_arm, markdown_bench_arm
+    from bflightning.evaluation.bench import (
+        ArmBenchConfig,
+        arm_tasks,
+        bench_arm,
+        markdown_bench_arm,
+    )
 
     if guidance:
         planner = planner.with_guidance()

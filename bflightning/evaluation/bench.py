@@ -16,7 +16,7 @@ Also measured:
 
 - OMPL RRT-Connect's time to a first solution on the same tasks (the expert planner of
   :mod:`bflightning.scenes.planar.experts` with the FCL checker of
-  :mod:`bflightning.collision2d`; the checker is built once per task, outside the timing);
+  :mod:`bflightning.planar.collision2d`; the checker is built once per task, outside the timing);
 - the time to a first valid plan: a planner's latency plus the rank of its candidates (the
   exact analytic validity check of :func:`bfref.metrics.evaluate` and
   :func:`bflightning.evaluation.rank_candidates`, as ``bf plan`` returns them), timed in the same
@@ -53,7 +53,8 @@ from bflightning.planners import (
     load,
     make_planner,
 )
-from bflightning.tasks import PlanarSpace, _needs_null  # the one CFG-doubling rule
+from bflightning.spaces import PlanarSpace
+from bflightning.twins import cfg
 from bfref import metrics
 
 __all__ = [
@@ -191,7 +192,7 @@ def part_calls(planner, start, goal, scene, eps) -> dict:
 
     task = make_map()
     maps = task.maps.to(dtype)
-    if _needs_null(omega) and not planner.settings.encode_map_once:
+    if cfg.needs_null_branch(omega) and not planner.settings.encode_map_once:
         maps = torch.cat([maps, maps])
     with torch.no_grad():
         field = planner.space.condition(net, task, omega, encode_map_once=True)
@@ -239,7 +240,7 @@ def _expert_times(tasks, config: BenchConfig, n_waypoints: int):
     """The expert pipeline per task (RRT-Connect, shortcut, B-spline, resample to N waypoints,
     dense re-check; checkers built outside the timing): ``(times, solved)``, one float and one
     bool per call."""
-    from bflightning.collision2d import FCLChecker2D  # FCL/OMPL: only when the experts run
+    from bflightning.planar.collision2d import FCLChecker2D  # FCL/OMPL: only when the experts run
     from bflightning.scenes.planar.experts import PlanarExpertConfig, expert_trajectory
 
     cfg = PlanarExpertConfig()
@@ -260,7 +261,7 @@ def _expert_times(tasks, config: BenchConfig, n_waypoints: int):
 
 
 def _rrt_times(tasks, config: BenchConfig):
-    from bflightning.collision2d import FCLChecker2D
+    from bflightning.planar.collision2d import FCLChecker2D
     from bflightning.scenes.planar.experts import rrt_connect
 
     times, solved = [], 0

@@ -4,13 +4,15 @@
 bfref: ``q_start`` is ``(*B, d)``, ``q`` is ``(*B, *M, d)``. Results keep the dtype/device of
 ``q`` (``q_start`` is cast to them). The obstacle rotations of bfref.joint (``points_to_canon``,
 ``boxes_to_canon``) have no twin: canonical maps are built once per task in NumPy.
+
+Mirrors bfref.joint.
 """
 
 from __future__ import annotations
 
 import torch
 
-from bflightning._validate import as_float_tensor
+from bflightning.twins._validate import as_float_tensor, check_same_shape
 
 __all__ = [
     "canonicalize",
@@ -83,11 +85,7 @@ def goal_canon(q_start, q_goal):
     q_goal = as_float_tensor(
         q_goal, "q_goal", min_ndim=1, dtype=q_start.dtype, device=q_start.device
     )
-    if q_goal.shape != q_start.shape:
-        raise ValueError(
-            f"q_start and q_goal must have the same shape, got {tuple(q_start.shape)} "
-            f"and {tuple(q_goal.shape)}"
-        )
+    check_same_shape(q_start, q_goal, "q_start", "q_goal")
     return canonicalize(q_goal, q_start)
 
 
