@@ -36,13 +36,16 @@ NEWER_THAN_THE_OLD_CODE = {"fixtures/checkpoints/pointmass2d-long.pt",
 
 
 def _assert_rounding_close(got: np.ndarray, want: np.ndarray) -> None:
-    """Equal up to float rounding: 16 ulps of the output's scale. The golden outputs were computed
-    on another CPU; the last bits of a convolution follow the machine's vector kernels (measured on
-    an AMD EPYC: at most 1.2e-6 in float32 and 2.3e-15 in float64, on outputs of size up to 4.8),
-    while a changed layer or weight moves them by orders of magnitude more."""
-    assert got.dtype == want.dtype and got.shape == want.shape
+    """Equal up to float rounding: 16 float32 ulps of the output's scale, in either dtype. The
+    golden outputs were computed on another CPU; the last bits of a convolution follow the
+    machine's vector kernels (measured on an AMD EPYC: at most 1.2e-6 in float32 and 2.3e-15 in
+    float64, on outputs of size up to 4.8). torch's scalar kernels (``ATEN_CPU_CAPABILITY=default``,
+    a CPU without AVX2) move the float64 field by up to 1.6e-8 on outputs of size 0.4 (part of
+    it is evaluated at float32 precision there), so float64 gets float32's tolerance too; a
+    changed layer or weight moves the outputs by orders of magnitude more."""
+    assert got.shape == want.shape and got.dtype == want.dtype
     scale = max(1.0, float(np.abs(want).max()))
-    np.testing.assert_allclose(got, want, rtol=0, atol=16 * np.finfo(want.dtype).eps * scale)
+    np.testing.assert_allclose(got, want, rtol=0, atol=16 * np.finfo(np.float32).eps * scale)
 
 
 @pytest.fixture(scope="module")
