@@ -28,9 +28,11 @@ CLASSES = {"PlannerNet": PlannerNet, "FrankaNet": FrankaNet}
 DTYPES = [torch.float32, torch.float64]
 #: shipped checkpoints that b70044d's networks cannot build (silu, sdf-gradient channels), so they
 #: have no golden output here; tests/test_default_planner.py pins what the default plans, and
-#: tests/test_planners.py what the recipe table's files are, tests/test_reflow.py the reflow file
+#: tests/test_planners.py what the recipe table's files are, tests/test_reflow.py the reflow file,
+#: tests/test_franka_long_planner.py the arm's long run
 NEWER_THAN_THE_OLD_CODE = {"fixtures/checkpoints/pointmass2d-long.pt",
-                           "fixtures/checkpoints/pointmass2d-reflow.pt"} | {
+                           "fixtures/checkpoints/pointmass2d-reflow.pt",
+                           "fixtures/checkpoints/franka-long.pt"} | {
     f"fixtures/checkpoints/table2d-recipe/{m}-s{seed}.pt"
     for m in ("bridgeflow", "flowmp", "mpd") for seed in (0, 1)}
 
