@@ -190,6 +190,7 @@ CASES = [
     c("eval-bootstrap-zero", [*EVAL, "--bootstrap", "0"], "--bootstrap"),
     c("eval-data-is-file", ["evaluate", "--checkpoint", "{CKPT}", "--data", "{IN}/afile"],
       "--data", "afile"),
+    c("eval-figure-below-file", [*EVAL, "--figure", "{IN}/afile/fig.png"], "--figure", "afile"),
     # --- bf check-equivariance ---
     c("equiv-steps-zero", [*EQUIV, "--steps", "0"], "--steps"),
     c("equiv-candidates-text", [*EQUIV, "--candidates", "many"], "--candidates", "many"),

@@ -19,7 +19,14 @@ from cli.limits import (
     MAX_TIME_POWER,
     MAX_TRANSLATION,
 )
-from cli.options import SEED, STEP_LIST, FiniteFloat, default_data, split_checkpoint
+from cli.options import (
+    SEED,
+    STEP_LIST,
+    FiniteFloat,
+    check_output_file,
+    default_data,
+    split_checkpoint,
+)
 
 DEFAULT_DATA = "fixtures/data/pointmass2d-tiny"
 #: step counts evaluated when --steps is not given, per planner method
@@ -325,6 +332,8 @@ def evaluate(
     from cli.plotting import draw_flow_steps
 
     data = default_data(data, DEFAULT_DATA)
+    if figure:
+        check_output_file(figure, "--figure")  # before any planning: a bad path loses no work
     if repair_steps:
         if refine_iterations and refine_iterations != repair_steps:
             raise ValueError(f"--repair {repair_steps} and --refine {refine_iterations} disagree: "
