@@ -23,10 +23,10 @@ from bflightning.evaluation import (
     markdown_table,
     rank_candidates,
     task_noise,
-    transform_scene,
 )
 from bflightning.scenes.planar.data import load_dataset
 from bflightning.training import DiffusionModule, FlowMatchingModule
+from bflightning.twins.scene import transform_scene
 from bfref import metrics
 from bfref.se2 import SE2
 

@@ -11,7 +11,6 @@ import pytest
 import torch
 
 from bflightning import planners
-from bflightning.evaluation import transform_scene
 from bflightning.planners import FlowPlanner, FlowSettings, GuidanceSettings
 from bflightning.planners.diffusion import guide
 from bflightning.spaces import (
@@ -21,6 +20,7 @@ from bflightning.spaces import (
     joint_collision_cost,
     segment_points,
 )
+from bflightning.twins.scene import transform_scene
 from bfref.metrics import dense_points
 from bfref.scene import Scene2D
 from bfref.se2 import SE2

@@ -227,7 +227,7 @@ def test_lightning_checkpoint_with_and_without_the_planner_entry(cls_name, tmp_p
 
 # -- planners -----------------------------------------------------------------------------------
 def test_flow_planner_is_equivariant_and_ends_on_the_task():
-    from bflightning.evaluation import transform_scene
+    from bflightning.twins.scene import transform_scene
     from bfref.se2 import SE2
 
     net = planners.load(CKPT / "pointmass2d-small.pt", dtype=torch.float64).net

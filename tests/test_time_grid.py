@@ -108,7 +108,7 @@ def _task():
 
 
 def test_planner_setting_changes_the_plan_and_keeps_ends_and_equivariance():
-    from bflightning.evaluation import transform_scene
+    from bflightning.twins.scene import transform_scene
     from bfref.se2 import SE2
 
     p = planners.load(CKPT / "pointmass2d-small.pt", dtype=torch.float64)

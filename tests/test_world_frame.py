@@ -11,10 +11,9 @@ from make_modules import TINY_2D as TINY
 from make_modules import build_planar
 
 from bflightning import planners
-from bflightning.evaluation import transform_scene
 from bflightning.training import DiffusionModule, FlowMatchingModule, PlannerDataModule
 from bflightning.twins import frames
-from bflightning.twins.scene import canonical_map
+from bflightning.twins.scene import canonical_map, transform_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 NET = dict(base_width=8, map_features=4, map_width=8, cond_dim=16)

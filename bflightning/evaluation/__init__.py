@@ -47,14 +47,12 @@ from bflightning.evaluation.tasks import (
     EvalTasks,
     make_tasks,
     task_noise,
-    transform_scene,
 )
 
 __all__ = [
     "SPLITS",
     "EvalTasks",
     "make_tasks",
-    "transform_scene",
     "task_noise",
     "bootstrap_ci",
     "evaluate_planner",

@@ -8,10 +8,10 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from bfref.scene import Scene2D
+from bflightning.twins.scene import transform_scene
 from bfref.testing import random_se2
 
-__all__ = ["SPLITS", "EvalTasks", "make_tasks", "transform_scene", "task_noise"]
+__all__ = ["SPLITS", "EvalTasks", "make_tasks", "task_noise"]
 
 SPLITS = ("train", "unseen", "se2")
 
@@ -32,30 +32,6 @@ class EvalTasks(NamedTuple):
     goals: np.ndarray
     scene_index: np.ndarray
     split: str
-
-
-def transform_scene(scene: Scene2D, T) -> Scene2D:
-    """The scene moved by the rigid motion ``T`` (a :class:`bfref.se2.SE2`), world frame.
-
-    Circle and box centres and the workspace centre are mapped by ``T``; box and workspace
-    angles gain ``T.theta``.
-
-    Not :meth:`bfref.scene.Scene2D.transformed`: that takes an angle and rebuilds cosine and sine
-    from it, while ``T`` of :func:`bfref.testing.random_se2` stores its own; ``cos(atan2(s, c))``
-    differs from ``c`` in the last bit for some angles, which would move the scenes of the
-    recorded ``"se2"`` rows (for quarter turns the two agree exactly).
-    """
-    circles = np.array(scene.circles, dtype=np.float64)
-    boxes = np.array(scene.boxes, dtype=np.float64)
-    ws = np.array(scene.workspace, dtype=np.float64)
-    if len(circles):
-        circles[:, :2] = T.apply(circles[:, :2])
-    if len(boxes):
-        boxes[:, :2] = T.apply(boxes[:, :2])
-        boxes[:, 4] = boxes[:, 4] + T.theta
-    ws[:2] = T.apply(ws[:2])
-    ws[4] = ws[4] + T.theta
-    return Scene2D(circles, boxes, ws)
 
 
 def make_tasks(

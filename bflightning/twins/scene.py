@@ -18,7 +18,9 @@ task.
 
 The second half holds the batched signed distance and its analytic gradient
 (:func:`signed_distance_and_gradient`, :func:`padded_signed_distance`) for refinement, kept next
-to the distance they differentiate (so the file is about 600 lines).
+to the distance they differentiate (so the file is about 600 lines). Last,
+:func:`transform_scene` moves a scene by an :class:`bfref.se2.SE2` with its stored cosine and
+sine (the evaluation's ``"se2"`` split; NumPy).
 
 Mirrors bfref.scene.
 """
@@ -52,6 +54,7 @@ __all__ = [
     "canonical_occupancy",
     "canonical_sdf_gradient",
     "canonical_map",
+    "transform_scene",
     "MAP_CHANNELS",
     "MAP_CHANNEL_NAMES",
     "DEFAULT_MAP_SIZE",
@@ -674,3 +677,39 @@ def sample_canonical_map(map_canon, points_canon, distance, *, size: float = DEF
     out = grid_sample_border(mm, torch.stack([u, v], dim=-1))
     out = out.reshape((mm.shape[1],) + lead)
     return out[0] if squeeze else out
+
+
+def transform_scene(scene: Scene2D, T) -> Scene2D:
+    """The scene moved by the rigid motion ``T`` (a :class:`bfref.se2.SE2`), world frame (NumPy,
+    float64; no torch).
+
+    Circle and box centres and the workspace centre are mapped by ``T``; box and workspace
+    angles gain ``T.theta``.
+
+    Not :meth:`bfref.scene.Scene2D.transformed`: that takes an angle and rebuilds cosine and sine
+    from it, while ``T`` of :func:`bfref.testing.random_se2` stores its own; ``cos(atan2(s, c))``
+    differs from ``c`` in the last bit for some angles, which would move the scenes of the
+    recorded ``"se2"`` rows (for quarter turns the two agree exactly). ``Scene2D`` is bfref's
+    class (the NumPy spec, not edited here), so this stays a function of the scene, as every
+    scene function of this module is.
+
+    Parameters
+    ----------
+    scene : Scene2D, world frame
+    T : bfref.se2.SE2 (``apply(points)``, ``theta``)
+
+    Returns
+    -------
+    Scene2D, world frame
+    """
+    circles = np.array(scene.circles, dtype=np.float64)
+    boxes = np.array(scene.boxes, dtype=np.float64)
+    ws = np.array(scene.workspace, dtype=np.float64)
+    if len(circles):
+        circles[:, :2] = T.apply(circles[:, :2])
+    if len(boxes):
+        boxes[:, :2] = T.apply(boxes[:, :2])
+        boxes[:, 4] = boxes[:, 4] + T.theta
+    ws[:2] = T.apply(ws[:2])
+    ws[4] = ws[4] + T.theta
+    return Scene2D(circles, boxes, ws)
