@@ -511,3 +511,18 @@ def test_bf_evaluate_sigma_is_the_planner_setting(tmp_path, capsys):
             main(common + extra)
         err = capsys.readouterr().err
         assert e.value.code == 2 and "--sigma" in err and err.count("\n") == 1
+
+
+def test_evaluate_planner_is_one_name_for_both_robots(data):
+    """``evaluate_planner`` picks the robot's scoring from ``planner.space.kind``: the planar
+    rows on EvalTasks, the Panda's per-task rows on a Franka dataset path (a path or a Planner)."""
+    franka = ROOT / "fixtures" / "data" / "franka-tiny"
+    arm = ROOT / "fixtures" / "checkpoints" / "franka-small.pt"
+    point = ROOT / "fixtures" / "checkpoints" / "pointmass2d-small.pt"
+    tasks = make_tasks(data, "train", tasks=1, seed=0)
+    with pytest.raises(ValueError, match="scored on EvalTasks"):
+        evaluate_planner(point, str(franka))
+    with pytest.raises(ValueError, match="Franka dataset"):
+        evaluate_planner(arm, tasks)
+    (row,) = evaluate_planner(arm, str(franka), task_indices=[0], candidates=2, steps=1)
+    assert row["index"] == 0 and 0.0 <= row["valid_rate"] <= 1.0

@@ -11,7 +11,7 @@ import torch
 from make_modules import build_joint
 
 from bflightning import planners
-from bflightning.evaluation.franka import evaluate_planner
+from bflightning.evaluation import evaluate_planner
 from bflightning.nets import FrankaNet
 from bflightning.planners import DiffusionPlanner, DiffusionSettings, FlowPlanner, FlowSettings
 from bflightning.planners.diffusion import guide

@@ -5,11 +5,14 @@ One module per concern:
 
 - :mod:`~bflightning.evaluation.tasks`: the task splits and their seeded noise;
 - :mod:`~bflightning.evaluation.stats`: bootstrap intervals and the order of candidates;
-- :mod:`~bflightning.evaluation.rows`: planning every task and aggregating the table rows;
+- :mod:`~bflightning.evaluation.rows`: :func:`evaluate_planner`, the one entry point that
+  scores a planner of either robot (dispatched on ``planner.space.kind``), and the 2D rows
+  (planning every task and aggregating the table rows);
 - :mod:`~bflightning.evaluation.repair`: the cheap gradient repair of near-valid candidates;
 - :mod:`~bflightning.evaluation.report`: the rows as a markdown table;
-- :mod:`~bflightning.evaluation.franka`: the Panda's joint-space rows and its comparison table
-  (imported on its own: ``from bflightning.evaluation.franka import evaluate_table``);
+- :mod:`~bflightning.evaluation.franka`: the Panda's joint-space rows
+  (:func:`~bflightning.evaluation.franka.joint_task_rows`, per task) and its comparison table
+  (``from bflightning.evaluation.franka import evaluate_table``);
 - :mod:`~bflightning.evaluation.figure`: the states of the paper's Fig. 3;
 - :mod:`~bflightning.evaluation.bench`: latency and quality of planners on the same tasks;
 - :mod:`~bflightning.evaluation.equivariance` (2D) and

@@ -1,11 +1,12 @@
 """Evaluation of saved Panda planners on dataset tasks, in joint space (docs/results.md, sec. 5).
 
-:func:`evaluate_planner` plans and scores tasks one by one (joint-space metrics,
+:func:`joint_task_rows` plans and scores tasks one by one, what
+:func:`bflightning.evaluation.evaluate_planner` returns for a Panda planner (joint-space metrics,
 :func:`bflightning.franka.metrics.evaluate` and :func:`~bflightning.franka.metrics.smoothness`);
 :func:`evaluate_experts` scores the dataset's expert trajectories the same way;
 :func:`evaluate_table` runs them for several planners on one protocol and summarises the rows.
 
-Every planner is scored by :func:`evaluate_planner` on the same tasks in the same order with
+Every planner is scored by :func:`joint_task_rows` on the same tasks in the same order with
 the same noise (one ``torch.Generator`` seeded with ``seed``, K candidates per task), so methods
 differ only in their weights and sampler. The task sets (:func:`task_sets`):
 
@@ -56,7 +57,7 @@ from bflightning.scenes.franka.data import load_dataset
 from bflightning.scenes.split import validation_split
 from bfref.metrics import path_length
 
-__all__ = ["SMOOTHNESS_KEYS", "METRIC_KEYS", "evaluate_planner", "evaluate_experts", "task_sets",
+__all__ = ["SMOOTHNESS_KEYS", "METRIC_KEYS", "joint_task_rows", "evaluate_experts", "task_sets",
            "split_source", "summarize_rows", "evaluate_table", "markdown", "pybullet_agreement"]
 
 #: smoothness keys of a row: length / the task's mean expert length (median over the valid
@@ -99,7 +100,7 @@ def _indices(d, pair, tasks_per_pair, pairs, task_indices):
     ).astype(int)
 
 
-def evaluate_planner(
+def joint_task_rows(
     checkpoint,
     data,
     *,
@@ -191,7 +192,7 @@ def evaluate_planner(
 
 
 def evaluate_experts(data, *, task_indices, margin: float = 0.0, on_task=None) -> list[dict]:
-    """The dataset's expert trajectories scored as :func:`evaluate_planner` scores plans (the
+    """The dataset's expert trajectories scored as :func:`joint_task_rows` scores plans (the
     same keys; ``time_s`` is NaN).
 
     Parameters
@@ -361,7 +362,7 @@ def evaluate_table(
             per_set = {}
             for set_name, idx in sets.items():
                 bar.set_postfix_str(f"{name} s{steps} {set_name}")
-                rows = evaluate_planner(
+                rows = joint_task_rows(
                     planner, data, candidates=candidates, seed=seed, steps=steps, task_indices=idx,
                     refine_iterations=refine_iterations, on_task=lambda: bar.update(1),
                 )
@@ -421,7 +422,7 @@ def pybullet_agreement(planner, data, *, task_indices, candidates: int = 16, see
     ----------
     planner : path or Planner (Panda); None: only the experts
     data : Franka dataset path; task_indices : sequence of int, the tasks
-    candidates, seed, steps : the plans, as :func:`evaluate_planner` (same noise)
+    candidates, seed, steps : the plans, as :func:`joint_task_rows` (same noise)
     experts : bool, also compare on the tasks' expert trajectories
     max_step : float, the project's check spacing (radians)
     points_per_segment, pybullet_max_step : pybullet's interpolation (see PybulletChecker)

@@ -1,5 +1,12 @@
-"""Plan every evaluation task at every step count and aggregate the metrics into table rows
-(one row per method, step count and split; see :mod:`bflightning.evaluation`)."""
+"""The one entry point that scores a planner, :func:`evaluate_planner`, and the PointMass2D
+rows: plan every evaluation task at every step count and aggregate the metrics into table rows
+(one row per method, step count and split; see :mod:`bflightning.evaluation`).
+
+:func:`evaluate_planner` dispatches on the planner's robot (``planner.space.kind``): a planar
+planner gets :func:`planar_rows` (here), a Panda planner
+:func:`bflightning.evaluation.franka.joint_task_rows` (per-task joint-space rows). The two
+robots' protocols differ (task sets, metrics, aggregation), so each keeps its own keywords; the
+entry point is one name, the robot picks the scoring."""
 
 from __future__ import annotations
 
@@ -10,13 +17,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from bflightning.evaluation.franka import joint_task_rows
 from bflightning.evaluation.repair import repair
 from bflightning.evaluation.stats import bootstrap_ci
 from bflightning.evaluation.tasks import EvalTasks, task_noise
+from bflightning.planners import load
 from bflightning.twins.refine import refine
 from bfref import metrics
 
-__all__ = ["ROW_KEYS", "evaluate_planner"]
+__all__ = ["ROW_KEYS", "evaluate_planner", "planar_rows"]
 
 #: Keys every JSON row carries (rates in percent); ``*_ci`` keys hold ``[low, high]``.
 ROW_KEYS = (
@@ -32,7 +41,46 @@ ROW_KEYS = (
 )
 
 
-def evaluate_planner(
+def evaluate_planner(planner, tasks, **options) -> list[dict]:
+    """Score a planner on tasks: the rows of its robot's protocol (``planner.space.kind``).
+
+    Parameters
+    ----------
+    planner : Planner, or the path of a planner file (:func:`bflightning.planners.load`); an
+        object without ``space`` (only ``plan``, ``name``, ``n_waypoints``) counts as planar
+    tasks : the tasks, by robot: EvalTasks (:func:`bflightning.evaluation.make_tasks`) for a
+        planar planner; the path of a Franka dataset for a Panda planner
+    **options : the keywords of the robot's scoring: :func:`planar_rows` (``steps``,
+        ``candidates``, ``seed``, ``n_boot``, ``progress``, ``margin``, ``planner_kwargs``,
+        ``repair_steps``, ``refine_iterations``) or
+        :func:`bflightning.evaluation.franka.joint_task_rows` (``tasks_per_pair``,
+        ``candidates``, ``seed``, ``margin``, ``pairs``, ``steps``, ``task_indices``,
+        ``refine_iterations``, ``on_task``)
+
+    Returns
+    -------
+    list of dict: planar, one row per step count (aggregated over the tasks, bootstrap
+    intervals); Panda, one row per task
+
+    Raises a one-line ValueError for tasks of the wrong kind or a robot without a protocol.
+    """
+    planner = planner if hasattr(planner, "plan") else load(planner)
+    # a stand-in planner without a task space (an expert oracle in the tests) plans 2D tasks
+    kind = getattr(getattr(planner, "space", None), "kind", "planar")
+    if kind == "planar":
+        if not isinstance(tasks, EvalTasks):
+            raise ValueError(f"a planar planner is scored on EvalTasks (make_tasks), got "
+                             f"{type(tasks).__name__}")
+        return planar_rows(planner, tasks, **options)
+    if kind == "joint":
+        if isinstance(tasks, EvalTasks):
+            raise ValueError("a Panda planner is scored on a Franka dataset (its path), not on "
+                             "EvalTasks")
+        return joint_task_rows(planner, tasks, **options)
+    raise ValueError(f"no evaluation protocol for a {kind!r} planner")
+
+
+def planar_rows(
     planner,
     tasks: EvalTasks,
     *,
@@ -46,7 +94,8 @@ def evaluate_planner(
     repair_steps: int = 0,
     refine_iterations: int = 0,
 ):
-    """Plan every task at every step count and aggregate the metrics into table rows.
+    """Plan every task at every step count and aggregate the metrics into table rows (what
+    :func:`evaluate_planner` returns for a planar planner).
 
     Parameters
     ----------
