@@ -1,7 +1,7 @@
 """How much context OT lowers the transport cost, per bridge-prior correlation (issue 11, item 3).
 
 Every task of a 2D data set (default: the tiny fixture), its M experts in the canonical frame
-(the training space's :meth:`~bflightning.training.spaces.TaskSpace.frame`), ``R`` noise draws:
+(the training space's :meth:`~bflightning.spaces.TaskSpace.frame`), ``R`` noise draws:
 the prior samples ``x0`` of each correlation from the same noise, the mean squared transport cost
 ``mean ||x0 - x1||^2`` with the identity pairing and after the Hungarian assignment inside each
 task (:func:`bflightning.twins.coupling.context_ot_permutation`, as

@@ -209,8 +209,9 @@ def profile(config: str, args: list[str], *, warmup: int, steps: int, root: str,
     model, dm, trainer = build(config, args, steps=warmup + steps, root=root, data=data)
     clk = _Clock()
     # the functions a step calls, wrapped in this process only
-    model.space.frame = clk.wrap("canon", model.space.frame)
-    model.space.augment = clk.wrap("canon", model.space.augment)
+    # the space is a frozen dataclass: its methods are wrapped on the instance itself
+    object.__setattr__(model.space, "frame", clk.wrap("canon", model.space.frame))
+    object.__setattr__(model.space, "augment", clk.wrap("canon", model.space.augment))
     for name in ("context_ot_permutation", "ot_permutation", "transport_cost"):
         setattr(coupling, name, clk.wrap("ot", getattr(coupling, name)))
     base_mod.ema_update = clk.wrap("ema", base_mod.ema_update)

@@ -272,7 +272,7 @@ class LearningCurveCallback(Callback):
             if data is None:
                 raise ValueError("LearningCurveCallback needs data=... or a DataModule with .data")
         if getattr(getattr(trainer, "lightning_module", None), "space", None) is not None and \
-                trainer.lightning_module.space.name == "joint":
+                trainer.lightning_module.space.kind == "joint":
             self._tasks = self._joint_tasks(trainer, data)
             return self._tasks
         self._tasks = {s: make_tasks(data, s, tasks=self.n_tasks, seed=self.seed)

@@ -1,12 +1,17 @@
 """The Panda arm's task space: ``d = 7`` joint angles, the q1-shift canonicalization.
 
-:class:`JointSpace` calls :mod:`bflightning.twins.joint` (the q1 shift); its cost guidance is the
-sphere model's collision hinge (:func:`joint_collision_cost`) plus smoothness, with the joint
-limits as a projection. The arm's models it uses (spheres, features, URDF) load only when needed.
+:class:`JointSpace` is the robot's one class, for the planners and the trainer. The planner's
+side calls :mod:`bflightning.twins.joint` (the q1 shift); its cost guidance is the sphere
+model's collision hinge (:func:`joint_collision_cost`) plus smoothness, with the joint limits as
+a projection. The trainer's side reads the Franka datasets (:mod:`bflightning.scenes.franka.data`),
+builds :class:`bflightning.nets.FrankaNet`, and scores validation plans with the FCL checker
+(:func:`bflightning.franka.metrics.evaluate`). The sphere model, the per-waypoint features and
+the URDF load only when first needed (each is parsed once, cached).
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -15,14 +20,26 @@ import numpy as np
 import torch
 
 from bflightning.franka import scene as joint_scene
+from bflightning.franka.collision import FrankaCollisionChecker
+from bflightning.franka.features import WaypointFeatures, packed_canonical_boxes, unpack_boxes
 from bflightning.franka.kinematics import project_to_limits
+from bflightning.franka.metrics import evaluate as evaluate_joint
+from bflightning.franka.refine import refine_joint
+from bflightning.franka.robot import load_panda
+from bflightning.franka.scene import TabletopScene
+from bflightning.franka.spheres import SphereCollision, scene_boxes
+from bflightning.nets import FrankaNet
+from bflightning.nets.blocks import DEFAULT_ACTIVATION
+from bflightning.scenes.franka.data import load_dataset as load_joint_dataset
 from bflightning.spaces.base import (
+    Framed,
     TaskBatch,
     TaskSpace,
     _check_bool,
     register_space,
     segment_points,
     smoothness_cost,
+    training_field,
 )
 from bflightning.twins import cfg, joint
 
@@ -45,9 +62,7 @@ def joint_limit_cost(q_world, lower, upper, *, clearance: float = 0.0):
 
 @lru_cache(maxsize=1)
 def _sphere_collision():
-    # the sphere model pulls in the FCL checker and the URDF: only when the arm is guided
-    from bflightning.franka.spheres import SphereCollision
-
+    # built (the URDF parsed, the spheres read) on first use: only when the arm is guided
     return SphereCollision()
 
 
@@ -56,16 +71,12 @@ def sphere_collision(dtype=torch.float64):
     """One shared :class:`bflightning.franka.spheres.SphereCollision` per dtype."""
     if dtype == torch.float64:
         return _sphere_collision()
-    from bflightning.franka.spheres import SphereCollision  # see _sphere_collision
-
     return SphereCollision(dtype=dtype)
 
 
 @lru_cache(maxsize=1)
 def _waypoint_features():
-    from bflightning.franka.features import WaypointFeatures  # see _sphere_collision
-
-    return WaypointFeatures()
+    return WaypointFeatures()  # see _sphere_collision
 
 
 def waypoint_features(q_net, boxes):
@@ -78,12 +89,6 @@ def waypoint_features(q_net, boxes):
 def waypoint_feature_channels() -> int:
     """F, the number of channels of :func:`waypoint_features`."""
     return _waypoint_features().channels
-
-
-def _scene_boxes(scenes):
-    from bflightning.franka.spheres import scene_boxes  # see _sphere_collision
-
-    return scene_boxes(list(scenes))
 
 
 def joint_collision_cost(q_world, boxes, *, clearance: float = 0.0, points: int = 0):
@@ -133,45 +138,81 @@ def joint_inputs(q_start, q_goal, q1_lower, q1_upper, canonicalize: bool = True)
 
 @lru_cache(maxsize=1)
 def _panda_limits() -> tuple[tuple, tuple]:
-    from bflightning.franka.robot import (
-        load_panda,  # parses the URDF: only when a JointSpace needs it
-    )
-
-    lim = load_panda().limits
+    lim = load_panda().limits  # parses the URDF: once, when a JointSpace first needs it
     return tuple(float(v) for v in lim.lower), tuple(float(v) for v in lim.upper)
+
+
+@lru_cache(maxsize=1024)
+def _tabletop_scene(scene_json: str) -> TabletopScene:
+    """The arm's scene item (JSON text, :meth:`JointSpace.scene_item`) as a scene, parsed once
+    per distinct text (a scene is immutable: its obstacle array is read-only)."""
+    return TabletopScene.from_dict(json.loads(scene_json))
+
+
+@lru_cache(maxsize=1024)
+def _checker(scene_json: str, margin: float) -> FrankaCollisionChecker:
+    """The FCL checker of a scene item at ``margin``, built once per (scene, margin): a module
+    cache, as the space itself is a frozen (hashable) dataclass."""
+    return FrankaCollisionChecker(_tabletop_scene(scene_json), margin=margin)
 
 
 @register_space
 @dataclass(frozen=True)
 class JointSpace(TaskSpace):
-    """The 7-DoF Panda in joint space: ``d = 7``, the q1-shift canonicalization.
+    """The 7-DoF Panda in joint space: ``d = 7``, the q1-shift canonicalization (planner and
+    trainer).
 
     Parameters
     ----------
     canonicalize : bool, default True: ``q_canon = q - q1_start e1``
-        (:func:`bflightning.twins.joint.canonicalize`); False: raw joint angles (world frame)
-    map_heights : tuple of float, height slices of the top-down map (metres)
+        (:func:`bflightning.twins.joint.canonicalize`; canonical start has ``q1 = 0``); False:
+        raw joint angles, the world map of the robot-base frame and the fixed joint-1 interval
+        (not q1-shift equivariant)
+    map_heights : tuple of float, height slices of the top-down map (metres), default
+        (0.05, 0.15, 0.3, 0.5)
     map_size : float, side of the map window (metres), default 1.6
     map_resolution : int, cells per side, default 32
     lower, upper : tuples of 7 joint limits (radians), default the Panda URDF's; ``lower[0]``,
         ``upper[0]`` are the joint-1 interval fed to a network with ``condition_on_limits``
+    condition_on_limits : bool, condition the network on the joint-1 interval in its frame,
+        default False (trainer)
+    margin : float >= 0, clearance of the validation collision checker (metres), default 0
+        (trainer)
+    waypoint_features : bool, the network reads the scene at every waypoint (the collision
+        features of :mod:`bflightning.franka.features`), default False (trainer)
+
+    The first six are the planner's (its file stores them, :meth:`to_dict`); the rest only
+    shape training, validation and the network.
     """
 
     canonicalize: bool = True
-    map_heights: tuple = joint_scene.DEFAULT_MAP_HEIGHTS
+    map_heights: tuple[float, ...] = joint_scene.DEFAULT_MAP_HEIGHTS
     map_size: float = joint_scene.DEFAULT_MAP_SIZE
     map_resolution: int = 32  # the Panda planners' (the map function's own default is 64)
-    lower: tuple | None = None
-    upper: tuple | None = None
+    lower: tuple[float, ...] | None = None
+    upper: tuple[float, ...] | None = None
+    condition_on_limits: bool = training_field(False)
+    margin: float = training_field(0.0)
+    waypoint_features: bool = training_field(False)
 
     kind = "joint"
     d = 7
+    planner_file = "franka-planner.pt"
+    #: planner defaults the shipped arm planners were measured with (bflightning.planners.settings)
+    encode_map_once, skip_last_step = True, True
 
     def __post_init__(self):
         _check_bool("canonicalize", self.canonicalize)
+        _check_bool("waypoint_features", self.waypoint_features)
+        if not self.map_heights:
+            raise ValueError("map_heights must name at least one slice")
+        if not self.margin >= 0:
+            raise ValueError(f"margin must be >= 0, got {self.margin}")
         object.__setattr__(self, "map_heights", tuple(float(h) for h in self.map_heights))
         object.__setattr__(self, "map_size", float(self.map_size))
         object.__setattr__(self, "map_resolution", int(self.map_resolution))
+        object.__setattr__(self, "condition_on_limits", bool(self.condition_on_limits))
+        object.__setattr__(self, "margin", float(self.margin))
         lo, hi = _panda_limits() if self.lower is None or self.upper is None else (None, None)
         lower = tuple(float(v) for v in (lo if self.lower is None else self.lower))
         upper = tuple(float(v) for v in (hi if self.upper is None else self.upper))
@@ -280,8 +321,6 @@ class JointSpace(TaskSpace):
         per-waypoint features reads.
 
         Raises a one-line ValueError when the batch carries no scenes."""
-        from bflightning.franka.features import packed_canonical_boxes  # see _sphere_collision
-
         if task.scenes is None:
             raise ValueError("this planner reads the scene at every waypoint: pass the tasks' "
                              "scenes, not only their maps")
@@ -301,7 +340,7 @@ class JointSpace(TaskSpace):
         (:func:`bflightning.franka.kinematics.project_to_limits`). Without the tasks' scenes the
         collision term is left out (limits and smoothness only)."""
         lower, upper = self.lower, self.upper
-        boxes = None if task.scenes is None else _scene_boxes(task.scenes)
+        boxes = None if task.scenes is None else scene_boxes(list(task.scenes))
 
         def cost(q):
             c = float(guidance.smooth_weight) * smoothness_cost(q)
@@ -317,3 +356,124 @@ class JointSpace(TaskSpace):
         x_world = guide_fn(self.to_world(x_net, task), cost, guide_steps=guidance.guide_steps,
                            lr=guidance.lr, max_step=guidance.max_step, project=project)
         return self.to_net(x_world, task)
+
+    # == the trainer's side ======================================================================
+    def _args(self) -> dict:
+        out = {"canonicalize": self.canonicalize, "map_heights": list(self.map_heights),
+               "map_size": self.map_size, "map_resolution": self.map_resolution,
+               "condition_on_limits": self.condition_on_limits, "margin": self.margin}
+        if self.waypoint_features:  # older checkpoints' configs stay as they were
+            out["waypoint_features"] = True
+        if (self.lower, self.upper) != _panda_limits():
+            out.update(lower=list(self.lower), upper=list(self.upper))
+        return out
+
+    def net_kwargs(self, *, n_waypoints, base_width, multipliers, map_width, cond_dim,
+                   activation: str = DEFAULT_ACTIVATION) -> dict:
+        return {"n_waypoints": int(n_waypoints), "base_width": int(base_width),
+                "multipliers": [int(m) for m in multipliers],
+                "map_channels": len(self.map_heights), "map_resolution": self.map_resolution,
+                "map_width": int(map_width), "cond_dim": int(cond_dim),
+                "condition_on_limits": self.condition_on_limits,
+                "activation": str(activation),
+                **({"waypoint_features": waypoint_feature_channels()}
+                   if self.waypoint_features else {})}
+
+    def build_net(self, net_kwargs):
+        return FrankaNet(**net_kwargs)
+
+    def frame(self, x1_world, start, goal, scenes=None) -> Framed:
+        """:meth:`TaskSpace.frame` with the scenes' packed boxes in the network's frame
+        (``boxes``) when the batch carries ``scenes``."""
+        framed = super().frame(x1_world, start, goal)
+        if scenes is None:
+            return framed
+        boxes = packed_canonical_boxes([_tabletop_scene(s) for s in scenes],
+                                       torch.as_tensor(start).double(),
+                                       canonicalize=self.canonicalize)
+        return framed._replace(boxes=boxes)
+
+    def field(self, net, x, t, framed, maps, null_mask, *, interval=None):
+        emb = net.encode_map(maps)
+        dt = x.dtype
+        h = {} if interval is None else {"interval": interval}
+        feats = None
+        if self.waypoint_features:
+            if framed.boxes is None:
+                raise ValueError("waypoint_features needs the batch's scenes (PlannerDataModule's "
+                                 "batches carry them)")
+            feats = waypoint_features(x, framed.boxes.to(dt))
+        return net.field(x, t, framed.start.to(dt), framed.goal.to(dt), emb, null_mask,
+                         framed.cond.to(dt), feats, **h)
+
+    def _cond(self, task):
+        return task.frame[1]  # the joint-1 interval in the network's frame
+
+    def state_scale(self):
+        lo, hi = np.array(self.lower), np.array(self.upper)
+        return [((hi + lo) / 2).tolist(), ((hi - lo) / 2).tolist()]
+
+    def check_collision_loss(self):
+        """The sphere model's hinge is available on every joint batch (it carries scenes)."""
+
+    def collision_loss(self, x_net, framed, maps, *, clearance=0.02):
+        """Mean over the ``N`` waypoints of the sphere model's hinge
+        ``sum_{s, b} relu(clearance - sd_{s, b}(q_i))`` (metres;
+        :meth:`bflightning.franka.spheres.SphereCollision.collision_cost`), read in the
+        network's frame against the batch's boxes in that frame (the distances are those of the
+        world frame: the q1 shift turns the arm and the scene together).
+
+        Parameters
+        ----------
+        x_net : (B, M, N, 7) tensor, network frame (differentiable)
+        framed : Framed with ``boxes`` (the batch's scenes); maps : unused
+        clearance : float >= 0, metres
+
+        Returns
+        -------
+        (B, M) tensor, metres
+        """
+        if framed.boxes is None:
+            raise ValueError("the joint collision hinge needs the batch's scenes")
+        boxes = unpack_boxes(framed.boxes.to(x_net.dtype))
+        cost = sphere_collision(x_net.dtype).collision_cost(x_net, boxes, margin=float(clearance))
+        return cost.mean(-1)
+
+    def load_dataset(self, path):
+        return load_joint_dataset(path)
+
+    def task_split(self, data):
+        split = np.asarray(data.split).astype(str)
+        return np.where(split == "eval", "unseen", split)  # Franka files store "eval"
+
+    def dataset_maps(self, data, tasks):
+        tasks = np.asarray(tasks, dtype=np.int64)
+        scenes = [data.scenes[int(s)] for s in np.asarray(data.scene_index)[tasks]]
+        return self.maps(scenes, data.starts[tasks]).float().cpu().numpy()
+
+    def plan_scenes(self, scene_items):
+        """The scenes when the network reads them at every waypoint, else None (plan from the
+        maps, as the shipped planners were validated)."""
+        if not self.waypoint_features:
+            return None
+        return [_tabletop_scene(s) for s in scene_items]
+
+    def scene_item(self, data, task):
+        # a frozen dataclass cannot cross Lightning's batch transfer: its JSON does
+        return json.dumps(data.scenes[int(data.scene_index[int(task)])].to_dict(), sort_keys=True)
+
+    def _checker(self, scene_json: str) -> FrankaCollisionChecker:
+        """The validation FCL checker of a scene item (``margin``; cached per scene)."""
+        return _checker(scene_json, self.margin)
+
+    def evaluate(self, x_world, scene_item, start, goal):
+        m = evaluate_joint(x_world, self._checker(scene_item), start=start, goal=goal)
+        return {"valid_rate": m.valid_rate, "success": float(m.success),
+                "collision_intensity": m.collision_intensity}
+
+    def refine_plans(self, x_world, scene_items, iterations):
+        """:func:`bflightning.franka.refine.refine_joint` (its defaults); ``valid`` is its
+        sphere model's check (``sphere_free``), not the FCL checker of :meth:`evaluate`."""
+        scenes = [_tabletop_scene(s) for s in scene_items]
+        r = refine_joint(x_world, scenes, iterations=int(iterations))
+        return r.trajectories.to(x_world.dtype), r.sphere_free

@@ -1,9 +1,12 @@
 """The planar point mass's task space: ``d = 2``, SE(2) canonicalization.
 
-:class:`PlanarSpace` calls :mod:`bflightning.twins.canon` and :mod:`bflightning.twins.frames`
-(SE(2) canonicalization, Eq. (10) of docs/method.md, or the fixed reference segment of the world
+:class:`PlanarSpace` is the robot's one class, for the planners and the trainer. The planner's
+side calls :mod:`bflightning.twins.canon` and :mod:`bflightning.twins.frames` (SE(2)
+canonicalization, Eq. (10) of docs/method.md, or the fixed reference segment of the world
 frame); nothing here re-derives a formula. :func:`collision_cost` is the hinge its cost guidance
-(and the repair of :mod:`bflightning.evaluation.repair`) descends.
+(and the repair of :mod:`bflightning.evaluation.repair`) descends. The trainer's side reads the
+2D datasets (:mod:`bflightning.scenes.planar.data`), builds :class:`bflightning.nets.PlannerNet`,
+mirrors tasks as augmentation and scores validation plans with :func:`bfref.metrics.evaluate`.
 """
 
 from __future__ import annotations
@@ -11,24 +14,34 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
+from bflightning.nets import MAP_MODES, PlannerNet
+from bflightning.nets.blocks import DEFAULT_ACTIVATION
+from bflightning.scenes.planar.data import load_dataset as load_planar_dataset
 from bflightning.spaces.base import (
+    Framed,
     TaskBatch,
     TaskSpace,
     _check_bool,
     register_space,
     segment_points,
     smoothness_cost,
+    training_field,
 )
 from bflightning.twins import canon, cfg, frames, sampler
+from bflightning.twins.refine import refine
 from bflightning.twins.scene import (
     DEFAULT_MAP_RESOLUTION,
     DEFAULT_MAP_SIZE,
+    MAP_CHANNEL_NAMES,
     MAP_CHANNELS,
     canonical_map,
+    sample_canonical_map,
     signed_distance,
 )
+from bfref import metrics
 from bfref.metrics import DEFAULT_MARGIN
 
 __all__ = ["PlanarSpace", "collision_cost"]
@@ -76,34 +89,68 @@ def collision_cost(x_world, scenes, *, margin: float = DEFAULT_MARGIN, clearance
 @register_space
 @dataclass(frozen=True)
 class PlanarSpace(TaskSpace):
-    """The planar point mass: ``d = 2``, SE(2) canonicalization.
+    """The planar point mass: ``d = 2``, SE(2) canonicalization (planner and trainer).
 
     Parameters
     ----------
     canonicalize : bool, default True: the task's canonical frame (Eq. (10)); False: the fixed
         world frame of :mod:`bflightning.twins.frames` (the network is told the task's endpoints)
-    map_channels : tuple of str, channels of the map (default occupancy and signed distance)
+    map_channels : tuple of str from :data:`bflightning.twins.scene.MAP_CHANNEL_NAMES`
+        ("occupancy", "sdf", and the signed distance's canonical gradient "sdf_dx", "sdf_dy"),
+        default ("occupancy", "sdf")
     map_size : float, side of the map window (world units), default 3.0
     map_resolution : int, cells per side, default 64
-    margin : float, the point mass's radius used by the collision cost, default
-        :data:`bfref.metrics.DEFAULT_MARGIN`
+    margin : float, the point mass's radius used by the collision cost and the training
+        collision loss, default :data:`bfref.metrics.DEFAULT_MARGIN`
+    map_mode, map_features : map conditioning of :class:`PlannerNet` ("both", 16; trainer)
+    reflect : bool, mirror half of the training tasks across the frame's x-axis (map rows
+        flipped, y negated, and so the "sdf_dy" channel), an exact symmetry of the planar
+        problem; default True (trainer)
+    waypoint_patch, patch_spacing : the raw map read on a ``p x p`` patch around each waypoint
+        (:class:`PlannerNet`; default 0, off) and its spacing (default None: one map cell;
+        trainer)
+
+    The first five are the planner's (its file stores them, :meth:`to_dict`); the rest only
+    shape training and the network (its file stores the network's arguments instead).
     """
 
     canonicalize: bool = True
-    map_channels: tuple = MAP_CHANNELS
+    map_channels: tuple[str, ...] = MAP_CHANNELS
     map_size: float = DEFAULT_MAP_SIZE
     map_resolution: int = DEFAULT_MAP_RESOLUTION
     margin: float = DEFAULT_MARGIN
+    map_mode: str = training_field("both")
+    map_features: int = training_field(16)
+    reflect: bool = training_field(True)
+    waypoint_patch: int = training_field(0)
+    patch_spacing: float | None = training_field(None)
 
     kind = "planar"
     d = 2
+    planner_file = "planner.pt"
+    #: planner defaults the shipped 2D planners were measured with (bflightning.planners.settings)
+    encode_map_once, skip_last_step = False, False
+    CHANNELS = MAP_CHANNEL_NAMES
 
     def __post_init__(self):
         _check_bool("canonicalize", self.canonicalize)
-        object.__setattr__(self, "map_channels", tuple(str(c) for c in self.map_channels))
+        channels = tuple(str(c) for c in self.map_channels)
+        bad = [c for c in channels if c not in self.CHANNELS]
+        if bad or not channels:
+            raise ValueError(f"map_channels must be a non-empty subset of {self.CHANNELS}, "
+                             f"got {list(channels)}")
+        if self.map_mode not in MAP_MODES:
+            raise ValueError(f"map_mode must be one of {MAP_MODES}, got {self.map_mode!r}")
+        object.__setattr__(self, "map_channels", channels)
         object.__setattr__(self, "map_size", float(self.map_size))
         object.__setattr__(self, "map_resolution", int(self.map_resolution))
         object.__setattr__(self, "margin", float(self.margin))
+        object.__setattr__(self, "map_mode", str(self.map_mode))
+        object.__setattr__(self, "map_features", int(self.map_features))
+        object.__setattr__(self, "reflect", bool(self.reflect))
+        object.__setattr__(self, "waypoint_patch", int(self.waypoint_patch))
+        if self.patch_spacing is not None:
+            object.__setattr__(self, "patch_spacing", float(self.patch_spacing))
 
     def maps(self, scenes: Sequence, frame_start, frame_goal):
         """Maps of the scenes in the frame of the reference segments, once per task.
@@ -232,3 +279,112 @@ class PlanarSpace(TaskSpace):
 
         return guide_fn(x_net, cost, guide_steps=guidance.guide_steps, lr=guidance.lr,
                         max_step=guidance.max_step)
+
+    # == the trainer's side ======================================================================
+    def _args(self) -> dict:
+        out = {"canonicalize": self.canonicalize, "map_channels": list(self.map_channels),
+               "map_size": self.map_size, "map_resolution": self.map_resolution,
+               "map_mode": self.map_mode, "map_features": self.map_features,
+               "reflect": self.reflect, "waypoint_patch": self.waypoint_patch,
+               "patch_spacing": self.patch_spacing}
+        if self.margin != DEFAULT_MARGIN:  # older checkpoints' configs stay as they were
+            out["margin"] = self.margin
+        return out
+
+    def net_kwargs(self, *, n_waypoints, base_width, multipliers, map_width, cond_dim,
+                   activation: str = DEFAULT_ACTIVATION) -> dict:
+        return {"n_waypoints": int(n_waypoints), "base_width": int(base_width),
+                "multipliers": [int(m) for m in multipliers],
+                "map_channels": len(self.map_channels), "map_resolution": self.map_resolution,
+                "map_size": self.map_size, "map_mode": self.map_mode,
+                "map_features": self.map_features, "map_width": int(map_width),
+                "cond_dim": int(cond_dim), "endpoint_cond": not self.canonicalize,
+                "activation": str(activation), "waypoint_patch": self.waypoint_patch,
+                "patch_spacing": self.patch_spacing}
+
+    def build_net(self, net_kwargs):
+        return PlannerNet(**net_kwargs)
+
+    def field(self, net, x, t, framed, maps, null_mask, *, interval=None):
+        ends = torch.cat([framed.start, framed.goal], -1).to(x.dtype)
+        h = {} if interval is None else {"interval": interval}
+        return net.field(x, t, framed.cond.to(x.dtype), maps, null_mask, ends, **h)
+
+    def _cond(self, task):
+        return task.frame[2]  # the reference segment's length (the goal distance when canonical)
+
+    def augment(self, framed, maps, generator=None):
+        """The mirror across the frame's x-axis on a random half of the batch (``reflect``)."""
+        if not self.reflect:
+            return framed, maps
+        B = framed.x1.shape[0]
+        flip = torch.rand(B, generator=generator, device=framed.x1.device) < 0.5
+        sign = torch.where(flip, -1.0, 1.0).to(framed.x1.dtype)
+        x1 = torch.stack([framed.x1[..., 0], framed.x1[..., 1] * sign[:, None, None]], -1)
+        s = torch.stack([framed.start[:, 0], framed.start[:, 1] * sign], -1)
+        g = torch.stack([framed.goal[:, 0], framed.goal[:, 1] * sign], -1)
+        flipped = maps.flip(-2)
+        if "sdf_dy" in self.map_channels:  # the mirror negates the gradient's y-component
+            dy = torch.tensor([c == "sdf_dy" for c in self.map_channels], device=maps.device)
+            flipped = torch.where(dy[:, None, None], -flipped, flipped)
+        maps = torch.where(flip[:, None, None, None], flipped, maps)
+        return Framed(x1, s, g, framed.cond), maps
+
+    def check_collision_loss(self):
+        if "sdf" not in self.map_channels:
+            raise ValueError("collision_weight > 0 needs the 'sdf' map channel, got "
+                             f"map_channels {list(self.map_channels)}")
+
+    def collision_loss(self, x_net, framed, maps, *, clearance=0.02):
+        """Mean squared hinge ``relu(margin + clearance - sd(x_i))^2`` over the ``N`` waypoints
+        of each trajectory, ``sd`` read bilinearly from the map's signed-distance channel.
+
+        Parameters
+        ----------
+        x_net : (B, M, N, 2) tensor, network frame (differentiable)
+        framed : Framed of the batch (``cond``: the window's reference length); maps : (B, C, H,
+            W) maps of the batch in the network frame (after augmentation), canonical layout
+        clearance : float >= 0, world units kept beyond the point mass's radius (``margin``)
+
+        Returns
+        -------
+        (B, M) tensor, world units squared. The map's signed distance is exact at the cell
+        centres (world units; the frame is an isometry) and clamped to the border value outside
+        the ``map_size`` window.
+        """
+        self.check_collision_loss()
+        sdf = maps[:, self.map_channels.index("sdf")][:, None]  # (B, 1, H, W)
+        sd = sample_canonical_map(sdf, x_net, framed.cond, size=self.map_size)[:, 0]  # (B, M, N)
+        threshold = float(self.margin) + float(clearance)
+        return (torch.relu(threshold - sd.to(x_net.dtype)) ** 2).mean(-1)
+
+    def load_dataset(self, path):
+        return load_planar_dataset(path)
+
+    def task_split(self, data):
+        return np.asarray(data.scene_split)[np.asarray(data.scene_index)].astype(str)
+
+    def dataset_maps(self, data, tasks):
+        tasks = np.asarray(tasks, dtype=np.int64)
+        scenes = [data.scenes[int(s)] for s in np.asarray(data.scene_index)[tasks]]
+        start = torch.from_numpy(np.asarray(data.starts[tasks], dtype=np.float64))
+        goal = torch.from_numpy(np.asarray(data.goals[tasks], dtype=np.float64))
+        fs, fg = frames.reference_segment(start, goal, self.canonicalize)
+        return self.maps(scenes, fs, fg).float().cpu().numpy()
+
+    def scene_item(self, data, task):
+        return data.scenes[int(data.scene_index[int(task)])]
+
+    def plan_scenes(self, scene_items):
+        return list(scene_items)  # the collision cost of diffusion guidance needs them
+
+    def evaluate(self, x_world, scene_item, start, goal):
+        m = metrics.evaluate(x_world, scene_item, start=start, goal=goal)
+        return {"valid_rate": m.valid_rate, "success": float(m.success),
+                "collision_intensity": m.collision_intensity}
+
+    def refine_plans(self, x_world, scene_items, iterations):
+        """:func:`bflightning.twins.refine.refine` in float64 (its defaults); ``valid`` is the
+        exact check of :func:`bfref.metrics.evaluate` (margin, segment checks)."""
+        r = refine(x_world.double(), list(scene_items), iterations=int(iterations))
+        return r.trajectories.to(x_world.dtype), r.valid

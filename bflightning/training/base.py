@@ -1,6 +1,6 @@
 """``PlannerModule``: what every training method shares, written once for every task space.
 
-- the network, built by the task space (:mod:`bflightning.training.spaces`) from one shared
+- the network, built by the task space (:mod:`bflightning.spaces`) from one shared
   shape (``n_waypoints``, ``base_width``, ``multipliers``, ``map_width``, ``cond_dim``), with an
   EMA copy used for validation and export;
 - AdamW with a linear warm-up and a cosine (or constant) schedule (:func:`lr_factor`);
@@ -29,7 +29,7 @@ from lightning.pytorch import LightningModule
 
 from bflightning import planners
 from bflightning.nets.blocks import ACTIVATIONS, DEFAULT_ACTIVATION
-from bflightning.training.spaces import PlanarSpace, TaskSpace, space_from_config
+from bflightning.spaces import PlanarSpace, TaskSpace, space_from_config
 
 __all__ = ["PlannerModule", "ema_update", "lr_factor", "LR_SCHEDULES", "VAL_KEYS"]
 
@@ -133,8 +133,7 @@ class PlannerModule(LightningModule):
     def _load_init_weights(self, path: str) -> None:
         """The ``init_from`` planner's weights into ``self.net`` (see the class docstring)."""
         src = planners.load(path)
-        mine = planners.spec(self.space.planner(self.net, self.planner_settings(),
-                                                self.net_kwargs()))
+        mine = planners.spec(self._planner(self.net))
         theirs = planners.spec(src)
         # an average-velocity network may start from an instantaneous one: its step-length
         # embedding (zero at initialisation) is the only difference and keeps its initial weights
@@ -252,8 +251,12 @@ class PlannerModule(LightningModule):
     def planner(self, net=None) -> planners.Planner:
         """The planner object of the planning weights (EMA when enabled) and the validation
         settings: what validation plans with and the export writes."""
-        return self.space.planner(self.planner_net if net is None else net,
-                                  self.planner_settings(), self.net_kwargs())
+        return self._planner(self.planner_net if net is None else net)
+
+    def _planner(self, net) -> planners.Planner:
+        # the planner's space: the trainer's settings at their defaults, as the file reads back
+        return planners.make_planner(self.space.planner_space, net, self.planner_settings(),
+                                     net_kwargs=self.net_kwargs())
 
     def plan(self, batch, eps, *, net=None, steps=None, **settings):
         """World-frame plans ``(B, K, N, d)`` float64 of a validation-layout batch, by the

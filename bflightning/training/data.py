@@ -37,7 +37,7 @@ from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from bflightning.scenes.split import validation_split
-from bflightning.training.spaces import SPLITS, PlanarSpace, TaskSpace
+from bflightning.spaces import SPLITS, PlanarSpace, TaskSpace
 
 __all__ = ["PlannerDataModule", "TaskBatchSampler", "data_identity"]
 
@@ -235,7 +235,7 @@ class PlannerDataModule(LightningDataModule):
             split, self.val_train_tasks, self.val_unseen_tasks, self.seed, unseen=SPLITS[1])
         need = np.concatenate([self.train_idx, self.val_train_idx,
                                self.val_unseen_idx]).astype(np.int64)
-        maps = self.space.maps(d, need)
+        maps = self.space.dataset_maps(d, need)
         self.maps = np.zeros((len(d.starts), *maps.shape[1:]), np.float32)
         self.maps[need] = maps
         self.n_waypoints = int(d.trajectories.shape[2])

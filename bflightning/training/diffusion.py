@@ -24,9 +24,8 @@ import torch
 from bflightning.planners import DiffusionSettings, GuidanceSettings
 from bflightning.planners.diffusion import alphas_cumprod, state_maps
 from bflightning.planners.settings import SCHEDULES
-from bflightning.spaces import inpaint
+from bflightning.spaces import TaskSpace, inpaint
 from bflightning.training.base import PlannerModule
-from bflightning.training.spaces import TaskSpace
 
 __all__ = ["DiffusionModule"]
 

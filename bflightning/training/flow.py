@@ -23,7 +23,7 @@ Objective levers (each default is the paper's objective, bit for bit):
   same scale as the velocity loss; the exported planner integrates that implied velocity;
 - ``time_sampling``: the law of ``t`` (:func:`sample_flow_time`);
 - ``collision_weight > 0``: adds ``collision_weight`` x the task space's collision hinge
-  (:meth:`~bflightning.training.spaces.TaskSpace.collision_loss`) of the predicted clean
+  (:meth:`~bflightning.spaces.TaskSpace.collision_loss`) of the predicted clean
   trajectory (``x_t + (1 - t) v``, or ``x1_hat`` itself), averaged over the trajectories whose
   map is not dropped by CFG. ``train/flow_loss`` and ``train/collision_loss`` are logged.
 
@@ -69,9 +69,8 @@ from bflightning import planners
 from bflightning.planners import FlowSettings
 from bflightning.planners.flow import prior_from_noise
 from bflightning.planners.settings import CORRELATIONS, PREDICTIONS, PRIORS
-from bflightning.spaces import inpaint
+from bflightning.spaces import TaskSpace, inpaint
 from bflightning.training.base import VAL_KEYS, PlannerModule
-from bflightning.training.spaces import TaskSpace
 from bflightning.twins import coupling, flow, sampler
 
 __all__ = ["FlowMatchingModule", "OT_MODES", "TEACHER_KEEPS", "TIME_SAMPLINGS",
@@ -210,10 +209,10 @@ class FlowMatchingModule(PlannerModule):
         robot's margin, read from the map's signed distance (the space's collision hinge is
         zero; planar space only, the arm's space has no hinge). "valid": those whose plan
         (after ``teacher_refine``) passes the check of the space's refinement
-        (:meth:`~bflightning.training.spaces.TaskSpace.refine_plans`: the exact check of the
+        (:meth:`~bflightning.spaces.TaskSpace.refine_plans`: the exact check of the
         evaluation in 2D, the sphere model on the arm), read from the batch's scenes
     teacher_refine : int >= 0, with a teacher: refine each teacher plan for at most this many
-        iterations (:meth:`~bflightning.training.spaces.TaskSpace.refine_plans`, world frame,
+        iterations (:meth:`~bflightning.spaces.TaskSpace.refine_plans`, world frame,
         the refinement's defaults) before it becomes the target; default 0 (the raw plans)
     distill_steps : int >= 0, with a teacher: adds ``distill_weight`` x the error of the
         network's own ``distill_steps``-step plan of each pair's prior sample against the
@@ -396,9 +395,9 @@ class FlowMatchingModule(PlannerModule):
             if t.method != "flow":
                 raise ValueError(f"teacher {h.teacher} is a {t.method} planner; reflow needs a "
                                  "flow planner")
-            if t.space.to_dict() != self.space.planner_space.to_dict():
+            if t.space.to_dict() != self.space.to_dict():
                 raise ValueError(f"teacher {h.teacher}: its task space {t.space.to_dict()} "
-                                 f"differs from this model's {self.space.planner_space.to_dict()}")
+                                 f"differs from this model's {self.space.to_dict()}")
             ts = t.settings
             mine = (str(h.prior), float(h.sigma), str(h.prior_correlation), float(h.prior_length))
             theirs = (ts.prior, float(ts.sigma), ts.prior_correlation, float(ts.prior_length))
@@ -468,7 +467,7 @@ class FlowMatchingModule(PlannerModule):
         Returns
         -------
         dict with ``xt`` (B, M, N, d) float32 in the network frame, ``t`` (B, M), ``ut``
-        (B, M, N, d), ``framed`` (:class:`~bflightning.training.spaces.Framed`, float32, its
+        (B, M, N, d), ``framed`` (:class:`~bflightning.spaces.Framed`, float32, its
         ``x1`` the OT-paired experts), ``maps`` (B, C, H, W), ``null_mask`` (B,) bool, and the
         floats ``group_size``, ``ot_cost_before``, ``ot_cost_after``
         """
@@ -619,7 +618,7 @@ class FlowMatchingModule(PlannerModule):
         ``x1_hat = x_t + (1 - t) v`` (velocity prediction, ``v`` end-pinned when
         ``pin_endpoints``) or the network output ``out`` (x1 prediction; ends replaced by the
         task's ends when ``pin_endpoints``), scored by
-        :meth:`~bflightning.training.spaces.TaskSpace.collision_loss` and averaged over the
+        :meth:`~bflightning.spaces.TaskSpace.collision_loss` and averaged over the
         ``(B - n_dropped) * M`` kept trajectories (0 when every map is dropped).
         """
         h, framed = self.hparams, fb["framed"]
