@@ -35,6 +35,7 @@ CKPT = ROOT / "fixtures" / "checkpoints" / "pointmass2d-small.pt"
 ARM_CKPT = ROOT / "fixtures" / "checkpoints" / "franka-small.pt"
 TINY_CONFIG = ROOT / "configs" / "data" / "pointmass2d-tiny.yaml"
 ARM_CONFIG = ROOT / "configs" / "data" / "franka-tiny.yaml"
+FIT_CONFIG = ROOT / "configs" / "pointmass2d-tiny.yaml"
 
 #: the child's address-space cap: torch's import maps about 1.5 GB; every case must stay below
 MEMORY_CAP = 6 << 30
@@ -85,6 +86,14 @@ CASES = [
      "not a regular file"),
     ("fit-config-fifo", ["fit", "--config", "{IN}/fifo.yaml"], "--config", "fifo.yaml",
      "not a regular file"),
+    ("fit-config-duplicate-key", ["fit", "--config", "{IN}/fit_dup.yaml"], "--config",
+     "fit_dup.yaml", "trainer.max_steps", "duplicate key"),
+    ("fit-ckpt-huge", ["fit", "--config", "{FIT_CONFIG}", "--ckpt_path", "{IN}/huge.ckpt"],
+     "--ckpt_path", "huge.ckpt", "limit"),
+    ("plan-checkpoint-huge", ["plan", "--scene", "{DEMO}", "--checkpoint", "{IN}/huge.pt",
+                              *TASK], "huge.pt", "limit"),
+    ("eval-checkpoint-huge", ["evaluate", "--checkpoint", "{IN}/huge.pt", "--data", "{TINY}"],
+     "huge.pt", "limit"),
     ("gen-workers-huge", [*GEN, "{TINY_CONFIG}", "--workers", "100000"], "--workers"),
     # --- typed generator configs (item 4): FILE: FIELD: problem, before any work ---
     ("gen-occupancy-text", [*GEN, "{IN}/occ_text.yaml"], "occ_text.yaml", "scene.occupancy",
@@ -204,6 +213,12 @@ def _make_inputs(d: Path) -> None:
         (d / f"{name}.yaml").write_text(text)
     with open(d / "big.yaml", "wb") as fh:  # sparse: over the limit without using the disk
         fh.truncate((1 << 20) + 1)
+    for name in ("huge.pt", "huge.ckpt"):  # sparse, over MAX_CHECKPOINT_BYTES
+        with open(d / name, "wb") as fh:
+            fh.truncate((512 << 20) + 1)
+    fit = FIT_CONFIG.read_text()
+    assert "  max_steps:" in fit
+    (d / "fit_dup.yaml").write_text(fit.replace("  max_steps:", "  max_steps: 3\n  max_steps:", 1))
     scene = json.loads(DEMO.read_text())
     (d / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
     (d / "dup.json").write_text('{"circles": [], "boxes": [], "circles": [[0, 0, 0.1]]}')
@@ -277,7 +292,7 @@ def results(tmp_path_factory):
     _make_inputs(inputs)
     before = _snapshot(inputs)
     fill = {"IN": inputs, "DEMO": DEMO, "TINY": TINY, "ARM_TINY": ARM_TINY, "CKPT": CKPT,
-            "ARM_CKPT": ARM_CKPT, "TINY_CONFIG": TINY_CONFIG}
+            "ARM_CKPT": ARM_CKPT, "TINY_CONFIG": TINY_CONFIG, "FIT_CONFIG": FIT_CONFIG}
     cases = []
     for cid, args, *_ in CASES:
         (base / cid).mkdir()

@@ -40,11 +40,15 @@ from bflightning.planners.flow import FlowPlanner
 from bflightning.planners.settings import DiffusionSettings, FlowSettings, GuidanceSettings
 from bflightning.spaces import JointSpace, PlanarSpace, space_from_dict
 
-__all__ = ["FORMAT", "VERSION", "load", "save", "export", "spec", "make_planner",
-           "planner_from_hparams"]
+__all__ = ["FORMAT", "VERSION", "MAX_CHECKPOINT_BYTES", "load", "save", "export", "spec",
+           "make_planner", "planner_from_hparams"]
 
 FORMAT = "bridgeflow-planner"
 VERSION = 2
+#: largest planner file or Lightning checkpoint :func:`load` reads (bytes), checked before
+#: ``torch.load`` maps it: shipped planners are under 2 MB, the arm's training checkpoints
+#: (weights, EMA copy, optimiser moments) under 10 MB
+MAX_CHECKPOINT_BYTES = 512 << 20
 FRANKA_V1 = "bridgeflow-franka-planner/1"
 
 NETS = {"planar": PlannerNet, "joint": FrankaNet}
@@ -404,6 +408,10 @@ def load(path, *, name: str | None = None, dtype: torch.dtype = torch.float32,
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"checkpoint not found: {path}")
+    size = path.stat().st_size
+    if size > MAX_CHECKPOINT_BYTES:
+        raise ValueError(f"{path}: {size:,} bytes, over the limit of {MAX_CHECKPOINT_BYTES:,} "
+                         "bytes for a planner file or checkpoint")
     try:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - unpickling errors of any kind -> one line

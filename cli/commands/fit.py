@@ -35,7 +35,9 @@ import warnings
 from pathlib import Path
 
 import click
+import yaml
 
+from bflightning.scenes.config import DuplicateKeyError, load_yaml_data
 from cli.options import check_regular_file
 
 __all__ = ["check_same_run", "disk_full_message", "fit", "run_cli", "resolve_resume"]
@@ -95,13 +97,21 @@ MAX_FIT_CONFIG_BYTES = 1 << 20
 
 def _check_config_files(args: list[str]) -> None:
     """Refuse a ``--config`` that names a FIFO, device or directory (jsonargparse would block
-    on a FIFO) or a file over :data:`MAX_FIT_CONFIG_BYTES`; a value that is no path is left to
-    jsonargparse (it also takes inline YAML)."""
+    on a FIFO), a file over :data:`MAX_FIT_CONFIG_BYTES`, or one that writes a key twice in one
+    mapping (YAML keeps the last one silently, so the config would not say what runs); a value
+    that is no path is left to jsonargparse (it also takes inline YAML), and so are YAML syntax
+    errors (it names them)."""
     for i, a in enumerate(args):
         value = args[i + 1] if a == "--config" and i + 1 < len(args) else (
             a.split("=", 1)[1] if a.startswith("--config=") else None)
         if value is not None and os.path.exists(value):
             check_regular_file(value, "--config", MAX_FIT_CONFIG_BYTES)
+            try:
+                load_yaml_data(Path(value).read_text(encoding="utf-8", errors="replace"))
+            except DuplicateKeyError as exc:
+                raise ValueError(f"--config {value}: {exc}") from None
+            except yaml.YAMLError:
+                pass
 
 
 def _run_root(last: Path) -> Path:
@@ -141,9 +151,12 @@ def check_checkpoint(path) -> dict:
     it is a readable Lightning checkpoint of ``bf fit``."""
     import torch  # noqa: PLC0415 - bf --help must not import torch
 
+    from bflightning.planners.checkpoint import MAX_CHECKPOINT_BYTES  # noqa: PLC0415 - as torch
+
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"--ckpt_path {path}: no such file")
+    check_regular_file(path, "--ckpt_path", MAX_CHECKPOINT_BYTES)
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - unpickling errors of any kind -> one line
