@@ -1,12 +1,12 @@
 # The arm's long run, continued (docs/franka.md, "The long run, continued"): the recipe of
 # configs/franka-long.yaml, started from the weights of the planner shipped at 32d2ebe (the long
 # run's EMA at step 4,750, 2,442 training CPU s; its run's checkpoints were lost with a machine)
-# with a fresh optimiser and a full cosine schedule over 10,000 steps (about 5,100 CPU s at
+# with a fresh optimiser and a full cosine schedule over 6,500 steps (about 3,300 CPU s at
 # ~0.51 CPU s per step on one thread), so the continued run ends at a low learning rate:
 #   git show 32d2ebe:fixtures/checkpoints/franka-long.pt > runs/franka-long-step4750.pt
 #   bf fit --config configs/franka-long-continue.yaml   # plain
 #   OMP_NUM_THREADS=1 python benchmarks/learning_curve.py --config configs/franka-long-continue.yaml \
-#     --out runs/franka-long-continue --clock cpu --interval 900 --cpu-budget 5700 --tasks 16 \
+#     --out runs/franka-long-continue --clock cpu --interval 900 --cpu-budget 3600 --tasks 16 \
 #     --candidates 16 --steps 2 10 [--resume]
 # (data/franka-medium: bf franka-generate --config configs/data/franka-medium.yaml --workers 2;
 # checkpoints every 250 steps; the exported planner:
@@ -15,7 +15,7 @@ seed_everything: false
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 10000
+  max_steps: 6500
   val_check_interval: 2500
   check_val_every_n_epoch: null
   num_sanity_val_steps: 0
