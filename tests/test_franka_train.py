@@ -320,7 +320,7 @@ def test_joint_space_parses_each_scene_item_once(monkeypatch):
     import numpy as np
 
     from bflightning.franka.scene import TabletopScene, default_scene
-    from bflightning.training import spaces
+    from bflightning.spaces import joint as spaces
 
     spaces._tabletop_scene.cache_clear()
     calls = []
