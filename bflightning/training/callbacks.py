@@ -101,7 +101,9 @@ class LastCheckpoint(Callback):
     def _save(self, trainer) -> None:
         if trainer.global_step == self._written_at:
             return
-        trainer.save_checkpoint(self.path(trainer))  # every rank takes part (DDP)
+        # a full checkpoint (optimiser, schedules, callbacks): what a resume needs; every rank
+        # takes part (DDP)
+        trainer.save_checkpoint(self.path(trainer), weights_only=False)
         self._written_at = trainer.global_step
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
