@@ -1,5 +1,5 @@
-"""The shipped arm planner (fixtures/checkpoints/franka-long.pt, the arm's second long run,
-docs/franka.md "The long run and its control"): what its manifest says it is, and the README's
+"""The shipped arm planner (fixtures/checkpoints/franka-long.pt, the arm's second long run and its
+continuation, docs/franka.md "The long run, continued"): what its manifest says it is, and the README's
 arm command as a new user runs it: smooth plans with the task's exact ends."""
 
 import hashlib
@@ -15,10 +15,12 @@ from cli.main import main
 ROOT = Path(__file__).resolve().parents[1]
 ARM = ROOT / "fixtures" / "checkpoints" / "franka-long.pt"
 #: measured on this file, 2026-12-22: RAW_VALID of 16 candidates of the README's task
-#: (--start A --goal C, seed 3, 2 Euler steps, no refinement) valid as sampled
-RAW_VALID = 9
+#: (--start A --goal C, the README's seed 0, 2 Euler steps, no refinement) valid as sampled
+#: (seeds 1, 2, 3 solve the IK to other A and C poses: 11, 10 and 6 of 16; the file before the
+#: continuation had 15, 11, 11, 9)
+RAW_VALID = 16
 #: an upper bound on the valid candidates' mean second difference (rad, norm over the joints):
-#: the six sine modes of the output make it structural, not a draw (measured 0.0062 on this
+#: the six sine modes of the output make it structural, not a draw (measured 0.0051 on this
 #: task; the medium experts 0.0015; the old franka-small.pt 0.33), so float rounding on another
 #: CPU cannot cross it
 SMOOTH_BOUND = 0.02
@@ -30,7 +32,8 @@ def test_manifest_says_what_the_file_is():
     assert manifest["sha256"] == hashlib.sha256(data).hexdigest()
     assert manifest["bytes"] == len(data) and manifest["dtype_stored"] == "float16"
     info = manifest["info"]
-    assert info["config"] == "configs/franka-long.yaml" and info["weights"] == "net_ema"
+    assert info["config"] == "configs/franka-long-continue.yaml" and info["weights"] == "net_ema"
+    assert "32d2ebe" in info["continued_from"]  # the first 4,750 steps: configs/franka-long.yaml
     assert "franka-medium" in info["trained_on"]
     p = load(ARM)
     assert p.space.kind == "joint" and p.net.output_modes == 6 and p.net.waypoint_features
@@ -40,7 +43,7 @@ def test_manifest_says_what_the_file_is():
 
 def test_readme_arm_command_plans_smooth_motions(tmp_path, capsys):
     main(["plan", "--checkpoint", str(ARM), "--start", "A", "--goal", "C", "--refine", "0",
-          "--candidates", "16", "--seed", "3", "--frames", "3", "--width", "48", "--height",
+          "--candidates", "16", "--seed", "0", "--frames", "3", "--width", "48", "--height",
           "32", "--out", str(tmp_path), "--json"])
     got = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert got["steps"] == 2 and got["candidates"] == 16 and got["success"]
