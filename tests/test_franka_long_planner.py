@@ -1,6 +1,6 @@
-"""The shipped arm planner (fixtures/checkpoints/franka-long.pt, the arm's second long run and its
-continuation, docs/franka.md "The long run, continued"): what its manifest says it is, and the README's
-arm command as a new user runs it: smooth plans with the task's exact ends."""
+"""The shipped arm planner (fixtures/checkpoints/franka-long.pt, the arm's second long run and
+its continuation, docs/franka.md "The long run, continued"): what its manifest says it is, and
+the README's arm command as a new user runs it: smooth plans with the task's exact ends."""
 
 import hashlib
 import json
