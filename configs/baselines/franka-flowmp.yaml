@@ -1,4 +1,4 @@
-# FlowMP-style baseline for the Panda (issue 6, docs/results-franka.md): plain flow matching from a
+# FlowMP-style baseline for the Panda (issue 6, docs/results.md §5): plain flow matching from a
 # standard-Gaussian prior (x0 = eps, start and goal in-painted as the end waypoints), NO OT, and NO
 # canonicalization: the network sees raw joint angles, the world start and goal and the top-down
 # map of the fixed robot-base frame (space canonicalize: false), like the paper's world-frame FlowMP.

@@ -1,8 +1,9 @@
-# MPD-style baseline for the Panda (issue 6, docs/results-franka.md): DDPM epsilon-prediction on
+# MPD-style baseline for the Panda (issue 6, docs/results.md §5): DDPM epsilon-prediction on
 # the same FrankaNet (T = 100, cosine schedule), DDIM sampling with the start and goal in-painted,
 # CFG on the map, and cost guidance on the sphere model's collision hinge + smoothness, joint
 # limits as a hard projection (since 47949a7; the small-tier table of docs/results.md was measured
-# before, with limits + smoothness only); cost_guidance: false is the MPD prior. World frame like the paper's MPD: no canonicalization, world maps (space canonicalize: false).
+# before, with limits + smoothness only); cost_guidance: false is the MPD prior. World frame like
+# the paper's MPD: no canonicalization, world maps (space canonicalize: false).
 # Everything else (network, data, EMA, 2000 steps) as configs/franka.yaml.
 #   bf fit --config configs/baselines/franka-mpd.yaml
 # Exported planner: runs/baselines/franka-mpd/csv/version_*/franka-planner.pt
