@@ -1,0 +1,79 @@
+# The arm's long run, continued a second time (docs/franka.md, "The long run, continued"): the
+# recipe of configs/franka-long-continue.yaml, started from the planner shipped at b9ffdd4 (the first
+# continuation's EMA: 11,250 steps, 4,561 training CPU s in all) with a fresh optimiser and a full
+# cosine schedule over 19,000 steps (about 6,300 CPU s at ~0.33 CPU s per step on one thread), so the
+# run's training CPU comes to about 3 hours in all and it ends at a low learning rate:
+#   git show b9ffdd4:fixtures/checkpoints/franka-long.pt > runs/franka-long-step11250.pt
+#   bf fit --config configs/franka-long-continue2.yaml   # plain
+#   OMP_NUM_THREADS=1 python benchmarks/learning_curve.py --config configs/franka-long-continue2.yaml \
+#     --out runs/franka-long-continue2 --clock cpu --interval 1200 --cpu-budget 7200 --tasks 16 \
+#     --candidates 16 --steps 2 10 [--resume]
+# (data/franka-medium: bf franka-generate --config configs/data/franka-medium.yaml --workers 2;
+# checkpoints every 250 steps; the exported planner:
+# runs/franka-long-continue2/csv/version_*/franka-planner.pt)
+seed_everything: false
+trainer:
+  accelerator: cpu
+  devices: 1
+  max_steps: 19000
+  val_check_interval: 5000
+  check_val_every_n_epoch: null
+  num_sanity_val_steps: 0
+  log_every_n_steps: 25
+  gradient_clip_val: 1.0
+  enable_checkpointing: false  # last.ckpt comes from LastCheckpoint below
+  default_root_dir: runs/franka-long-continue2
+  logger:
+    class_path: lightning.pytorch.loggers.CSVLogger
+    init_args:
+      name: csv
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+    init_args:
+      logging_interval: step
+  - class_path: bflightning.training.LastCheckpoint
+    init_args:
+      every_n_steps: 250
+  - class_path: bflightning.training.ExportPlanner
+model:
+  class_path: bflightning.training.FlowMatchingModule
+  init_args:
+    space:
+      class_path: bflightning.training.JointSpace
+      init_args:
+        map_heights: [0.05, 0.15, 0.3, 0.5]
+        map_size: 1.6
+        map_resolution: 32
+        condition_on_limits: true
+        margin: 0.0
+        canonicalize: true
+        waypoint_features: true
+    base_width: 16
+    multipliers: [1, 2, 4]
+    map_width: 8
+    cond_dim: 64
+    sigma: 0.3
+    prior: bridge
+    prior_correlation: smooth
+    prior_length: 0.2
+    ot: context
+    p_drop: 0.1
+    collision_weight: 0.05
+    collision_clearance: 0.02
+    output_modes: 6
+    ema_decay: 0.995
+    lr: 0.001
+    warmup_steps: 200
+    lr_schedule: cosine
+    min_lr_ratio: 0.05
+    val_candidates: 16
+    val_steps: 10
+    val_omega: 1.0
+    init_from: runs/franka-long-step11250.pt
+data:
+  path: data/franka-medium
+  tasks_per_batch: 8
+  trajectories_per_task: 8
+  batches_per_epoch: 1000
+  val_train_tasks: 16
+  val_unseen_tasks: 16
