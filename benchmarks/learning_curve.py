@@ -4,7 +4,7 @@ against training wall time, CPU time, optimiser steps and samples seen, as CSV p
 
     OMP_NUM_THREADS=1 python benchmarks/learning_curve.py --config configs/pointmass2d.yaml \\
         --out runs/curve/default [--interval 300] [--clock cpu] [--cpu-budget 1200] [--tasks 32] \\
-        [--seed 0] [--resume] \\
+        [--seed 0] [--no-start] [--resume] \\
         [-- any bf fit arguments, e.g. --trainer.max_steps 20000 --data.path data/pointmass2d-small]
     python benchmarks/learning_curve.py --plot runs/curve/default/curve.csv [--x train_wall_s]
 
@@ -38,6 +38,8 @@ def fit_args(a, extra: list[str]) -> list[str]:
             f"--trainer.callbacks.steps=[{','.join(str(s) for s in a.steps)}]",
             f"--trainer.callbacks.seed={a.seed}",
             f"--trainer.callbacks.clock={a.clock}"]
+    if a.no_start:
+        args.append("--trainer.callbacks.at_start=false")
     if a.cpu_budget is not None:
         args.append(f"--trainer.callbacks.cpu_budget_s={a.cpu_budget}")
     if a.curve_data:
@@ -72,6 +74,9 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, nargs="+", default=[2, 5])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--curve-data", default=None, help="dataset of the tasks (default: training's)")
+    ap.add_argument("--no-start", action="store_true",
+                    help="no point before the first step (an untrained planner's wild samples "
+                         "can make the arm's dense collision check take many minutes)")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--plot", default=None, metavar="CSV", help="only redraw the PNG of a CSV")
     ap.add_argument("--x", default="train_cpu_s",

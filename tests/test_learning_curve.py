@@ -205,3 +205,21 @@ def test_the_command_on_the_tiny_config(tmp_path):
     assert [(r["event"], r["global_step"], r["split"]) for r in pts] == [
         ("start", 0, "train"), ("start", 0, "unseen"), ("end", 2, "train"), ("end", 2, "unseen")]
     assert (out / "curve.png").exists() and list(out.glob("csv/version_*/planner.pt"))
+
+
+def test_the_command_without_the_start_point(tmp_path):
+    """--no-start: the curve has no point before the first optimiser step."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("lc_cmd",
+                                                  ROOT / "benchmarks" / "learning_curve.py")
+    cmd = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cmd)
+    out = tmp_path / "run"
+    cmd.main(["--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--out", str(out),
+              "--interval", "1e6", "--tasks", "1", "--candidates", "2", "--steps", "1",
+              "--no-start", "--", "--trainer.max_steps", "2", "--trainer.num_sanity_val_steps", "0",
+              "--trainer.enable_progress_bar", "false", "--data.path", str(TINY)])
+    pts = read_curve(out / "curve.csv")
+    assert [(r["event"], r["global_step"], r["split"]) for r in pts] == [
+        ("end", 2, "train"), ("end", 2, "unseen")]
