@@ -24,6 +24,7 @@ from bflightning.franka.spheres import (
     SphereCollision,
     SphereModel,
     box_signed_distance,
+    box_signed_distance_all_pairs,
     check_conservative,
     load_sphere_model,
     scene_boxes,
@@ -208,6 +209,29 @@ def test_box_signed_distance_matches_fcl_outside_and_depth_inside():
     assert inside.sum() >= 5
     depth = np.min(box[3:6] - np.abs(local[inside]), axis=1)
     np.testing.assert_allclose(sd[inside], -depth, rtol=0, atol=1e-15)
+
+def test_all_pairs_distance_equals_the_differentiable_one():
+    """box_signed_distance_all_pairs (the features' argmin) against box_signed_distance, per task
+    with its own boxes, inside and outside, yawed and not, float64 and float32."""
+    rng = np.random.default_rng(11)
+    T, M, S, nb = 3, 40, 5, 6
+    boxes = np.concatenate([rng.uniform(-0.5, 0.5, (T, nb, 3)), rng.uniform(0.02, 0.3, (T, nb, 3)),
+                            rng.uniform(-np.pi, np.pi, (T, nb, 1))], -1)
+    boxes[0, 0, 6] = 0.0
+    p = rng.uniform(-0.8, 0.8, (T, M, S, 3))
+    p[:, 0, 0] = boxes[:, 0, :3]  # a point at a box's centre: deepest inside
+    for dtype, atol in ((torch.float64, 1e-12), (torch.float32, 2e-6)):
+        # atol: the turn is applied as R p - R t instead of R (p - t), a few ulp of coordinates
+        # below 1.3 m (6e-8 per ulp in float32, 1e-16 in float64)
+        pt, bt = torch.from_numpy(p).to(dtype), torch.from_numpy(boxes).to(dtype)
+        ref = box_signed_distance(pt, bt[:, None, None])
+        got = box_signed_distance_all_pairs(pt, bt)
+        assert got.shape == (T, M, S, nb) and got.dtype == dtype
+        assert (ref < 0).any() and (ref > 0).any()
+        torch.testing.assert_close(got, ref, rtol=0, atol=atol)
+    with pytest.raises(ValueError, match="expected"):
+        box_signed_distance_all_pairs(pt[:2], bt)
+
 
 
 def test_spheres_never_miss_an_fcl_collision(robot, collision, scenes):

@@ -41,6 +41,7 @@ from bflightning.franka.spheres import (
     SceneBoxes,
     SphereCollision,
     box_signed_distance,
+    box_signed_distance_all_pairs,
     scene_boxes,
 )
 
@@ -152,12 +153,11 @@ class WaypointFeatures:
         B, M = q.shape[:2]
         centres = model.sphere_centres(q)  # (B, M, S, 3), differentiable
         with torch.no_grad():  # as model.signed_distance, from the same centres
-            sd = box_signed_distance(centres, boxes.boxes[:, None, None]) - model.radii[:, None]
-            sd = torch.where(model._checked(boxes, model._on_link1), sd, torch.inf)
+            sd = box_signed_distance_all_pairs(centres, boxes.boxes).sub_(model.radii[:, None])
+            sd.masked_fill_(~model._checked(boxes, model._on_link1), torch.inf)
             table = boxes.is_table[:, None, None, :]
-            inf = torch.full_like(sd, torch.inf)
             picks = []
-            for part in (torch.where(table, inf, sd), torch.where(table, sd, inf)):
+            for part in (sd.masked_fill(table, torch.inf), sd.masked_fill(~table, torch.inf)):
                 for _, sl in model._groups:
                     block = part[:, :, sl].flatten(-2)  # (B, M, k nb)
                     best = block.argmin(-1)

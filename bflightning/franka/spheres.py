@@ -74,6 +74,7 @@ __all__ = [
     "SceneBoxes",
     "scene_boxes",
     "box_signed_distance",
+    "box_signed_distance_all_pairs",
     "SphereCollision",
     "Conservativeness",
     "check_conservative",
@@ -155,6 +156,52 @@ def box_signed_distance(p, boxes) -> torch.Tensor:
     outside = torch.where(out, torch.sqrt(torch.where(out, sq, torch.ones_like(sq))), 0.0)
     inside = torch.clamp(a.max(dim=-1).values, max=0.0)
     return outside + inside
+
+
+def box_signed_distance_all_pairs(p, boxes) -> torch.Tensor:
+    """The values of :func:`box_signed_distance` for every point against every box of its task,
+    without gradients, about four times faster on one CPU thread: each task's points are moved
+    into all of its box frames by one ``(P, 3) x (3, 3 nb)`` matrix product and the rest is done
+    in place. For the argmin of a minimum whose winner is then recomputed differentiably
+    (:meth:`bflightning.franka.features.WaypointFeatures._link_distances`).
+
+    Parameters
+    ----------
+    p : (T, ..., 3) tensor, world frame
+    boxes : (T, nb, 7) tensor, the boxes of each of the T tasks
+
+    Returns
+    -------
+    (T, ..., nb) tensor, metres; equal to :func:`box_signed_distance` up to float rounding (the
+    rotation is applied as ``R p - R t`` instead of ``R (p - t)``: a few ulp of the coordinates)
+
+    Examples
+    --------
+    >>> p = torch.tensor([[[0.0, 0.0, 2.0], [0.0, 0.0, 0.0]]], dtype=torch.float64)
+    >>> b = torch.tensor([[[0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.3]]], dtype=torch.float64)
+    >>> box_signed_distance_all_pairs(p, b)[0, :, 0].tolist()
+    [1.5, -0.5]
+    """
+    if p.shape[0] != boxes.shape[0] or boxes.ndim != 3 or boxes.shape[-1] != 7:
+        raise ValueError(f"points {tuple(p.shape)} and boxes {tuple(boxes.shape)}: expected "
+                         "(T, ..., 3) and (T, nb, 7)")
+    with torch.no_grad():
+        T, nb = boxes.shape[0], boxes.shape[1]
+        out = []
+        for i in range(T):
+            b = boxes[i]
+            c, s = torch.cos(b[:, 6]), torch.sin(b[:, 6])
+            z, o = torch.zeros_like(c), torch.ones_like(c)
+            # rows of R: local = R (p - centre), as box_signed_distance's yaw turn
+            R = torch.stack([torch.stack([c, s, z], -1), torch.stack([-s, c, z], -1),
+                             torch.stack([z, z, o], -1)], -2)  # (nb, 3, 3)
+            W = R.permute(2, 0, 1).reshape(3, 3 * nb)  # W[j, 3 b + k] = R[b, k, j]
+            off = (R @ b[:, :3, None])[..., 0].reshape(3 * nb)
+            a = (p[i].reshape(-1, 3) @ W).sub_(off).abs_().view(-1, nb, 3).sub_(b[:, 3:6])
+            inside = a.amax(-1).clamp_(max=0.0)
+            outside = a.clamp_(min=0.0).square_().sum(-1).sqrt_()
+            out.append(outside.add_(inside).view(*p.shape[1:-1], nb))
+        return torch.stack(out)
 
 
 # -- the collision model ---------------------------------------------------------------------------
