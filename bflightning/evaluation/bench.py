@@ -526,7 +526,7 @@ class ArmBenchConfig:
 
     Fields
     ------
-    candidates : tuple of int, the K of the latency rows (default 16 and 40)
+    candidates : tuple of int, the K of the latency and first-valid rows (default 4, 16 and 40)
     steps : tuple of int, Euler steps of the latency rows (default 2 and 10)
     first_valid_steps : int, steps of the time to a first valid plan (default 2)
     refine : int >= 0, joint-space refinement iterations of the first-valid stage (default 30,
@@ -539,7 +539,7 @@ class ArmBenchConfig:
     seed : int, seeds the noise and OMPL
     """
 
-    candidates: tuple = (16, 40)
+    candidates: tuple = (4, 16, 40)
     steps: tuple = (2, 10)
     first_valid_steps: int = 2
     refine: int = 30

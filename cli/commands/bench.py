@@ -13,7 +13,7 @@ from cli.options import CANDIDATE_LIST, SEED, STEP_LIST, default_data, split_che
 #: the arm's tasks when --data is not given: the committed tiny Franka fixture (6 tasks)
 DEFAULT_ARM_DATA = "fixtures/data/franka-tiny"
 #: the arm's defaults: K, Euler steps and refinement iterations of the first valid plan
-ARM_CANDIDATES, ARM_STEPS, ARM_REFINE = (16, 40), (2, 10), 30
+ARM_CANDIDATES, ARM_STEPS, ARM_REFINE = (4, 16, 40), (2, 10), 30
 
 
 @click.command("bench")
@@ -43,7 +43,7 @@ ARM_CANDIDATES, ARM_STEPS, ARM_REFINE = (16, 40), (2, 10), 30
     help="Interleaved rounds over every task and configuration [default: 10; 3 for the arm].",
 )
 @click.option("--candidates", default=None, type=CANDIDATE_LIST,
-              help="K [default: 40; for the arm 16,40 (a list: each K is a row)].")
+              help="K [default: 40; for the arm 4,16,40 (a list: each K is a row)].")
 @click.option(
     "--threads",
     default=1,
