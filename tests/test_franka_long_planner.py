@@ -1,5 +1,5 @@
 """The shipped arm planner (fixtures/checkpoints/franka-long.pt, the arm's second long run and
-its continuation, docs/franka.md "The long run, continued"): what its manifest says it is, and
+its two continuations, docs/franka.md "The long run, continued"): what its manifest says it is, and
 the README's arm command as a new user runs it: smooth plans with the task's exact ends."""
 
 import hashlib
@@ -16,11 +16,11 @@ ROOT = Path(__file__).resolve().parents[1]
 ARM = ROOT / "fixtures" / "checkpoints" / "franka-long.pt"
 #: measured on this file, 2026-12-22: RAW_VALID of 16 candidates of the README's task
 #: (--start A --goal C, the README's seed 0, 2 Euler steps, no refinement) valid as sampled
-#: (seeds 1, 2, 3 solve the IK to other A and C poses: 11, 10 and 6 of 16; the file before the
-#: continuation had 15, 11, 11, 9)
+#: (seeds 1, 2, 3 solve the IK to other A and C poses: 13, 13 and 9 of 16; the file before the
+#: second continuation had 16, 11, 10, 6)
 RAW_VALID = 16
 #: an upper bound on the valid candidates' mean second difference (rad, norm over the joints):
-#: the six sine modes of the output make it structural, not a draw (measured 0.0051 on this
+#: the six sine modes of the output make it structural, not a draw (measured 0.0047 on this
 #: task; the medium experts 0.0015; the old franka-small.pt 0.33), so float rounding on another
 #: CPU cannot cross it
 SMOOTH_BOUND = 0.02
@@ -32,8 +32,10 @@ def test_manifest_says_what_the_file_is():
     assert manifest["sha256"] == hashlib.sha256(data).hexdigest()
     assert manifest["bytes"] == len(data) and manifest["dtype_stored"] == "float16"
     info = manifest["info"]
-    assert info["config"] == "configs/franka-long-continue.yaml" and info["weights"] == "net_ema"
-    assert "32d2ebe" in info["continued_from"]  # the first 4,750 steps: configs/franka-long.yaml
+    assert info["config"] == "configs/franka-long-continue2.yaml" and info["weights"] == "net_ema"
+    # the first 11,250 steps: configs/franka-long.yaml (32d2ebe), configs/franka-long-continue.yaml
+    assert "b9ffdd4" in info["continued_from"] and "32d2ebe" in info["continued_from"]
+    assert info["train_cpu_s"] >= 3 * 3600  # the issue's three CPU hours, in all
     assert "franka-medium" in info["trained_on"]
     p = load(ARM)
     assert p.space.kind == "joint" and p.net.output_modes == 6 and p.net.waypoint_features

@@ -126,10 +126,10 @@ def test_confusion_and_bad_input(pyb):
 def test_agreement_on_the_shipped_planners_plans(ckpt):
     """>= 99% agreement on 120 plans of each shipped arm planner (6 tasks x 20 candidates, fixed
     noise) and on the 24 experts: the issue's bound, one disagreement of 120. Measured: franka-small
-    0 (7 both valid, 113 both invalid), franka-long 1 (83 both valid, 36 both invalid, 1 the
-    project calls invalid and pybullet valid, task 3 candidate 2, pybullet's closest contact
-    +0.25 mm: a graze within the two hull models' difference). Another CPU's float32 rounding
-    moves a plan by about 1e-6 rad; a second flip would need another plan that close to contact."""
+    0 (7 both valid, 113 both invalid), franka-long 0 (84 both valid, 36 both invalid; the file
+    before it had 1, a +0.25 mm graze within the two hull models' difference). Another CPU's
+    float32 rounding moves a plan by about 1e-6 rad; a second flip would need two plans that
+    close to contact."""
     res = pybullet_agreement(ckpt, TINY, task_indices=range(6), candidates=20, seed=0, steps=2)
     plans, experts = res["plans"]["confusion"], res["experts"]["confusion"]
     assert plans["total"] == 120 and experts["total"] == 24
