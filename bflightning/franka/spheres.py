@@ -160,10 +160,10 @@ def box_signed_distance(p, boxes) -> torch.Tensor:
 
 def box_signed_distance_all_pairs(p, boxes) -> torch.Tensor:
     """The values of :func:`box_signed_distance` for every point against every box of its task,
-    without gradients, two to four times faster on one CPU thread (1.8x beside two other jobs,
-    3.8x on a quiet core; ``benchmarks/bench_franka_features.py``): each task's points are moved
-    into all of its box frames by one ``(P, 3) x (3, 3 nb)`` matrix product and the rest is done
-    in place. For the argmin of a minimum whose winner is then recomputed differentiably
+    without gradients, two to three times faster on one CPU thread (1.8x and 3.0x in two runs of
+    ``benchmarks/bench_franka_features.py`` on a loaded 2-core machine): each task's points are
+    moved into all of its box frames by one ``(P, 3) x (3, 3 nb)`` matrix product and the rest is
+    done in place. For the argmin of a minimum whose winner is then recomputed differentiably
     (:meth:`bflightning.franka.features.WaypointFeatures._link_distances`).
 
     Parameters
