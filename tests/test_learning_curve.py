@@ -185,22 +185,30 @@ def test_bad_arguments(tmp_path, kw):
         _callback(tmp_path, **kw)
 
 
-def test_the_command_on_the_tiny_config(tmp_path):
-    """benchmarks/learning_curve.py: bf fit with the callback appended to the config's."""
+def _run_command(out, *options, fit=()):
+    """benchmarks/learning_curve.py's main on the tiny config, loaded from its file; ``options``
+    before the ``--``, ``fit`` (bf fit arguments) after the tiny run's own."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("lc_cmd",
                                                   ROOT / "benchmarks" / "learning_curve.py")
     cmd = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(cmd)
+    cmd.main(["--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--out", str(out),
+              *options, *(["--", *fit] if fit else [])])
+
+
+TINY_RUN = ("--trainer.max_steps", "2", "--trainer.num_sanity_val_steps", "0",
+            "--trainer.enable_progress_bar", "false", "--data.path", str(TINY))
+ONE_POINT = ("--interval", "1e6", "--tasks", "1", "--candidates", "2", "--steps", "1")
+
+
+def test_the_command_on_the_tiny_config(tmp_path):
+    """benchmarks/learning_curve.py: bf fit with the callback appended to the config's."""
     out = tmp_path / "run"
     with pytest.raises(SystemExit, match="bf: error: --resume"):
-        cmd.main(["--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--out", str(out),
-                  "--resume"])
-    cmd.main(["--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--out", str(out),
-              "--interval", "1e6", "--tasks", "1", "--candidates", "2", "--steps", "1", "--",
-              "--trainer.max_steps", "2", "--trainer.num_sanity_val_steps", "0",
-              "--trainer.enable_progress_bar", "false", "--data.path", str(TINY)])
+        _run_command(out, "--resume")
+    _run_command(out, *ONE_POINT, fit=TINY_RUN)
     pts = read_curve(out / "curve.csv")
     assert [(r["event"], r["global_step"], r["split"]) for r in pts] == [
         ("start", 0, "train"), ("start", 0, "unseen"), ("end", 2, "train"), ("end", 2, "unseen")]
@@ -209,17 +217,8 @@ def test_the_command_on_the_tiny_config(tmp_path):
 
 def test_the_command_without_the_start_point(tmp_path):
     """--no-start: the curve has no point before the first optimiser step."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("lc_cmd",
-                                                  ROOT / "benchmarks" / "learning_curve.py")
-    cmd = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(cmd)
     out = tmp_path / "run"
-    cmd.main(["--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"), "--out", str(out),
-              "--interval", "1e6", "--tasks", "1", "--candidates", "2", "--steps", "1",
-              "--no-start", "--", "--trainer.max_steps", "2", "--trainer.num_sanity_val_steps", "0",
-              "--trainer.enable_progress_bar", "false", "--data.path", str(TINY)])
+    _run_command(out, *ONE_POINT, "--no-start", fit=TINY_RUN)
     pts = read_curve(out / "curve.csv")
     assert [(r["event"], r["global_step"], r["split"]) for r in pts] == [
         ("end", 2, "train"), ("end", 2, "unseen")]
