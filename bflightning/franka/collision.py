@@ -33,6 +33,15 @@ from __future__ import annotations
 import numpy as np
 
 from bflightning.franka.robot import LINKS, Panda, load_panda, urdf_path
+from bflightning.franka.world import (
+    BOX,
+    CYLINDER,
+    World,
+    as_world,
+    pybullet_bodies,
+    quaternion_matrix,
+    yaw_matrix,
+)
 
 __all__ = [
     "COLLISION_LINKS",
@@ -168,14 +177,31 @@ def _fcl_geometry(vertices, faces, hull: bool):
     return m
 
 
-def _box_object(box):
-    """FCL box of a row ``[cx, cy, cz, hx, hy, hz, yaw]`` (world frame)."""
+def primitive_rotation(world: World, i: int) -> np.ndarray:
+    """``world_from_prim`` rotation ``(3, 3)`` of primitive ``i``: ``Rz(yaw)`` built from the
+    yaw's cosine and sine for an upright primitive (the tabletop's boxes, bit for bit), else
+    ``Rz(yaw) R(tilt)``."""
+    R = yaw_matrix(float(world.yaw[i]))
+    return R if world.upright[i] else R @ quaternion_matrix(world.tilt[i])
+
+
+def _primitive_object(world: World, i: int, grow: float = 0.0):
+    """FCL object of primitive ``i`` of ``world`` (world frame), its size grown by ``grow``
+    metres (a box's half extents, a cylinder's radius and half height, a sphere's radius): the
+    grown shape holds the primitive's Minkowski sum with a ball of radius ``grow``."""
     import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
 
-    cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in box)
-    c, s = np.cos(yaw), np.sin(yaw)
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return fcl.CollisionObject(fcl.Box(2 * hx, 2 * hy, 2 * hz), fcl.Transform(R, [cx, cy, cz]))
+    a, b, c = (float(v) + grow for v in world.size[i])
+    kind = int(world.kind[i])
+    if kind == BOX:
+        geom = fcl.Box(2 * a, 2 * b, 2 * c)
+    elif kind == CYLINDER:
+        geom = fcl.Cylinder(a, 2 * c)
+    else:
+        geom = fcl.Sphere(a)
+    return fcl.CollisionObject(
+        geom, fcl.Transform(primitive_rotation(world, i), [float(v) for v in world.position[i]])
+    )
 
 
 class FrankaCollisionChecker:
@@ -183,7 +209,10 @@ class FrankaCollisionChecker:
 
     Parameters
     ----------
-    scene : TabletopScene (world frame = base frame), or None for the robot alone (self-collision)
+    scene : World or TabletopScene (:func:`~bflightning.franka.world.as_world`; world frame =
+        base frame), or None for the robot alone (self-collision). Its ``support`` primitives
+        (the table) are not checked against ``panda_link1``; the link pairs its
+        ``allowed_pairs`` name are not checked for self-collision.
     robot : Panda, default :func:`load_panda`
     margin : float >= 0, default 0; clearance to the table and obstacles (metres)
     hull : bool, default True; convex hulls of the link meshes (False: triangle BVHs)
@@ -220,21 +249,35 @@ class FrankaCollisionChecker:
         self._link_index = [LINKS.index(name) for name in COLLISION_LINKS]
         self._object_list = [self._objects[name] for name in COLLISION_LINKS]
         self._moving = COLLISION_LINKS[1:]
-        self._pairs = [(self._objects[a], self._objects[b]) for a, b in SELF_COLLISION_PAIRS]
+        self.world = None if scene is None else as_world(scene)
+        allowed = set(self.world.allowed_pairs) if self.world is not None else set()
+        self.self_pairs = tuple(p for p in SELF_COLLISION_PAIRS if tuple(sorted(p)) not in allowed)
+        self._pairs = [(self._objects[a], self._objects[b]) for a, b in self.self_pairs]
         self._self_groups = []
-        for left, right in SELF_COLLISION_GROUPS:
-            managers = []
-            for group in (left, right):
-                m = fcl.DynamicAABBTreeCollisionManager()
-                m.registerObjects([self._objects[n] for n in group])
-                m.setup()
-                managers.append(m)
-            self._self_groups.append(tuple(managers))
+        if len(self.self_pairs) == len(SELF_COLLISION_PAIRS):
+            for left, right in SELF_COLLISION_GROUPS:
+                managers = []
+                for group in (left, right):
+                    m = fcl.DynamicAABBTreeCollisionManager()
+                    m.registerObjects([self._objects[n] for n in group])
+                    m.setup()
+                    managers.append(m)
+                self._self_groups.append(tuple(managers))
+        else:  # the scene allows some of the pairs: one manager pair per checked pair
+            for a, b in self.self_pairs:
+                managers = []
+                for name in (a, b):
+                    m = fcl.DynamicAABBTreeCollisionManager()
+                    m.registerObjects([self._objects[name]])
+                    m.setup()
+                    managers.append(m)
+                self._self_groups.append(tuple(managers))
 
-        obstacles = np.zeros((0, 7)) if scene is None else np.asarray(scene.obstacles, float)
-        table = None if scene is None else np.asarray(scene.table, float)
-        self._obstacle_objects = [_box_object(b) for b in obstacles]
-        self._table_object = None if table is None else _box_object(table)
+        world = self.world if self.world is not None else World.empty()
+        obstacles = np.flatnonzero(~world.support)
+        supports = np.flatnonzero(world.support)
+        self._obstacle_objects = [_primitive_object(world, i) for i in obstacles]
+        self._table_objects = [_primitive_object(world, i) for i in supports]
         self._arm = fcl.DynamicAABBTreeCollisionManager()
         self._arm.registerObjects([self._objects[n] for n in self._moving])
         self._arm.setup()
@@ -248,15 +291,23 @@ class FrankaCollisionChecker:
             self._env.setup()
         # margin > 0: boxes grown by the margin contain the margin's Minkowski sum, so a
         # configuration that misses them all is free; only the others need distance queries
-        self._env_grown = self._table_grown = None
+        self._table = self._table_grown = None
+        if self._table_objects:
+            self._table = fcl.DynamicAABBTreeCollisionManager()
+            self._table.registerObjects(self._table_objects)
+            self._table.setup()
+        self._env_grown = None
         if self.margin > 0:
-            grow = np.array([0, 0, 0, 1, 1, 1, 0.0]) * self.margin
             if len(obstacles):
                 self._env_grown = fcl.DynamicAABBTreeCollisionManager()
-                self._env_grown.registerObjects([_box_object(b + grow) for b in obstacles])
+                self._env_grown.registerObjects(
+                    [_primitive_object(world, i, self.margin) for i in obstacles])
                 self._env_grown.setup()
-            if table is not None:
-                self._table_grown = _box_object(table + grow)
+            if len(supports):
+                self._table_grown = fcl.DynamicAABBTreeCollisionManager()
+                self._table_grown.registerObjects(
+                    [_primitive_object(world, i, self.margin) for i in supports])
+                self._table_grown.setup()
         if self._obstacle_objects:
             # the static base against the obstacles, once
             self._set_poses(self.robot.fk(np.zeros((1, 7)))[0])
@@ -300,9 +351,9 @@ class FrankaCollisionChecker:
                 self._arm.collide(self._env, data, fcl.defaultCollisionCallback)
                 if data.result.is_collision:
                     return True
-            if self._table_object is not None:
+            if self._table is not None:
                 data = fcl.CollisionData()
-                self._arm_no_link1.collide(self._table_object, data, fcl.defaultCollisionCallback)
+                self._arm_no_link1.collide(self._table, data, fcl.defaultCollisionCallback)
                 if data.result.is_collision:
                     return True
             return False
@@ -314,12 +365,12 @@ class FrankaCollisionChecker:
                 self._arm.distance(self._env, data, fcl.defaultDistanceCallback)
                 if data.result.min_distance < self.margin:
                     return True
-        if self._table_object is not None:
+        if self._table is not None:
             data = fcl.CollisionData()
             self._arm_no_link1.collide(self._table_grown, data, fcl.defaultCollisionCallback)
             if data.result.is_collision:
                 data = fcl.DistanceData()
-                self._arm_no_link1.distance(self._table_object, data, fcl.defaultDistanceCallback)
+                self._arm_no_link1.distance(self._table, data, fcl.defaultDistanceCallback)
                 if data.result.min_distance < self.margin:
                     return True
         return False
@@ -384,20 +435,17 @@ class FrankaCollisionChecker:
                 data = fcl.DistanceData()
                 self._arm.distance(self._env, data, fcl.defaultDistanceCallback)
                 out[b] = min(out[b], data.result.min_distance)
-            if self._table_object is not None:
+            if self._table is not None:
                 data = fcl.DistanceData()
-                self._arm_no_link1.distance(self._table_object, data, fcl.defaultDistanceCallback)
+                self._arm_no_link1.distance(self._table, data, fcl.defaultDistanceCallback)
                 out[b] = min(out[b], data.result.min_distance)
         return out.reshape(q.shape[:-1])
 
     def self_collision_pairs(self, q) -> list:
         """The checked pairs ``(link_a, link_b)`` in contact at one configuration ``(7,)``."""
         self._set_poses(self.robot.fk(np.asarray(q, dtype=np.float64).reshape(1, 7))[0])
-        return [
-            ab
-            for ab, (a, b) in zip(SELF_COLLISION_PAIRS, self._pairs, strict=False)
-            if self._collide(a, b)
-        ]
+        return [ab for ab, (a, b) in zip(self.self_pairs, self._pairs, strict=True)
+                if self._collide(a, b)]
 
 
 class PybulletOracle:
@@ -432,11 +480,14 @@ class PybulletOracle:
             pb.resetJointState(self._body, f, self.robot.finger, physicsClientId=cid)
         self._index = {name: LINKS.index(name) - 1 for name in COLLISION_LINKS}  # base is -1
         self._obstacles = []
-        self._table = None
         if scene is not None:
-            for box in np.asarray(scene.obstacles, float):
-                self._obstacles.append(self._add_box(box))
-            self._table = self._add_box(np.asarray(scene.table, float))
+            world = as_world(scene)
+            bodies = pybullet_bodies(world, pb, cid)
+            self._obstacles = [b for b, sup in zip(bodies, world.support, strict=True) if not sup]
+            tables = [b for b, sup in zip(bodies, world.support, strict=True) if sup]
+            self._tables = tables
+        else:
+            self._tables = []
         skipped = [p for p, why in UNCHECKED_PAIRS.items() if why != "rigid"]
         self._pairs = [
             (self._index[a], self._index[b]) for a, b in list(SELF_COLLISION_PAIRS) + skipped
@@ -447,19 +498,6 @@ class PybulletOracle:
             )
             for i in self._index.values()
         }
-
-    def _add_box(self, box):
-        pb, cid = self._pb, self._cid
-        cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in box)
-        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[hx, hy, hz], physicsClientId=cid)
-        return pb.createMultiBody(
-            0,
-            shape,
-            -1,
-            [cx, cy, cz],
-            pb.getQuaternionFromEuler([0.0, 0.0, yaw]),
-            physicsClientId=cid,
-        )
 
     def close(self):
         if self._cid is not None:
@@ -478,9 +516,9 @@ class PybulletOracle:
                 pb.resetJointState(body, k, float(q[b, k]), physicsClientId=cid)
             pb.performCollisionDetection(physicsClientId=cid)
             d = horizon
-            for other in self._obstacles + ([self._table] if self._table is not None else []):
+            for other in self._obstacles + self._tables:
                 for link in moving:
-                    if other == self._table and link == self._index["panda_link1"]:
+                    if other in self._tables and link == self._index["panda_link1"]:
                         continue
                     for pt in pb.getClosestPoints(
                         body, other, horizon, linkIndexA=link, physicsClientId=cid

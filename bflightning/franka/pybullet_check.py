@@ -40,6 +40,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bflightning.franka.metrics import joint_trajectories
+from bflightning.franka.world import as_world, pybullet_bodies
 
 __all__ = [
     "SKIPPED_SELF_PAIRS",
@@ -137,7 +138,8 @@ class PybulletChecker:
 
     Parameters
     ----------
-    scene : TabletopScene (its ``obstacles`` and ``table`` boxes ``[cx, cy, cz, hx, hy, hz, yaw]``)
+    scene : World or TabletopScene (:func:`bflightning.franka.world.as_world`): its primitives;
+        the support (table) is not checked against link 0, the world's allowed pairs not at all
     points_per_segment : int >= 10, default 10, fewest checked configurations inside a segment
     max_step : float > 0, radians, default 0.01, largest joint step between checked
         configurations
@@ -178,17 +180,14 @@ class PybulletChecker:
             pb.setCollisionFilterPair(body, body, index[a], index[b], 0, physicsClientId=cid)
         self._margin = {i: (pb.getDynamicsInfo(body, i, physicsClientId=cid)[11]
                             if remove_margin else 0.0) for i in links}
-        self._boxes = [self._add_box(b) for b in np.asarray(scene.obstacles, dtype=np.float64)]
-        self._table = self._add_box(np.asarray(scene.table, dtype=np.float64))
-        pb.setCollisionFilterPair(body, self._table, -1, -1, 0, physicsClientId=cid)  # link 0
-
-    def _add_box(self, box) -> int:
-        pb, cid = self._pb, self._cid
-        cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in box)
-        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[hx, hy, hz],
-                                        physicsClientId=cid)
-        return pb.createMultiBody(0, shape, -1, [cx, cy, cz],
-                                  pb.getQuaternionFromEuler([0.0, 0.0, yaw]), physicsClientId=cid)
+        world = as_world(scene)
+        for a, b in world.allowed_pairs:  # the scene's allowed collision matrix
+            if a in index and b in index:
+                pb.setCollisionFilterPair(body, body, index[a], index[b], 0, physicsClientId=cid)
+        self._bodies = pybullet_bodies(world, pb, cid)
+        for b, sup in zip(self._bodies, world.support, strict=True):
+            if sup:  # the support (table) is not checked against link 0
+                pb.setCollisionFilterPair(body, b, -1, -1, 0, physicsClientId=cid)
 
     def close(self) -> None:
         if self._cid is not None:
@@ -253,7 +252,7 @@ def pybullet_verdicts(trajectories, scene, *, points_per_segment: int = 10,
     Parameters
     ----------
     trajectories : (K, N, 7) float array, radians
-    scene : TabletopScene
+    scene : World or TabletopScene
     points_per_segment, max_step, remove_margin : see :class:`PybulletChecker`
     stop_at_first : see :meth:`PybulletChecker.verdicts`
 

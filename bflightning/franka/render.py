@@ -13,6 +13,7 @@ import numpy as np
 
 from bflightning.franka.robot import DOF, Panda, check_configuration, load_panda, urdf_path
 from bflightning.franka.scene import REGIONS, TabletopScene
+from bflightning.franka.world import as_world, pybullet_bodies
 
 __all__ = ["render_trajectory", "render_frames", "frame_indices", "save_png", "straight_line"]
 
@@ -39,8 +40,12 @@ def _trajectory(robot: Panda, q) -> np.ndarray:
     return q
 
 
-def _draw_scene(pb, cid: int, scene: TabletopScene) -> None:
-    """The table, the obstacles and the four regions as boxes in pybullet session ``cid``."""
+def _draw_scene(pb, cid: int, scene) -> None:
+    """The scene in pybullet session ``cid``: a tabletop's table, obstacles and four regions as
+    boxes; any other world's primitives (:func:`bflightning.franka.world.pybullet_bodies`)."""
+    if not isinstance(scene, TabletopScene):
+        pybullet_bodies(as_world(scene), pb, cid, visual=True)
+        return
 
     def box(row, rgba):
         cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in row)

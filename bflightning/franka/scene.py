@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bflightning.franka.robot import DOF
+from bflightning.franka.world import World
 from bfref import joint
 
 __all__ = [
@@ -138,6 +139,17 @@ class TabletopScene:
         """The table top as a box row ``(7,)``, world frame."""
         h, t = self.table_half, self.table_thickness
         return np.array([0.0, 0.0, -t / 2, h, h, t / 2, self.rotation])
+
+    @property
+    def world(self) -> World:
+        """The scene as a :class:`~bflightning.franka.world.World`: the obstacle boxes, then the
+        table as the one ``support`` box (rows copied bit for bit)."""
+        k = len(self.obstacles)
+        return World.from_boxes(
+            np.vstack([self.obstacles, self.table[None]]),
+            support=np.arange(k + 1) == k,
+            names=[f"box{i}" for i in range(k)] + ["table"],
+        )
 
     def region_azimuth(self, region: str) -> float:
         """Azimuth (radians) of a region's centre in this (possibly turned) scene."""
