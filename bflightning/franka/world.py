@@ -175,7 +175,8 @@ def size_from_dimensions(kind: str, dims, where: str) -> np.ndarray:
     d = _numbers(dims, n, where)
     for i, v in enumerate(d):
         if not 0.0 < v <= MAX_EXTENT:
-            raise ValueError(f"{where}[{i}]: must be a size in (0, {MAX_EXTENT:g}] metres, got {v:g}")
+            raise ValueError(
+                f"{where}[{i}]: must be a size in (0, {MAX_EXTENT:g}] metres, got {v:g}")
     if kind == "box":
         return np.array(d) / 2.0
     if kind == "cylinder":
