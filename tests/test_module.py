@@ -9,6 +9,7 @@ import torch
 from make_modules import build_planar, tiny_planar_data
 
 from bflightning import planners
+from bflightning.planners.integrity import seal
 from bflightning.training import FlowMatchingModule, TaskBatchSampler
 from bflightning.training.base import ema_update
 
@@ -184,8 +185,9 @@ def test_checkpoint_round_trip_half_and_errors(tmp_path, dm):
         assert (neth.field(x, 0.5, d, mp) - ref).abs().max() < 5e-2
     # another format / version / not a checkpoint: one-line ValueError
     obj = torch.load(full, weights_only=True)
-    torch.save({**obj, "version": 99}, tmp_path / "v.pt")
-    torch.save({**obj, "format": "other-model"}, tmp_path / "f.pt")
+    # sealed as their own writers would (an unsealed edit is refused as damaged first)
+    torch.save(seal({**obj, "version": 99}), tmp_path / "v.pt")
+    torch.save(seal({**obj, "format": "other-model"}), tmp_path / "f.pt")
     torch.save({"weights": torch.zeros(1)}, tmp_path / "n.pt")
     (tmp_path / "t.pt").write_text("not a checkpoint")
     for name, msg in [("v.pt", "version 99"), ("f.pt", "other-model"), ("n.pt", "not a BridgeFlow"),

@@ -92,7 +92,7 @@ def test_plan_is_equivariant_under_a_rigid_motion(planner, tmp_path, capsys):
 
 @pytest.mark.parametrize("args, msg", [
     (["--checkpoint", "nope.pt"], "checkpoint not found"),
-    (["--checkpoint", str(DEMO)], "not a readable BridgeFlow checkpoint"),
+    (["--checkpoint", str(DEMO)], "is a JSON file (a manifest or a scene?), not a planner file"),
     (["--reference", "--omega", "2"], "--omega needs a trained planner"),
 ])
 def test_bad_input_is_one_line_error(args, msg, tmp_path, capsys):

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from bflightning import planners
+from bflightning.planners.integrity import SEAL_KEY
 from cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -17,8 +18,16 @@ CKPT = ROOT / "fixtures" / "checkpoints"
 SRC = CKPT / "table2d-recipe" / "bridgeflow-s0.pt"  # version 2
 
 
+def _unsealed(path) -> dict:
+    """A shipped file's dict without its seal: a crafted file that carries none reaches the
+    entry checks (a sealed one is refused as damaged first, tests/test_planner_integrity.py)."""
+    ck = torch.load(path, weights_only=True)
+    ck.pop(SEAL_KEY)
+    return ck
+
+
 def _ck():
-    return torch.load(SRC, weights_only=True)
+    return _unsealed(SRC)
 
 
 def _truncated(ck):
@@ -66,7 +75,7 @@ def test_a_bad_entry_is_one_line_naming_it(tmp_path, name, change, words):
         "franka-planner-incomplete"])
 def test_older_formats_name_the_entry_too(tmp_path, src, key, value):
     path = tmp_path / "old.pt"
-    torch.save({**torch.load(CKPT / src, weights_only=True), key: value}, path)
+    torch.save({**_unsealed(CKPT / src), key: value}, path)
     with pytest.raises(ValueError) as e:
         planners.load(path)
     msg = str(e.value)

@@ -9,7 +9,16 @@ A planner file (version 2) is a dict of plain types and tensors (safe for
      "settings": {"method": "flow" | "diffusion", FlowSettings / DiffusionSettings fields},
      "net": {network constructor arguments},   # PlannerNet (planar) or FrankaNet (joint)
      "info": {free-form provenance},
-     "state_dict": {name: tensor}}             # float16 when saved with half=True
+     "state_dict": {name: tensor},             # float16 when saved with half=True
+     "integrity": {"sha256": hex}}             # the seal of everything above
+
+The seal (:mod:`bflightning.planners.integrity`) is written by :func:`save` and checked by
+:func:`load` in every format that carries one (the shipped files are sealed by
+``fixtures/checkpoints/seal_checkpoints.py``): a file whose weights or settings changed after
+it was written is refused as damaged, and so is a zip with a repeated entry or an entry
+outside its root folder, a version-2 file with an entry the format does not have, and a file
+whose ``<stem>.manifest.json`` beside it names another sha256. A file written before seals
+existed carries none and loads as it did.
 
 :func:`load` also reads, unchanged on disk:
 
@@ -37,10 +46,12 @@ from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.planners.base import Planner
 from bflightning.planners.diffusion import DiffusionPlanner
 from bflightning.planners.flow import FlowPlanner
+from bflightning.planners.integrity import SEAL_KEY, check_archive, check_manifest, seal, verify
 from bflightning.planners.settings import DiffusionSettings, FlowSettings, GuidanceSettings
 from bflightning.spaces import JointSpace, PlanarSpace, space_from_dict
 
-__all__ = ["FORMAT", "VERSION", "MAX_CHECKPOINT_BYTES", "load", "save", "export", "spec",
+__all__ = ["FORMAT", "VERSION", "MAX_CHECKPOINT_BYTES", "load", "read_checkpoint", "save",
+           "export", "spec",
            "make_planner", "planner_from_hparams"]
 
 FORMAT = "bridgeflow-planner"
@@ -143,7 +154,7 @@ def save(planner: Planner, path, *, half: bool = False, info: dict | None = None
     obj["info"] = {**obj["info"], **(info or {}), **({"half": True} if half else {})}
     obj["state_dict"] = state
     path = Path(path)
-    _atomic_save(obj, path)
+    _atomic_save(seal(obj), path)
     return path
 
 
@@ -204,7 +215,15 @@ def _entry(path, key: str, fn, *args):
         raise ValueError(f"{path}: entry {key!r} is not valid ({first[:160]})") from None
 
 
+#: the entries of a version-2 file; any other is refused (a renamed entry is a damaged file)
+V2_KEYS = frozenset({"format", "version", "name", "space", "settings", "net", "info",
+                     "state_dict", SEAL_KEY})
+
+
 def _read_v2(ck: dict, path):
+    unknown = sorted(set(ck) - V2_KEYS, key=str)
+    if unknown:
+        raise ValueError(f"{path} is damaged: unexpected entry {str(unknown[0])[:40]!r}")
     _check_entries(ck, "v2", path)
     settings = dict(ck["settings"])
     method = settings.pop("method", None)
@@ -383,6 +402,38 @@ def _read_lightning(ck: dict, path):
     return p.space, p.net_kwargs, p.settings, "", info, state
 
 
+def read_checkpoint(path) -> dict:
+    """The dict of a planner file or Lightning checkpoint, read safely and checked: at most
+    :data:`MAX_CHECKPOINT_BYTES`, not a JSON file, a sound archive
+    (:func:`~bflightning.planners.integrity.check_archive`), the manifest beside it agreeing
+    (:func:`~bflightning.planners.integrity.check_manifest`), ``torch.load(weights_only=True)``,
+    and its seal matching its content when it carries one
+    (:func:`~bflightning.planners.integrity.verify`). One-line ValueError naming ``path``."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"checkpoint not found: {path}")
+    size = path.stat().st_size
+    if size > MAX_CHECKPOINT_BYTES:
+        raise ValueError(f"{path}: {size:,} bytes, over the limit of {MAX_CHECKPOINT_BYTES:,} "
+                         "bytes for a planner file or checkpoint")
+    with open(path, "rb") as fh:
+        head = fh.read(64).lstrip()
+    if head[:1] in (b"{", b"["):
+        raise ValueError(f"{path} is a JSON file (a manifest or a scene?), not a planner file")
+    check_archive(path)
+    check_manifest(path)
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - unpickling errors of any kind -> one line
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"{path} is not a readable BridgeFlow checkpoint, or is damaged "
+                         f"({type(exc).__name__}: {first[:160]})") from None
+    if not isinstance(ck, dict):
+        raise ValueError(f"{path} is not a BridgeFlow planner checkpoint")
+    verify(ck, path)
+    return ck
+
+
 def load(path, *, name: str | None = None, dtype: torch.dtype = torch.float32,
          map_location="cpu") -> Planner:
     """Load any planner file: every method (BridgeFlow, FlowMP and variants, MPD, MPD-prior) and
@@ -406,20 +457,7 @@ def load(path, *, name: str | None = None, dtype: torch.dtype = torch.float32,
         one line naming the path, for a missing, unreadable, corrupt or foreign file.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"checkpoint not found: {path}")
-    size = path.stat().st_size
-    if size > MAX_CHECKPOINT_BYTES:
-        raise ValueError(f"{path}: {size:,} bytes, over the limit of {MAX_CHECKPOINT_BYTES:,} "
-                         "bytes for a planner file or checkpoint")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - unpickling errors of any kind -> one line
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ValueError(f"{path} is not a readable BridgeFlow checkpoint "
-                         f"({type(exc).__name__}: {first[:160]})") from None
-    if not isinstance(ck, dict):
-        raise ValueError(f"{path} is not a BridgeFlow planner checkpoint")
+    ck = read_checkpoint(path)
     try:
         if ck.get("format") == FORMAT and ck.get("version") == 2:
             space, kw, settings, stored_name, info, state = _read_v2(ck, path)
