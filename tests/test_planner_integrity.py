@@ -153,3 +153,22 @@ def test_fuzz_1000_bit_flips_are_refused_or_read_identically(tmp_path):
         identical += 1
     assert refused + identical == 1000
     assert refused > 900  # nearly every byte of the file is content the seal covers
+
+
+@pytest.mark.parametrize("key, value", [("steps", 10**9), ("omega", 1e9), ("sigma", 1e6),
+                                        ("steps", 1001)])
+def test_settings_read_from_a_file_obey_the_options_bounds(tmp_path, key, value):
+    ck = _raw(ARM)
+    ck["settings"][key] = value
+    path = _write_unsealed(seal(ck), tmp_path / "s.pt")
+    with pytest.raises(ValueError, match=rf"s\.pt: entry 'settings' is not valid \(planner "
+                                         rf"setting {key} must be at most"):
+        planners.load(path)
+
+
+def test_the_settings_bounds_are_the_cli_bounds():
+    from bflightning.planners import settings
+    from cli import limits
+
+    assert (settings.MAX_STEPS, settings.MAX_OMEGA, settings.MAX_SIGMA) == (
+        limits.MAX_STEPS, limits.MAX_OMEGA, limits.MAX_SIGMA)

@@ -41,6 +41,12 @@ __all__ = [
 ]
 
 REGIONS = ("A", "B", "C", "D")
+#: metres / radians: the largest values a tabletop scene holds (far above any real table; a
+#: size of 1e160 would overflow the squared distances, a yaw of 1e300 has no meaning)
+MAX_HALF_SIZE, MAX_COORDINATE, MAX_YAW = 10.0, 100.0, 1e4
+#: each scalar field's range ``(low, high]``
+FIELD_RANGES = {"table_half": (0.0, 10.0), "table_thickness": (0.0, 1.0),
+                "rotation": (-1e4, 1e4), "region_radius": (0.0, 5.0), "region_half": (0.0, 1.0)}
 #: Azimuth of each region's centre about the base axis (radians): 45, 135, 225, 315 degrees.
 REGION_AZIMUTHS = {name: np.pi / 4 + k * np.pi / 2 for k, name in enumerate(REGIONS)}
 
@@ -126,13 +132,36 @@ class TabletopScene:
     _rot_cs: tuple = field(default=(1.0, 0.0), repr=False)
 
     def __post_init__(self):
-        obs = np.asarray(self.obstacles, dtype=np.float64).reshape(-1, 7)
+        try:
+            obs = np.asarray(self.obstacles, dtype=np.float64).reshape(-1, 7)
+        except (TypeError, ValueError):
+            raise ValueError("obstacles: must be rows of 7 numbers "
+                             "[cx, cy, cz, hx, hy, hz, yaw]") from None
         if not np.all(np.isfinite(obs)):
             raise ValueError("obstacles contain NaN or inf")
         if np.any(obs[:, 3:6] <= 0):
             raise ValueError("obstacle half sizes must be > 0")
+        if np.any(obs[:, 3:6] > MAX_HALF_SIZE):
+            raise ValueError(f"obstacle half sizes must be at most {MAX_HALF_SIZE:g} m")
+        if np.any(np.abs(obs[:, :3]) > MAX_COORDINATE):
+            raise ValueError(f"obstacle centres must be within {MAX_COORDINATE:g} m of the base")
+        if np.any(np.abs(obs[:, 6]) > MAX_YAW):
+            raise ValueError(f"obstacle yaws must be within {MAX_YAW:g} rad")
+        for name, (lo, hi) in FIELD_RANGES.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+                raise ValueError(f"{name}: must be a number, got {v!r:.40}")
+            if not (np.isfinite(v) and lo < v <= hi):
+                raise ValueError(f"{name}: must be a finite number in ({lo:g}, {hi:g}], got {v}")
+        th = self.target_height
+        if (not isinstance(th, (tuple, list)) or len(th) != 2
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in th)
+                or not all(np.isfinite(v) and 0.0 <= v <= 2.0 for v in th) or th[0] > th[1]):
+            raise ValueError(f"target_height: must be 2 finite heights [low, high] in [0, 2] m "
+                             f"with low <= high, got {th!r:.60}")
         obs.setflags(write=False)
         object.__setattr__(self, "obstacles", obs)
+        object.__setattr__(self, "target_height", (float(th[0]), float(th[1])))
 
     @property
     def table(self) -> np.ndarray:

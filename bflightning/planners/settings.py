@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from bflightning.twins._validate import replace_fields
 from bflightning.twins.prior import CORRELATIONS
 
-__all__ = ["FlowSettings", "DiffusionSettings", "GuidanceSettings", "FLOW_GUIDANCE", "PRIORS",
+__all__ = ["MAX_STEPS", "MAX_DIFFUSION_STEPS", "MAX_OMEGA", "MAX_SIGMA", "MAX_GUIDE_STEPS",
+           "FlowSettings", "DiffusionSettings", "GuidanceSettings", "FLOW_GUIDANCE", "PRIORS",
            "SCHEDULES", "GUIDE_ON", "PREDICTIONS", "CORRELATIONS"]
 
 #: priors of the flow: BridgeFlow's Brownian bridge, or plain flow matching's Gaussian (FlowMP)
@@ -29,6 +30,16 @@ GUIDE_ON = ("x1", "xt")
 SCHEDULES = ("cosine", "linear")
 
 
+#: the largest values a setting takes, from a file or an option (the CLI's bounds,
+#: cli/limits.py, are the same numbers: tests/test_planner_integrity.py checks it): Euler / DDIM
+#: steps, the training schedule's diffusion steps, |omega|, sigma, guidance gradient steps
+MAX_STEPS, MAX_DIFFUSION_STEPS, MAX_OMEGA, MAX_SIGMA, MAX_GUIDE_STEPS = (
+    1000, 100_000, 1000.0, 100.0, 10_000)
+_UPPER = {"steps": MAX_STEPS, "diffusion_steps": MAX_DIFFUSION_STEPS, "omega": MAX_OMEGA,
+          "sigma": MAX_SIGMA, "guide_steps": MAX_GUIDE_STEPS, "step_omega steps": MAX_STEPS,
+          "step_omega omega": MAX_OMEGA}
+
+
 def _finite(name, v, *, lo=None, lo_open=False, optional=False):
     if v is None and optional:
         return None
@@ -37,6 +48,9 @@ def _finite(name, v, *, lo=None, lo_open=False, optional=False):
     v = float(v)
     if lo is not None and (v <= lo if lo_open else v < lo):
         raise ValueError(f"planner setting {name} must be {'>' if lo_open else '>='} {lo}, got {v}")
+    hi = _UPPER.get(name)
+    if hi is not None and abs(v) > hi:
+        raise ValueError(f"planner setting {name} must be at most {hi:g} in size, got {v:g}")
     return v
 
 
@@ -46,6 +60,9 @@ def _int(name, v, *, lo=1):
         raise ValueError(f"planner setting {name} must be an integer, got {v!r}")
     if int(v) < lo:
         raise ValueError(f"planner setting {name} must be >= {lo}, got {v}")
+    hi = _UPPER.get(name)
+    if hi is not None and int(v) > hi:
+        raise ValueError(f"planner setting {name} must be at most {hi}, got {v:g}")
     return int(v)
 
 
