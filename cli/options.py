@@ -14,7 +14,7 @@ from cli.limits import MAX_CANDIDATES, MAX_STEPS
 
 __all__ = ["Point", "IntList", "FiniteFloat", "TaskEnd", "POINT", "INT_LIST", "SEED",
            "TASK_END", "STEP_LIST", "CANDIDATE_LIST", "check_output_dir", "check_output_file",
-           "write_atomic", "split_checkpoint", "default_data", "REPO_ROOT",
+           "write_atomic", "split_checkpoint", "checkpoint_specs", "default_data", "REPO_ROOT",
            "check_regular_file"]
 
 #: the checkout this code runs from (the bundled fixtures/ live here)
@@ -53,12 +53,18 @@ class IntList(click.ParamType):
     def convert(self, value, param, ctx):
         if isinstance(value, (list, tuple)):
             return list(value)
+        items = str(value).split(",")
+        if not str(value).strip():
+            self.fail(f"{value!r} is not a comma-separated list of integers (empty)", param, ctx)
+        if any(not v.strip() for v in items):
+            self.fail(f"{value!r} has an empty item", param, ctx)
         try:
-            out = [int(v) for v in str(value).split(",") if v.strip()]
+            out = [int(v) for v in items]
         except ValueError:
             self.fail(f"{value!r} is not a comma-separated list of integers", param, ctx)
-        if not out:
-            self.fail(f"{value!r} is not a comma-separated list of integers (empty)", param, ctx)
+        twice = sorted({v for v in out if out.count(v) > 1})
+        if twice:
+            self.fail(f"{value!r} gives {twice[0]} twice", param, ctx)
         if self.min is not None and min(out) < self.min:
             self.fail(f"{value!r}: every value must be >= {self.min}", param, ctx)
         if self.max is not None and max(out) > self.max:
@@ -138,6 +144,31 @@ def split_checkpoint(spec: str) -> tuple[str, str]:
     if not name or os.sep in name or "/" in name:
         return "", spec
     return name, path
+
+
+def checkpoint_specs(specs, *, default_name: str | None = None) -> list:
+    """The ``--checkpoint`` values as ``[(name, path), ...]`` (:func:`split_checkpoint`; a bare
+    path takes ``default_name`` when given), refusing in one line a name given twice and a file
+    given twice without two names (both would be rows of the same name, or one dropped)."""
+    out, names, files = [], {}, {}
+    for spec in specs:
+        name, path = split_checkpoint(spec)
+        if not name and default_name is not None:
+            name = default_name
+        if name and name in names:
+            raise ValueError(f"--checkpoint {spec}: the name {name!r} is given twice (also "
+                             f"{names[name]}); name each file, NAME=PATH")
+        key = os.path.realpath(path)
+        if key in files and not (name and split_checkpoint(files[key])[0]):
+            # one file under two names is two rows on purpose (e.g. mpd and mpd-prior with
+            # --unguided); twice unnamed it would be the same row twice, its first with warm-up
+            raise ValueError(f"--checkpoint {spec}: the same file is given twice (also "
+                             f"{files[key]}); give each a NAME= to compare it with itself")
+        if name:
+            names[name] = spec
+        files[key] = spec
+        out.append((name, path))
+    return out
 
 
 def check_regular_file(path, option: str, max_bytes: int | None = None) -> Path:

@@ -8,7 +8,14 @@ import click
 
 from cli.commands.evaluate import DEFAULT_DATA, json_safe
 from cli.limits import MAX_REFINE, MAX_REPEATS, MAX_TASKS, MAX_THREADS
-from cli.options import CANDIDATE_LIST, SEED, STEP_LIST, default_data, split_checkpoint
+from cli.options import (
+    CANDIDATE_LIST,
+    SEED,
+    STEP_LIST,
+    checkpoint_specs,
+    default_data,
+    split_checkpoint,
+)
 
 #: the arm's tasks when --data is not given: the committed tiny Franka fixture (6 tasks)
 DEFAULT_ARM_DATA = "fixtures/data/franka-tiny"
@@ -105,6 +112,10 @@ def bench(
             name = "bridgeflow"
         if not name or not path:
             raise ValueError(f"--checkpoint must be NAME=PATH, got {spec!r}")
+    # a bare .pt/.ckpt path is the bridgeflow planner; a name or file given twice is refused
+    for name, path in checkpoint_specs(
+            [s if split_checkpoint(s)[0] or not split_checkpoint(s)[1].endswith((".pt", ".ckpt"))
+             else f"bridgeflow={s}" for s in checkpoints]):
         ckpts[name] = path
     arm = _arm_planner(ckpts)
     if arm is not None:

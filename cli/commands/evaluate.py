@@ -24,8 +24,8 @@ from cli.options import (
     STEP_LIST,
     FiniteFloat,
     check_output_file,
+    checkpoint_specs,
     default_data,
-    split_checkpoint,
 )
 
 DEFAULT_DATA = "fixtures/data/pointmass2d-tiny"
@@ -49,6 +49,16 @@ def json_safe(obj):
 FRANKA_SPLITS = {"train": "in-dist", "unseen": "unseen", "seen": "seen"}
 
 _ROBOT = {"joint": "an arm (Franka)", "planar": "a 2D (PointMass2D)"}
+
+
+def _distinct_names(names) -> None:
+    """Refuse two planners whose rows would carry the same name (two unnamed files of one
+    method): one line asking to name them."""
+    names = list(names)
+    twice = [n for n in dict.fromkeys(names) if names.count(n) > 1]
+    if twice:
+        raise ValueError(f"--checkpoint: {names.count(twice[0])} planners are named "
+                         f"{twice[0]!r}; name each file, NAME=PATH")
 
 
 def _check_robot(planner, path, kind: str, data):
@@ -115,13 +125,13 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
         raise ValueError(f"--split on a Franka dataset must be a comma-separated subset of "
                          f"{', '.join(FRANKA_SPLITS)}, got {','.join(split_list)!r}")
     planners = []
-    for spec in checkpoints:
-        name, path = split_checkpoint(spec)
+    for name, path in checkpoint_specs(checkpoints):
         planner = load(path)
         _check_robot(planner, path, "joint", data)
         kw = {**(changes or {}), **((flow_changes or {}) if planner.method == "flow" else {})}
         planners.append((name, planner.with_settings(**kw) if kw else planner,
                          list(steps or [2, 10])))
+    _distinct_names(n or p.name for n, p, _ in planners)
     _check_flow_changes(flow_changes, [p for _, p, _ in planners])
     loaded = [p for _, p, _ in planners]
     every = task_sets(data, seen="seen" in split_list, planners=loaded, tasks=tasks,
@@ -362,9 +372,9 @@ def evaluate(
             f"--split must be a comma-separated subset of {', '.join(SPLITS)}, got {splits!r}"
         )
     planners = []
-    for spec in checkpoints:
-        name, path = split_checkpoint(spec)
+    for name, path in checkpoint_specs(checkpoints):
         planners.append(_check_robot(load(path, name=name or None), path, "planar", data))
+    _distinct_names(p.name for p in planners)
     for name in unguided:
         if not any(p.name == name and p.method == "diffusion" for p in planners):
             raise ValueError(f"--unguided {name}: no diffusion checkpoint is named {name!r}")
