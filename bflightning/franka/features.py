@@ -26,9 +26,12 @@ Features (``F = 2 G + 3 + 7`` channels per waypoint, ``G`` = 10 link groups)
   move to clear the scene (``torch.func.grad``, so the features compose with the jvp of the
   average-velocity objective).
 
-Boxes travel as one packed tensor ``(B, nb, 9)``: ``[cx, cy, cz, hx, hy, hz, yaw, is_table,
-valid]`` (:func:`pack_boxes`), so they survive batching, dtype casts and CFG doubling like any
-other conditioning tensor.
+The scene's primitives (a :class:`~bflightning.franka.world.World`'s boxes, cylinders and
+spheres, or a tabletop's boxes) travel as one packed tensor ``(B, nb, 19)``: ``[cx, cy, cz, sx,
+sy, sz, yaw, is_table, valid, kind, R(tilt) (9, row-major)]`` (:func:`pack_boxes`;
+:func:`unpack_boxes` also reads the older 9-column rows, upright boxes), so they survive
+batching, dtype casts and CFG doubling like any other conditioning tensor. A tabletop scene's
+features are bit-identical to those of its World (:func:`~bflightning.franka.world.as_world`).
 """
 
 from __future__ import annotations
@@ -40,8 +43,8 @@ import torch
 from bflightning.franka.spheres import (
     SceneBoxes,
     SphereCollision,
-    box_signed_distance,
-    box_signed_distance_all_pairs,
+    primitive_signed_distance,
+    primitive_signed_distance_all_pairs,
     scene_boxes,
 )
 
@@ -49,6 +52,7 @@ __all__ = [
     "FEATURE_SCALE",
     "CLEARANCE",
     "TAU",
+    "PACKED_COLUMNS",
     "pack_boxes",
     "unpack_boxes",
     "canonical_boxes",
@@ -60,20 +64,40 @@ __all__ = [
 FEATURE_SCALE = 0.1
 #: metres: the soft potential's clearance and temperature
 CLEARANCE, TAU = 0.05, 0.02
+#: columns of a packed primitive row (:func:`pack_boxes`); :func:`unpack_boxes` also reads the
+#: older rows of ``PACKED_COLUMNS_BOXES`` (upright boxes: box7, is_table, valid)
+PACKED_COLUMNS, PACKED_COLUMNS_BOXES = 19, 9
 
 
 def pack_boxes(boxes: SceneBoxes) -> torch.Tensor:
-    """``(..., nb, 9)`` tensor ``[box (7), is_table, valid]`` of :class:`SceneBoxes`."""
+    """``(..., nb, 19)`` tensor ``[row (7), is_table, valid, kind, R(tilt) (9, row-major)]`` of
+    :class:`SceneBoxes` (``kind`` 0 and the identity when they are None: upright boxes)."""
     b = boxes.boxes
-    return torch.cat([b, boxes.is_table.to(b.dtype)[..., None], boxes.valid.to(b.dtype)[..., None]],
-                     -1)
+    kind = (torch.zeros(b.shape[:-1], dtype=b.dtype, device=b.device) if boxes.kind is None
+            else boxes.kind.to(b.dtype))
+    tilt = (torch.eye(3, dtype=b.dtype, device=b.device).expand(*b.shape[:-1], 3, 3)
+            if boxes.tilt is None else boxes.tilt.to(b.dtype))
+    return torch.cat([b, boxes.is_table.to(b.dtype)[..., None], boxes.valid.to(b.dtype)[..., None],
+                      kind[..., None], tilt.flatten(-2)], -1)
 
 
 def unpack_boxes(packed) -> SceneBoxes:
-    """The :class:`SceneBoxes` of :func:`pack_boxes` output."""
-    if packed.shape[-1] != 9:
-        raise ValueError(f"packed boxes must have 9 columns, got shape {tuple(packed.shape)}")
-    return SceneBoxes(packed[..., :7], packed[..., 7] > 0.5, packed[..., 8] > 0.5)
+    """The :class:`SceneBoxes` of :func:`pack_boxes` output (19 columns), or of the older
+    9-column rows (upright boxes). ``kind`` and ``tilt`` are None when every row is an upright
+    box, as :func:`~bflightning.franka.spheres.scene_boxes` gives them."""
+    width = packed.shape[-1]
+    if width not in (PACKED_COLUMNS, PACKED_COLUMNS_BOXES):
+        raise ValueError(f"packed boxes must have {PACKED_COLUMNS} or {PACKED_COLUMNS_BOXES} "
+                         f"columns, got shape {tuple(packed.shape)}")
+    rows, table, valid = packed[..., :7], packed[..., 7] > 0.5, packed[..., 8] > 0.5
+    if width == PACKED_COLUMNS_BOXES:
+        return SceneBoxes(rows, table, valid)
+    kind = packed[..., 9].round().long()
+    tilt = packed[..., 10:19].unflatten(-1, (3, 3))
+    eye = torch.eye(3, dtype=packed.dtype, device=packed.device)
+    if not bool(kind.any()) and bool((tilt == eye).all()):
+        return SceneBoxes(rows, table, valid)
+    return SceneBoxes(rows, table, valid, kind, tilt)
 
 
 def canonical_boxes(boxes: SceneBoxes, q1_start) -> SceneBoxes:
@@ -86,7 +110,8 @@ def canonical_boxes(boxes: SceneBoxes, q1_start) -> SceneBoxes:
 
     Returns
     -------
-    SceneBoxes, canonical frame: centres ``R(-q1) c``, yaw ``yaw - q1``, sizes unchanged
+    SceneBoxes, canonical frame: centres ``R(-q1) c``, yaw ``yaw - q1``, sizes, kinds and tilts
+    unchanged (the tilt acts before the yaw)
     """
     b = boxes.boxes
     a = torch.as_tensor(q1_start, dtype=b.dtype, device=b.device).reshape(-1, 1)
@@ -94,15 +119,15 @@ def canonical_boxes(boxes: SceneBoxes, q1_start) -> SceneBoxes:
     x, y = b[..., 0], b[..., 1]
     out = torch.stack([c * x + s * y, c * y - s * x, b[..., 2], b[..., 3], b[..., 4], b[..., 5],
                        b[..., 6] - a], -1)
-    return SceneBoxes(out, boxes.is_table, boxes.valid)
+    return SceneBoxes(out, boxes.is_table, boxes.valid, boxes.kind, boxes.tilt)
 
 
 def packed_canonical_boxes(scenes, q_start, *, canonicalize: bool = True) -> torch.Tensor:
-    """``(B, nb_max, 9)`` float64 packed boxes of B tabletop scenes in the network's frame.
+    """``(B, nb_max, 19)`` float64 packed primitives of B scenes in the network's frame.
 
     Parameters
     ----------
-    scenes : list of B TabletopScene; q_start : (B, 7) tensor, world frame (radians)
+    scenes : list of B World or TabletopScene; q_start : (B, 7) tensor, world frame (radians)
     canonicalize : bool, default True: turn by ``-q1_start``; False: the world frame
     """
     q_start = torch.as_tensor(q_start, dtype=torch.float64)
@@ -153,7 +178,8 @@ class WaypointFeatures:
         B, M = q.shape[:2]
         centres = model.sphere_centres(q)  # (B, M, S, 3), differentiable
         with torch.no_grad():  # as model.signed_distance, from the same centres
-            sd = box_signed_distance_all_pairs(centres, boxes.boxes).sub_(model.radii[:, None])
+            sd = primitive_signed_distance_all_pairs(centres, boxes.boxes, boxes.kind,
+                                                     boxes.tilt).sub_(model.radii[:, None])
             sd.masked_fill_(~model._checked(boxes, model._on_link1), torch.inf)
             table = boxes.is_table[:, None, None, :]
             picks = []
@@ -169,7 +195,13 @@ class WaypointFeatures:
         c = centres.gather(2, sphere[..., None].expand(B, M, sphere.shape[-1], 3))
         b = boxes.boxes[:, None].expand(B, M, *boxes.boxes.shape[1:])  # (B, M, nb, 7)
         b = b.gather(2, box[..., None].expand(*box.shape, 7))  # (B, M, 2G, 7)
-        d = box_signed_distance(c, b[..., None, :])[..., 0] - model.radii[sphere]
+        kind = tilt = None
+        if boxes.kind is not None:
+            kind = boxes.kind[:, None].expand(B, M, -1).gather(2, box)[..., None]
+        if boxes.tilt is not None:
+            t = boxes.tilt[:, None].expand(B, M, *boxes.tilt.shape[1:])  # (B, M, nb, 3, 3)
+            tilt = t.gather(2, box[..., None, None].expand(*box.shape, 3, 3))[..., None, :, :]
+        d = primitive_signed_distance(c, b[..., None, :], kind, tilt)[..., 0] - model.radii[sphere]
         return torch.where(finite, d, torch.full_like(d, torch.inf))
 
     def __call__(self, q_canon, packed_boxes) -> torch.Tensor:
@@ -178,7 +210,7 @@ class WaypointFeatures:
         Parameters
         ----------
         q_canon : (B, K, N, 7) tensor, network frame (radians)
-        packed_boxes : (B, nb, 9) tensor, the same frame (:func:`packed_canonical_boxes`)
+        packed_boxes : (B, nb, 19) (or 9) tensor, the same frame (:func:`packed_canonical_boxes`)
 
         Returns
         -------

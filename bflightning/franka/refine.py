@@ -9,7 +9,8 @@ The objective of a candidate ``q (N, 7)``, radians, world frame (the base's yaw 
 
 over the configurations ``p`` at the waypoints and ``c`` points inside each joint-space segment,
 ``sd_sb`` the signed distance of sphere ``s`` of :class:`bflightning.franka.spheres.SphereCollision`
-to box ``b`` of the tabletop (metres). The step is the 2D one (the same metric ``M``, the trust
+to primitive ``b`` of the scene (a World's box, cylinder or sphere, or a tabletop's box;
+metres). The step is the 2D one (the same metric ``M``, the trust
 region ``max_step`` in radians per waypoint), followed by the hard projection onto the joint
 limits (:func:`bflightning.franka.kinematics.project_to_limits`); the end waypoints stay fixed. A
 candidate stops when no sphere penetrates a box at ``checks_per_segment`` points per segment
@@ -52,7 +53,8 @@ class JointCost:
     Parameters
     ----------
     collision : SphereCollision (its dtype and device are the candidates')
-    boxes : SceneBoxes of the B tasks (``boxes (B, nb, 7)``, :func:`scene_boxes` of a list)
+    boxes : SceneBoxes of the B tasks (``boxes (B, nb, 7)``, :func:`scene_boxes` of a list:
+        a World's boxes, cylinders and spheres, or a tabletop's boxes)
     clearance : float >= 0, metres; segment_points, checks_per_segment : ints >= 0
     """
 
@@ -65,7 +67,7 @@ class JointCost:
         self.lower, self.upper = lo, hi
 
     def _rows(self, rows) -> SceneBoxes:
-        return SceneBoxes(*(t[rows] for t in self.boxes))
+        return SceneBoxes(*(None if t is None else t[rows] for t in self.boxes))
 
     def start(self):
         return None
@@ -113,7 +115,8 @@ def refine_joint(
     Parameters
     ----------
     q_world : (B, K, N, 7) tensor, radians, N >= 3 (a planner's candidates)
-    scenes : list of B TabletopScene (:mod:`bflightning.franka.scene`)
+    scenes : list of B World or TabletopScene (:mod:`bflightning.franka.world`,
+        :mod:`bflightning.franka.scene`)
     iterations : int >= 0; clearance : metres; max_step : radians per waypoint and iteration
     segment_points, checks_per_segment, smooth_weight, damping, patience : as in
         :func:`bflightning.twins.refine.refine`

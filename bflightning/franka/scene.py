@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bflightning.franka.robot import DOF
-from bflightning.franka.world import World
+from bflightning.franka.world import BOX, CYLINDER, WORLD_FORMAT, World, as_world, quaternion_matrix
 from bfref import joint
 
 __all__ = [
@@ -33,6 +33,7 @@ __all__ = [
     "default_scene",
     "random_scene",
     "same_box_set",
+    "scene_from_dict",
     "canonical_grid",
     "canonical_map",
     "DEFAULT_MAP_SIZE",
@@ -241,6 +242,27 @@ class TabletopScene:
         )
 
 
+def scene_from_dict(d: dict) -> TabletopScene | World:
+    """An arm scene from its JSON form: a :class:`~bflightning.franka.world.World` when ``d``
+    says ``"format": "bridgeflow-world/1"`` (:meth:`World.from_dict
+    <bflightning.franka.world.World.from_dict>`), a :class:`TabletopScene` when it names no
+    format (:meth:`TabletopScene.from_dict`); any other format is refused (one-line ValueError).
+
+    >>> type(scene_from_dict(default_scene().to_dict())).__name__
+    'TabletopScene'
+    >>> type(scene_from_dict(default_scene().world.to_dict())).__name__
+    'World'
+    """
+    if not isinstance(d, dict):
+        raise ValueError(f"an arm scene is a mapping, got {type(d).__name__}")
+    if "format" in d:
+        if d["format"] != WORLD_FORMAT:
+            raise ValueError(f"scene format must be {WORLD_FORMAT!r} (or absent: a tabletop "
+                             f"scene), got {d['format']!r:.40}")
+        return World.from_dict(d)
+    return TabletopScene.from_dict(d)
+
+
 def _replicate(motif: np.ndarray) -> np.ndarray:
     """The motif boxes and their 3 quarter turns about the base axis (exact)."""
     motif = np.asarray(motif, dtype=np.float64).reshape(-1, 7)
@@ -325,7 +347,7 @@ def canonical_grid(*, size: float = DEFAULT_MAP_SIZE, resolution: int = DEFAULT_
 
 
 def canonical_map(
-    scene: TabletopScene,
+    scene,
     q_start,
     *,
     size: float = DEFAULT_MAP_SIZE,
@@ -334,15 +356,20 @@ def canonical_map(
 ):
     """Top-down occupancy of the obstacles in the task's canonical frame.
 
-    The obstacles are turned by ``-q1_start`` about the base axis
-    (:func:`bfref.joint.boxes_to_canon`) and sampled at the cell centres of
-    :func:`canonical_grid`, at each height of ``heights`` (one channel per height). Nothing is
-    ever rasterised and then rotated, so turning the whole scene by ``alpha`` and ``q1_start`` by
-    the same ``alpha`` gives the same array (up to cells within rounding of a box face).
+    The obstacles (a World's primitives that are not ``support``: a tabletop's boxes, never its
+    table) are turned by ``-q1_start`` about the base axis (:func:`bfref.joint.boxes_to_canon`
+    on the rows ``[position, size, yaw]``) and sampled at the cell centres of
+    :func:`canonical_grid`, at each height of ``heights`` (one channel per height): a cell is 1
+    where the point is inside a primitive (its local point ``R(tilt)^T Rz(yaw)^T (p - c)``
+    within a box's half extents, a cylinder's radius and half height, a sphere's radius).
+    Nothing is ever rasterised and then rotated, so turning the whole scene by ``alpha`` and
+    ``q1_start`` by the same ``alpha`` gives the same array (up to cells within rounding of a
+    face). Upright boxes take the tabletop's operations, so a TabletopScene and its World give
+    the same array bit for bit.
 
     Parameters
     ----------
-    scene : TabletopScene, world frame
+    scene : World or TabletopScene, world frame
     q_start : (7,) float array, radians (only ``q_start[0]`` is used)
     size : float, default 1.6 (metres, side of the window centred on the base)
     resolution : int, default 64 (``H = W``)
@@ -359,16 +386,35 @@ def canonical_map(
     if len(heights) == 0:
         raise ValueError("heights must name at least one slice")
     grid = canonical_grid(size=size, resolution=resolution)
-    boxes = joint.boxes_to_canon(scene.obstacles, float(q_start[0]))
+    world = as_world(scene)
+    obstacles = world.subset(~world.support)
+    rows = np.concatenate([obstacles.position, obstacles.size, obstacles.yaw[:, None]], axis=1)
+    boxes = joint.boxes_to_canon(rows, float(q_start[0]))
+    plain = (obstacles.kind == BOX) & obstacles.upright
     H, W, _ = grid.shape
     out = np.zeros((len(heights), H, W), dtype=np.float32)
     px, py = grid[..., 0], grid[..., 1]
-    for b in boxes:
+    for i, b in enumerate(boxes):
         cx, cy, cz, hx, hy, hz, yaw = b
         c, s = np.cos(yaw), np.sin(yaw)
         dx, dy = px - cx, py - cy
-        inside_xy = (np.abs(c * dx + s * dy) <= hx) & (np.abs(c * dy - s * dx) <= hy)
+        if plain[i]:
+            inside_xy = (np.abs(c * dx + s * dy) <= hx) & (np.abs(c * dy - s * dx) <= hy)
+            for k, h in enumerate(heights):
+                if abs(h - cz) <= hz:
+                    out[k][inside_xy] = 1.0
+            continue
+        T = quaternion_matrix(obstacles.tilt[i])  # local = T^T (Rz(yaw)^T (p - c))
+        u, v = c * dx + s * dy, c * dy - s * dx
         for k, h in enumerate(heights):
-            if abs(h - cz) <= hz:
-                out[k][inside_xy] = 1.0
+            w = np.full_like(u, h - cz)
+            lx, ly, lz = (u * T[0, j] + v * T[1, j] + w * T[2, j] for j in range(3))
+            kind = int(obstacles.kind[i])
+            if kind == BOX:
+                inside = (np.abs(lx) <= hx) & (np.abs(ly) <= hy) & (np.abs(lz) <= hz)
+            elif kind == CYLINDER:
+                inside = (lx * lx + ly * ly <= hx * hx) & (np.abs(lz) <= hz)
+            else:
+                inside = lx * lx + ly * ly + lz * lz <= hx * hx
+            out[k][inside] = 1.0
     return out

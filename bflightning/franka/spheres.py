@@ -64,6 +64,7 @@ from bflightning.franka.sphere_fit import (
     SphereModel,
     load_sphere_model,
 )
+from bflightning.franka.world import BOX, CYLINDER, World, as_world, quaternion_matrix
 from bflightning.twins._validate import as_float_tensor
 
 __all__ = [
@@ -75,60 +76,112 @@ __all__ = [
     "scene_boxes",
     "box_signed_distance",
     "box_signed_distance_all_pairs",
+    "primitive_signed_distance",
+    "primitive_signed_distance_all_pairs",
     "SphereCollision",
     "Conservativeness",
     "check_conservative",
 ]
 
-# -- boxes -----------------------------------------------------------------------------------------
+# -- primitives -----------------------------------------------------------------------------------
 class SceneBoxes(NamedTuple):
-    """The boxes of one or more tabletop scenes as tensors.
+    """The primitives of one or more scenes (:class:`~bflightning.franka.world.World` or tabletop)
+    as tensors.
 
     Fields
     ------
-    boxes : (*T, nb, 7) tensor, rows ``[cx, cy, cz, hx, hy, hz, yaw]``, world frame
-    is_table : (*T, nb) bool tensor; the table top (not checked against ``panda_link1``)
-    valid : (*T, nb) bool tensor; False for the padding of scenes with fewer boxes
+    boxes : (*T, nb, 7) tensor, rows ``[cx, cy, cz, sx, sy, sz, yaw]``, world frame: the centre,
+        the size of :mod:`bflightning.franka.world` (a box's half extents, a cylinder's
+        ``(r, r, half_height)``, a sphere's ``(r, r, r)``) and the turn about the base axis
+    is_table : (*T, nb) bool tensor; a ``support`` primitive (the table top: not checked
+        against ``panda_link1``)
+    valid : (*T, nb) bool tensor; False for the padding of scenes with fewer primitives
+    kind : (*T, nb) int64 tensor of indices into :data:`~bflightning.franka.world.KINDS`, or
+        None when every primitive is an upright box (a tabletop scene)
+    tilt : (*T, nb, 3, 3) tensor, ``R(tilt)`` (applied before the yaw: ``world_from_prim =
+        Rz(yaw) R(tilt)``), or None when every primitive is an upright box
     """
 
     boxes: torch.Tensor
     is_table: torch.Tensor
     valid: torch.Tensor
+    kind: torch.Tensor | None = None
+    tilt: torch.Tensor | None = None
 
 
 def scene_boxes(scenes, *, dtype=torch.float64, device=None) -> SceneBoxes:
-    """The obstacles and the table of a scene, or of a list of ``T`` scenes (padded).
+    """The primitives of a scene, or of a list of ``T`` scenes (padded).
 
     Parameters
     ----------
-    scenes : TabletopScene, or a sequence of them (one per task)
-    dtype, device : of ``boxes``
+    scenes : World or TabletopScene (:func:`~bflightning.franka.world.as_world`: a tabletop's
+        obstacles, then its table), or a sequence of them (one per task)
+    dtype, device : of ``boxes`` (and ``tilt``)
 
     Returns
     -------
-    SceneBoxes with ``boxes`` ``(nb, 7)`` for one scene (``nb`` = obstacles + 1, the table last),
-    ``(T, nb_max, 7)`` for a sequence (padding rows are unit boxes marked invalid)
+    SceneBoxes with ``boxes`` ``(nb, 7)`` for one scene (a tabletop: ``nb`` = obstacles + 1, the
+    table last), ``(T, nb_max, 7)`` for a sequence (padding rows are unit boxes marked invalid);
+    ``kind`` and ``tilt`` are None when every primitive of every scene is an upright box, so a
+    tabletop scene gives the tensors (and every number computed from them) it always gave
     """
-    single = hasattr(scenes, "obstacles")
-    scenes = [scenes] if single else list(scenes)
-    if not scenes:
+    single = hasattr(scenes, "obstacles") or isinstance(scenes, World)
+    worlds = [as_world(s) for s in ([scenes] if single else list(scenes))]
+    if not worlds:
         raise ValueError("scene_boxes needs at least one scene")
-    rows = [np.vstack([np.asarray(s.obstacles, float).reshape(-1, 7), s.table]) for s in scenes]
-    nb = max(len(r) for r in rows)
-    boxes = np.zeros((len(rows), nb, 7))
+    nb = max(len(w) for w in worlds)
+    boxes = np.zeros((len(worlds), nb, 7))
     boxes[:, :, 3:6] = 1.0
-    is_table = np.zeros((len(rows), nb), dtype=bool)
-    valid = np.zeros((len(rows), nb), dtype=bool)
-    for i, r in enumerate(rows):
-        boxes[i, : len(r)] = r
-        is_table[i, len(r) - 1] = True
-        valid[i, : len(r)] = True
+    is_table = np.zeros((len(worlds), nb), dtype=bool)
+    valid = np.zeros((len(worlds), nb), dtype=bool)
+    kind = np.zeros((len(worlds), nb), dtype=np.int64)
+    tilt = np.tile(np.eye(3), (len(worlds), nb, 1, 1))
+    for i, w in enumerate(worlds):
+        k = len(w)
+        boxes[i, :k, :3], boxes[i, :k, 3:6], boxes[i, :k, 6] = w.position, w.size, w.yaw
+        is_table[i, :k] = w.support
+        valid[i, :k] = True
+        kind[i, :k] = w.kind
+        tilt[i, :k] = np.where(w.upright[:, None, None], np.eye(3), quaternion_matrix(w.tilt))
+    plain = not np.any(kind != BOX) and np.array_equal(tilt, np.broadcast_to(np.eye(3), tilt.shape))
     out = SceneBoxes(
         torch.from_numpy(boxes).to(dtype=dtype, device=device),
         torch.from_numpy(is_table).to(device=device),
         torch.from_numpy(valid).to(device=device),
+        None if plain else torch.from_numpy(kind).to(device=device),
+        None if plain else torch.from_numpy(tilt).to(dtype=dtype, device=device),
     )
-    return SceneBoxes(*(t[0] for t in out)) if single else out
+    return SceneBoxes(*(None if t is None else t[0] for t in out)) if single else out
+
+
+def _safe_sqrt(sq) -> torch.Tensor:
+    """sqrt(sq) for sq >= 0 with a zero gradient where sq == 0, not sqrt's infinite one."""
+    pos = sq > 0
+    return torch.where(pos, torch.sqrt(torch.where(pos, sq, torch.ones_like(sq))), 0.0)
+
+
+def _untilt(local, tilt) -> torch.Tensor:
+    """``R(tilt)^T local`` for local ``(..., 3)`` and tilt ``(..., 3, 3)``, written out (so the
+    identity gives the coordinates bit for bit)."""
+    x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    return torch.stack([x * tilt[..., 0, j] + y * tilt[..., 1, j] + z * tilt[..., 2, j]
+                        for j in range(3)], -1)
+
+
+def _local_distance(local, size, kind) -> torch.Tensor:
+    """Signed distance ``(...)`` of primitive-frame points ``local`` ``(..., 3)`` to primitives
+    of ``size`` ``(..., 3)`` and ``kind`` ``(...)`` (None: boxes), differentiable."""
+    a = local.abs() - size
+    box = _safe_sqrt(torch.relu(a).square().sum(dim=-1)) + torch.clamp(
+        a.max(dim=-1).values, max=0.0)
+    if kind is None:
+        return box
+    rho = _safe_sqrt(local[..., 0].square() + local[..., 1].square())
+    dc = torch.stack([rho - size[..., 0], local[..., 2].abs() - size[..., 2]], -1)
+    cyl = _safe_sqrt(torch.relu(dc).square().sum(dim=-1)) + torch.clamp(
+        dc.max(dim=-1).values, max=0.0)
+    ball = _safe_sqrt(local.square().sum(dim=-1)) - size[..., 0]
+    return torch.where(kind == BOX, box, torch.where(kind == CYLINDER, cyl, ball))
 
 
 def box_signed_distance(p, boxes) -> torch.Tensor:
@@ -158,6 +211,40 @@ def box_signed_distance(p, boxes) -> torch.Tensor:
     return outside + inside
 
 
+def primitive_signed_distance(p, boxes, kind=None, tilt=None) -> torch.Tensor:
+    """Signed distance of points to oriented boxes, cylinders and spheres (negative inside),
+    differentiable in ``p`` (finite gradients everywhere, also on a cylinder's axis and at a
+    sphere's centre).
+
+    The primitive-frame point is ``R(tilt)^T (Rz(yaw)^T (p - c))``, the yaw turn computed as
+    :func:`box_signed_distance` does it; a box's distance is :func:`box_signed_distance`'s, a
+    cylinder's (axis local z) ``|max(d, 0)| + min(max(d), 0)`` with ``d = (|xy| - r, |z| - h)``,
+    a sphere's ``|p - c| - r``. With ``kind`` and ``tilt`` None it is
+    :func:`box_signed_distance`, bit for bit (and so for upright boxes in any world).
+
+    Parameters
+    ----------
+    p : (..., 3) tensor, world frame
+    boxes : (..., nb, 7) tensor (:class:`SceneBoxes` rows), broadcastable against
+        ``p[..., None, :]``
+    kind : (..., nb) int tensor or None (boxes); tilt : (..., nb, 3, 3) tensor or None (upright)
+
+    Returns
+    -------
+    (..., nb) tensor, metres
+    """
+    if kind is None and tilt is None:
+        return box_signed_distance(p, boxes)
+    d = p.unsqueeze(-2) - boxes[..., :3]
+    c, s = torch.cos(boxes[..., 6]), torch.sin(boxes[..., 6])
+    local = torch.stack(
+        [c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0], d[..., 2]], dim=-1
+    )
+    if tilt is not None:
+        local = _untilt(local, tilt)
+    return _local_distance(local, boxes[..., 3:6], kind)
+
+
 def box_signed_distance_all_pairs(p, boxes) -> torch.Tensor:
     """The values of :func:`box_signed_distance` for every point against every box of its task,
     without gradients, two to three times faster on one CPU thread (1.8x and 3.0x in two runs of
@@ -183,6 +270,24 @@ def box_signed_distance_all_pairs(p, boxes) -> torch.Tensor:
     >>> box_signed_distance_all_pairs(p, b)[0, :, 0].tolist()
     [1.5, -0.5]
     """
+    return primitive_signed_distance_all_pairs(p, boxes)
+
+
+def primitive_signed_distance_all_pairs(p, boxes, kind=None, tilt=None) -> torch.Tensor:
+    """The values of :func:`primitive_signed_distance` for every point against every primitive
+    of its task, without gradients, by :func:`box_signed_distance_all_pairs`'s matrix product
+    (the rotation rows ``R(tilt)^T Rz(yaw)^T``). A task of upright boxes takes exactly
+    :func:`box_signed_distance_all_pairs`'s operations (the same numbers).
+
+    Parameters
+    ----------
+    p : (T, ..., 3) tensor, world frame
+    boxes : (T, nb, 7) tensor; kind : (T, nb) int tensor or None; tilt : (T, nb, 3, 3) or None
+
+    Returns
+    -------
+    (T, ..., nb) tensor, metres; equal to :func:`primitive_signed_distance` up to float rounding
+    """
     if p.shape[0] != boxes.shape[0] or boxes.ndim != 3 or boxes.shape[-1] != 7:
         raise ValueError(f"points {tuple(p.shape)} and boxes {tuple(boxes.shape)}: expected "
                          "(T, ..., 3) and (T, nb, 7)")
@@ -196,12 +301,23 @@ def box_signed_distance_all_pairs(p, boxes) -> torch.Tensor:
             # rows of R: local = R (p - centre), as box_signed_distance's yaw turn
             R = torch.stack([torch.stack([c, s, z], -1), torch.stack([-s, c, z], -1),
                              torch.stack([z, z, o], -1)], -2)  # (nb, 3, 3)
+            ki = None if kind is None else kind[i]
+            plain = ki is None or not bool(ki.any())
+            if tilt is not None and not bool((tilt[i] == torch.eye(3, dtype=tilt.dtype,
+                                                                   device=tilt.device)).all()):
+                R = tilt[i].transpose(-1, -2) @ R
+                plain = False
             W = R.permute(2, 0, 1).reshape(3, 3 * nb)  # W[j, 3 b + k] = R[b, k, j]
             off = (R @ b[:, :3, None])[..., 0].reshape(3 * nb)
-            a = (p[i].reshape(-1, 3) @ W).sub_(off).abs_().view(-1, nb, 3).sub_(b[:, 3:6])
-            inside = a.amax(-1).clamp_(max=0.0)
-            outside = a.clamp_(min=0.0).square_().sum(-1).sqrt_()
-            out.append(outside.add_(inside).view(*p.shape[1:-1], nb))
+            local = (p[i].reshape(-1, 3) @ W).sub_(off).view(-1, nb, 3)
+            if plain:
+                a = local.abs_().sub_(b[:, 3:6])
+                inside = a.amax(-1).clamp_(max=0.0)
+                outside = a.clamp_(min=0.0).square_().sum(-1).sqrt_()
+                sd = outside.add_(inside)
+            else:
+                sd = _local_distance(local, b[:, 3:6], ki)
+            out.append(sd.view(*p.shape[1:-1], nb))
         return torch.stack(out)
 
 
@@ -299,14 +415,17 @@ class SphereCollision:
         sd : (*T, *M, S, nb) tensor, metres (negative in penetration); ``+inf`` for the pairs that
         are not checked (``panda_link1`` and the table, padding boxes)
         """
-        q, b, shape = self._inputs(q, boxes)
+        q, (b, kind, tilt), shape = self._inputs(q, boxes)
         centres = self.sphere_centres(q)
-        sd = box_signed_distance(centres, b[:, None, None]) - self.radii[:, None]
+        sd = primitive_signed_distance(
+            centres, b[:, None, None], None if kind is None else kind[:, None, None],
+            None if tilt is None else tilt[:, None, None]) - self.radii[:, None]
         sd = torch.where(self._checked(boxes, self._on_link1), sd, torch.inf)
         return sd.reshape(shape + sd.shape[-2:])
 
     def _inputs(self, q, boxes: SceneBoxes):
-        """``q`` as ``(Tn, Mn, 7)``, the boxes as ``(Tn, nb, 7)`` and the shape ``(*T, *M)``."""
+        """``q`` as ``(Tn, Mn, 7)``, the primitives as ``(boxes (Tn, nb, 7), kind (Tn, nb) or
+        None, tilt (Tn, nb, 3, 3) or None)`` and the shape ``(*T, *M)``."""
         q = as_float_tensor(q, "q", last_dim=DOF, dtype=self.dtype, device=self.device)
         b = boxes.boxes.to(dtype=self.dtype, device=self.device)
         T = tuple(b.shape[:-2])
@@ -317,7 +436,10 @@ class SphereCollision:
         M = tuple(q.shape[len(T) : -1])
         Tn = int(np.prod(T)) if T else 1
         nb = b.shape[-2]
-        return q.reshape(Tn, -1, DOF), b.reshape(Tn, nb, 7), T + M
+        kind = None if boxes.kind is None else boxes.kind.to(self.device).reshape(Tn, nb)
+        tilt = (None if boxes.tilt is None else
+                boxes.tilt.to(dtype=self.dtype, device=self.device).reshape(Tn, nb, 3, 3))
+        return q.reshape(Tn, -1, DOF), (b.reshape(Tn, nb, 7), kind, tilt), T + M
 
     def _checked(self, boxes: SceneBoxes, on_link1) -> torch.Tensor:
         """``(Tn, 1, X, nb)`` bool: pairs that count, for X spheres or links (``on_link1``)."""
@@ -327,18 +449,44 @@ class SphereCollision:
         return valid & ~(table & on_link1[:, None])
 
     @staticmethod
-    def _near(p, radius, b, margin: float) -> torch.Tensor:
+    def _near(p, radius, b, margin: float, ball=None) -> torch.Tensor:
         """Broad phase, ``(..., X, nb)`` bool for centres ``p`` ``(..., X, 3)`` of radii ``(X,)``
         and boxes ``b`` ``(..., nb, 7)``: False where the ball is ``margin`` clear of the box's z
         slab or of the vertical cylinder around its footprint, so that every sphere inside the
-        ball has a hinge of exactly 0 against that box."""
+        ball has a hinge of exactly 0 against that box.
+
+        ``ball`` ``(..., nb)``: the bounding radius of each primitive that is not an upright box
+        (:meth:`~bflightning.franka.world.World.bounding_radius`), 0 for an upright box, or None
+        (upright boxes only). Such a primitive is near where the ball reaches within ``margin``
+        of its bounding ball."""
         p, b = p.unsqueeze(-2), b.unsqueeze(-3)
         reach = radius[:, None] + margin
         dz = (p[..., 2] - b[..., 2]).abs() - b[..., 5]
         dxy2 = (p[..., 0] - b[..., 0]).square() + (p[..., 1] - b[..., 1]).square()
         foot2 = b[..., 3].square() + b[..., 4].square()
         # hypot(dx, dy) < reach + hypot(hx, hy), squared (both sides >= 0)
-        return (dz < reach) & (dxy2 < (reach + foot2.sqrt()).square())
+        near = (dz < reach) & (dxy2 < (reach + foot2.sqrt()).square())
+        if ball is None:
+            return near
+        ball = ball.unsqueeze(-2)
+        d2 = dxy2 + (p[..., 2] - b[..., 2]).square()
+        return torch.where(ball > 0, d2 < (reach + ball).square(), near)
+
+    @staticmethod
+    def _ball(b, kind, tilt):
+        """``(Tn, nb)`` bounding radii of the primitives that are not upright boxes (0 for an
+        upright box), or None when all are upright boxes (:meth:`_near`)."""
+        if kind is None and tilt is None:
+            return None
+        size = b[..., 3:6]
+        r = torch.where(kind == BOX, size.norm(dim=-1),
+                        torch.where(kind == CYLINDER, torch.hypot(size[..., 0], size[..., 2]),
+                                    size[..., 0]))
+        upright_box = kind == BOX
+        if tilt is not None:
+            eye = torch.eye(3, dtype=tilt.dtype, device=tilt.device)
+            upright_box = upright_box & (tilt == eye).flatten(-2).all(-1)
+        return torch.where(upright_box, torch.zeros_like(r), r)
 
     def min_distance(self, q, boxes: SceneBoxes) -> torch.Tensor:
         """Smallest sphere-box signed distance ``(*T, *M)``: a lower bound of the hull distance
@@ -365,7 +513,8 @@ class SphereCollision:
         """
         if not (np.isfinite(margin) and margin >= 0):
             raise ValueError(f"margin must be a finite number >= 0, got {margin}")
-        q, b, shape = self._inputs(q, boxes)
+        q, (b, kind, tilt), shape = self._inputs(q, boxes)
+        ball = self._ball(b, kind, tilt)
         Tn, Mn = q.shape[:2]
         Rs, ts = self.kinematics.link_frames(q)
         centres = self._world(Rs, ts, self._centres)  # (Tn, Mn, S, 3)
@@ -373,7 +522,8 @@ class SphereCollision:
             # broad phase per link, then per sphere of the links that are near a box
             one = [slice(g, g + 1) for g in range(len(self._groups))]
             g_world = self._world(Rs, ts, self._g_centre, one)  # (Tn, Mn, G, 3)
-            near = self._near(g_world, self._g_radius, b[:, None], margin)
+            near = self._near(g_world, self._g_radius, b[:, None], margin,
+                              None if ball is None else ball[:, None])
             near &= self._checked(boxes, self._g_link1)
             ti, mi, gi, ki = torch.nonzero(near, as_tuple=True)
             rep = self._g_count[gi]
@@ -382,9 +532,13 @@ class SphereCollision:
             si = self._g_start[gi].repeat_interleave(rep) + within
             ti, mi, ki = (x.repeat_interleave(rep) for x in (ti, mi, ki))
             p, bk = centres[ti, mi, si].detach(), b[ti, ki]
-            keep = self._near(p[:, None], self.radii[si, None], bk[:, None], margin)[:, 0, 0]
+            keep = self._near(p[:, None], self.radii[si, None], bk[:, None], margin,
+                              None if ball is None else ball[ti, ki][:, None])[:, 0, 0]
             ti, mi, si, ki = ti[keep], mi[keep], si[keep], ki[keep]
-        sd = box_signed_distance(centres[ti, mi, si], b[ti, ki].unsqueeze(-2))[:, 0]
+        sd = primitive_signed_distance(
+            centres[ti, mi, si], b[ti, ki].unsqueeze(-2),
+            None if kind is None else kind[ti, ki].unsqueeze(-1),
+            None if tilt is None else tilt[ti, ki].unsqueeze(-3))[:, 0]
         sd = sd - self.radii[si]
         cost = torch.zeros(Tn * Mn, dtype=sd.dtype, device=sd.device)
         cost = cost.index_add(0, ti * Mn + mi, torch.relu(margin - sd))
@@ -429,7 +583,7 @@ def check_conservative(collision: SphereCollision, scenes, q) -> Conservativenes
     Parameters
     ----------
     collision : SphereCollision
-    scenes : sequence of T TabletopScene
+    scenes : sequence of T World or TabletopScene
     q : (T, M, 7) float array, radians; row ``i`` is checked in ``scenes[i]``
 
     Returns

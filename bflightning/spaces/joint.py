@@ -26,8 +26,9 @@ from bflightning.franka.kinematics import project_to_limits
 from bflightning.franka.metrics import evaluate as evaluate_joint
 from bflightning.franka.refine import refine_joint
 from bflightning.franka.robot import load_panda
-from bflightning.franka.scene import TabletopScene
+from bflightning.franka.scene import TabletopScene, scene_from_dict
 from bflightning.franka.spheres import SphereCollision, scene_boxes
+from bflightning.franka.world import World
 from bflightning.nets import FrankaNet
 from bflightning.nets.blocks import DEFAULT_ACTIVATION
 from bflightning.scenes.franka.data import load_dataset as load_joint_dataset
@@ -143,10 +144,12 @@ def _panda_limits() -> tuple[tuple, tuple]:
 
 
 @lru_cache(maxsize=1024)
-def _tabletop_scene(scene_json: str) -> TabletopScene:
-    """The arm's scene item (JSON text, :meth:`JointSpace.scene_item`) as a scene, parsed once
-    per distinct text (a scene is immutable: its obstacle array is read-only)."""
-    return TabletopScene.from_dict(json.loads(scene_json))
+def _tabletop_scene(scene_json: str) -> TabletopScene | World:
+    """The arm's scene item (JSON text, :meth:`JointSpace.scene_item`) as a scene: a
+    TabletopScene's dict, or a World's (``"format": "bridgeflow-world/1"``;
+    :func:`bflightning.franka.scene.scene_from_dict`), parsed once per distinct text (a scene is
+    immutable: its arrays are read-only)."""
+    return scene_from_dict(json.loads(scene_json))
 
 
 @lru_cache(maxsize=1024)
@@ -230,7 +233,7 @@ class JointSpace(TaskSpace):
 
         Parameters
         ----------
-        scenes : list of B TabletopScene; q_start : (B, 7) float array (radians)
+        scenes : list of B World or TabletopScene; q_start : (B, 7) float array (radians)
 
         Returns
         -------
@@ -252,7 +255,7 @@ class JointSpace(TaskSpace):
         Parameters
         ----------
         start, goal : (B, 7) tensors, world frame (radians; converted to float64)
-        scenes : list of B TabletopScene, optional; maps : (B, C, H, W) tensor, optional
+        scenes : list of B World or TabletopScene, optional; maps : (B, C, H, W) tensor, optional
         """
         q_start = torch.as_tensor(start).double()
         q_goal = torch.as_tensor(goal, device=q_start.device).double()
