@@ -21,7 +21,8 @@ def test_franka_rows_are_reported_and_pass(franka_ckpt):
     assert r.exit_code == 0, r.output
     rows = [c for c in json.loads(r.output)["checks"] if c["name"].startswith("franka")]
     assert {(c["name"], c["dtype"]) for c in rows} == {
-        (n, d) for n in ("franka_plan_q1", "franka_map") for d in ("float64", "float32")}
+        (n, d) for n in ("franka_plan_q1", "franka_map", "franka_world_plan_q1", "franka_world_map")
+        for d in ("float64", "float32")}
     for c in rows:
         assert c["max_error"] <= c["tolerance"], c
 

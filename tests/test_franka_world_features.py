@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from bflightning.evaluation.equivariance_arm import check, equivariance_world
 from bflightning.franka.collision import _primitive_object
 from bflightning.franka.features import (
     PACKED_COLUMNS,
@@ -36,7 +37,9 @@ from bflightning.franka.spheres import (
     scene_boxes,
 )
 from bflightning.franka.world import World, as_world
-from bflightning.spaces.joint import _tabletop_scene
+from bflightning.nets import FrankaNet
+from bflightning.planners import FlowPlanner, FlowSettings
+from bflightning.spaces.joint import JointSpace, _tabletop_scene, waypoint_feature_channels
 
 #: python-fcl's distance of a 1e-9 m probe sphere to a convex primitive: measured within 1.0e-9
 #: of the closed form (the probe's radius), on 880 points of the three kinds
@@ -314,3 +317,18 @@ def test_refinement_runs_on_a_world(robot, collision):
     assert ((r.trajectories >= lo) & (r.trajectories <= hi)).all()
     after = collision.collision_cost(r.trajectories, boxes, margin=0.02).sum(-1)
     assert (before > 0).all() and (after < before).all()
+
+
+def test_planner_reading_features_is_equivariant_on_a_world():
+    """A (random, seeded) network that reads the world at every waypoint: plans move with the
+    world turned about the base axis (the float64 / float32 tolerances of equivariance_arm)."""
+    with torch.random.fork_rng():  # FrankaNet draws its initial weights from torch's generator
+        torch.manual_seed(0)
+        net = FrankaNet(waypoint_features=waypoint_feature_channels(), n_waypoints=8,
+                        base_width=8, map_resolution=16)
+    planner = FlowPlanner(JointSpace(map_resolution=16, waypoint_features=True), net,
+                          FlowSettings(), name="world-features")
+    for dtype in (torch.float64, torch.float32):
+        r = check(planner, scene=equivariance_world(), dtype=dtype, alphas=(0.3, 2.5),
+                  candidates=2, steps=2)
+        assert r.maps_equal and r.passed, r

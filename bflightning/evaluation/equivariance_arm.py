@@ -17,27 +17,48 @@ A network with ``condition_on_limits`` is conditioned on the canonical joint-1 l
 which the physical robot does not shift with the scene. :func:`check` then shifts the limits by
 ``alpha`` too (``shift_limits=True``, the full joint action: exact as above); with
 ``shift_limits=False`` it measures how much the fixed limits break the symmetry (not a failure).
+
+The scene may be a :class:`~bflightning.franka.world.World` (turned by
+:meth:`World.rotated <bflightning.franka.world.World.rotated>`: every yaw grows by ``alpha``, the
+tilts stay): :func:`equivariance_world` is a small one with a tilted box, a tilted cylinder and a
+sphere on the table, the world rows of ``bf check-equivariance``.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 from typing import NamedTuple
 
 import numpy as np
 import torch
 
-from bflightning.franka.scene import canonical_map, default_scene
+from bflightning.franka.scene import TabletopScene, canonical_map, default_scene
+from bflightning.franka.world import World
 from bflightning.planners import FlowPlanner, FlowSettings, Planner
 from bflightning.spaces import JointSpace
 from bflightning.twins import joint
 from bfref.joint import shift_q1
 
-__all__ = ["check", "EquivarianceResult", "F64_TOL", "F32_TOL"]
+__all__ = ["check", "equivariance_world", "EquivarianceResult", "F64_TOL", "F32_TOL"]
 
 F64_TOL = 1e-9
 F32_TOL = 1e-5
+
+
+def equivariance_world() -> World:
+    """A small World within the Panda's reach (0.4 to 0.6 m from the base axis): a box tilted
+    about a horizontal axis, a cylinder tilted off the vertical, a sphere, and the tabletop's
+    table as the support."""
+    s, c = math.sin(0.2), math.cos(0.2)
+    return World.from_primitives([
+        {"type": "box", "name": "tilted_box", "position": [0.45, 0.25, 0.25],
+         "dimensions": [0.1, 0.16, 0.3], "orientation": [0.6 * s, 0.8 * s, 0.0, c]},
+        {"type": "cylinder", "name": "tilted_cylinder", "position": [-0.2, 0.5, 0.3],
+         "dimensions": [0.3, 0.05], "yaw": 0.5, "tilt": [math.sin(0.3), 0.0, 0.0, math.cos(0.3)]},
+        {"type": "sphere", "name": "sphere", "position": [0.2, -0.5, 0.4], "dimensions": [0.08]},
+    ]) + TabletopScene(np.zeros((0, 7))).world
 
 
 class EquivarianceResult(NamedTuple):
@@ -88,7 +109,7 @@ def check(
     planner : Panda flow Planner (:func:`bflightning.planners.load`), or a bare FrankaNet
         (planned on the default :class:`~bflightning.spaces.JointSpace`); a copy of its network
         runs on the CPU
-    scene : TabletopScene, default :func:`bflightning.franka.scene.default_scene`
+    scene : TabletopScene or World, default :func:`bflightning.franka.scene.default_scene`
     q_start, q_goal : (7,) float arrays (radians); default a fixed pair inside the limits
     alphas : sequence of float (radians)
     candidates : int, K; sigma, steps, omega : the bridge-prior flow settings of the check's plans

@@ -11,6 +11,7 @@ import torch
 from bflightning.evaluation.equivariance import Check, as_planner
 from bflightning.evaluation.equivariance import check_equivariance as run_check
 from bflightning.evaluation.equivariance_arm import check as franka_check
+from bflightning.evaluation.equivariance_arm import equivariance_world
 from bflightning.evaluation.refine_check import refine_checks
 from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.planners import load
@@ -73,7 +74,9 @@ def _refuse(path, planner, kind) -> None:
 
 def _franka_checks(checkpoint, seed):
     """The Franka rows: plan(turned scene, q1-shifted task) == q1-shift(plan(task)), per dtype, and
-    identical canonical maps (error 0 when equal, inf otherwise)."""
+    identical canonical maps (error 0 when equal, inf otherwise), on the default tabletop scene
+    (``franka_*``) and on a World of a tilted box, a tilted cylinder and a sphere
+    (``franka_world_*``, :func:`~bflightning.evaluation.equivariance_arm.equivariance_world`)."""
     if checkpoint:
         planner = load(checkpoint)
         _refuse(checkpoint, planner, "joint")
@@ -87,6 +90,9 @@ def _franka_checks(checkpoint, seed):
         name = str(dtype).replace("torch.", "")
         rows.append(Check("franka_plan_q1", name, float(r.max_error), float(r.tolerance)))
         rows.append(Check("franka_map", name, 0.0 if r.maps_equal else float("inf"), 0.0))
+        r = franka_check(planner, scene=equivariance_world(), dtype=dtype, seed=seed)
+        rows.append(Check("franka_world_plan_q1", name, float(r.max_error), float(r.tolerance)))
+        rows.append(Check("franka_world_map", name, 0.0 if r.maps_equal else float("inf"), 0.0))
     return rows
 
 
