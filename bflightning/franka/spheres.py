@@ -1,5 +1,5 @@
 """A conservative sphere model of the Panda and a differentiable joint-space collision cost against
-a tabletop scene's boxes (torch, batched).
+a scene's primitives (a World's boxes, cylinders and spheres, or a tabletop's boxes), batched.
 
 Model
 -----
@@ -26,8 +26,11 @@ uniform configurations (3,000 measured; FCL's checker stays the judge of validit
 
 Frames and shapes
 -----------------
-World = the base frame of :mod:`bflightning.franka.robot`. Boxes are rows
-``[cx, cy, cz, hx, hy, hz, yaw]`` (:class:`~bflightning.franka.scene.TabletopScene`). Tasks may
+World = the base frame of :mod:`bflightning.franka.robot`. Primitives are rows
+``[cx, cy, cz, sx, sy, sz, yaw]`` (:class:`~bflightning.franka.scene.TabletopScene`'s boxes, or a
+:class:`~bflightning.franka.world.World`'s primitives with their kinds and tilts alongside:
+:class:`SceneBoxes`; every "box" below is any primitive, its distance
+:func:`primitive_signed_distance`). Tasks may
 carry different scenes: boxes are ``(*T, nb, 7)`` and configurations ``(*T, *M, 7)``, the task
 shape ``T`` leading (as ``q_start`` in :mod:`bflightning.twins.joint`): e.g. boxes ``(B, nb, 7)``
 and ``q`` ``(B, K, N, 7)``, or boxes ``(nb, 7)`` shared by every configuration.
