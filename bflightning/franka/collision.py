@@ -447,6 +447,35 @@ class FrankaCollisionChecker:
         return [ab for ab, (a, b) in zip(self.self_pairs, self._pairs, strict=True)
                 if self._collide(a, b)]
 
+    def contacts(self, q) -> list:
+        """What touches at one configuration ``(7,)``: ``(link, object)`` pairs, the moving
+        links against the world's primitives (``object`` a primitive's name; closer than the
+        checker's ``margin`` counts, link 1 is not checked against a support, as
+        :meth:`in_collision`), then the checked self-collision pairs (``object`` the other
+        link). Empty exactly when :meth:`in_collision` is False (up to FCL's distance
+        tolerance for ``margin > 0``)."""
+        import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
+
+        self._set_poses(self.robot.fk(np.asarray(q, dtype=np.float64).reshape(1, 7))[0])
+        world = self.world if self.world is not None else World.empty()
+        out = []
+        for i in range(len(world)):
+            prim = _primitive_object(world, i)
+            for name in self._moving:
+                if world.support[i] and name == "panda_link1":
+                    continue
+                link = self._objects[name]
+                if self.margin == 0.0:
+                    hit = self._collide(link, prim)
+                else:
+                    hit = self._collide(link, prim) or fcl.distance(
+                        link, prim, fcl.DistanceRequest(), fcl.DistanceResult()) < self.margin
+                if hit:
+                    out.append((name, world.names[i]))
+        if self.self_collision:
+            out.extend(self.self_collision_pairs(q))
+        return out
+
 
 class PybulletOracle:
     """pybullet's own collision detection (DIRECT) of the same robot and scene: the oracle of
