@@ -26,6 +26,7 @@ COMMANDS: dict[str, str] = {
     "fit": "cli.commands.fit:fit",
     "evaluate": "cli.commands.evaluate:evaluate",
     "bench": "cli.commands.bench:bench",
+    "benchmark": "cli.commands.benchmark:benchmark",
 }
 
 #: one-line help shown by ``bf --help`` without importing the command modules
@@ -45,6 +46,7 @@ HELP: dict[str, str] = {
            "--ckpt_path).",
     "evaluate": "Evaluate planner checkpoints on dataset tasks (SR, VR, intensity, ...).",
     "bench": "Latency of every method and step count, ratios to BridgeFlow at 2 steps.",
+    "benchmark": "Plan a directory of MoveIt problems (BridgeFlow, expert); per-family table.",
 }
 
 

@@ -57,6 +57,27 @@ def _number(x, fmt: str, what: str) -> str:
     return f"n/a ({what})" if x != x else format(x, fmt)
 
 
+def _check_request(request_path, scene_path, start, goal, checkpoint, reference, out):
+    """One-line errors, before any work, for ``--request`` with options it cannot go with."""
+    if start is not None or goal is not None:
+        raise ValueError(f"--request {request_path} gives the start and goal: drop "
+                         f"{'--start' if start is not None else '--goal'}")
+    if scene_path is None:
+        raise ValueError(f"--request {request_path} needs --scene: its MoveIt planning scene "
+                         "(sceneNNNN.yaml)")
+    if reference or checkpoint is None:
+        raise ValueError(f"--request {request_path} is planned by an arm planner: give "
+                         "--checkpoint (e.g. fixtures/checkpoints/franka-long.pt)")
+    for option, path in (("--request", request_path), ("--scene", scene_path)):
+        if not Path(path).is_file():
+            raise ValueError(f"{option} {path}: file not found")
+    outputs = {(Path(out) / n).resolve() for n in
+               ("candidates.npz", "plan.json", "plan.png", "plan.gif")}
+    for option, path in (("--request", request_path), ("--scene", scene_path)):
+        if Path(path).resolve() in outputs:
+            raise ValueError(f"--out {out}: would overwrite the input {option} {path}")
+
+
 #: ``bf plan --refine`` default: at most this many refinement iterations (the number
 #: bfref.refine.DEFAULT_ITERATIONS also uses; written here so ``bf --help`` imports no SciPy)
 DEFAULT_REFINE = 30
@@ -78,11 +99,17 @@ SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkp
               help="Scene JSON: a 2D scene (e.g. fixtures/scenes/demo.json; required in 2D) or, "
                    "for an arm planner, a tabletop scene [default for the arm: "
                    "fixtures/scenes/franka-tabletop.json].")
-@click.option("--start", required=True, type=TASK_END,
+@click.option("--start", default=None, type=TASK_END,
               help="Start: x,y (2D, world frame); for an arm planner 7 joint angles "
                    "q1,...,q7 (radians) or a region A, B, C or D (solved by IK, seeded by "
-                   "--seed).")
-@click.option("--goal", required=True, type=TASK_END, help="Goal, written as --start.")
+                   "--seed). Required unless --request gives it.")
+@click.option("--goal", default=None, type=TASK_END, help="Goal, written as --start.")
+@click.option("--request", "request_path", default=None, type=click.Path(dir_okay=False),
+              help="Arm only: a MoveIt motion plan request (requestNNNN.yaml: start_state, "
+                   "goal_constraints[0].joint_constraints) planned in the MoveIt planning scene "
+                   "--scene (sceneNNNN.yaml) instead of --start/--goal on a tabletop; the "
+                   "fingers open as the request asks (clamped into [0, 0.04] m, noted in "
+                   "plan.json).")
 @click.option("--checkpoint", "checkpoint", default=None, type=click.Path(dir_okay=False),
               help="Trained planner (.pt from bf fit, or a Lightning .ckpt), 2D or arm (the file "
                    "says which). Default: the shipped fixtures/checkpoints/pointmass2d-long.pt "
@@ -131,8 +158,8 @@ SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkp
               help="Cost guidance (collision hinge + smoothness) inside a flow planner's Euler "
                    "steps (FLOW_GUIDANCE; checkpoints only).")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
-def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigma, omega,
-         time_power, seed, waypoints, margin, refine_iterations, out, frames, width, height,
+def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, candidates, sigma,
+         omega, time_power, seed, waypoints, margin, refine_iterations, out, frames, width, height,
          as_json, guidance):
     """Plan one task with a trained planner (or the reference planner) and report metrics.
 
@@ -147,7 +174,15 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
     from bfref.refine import refine
     from cli.plotting import draw_plan
 
+    ctx = click.get_current_context()
+    params = {p.name: p for p in ctx.command.params}
+    if request_path is None:  # --start and --goal are required without a request
+        for name, value in (("start", start), ("goal", goal)):
+            if value is None:
+                raise click.MissingParameter(ctx=ctx, param=params[name])
     check_output_dir(out, "--out")  # before any work
+    if request_path is not None:
+        _check_request(request_path, scene_path, start, goal, checkpoint, reference, out)
     explicit = checkpoint is not None  # only a given file can be an arm planner
     if checkpoint is not None and not Path(checkpoint).is_file():  # before importing torch
         raise ValueError(f"--checkpoint {checkpoint}: checkpoint not found")
@@ -172,12 +207,14 @@ def plan(scene_path, start, goal, checkpoint, reference, steps, candidates, sigm
                             time_power=time_power, seed=seed, waypoints=waypoints,
                             margin=DEFAULT_MARGIN_ARM if margin is None else margin,
                             refine_iterations=refine_iterations, out=out, frames=frames,
-                            width=width, height=height, as_json=as_json, guidance=guidance)
+                            width=width, height=height, as_json=as_json, guidance=guidance,
+                            request_path=request_path)
+        if request_path is not None:
+            raise ValueError(f"--request: {checkpoint} is a {loaded.space.kind} planner; a MoveIt "
+                             "request is planned by an arm planner")
         if loaded.space.kind != "planar":
             raise ValueError(f"{checkpoint} is a {loaded.space.kind} planner; bf plan plans 2D "
                              "scenes and the Panda arm")
-    ctx = click.get_current_context()
-    params = {p.name: p for p in ctx.command.params}
     start = POINT.convert(start, params["start"], ctx)  # click's wording for a bad x,y
     goal = POINT.convert(goal, params["goal"], ctx)
     if scene_path is None:

@@ -134,10 +134,30 @@ def _pictures(frames: np.ndarray, idx: np.ndarray, n_waypoints: int, label: str)
     return png.getvalue(), gif.getvalue()
 
 
+def moveit_task(scene_path, request_path, margin: float):
+    """A MoveIt problem of ``bf plan --scene sceneNNNN.yaml --request requestNNNN.yaml``:
+    ``(world, checker, q_start, q_goal, finger)``, the fingers at the request's opening clamped
+    into the URDF's range (``finger`` says what was asked and used), the scene's allowed
+    collision matrix honoured. A start or goal outside the joint limits or in collision under
+    the project's model is one ``ValueError`` line naming the end, the link and the object."""
+    from bflightning.evaluation.benchmark import end_issues, load_problem
+
+    setup = load_problem(scene_path, request_path, margin=margin)
+    issues = end_issues(setup.checker, setup.start, setup.goal)
+    if issues:
+        raise ValueError(f"--request {request_path}: {'; '.join(issues)} (scene {scene_path}, "
+                         f"margin {margin:g} m)")
+    finger = {"requested": setup.finger_requested, "used": setup.finger,
+              "note": setup.finger_note}
+    return setup.world, setup.checker, setup.start, setup.goal, finger
+
+
 def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates, sigma, omega,
              time_power, seed, waypoints, margin, refine_iterations, out, frames, width, height,
-             as_json, guidance):
-    """The arm's ``bf plan`` (module docstring); ``planner`` is the loaded arm planner."""
+             as_json, guidance, request_path=None):
+    """The arm's ``bf plan`` (module docstring); ``planner`` is the loaded arm planner.
+    ``request_path``: a MoveIt request (with ``scene_path`` its MoveIt scene) gives the task
+    (:func:`moveit_task`) instead of ``start``, ``goal`` and a tabletop scene."""
     import torch
 
     from bflightning.franka.collision import FrankaCollisionChecker
@@ -150,13 +170,22 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
     if waypoints is not None and waypoints != planner.n_waypoints:
         raise ValueError(f"--waypoints {waypoints} does not match the checkpoint's "
                          f"{planner.n_waypoints} waypoints")
-    start_end, goal_end = parse_task_end(start, "--start"), parse_task_end(goal, "--goal")
-    scene, scene_name = load_scene(scene_path)
-    try:
-        checker = FrankaCollisionChecker(scene, margin=float(margin))
-    except ValueError as exc:  # e.g. an obstacle on the robot's base
-        raise ValueError(f"--scene {scene_name}: {exc}") from None
-    q_start, q_goal = _resolve(scene, checker, start_end, goal_end, seed)
+    finger = None
+    if request_path is not None:
+        scene, checker, q_start, q_goal, finger = moveit_task(scene_path, request_path,
+                                                              float(margin))
+        scene_name, start_end, goal_end = str(scene_path), q_start, q_goal
+        if np.linalg.norm(q_goal - q_start) < SAME_CONFIGURATION:
+            raise ValueError(f"--request {request_path}: start equals goal (less than "
+                             f"{SAME_CONFIGURATION:g} rad apart)")
+    else:
+        start_end, goal_end = parse_task_end(start, "--start"), parse_task_end(goal, "--goal")
+        scene, scene_name = load_scene(scene_path)
+        try:
+            checker = FrankaCollisionChecker(scene, margin=float(margin))
+        except ValueError as exc:  # e.g. an obstacle on the robot's base
+            raise ValueError(f"--scene {scene_name}: {exc}") from None
+        q_start, q_goal = _resolve(scene, checker, start_end, goal_end, seed)
     n = planner.n_waypoints
     eps = np.random.default_rng(seed).standard_normal((candidates, n, 7))
     x, planner, used = plan_with_checkpoint(checkpoint, scene, q_start, q_goal, eps, steps=steps,
@@ -219,6 +248,11 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
         result["refine"] = refine_iterations
         result["n_valid"] = m.n_valid
         result["before_refine"] = before
+    if request_path is not None:
+        result["request"] = str(request_path)
+        result["finger"] = finger
+        if finger["note"]:
+            result["note"] = finger["note"]
     result = {k: None if isinstance(v, float) and v != v else v for k, v in result.items()}
     paths = [out / "candidates.npz", out / "plan.json", out / "plan.png", out / "plan.gif"]
     write_atomic(paths[0], npz_bytes(arrays))
