@@ -433,6 +433,8 @@ def summarize(records: list[dict], planners) -> dict:
                 "ends_invalid": [{"problem": r["problem"], "ends": r["ends"]}
                                  for r in rs if not r["ends_valid"]],
                 "success": sum(bool(r.get("success")) for r in ok),
+                "planned": (sum(bool(r.get("planned")) for r in ok) if name == "expert"
+                            else None),
                 "valid_rate_sampled": _mean(rates), "found": len(found),
                 "first_valid_median_s": _median(times), "first_valid_p95_s": _p95(times),
                 "path_length": _mean([r["path_length"] for r in found]),
@@ -462,6 +464,12 @@ def markdown_table(summary: dict) -> str:
             f"{num(r['first_valid_median_s'], '.3f')} | {num(r['first_valid_p95_s'], '.3f')} | "
             f"{r['found']}/{r['ends_valid']} | {num(r['path_length'], '.2f')} | "
             f"{num(r['second_difference'], '.4f')} |")
+    for r in summary["rows"]:
+        if r["family"] == "all" and r["planner"] == "expert" and r["planned"] != r["success"]:
+            lines.append("")
+            lines.append(f"expert: RRT-Connect found a path in {r['planned']}/{r['ends_valid']}; "
+                         f"{r['planned'] - r['success']} of them failed after it (no smoothing "
+                         "passed the dense re-check)")
     invalid = {}
     for r in summary["rows"]:
         if r["family"] == "all":
