@@ -119,9 +119,21 @@ def test_resume_refuses_other_settings(problems, tmp_path, capsys):
          "--problems-per-family", "1")
     err = _error(capsys, "--problems", str(problems), "--planners", "expert", "--out", str(out),
                  "--problems-per-family", "1", "--seed", "3")
-    assert err == (f"bf: error: --out {out}: holds a run with other settings (seed differ, "
-                   f"{out / 'settings.json'}); resume with the same settings or use another "
-                   "--out\n")
+    record = out / "results" / "shelf" / "0001.expert.json"
+    assert err == (f"bf: error: --out {out}: {record}: solved with other settings (seed differ); "
+                   "resume with the same settings or use another output directory\n")
+
+
+def test_a_bad_problem_file_is_refused_before_any_work(tmp_path, capsys):
+    root = tmp_path / "problems"
+    write_problem(root / "fam", 1)
+    scene, _ = write_problem(root / "fam", 2)
+    scene.write_text(scene.read_text().replace("type: box", "type: cone"))
+    out = tmp_path / "out"
+    err = _error(capsys, "--problems", str(root), "--planners", "expert", "--out", str(out))
+    assert err == (f"bf: error: {scene}: world.collision_objects[0].primitives[0].type: must be "
+                   "box, cylinder or sphere, got 'cone'\n")
+    assert not (out / "results").exists()
 
 
 @pytest.mark.xfail(raises=AttributeError, strict=False,

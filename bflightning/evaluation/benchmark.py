@@ -44,6 +44,7 @@ import numpy as np
 __all__ = [
     "PLANNERS",
     "BenchmarkConfig",
+    "OtherSettings",
     "Problem",
     "ProblemSetup",
     "find_problems",
@@ -89,6 +90,18 @@ class BenchmarkConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def of_planner(self, planner_name: str) -> dict:
+        """The settings a record of ``planner_name`` depends on (the expert's: seed, margin,
+        waypoints), saved in the record and compared when a run resumes."""
+        d = self.to_dict()
+        if planner_name == "expert":
+            return {k: d[k] for k in ("seed", "margin", "waypoints")}
+        return d
+
+
+class OtherSettings(ValueError):
+    """A record on disk was solved with other settings than the run resuming it."""
 
 
 class Problem(NamedTuple):
@@ -301,7 +314,8 @@ def solve(problem: Problem, planner_name: str, config: BenchmarkConfig, planner=
     setup = load_problem(problem.scene, problem.request, margin=config.margin)
     issues = end_issues(setup.checker, setup.start, setup.goal)
     rec = {"problem": problem.name, "family": problem.family, "planner": planner_name,
-           "scene": str(problem.scene), "request": str(problem.request),
+           "settings": config.of_planner(planner_name), "scene": str(problem.scene),
+           "request": str(problem.request),
            "ends_valid": not issues, "ends": issues,
            "finger": {"requested": setup.finger_requested, "used": setup.finger,
                       "note": setup.finger_note}}
@@ -361,8 +375,10 @@ def run(problems, planners, out, config: BenchmarkConfig, *, planner=None, worke
     ``out`` (:func:`result_path`) is read, not solved again; each new one is written atomically
     as soon as it is done. Returns the records, problems in order, planners in the order given.
 
-    ``on_result(record, resumed)`` is called once per record (e.g. to move a progress bar);
-    ``workers > 1`` solves in that many processes (each loads the planner itself).
+    A record solved with other settings (:meth:`BenchmarkConfig.of_planner`) is a one-line
+    :class:`OtherSettings` (a ``ValueError``) naming its file. ``on_result(record, resumed)``
+    is called once per record (e.g. to move a progress bar); ``workers > 1`` solves in that
+    many processes (each loads the planner itself).
     """
     records, todo = {}, []
     for p in problems:
@@ -374,6 +390,13 @@ def run(problems, planners, out, config: BenchmarkConfig, *, planner=None, worke
                 except (OSError, ValueError):
                     rec = None
                 if isinstance(rec, dict) and rec.get("problem") == p.name:
+                    if rec.get("settings") != config.of_planner(name):
+                        theirs = rec.get("settings") or {}
+                        diff = sorted(k for k, v in config.of_planner(name).items()
+                                      if theirs.get(k) != v)
+                        raise OtherSettings(
+                            f"{path}: solved with other settings ({', '.join(diff)} differ); "
+                            "resume with the same settings or use another output directory")
                     records[(p.name, name)] = rec
                     if on_result:
                         on_result(rec, True)

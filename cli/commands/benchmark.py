@@ -44,8 +44,9 @@ def _inside(a: Path, b: Path) -> bool:
                    "franka-long.pt]. Not read when only the expert runs.")
 @click.option("--out", required=True, type=click.Path(file_okay=False),
               help="Directory for one result JSON per problem and planner (results/<family>/"
-                   "NNNN.<planner>.json), results.json and table.md. A rerun with the same "
-                   "settings skips the problems already done.")
+                   "NNNN.<planner>.json), results.json and table.md. A rerun skips the records "
+                   "already done (refused when they were solved with other settings); a planner "
+                   "can be added to a finished run.")
 @click.option("--planners", "planner_text", default="bridgeflow,expert", show_default=True,
               help="Comma-separated: bridgeflow, expert.")
 @click.option("--workers", default=1, show_default=True, type=click.IntRange(1, MAX_WORKERS),
@@ -94,6 +95,7 @@ def benchmark(problems_dir, checkpoint, out, planner_text, workers, candidates, 
 
     from bflightning.evaluation.benchmark import (
         BenchmarkConfig,
+        OtherSettings,
         find_problems,
         markdown_table,
         run,
@@ -104,6 +106,11 @@ def benchmark(problems_dir, checkpoint, out, planner_text, workers, candidates, 
         problems = find_problems(problems_path, problems_per_family)
     except ValueError as exc:
         raise ValueError(f"--problems {exc}") from None
+    from bflightning.scenes.franka.moveit import read_moveit_request, read_moveit_scene
+
+    for p in problems:  # every file read and checked before any work (one line naming it)
+        read_moveit_scene(p.scene)
+        read_moveit_request(p.request)
     planner = None
     n_waypoints = waypoints
     if checkpoint is not None:
@@ -120,18 +127,7 @@ def benchmark(problems_dir, checkpoint, out, planner_text, workers, candidates, 
     config = BenchmarkConfig(candidates=candidates, steps=steps, refine=refine_iterations,
                              seed=seed, margin=float(margin), waypoints=n_waypoints,
                              checkpoint=str(Path(checkpoint).resolve()) if checkpoint else "")
-    settings_path = out_path / "settings.json"
-    if settings_path.is_file():
-        try:
-            saved = json.loads(settings_path.read_text())
-        except ValueError:
-            saved = None
-        if saved != config.to_dict():
-            diff = sorted(k for k in config.to_dict() if not isinstance(saved, dict)
-                          or saved.get(k) != config.to_dict()[k])
-            raise ValueError(f"--out {out}: holds a run with other settings ({', '.join(diff)} "
-                             f"differ, {settings_path}); resume with the same settings or use "
-                             "another --out")
+    settings_path = out_path / "settings.json"  # this run's; each record keeps its own
     out_path.mkdir(parents=True, exist_ok=True)
     write_atomic(settings_path, (json.dumps(config.to_dict(), indent=1) + "\n").encode())
 
@@ -152,6 +148,8 @@ def benchmark(problems_dir, checkpoint, out, planner_text, workers, candidates, 
     try:
         records = run(problems, planners, out_path, config, planner=planner, workers=workers,
                       on_result=on_result)
+    except OtherSettings as exc:
+        raise ValueError(f"--out {out}: {exc}") from None
     finally:
         if bar is not None:
             bar.close()
