@@ -136,9 +136,6 @@ def test_a_bad_problem_file_is_refused_before_any_work(tmp_path, capsys):
     assert not (out / "results").exists()
 
 
-@pytest.mark.xfail(raises=AttributeError, strict=False,
-                   reason="the network's features and the sphere model read a World in a "
-                          "parallel change (bflightning/franka/features.py, spheres.py)")
 def test_bridgeflow_and_expert(problems, tmp_path, capsys):
     out = tmp_path / "bench"
     s = _run(capsys, "--problems", str(problems), "--checkpoint", str(ARM), "--out", str(out),

@@ -80,9 +80,6 @@ def test_fingers_inside_the_range_have_no_note(tmp_path, capsys, monkeypatch):
     assert "note" not in result
 
 
-@pytest.mark.xfail(raises=AttributeError, strict=False,
-                   reason="the network's features and the sphere model read a World in a "
-                          "parallel change (bflightning/franka/features.py, spheres.py)")
 def test_moveit_problem_with_the_real_planner(tmp_path, capsys):
     scene, req = write_problem(tmp_path / "in", 1)
     out = tmp_path / "out"
