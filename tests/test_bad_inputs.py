@@ -219,6 +219,29 @@ CASES = [
                              "--out", "{IN}/afile/data"], "afile/data"),
     # --- bf fit (fails while parsing, before any training) ---
     c("fit-config-missing", ["fit", "--config", "{IN}/none.yaml"], "none.yaml"),
+    # --- issue 34: tabletop fields checked, outputs never inputs, options once ---
+    *[c(f"plan-arm-tabletop-{name}", [*ARM, "--scene", f"{{IN}}/tt_{name}.json", "--start", "A",
+                                      "--goal", "C"], "--scene", f"tt_{name}.json", words)
+      for name, words in [("huge", "half sizes"), ("far", "centres"), ("yaw", "yaws"),
+                          ("rotation", "rotation"), ("radius", "region_radius"),
+                          ("heights3", "target_height"), ("heights1", "target_height"),
+                          ("heights_reversed", "target_height"), ("table_neg", "table_half"),
+                          ("table_zero", "table_half"), ("table_huge", "table_half"),
+                          ("thickness", "table_thickness"), ("region_half", "region_half")]],
+    c("plan-out-holds-scene", [*PLAN, *TASK, "--scene", "{IN}/o1/plan.json", "--out", "{IN}/o1"],
+      "--out", "overwrite the input --scene"),
+    c("plan-out-holds-checkpoint", ["plan", "--checkpoint", "{IN}/o2/candidates.npz", *TASK,
+                                    "--scene", "{DEMO}", "--out", "{IN}/o2"],
+      "--out", "overwrite the input --checkpoint"),
+    c("eval-checkpoint-name-twice", ["evaluate", "--data", "{TINY}", "--checkpoint", "a={CKPT}",
+                                     "--checkpoint", "a={ARM}"], "--checkpoint",
+      "'a' is given twice"),
+    c("eval-checkpoint-file-twice", [*EVAL, "--checkpoint", "{CKPT}"], "--checkpoint",
+      "same file is given twice"),
+    c("eval-steps-twice", [*EVAL, "--steps", "3,3"], "--steps", "3 twice"),
+    c("eval-steps-empty-item", [*EVAL, "--steps", "2,,4"], "--steps", "empty item"),
+    c("bench-arm-beside-2d", ["bench", "--checkpoint", "{ARM}", "--checkpoint", "{CKPT}"],
+      "--checkpoint", "given twice"),
 ]
 
 assert len(CASES) >= 60 and len({k.id for k in CASES}) == len(CASES)
@@ -258,6 +281,22 @@ def _make_inputs(d: Path) -> None:
         (d / name / "manifest.json").write_text(manifest)
     for shard in TINY.glob("shard-*.npz"):
         shutil.copy(shard, d / "ds_nosha" / shard.name)
+    tabletop = json.loads((ROOT / "fixtures" / "scenes" / "franka" / "tabletop.json").read_text())
+    box = tabletop["obstacles"][0]
+    for name, change in [
+        ("huge", {"obstacles": [box[:3] + [3e150, 0.05, 0.05] + box[6:]]}),
+        ("far", {"obstacles": [[4e299] + box[1:]]}),
+        ("yaw", {"obstacles": [box[:6] + [7e300]]}),
+        ("rotation", {"rotation": float("nan")}), ("radius", {"region_radius": float("inf")}),
+        ("heights3", {"target_height": [0.1, 0.2, 0.3]}), ("heights1", {"target_height": [0.2]}),
+        ("heights_reversed", {"target_height": [0.3, 0.1]}), ("table_neg", {"table_half": -0.5}),
+        ("table_zero", {"table_half": 0}), ("table_huge", {"table_half": 1e299}),
+        ("thickness", {"table_thickness": -2}), ("region_half", {"region_half": -0.05}),
+    ]:
+        (d / f"tt_{name}.json").write_text(json.dumps({**tabletop, **change}))
+    for sub, name, src in [("o1", "plan.json", DEMO), ("o2", "candidates.npz", CKPT)]:
+        (d / sub).mkdir()
+        shutil.copy(src, d / sub / name)
     (d / "notyaml.yaml").write_text("name: [unclosed\n")
     (d / "python_tag.yaml").write_text("name: !!python/object/apply:os.system ['echo hi']\n")
     cfg = TINY_CONFIG.read_text()

@@ -57,6 +57,25 @@ def _number(x, fmt: str, what: str) -> str:
     return f"n/a ({what})" if x != x else format(x, fmt)
 
 
+#: the files ``bf plan`` writes into ``--out``
+OUTPUT_FILES = ("candidates.npz", "plan.json", "plan.png", "plan.gif")
+
+
+def _check_inputs_kept(out, **inputs) -> None:
+    """One line, before any work, when a file ``bf plan`` writes into ``out`` is one of its
+    inputs (``inputs``: option name -> path or None), or ``out`` is an input file itself."""
+    outputs = {(Path(out) / n).resolve() for n in OUTPUT_FILES}
+    for option, path in inputs.items():
+        if path is None:
+            continue
+        flag = "--" + option.replace("_", "-")
+        where = Path(path).resolve()
+        if where in outputs:
+            raise ValueError(f"--out {out}: would overwrite the input {flag} {path}")
+        if where == Path(out).resolve():
+            raise ValueError(f"--out {out}: is the input {flag} {path}")
+
+
 def _check_request(request_path, scene_path, start, goal, checkpoint, reference, out):
     """One-line errors, before any work, for ``--request`` with options it cannot go with."""
     if start is not None or goal is not None:
@@ -71,11 +90,6 @@ def _check_request(request_path, scene_path, start, goal, checkpoint, reference,
     for option, path in (("--request", request_path), ("--scene", scene_path)):
         if not Path(path).is_file():
             raise ValueError(f"{option} {path}: file not found")
-    outputs = {(Path(out) / n).resolve() for n in
-               ("candidates.npz", "plan.json", "plan.png", "plan.gif")}
-    for option, path in (("--request", request_path), ("--scene", scene_path)):
-        if Path(path).resolve() in outputs:
-            raise ValueError(f"--out {out}: would overwrite the input {option} {path}")
 
 
 #: ``bf plan --refine`` default: at most this many refinement iterations (the number
@@ -181,6 +195,7 @@ def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, ca
             if value is None:
                 raise click.MissingParameter(ctx=ctx, param=params[name])
     check_output_dir(out, "--out")  # before any work
+    _check_inputs_kept(out, scene=scene_path, request=request_path, checkpoint=checkpoint)
     if request_path is not None:
         _check_request(request_path, scene_path, start, goal, checkpoint, reference, out)
     explicit = checkpoint is not None  # only a given file can be an arm planner
