@@ -31,6 +31,7 @@ __all__ = [
     "sample_task",
     "region_configuration",
     "check_task",
+    "polish_pose",
 ]
 
 
@@ -105,13 +106,33 @@ class IKSolver:
         -------
         q : (7,) float array within the joint limits, or None when no seed converged
         """
+        return self.solve_pose(position, gripper_down_quaternion(yaw), rng, checker=checker)
+
+    def solve_pose(self, position, quaternion, rng: np.random.Generator, *, checker=None,
+                   polish: bool = False):
+        """A configuration putting the grasp target (``panda_grasptarget``) at ``position``
+        with orientation ``quaternion``, or None (:meth:`solve` is the gripper-down case).
+
+        Parameters
+        ----------
+        position : (3,) float array, world frame
+        quaternion : (4,) float array ``[x, y, z, w]``, world_from_grasptarget rotation
+        rng : numpy Generator, draws the IK seeds
+        checker : FrankaCollisionChecker or None; when given, colliding solutions are rejected
+        polish : bool, default False; clamp pybullet's answer to the limits and refine it with
+            :func:`polish_pose` (pybullet alone often misses side and low grasps)
+
+        Returns
+        -------
+        q : (7,) float array within the joint limits, or None when no seed converged
+        """
         pb, cid, body = self._pb, self._client, self._body
         lo, hi = self.robot.limits
         lo9 = list(lo) + [0.0, 0.0]
         hi9 = list(hi) + [0.04, 0.04]
         ranges = list(np.asarray(hi9) - np.asarray(lo9))
-        target_R = np.array(pb.getMatrixFromQuaternion(gripper_down_quaternion(yaw))).reshape(3, 3)
-        orn = list(gripper_down_quaternion(yaw))
+        orn = [float(v) for v in quaternion]
+        target_R = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
         for attempt in range(self.restarts):
             seed = rng.uniform(lo, hi)
             if attempt == 0:  # first try from a comfortable elbow-up posture facing the target
@@ -139,6 +160,8 @@ class IKSolver:
                 q = np.asarray(sol[:DOF])
                 for k in range(DOF):
                     pb.resetJointState(body, k, float(q[k]), physicsClientId=cid)
+            if polish:
+                q = polish_pose(self.robot, q, position, target_R)
             if not self.robot.within_limits(q):
                 continue
             T = self.robot.ee_pose(q[None])[0]
@@ -151,6 +174,48 @@ class IKSolver:
                 continue
             return q
         return None
+
+
+def polish_pose(robot: Panda, q, position, R, *, iterations: int = 50, damping: float = 1e-2,
+                step: float = 1e-6) -> np.ndarray:
+    """Damped least squares on the grasp target's pose from ``q``, kept within the limits.
+
+    Each iteration: the error ``e = (p* - p, log(R* R^T))`` ``(6,)`` (world frame), the
+    Jacobian by forward differences of ``step`` radians (one batched FK of 8 configurations),
+    ``dq = J^T (J J^T + damping^2 I)^-1 e``, then ``q`` clipped to the limits.
+
+    Parameters
+    ----------
+    robot : Panda; q : (7,) radians, the start
+    position : (3,) world frame; R : (3, 3), world_from_grasptarget target rotation
+    iterations : int >= 0; damping : float > 0; step : float > 0, radians
+
+    Returns
+    -------
+    q : (7,) float array within the limits (the caller checks the remaining error)
+    """
+    lo, hi = robot.limits
+    q = np.clip(np.asarray(q, dtype=np.float64), lo, hi)
+    p_target = np.asarray(position, dtype=np.float64)
+
+    def error(T):
+        E = R @ T[:3, :3].T
+        angle = np.arccos(np.clip((np.trace(E) - 1.0) / 2.0, -1.0, 1.0))
+        w = np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+        s = np.sin(angle)
+        w = w * (0.5 if s < 1e-9 else angle / (2.0 * s))
+        return np.concatenate([p_target - T[:3, 3], w])
+
+    for _ in range(int(iterations)):
+        Q = np.vstack([q, q + step * np.eye(DOF)])
+        T = robot.ee_pose(Q)
+        e0 = error(T[0])
+        if np.linalg.norm(e0[:3]) < 1e-5 and np.linalg.norm(e0[3:]) < 1e-5:
+            break
+        J = np.stack([(e0 - error(T[k + 1])) / step for k in range(DOF)], axis=1)
+        dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(6), e0)
+        q = np.clip(q + dq, lo, hi)
+    return q
 
 
 class Task(NamedTuple):
