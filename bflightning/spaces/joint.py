@@ -30,7 +30,7 @@ from bflightning.franka.scene import TabletopScene
 from bflightning.franka.spheres import SphereCollision, scene_boxes
 from bflightning.nets import FrankaNet
 from bflightning.nets.blocks import DEFAULT_ACTIVATION
-from bflightning.scenes.franka.data import load_dataset as load_joint_dataset
+from bflightning.scenes.franka.worlds_data import load_arm_dataset as load_joint_dataset
 from bflightning.spaces.base import (
     Framed,
     TaskBatch,
