@@ -200,14 +200,15 @@ def _solvable(solver, checker, grasps, rng) -> list:
     return out
 
 
-def _accept_world(cfg, i, family, solver, margin: float, clearance: float):
+def _accept_world(cfg, i, family, solver, margin: float, clearance: float, first: int = 0):
     """The first accepted world of shard ``i``: ``(world, checker, clear, grasps, under)``,
     ``checker`` at ``margin`` and ``clear`` at ``margin + clearance`` (every sampled start and
     goal keeps the shortcut clearance: a grasp that hugs its can at the bare margin leaves the
-    smoothed experts no room to end there)."""
+    smoothed experts no room to end there). Attempts ``first, first + 1, ...``; the attempt
+    number comes first in the result."""
     needs_under = family == "table_under_pick" and any(
         t.startswith("bench-") for t in cfg["tasks"])
-    for a in range(cfg["max_world_attempts"]):
+    for a in range(first, cfg["max_world_attempts"]):
         rng = np.random.default_rng([cfg["seed"], i, 0, a])
         try:
             world = sample_world(family, rng)
@@ -221,25 +222,15 @@ def _accept_world(cfg, i, family, solver, margin: float, clearance: float):
             continue
         grasps = _solvable(solver, clear, grasp_targets(family, world, rng), rng)
         if grasps:
-            return world, FrankaCollisionChecker(world, margin=margin), clear, grasps, under
+            return a, world, FrankaCollisionChecker(world, margin=margin), clear, grasps, under
     raise ValueError(f"world {i} ({family}): no world with a free ready pose and a solvable "
                      f"grasp in {cfg['max_world_attempts']} attempts")
 
 
-def generate_world_shard(cfg: dict, i: int, progress=None) -> dict:
-    """All arrays of world ``i``'s shard, a pure function of ``(cfg, i)``.
-
-    World attempt ``a``: ``default_rng([seed, i, 0, a])`` draws the world, its grasp offsets and
-    the IK seeds of its acceptance; task slot ``s``, attempt ``a``: ``default_rng([seed, i, 1,
-    s, a])``; expert ``k``, try ``r``: OMPL seed ``seed31(seed, i, 2, s, a, k, r)``.
-    """
+def _world_tasks(cfg, i, family, ecfg, solver, checker, clear, grasps, under, slots):
+    """:func:`bflightning.scenes.experts.scene_experts` on one accepted world (its tasks,
+    failed tasks, failed trajectories); a one-line ValueError when a slot fails every attempt."""
     seed = cfg["seed"]
-    family, j, split = _world_of(cfg, i)
-    ecfg = tabletop._expert_config(cfg)
-    margin = float(cfg["margin"])
-    solver = IKSolver()
-    world, checker, clear, grasps, under = _accept_world(
-        cfg, i, family, solver, margin, ecfg.shortcut_clearance)
     robot = checker.robot
     space = JointExpertSpace(checker, clear, ecfg)
 
@@ -277,9 +268,37 @@ def generate_world_shard(cfg: dict, i: int, progress=None) -> dict:
         return (f"world {i} ({family}): task {slot[1]} slot {slot[0]} failed "
                 f"{cfg['max_task_attempts']} times (no IK solution or no expert trajectories)")
 
+    return scene_experts(space, cfg, ecfg, slots, draw, seed_of, failure)
+
+
+def generate_world_shard(cfg: dict, i: int, progress=None) -> dict:
+    """All arrays of world ``i``'s shard, a pure function of ``(cfg, i)``.
+
+    World attempt ``a``: ``default_rng([seed, i, 0, a])`` draws the world, its grasp offsets and
+    the IK seeds of its acceptance; task slot ``s``, attempt ``a``: ``default_rng([seed, i, 1,
+    s, a])``; expert ``k``, try ``r``: OMPL seed ``seed31(seed, i, 2, s, a, k, r)``. When a
+    task slot fails all its attempts the world is redrawn (the next world attempt); the task
+    seeds do not depend on the world attempt.
+    """
+    family, j, split = _world_of(cfg, i)
+    ecfg = tabletop._expert_config(cfg)
+    margin = float(cfg["margin"])
+    solver = IKSolver()
     slots = list(enumerate(cfg["tasks"]))
-    tasks, failed_tasks, failed_traj = scene_experts(
-        space, cfg, ecfg, slots, draw, seed_of, failure, progress)
+    attempt, failed_worlds = 0, 0
+    while True:
+        attempt, world, checker, clear, grasps, under = _accept_world(
+            cfg, i, family, solver, margin, ecfg.shortcut_clearance, attempt)
+        try:
+            tasks, failed_tasks, failed_traj = _world_tasks(
+                cfg, i, family, ecfg, solver, checker, clear, grasps, under, slots)
+            break
+        except ValueError:  # a task of this world failed every attempt: redraw the world
+            failed_worlds += 1
+            attempt += 1
+    if progress is not None:
+        progress(len(slots))
+    robot = checker.robot
     solver.close()
     T, K = len(tasks), cfg["experts_per_task"]
     starts = np.stack([t.start for t in tasks])
@@ -302,7 +321,8 @@ def generate_world_shard(cfg: dict, i: int, progress=None) -> dict:
         "task_id": (i * len(cfg["tasks"]) + np.arange(T)).astype(np.int64),
         "config_sha256": np.array(config_sha256(cfg)),
         "stats": {"tasks": T, "trajectories": T * K, "planned": T * K,
-                  "failed_tasks": failed_tasks, "failed_trajectories": failed_traj},
+                  "failed_tasks": failed_tasks, "failed_trajectories": failed_traj,
+                  "failed_worlds": failed_worlds},
     }
 
 
