@@ -135,8 +135,11 @@ def test_tiny_generates_and_loads(tiny):
         for q in (data.starts[t], data.goals[t]):
             assert checker.is_valid(q)
             np.testing.assert_array_equal(q.astype(np.float32).astype(np.float64), q)
-        np.testing.assert_array_equal(data.trajectories[t, :, 0], np.float32(data.starts[t]))
-        np.testing.assert_array_equal(data.trajectories[t, :, -1], np.float32(data.goals[t]))
+        K = data.trajectories.shape[1]
+        np.testing.assert_array_equal(data.trajectories[t, :, 0],
+                                      np.tile(np.float32(data.starts[t]), (K, 1)))
+        np.testing.assert_array_equal(data.trajectories[t, :, -1],
+                                      np.tile(np.float32(data.goals[t]), (K, 1)))
     bench = [t for t in range(T) if data.goal_region[t] == "bench-grasp"
              and data.start_region[t] != "table_under_pick"]
     for t in bench:
