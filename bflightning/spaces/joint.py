@@ -31,7 +31,7 @@ from bflightning.franka.spheres import SphereCollision, scene_boxes
 from bflightning.franka.world import World
 from bflightning.nets import FrankaNet
 from bflightning.nets.blocks import DEFAULT_ACTIVATION
-from bflightning.scenes.franka.data import load_dataset as load_joint_dataset
+from bflightning.scenes.franka.worlds_data import load_arm_dataset as load_joint_dataset
 from bflightning.spaces.base import (
     Framed,
     TaskBatch,
