@@ -163,7 +163,7 @@ def test_heldout_split_is_by_world():
     cfg = wd.validate_config({"families": ["box"], "worlds_per_family": 3,
                               "heldout_worlds_per_family": 1})
     assert [wd._world_of(cfg, i) for i in range(3)] == [
-        ("box", 0, "train"), ("box", 1, "train"), ("box", 2, "heldout")]
+        ("box", 0, "train"), ("box", 1, "train"), ("box", 2, "eval")]
 
 
 def test_resume_rewrites_identical_bytes(tiny, tmp_path):

@@ -9,5 +9,5 @@ worlds_per_family: 1
 heldout_worlds_per_family: 0
 tasks: [bench-grasp, random-grasp]
 experts_per_task: 2
-waypoints: 32
+waypoints: 64
 margin: 0.01

@@ -7,8 +7,11 @@ shards as for every robot; the expert pipeline is the shared one
 ``FrankaCollisionChecker(world)``). **Each shard is one world**: shard ``i`` is world
 ``j = i // F`` of family ``families[i % F]`` (``F`` families, interleaved so that any prefix of
 the shards covers every family). **Splits are by world**: the last
-``heldout_worlds_per_family`` worlds of each family are held out (split ``"heldout"`` for every
-task), the others are ``"train"``.
+``heldout_worlds_per_family`` worlds of each family are held out: every task of theirs is
+stored with split ``"eval"`` (as the tabletop's unseen tasks; training reads it as the
+``"unseen"`` split, :meth:`bflightning.spaces.JointSpace.task_split`), the others are
+``"train"`` (validation holds some of their tasks out, :func:`bflightning.scenes.split.
+validation_split`).
 
 A world is accepted when the ready pose (float32) is collision-free at ``margin`` and at least
 one grasp (and, when a task starts there, ``table_under_pick``'s under-table start) has a valid
@@ -31,7 +34,7 @@ p_starts, p_goals  (T, 3) float64    their grasp-target positions (FK), world fr
 start_region       (T,) str          the family (FrankaDataset's field)
 goal_region        (T,) str          the task kind, e.g. ``"bench-grasp"``
 goal_target        (T,) str          the grasped primitive ("" for a random goal)
-split              (T,) str          "train" or "heldout" (by world)
+split              (T,) str          "train" or "eval" (a held-out world's)
 trajectories       (T, K, N, 7) f32  experts, ``[t, k, 0] == starts[t]``, ``[t, k, -1] == goals[t]``
 task_id            (T,) int64        unique over the dataset
 config_sha256      () str            sha256 of the canonical JSON of the generator config
@@ -174,7 +177,7 @@ def _world_of(cfg: dict, i: int) -> tuple[str, int, str]:
     F = len(cfg["families"])
     j = i // F
     held = j >= cfg["worlds_per_family"] - cfg["heldout_worlds_per_family"]
-    return cfg["families"][i % F], j, "heldout" if held else "train"
+    return cfg["families"][i % F], j, "eval" if held else "train"
 
 
 def _float32(robot, checker, q):
@@ -331,7 +334,7 @@ def _entry(job, arrays) -> dict:
     return {"scene_index": job[0], "family": str(arrays["family"]),
             "world_index": int(arrays["world_index"]), "tasks": int(len(arrays["task_id"])),
             "train_tasks": int(np.sum(split == "train")),
-            "heldout_tasks": int(np.sum(split == "heldout"))}
+            "heldout_tasks": int(np.sum(split == "eval"))}
 
 
 def _scene_counts(entries: list) -> dict:
