@@ -228,6 +228,9 @@ CASES = [
                           ("heights_reversed", "target_height"), ("table_neg", "table_half"),
                           ("table_zero", "table_half"), ("table_huge", "table_half"),
                           ("thickness", "table_thickness"), ("region_half", "region_half")]],
+    # IK fails after pybullet has loaded: its start-up banner must not reach stderr
+    c("plan-arm-unreachable-region", [*ARM, "--scene", "{IN}/tt_unreachable.json", "--start",
+                                      "A", "--goal", "C"], "--start A"),
     c("plan-out-holds-scene", [*PLAN, *TASK, "--scene", "{IN}/o1/plan.json", "--out", "{IN}/o1"],
       "--out", "overwrite the input --scene"),
     c("plan-out-holds-checkpoint", ["plan", "--checkpoint", "{IN}/o2/candidates.npz", *TASK,
@@ -292,6 +295,7 @@ def _make_inputs(d: Path) -> None:
         ("heights_reversed", {"target_height": [0.3, 0.1]}), ("table_neg", {"table_half": -0.5}),
         ("table_zero", {"table_half": 0}), ("table_huge", {"table_half": 1e299}),
         ("thickness", {"table_thickness": -2}), ("region_half", {"region_half": -0.05}),
+        ("unreachable", {"region_radius": 2.5}),
     ]:
         (d / f"tt_{name}.json").write_text(json.dumps({**tabletop, **change}))
     for sub, name, src in [("o1", "plan.json", DEMO), ("o2", "candidates.npz", CKPT)]:

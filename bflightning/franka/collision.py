@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from bflightning.franka.pybullet_import import import_pybullet
 from bflightning.franka.robot import LINKS, Panda, load_panda, urdf_path
 from bflightning.franka.world import (
     BOX,
@@ -498,7 +499,7 @@ class PybulletOracle:
     """
 
     def __init__(self, scene=None, *, robot: Panda | None = None, remove_margin: bool = True):
-        import pybullet as pb  # optional heavy dependency: loaded only for IK, rendering, oracles
+        pb = import_pybullet()  # optional heavy dependency, its banner silenced
 
         self.robot = robot or load_panda()
         self._pb = pb

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bflightning.franka.collision import FrankaCollisionChecker
+from bflightning.franka.pybullet_import import import_pybullet
 from bflightning.franka.robot import (
     DOF,
     EE_LINK,
@@ -70,7 +71,7 @@ class IKSolver:
         rot_tol: float = 1e-2,
         restarts: int = 20,
     ):
-        import pybullet as pb  # optional heavy dependency: loaded only for IK, rendering, oracles
+        pb = import_pybullet()  # optional heavy dependency, its banner silenced
 
         self.robot = robot or load_panda()
         self.pos_tol, self.rot_tol, self.restarts = float(pos_tol), float(rot_tol), int(restarts)

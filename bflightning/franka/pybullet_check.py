@@ -40,6 +40,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bflightning.franka.metrics import joint_trajectories
+from bflightning.franka.pybullet_import import import_pybullet
 from bflightning.franka.world import as_world, pybullet_bodies
 
 __all__ = [
@@ -148,7 +149,7 @@ class PybulletChecker:
 
     def __init__(self, scene, *, points_per_segment: int = 10, max_step: float = 0.01,
                  remove_margin: bool = True):
-        import pybullet as pb  # optional heavy dependency: only the independent check needs it
+        pb = import_pybullet()  # optional heavy dependency, its banner silenced
         import pybullet_data  # ships with pybullet
 
         if int(points_per_segment) < 10:

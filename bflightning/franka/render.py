@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bflightning.franka.pybullet_import import import_pybullet
 from bflightning.franka.robot import DOF, Panda, check_configuration, load_panda, urdf_path
 from bflightning.franka.scene import REGIONS, TabletopScene
 from bflightning.franka.world import as_world, pybullet_bodies
@@ -100,7 +101,7 @@ def render_trajectory(
     -------
     image : (height, width, 3) uint8 array
     """
-    import pybullet as pb  # optional heavy dependency: loaded only for IK, rendering, oracles
+    pb = import_pybullet()  # optional heavy dependency, its banner silenced
 
     robot = robot or load_panda()
     q = _trajectory(robot, q)
@@ -175,7 +176,7 @@ def render_frames(
     -------
     images : (F, height, width, 3) uint8 array, ``F = len(frame_indices(N, frames))``
     """
-    import pybullet as pb  # optional heavy dependency: loaded only for IK, rendering, oracles
+    pb = import_pybullet()  # optional heavy dependency, its banner silenced
 
     robot = robot or load_panda()
     q = _trajectory(robot, q)

@@ -25,6 +25,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from bflightning.franka.pybullet_import import import_pybullet
+
 __all__ = [
     "DOF",
     "DEFAULT_FINGER",
@@ -285,7 +287,7 @@ def pybullet_link_frames(q, *, finger: float = DEFAULT_FINGER, client=None) -> n
     Each configuration costs 7 + 2 ``resetJointState`` calls and one ``getLinkStates`` call
     (``computeForwardKinematics=True``; positions are ``worldLinkFramePosition``, the URDF frame).
     """
-    import pybullet as pb  # optional heavy dependency: loaded only for IK, rendering, oracles
+    pb = import_pybullet()  # optional heavy dependency, its banner silenced
 
     own = client is None
     if own:
