@@ -16,7 +16,8 @@ from bflightning.franka.robot import DOF, Panda, check_configuration, load_panda
 from bflightning.franka.scene import REGIONS, TabletopScene
 from bflightning.franka.world import as_world, pybullet_bodies
 
-__all__ = ["render_trajectory", "render_frames", "frame_indices", "save_png", "straight_line"]
+__all__ = ["render_trajectory", "render_frames", "frame_indices", "save_png", "straight_line",
+           "camera_view", "WORLD_CAMERA_OFFSET"]
 
 _REGION_RGBA = {
     "A": (0.9, 0.3, 0.3, 1),
@@ -75,6 +76,30 @@ def _draw_path(pb, cid: int, robot: Panda, q) -> None:
         pb.createMultiBody(0, -1, sphere, list(map(float, p)), physicsClientId=cid)
 
 
+#: degrees between the azimuth of a world's obstacles and the camera's yaw: the camera looks
+#: across the robot at them from behind its shoulder, so a shelf's or a box's open side faces it
+WORLD_CAMERA_OFFSET = -135.0
+
+
+def camera_view(scene, height: float, camera_yaw: float | None = None):
+    """The camera's target ``[x, y, z]`` (metres) and yaw (degrees) for ``scene``: the base axis
+    at ``height`` and ``camera_yaw`` (default 30) for a tabletop; for any other world the point
+    halfway to its obstacles' centroid (at most 0.5 m from the base) and a yaw facing them
+    (:data:`WORLD_CAMERA_OFFSET`), unless ``camera_yaw`` is given."""
+    if isinstance(scene, TabletopScene) or scene is None:
+        return [0.0, 0.0, height], 30.0 if camera_yaw is None else float(camera_yaw)
+    world = as_world(scene)
+    obstacles = world.position[~world.support] if len(world) else np.zeros((0, 3))
+    if len(obstacles) == 0:
+        return [0.0, 0.0, height], 30.0 if camera_yaw is None else float(camera_yaw)
+    c = obstacles[:, :2].mean(axis=0)
+    r = float(np.hypot(*c))
+    half = c * min(0.5, r / 2) / r if r > 0 else c
+    yaw = (np.degrees(np.arctan2(c[1], c[0])) + WORLD_CAMERA_OFFSET if camera_yaw is None
+           else float(camera_yaw))
+    return [float(half[0]), float(half[1]), height], float(yaw)
+
+
 def render_trajectory(
     q,
     scene: TabletopScene | None = None,
@@ -84,7 +109,7 @@ def render_trajectory(
     height: int = 480,
     robot: Panda | None = None,
     camera_distance: float = 2.4,
-    camera_yaw: float = 30.0,
+    camera_yaw: float | None = None,
     camera_pitch: float = -45.0,
 ) -> np.ndarray:
     """RGB picture of a trajectory.
@@ -95,7 +120,8 @@ def render_trajectory(
     scene : TabletopScene or None (robot and a bare table)
     poses : int >= 1, default 4; arm poses drawn, evenly spaced along the waypoints
     width, height : ints, image size in pixels
-    camera_distance, camera_yaw, camera_pitch : pybullet debug-camera parameters (metres, degrees)
+    camera_distance, camera_yaw, camera_pitch : pybullet debug-camera parameters (metres, degrees);
+        ``camera_yaw`` None: :func:`camera_view` (30 degrees for a tabletop)
 
     Returns
     -------
@@ -123,8 +149,9 @@ def render_trajectory(
             for link in range(-1, pb.getNumJoints(body, physicsClientId=cid)):
                 pb.changeVisualShape(body, link, rgbaColor=rgba, physicsClientId=cid)
         _draw_path(pb, cid, robot, q)
+        target, yaw = camera_view(scene, 0.35, camera_yaw)
         view = pb.computeViewMatrixFromYawPitchRoll(
-            [0.0, 0.0, 0.35], camera_distance, camera_yaw, camera_pitch, 0.0, 2, physicsClientId=cid
+            target, camera_distance, yaw, camera_pitch, 0.0, 2, physicsClientId=cid
         )
         proj = pb.computeProjectionMatrixFOV(50.0, width / height, 0.05, 10.0, physicsClientId=cid)
         img = pb.getCameraImage(
@@ -157,7 +184,7 @@ def render_frames(
     height: int = 240,
     robot: Panda | None = None,
     camera_distance: float = 1.9,
-    camera_yaw: float = 30.0,
+    camera_yaw: float | None = None,
     camera_pitch: float = -40.0,
 ) -> np.ndarray:
     """Pictures of the arm moving along a trajectory: one pose per frame, the scene, the four
@@ -193,8 +220,9 @@ def render_frames(
         for link in range(-1, pb.getNumJoints(body, physicsClientId=cid)):
             pb.changeVisualShape(body, link, rgbaColor=(0.55, 0.6, 0.85, 1.0),
                                  physicsClientId=cid)
+        target, yaw = camera_view(scene, 0.25, camera_yaw)
         view = pb.computeViewMatrixFromYawPitchRoll(
-            [0.0, 0.0, 0.25], camera_distance, camera_yaw, camera_pitch, 0.0, 2, physicsClientId=cid
+            target, camera_distance, yaw, camera_pitch, 0.0, 2, physicsClientId=cid
         )
         proj = pb.computeProjectionMatrixFOV(50.0, width / height, 0.05, 10.0, physicsClientId=cid)
         out = []
