@@ -39,7 +39,12 @@ def test_every_yaml_validates(path, capsys):
         # Not a LightningCLI config: the data generator configs under configs/data/, which are
         # validated by their own loader instead (explicitly, not silently skipped).
         assert path.parent.name == "data", f"{path} is neither a LightningCLI nor a data config"
-        if path.name.startswith("franka"):
+        from bflightning.scenes.config import read_yaml
+        from bflightning.scenes.franka import worlds_data
+
+        if worlds_data.is_worlds_config(read_yaml(path)):  # as bf franka-generate dispatches
+            load_config = worlds_data.load_config
+        elif path.name.startswith("franka"):
             from bflightning.scenes.franka.data import load_config
         else:
             from bflightning.scenes.planar.data import load_config

@@ -15,6 +15,9 @@ module; every refusal happens while the arguments are checked, before any traini
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
 import shutil
 from pathlib import Path
 from types import SimpleNamespace
@@ -22,6 +25,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 
+from cli.commands.fit import resolve_resume
 from cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -209,3 +213,40 @@ def test_a_full_disk_in_fit_is_one_line_and_keeps_the_last_checkpoint(runs, tmp_
     assert "Traceback" not in r.stderr, line
     assert last.read_bytes() == before  # the last good checkpoint, untouched
     assert not list(last.parent.glob(".*partial*"))  # and no half-written file beside it
+
+
+def test_a_checkpoint_carries_its_checksum_and_a_damaged_one_is_refused(runs, tmp_path, capsys):
+    """Issue 34, item 2: ``last.ckpt.sha256`` (the file's sha256 and step) is written beside
+    every checkpoint; a resume from a copy with one flipped byte is refused in one line."""
+    record = json.loads((runs["flow"].parent / "last.ckpt.sha256").read_text())
+    assert record["global_step"] == 2 and record["file"] == "last.ckpt"
+    assert record["sha256"] == hashlib.sha256(runs["flow"].read_bytes()).hexdigest()
+    run = tmp_path / "run"
+    shutil.copytree(runs["flow"].parent.parent, run)
+    ck = run / "checkpoints" / "last.ckpt"
+    data = bytearray(ck.read_bytes())
+    data[len(data) // 2] ^= 0x10  # inside a tensor's bytes
+    ck.write_bytes(bytes(data))
+    for option in ("--resume", "--ckpt_path"):
+        target = run if option == "--resume" else ck
+        r = _bf("--config", FLOW, *SMALL, "--trainer.max_steps", "3", "--trainer.logger",
+                "false", "--trainer.default_root_dir", tmp_path / "out", option, target,
+                capsys=capsys)
+        line = _refused(r, str(ck), "is damaged")
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert line
+
+
+def test_resume_picks_the_newest_by_recorded_step_not_by_mtime(runs, tmp_path, capsys):
+    """A run with versions at step 2 and 3: the step-2 file rewritten last (newest mtime) is not
+    the one a resume continues."""
+    copy = tmp_path / "mpd"
+    shutil.copytree(runs["top"] / "mpd", copy)
+    r = _bf("--config", MPD, *SMALL, "--trainer.max_steps", "3", "--trainer.default_root_dir",
+            copy, "--trainer.logger.init_args.save_dir", copy, "--resume", copy, capsys=capsys)
+    assert r.returncode == 0, r.stderr[-2000:]
+    old = copy / "csv" / "version_0" / "checkpoints" / "last.ckpt"
+    os.utime(old)  # touched after the step-3 file was written
+    picked = resolve_resume(copy)
+    assert picked.parent.parent.name == "version_1"
+    assert torch.load(picked, weights_only=True)["global_step"] == 3

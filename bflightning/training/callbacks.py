@@ -15,6 +15,10 @@
   run writes) writes each file next to its target and renames it into place: a process killed
   mid-write leaves the previous checkpoint intact and a ``.NAME.partial`` file in the same
   directory, which the next write replaces and the next run removes (never a file in $TMPDIR).
+  Beside each checkpoint it writes ``NAME.sha256`` (JSON: the file's sha256 and its
+  ``global_step``, atomically too): :func:`checkpoint_step` checks a checkpoint against it
+  before a resume (a flipped byte is refused as damaged) and gives the step a resume picks the
+  newest checkpoint by.
 - :class:`PlanningMetricsCallback` plans a fixed set of 2D tasks with fixed noise at the end of
   each validation epoch and logs their :func:`bfref.metrics.evaluate` scores (a plug-in for any
   Trainer whose module exposes ``planner()``; the tables of the paper are
@@ -23,6 +27,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from pathlib import Path
 
@@ -36,9 +42,47 @@ from bflightning.scenes.planar.data import load_dataset
 from bfref import metrics
 
 __all__ = ["ExportPlanner", "LastCheckpoint", "AtomicCheckpointIO", "PARTIAL_SUFFIX",
+           "SIDECAR_SUFFIX", "checkpoint_step",
            "validation_record", "log_dir", "PlanningMetricsCallback"]
 
 PARTIAL_SUFFIX = ".partial"
+#: the checksum file beside a checkpoint: ``last.ckpt`` -> ``last.ckpt.sha256``
+SIDECAR_SUFFIX = ".sha256"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _sidecar(path: Path) -> Path:
+    return path.with_name(path.name + SIDECAR_SUFFIX)
+
+
+def checkpoint_step(path) -> int | None:
+    """The ``global_step`` recorded beside the checkpoint ``path`` (``NAME.sha256``), after
+    checking the file's sha256 against it; None when there is no record (a checkpoint written
+    before records existed). A one-line ValueError when the file differs from its record (a
+    write killed between the two renames leaves the record's ``.partial``, which is accepted
+    when it matches)."""
+    path = Path(path)
+    records = [p for p in (_sidecar(path), _partial(_sidecar(path))) if p.is_file()]
+    if not records:
+        return None
+    digest = _sha256(path)
+    for rec in records:
+        try:
+            d = json.loads(rec.read_text())
+        except (OSError, ValueError, UnicodeDecodeError):
+            continue
+        if isinstance(d, dict) and d.get("sha256") == digest:
+            step = d.get("global_step")
+            return int(step) if isinstance(step, int) and not isinstance(step, bool) else None
+    raise ValueError(f"{path} is damaged: its sha256 differs from the one recorded in "
+                     f"{_sidecar(path).name} when it was written")
 
 
 def log_dir(trainer) -> Path:
@@ -61,14 +105,24 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = _partial(path)
+        side, side_tmp = _sidecar(path), _partial(_sidecar(path))
         try:
             with open(tmp, "wb") as fh:
                 torch.save(checkpoint, fh)
                 fh.flush()
                 os.fsync(fh.fileno())
-            os.replace(tmp, path)
+            step = checkpoint.get("global_step") if isinstance(checkpoint, dict) else None
+            record = {"file": path.name, "sha256": _sha256(tmp),
+                      "global_step": int(step) if isinstance(step, int) else None}
+            with open(side_tmp, "w") as fh:
+                fh.write(json.dumps(record) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)  # then the record: a kill between leaves its .partial
+            os.replace(side_tmp, side)
         except BaseException:
             tmp.unlink(missing_ok=True)
+            side_tmp.unlink(missing_ok=True)
             raise
 
 

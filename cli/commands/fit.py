@@ -134,7 +134,7 @@ def resolve_resume(path) -> Path:
         return path
     if not path.is_dir():
         raise ValueError(f"--resume {path}: no such file or directory")
-    found = sorted(path.rglob("last.ckpt"), key=lambda p: p.stat().st_mtime)
+    found = list(path.rglob("last.ckpt"))
     if not found:
         raise ValueError(f"--resume {path}: no last.ckpt below it (is it a bf fit run "
                          f"directory?)")
@@ -143,7 +143,19 @@ def resolve_resume(path) -> Path:
         shown = ", ".join(runs[:3]) + (f" and {len(runs) - 3} more" if len(runs) > 3 else "")
         raise ValueError(f"--resume {path} holds {len(runs)} runs ({shown}): name the run "
                          "directory to continue")
-    return found[-1]
+    # the newest by the step recorded when it was written (a file rewritten, copied or
+    # touched later keeps its step), checked against its record; unrecorded ones by mtime
+    return max(found, key=lambda p: (_recorded_step(p), p.stat().st_mtime))
+
+
+def _recorded_step(path: Path) -> int:
+    from bflightning.training.callbacks import checkpoint_step  # noqa: PLC0415 - lightning
+
+    try:
+        step = checkpoint_step(path)
+    except ValueError as exc:
+        raise ValueError(f"--resume: {exc}") from None
+    return -1 if step is None else step
 
 
 def check_checkpoint(path) -> dict:
@@ -152,11 +164,16 @@ def check_checkpoint(path) -> dict:
     import torch  # noqa: PLC0415 - bf --help must not import torch
 
     from bflightning.planners.checkpoint import MAX_CHECKPOINT_BYTES  # noqa: PLC0415 - as torch
+    from bflightning.training.callbacks import checkpoint_step  # noqa: PLC0415 - as torch
 
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"--ckpt_path {path}: no such file")
     check_regular_file(path, "--ckpt_path", MAX_CHECKPOINT_BYTES)
+    try:
+        checkpoint_step(path)  # the record written beside it, when there is one
+    except ValueError as exc:
+        raise ValueError(f"--ckpt_path {exc}") from None
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - unpickling errors of any kind -> one line
