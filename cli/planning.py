@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import io
 
-__all__ = ["plan_with_checkpoint", "npz_bytes"]
+__all__ = ["plan_with_checkpoint", "plan_tasks", "configured_planner", "used_settings",
+           "npz_bytes"]
 
 
 def npz_bytes(arrays: dict) -> bytes:
@@ -18,24 +19,18 @@ def npz_bytes(arrays: dict) -> bytes:
     return buf.getvalue()
 
 
-def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, guidance=False,
-                         time_power=None, planner=None):
-    """Plan one task with any planner file (2D or arm); returns ``(x_world (K, N, d), planner,
-    used)`` where ``used`` holds the steps, sigma and time_power (None for diffusion) and omega
-    that ran. ``guidance``: a flow planner plans with cost guidance inside its Euler steps
-    (``FlowPlanner.with_guidance``); ``time_power``: a flow planner's Euler grid; ``planner``:
-    the planner already loaded from ``path``."""
-    import numpy as np
-    import torch
-
+def configured_planner(path, planner, eps_shape, *, sigma, omega, guidance=False,
+                       time_power=None):
+    """The planner of ``path`` (``planner``: already loaded, else loaded) with ``bf plan``'s
+    options applied, checked against the noise's shape ``(..., N, d)``; one-line errors."""
     from bflightning.planners import load
 
     planner = load(path) if planner is None else planner
-    if eps.shape[-1] != planner.d:
+    if eps_shape[-1] != planner.d:
         raise ValueError(f"{path} is a {planner.space.kind} planner (d = {planner.d}); the task "
-                         f"has d = {eps.shape[-1]}")
-    if eps.shape[-2] != planner.n_waypoints:
-        raise ValueError(f"--waypoints {eps.shape[-2]} does not match the checkpoint's "
+                         f"has d = {eps_shape[-1]}")
+    if eps_shape[-2] != planner.n_waypoints:
+        raise ValueError(f"--waypoints {eps_shape[-2]} does not match the checkpoint's "
                          f"{planner.n_waypoints} waypoints")
     changes = {} if omega is None else {"omega": omega}
     if sigma is not None:
@@ -54,11 +49,39 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
             raise ValueError(f"--guidance: {path} is a {planner.name} ({planner.method}) planner; "
                              "its own settings say whether it is cost-guided")
         planner = planner.with_guidance()
+    return planner
+
+
+def used_settings(planner, steps) -> dict:
+    """The steps, sigma, omega and time_power a plan at ``steps`` (None: the planner's) ran
+    with (sigma and time_power None for diffusion)."""
     s = planner.settings
-    steps = s.steps if steps is None else steps
-    x = planner.plan(torch.as_tensor(start[None]), torch.as_tensor(goal[None]), [scene],
-                     torch.as_tensor(eps[None]), int(steps))
+    steps = s.steps if steps is None else int(steps)
     omega = s.omega_at(steps) if planner.method == "flow" else s.omega  # a flow's step_omega
-    used = {"steps": steps, "sigma": getattr(s, "sigma", None), "omega": omega,
+    return {"steps": steps, "sigma": getattr(s, "sigma", None), "omega": omega,
             "time_power": getattr(s, "time_power", None)}
-    return np.asarray(x[0].numpy(), dtype=np.float64), planner, used
+
+
+def plan_tasks(planner, scenes, starts, goals, eps, steps):
+    """B tasks in one batched forward: ``starts, goals (B, d)``, ``scenes`` B scenes,
+    ``eps (B, K, N, d)``; returns ``x_world (B, K, N, d)`` float64."""
+    import numpy as np
+    import torch
+
+    x = planner.plan(torch.as_tensor(np.asarray(starts)), torch.as_tensor(np.asarray(goals)),
+                     list(scenes), torch.as_tensor(np.asarray(eps)),
+                     used_settings(planner, steps)["steps"])
+    return np.asarray(x.numpy(), dtype=np.float64)
+
+
+def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, guidance=False,
+                         time_power=None, planner=None):
+    """Plan one task with any planner file (2D or arm); returns ``(x_world (K, N, d), planner,
+    used)`` where ``used`` holds the steps, sigma and time_power (None for diffusion) and omega
+    that ran. ``guidance``: a flow planner plans with cost guidance inside its Euler steps
+    (``FlowPlanner.with_guidance``); ``time_power``: a flow planner's Euler grid; ``planner``:
+    the planner already loaded from ``path``."""
+    planner = configured_planner(path, planner, eps.shape, sigma=sigma, omega=omega,
+                                 guidance=guidance, time_power=time_power)
+    x = plan_tasks(planner, [scene], start[None], goal[None], eps[None], steps)
+    return x[0], planner, used_settings(planner, steps)

@@ -15,8 +15,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from bfref import metrics
 from bflightning.planners.anytime import plan_first_valid
+from bfref import metrics
 from bfref.refine import refine as refine_2d
 
 __all__ = ["Stages", "planar_stages", "arm_stages", "first_valid"]

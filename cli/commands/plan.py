@@ -19,7 +19,7 @@ from cli.limits import (
     MAX_WAYPOINTS,
 )
 from cli.options import POINT, SEED, TASK_END, FiniteFloat, check_output_dir, write_atomic
-from cli.planning import npz_bytes, plan_with_checkpoint
+from cli.planning import configured_planner, npz_bytes, plan_tasks, used_settings
 
 
 def _point(p) -> str:
@@ -90,6 +90,67 @@ def _check_request(request_path, scene_path, start, goal, checkpoint, reference,
     for option, path in (("--request", request_path), ("--scene", scene_path)):
         if not Path(path).is_file():
             raise ValueError(f"{option} {path}: file not found")
+
+
+#: ``--tasks``: at most this many tasks in one file (one batched forward)
+MAX_PLAN_TASKS = 1024
+
+
+def task_dir(i: int) -> str:
+    """The output subfolder of task ``i`` of ``--tasks``."""
+    return f"task-{i:03d}"
+
+
+def _check_tasks_options(tasks_path, start, goal, request_path):
+    if start is not None or goal is not None:
+        raise ValueError(f"--tasks {tasks_path} gives the starts and goals: drop "
+                         f"{'--start' if start is not None else '--goal'}")
+    if request_path is not None:
+        raise ValueError(f"--tasks {tasks_path}: a MoveIt --request is one task; give one "
+                         "or the other")
+    if not Path(tasks_path).is_file():
+        raise ValueError(f"--tasks {tasks_path}: file not found")
+
+
+def load_tasks(path, d: int, *, regions: bool = False) -> list:
+    """The tasks of ``--tasks``: a list of ``(start, goal)``, each a ``(d,)`` float array (or,
+    with ``regions``, a region name); one-line errors naming the file and the task."""
+    import numpy as np
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"--tasks {path}: cannot read: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--tasks {path}: not JSON ({exc.msg}, line {exc.lineno})") from None
+    if not isinstance(data, list) or not data:
+        raise ValueError(f"--tasks {path}: must be a non-empty JSON list of "
+                         '{"start": ..., "goal": ...} objects')
+    if len(data) > MAX_PLAN_TASKS:
+        raise ValueError(f"--tasks {path}: {len(data)} tasks, at most {MAX_PLAN_TASKS}")
+    out = []
+    for i, t in enumerate(data):
+        if not isinstance(t, dict) or set(t) != {"start", "goal"}:
+            raise ValueError(f"--tasks {path}: task {i} must be an object with exactly "
+                             '"start" and "goal"')
+        ends = []
+        for key in ("start", "goal"):
+            v = t[key]
+            if regions and isinstance(v, str):
+                ends.append(v)
+                continue
+            if (not isinstance(v, list) or len(v) != d
+                    or not all(isinstance(c, (int, float)) and not isinstance(c, bool)
+                               for c in v)):
+                what = f"{d} numbers" + (" or a region name" if regions else "")
+                raise ValueError(f"--tasks {path}: task {i} {key} must be {what}, got "
+                                 f"{json.dumps(v)[:60]}")
+            q = np.asarray(v, np.float64)
+            if not np.all(np.isfinite(q)):
+                raise ValueError(f"--tasks {path}: task {i} {key} contains NaN or inf")
+            ends.append(q)
+        out.append(tuple(ends))
+    return out
 
 
 #: ``bf plan --refine`` default: at most this many refinement iterations (the number
@@ -171,10 +232,25 @@ SHIPPED_CHECKPOINT = (Path(__file__).resolve().parents[2] / "fixtures" / "checkp
 @click.option("--guidance", is_flag=True,
               help="Cost guidance (collision hinge + smoothness) inside a flow planner's Euler "
                    "steps (FLOW_GUIDANCE; checkpoints only).")
+@click.option("--first-valid", is_flag=True,
+              help="Any-time planning (checkpoints only): sample --first-k candidates, check "
+                   "them one by one, refine and check them one by one, stop at the first valid "
+                   "one; only when none is, sample more (the total doubling up to --candidates). "
+                   "Writes the one plan; plan.json's first_valid says how many candidates it "
+                   "sampled, refined and checked and the time.")
+@click.option("--first-k", default=4, show_default=True,
+              type=click.IntRange(min=1, max=MAX_CANDIDATES),
+              help="With --first-valid: the first round's candidates.")
+@click.option("--tasks", "tasks_path", default=None, type=click.Path(dir_okay=False),
+              help="A JSON list of tasks on the one --scene, [{\"start\": ..., \"goal\": ...}, "
+                   "...] (each end written as --start's value: [x, y] in 2D; 7 joint angles or a "
+                   "region name for the arm), planned in one batched forward, each with "
+                   "--seed's noise; one output folder per task, --out/task-000, ... "
+                   "(checkpoints only; instead of --start/--goal).")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
 def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, candidates, sigma,
          omega, time_power, seed, waypoints, margin, refine_iterations, out, frames, width, height,
-         as_json, guidance):
+         as_json, guidance, first_valid=False, first_k=4, tasks_path=None):
     """Plan one task with a trained planner (or the reference planner) and report metrics.
 
     Candidates are refined (``--refine``, default 30 iterations; ``--refine 0`` for the raw
@@ -184,18 +260,19 @@ def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, ca
     """
     import numpy as np
 
-    from bfref import fields, metrics, sampler
-    from bfref.refine import refine
-    from cli.plotting import draw_plan
+    from bfref import fields, sampler
 
     ctx = click.get_current_context()
     params = {p.name: p for p in ctx.command.params}
-    if request_path is None:  # --start and --goal are required without a request
+    if tasks_path is not None:
+        _check_tasks_options(tasks_path, start, goal, request_path)
+    elif request_path is None:  # --start and --goal are required without a request
         for name, value in (("start", start), ("goal", goal)):
             if value is None:
                 raise click.MissingParameter(ctx=ctx, param=params[name])
     check_output_dir(out, "--out")  # before any work
-    _check_inputs_kept(out, scene=scene_path, request=request_path, checkpoint=checkpoint)
+    _check_inputs_kept(out, scene=scene_path, request=request_path, checkpoint=checkpoint,
+                       tasks=tasks_path)
     if request_path is not None:
         _check_request(request_path, scene_path, start, goal, checkpoint, reference, out)
     explicit = checkpoint is not None  # only a given file can be an arm planner
@@ -223,13 +300,16 @@ def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, ca
                             margin=DEFAULT_MARGIN_ARM if margin is None else margin,
                             refine_iterations=refine_iterations, out=out, frames=frames,
                             width=width, height=height, as_json=as_json, guidance=guidance,
-                            request_path=request_path)
+                            request_path=request_path, first_valid=first_valid,
+                            first_k=first_k, tasks_path=tasks_path)
         if request_path is not None:
             raise ValueError(f"--request: {checkpoint} is a {loaded.space.kind} planner; a MoveIt "
                              "request is planned by an arm planner")
         if loaded.space.kind != "planar":
             raise ValueError(f"{checkpoint} is a {loaded.space.kind} planner; bf plan plans 2D "
                              "scenes and the Panda arm")
+    if tasks_path is not None:  # the first task stands for --start/--goal in the checks below
+        start, goal = (",".join(str(v) for v in e) for e in load_tasks(tasks_path, 2)[0])
     start = POINT.convert(start, params["start"], ctx)  # click's wording for a bad x,y
     goal = POINT.convert(goal, params["goal"], ctx)
     if scene_path is None:
@@ -239,8 +319,21 @@ def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, ca
     scene = load_scene_2d(scene_path, "--scene")
     start, goal = np.asarray(start), np.asarray(goal)
     check_task(scene, start, goal, margin)
+    if tasks_path is not None:
+        if first_valid:
+            raise ValueError("--first-valid plans one task: drop --tasks (or --first-valid)")
+        if checkpoint is None:
+            raise ValueError("--tasks needs a trained planner (--checkpoint)")
+        ends = load_tasks(tasks_path, 2)
+        for i, (s_i, g_i) in enumerate(ends):
+            try:
+                check_task(scene, s_i, g_i, margin)
+            except ValueError as exc:
+                raise ValueError(f"--tasks {tasks_path}: task {i}: {exc}") from None
     eps = np.random.default_rng(seed).standard_normal((candidates, waypoints, 2))
     if checkpoint is None:
+        if first_valid:
+            raise ValueError("--first-valid needs a trained planner (--checkpoint)")
         steps = 5 if steps is None else steps
         sigma = 0.1 if sigma is None else sigma
         time_power = 1.0 if time_power is None else time_power
@@ -248,15 +341,96 @@ def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, ca
                          scene=scene, time_power=time_power)
         name, label = "reference (repulsion field)", "reference planner"
         method = "reference"
-    else:
-        x, planner, used = plan_with_checkpoint(checkpoint, scene, start, goal, eps, steps=steps,
-                                                sigma=sigma, omega=omega, guidance=guidance,
-                                                time_power=time_power, planner=loaded)
-        steps, sigma, omega = used["steps"], used["sigma"], used["omega"]
-        time_power = used["time_power"]
-        name = f"checkpoint {checkpoint}"
-        label = f"{planner.display_name} ({Path(checkpoint).name})"
-        method = planner.name
+        settings = {"steps": steps, "sigma": sigma, "omega": omega, "time_power": time_power}
+        return _finish_2d(x, scene, start, goal, out, name=name, label=label, method=method,
+                          settings=settings, candidates=candidates, margin=margin,
+                          refine_iterations=refine_iterations, as_json=as_json)
+    planner = configured_planner(checkpoint, loaded, eps.shape, sigma=sigma, omega=omega,
+                                 guidance=guidance, time_power=time_power)
+    used = used_settings(planner, steps)
+    name = f"checkpoint {checkpoint}"
+    label = f"{planner.display_name} ({Path(checkpoint).name})"
+    common = dict(name=name, label=label, method=planner.name, settings=used,
+                  candidates=candidates, margin=margin, refine_iterations=refine_iterations)
+    if first_valid:
+        from bflightning.evaluation.first_valid import first_valid as plan_first
+        from bflightning.evaluation.first_valid import planar_stages
+
+        stages = planar_stages(scene, start, goal, margin=margin, iterations=refine_iterations)
+        rec = plan_first(planner, start, goal, scene, eps, stages, steps=used["steps"],
+                         k0=min(first_k, candidates), k_max=candidates)
+        return _finish_first_valid_2d(rec, scene, start, goal, out, as_json=as_json,
+                                      n_waypoints=waypoints, **common)
+    if tasks_path is None:
+        x = plan_tasks(planner, [scene], start[None], goal[None], eps[None], used["steps"])[0]
+        return _finish_2d(x, scene, start, goal, out, as_json=as_json, **common)
+    B = len(ends)
+    starts = np.stack([e[0] for e in ends])
+    goals = np.stack([e[1] for e in ends])
+    x = plan_tasks(planner, [scene] * B, starts, goals, np.repeat(eps[None], B, axis=0),
+                   used["steps"])  # every task in one batched forward, each with --seed's noise
+    results = []
+    for i in range(B):
+        results.append(_finish_2d(x[i], scene, starts[i], goals[i], Path(out) / task_dir(i),
+                                  as_json=None, prefix=f"{task_dir(i)}: ", **common))
+    if as_json:
+        click.echo(json.dumps(results))
+
+
+def _finish_first_valid_2d(rec, scene, start, goal, out, *, name, label, method, settings,
+                           candidates, margin, refine_iterations, as_json, n_waypoints):
+    """``bf plan --first-valid``'s files: the one plan (none when no candidate was valid)."""
+    import numpy as np
+
+    from bfref import metrics
+    from cli.plotting import draw_plan
+
+    x = rec.trajectory[None] if rec.found else np.zeros((0, n_waypoints, 2))
+    valid = np.ones(len(x), bool)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    arrays = dict(trajectories=x, valid=valid, start=start, goal=goal)
+    if rec.found:
+        arrays["index"] = np.int64(rec.index)
+    write_atomic(out / "candidates.npz", npz_bytes(arrays))
+    if refine_iterations and rec.stage == "refined":
+        method, label = f"{method}+refine", f"{label} + refine"
+    length = float(metrics.path_length(x)[0]) if rec.found else None
+    result = {
+        "planner": name, "method": method, "steps": settings["steps"],
+        "sigma": settings["sigma"], "omega": settings["omega"],
+        "time_power": settings["time_power"], "candidates": candidates,
+        "refine": refine_iterations, "success": rec.found, "path_length": length,
+        "first_valid": rec.summary(),
+    }
+    write_atomic(out / "plan.json", (json.dumps(result, indent=1) + "\n").encode())
+    took = (f"first valid plan: candidate {rec.index} ({rec.stage}) after {rec.sampled} sampled, "
+            f"{rec.refined} refined, {rec.checked} checked in {1e3 * rec.time_s:.1f} ms"
+            if rec.found else f"no valid plan in {rec.sampled} candidates "
+            f"({rec.refined} refined, {rec.checked} checked, {1e3 * rec.time_s:.1f} ms)")
+    png = out / "plan.png"
+    partial = draw_plan(out / f".plan.partial-{os.getpid()}.png", scene, x, valid, start, goal,
+                        title=f"{label}, {settings['steps']} steps: {took}")
+    os.replace(partial, png)
+    if as_json:
+        click.echo(json.dumps(result))
+        return
+    click.echo(f"{label}: {took}" + (f", length {length:.3f}" if rec.found else ""))
+    click.echo(f"wrote {out / 'candidates.npz'}, {out / 'plan.json'}, {png}")
+
+
+def _finish_2d(x, scene, start, goal, out, *, name, label, method, settings, candidates, margin,
+               refine_iterations, as_json, prefix=""):
+    """Refine, rank and write one task's candidates ``x (K, N, 2)`` into ``out``; print the
+    summary (``as_json`` None: print the summary line only, return the result)."""
+    import numpy as np
+
+    from bfref import metrics
+    from bfref.refine import refine
+    from cli.plotting import draw_plan
+
+    steps, sigma, omega = settings["steps"], settings["sigma"], settings["omega"]
+    time_power = settings["time_power"]
     m = metrics.evaluate(x, scene, margin=margin, start=start, goal=goal)
     before = x_sampled = None
     if refine_iterations:
@@ -298,6 +472,9 @@ def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, ca
     os.replace(partial, png)  # atomic: a reader never sees half a picture
     if as_json:
         click.echo(json.dumps(result))
+    elif as_json is None:
+        click.echo(f"{prefix}{m.n_valid}/{candidates} valid, wrote {out}")
+        return result
     else:
         valid_text = f"valid {m.n_valid}/{candidates} (rate {m.valid_rate:.2f})"
         if before is not None:
