@@ -22,6 +22,7 @@ import numpy as np
 
 from cli.inputs import load_tabletop_scene
 from cli.options import write_atomic
+from cli.planning import configured_planner, npz_bytes, plan_tasks, used_settings
 
 __all__ = ["plan_arm", "parse_task_end", "DEFAULT_ARM_SCENE", "STRIP_FRAMES"]
 
@@ -154,18 +155,13 @@ def moveit_task(scene_path, request_path, margin: float):
 
 def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates, sigma, omega,
              time_power, seed, waypoints, margin, refine_iterations, out, frames, width, height,
-             as_json, guidance, request_path=None):
+             as_json, guidance, request_path=None, first_valid=False, first_k=4,
+             tasks_path=None):
     """The arm's ``bf plan`` (module docstring); ``planner`` is the loaded arm planner.
     ``request_path``: a MoveIt request (with ``scene_path`` its MoveIt scene) gives the task
     (:func:`moveit_task`) instead of ``start``, ``goal`` and a tabletop scene."""
-    import torch
 
     from bflightning.franka.collision import FrankaCollisionChecker
-    from bflightning.franka.metrics import evaluate, path_length
-    from bflightning.franka.motion import motion_stats
-    from bflightning.franka.refine import refine_joint
-    from bflightning.franka.render import frame_indices, render_frames
-    from cli.planning import npz_bytes, plan_with_checkpoint
 
     if waypoints is not None and waypoints != planner.n_waypoints:
         raise ValueError(f"--waypoints {waypoints} does not match the checkpoint's "
@@ -179,18 +175,86 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
             raise ValueError(f"--request {request_path}: start equals goal (less than "
                              f"{SAME_CONFIGURATION:g} rad apart)")
     else:
-        start_end, goal_end = parse_task_end(start, "--start"), parse_task_end(goal, "--goal")
+        if tasks_path is not None:  # the first task's ends; the others after the checker
+            from cli.commands.plan import load_tasks
+
+            start_end, goal_end = load_tasks(tasks_path, 7, regions=True)[0]
+            if first_valid:
+                raise ValueError("--first-valid plans one task: drop --tasks (or --first-valid)")
+        else:
+            start_end = parse_task_end(start, "--start")
+            goal_end = parse_task_end(goal, "--goal")
         scene, scene_name = load_scene(scene_path)
         try:
             checker = FrankaCollisionChecker(scene, margin=float(margin))
         except ValueError as exc:  # e.g. an obstacle on the robot's base
             raise ValueError(f"--scene {scene_name}: {exc}") from None
         q_start, q_goal = _resolve(scene, checker, start_end, goal_end, seed)
+    from cli.commands.plan import load_tasks, task_dir
+
     n = planner.n_waypoints
     eps = np.random.default_rng(seed).standard_normal((candidates, n, 7))
-    x, planner, used = plan_with_checkpoint(checkpoint, scene, q_start, q_goal, eps, steps=steps,
-                                            sigma=sigma, omega=omega, guidance=guidance,
-                                            time_power=time_power, planner=planner)
+    planner = configured_planner(checkpoint, planner, eps.shape, sigma=sigma, omega=omega,
+                                 guidance=guidance, time_power=time_power)
+    used = used_settings(planner, steps)
+    view = dict(frames=frames, width=width, height=height)
+    if first_valid:
+        from bflightning.evaluation.first_valid import arm_stages
+        from bflightning.evaluation.first_valid import first_valid as plan_first
+
+        stages = arm_stages(scene, checker, q_start, q_goal, iterations=refine_iterations)
+        rec = plan_first(planner, q_start, q_goal, scene, eps, stages, steps=used["steps"],
+                         k0=min(first_k, candidates), k_max=candidates)
+        x = rec.trajectory[None] if rec.found else np.repeat(q_start[None, None], n, axis=1)
+        return _finish_arm(x, planner, checkpoint, scene, scene_name, checker, q_start, q_goal,
+                           start_end, goal_end, used=used, seed=seed, candidates=candidates,
+                           margin=margin, refine_iterations=0, out=out, view=view,
+                           as_json=as_json, request_path=request_path, finger=finger, rec=rec)
+    if tasks_path is None:
+        x = plan_tasks(planner, [scene], q_start[None], q_goal[None], eps[None], used["steps"])
+        return _finish_arm(x[0], planner, checkpoint, scene, scene_name, checker, q_start,
+                           q_goal, start_end, goal_end, used=used, seed=seed,
+                           candidates=candidates, margin=margin,
+                           refine_iterations=refine_iterations, out=out, view=view,
+                           as_json=as_json, request_path=request_path, finger=finger)
+    ends = [(q_start, q_goal, start_end, goal_end)]
+    for i, (s_i, g_i) in enumerate(load_tasks(tasks_path, 7, regions=True)[1:], start=1):
+        try:
+            ends.append((*_resolve(scene, checker, s_i, g_i, seed), s_i, g_i))
+        except ValueError as exc:
+            raise ValueError(f"--tasks {tasks_path}: task {i}: {exc}") from None
+    B = len(ends)
+    starts = np.stack([e[0] for e in ends])
+    goals = np.stack([e[1] for e in ends])
+    # every task in one batched forward, each with --seed's noise
+    x = plan_tasks(planner, [scene] * B, starts, goals, np.repeat(eps[None], B, axis=0),
+                   used["steps"])
+    results = []
+    for i, (qs, qg, se, ge) in enumerate(ends):
+        results.append(_finish_arm(x[i], planner, checkpoint, scene, scene_name, checker, qs, qg,
+                                   se, ge, used=used, seed=seed, candidates=candidates,
+                                   margin=margin, refine_iterations=refine_iterations,
+                                   out=Path(out) / task_dir(i), view=view, as_json=None,
+                                   prefix=f"{task_dir(i)}: "))
+    if as_json:
+        click.echo(json.dumps(results))
+
+
+def _finish_arm(x, planner, checkpoint, scene, scene_name, checker, q_start, q_goal, start_end,
+                goal_end, *, used, seed, candidates, margin, refine_iterations, out, view,
+                as_json, request_path=None, finger=None, rec=None, prefix=""):
+    """Refine, rank, draw and write one arm task's candidates ``x (K, N, 7)`` into ``out``
+    (``rec``: the any-time record of ``--first-valid``, ``x`` its one plan); ``as_json`` None:
+    print one line and return the result."""
+    import torch
+
+    from bflightning.franka.metrics import evaluate, path_length
+    from bflightning.franka.motion import motion_stats
+    from bflightning.franka.refine import refine_joint
+    from bflightning.franka.render import frame_indices, render_frames
+
+    frames, width, height = view["frames"], view["width"], view["height"]
+    n = planner.n_waypoints
     m = evaluate(x, checker, start=q_start, goal=q_goal)
     method, label = planner.name, f"{planner.display_name} ({Path(checkpoint).name})"
     before = x_sampled = None
@@ -223,9 +287,19 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
     counts = f"{m.n_valid}/{candidates} valid"
     if before is not None:
         counts += f" ({before['n_valid']}/{candidates} as sampled)"
+    if rec is not None:
+        keep = 1 if rec.found else 0
+        arrays = {**dict(trajectories=x[:keep], valid=valid[:keep], start=q_start, goal=q_goal),
+                  **{k: v for k, v in arrays.items() if k.endswith("_region")}}
+        if rec.found:
+            arrays["index"] = np.int64(rec.index)
+            if rec.stage == "refined":
+                method, label = f"{method}+refine", f"{label} + refine"
     pictures = render_frames(best, scene, frames=frames, width=width, height=height,
                              robot=checker.robot)
     shown = "best plan" if valid[0] else "no valid plan: best-ranked (invalid) candidate"
+    if rec is not None:
+        shown = "first valid plan" if rec.found else "no valid plan: the start held"
     png, gif = _pictures(pictures, idx, n, f"{planner.display_name}: {shown}")
     result = {
         "planner": f"checkpoint {checkpoint}", "method": method, "robot": "panda",
@@ -248,6 +322,12 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
         result["refine"] = refine_iterations
         result["n_valid"] = m.n_valid
         result["before_refine"] = before
+    if rec is not None:  # the one plan: what it took, no candidate set
+        for key in ("valid_rate", "collision_intensity", "diversity"):
+            result.pop(key)
+        result.update(success=rec.found, path_length=m.path_length if rec.found else None,
+                      first_valid=rec.summary())
+        result["best"]["valid"] = rec.found
     if request_path is not None:
         result["request"] = str(request_path)
         result["finger"] = finger
@@ -261,6 +341,18 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
     write_atomic(paths[3], gif)
     if as_json:
         click.echo(json.dumps(result))
+        return
+    if as_json is None:
+        click.echo(f"{prefix}{m.n_valid}/{candidates} valid, wrote {out}")
+        return result
+    if rec is not None:
+        took = (f"first valid plan: candidate {rec.index} ({rec.stage}) after {rec.sampled} "
+                f"sampled, {rec.refined} refined, {rec.checked} checked in "
+                f"{1e3 * rec.time_s:.1f} ms" if rec.found else
+                f"no valid plan in {rec.sampled} candidates ({rec.refined} refined, "
+                f"{rec.checked} checked, {1e3 * rec.time_s:.1f} ms)")
+        click.echo(f"{label}, {used['steps']} steps: {took}")
+        click.echo(f"wrote {', '.join(str(p) for p in paths)}")
         return
     valid_text = f"valid {m.n_valid}/{candidates} (rate {m.valid_rate:.2f})"
     if before is not None:
