@@ -12,7 +12,7 @@ from cli.main import main
 ROOT = Path(__file__).resolve().parents[1]
 ARM = ROOT / "fixtures" / "checkpoints" / "franka-small.pt"
 TINY = ["--tasks", "1", "--repeats", "1", "--candidates", "2,3", "--flow-steps", "2,3",
-        "--refine", "1", "--quiet", "--json"]
+        "--refine", "1", "--batches", "1,2", "--first-k", "2", "--quiet", "--json"]
 
 
 @pytest.fixture(scope="module")
@@ -46,13 +46,19 @@ def test_first_valid_rows_and_the_expert_in_the_same_run(result):
         assert r["refine_s"] > 0 and r["check_s"] > 0 and 0 <= r["found"] <= r["calls"] == 1
         if r["found"]:
             assert r["first_valid_s"] >= r["plan_s"]
-        # the early-exit pipeline ran on the same samples: it finds a plan whenever the full
-        # one does (it checks the same samples, then the same refinement)
-        assert r["found_early"] >= r["found"] and r["from_samples"] <= r["found_early"]
-        if r["found_early"]:
-            assert r["first_valid_early_s"] >= r["plan_s"]
     (expert,) = [r for r in fv if r["method"] == "expert"]
     assert expert["calls"] == 1 and expert["ratio_to_expert"] == 1.0
+
+
+def test_anytime_table_and_tasks_per_second(result):
+    """Any-time BridgeFlow (k0 = 2 up to K = 3), the expert and RRT-Connect alone in one table;
+    the tasks-per-second rows at every B."""
+    any_, expert, rrt = result["first_valid_table"]
+    assert any_["method"] == "bridgeflow (any-time)" and (any_["k0"], any_["k_max"]) == (2, 3)
+    assert any_["calls"] == 1 and 1 <= any_["sampled"] <= 3 and any_["checked"] <= 6
+    assert expert["method"] == "expert" and rrt["method"] == "rrt-connect"
+    assert [r["batch"] for r in result["throughput"]] == [1, 2]
+    assert result["throughput"][0]["ratio_to_b1"] == 1.0
 
 
 def test_markdown_table_names_both_stages(capsys):

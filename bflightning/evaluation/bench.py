@@ -88,7 +88,11 @@ class BenchConfig:
     seed : int, seeds the tasks and the noise
     first_valid : bool, time the rank of every plan too (time to a first valid plan) and, with
         ``rrt``, the expert pipeline (RRT-Connect + shortcut + B-spline); default False (``bf
-        bench`` turns it on)
+        bench`` turns it on); also the any-time table (``result["first_valid_table"]``)
+    anytime_k0, anytime_steps, anytime_refine : any-time BridgeFlow's first round, Euler steps
+        and refinement iterations (bfref.refine, ``bf plan``'s 30), up to ``candidates``
+    throughput, throughput_candidates : the B of the tasks-per-second rows (``()``: none) and
+        their K
     """
 
     candidates: int = 40
@@ -100,6 +104,11 @@ class BenchConfig:
     rrt: bool = True
     seed: int = 0
     first_valid: bool = False
+    anytime_k0: int = 4
+    anytime_steps: int = 2
+    anytime_refine: int = 30
+    throughput: tuple = (1, 16, 64)
+    throughput_candidates: int = 4
     extra: dict = field(default_factory=dict)
 
 
@@ -234,6 +243,66 @@ def rank_call(scene, start, goal, *, margin: float = metrics.DEFAULT_MARGIN):
         return rank_candidates(x, valid), bool(valid.any())
 
     return rank
+
+
+def _p95(v):
+    return float(np.percentile(v, 95)) if v else None
+
+
+def anytime_times(planner, starts, goals, scenes, stages, noise, *, steps: int, k0: int,
+                  repeats: int) -> dict:
+    """Time to a first valid plan of any-time planning
+    (:func:`bflightning.planners.anytime.plan_first_valid`) on every task, ``repeats`` rounds
+    after one untimed warm-up call: ``{"times", "found", "calls", "median_s", "p95_s",
+    "sampled", "refined", "checked", "plan_s", "refine_s", "check_s"}`` (the parts are medians
+    over the calls: the profile of where the time goes).
+
+    ``stages``: one :class:`~bflightning.evaluation.first_valid.Stages` per task; ``noise``:
+    one ``(K, N, d)`` array per task (``K`` = the most candidates)."""
+    from bflightning.planners.anytime import plan_first_valid
+
+    def one(i):
+        return plan_first_valid(planner, starts[i], goals[i], scenes[i], noise[i],
+                                stages[i].check, stages[i].refine, steps=int(steps), k0=int(k0))
+
+    one(0)  # warm-up, untimed
+    recs = [one(i) for _ in range(int(repeats)) for i in range(len(starts))]
+    times = [r.time_s for r in recs if r.found]
+    med = {k: statistics.median(getattr(r, k) for r in recs)
+           for k in ("sampled", "refined", "checked", "plan_s", "refine_s", "check_s")}
+    return {"times": times, "found": len(times), "calls": len(recs),
+            "median_s": statistics.median(times) if times else None, "p95_s": _p95(times),
+            "worst_s": max(r.time_s for r in recs), **med}
+
+
+def tasks_per_second(planner, starts, goals, scenes, *, K: int, steps: int,
+                     batches=(1, 16, 64), repeats: int = 3, seed: int = 0) -> list[dict]:
+    """Tasks per second of ``planner.plan`` over B tasks in one batched forward, for each B of
+    ``batches`` (the tasks cycled to B), median of ``repeats`` calls after one warm-up:
+    rows ``{"batch", "candidates", "steps", "median_s", "tasks_per_s", "ratio_to_b1"}``."""
+    T = len(starts)
+    rows = []
+    for B in batches:
+        idx = [i % T for i in range(int(B))]
+        s = torch.as_tensor(np.asarray(starts)[idx], dtype=torch.float64)
+        g = torch.as_tensor(np.asarray(goals)[idx], dtype=torch.float64)
+        sc = [scenes[i] for i in idx]
+        gen = torch.Generator().manual_seed(int(seed))
+        eps = torch.randn(int(B), int(K), planner.n_waypoints, planner.d, generator=gen,
+                          dtype=torch.float64)
+        planner.plan(s, g, sc, eps, int(steps))
+        times = []
+        for _ in range(int(repeats)):
+            t0 = time.perf_counter()
+            planner.plan(s, g, sc, eps, int(steps))
+            times.append(time.perf_counter() - t0)
+        m = statistics.median(times)
+        rows.append({"batch": int(B), "candidates": int(K), "steps": int(steps), "median_s": m,
+                     "tasks_per_s": B / m})
+    base = rows[0]["tasks_per_s"] if rows and rows[0]["batch"] == 1 else None
+    for r in rows:
+        r["ratio_to_b1"] = r["tasks_per_s"] / base if base else None
+    return rows
 
 
 def _expert_times(tasks, config: BenchConfig, n_waypoints: int):
@@ -405,6 +474,7 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True,
                 r["overhead_ratio"] = overhead[r["steps"]]
     if config.rrt:
         rt, solved = _rrt_times(tasks, config)
+        rrt_solved = solved
         m = statistics.median(rt)
         rows.append(
             {
@@ -432,8 +502,38 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True,
                 "refine": False,
             }
         )
+    table = []
+    if config.first_valid and bf is not None:
+        from bflightning.evaluation.first_valid import planar_stages
+
+        stages = [planar_stages(tasks.scenes[i], tasks.starts[i], tasks.goals[i],
+                                iterations=int(config.anytime_refine)) for i in range(T)]
+        a = anytime_times(bf, tasks.starts, tasks.goals, tasks.scenes, stages,
+                          [n[0] for n in noise[bf.n_waypoints]], steps=config.anytime_steps,
+                          k0=config.anytime_k0, repeats=config.repeats)
+        table.append({"method": "bridgeflow (any-time)", "steps": int(config.anytime_steps),
+                      "k0": int(config.anytime_k0), "k_max": K,
+                      **{k: v for k, v in a.items() if k != "times"}})
+        if config.rrt:
+            ok = [t for t, good in zip(et, solved, strict=True) if good]
+            table.append({"method": "expert", "found": len(ok), "calls": len(et),
+                          "median_s": statistics.median(ok) if ok else None, "p95_s": _p95(ok)})
+            table.append({"method": "rrt-connect", "found": int(rrt_solved), "calls": len(rt),
+                          "median_s": statistics.median(rt), "p95_s": _p95(rt)})
+        e = next((r for r in table if r["method"] == "expert"), None)
+        for r in table:
+            r["ratio_to_expert"] = (r["median_s"] / e["median_s"]
+                                    if e and e["median_s"] and r["median_s"] else None)
+    throughput = []
+    if bf is not None and config.throughput:
+        throughput = tasks_per_second(bf, tasks.starts, tasks.goals, tasks.scenes,
+                                      K=config.throughput_candidates,
+                                      steps=config.anytime_steps, batches=config.throughput,
+                                      seed=config.seed)
     return {
         "rows": rows,
+        "first_valid_table": table,
+        "throughput": throughput,
         "overhead_ratio": {str(k): v for k, v in overhead.items()},
         "forward_s": t_fwd,
         "map_s": statistics.median(t_parts["map"]) if parts else None,
@@ -516,6 +616,46 @@ def markdown_bench(result: dict, weights: dict | None = None) -> str:
             "random-init: a randomly initialised network of the method's architecture; latency "
             "depends on the architecture, the step count and the sampler, not on the weights."
         )
+    return "\n".join(lines) + markdown_anytime(result)
+
+
+def markdown_anytime(result: dict) -> str:
+    """The any-time table (time to a first valid plan, median and p95, with the profile) and the
+    tasks-per-second table of a bench result ("" when it has neither)."""
+    ms = lambda v: "" if v is None else f"{1e3 * v:.2f}"  # noqa: E731
+    lines = []
+    table = result.get("first_valid_table") or []
+    if table:
+        lines += ["", "| Time to a first valid plan | Median (ms) | p95 (ms) | Found "
+                  "| Ratio to expert | Sampled / refined / checked (median) "
+                  "| Sample / refine / check (ms, median) |", "|---|---|---|---|---|---|---|"]
+        for r in table:
+            ratio = "" if r.get("ratio_to_expert") is None else f"{r['ratio_to_expert']:.2f}"
+            name = r["method"]
+            prof = parts = ""
+            if "sampled" in r:
+                name += f", {r['steps']} steps, k0 = {r['k0']}, up to K = {r['k_max']}"
+                prof = f"{r['sampled']:g} / {r['refined']:g} / {r['checked']:g}"
+                parts = f"{ms(r['plan_s'])} / {ms(r['refine_s'])} / {ms(r['check_s'])}"
+            lines.append(f"| {name} | {ms(r['median_s'])} | {ms(r['p95_s'])} | "
+                         f"{r['found']}/{r['calls']} | {ratio} | {prof} | {parts} |")
+        lines.append("")
+        lines.append("Any-time: sample k0 candidates in one forward, check them one by one, "
+                     "refine and check them one by one, stop at the first valid; else sample "
+                     "more (the total doubling to K); medians over the calls that found one. "
+                     "Expert: RRT-Connect + shortcut + B-spline + dense re-check; rrt-connect: "
+                     "its first solution alone (every call).")
+    tp = result.get("throughput") or []
+    if tp:
+        lines += ["", "| Tasks per forward (B) | K | Steps | Median call (ms) | Tasks/s "
+                  "| Ratio to B = 1 |", "|---|---|---|---|---|---|"]
+        for r in tp:
+            ratio = "" if r["ratio_to_b1"] is None else f"{r['ratio_to_b1']:.1f}"
+            lines.append(f"| {r['batch']} | {r['candidates']} | {r['steps']} | "
+                         f"{ms(r['median_s'])} | {r['tasks_per_s']:.1f} | {ratio} |")
+        lines.append("")
+        lines.append("One Planner.plan call over B tasks (B x K candidates in one batched "
+                     "forward per step), median after one warm-up.")
     return "\n".join(lines)
 
 
@@ -549,6 +689,9 @@ class ArmBenchConfig:
     margin: float = 0.0
     rrt: bool = True
     seed: int = 0
+    throughput: tuple = (1, 16, 64)
+    throughput_candidates: int = 4
+    anytime_k0: int | None = None
 
 
 def arm_tasks(data, n: int):
@@ -566,31 +709,6 @@ def arm_tasks(data, n: int):
 def _arm_noise(seed: int, task: int, K: int, N: int):
     g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(task))
     return torch.randn(1, int(K), int(N), 7, generator=g, dtype=torch.float64)
-
-
-def _first_valid_early(x, scene, checker, start, goal, refine: int):
-    """Stop at the first valid candidate: check the samples ``x (1, K, N, 7)`` one at a time in
-    the planner's order; when none is valid, refine them all (``refine`` iterations) and check
-    the refined ones one at a time, sphere-free first. Returns ``"sampled"``, ``"refined"`` or
-    None (no valid candidate)."""
-    # FCL, pybullet data and the sphere model: loaded only when the arm is benched
-    from bflightning.franka.metrics import evaluate
-    from bflightning.franka.refine import refine_joint
-
-    def first_ok(q, order):
-        for k in order:
-            if evaluate(q[k : k + 1], checker, start=start, goal=goal).valid[0]:
-                return True
-        return False
-
-    q = x[0].numpy()
-    if first_ok(q, range(len(q))):
-        return "sampled"
-    if not refine:
-        return None
-    r = refine_joint(x, [scene], iterations=int(refine))
-    order = torch.argsort((~r.sphere_free[0]).to(torch.int8), stable=True).tolist()
-    return "refined" if first_ok(r.trajectories[0].numpy(), order) else None
 
 
 def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) -> dict:
@@ -619,9 +737,10 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
     "ratio_to_base"}``, the base being ``base`` = (smallest K, ``first_valid_steps``),
     first-valid rows with ``"first_valid_s"``, ``"found"``,
     ``"refine_s"``, ``"check_s"``, ``"ratio_to_expert"`` (all K refined and checked, as ``bf
-    plan`` does) and ``"first_valid_early_s"``, ``"found_early"``, ``"from_samples"``,
-    ``"ratio_early_to_expert"`` (the early-exit pipeline of :func:`_first_valid_early` on the same
-    samples), and the ``"expert"`` row), and the run's settings
+    plan`` does) and the ``"expert"`` row), ``first_valid_table`` (any-time planning,
+    :func:`anytime_times`, from the smallest K doubling to the largest, against the expert
+    pipeline and RRT-Connect alone: median, p95 and the profile), ``throughput``
+    (:func:`tasks_per_second`) and the run's settings
     """
     from tqdm import tqdm
 
@@ -650,6 +769,7 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
         from bflightning.scenes.franka.experts import (  # OMPL: only when the experts run
             JointExpertConfig,
             expert_trajectory,
+            rrt_connect,
         )
 
         ecfg = JointExpertConfig()
@@ -658,9 +778,9 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
     for K, s in configs:  # warm-up, untimed
         planner.plan(s_t[0], g_t[0], [scenes[0]], noise[K][0], s)
     times = {c: [] for c in configs}
-    first = {c: {"refine": [], "check": [], "total": [], "found": 0, "early": [],
-                 "early_found": 0, "from_samples": 0} for c in fv_configs}
+    first = {c: {"refine": [], "check": [], "total": [], "found": 0} for c in fv_configs}
     expert = {"times": [], "ok": []}
+    rrt = {"times": [], "ok": []}
     bar = tqdm(total=int(config.repeats) * T, desc="bench (arm)", unit="task",
                disable=not progress, leave=False)
     for r in range(int(config.repeats)):
@@ -673,7 +793,6 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
                 times[c].append(t_plan)
                 if c in first:
                     f = first[c]
-                    x_sampled = x
                     t1 = time.perf_counter()
                     if config.refine:
                         x = refine_joint(x, [scenes[i]], iterations=int(config.refine)).trajectories
@@ -685,13 +804,6 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
                     if bool(ok.any()):
                         f["found"] += 1
                         f["total"].append(t3 - t0)
-                    t4 = time.perf_counter()  # the early-exit pipeline on the same samples
-                    stage = _first_valid_early(x_sampled, scenes[i], checkers[i], starts[i],
-                                               goals[i], int(config.refine))
-                    if stage is not None:
-                        f["early_found"] += 1
-                        f["from_samples"] += stage == "sampled"
-                        f["early"].append(t_plan + time.perf_counter() - t4)
             if experts_ok:
                 seed = 1 + (int(config.seed) * 7919 + r * 104729 + i) % (2**31 - 2)
                 t0 = time.perf_counter()
@@ -699,6 +811,10 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
                                             ecfg)
                 expert["times"].append(time.perf_counter() - t0)
                 expert["ok"].append(traj is not None)
+                t0 = time.perf_counter()  # RRT-Connect alone: its first solution
+                path = rrt_connect(checkers[i], starts[i], goals[i], seed, ecfg)
+                rrt["times"].append(time.perf_counter() - t0)
+                rrt["ok"].append(path is not None)
             bar.update(1)
     bar.close()
     med = {c: statistics.median(v) for c, v in times.items()}
@@ -717,18 +833,36 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
             "plan_s": med[(K, s)], "refine_s": statistics.median(f["refine"]),
             "check_s": statistics.median(f["check"]), "refine": int(config.refine),
             "ratio_to_expert": (fv / e_first) if fv is not None and e_first else None,
-            "first_valid_early_s": statistics.median(f["early"]) if f["early"] else None,
-            "found_early": int(f["early_found"]), "from_samples": int(f["from_samples"]),
-            "ratio_early_to_expert": (statistics.median(f["early"]) / e_first)
-            if f["early"] and e_first else None,
         })
+    from bflightning.evaluation.first_valid import arm_stages
+
+    k_max = max(config.candidates)
+    k0 = min(config.candidates) if config.anytime_k0 is None else min(config.anytime_k0, k_max)
+    stages = [arm_stages(scenes[i], checkers[i], starts[i], goals[i],
+                         iterations=int(config.refine)) for i in range(T)]
+    a = anytime_times(planner, starts, goals, scenes, stages,
+                      [noise[k_max][i][0] for i in range(T)], steps=fv_steps, k0=k0,
+                      repeats=config.repeats)
+    table = [{"method": f"{planner.name} (any-time)", "steps": fv_steps, "k0": int(k0),
+              "k_max": int(k_max), **{k: v for k, v in a.items() if k != "times"}}]
+    if experts_ok:
+        table.append({"method": "expert", "found": len(ok_times), "calls": len(expert["times"]),
+                      "median_s": e_first, "p95_s": _p95(ok_times)})
+        table.append({"method": "rrt-connect", "found": sum(rrt["ok"]), "calls": len(rrt["times"]),
+                      "median_s": statistics.median(rrt["times"]), "p95_s": _p95(rrt["times"])})
+    for r in table:
+        r["ratio_to_expert"] = (r["median_s"] / e_first if e_first and r["median_s"] else None)
+    throughput = (tasks_per_second(planner, starts, goals, scenes, K=config.throughput_candidates,
+                                   steps=fv_steps, batches=config.throughput, seed=config.seed)
+                  if config.throughput else [])
     if experts_ok:
         rows.append({"method": "expert", "candidates": 1, "steps": None, "stage": "first valid",
                      "first_valid_s": e_first, "found": len(ok_times),
                      "calls": len(expert["times"]),
                      "median_s": statistics.median(expert["times"]), "ratio_to_expert": 1.0})
     return {
-        "robot": "panda", "rows": rows, "base": [min(config.candidates), fv_steps], "tasks": T,
+        "robot": "panda", "rows": rows, "first_valid_table": table, "throughput": throughput,
+        "base": [min(config.candidates), fv_steps], "tasks": T,
         "repeats": int(config.repeats),
         "threads": int(config.threads), "refine": int(config.refine), "margin": config.margin,
         "first_valid_steps": fv_steps, "waypoints": N, "torch": torch.__version__,
@@ -751,9 +885,8 @@ def markdown_bench_arm(result: dict, weights: str = "") -> str:
         lines.append(f"| {r['method']} | {r['candidates']} | {r['steps']} | {ms(r['median_s'])} "
                      f"| {ratio} |")
     lines += ["", "| Time to a first valid plan | K | Steps | Plan (ms) | Refine (ms) "
-              "| Check (ms) | First valid (ms) | Found | Ratio to expert | Early exit (ms) "
-              "| Found (from samples) | Early ratio to expert |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| Check (ms) | First valid (ms) | Found | Ratio to expert |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r.get("stage") != "first valid":
             continue
@@ -761,15 +894,11 @@ def markdown_bench_arm(result: dict, weights: str = "") -> str:
         if r["method"] == "expert":
             lines.append(f"| expert (RRT-Connect + shortcut + B-spline + dense re-check) | | | "
                          f"| | | {ms(r['first_valid_s'])} | {r['found']}/{r['calls']} | {ratio} "
-                         f"| | | |")
+                         f"|")
         else:
-            early = ("" if r["ratio_early_to_expert"] is None
-                     else f"{r['ratio_early_to_expert']:.2f}")
             lines.append(f"| {r['method']} | {r['candidates']} | {r['steps']} | "
                          f"{ms(r['plan_s'])} | {ms(r['refine_s'])} | {ms(r['check_s'])} | "
-                         f"{ms(r['first_valid_s'])} | {r['found']}/{r['calls']} | {ratio} | "
-                         f"{ms(r['first_valid_early_s'])} | {r['found_early']}/{r['calls']} "
-                         f"({r['from_samples']}) | {early} |")
+                         f"{ms(r['first_valid_s'])} | {r['found']}/{r['calls']} | {ratio} |")
     lines += ["", f"{result['tasks']} tasks x {result['repeats']} interleaved rounds, medians "
               f"after one warm-up call per configuration; {result['threads']} thread(s), torch "
               f"{result['torch']}, {result['cpu_count']} CPUs ({result['machine']}), load average "
@@ -777,8 +906,5 @@ def markdown_bench_arm(result: dict, weights: str = "") -> str:
               f"({result['parameters']:,} parameters). First valid = plan + joint-space refine "
               f"(up to {result['refine']} iterations) + the project's check (limits, table, "
               f"obstacles, self-collision, margin {result['margin']:g} m), median over the calls "
-              f"that found a valid candidate; the expert uses the same checker. Early exit = "
-              f"plan, then check the samples one at a time and stop at the first valid one; "
-              f"when none is, refine them all and check the refined ones one at a time "
-              f"(sphere-free first); (from samples) = calls whose plan was a raw sample."]
-    return "\n".join(lines)
+              f"that found a valid candidate; the expert uses the same checker."]
+    return "\n".join(lines) + markdown_anytime(result)

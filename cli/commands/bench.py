@@ -75,6 +75,12 @@ ARM_CANDIDATES, ARM_STEPS, ARM_REFINE = (4, 16, 40), (2, 10), 30
 @click.option("--first-valid/--no-first-valid", default=True, show_default=True,
               help="Also time the rank of each plan (time to a first valid plan) and the expert "
                    "pipeline (RRT-Connect + shortcut + B-spline) on the same tasks.")
+@click.option("--batches", default="1,16,64", show_default=True, type=CANDIDATE_LIST,
+              help="Tasks per forward B of the tasks-per-second rows (BridgeFlow, K = "
+                   "--first-k, Planner.plan over B tasks in one call).")
+@click.option("--first-k", default=4, show_default=True, type=click.IntRange(min=1, max=1000),
+              help="Any-time BridgeFlow's first round (up to K; the arm: up to its largest K) "
+                   "and the K of the tasks-per-second rows.")
 @click.option("--seed", default=0, show_default=True, type=SEED)
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
@@ -91,6 +97,8 @@ def bench(
     guidance,
     refine_iterations,
     first_valid,
+    batches,
+    first_k,
     seed,
     as_json,
     quiet,
@@ -120,7 +128,8 @@ def bench(
     arm = _arm_planner(ckpts)
     if arm is not None:
         return _bench_arm(arm, ckpts, data, tasks, repeats, candidates, threads, flow_steps,
-                          no_rrt, guidance, refine_iterations, seed, as_json, quiet)
+                          no_rrt, guidance, refine_iterations, seed, as_json, quiet,
+                          batches=tuple(batches), first_k=first_k)
     data = default_data(DEFAULT_DATA if data is None else data, DEFAULT_DATA)
     tasks = 5 if tasks is None else tasks
     repeats = 10 if repeats is None else repeats
@@ -147,6 +156,10 @@ def bench(
         rrt=not no_rrt,
         seed=seed,
         first_valid=first_valid,
+        anytime_k0=min(first_k, candidates),
+        anytime_refine=30 if refine_iterations == 0 else refine_iterations,
+        throughput=tuple(batches),
+        throughput_candidates=first_k,
     )
     refine = None
     if refine_iterations:
@@ -199,7 +212,8 @@ def _arm_planner(ckpts: dict):
 
 
 def _bench_arm(planner, ckpts, data, tasks, repeats, candidates, threads, flow_steps, no_rrt,
-               guidance, refine_iterations, seed, as_json, quiet):
+               guidance, refine_iterations, seed, as_json, quiet, *, batches=(1, 16, 64),
+               first_k=None):
     from bflightning.evaluation.bench import (
         ArmBenchConfig,
         arm_tasks,
@@ -215,7 +229,8 @@ def _bench_arm(planner, ckpts, data, tasks, repeats, candidates, threads, flow_s
         steps=steps, first_valid_steps=2 if 2 in steps else min(steps),
         refine=ARM_REFINE if refine_iterations is None else refine_iterations,
         tasks=6 if tasks is None else tasks, repeats=3 if repeats is None else repeats,
-        threads=threads, rrt=not no_rrt, seed=seed)
+        threads=threads, rrt=not no_rrt, seed=seed, throughput=batches,
+        throughput_candidates=4 if first_k is None else first_k, anytime_k0=first_k)
     ts = arm_tasks(default_data(DEFAULT_ARM_DATA if data is None else data, DEFAULT_ARM_DATA),
                    cfg.tasks)
     result = bench_arm(planner, ts, cfg, progress=not quiet)
