@@ -14,9 +14,11 @@ named, once, and gives one result record (a JSON-ready dict, :func:`solve`):
   (:func:`~bflightning.franka.refine.refine_joint`) and checked
   (:func:`~bflightning.franka.metrics.evaluate`) as ``bf plan`` does: success (a valid
   candidate after refinement) and the valid rate as sampled. Separately, timed, the early exit:
-  ``min(candidates, early_candidates)`` samples, each checked in the planner's order; when none
-  is valid, each is refined alone and checked, in the same order; the clock stops at the first
-  valid one, whose length and second difference are reported.
+  any-time planning (:func:`~bflightning.planners.anytime.plan_first_valid`, as ``bf plan
+  --first-valid``) up to ``min(candidates, early_candidates)`` samples: 4 sampled, each checked
+  in the planner's order, then each refined alone and checked; only when none is valid, more
+  (the total doubling); the clock stops at the first valid one, whose length and second
+  difference are reported, with what it sampled, refined and checked.
 - **expert**: OMPL RRT-Connect in the joint-limit box, shortcut, B-spline, dense re-check
   (:func:`~bflightning.scenes.franka.experts.expert_trajectory`), timed to its first valid
   path (checkers built outside the timing), then checked again with ``evaluate``.
@@ -248,8 +250,10 @@ _WARM = set()
 def _bridgeflow(planner, problem, setup, config) -> dict:
     import torch
 
+    from bflightning.evaluation.first_valid import arm_stages
     from bflightning.franka.metrics import evaluate
     from bflightning.franka.refine import refine_joint
+    from bflightning.planners.anytime import DEFAULT_K0, plan_first_valid
 
     K, N = int(config.candidates), planner.n_waypoints
     rng = np.random.default_rng([int(config.seed), zlib.crc32(problem.name.encode())])
@@ -263,29 +267,18 @@ def _bridgeflow(planner, problem, setup, config) -> dict:
         _WARM.add(id(planner))
     check = setup.checker
 
-    def valid(q) -> bool:
-        return bool(evaluate(q[None], check, start=setup.start, goal=setup.goal).valid[0])
-
-    # the timed early exit: sample, check one by one; then refine one by one and check
+    # the timed early exit: any-time planning (plan_first_valid) up to early_candidates
     k_early = min(K, int(config.early_candidates))
-    t0 = time.perf_counter()
-    x = planner.plan(s, g, scenes, eps[:, :k_early], steps)
-    found, stage = None, None
-    q = x[0].numpy().astype(np.float64)
-    for k in range(k_early):
-        if valid(q[k]):
-            found, stage = q[k], "sampled"
-            break
-    if found is None and config.refine:
-        for k in range(k_early):
-            r = refine_joint(x[:, k : k + 1], scenes, iterations=int(config.refine))
-            qk = r.trajectories[0, 0].numpy().astype(np.float64)
-            if valid(qk):
-                found, stage = qk, "refined"
-                break
-    elapsed = time.perf_counter() - t0
+    stages = arm_stages(setup.world, check, setup.start, setup.goal,
+                        iterations=int(config.refine))
+    rec = plan_first_valid(planner, setup.start, setup.goal, setup.world, eps[0, :k_early],
+                           stages.check, stages.refine, steps=steps,
+                           k0=min(DEFAULT_K0, k_early))
+    found, stage, elapsed = rec.trajectory, rec.stage, rec.time_s
     out = {"found": found is not None, "first_valid_s": elapsed if found is not None else None,
            "early_candidates": k_early, "early_stage": stage, "early_time_s": elapsed,
+           "early_sampled": rec.sampled, "early_refined": rec.refined,
+           "early_checked": rec.checked,
            "path_length": None, "second_difference": None}
     if found is not None:
         out.update(_stats(found))
