@@ -149,3 +149,36 @@ def test_tasks_with_start_is_refused(tmp_path, capsys):
         main(["plan", "--scene", str(DEMO), "--tasks", str(path), "--start", "0,0",
               "--checkpoint", str(CKPT), "--out", str(tmp_path / "o")])
     assert e.value.code == 2 and "drop --start" in capsys.readouterr().err
+
+
+def test_arm_all_k_is_bf_plan_and_first_valid_writes_one_plan(tmp_path, capsys):
+    """The arm: every candidate (no early exit) gives bf plan's arrays bit for bit; with
+    --first-valid the files hold the one plan and plan.json what it took."""
+    from bflightning.evaluation.first_valid import arm_stages
+    from bflightning.franka.collision import FrankaCollisionChecker
+    from bflightning.franka.metrics import path_length
+    from cli.commands.plan_arm import load_scene
+
+    arm = ROOT / "fixtures" / "checkpoints" / "franka-small.pt"
+    view = ["--frames", "2", "--width", "64", "--height", "48", "--candidates", "4"]
+    main(["plan", "--checkpoint", str(arm), "--start", "A", "--goal", "C", "--out",
+          str(tmp_path / "all"), "--json", *view])
+    main(["plan", "--checkpoint", str(arm), "--start", "A", "--goal", "C", "--out",
+          str(tmp_path / "fv"), "--json", "--first-valid", "--first-k", "2", *view])
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    saved = np.load(tmp_path / "all" / "candidates.npz")
+    planner = load(arm)
+    scene, _ = load_scene(None)
+    checker = FrankaCollisionChecker(scene, margin=0.0)
+    q_start, q_goal = saved["start"], saved["goal"]
+    eps = np.random.default_rng(0).standard_normal((4, planner.n_waypoints, 7))
+    rec = plan_first_valid(planner, q_start, q_goal, scene, eps,
+                           *arm_stages(scene, checker, q_start, q_goal), early_exit=False)
+    order = np.lexsort((path_length(rec.candidates), ~rec.valid))
+    np.testing.assert_array_equal(rec.candidates[order], saved["trajectories"])
+    np.testing.assert_array_equal(rec.sampled_candidates[order], saved["sampled_trajectories"])
+    fv = res["first_valid"]
+    assert (fv["k0"], fv["k_max"]) == (2, 4) and res["success"] == fv["found"]
+    one = np.load(tmp_path / "fv" / "candidates.npz")
+    assert one["trajectories"].shape == ((1,) if fv["found"] else (0,)) + (planner.n_waypoints, 7)
+    assert str(one["start_region"]) == "A" and (tmp_path / "fv" / "plan.gif").is_file()
