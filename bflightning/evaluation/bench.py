@@ -656,7 +656,7 @@ def markdown_anytime(result: dict) -> str:
         lines.append("")
         lines.append("One Planner.plan call over B tasks (B x K candidates in one batched "
                      "forward per step), median after one warm-up.")
-    return "\n".join(lines)
+    return "\n" + "\n".join(lines) if lines else ""
 
 
 # -- the arm ----------------------------------------------------------------------------------
