@@ -233,10 +233,39 @@ def check_output_dir(path, option: str) -> Path:
         one line naming the option, the path and what is wrong.
     """
     path = Path(path)
+    check_name_lengths(path, option, extra=PARTIAL_NAME_EXTRA)
     if os.path.lexists(path) and not path.is_dir():
         raise ValueError(f"{option} {path}: exists and is not a directory")
     _check_parent(path, path, option)
     return path
+
+
+#: characters the atomic writers add to a file name (``.NAME.partial-PID``), so a name that
+#: fits alone but not with them is refused before the work too
+PARTIAL_NAME_EXTRA = 24
+#: the longest path the system takes (Linux's PATH_MAX)
+MAX_PATH_BYTES = 4096
+
+
+def check_name_lengths(path, option: str, *, extra: int = 0) -> None:
+    """Refuse, before any work, a path with a component longer than the file system takes
+    (``NAME_MAX``, 255 bytes on Linux; with ``extra`` bytes for temporary names), or a path
+    longer than :data:`MAX_PATH_BYTES`: one line naming the option."""
+    text = os.fsencode(str(path))
+    if len(text) + extra > MAX_PATH_BYTES:
+        raise ValueError(f"{option}: the path is {len(text):,} bytes long, over the limit of "
+                         f"{MAX_PATH_BYTES - extra:,}")
+    try:
+        name_max = os.pathconf(str(_nearest_existing(Path(path).absolute())), "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    for part in Path(path).parts:
+        n = len(os.fsencode(part))
+        if n + extra > name_max:
+            shown = part[:40] + "..." if len(part) > 40 else part
+            raise ValueError(f"{option}: the name {shown!r} is {n} bytes long, over the file "
+                             f"system's limit of {name_max - extra} (with room for a "
+                             "temporary name)")
 
 
 def _check_parent(path: Path, shown: Path, option: str) -> None:
@@ -261,6 +290,7 @@ def check_output_file(path, option: str) -> Path:
         one line naming the option, the path and what is wrong.
     """
     path = Path(path)
+    check_name_lengths(path, option, extra=PARTIAL_NAME_EXTRA)
     if path.is_dir():
         raise ValueError(f"{option} {path}: is a directory, not a file")
     if os.path.lexists(path) and not os.access(path, os.W_OK):

@@ -243,6 +243,8 @@ CASES = [
       "same file is given twice"),
     c("eval-steps-twice", [*EVAL, "--steps", "3,3"], "--steps", "3 twice"),
     c("eval-steps-empty-item", [*EVAL, "--steps", "2,,4"], "--steps", "empty item"),
+    c("eval-split-twice", [*EVAL, "--split", "train,train"], "--split", "'train' twice"),
+    c("plan-out-name-too-long", [*PLAN, *TASK, "--out", "o" * 300], "--out", "300 bytes"),
     c("bench-arm-beside-2d", ["bench", "--checkpoint", "{ARM}", "--checkpoint", "{CKPT}"],
       "--checkpoint", "given twice"),
 ]

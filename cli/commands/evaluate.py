@@ -354,7 +354,13 @@ def evaluate(
     torch.set_num_threads(threads)
     flow_changes = {k: v for k, v in (("time_power", time_power), ("sigma", sigma))
                     if v is not None}
-    split_list = [s.strip() for s in splits.split(",") if s.strip()]
+    items = [s.strip() for s in splits.split(",")]
+    if any(not s for s in items):
+        raise ValueError(f"--split {splits!r}: has an empty item")
+    twice = [s for s in dict.fromkeys(items) if items.count(s) > 1]
+    if twice:
+        raise ValueError(f"--split {splits!r}: gives {twice[0]!r} twice")
+    split_list = items
     if _is_franka(data):
         if guidance:
             raise ValueError("--guidance is not available on a Franka dataset yet (2D only)")

@@ -293,6 +293,8 @@ def _cli_class():
         finetune_from: tuple | None = None
         #: the Trainer once fit starts (run_cli reports an interrupt or a full disk with it)
         fitting = None
+        #: (the run's log directory, the set of it and its parents that existed before fit)
+        run_dirs = None
 
         def add_arguments_to_parser(self, parser):
             parser.link_arguments("model.space", "data.space", apply_on="instantiate")
@@ -330,6 +332,16 @@ def _cli_class():
                            err=True)
 
         def before_fit(self):
+            # the directories of this run that already exist (an error before any file is
+            # written removes the empty ones the run made, and only those)
+            try:
+                where = Path(self.trainer.log_dir or self.trainer.default_root_dir).absolute()
+            except Exception:  # noqa: BLE001 - no log directory to clean up then
+                where = None
+            if where is not None:
+                type(self).run_dirs = (where, {p for p in (where, *where.parents)
+                                               if p.exists()})
+            self.trainer.callbacks.append(_release_logs_callback())
             self._check_trainer()
             if self.finetune_from is not None:
                 self._load_finetune_weights()
@@ -418,11 +430,23 @@ def run_cli(args):
         elif only.lower() not in ("true", "1", "yes"):
             raise ValueError(f"--weights_only {only}: bf fit resumes with weights_only true "
                              "only (loading never executes code)")
+    held = _HeldLogs()
+    try:
+        with held:
+            return _launch(cls, args, MisconfigurationException, PlannerModule,
+                           PlannerDataModule)
+    except BaseException:
+        _remove_empty_run_dirs(cls.run_dirs)
+        raise
+
+
+def _launch(cls, args, MisconfigurationException, PlannerModule, PlannerDataModule):
+    """The LightningCLI run of :func:`run_cli`, its failures as one-line errors."""
     try:
         return cls(PlannerModule, PlannerDataModule, subclass_mode_model=True,
-                     args=["fit", *args], save_config_kwargs={"overwrite": True},
-                     parser_kwargs={"exit_on_error": False},
-                     trainer_defaults={"use_distributed_sampler": False})
+                   args=["fit", *args], save_config_kwargs={"overwrite": True},
+                   parser_kwargs={"exit_on_error": False},
+                   trainer_defaults={"use_distributed_sampler": False})
     except SystemExit as exc:  # --help / --print_config exit 0; argparse errors exit 2
         if cls.fitting is not None and cls.fitting.interrupted:  # Lightning's exit(1) on Ctrl-C
             raise KeyboardInterrupt(f"bf fit interrupted (Ctrl-C){_resume_hint(cls.fitting)}") \
@@ -442,6 +466,101 @@ def run_cli(args):
                 or "jsonargparse" in type(exc).__module__ or "Union subtypes" in str(exc)):
             raise ValueError(_one_line(exc)) from None
         raise
+
+
+#: Lightning's own log lines that are advertisements, never shown
+_ADVERTISEMENTS = ("litlogger",)
+_LIGHTNING_LOGGERS = ("lightning.pytorch", "lightning.fabric")
+
+
+class _HeldLogs:
+    """Lightning's log lines (``GPU available: ...``) held back while a run is set up: released
+    to Lightning's own handlers when fit starts (:class:`_ReleaseLogs`), dropped when the run
+    fails before, so an error is the one line on stderr."""
+
+    current = None
+
+    def __init__(self):
+        import logging  # noqa: PLC0415 - standard library, only for bf fit
+
+        self._logging = logging
+        self.records: list = []
+        self.released = False
+        self._saved: dict = {}
+
+    def emit(self, record) -> None:
+        if any(a in str(record.getMessage()) for a in _ADVERTISEMENTS):
+            return
+        if self.released:
+            for h in self._saved.get(record.name.split(".utilities")[0], ()):
+                h.handle(record)
+        else:
+            self.records.append(record)
+
+    def release(self) -> None:
+        if self.released:
+            return
+        self.released = True
+        for rec in self.records:
+            for name, handlers in self._saved.items():
+                if rec.name == name or rec.name.startswith(name + "."):
+                    for h in handlers:
+                        h.handle(rec)
+        self.records.clear()
+        self._restore()
+
+    def _restore(self) -> None:
+        for name, handlers in self._saved.items():
+            logger = self._logging.getLogger(name)
+            logger.handlers = list(handlers)
+        self._saved = {}
+
+    def __enter__(self):
+        outer = self
+
+        class _Handler(self._logging.Handler):
+            def emit(self, record):
+                outer.emit(record)
+
+        for name in _LIGHTNING_LOGGERS:
+            logger = self._logging.getLogger(name)
+            self._saved[name] = list(logger.handlers)
+            logger.handlers = [_Handler()]
+        type(self).current = self
+        return self
+
+    def __exit__(self, *exc):
+        self.records.clear()
+        self._restore()
+        type(self).current = None
+        return False
+
+
+def _release_logs_callback():
+    from lightning.pytorch import Callback  # noqa: PLC0415 - heavy, only for bf fit
+
+    class _Release(Callback):
+        def on_fit_start(self, trainer, pl_module) -> None:
+            if _HeldLogs.current is not None:
+                _HeldLogs.current.release()
+
+    return _Release()
+
+
+def _remove_empty_run_dirs(run_dirs) -> None:
+    """After a failed run: remove the run's log directory and the parents it created, while they
+    hold no file (so no work is ever removed)."""
+    if not run_dirs:
+        return
+    where, existed = run_dirs
+    for p in (where, *where.parents):
+        if p in existed or not p.is_dir():
+            break
+        if any(q.is_file() or q.is_symlink() for q in p.rglob("*")):
+            break
+        for q in sorted(p.rglob("*"), key=lambda q: len(q.parts), reverse=True):
+            q.rmdir()
+        p.rmdir()
 
 
 def _last_checkpoint(trainer) -> Path | None:
