@@ -43,7 +43,7 @@ FLOAT_SENSITIVE = {
     "test_twin_parity", "test_twin_equivariance", "test_twin_refine", "test_twin_plan_prior",
     "test_quarter_turn_twin", "test_prior_correlated", "test_world_frame", "test_planners",
     "test_plan_cli", "test_default_planner", "test_franka_spheres", "test_franka_joint_twin",
-    "test_franka_train", "test_franka_baselines", "test_learning_curve",
+    "test_franka_train", "test_franka_baselines", "test_learning_curve", "test_onnx_export",
 }
 
 

@@ -70,3 +70,10 @@ EVAL_RTOL_FLOW = 5e-4
 #: 8.2e-4 (path_length, non-vectorised kernels), 3.5e-4 (diversity, one-ulp weights; another
 #: AMD EPYC moved it by 3.0e-4, issue 24); 2 x 8.2e-4 x 3
 EVAL_RTOL_DIFFUSION = 5e-3
+
+#: exported planner (onnxruntime field, bfref steps) vs the torch planner it came from, the same
+#: tasks and noise: identical float32 inputs to the field, but different kernels (onnxruntime's
+#: MLAS convolutions and GEMMs against torch's oneDNN ones, other summation orders) round
+#: differently, a few float32 ulp of |v| <= ~3 per call, doubled by omega = 2 and accumulated
+#: over <= 5 Euler steps; measured 1.3e-6 on the shipped 2D planner (K = 8, 5 steps)
+F32_ONNX_VS_TORCH = 2e-5

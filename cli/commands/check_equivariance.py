@@ -12,9 +12,12 @@ from bflightning.evaluation.equivariance import Check, as_planner
 from bflightning.evaluation.equivariance import check_equivariance as run_check
 from bflightning.evaluation.equivariance_arm import check as franka_check
 from bflightning.evaluation.equivariance_arm import equivariance_world
+from bflightning.evaluation.equivariance_onnx import check_onnx
 from bflightning.evaluation.refine_check import refine_checks
 from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.planners import load
+from bflightning.planners.export_onnx import sha256_file
+from bflightning.runtime import onnx_planner
 from bflightning.scenes.planar.scenes import BUNDLED_SCENES
 from cli.inputs import load_scene_2d
 from cli.limits import (
@@ -57,6 +60,18 @@ def _load_planner(checkpoint, seed):
     planner = load(checkpoint)
     _refuse(checkpoint, planner, "planar")
     return planner
+
+
+def _load_exported(path, checkpoint):
+    """The exported planner of ``--onnx``; with ``--checkpoint``, it must be the file it was
+    exported from (the manifest's source sha256), since the two are compared."""
+    exported = onnx_planner.load(path)
+    if checkpoint is not None:
+        src = exported.manifest.get("source") or {}
+        if src.get("sha256") != sha256_file(checkpoint):
+            raise ValueError(f"--onnx {path} was exported from {src.get('file')!r}, not from "
+                             f"--checkpoint {checkpoint} (sha256 differs)")
+    return exported
 
 
 def _refuse(path, planner, kind) -> None:
@@ -172,6 +187,14 @@ def _franka_checks(checkpoint, seed):
     default=None,
     help="Franka planner file; default a randomly initialised FrankaNet.",
 )
+@click.option(
+    "--onnx",
+    "onnx_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Also check an exported planner (bf export): its plans under SE(2) (onnx_plan) and, "
+    "with the --checkpoint it was exported from, against the torch planner (onnx_vs_torch).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def check_equivariance(
     checkpoint,
@@ -186,6 +209,7 @@ def check_equivariance(
     threads,
     franka,
     franka_checkpoint,
+    onnx_path,
     as_json,
 ):
     """Check that plan(T task) == T plan(task) for random SE(2) transforms T.
@@ -199,6 +223,7 @@ def check_equivariance(
     """
     scene_list = [load_scene_2d(p, "--scenes") for p in _scene_paths(scenes)]
     planner = _load_planner(checkpoint, seed)
+    exported = None if onnx_path is None else _load_exported(onnx_path, checkpoint)
     # Small batches: one thread avoids OpenMP spinning on a shared CPU (measured on 2 busy cores:
     # 0.8 s with one thread, 21 s with two, for the same check).
     before = torch.get_num_threads()
@@ -218,6 +243,11 @@ def check_equivariance(
         report.checks.extend(refine_checks(planner, scene_list, transforms=transforms,
                                            candidates=candidates, steps=steps,
                                            max_translation=max_translation, seed=seed))
+        if exported is not None:
+            report.checks.extend(check_onnx(exported, scene_list, transforms=transforms,
+                                            candidates=candidates, steps=steps,
+                                            max_translation=max_translation, seed=seed,
+                                            planner=planner if checkpoint else None))
         if franka:
             report.checks.extend(_franka_checks(franka_checkpoint, seed))
     finally:
