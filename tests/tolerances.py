@@ -75,5 +75,7 @@ EVAL_RTOL_DIFFUSION = 5e-3
 #: tasks and noise: identical float32 inputs to the field, but different kernels (onnxruntime's
 #: MLAS convolutions and GEMMs against torch's oneDNN ones, other summation orders) round
 #: differently, a few float32 ulp of |v| <= ~3 per call, doubled by omega = 2 and accumulated
-#: over <= 5 Euler steps; measured 1.3e-6 on the shipped 2D planner (K = 8, 5 steps)
-F32_ONNX_VS_TORCH = 2e-5
+#: over <= 5 Euler steps; measured 1.3e-6 on the shipped 2D planner (3 tasks, K = 8, 5 steps) and
+#: at most 9.9e-6 over 8 tasks x K = 40 (benchmarks/bench_onnx.py); a bug (a wrong frame, branch or
+#: time) moves plans by 1e-2 or more
+F32_ONNX_VS_TORCH = 5e-5

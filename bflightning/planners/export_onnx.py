@@ -21,10 +21,12 @@ its sha256, the planner's settings (steps, sigma, omega, the time grid, the prio
 space's map settings and the graph's inputs.
 
 Only canonical planar flow planners whose field is the network's velocity are exported: the
-arm's network computes its per-waypoint features (forward kinematics and scene distances,
-:mod:`bflightning.franka.features`) inside each step from the trajectory, which this export does
-not put in the graph; world-frame planners, cost guidance (a torch collision cost inside the
-steps), the ``x1`` prediction and average-velocity fields are refused with one line each.
+arm's network reads per-waypoint features computed inside each step from the trajectory
+(forward kinematics to sphere-scene distances and their joint-space gradient by
+``torch.func.grad``, :mod:`bflightning.franka.features`), which this export does not put in the
+graph (and :mod:`bfref` has no NumPy twin of); world-frame planners, cost guidance (a torch
+collision cost inside the steps), the ``x1`` prediction and average-velocity fields are refused
+with one line each.
 """
 
 from __future__ import annotations
@@ -77,6 +79,43 @@ def manifest_path(out) -> Path:
     return out.with_suffix(".manifest.json")
 
 
+class _Conv1dAs2d(nn.Module):
+    """A ``Conv1d`` / ``ConvTranspose1d`` as the 2D convolution of a ``(1, k)`` kernel on
+    ``(M, C, 1, L)``: the same weights and the same numbers in torch (bit for bit), but
+    onnxruntime runs 2D convolutions in its blocked-channel (NCHWc) kernels, which its 1D
+    convolutions miss (measured ~1.3x faster for the whole field, benchmarks/bench_onnx.py)."""
+
+    def __init__(self, conv: nn.Module):
+        super().__init__()
+        transposed = isinstance(conv, nn.ConvTranspose1d)
+        cls = nn.ConvTranspose2d if transposed else nn.Conv2d
+        if conv.groups != 1 or conv.dilation != (1,) or conv.padding_mode != "zeros" or (
+                transposed and conv.output_padding != (0,)):
+            raise ValueError("only plain convolutions (groups 1, dilation 1, zero padding) "
+                             "are exported")
+        self.conv = cls(conv.in_channels, conv.out_channels, (1, conv.kernel_size[0]),
+                        stride=(1, conv.stride[0]), padding=(0, conv.padding[0]),
+                        bias=conv.bias is not None)
+        with torch.no_grad():
+            self.conv.weight.copy_(conv.weight[:, :, None, :])
+            if conv.bias is not None:
+                self.conv.bias.copy_(conv.bias)
+
+    def forward(self, x):
+        return self.conv(x[:, :, None, :])[:, :, 0, :]
+
+
+def _convs_as_2d(module: nn.Module) -> nn.Module:
+    """``module`` with every ``Conv1d`` / ``ConvTranspose1d`` replaced (in place) by
+    :class:`_Conv1dAs2d`."""
+    for name, child in module.named_children():
+        if isinstance(child, (nn.Conv1d, nn.ConvTranspose1d)):
+            setattr(module, name, _Conv1dAs2d(child))
+        else:
+            _convs_as_2d(child)
+    return module
+
+
 class GuidedField(nn.Module):
     """The guided canonical field of a planar planner network as one module (what is exported).
 
@@ -116,10 +155,11 @@ def exportable(planner: Planner) -> str | None:
     """Why ``planner`` cannot be exported (one line), or None when it can."""
     s, space = planner.settings, planner.space
     if space.kind != "planar":
-        return (f"a {space.kind} planner cannot be exported yet: its network computes per-waypoint "
-                "features (forward kinematics, scene distances) from the trajectory inside each "
-                "step, which the ONNX export does not put in the graph; only planar planners are "
-                "exported")
+        return (f"a {space.kind} planner cannot be exported yet: its network reads per-waypoint "
+                "features computed from the trajectory inside each step (forward kinematics to "
+                "sphere-scene distances and their joint-space gradient by torch.func.grad, "
+                "bflightning/franka/features.py), which the ONNX export does not put in the "
+                "graph and bfref has no NumPy twin of; only planar planners are exported")
     if planner.method != "flow":
         return f"a {planner.method} planner cannot be exported: only flow planners are"
     if not space.canonicalize:
@@ -162,7 +202,7 @@ def export_onnx(planner: Planner, file_name: str = "planner.onnx", *,
     s, space = planner.settings, planner.space
     C, H = int(net.map_channels), int(net.map_resolution)
     N, d = int(planner.n_waypoints), int(planner.d)
-    module = GuidedField(copy.deepcopy(net).float()).eval()
+    module = GuidedField(_convs_as_2d(copy.deepcopy(net).float())).eval()
     B, K = 2, 3  # example sizes; both axes are dynamic in the graph
     example = (torch.zeros(B * K, N, d), torch.tensor(0.5), torch.ones(B),
                torch.zeros(B, C, H, H), torch.tensor(2.0))

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from bfref import canon, prior, sampler
-from bfref.scene import Scene2D
+from bfref.scene import Scene2D, canonical_grid
 
 __all__ = ["MANIFEST_FORMAT", "OnnxPlanner", "load", "canonical_map"]
 
@@ -56,11 +56,19 @@ def canonical_map(scene: Scene2D, start, goal, *, size: float, resolution: int, 
     -------
     (C, H, W) float64 array, canonical layout (:func:`bfref.scene.canonical_grid`)
     """
-    sdf = scene.canonical_signed_distance(start, goal, size=size, resolution=resolution)
-    planes = {"occupancy": (sdf < 0).astype(np.float64), "sdf": sdf}
-    if "sdf_dx" in channels or "sdf_dy" in channels:
-        grad = scene.canonical_sdf_gradient(start, goal, size=size, resolution=resolution)
-        planes["sdf_dx"], planes["sdf_dy"] = grad[..., 0], grad[..., 1]
+    channels = tuple(channels)
+    if any(c in ("sdf_dx", "sdf_dy") for c in channels):
+        # one evaluation of the distance and its gradient at the grid's world points (what
+        # canonical_signed_distance and canonical_sdf_gradient each compute; the distance
+        # equals Scene2D.signed_distance exactly)
+        grid = canonical_grid(start, goal, size=size, resolution=resolution)
+        sd = scene.signed_distance_and_gradient(canon.decanonicalize(grid, start, goal))
+        sdf, grad = sd.distance, canon.velocity_to_canon(sd.gradient, start, goal)
+        planes = {"sdf_dx": grad[..., 0], "sdf_dy": grad[..., 1]}
+    else:
+        sdf = scene.canonical_signed_distance(start, goal, size=size, resolution=resolution)
+        planes = {}
+    planes.update({"occupancy": (sdf < 0).astype(np.float64), "sdf": sdf})
     bad = [c for c in channels if c not in planes]
     if bad:
         raise ValueError(f"unknown map channel(s) {bad} in the manifest")
