@@ -149,3 +149,20 @@ def test_a_damaged_graph_or_manifest_is_refused(exported, tmp_path):
     (tmp_path / "p2d.manifest.json").unlink()
     with pytest.raises(ValueError, match="no manifest"):
         onnx_planner.load(bad)
+
+
+def test_the_exported_convolutions_are_the_networks_in_torch():
+    """The graph's ``(1, k)`` 2D convolutions (export_onnx._convs_as_2d) compute the network's
+    1D ones bit for bit in torch: the export changes the layout onnxruntime sees, not the field."""
+    import copy
+
+    from bflightning.planners.export_onnx import GuidedField, _convs_as_2d
+
+    net = load(CK2D).net
+    gen = torch.Generator().manual_seed(0)
+    args = (torch.randn(2 * 3, 64, 2, generator=gen), torch.tensor(0.4), torch.rand(2) + 0.5,
+            torch.randn(2, 4, 64, 64, generator=gen), torch.tensor(2.0))
+    with torch.no_grad():
+        want = GuidedField(net)(*args)
+        got = GuidedField(_convs_as_2d(copy.deepcopy(net)))(*args)
+    torch.testing.assert_close(got, want, rtol=0, atol=0)

@@ -102,7 +102,7 @@ class _Conv1dAs2d(nn.Module):
                 self.conv.bias.copy_(conv.bias)
 
     def forward(self, x):
-        return self.conv(x[:, :, None, :])[:, :, 0, :]
+        return self.conv(x.unsqueeze(2)).squeeze(2)
 
 
 def _convs_as_2d(module: nn.Module) -> nn.Module:
