@@ -8,8 +8,10 @@ The 2D planner (``--checkpoint``, default fixtures/checkpoints/pointmass2d-long.
 exported to a temporary folder (what ``bf export`` writes,
 :func:`bflightning.planners.export_onnx.export_onnx`) and both planners plan the same
 ``--tasks`` random tasks on the demo scene with the same noise, B = 1 task of K candidates per
-call, at each step count of ``--steps``. The two alternate task by task over ``--rounds`` rounds
-after one untimed warm-up each, so both see the same machine load.
+call, at each step count of ``--steps``, over ``--rounds`` rounds after one untimed warm-up each;
+in each round both plan every task, one planner after the other (``--interleave round``, the
+default: each runs with its own weights in cache) or alternating task by task (``--interleave
+task``: each plan starts with caches the other one filled), so both see the same machine load.
 Reported per step count: the median wall time of a whole plan call (maps from the scene, prior,
 Euler steps, back to the world) of each, their ratio (onnxruntime / torch), the median time of
 the maps alone on each side and of one network call, and the largest difference of the plans.
@@ -75,6 +77,11 @@ def main(argv=None):
     ap.add_argument("--tasks", type=int, default=8)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--interleave", choices=("round", "task"), default="round",
+                    help="round: each planner plans every task in turn, per round (each runs "
+                         "with its own weights in cache, as a process that uses one does); "
+                         "task: the two alternate task by task (each plan starts with caches "
+                         "the other one filled)")
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -105,15 +112,25 @@ def main(argv=None):
             torch_plan(0, steps), ort_plan(0, steps)  # warm-up
             t_torch, t_ort, diff = [], [], 0.0
             for _ in range(args.rounds):
-                for j in range(args.tasks):
-                    a = time.perf_counter()
-                    xt = torch_plan(j, steps)
-                    b = time.perf_counter()
-                    xo = ort_plan(j, steps)
-                    c = time.perf_counter()
-                    t_torch.append(b - a)
-                    t_ort.append(c - b)
-                    diff = max(diff, float(np.abs(xt - xo).max()))
+                if args.interleave == "task":  # torch, onnxruntime, torch, ... task by task
+                    for j in range(args.tasks):
+                        a = time.perf_counter()
+                        xt = torch_plan(j, steps)
+                        b = time.perf_counter()
+                        xo = ort_plan(j, steps)
+                        c = time.perf_counter()
+                        t_torch.append(b - a)
+                        t_ort.append(c - b)
+                        diff = max(diff, float(np.abs(xt - xo).max()))
+                    continue
+                xs = {}  # "round": every task by torch, then every task by onnxruntime
+                for name, fn, ts in (("torch", torch_plan, t_torch), ("ort", ort_plan, t_ort)):
+                    for j in range(args.tasks):
+                        a = time.perf_counter()
+                        xs[name, j] = fn(j, steps)
+                        ts.append(time.perf_counter() - a)
+                diff = max([diff] + [float(np.abs(xs["torch", j] - xs["ort", j]).max())
+                                     for j in range(args.tasks)])
             mt, mo = 1e3 * statistics.median(t_torch), 1e3 * statistics.median(t_ort)
             rows.append({"steps": steps, "K": args.candidates, "torch_ms": round(mt, 3),
                          "onnxruntime_ms": round(mo, 3), "ratio": round(mo / mt, 3),
@@ -143,13 +160,14 @@ def main(argv=None):
                     "map": maps_np.astype(np.float32), "omega": np.array(2.0, np.float32)}
             profile = _profile(out, feed)
     report = {"checkpoint": args.checkpoint, "tasks": args.tasks, "rounds": args.rounds,
+              "interleave": args.interleave,
               "threads": 1, "load_average": os.getloadavg(), "rows": rows, "parts": parts,
               "onnxruntime_profile_ms": profile}
     if args.json:
         print(json.dumps(report))
         return
     print(f"{args.checkpoint}: B = 1, K = {args.candidates}, {args.tasks} tasks x {args.rounds} "
-          f"rounds, 1 thread, load average {report['load_average'][0]:.2f}")
+          f"rounds ({args.interleave}), 1 thread, load average {report['load_average'][0]:.2f}")
     print(f"{'steps':>5} {'torch ms':>9} {'ort ms':>8} {'ort/torch':>9} {'max |diff|':>10}")
     for r in rows:
         print(f"{r['steps']:>5} {r['torch_ms']:>9.2f} {r['onnxruntime_ms']:>8.2f} "
