@@ -219,6 +219,11 @@ CASES = [
                              "--out", "{IN}/afile/data"], "afile/data"),
     # --- bf fit (fails while parsing, before any training) ---
     c("fit-config-missing", ["fit", "--config", "{IN}/none.yaml"], "none.yaml"),
+    # fails in the DataModule's setup, after Lightning's Trainer printed its banner lines and
+    # the logger made its version directory: the error alone on stderr, nothing left behind
+    c("fit-data-missing", ["fit", "--config", str(ROOT / "configs" / "pointmass2d-tiny.yaml"),
+                           "--data.path", "{IN}/no-dataset", "--trainer.default_root_dir",
+                           "run"], "dataset not found", "no-dataset"),
     # --- issue 34: tabletop fields checked, outputs never inputs, options once ---
     *[c(f"plan-arm-tabletop-{name}", [*ARM, "--scene", f"{{IN}}/tt_{name}.json", "--start", "A",
                                       "--goal", "C"], "--scene", f"tt_{name}.json", words)
