@@ -129,6 +129,48 @@ def fail(message: str, code: int = 2) -> NoReturn:
 #: exceptions that mean bad input (a user's file, option or value), never a bug
 INPUT_ERRORS = (ValueError, OSError, KeyError)
 
+
+def _from_stdout(exc: BaseException) -> bool:
+    """Whether ``exc`` was raised writing or flushing standard output: by click's ``echo`` to
+    stdout, or by :func:`main`'s final flush."""
+    tb = exc.__traceback__
+    while tb is not None:
+        frame = tb.tb_frame
+        if frame.f_code.co_name == "echo" and "click" in frame.f_code.co_filename:
+            file = frame.f_locals.get("file")
+            return (file is None or file is sys.stdout or file is sys.__stdout__) and \
+                not frame.f_locals.get("err", False)
+        if frame.f_code.co_name == "_flush_stdout":
+            return True
+        tb = tb.tb_next
+    return False
+
+
+def _flush_stdout() -> None:
+    sys.stdout.flush()
+
+
+def stdout_failure(exc: BaseException) -> str | None:
+    """The message for an ``OSError`` raised by writing to standard output (a full device, a
+    closed pipe), else None: the error names the stream, which has no file name of its own.
+    Standard output is then pointed at ``os.devnull`` so that the interpreter's last flush does
+    not print a second error."""
+    if not isinstance(exc, OSError) or exc.filename is not None:
+        return None
+    if not _from_stdout(exc):
+        return None
+    reason = exc.strerror or type(exc).__name__
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
+    what = ("was closed (the program reading it ended)" if isinstance(exc, BrokenPipeError)
+            else f"could not be written ({reason})")
+    return f"standard output {what}: the printed result is lost; files written under --out, " \
+           "if any, are complete"
+
 #: how torch (and its allocators) word an allocation that failed: a RuntimeError, not MemoryError
 _OOM_TEXT = ("out of memory", "can't allocate memory", "bad_alloc", "not enough memory")
 
@@ -167,7 +209,16 @@ def main(argv=None):
     Any other exception is a bug and keeps its traceback.
     """
     try:
-        rc = bf.main(args=argv, standalone_mode=False)
+        try:
+            rc = bf.main(args=argv, standalone_mode=False)
+        except SystemExit as exc:
+            # click answers a closed standard output (EPIPE) with a silent exit 1, after
+            # wrapping sys.stdout to swallow the interpreter's last flush: name it instead
+            if exc.code == 1 and type(sys.stdout).__name__.endswith("PacifyFlushWrapper"):
+                fail("standard output was closed (the program reading it ended): the printed "
+                     "result is lost; files written under --out, if any, are complete")
+            raise
+        _flush_stdout()  # a closed pipe or a full device is reported here, not at exit
         # with standalone_mode=False click returns ctx.exit(n)'s code instead of exiting
         if isinstance(rc, int) and rc:
             sys.exit(rc)
@@ -189,7 +240,7 @@ def main(argv=None):
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
     except INPUT_ERRORS as exc:
-        fail(describe(exc))
+        fail(stdout_failure(exc) or describe(exc))
     except (MemoryError, RuntimeError) as exc:
         message = out_of_memory(exc)
         if message is None:

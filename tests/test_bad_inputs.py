@@ -395,3 +395,32 @@ def test_bad_input_is_one_line_exit_2(case, results):
 
 def test_no_input_file_changed_or_added(results):
     assert results["__inputs__"] == []
+
+
+PLAN_ARGS = ["plan", "--scene", str(DEMO), "--reference", "--start", "-0.85,-0.85", "--goal",
+             "0.85,0.8"]
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full (Linux)")
+def test_a_full_standard_output_is_named(tmp_path):
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([*bf_command(), *PLAN_ARGS, "--out", str(tmp_path / "o")],
+                              stdout=full, stderr=subprocess.PIPE, text=True, timeout=300,
+                              env={**os.environ, "OMP_NUM_THREADS": "1"})
+    (line,) = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and line.startswith("bf: error: standard output could not be "
+                                                    "written (No space left on device)"), line
+    assert (tmp_path / "o" / "candidates.npz").is_file()  # the work itself was kept
+
+
+def test_a_closed_standard_output_is_named(tmp_path):
+    r, w = os.pipe()
+    os.close(r)  # nobody will ever read it
+    try:
+        proc = subprocess.run([*bf_command(), *PLAN_ARGS, "--out", str(tmp_path / "o")],
+                              stdout=w, stderr=subprocess.PIPE, text=True, timeout=300,
+                              env={**os.environ, "OMP_NUM_THREADS": "1"})
+    finally:
+        os.close(w)
+    (line,) = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and line.startswith("bf: error: standard output was closed"), line
