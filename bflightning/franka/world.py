@@ -145,7 +145,11 @@ def split_yaw(q) -> tuple[float, np.ndarray]:
 def _number(value, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{where}: must be a number, got {value!r:.40}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer of more digits than a float holds
+        raise ValueError(f"{where}: must be a finite number, got an integer of "
+                         f"{len(str(abs(value)))} digits") from None
     if not math.isfinite(v):
         raise ValueError(f"{where}: must be a finite number, got {value}")
     return v
@@ -161,6 +165,9 @@ def unit_quaternion(value, where: str) -> np.ndarray:
     """A quaternion ``[x, y, z, w]`` normalised, refused (one-line ValueError naming ``where``)
     unless its norm is within :data:`QUATERNION_TOLERANCE` of 1."""
     q = np.asarray(_numbers(value, 4, where))
+    if np.any(np.abs(q) > 2.0):  # no unit quaternion has such a component (and no overflow)
+        raise ValueError(f"{where}: must be a unit quaternion [x, y, z, w], got a component "
+                         f"of size {float(np.max(np.abs(q))):.3g}")
     norm = float(np.linalg.norm(q))
     if abs(norm - 1.0) > QUATERNION_TOLERANCE:
         raise ValueError(f"{where}: must be a unit quaternion [x, y, z, w] (norm within "

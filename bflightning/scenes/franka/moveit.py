@@ -92,9 +92,14 @@ def _list(value, where: str, limit: int) -> list:
 def _finite(value, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{where}: must be a number, got {show(value)}")
-    if not math.isfinite(float(value)):
+    try:
+        v = float(value)
+    except OverflowError:  # an integer of more digits than a float holds
+        raise ValueError(f"{where}: must be a finite number, got an integer of "
+                         f"{len(str(abs(value)))} digits") from None
+    if not math.isfinite(v):
         raise ValueError(f"{where}: must be a finite number, got {value}")
-    return float(value)
+    return v
 
 
 def _allowed_pairs(acm, where: str) -> tuple:
