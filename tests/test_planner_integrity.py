@@ -130,6 +130,55 @@ def test_a_json_file_given_as_a_planner_is_named(tmp_path):
         planners.load(path)
 
 
+def test_fuzz_1000_bit_flips_with_the_manifest_beside_are_all_refused(tmp_path):
+    """The shipped file as shipped, its manifest beside it: every one of 1,000 seeded single-bit
+    flips is refused (the manifest's sha256 covers every byte)."""
+    data = ARM.read_bytes()
+    manifest = json.loads(ARM.with_suffix(".manifest.json").read_text())
+    path = tmp_path / ARM.name
+    path.with_suffix(".manifest.json").write_text(json.dumps(manifest))
+    rng = np.random.default_rng(1224)
+    refused = 0
+    for _ in range(1000):
+        b = bytearray(data)
+        b[int(rng.integers(len(b)))] ^= 1 << int(rng.integers(8))
+        path.write_bytes(bytes(b))
+        with pytest.raises(ValueError, match="is damaged") as exc:
+            read_checkpoint(path)
+        assert "\n" not in str(exc.value)
+        refused += 1
+    assert refused == 1000
+
+
+def test_fuzz_1000_flips_of_a_training_checkpoint_are_refused(tmp_path):
+    """A Lightning-style checkpoint written by AtomicCheckpointIO (its sha256 and step beside
+    it): every one of 1,000 seeded single-bit flips is refused before a resume reads it."""
+    from bflightning.training.callbacks import AtomicCheckpointIO, checkpoint_step
+
+    path = tmp_path / "last.ckpt"
+    g = torch.Generator().manual_seed(0)
+    AtomicCheckpointIO().save_checkpoint(
+        {"global_step": 7, "state_dict": {"w": torch.randn(64, 64, generator=g)}}, path)
+    assert checkpoint_step(path) == 7
+    data = path.read_bytes()
+    rng = np.random.default_rng(7)
+    for _ in range(1000):
+        b = bytearray(data)
+        b[int(rng.integers(len(b)))] ^= 1 << int(rng.integers(8))
+        path.write_bytes(bytes(b))
+        with pytest.raises(ValueError, match=r"last\.ckpt is damaged"):
+            checkpoint_step(path)
+
+
+def test_nan_weights_in_an_unsealed_file_are_named(tmp_path):
+    ck = _raw(ARM)
+    ck.pop(SEAL_KEY)
+    ck["state_dict"][_first_weight(ck)][0] = float("nan")
+    path = _write_unsealed(ck, tmp_path / "nan.pt")
+    with pytest.raises(ValueError, match=r"nan\.pt: weight .* holds NaN or inf"):
+        planners.load(path)
+
+
 def test_fuzz_1000_bit_flips_are_refused_or_read_identically(tmp_path):
     """A seeded fuzz run: one random bit flipped in the shipped arm planner, 1,000 times. Every
     outcome is a one-line refusal or a read whose content is the original's (its digest equal:

@@ -492,6 +492,9 @@ def load(path, *, name: str | None = None, dtype: torch.dtype = torch.float32,
         if k in own and own[k].is_floating_point() and v.dtype not in WEIGHT_DTYPES:
             raise ValueError(f"{path}: weight {k!r} is {str(v.dtype).removeprefix('torch.')}; "
                              "planner weights are float32 or float16")
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            raise ValueError(f"{path}: weight {k!r} holds NaN or inf (a damaged or diverged "
+                             "planner)")
     try:
         net.load_state_dict({k: v.to(torch.float32) if v.is_floating_point() else v
                              for k, v in state.items()})
