@@ -216,4 +216,5 @@ def test_bad_training_inputs_are_one_line(tmp_path, extra, needle):
     err = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2, r.stderr[-1500:]
     assert "Traceback" not in r.stderr
+    assert len(err) == 1, err[-3:]  # the whole of stderr is the one error line
     assert err[-1].startswith("bf: error:") and needle in err[-1], err[-3:]

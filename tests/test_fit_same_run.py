@@ -73,7 +73,7 @@ def runs(tmp_path_factory):
 def _refused(r, *names):
     assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
     err = r.stderr.strip().splitlines()
-    assert err and err[-1].startswith("bf: error: "), r.stderr[-2000:]
+    assert len(err) == 1 and err[0].startswith("bf: error: "), r.stderr[-2000:]  # whole stderr
     assert "Traceback" not in r.stderr
     for name in names:
         assert name in err[-1], (name, err[-1])
