@@ -68,9 +68,13 @@ def plan_tasks(planner, scenes, starts, goals, eps, steps):
     import numpy as np
     import torch
 
-    x = planner.plan(torch.as_tensor(np.asarray(starts)), torch.as_tensor(np.asarray(goals)),
-                     list(scenes), torch.as_tensor(np.asarray(eps)),
-                     used_settings(planner, steps)["steps"])
+    from cli.progress import stage
+
+    n = used_settings(planner, steps)["steps"]
+    B, K = np.asarray(eps).shape[:2]
+    with stage(f"bf plan: sampling {B * K} candidates ({n} steps)", B * K * int(n or 1)):
+        x = planner.plan(torch.as_tensor(np.asarray(starts)), torch.as_tensor(np.asarray(goals)),
+                         list(scenes), torch.as_tensor(np.asarray(eps)), n)
     return np.asarray(x.numpy(), dtype=np.float64)
 
 

@@ -20,6 +20,7 @@ from cli.limits import (
 )
 from cli.options import POINT, SEED, TASK_END, FiniteFloat, check_output_dir, write_atomic
 from cli.planning import configured_planner, npz_bytes, plan_tasks, used_settings
+from cli.progress import stage
 
 
 def _point(p) -> str:
@@ -437,7 +438,9 @@ def _finish_2d(x, scene, start, goal, out, *, name, label, method, settings, can
         before = {"success": m.success, "valid_rate": m.valid_rate,
                   "collision_intensity": m.collision_intensity, "n_valid": m.n_valid}
         x_sampled, valid_sampled = x, m.valid
-        x = refine(x, scene, iterations=refine_iterations, margin=margin).trajectories
+        with stage(f"bf plan: refining {len(x)} candidates ({refine_iterations} iterations)",
+                   len(x) * refine_iterations):
+            x = refine(x, scene, iterations=refine_iterations, margin=margin).trajectories
         m = metrics.evaluate(x, scene, margin=margin, start=start, goal=goal)
         method, label = f"{method}+refine", f"{label} + refine"
     order = np.lexsort((metrics.path_length(x), ~m.valid))

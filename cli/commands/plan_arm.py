@@ -23,6 +23,7 @@ import numpy as np
 from cli.inputs import load_tabletop_scene
 from cli.options import write_atomic
 from cli.planning import configured_planner, npz_bytes, plan_tasks, used_settings
+from cli.progress import stage
 
 __all__ = ["plan_arm", "parse_task_end", "DEFAULT_ARM_SCENE", "STRIP_FRAMES"]
 
@@ -264,8 +265,10 @@ def _finish_arm(x, planner, checkpoint, scene, scene_name, checker, q_start, q_g
                   "collision_intensity": m.collision_intensity, "n_valid": m.n_valid,
                   "second_difference": float(stats.second_difference.mean())}
         x_sampled, valid_sampled = x, m.valid
-        x = refine_joint(torch.from_numpy(x)[None], [scene],
-                         iterations=refine_iterations).trajectories[0].numpy()
+        with stage(f"bf plan: refining {len(x)} candidates ({refine_iterations} iterations)",
+                   len(x) * refine_iterations):
+            x = refine_joint(torch.from_numpy(x)[None], [scene],
+                             iterations=refine_iterations).trajectories[0].numpy()
         m = evaluate(x, checker, start=q_start, goal=q_goal)
         method, label = f"{method}+refine", f"{label} + refine"
     order = np.lexsort((path_length(x), ~m.valid))
