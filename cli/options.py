@@ -14,7 +14,8 @@ from cli.limits import MAX_CANDIDATES, MAX_STEPS
 
 __all__ = ["Point", "IntList", "FiniteFloat", "TaskEnd", "POINT", "INT_LIST", "SEED",
            "TASK_END", "STEP_LIST", "CANDIDATE_LIST", "check_output_dir", "check_output_file",
-           "write_atomic", "split_checkpoint", "checkpoint_specs", "default_data", "REPO_ROOT",
+           "write_atomic", "split_checkpoint", "checkpoint_specs", "check_outputs_apart",
+           "default_data", "REPO_ROOT",
            "check_regular_file"]
 
 #: the checkout this code runs from (the bundled fixtures/ live here)
@@ -300,6 +301,30 @@ def check_output_file(path, option: str) -> Path:
         raise ValueError(f"{option} {path}: {parent} is a file, not a directory")
     _check_parent(parent, path, option)
     return path
+
+
+def check_outputs_apart(outputs: dict, inputs: dict) -> None:
+    """Refuse, before any work, an output that is one of the command's inputs or lies inside an
+    input directory (a dataset): one line naming both options.
+
+    Parameters
+    ----------
+    outputs, inputs : dict option name (``"--out"``) -> path or None
+    """
+    for out_opt, out in outputs.items():
+        if out is None:
+            continue
+        p = Path(out).resolve()
+        for in_opt, given in inputs.items():
+            if given is None:
+                continue
+            q = Path(given).resolve()
+            if p == q:
+                raise ValueError(f"{out_opt} {out}: is the input {in_opt} {given}; give "
+                                 "another output path")
+            if q.is_dir() and q in p.parents:
+                raise ValueError(f"{out_opt} {out}: lies inside the input {in_opt} {given}; "
+                                 "write it elsewhere")
 
 
 def write_atomic(path, data: bytes) -> Path:

@@ -249,6 +249,10 @@ CASES = [
     c("eval-steps-twice", [*EVAL, "--steps", "3,3"], "--steps", "3 twice"),
     c("eval-steps-empty-item", [*EVAL, "--steps", "2,,4"], "--steps", "empty item"),
     c("eval-split-twice", [*EVAL, "--split", "train,train"], "--split", "'train' twice"),
+    c("show-scene-out-inside-data", ["show-scene", "--data", "{IN}/ds_copy", "--out",
+                                     "{IN}/ds_copy/scene.png"], "--out", "inside the input --data"),
+    c("render-out-is-scene", ["franka-render", "--scene", "{IN}/tt_copy.json", "--out",
+                              "{IN}/tt_copy.json"], "--out", "is the input --scene"),
     c("plan-out-name-too-long", [*PLAN, *TASK, "--out", "o" * 300], "--out", "300 bytes"),
     c("bench-arm-beside-2d", ["bench", "--checkpoint", "{ARM}", "--checkpoint", "{CKPT}"],
       "--checkpoint", "given twice"),
@@ -305,6 +309,8 @@ def _make_inputs(d: Path) -> None:
         ("unreachable", {"region_radius": 2.5}),
     ]:
         (d / f"tt_{name}.json").write_text(json.dumps({**tabletop, **change}))
+    shutil.copytree(TINY, d / "ds_copy")
+    (d / "tt_copy.json").write_text(json.dumps(tabletop))
     for sub, name, src in [("o1", "plan.json", DEMO), ("o2", "candidates.npz", CKPT)]:
         (d / sub).mkdir()
         shutil.copy(src, d / sub / name)

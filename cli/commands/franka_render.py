@@ -10,7 +10,7 @@ from bflightning.franka.render import render_trajectory, save_png, straight_line
 from bflightning.franka.scene import default_scene
 from cli.inputs import load_tabletop_scene
 from cli.limits import MAX_IMAGE_SIDE, MAX_POSES
-from cli.options import SEED, check_output_file, check_regular_file
+from cli.options import SEED, check_output_file, check_outputs_apart, check_regular_file
 
 
 def load_trajectory(path):
@@ -84,6 +84,7 @@ def franka_render(
 ):
     """Render a Panda trajectory: a few arm poses and the end-effector path."""
     check_output_file(out, "--out")
+    check_outputs_apart({"--out": out}, {"--traj": traj_path, "--scene": scene_path})
     scene = default_scene() if scene_path is None else load_tabletop_scene(scene_path, "--scene")
     if traj_path is not None:
         q = load_trajectory(traj_path)

@@ -7,7 +7,7 @@ import numpy as np
 
 from bflightning.scenes.planar.data import load_dataset
 from cli.limits import MAX_TASKS
-from cli.options import check_output_file
+from cli.options import check_output_file, check_outputs_apart
 from cli.plotting import draw_scene_tasks
 
 
@@ -45,6 +45,7 @@ def show_scene(data_dir, scene_index, max_tasks, out):
     """Draw scene INDEX of a dataset with the expert trajectories of its first tasks."""
     out = out or f"out/show-scene/scene-{scene_index}.png"
     check_output_file(out, "--out")  # before any work
+    check_outputs_apart({"--out": out}, {"--data": data_dir})
     ds = load_dataset(data_dir)
     if scene_index >= len(ds.scenes):
         raise ValueError(
