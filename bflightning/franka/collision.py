@@ -23,6 +23,11 @@ What is checked
   link pairs is in exactly one of ``SELF_COLLISION_PAIRS``, ``UNCHECKED_PAIRS`` and
   :data:`ADJACENT_PAIRS` (a test checks it).
 
+Every list above is the robot description's (``robot.description``: ``collision_links``,
+``self_collision_groups``, ``unchecked_pairs``, ``adjacent_pairs``; :mod:`bflightning.robots`),
+so the checker runs any described arm; the Panda's lists are re-exported here under their old
+names.
+
 ``margin`` (metres, default 0) inflates the check against the scene: a configuration collides
 when some link is closer than ``margin`` to the table or an obstacle. Self-collision is always
 checked at contact (margin 0).
@@ -33,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 
 from bflightning.franka.pybullet_import import import_pybullet
-from bflightning.franka.robot import LINKS, Panda, load_panda, urdf_path
+from bflightning.franka.robot import load_panda
 from bflightning.franka.world import (
     BOX,
     CYLINDER,
@@ -42,6 +47,14 @@ from bflightning.franka.world import (
     pybullet_bodies,
     quaternion_matrix,
     yaw_matrix,
+)
+from bflightning.robots import Arm
+from bflightning.robots.panda import (
+    ADJACENT_PAIRS,
+    COLLISION_LINKS,
+    PANDA,
+    SELF_COLLISION_GROUPS,
+    UNCHECKED_PAIRS,
 )
 
 __all__ = [
@@ -55,89 +68,11 @@ __all__ = [
     "link_meshes",
 ]
 
-#: Links with collision geometry, in kinematic order.
-COLLISION_LINKS = (
-    "panda_link0",
-    "panda_link1",
-    "panda_link2",
-    "panda_link3",
-    "panda_link4",
-    "panda_link5",
-    "panda_link6",
-    "panda_link7",
-    "panda_hand",
-    "panda_leftfinger",
-    "panda_rightfinger",
-)
-
-#: Self-collision is checked between these two groups of links (every pair across them) ...
-SELF_COLLISION_GROUPS = (
-    (
-        ("panda_link0", "panda_link1", "panda_link2"),
-        (
-            "panda_link5",
-            "panda_link6",
-            "panda_link7",
-            "panda_hand",
-            "panda_leftfinger",
-            "panda_rightfinger",
-        ),
-    ),
-    (("panda_link5",), ("panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger")),
-)
-#: ... which gives these 22 pairs.
-SELF_COLLISION_PAIRS = tuple(
-    (a, b) for left, right in SELF_COLLISION_GROUPS for a in left for b in right
-)
-
-#: Pairs of links more than one joint apart that are **not** checked, with the reason.
-#: ``rigid``: the hand, both fingers and link 7 are one rigid gripper (link 8 is a fixed joint,
-#: the fingers are held at a fixed opening). ``never close``: in 5,000 uniform random
-#: configurations within the joint limits the pair's hulls stayed at least this far apart
-#: (metres), because the links between them keep them apart (measured by
-#: ``benchmarks/bench_franka_collision.py --pairs``).
-UNCHECKED_PAIRS = {
-    ("panda_link7", "panda_leftfinger"): "rigid",
-    ("panda_link7", "panda_rightfinger"): "rigid",
-    ("panda_leftfinger", "panda_rightfinger"): "rigid",
-    ("panda_link0", "panda_link2"): "never close (0.117)",
-    ("panda_link0", "panda_link3"): "never close (0.130)",
-    ("panda_link0", "panda_link4"): "never close (0.043)",
-    ("panda_link1", "panda_link3"): "never close (0.119)",
-    ("panda_link1", "panda_link4"): "never close (0.096)",
-    ("panda_link2", "panda_link4"): "never close (0.042)",
-    ("panda_link3", "panda_link5"): "never close (0.045)",
-    ("panda_link3", "panda_link6"): "never close (0.153)",
-    ("panda_link3", "panda_link7"): "never close (0.157)",
-    ("panda_link3", "panda_hand"): "never close (0.091)",
-    ("panda_link3", "panda_leftfinger"): "never close (0.055)",
-    ("panda_link3", "panda_rightfinger"): "never close (0.045)",
-    ("panda_link4", "panda_link6"): "never close (0.133)",
-    ("panda_link4", "panda_link7"): "never close (0.148)",
-    ("panda_link4", "panda_hand"): "never close (0.082)",
-    ("panda_link4", "panda_leftfinger"): "never close (0.037)",
-    ("panda_link4", "panda_rightfinger"): "never close (0.036)",
-    ("panda_link6", "panda_hand"): "never close (0.030)",
-    ("panda_link6", "panda_leftfinger"): "never close (0.114)",
-    ("panda_link6", "panda_rightfinger"): "never close (0.114)",
-}
-
-#: Adjacent pairs (parent and child, through fixed joints too): always in contact, never checked.
-ADJACENT_PAIRS = (
-    ("panda_link0", "panda_link1"),
-    ("panda_link1", "panda_link2"),
-    ("panda_link2", "panda_link3"),
-    ("panda_link3", "panda_link4"),
-    ("panda_link4", "panda_link5"),
-    ("panda_link5", "panda_link6"),
-    ("panda_link6", "panda_link7"),
-    ("panda_link7", "panda_hand"),
-    ("panda_hand", "panda_leftfinger"),
-    ("panda_hand", "panda_rightfinger"),
-)
+#: The self-collision pairs checked for the Panda (its description's groups, crossed).
+SELF_COLLISION_PAIRS = PANDA.self_collision_pairs
 
 
-def link_meshes(robot: Panda | None = None, *, hull: bool = True) -> dict:
+def link_meshes(robot: Arm | None = None, *, hull: bool = True) -> dict:
     """Collision meshes of each link in its URDF link frame.
 
     Parameters
@@ -231,7 +166,7 @@ class FrankaCollisionChecker:
         self,
         scene=None,
         *,
-        robot: Panda | None = None,
+        robot: Arm | None = None,
         margin: float = 0.0,
         hull: bool = True,
         self_collision: bool = True,
@@ -244,19 +179,23 @@ class FrankaCollisionChecker:
         self.margin = float(margin)
         self.hull = bool(hull)
         self.self_collision = bool(self_collision)
+        desc = self.robot.description
+        links = desc.collision_links
         meshes = link_meshes(self.robot, hull=hull)
-        self._geoms = {name: _fcl_geometry(*meshes[name], hull) for name in COLLISION_LINKS}
+        self._geoms = {name: _fcl_geometry(*meshes[name], hull) for name in links}
         self._objects = {name: fcl.CollisionObject(g) for name, g in self._geoms.items()}
-        self._link_index = [LINKS.index(name) for name in COLLISION_LINKS]
-        self._object_list = [self._objects[name] for name in COLLISION_LINKS]
-        self._moving = COLLISION_LINKS[1:]
+        self._link_index = [self.robot.links.index(name) for name in links]
+        self._object_list = [self._objects[name] for name in links]
+        self._moving = links[1:]
+        self._base, self._on_table = links[0], links[1]  # the links the table does not check
         self.world = None if scene is None else as_world(scene)
         allowed = set(self.world.allowed_pairs) if self.world is not None else set()
-        self.self_pairs = tuple(p for p in SELF_COLLISION_PAIRS if tuple(sorted(p)) not in allowed)
+        pairs = desc.self_collision_pairs
+        self.self_pairs = tuple(p for p in pairs if tuple(sorted(p)) not in allowed)
         self._pairs = [(self._objects[a], self._objects[b]) for a, b in self.self_pairs]
         self._self_groups = []
-        if len(self.self_pairs) == len(SELF_COLLISION_PAIRS):
-            for left, right in SELF_COLLISION_GROUPS:
+        if len(self.self_pairs) == len(pairs):
+            for left, right in desc.self_collision_groups:
                 managers = []
                 for group in (left, right):
                     m = fcl.DynamicAABBTreeCollisionManager()
@@ -311,12 +250,12 @@ class FrankaCollisionChecker:
                 self._table_grown.setup()
         if self._obstacle_objects:
             # the static base against the obstacles, once
-            self._set_poses(self.robot.fk(np.zeros((1, 7)))[0])
-            base = self._objects["panda_link0"]
+            self._set_poses(self.robot.fk(np.zeros((1, self.robot.dof)))[0])
+            base = self._objects[self._base]
             if self._min_distance_to(base, self._obstacle_objects) < self.margin or any(
                 self._collide(base, o) for o in self._obstacle_objects
             ):
-                raise ValueError("an obstacle overlaps the robot's base (panda_link0)")
+                raise ValueError(f"an obstacle overlaps the robot's base ({self._base})")
 
     # -- internals -------------------------------------------------------------------------------
     def _set_poses(self, world_from_link):
@@ -403,9 +342,11 @@ class FrankaCollisionChecker:
         (...,) bool array, True where the arm touches the table, an obstacle or itself
         """
         q = np.asarray(q, dtype=np.float64)
-        if q.ndim == 0 or q.shape[-1] != 7:
-            raise ValueError(f"q must have 7 joint values (Panda arm), got shape {q.shape}")
-        flat = q.reshape(-1, 7)
+        d = self.robot.dof
+        if q.ndim == 0 or q.shape[-1] != d:
+            raise ValueError(f"q must have {d} joint values ({self.robot.title} arm), "
+                             f"got shape {q.shape}")
+        flat = q.reshape(-1, d)
         poses = self.robot.fk(flat)
         out = np.empty(len(flat), dtype=bool)
         for b in range(len(flat)):
@@ -416,7 +357,7 @@ class FrankaCollisionChecker:
     def is_valid(self, q) -> bool:
         """One configuration ``(7,)`` within the joint limits and collision-free (a Python bool,
         as OMPL's validity callback needs)."""
-        q = np.asarray(q, dtype=np.float64).reshape(1, 7)
+        q = np.asarray(q, dtype=np.float64).reshape(1, self.robot.dof)
         return bool(self.robot.within_limits(q)[0]) and not bool(self.in_collision(q)[0])
 
     def scene_distance(self, q) -> np.ndarray:
@@ -425,7 +366,7 @@ class FrankaCollisionChecker:
         import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
 
         q = np.asarray(q, dtype=np.float64)
-        flat = q.reshape(-1, 7)
+        flat = q.reshape(-1, self.robot.dof)
         poses = self.robot.fk(flat)
         out = np.full(len(flat), np.inf)
         for b in range(len(flat)):
@@ -444,7 +385,8 @@ class FrankaCollisionChecker:
 
     def self_collision_pairs(self, q) -> list:
         """The checked pairs ``(link_a, link_b)`` in contact at one configuration ``(7,)``."""
-        self._set_poses(self.robot.fk(np.asarray(q, dtype=np.float64).reshape(1, 7))[0])
+        q = np.asarray(q, dtype=np.float64).reshape(1, self.robot.dof)
+        self._set_poses(self.robot.fk(q)[0])
         return [ab for ab, (a, b) in zip(self.self_pairs, self._pairs, strict=True)
                 if self._collide(a, b)]
 
@@ -457,13 +399,14 @@ class FrankaCollisionChecker:
         tolerance for ``margin > 0``)."""
         import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
 
-        self._set_poses(self.robot.fk(np.asarray(q, dtype=np.float64).reshape(1, 7))[0])
+        q = np.asarray(q, dtype=np.float64).reshape(1, self.robot.dof)
+        self._set_poses(self.robot.fk(q)[0])
         world = self.world if self.world is not None else World.empty()
         out = []
         for i in range(len(world)):
             prim = _primitive_object(world, i)
             for name in self._moving:
-                if world.support[i] and name == "panda_link1":
+                if world.support[i] and name == self._on_table:
                     continue
                 link = self._objects[name]
                 if self.margin == 0.0:
@@ -498,17 +441,19 @@ class PybulletOracle:
     remove_margin : bool, default True
     """
 
-    def __init__(self, scene=None, *, robot: Panda | None = None, remove_margin: bool = True):
+    def __init__(self, scene=None, *, robot: Arm | None = None, remove_margin: bool = True):
         pb = import_pybullet()  # optional heavy dependency, its banner silenced
 
         self.robot = robot or load_panda()
         self._pb = pb
         self._cid = pb.connect(pb.DIRECT)
         cid = self._cid
-        self._body = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=cid)
-        for f in (9, 10):
-            pb.resetJointState(self._body, f, self.robot.finger, physicsClientId=cid)
-        self._index = {name: LINKS.index(name) - 1 for name in COLLISION_LINKS}  # base is -1
+        desc = self.robot.description
+        self._body = pb.loadURDF(str(self.robot.path), useFixedBase=True, physicsClientId=cid)
+        idx = self.robot.pybullet_reset(pb, self._body, cid, np.zeros(self.robot.dof))
+        self._joints = idx.joints
+        self._index = {name: idx.link[name] for name in desc.collision_links}  # base is -1
+        self._moving_links = desc.collision_links[1:]
         self._obstacles = []
         if scene is not None:
             world = as_world(scene)
@@ -518,9 +463,9 @@ class PybulletOracle:
             self._tables = tables
         else:
             self._tables = []
-        skipped = [p for p, why in UNCHECKED_PAIRS.items() if why != "rigid"]
+        skipped = [p for p, why in desc.unchecked_pairs.items() if why != "rigid"]
         self._pairs = [
-            (self._index[a], self._index[b]) for a, b in list(SELF_COLLISION_PAIRS) + skipped
+            (self._index[a], self._index[b]) for a, b in list(desc.self_collision_pairs) + skipped
         ]
         self._margin = {
             i: (
@@ -538,17 +483,17 @@ class PybulletOracle:
         """Smallest signed distance (metres, negative in penetration) over all checked pairs,
         capped at ``horizon``; ``(B,)`` for ``q`` of shape ``(B, 7)``."""
         pb, cid, body = self._pb, self._cid, self._body
-        q = np.asarray(q, dtype=np.float64).reshape(-1, 7)
-        moving = [self._index[n] for n in COLLISION_LINKS[1:]]
+        q = np.asarray(q, dtype=np.float64).reshape(-1, self.robot.dof)
+        moving = [self._index[n] for n in self._moving_links]
         out = np.full(len(q), horizon)
         for b in range(len(q)):
-            for k in range(7):
-                pb.resetJointState(body, k, float(q[b, k]), physicsClientId=cid)
+            for k, j in enumerate(self._joints):
+                pb.resetJointState(body, j, float(q[b, k]), physicsClientId=cid)
             pb.performCollisionDetection(physicsClientId=cid)
             d = horizon
             for other in self._obstacles + self._tables:
                 for link in moving:
-                    if other in self._tables and link == self._index["panda_link1"]:
+                    if other in self._tables and link == moving[0]:
                         continue
                     for pt in pb.getClosestPoints(
                         body, other, horizon, linkIndexA=link, physicsClientId=cid

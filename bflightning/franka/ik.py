@@ -13,16 +13,9 @@ import numpy as np
 
 from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.pybullet_import import import_pybullet
-from bflightning.franka.robot import (
-    DOF,
-    EE_LINK,
-    LINKS,
-    Panda,
-    check_configuration,
-    load_panda,
-    urdf_path,
-)
+from bflightning.franka.robot import check_configuration, load_panda
 from bflightning.franka.scene import TabletopScene
+from bflightning.robots import Arm
 
 __all__ = [
     "Task",
@@ -65,7 +58,7 @@ class IKSolver:
 
     def __init__(
         self,
-        robot: Panda | None = None,
+        robot: Arm | None = None,
         *,
         pos_tol: float = 1e-3,
         rot_tol: float = 1e-2,
@@ -77,10 +70,18 @@ class IKSolver:
         self.pos_tol, self.rot_tol, self.restarts = float(pos_tol), float(rot_tol), int(restarts)
         self._pb = pb
         self._client = pb.connect(pb.DIRECT)
-        self._body = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=self._client)
-        self._ee = LINKS.index(EE_LINK) - 1
-        for f in (9, 10):
-            pb.resetJointState(self._body, f, self.robot.finger, physicsClientId=self._client)
+        self._body = pb.loadURDF(str(self.robot.path), useFixedBase=True,
+                                 physicsClientId=self._client)
+        idx = self.robot.pybullet_reset(pb, self._body, self._client, np.zeros(self.robot.dof))
+        self._ee = idx.link[self.robot.ee_link]
+        self._joints, self._prismatic = idx.joints, idx.prismatic
+        # pybullet's IK answers for every movable joint, in joint-index order
+        movable = sorted(self._joints + self._prismatic)
+        self._arm_slots = [movable.index(j) for j in self._joints]
+        self._movable = movable
+        self._prismatic_upper = [
+            pb.getJointInfo(self._body, j, physicsClientId=self._client)[9] for j in self._prismatic
+        ]
 
     def close(self):
         if self._client is not None:
@@ -129,21 +130,27 @@ class IKSolver:
         """
         pb, cid, body = self._pb, self._client, self._body
         lo, hi = self.robot.limits
-        lo9 = list(lo) + [0.0, 0.0]
-        hi9 = list(hi) + [0.04, 0.04]
+        desc = self.robot.description
+        # pybullet's lists run over the movable joints in index order: the arm's, then fingers'
+        lo_by = dict(zip(self._joints, lo, strict=True)) | dict.fromkeys(self._prismatic, 0.0)
+        hi_by = dict(zip(self._joints, hi, strict=True)) | dict(
+            zip(self._prismatic, self._prismatic_upper, strict=True))
+        lo9 = [float(lo_by[j]) for j in self._movable]
+        hi9 = [float(hi_by[j]) for j in self._movable]
         ranges = list(np.asarray(hi9) - np.asarray(lo9))
         orn = [float(v) for v in quaternion]
         target_R = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
         for attempt in range(self.restarts):
             seed = rng.uniform(lo, hi)
             if attempt == 0:  # first try from a comfortable elbow-up posture facing the target
-                seed = np.array(
-                    [np.arctan2(position[1], position[0]), 0.3, 0.0, -2.0, 0.0, 2.3, 0.785]
-                )
+                seed = np.array(desc.ik_seed or desc.ready, dtype=np.float64)
+                seed[0] = np.arctan2(position[1], position[0])
                 seed = np.clip(seed, lo, hi)
-            for k in range(DOF):
-                pb.resetJointState(body, k, float(seed[k]), physicsClientId=cid)
-            rest = list(seed) + [self.robot.finger] * 2
+            for k, j in enumerate(self._joints):
+                pb.resetJointState(body, j, float(seed[k]), physicsClientId=cid)
+            rest_by = dict(zip(self._joints, seed, strict=True)) | dict.fromkeys(
+                self._prismatic, self.robot.finger)
+            rest = [float(rest_by[j]) for j in self._movable]
             for _ in range(3):
                 sol = pb.calculateInverseKinematics(
                     body,
@@ -158,9 +165,9 @@ class IKSolver:
                     residualThreshold=1e-6,
                     physicsClientId=cid,
                 )
-                q = np.asarray(sol[:DOF])
-                for k in range(DOF):
-                    pb.resetJointState(body, k, float(q[k]), physicsClientId=cid)
+                q = np.asarray(sol)[self._arm_slots]
+                for k, j in enumerate(self._joints):
+                    pb.resetJointState(body, j, float(q[k]), physicsClientId=cid)
             if polish:
                 q = polish_pose(self.robot, q, position, target_R)
             if not self.robot.within_limits(q):
@@ -177,7 +184,7 @@ class IKSolver:
         return None
 
 
-def polish_pose(robot: Panda, q, position, R, *, iterations: int = 50, damping: float = 1e-2,
+def polish_pose(robot: Arm, q, position, R, *, iterations: int = 50, damping: float = 1e-2,
                 step: float = 1e-6) -> np.ndarray:
     """Damped least squares on the grasp target's pose from ``q``, kept within the limits.
 
@@ -208,12 +215,12 @@ def polish_pose(robot: Panda, q, position, R, *, iterations: int = 50, damping: 
         return np.concatenate([p_target - T[:3, 3], w])
 
     for _ in range(int(iterations)):
-        Q = np.vstack([q, q + step * np.eye(DOF)])
+        Q = np.vstack([q, q + step * np.eye(robot.dof)])
         T = robot.ee_pose(Q)
         e0 = error(T[0])
         if np.linalg.norm(e0[:3]) < 1e-5 and np.linalg.norm(e0[3:]) < 1e-5:
             break
-        J = np.stack([(e0 - error(T[k + 1])) / step for k in range(DOF)], axis=1)
+        J = np.stack([(e0 - error(T[k + 1])) / step for k in range(robot.dof)], axis=1)
         dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(6), e0)
         q = np.clip(q + dq, lo, hi)
     return q
@@ -295,8 +302,9 @@ def region_configuration(
     scene.region_azimuth(region)  # one-line ValueError for an unknown region
     checker = checker or FrankaCollisionChecker(scene)
     solver = solver or IKSolver(checker.robot)
+    lift = np.array([0.0, 0.0, solver.robot.description.tool_height])  # the tool above the target
     for _ in range(max_targets):
-        p = sample_region_point(scene, region, rng)
+        p = sample_region_point(scene, region, rng) + lift
         q = solver.solve(p, float(np.arctan2(p[1], p[0])), rng, checker=checker)
         if q is not None:
             return q, p
@@ -306,10 +314,10 @@ def region_configuration(
     )
 
 
-def check_task(robot: Panda, checker, q_start, q_goal) -> None:
+def check_task(robot: Arm, checker, q_start, q_goal) -> None:
     """One-line ``ValueError`` for a wrong number of joints, a configuration outside the joint
     limits, or a start/goal in collision."""
     for name, q in (("start", q_start), ("goal", q_goal)):
         q = check_configuration(robot, q, name)
-        if checker.in_collision(q.reshape(1, DOF))[0]:
+        if checker.in_collision(q.reshape(1, robot.dof))[0]:
             raise ValueError(f"{name} configuration {np.round(q, 3).tolist()} is in collision")

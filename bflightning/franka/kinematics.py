@@ -24,7 +24,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from bflightning.franka.robot import DOF, LINKS, Panda, load_panda
+from bflightning.franka.robot import load_panda
+from bflightning.robots import Arm
 from bflightning.twins._validate import as_float_tensor
 
 __all__ = [
@@ -61,8 +62,9 @@ class PandaKinematics:
 
     Parameters
     ----------
-    robot : Panda, default :func:`~bflightning.franka.robot.load_panda`; its chain (joint
-        origins, parents, kinds, the finger opening) is copied once
+    robot : Arm (any robot description's chain), default
+        :func:`~bflightning.franka.robot.load_panda`; its chain (joint origins, parents, kinds,
+        the finger opening) is copied once
     dtype : torch dtype, default float64
     device : torch device or None (CPU)
 
@@ -79,7 +81,7 @@ class PandaKinematics:
     ((2, 5, 13, 3, 3), (2, 5, 13, 3))
     """
 
-    def __init__(self, robot: Panda | None = None, *, dtype=torch.float64, device=None):
+    def __init__(self, robot: Arm | None = None, *, dtype=torch.float64, device=None):
         self.robot = robot or load_panda()
         self.dtype, self.device = dtype, device
         # Panda keeps its chain as (kind, parent_from_joint at zero position (4, 4), parent index)
@@ -96,8 +98,10 @@ class PandaKinematics:
         for kind, _, _ in chain:
             self._joint_of.append(joint if kind == "revolute" else None)
             joint += kind == "revolute"
-        if joint != DOF:
-            raise ValueError(f"expected {DOF} revolute arm joints in the chain, found {joint}")
+        self.dof = int(self.robot.dof)
+        if joint != self.dof:
+            raise ValueError(f"expected {self.dof} revolute arm joints in the chain, found {joint}")
+        self._ee = self.robot.links.index(self.robot.ee_link)
         self.lower, self.upper = joint_limits(self.robot, dtype=dtype, device=device)
 
     def link_poses(self, q) -> LinkPoses:
@@ -119,7 +123,7 @@ class PandaKinematics:
     def link_frames(self, q) -> tuple:
         """:meth:`link_poses` as two lists of 13 tensors, ``R[i]`` (..., 3, 3) and ``t[i]``
         (..., 3) for link ``LINKS[i]`` (no stacking: cheaper when only some links are used)."""
-        q = as_float_tensor(q, "q", last_dim=DOF, dtype=self.dtype, device=self.device)
+        q = as_float_tensor(q, "q", last_dim=self.dof, dtype=self.dtype, device=self.device)
         lead = q.shape[:-1]
         c, s = torch.cos(q), torch.sin(q)
         Rs = [torch.eye(3, dtype=q.dtype, device=q.device).expand(lead + (3, 3))]
@@ -148,10 +152,10 @@ class PandaKinematics:
 
     def ee_position(self, q) -> torch.Tensor:
         """End-effector (``panda_grasptarget``) positions ``(..., 3)``, world frame."""
-        return self.link_poses(q).t[..., LINKS.index("panda_grasptarget"), :]
+        return self.link_poses(q).t[..., self._ee, :]
 
 
-def joint_limits(robot: Panda | None = None, *, dtype=torch.float64, device=None):
+def joint_limits(robot: Arm | None = None, *, dtype=torch.float64, device=None):
     """The URDF position limits of the 7 arm joints as tensors.
 
     Parameters
@@ -191,9 +195,10 @@ def project_to_limits(q, lower, upper) -> torch.Tensor:
     >>> project_to_limits(torch.tensor([[9.0, 0, 0, 1.0, 0, 0, 0]]), lo, hi)[0, [0, 3]]
     tensor([2.9671, 0.0000])
     """
-    q = as_float_tensor(q, "q", last_dim=DOF)
-    lower = as_float_tensor(lower, "lower", last_dim=DOF, dtype=q.dtype, device=q.device)
-    upper = as_float_tensor(upper, "upper", last_dim=DOF, dtype=q.dtype, device=q.device)
+    d = np.shape(lower)[-1]  # the robot's dof
+    q = as_float_tensor(q, "q", last_dim=d)
+    lower = as_float_tensor(lower, "lower", last_dim=d, dtype=q.dtype, device=q.device)
+    upper = as_float_tensor(upper, "upper", last_dim=d, dtype=q.dtype, device=q.device)
     if bool((lower > upper).any()):
         raise ValueError("joint limits must satisfy lower <= upper for every joint")
     return torch.clamp(q, lower, upper)

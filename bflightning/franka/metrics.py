@@ -66,12 +66,12 @@ class Smoothness(NamedTuple):
 
 
 
-def joint_trajectories(trajectories) -> np.ndarray:
-    """``trajectories`` as a float64 ``(K, N, 7)`` array of finite joint angles (radians);
-    one-line ValueError for a wrong shape, NaN or inf."""
+def joint_trajectories(trajectories, dof: int | None = None) -> np.ndarray:
+    """``trajectories`` as a float64 ``(K, N, dof)`` array of finite joint angles (radians);
+    one-line ValueError for a wrong shape (``dof`` None: any last dimension), NaN or inf."""
     x = np.asarray(trajectories, dtype=np.float64)
-    if x.ndim != 3 or x.shape[-1] != 7:
-        raise ValueError(f"trajectories must have shape (K, N, 7), got {x.shape}")
+    if x.ndim != 3 or (dof is not None and x.shape[-1] != dof):
+        raise ValueError(f"trajectories must have shape (K, N, {dof or 'd'}), got {x.shape}")
     if not np.all(np.isfinite(x)):
         raise ValueError("trajectories contain NaN or inf")
     return x
@@ -89,11 +89,13 @@ def failing_points(checker, points) -> np.ndarray:
     (...,) bool array
     """
     q = np.asarray(points, dtype=np.float64)
-    if q.ndim == 0 or q.shape[-1] != 7:
+    d = checker.robot.dof
+    if q.ndim == 0 or q.shape[-1] != d:
         raise ValueError(
-            f"configurations must have 7 joint values (Panda arm), got shape {q.shape}"
+            f"configurations must have {d} joint values ({checker.robot.title} arm), "
+            f"got shape {q.shape}"
         )
-    flat = q.reshape(-1, 7)
+    flat = q.reshape(-1, d)
     out = ~checker.robot.within_limits(flat)
     inside = ~out
     if inside.any():
@@ -128,12 +130,12 @@ def check_configurations(trajectories, max_step: float = DEFAULT_MAX_STEP):
     ([0.0, 0.016667, 0.033333, 0.05], [0, 0, 0, 0])
     """
     x = np.asarray(trajectories, dtype=np.float64)
-    if x.ndim != 3 or x.shape[-1] != 7:
-        raise ValueError(f"trajectories must have shape (K, N, 7), got {x.shape}")
+    if x.ndim != 3:
+        raise ValueError(f"trajectories must have shape (K, N, d), got {x.shape}")
     if not (np.isfinite(max_step) and max_step > 0):
         raise ValueError(f"max_step must be a finite number > 0 (radians), got {max_step}")
-    K, N, _ = x.shape
-    a, b = x[:, :-1].reshape(-1, 7), x[:, 1:].reshape(-1, 7)  # (K (N-1), 7), candidate-major
+    K, N, d = x.shape
+    a, b = x[:, :-1].reshape(-1, d), x[:, 1:].reshape(-1, d)  # (K (N-1), d), candidate-major
     n = np.maximum(1, np.ceil(np.abs(b - a).max(axis=-1, initial=0.0) / max_step)).astype(np.int64)
     seg = np.repeat(np.arange(n.size), n)
     j = np.arange(seg.size) - np.repeat(np.cumsum(n) - n, n)
@@ -173,7 +175,7 @@ def evaluate(
     bfref.metrics.TaskMetrics (path length in radians; collision intensity in percent of the
     checked configurations)
     """
-    x = joint_trajectories(trajectories)
+    x = joint_trajectories(trajectories, checker.robot.dof)
     K = x.shape[0]
     pts, owner = check_configurations(x, max_step)
     hit = failing_points(checker, pts)  # (P,)
@@ -181,8 +183,9 @@ def evaluate(
     for name, target, idx in (("start", start, 0), ("goal", goal, -1)):
         if target is not None:
             target = np.asarray(target, dtype=np.float64)
-            if target.shape != (7,):
-                raise ValueError(f"{name} must have 7 joint values, got shape {target.shape}")
+            if target.shape != (x.shape[-1],):
+                raise ValueError(f"{name} must have {x.shape[-1]} joint values, "
+                                 f"got shape {target.shape}")
             valid &= np.linalg.norm(x[:, idx] - target, axis=-1) <= endpoint_tolerance
     n_valid = int(valid.sum())
     lengths = path_length(x[valid]) if n_valid else np.zeros(0)
@@ -203,7 +206,7 @@ def smoothness(trajectories, robot, *, expert_length: float | None = None) -> Sm
     Parameters
     ----------
     trajectories : (K, N, 7) float array, radians (K may be 0: every field NaN)
-    robot : Panda (:func:`bflightning.franka.robot.load_panda`), for the end-effector path
+    robot : Arm (e.g. :func:`bflightning.franka.robot.load_panda`), for the tool's path
     expert_length : float > 0 or None, the task's mean expert joint-space length (radians);
         None: ``length_ratio`` is NaN
 
@@ -212,16 +215,16 @@ def smoothness(trajectories, robot, *, expert_length: float | None = None) -> Sm
     Smoothness
     """
     x = np.asarray(trajectories, dtype=np.float64)
-    if x.ndim != 3 or x.shape[-1] != 7:
-        raise ValueError(f"trajectories must have shape (K, N, 7), got {x.shape}")
-    K, N, _ = x.shape
+    if x.ndim != 3 or x.shape[-1] != robot.dof:
+        raise ValueError(f"trajectories must have shape (K, N, {robot.dof}), got {x.shape}")
+    K, N, d = x.shape
     if K == 0:
         nan = float("nan")
         return Smoothness(nan, nan, nan, nan, nan, 0)
     lengths = path_length(x)
     ratio = (float(np.median(lengths / float(expert_length)))
              if expert_length is not None and expert_length > 0 else float("nan"))
-    ee = robot.ee_position(x.reshape(-1, 7)).reshape(K, N, 3)
+    ee = robot.ee_position(x.reshape(-1, d)).reshape(K, N, 3)
     return Smoothness(
         length_ratio=ratio,
         path_length=float(lengths.mean()),

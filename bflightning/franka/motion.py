@@ -17,7 +17,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bflightning.franka.robot import Panda, load_panda
+from bflightning.franka.robot import load_panda
+from bflightning.robots import Arm
 
 __all__ = ["MotionStats", "motion_stats", "second_difference"]
 
@@ -45,7 +46,7 @@ def second_difference(q) -> np.ndarray:
     return np.linalg.norm(acc, axis=-1).mean(axis=1)
 
 
-def motion_stats(q, robot: Panda | None = None) -> MotionStats:
+def motion_stats(q, robot: Arm | None = None) -> MotionStats:
     """:class:`MotionStats` of ``K`` candidates ``q (K, N, 7)``, radians, N >= 3."""
     q = np.asarray(q, dtype=np.float64)
     robot = robot or load_panda()

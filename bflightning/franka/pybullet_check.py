@@ -34,7 +34,6 @@ evaluate`), candidate by candidate.
 
 from __future__ import annotations
 
-import os
 from typing import NamedTuple
 
 import numpy as np
@@ -42,9 +41,12 @@ import numpy as np
 from bflightning.franka.metrics import joint_trajectories
 from bflightning.franka.pybullet_import import import_pybullet
 from bflightning.franka.world import as_world, pybullet_bodies
+from bflightning.robots import DEFAULT_ROBOT, get_robot
+from bflightning.robots.panda import PANDA
 
 __all__ = [
     "SKIPPED_SELF_PAIRS",
+    "skipped_self_pairs",
     "PybulletVerdicts",
     "Confusion",
     "PybulletChecker",
@@ -62,7 +64,16 @@ SKIPPED_SELF_PAIRS = (
 )
 
 #: Finger opening (metres per finger) the project plans with (``robot.DEFAULT_FINGER``).
-FINGER = 0.04
+FINGER = PANDA.finger
+
+
+def skipped_self_pairs(description) -> tuple:
+    """The link pairs a robot's pybullet check filters out besides pybullet's own parent-child
+    pairs: its adjacent pairs (parent and child through fixed joints too) and its rigid ones
+    (for the Panda these add, to :data:`SKIPPED_SELF_PAIRS`, only pairs pybullet already skips
+    as parent and child)."""
+    rigid = [p for p, why in description.unchecked_pairs.items() if why == "rigid"]
+    return tuple(description.adjacent_pairs) + tuple(rigid)
 
 
 class PybulletVerdicts(NamedTuple):
@@ -135,7 +146,8 @@ def _interpolate(q, points_per_segment: int, max_step: float) -> np.ndarray:
 
 
 class PybulletChecker:
-    """pybullet's Panda in one tabletop scene (one DIRECT client, kept until :meth:`close`).
+    """pybullet's model of a robot (default the Panda; ``robot``: a name, description or Arm)
+    in one tabletop scene (one DIRECT client, kept until :meth:`close`).
 
     Parameters
     ----------
@@ -148,9 +160,8 @@ class PybulletChecker:
     """
 
     def __init__(self, scene, *, points_per_segment: int = 10, max_step: float = 0.01,
-                 remove_margin: bool = True):
+                 remove_margin: bool = True, robot=None):
         pb = import_pybullet()  # optional heavy dependency, its banner silenced
-        import pybullet_data  # ships with pybullet
 
         if int(points_per_segment) < 10:
             raise ValueError(f"points_per_segment must be >= 10, got {points_per_segment}")
@@ -159,7 +170,9 @@ class PybulletChecker:
         self.points_per_segment, self.max_step = int(points_per_segment), float(max_step)
         self._pb = pb
         self._cid = cid = pb.connect(pb.DIRECT)
-        urdf = os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
+        desc = get_robot(DEFAULT_ROBOT if robot is None else getattr(robot, "description", robot))
+        self.robot = desc
+        urdf = str(desc.urdf_path())
         self._body = body = pb.loadURDF(urdf, useFixedBase=True, flags=pb.URDF_USE_SELF_COLLISION,
                                         physicsClientId=cid)
         links = {-1: pb.getBodyInfo(body, physicsClientId=cid)[0].decode()}
@@ -172,12 +185,12 @@ class PybulletChecker:
                 lo.append(info[8])
                 hi.append(info[9])
             elif info[2] == pb.JOINT_PRISMATIC:
-                pb.resetJointState(body, j, FINGER, physicsClientId=cid)
-        if len(self._arm) != 7:
-            raise ValueError(f"{urdf}: expected 7 revolute joints, found {len(self._arm)}")
+                pb.resetJointState(body, j, desc.finger, physicsClientId=cid)
+        if len(self._arm) != desc.dof:
+            raise ValueError(f"{urdf}: expected {desc.dof} revolute joints, found {len(self._arm)}")
         self.lower, self.upper = np.array(lo), np.array(hi)
         index = {name: i for i, name in links.items()}
-        for a, b in SKIPPED_SELF_PAIRS:
+        for a, b in skipped_self_pairs(desc):
             pb.setCollisionFilterPair(body, body, index[a], index[b], 0, physicsClientId=cid)
         self._margin = {i: (pb.getDynamicsInfo(body, i, physicsClientId=cid)[11]
                             if remove_margin else 0.0) for i in links}
@@ -186,9 +199,10 @@ class PybulletChecker:
             if a in index and b in index:
                 pb.setCollisionFilterPair(body, body, index[a], index[b], 0, physicsClientId=cid)
         self._bodies = pybullet_bodies(world, pb, cid)
+        base = index[desc.collision_links[0]]
         for b, sup in zip(self._bodies, world.support, strict=True):
-            if sup:  # the support (table) is not checked against link 0
-                pb.setCollisionFilterPair(body, b, -1, -1, 0, physicsClientId=cid)
+            if sup:  # the support (table) is not checked against the base link
+                pb.setCollisionFilterPair(body, b, base, -1, 0, physicsClientId=cid)
 
     def close(self) -> None:
         if self._cid is not None:
@@ -227,7 +241,7 @@ class PybulletChecker:
         -------
         PybulletVerdicts
         """
-        x = joint_trajectories(trajectories)
+        x = joint_trajectories(trajectories, self.robot.dof)
         K = x.shape[0]
         inside = np.all((x >= self.lower) & (x <= self.upper), axis=(1, 2))
         free = np.zeros(K, dtype=bool)
@@ -247,7 +261,7 @@ class PybulletChecker:
 
 def pybullet_verdicts(trajectories, scene, *, points_per_segment: int = 10,
                       max_step: float = 0.01, remove_margin: bool = True,
-                      stop_at_first: bool = True) -> PybulletVerdicts:
+                      stop_at_first: bool = True, robot=None) -> PybulletVerdicts:
     """:meth:`PybulletChecker.verdicts` of one task's candidates (a client for this call only).
 
     Parameters
@@ -262,5 +276,5 @@ def pybullet_verdicts(trajectories, scene, *, points_per_segment: int = 10,
     PybulletVerdicts
     """
     with PybulletChecker(scene, points_per_segment=points_per_segment, max_step=max_step,
-                         remove_margin=remove_margin) as checker:
+                         remove_margin=remove_margin, robot=robot) as checker:
         return checker.verdicts(trajectories, stop_at_first=stop_at_first)

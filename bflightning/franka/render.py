@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 
 from bflightning.franka.pybullet_import import import_pybullet
-from bflightning.franka.robot import DOF, Panda, check_configuration, load_panda, urdf_path
+from bflightning.franka.robot import check_configuration, load_panda
 from bflightning.franka.scene import REGIONS, TabletopScene
 from bflightning.franka.world import as_world, pybullet_bodies
+from bflightning.robots import Arm
 
 __all__ = ["render_trajectory", "render_frames", "frame_indices", "save_png", "straight_line",
            "camera_view", "WORLD_CAMERA_OFFSET"]
@@ -34,11 +35,11 @@ def straight_line(q_start, q_goal, n: int = 64) -> np.ndarray:
     return (1 - t) * np.asarray(q_start, float)[None] + t * np.asarray(q_goal, float)[None]
 
 
-def _trajectory(robot: Panda, q) -> np.ndarray:
+def _trajectory(robot: Arm, q) -> np.ndarray:
     """``q`` checked as an ``(N, 7)`` trajectory within the joint limits (one-line ValueError)."""
     q = check_configuration(robot, q, "trajectory")
     if q.ndim != 2:
-        raise ValueError(f"trajectory must have shape (N, {DOF}), got {q.shape}")
+        raise ValueError(f"trajectory must have shape (N, {robot.dof}), got {q.shape}")
     return q
 
 
@@ -66,7 +67,7 @@ def _draw_scene(pb, cid: int, scene) -> None:
         box([c[0], c[1], 0.001, h, h, 0.001, scene.region_azimuth(r)], _REGION_RGBA[r])
 
 
-def _draw_path(pb, cid: int, robot: Panda, q) -> None:
+def _draw_path(pb, cid: int, robot: Arm, q) -> None:
     """The end-effector path of ``q`` (at most 48 small spheres) in pybullet session ``cid``."""
     sphere = pb.createVisualShape(
         pb.GEOM_SPHERE, radius=0.008, rgbaColor=(0.1, 0.1, 0.1, 1), physicsClientId=cid
@@ -107,7 +108,7 @@ def render_trajectory(
     poses: int = 4,
     width: int = 640,
     height: int = 480,
-    robot: Panda | None = None,
+    robot: Arm | None = None,
     camera_distance: float = 2.4,
     camera_yaw: float | None = None,
     camera_pitch: float = -45.0,
@@ -139,11 +140,8 @@ def render_trajectory(
         _draw_scene(pb, cid, scene)
         idx = np.unique(np.linspace(0, len(q) - 1, int(poses)).round().astype(int))
         for n, i in enumerate(idx):
-            body = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=cid)
-            for k in range(DOF):
-                pb.resetJointState(body, k, float(q[i, k]), physicsClientId=cid)
-            for f in (9, 10):
-                pb.resetJointState(body, f, robot.finger, physicsClientId=cid)
+            body = pb.loadURDF(str(robot.path), useFixedBase=True, physicsClientId=cid)
+            robot.pybullet_reset(pb, body, cid, q[i])
             s = n / max(len(idx) - 1, 1)
             rgba = [0.35 + 0.6 * s, 0.55, 0.95 - 0.6 * s, 1.0]
             for link in range(-1, pb.getNumJoints(body, physicsClientId=cid)):
@@ -182,7 +180,7 @@ def render_frames(
     frames: int = 16,
     width: int = 320,
     height: int = 240,
-    robot: Panda | None = None,
+    robot: Arm | None = None,
     camera_distance: float = 1.9,
     camera_yaw: float | None = None,
     camera_pitch: float = -40.0,
@@ -214,9 +212,8 @@ def render_frames(
     try:
         _draw_scene(pb, cid, scene)
         _draw_path(pb, cid, robot, q)
-        body = pb.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=cid)
-        for f in (9, 10):
-            pb.resetJointState(body, f, robot.finger, physicsClientId=cid)
+        body = pb.loadURDF(str(robot.path), useFixedBase=True, physicsClientId=cid)
+        joints = robot.pybullet_reset(pb, body, cid, q[0]).joints
         for link in range(-1, pb.getNumJoints(body, physicsClientId=cid)):
             pb.changeVisualShape(body, link, rgbaColor=(0.55, 0.6, 0.85, 1.0),
                                  physicsClientId=cid)
@@ -227,8 +224,8 @@ def render_frames(
         proj = pb.computeProjectionMatrixFOV(50.0, width / height, 0.05, 10.0, physicsClientId=cid)
         out = []
         for i in frame_indices(len(q), frames):
-            for k in range(DOF):
-                pb.resetJointState(body, k, float(q[i, k]), physicsClientId=cid)
+            for k, j in enumerate(joints):
+                pb.resetJointState(body, j, float(q[i, k]), physicsClientId=cid)
             img = pb.getCameraImage(int(width), int(height), view, proj,
                                     renderer=pb.ER_TINY_RENDERER, lightDirection=[1.0, 1.0, 2.0],
                                     physicsClientId=cid)

@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bflightning.franka.robot import DOF
 from bflightning.franka.world import BOX, CYLINDER, WORLD_FORMAT, World, as_world, quaternion_matrix
 from bfref import joint
 
@@ -409,8 +408,8 @@ def canonical_map(
     map_canon : (C, H, W) float32 array of 0/1, row = canonical y, column = canonical x
     """
     q_start = np.asarray(q_start, dtype=np.float64)
-    if q_start.shape != (DOF,):
-        raise ValueError(f"q_start must have shape ({DOF},), got {q_start.shape}")
+    if q_start.ndim != 1 or q_start.size < 1:
+        raise ValueError(f"q_start must have shape (d,) (joint 1 first), got {q_start.shape}")
     heights = np.asarray(heights, dtype=np.float64).reshape(-1)
     if len(heights) == 0:
         raise ValueError("heights must name at least one slice")

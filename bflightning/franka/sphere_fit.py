@@ -34,8 +34,10 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 
-from bflightning.franka.collision import COLLISION_LINKS, link_meshes
-from bflightning.franka.robot import Panda, load_panda
+from bflightning.franka.collision import link_meshes
+from bflightning.franka.robot import load_panda
+from bflightning.robots import Arm
+from bflightning.robots.panda import PANDA
 
 __all__ = [
     "SPHERES_PATH",
@@ -55,45 +57,35 @@ __all__ = [
 #: Radius padding (metres) added to every exact covering radius.
 DEFAULT_PAD = 1e-5
 
-#: Spheres per collision link: about one per 5 cm of a link's length (links 1-6 are capsules
-#: 11 cm across), fewer on the short wrist (link 7) and the 2 cm fingers.
-DEFAULT_COUNTS = {
-    "panda_link0": 4,
-    "panda_link1": 6,
-    "panda_link2": 6,
-    "panda_link3": 6,
-    "panda_link4": 6,
-    "panda_link5": 8,
-    "panda_link6": 6,
-    "panda_link7": 4,
-    "panda_hand": 6,
-    "panda_leftfinger": 2,
-    "panda_rightfinger": 2,
-}
+#: Spheres per collision link of the Panda (its description's ``sphere_counts``).
+DEFAULT_COUNTS = PANDA.sphere_counts
 
 
 #: The shipped sphere model, package data (written by fixtures/franka/make_panda_spheres.py).
-SPHERES_PATH = Path(__file__).resolve().with_name("panda_spheres.json")
-#: ``format`` field of a sphere-model JSON file.
+SPHERES_PATH = PANDA.spheres_path
+#: ``format`` field of a sphere-model JSON file (every robot's: the name is historical).
 SPHERES_FORMAT = "bridgeflow-panda-spheres/1"
 
 
 @dataclass(frozen=True)
 class SphereModel:
-    """Spheres attached to the Panda's links, link frames.
+    """Spheres attached to a robot's links, link frames.
 
     Parameters
     ----------
-    links : tuple of S str, the link of each sphere (a name of ``COLLISION_LINKS``)
+    links : tuple of S str, the link of each sphere (a name of ``link_order``), grouped by link
+        in ``link_order``
     centres : (S, 3) float64 array, metres, each in its link's frame
     radii : (S,) float64 array, metres, > 0
     pad : float, metres; the padding the fit added to the exact covering radii
+    link_order : tuple of str, the robot's collision links (default the Panda's)
     """
 
     links: tuple
     centres: np.ndarray
     radii: np.ndarray
     pad: float = 0.0
+    link_order: tuple = PANDA.collision_links
 
     def __post_init__(self):
         c = np.asarray(self.centres, dtype=np.float64).reshape(-1, 3)
@@ -103,7 +95,8 @@ class SphereModel:
             raise ValueError(
                 f"sphere model: {len(links)} links, {len(c)} centres and {len(r)} radii differ"
             )
-        unknown = sorted(set(links) - set(COLLISION_LINKS))
+        order = tuple(str(name) for name in self.link_order)
+        unknown = sorted(set(links) - set(order))
         if unknown:
             raise ValueError(f"sphere model: unknown links {unknown}")
         if not (np.all(np.isfinite(c)) and np.all(np.isfinite(r)) and np.all(r > 0)):
@@ -111,6 +104,7 @@ class SphereModel:
         c.setflags(write=False)
         r.setflags(write=False)
         object.__setattr__(self, "links", links)
+        object.__setattr__(self, "link_order", order)
         object.__setattr__(self, "centres", c)
         object.__setattr__(self, "radii", r)
 
@@ -118,14 +112,16 @@ class SphereModel:
         return len(self.radii)
 
     def counts(self) -> dict:
-        """Number of spheres of each link, ``COLLISION_LINKS`` order."""
-        return {name: self.links.count(name) for name in COLLISION_LINKS if name in self.links}
+        """Number of spheres of each link, ``link_order``."""
+        return {name: self.links.count(name) for name in self.link_order if name in self.links}
 
     @classmethod
-    def from_links(cls, per_link: dict, *, pad: float = 0.0) -> SphereModel:
-        """From ``{link: (centres (k, 3), radii (k,))}`` (e.g. ``sphere_fit.fit_sphere_model``)."""
+    def from_links(cls, per_link: dict, *, pad: float = 0.0,
+                   link_order: tuple = PANDA.collision_links) -> SphereModel:
+        """From ``{link: (centres (k, 3), radii (k,))}`` (e.g. ``sphere_fit.fit_sphere_model``),
+        the links in ``link_order`` (a robot's collision links, default the Panda's)."""
         links, centres, radii = [], [], []
-        for name in COLLISION_LINKS:
+        for name in link_order:
             if name not in per_link:
                 continue
             c, r = per_link[name]
@@ -133,11 +129,12 @@ class SphereModel:
             links += [name] * len(c)
             centres.append(c)
             radii.append(np.asarray(r, dtype=np.float64).reshape(-1))
-        return cls(tuple(links), np.concatenate(centres), np.concatenate(radii), float(pad))
+        return cls(tuple(links), np.concatenate(centres), np.concatenate(radii), float(pad),
+                   tuple(link_order))
 
     def to_dict(self) -> dict:
         links = {}
-        for name in COLLISION_LINKS:
+        for name in self.link_order:
             idx = [i for i, n in enumerate(self.links) if n == name]
             if idx:
                 links[name] = {
@@ -147,7 +144,7 @@ class SphereModel:
         return {"format": SPHERES_FORMAT, "frame": "link", "pad": self.pad, "links": links}
 
     @classmethod
-    def from_dict(cls, d: dict) -> SphereModel:
+    def from_dict(cls, d: dict, link_order: tuple = PANDA.collision_links) -> SphereModel:
         if d.get("format") != SPHERES_FORMAT:
             raise ValueError(
                 f"sphere model: format {d.get('format')!r} is not {SPHERES_FORMAT!r}"
@@ -155,10 +152,10 @@ class SphereModel:
         per_link = {
             name: (v["centres"], v["radii"]) for name, v in dict(d.get("links", {})).items()
         }
-        unknown = sorted(set(per_link) - set(COLLISION_LINKS))
+        unknown = sorted(set(per_link) - set(link_order))
         if unknown:
             raise ValueError(f"sphere model: unknown links {unknown}")
-        return cls.from_links(per_link, pad=float(d.get("pad", 0.0)))
+        return cls.from_links(per_link, pad=float(d.get("pad", 0.0)), link_order=link_order)
 
     def save(self, path) -> str:
         """Write the model as JSON (atomically); returns the file's sha256."""
@@ -170,22 +167,29 @@ class SphereModel:
         return hashlib.sha256(text.encode()).hexdigest()
 
 
-def load_sphere_model(path=None) -> SphereModel:
-    """The sphere model in a JSON file (default :data:`SPHERES_PATH`, the shipped one).
+def load_sphere_model(path=None, robot=None) -> SphereModel:
+    """The sphere model in a JSON file (default the robot's cached one: ``robot.description
+    .spheres_path``, the Panda's :data:`SPHERES_PATH` without a robot).
+
+    Parameters
+    ----------
+    path : path of the JSON file, or None
+    robot : Arm or RobotDescription, or None (the Panda); its collision links order the spheres
 
     Raises ``ValueError`` (one line naming the file) when it is missing or malformed.
     """
-    path = Path(path) if path is not None else SPHERES_PATH
+    desc = PANDA if robot is None else getattr(robot, "description", robot)
+    path = Path(path) if path is not None else desc.spheres_path
     try:
         d = json.loads(path.read_text())
     except FileNotFoundError as exc:
         raise ValueError(
-            f"{path}: no sphere model (write it with fixtures/franka/make_panda_spheres.py)"
+            f"{path}: no sphere model (write it with bf robot spheres --robot {desc.name})"
         ) from exc
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not a JSON sphere model ({exc.msg})") from exc
     try:
-        return SphereModel.from_dict(d)
+        return SphereModel.from_dict(d, desc.collision_links)
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: {exc}") from exc
 
@@ -343,22 +347,22 @@ def fit_link_spheres(
 
 
 def fit_sphere_model(
-    robot: Panda | None = None,
+    robot: Arm | None = None,
     *,
     counts: dict | None = None,
     seed: int = 0,
     pad: float = DEFAULT_PAD,
     **fit_options,
 ) -> dict:
-    """Spheres of every collision link of the Panda, each link fitted by
+    """Spheres of every collision link of a robot (default the Panda), each link fitted by
     :func:`fit_link_spheres` to the convex hull of its URDF collision mesh.
 
     Parameters
     ----------
-    robot : Panda, default :func:`~bflightning.franka.robot.load_panda`
-    counts : dict link name -> number of spheres, default :data:`DEFAULT_COUNTS`; every link of
-        :data:`~bflightning.franka.collision.COLLISION_LINKS` must be named
-    seed : int; link ``i`` (in ``COLLISION_LINKS`` order) draws from
+    robot : Arm, default :func:`~bflightning.franka.robot.load_panda`
+    counts : dict link name -> number of spheres, default the description's ``sphere_counts``;
+        every collision link of the robot's description must be named
+    seed : int; link ``i`` (in ``collision_links`` order) draws from
         ``np.random.default_rng([seed, i])``, so links are independent of each other's counts
     pad : float >= 0
     **fit_options : passed to :func:`fit_link_spheres` (``n_points``, ``restarts``,
@@ -366,19 +370,20 @@ def fit_sphere_model(
 
     Returns
     -------
-    dict link name -> LinkSpheres (link frame), in ``COLLISION_LINKS`` order
+    dict link name -> LinkSpheres (link frame), in ``collision_links`` order
     """
     robot = robot or load_panda()
-    counts = dict(DEFAULT_COUNTS if counts is None else counts)
-    missing = [name for name in COLLISION_LINKS if name not in counts]
-    if missing or set(counts) - set(COLLISION_LINKS):
+    links = robot.description.collision_links
+    counts = dict(robot.description.sphere_counts if counts is None else counts)
+    missing = [name for name in links if name not in counts]
+    if missing or set(counts) - set(links):
         raise ValueError(
-            f"counts must name exactly the links {COLLISION_LINKS}; missing {missing}, "
-            f"unknown {sorted(set(counts) - set(COLLISION_LINKS))}"
+            f"counts must name exactly the links {links}; missing {missing}, "
+            f"unknown {sorted(set(counts) - set(links))}"
         )
     meshes = link_meshes(robot, hull=True)
     out = {}
-    for i, name in enumerate(COLLISION_LINKS):
+    for i, name in enumerate(links):
         rng = np.random.default_rng([seed, i])
         vertices = meshes[name][0]
         out[name] = fit_link_spheres(vertices, int(counts[name]), rng, pad=pad, **fit_options)

@@ -60,7 +60,7 @@ import torch
 
 from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.kinematics import PandaKinematics
-from bflightning.franka.robot import DOF, LINKS, Panda, load_panda
+from bflightning.franka.robot import load_panda
 from bflightning.franka.sphere_fit import (
     SPHERES_FORMAT,
     SPHERES_PATH,
@@ -68,6 +68,7 @@ from bflightning.franka.sphere_fit import (
     load_sphere_model,
 )
 from bflightning.franka.world import BOX, CYLINDER, World, as_world, quaternion_matrix
+from bflightning.robots import Arm
 from bflightning.twins._validate import as_float_tensor
 
 __all__ = [
@@ -330,8 +331,8 @@ class SphereCollision:
 
     Parameters
     ----------
-    model : SphereModel, default :func:`load_sphere_model` (the shipped one)
-    robot : Panda, default :func:`~bflightning.franka.robot.load_panda`
+    model : SphereModel, default the robot's cached one (:func:`load_sphere_model`)
+    robot : Arm (any robot description), default :func:`~bflightning.franka.robot.load_panda`
     dtype : torch dtype, default float64
     device : torch device or None
 
@@ -355,14 +356,18 @@ class SphereCollision:
         self,
         model: SphereModel | None = None,
         *,
-        robot: Panda | None = None,
+        robot: Arm | None = None,
         dtype=torch.float64,
         device=None,
     ):
-        model = model or load_sphere_model()
-        self.kinematics = PandaKinematics(robot or load_panda(), dtype=dtype, device=device)
+        robot = robot or load_panda()
+        model = model or load_sphere_model(robot=robot)
+        self.kinematics = PandaKinematics(robot, dtype=dtype, device=device)
         self.dtype, self.device = dtype, device
-        keep = [i for i, name in enumerate(model.links) if name != "panda_link0"]
+        self.dof = robot.dof
+        base, link1 = robot.description.collision_links[:2]  # static; not checked on the table
+        order = robot.links
+        keep = [i for i, name in enumerate(model.links) if name != base]
         self.model = model
         self.links = tuple(model.links[i] for i in keep)
         # spheres of one link are contiguous (SphereModel orders them by COLLISION_LINKS)
@@ -371,10 +376,10 @@ class SphereCollision:
             idx = [i for i, n in enumerate(self.links) if n == name]
             if idx != list(range(idx[0], idx[-1] + 1)):
                 raise ValueError(f"sphere model: the spheres of {name} are not contiguous")
-            self._groups.append((LINKS.index(name), slice(idx[0], idx[-1] + 1)))
+            self._groups.append((order.index(name), slice(idx[0], idx[-1] + 1)))
         self._centres = torch.from_numpy(model.centres[keep].copy()).to(dtype=dtype, device=device)
         self.radii = torch.from_numpy(model.radii[keep].copy()).to(dtype=dtype, device=device)
-        self._on_link1 = torch.tensor([n == "panda_link1" for n in self.links], device=device)
+        self._on_link1 = torch.tensor([n == link1 for n in self.links], device=device)
         # broad phase: one bounding sphere per link around its spheres (link frame)
         c, r = model.centres[keep], model.radii[keep]
         g_centre = np.stack([c[sl].mean(axis=0) for _, sl in self._groups])
@@ -387,7 +392,7 @@ class SphereCollision:
         self._g_radius = torch.tensor(g_radius, dtype=dtype, device=device)
         self._g_start = torch.tensor([sl.start for _, sl in self._groups], device=device)
         self._g_count = torch.tensor([sl.stop - sl.start for _, sl in self._groups], device=device)
-        self._g_link1 = self._g_link == LINKS.index("panda_link1")
+        self._g_link1 = self._g_link == order.index(link1)
 
     def sphere_centres(self, q) -> torch.Tensor:
         """World positions ``(..., S, 3)`` of the counted spheres for ``q`` ``(..., 7)``."""
@@ -429,7 +434,7 @@ class SphereCollision:
     def _inputs(self, q, boxes: SceneBoxes):
         """``q`` as ``(Tn, Mn, 7)``, the primitives as ``(boxes (Tn, nb, 7), kind (Tn, nb) or
         None, tilt (Tn, nb, 3, 3) or None)`` and the shape ``(*T, *M)``."""
-        q = as_float_tensor(q, "q", last_dim=DOF, dtype=self.dtype, device=self.device)
+        q = as_float_tensor(q, "q", last_dim=self.dof, dtype=self.dtype, device=self.device)
         b = boxes.boxes.to(dtype=self.dtype, device=self.device)
         T = tuple(b.shape[:-2])
         if q.ndim - 1 < len(T) or tuple(q.shape[: len(T)]) != T:
@@ -442,7 +447,7 @@ class SphereCollision:
         kind = None if boxes.kind is None else boxes.kind.to(self.device).reshape(Tn, nb)
         tilt = (None if boxes.tilt is None else
                 boxes.tilt.to(dtype=self.dtype, device=self.device).reshape(Tn, nb, 3, 3))
-        return q.reshape(Tn, -1, DOF), (b.reshape(Tn, nb, 7), kind, tilt), T + M
+        return q.reshape(Tn, -1, self.dof), (b.reshape(Tn, nb, 7), kind, tilt), T + M
 
     def _checked(self, boxes: SceneBoxes, on_link1) -> torch.Tensor:
         """``(Tn, 1, X, nb)`` bool: pairs that count, for X spheres or links (``on_link1``)."""
@@ -550,7 +555,7 @@ class SphereCollision:
     def cost_and_grad(self, q, boxes: SceneBoxes, *, margin: float = 0.0):
         """The cost ``(*T, *M)`` and its gradient ``(*T, *M, 7)`` in ``q`` (detached tensors);
         configurations are independent, so the gradient of the sum is each one's gradient."""
-        q = as_float_tensor(q, "q", last_dim=DOF, dtype=self.dtype, device=self.device)
+        q = as_float_tensor(q, "q", last_dim=self.dof, dtype=self.dtype, device=self.device)
         with torch.enable_grad():
             q = q.detach().requires_grad_(True)
             cost = self.collision_cost(q, boxes, margin=margin)
@@ -595,8 +600,9 @@ def check_conservative(collision: SphereCollision, scenes, q) -> Conservativenes
     """
     q = np.asarray(q, dtype=np.float64)
     scenes = list(scenes)
-    if q.ndim != 3 or q.shape[0] != len(scenes) or q.shape[2] != DOF:
-        raise ValueError(f"q must have shape ({len(scenes)}, M, {DOF}), got {q.shape}")
+    d = collision.dof
+    if q.ndim != 3 or q.shape[0] != len(scenes) or q.shape[2] != d:
+        raise ValueError(f"q must have shape ({len(scenes)}, M, {d}), got {q.shape}")
     fcl = np.stack(
         [
             FrankaCollisionChecker(s, robot=collision.kinematics.robot, self_collision=False)

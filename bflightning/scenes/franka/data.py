@@ -47,6 +47,7 @@ import numpy as np
 from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.ik import IKSolver, sample_task
 from bflightning.franka.scene import TabletopScene, default_scene, random_scene
+from bflightning.robots import DEFAULT_ROBOT, ROBOTS, get_robot, load_robot
 from bflightning.scenes import dataset, shards
 from bflightning.scenes.config import (
     Choice,
@@ -83,6 +84,7 @@ GENERATOR_VERSION = 1
 #: Generator config with every allowed key and its default.
 DEFAULT_CONFIG: dict = {
     "name": "franka",
+    "robot": DEFAULT_ROBOT,
     "seed": 0,
     "scenes": 1,
     "scene": {"kind": "default", "n_motif": 2},
@@ -139,6 +141,7 @@ def _pairs(value):
 #: motion's checked configurations (about 6 rad / step) in the tens of thousands.
 SCHEMA: dict = {
     "name": Name(),
+    "robot": Choice(tuple(ROBOTS)),  # a registered robot description (bflightning.robots)
     "seed": Int(0, 2**63 - 1),
     "scenes": Int(1, 100_000),
     "scene": {"kind": Choice(("default", "random")), "n_motif": Int(0, 16)},
@@ -186,7 +189,7 @@ def _check(cfg: dict) -> None:
     _check_pairs("eval_pairs", cfg["eval_pairs"], from_a=False)
     tasks = (len(cfg["train_pairs"]) * cfg["tasks_per_pair"]
              + len(cfg["eval_pairs"]) * _eval_per_pair(cfg))
-    shard = tasks * cfg["experts_per_task"] * cfg["waypoints"] * 7 * 4
+    shard = tasks * cfg["experts_per_task"] * cfg["waypoints"] * get_robot(cfg["robot"]).dof * 4
     if shard > MAX_SHARD_BYTES:
         raise ValueError(
             f"tasks_per_pair x experts_per_task x waypoints: one scene's experts would take "
@@ -218,11 +221,13 @@ def _slots(cfg: dict) -> list:
 
 
 def _hashed(cfg: dict) -> dict:
-    """The config as hashed: the optional count keys dropped while unset."""
+    """The config as hashed: the optional count keys dropped while unset, the robot while it is
+    the Panda (so every Panda dataset keeps its hash and manifest)."""
     return {
         k: v
         for k, v in cfg.items()
         if not (k in ("eval_tasks_per_pair", "heldout_tasks_per_pair") and v is None)
+        and not (k == "robot" and v == DEFAULT_ROBOT)
     }
 
 
@@ -257,8 +262,10 @@ def generate_scene_shard(cfg: dict, i: int, progress=None) -> dict:
     scene = _scene(cfg, i)
     ecfg = _expert_config(cfg)
     margin = float(cfg["margin"])
-    checker = FrankaCollisionChecker(scene, margin=margin)
-    sc_checker = FrankaCollisionChecker(scene, margin=margin + ecfg.shortcut_clearance)
+    robot = load_robot(cfg["robot"])
+    checker = FrankaCollisionChecker(scene, margin=margin, robot=robot)
+    sc_checker = FrankaCollisionChecker(scene, margin=margin + ecfg.shortcut_clearance,
+                                        robot=robot)
     space = JointExpertSpace(checker, sc_checker, ecfg)
     solver = IKSolver(checker.robot)
 
@@ -416,11 +423,13 @@ def load_dataset(path, *, verify: bool = True) -> FrankaDataset:
     manifest, parts = shards.read_dataset(path, FORMAT, verify=verify)
     keys = ("starts", "goals", "trajectories", "start_region", "goal_region", "split", "task_id")
 
+    d = get_robot(manifest.get("config", {}).get("robot", DEFAULT_ROBOT)).dof
+
     def check(g, entry, z, T):
         if (
-            z["starts"].shape != (T, 7)
+            z["starts"].shape != (T, d)
             or z["trajectories"].shape[0] != T
-            or z["trajectories"].shape[-1] != 7
+            or z["trajectories"].shape[-1] != d
         ):
             raise ValueError("array shapes do not agree")
 

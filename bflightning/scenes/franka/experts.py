@@ -115,7 +115,8 @@ def trajectory_free(checker, trajectory, resolution: float = 0.02) -> bool:
 
 
 class JointExpertSpace(experts.CheckerSpace):
-    """The :class:`bflightning.scenes.experts.ExpertSpace` of the Panda in a tabletop scene.
+    """The :class:`bflightning.scenes.experts.ExpertSpace` of an arm (the checker's robot) in a
+    tabletop scene.
 
     Parameters
     ----------
@@ -126,8 +127,12 @@ class JointExpertSpace(experts.CheckerSpace):
     """
 
     config_class = JointExpertConfig
-    dim = 7
     distance = staticmethod(experts.max_norm)
+
+    @property
+    def dim(self) -> int:
+        """The robot's dof."""
+        return int(self.checker.robot.dof)
 
     @property
     def spacing(self) -> float:
@@ -140,11 +145,11 @@ class JointExpertSpace(experts.CheckerSpace):
         check_task(self.checker.robot, self.checker, start, goal)
 
     def state_valid(self, state) -> bool:
-        return self.checker.is_valid(np.array([state[i] for i in range(7)]))
+        return self.checker.is_valid(np.array([state[i] for i in range(self.dim)]))
 
     def motion_valid(self, s1, s2) -> bool:
-        a = np.array([s1[i] for i in range(7)])
-        b = np.array([s2[i] for i in range(7)])
+        a = np.array([s1[i] for i in range(self.dim)])
+        b = np.array([s2[i] for i in range(self.dim)])
         return motion_free(
             self.checker, a, b, float(self.config.resolution)
         ) and self.checker.is_valid(b)
