@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "evaluate": "cli.commands.evaluate:evaluate",
     "bench": "cli.commands.bench:bench",
     "benchmark": "cli.commands.benchmark:benchmark",
+    "robot": "cli.commands.robot:robot",
 }
 
 #: one-line help shown by ``bf --help`` without importing the command modules
@@ -47,6 +48,7 @@ HELP: dict[str, str] = {
     "evaluate": "Evaluate planner checkpoints on dataset tasks (SR, VR, intensity, ...).",
     "bench": "Latency of every method and step count, ratios to BridgeFlow at 2 steps.",
     "benchmark": "Plan a directory of MoveIt problems (BridgeFlow, expert); per-family table.",
+    "robot": "Robot descriptions from a URDF: fit the sphere model, sample the link pairs.",
 }
 
 

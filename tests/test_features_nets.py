@@ -113,10 +113,11 @@ def test_planner_file_round_trip_and_equivariance(option, tmp_path):
 
 def test_franka_net_takes_the_same_activation_option():
     torch.manual_seed(0)
-    base = FrankaNet(n_waypoints=16, base_width=8, multipliers=(1, 2), map_width=8, cond_dim=16)
+    base = FrankaNet(dof=7, n_waypoints=16, base_width=8, multipliers=(1, 2), map_width=8,
+                     cond_dim=16)
     torch.manual_seed(0)
-    silu = FrankaNet(n_waypoints=16, base_width=8, multipliers=(1, 2), map_width=8, cond_dim=16,
-                     activation="silu")
+    silu = FrankaNet(dof=7, n_waypoints=16, base_width=8, multipliers=(1, 2), map_width=8,
+                     cond_dim=16, activation="silu")
     for k, v in base.state_dict().items():
         torch.testing.assert_close(silu.state_dict()[k], v, rtol=0, atol=0)
     assert not any(isinstance(a, torch.nn.Mish) for a in silu.modules())

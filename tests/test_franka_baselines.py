@@ -59,7 +59,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _net() -> FrankaNet:
-    net = FrankaNet(**SMALL_NET).double()
+    net = FrankaNet(dof=7, **SMALL_NET).double()
     with torch.no_grad():
         net.null_embedding.normal_(generator=torch.Generator().manual_seed(0))
     return net.eval()

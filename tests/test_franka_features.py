@@ -87,7 +87,8 @@ def test_features_see_a_collision_that_the_free_expert_does_not():
 
 
 def _feature_net(limits=False):
-    net = FrankaNet(condition_on_limits=limits, waypoint_features=FEATURES.channels, **SMALL_NET)
+    net = FrankaNet(dof=7, condition_on_limits=limits, waypoint_features=FEATURES.channels,
+                    **SMALL_NET)
     with torch.no_grad():
         net.null_embedding.normal_(generator=torch.Generator().manual_seed(0))
         net.null_features.normal_(generator=torch.Generator().manual_seed(1))

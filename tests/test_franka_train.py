@@ -43,7 +43,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 def _random_net(condition_on_limits: bool) -> FrankaNet:
     """A freshly initialised network (any weights must pass the equivariance check)."""
-    net = FrankaNet(condition_on_limits=condition_on_limits, **SMALL_NET)
+    net = FrankaNet(dof=7, condition_on_limits=condition_on_limits, **SMALL_NET)
     with torch.no_grad():
         net.null_embedding.normal_(generator=torch.Generator().manual_seed(0))
     return net

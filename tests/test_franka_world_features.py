@@ -324,7 +324,7 @@ def test_planner_reading_features_is_equivariant_on_a_world():
     world turned about the base axis (the float64 / float32 tolerances of equivariance_arm)."""
     with torch.random.fork_rng():  # FrankaNet draws its initial weights from torch's generator
         torch.manual_seed(0)
-        net = FrankaNet(waypoint_features=waypoint_feature_channels(), n_waypoints=8,
+        net = FrankaNet(dof=7, waypoint_features=waypoint_feature_channels(), n_waypoints=8,
                         base_width=8, map_resolution=16)
     planner = FlowPlanner(JointSpace(map_resolution=16, waypoint_features=True), net,
                           FlowSettings(), name="world-features")

@@ -211,7 +211,7 @@ def test_grid_sample_border_is_grid_sample_and_has_a_jvp():
 @pytest.mark.parametrize("cls, kw", [
     (PlannerNet, dict(n_waypoints=16, multipliers=(1, 2), map_resolution=32, base_width=8,
                       map_features=4, map_width=8, cond_dim=16)),
-    (FrankaNet, dict(n_waypoints=16, multipliers=(1, 2), base_width=8, map_width=8,
+    (FrankaNet, dict(dof=7, n_waypoints=16, multipliers=(1, 2), base_width=8, map_width=8,
                      cond_dim=16)),
 ])
 def test_interval_embedding_starts_at_zero_and_leaves_other_weights_alone(cls, kw):

@@ -74,6 +74,7 @@ def _load(name: str) -> torch.nn.Module:
     else:
         kw = dict(ck["net_kwargs"])
         kw["multipliers"] = tuple(kw["multipliers"])
+        kw["dof"] = 7  # a Panda file (its space names no robot): the space's build_net adds it
     net = CLASSES[entry["class"]](**kw)
     state = {k: v.to(torch.float32) if v.is_floating_point() else v
              for k, v in ck["state_dict"].items()}

@@ -48,14 +48,14 @@ def test_sine_projection_refuses_bad_mode_counts(n, m):
 
 def test_output_modes_change_no_weight_and_no_state_dict_key():
     torch.manual_seed(0)
-    a = FrankaNet(**SMALL)
+    a = FrankaNet(dof=7, **SMALL)
     torch.manual_seed(0)
-    b = FrankaNet(output_modes=6, **SMALL)
+    b = FrankaNet(dof=7, output_modes=6, **SMALL)
     sa, sb = a.state_dict(), b.state_dict()
     assert list(sa) == list(sb)  # the projection is a non-persistent buffer
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     with pytest.raises(ValueError, match="output_modes must be >= 0"):
-        FrankaNet(output_modes=-2, **SMALL)
+        FrankaNet(dof=7, output_modes=-2, **SMALL)
 
 
 def _franka_field(net, gen):
@@ -78,9 +78,9 @@ def _planar_field(net, gen):
 @pytest.mark.parametrize("kind", ["joint", "planar"])
 def test_field_is_the_projection_of_the_unprojected_field(kind):
     torch.manual_seed(0)
-    plain = (FrankaNet(**SMALL) if kind == "joint" else PlannerNet(map_features=4, **SMALL))
+    plain = (FrankaNet(dof=7, **SMALL) if kind == "joint" else PlannerNet(map_features=4, **SMALL))
     torch.manual_seed(0)
-    smooth = (FrankaNet(output_modes=5, **SMALL) if kind == "joint"
+    smooth = (FrankaNet(dof=7, output_modes=5, **SMALL) if kind == "joint"
               else PlannerNet(map_features=4, output_modes=5, **SMALL))
     field = _franka_field if kind == "joint" else _planar_field
     v0 = field(plain.double(), torch.Generator().manual_seed(1))
@@ -95,7 +95,7 @@ def test_field_is_the_projection_of_the_unprojected_field(kind):
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_smooth_output_planner_is_q1_shift_equivariant(dtype):
-    net = FrankaNet(output_modes=6, **SMALL)
+    net = FrankaNet(dof=7, output_modes=6, **SMALL)
     with torch.no_grad():
         net.null_embedding.normal_(generator=torch.Generator().manual_seed(0))
     r = check(net.to(dtype), omega=2.0)

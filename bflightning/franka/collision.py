@@ -66,6 +66,7 @@ __all__ = [
     "FrankaCollisionChecker",
     "PybulletOracle",
     "link_meshes",
+    "pair_distances",
 ]
 
 #: The self-collision pairs checked for the Panda (its description's groups, crossed).
@@ -506,3 +507,40 @@ class PybulletOracle:
                     d = min(d, pt[8] + self._margin[la] + self._margin[lb])
             out[b] = d
         return out
+
+
+def pair_distances(robot: Arm, samples: int = 5000, seed: int = 0) -> dict:
+    """The smallest distance of every pair of collision links more than one link apart over
+    uniform random configurations within the joint limits (FCL, convex hulls): how the pairs
+    that never need a self-collision check are found, as MoveIt's setup assistant samples them.
+
+    Parameters
+    ----------
+    robot : Arm
+    samples : int >= 1, configurations drawn from ``np.random.default_rng(seed)``
+    seed : int
+
+    Returns
+    -------
+    dict (a, b) -> float, metres (0 when the pair touched in some configuration), in
+    ``collision_links`` order; ``(a, b)`` with ``a`` before ``b``
+    """
+    import fcl  # optional heavy dependency (python-fcl): loaded when a checker runs
+
+    desc = robot.description
+    links = desc.collision_links
+    adjacent = {tuple(sorted(p)) for p in desc.adjacent_pairs}
+    pairs = [(a, b) for i, a in enumerate(links) for b in links[i + 1:]
+             if tuple(sorted((a, b))) not in adjacent]
+    checker = FrankaCollisionChecker(None, robot=robot, self_collision=False)
+    lo, hi = robot.limits
+    q = np.random.default_rng(seed).uniform(lo, hi, size=(int(samples), robot.dof))
+    poses = robot.fk(q)
+    out = dict.fromkeys(pairs, np.inf)
+    for b in range(len(q)):
+        checker._set_poses(poses[b])
+        for a, c in pairs:
+            req, res = fcl.DistanceRequest(), fcl.DistanceResult()
+            d = fcl.distance(checker._objects[a], checker._objects[c], req, res)
+            out[(a, c)] = min(out[(a, c)], max(float(d), 0.0))
+    return out

@@ -144,26 +144,29 @@ class WaypointFeatures:
     ----------
     scale : float, metres, default :data:`FEATURE_SCALE`
     clearance, tau : float, metres, the soft potential's (defaults :data:`CLEARANCE`, :data:`TAU`)
+    robot : Arm or None (the Panda), keyword-only: whose spheres and FK
 
     Attributes
     ----------
-    groups : int, G link groups; channels : int, F = 2 G + 10
+    groups : int, G link groups; channels : int, F = 2 G + 3 + dof
     """
 
     def __init__(self, scale: float = FEATURE_SCALE, clearance: float = CLEARANCE,
-                 tau: float = TAU):
+                 tau: float = TAU, *, robot=None):
         for name, v in (("scale", scale), ("clearance", clearance), ("tau", tau)):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"waypoint feature {name} must be a finite number > 0, got {v}")
         self.scale, self.clearance, self.tau = float(scale), float(clearance), float(tau)
+        self.robot = robot  # an Arm, or None: the Panda
         self._models: dict = {}
-        self.groups = len(self._model(torch.float64, None)._groups)
-        self.channels = 2 * self.groups + 3 + 7
+        model = self._model(torch.float64, None)
+        self.groups = len(model._groups)
+        self.channels = 2 * self.groups + 3 + model.dof
 
     def _model(self, dtype, device) -> SphereCollision:
         key = (dtype, str(device))
         if key not in self._models:
-            self._models[key] = SphereCollision(dtype=dtype, device=device)
+            self._models[key] = SphereCollision(robot=self.robot, dtype=dtype, device=device)
         return self._models[key]
 
     def _link_distances(self, model: SphereCollision, q, boxes: SceneBoxes):

@@ -109,6 +109,7 @@ def refine_joint(
     patience: int | None = 5,
     min_progress: float = 1e-3,
     collision: SphereCollision | None = None,
+    robot=None,
 ) -> JointRefineResult:
     """Refine Panda candidates in joint space (module docstring), batched over tasks.
 
@@ -121,7 +122,8 @@ def refine_joint(
     segment_points, checks_per_segment, smooth_weight, damping, patience : as in
         :func:`bflightning.twins.refine.refine`
     min_progress : float >= 0, decrease of the collision cost that counts as progress
-    collision : SphereCollision or None (the shipped sphere model in ``q_world``'s dtype)
+    collision : SphereCollision or None (the robot's cached sphere model in ``q_world``'s dtype)
+    robot : Arm or None (the Panda), the robot of ``collision`` when it is None
 
     Returns
     -------
@@ -129,22 +131,24 @@ def refine_joint(
     the joint limits
     """
     q = torch.as_tensor(q_world)
-    if q.ndim != 4 or q.shape[-1] != 7 or q.shape[2] < 3:
-        raise ValueError(f"q_world must have shape (B, K, N, 7) with N >= 3, got {tuple(q.shape)}")
+    collision = collision or SphereCollision(robot=robot, dtype=q.dtype, device=q.device)
+    dof = collision.dof
+    if q.ndim != 4 or q.shape[-1] != dof or q.shape[2] < 3:
+        raise ValueError(f"q_world must have shape (B, K, N, {dof}) with N >= 3, "
+                         f"got {tuple(q.shape)}")
     scenes = list(scenes)
-    B, K, N, _ = q.shape
+    B, K, N, d = q.shape
     if len(scenes) != B:
         raise ValueError(f"scenes must hold one scene per task: {B}, got {len(scenes)}")
     if not (clearance >= 0 and max_step > 0):
         raise ValueError(f"clearance must be >= 0 and max_step > 0, got {clearance}, {max_step}")
-    collision = collision or SphereCollision(dtype=q.dtype, device=q.device)
     hook = JointCost(collision, scene_boxes(scenes, dtype=q.dtype, device=q.device),
                      clearance=clearance, segment_points=segment_points,
                      checks_per_segment=checks_per_segment)
     rows = torch.arange(B, device=q.device).repeat_interleave(K)
     with torch.no_grad():
-        out = descend(q.reshape(B * K, N, 7), rows, hook, iterations=iterations,
+        out = descend(q.reshape(B * K, N, d), rows, hook, iterations=iterations,
                       smooth_weight=smooth_weight, damping=damping, max_step=max_step,
                       patience=patience, min_progress=min_progress)
-    return JointRefineResult(out.trajectories.reshape(B, K, N, 7), out.valid.reshape(B, K),
+    return JointRefineResult(out.trajectories.reshape(B, K, N, d), out.valid.reshape(B, K),
                              out.iterations.reshape(B, K), out.cost.reshape(B, K))

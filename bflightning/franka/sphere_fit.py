@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -52,6 +53,7 @@ __all__ = [
     "sample_in_hull",
     "DEFAULT_COUNTS",
     "fit_sphere_model",
+    "write_sphere_model",
 ]
 
 #: Radius padding (metres) added to every exact covering radius.
@@ -388,3 +390,54 @@ def fit_sphere_model(
         vertices = meshes[name][0]
         out[name] = fit_link_spheres(vertices, int(counts[name]), rng, pad=pad, **fit_options)
     return out
+
+
+def write_sphere_model(robot: Arm, out, *, counts: dict | None = None, seed: int = 0,
+                       pad: float = DEFAULT_PAD, **fit_options) -> dict:
+    """Fit a robot's sphere model (:func:`fit_sphere_model`) and write it as JSON at ``out``
+    with its manifest beside it (``<stem>.manifest.json``: the URDF's sha256, every collision
+    mesh's, the fit's settings, per-link sizes); returns the manifest.
+
+    Parameters
+    ----------
+    robot : Arm; out : path of the JSON file
+    counts, seed, pad, **fit_options : as :func:`fit_sphere_model`
+    """
+    out = Path(out)
+    desc = robot.description
+    counts = dict(desc.sphere_counts if counts is None else counts)
+    t0 = time.perf_counter()
+    per_link = fit_sphere_model(robot, counts=counts, seed=seed, pad=pad, **fit_options)
+    fit_s = time.perf_counter() - t0
+    model = SphereModel.from_links({k: (v.centres, v.radii) for k, v in per_link.items()},
+                                   pad=pad, link_order=desc.collision_links)
+    sha = model.save(out)
+    meshes = link_meshes(robot, hull=True)
+    links = {name: {"spheres": len(per_link[name].radii), "hull_vertices": len(meshes[name][0]),
+                    "hull_volume_m3": float(ConvexHull(meshes[name][0]).volume),
+                    "radius_min_m": float(per_link[name].radii.min()),
+                    "radius_max_m": float(per_link[name].radii.max())}
+             for name in desc.collision_links}
+    manifest = {
+        "file": out.name,
+        "sha256": sha,
+        "robot": desc.name,
+        "written_by": "bf robot spheres",
+        "method": "bflightning.franka.sphere_fit.fit_sphere_model: k-means + Nelder-Mead centres,"
+        " exact Voronoi-piece covering radii of each link's convex hull (link frame)",
+        "seed": int(seed),
+        "counts": counts,
+        "fit_options": dict(fit_options),
+        "pad_m": float(pad),
+        "finger_opening_m": robot.finger,
+        "spheres_total": len(model),
+        "links": links,
+        "meshes": {c.link: {"file": c.mesh.name,
+                            "sha256": hashlib.sha256(c.mesh.read_bytes()).hexdigest()}
+                   for c in robot.collisions},
+        "urdf_sha256": hashlib.sha256(Path(robot.path).read_bytes()).hexdigest(),
+        "fit_seconds": round(fit_s, 1),
+    }
+    path = out.with_name(out.stem + ".manifest.json")
+    path.write_text(json.dumps(manifest, indent=1) + "\n")
+    return manifest

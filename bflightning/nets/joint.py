@@ -1,5 +1,5 @@
-"""The joint-space vector field of BridgeFlow for the Panda: a 1D temporal U-Net over the
-waypoints (``d = 7``), built from :mod:`bflightning.nets.blocks`.
+"""The joint-space vector field of BridgeFlow for a serial arm: a 1D temporal U-Net over the
+waypoints (``d`` = the robot's dof, 7 for the Panda), built from :mod:`bflightning.nets.blocks`.
 
 The network sees canonical inputs only (the q1 shift of :mod:`bflightning.twins.joint`): the
 waypoints ``x_canon`` (``d = 7`` channels), the flow time ``t``, the canonical start (its ``q1``
@@ -32,7 +32,6 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from bflightning.franka.robot import DOF
 from bflightning.nets.blocks import (
     DEFAULT_ACTIVATION,
     MapEncoder,
@@ -57,6 +56,8 @@ class FrankaNet(WaypointUNet):
 
     Parameters
     ----------
+    dof : int >= 1, d: the robot's joints (the task space passes its robot's,
+        :meth:`bflightning.spaces.JointSpace.build_net`)
     n_waypoints : int, N (a multiple of ``2 ** (len(multipliers) - 1)``), default 64
     base_width : int, default 32; level widths are ``base_width * multipliers``
     multipliers : tuple of int, default (1, 2, 4)
@@ -80,7 +81,7 @@ class FrankaNet(WaypointUNet):
         noise it cannot remove (docs/franka.md, "A smooth output")
     """
 
-    def __init__(self, *, n_waypoints: int = 64, base_width: int = 32,
+    def __init__(self, *, dof: int, n_waypoints: int = 64, base_width: int = 32,
                  multipliers: tuple[int, ...] = (1, 2, 4), map_channels: int = 4,
                  map_resolution: int = 32, map_width: int = 16, cond_dim: int = 128,
                  condition_on_limits: bool = False, kernel: int = 5, groups: int = 8,
@@ -91,6 +92,9 @@ class FrankaNet(WaypointUNet):
         self.activation = str(activation)
         multipliers = check_levels(n_waypoints, multipliers)
         self.n_waypoints = int(n_waypoints)
+        if int(dof) < 1:
+            raise ValueError(f"dof must be >= 1, got {dof}")
+        self.dof = int(dof)
         self.map_channels, self.map_resolution = int(map_channels), int(map_resolution)
         self.condition_on_limits = bool(condition_on_limits)
         self.waypoint_features = int(waypoint_features)
@@ -102,15 +106,15 @@ class FrankaNet(WaypointUNet):
                                   groups, False, True, activation)
         self.null_embedding = nn.Parameter(torch.zeros(cond_dim))
         self.time_embed = time_embedding(cond_dim, activation)
-        # canonical start (q1 = 0) and goal: 14 angles, each embedded with a few frequencies
+        # canonical start (q1 = 0) and goal: 2 d angles, each embedded with a few frequencies
         self.task_sin = SinusoidalEmbedding(8, 4.0)
-        self.task_embed = mlp(2 * DOF * (8 + 1), cond_dim, activation)
+        self.task_embed = mlp(2 * self.dof * (8 + 1), cond_dim, activation)
         if self.condition_on_limits:
             self.limit_sin = SinusoidalEmbedding(16, 4.0)
             self.limit_embed = mlp(2 * (16 + 1), cond_dim, activation)
         if self.waypoint_features:  # zeros draw no random numbers: the seeded init is unchanged
             self.null_features = nn.Parameter(torch.zeros(extra))
-        self._build_unet(state_dim=DOF, extra_channels=extra, n_waypoints=self.n_waypoints,
+        self._build_unet(state_dim=self.dof, extra_channels=extra, n_waypoints=self.n_waypoints,
                          base_width=base_width, multipliers=multipliers, cond_dim=cond_dim,
                          kernel=kernel, groups=groups, activation=activation)
         self._build_interval(interval_cond, cond_dim, activation)

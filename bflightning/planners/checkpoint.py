@@ -7,7 +7,7 @@ A planner file (version 2) is a dict of plain types and tensors (safe for
      "name": "bridgeflow" | "flowmp" | "mpd" | "mpd-prior" | ...,
      "space": {"kind": "planar" | "joint", TaskSpace fields},
      "settings": {"method": "flow" | "diffusion", FlowSettings / DiffusionSettings fields},
-     "net": {network constructor arguments},   # PlannerNet (planar) or FrankaNet (joint)
+     "net": {network constructor arguments},   # the space's network (space.build_net)
      "info": {free-form provenance},
      "state_dict": {name: tensor},             # float16 when saved with half=True
      "integrity": {"sha256": hex}}             # the seal of everything above
@@ -42,7 +42,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.planners.base import Planner
 from bflightning.planners.diffusion import DiffusionPlanner
 from bflightning.planners.flow import FlowPlanner
@@ -62,7 +61,6 @@ VERSION = 2
 MAX_CHECKPOINT_BYTES = 512 << 20
 FRANKA_V1 = "bridgeflow-franka-planner/1"
 
-NETS = {"planar": PlannerNet, "joint": FrankaNet}
 #: dtypes a planner file's floating-point weights may have (float16: ``half=True`` exports)
 WEIGHT_DTYPES = (torch.float32, torch.float16, torch.float64, torch.bfloat16)
 #: The planner classes and their settings by method name (the settings' ``method``, saved in
@@ -369,7 +367,7 @@ def planner_from_hparams(hp, net=None, *, info: dict | None = None) -> Planner:
                                 prior_correlation=str(hp.get("prior_correlation", "independent")),
                                 prior_length=float(hp.get("prior_length", 0.1)))
     if net is None:
-        net = NETS[space.kind](**_net_args(net_kwargs))
+        net = space.build_net(_net_args(net_kwargs))
     return make_planner(space, net, settings, net_kwargs=net_kwargs, info=info)
 
 
@@ -483,7 +481,7 @@ def load(path, *, name: str | None = None, dtype: torch.dtype = torch.float32,
     if not isinstance(state, dict) or not isinstance(kw, dict):
         raise ValueError(f"{path} is not a complete planner checkpoint (bad 'net' or 'state_dict')")
     try:
-        net = NETS[space.kind](**_net_args(kw))
+        net = space.build_net(_net_args(kw))
     except (TypeError, RuntimeError, ValueError, AttributeError) as exc:
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise ValueError(f"{path}: entry 'net' does not build a network ({first[:160]})") from None

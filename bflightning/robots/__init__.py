@@ -14,6 +14,7 @@ from bflightning.robots.description import (
     Arm,
     JointLimits,
     RobotDescription,
+    describe_urdf,
     resolve_urdf,
     urdf_sha256,
 )
@@ -21,7 +22,8 @@ from bflightning.robots.panda import PANDA
 from bflightning.robots.xarm6 import XARM6
 
 __all__ = ["ROBOTS", "DEFAULT_ROBOT", "RobotDescription", "Arm", "JointLimits", "get_robot",
-           "load_robot", "register_robot", "resolve_urdf", "urdf_sha256", "PYBULLET_DATA"]
+           "load_robot", "register_robot", "describe_urdf", "resolve_urdf",
+           "urdf_sha256", "PYBULLET_DATA"]
 
 #: The robot a planner file without a robot name is read as (every file before descriptions).
 DEFAULT_ROBOT = "panda"

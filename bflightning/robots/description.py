@@ -30,7 +30,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["RobotDescription", "Arm", "JointLimits", "PybulletIndices", "resolve_urdf",
+__all__ = ["RobotDescription", "Arm", "JointLimits", "PybulletIndices", "describe_urdf",
+           "resolve_urdf",
            "urdf_sha256", "PYBULLET_DATA"]
 
 #: prefix of a URDF named inside ``pybullet_data`` (resolved by :func:`resolve_urdf`)
@@ -364,3 +365,58 @@ class Arm:
             raise ValueError(f"{name}: joint {k + 1} = {v:.4f} rad is outside its limits "
                              f"[{lo[k]:.4f}, {hi[k]:.4f}]")
         return q
+
+
+def describe_urdf(urdf, name: str = "", *, spheres_per_link: int = 4) -> RobotDescription:
+    """A first description of a serial arm read from its URDF alone (what ``bf robot spheres
+    --urdf PATH`` fits before the arm has a description of its own).
+
+    The chain runs from the root link through each link's only child (a fork stops it at the
+    last link before it); its collision links are those with a ``<collision>`` mesh; every pair
+    of them more than one link apart is checked (measure the pairs that never need checking
+    with :func:`bflightning.franka.collision.pair_distances`), each link gets
+    ``spheres_per_link`` spheres, the ready pose is the middle of the joint limits.
+
+    Parameters
+    ----------
+    urdf : path or ``pybullet_data:<relative path>``
+    name : str, default the URDF's ``<robot name>``
+    spheres_per_link : int >= 1
+    """
+    path = resolve_urdf(urdf)
+    root = ET.parse(path).getroot()
+    children: dict = {}
+    parents = set()
+    for j in root.findall("joint"):
+        parent, child = j.find("parent").get("link"), j.find("child").get("link")
+        children.setdefault(parent, []).append((child, j))
+        parents.add(child)
+    start = next(lk.get("name") for lk in root.findall("link") if lk.get("name") not in parents)
+    links, dof, lower, upper = [], 0, [], []
+    link = start
+    while True:
+        links.append(link)
+        nxt = children.get(link, [])
+        if len(nxt) != 1:
+            break
+        link, joint = nxt[0]
+        if joint.get("type") == "revolute":
+            dof += 1
+            lim = joint.find("limit")
+            lower.append(float(lim.get("lower")))
+            upper.append(float(lim.get("upper")))
+    meshed = {lk.get("name") for lk in root.findall("link") if lk.find("collision/geometry/mesh")
+              is not None}
+    # a root without geometry (a "world" link) is not part of the arm
+    while len(links) > 1 and links[0] not in meshed:
+        links.pop(0)
+    collision = tuple(lk for lk in links if lk in meshed)
+    groups = tuple(((a,), tuple(collision[i + 2:])) for i, a in enumerate(collision[:-2]))
+    return RobotDescription(
+        name=name or root.get("name", path.stem), title=name or root.get("name", path.stem),
+        urdf=str(urdf), links=tuple(links), dof=dof, ee_link=links[-1],
+        collision_links=collision, self_collision_groups=groups, unchecked_pairs={},
+        adjacent_pairs=tuple(zip(collision[:-1], collision[1:], strict=True)),
+        spheres="", sphere_counts=dict.fromkeys(collision, int(spheres_per_link)),
+        ready=tuple((a + b) / 2 for a, b in zip(lower, upper, strict=True)),
+    )

@@ -25,12 +25,12 @@ from bflightning.franka.features import WaypointFeatures, packed_canonical_boxes
 from bflightning.franka.kinematics import project_to_limits
 from bflightning.franka.metrics import evaluate as evaluate_joint
 from bflightning.franka.refine import refine_joint
-from bflightning.franka.robot import load_panda
 from bflightning.franka.scene import TabletopScene, scene_from_dict
 from bflightning.franka.spheres import SphereCollision, scene_boxes
 from bflightning.franka.world import World
 from bflightning.nets import FrankaNet
 from bflightning.nets.blocks import DEFAULT_ACTIVATION
+from bflightning.robots import DEFAULT_ROBOT, get_robot, load_robot
 from bflightning.scenes.franka.worlds_data import load_arm_dataset as load_joint_dataset
 from bflightning.spaces.base import (
     Framed,
@@ -61,54 +61,56 @@ def joint_limit_cost(q_world, lower, upper, *, clearance: float = 0.0):
     return over.sum(dim=(-1, -2))
 
 
-@lru_cache(maxsize=1)
-def _sphere_collision():
+@lru_cache(maxsize=8)
+def _sphere_collision(robot: str = DEFAULT_ROBOT):
     # built (the URDF parsed, the spheres read) on first use: only when the arm is guided
-    return SphereCollision()
+    return SphereCollision(robot=load_robot(robot))
 
 
-@lru_cache(maxsize=4)
-def sphere_collision(dtype=torch.float64):
-    """One shared :class:`bflightning.franka.spheres.SphereCollision` per dtype."""
+@lru_cache(maxsize=16)
+def sphere_collision(dtype=torch.float64, robot: str = DEFAULT_ROBOT):
+    """One shared :class:`bflightning.franka.spheres.SphereCollision` per dtype and robot."""
     if dtype == torch.float64:
-        return _sphere_collision()
-    return SphereCollision(dtype=dtype)
+        return _sphere_collision(robot)
+    return SphereCollision(robot=load_robot(robot), dtype=dtype)
 
 
-@lru_cache(maxsize=1)
-def _waypoint_features():
-    return WaypointFeatures()  # see _sphere_collision
+@lru_cache(maxsize=8)
+def _waypoint_features(robot: str = DEFAULT_ROBOT):
+    return WaypointFeatures(robot=load_robot(robot))  # see _sphere_collision
 
 
-def waypoint_features(q_net, boxes):
-    """The arm's per-waypoint features ``(B, K, F, N)`` of waypoints ``q_net`` ``(B, K, N, 7)``
+def waypoint_features(q_net, boxes, robot: str = DEFAULT_ROBOT):
+    """A robot's per-waypoint features ``(B, K, F, N)`` of waypoints ``q_net`` ``(B, K, N, d)``
     against packed boxes ``(B, nb, 9)``, both in the network's frame
-    (:class:`bflightning.franka.features.WaypointFeatures`, one shared instance)."""
-    return _waypoint_features()(q_net, boxes)
+    (:class:`bflightning.franka.features.WaypointFeatures`, one shared instance per robot)."""
+    return _waypoint_features(robot)(q_net, boxes)
 
 
-def waypoint_feature_channels() -> int:
+def waypoint_feature_channels(robot: str = DEFAULT_ROBOT) -> int:
     """F, the number of channels of :func:`waypoint_features`."""
-    return _waypoint_features().channels
+    return _waypoint_features(robot).channels
 
 
-def joint_collision_cost(q_world, boxes, *, clearance: float = 0.0, points: int = 0):
-    """The Panda sphere model's hinge collision cost per candidate, summed over the waypoints and
+def joint_collision_cost(q_world, boxes, *, clearance: float = 0.0, points: int = 0,
+                         robot: str = DEFAULT_ROBOT):
+    """A robot's sphere-model hinge collision cost per candidate, summed over the waypoints and
     ``points`` configurations inside each segment (:func:`segment_points`, linear in joint space).
 
     Parameters
     ----------
-    q_world : (B, K, N, 7) tensor, world joint angles (radians; differentiable)
+    q_world : (B, K, N, d) tensor, world joint angles (radians; differentiable)
     boxes : SceneBoxes of the B tasks' scenes (:func:`bflightning.franka.spheres.scene_boxes`)
     clearance : float >= 0, metres each sphere keeps from the boxes (the hinge's margin)
     points : int >= 0, default 0
+    robot : str, a registered robot (default the Panda)
 
     Returns
     -------
     (B, K) tensor, metres: ``sum_{i,s,b} relu(clearance - sd_{s,b}(q_i))``
     """
     q = segment_points(q_world, points)
-    return _sphere_collision().collision_cost(q, boxes, margin=float(clearance)).sum(-1)
+    return _sphere_collision(robot).collision_cost(q, boxes, margin=float(clearance)).sum(-1)
 
 
 def joint_inputs(q_start, q_goal, q1_lower, q1_upper, canonicalize: bool = True):
@@ -137,9 +139,9 @@ def joint_inputs(q_start, q_goal, q1_lower, q1_upper, canonicalize: bool = True)
     return s_n, g_n, torch.stack([lo, hi], -1)
 
 
-@lru_cache(maxsize=1)
-def _panda_limits() -> tuple[tuple, tuple]:
-    lim = load_panda().limits  # parses the URDF: once, when a JointSpace first needs it
+@lru_cache(maxsize=8)
+def _robot_limits(robot: str = DEFAULT_ROBOT) -> tuple[tuple, tuple]:
+    lim = load_robot(robot).limits  # parses the URDF: once, when a JointSpace first needs it
     return tuple(float(v) for v in lim.lower), tuple(float(v) for v in lim.upper)
 
 
@@ -153,17 +155,18 @@ def _tabletop_scene(scene_json: str) -> TabletopScene | World:
 
 
 @lru_cache(maxsize=1024)
-def _checker(scene_json: str, margin: float) -> FrankaCollisionChecker:
-    """The FCL checker of a scene item at ``margin``, built once per (scene, margin): a module
-    cache, as the space itself is a frozen (hashable) dataclass."""
-    return FrankaCollisionChecker(_tabletop_scene(scene_json), margin=margin)
+def _checker(scene_json: str, margin: float, robot: str = DEFAULT_ROBOT) -> FrankaCollisionChecker:
+    """The FCL checker of a scene item at ``margin``, built once per (scene, margin, robot): a
+    module cache, as the space itself is a frozen (hashable) dataclass."""
+    return FrankaCollisionChecker(_tabletop_scene(scene_json), margin=margin,
+                                  robot=load_robot(robot))
 
 
 @register_space
 @dataclass(frozen=True)
 class JointSpace(TaskSpace):
-    """The 7-DoF Panda in joint space: ``d = 7``, the q1-shift canonicalization (planner and
-    trainer).
+    """A serial arm in joint space (any robot description: ``robot``, default the Panda):
+    ``d`` = the robot's dof, the q1-shift canonicalization (planner and trainer).
 
     Parameters
     ----------
@@ -175,8 +178,11 @@ class JointSpace(TaskSpace):
         (0.05, 0.15, 0.3, 0.5)
     map_size : float, side of the map window (metres), default 1.6
     map_resolution : int, cells per side, default 32
-    lower, upper : tuples of 7 joint limits (radians), default the Panda URDF's; ``lower[0]``,
+    lower, upper : tuples of d joint limits (radians), default the robot URDF's; ``lower[0]``,
         ``upper[0]`` are the joint-1 interval fed to a network with ``condition_on_limits``
+    robot : str, a registered robot (:data:`bflightning.robots.ROBOTS`), default ``"panda"``;
+        a planner file stores it when it is not the Panda (a file without it reads as the
+        Panda, as every file written before robot descriptions)
     condition_on_limits : bool, condition the network on the joint-1 interval in its frame,
         default False (trainer)
     margin : float >= 0, clearance of the validation collision checker (metres), default 0
@@ -184,7 +190,7 @@ class JointSpace(TaskSpace):
     waypoint_features : bool, the network reads the scene at every waypoint (the collision
         features of :mod:`bflightning.franka.features`), default False (trainer)
 
-    The first six are the planner's (its file stores them, :meth:`to_dict`); the rest only
+    The first seven are the planner's (its file stores them, :meth:`to_dict`); the rest only
     shape training, validation and the network.
     """
 
@@ -194,12 +200,13 @@ class JointSpace(TaskSpace):
     map_resolution: int = 32  # the Panda planners' (the map function's own default is 64)
     lower: tuple[float, ...] | None = None
     upper: tuple[float, ...] | None = None
+    robot: str = DEFAULT_ROBOT
     condition_on_limits: bool = training_field(False)
     margin: float = training_field(0.0)
     waypoint_features: bool = training_field(False)
 
     kind = "joint"
-    d = 7
+    d = 0  # the robot's dof (set per instance)
     planner_file = "franka-planner.pt"
     #: planner defaults the shipped arm planners were measured with (bflightning.planners.settings)
     encode_map_once, skip_last_step = True, True
@@ -216,13 +223,16 @@ class JointSpace(TaskSpace):
         object.__setattr__(self, "map_resolution", int(self.map_resolution))
         object.__setattr__(self, "condition_on_limits", bool(self.condition_on_limits))
         object.__setattr__(self, "margin", float(self.margin))
-        lo, hi = _panda_limits() if self.lower is None or self.upper is None else (None, None)
+        object.__setattr__(self, "robot", get_robot(str(self.robot)).name)  # one-line ValueError
+        object.__setattr__(self, "d", get_robot(self.robot).dof)
+        lo, hi = (_robot_limits(self.robot) if self.lower is None or self.upper is None
+                  else (None, None))
         lower = tuple(float(v) for v in (lo if self.lower is None else self.lower))
         upper = tuple(float(v) for v in (hi if self.upper is None else self.upper))
         if len(lower) != self.d or len(upper) != self.d or not all(
             a < b for a, b in zip(lower, upper, strict=True)
         ):
-            raise ValueError(f"joint limits must be 7 pairs with lower < upper, "
+            raise ValueError(f"joint limits must be {self.d} pairs with lower < upper, "
                              f"got {lower}, {upper}")
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "upper", upper)
@@ -260,7 +270,7 @@ class JointSpace(TaskSpace):
         q_start = torch.as_tensor(start).double()
         q_goal = torch.as_tensor(goal, device=q_start.device).double()
         if q_start.ndim != 2 or q_start.shape[-1] != self.d or q_goal.shape != q_start.shape:
-            raise ValueError(f"q_start and q_goal must have shape (B, 7), got "
+            raise ValueError(f"q_start and q_goal must have shape (B, {self.d}), got "
                              f"{tuple(q_start.shape)} and {tuple(q_goal.shape)}")
         s_n, g_n, limits = joint_inputs(q_start, q_goal, self.lower[0], self.upper[0],
                                         self.canonicalize)
@@ -307,7 +317,7 @@ class JointSpace(TaskSpace):
         def call(xin, t, null, doubled, interval=None):
             h = {} if interval is None else {"interval": interval}
             # per-waypoint features of the current waypoints (doubled batches repeat them)
-            f = None if boxes is None else waypoint_features(xin[: B], boxes)
+            f = None if boxes is None else waypoint_features(xin[: B], boxes, self.robot)
             if doubled:
                 f2 = None if f is None else torch.cat([f, f])
                 return net.field(xin, t, s2, g2, emb2, null, l2, f2, **h).double()
@@ -349,8 +359,8 @@ class JointSpace(TaskSpace):
             c = float(guidance.smooth_weight) * smoothness_cost(q)
             if boxes is not None and float(guidance.weight) > 0.0:
                 c = c + float(guidance.weight) * joint_collision_cost(
-                    q, boxes, clearance=guidance.clearance, points=guidance.segment_points
-                )
+                    q, boxes, clearance=guidance.clearance, points=guidance.segment_points,
+                    robot=self.robot)
             return c
 
         def project(q):
@@ -367,9 +377,24 @@ class JointSpace(TaskSpace):
                "condition_on_limits": self.condition_on_limits, "margin": self.margin}
         if self.waypoint_features:  # older checkpoints' configs stay as they were
             out["waypoint_features"] = True
-        if (self.lower, self.upper) != _panda_limits():
+        if (self.lower, self.upper) != _robot_limits(self.robot):
             out.update(lower=list(self.lower), upper=list(self.upper))
+        if self.robot != DEFAULT_ROBOT:  # Panda checkpoints' configs stay as they were
+            out["robot"] = self.robot
         return out
+
+    def to_dict(self) -> dict:
+        """:meth:`TaskSpace.to_dict` without ``robot`` for the Panda: its planner files keep
+        their bytes (a file without a robot reads as the Panda)."""
+        out = super().to_dict()
+        if self.robot == DEFAULT_ROBOT:
+            del out["robot"]
+        return out
+
+    @property
+    def arm(self):
+        """The robot's :class:`bflightning.robots.Arm` (URDF read once, cached)."""
+        return load_robot(self.robot)
 
     def net_kwargs(self, *, n_waypoints, base_width, multipliers, map_width, cond_dim,
                    activation: str = DEFAULT_ACTIVATION) -> dict:
@@ -379,11 +404,13 @@ class JointSpace(TaskSpace):
                 "map_width": int(map_width), "cond_dim": int(cond_dim),
                 "condition_on_limits": self.condition_on_limits,
                 "activation": str(activation),
-                **({"waypoint_features": waypoint_feature_channels()}
+                **({"waypoint_features": waypoint_feature_channels(self.robot)}
                    if self.waypoint_features else {})}
 
     def build_net(self, net_kwargs):
-        return FrankaNet(**net_kwargs)
+        """The joint field of this robot: ``net_kwargs`` (a planner file's) with the robot's
+        ``dof``."""
+        return FrankaNet(**{"dof": self.d, **dict(net_kwargs)})
 
     def frame(self, x1_world, start, goal, scenes=None) -> Framed:
         """:meth:`TaskSpace.frame` with the scenes' packed boxes in the network's frame
@@ -405,7 +432,7 @@ class JointSpace(TaskSpace):
             if framed.boxes is None:
                 raise ValueError("waypoint_features needs the batch's scenes (PlannerDataModule's "
                                  "batches carry them)")
-            feats = waypoint_features(x, framed.boxes.to(dt))
+            feats = waypoint_features(x, framed.boxes.to(dt), self.robot)
         return net.field(x, t, framed.start.to(dt), framed.goal.to(dt), emb, null_mask,
                          framed.cond.to(dt), feats, **h)
 
@@ -439,7 +466,8 @@ class JointSpace(TaskSpace):
         if framed.boxes is None:
             raise ValueError("the joint collision hinge needs the batch's scenes")
         boxes = unpack_boxes(framed.boxes.to(x_net.dtype))
-        cost = sphere_collision(x_net.dtype).collision_cost(x_net, boxes, margin=float(clearance))
+        cost = sphere_collision(x_net.dtype, self.robot).collision_cost(
+            x_net, boxes, margin=float(clearance))
         return cost.mean(-1)
 
     def load_dataset(self, path):
@@ -467,7 +495,7 @@ class JointSpace(TaskSpace):
 
     def _checker(self, scene_json: str) -> FrankaCollisionChecker:
         """The validation FCL checker of a scene item (``margin``; cached per scene)."""
-        return _checker(scene_json, self.margin)
+        return _checker(scene_json, self.margin, self.robot)
 
     def evaluate(self, x_world, scene_item, start, goal):
         m = evaluate_joint(x_world, self._checker(scene_item), start=start, goal=goal)
@@ -478,5 +506,5 @@ class JointSpace(TaskSpace):
         """:func:`bflightning.franka.refine.refine_joint` (its defaults); ``valid`` is its
         sphere model's check (``sphere_free``), not the FCL checker of :meth:`evaluate`."""
         scenes = [_tabletop_scene(s) for s in scene_items]
-        r = refine_joint(x_world, scenes, iterations=int(iterations))
+        r = refine_joint(x_world, scenes, iterations=int(iterations), robot=self.arm)
         return r.trajectories.to(x_world.dtype), r.sphere_free

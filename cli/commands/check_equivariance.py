@@ -16,6 +16,7 @@ from bflightning.evaluation.refine_check import refine_checks
 from bflightning.nets import FrankaNet, PlannerNet
 from bflightning.planners import load
 from bflightning.scenes.planar.scenes import BUNDLED_SCENES
+from bflightning.spaces import JointSpace
 from cli.inputs import load_scene_2d
 from cli.limits import (
     MAX_CANDIDATES,
@@ -83,7 +84,7 @@ def _franka_checks(checkpoint, seed):
     else:
         with torch.random.fork_rng():
             torch.manual_seed(seed)
-            planner = FrankaNet()
+            planner = FrankaNet(dof=JointSpace().d)  # an untrained Panda field
     rows = []
     for dtype in (torch.float64, torch.float32):
         r = franka_check(planner, dtype=dtype, seed=seed)

@@ -34,8 +34,8 @@ from typing import NamedTuple
 import numpy as np
 import yaml
 
-from bflightning.franka.robot import DOF
 from bflightning.franka.world import MAX_PRIMITIVES, World
+from bflightning.robots.panda import PANDA
 from bflightning.scenes.config import DuplicateKeyError, load_yaml_data, read_text, show
 
 __all__ = [
@@ -52,7 +52,7 @@ __all__ = [
     "write_yaml",
 ]
 
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, DOF + 1))
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, PANDA.dof + 1))  # MoveIt's Panda
 FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 #: largest scene or request file read (bytes): MotionBenchMaker's are under 10 KB
 MAX_MOVEIT_BYTES = 4 << 20
@@ -285,7 +285,8 @@ def request_from_moveit(d: dict, where: str = "request") -> MotionRequest:
 def moveit_request(start, goal, *, finger: float | None = None) -> dict:
     """A MoveIt motion plan request (a mapping) from ``start`` to the joint goal ``goal``
     ``(7,)`` radians, the start's fingers at ``finger`` metres when given."""
-    start, goal = np.asarray(start, float).reshape(DOF), np.asarray(goal, float).reshape(DOF)
+    start = np.asarray(start, float).reshape(PANDA.dof)
+    goal = np.asarray(goal, float).reshape(PANDA.dof)
     names, pos = list(ARM_JOINTS), [float(v) for v in start]
     if finger is not None:
         names += list(FINGER_JOINTS)
