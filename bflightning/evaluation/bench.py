@@ -727,7 +727,7 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
 
     Parameters
     ----------
-    planner : an arm Planner (``space.kind == "joint"``)
+    planner : an arm Planner (``space.arm`` is not None)
     tasks : ``(starts (T, 7), goals (T, 7), scenes)``, e.g. :func:`arm_tasks`
     config : ArmBenchConfig
 
@@ -749,7 +749,7 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
     from bflightning.franka.metrics import evaluate
     from bflightning.franka.refine import refine_joint
 
-    if planner.space.kind != "joint":
+    if planner.space.arm is None:
         raise ValueError(f"bench_arm needs an arm planner, got a {planner.space.kind} planner")
     torch.set_num_threads(int(config.threads))
     starts, goals, scenes = tasks
@@ -763,7 +763,9 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
     noise = {K: [_arm_noise(config.seed, i, K, N) for i in range(T)] for K in config.candidates}
     s_t = [torch.as_tensor(starts[i : i + 1]) for i in range(T)]
     g_t = [torch.as_tensor(goals[i : i + 1]) for i in range(T)]
-    checkers = [FrankaCollisionChecker(sc, margin=float(config.margin)) for sc in scenes]
+    arm = planner.space.arm
+    checkers = [FrankaCollisionChecker(sc, margin=float(config.margin), robot=arm)
+                for sc in scenes]
     experts_ok = bool(config.rrt)
     if experts_ok:
         from bflightning.scenes.franka.experts import (  # OMPL: only when the experts run
@@ -774,7 +776,7 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
 
         ecfg = JointExpertConfig()
         grown = float(config.margin) + ecfg.shortcut_clearance
-        shortcut = [FrankaCollisionChecker(sc, margin=grown) for sc in scenes]
+        shortcut = [FrankaCollisionChecker(sc, margin=grown, robot=arm) for sc in scenes]
     for K, s in configs:  # warm-up, untimed
         planner.plan(s_t[0], g_t[0], [scenes[0]], noise[K][0], s)
     times = {c: [] for c in configs}
@@ -795,7 +797,8 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
                     f = first[c]
                     t1 = time.perf_counter()
                     if config.refine:
-                        x = refine_joint(x, [scenes[i]], iterations=int(config.refine)).trajectories
+                        x = refine_joint(x, [scenes[i]], iterations=int(config.refine),
+                                         robot=arm).trajectories
                     t2 = time.perf_counter()
                     ok = evaluate(x[0].numpy(), checkers[i], start=starts[i], goal=goals[i]).valid
                     t3 = time.perf_counter()

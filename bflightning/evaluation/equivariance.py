@@ -438,7 +438,7 @@ def check_equivariance(
     """
     if not isinstance(planner, Planner):
         planner = as_planner(planner, channels=channels)
-    if planner.method != "flow" or planner.space.kind != "planar":
+    if planner.method != "flow" or not isinstance(planner.space, PlanarSpace):
         raise ValueError(f"check_equivariance checks 2D flow planners, got {planner.name} "
                          f"({planner.method}, {planner.space.kind})")
     net = planner.net

@@ -127,7 +127,7 @@ def check(
         space = JointSpace(map_resolution=planner.map_resolution)
         planner = FlowPlanner(space, planner, FlowSettings(), name="network")
     space = planner.space
-    if space.kind != "joint" or planner.method != "flow":
+    if space.arm is None or planner.method != "flow":
         raise ValueError(f"the q1-shift check needs a Panda flow planner, got {planner.name}")
     net = copy.deepcopy(planner.net).cpu().eval()
     if dtype is not None:

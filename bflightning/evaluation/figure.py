@@ -13,6 +13,7 @@ import torch
 
 from bflightning.evaluation.tasks import task_noise
 from bflightning.planners import FlowPlanner
+from bflightning.spaces import PlanarSpace
 from bflightning.twins.scene import canonical_signed_distance
 from bfref import metrics
 from bfref.scene import Scene2D
@@ -73,7 +74,8 @@ def flow_steps(
     FlowSteps
     """
     if (not isinstance(planner, FlowPlanner) or planner.settings.prior != "bridge"
-            or not getattr(planner.space, "canonicalize", False) or planner.space.kind != "planar"):
+            or not getattr(planner.space, "canonicalize", False)
+            or not isinstance(planner.space, PlanarSpace)):
         raise ValueError(
             "--figure needs a canonicalized 2D bridge-prior checkpoint "
             "(it draws the canonical frame)"

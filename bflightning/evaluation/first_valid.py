@@ -55,7 +55,7 @@ def arm_stages(scene, checker, start, goal, *, iterations: int = 30) -> Stages:
 
     def refine(x):
         r = refine_joint(torch.from_numpy(np.ascontiguousarray(x))[None], [scene],
-                         iterations=int(iterations))
+                         iterations=int(iterations), robot=checker.robot)
         return np.asarray(r.trajectories[0].numpy(), np.float64)
 
     return Stages(check, refine if iterations else None)

@@ -51,8 +51,8 @@ from bflightning.franka.collision import FrankaCollisionChecker
 from bflightning.franka.metrics import DEFAULT_MAX_STEP, evaluate, smoothness
 from bflightning.franka.pybullet_check import PybulletChecker, confusion
 from bflightning.franka.refine import refine_joint
-from bflightning.franka.robot import load_panda
 from bflightning.planners import load
+from bflightning.robots import get_robot, load_robot
 from bflightning.scenes.franka.data import load_dataset
 from bflightning.scenes.split import validation_split
 from bfref.metrics import path_length
@@ -141,14 +141,17 @@ def joint_task_rows(
     :data:`METRIC_KEYS`, ``time_s``: wall time of planning the K candidates), one per task.
     """
     planner = checkpoint if hasattr(checkpoint, "plan") else load(checkpoint)
-    if planner.space.kind != "joint":
-        raise ValueError(f"{checkpoint} is a {planner.space.kind} planner, not a Panda planner")
+    if planner.space.arm is None:
+        raise ValueError(f"{checkpoint} is a {planner.space.kind} planner, not an arm planner")
     d = load_dataset(data)
     pair = np.char.add(d.start_region.astype(str), d.goal_region.astype(str))
     idx = _indices(d, pair, tasks_per_pair, pairs, task_indices)
     maps = planner.space.maps([d.scenes[int(s)] for s in d.scene_index[idx]], d.starts[idx])
     checkers = {}
-    robot = load_panda()
+    robot = planner.space.arm
+    if robot.name != d.robot:
+        raise ValueError(f"{checkpoint} plans the {robot.title}, but {data} holds tasks of the "
+                         f"{get_robot(d.robot).title}")
     g = torch.Generator().manual_seed(int(seed))
     rows = []
     for j, i in enumerate(idx):
@@ -167,7 +170,7 @@ def joint_task_rows(
         elapsed = time.perf_counter() - t0
         s = int(d.scene_index[i])
         if s not in checkers:
-            checkers[s] = FrankaCollisionChecker(d.scenes[s], margin=float(margin))
+            checkers[s] = FrankaCollisionChecker(d.scenes[s], margin=float(margin), robot=robot)
         expert_length = float(path_length(np.asarray(d.trajectories[i], np.float64)).mean())
         row = {
             "pair": str(pair[i]),
@@ -179,7 +182,7 @@ def joint_task_rows(
         }
         if int(refine_iterations) > 0:
             t1 = time.perf_counter()
-            xr = refine_joint(torch.from_numpy(x)[None], [d.scenes[s]],
+            xr = refine_joint(torch.from_numpy(x)[None], [d.scenes[s]], robot=robot,
                               iterations=int(refine_iterations)).trajectories[0].numpy()
             t_ref = time.perf_counter() - t1
             mr = _metrics(xr, checkers[s], robot, d.starts[i], d.goals[i], expert_length)
@@ -205,11 +208,11 @@ def evaluate_experts(data, *, task_indices, margin: float = 0.0, on_task=None) -
     d = load_dataset(data)
     pair = np.char.add(d.start_region.astype(str), d.goal_region.astype(str))
     idx = _indices(d, pair, 0, None, task_indices)
-    robot, checkers, rows = load_panda(), {}, []
+    robot, checkers, rows = load_robot(d.robot), {}, []
     for i in idx:
         s = int(d.scene_index[i])
         if s not in checkers:
-            checkers[s] = FrankaCollisionChecker(d.scenes[s], margin=float(margin))
+            checkers[s] = FrankaCollisionChecker(d.scenes[s], margin=float(margin), robot=robot)
         x = np.asarray(d.trajectories[i], dtype=np.float64)
         rows.append({"pair": str(pair[i]), "split": str(d.split[i]), "task_id": int(d.task_id[i]),
                      "index": int(i),
@@ -437,8 +440,8 @@ def pybullet_agreement(planner, data, *, task_indices, candidates: int = 16, see
     d = load_dataset(data)
     idx = [int(i) for i in task_indices]
     planner = None if planner is None else (planner if hasattr(planner, "plan") else load(planner))
-    if planner is not None and planner.space.kind != "joint":
-        raise ValueError(f"{planner.name} is a {planner.space.kind} planner, not a Panda planner")
+    if planner is not None and planner.space.arm is None:
+        raise ValueError(f"{planner.name} is a {planner.space.kind} planner, not an arm planner")
     maps = (planner.space.maps([d.scenes[int(d.scene_index[i])] for i in idx], d.starts[idx])
             if planner is not None and idx else None)
     g = torch.Generator().manual_seed(int(seed))
@@ -449,9 +452,10 @@ def pybullet_agreement(planner, data, *, task_indices, candidates: int = 16, see
         for j, i in enumerate(idx):
             s = int(d.scene_index[i])
             if s not in fcl:
-                fcl[s] = FrankaCollisionChecker(d.scenes[s], margin=0.0)
+                fcl[s] = FrankaCollisionChecker(d.scenes[s], margin=0.0,
+                                                robot=load_robot(d.robot))
                 pyb[s] = PybulletChecker(d.scenes[s], points_per_segment=points_per_segment,
-                                         max_step=pybullet_max_step)
+                                         max_step=pybullet_max_step, robot=d.robot)
             todo = {}
             if planner is not None:
                 eps = torch.randn(1, int(candidates), planner.n_waypoints, planner.d,

@@ -271,8 +271,8 @@ class LearningCurveCallback(Callback):
             data = getattr(getattr(trainer, "datamodule", None), "data", None)
             if data is None:
                 raise ValueError("LearningCurveCallback needs data=... or a DataModule with .data")
-        if getattr(getattr(trainer, "lightning_module", None), "space", None) is not None and \
-                trainer.lightning_module.space.kind == "joint":
+        space = getattr(getattr(trainer, "lightning_module", None), "space", None)
+        if getattr(space, "arm", None) is not None:
             self._tasks = self._joint_tasks(trainer, data)
             return self._tasks
         self._tasks = {s: make_tasks(data, s, tasks=self.n_tasks, seed=self.seed)

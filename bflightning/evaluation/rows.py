@@ -65,19 +65,18 @@ def evaluate_planner(planner, tasks, **options) -> list[dict]:
     Raises a one-line ValueError for tasks of the wrong kind or a robot without a protocol.
     """
     planner = planner if hasattr(planner, "plan") else load(planner)
-    # a stand-in planner without a task space (an expert oracle in the tests) plans 2D tasks
-    kind = getattr(getattr(planner, "space", None), "kind", "planar")
-    if kind == "planar":
+    # a stand-in planner without a task space (an expert oracle in the tests) plans 2D tasks;
+    # the space says whether it drives an arm (its robot's tabletop rows) or not (the 2D rows)
+    arm = getattr(getattr(planner, "space", None), "arm", None)
+    if arm is None:
         if not isinstance(tasks, EvalTasks):
             raise ValueError(f"a planar planner is scored on EvalTasks (make_tasks), got "
                              f"{type(tasks).__name__}")
         return planar_rows(planner, tasks, **options)
-    if kind == "joint":
-        if isinstance(tasks, EvalTasks):
-            raise ValueError("a Panda planner is scored on a Franka dataset (its path), not on "
-                             "EvalTasks")
-        return joint_task_rows(planner, tasks, **options)
-    raise ValueError(f"no evaluation protocol for a {kind!r} planner")
+    if isinstance(tasks, EvalTasks):
+        raise ValueError(f"{planner.space.robot_title} planner is scored on an arm dataset (its "
+                         "path), not on EvalTasks")
+    return joint_task_rows(planner, tasks, **options)
 
 
 def planar_rows(

@@ -154,7 +154,7 @@ class DiffusionPlanner(Planner):
     def _ddim(self, task: TaskBatch, eps, steps: int) -> list:
         """The states of the sampler in the network's frame (``x_net``, not ``z``)."""
         s, space = self.settings, self.space
-        if s.guidance is not None and task.scenes is None and space.kind == "planar":
+        if s.guidance is not None and task.scenes is None and space.guidance_needs_scenes:
             raise ValueError("cost guidance needs the tasks' scenes, not only their maps")
         field = space.condition(self.net, task, s.omega)
         abar = alphas_cumprod(s.diffusion_steps, s.beta_schedule)

@@ -168,6 +168,15 @@ class TaskSpace:
     kind: str = ""
     d: int = 0
     canonicalize: bool = True
+    #: the robot's :class:`bflightning.robots.Arm` (a joint-space arm), None for a space that
+    #: has no arm (the planar point mass): what evaluation, bench and the CLI ask instead of
+    #: switching on ``kind``
+    arm = None
+    #: whether cost guidance needs the tasks' scenes (planar: its cost is the scene's SDF; an
+    #: arm without scenes is guided by its limits and smoothness only)
+    guidance_needs_scenes: bool = False
+    #: how messages name the robot ("a 2D (PointMass2D)", "an arm (Panda)")
+    robot_title: str = ""
     planner_file: str = "planner.pt"
     encode_map_once: bool = True
     skip_last_step: bool = False

@@ -396,6 +396,10 @@ class JointSpace(TaskSpace):
         """The robot's :class:`bflightning.robots.Arm` (URDF read once, cached)."""
         return load_robot(self.robot)
 
+    @property
+    def robot_title(self) -> str:
+        return f"an arm ({get_robot(self.robot).title})"
+
     def net_kwargs(self, *, n_waypoints, base_width, multipliers, map_width, cond_dim,
                    activation: str = DEFAULT_ACTIVATION) -> dict:
         return {"n_waypoints": int(n_waypoints), "base_width": int(base_width),

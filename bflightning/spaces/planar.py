@@ -126,6 +126,8 @@ class PlanarSpace(TaskSpace):
     patch_spacing: float | None = training_field(None)
 
     kind = "planar"
+    guidance_needs_scenes = True
+    robot_title = "a 2D (PointMass2D)"
     d = 2
     planner_file = "planner.pt"
     #: planner defaults the shipped 2D planners were measured with (bflightning.planners.settings)

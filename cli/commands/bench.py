@@ -202,7 +202,7 @@ def _arm_planner(ckpts: dict):
                 f"is the bench's {expected} method (its rows would be labelled "
                 f"{'DDIM' if expected == 'diffusion' else 'Euler'}); give it another name, "
                 f"e.g. my-{planner.method}={ckpts[name]}")
-    arms = {n: p for n, p in found.items() if p.space.kind == "joint"}
+    arms = {n: p for n, p in found.items() if p.space.arm is not None}
     if not arms:
         return None
     if len(found) > 1:

@@ -120,9 +120,9 @@ def benchmark(problems_dir, checkpoint, out, planner_text, workers, candidates, 
 
         torch.set_num_threads(1)
         planner = load(checkpoint)
-        if planner.space.kind != "joint":
+        if planner.space.arm is None:
             raise ValueError(f"--checkpoint {checkpoint}: a {planner.space.kind} planner; "
-                             "bf benchmark plans the Panda arm")
+                             "bf benchmark plans an arm")
         n_waypoints = planner.n_waypoints
     config = BenchmarkConfig(candidates=candidates, steps=steps, refine=refine_iterations,
                              seed=seed, margin=float(margin), waypoints=n_waypoints,

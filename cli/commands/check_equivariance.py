@@ -56,15 +56,17 @@ def _load_planner(checkpoint, seed):
             net = PlannerNet()
         return as_planner(net.eval())
     planner = load(checkpoint)
-    _refuse(checkpoint, planner, "planar")
+    _refuse(checkpoint, planner, False)
     return planner
 
 
-def _refuse(path, planner, kind) -> None:
+def _refuse(path, planner, arm: bool) -> None:
     """A world-frame planner (a non-canonicalized baseline) is not equivariant by design, and this
-    check feeds it canonical inputs: refuse it instead of measuring the wrong planner."""
-    if planner.space.kind != kind:
-        raise ValueError(f"{path} is a {planner.space.kind} planner; expected a {kind} one here")
+    check feeds it canonical inputs: refuse it instead of measuring the wrong planner; ``arm``:
+    whether an arm planner is expected here."""
+    if (planner.space.arm is not None) != arm:
+        raise ValueError(f"{path} is a {planner.space.kind} planner; expected "
+                         f"{'an arm' if arm else 'a 2D'} one here")
     if not planner.space.canonicalize:
         raise ValueError(f"{path} is a world-frame planner (canonicalize=False): it is not "
                          "SE(2)-equivariant by design; measure it with bf evaluate --split se2")
@@ -80,7 +82,7 @@ def _franka_checks(checkpoint, seed):
     (``franka_world_*``, :func:`~bflightning.evaluation.equivariance_arm.equivariance_world`)."""
     if checkpoint:
         planner = load(checkpoint)
-        _refuse(checkpoint, planner, "joint")
+        _refuse(checkpoint, planner, True)
     else:
         with torch.random.fork_rng():
             torch.manual_seed(seed)

@@ -48,7 +48,6 @@ def json_safe(obj):
 
 FRANKA_SPLITS = {"train": "in-dist", "unseen": "unseen", "seen": "seen"}
 
-_ROBOT = {"joint": "an arm (Franka)", "planar": "a 2D (PointMass2D)"}
 
 
 def _distinct_names(names) -> None:
@@ -61,12 +60,12 @@ def _distinct_names(names) -> None:
                          f"{twice[0]!r}; name each file, NAME=PATH")
 
 
-def _check_robot(planner, path, kind: str, data):
-    """``planner``, or a one-line ``ValueError`` when its robot is not the dataset's."""
-    mine = getattr(planner.space, "kind", None)
-    if mine != kind:
-        raise ValueError(f"--checkpoint {path}: {_ROBOT.get(mine, repr(mine))} planner, but "
-                         f"--data {data} is {_ROBOT[kind]} dataset")
+def _check_robot(planner, path, arm: bool, data):
+    """``planner``, or a one-line ``ValueError`` when it is an arm planner and the dataset is not
+    an arm's (or the other way round)."""
+    if (planner.space.arm is not None) != arm:
+        raise ValueError(f"--checkpoint {path}: {planner.space.robot_title} planner, but "
+                         f"--data {data} is {'an arm' if arm else 'a 2D (PointMass2D)'} dataset")
     return planner
 
 
@@ -127,7 +126,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     planners = []
     for name, path in checkpoint_specs(checkpoints):
         planner = load(path)
-        _check_robot(planner, path, "joint", data)
+        _check_robot(planner, path, True, data)
         kw = {**(changes or {}), **((flow_changes or {}) if planner.method == "flow" else {})}
         planners.append((name, planner.with_settings(**kw) if kw else planner,
                          list(steps or [2, 10])))
@@ -373,7 +372,7 @@ def evaluate(
         )
     planners = []
     for name, path in checkpoint_specs(checkpoints):
-        planners.append(_check_robot(load(path, name=name or None), path, "planar", data))
+        planners.append(_check_robot(load(path, name=name or None), path, False, data))
     _distinct_names(p.name for p in planners)
     for name in unguided:
         if not any(p.name == name and p.method == "diffusion" for p in planners):

@@ -70,9 +70,9 @@ def franka_check(checkpoint, data, splits, tasks, candidates, steps, seed, exper
         if not Path(checkpoint).exists():
             raise ValueError(f"--checkpoint {checkpoint}: file not found")
         planner = load(checkpoint)
-        if planner.space.kind != "joint":
+        if planner.space.arm is None:
             raise ValueError(f"--checkpoint {checkpoint} is a {planner.space.kind} planner, not "
-                             "a Panda planner")
+                             "an arm planner")
     every = task_sets(data, seen="seen" in split_list, tasks=tasks, subset_seed=seed,
                       planners=[planner] if planner is not None else None)
     idx = [i for s in split_list for i in every[SPLITS[s]]]

@@ -291,7 +291,7 @@ def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, ca
         from bflightning.planners import load  # torch: only with a checkpoint
 
         loaded = load(checkpoint)
-        if loaded.space.kind == "joint":
+        if loaded.space.arm is not None:
             from cli.commands.plan_arm import plan_arm
 
             return plan_arm(loaded, checkpoint, scene_path=scene_path, start=start, goal=goal,
@@ -305,9 +305,6 @@ def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, ca
         if request_path is not None:
             raise ValueError(f"--request: {checkpoint} is a {loaded.space.kind} planner; a MoveIt "
                              "request is planned by an arm planner")
-        if loaded.space.kind != "planar":
-            raise ValueError(f"{checkpoint} is a {loaded.space.kind} planner; bf plan plans 2D "
-                             "scenes and the Panda arm")
     if tasks_path is not None:  # the first task stands for --start/--goal in the checks below
         start, goal = (",".join(str(v) for v in e) for e in load_tasks(tasks_path, 2)[0])
     start = POINT.convert(start, params["start"], ctx)  # click's wording for a bad x,y

@@ -1,4 +1,5 @@
-"""``bf plan`` with an arm planner file: a tabletop task for the 7-DoF Panda in joint space.
+"""``bf plan`` with an arm planner file: a tabletop task for its robot (the 7-DoF Panda, the
+6-DoF xArm6, any described arm: ``planner.space.arm``) in joint space.
 
 The task's ends are 7 joint angles (radians) or regions (``A``..``D``, solved by the project's
 IK, :func:`bflightning.franka.ik.region_configuration`, seeded by ``--seed``). The candidates are
@@ -40,23 +41,25 @@ GIF_FRAME_MS = 120
 SAME_CONFIGURATION = 1e-6
 
 
-def parse_task_end(text: str, option: str):
-    """``--start`` / ``--goal`` of an arm task: a region name (str) or 7 joint angles
-    ``(7,)`` float array; a one-line ValueError naming ``option`` otherwise."""
+def parse_task_end(text: str, option: str, dof: int, title: str):
+    """``--start`` / ``--goal`` of an arm task: a region name (str) or ``dof`` joint angles
+    ``(dof,)`` float array (the robot's, ``title`` naming it); a one-line ValueError naming
+    ``option`` otherwise."""
     from bflightning.franka.scene import REGIONS
 
     if text.replace("_", "").isalpha():
         if text not in REGIONS:
             raise ValueError(f"{option} {text}: unknown region {text!r}; regions are "
-                             f"{', '.join(REGIONS)} (or give 7 joint angles q1,...,q7)")
+                             f"{', '.join(REGIONS)} (or give {dof} joint angles "
+                             f"q1,...,q{dof})")
         return text
     try:
         q = np.array([float(v) for v in text.split(",")])
     except ValueError:
-        raise ValueError(f"{option} {text!r}: not 7 comma-separated joint angles (radians) "
+        raise ValueError(f"{option} {text!r}: not {dof} comma-separated joint angles (radians) "
                          f"nor a region A, B, C or D") from None
-    if len(q) != 7:
-        raise ValueError(f"{option} {text!r}: the Panda has 7 joints, got {len(q)} value"
+    if len(q) != dof:
+        raise ValueError(f"{option} {text!r}: the {title} has {dof} joints, got {len(q)} value"
                          f"{'' if len(q) == 1 else 's'}")
     if not np.all(np.isfinite(q)):
         raise ValueError(f"{option} {text!r}: contains NaN or inf")
@@ -135,6 +138,13 @@ def _pictures(frames: np.ndarray, idx: np.ndarray, n_waypoints: int, label: str)
     return png.getvalue(), gif.getvalue()
 
 
+def moveit_joints() -> tuple:
+    """The joint names a MoveIt request of this project carries (the Panda's)."""
+    from bflightning.scenes.franka.moveit import ARM_JOINTS
+
+    return tuple(ARM_JOINTS)
+
+
 def moveit_task(scene_path, request_path, margin: float):
     """A MoveIt problem of ``bf plan --scene sceneNNNN.yaml --request requestNNNN.yaml``:
     ``(world, checker, q_start, q_goal, finger)``, the fingers at the request's opening clamped
@@ -163,6 +173,10 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
 
     from bflightning.franka.collision import FrankaCollisionChecker
 
+    arm = planner.space.arm  # the planner's robot: its joints, checker, pictures
+    if request_path is not None and arm.joint_names != moveit_joints():
+        raise ValueError(f"--request: MoveIt requests name the joints {moveit_joints()}; "
+                         f"{checkpoint} plans the {arm.title}")
     if waypoints is not None and waypoints != planner.n_waypoints:
         raise ValueError(f"--waypoints {waypoints} does not match the checkpoint's "
                          f"{planner.n_waypoints} waypoints")
@@ -178,22 +192,22 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
         if tasks_path is not None:  # the first task's ends; the others after the checker
             from cli.commands.plan import load_tasks
 
-            start_end, goal_end = load_tasks(tasks_path, 7, regions=True)[0]
+            start_end, goal_end = load_tasks(tasks_path, arm.dof, regions=True)[0]
             if first_valid:
                 raise ValueError("--first-valid plans one task: drop --tasks (or --first-valid)")
         else:
-            start_end = parse_task_end(start, "--start")
-            goal_end = parse_task_end(goal, "--goal")
+            start_end = parse_task_end(start, "--start", arm.dof, arm.title)
+            goal_end = parse_task_end(goal, "--goal", arm.dof, arm.title)
         scene, scene_name = load_scene(scene_path)
         try:
-            checker = FrankaCollisionChecker(scene, margin=float(margin))
+            checker = FrankaCollisionChecker(scene, margin=float(margin), robot=arm)
         except ValueError as exc:  # e.g. an obstacle on the robot's base
             raise ValueError(f"--scene {scene_name}: {exc}") from None
         q_start, q_goal = _resolve(scene, checker, start_end, goal_end, seed)
     from cli.commands.plan import load_tasks, task_dir
 
     n = planner.n_waypoints
-    eps = np.random.default_rng(seed).standard_normal((candidates, n, 7))
+    eps = np.random.default_rng(seed).standard_normal((candidates, n, arm.dof))
     planner = configured_planner(checkpoint, planner, eps.shape, sigma=sigma, omega=omega,
                                  guidance=guidance, time_power=time_power)
     used = used_settings(planner, steps)
@@ -218,7 +232,7 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
                            refine_iterations=refine_iterations, out=out, view=view,
                            as_json=as_json, request_path=request_path, finger=finger)
     ends = [(q_start, q_goal, start_end, goal_end)]
-    for i, (s_i, g_i) in enumerate(load_tasks(tasks_path, 7, regions=True)[1:], start=1):
+    for i, (s_i, g_i) in enumerate(load_tasks(tasks_path, arm.dof, regions=True)[1:], start=1):
         try:
             ends.append((*_resolve(scene, checker, s_i, g_i, seed), s_i, g_i))
         except ValueError as exc:
@@ -264,8 +278,8 @@ def _finish_arm(x, planner, checkpoint, scene, scene_name, checker, q_start, q_g
                   "collision_intensity": m.collision_intensity, "n_valid": m.n_valid,
                   "second_difference": float(stats.second_difference.mean())}
         x_sampled, valid_sampled = x, m.valid
-        x = refine_joint(torch.from_numpy(x)[None], [scene],
-                         iterations=refine_iterations).trajectories[0].numpy()
+        x = refine_joint(torch.from_numpy(x)[None], [scene], iterations=refine_iterations,
+                         robot=checker.robot).trajectories[0].numpy()
         m = evaluate(x, checker, start=q_start, goal=q_goal)
         method, label = f"{method}+refine", f"{label} + refine"
     order = np.lexsort((path_length(x), ~m.valid))
@@ -302,7 +316,7 @@ def _finish_arm(x, planner, checkpoint, scene, scene_name, checker, q_start, q_g
         shown = "first valid plan" if rec.found else "no valid plan: the start held"
     png, gif = _pictures(pictures, idx, n, f"{planner.display_name}: {shown}")
     result = {
-        "planner": f"checkpoint {checkpoint}", "method": method, "robot": "panda",
+        "planner": f"checkpoint {checkpoint}", "method": method, "robot": checker.robot.name,
         "scene": scene_name, "start": q_start.tolist(), "goal": q_goal.tolist(),
         "start_region": start_end if isinstance(start_end, str) else None,
         "goal_region": goal_end if isinstance(goal_end, str) else None,

@@ -407,6 +407,12 @@ class FrankaDataset:
     task_id: np.ndarray
     manifest: dict
 
+    @property
+    def robot(self) -> str:
+        """The robot the dataset was generated for (its config's ``robot``; the Panda for
+        datasets written before robot descriptions)."""
+        return str(self.manifest.get("config", {}).get("robot", DEFAULT_ROBOT))
+
 
 def load_dataset(path, *, verify: bool = True) -> FrankaDataset:
     """Load a Franka dataset directory (:func:`bflightning.scenes.shards.read_dataset`).
