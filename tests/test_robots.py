@@ -98,7 +98,7 @@ def test_describe_urdf_reads_the_chain():
 
 def _spaces():
     out = []
-    for kind, cls in sorted(SPACES.items()):
+    for _, cls in sorted(SPACES.items()):
         if cls is JointSpace:
             out += [JointSpace(robot=r, condition_on_limits=True) for r in NAMES]
         else:
