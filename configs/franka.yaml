@@ -1,20 +1,21 @@
-# Joint-space BridgeFlow for the Panda on the small tier (data/franka-small, regenerate with
-#   bf franka-generate --config configs/data/franka-small.yaml), trainable on 2 CPU cores:
+# The arm's best recipe (the design card's command, bf fit --config configs/franka.yaml): the
+# recipe of configs/franka-long.yaml, which made the shipped fixtures/checkpoints/franka-long.pt
+# (docs/franka.md, "The arm's recipe"), on the medium tier (data/franka-medium; regenerate with
+#   bf franka-generate --config configs/data/franka-medium.yaml --workers 2).
+# The old small-tier config that made fixtures/checkpoints/franka-small.pt is
+# configs/franka-small.yaml; configs/franka-long.yaml keeps the long run's own root and resume
+# commands; configs/xarm6.yaml is this recipe for the xArm6.
 #   bf fit --config configs/franka.yaml
-#   bf fit --config configs/franka.yaml --model.init_args.space.init_args.condition_on_limits false   (no limit input)
-# Limit-aware (condition_on_limits: true), as the shipped fixtures/checkpoints/franka-small.pt that this
-# config made (its file: condition_on_limits true, 2,000 steps, the network and sampler settings below).
-# Everything the run writes goes under trainer.default_root_dir (the logger's save_dir follows it).
-# Training tasks start in region A only; validation plans held-out A tasks (val/train/*) and
-# tasks starting in B, C, D (val/eval/*, zero-shot transfer). Measurements: docs/franka.md.
 seed_everything: false
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 2000
-  val_check_interval: 1000
+  max_steps: 30000
+  val_check_interval: 2500
   check_val_every_n_epoch: null
+  num_sanity_val_steps: 0
   log_every_n_steps: 25
+  gradient_clip_val: 1.0
   enable_checkpointing: false  # last.ckpt comes from LastCheckpoint below
   default_root_dir: runs/franka
   logger:
@@ -22,9 +23,12 @@ trainer:
     init_args:
       name: csv
   callbacks:
+  - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+    init_args:
+      logging_interval: step
   - class_path: bflightning.training.LastCheckpoint
     init_args:
-      every_n_steps: 100
+      every_n_steps: 250
   - class_path: bflightning.training.ExportPlanner
 model:
   class_path: bflightning.training.FlowMatchingModule
@@ -38,23 +42,32 @@ model:
         condition_on_limits: true
         margin: 0.0
         canonicalize: true
+        waypoint_features: true
     base_width: 16
     multipliers: [1, 2, 4]
     map_width: 8
     cond_dim: 64
     sigma: 0.3
+    prior: bridge
+    prior_correlation: smooth
+    prior_length: 0.2
     ot: context
     p_drop: 0.1
+    collision_weight: 0.05
+    collision_clearance: 0.02
+    output_modes: 6
     ema_decay: 0.995
     lr: 0.001
-    warmup_steps: 100
+    warmup_steps: 200
+    lr_schedule: cosine
+    min_lr_ratio: 0.05
     val_candidates: 16
     val_steps: 10
     val_omega: 1.0
 data:
-  path: data/franka-small
+  path: data/franka-medium
   tasks_per_batch: 8
   trajectories_per_task: 8
-  batches_per_epoch: 500
-  val_train_tasks: 6
-  val_unseen_tasks: 36
+  batches_per_epoch: 1000
+  val_train_tasks: 16
+  val_unseen_tasks: 16

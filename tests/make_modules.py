@@ -8,7 +8,7 @@ mixes settings of the task space (``map_features``, ``canonicalize``, ``reflect`
 and return ``cls(space=PlanarSpace(...) / JointSpace(...), ...)``; ``cls`` is
 :class:`~bflightning.training.FlowMatchingModule`, :class:`~bflightning.training.DiffusionModule`
 or :class:`~bflightning.training.PlannerDataModule`. Every default is the class's own: a test that
-needs the arm's training settings (``configs/franka.yaml``) passes them.
+needs the arm's training settings (``configs/franka-small.yaml``) passes them.
 
 ``tiny_planar_data(**kw)`` is the DataModule of the tiny 2D fixture (``TINY_2D``, committed with the
 repository): a test that needs it fails when it is missing, it is never skipped.

@@ -44,7 +44,7 @@ def test_every_yaml_validates(path, capsys):
 
         if worlds_data.is_worlds_config(read_yaml(path)):  # as bf franka-generate dispatches
             load_config = worlds_data.load_config
-        elif path.name.startswith("franka"):
+        elif path.name.startswith("franka") or "robot" in read_yaml(path):  # an arm's tabletop
             from bflightning.scenes.franka.data import load_config
         else:
             from bflightning.scenes.planar.data import load_config

@@ -59,10 +59,10 @@ def test_an_explicit_save_dir_elsewhere_is_one_line(tmp_path):
 @pytest.mark.parametrize("key", ["n_waypoints", "base_width", "multipliers", "map_width",
                                  "cond_dim", "map_resolution", "condition_on_limits"])
 def test_franka_config_reproduces_the_shipped_file(key):
-    """configs/franka.yaml made fixtures/checkpoints/franka-small.pt: same network, map and
+    """configs/franka-small.yaml made fixtures/checkpoints/franka-small.pt: same network, map and
     sampler settings, limit-aware (the file's net_kwargs and planner settings)."""
     shipped = torch.load(ROOT / "fixtures" / "checkpoints" / "franka-small.pt", weights_only=True)
-    cfg = yaml.safe_load((ROOT / "configs" / "franka.yaml").read_text())
+    cfg = yaml.safe_load((ROOT / "configs" / "franka-small.yaml").read_text())
     model = cfg["model"]["init_args"]
     space = model["space"]["init_args"]
     mine = {**model, **space, "n_waypoints": 64}

@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "franka-tiny"
 SMALL_NET = {"base_width": 8, "cond_dim": 32, "map_width": 8}
 
-#: the arm's training settings (configs/franka.yaml, configs/baselines/franka-mpd.yaml) where they
+#: the arm's training settings (configs/franka-small.yaml, configs/baselines/franka-mpd.yaml) where they
 #: differ from the module defaults; SMALL_NET sizes the network
 ARM_FLOW = dict(sigma=0.3, warmup_steps=100, ema_decay=0.995, val_candidates=16, val_steps=10)
 ARM_MPD = dict(canonicalize=False, cost_weight=10.0, max_step=0.05, warmup_steps=100,
@@ -184,7 +184,8 @@ def test_planner_checkpoint_round_trip(tmp_path):
 
 
 # -- configs through LightningCLI in subclass mode ----------------------------------------------
-@pytest.mark.parametrize("name", ["franka.yaml", "franka-tiny.yaml"])
+@pytest.mark.parametrize("name", ["franka.yaml", "franka-small.yaml", "franka-tiny.yaml",
+                                  "xarm6.yaml"])
 def test_config_validates_with_print_config(name, capsys):
     assert run_cli(["--config", str(ROOT / "configs" / name), "--print_config"]) is None
     out = capsys.readouterr().out

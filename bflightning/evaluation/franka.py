@@ -65,7 +65,7 @@ __all__ = ["SMOOTHNESS_KEYS", "METRIC_KEYS", "joint_task_rows", "evaluate_expert
 SMOOTHNESS_KEYS = ("length_ratio", "ee_path_length", "second_difference", "jerk")
 #: per-task metric keys besides ``valid_rate`` and ``success`` (NaN where undefined)
 METRIC_KEYS = ("collision_intensity", "path_length", "diversity") + SMOOTHNESS_KEYS
-#: the training configs' ``data.val_train_tasks`` and ``data.seed`` (configs/franka.yaml): the
+#: the training configs' ``data.val_train_tasks`` and ``data.seed`` (configs/franka-small.yaml): the
 #: held-out draw of planner files that do not record theirs
 DEFAULT_VAL_TRAIN_TASKS, DEFAULT_SPLIT_SEED = 6, 0
 

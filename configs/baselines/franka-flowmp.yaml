@@ -2,7 +2,7 @@
 # standard-Gaussian prior (x0 = eps, start and goal in-painted as the end waypoints), NO OT, and NO
 # canonicalization: the network sees raw joint angles, the world start and goal and the top-down
 # map of the fixed robot-base frame (space canonicalize: false), like the paper's world-frame FlowMP.
-# Everything else (network, data, CFG, EMA, 2000 steps) as configs/franka.yaml.
+# Everything else (network, data, CFG, EMA, 2000 steps) as configs/franka-small.yaml.
 #   bf fit --config configs/baselines/franka-flowmp.yaml
 # Exported planner: runs/baselines/franka-flowmp/csv/version_*/franka-planner.pt
 # (bflightning.evaluation.franka.evaluate_planner plans it in the world frame from its settings).

@@ -4,7 +4,7 @@
 # limits as a hard projection (since 47949a7; the small-tier table of docs/results.md was measured
 # before, with limits + smoothness only); cost_guidance: false is the MPD prior. World frame like
 # the paper's MPD: no canonicalization, world maps (space canonicalize: false).
-# Everything else (network, data, EMA, 2000 steps) as configs/franka.yaml.
+# Everything else (network, data, EMA, 2000 steps) as configs/franka-small.yaml.
 #   bf fit --config configs/baselines/franka-mpd.yaml
 # Exported planner: runs/baselines/franka-mpd/csv/version_*/franka-planner.pt
 seed_everything: false
