@@ -24,8 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "fixtures" / "data" / "franka-tiny"
 SMALL_NET = {"base_width": 8, "cond_dim": 32, "map_width": 8}
 
-#: the arm's training settings (configs/franka-small.yaml, configs/baselines/franka-mpd.yaml) where they
-#: differ from the module defaults; SMALL_NET sizes the network
+#: the arm's training settings (configs/franka-small.yaml, configs/baselines/franka-mpd.yaml)
+#: where they differ from the module defaults; SMALL_NET sizes the network
 ARM_FLOW = dict(sigma=0.3, warmup_steps=100, ema_decay=0.995, val_candidates=16, val_steps=10)
 ARM_MPD = dict(canonicalize=False, cost_weight=10.0, max_step=0.05, warmup_steps=100,
                ema_decay=0.995, val_candidates=16)

@@ -57,6 +57,7 @@ def test_ready_pose_is_valid(name):
     arm = load_robot(name)
     q = np.array(arm.description.ready)
     assert arm.within_limits(q)
+    assert all(arm.within_limits(np.array(p)) for p in arm.description.check_pair)
     assert not FrankaCollisionChecker(default_scene(), robot=arm).in_collision(q[None])[0]
 
 

@@ -110,7 +110,7 @@ def check(
         (planned on the default :class:`~bflightning.spaces.JointSpace`); a copy of its network
         runs on the CPU
     scene : TabletopScene or World, default :func:`bflightning.franka.scene.default_scene`
-    q_start, q_goal : (7,) float arrays (radians); default a fixed pair inside the limits
+    q_start, q_goal : (d,) float arrays (radians); default the robot's ``check_pair``
     alphas : sequence of float (radians)
     candidates : int, K; sigma, steps, omega : the bridge-prior flow settings of the check's plans
     shift_limits : bool, shift the joint-1 limits with the scene (see the module docstring)
@@ -142,16 +142,16 @@ def check(
     res = space.map_resolution if map_resolution is None else int(map_resolution)
     map_heights = space.map_heights if map_heights is None else tuple(map_heights)
     scene = default_scene() if scene is None else scene
-    q_start = np.array(
-        [0.7, -0.3, 0.1, -2.2, 0.05, 1.9, 0.8] if q_start is None else q_start, float
-    )
-    q_goal = np.array([-1.2, 0.2, -0.1, -1.8, -0.1, 2.1, 0.3] if q_goal is None else q_goal, float)
-    if q_start.shape != (7,) or q_goal.shape != (7,):
+    pair = space.arm.description.check_pair  # the robot's fixed task inside its limits
+    q_start = np.array(pair[0] if q_start is None else q_start, float)
+    q_goal = np.array(pair[1] if q_goal is None else q_goal, float)
+    d = space.d
+    if q_start.shape != (d,) or q_goal.shape != (d,):
         raise ValueError(
-            f"q_start and q_goal must have 7 joint values, got {q_start.shape} and {q_goal.shape}"
+            f"q_start and q_goal must have {d} joint values, got {q_start.shape} and {q_goal.shape}"
         )
     g = torch.Generator().manual_seed(int(seed))
-    eps = torch.randn(1, int(candidates), net.n_waypoints, 7, generator=g, dtype=torch.float64)
+    eps = torch.randn(1, int(candidates), net.n_waypoints, d, generator=g, dtype=torch.float64)
     lower, upper = space.lower, space.upper
 
     def plan(sc, qs, qg, shift):

@@ -84,6 +84,8 @@ class RobotDescription:
     finger : float, the fixed opening of prismatic joints (metres; 0 when there are none)
     ik_seed : tuple of ``dof`` floats, the first IK seed of a tabletop target (joint 1 replaced
         by the target's azimuth), default ``ready``
+    check_pair : (start, goal) tuples of ``dof`` floats, the fixed task of the equivariance
+        checks (:mod:`bflightning.evaluation.equivariance_arm`), inside the limits
     tool_down : bool, the tabletop task's IK points the tool's +z straight down
     tool_height : float, metres above the table top of the tool's IK targets
     """
@@ -103,6 +105,7 @@ class RobotDescription:
     ready: tuple
     finger: float = 0.0
     ik_seed: tuple = ()
+    check_pair: tuple = ()
     tool_down: bool = True
     tool_height: float = 0.0
 

@@ -141,6 +141,7 @@ PANDA = RobotDescription(
     ready=READY,
     finger=0.04,
     ik_seed=(0.0, 0.3, 0.0, -2.0, 0.0, 2.3, 0.785),  # elbow up, facing the target
+    check_pair=((0.7, -0.3, 0.1, -2.2, 0.05, 1.9, 0.8), (-1.2, 0.2, -0.1, -1.8, -0.1, 2.1, 0.3)),
     tool_down=True,
     tool_height=0.0,
 )

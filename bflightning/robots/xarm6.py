@@ -41,6 +41,7 @@ XARM6 = RobotDescription(
     sphere_counts={"link_base": 4, "link1": 5, "link2": 7, "link3": 5, "link4": 6, "link5": 4,
                    "link6": 3},
     ready=(0.0, -0.5, -1.2, 0.0, 1.7, 0.0),
+    check_pair=((0.7, -0.4, -1.1, 0.1, 1.6, 0.8), (-1.2, -0.2, -1.4, -0.1, 1.8, 0.3)),
     tool_down=True,
     tool_height=0.1,
 )
