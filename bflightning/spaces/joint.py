@@ -1,10 +1,13 @@
-"""The Panda arm's task space: ``d = 7`` joint angles, the q1-shift canonicalization.
+"""The joint-space task space of any described arm (:mod:`bflightning.robots`: the Panda,
+``d = 7``, by default; the xArm6, ``d = 6``): joint angles, the q1-shift canonicalization.
 
-:class:`JointSpace` is the robot's one class, for the planners and the trainer. The planner's
-side calls :mod:`bflightning.twins.joint` (the q1 shift); its cost guidance is the sphere
-model's collision hinge (:func:`joint_collision_cost`) plus smoothness, with the joint limits as
-a projection. The trainer's side reads the Franka datasets (:mod:`bflightning.scenes.franka.data`),
-builds :class:`bflightning.nets.FrankaNet`, and scores validation plans with the FCL checker
+:class:`JointSpace` is the arms' one class, for the planners and the trainer; its ``robot``
+field names the robot, whose dof, limits, sphere model, FCL checker and features it uses. The
+planner's side calls :mod:`bflightning.twins.joint` (the q1 shift); its cost guidance is the
+sphere model's collision hinge (:func:`joint_collision_cost`) plus smoothness, with the joint
+limits as a projection. The trainer's side reads the arm datasets
+(:mod:`bflightning.scenes.franka.data`), builds :class:`bflightning.nets.FrankaNet` with the
+robot's dof, and scores validation plans with the FCL checker
 (:func:`bflightning.franka.metrics.evaluate`). The sphere model, the per-waypoint features and
 the URDF load only when first needed (each is parsed once, cached).
 """
