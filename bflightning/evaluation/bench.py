@@ -696,7 +696,7 @@ class ArmBenchConfig:
 
 def arm_tasks(data, n: int):
     """The first ``n`` tasks of a Franka dataset, evaluation split (starts in B, C, D) first:
-    ``(starts (T, 7), goals (T, 7), scenes)``."""
+    ``(starts (T, d), goals (T, d), scenes)``."""
     from bflightning.scenes.franka.data import load_dataset  # the arm's dataset reader
 
     d = load_dataset(data)
@@ -728,7 +728,7 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
     Parameters
     ----------
     planner : an arm Planner (``space.arm`` is not None)
-    tasks : ``(starts (T, 7), goals (T, 7), scenes)``, e.g. :func:`arm_tasks`
+    tasks : ``(starts (T, d), goals (T, d), scenes)``, e.g. :func:`arm_tasks`
     config : ArmBenchConfig
 
     Returns

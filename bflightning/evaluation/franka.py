@@ -80,7 +80,7 @@ def _scenes_for(planner, d, i):
     return None
 
 def _metrics(x, checker, robot, start, goal, expert_length) -> dict:
-    """The per-task metrics of candidates ``x`` (K, N, 7) (valid rate, success, METRIC_KEYS)."""
+    """The per-task metrics of candidates ``x`` (K, N, d) (valid rate, success, METRIC_KEYS)."""
     m = evaluate(x, checker, start=start, goal=goal)
     sm = smoothness(x[m.valid], robot, expert_length=expert_length)
     return {"valid_rate": m.valid_rate, "success": float(m.success),

@@ -92,7 +92,7 @@ def module_planner(pl_module):
 
 
 class _JointTasks(NamedTuple):
-    """The arm's tasks of one split: world-frame starts and goals (T, 7), the scenes (for the
+    """The arm's tasks of one split: world-frame starts and goals (T, d), the scenes (for the
     planner), the space's scene items (for its checker) and the mean expert length (T,)."""
 
     starts: np.ndarray

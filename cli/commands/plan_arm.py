@@ -7,7 +7,7 @@ scored by the project's checker (:func:`bflightning.franka.metrics.evaluate`: jo
 table, the obstacles and self-collision at 5 points per segment), refined in joint space by
 default (:func:`bflightning.franka.refine.refine_joint`) and ranked valid first, then by
 joint-space length. Written atomically into ``--out``: ``candidates.npz`` (``trajectories``
-``(K, N, 7)`` radians, valid first, the sampled ones alongside), ``plan.json`` and two pictures
+``(K, N, d)`` radians, valid first, the sampled ones alongside), ``plan.json`` and two pictures
 of the best plan (pybullet TinyRenderer, no display): ``plan.png``, up to 6 frames in rows of 3,
 and ``plan.gif``, every frame.
 """
@@ -257,7 +257,7 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
 def _finish_arm(x, planner, checkpoint, scene, scene_name, checker, q_start, q_goal, start_end,
                 goal_end, *, used, seed, candidates, margin, refine_iterations, out, view,
                 as_json, request_path=None, finger=None, rec=None, prefix=""):
-    """Refine, rank, draw and write one arm task's candidates ``x (K, N, 7)`` into ``out``
+    """Refine, rank, draw and write one arm task's candidates ``x (K, N, d)`` into ``out``
     (``rec``: the any-time record of ``--first-valid``, ``x`` its one plan); ``as_json`` None:
     print one line and return the result."""
     import torch
