@@ -706,9 +706,9 @@ def arm_tasks(data, n: int):
             [d.scenes[int(s)] for s in d.scene_index[idx]])
 
 
-def _arm_noise(seed: int, task: int, K: int, N: int):
+def _arm_noise(seed: int, task: int, K: int, N: int, d: int):
     g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(task))
-    return torch.randn(1, int(K), int(N), 7, generator=g, dtype=torch.float64)
+    return torch.randn(1, int(K), int(N), int(d), generator=g, dtype=torch.float64)
 
 
 def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) -> dict:
@@ -760,7 +760,8 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
     for fv in fv_configs:
         if fv not in configs:
             configs.append(fv)
-    noise = {K: [_arm_noise(config.seed, i, K, N) for i in range(T)] for K in config.candidates}
+    noise = {K: [_arm_noise(config.seed, i, K, N, planner.space.d) for i in range(T)]
+             for K in config.candidates}
     s_t = [torch.as_tensor(starts[i : i + 1]) for i in range(T)]
     g_t = [torch.as_tensor(goals[i : i + 1]) for i in range(T)]
     arm = planner.space.arm
