@@ -26,7 +26,8 @@ def _matrix(name: str, c: dict) -> list[str]:
 
 @click.command("franka-check")
 @click.option("--checkpoint", default=None, type=click.Path(dir_okay=False),
-              help="Arm planner file (any robot) whose plans are checked [default: only the experts].")
+              help="Arm planner file (any robot) whose plans are checked "
+                   "[default: only the experts].")
 @click.option("--data", default=DEFAULT_DATA, show_default=True, type=click.Path(file_okay=False),
               help="Franka dataset directory.")
 @click.option("--split", "splits", default="train,unseen", show_default=True,
