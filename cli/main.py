@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "bench": "cli.commands.bench:bench",
     "benchmark": "cli.commands.benchmark:benchmark",
     "export": "cli.commands.export:export",
+    "robot": "cli.commands.robot:robot",
 }
 
 #: one-line help shown by ``bf --help`` without importing the command modules
@@ -50,6 +51,7 @@ HELP: dict[str, str] = {
     "benchmark": "Plan a directory of MoveIt problems (BridgeFlow, expert); per-family table.",
     "export": "Export a 2D planner's guided field to ONNX (opset 17) with a manifest, for "
               "planning without torch.",
+    "robot": "Robot descriptions from a URDF: fit the sphere model, sample the link pairs.",
 }
 
 

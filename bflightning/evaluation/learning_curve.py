@@ -92,7 +92,7 @@ def module_planner(pl_module):
 
 
 class _JointTasks(NamedTuple):
-    """The arm's tasks of one split: world-frame starts and goals (T, 7), the scenes (for the
+    """The arm's tasks of one split: world-frame starts and goals (T, d), the scenes (for the
     planner), the space's scene items (for its checker) and the mean expert length (T,)."""
 
     starts: np.ndarray
@@ -271,8 +271,8 @@ class LearningCurveCallback(Callback):
             data = getattr(getattr(trainer, "datamodule", None), "data", None)
             if data is None:
                 raise ValueError("LearningCurveCallback needs data=... or a DataModule with .data")
-        if getattr(getattr(trainer, "lightning_module", None), "space", None) is not None and \
-                trainer.lightning_module.space.kind == "joint":
+        space = getattr(getattr(trainer, "lightning_module", None), "space", None)
+        if getattr(space, "arm", None) is not None:
             self._tasks = self._joint_tasks(trainer, data)
             return self._tasks
         self._tasks = {s: make_tasks(data, s, tasks=self.n_tasks, seed=self.seed)

@@ -19,6 +19,7 @@ from bflightning.planners import load
 from bflightning.planners.export_onnx import sha256_file
 from bflightning.runtime import onnx_planner
 from bflightning.scenes.planar.scenes import BUNDLED_SCENES
+from bflightning.spaces import JointSpace
 from cli.inputs import load_scene_2d
 from cli.limits import (
     MAX_CANDIDATES,
@@ -58,7 +59,7 @@ def _load_planner(checkpoint, seed):
             net = PlannerNet()
         return as_planner(net.eval())
     planner = load(checkpoint)
-    _refuse(checkpoint, planner, "planar")
+    _refuse(checkpoint, planner, False)
     return planner
 
 
@@ -74,11 +75,13 @@ def _load_exported(path, checkpoint):
     return exported
 
 
-def _refuse(path, planner, kind) -> None:
+def _refuse(path, planner, arm: bool) -> None:
     """A world-frame planner (a non-canonicalized baseline) is not equivariant by design, and this
-    check feeds it canonical inputs: refuse it instead of measuring the wrong planner."""
-    if planner.space.kind != kind:
-        raise ValueError(f"{path} is a {planner.space.kind} planner; expected a {kind} one here")
+    check feeds it canonical inputs: refuse it instead of measuring the wrong planner; ``arm``:
+    whether an arm planner is expected here."""
+    if (planner.space.arm is not None) != arm:
+        raise ValueError(f"{path} is a {planner.space.kind} planner; expected "
+                         f"{'an arm' if arm else 'a 2D'} one here")
     if not planner.space.canonicalize:
         raise ValueError(f"{path} is a world-frame planner (canonicalize=False): it is not "
                          "SE(2)-equivariant by design; measure it with bf evaluate --split se2")
@@ -94,11 +97,11 @@ def _franka_checks(checkpoint, seed):
     (``franka_world_*``, :func:`~bflightning.evaluation.equivariance_arm.equivariance_world`)."""
     if checkpoint:
         planner = load(checkpoint)
-        _refuse(checkpoint, planner, "joint")
+        _refuse(checkpoint, planner, True)
     else:
         with torch.random.fork_rng():
             torch.manual_seed(seed)
-            planner = FrankaNet()
+            planner = FrankaNet(dof=JointSpace().d)  # an untrained Panda field
     rows = []
     for dtype in (torch.float64, torch.float32):
         r = franka_check(planner, dtype=dtype, seed=seed)

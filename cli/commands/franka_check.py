@@ -26,7 +26,8 @@ def _matrix(name: str, c: dict) -> list[str]:
 
 @click.command("franka-check")
 @click.option("--checkpoint", default=None, type=click.Path(dir_okay=False),
-              help="Panda planner file whose plans are checked [default: only the experts].")
+              help="Arm planner file (any robot) whose plans are checked "
+                   "[default: only the experts].")
 @click.option("--data", default=DEFAULT_DATA, show_default=True, type=click.Path(file_okay=False),
               help="Franka dataset directory.")
 @click.option("--split", "splits", default="train,unseen", show_default=True,
@@ -70,9 +71,9 @@ def franka_check(checkpoint, data, splits, tasks, candidates, steps, seed, exper
         if not Path(checkpoint).exists():
             raise ValueError(f"--checkpoint {checkpoint}: file not found")
         planner = load(checkpoint)
-        if planner.space.kind != "joint":
+        if planner.space.arm is None:
             raise ValueError(f"--checkpoint {checkpoint} is a {planner.space.kind} planner, not "
-                             "a Panda planner")
+                             "an arm planner")
     every = task_sets(data, seen="seen" in split_list, tasks=tasks, subset_seed=seed,
                       planners=[planner] if planner is not None else None)
     idx = [i for s in split_list for i in every[SPLITS[s]]]
