@@ -191,8 +191,9 @@ def test_bf_evaluate_franka_is_digit_for_digit(capsys):
     assert [{k: r[k] for k in w} for r, w in zip(rows, want, strict=True)] == want
 
 
-#: rows of `bf check-equivariance` that b70044d did not have
-NEW_EQUIVARIANCE_CHECKS = {"refine"}
+#: rows of `bf check-equivariance` that b70044d did not have: the refinement check, and the
+#: arm's plans and maps on a World of tilted boxes, cylinders and spheres (issue 31)
+NEW_EQUIVARIANCE_CHECKS = {"refine", "franka_world_plan_q1", "franka_world_map"}
 
 
 @pytest.mark.parametrize("key,args", [
