@@ -5,6 +5,8 @@ write."""
 from __future__ import annotations
 
 import io
+import json
+from pathlib import Path
 
 __all__ = ["plan_with_checkpoint", "plan_tasks", "configured_planner", "used_settings",
            "npz_bytes"]
@@ -89,3 +91,53 @@ def plan_with_checkpoint(path, scene, start, goal, eps, *, steps, sigma, omega, 
                                  guidance=guidance, time_power=time_power)
     x = plan_tasks(planner, [scene], start[None], goal[None], eps[None], steps)
     return x[0], planner, used_settings(planner, steps)
+
+
+#: ``--tasks``: at most this many tasks in one file (one batched forward)
+MAX_PLAN_TASKS = 1024
+
+
+def task_dir(i: int) -> str:
+    """The output subfolder of task ``i`` of ``--tasks``."""
+    return f"task-{i:03d}"
+
+
+def load_tasks(path, d: int, *, regions: bool = False) -> list:
+    """The tasks of ``--tasks``: a list of ``(start, goal)``, each a ``(d,)`` float array (or,
+    with ``regions``, a region name); one-line errors naming the file and the task."""
+    import numpy as np
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"--tasks {path}: cannot read: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--tasks {path}: not JSON ({exc.msg}, line {exc.lineno})") from None
+    if not isinstance(data, list) or not data:
+        raise ValueError(f"--tasks {path}: must be a non-empty JSON list of "
+                         '{"start": ..., "goal": ...} objects')
+    if len(data) > MAX_PLAN_TASKS:
+        raise ValueError(f"--tasks {path}: {len(data)} tasks, at most {MAX_PLAN_TASKS}")
+    out = []
+    for i, t in enumerate(data):
+        if not isinstance(t, dict) or set(t) != {"start", "goal"}:
+            raise ValueError(f"--tasks {path}: task {i} must be an object with exactly "
+                             '"start" and "goal"')
+        ends = []
+        for key in ("start", "goal"):
+            v = t[key]
+            if regions and isinstance(v, str):
+                ends.append(v)
+                continue
+            if (not isinstance(v, list) or len(v) != d
+                    or not all(isinstance(c, (int, float)) and not isinstance(c, bool)
+                               for c in v)):
+                what = f"{d} numbers" + (" or a region name" if regions else "")
+                raise ValueError(f"--tasks {path}: task {i} {key} must be {what}, got "
+                                 f"{json.dumps(v)[:60]}")
+            q = np.asarray(v, np.float64)
+            if not np.all(np.isfinite(q)):
+                raise ValueError(f"--tasks {path}: task {i} {key} contains NaN or inf")
+            ends.append(q)
+        out.append(tuple(ends))
+    return out

@@ -23,7 +23,14 @@ import numpy as np
 
 from cli.inputs import load_tabletop_scene
 from cli.options import write_atomic
-from cli.planning import configured_planner, npz_bytes, plan_tasks, used_settings
+from cli.planning import (
+    configured_planner,
+    load_tasks,
+    npz_bytes,
+    plan_tasks,
+    task_dir,
+    used_settings,
+)
 from cli.progress import stage
 
 __all__ = ["plan_arm", "parse_task_end", "DEFAULT_ARM_SCENE", "STRIP_FRAMES"]
@@ -191,8 +198,6 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
                              f"{SAME_CONFIGURATION:g} rad apart)")
     else:
         if tasks_path is not None:  # the first task's ends; the others after the checker
-            from cli.commands.plan import load_tasks
-
             start_end, goal_end = load_tasks(tasks_path, arm.dof, regions=True)[0]
             if first_valid:
                 raise ValueError("--first-valid plans one task: drop --tasks (or --first-valid)")
@@ -205,8 +210,6 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
         except ValueError as exc:  # e.g. an obstacle on the robot's base
             raise ValueError(f"--scene {scene_name}: {exc}") from None
         q_start, q_goal = _resolve(scene, checker, start_end, goal_end, seed)
-    from cli.commands.plan import load_tasks, task_dir
-
     n = planner.n_waypoints
     eps = np.random.default_rng(seed).standard_normal((candidates, n, arm.dof))
     planner = configured_planner(checkpoint, planner, eps.shape, sigma=sigma, omega=omega,
