@@ -1,19 +1,20 @@
 #!/usr/bin/env bash
 # The smooth-output screen of issue 33 item 1 (docs/training.md, "The smooth output in 2D"): the
 # 2D long run's recipe (configs/pointmass2d-long.yaml, "control") against the same with the smooth
-# prior and output_modes M (configs/experiments/pointmass2d-smooth-mM.yaml, "m8", "m12", "m16"),
+# prior and output_modes M (configs/experiments/pointmass2d-smooth-mM.yaml, "m12", "m16", "m24"),
 # each trained on the learning-curve instrument until 1,200 training CPU seconds (--cpu-budget),
 # a point every 240 CPU s, 32 tasks per split x K = 40 at 2 and 5 Euler steps, one torch thread,
 # a constant learning rate after the warm-up (the lever screens' protocol: every run is at the
-# same point of its schedule when it stops, whatever its step rate).
+# same point of its schedule when it stops, whatever its step rate). M = 24 stands in for the
+# issue's M = 8, which keeps too few experts valid (benchmarks/modes_probe2d.py).
 #   benchmarks/smooth2d_screen.sh DATA OUT NAME...
-#   e.g. benchmarks/smooth2d_screen.sh data/pointmass2d-small runs/screen2d control m8 m12 m16
+#   e.g. benchmarks/smooth2d_screen.sh data/pointmass2d-small runs/screen2d control m12 m16 m24
 # Runs the named configs one after another. Rerunning the same command resumes: a run whose
 # curve has its budget point is skipped, one with an OUT/NAME/csv/version_*/checkpoints/
 # last.ckpt continues from it (--resume), others start. SEED=S (default 0) seeds the weights and
 # the training noise (--model.init_args.seed) and writes OUT/NAME-sS for S != 0. BUDGET,
 # INTERVAL and TASKS override 1200, 240 and 32 (for a quick check of the script only). Report:
-#   python benchmarks/lever_report.py OUT control m8 m12 m16 control-s1 m8-s1 m12-s1 m16-s1 \
+#   python benchmarks/lever_report.py OUT control m12 m16 m24 control-s1 m12-s1 m16-s1 m24-s1 \
 #     --grid 240,480,720,960,1200
 set -euo pipefail
 DATA=$1; OUT=$2; shift 2
@@ -22,8 +23,8 @@ PY=${PY:-python}
 for NAME in "$@"; do
   case $NAME in
     control) CONFIG=configs/pointmass2d-long.yaml ;;
-    m8|m12|m16) CONFIG=configs/experiments/pointmass2d-smooth-$NAME.yaml ;;
-    *) echo "bf: error: unknown run $NAME (control, m8, m12, m16)" >&2; exit 2 ;;
+    m12|m16|m24) CONFIG=configs/experiments/pointmass2d-smooth-$NAME.yaml ;;
+    *) echo "bf: error: unknown run $NAME (control, m12, m16, m24)" >&2; exit 2 ;;
   esac
   SEED=${SEED:-0}; DIR=$NAME; X=()
   [ "$SEED" != 0 ] && DIR=$NAME-s$SEED && X=(--model.init_args.seed "$SEED")

@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CONTROL = ROOT / "configs" / "pointmass2d-long.yaml"
 
 
-@pytest.mark.parametrize("modes", [8, 12, 16])
+@pytest.mark.parametrize("modes", [12, 16, 24])
 def test_a_screen_config_is_the_control_with_the_lever(modes):
     path = ROOT / "configs" / "experiments" / f"pointmass2d-smooth-m{modes}.yaml"
     lever = yaml.safe_load(path.read_text())
