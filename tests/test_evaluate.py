@@ -522,7 +522,7 @@ def test_evaluate_planner_is_one_name_for_both_robots(data):
     tasks = make_tasks(data, "train", tasks=1, seed=0)
     with pytest.raises(ValueError, match="scored on EvalTasks"):
         evaluate_planner(point, str(franka))
-    with pytest.raises(ValueError, match="Franka dataset"):
+    with pytest.raises(ValueError, match=r"an arm \(Panda\) planner is scored on an arm dataset"):
         evaluate_planner(arm, tasks)
     (row,) = evaluate_planner(arm, str(franka), task_indices=[0], candidates=2, steps=1)
     assert row["index"] == 0 and 0.0 <= row["valid_rate"] <= 1.0

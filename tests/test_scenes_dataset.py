@@ -254,7 +254,7 @@ def test_franka_shard_errors_match_2d(tmp_path):
 
 def test_show_scene_reports_a_bad_manifest_in_one_line(planar_copy):
     _edit_manifest(planar_copy, lambda m: m.update(shards="shard-00000.npz"))
-    r = bf("show-scene", "--data", planar_copy, "--out", planar_copy / "s.png")
+    r = bf("show-scene", "--data", planar_copy, "--out", planar_copy.parent / "s.png")
     one_line_error(r, str(planar_copy / "manifest.json"), "'shards' must be a list, got str")
 
 
