@@ -61,6 +61,7 @@ __all__ = [
     "matrix_quaternion",
     "yaw_matrix",
     "split_yaw",
+    "finite_number",
 ]
 
 KINDS = ("box", "cylinder", "sphere")
@@ -142,7 +143,9 @@ def split_yaw(q) -> tuple[float, np.ndarray]:
     return yaw, tilt
 
 
-def _number(value, where: str) -> float:
+def finite_number(value, where: str) -> float:
+    """``value`` as a float, or a one-line ValueError naming ``where`` unless it is a finite
+    number (an int or float, never a boolean; an integer too long for a float refused)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{where}: must be a number, got {value!r:.40}")
     try:
@@ -158,7 +161,7 @@ def _number(value, where: str) -> float:
 def _numbers(value, n, where: str) -> list:
     if not isinstance(value, (list, tuple)) or len(value) != n:
         raise ValueError(f"{where}: must be a list of {n} numbers, got {value!r:.60}")
-    return [_number(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    return [finite_number(v, f"{where}[{i}]") for i, v in enumerate(value)]
 
 
 def unit_quaternion(value, where: str) -> np.ndarray:
@@ -408,7 +411,7 @@ class World:
             if "orientation" in rec:
                 y, tq = split_yaw(unit_quaternion(rec["orientation"], f"{at}.orientation"))
             else:
-                y = _number(rec.get("yaw", 0.0), f"{at}.yaw")
+                y = finite_number(rec.get("yaw", 0.0), f"{at}.yaw")
                 if abs(y) > MAX_YAW:
                     raise ValueError(f"{at}.yaw: must be within {MAX_YAW:g} rad, got {y:g}")
                 tq = (unit_quaternion(rec["tilt"], f"{at}.tilt") if "tilt" in rec

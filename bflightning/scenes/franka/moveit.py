@@ -27,14 +27,13 @@ Examples
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 import yaml
 
-from bflightning.franka.world import MAX_PRIMITIVES, World
+from bflightning.franka.world import MAX_PRIMITIVES, World, finite_number
 from bflightning.robots.panda import PANDA
 from bflightning.scenes.config import DuplicateKeyError, load_yaml_data, read_text, show
 
@@ -89,17 +88,7 @@ def _list(value, where: str, limit: int) -> list:
     return value
 
 
-def _finite(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{where}: must be a number, got {show(value)}")
-    try:
-        v = float(value)
-    except OverflowError:  # an integer of more digits than a float holds
-        raise ValueError(f"{where}: must be a finite number, got an integer of "
-                         f"{len(str(abs(value)))} digits") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{where}: must be a finite number, got {value}")
-    return v
+_finite = finite_number  # the world's check of one number (one-line errors)
 
 
 def _allowed_pairs(acm, where: str) -> tuple:
