@@ -144,3 +144,18 @@ def test_bridgeflow_and_expert(problems, tmp_path, capsys):
     assert bf["problems"] == 2 and bf["ends_valid"] == 2
     assert bf["valid_rate_sampled"] is not None
     assert _row(s, "all", "expert")["success"] == 2
+
+
+def test_pybullet_agreement_is_counted_over_the_refined_candidates(problems, tmp_path, capsys):
+    """``--pybullet``: pybullet's own Panda judges BridgeFlow's K refined candidates; the
+    summary gives the agreement with the project's verdict (a rate in [0, 1] over K per
+    problem), and the table names it."""
+    out = tmp_path / "pb"
+    s = _run(capsys, "--problems", str(problems), "--checkpoint", str(ARM), "--out", str(out),
+             "--planners", "bridgeflow", "--candidates", "3", "--refine", "1",
+             "--problems-per-family", "1", "--pybullet")
+    row = _row(s, "all", "bridgeflow")
+    assert 0.0 <= row["pybullet_agreement"] <= 1.0
+    rec = json.loads(next((out / "results").rglob("*.bridgeflow.json")).read_text())
+    assert rec["pybullet_checked"] == 3 and 0 <= rec["pybullet_agree"] <= 3
+    assert "pybullet's own Panda" in (out / "table.md").read_text()

@@ -79,6 +79,8 @@ class BenchmarkConfig:
     margin : float >= 0, the checker's clearance (metres), the same for every planner
     waypoints : int >= 3, the expert's N when no network is run (else the network's)
     checkpoint : str, the BridgeFlow planner file ("" when only the expert runs)
+    pybullet : bool, also judge BridgeFlow's K refined candidates by pybullet's own Panda
+        (:func:`~bflightning.franka.pybullet_check.pybullet_verdicts`) and count the agreement
     """
 
     candidates: int = 40
@@ -89,9 +91,13 @@ class BenchmarkConfig:
     margin: float = 0.0
     waypoints: int = 64
     checkpoint: str = ""
+    pybullet: bool = False
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if not d["pybullet"]:  # records written before the option existed keep their settings
+            del d["pybullet"]
+        return d
 
     def of_planner(self, planner_name: str) -> dict:
         """The settings a record of ``planner_name`` depends on (the expert's: seed, margin,
@@ -291,6 +297,14 @@ def _bridgeflow(planner, problem, setup, config) -> dict:
         m = evaluate(x[0].numpy().astype(np.float64), check, start=setup.start, goal=setup.goal)
     out["valid_rate_refined"] = float(m.valid_rate)
     out["success"] = bool(m.n_valid > 0)
+    if config.pybullet:  # the independent check of the plans a user would get
+        from bflightning.franka.pybullet_check import pybullet_verdicts  # pybullet: optional
+
+        q = x[0].numpy().astype(np.float64)
+        v = pybullet_verdicts(q, setup.world, robot=check.robot)
+        out["pybullet_agree"] = int(np.sum(v.valid == m.valid))
+        out["pybullet_checked"] = int(len(q))
+        out["pybullet_only_project_valid"] = int(np.sum(m.valid & ~v.valid))
     return out
 
 
@@ -427,6 +441,10 @@ def _mean(v):
     return float(np.mean(v)) if v else None
 
 
+def _ratio(a: int, n: int):
+    return None if n == 0 else a / n
+
+
 def summarize(records: list[dict], planners) -> dict:
     """Per family (and ``"all"``) and planner: ``problems``, ``ends_valid``, ``ends_invalid``
     (the problems' names and issues), ``success`` (count; of the problems with valid ends),
@@ -455,6 +473,8 @@ def summarize(records: list[dict], planners) -> dict:
                 "first_valid_median_s": _median(times), "first_valid_p95_s": _p95(times),
                 "path_length": _mean([r["path_length"] for r in found]),
                 "second_difference": _mean([r["second_difference"] for r in found]),
+                "pybullet_agreement": _ratio(sum(r.get("pybullet_agree", 0) for r in ok),
+                                             sum(r.get("pybullet_checked", 0) for r in ok)),
             })
     return {"rows": rows, "problems": len({r["problem"] for r in records}),
             "planners": list(planners)}
@@ -491,6 +511,12 @@ def markdown_table(summary: dict) -> str:
         if r["family"] == "all":
             for e in r["ends_invalid"]:
                 invalid.setdefault(e["problem"], e["ends"])
+    agree = [r for r in summary["rows"] if r.get("pybullet_agreement") is not None]
+    if agree:
+        lines.append("")
+        lines.append("pybullet's own Panda on BridgeFlow's refined candidates (agreement with the "
+                     "project's verdict): " + ", ".join(
+                         f"{r['family']} {100 * r['pybullet_agreement']:.2f}%" for r in agree))
     if invalid:
         lines.append("")
         lines.append(f"Problems with invalid ends ({len(invalid)}, not planned, counted above):")

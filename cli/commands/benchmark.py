@@ -68,10 +68,14 @@ def _inside(a: Path, b: Path) -> bool:
 @click.option("--waypoints", default=64, show_default=True, type=click.IntRange(3, 1024),
               help="The expert's waypoints N when bridgeflow does not run (else the network's).")
 @click.option("--seed", default=0, show_default=True, type=SEED)
+@click.option("--pybullet", is_flag=True,
+              help="Also judge BridgeFlow's refined candidates with pybullet's own Panda (10 "
+                   "points per segment) and report the agreement with the project's verdict.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def benchmark(problems_dir, checkpoint, out, planner_text, workers, candidates, steps,
-              refine_iterations, problems_per_family, margin, waypoints, seed, as_json, quiet):
+              refine_iterations, problems_per_family, margin, waypoints, seed, pybullet, as_json,
+              quiet):
     """Plan every problem of every family under --problems with each planner and report, per
     family: problems, ends valid (problems whose start or goal is outside the limits or in
     collision under the project's model are counted and named, not planned), success after
@@ -126,7 +130,8 @@ def benchmark(problems_dir, checkpoint, out, planner_text, workers, candidates, 
         n_waypoints = planner.n_waypoints
     config = BenchmarkConfig(candidates=candidates, steps=steps, refine=refine_iterations,
                              seed=seed, margin=float(margin), waypoints=n_waypoints,
-                             checkpoint=str(Path(checkpoint).resolve()) if checkpoint else "")
+                             checkpoint=str(Path(checkpoint).resolve()) if checkpoint else "",
+                             pybullet=bool(pybullet and "bridgeflow" in planners))
     settings_path = out_path / "settings.json"  # this run's; each record keeps its own
     out_path.mkdir(parents=True, exist_ok=True)
     write_atomic(settings_path, (json.dumps(config.to_dict(), indent=1) + "\n").encode())
