@@ -2,6 +2,7 @@
 # configs/franka.yaml (smooth prior, output_modes 6, per-waypoint sphere features, the sphere
 # hinge) on the medium worlds tier (data/franka-worlds-medium: 1,000 worlds of five families,
 # 100 held out, 40,000 experts; bf franka-generate --config configs/data/franka-worlds-medium.yaml).
+#   bf fit --config configs/franka-worlds.yaml   # plain
 # The learning-curve instrument's unseen split is the held-out worlds (their tasks are "eval"):
 #   OMP_NUM_THREADS=1 python benchmarks/learning_curve.py --config configs/franka-worlds.yaml \
 #     --out runs/franka-worlds --clock cpu --interval 1200 --cpu-budget 10800 --tasks 16 \
