@@ -141,6 +141,11 @@ def check_configurations(trajectories, max_step: float = DEFAULT_MAX_STEP):
     j = np.arange(seg.size) - np.repeat(np.cumsum(n) - n, n)
     s = (j / n[seg])[:, None]
     inner = (1.0 - s) * a[seg] + s * b[seg]
+    # a convex combination lies between its ends, but rounding can put it one ulp past them:
+    # past a joint limit that both ends sit on (refinement and the planner clamp to the limits),
+    # which made in-limit plans "invalid" (12 of 40 on a MotionBenchMaker problem, found by the
+    # pybullet agreement of bf benchmark --pybullet); clipped back into the segment's box
+    inner = np.clip(inner, np.minimum(a[seg], b[seg]), np.maximum(a[seg], b[seg]))
     inner_owner = seg // max(N - 1, 1)
     # insert each candidate's last waypoint after its segments, keeping the owners sorted
     ends = np.searchsorted(inner_owner, np.arange(K), side="right")
