@@ -125,3 +125,150 @@ def test_the_face_is_lazy_and_complete():
             "assert load is l2 and sorted(bflightning.__all__) == sorted(['load', 'Planner', "
             "'FlowSettings', 'DiffusionSettings', 'PlanarSpace', 'JointSpace'])")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+# --- the import style of docs/architecture.md ------------------------------------------------
+# Each check below lists every offence as ``file:line`` so that one run names all of them.
+
+LIBRARY = {str(p.relative_to(ROOT)): p for p in project_files()}
+
+
+def _tree(rel: str) -> ast.Module:
+    return ast.parse(LIBRARY[rel].read_text(), rel)
+
+
+def _functions(tree: ast.AST):
+    """``(qualified name, node)`` of every function, methods as ``Class.method``."""
+    def walk(node, prefix):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                yield f"{prefix}{child.name}", child
+                yield from walk(child, f"{prefix}{child.name}.")
+            elif isinstance(child, ast.ClassDef):
+                yield from walk(child, f"{prefix}{child.name}.")
+            else:
+                yield from walk(child, prefix)
+    yield from walk(tree, "")
+
+
+def test_no_relative_imports():
+    """``from . import x`` and ``from .mod import y`` hide which room a name comes from; the
+    room check reads absolute imports only, so a relative one would slip past it."""
+    found = [f"{rel}:{node.lineno}" for rel in LIBRARY for node in ast.walk(_tree(rel))
+             if isinstance(node, ast.ImportFrom) and node.level]
+    assert found == [], f"relative imports (write them absolute): {found}"
+
+
+#: The loads by name (``importlib.import_module``, ``__import__``) that the room check cannot
+#: see, each kept on purpose: ``(file, function) -> why``. Any other such load is a failure.
+DYNAMIC_LOADS = {
+    # the COMMANDS table: a command's module is imported only when that command runs, which
+    # keeps torch and Lightning off `bf --help` (the targets are cli modules: checked below)
+    ("cli/main.py", "LazyGroup.get_command"): "cli.main.COMMANDS",
+    # the face's lazy names: `import bflightning` loads no torch (test_the_face_is_lazy_and_complete)
+    ("bflightning/__init__.py", "__getattr__"): "bflightning._FACE, bflightning._ALIASES",
+    # a config's `class_path` (the user's data, not a project import), resolved to compare
+    # the settings of `bf fit --resume` with the checkpoint's
+    ("cli/commands/fit.py", "_resolve"): "class_path of a config",
+}
+
+
+def _is_dynamic_load(node: ast.AST) -> bool:
+    if not isinstance(node, ast.Call):
+        return False
+    f = node.func
+    name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
+    return name in ("import_module", "__import__")
+
+
+def test_loads_by_name_are_the_listed_ones():
+    found, seen = [], set()
+    for rel in LIBRARY:
+        tree = _tree(rel)
+        inside = {}
+        for qual, fn in _functions(tree):
+            for node in ast.walk(fn):
+                inside[id(node)] = qual  # innermost function wins: _functions goes outside in
+        for node in ast.walk(tree):
+            if _is_dynamic_load(node):
+                key = (rel, inside.get(id(node), "<module>"))
+                seen.add(key)
+                if key not in DYNAMIC_LOADS:
+                    found.append(f"{rel}:{node.lineno} ({key[1]})")
+    assert found == [], ("loads by name outside the allow-list of tests/test_architecture.py "
+                         f"(write an import, or list it with its reason): {found}")
+    assert seen == set(DYNAMIC_LOADS), f"allow-list entries with no load: {set(DYNAMIC_LOADS) - seen}"
+
+
+def _module_of(target: str) -> str:
+    return target.split(":")[0]
+
+
+def test_the_lazy_tables_follow_the_room_table():
+    """What the allow-listed loads import: every COMMANDS module is a file of the cli room; the
+    face's names come from rooms of the library (the face itself imports nothing at import
+    time)."""
+    import bflightning
+    from cli.main import COMMANDS
+
+    bad = [f"COMMANDS[{name!r}] = {t!r}" for name, t in COMMANDS.items()
+           if room_of_module(_module_of(t)) != "cli"]
+    targets = {**bflightning._FACE, **bflightning._ALIASES}
+    bad += [f"bflightning: {name!r} -> {m!r}" for name, m in targets.items()
+            if room_of_module(m) in (None, "cli", "face")]
+    assert bad == [], bad
+
+
+def test_no_private_names_across_rooms():
+    """A ``_name`` is its room's own: another room importing it depends on what the owner may
+    change freely. Make it public (no underscore) where another room needs it."""
+    found = []
+    for rel in LIBRARY:
+        (room,) = room_of_path(rel)
+        for node in ast.walk(_tree(rel)):
+            if not (isinstance(node, ast.ImportFrom) and node.level == 0 and node.module
+                    and node.module.split(".")[0] in PROJECT):
+                continue
+            for a in node.names:
+                private = a.name.startswith("_") and not a.name.startswith("__")
+                target = room_of_module(f"{node.module}.{a.name}") or room_of_module(node.module)
+                if private and target != room:
+                    found.append(f"{rel}:{node.lineno} imports {node.module}.{a.name} ({target})")
+    assert found == [], f"private names imported from another room: {found}"
+
+
+def _comment_lines(source: str) -> set[int]:
+    import io
+    import tokenize
+
+    return {tok.start[0] for tok in tokenize.generate_tokens(io.StringIO(source).readline)
+            if tok.type == tokenize.COMMENT}
+
+
+def uncommented_function_imports(rel: str) -> list[int]:
+    """Lines of the function-level imports with no comment on their line or the line above; a
+    comment above a run of imports on consecutive lines covers the run."""
+    source = LIBRARY[rel].read_text()
+    comments, lines = _comment_lines(source), source.splitlines()
+    imports = sorted({node for _, fn in _functions(ast.parse(source, rel)) for node in ast.walk(fn)
+                      if isinstance(node, (ast.Import, ast.ImportFrom))},
+                     key=lambda n: n.lineno)
+    covered_end, out = set(), []
+    for node in imports:
+        above = node.lineno - 1
+        ok = (node.lineno in comments or above in covered_end
+              or (above in comments and lines[above - 1].lstrip().startswith("#")))
+        if ok:
+            covered_end.add(node.end_lineno)
+        else:
+            out.append(node.lineno)
+    return out
+
+
+def test_function_level_imports_say_why():
+    """docs/architecture.md: "a function-level import is kept only for an optional heavy
+    dependency ... or to keep a heavy model off an import path that does not need it, with a
+    comment saying so". Imports without that reason belong at the top of the file."""
+    found = [f"{rel}:{line}" for rel in LIBRARY for line in uncommented_function_imports(rel)]
+    assert found == [], (f"{len(found)} function-level imports with no comment saying why "
+                         f"(move them to the top, or say why): {found}")
