@@ -171,7 +171,7 @@ def smoothness_metric(n: int, smooth_weight: float = DEFAULT_SMOOTH_WEIGHT,
     return bands
 
 
-def _check_penalty(penalty):
+def check_penalty(penalty):
     """Raise ValueError unless ``penalty`` is one of :data:`PENALTIES` (shared with the twin)."""
     if penalty not in PENALTIES:
         raise ValueError(f"penalty must be one of {', '.join(PENALTIES)}, got {penalty!r}")
@@ -243,7 +243,7 @@ def refine_cost(trajectories, scene: Scene2D, *, margin: float = metrics.DEFAULT
     array([2.])
     """
     x = _check(trajectories, 0, margin, clearance, segment_points, 0, smooth_weight, 1.0, 1.0)
-    _check_penalty(penalty)
+    check_penalty(penalty)
     c = int(segment_points)
     _, pen, force = _penalty_terms(scene, metrics.dense_points(x, c),
                                    float(margin) + float(clearance), penalty)
@@ -296,7 +296,7 @@ def refine(trajectories, scene: Scene2D, *, iterations: int = DEFAULT_ITERATIONS
     """
     x = _check(trajectories, iterations, margin, clearance, segment_points, checks_per_segment,
                smooth_weight, damping, max_step, patience, min_progress).copy()
-    _check_penalty(penalty)
+    check_penalty(penalty)
     K, N, _ = x.shape
     if N < 3:
         raise ValueError(f"trajectories need N >= 3 waypoints to refine, got N = {N}")

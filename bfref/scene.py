@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bfref import canon
+from bfref import canon, se2
 from bfref._validate import as_float_array, check_number
 
 __all__ = ["Scene2D", "SignedDistance", "canonical_grid", "sample_canonical_map",
@@ -317,8 +317,6 @@ class Scene2D:
         -------
         Scene2D
         """
-        from bfref import se2
-
         theta = float(as_float_array(theta, "theta"))
         translation = as_float_array(translation, "translation", last_dim=2)
         k = se2.quarter_turns(theta)

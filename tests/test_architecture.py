@@ -246,8 +246,8 @@ def _comment_lines(source: str) -> set[int]:
 
 
 def uncommented_function_imports(rel: str) -> list[int]:
-    """Lines of the function-level imports with no comment on their line or the line above; a
-    comment above a run of imports on consecutive lines covers the run."""
+    """Lines of the function-level imports with no comment on their line or the line above; the
+    comment of a run of imports (one import a line, blank lines between groups) covers the run."""
     source = LIBRARY[rel].read_text()
     comments, lines = _comment_lines(source), source.splitlines()
     imports = sorted({node for _, fn in _functions(ast.parse(source, rel)) for node in ast.walk(fn)
@@ -256,8 +256,10 @@ def uncommented_function_imports(rel: str) -> list[int]:
     covered_end, out = set(), []
     for node in imports:
         above = node.lineno - 1
+        while above > 0 and not lines[above - 1].strip():
+            above -= 1  # the run goes on across a blank line
         ok = (node.lineno in comments or above in covered_end
-              or (above in comments and lines[above - 1].lstrip().startswith("#")))
+              or (above == node.lineno - 1 and above in comments))
         if ok:
             covered_end.add(node.end_lineno)
         else:

@@ -43,8 +43,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from bflightning.evaluation import rank_candidates, task_noise
+from bflightning.evaluation.first_valid import arm_stages, planar_stages
 from bflightning.nets import PlannerNet
 from bflightning.planners import (
     DiffusionSettings,
@@ -53,6 +55,7 @@ from bflightning.planners import (
     load,
     make_planner,
 )
+from bflightning.planners.anytime import plan_first_valid
 from bflightning.spaces import PlanarSpace
 from bflightning.twins import cfg
 from bfref import metrics
@@ -259,8 +262,6 @@ def anytime_times(planner, starts, goals, scenes, stages, noise, *, steps: int, 
 
     ``stages``: one :class:`~bflightning.evaluation.first_valid.Stages` per task; ``noise``:
     one ``(K, N, d)`` array per task (``K`` = the most candidates)."""
-    from bflightning.planners.anytime import plan_first_valid
-
     def one(i):
         return plan_first_valid(planner, starts[i], goals[i], scenes[i], noise[i],
                                 stages[i].check, stages[i].refine, steps=int(steps), k0=int(k0))
@@ -330,7 +331,7 @@ def _expert_times(tasks, config: BenchConfig, n_waypoints: int):
 
 
 def _rrt_times(tasks, config: BenchConfig):
-    from bflightning.planar.collision2d import FCLChecker2D
+    from bflightning.planar.collision2d import FCLChecker2D  # FCL/OMPL: only when the experts run
     from bflightning.scenes.planar.experts import rrt_connect
 
     times, solved = [], 0
@@ -372,8 +373,6 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True,
     ``"expert"``), ``overhead_ratio`` (dict steps -> ratio for BridgeFlow), ``forward_s`` and the
     run's settings
     """
-    from tqdm import tqdm
-
     torch.set_num_threads(int(config.threads))
     K = int(config.candidates)
     T = len(tasks.starts)
@@ -504,8 +503,6 @@ def bench(planners, tasks, config: BenchConfig, *, progress: bool = True,
         )
     table = []
     if config.first_valid and bf is not None:
-        from bflightning.evaluation.first_valid import planar_stages
-
         stages = [planar_stages(tasks.scenes[i], tasks.starts[i], tasks.goals[i],
                                 iterations=int(config.anytime_refine)) for i in range(T)]
         a = anytime_times(bf, tasks.starts, tasks.goals, tasks.scenes, stages,
@@ -742,8 +739,6 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
     pipeline and RRT-Connect alone: median, p95 and the profile), ``throughput``
     (:func:`tasks_per_second`) and the run's settings
     """
-    from tqdm import tqdm
-
     # FCL, pybullet data and the sphere model: loaded only when the arm is benched
     from bflightning.franka.collision import FrankaCollisionChecker
     from bflightning.franka.metrics import evaluate
@@ -838,8 +833,6 @@ def bench_arm(planner, tasks, config: ArmBenchConfig, *, progress: bool = True) 
             "check_s": statistics.median(f["check"]), "refine": int(config.refine),
             "ratio_to_expert": (fv / e_first) if fv is not None and e_first else None,
         })
-    from bflightning.evaluation.first_valid import arm_stages
-
     k_max = max(config.candidates)
     k0 = min(config.candidates) if config.anytime_k0 is None else min(config.anytime_k0, k_max)
     stages = [arm_stages(scenes[i], checkers[i], starts[i], goals[i],

@@ -26,7 +26,7 @@ import torch
 
 from bflightning.franka.kinematics import project_to_limits
 from bflightning.franka.spheres import SceneBoxes, SphereCollision, scene_boxes
-from bflightning.twins.refine import Evaluation, _collision_gradient, _dense_points, descend
+from bflightning.twins.refine import Evaluation, collision_gradient, dense_points, descend
 
 __all__ = ["JointRefineResult", "JointCost", "refine_joint", "DEFAULT_JOINT_CLEARANCE",
            "DEFAULT_JOINT_MAX_STEP"]
@@ -80,19 +80,19 @@ class JointCost:
 
     def evaluate(self, state, xa, rows, it, last):
         boxes = self._rows(rows)
-        pts = _dense_points(xa, self.c)  # (A, P, 7)
+        pts = dense_points(xa, self.c)  # (A, P, 7)
         if last:
             pen, grad = self.collision.collision_cost(pts, boxes, margin=self.clearance), None
         else:
             pen, grad = self.collision.cost_and_grad(pts, boxes, margin=self.clearance)
-        check = pts if self.cv == self.c else _dense_points(xa, self.cv)
+        check = pts if self.cv == self.c else dense_points(xa, self.cv)
         free = (self.collision.collision_cost(check, boxes, margin=0.0) == 0).all(dim=1)
         cost = (1.0 / (self.c + 1)) * pen.sum(dim=1)
         return state, Evaluation(free, cost, cost, () if grad is None else (grad,))
 
     def gradient(self, xa, aux):
         (grad,) = aux
-        return _collision_gradient(xa, -grad, self.c)
+        return collision_gradient(xa, -grad, self.c)
 
 
 def refine_joint(

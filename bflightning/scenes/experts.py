@@ -148,7 +148,7 @@ def import_ompl():
     OMPL is imported here, not at module level: it is an optional heavy dependency that only
     generation needs (loading a dataset does not).
     """
-    try:
+    try:  # OMPL: an optional heavy dependency, only for generation
         from ompl import base as ob
         from ompl import geometric as og
         from ompl import util as ou

@@ -56,7 +56,7 @@ from bfref.refine import (
     DEFAULT_SEGMENT_POINTS,
     DEFAULT_SMOOTH_WEIGHT,
     PENALTIES,
-    _check_penalty,
+    check_penalty,
 )
 
 __all__ = [
@@ -159,7 +159,7 @@ def _fractions(c: int, dtype, device):
     return _FRACTIONS[key]
 
 
-def _dense_points(x, c: int):
+def dense_points(x, c: int):
     """Mirrors bfref.metrics.dense_points for ``(A, N, 2)``: ``(A, N + (N-1) c, 2)``."""
     A, N, d = x.shape
     s = _fractions(c, x.dtype, x.device)
@@ -220,7 +220,7 @@ def refine_cost(
     B, K, N, _ = x.shape
     c = int(segment_points)
     flat = x.reshape(B * K, N, 2)
-    _check_penalty(penalty)
+    check_penalty(penalty)
     geometry = pad_scenes(scenes, x.dtype, x.device).select(
         torch.arange(B, device=x.device).repeat_interleave(K)
     )
@@ -235,7 +235,7 @@ REFRESH_EVERY = 8
 
 
 def _grouped_points(x, c: int):
-    """The points of :func:`_dense_points` grouped by segment: ``(A, N, c + 1, 2)``; row ``i < N-1``
+    """The points of :func:`dense_points` grouped by segment: ``(A, N, c + 1, 2)``; row ``i < N-1``
     holds segment ``i``'s points (``s = j / (c + 1)``), row ``N-1`` the last waypoint repeated."""
     A, N, d = x.shape
     s = _fractions(c, x.dtype, x.device)
@@ -244,7 +244,7 @@ def _grouped_points(x, c: int):
 
 
 def _ungroup(v, N: int, c: int):
-    """``(A, N, c + 1, ...)`` grouped values back to the order of :func:`_dense_points`."""
+    """``(A, N, c + 1, ...)`` grouped values back to the order of :func:`dense_points`."""
     A = v.shape[0]
     head = v[:, : N - 1].reshape((A, (N - 1) * (c + 1)) + tuple(v.shape[3:]))
     return torch.cat([head, v[:, N - 1, :1]], dim=1)
@@ -388,7 +388,7 @@ def _valid_between(near: _Near, x, sd, c: int, cv: int, margin: float, slack: fl
 
 
 def _distance(near: _Near, x, c: int, gradient: bool, eps: float = 0.0, penalty: str = "nearest"):
-    """Signed distance ``(A, P)`` at :func:`_dense_points` from the per-segment lists (the
+    """Signed distance ``(A, P)`` at :func:`dense_points` from the per-segment lists (the
     operations of :func:`bflightning.twins.scene.padded_signed_distance`, on the listed obstacles
     only), the collision term ``(A, P)`` of each point (:func:`_penalty_terms`) and, when
     ``gradient``, the point's push ``(A, P, 2)``: ``sum_o r_o grad sd_o`` (``None`` otherwise)."""
@@ -478,7 +478,7 @@ def refine(
         raise ValueError(f"trajectories need N >= 3 waypoints to refine, got N = {N}")
     _ref._check_options(iterations, margin, clearance, segment_points, checks_per_segment,
                         smooth_weight, damping, max_step, patience, min_progress)
-    _check_penalty(penalty)
+    check_penalty(penalty)
     with torch.no_grad():
         hook = PlanarCost(scenes, x.dtype, x.device, margin=margin, clearance=clearance,
                           segment_points=segment_points, checks_per_segment=checks_per_segment,
@@ -677,10 +677,10 @@ class PlanarCost:
 
     def gradient(self, xa, aux):
         pen, force = aux
-        return _collision_gradient(xa, force, self.c)
+        return collision_gradient(xa, force, self.c)
 
 
-def _collision_gradient(x, force, c: int):
+def collision_gradient(x, force, c: int):
     """d(collision cost)/dx ``(A, N, d)`` from the pushes ``force (A, P, d)`` at the dense points
     (a point at fraction ``s`` of a segment passes ``1 - s`` to its first and ``s`` to its last
     waypoint)."""

@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 import click
+import numpy as np
 
 from cli.inputs import load_scene_2d
 from cli.limits import (
@@ -27,6 +28,7 @@ from cli.planning import (
     task_dir,
     used_settings,
 )
+from cli.plotting import draw_plan
 from cli.progress import stage
 
 
@@ -41,8 +43,8 @@ def check_task(scene, start, goal, margin):
     Start and goal closer than ``bfref.canon.DEFAULT_MIN_DISTANCE`` (1e-6, absolute, the distance
     below which bfref's canonical frame is undefined) are refused as "start equals goal".
     """
-    import numpy as np
 
+    # bfref pulls SciPy: only when planning, so `bf plan --help` stays light
     from bfref.canon import DEFAULT_MIN_DISTANCE
 
     for name, p in (("start", start), ("goal", goal)):
@@ -216,8 +218,8 @@ def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, ca
     (e.g. ``--checkpoint fixtures/checkpoints/franka-small.pt``) plans a tabletop task in joint
     space and also draws the best plan's motion (plan.png: 6 frames in rows of 3; plan.gif).
     """
-    import numpy as np
 
+    # bfref pulls SciPy: only when planning, so `bf plan --help` stays light
     from bfref import fields, sampler
 
     ctx = click.get_current_context()
@@ -250,6 +252,7 @@ def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, ca
 
         loaded = load(checkpoint)
         if loaded.space.arm is not None:
+            # the arm's path (its models, FCL, pictures): loaded only for an arm planner
             from cli.commands.plan_arm import plan_arm
 
             return plan_arm(loaded, checkpoint, scene_path=scene_path, start=start, goal=goal,
@@ -308,6 +311,7 @@ def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, ca
     common = dict(name=name, label=label, method=planner.name, settings=used,
                   candidates=candidates, margin=margin, refine_iterations=refine_iterations)
     if first_valid:
+        # torch and the planners: only with a checkpoint
         from bflightning.evaluation.first_valid import first_valid as plan_first
         from bflightning.evaluation.first_valid import planar_stages
 
@@ -335,10 +339,9 @@ def plan(scene_path, start, goal, request_path, checkpoint, reference, steps, ca
 def _finish_first_valid_2d(rec, scene, start, goal, out, *, name, label, method, settings,
                            candidates, margin, refine_iterations, as_json, n_waypoints):
     """``bf plan --first-valid``'s files: the one plan (none when no candidate was valid)."""
-    import numpy as np
 
+    # bfref pulls SciPy: only when planning, so `bf plan --help` stays light
     from bfref import metrics
-    from cli.plotting import draw_plan
 
     x = rec.trajectory[None] if rec.found else np.zeros((0, n_waypoints, 2))
     valid = np.ones(len(x), bool)
@@ -378,11 +381,10 @@ def _finish_2d(x, scene, start, goal, out, *, name, label, method, settings, can
                refine_iterations, as_json, prefix=""):
     """Refine, rank and write one task's candidates ``x (K, N, 2)`` into ``out``; print the
     summary (``as_json`` None: print the summary line only, return the result)."""
-    import numpy as np
 
+    # bfref pulls SciPy: only when planning, so `bf plan --help` stays light
     from bfref import metrics
     from bfref.refine import refine
-    from cli.plotting import draw_plan
 
     steps, sigma, omega = settings["steps"], settings["sigma"], settings["omega"]
     time_power = settings["time_power"]

@@ -20,7 +20,20 @@ from pathlib import Path
 
 import click
 import numpy as np
+import torch
 
+from bflightning.evaluation.benchmark import end_issues, load_problem
+from bflightning.evaluation.first_valid import arm_stages
+from bflightning.evaluation.first_valid import first_valid as plan_first
+from bflightning.franka.collision import FrankaCollisionChecker
+from bflightning.franka.ik import IKSolver, region_configuration
+from bflightning.franka.metrics import evaluate, path_length
+from bflightning.franka.motion import motion_stats
+from bflightning.franka.refine import refine_joint
+from bflightning.franka.render import frame_indices, render_frames
+from bflightning.franka.robot import check_configuration
+from bflightning.franka.scene import REGIONS, default_scene
+from bflightning.scenes.franka.moveit import ARM_JOINTS
 from cli.inputs import load_tabletop_scene
 from cli.options import write_atomic
 from cli.planning import (
@@ -53,7 +66,6 @@ def parse_task_end(text: str, option: str, dof: int, title: str):
     """``--start`` / ``--goal`` of an arm task: a region name (str) or ``dof`` joint angles
     ``(dof,)`` float array (the robot's, ``title`` naming it); a one-line ValueError naming
     ``option`` otherwise."""
-    from bflightning.franka.scene import REGIONS
 
     if text.replace("_", "").isalpha():
         if text not in REGIONS:
@@ -77,7 +89,6 @@ def parse_task_end(text: str, option: str, dof: int, title: str):
 def load_scene(path):
     """The tabletop scene of ``--scene`` (the bundled one when ``path`` is None), with one-line
     errors naming the file."""
-    from bflightning.franka.scene import default_scene
 
     if path is None:
         if not DEFAULT_ARM_SCENE.is_file():
@@ -91,8 +102,6 @@ def _resolve(scene, checker, start, goal, seed):
     """World-frame ``(q_start, q_goal)`` from parsed ends; regions by IK with one generator
     seeded by ``seed`` (start first), so ``--start A --goal C --seed s`` is
     ``sample_task(scene, "A", "C", default_rng(s))``'s configurations."""
-    from bflightning.franka.ik import IKSolver, region_configuration
-    from bflightning.franka.robot import check_configuration
 
     if isinstance(start, str) and isinstance(goal, str) and start == goal:
         raise ValueError(f"--start {start} and --goal {goal} are the same region")
@@ -148,7 +157,6 @@ def _pictures(frames: np.ndarray, idx: np.ndarray, n_waypoints: int, label: str)
 
 def moveit_joints() -> tuple:
     """The joint names a MoveIt request of this project carries (the Panda's)."""
-    from bflightning.scenes.franka.moveit import ARM_JOINTS
 
     return tuple(ARM_JOINTS)
 
@@ -159,7 +167,6 @@ def moveit_task(scene_path, request_path, margin: float):
     into the URDF's range (``finger`` says what was asked and used), the scene's allowed
     collision matrix honoured. A start or goal outside the joint limits or in collision under
     the project's model is one ``ValueError`` line naming the end, the link and the object."""
-    from bflightning.evaluation.benchmark import end_issues, load_problem
 
     setup = load_problem(scene_path, request_path, margin=margin)
     issues = end_issues(setup.checker, setup.start, setup.goal)
@@ -178,8 +185,6 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
     """The arm's ``bf plan`` (module docstring); ``planner`` is the loaded arm planner.
     ``request_path``: a MoveIt request (with ``scene_path`` its MoveIt scene) gives the task
     (:func:`moveit_task`) instead of ``start``, ``goal`` and a tabletop scene."""
-
-    from bflightning.franka.collision import FrankaCollisionChecker
 
     arm = planner.space.arm  # the planner's robot: its joints, checker, pictures
     if request_path is not None and arm.joint_names != moveit_joints():
@@ -217,8 +222,6 @@ def plan_arm(planner, checkpoint, *, scene_path, start, goal, steps, candidates,
     used = used_settings(planner, steps)
     view = dict(frames=frames, width=width, height=height)
     if first_valid:
-        from bflightning.evaluation.first_valid import arm_stages
-        from bflightning.evaluation.first_valid import first_valid as plan_first
 
         stages = arm_stages(scene, checker, q_start, q_goal, iterations=refine_iterations)
         rec = plan_first(planner, q_start, q_goal, scene, eps, stages, steps=used["steps"],
@@ -264,12 +267,6 @@ def _finish_arm(x, planner, checkpoint, scene, scene_name, checker, q_start, q_g
     """Refine, rank, draw and write one arm task's candidates ``x (K, N, d)`` into ``out``
     (``rec``: the any-time record of ``--first-valid``, ``x`` its one plan); ``as_json`` None:
     print one line and return the result."""
-    import torch
-
-    from bflightning.franka.metrics import evaluate, path_length
-    from bflightning.franka.motion import motion_stats
-    from bflightning.franka.refine import refine_joint
-    from bflightning.franka.render import frame_indices, render_frames
 
     frames, width, height = view["frames"], view["width"], view["height"]
     n = planner.n_waypoints
