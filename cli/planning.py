@@ -8,13 +8,16 @@ import io
 import json
 from pathlib import Path
 
+import numpy as np
+
+from cli.progress import stage
+
 __all__ = ["plan_with_checkpoint", "plan_tasks", "configured_planner", "used_settings",
            "npz_bytes"]
 
 
 def npz_bytes(arrays: dict) -> bytes:
     """``arrays`` as the bytes of an ``.npz`` file (``np.savez``), for an atomic write."""
-    import numpy as np
 
     buf = io.BytesIO()
     np.savez(buf, **arrays)
@@ -25,6 +28,7 @@ def configured_planner(path, planner, eps_shape, *, sigma, omega, guidance=False
                        time_power=None):
     """The planner of ``path`` (``planner``: already loaded, else loaded) with ``bf plan``'s
     options applied, checked against the noise's shape ``(..., N, d)``; one-line errors."""
+    # torch and the planners: only when a planner file is planned (not the reference planner)
     from bflightning.planners import load
 
     planner = load(path) if planner is None else planner
@@ -67,10 +71,7 @@ def used_settings(planner, steps) -> dict:
 def plan_tasks(planner, scenes, starts, goals, eps, steps):
     """B tasks in one batched forward: ``starts, goals (B, d)``, ``scenes`` B scenes,
     ``eps (B, K, N, d)``; returns ``x_world (B, K, N, d)`` float64."""
-    import numpy as np
-    import torch
-
-    from cli.progress import stage
+    import torch  # only when a planner file is planned (not the reference planner)
 
     n = used_settings(planner, steps)["steps"]
     B, K = np.asarray(eps).shape[:2]
@@ -105,7 +106,6 @@ def task_dir(i: int) -> str:
 def load_tasks(path, d: int, *, regions: bool = False) -> list:
     """The tasks of ``--tasks``: a list of ``(start, goal)``, each a ``(d,)`` float array (or,
     with ``regions``, a region name); one-line errors naming the file and the task."""
-    import numpy as np
 
     try:
         data = json.loads(Path(path).read_text())

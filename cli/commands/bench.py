@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import click
 
@@ -107,6 +108,7 @@ def bench(
     process, interleaved and warm; median, ratio to BridgeFlow at 2 steps, BridgeFlow's overhead
     over its network forwards, OMPL RRT-Connect's time to a first solution, and each planner's
     time to a first valid plan (plan + rank) against the expert pipeline's."""
+    # torch and the planners: loaded when the command runs, so `bf bench --help` stays light
     from bflightning.evaluation import make_tasks
     from bflightning.evaluation.bench import BenchConfig, default_planners, markdown_bench
     from bflightning.evaluation.bench import bench as run_bench
@@ -165,6 +167,7 @@ def bench(
     if refine_iterations:
         if not first_valid:
             raise ValueError("--refine times the first valid plan: drop --no-first-valid")
+        # torch and the planners: loaded when the command runs, so `bf bench --help` stays light
         from bflightning.twins.refine import refine as refine_batch
 
         def refine(x, start, goal, scenes):
@@ -186,8 +189,8 @@ BUILTIN_METHODS = {"bridgeflow": "flow", "flowmp": "flow", "mpd": "diffusion",
 def _arm_planner(ckpts: dict):
     """The arm planner among ``ckpts`` (name -> path), or None when every one is planar; an
     arm file beside other files is a one-line error (the arm bench takes one planner)."""
-    from pathlib import Path
 
+    # torch and the planners: loaded when the command runs, so `bf bench --help` stays light
     from bflightning.planners import load
 
     for name, path in ckpts.items():
@@ -214,6 +217,7 @@ def _arm_planner(ckpts: dict):
 def _bench_arm(planner, ckpts, data, tasks, repeats, candidates, threads, flow_steps, no_rrt,
                guidance, refine_iterations, seed, as_json, quiet, *, batches=(1, 16, 64),
                first_k=None):
+    # torch and the planners: loaded when the command runs, so `bf bench --help` stays light
     from bflightning.evaluation.bench import (
         ArmBenchConfig,
         arm_tasks,

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import math
+from pathlib import Path
 
 import click
 
@@ -27,6 +29,7 @@ from cli.options import (
     checkpoint_specs,
     default_data,
 )
+from cli.plotting import draw_flow_steps
 
 DEFAULT_DATA = "fixtures/data/pointmass2d-tiny"
 #: step counts evaluated when --steps is not given, per planner method
@@ -35,7 +38,6 @@ DEFAULT_STEPS = {"flow": [2, 3, 4, 5], "diffusion": [5, 10, 15]}
 
 def json_safe(obj):
     """Rows with NaN/inf floats (undefined length or diversity) replaced by None (JSON null)."""
-    import math
 
     if isinstance(obj, dict):
         return {k: json_safe(v) for k, v in obj.items()}
@@ -82,7 +84,6 @@ def check_bootstrap_memory(n_boot: int, n_tasks: int) -> None:
 
 
 def _is_franka(data) -> bool:
-    from pathlib import Path
 
     manifest = Path(data) / "manifest.json"
     try:
@@ -110,6 +111,7 @@ def _evaluate_franka(checkpoints, data, split_list, steps, candidates, seed, n_b
     violations invalid). ``changes``: settings overrides of every planner (``omega``);
     ``flow_changes``: of the flow planners only (``time_power``, ``sigma``); ``tasks``: at most
     this many tasks per split (seeded by ``seed``)."""
+    # torch, FCL and the arm's models: only when an arm dataset is evaluated
     from bflightning.evaluation.franka import (
         SMOOTHNESS_KEYS,
         evaluate_table,
@@ -327,6 +329,7 @@ def evaluate(
     checkpoint at each step count, with 95% bootstrap intervals, as a markdown table or JSON.
     On a Franka dataset also smoothness (length relative to the experts', end-effector length,
     second difference, jerk) and an 'expert' row of the dataset's experts."""
+    # torch and the planners: only when the command runs (`bf evaluate --help` stays light)
     import torch
 
     from bflightning.evaluation import (
@@ -338,7 +341,6 @@ def evaluate(
     from bflightning.evaluation.figure import flow_steps
     from bflightning.planners import load
     from bflightning.scenes.planar.data import load_dataset
-    from cli.plotting import draw_flow_steps
 
     data = default_data(data, DEFAULT_DATA)
     if figure:

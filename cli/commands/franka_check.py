@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import click
+from tqdm import tqdm
 
 from cli.limits import MAX_CANDIDATES, MAX_STEPS, MAX_TASKS
 from cli.options import SEED, default_data
@@ -51,8 +52,8 @@ def franka_check(checkpoint, data, splits, tasks, candidates, steps, seed, exper
     """Confusion matrix of the project's validity verdict (FCL, every 0.02 rad) against
     pybullet's own Panda model (robot vs obstacles, table and itself at distance 0, joint
     limits from the URDF, at least 10 configurations per segment), candidate by candidate."""
-    from tqdm import tqdm
 
+    # torch, pybullet and the arm's models: loaded when the command runs, not for --help
     from bflightning.evaluation.franka import pybullet_agreement, split_source, task_sets
     from bflightning.planners import load
 
