@@ -272,7 +272,7 @@ def uncommented_function_imports(rel: str) -> list[int]:
 #: files whose function-level imports are not checked yet: they are being changed on another
 #: branch (the MoveIt benchmark, issue 31), which says why or moves them up when it lands; take a
 #: file off this list then
-NOT_YET_CHECKED = {"bflightning/evaluation/benchmark.py", "cli/commands/benchmark.py"}
+NOT_YET_CHECKED = set()
 
 
 def test_function_level_imports_say_why():

@@ -31,17 +31,31 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing as mp
 import os
 import re
 import statistics
 import time
 import zlib
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+import torch
+
+from bflightning.evaluation.first_valid import arm_stages
+from bflightning.franka.collision import FrankaCollisionChecker
+from bflightning.franka.metrics import evaluate
+from bflightning.franka.motion import second_difference
+from bflightning.franka.refine import refine_joint
+from bflightning.franka.robot import DEFAULT_FINGER, check_configuration, load_panda
+from bflightning.planners import load
+from bflightning.planners.anytime import DEFAULT_K0, plan_first_valid
+from bflightning.scenes.franka.experts import JointExpertConfig, expert_trajectory
+from bflightning.scenes.franka.moveit import read_moveit_request, read_moveit_scene
 
 __all__ = [
     "PLANNERS",
@@ -167,9 +181,6 @@ def load_problem(scene, request, *, margin: float = 0.0) -> ProblemSetup:
     """Read one problem (one-line ``ValueError`` naming the file and the field) and build its
     checker: the fingers at the request's opening clamped into :data:`FINGER_RANGE` (the
     default opening when it names none), the scene's allowed pairs honoured."""
-    from bflightning.franka.collision import FrankaCollisionChecker
-    from bflightning.franka.robot import DEFAULT_FINGER, load_panda
-    from bflightning.scenes.franka.moveit import read_moveit_request, read_moveit_scene
 
     world = read_moveit_scene(scene)
     req = read_moveit_request(request)
@@ -192,7 +203,6 @@ def end_issues(checker, start, goal, *, most: int = 3) -> list[str]:
     ``"start: joint 2 = 1.9000 rad is outside its limits [...]"`` or
     ``"goal: panda_hand touches Can1, panda_leftfinger touches Can1"`` (at most ``most``
     contacts named, then how many more)."""
-    from bflightning.franka.robot import check_configuration
 
     out = []
     for name, q in (("start", start), ("goal", goal)):
@@ -217,7 +227,6 @@ def _problem_seed(config: BenchmarkConfig, problem: Problem) -> int:
 
 
 def _stats(traj) -> dict:
-    from bflightning.franka.motion import second_difference
 
     x = np.asarray(traj, dtype=np.float64)[None]
     return {"path_length": float(np.linalg.norm(np.diff(x[0], axis=0), axis=-1).sum()),
@@ -225,9 +234,6 @@ def _stats(traj) -> dict:
 
 
 def _expert(problem, setup, config, n_waypoints: int) -> dict:
-    from bflightning.franka.collision import FrankaCollisionChecker
-    from bflightning.franka.metrics import evaluate
-    from bflightning.scenes.franka.experts import JointExpertConfig, expert_trajectory
 
     ecfg = JointExpertConfig()
     shortcut = FrankaCollisionChecker(setup.world, robot=setup.checker.robot,
@@ -254,12 +260,7 @@ _WARM = set()
 
 
 def _bridgeflow(planner, problem, setup, config) -> dict:
-    import torch
 
-    from bflightning.evaluation.first_valid import arm_stages
-    from bflightning.franka.metrics import evaluate
-    from bflightning.franka.refine import refine_joint
-    from bflightning.planners.anytime import DEFAULT_K0, plan_first_valid
 
     K, N = int(config.candidates), planner.n_waypoints
     rng = np.random.default_rng([int(config.seed), zlib.crc32(problem.name.encode())])
@@ -367,9 +368,7 @@ def _worker(args):
     if config.checkpoint:
         planner = _WORKER_PLANNER.get(config.checkpoint)
         if planner is None:
-            import torch
 
-            from bflightning.planners import load
 
             torch.set_num_threads(1)
             planner = _WORKER_PLANNER[config.checkpoint] = load(config.checkpoint)
@@ -420,8 +419,6 @@ def run(problems, planners, out, config: BenchmarkConfig, *, planner=None, worke
         for p, name, cfg in todo:
             done(p, name, solve(p, name, cfg, planner))
     elif todo:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(int(workers), mp_context=mp.get_context("spawn")) as pool:
             for p, name, rec in pool.map(_worker, todo):

@@ -97,6 +97,7 @@ def benchmark(problems_dir, checkpoint, out, planner_text, workers, candidates, 
     else:
         checkpoint = None  # only the expert: no torch, no planner file
 
+    # the library (torch, FCL, OMPL): loaded when the command runs, so bf --help stays light
     from bflightning.evaluation.benchmark import (
         BenchmarkConfig,
         OtherSettings,
@@ -110,7 +111,10 @@ def benchmark(problems_dir, checkpoint, out, planner_text, workers, candidates, 
         problems = find_problems(problems_path, problems_per_family)
     except ValueError as exc:
         raise ValueError(f"--problems {exc}") from None
-    from bflightning.scenes.franka.moveit import read_moveit_request, read_moveit_scene
+    from bflightning.scenes.franka.moveit import (  # the readers: as above, when it runs
+        read_moveit_request,
+        read_moveit_scene,
+    )
 
     for p in problems:  # every file read and checked before any work (one line naming it)
         read_moveit_scene(p.scene)
@@ -118,9 +122,9 @@ def benchmark(problems_dir, checkpoint, out, planner_text, workers, candidates, 
     planner = None
     n_waypoints = waypoints
     if checkpoint is not None:
-        import torch
+        import torch  # torch and the planner: only when BridgeFlow runs
 
-        from bflightning.planners import load
+        from bflightning.planners import load  # as torch above
 
         torch.set_num_threads(1)
         planner = load(checkpoint)
