@@ -29,20 +29,9 @@ LINKS = (
     "panda_grasptarget",
 )
 
-#: Links with collision geometry, in kinematic order.
-COLLISION_LINKS = (
-    "panda_link0",
-    "panda_link1",
-    "panda_link2",
-    "panda_link3",
-    "panda_link4",
-    "panda_link5",
-    "panda_link6",
-    "panda_link7",
-    "panda_hand",
-    "panda_leftfinger",
-    "panda_rightfinger",
-)
+#: Links with collision geometry, in kinematic order: every posed link but the flange
+#: (``panda_link8``) and the grasp point, which have none.
+COLLISION_LINKS = tuple(n for n in LINKS if n not in ("panda_link8", "panda_grasptarget"))
 
 #: Self-collision is checked between these two groups of links (every pair across them): 22 pairs.
 SELF_COLLISION_GROUPS = (
